@@ -1,0 +1,45 @@
+# clutch-hil: `make test` and `make run` set up .venv themselves on a fresh machine.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+SCENARIO ?= launch_flat
+ARGS   ?=
+
+.PHONY: setup test run bench lint vcan test-vcan clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[dev]"
+	@touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(ARGS)
+
+run: $(STAMP)
+	$(VENV)/bin/hil run $(SCENARIO) $(ARGS)
+
+bench: $(STAMP)
+	$(VENV)/bin/hil bench --out bench.json $(ARGS)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check hil firmware_sim tests
+
+vcan:
+	@if ip link show vcan0 >/dev/null 2>&1; then \
+		echo "vcan0 already exists"; \
+	elif ! (modprobe vcan 2>/dev/null || grep -qw vcan /proc/modules 2>/dev/null) \
+		&& ! ip link add dev vcan0 type vcan 2>/dev/null; then \
+		echo "make vcan: this kernel has no SocketCAN/vcan support (CONFIG_CAN not set or vcan module missing)."; \
+		echo "           Use the host-local bus (the default without vcan0) or 'make test-vcan' (micro-VM)."; \
+		exit 1; \
+	else \
+		ip link show vcan0 >/dev/null 2>&1 || ip link add dev vcan0 type vcan; \
+		ip link set up vcan0 && echo "vcan0 is up"; \
+	fi
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache .ruff_cache
