@@ -1,0 +1,535 @@
+"""Kiss-point identification by an interior trust-region method: (17)-(20), Algorithm 1.
+
+Given slip-phase samples (throwout position x_i, slip speed w_i, estimated clutch torque
+T_hat_i), the kiss-point c = x_cnt minimises the squared error between the model (16a) and the
+estimate (16b) within bounds (17):
+
+    minimise  f(c) = 1/2 sum_i r_i(c)^2,   r_i(c) = T_a(x_i, c, w_i) - T_hat_i,
+    subject to  c in [l_lo, l_up].                                                  (17)
+
+Each iteration k of `trust_region_kisspoint`:
+
+- builds the quadratic model (18) psi_k(s) = g_k s + 1/2 H_k s^2 with the gradient
+  g_k = sum r_i J_i and the Gauss-Newton Hessian H_k = sum J_i^2 >= 0, J_i = dT_a/dc (bounded,
+  see `clutch_map.clutch_torque_dkiss_nm_per_mm`; the exact Hessian contains d2T_a/dc2, which
+  is unbounded at x_cls and may be negative, so it is not used);
+- solves the subproblem (19) exactly in 1-D on the interval |s| <= R_k intersected with the
+  bounds, [max(-R_k, l_lo - c_k), min(R_k, l_up - c_k)], so iterates never leave [l_lo, l_up]
+  (a truncated step: the interior variant of (19)-(20); the bound test of (20) never rejects);
+- accepts the step by (20): c_k+1 = c_k + s_k only if it lowers f;
+- updates the radius by step 8.3 with r_k = (f(c_k) - f(c_k + s_k)) / (-psi_k(s_k)):
+  R_k+1 = 0.5 |s_k| (in [0.25 |s_k|, 0.5 R_k]) if r_k < 0.25, else 2 R_k if r_k > 0.75 and
+  the step reached the radius, else R_k (in [R_k, 2 R_k]);
+- stops when the projected Gauss-Newton step is below step_tol_mm (converged), or after
+  max_iterations subproblems (MAX_ITER).
+
+Worst cases handled:
+
+- zero gradient at the start (e.g. a start at l_up with no sample beyond it: the model is 0
+  for every sample, so g = H = 0 and psi is flat): a probing step of the full radius towards
+  the side the residuals point to (the model transmits too little torque -> lower kiss-point),
+  judged by the acceptance rule (20) like any other step; r_k counts as 1 if it lowered f;
+- unbounded slope of (16a) in x near x_cls: samples with x > x_cls - xcls_margin_mm are left
+  out (they carry the x_cls uncertainty amplified by 1/sqrt(1 - u^2) and, at and above x_cls,
+  no information on c);
+- too little excitation (too few slip-phase samples, no torque transmitted, a position span too
+  small, or an estimate whose Gauss-Newton standard deviation is too large): status
+  INSUFFICIENT_EXCITATION and the start (the last estimate) is returned unchanged;
+- NaN/inf samples are rejected, as are samples outside the slip phase.
+
+`KissPointIdentifier` runs this each time a new slot of samples is complete, on a sliding
+window, warm-started from the last accepted estimate.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from firmware_sim.tcu.clutch_map import (
+    ClutchMapParams,
+    clutch_capacity_nm,
+    clutch_torque_kernel,
+)
+
+__all__ = [
+    "IdentStatus",
+    "IdentParams",
+    "IdentResult",
+    "IdentWindow",
+    "select_samples",
+    "check_excitation",
+    "kisspoint_residuals_nm",
+    "trust_region_kisspoint",
+    "KissPointIdentifier",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class IdentStatus(enum.Enum):
+    """Outcome of one identification run."""
+
+    CONVERGED = "converged"
+    MAX_ITER = "max_iter"
+    INSUFFICIENT_EXCITATION = "insufficient_excitation"
+    NO_DATA = "no_data"
+
+    @property
+    def updates_estimate(self) -> bool:
+        """True when the run's estimate replaces the previous one (objective decreased)."""
+        return self in (IdentStatus.CONVERGED, IdentStatus.MAX_ITER)
+
+
+def _require_positive(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+
+
+def _require_non_negative(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+
+
+def _require_count(name: str, value: int, minimum: int) -> None:
+    if not (isinstance(value, int) and value >= minimum):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class IdentParams:
+    """Parameters of the kiss-point identification.
+
+    lower_mm, upper_mm: the bounds [l_lo, l_up] of (17) [mm].
+    x_cls_mm: x_cls of the model [mm]; None takes the clutch map's x_cls_mm.
+    window_samples: length of the sliding window of slip-phase samples.
+    slot_samples: new slip-phase samples that make a slot (one identification run).
+    max_iterations: trust-region iterations (subproblems (19)) per run.
+    initial_radius_mm: R_1 of Algorithm 1 step 7, at the start of every run [mm].
+    max_radius_mm: cap on the radius [mm]; None = upper_mm - lower_mm.
+    step_tol_mm: converged when the projected Gauss-Newton step is below this [mm].
+    min_slip_rad_s: samples with |slip| below this are not slip phase and are rejected.
+    xcls_margin_mm: samples with x > x_cls - margin are left out (steep part of (16a)) [mm].
+    min_samples: minimum number of usable samples in the window.
+    engaged_torque_nm: a sample "transmits torque" when its estimate exceeds this [Nm].
+    min_engaged_samples: minimum number of samples that transmit torque.
+    min_position_span_mm: minimum spread of the positions of those samples [mm].
+    max_estimate_std_mm: largest acceptable Gauss-Newton standard deviation of the estimate
+        (residual rms / sqrt(H)) [mm]; a larger one means too little excitation.
+    """
+
+    lower_mm: float = 3.0
+    upper_mm: float = 6.0
+    x_cls_mm: float | None = None
+    window_samples: int = 150
+    slot_samples: int = 25
+    max_iterations: int = 8
+    initial_radius_mm: float = 1.0
+    max_radius_mm: float | None = None
+    step_tol_mm: float = 1e-3
+    min_slip_rad_s: float = 2.0
+    xcls_margin_mm: float = 0.25
+    min_samples: int = 20
+    engaged_torque_nm: float = 15.0
+    min_engaged_samples: int = 10
+    min_position_span_mm: float = 0.3
+    max_estimate_std_mm: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("lower_mm", "upper_mm"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite, got {value!r}")
+        if not self.lower_mm < self.upper_mm:
+            raise ValueError(
+                f"lower_mm ({self.lower_mm!r}) must be below upper_mm ({self.upper_mm!r})"
+            )
+        if self.lower_mm < 0.0:
+            raise ValueError(f"lower_mm must be >= 0, got {self.lower_mm!r}")
+        if self.x_cls_mm is not None:
+            _require_positive("x_cls_mm", self.x_cls_mm)
+        _require_count("window_samples", self.window_samples, 1)
+        _require_count("slot_samples", self.slot_samples, 1)
+        if self.slot_samples > self.window_samples:
+            raise ValueError(
+                f"slot_samples ({self.slot_samples!r}) must not exceed window_samples "
+                f"({self.window_samples!r})"
+            )
+        _require_count("max_iterations", self.max_iterations, 1)
+        _require_positive("initial_radius_mm", self.initial_radius_mm)
+        if self.max_radius_mm is not None:
+            _require_positive("max_radius_mm", self.max_radius_mm)
+        _require_positive("step_tol_mm", self.step_tol_mm)
+        _require_non_negative("min_slip_rad_s", self.min_slip_rad_s)
+        _require_non_negative("xcls_margin_mm", self.xcls_margin_mm)
+        _require_count("min_samples", self.min_samples, 1)
+        _require_non_negative("engaged_torque_nm", self.engaged_torque_nm)
+        _require_count("min_engaged_samples", self.min_engaged_samples, 1)
+        _require_non_negative("min_position_span_mm", self.min_position_span_mm)
+        _require_positive("max_estimate_std_mm", self.max_estimate_std_mm)
+
+    def x_cls(self, clutch: ClutchMapParams) -> float:
+        """The x_cls used by the model [mm]."""
+        return clutch.x_cls_mm if self.x_cls_mm is None else self.x_cls_mm
+
+    def radius_cap(self) -> float:
+        """The largest trust-region radius [mm]."""
+        return self.upper_mm - self.lower_mm if self.max_radius_mm is None else self.max_radius_mm
+
+
+@dataclass(frozen=True)
+class IdentResult:
+    """Outcome of one identification run.
+
+    estimate_mm: the kiss-point estimate [mm] (the start when the status does not update it).
+    status: see IdentStatus.
+    iterations: subproblems (19) solved (trust-region iterations; LM: Jacobian evaluations).
+    history_mm: the iterates c_0 (start), c_1, ... (a rejected step repeats the iterate) [mm].
+    radius_history_mm: R_1, R_2, ... of step 8.3 (empty for LM) [mm].
+    residual_rms_nm: rms of the residuals r_i at the returned estimate [Nm].
+    estimate_std_mm: Gauss-Newton standard deviation rms / sqrt(sum J_i^2) (inf if J = 0) [mm].
+    n_samples: samples used after selection.
+    n_function_evals, n_jacobian_evals: evaluations of the residuals and of J.
+    at_bound: the estimate lies on l_lo or l_up.
+    start_mm: the start (warm start) of the run [mm].
+    message: a human-readable reason for the status.
+    """
+
+    estimate_mm: float
+    status: IdentStatus
+    iterations: int
+    history_mm: tuple[float, ...]
+    radius_history_mm: tuple[float, ...]
+    residual_rms_nm: float
+    estimate_std_mm: float
+    n_samples: int
+    n_function_evals: int
+    n_jacobian_evals: int
+    at_bound: bool
+    start_mm: float
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class IdentWindow:
+    """The samples an identification run uses (after `select_samples`).
+
+    capacity_nm: n R sat(mu - beta |w_i|) F per sample (the slip-dependent factor of (16a)).
+    """
+
+    x_mm: FloatArray
+    slip_rad_s: FloatArray
+    torque_hat_nm: FloatArray
+    capacity_nm: FloatArray
+
+    @property
+    def n(self) -> int:
+        return int(self.x_mm.size)
+
+
+def select_samples(
+    x_mm: ArrayLike,
+    slip_rad_s: ArrayLike,
+    torque_hat_nm: ArrayLike,
+    params: IdentParams,
+    clutch: ClutchMapParams,
+) -> IdentWindow:
+    """Keep the finite slip-phase samples below x_cls - xcls_margin_mm (see module docs)."""
+    x = np.asarray(x_mm, dtype=np.float64).ravel()
+    slip = np.asarray(slip_rad_s, dtype=np.float64).ravel()
+    torque = np.asarray(torque_hat_nm, dtype=np.float64).ravel()
+    if not (x.size == slip.size == torque.size):
+        raise ValueError(
+            "x_mm, slip_rad_s and torque_hat_nm must have the same length, got "
+            f"{x.size}, {slip.size}, {torque.size}"
+        )
+    keep = np.isfinite(x) & np.isfinite(slip) & np.isfinite(torque)
+    with np.errstate(invalid="ignore"):
+        keep &= np.abs(slip) >= params.min_slip_rad_s
+        keep &= (x >= 0.0) & (x <= params.x_cls(clutch) - params.xcls_margin_mm)
+    return IdentWindow(
+        x[keep], slip[keep], torque[keep], clutch_capacity_nm(slip[keep], clutch)
+    )
+
+
+def check_excitation(window: IdentWindow, params: IdentParams) -> str | None:
+    """None if the window has enough excitation for (17), else the reason."""
+    if window.n < params.min_samples:
+        return f"{window.n} usable samples < min_samples={params.min_samples}"
+    engaged = window.torque_hat_nm > params.engaged_torque_nm
+    n_engaged = int(np.count_nonzero(engaged))
+    if n_engaged < params.min_engaged_samples:
+        return (
+            f"{n_engaged} samples above {params.engaged_torque_nm} Nm < "
+            f"min_engaged_samples={params.min_engaged_samples}"
+        )
+    span = float(np.ptp(window.x_mm[engaged]))
+    if span < params.min_position_span_mm:
+        return (
+            f"position span {span:.3f} mm of the torque-transmitting samples < "
+            f"min_position_span_mm={params.min_position_span_mm}"
+        )
+    return None
+
+
+def kisspoint_residuals_nm(
+    kisspoint_mm: float, window: IdentWindow, clutch: ClutchMapParams, x_cls_mm: float
+) -> tuple[FloatArray, FloatArray]:
+    """Residuals r_i = T_a(x_i, c, w_i) - T_hat_i of (17) and their Jacobian J_i = dT_a/dc.
+
+    The model is `clutch_map.clutch_torque_kernel`, the same code as `clutch_torque_nm`.
+    """
+    if not 0.0 <= kisspoint_mm < x_cls_mm:
+        raise ValueError(f"kisspoint_mm must lie in [0, {x_cls_mm}), got {kisspoint_mm!r}")
+    model, jac = clutch_torque_kernel(window.x_mm, kisspoint_mm, window.capacity_nm, x_cls_mm)
+    return model - window.torque_hat_nm, jac
+
+
+def _std_mm(residual: FloatArray, jac: FloatArray) -> tuple[float, float]:
+    """(residual rms, Gauss-Newton standard deviation of the estimate)."""
+    n = residual.size
+    rms = float(math.sqrt(float(residual @ residual) / n)) if n else float("nan")
+    h = float(jac @ jac)
+    dof = max(n - 1, 1)
+    sigma = math.sqrt(float(residual @ residual) / dof)
+    return rms, (sigma / math.sqrt(h) if h > 0.0 else float("inf"))
+
+
+def _validate_start(start_mm: float, params: IdentParams) -> float:
+    if not (isinstance(start_mm, int | float) and math.isfinite(start_mm)):
+        raise ValueError(f"start_mm must be finite, got {start_mm!r}")
+    return min(max(float(start_mm), params.lower_mm), params.upper_mm)
+
+
+def trust_region_kisspoint(
+    x_mm: ArrayLike,
+    slip_rad_s: ArrayLike,
+    torque_hat_nm: ArrayLike,
+    start_mm: float,
+    params: IdentParams | None = None,
+    clutch: ClutchMapParams | None = None,
+) -> IdentResult:
+    """One run of the interior trust-region identification (17)-(20), see module docs.
+
+    start_mm is projected onto [lower_mm, upper_mm]. Pure: no state is kept between calls.
+    """
+    params = IdentParams() if params is None else params
+    clutch = ClutchMapParams() if clutch is None else clutch
+    x_cls = params.x_cls(clutch)
+    if params.upper_mm >= x_cls:
+        raise ValueError(f"upper_mm ({params.upper_mm!r}) must be below x_cls ({x_cls!r})")
+    lo, up = params.lower_mm, params.upper_mm
+    start = _validate_start(start_mm, params)
+    window = select_samples(x_mm, slip_rad_s, torque_hat_nm, params, clutch)
+
+    def finish(
+        c: float,
+        status: IdentStatus,
+        iterations: int,
+        history: list[float],
+        radii: list[float],
+        nfev: int,
+        njev: int,
+        message: str,
+    ) -> IdentResult:
+        if window.n:
+            r, j = kisspoint_residuals_nm(c, window, clutch, x_cls)
+            rms, std = _std_mm(r, j)
+        else:
+            rms, std = float("nan"), float("inf")
+        return IdentResult(
+            estimate_mm=c,
+            status=status,
+            iterations=iterations,
+            history_mm=tuple(history),
+            radius_history_mm=tuple(radii),
+            residual_rms_nm=rms,
+            estimate_std_mm=std,
+            n_samples=window.n,
+            n_function_evals=nfev,
+            n_jacobian_evals=njev,
+            at_bound=c <= lo or c >= up,
+            start_mm=start,
+            message=message,
+        )
+
+    if window.n == 0:
+        return finish(start, IdentStatus.NO_DATA, 0, [start], [], 0, 0, "no usable samples")
+    reason = check_excitation(window, params)
+    if reason is not None:
+        return finish(start, IdentStatus.INSUFFICIENT_EXCITATION, 0, [start], [], 0, 0, reason)
+
+    radius_cap = params.radius_cap()
+    radius = min(params.initial_radius_mm, radius_cap)
+    c = start
+    r, j = kisspoint_residuals_nm(c, window, clutch, x_cls)
+    f = 0.5 * float(r @ r)
+    nfev = njev = 1
+    history = [c]
+    radii: list[float] = []
+    status = IdentStatus.MAX_ITER
+    message = f"not converged in {params.max_iterations} iterations"
+    iterations = 0
+    while True:
+        g = float(r @ j)
+        h = float(j @ j)
+        # Convergence test ("while not converged"): the projected Gauss-Newton step.
+        if h > 0.0:
+            s_gn = min(max(-g / h, lo - c), up - c)
+            if abs(s_gn) <= params.step_tol_mm:
+                status, message = IdentStatus.CONVERGED, "projected Gauss-Newton step below tol"
+                break
+        elif float(np.sum(r)) >= 0.0:
+            # J = 0 for every sample (so g = H = 0) and the model does not transmit too little
+            # torque: no descent direction (excluded by the excitation check in practice).
+            status, message = IdentStatus.CONVERGED, "zero gradient, no descent direction"
+            break
+        if iterations >= params.max_iterations:
+            break
+        if radius < params.step_tol_mm:
+            status, message = IdentStatus.CONVERGED, "trust-region radius below tol"
+            break
+        # Subproblem (19) on [a, b] = [-R, R] intersected with the bounds.
+        a, b = max(-radius, lo - c), min(radius, up - c)
+        probe = False
+        if h > 0.0:
+            s = min(max(-g / h, a), b)
+        else:
+            # Zero gradient (J = 0): probe towards lower kiss-points, since the model
+            # transmits too little torque (sum r < 0, tested above).
+            s, probe = a, True
+        if s == 0.0:
+            status, message = IdentStatus.CONVERGED, "at a bound with the gradient pointing out"
+            break
+        psi = g * s + 0.5 * h * s * s
+        c_trial = c + s
+        r_trial, j_trial = kisspoint_residuals_nm(c_trial, window, clutch, x_cls)
+        nfev += 1
+        njev += 1
+        f_trial = 0.5 * float(r_trial @ r_trial)
+        actual = f - f_trial
+        predicted = -psi
+        if probe or predicted <= 0.0:
+            ratio = 1.0 if actual > 0.0 else 0.0
+        else:
+            ratio = actual / predicted
+        iterations += 1
+        radii.append(radius)
+        # Acceptance rule (20).
+        accepted = f_trial < f and lo <= c_trial <= up
+        if accepted:
+            c, r, j, f = c_trial, r_trial, j_trial, f_trial
+        history.append(c)
+        # Radius update, step 8.3.
+        if ratio < 0.25:
+            radius = 0.5 * abs(s)
+        elif ratio > 0.75 and abs(s) >= 0.99 * radius:
+            radius = min(2.0 * radius, radius_cap)
+        if accepted and abs(s) <= params.step_tol_mm:
+            status, message = IdentStatus.CONVERGED, "accepted step below tol"
+            break
+
+    result = finish(c, status, iterations, history, radii, nfev, njev, message)
+    if result.estimate_std_mm > params.max_estimate_std_mm:
+        return finish(
+            start,
+            IdentStatus.INSUFFICIENT_EXCITATION,
+            iterations,
+            history,
+            radii,
+            nfev,
+            njev,
+            f"estimate std {result.estimate_std_mm:.3g} mm > max_estimate_std_mm="
+            f"{params.max_estimate_std_mm} (found {c:.4f} mm, kept the start)",
+        )
+    return result
+
+
+class KissPointIdentifier:
+    """Algorithm 1: sliding window of slip-phase samples, one trust-region run per slot.
+
+    add_sample() keeps the usable slip-phase samples (finite, |slip| >= min_slip_rad_s) in a
+    window of window_samples; every slot_samples new usable samples it runs
+    `trust_region_kisspoint` on the window, warm-started from the last accepted estimate, and
+    returns the IdentResult (None otherwise). A run whose status is CONVERGED or MAX_ITER
+    updates the estimate; INSUFFICIENT_EXCITATION / NO_DATA keep it (and say so in the result).
+    """
+
+    def __init__(
+        self,
+        params: IdentParams | None = None,
+        clutch: ClutchMapParams | None = None,
+        initial_mm: float | None = None,
+    ) -> None:
+        self.params = IdentParams() if params is None else params
+        self.clutch = ClutchMapParams() if clutch is None else clutch
+        x_cls = self.params.x_cls(self.clutch)
+        if self.params.upper_mm >= x_cls:
+            raise ValueError(
+                f"upper_mm ({self.params.upper_mm!r}) must be below x_cls ({x_cls!r})"
+            )
+        if initial_mm is None:
+            initial_mm = 0.5 * (self.params.lower_mm + self.params.upper_mm)
+        self._estimate = _validate_start(initial_mm, self.params)
+        n = self.params.window_samples
+        self._x: deque[float] = deque(maxlen=n)
+        self._slip: deque[float] = deque(maxlen=n)
+        self._torque: deque[float] = deque(maxlen=n)
+        self._since_run = 0
+        self.rejected_samples = 0
+        self.last_result: IdentResult | None = None
+
+    @property
+    def estimate_mm(self) -> float:
+        """The last accepted kiss-point estimate [mm]."""
+        return self._estimate
+
+    @property
+    def window_size(self) -> int:
+        """Samples currently in the sliding window."""
+        return len(self._x)
+
+    def reset_window(self) -> None:
+        """Start a new engagement: empty the window, keep the estimate."""
+        self._x.clear()
+        self._slip.clear()
+        self._torque.clear()
+        self._since_run = 0
+
+    def add_sample(
+        self, x_mm: float, slip_rad_s: float, torque_hat_nm: float
+    ) -> IdentResult | None:
+        """Add one sample; returns the run's result when this sample completes a slot."""
+        try:
+            x, slip, torque = float(x_mm), float(slip_rad_s), float(torque_hat_nm)
+        except (TypeError, ValueError):
+            x = slip = torque = math.nan
+        if not (math.isfinite(x) and math.isfinite(slip) and math.isfinite(torque)) or (
+            abs(slip) < self.params.min_slip_rad_s
+        ):
+            self.rejected_samples += 1
+            return None
+        self._x.append(x)
+        self._slip.append(slip)
+        self._torque.append(torque)
+        self._since_run += 1
+        if self._since_run < self.params.slot_samples:
+            return None
+        self._since_run = 0
+        result = trust_region_kisspoint(
+            np.fromiter(self._x, float, len(self._x)),
+            np.fromiter(self._slip, float, len(self._slip)),
+            np.fromiter(self._torque, float, len(self._torque)),
+            self._estimate,
+            self.params,
+            self.clutch,
+        )
+        if result.status.updates_estimate:
+            self._estimate = result.estimate_mm
+        self.last_result = result
+        return result
