@@ -1,0 +1,229 @@
+"""Decoding of recorded bus traffic with the DBC.
+
+Any log python-can reads (``.log`` candump, ``.asc``, ``.blf``, ``.csv``, ``.trc``, ...) is read
+frame by frame; every frame goes through the same checks a receiving node applies (length, CRC,
+alive counter, ranges). A bad frame or an unparseable line is reported with its position and
+counted, and decoding goes on; a file that cannot be read at all raises `LogReadError`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import can
+from can.io.canutils import CanutilsLogReader
+
+from hil.protocol import Decoded, Protocol, Receiver
+
+
+class LogReadError(Exception):
+    """The log cannot be read (missing, unknown format, or not a log at all)."""
+
+
+@dataclass(frozen=True)
+class LogProblem:
+    """A line or frame that could not be parsed or was rejected; `where` is e.g. ``line 12``."""
+
+    where: str
+    detail: str
+
+
+@dataclass
+class DecodeSummary:
+    frames: int = 0
+    decoded: int = 0
+    corrupt_lines: int = 0
+    rejected: Counter[str] = field(default_factory=Counter)
+    truncated: bool = False
+
+    @property
+    def problems(self) -> int:
+        return self.corrupt_lines + sum(self.rejected.values()) + int(self.truncated)
+
+    def text(self) -> str:
+        parts = [f"{self.frames} frames", f"{self.decoded} decoded"]
+        if self.corrupt_lines:
+            parts.append(f"{self.corrupt_lines} corrupt lines")
+        parts += [f"{n} {reason}" for reason, n in sorted(self.rejected.items())]
+        if self.truncated:
+            parts.append("file truncated or corrupt")
+        return ", ".join(parts)
+
+
+def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[str, can.Message | LogProblem]]:
+    """Yield ``(where, message or problem)`` for each frame of the log at `path`.
+
+    candump ``.log`` files are parsed line by line so that one bad line is reported and skipped;
+    other formats are read by `can.LogReader` and a read error ends the file with a problem.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LogReadError(f"{path}: no such file")
+    if path.suffix.lower() == ".log":
+        yield from _iter_candump(path)
+        return
+    try:
+        reader = can.LogReader(path)
+    except ValueError as exc:  # unknown suffix
+        raise LogReadError(f"{path}: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - any reader failing on open is a bad file
+        raise LogReadError(f"{path}: cannot open as a CAN log: {exc}") from None
+    index = 0
+    try:
+        for msg in reader:
+            index += 1
+            yield f"frame {index}", msg
+    except Exception as exc:  # noqa: BLE001 - python-can readers raise many kinds on corrupt data
+        yield (
+            f"after frame {index}",
+            LogProblem(f"after frame {index}", f"truncated or corrupt: {exc}"),
+        )
+        return
+    finally:
+        reader.stop()
+    # BLF's reader stops quietly at a cut; its header knows how long the file should be.
+    declared = getattr(reader, "file_size", None)
+    if declared and declared > path.stat().st_size:
+        yield (
+            f"after frame {index}",
+            LogProblem(
+                f"after frame {index}",
+                f"truncated: the header declares {declared} bytes, the file has {path.stat().st_size}",
+            ),
+        )
+
+
+def _iter_candump(path: Path) -> Iterator[tuple[str, can.Message | LogProblem]]:
+    try:
+        text = path.read_text(encoding="ascii")
+    except UnicodeDecodeError:
+        raise LogReadError(f"{path}: not a candump log (binary data)") from None
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        where = f"line {number}"
+        try:
+            messages = list(CanutilsLogReader(io.StringIO(line)))
+        except Exception as exc:  # noqa: BLE001 - the reader raises ValueError/IndexError on garbage
+            yield where, LogProblem(where, f"cannot parse {line.strip()[:60]!r}: {exc}")
+            continue
+        for msg in messages:
+            yield where, msg
+
+
+def decode_log(
+    path: str | os.PathLike[str],
+    protocol: Protocol,
+    *,
+    messages: Iterable[str] | None = None,
+    on_frame: Callable[[str, Decoded], None] | None = None,
+    on_problem: Callable[[LogProblem], None] | None = None,
+) -> DecodeSummary:
+    """Decode every frame of a log; call `on_frame` for good frames and `on_problem` for bad ones.
+
+    `messages` restricts the output to these message names (all are still checked). Raises
+    `LogReadError` if the file holds no readable frame at all.
+    """
+    wanted = set(messages) if messages else None
+    receiver = Receiver(protocol, protocol.specs)
+    summary = DecodeSummary()
+    readable = False
+    for where, item in iter_frames(path):
+        if isinstance(item, LogProblem):
+            if item.where.startswith("after frame"):
+                summary.truncated = True
+            else:
+                summary.corrupt_lines += 1
+            if on_problem:
+                on_problem(item)
+            continue
+        readable = True
+        summary.frames += 1
+        decoded = receiver.accept(item)
+        if decoded is None:
+            error = receiver.last_error
+            reason = error.reason.value if error else "unknown"
+            summary.rejected[reason] += 1
+            if on_problem:
+                on_problem(LogProblem(where, str(error)))
+            continue
+        summary.decoded += 1
+        if on_frame and (wanted is None or decoded.name in wanted):
+            on_frame(where, decoded)
+    if not readable:
+        raise LogReadError(f"{path}: no readable CAN frame (empty, garbage or wrong format)")
+    return summary
+
+
+class FrameFormatter:
+    """Writes decoded frames as an aligned table, CSV (one row per signal) or JSON lines."""
+
+    def __init__(self, protocol: Protocol, fmt: str, out: TextIO) -> None:
+        if fmt not in ("table", "csv", "jsonl"):
+            raise ValueError(f"unknown format {fmt!r} (table, csv or jsonl)")
+        self.protocol = protocol
+        self.fmt = fmt
+        self.out = out
+        self.t0: float | None = None
+        self._csv = csv.writer(out) if fmt == "csv" else None
+        if self._csv:
+            self._csv.writerow(
+                ["timestamp", "t_s", "id", "message", "signal", "value", "unit", "choice"]
+            )
+
+    def __call__(self, where: str, frame: Decoded) -> None:
+        if self.t0 is None:
+            self.t0 = frame.timestamp
+        t_rel = frame.timestamp - self.t0
+        message = self.protocol.database.get_message_by_frame_id(frame.frame_id)
+        rows = []
+        for sig in message.signals:
+            value = frame.signals[sig.name]
+            choice = (
+                str(sig.choices[int(value)]) if sig.choices and int(value) in sig.choices else ""
+            )
+            rows.append((sig.name, value, sig.unit or "", choice))
+        if self.fmt == "table":
+            text = "  ".join(
+                f"{name}={choice or _num(value)}{(' ' + unit) if unit and not choice else ''}"
+                for name, value, unit, choice in rows
+            )
+            self.out.write(f"{t_rel:12.6f}  0x{frame.frame_id:03X}  {frame.name:<20} {text}\n")
+        elif self._csv:
+            for name, value, unit, choice in rows:
+                self._csv.writerow(
+                    [
+                        f"{frame.timestamp:.6f}",
+                        f"{t_rel:.6f}",
+                        f"0x{frame.frame_id:03X}",
+                        frame.name,
+                        name,
+                        _num(value),
+                        unit,
+                        choice,
+                    ]
+                )
+        else:
+            record = {
+                "timestamp": frame.timestamp,
+                "t_s": round(t_rel, 6),
+                "id": frame.frame_id,
+                "message": frame.name,
+                "signals": {name: value for name, value, _, _ in rows},
+            }
+            choices = {name: choice for name, _, _, choice in rows if choice}
+            if choices:
+                record["choices"] = choices
+            self.out.write(json.dumps(record) + "\n")
+
+
+def _num(value: float) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)

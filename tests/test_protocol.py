@@ -1,0 +1,240 @@
+"""The DBC and hil.protocol: ranges, strict encoding, E2E profile 1 checks."""
+
+from __future__ import annotations
+
+import can
+import pytest
+from e2e.p01 import e2e_p01_protect
+
+from hil.protocol import (
+    EncodeError,
+    FrameError,
+    Protocol,
+    Receiver,
+    RejectReason,
+    Sender,
+)
+
+
+def _raw_limits(sig):
+    lo = round((sig.minimum - sig.offset) / sig.scale)
+    hi = round((sig.maximum - sig.offset) / sig.scale)
+    return lo, hi
+
+
+def _base_values(protocol: Protocol, name: str) -> dict[str, float]:
+    message = protocol.database.get_message_by_name(name)
+    return {s.name: s.minimum for s in message.signals if s.name not in ("CRC", "AliveCounter")}
+
+
+def test_dbc_nodes_senders_cycle_times(protocol: Protocol) -> None:
+    assert sorted(n.name for n in protocol.database.nodes) == ["ECU", "PLANT", "TCU"]
+    for spec in protocol.specs.values():
+        assert spec.senders, f"{spec.name} has no sender"
+        assert spec.cycle_time_s is not None and spec.cycle_time_s > 0, (
+            f"{spec.name}: no GenMsgCycleTime"
+        )
+        message = protocol.database.get_message_by_name(spec.name)
+        assert message.comment, f"{spec.name} has no comment"
+        for sig in message.signals:
+            assert sig.minimum is not None and sig.maximum is not None, (
+                f"{spec.name}.{sig.name}: no range"
+            )
+    # The safety-relevant frames are E2E protected, the command frames keep 4 bytes for a MAC.
+    protected = {s.name for s in protocol.specs.values() if s.e2e_data_id is not None}
+    assert protected >= {
+        "ECU_EngineStatus",
+        "TCU_ClutchCmd",
+        "TCU_EngineTorqueReq",
+        "PLANT_Driveline",
+        "PLANT_Vehicle",
+        "PLANT_Crank",
+        "DRIVER_Input",
+    }
+    for name in ("TCU_ClutchCmd", "TCU_EngineTorqueReq"):
+        message = protocol.database.get_message_by_name(name)
+        used = max(s.start + s.length for s in message.signals)
+        assert used <= 32, f"{name} uses bits up to {used}; bytes 4..7 must stay free for the MAC"
+    # HIL_Truth has no receiver: no firmware may read it.
+    assert protocol.specs["HIL_Truth"].receivers == ()
+
+
+@pytest.mark.parametrize(
+    ("message", "signal", "low", "high", "resolution"),
+    [
+        ("ECU_EngineStatus", "EngineTorqueActual", -73, 320, 0.1),
+        ("TCU_EngineTorqueReq", "TorqueRequest", -73, 320, 0.1),
+        ("TCU_ControlStatus", "ClutchTorqueSetpoint", 0, 425, 0.1),
+        ("HIL_Truth", "TrueClutchTorque", -425, 425, 0.1),
+        ("ECU_EngineStatus", "EngineSpeed", 0, 600, 0.01),
+        ("PLANT_Crank", "CrankSpeed", 0, 600, 0.01),
+        ("PLANT_Driveline", "ClutchSpeed", 0, 600, 0.01),
+        ("TCU_ClutchCmd", "ThrowoutPosCmd", 0, 10, 0.001),
+        ("PLANT_Driveline", "ThrowoutPosMeas", 0, 10, 0.001),
+    ],
+)
+def test_ranges_cover_the_physics(protocol, message, signal, low, high, resolution) -> None:
+    sig = protocol.database.get_message_by_name(message).get_signal_by_name(signal)
+    assert sig.minimum <= low and sig.maximum >= high, (
+        f"{message}.{signal} [{sig.minimum}, {sig.maximum}]"
+    )
+    assert sig.scale <= resolution + 1e-12
+    if signal in ("EngineTorqueActual", "TorqueRequest"):
+        assert sig.minimum < -73 and sig.maximum > 320, (
+            "engine torque needs headroom beyond -73..320"
+        )
+
+
+def test_round_trip_at_every_signal_edge(protocol: Protocol) -> None:
+    checked = 0
+    for name, spec in protocol.specs.items():
+        message = protocol.database.get_message_by_name(name)
+        for sig in message.signals:
+            if sig.name in ("CRC", "AliveCounter"):
+                continue
+            lo, hi = _raw_limits(sig)
+            for raw in (lo, lo + 1, (lo + hi) // 2, hi - 1, hi):
+                values = _base_values(protocol, name)
+                values[sig.name] = raw * sig.scale + sig.offset
+                counter = checked % 15
+                data = protocol.encode(name, values, counter)
+                decoded = protocol.decode(spec.frame_id, data)
+                for key, expected in values.items():
+                    assert decoded.signals[key] == pytest.approx(
+                        expected, abs=sig.scale / 2 + 1e-9
+                    ), f"{name}.{key}: sent {expected}, got {decoded.signals[key]}"
+                if spec.e2e_data_id is not None:
+                    assert decoded.signals["AliveCounter"] == counter
+                checked += 1
+    assert checked > 200
+
+
+def test_strict_encoding_refuses_out_of_range(protocol: Protocol) -> None:
+    for name in protocol.specs:
+        message = protocol.database.get_message_by_name(name)
+        for sig in message.signals:
+            if sig.name in ("CRC", "AliveCounter"):
+                continue
+            for bad in (sig.minimum - sig.scale, sig.maximum + sig.scale):
+                values = _base_values(protocol, name)
+                values[sig.name] = bad
+                with pytest.raises(EncodeError, match=sig.name):
+                    protocol.encode(name, values)
+
+
+def test_encoding_errors_name_the_problem(protocol: Protocol) -> None:
+    values = _base_values(protocol, "TCU_ClutchCmd")
+    with pytest.raises(EncodeError, match="unknown message"):
+        protocol.encode("NoSuchMessage", values)
+    with pytest.raises(EncodeError, match="Bogus"):
+        protocol.encode("TCU_ClutchCmd", {**values, "Bogus": 1.0})
+    with pytest.raises(EncodeError, match="ThrowoutPosCmd.*not a finite"):
+        protocol.encode("TCU_ClutchCmd", {**values, "ThrowoutPosCmd": float("nan")})
+    missing = dict(values)
+    del missing["ThrowoutPosCmd"]
+    with pytest.raises(EncodeError, match="ThrowoutPosCmd"):
+        protocol.encode("TCU_ClutchCmd", missing)
+    with pytest.raises(EncodeError, match="alive counter"):
+        protocol.encode("TCU_ClutchCmd", values, counter=15)
+
+
+def _frames(protocol: Protocol, name: str, n: int) -> list[can.Message]:
+    sender = Sender(protocol)
+    out = []
+    for k in range(n):
+        values = _base_values(protocol, name)
+        values["ThrowoutPosCmd"] = 0.001 * k
+        out.append(sender.message(name, values))
+    return out
+
+
+def test_alive_counter_wraps_at_14(protocol: Protocol) -> None:
+    counters = [f.data[1] & 0x0F for f in _frames(protocol, "TCU_ClutchCmd", 32)]
+    assert counters[:16] == [*range(15), 0]
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"])
+    for frame in _frames(protocol, "TCU_ClutchCmd", 32):
+        assert receiver.accept(frame) is not None
+    assert receiver.stats.accepted == 32 and receiver.stats.lost == 0
+
+
+def test_every_single_bit_error_is_caught_and_changes_nothing(protocol: Protocol) -> None:
+    frames = _frames(protocol, "TCU_ClutchCmd", 3)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"])
+    assert receiver.accept(frames[0]) is not None
+    for bit in range(64):
+        data = bytearray(frames[1].data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        bad = can.Message(arbitration_id=frames[1].arbitration_id, data=data, is_extended_id=False)
+        assert receiver.accept(bad) is None, f"bit {bit} flipped was accepted"
+        assert receiver.last_error.reason in (RejectReason.CRC, RejectReason.RANGE)
+    # The counter state is untouched: the genuine next frame is in sequence, nothing lost.
+    assert receiver.accept(frames[1]) is not None
+    assert receiver.accept(frames[2]) is not None
+    assert receiver.stats.lost == 0
+    assert receiver.stats.rejected[RejectReason.CRC] >= 60
+
+
+def test_replayed_and_repeated_frames_are_rejected(protocol: Protocol) -> None:
+    frames = _frames(protocol, "TCU_ClutchCmd", 10)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"])
+    for f in frames[:8]:
+        assert receiver.accept(f) is not None
+    # The same frame again: repeated counter.
+    assert receiver.accept(frames[7]) is None
+    assert receiver.last_error.reason is RejectReason.COUNTER_REPEATED
+    # A frame recorded earlier and replayed: out of sequence.
+    assert receiver.accept(frames[2]) is None
+    assert receiver.last_error.reason is RejectReason.COUNTER_SEQUENCE
+    # The genuine stream goes on undisturbed.
+    assert receiver.accept(frames[8]) is not None
+    assert receiver.accept(frames[9]) is not None
+    assert receiver.stats.rejected_total == 2 and receiver.stats.lost == 0
+
+
+def test_lost_frames_are_counted_and_a_restarted_sender_resynchronises(protocol: Protocol) -> None:
+    frames = _frames(protocol, "TCU_ClutchCmd", 12)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"], max_delta_counter=3, resync_frames=2)
+    for f in (frames[0], frames[1], frames[3]):  # frame 2 lost on the bus
+        assert receiver.accept(f) is not None
+    assert receiver.stats.lost == 1
+    restarted = _frames(protocol, "TCU_ClutchCmd", 3)  # a new sender starts again at counter 0
+    assert receiver.accept(restarted[0]) is None  # counter 0 after 3: out of sequence
+    assert receiver.accept(restarted[1]) is not None  # second consecutive frame: resynchronised
+    assert receiver.accept(restarted[2]) is not None
+
+
+def test_length_unknown_id_and_range_errors(protocol: Protocol) -> None:
+    receiver = Receiver(protocol, ["TCU_ClutchCmd", "DRIVER_Input"])
+    good = _frames(protocol, "TCU_ClutchCmd", 1)[0]
+    short = can.Message(
+        arbitration_id=good.arbitration_id, data=good.data[:6], is_extended_id=False
+    )
+    assert receiver.accept(short) is None and receiver.last_error.reason is RejectReason.LENGTH
+    unknown = can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False)
+    assert (
+        receiver.accept(unknown) is None and receiver.last_error.reason is RejectReason.UNKNOWN_ID
+    )
+    extended = can.Message(arbitration_id=0x100, data=bytes(good.data), is_extended_id=True)
+    assert (
+        receiver.accept(extended) is None and receiver.last_error.reason is RejectReason.NOT_CLASSIC
+    )
+    # AccelPedal raw 1023 = 102.3 % with a valid CRC: out of range.
+    data = bytearray(8)
+    data[2] = 0xFF
+    data[3] = 0x03
+    e2e_p01_protect(data, protocol.specs["DRIVER_Input"].e2e_data_id, increment_counter=False)
+    frame = can.Message(arbitration_id=0x300, data=data, is_extended_id=False)
+    assert receiver.accept(frame) is None
+    assert receiver.last_error.reason is RejectReason.RANGE and "AccelPedal" in str(
+        receiver.last_error
+    )
+    # A valid frame of a message this node does not watch is ignored, not rejected.
+    other = Sender(protocol).message("PLANT_Crank", {"CrankSpeed": 80.0})
+    assert receiver.accept(other) is None and receiver.stats.ignored == 1
+    assert receiver.stats.rejected_total == 4
+    with pytest.raises(FrameError, match="CRC"):
+        bad = bytearray(good.data)
+        bad[0] ^= 0xFF
+        Receiver(protocol, ["TCU_ClutchCmd"]).check(
+            can.Message(arbitration_id=good.arbitration_id, data=bad, is_extended_id=False)
+        )

@@ -1,0 +1,100 @@
+"""SocketCAN (vcan0): run where vcan0 exists (`make vcan`, or inside `make test-vcan`), skipped elsewhere."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from hil.bus import BusConfigError, open_bus, resolve_bus
+from hil.decode import decode_log
+from hil.monitor import monitor, selftest
+from hil.protocol import Receiver, RejectReason, Sender
+
+pytestmark = pytest.mark.socketcan
+DBC = Path(__file__).resolve().parents[1] / "dbc" / "clutch_hil.dbc"
+
+
+def test_two_processes_exchange_frames_over_vcan0(protocol, vcan_spec, tmp_path) -> None:
+    log = tmp_path / "vcan0.log"
+    result = selftest(vcan_spec, protocol, cycles=5, log_path=str(log))
+    assert result.ok, result.text()
+    summary = decode_log(log, protocol)
+    assert summary.frames == result.sent and summary.problems == 0, summary.text()
+    proc = subprocess.run(
+        [sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
+        input=log.read_text(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0 and "Unknown frame id" not in proc.stdout
+    assert len(proc.stdout.splitlines()) == result.sent
+
+
+def test_bad_frames_on_vcan0_are_rejected_not_fatal(protocol, vcan_spec) -> None:
+    tx = open_bus(vcan_spec)
+    rx = open_bus(vcan_spec)
+    try:
+        sender = Sender(protocol)
+        good = sender.message("PLANT_Crank", {"CrankSpeed": 83.8})
+        corrupt = can.Message(
+            arbitration_id=good.arbitration_id,
+            data=bytes([good.data[0] ^ 1, *good.data[1:]]),
+            is_extended_id=False,
+        )
+        for frame in (
+            good,
+            corrupt,
+            good,
+            can.Message(arbitration_id=0x202, data=b"\x00", is_extended_id=False),
+        ):
+            tx.send(frame)
+        receiver = Receiver(protocol, ["PLANT_Crank"])
+        for _ in range(4):
+            msg = rx.recv(5.0)
+            assert msg is not None, "frame lost on vcan0"
+            receiver.accept(msg)
+        assert receiver.stats.accepted == 1
+        assert receiver.stats.rejected == {
+            RejectReason.CRC: 1,
+            RejectReason.COUNTER_REPEATED: 1,
+            RejectReason.LENGTH: 1,
+        }
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_monitor_records_a_vcan0_capture(protocol, vcan_spec, tmp_path) -> None:
+    tx = open_bus(vcan_spec)
+    try:
+        import threading
+
+        log = tmp_path / "cap.log"
+        result = {}
+        t = threading.Thread(
+            target=lambda: result.setdefault(
+                "stats", monitor(vcan_spec, protocol, duration_s=20.0, max_frames=10, log_path=log)
+            )
+        )
+        t.start()
+        import time
+
+        time.sleep(1.0)
+        sender = Sender(protocol)
+        for k in range(10):
+            tx.send(sender.message("PLANT_Crank", {"CrankSpeed": 80.0 + k}))
+        t.join(30.0)
+        assert result["stats"].frames == 10
+        assert decode_log(log, protocol).decoded == 10
+    finally:
+        tx.shutdown()
+
+
+def test_missing_socketcan_interface_is_a_clear_error() -> None:
+    with pytest.raises(BusConfigError, match="vcan9"):
+        open_bus(resolve_bus("socketcan", "vcan9"))
