@@ -168,8 +168,6 @@ class ClutchTorqueKalman:
         self.params = EstimatorParams() if params is None else params
         self._a, self._b, self._q = _discretise(self.params)
         self._n = self._a.shape[0]
-        self._h = np.zeros(self._n)
-        self._h[0] = 1.0
         self._r = self.params.speed_noise_std_rad_s**2
         self._x: np.ndarray | None = None
         self._p = np.zeros((self._n, self._n))
@@ -221,9 +219,9 @@ class ClutchTorqueKalman:
             s = p_cov[0, 0] + self._r
             k = p_cov[:, 0] / s
             x = x + k * innovation
-            # Joseph form: keeps the covariance symmetric and positive semi-definite.
-            i_kh = np.eye(self._n) - np.outer(k, self._h)
-            p_cov = i_kh @ p_cov @ i_kh.T + self._r * np.outer(k, k)
+            # Scalar measurement of the first state: P - K H P, symmetrised.
+            p_cov = p_cov - np.outer(k, p_cov[0])
+            p_cov = 0.5 * (p_cov + p_cov.T)
         estimate = ClutchTorqueEstimate(
             torque_nm=float(x[1]),
             speed_rad_s=float(x[0]),

@@ -19,6 +19,7 @@ noisy speed sensor sampled every frame.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -178,8 +179,11 @@ def make_estimator_data(
     speed_noise_std_rad_s: float = 0.1,
     initial_speed_rad_s: float = 150.0,
     substeps: int = 10,
+    clutch_torque_fn: Callable[[FloatArray], FloatArray] | None = None,
 ) -> EstimatorData:
-    """Simulate (4) with the launch-like clutch torque of `_launch_clutch_torque_nm`.
+    """Simulate (4) with a known clutch torque T_fc(t) (vectorised function of time [s]).
+
+    clutch_torque_fn defaults to the launch-like profile of `_launch_clutch_torque_nm`.
 
     The engine torque follows the clutch torque one frame late plus 10 Nm and a slow 0.7 Hz,
     15 Nm swing (an engine controller that roughly holds the speed), held over each frame. The
@@ -192,6 +196,7 @@ def make_estimator_data(
             "duration_s, dt_s, inertia_kg_m2 and substeps must be positive, got "
             f"{duration_s!r}, {dt_s!r}, {inertia_kg_m2!r}, {substeps!r}"
         )
+    tfc_fn = _launch_clutch_torque_nm if clutch_torque_fn is None else clutch_torque_fn
     n = int(round(duration_s / dt_s)) + 1
     t = np.arange(n) * dt_s
     h = dt_s / substeps
@@ -201,13 +206,13 @@ def make_estimator_data(
     te = np.empty(n)
     tfc_mean = np.empty(n)
     w[0] = initial_speed_rad_s
-    tfc_mean[0] = _launch_clutch_torque_nm(t[:1])[0]
+    tfc_mean[0] = tfc_fn(t[:1])[0]
     for k in range(n):
-        prev_tfc = _launch_clutch_torque_nm(np.array([t[k] - dt_s]))[0]
+        prev_tfc = tfc_fn(np.array([t[k] - dt_s]))[0]
         te[k] = prev_tfc + 10.0 + 15.0 * math.sin(2 * math.pi * 0.7 * t[k])
         if k + 1 < n:
             mids = t[k] + (np.arange(substeps) + 0.5) * h
-            tfc_sub = _launch_clutch_torque_nm(mids)
+            tfc_sub = tfc_fn(mids)
             wk = w[k]
             for tfc in tfc_sub:
                 wk = a * wk + gain * (te[k] - tfc)
@@ -219,6 +224,6 @@ def make_estimator_data(
         engine_torque_nm=te,
         speed_true_rad_s=w,
         speed_meas_rad_s=w_meas,
-        clutch_torque_nm=_launch_clutch_torque_nm(t),
+        clutch_torque_nm=tfc_fn(t),
         clutch_torque_mean_nm=tfc_mean,
     )

@@ -27,8 +27,9 @@ Worst cases handled:
 
 - zero gradient at the start (e.g. a start at l_up with no sample beyond it: the model is 0
   for every sample, so g = H = 0 and psi is flat): a probing step of the full radius towards
-  the side the residuals point to (the model transmits too little torque -> lower kiss-point),
-  judged by the acceptance rule (20) like any other step; r_k counts as 1 if it lowered f;
+  lower kiss-points (the model transmits too little torque), judged by the acceptance rule (20)
+  like any other step; r_k counts as 1 if f fell or stayed flat (the radius doubles, so the
+  probes reach l_lo within a few iterations) and as 0 if f rose (the radius halves);
 - unbounded slope of (16a) in x near x_cls: samples with x > x_cls - xcls_margin_mm are left
   out (they carry the x_cls uncertainty amplified by 1/sqrt(1 - u^2) and, at and above x_cls,
   no information on c);
@@ -190,7 +191,9 @@ class IdentResult:
     status: see IdentStatus.
     iterations: subproblems (19) solved (trust-region iterations; LM: Jacobian evaluations).
     history_mm: the iterates c_0 (start), c_1, ... (a rejected step repeats the iterate) [mm].
-    radius_history_mm: R_1, R_2, ... of step 8.3 (empty for LM) [mm].
+    radius_history_mm: R_k used by each iteration k (empty for LM) [mm].
+    step_history_mm: the trial steps s_k of (19), accepted or not (empty for LM) [mm].
+    ratio_history: the ratios r_k of step 8.3 (empty for LM).
     residual_rms_nm: rms of the residuals r_i at the returned estimate [Nm].
     estimate_std_mm: Gauss-Newton standard deviation rms / sqrt(sum J_i^2) (inf if J = 0) [mm].
     n_samples: samples used after selection.
@@ -205,6 +208,8 @@ class IdentResult:
     iterations: int
     history_mm: tuple[float, ...]
     radius_history_mm: tuple[float, ...]
+    step_history_mm: tuple[float, ...]
+    ratio_history: tuple[float, ...]
     residual_rms_nm: float
     estimate_std_mm: float
     n_samples: int
@@ -252,9 +257,7 @@ def select_samples(
     with np.errstate(invalid="ignore"):
         keep &= np.abs(slip) >= params.min_slip_rad_s
         keep &= (x >= 0.0) & (x <= params.x_cls(clutch) - params.xcls_margin_mm)
-    return IdentWindow(
-        x[keep], slip[keep], torque[keep], clutch_capacity_nm(slip[keep], clutch)
-    )
+    return IdentWindow(x[keep], slip[keep], torque[keep], clutch_capacity_nm(slip[keep], clutch))
 
 
 def check_excitation(window: IdentWindow, params: IdentParams) -> str | None:
@@ -333,6 +336,8 @@ def trust_region_kisspoint(
         iterations: int,
         history: list[float],
         radii: list[float],
+        steps: list[float],
+        ratios: list[float],
         nfev: int,
         njev: int,
         message: str,
@@ -348,6 +353,8 @@ def trust_region_kisspoint(
             iterations=iterations,
             history_mm=tuple(history),
             radius_history_mm=tuple(radii),
+            step_history_mm=tuple(steps),
+            ratio_history=tuple(ratios),
             residual_rms_nm=rms,
             estimate_std_mm=std,
             n_samples=window.n,
@@ -359,10 +366,12 @@ def trust_region_kisspoint(
         )
 
     if window.n == 0:
-        return finish(start, IdentStatus.NO_DATA, 0, [start], [], 0, 0, "no usable samples")
+        return finish(start, IdentStatus.NO_DATA, 0, [start], [], [], [], 0, 0, "no usable samples")
     reason = check_excitation(window, params)
     if reason is not None:
-        return finish(start, IdentStatus.INSUFFICIENT_EXCITATION, 0, [start], [], 0, 0, reason)
+        return finish(
+            start, IdentStatus.INSUFFICIENT_EXCITATION, 0, [start], [], [], [], 0, 0, reason
+        )
 
     radius_cap = params.radius_cap()
     radius = min(params.initial_radius_mm, radius_cap)
@@ -372,6 +381,8 @@ def trust_region_kisspoint(
     nfev = njev = 1
     history = [c]
     radii: list[float] = []
+    steps: list[float] = []
+    ratios: list[float] = []
     status = IdentStatus.MAX_ITER
     message = f"not converged in {params.max_iterations} iterations"
     iterations = 0
@@ -391,9 +402,6 @@ def trust_region_kisspoint(
             break
         if iterations >= params.max_iterations:
             break
-        if radius < params.step_tol_mm:
-            status, message = IdentStatus.CONVERGED, "trust-region radius below tol"
-            break
         # Subproblem (19) on [a, b] = [-R, R] intersected with the bounds.
         a, b = max(-radius, lo - c), min(radius, up - c)
         probe = False
@@ -404,10 +412,11 @@ def trust_region_kisspoint(
             # transmits too little torque (sum r < 0, tested above).
             s, probe = a, True
         if s == 0.0:
-            status, message = IdentStatus.CONVERGED, "at a bound with the gradient pointing out"
+            # Only a probe at l_lo gets here: the data want a kiss-point below the bound.
+            status, message = IdentStatus.CONVERGED, "at the lower bound, zero gradient"
             break
         psi = g * s + 0.5 * h * s * s
-        c_trial = c + s
+        c_trial = min(max(c + s, lo), up)  # c + (up - c) may round 1 ulp past the bound
         r_trial, j_trial = kisspoint_residuals_nm(c_trial, window, clutch, x_cls)
         nfev += 1
         njev += 1
@@ -415,11 +424,16 @@ def trust_region_kisspoint(
         actual = f - f_trial
         predicted = -psi
         if probe or predicted <= 0.0:
-            ratio = 1.0 if actual > 0.0 else 0.0
+            # The model predicted no change. Getting a decrease, or no change either (the
+            # trial is still in the flat region: look further), is at least as good as
+            # predicted (r_k = 1, the radius grows); an increase is not (r_k = 0).
+            ratio = 1.0 if actual >= 0.0 else 0.0
         else:
             ratio = actual / predicted
         iterations += 1
         radii.append(radius)
+        steps.append(s)
+        ratios.append(ratio)
         # Acceptance rule (20).
         accepted = f_trial < f and lo <= c_trial <= up
         if accepted:
@@ -434,7 +448,7 @@ def trust_region_kisspoint(
             status, message = IdentStatus.CONVERGED, "accepted step below tol"
             break
 
-    result = finish(c, status, iterations, history, radii, nfev, njev, message)
+    result = finish(c, status, iterations, history, radii, steps, ratios, nfev, njev, message)
     if result.estimate_std_mm > params.max_estimate_std_mm:
         return finish(
             start,
@@ -442,6 +456,8 @@ def trust_region_kisspoint(
             iterations,
             history,
             radii,
+            steps,
+            ratios,
             nfev,
             njev,
             f"estimate std {result.estimate_std_mm:.3g} mm > max_estimate_std_mm="
@@ -470,9 +486,7 @@ class KissPointIdentifier:
         self.clutch = ClutchMapParams() if clutch is None else clutch
         x_cls = self.params.x_cls(self.clutch)
         if self.params.upper_mm >= x_cls:
-            raise ValueError(
-                f"upper_mm ({self.params.upper_mm!r}) must be below x_cls ({x_cls!r})"
-            )
+            raise ValueError(f"upper_mm ({self.params.upper_mm!r}) must be below x_cls ({x_cls!r})")
         if initial_mm is None:
             initial_mm = 0.5 * (self.params.lower_mm + self.params.upper_mm)
         self._estimate = _validate_start(initial_mm, self.params)

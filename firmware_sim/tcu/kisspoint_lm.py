@@ -92,6 +92,8 @@ def lm_kisspoint(
             iterations=njev,
             history_mm=(start, c) if njev else (start,),
             radius_history_mm=(),
+            step_history_mm=(),
+            ratio_history=(),
             residual_rms_nm=rms,
             estimate_std_mm=std,
             n_samples=window.n,
