@@ -1,0 +1,172 @@
+"""Engine ECU firmware: a pure 10 ms step function and a tiny stateful wrapper. No CAN here.
+
+Per step (see ``EcuParams`` for the formulas):
+1. driver demand from the pedal torque map at the measured engine speed;
+2. arbitration with the TCU request: OVERRIDE replaces the demand, LIMIT caps it, an invalid
+   (timed-out) request or NONE leaves the driver's demand;
+3. idle-speed / anti-stall floor (PI on the engine speed): the command is max(demand, floor)
+   whenever the floor is active - always without a request or with LIMIT (target: idle speed),
+   and with OVERRIDE only below the anti-stall speed (target: anti-stall speed), so the floor
+   protects the engine without fighting the TCU's MPC above that speed;
+4. limits [-73, 320] Nm (10) and torque build-up: at most 20 Nm change per step (12) through a
+   first-order lag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from firmware_sim.ecu.params import EcuParams, TorqueRequestMode
+from firmware_sim.ecu.torque_map import interpolate_map
+
+
+@dataclass(frozen=True)
+class EcuInputs:
+    """What the ECU reads each step.
+
+    ``request_valid`` False means the TCU's request timed out (or was rejected); the ECU then
+    ignores ``torque_request_nm`` and ``request_mode``.
+    """
+
+    engine_speed_rad_s: float
+    accel_pedal_pct: float
+    torque_request_nm: float = 0.0
+    request_mode: TorqueRequestMode = TorqueRequestMode.NONE
+    request_valid: bool = False
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.engine_speed_rad_s):
+            raise ValueError(
+                f"EcuInputs.engine_speed_rad_s={self.engine_speed_rad_s!r}: must be finite"
+            )
+        if not (math.isfinite(self.accel_pedal_pct) and 0.0 <= self.accel_pedal_pct <= 100.0):
+            raise ValueError(
+                f"EcuInputs.accel_pedal_pct={self.accel_pedal_pct!r}: must be in [0, 100]"
+            )
+        try:
+            mode = TorqueRequestMode(self.request_mode)
+        except ValueError:
+            raise ValueError(
+                f"EcuInputs.request_mode={self.request_mode!r}: must be one of "
+                f"{[m.name for m in TorqueRequestMode]}"
+            ) from None
+        object.__setattr__(self, "request_mode", mode)
+        if self.request_valid and not math.isfinite(self.torque_request_nm):
+            raise ValueError(
+                f"EcuInputs.torque_request_nm={self.torque_request_nm!r}: must be finite "
+                "when the request is valid"
+            )
+
+
+@dataclass(frozen=True)
+class EcuState:
+    """The ECU's memory: actual (built-up) torque and the idle controller's integrator."""
+
+    torque_actual_nm: float
+    idle_integrator_nm: float = 0.0
+
+    @classmethod
+    def initial(cls, params: EcuParams) -> EcuState:
+        return cls(torque_actual_nm=params.initial_torque_nm, idle_integrator_nm=0.0)
+
+
+@dataclass(frozen=True)
+class EcuOutputs:
+    """What the ECU reports each step (ECU_EngineStatus).
+
+    ``idle_active``: the idle/anti-stall floor set the command this step.
+    ``request_honoured``: a valid TCU request (OVERRIDE or LIMIT) was applied to the command
+    unchanged - not raised by the floor and within the torque limits. The actual torque then
+    follows the command through the build-up (rate limit and lag).
+    """
+
+    engine_torque_actual_nm: float
+    engine_speed_rad_s: float
+    driver_torque_demand_nm: float
+    idle_active: bool
+    request_honoured: bool
+    torque_command_nm: float = 0.0
+
+
+def driver_demand_nm(params: EcuParams, accel_pedal_pct: float, engine_speed_rad_s: float) -> float:
+    """Driver demand torque from the pedal map [Nm]."""
+    return interpolate_map(
+        params.pedal_breakpoints_pct,
+        params.speed_breakpoints_rad_s,
+        params.torque_map_nm,
+        accel_pedal_pct,
+        max(engine_speed_rad_s, 0.0),
+    )
+
+
+def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[EcuState, EcuOutputs]:
+    """One 10 ms ECU step. Pure: returns the new state and the outputs."""
+    w = inputs.engine_speed_rad_s
+    driver = driver_demand_nm(params, inputs.accel_pedal_pct, w)
+    mode = inputs.request_mode if inputs.request_valid else TorqueRequestMode.NONE
+    if mode is TorqueRequestMode.OVERRIDE:
+        demand = inputs.torque_request_nm
+        target = params.anti_stall_speed_rad_s
+        floor_enabled = w < target
+    elif mode is TorqueRequestMode.LIMIT:
+        demand = min(driver, inputs.torque_request_nm)
+        target = params.idle_speed_rad_s
+        floor_enabled = True
+    else:
+        demand = driver
+        target = params.idle_speed_rad_s
+        floor_enabled = True
+
+    error = target - w
+    integ = state.idle_integrator_nm
+    floor = params.idle_torque_ff_nm + params.idle_kp_nm_s_rad * error + integ
+    idle_active = floor_enabled and floor > demand
+    unclipped = floor if idle_active else demand
+    command = min(max(unclipped, params.torque_min_nm), params.torque_max_nm)
+
+    # integrator: conditional integration while the floor binds (no wind-up against the upper
+    # torque limit), otherwise a leak towards zero
+    if idle_active:
+        saturated_up = command >= params.torque_max_nm and error > 0.0
+        if not saturated_up:
+            lim = params.idle_integrator_max_nm
+            integ = min(max(integ + params.idle_ki_nm_rad * error * params.dt_s, -lim), lim)
+    elif params.idle_leak_s > 0.0:
+        integ *= math.exp(-params.dt_s / params.idle_leak_s)
+    else:
+        integ = 0.0
+
+    # torque build-up: first-order lag whose per-step change is rate limited
+    alpha = 1.0 if params.torque_lag_s == 0.0 else -math.expm1(-params.dt_s / params.torque_lag_s)
+    rate = params.torque_rate_max_nm
+    prev = state.torque_actual_nm
+    delta = min(max(alpha * (command - prev), -rate), rate)
+    actual = min(max(prev + delta, params.torque_min_nm), params.torque_max_nm)
+
+    honoured = (
+        mode is not TorqueRequestMode.NONE and not idle_active and command == unclipped
+    )
+    return EcuState(torque_actual_nm=actual, idle_integrator_nm=integ), EcuOutputs(
+        engine_torque_actual_nm=actual,
+        engine_speed_rad_s=w,
+        driver_torque_demand_nm=driver,
+        idle_active=idle_active,
+        request_honoured=honoured,
+        torque_command_nm=command,
+    )
+
+
+class EcuFirmware:
+    """Stateful wrapper for the ECU node: ``EcuFirmware(params).step(inputs) -> EcuOutputs``."""
+
+    def __init__(self, params: EcuParams | None = None) -> None:
+        self.params = params if params is not None else EcuParams()
+        self.state = EcuState.initial(self.params)
+
+    def reset(self) -> None:
+        self.state = EcuState.initial(self.params)
+
+    def step(self, inputs: EcuInputs) -> EcuOutputs:
+        self.state, outputs = ecu_step(self.params, self.state, inputs)
+        return outputs

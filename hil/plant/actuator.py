@@ -1,0 +1,49 @@
+"""Throw-out bearing actuator and the true kiss-point's drift between engagements."""
+
+from __future__ import annotations
+
+import math
+
+from hil.plant.params import ActuatorParams, ClutchParams
+
+
+def actuator_step(position_mm: float, command_mm: float, params: ActuatorParams, h: float) -> float:
+    """Advance the bearing position by ``h`` seconds towards ``command_mm``.
+
+    First-order lag (time constant ``params.time_constant_s``, exact over the step for a held
+    command) whose change per step is limited to ``rate_limit_mm_s * h``; the command and the
+    position are clipped to the stroke [position_min_mm, position_max_mm].
+    """
+    lo, hi = params.position_min_mm, params.position_max_mm
+    cmd = min(max(command_mm, lo), hi)
+    if params.time_constant_s > 0.0:
+        alpha = -math.expm1(-h / params.time_constant_s)
+    else:
+        alpha = 1.0
+    max_move = params.rate_limit_mm_s * h
+    move = min(max(alpha * (cmd - position_mm), -max_move), max_move)
+    return min(max(position_mm + move, lo), hi)
+
+
+class KissPointTracker:
+    """Counts engagements and applies the true kiss-point of each (see ``ClutchParams``).
+
+    Engagement 0 starts with the run. The bearing "touches" when its true position exceeds the
+    current kiss-point; a touched clutch that is fully opened again (true position <=
+    ``open_threshold_mm``) starts the next engagement, whose kiss-point takes effect at once -
+    while the clutch is open, so the transmitted torque is zero before and after the change.
+    """
+
+    def __init__(self, params: ClutchParams) -> None:
+        self._params = params
+        self.engagement = 0
+        self.kiss_point_mm = params.kiss_point_for(0)
+        self._touched = False
+
+    def update(self, position_mm: float) -> None:
+        if position_mm > self.kiss_point_mm:
+            self._touched = True
+        elif self._touched and position_mm <= self._params.open_threshold_mm:
+            self.engagement += 1
+            self.kiss_point_mm = self._params.kiss_point_for(self.engagement)
+            self._touched = False

@@ -1,0 +1,70 @@
+"""Dry-clutch torque characteristic, paper eqs. (1)-(3). Pure scalar functions.
+
+T_fc = n R_mu(w_fc) F_fc(x_to)                                           (1)
+F_fc(x_to) = F_max (1 - sqrt(1 - ((x_to - x_cnt) / (x_cls - x_cnt))^2))  (2)
+R_mu(w_fc) = R sat(mu - beta |w_fc|)                                      (3)
+
+(2) holds for x_cnt <= x_to <= x_cls; F_fc = 0 below the kiss-point x_cnt and F_max from the
+closing point x_cls on. sat(z) = min(max(z, mu_sat_min), mu) (see ``ClutchParams``). While
+slipping the transmitted torque opposes the slip w_fc = w_e - w_c; while locked the clutch
+holds any torque up to its capacity n R mu F_fc(x_to).
+"""
+
+from __future__ import annotations
+
+import math
+
+from hil.plant.params import ClutchParams
+
+
+def cushion_force_n(
+    x_to_mm: float, kiss_point_mm: float, close_point_mm: float, force_max_n: float
+) -> float:
+    """Axial cushion-spring reaction F_fc(x_to) of eq. (2) [N]."""
+    if not close_point_mm > kiss_point_mm:
+        raise ValueError(
+            f"close_point_mm={close_point_mm!r}: must exceed kiss_point_mm={kiss_point_mm!r}"
+        )
+    if x_to_mm <= kiss_point_mm:
+        return 0.0
+    if x_to_mm >= close_point_mm:
+        return force_max_n
+    u = (x_to_mm - kiss_point_mm) / (close_point_mm - kiss_point_mm)
+    return force_max_n * (1.0 - math.sqrt(1.0 - u * u))
+
+
+def friction_coefficient(slip_rad_s: float, params: ClutchParams) -> float:
+    """sat(mu - beta |w_fc|) of eq. (3) with sat limits [mu_sat_min, mu]."""
+    z = params.mu - params.beta_s_rad * abs(slip_rad_s)
+    return min(max(z, params.mu_sat_min), params.mu)
+
+
+def friction_radius_m(slip_rad_s: float, params: ClutchParams) -> float:
+    """R_mu(w_fc) of eq. (3) [m]."""
+    return params.radius_m * friction_coefficient(slip_rad_s, params)
+
+
+def slip_torque_magnitude_nm(
+    x_to_mm: float, slip_rad_s: float, kiss_point_mm: float, params: ClutchParams
+) -> float:
+    """|T_fc| of eq. (1) while slipping at ``slip_rad_s`` [Nm]."""
+    force = cushion_force_n(x_to_mm, kiss_point_mm, params.close_point_mm,
+                            params.cushion_force_max_n)
+    return params.n_pairs * friction_radius_m(slip_rad_s, params) * force
+
+
+def slip_torque_nm(
+    x_to_mm: float, slip_rad_s: float, kiss_point_mm: float, params: ClutchParams
+) -> float:
+    """Signed clutch torque while slipping: it opposes the slip (positive for w_e > w_c)."""
+    mag = slip_torque_magnitude_nm(x_to_mm, slip_rad_s, kiss_point_mm, params)
+    if slip_rad_s > 0.0:
+        return mag
+    if slip_rad_s < 0.0:
+        return -mag
+    return 0.0
+
+
+def lock_capacity_nm(x_to_mm: float, kiss_point_mm: float, params: ClutchParams) -> float:
+    """Largest |T_fc| the locked clutch can hold: n R mu F_fc(x_to) [Nm] (eq. (1) at zero slip)."""
+    return slip_torque_magnitude_nm(x_to_mm, 0.0, kiss_point_mm, params)

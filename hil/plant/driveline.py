@@ -1,0 +1,391 @@
+"""Driveline dynamics, paper eqs. (4)-(8), with clutch lock-up/break-away and wheel stiction.
+
+Slipping (two degrees of freedom, w_c = r1 rd w_w):
+    J_ef dw_e/dt = T_e - b_e w_e - T_fc                                (4)
+    J_v  dw_w/dt = r1 rd T_fc - b_g (r1 rd)^2 w_w - T_w                (5)
+with T_fc = s |T_fc| opposing the slip (s = sign of w_e - w_c).
+
+Locked (one degree of freedom, w_e = r1 rd w_w): adding (4) times r = r1 rd to (5),
+    (J_ef r^2 + J_v) dw_w/dt = r T_e - (b_e r^2 + b_g r^2) w_w - T_w,
+and the torque the clutch must carry to stay locked is T_fc = T_e - b_e w_e - J_ef dw_e/dt.
+
+Mode logic (Karnopp-style, so there is no chattering):
+- The clutch locks when the slip speed reaches zero within a step *and* the torque needed to
+  stay locked is within the capacity n R mu F_fc(x_to); otherwise the slip reverses.
+- It stays locked while the needed torque is within the capacity and breaks away, in the
+  direction of the needed torque, when it is not.
+- The wheel is held at zero speed (stiction) while the torque that would move it does not
+  exceed rolling resistance + brake torque (the Coulomb parts of (8)); so a braked car at rest
+  never creeps, and a car on a grade only rolls back when the grade wins.
+
+Integration: within a step all torques are frozen (zero-order hold, aerodynamic torque from the
+speed at the start of the piece) and the linear speed equations are advanced with the implicit
+midpoint rule, J (w1 - w0) / h = F - b (w0 + w1) / 2, which is exact for the energy: with
+w_mid = (w0 + w1) / 2, J (w1^2 - w0^2) / 2 = h (F w_mid - b w_mid^2). Every power term is
+accumulated with the same w_mid, so the energy balance closes to rounding error. A step is split
+at the instant a slip or wheel speed crosses zero (found by regula falsi on the same update);
+the speeds are then put exactly on the constraint (momentum-conserving for the clutch, the
+tiny kinetic-energy difference booked to the clutch or to the wheel resistances).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hil.plant.params import EngineParams, VehicleParams
+from hil.plant.road import RoadLoad
+
+_MAX_PIECES = 8
+_ROOT_ITERATIONS = 30
+
+
+@dataclass(frozen=True)
+class DrivelineConstants:
+    """Inertias [kg m^2], viscous coefficients [N m s/rad] and the ratio r = r1 rd."""
+
+    j_e: float
+    b_e: float
+    j_v: float
+    b_v: float
+    ratio: float
+
+    @classmethod
+    def from_params(cls, vehicle: VehicleParams, engine: EngineParams) -> DrivelineConstants:
+        return cls(
+            j_e=engine.inertia_kg_m2,
+            b_e=engine.damping_nm_s_rad,
+            j_v=vehicle.j_v_kg_m2,
+            b_v=vehicle.b_v_nm_s_rad,
+            ratio=vehicle.total_ratio,
+        )
+
+    @property
+    def j_locked(self) -> float:
+        """Inertia of the locked driveline reduced to the wheels, J_ef r^2 + J_v."""
+        return self.j_e * self.ratio**2 + self.j_v
+
+    @property
+    def b_locked(self) -> float:
+        """Viscous coefficient of the locked driveline reduced to the wheels."""
+        return self.b_e * self.ratio**2 + self.b_v
+
+
+@dataclass(frozen=True)
+class DrivelineState:
+    """Speeds [rad/s] and the stick/slip flags.
+
+    ``locked``: the clutch is locked (then w_e == r w_w exactly). ``wheel_held``: the wheel is
+    held at standstill by stiction (then w_w == 0 exactly).
+    """
+
+    engine_speed_rad_s: float
+    wheel_speed_rad_s: float
+    locked: bool = False
+    wheel_held: bool = False
+
+    def slip_rad_s(self, ratio: float) -> float:
+        return self.engine_speed_rad_s - ratio * self.wheel_speed_rad_s
+
+
+@dataclass(frozen=True)
+class StepLoads:
+    """Torques frozen over one integration step."""
+
+    engine_torque_nm: float
+    """T_e applied to the crank."""
+    clutch_slip_nm: float
+    """|T_fc| while slipping, n R_mu(w_fc) F_fc(x_to) >= 0."""
+    clutch_capacity_nm: float
+    """Largest |T_fc| while locked, n R mu F_fc(x_to) >= 0."""
+    road: RoadLoad
+
+
+class EnergyLedger:
+    """Accumulated work and losses [J] since the start of the run.
+
+    Balance: engine_work = delta(kinetic energy) + engine_damping + driveline_damping
+    + clutch_slip + rolling + brake + aero + grade (grade = potential energy gained).
+    """
+
+    __slots__ = (
+        "engine_work_j",
+        "engine_damping_j",
+        "driveline_damping_j",
+        "clutch_slip_j",
+        "rolling_j",
+        "brake_j",
+        "aero_j",
+        "grade_j",
+    )
+
+    def __init__(self) -> None:
+        for name in self.__slots__:
+            setattr(self, name, 0.0)
+
+    def as_dict(self) -> dict[str, float]:
+        return {name: getattr(self, name) for name in self.__slots__}
+
+    @property
+    def losses_j(self) -> float:
+        """All dissipated energy except the clutch slip: damping, rolling, brake, aero."""
+        return (
+            self.engine_damping_j
+            + self.driveline_damping_j
+            + self.rolling_j
+            + self.brake_j
+            + self.aero_j
+        )
+
+
+def kinetic_energy_j(c: DrivelineConstants, engine_speed: float, wheel_speed: float) -> float:
+    """1/2 J_ef w_e^2 + 1/2 J_v w_w^2 (J_v includes the vehicle's translational m R_w^2)."""
+    return 0.5 * c.j_e * engine_speed**2 + 0.5 * c.j_v * wheel_speed**2
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What happened in one step."""
+
+    clutch_torque_nm: float
+    """T_fc at the end of the step (signed, positive from engine to wheels)."""
+    clutch_torque_mean_nm: float
+    """Time average of T_fc over the step."""
+    lockups: int
+    breakaways: int
+    pieces: int
+
+
+@dataclass(frozen=True)
+class _Mode:
+    lock: bool
+    hold: bool
+    s: float  # slip direction while not locked
+    d: float  # wheel direction while not held
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+def _forces(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode):
+    """Accelerations and constraint torques of a mode at speeds (we, ww).
+
+    Returns (a_e, a_w, t_fc, r_hold): t_fc the clutch torque (needed torque when locked), r_hold
+    the torque the held wheel's stiction must supply (positive against forward motion).
+    """
+    r = c.ratio
+    road = ld.road
+    fe0 = ld.engine_torque_nm - c.b_e * we
+    fw0 = -c.b_v * ww - road.grade_nm - road.aero_nm(ww)
+    if m.lock and m.hold:
+        tc = fe0
+        return 0.0, 0.0, tc, r * tc + fw0
+    if m.lock:
+        aw = (r * fe0 + fw0 - m.d * road.resistive_nm) / c.j_locked
+        ae = r * aw
+        return ae, aw, fe0 - c.j_e * ae, 0.0
+    tc = m.s * ld.clutch_slip_nm
+    ae = (fe0 - tc) / c.j_e
+    if m.hold:
+        return ae, 0.0, tc, r * tc + fw0
+    aw = (r * tc + fw0 - m.d * road.resistive_nm) / c.j_v
+    return ae, aw, tc, 0.0
+
+
+def _candidates(c_bd: bool, w_bd: bool, slip: float, ww: float):
+    s_opts = (1.0, -1.0) if c_bd else (_sign(slip),)
+    d_opts = (1.0, -1.0) if w_bd else (_sign(ww),)
+    out = []
+    if c_bd and w_bd:
+        out.append(_Mode(True, True, 0.0, 0.0))
+    if c_bd:
+        out.extend(_Mode(True, False, 0.0, d) for d in d_opts)
+    if w_bd:
+        out.extend(_Mode(False, True, s, 0.0) for s in s_opts)
+    out.extend(_Mode(False, False, s, d) for s in s_opts for d in d_opts)
+    return out
+
+
+def _valid(c, we, ww, ld, m: _Mode, c_bd: bool, w_bd: bool, strict: bool) -> bool:
+    ae, aw, tc, rh = _forces(c, we, ww, ld, m)
+    tol = 1e-12
+    if m.lock and abs(tc) > ld.clutch_capacity_nm * (1.0 + tol) + tol:
+        return False
+    if m.hold and abs(rh) > ld.road.resistive_nm * (1.0 + tol) + tol:
+        return False
+    if not m.lock and c_bd:
+        rel = m.s * (ae - c.ratio * aw)
+        if rel < 0.0 or (strict and rel == 0.0):
+            return False
+    if not m.hold and w_bd:
+        rel = m.d * aw
+        if rel < 0.0 or (strict and rel == 0.0):
+            return False
+    return True
+
+
+def select_mode(c: DrivelineConstants, st: DrivelineState, ld: StepLoads) -> _Mode:
+    """The consistent stick/slip mode at the current speeds (see the module docstring)."""
+    we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
+    slip = we - c.ratio * ww
+    c_bd = st.locked or slip == 0.0
+    w_bd = st.wheel_held or ww == 0.0
+    cands = _candidates(c_bd, w_bd, slip, ww)
+    if len(cands) == 1:
+        return cands[0]
+    for strict in (True, False):
+        for m in cands:
+            if _valid(c, we, ww, ld, m, c_bd, w_bd, strict):
+                return m
+    return cands[-1]  # pragma: no cover - the enumeration always finds a consistent mode
+
+
+def _advance(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode, tau: float):
+    """Implicit-midpoint update of the speeds over ``tau`` in mode ``m`` (torques frozen)."""
+    r = c.ratio
+    road = ld.road
+    aero = road.aero_nm(ww)
+    if m.lock and m.hold:
+        return 0.0, 0.0
+    if m.lock:
+        f = r * ld.engine_torque_nm - road.grade_nm - aero - m.d * road.resistive_nm
+        jl, bl = c.j_locked, c.b_locked
+        ww1 = (jl * ww + tau * (f - 0.5 * bl * ww)) / (jl + 0.5 * tau * bl)
+        return r * ww1, ww1
+    tc = m.s * ld.clutch_slip_nm
+    fe = ld.engine_torque_nm - tc
+    we1 = (c.j_e * we + tau * (fe - 0.5 * c.b_e * we)) / (c.j_e + 0.5 * tau * c.b_e)
+    if m.hold:
+        return we1, 0.0
+    fw = r * tc - road.grade_nm - aero - m.d * road.resistive_nm
+    ww1 = (c.j_v * ww + tau * (fw - 0.5 * c.b_v * ww)) / (c.j_v + 0.5 * tau * c.b_v)
+    return we1, ww1
+
+
+def _book(c, we0, ww0, we1, ww1, ld: StepLoads, m: _Mode, tau: float, led: EnergyLedger):
+    """Accumulate the work of every torque over a piece with the midpoint speeds."""
+    if tau <= 0.0:
+        return
+    wem = 0.5 * (we0 + we1)
+    wwm = 0.5 * (ww0 + ww1)
+    road = ld.road
+    led.engine_work_j += ld.engine_torque_nm * wem * tau
+    led.engine_damping_j += c.b_e * wem * wem * tau
+    led.driveline_damping_j += c.b_v * wwm * wwm * tau
+    if not m.lock:
+        led.clutch_slip_j += m.s * ld.clutch_slip_nm * (wem - c.ratio * wwm) * tau
+    if not m.hold:
+        led.grade_j += road.grade_nm * wwm * tau
+        led.rolling_j += m.d * road.rolling_nm * wwm * tau
+        led.brake_j += m.d * road.brake_nm * wwm * tau
+        led.aero_j += road.aero_nm(ww0) * wwm * tau
+
+
+def _crossing(fun, tau: float, g0: float, g1: float) -> float:
+    """Time in (0, tau] where g changes sign, g0 > 0 >= g1 (Illinois regula falsi)."""
+    if g0 <= 0.0:
+        return tau
+    a, b, ga, gb = 0.0, tau, g0, g1
+    side = 0
+    scale = abs(g0) + abs(g1)
+    for _ in range(_ROOT_ITERATIONS):
+        t = (a * gb - b * ga) / (gb - ga)
+        gt = fun(t)
+        if abs(gt) <= 1e-14 * scale or (b - a) <= 1e-15 * tau:
+            return t
+        if gt > 0.0:
+            a, ga = t, gt
+            if side == 1:
+                gb *= 0.5
+            side = 1
+        else:
+            b, gb = t, gt
+            if side == -1:
+                ga *= 0.5
+            side = -1
+    return t
+
+
+def step_driveline(
+    c: DrivelineConstants,
+    st: DrivelineState,
+    ld: StepLoads,
+    h: float,
+    ledger: EnergyLedger,
+) -> tuple[DrivelineState, StepInfo]:
+    """Advance the driveline by ``h`` seconds with the torques ``ld`` frozen.
+
+    Accumulates the energy terms into ``ledger`` and returns the new state and what happened.
+    """
+    r = c.ratio
+    we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
+    locked, held = st.locked, st.wheel_held
+    remaining = h
+    lockups = breakaways = pieces = 0
+    tc_int = 0.0
+    tc_last = 0.0
+    while remaining > 0.0 and pieces < _MAX_PIECES:
+        pieces += 1
+        m = select_mode(c, DrivelineState(we, ww, locked, held), ld)
+        if locked and not m.lock:
+            breakaways += 1
+        if m.lock and not locked:
+            lockups += 1
+        locked, held = m.lock, m.hold
+        tc_last = _forces(c, we, ww, ld, m)[2]
+        we1, ww1 = _advance(c, we, ww, ld, m, remaining)
+        tau = remaining
+        event = None
+        last_piece = pieces == _MAX_PIECES
+        if not m.lock and not last_piece:
+            g0, g1 = m.s * (we - r * ww), m.s * (we1 - r * ww1)
+            if g1 <= 0.0:
+                def g(t, we=we, ww=ww, m=m):
+                    a, b = _advance(c, we, ww, ld, m, t)
+                    return m.s * (a - r * b)
+
+                tau = _crossing(g, remaining, g0, g1)
+                event = "clutch"
+        if not m.hold and not last_piece:
+            g0, g1 = m.d * ww, m.d * ww1
+            if g1 <= 0.0:
+                def gw(t, we=we, ww=ww, m=m):
+                    return m.d * _advance(c, we, ww, ld, m, t)[1]
+
+                tw = _crossing(gw, remaining, g0, g1)
+                if event is None or tw < tau:
+                    tau, event = tw, "wheel"
+        if event is not None:
+            we1, ww1 = _advance(c, we, ww, ld, m, tau)
+        _book(c, we, ww, we1, ww1, ld, m, tau, ledger)
+        tc_int += tc_last * tau
+        we, ww = we1, ww1
+        remaining -= tau
+        if remaining < 1e-12 * h:
+            remaining = 0.0
+        if event == "clutch":
+            ke0 = kinetic_energy_j(c, we, ww)
+            if held:
+                we = 0.0
+            else:
+                ww = (c.j_e * r * we + c.j_v * ww) / c.j_locked
+                we = r * ww
+            ledger.clutch_slip_j += ke0 - kinetic_energy_j(c, we, ww)
+        elif event == "wheel":
+            ke0 = kinetic_energy_j(c, we, ww)
+            ww = 0.0
+            if locked:
+                we = 0.0
+            lost = ke0 - kinetic_energy_j(c, we, ww)
+            res = ld.road.resistive_nm
+            share = ld.road.brake_nm / res if res > 0.0 else 0.0
+            ledger.brake_j += share * lost
+            ledger.rolling_j += (1.0 - share) * lost
+    new = DrivelineState(we, ww, locked, held)
+    return new, StepInfo(
+        clutch_torque_nm=tc_last,
+        clutch_torque_mean_nm=tc_int / h,
+        lockups=lockups,
+        breakaways=breakaways,
+        pieces=pieces,
+    )

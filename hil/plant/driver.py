@@ -1,0 +1,85 @@
+"""Driver model: accelerator and brake pedal profiles for one or repeated launches."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+from hil.plant.params import DriverParams
+
+
+class DriverPhase(IntEnum):
+    WAIT = 0  # before the first launch, brake held at brake_hold_pct
+    LAUNCH = 1  # accelerator ramp, brake release, launch request raised
+    BRAKE = 2  # accelerator released, braking to a stop
+    STANDSTILL = 3  # standing with the brake held, before the next launch
+
+
+@dataclass(frozen=True)
+class DriverCommand:
+    accel_pedal_pct: float
+    brake_pedal_pct: float
+    launch_request: bool
+    phase: DriverPhase
+    launch_index: int
+    """0-based index of the current (or last) launch; -1 before the first."""
+
+
+class DriverModel:
+    """Pedal profiles as a function of time and of whether the wheels stand still.
+
+    ``update(t, wheel_held)`` is idempotent for a given time: calling it twice at the same
+    instant gives the same command (the plant asks at each 1 ms step and at each sample).
+    """
+
+    def __init__(self, params: DriverParams) -> None:
+        self._p = params
+        self.phase = DriverPhase.WAIT
+        self.launch_index = -1
+        self._t_phase = 0.0
+        self._brake_from = params.brake_hold_pct
+
+    def _start_launch(self, t: float, brake_from: float) -> None:
+        self.phase = DriverPhase.LAUNCH
+        self.launch_index += 1
+        self._t_phase = t
+        self._brake_from = brake_from
+
+    def update(self, t: float, wheel_held: bool) -> DriverCommand:
+        p = self._p
+        if self.phase is DriverPhase.WAIT and t >= p.launch_time_s:
+            self._start_launch(p.launch_time_s, p.brake_hold_pct)
+        if (
+            self.phase is DriverPhase.LAUNCH
+            and self.launch_index < p.n_launches - 1
+            and t - self._t_phase >= p.drive_s
+        ):
+            self.phase, self._t_phase = DriverPhase.BRAKE, t
+        if (
+            self.phase is DriverPhase.BRAKE
+            and wheel_held
+            and t - self._t_phase >= p.brake_apply_s
+        ):
+            self.phase, self._t_phase = DriverPhase.STANDSTILL, t
+        if self.phase is DriverPhase.STANDSTILL and t - self._t_phase >= p.standstill_s:
+            self._start_launch(t, p.stop_brake_pct)
+
+        tau = t - self._t_phase
+        if self.phase is DriverPhase.WAIT:
+            accel, brake = 0.0, p.brake_hold_pct
+        elif self.phase is DriverPhase.LAUNCH:
+            accel = p.accel_pedal_pct * (min(1.0, tau / p.accel_ramp_s) if p.accel_ramp_s else 1.0)
+            release = max(0.0, 1.0 - tau / p.brake_release_s) if p.brake_release_s else 0.0
+            brake = self._brake_from * release
+        elif self.phase is DriverPhase.BRAKE:
+            accel = 0.0
+            brake = p.stop_brake_pct * (min(1.0, tau / p.brake_apply_s) if p.brake_apply_s else 1.0)
+        else:
+            accel, brake = 0.0, p.stop_brake_pct
+        return DriverCommand(
+            accel_pedal_pct=accel,
+            brake_pedal_pct=brake,
+            launch_request=self.phase is DriverPhase.LAUNCH,
+            phase=self.phase,
+            launch_index=self.launch_index,
+        )

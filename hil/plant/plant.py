@@ -1,0 +1,334 @@
+"""The plant: engine crank, clutch, driveline, vehicle, road, actuator, sensors and driver.
+
+``Plant(params, seed)``; per 10 ms frame the node calls ``sample()`` (sensor readings and truth
+at the current time, noise from the plant's own seeded generator) and then
+``advance(PlantInputs(...))``, which integrates the frame at 1 ms steps with the engine torque
+and the throw-out command held.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+
+from hil.plant.actuator import KissPointTracker, actuator_step
+from hil.plant.clutch import cushion_force_n, lock_capacity_nm, slip_torque_magnitude_nm
+from hil.plant.driveline import (
+    DrivelineConstants,
+    DrivelineState,
+    EnergyLedger,
+    StepLoads,
+    kinetic_energy_j,
+    step_driveline,
+)
+from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
+from hil.plant.params import PlantParams
+from hil.plant.road import road_load
+from hil.plant.sensors import read_sensors
+
+
+class ClutchState(IntEnum):
+    OPEN = 0  # no contact: bearing at or below the kiss-point, no torque
+    SLIPPING = 1
+    LOCKED = 2
+
+
+@dataclass(frozen=True)
+class PlantInputs:
+    """What the plant receives each frame (held over the frame)."""
+
+    engine_torque_nm: float
+    """The ECU's actual engine torque T_e."""
+    throwout_cmd_mm: float
+    """The TCU's throw-out bearing position command (clipped to the stroke)."""
+
+    def __post_init__(self) -> None:
+        for name in ("engine_torque_nm", "throwout_cmd_mm"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"PlantInputs.{name}={v!r}: must be a finite number")
+
+
+@dataclass(frozen=True)
+class EnergyBalance:
+    """Energy terms [J] since the start of the run (see ``EnergyLedger``)."""
+
+    engine_work_j: float
+    kinetic_initial_j: float
+    kinetic_j: float
+    engine_damping_j: float
+    driveline_damping_j: float
+    clutch_slip_j: float
+    rolling_j: float
+    brake_j: float
+    aero_j: float
+    grade_j: float
+
+    @property
+    def losses_j(self) -> float:
+        """Dissipation except the clutch: damping, rolling resistance, brake, aerodynamic."""
+        return (
+            self.engine_damping_j
+            + self.driveline_damping_j
+            + self.rolling_j
+            + self.brake_j
+            + self.aero_j
+        )
+
+    @property
+    def residual_j(self) -> float:
+        """engine work - (delta kinetic energy + losses + clutch slip + potential energy)."""
+        return self.engine_work_j - (
+            self.kinetic_j - self.kinetic_initial_j + self.losses_j + self.clutch_slip_j
+            + self.grade_j
+        )
+
+
+@dataclass(frozen=True)
+class PlantTruth:
+    """True values, for evaluation, logs and the HIL_Truth frame (no firmware may read them)."""
+
+    engine_speed_rad_s: float
+    clutch_speed_rad_s: float
+    wheel_speed_rad_s: float
+    slip_speed_rad_s: float
+    throwout_pos_mm: float
+    throwout_cmd_mm: float
+    kiss_point_mm: float
+    clutch_torque_nm: float
+    """T_fc in the last 1 ms step (signed; positive engine -> wheels)."""
+    clutch_torque_mean_nm: float
+    """T_fc averaged over the last frame."""
+    clutch_capacity_nm: float
+    """n R mu F_fc(x_to): what the clutch could hold locked at the current position."""
+    clutch_state: ClutchState
+    wheel_held: bool
+    engine_torque_nm: float
+    """T_e applied over the last frame."""
+    vehicle_speed_m_s: float
+    vehicle_accel_m_s2: float
+    """Over the last 1 ms step."""
+    load_torque_nm: float
+    road_slope_rad: float
+    below_stall: bool
+    """The engine speed is below the stall speed now."""
+    stalled: bool
+    """The engine speed has been below the stall speed at some time of the run (latched)."""
+    stall_count: int
+    first_stall_time_s: float
+    """Time of the first stall (NaN if none)."""
+    min_engine_speed_rad_s: float
+    engagement_index: int
+    lockup_count: int
+    breakaway_count: int
+    driver_phase: DriverPhase
+    launch_index: int
+    energy: EnergyBalance
+
+
+@dataclass(frozen=True)
+class PlantOutputs:
+    """Sensor readings (with noise, saturated to the sensor ranges), driver pedals, truth."""
+
+    time_s: float
+    crank_speed_rad_s: float
+    clutch_speed_rad_s: float
+    wheel_speed_rad_s: float
+    throwout_pos_meas_mm: float
+    vehicle_speed_m_s: float
+    load_torque_nm: float
+    """T_w of (8) at the current speed and brake (the MPC's measured disturbance)."""
+    road_slope_rad: float
+    accel_pedal_pct: float
+    brake_pedal_pct: float
+    launch_request: bool
+    truth: PlantTruth
+
+
+class Plant:
+    """Fixed-step (``params.step_s``) model advanced in frames of ``params.frame_s``."""
+
+    def __init__(self, params: PlantParams, seed: int) -> None:
+        if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
+            raise ValueError(f"seed={seed!r}: must be an int")
+        self.params = params
+        self._rng = np.random.default_rng(int(seed))
+        self._c = DrivelineConstants.from_params(params.vehicle, params.engine)
+        self._state = DrivelineState(
+            engine_speed_rad_s=params.engine.initial_speed_rad_s, wheel_speed_rad_s=0.0
+        )
+        self._x_mm = params.actuator.initial_position_mm
+        self._x_cmd_mm = self._x_mm
+        self._kiss = KissPointTracker(params.clutch)
+        self._driver = DriverModel(params.driver)
+        self._ledger = EnergyLedger()
+        self._ke0 = kinetic_energy_j(self._c, self._state.engine_speed_rad_s, 0.0)
+        self._n_steps = 0
+        self._te_nm = 0.0
+        self._tc_last = 0.0
+        self._tc_mean = 0.0
+        self._accel = 0.0
+        self._lockups = 0
+        self._breakaways = 0
+        self._stall_count = 0
+        self._first_stall = math.nan
+        self._below = False
+        self._min_we = self._state.engine_speed_rad_s
+        self._check_stall(0.0)
+        self._slope = params.road.slope_rad
+
+    # ------------------------------------------------------------------ time and state
+    @property
+    def time_s(self) -> float:
+        return self._n_steps * self.params.step_s
+
+    @property
+    def driveline_state(self) -> DrivelineState:
+        return self._state
+
+    @property
+    def energy(self) -> EnergyBalance:
+        led = self._ledger
+        return EnergyBalance(
+            engine_work_j=led.engine_work_j,
+            kinetic_initial_j=self._ke0,
+            kinetic_j=kinetic_energy_j(
+                self._c, self._state.engine_speed_rad_s, self._state.wheel_speed_rad_s
+            ),
+            engine_damping_j=led.engine_damping_j,
+            driveline_damping_j=led.driveline_damping_j,
+            clutch_slip_j=led.clutch_slip_j,
+            rolling_j=led.rolling_j,
+            brake_j=led.brake_j,
+            aero_j=led.aero_j,
+            grade_j=led.grade_j,
+        )
+
+    def _check_stall(self, t: float) -> None:
+        we = self._state.engine_speed_rad_s
+        self._min_we = min(self._min_we, we)
+        below = we < self.params.engine.stall_speed_rad_s
+        if below and not self._below:
+            self._stall_count += 1
+            if math.isnan(self._first_stall):
+                self._first_stall = t
+        self._below = below
+
+    def _driver_now(self) -> DriverCommand:
+        return self._driver.update(self.time_s, self._state.wheel_held)
+
+    # ------------------------------------------------------------------ frame interface
+    def sample(self) -> PlantOutputs:
+        """Sensor readings and truth at the current time (one call per frame)."""
+        p = self.params
+        st = self._state
+        r = self._c.ratio
+        we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
+        wc = r * ww
+        drv = self._driver_now()
+        load = road_load(p.vehicle, p.road, drv.brake_pedal_pct)
+        t_w = load.total_nm(ww)
+        meas = read_sensors(
+            p.noise,
+            self._rng,
+            crank_speed_rad_s=we,
+            clutch_speed_rad_s=wc,
+            wheel_speed_rad_s=ww,
+            throwout_pos_mm=self._x_mm,
+            load_torque_nm=t_w,
+            road_slope_rad=self._slope,
+        )
+        kiss = self._kiss.kiss_point_mm
+        if st.locked:
+            cstate = ClutchState.LOCKED
+        elif cushion_force_n(self._x_mm, kiss, p.clutch.close_point_mm,
+                             p.clutch.cushion_force_max_n) > 0.0:
+            cstate = ClutchState.SLIPPING
+        else:
+            cstate = ClutchState.OPEN
+        rw = p.vehicle.wheel_radius_m
+        truth = PlantTruth(
+            engine_speed_rad_s=we,
+            clutch_speed_rad_s=wc,
+            wheel_speed_rad_s=ww,
+            slip_speed_rad_s=we - wc,
+            throwout_pos_mm=self._x_mm,
+            throwout_cmd_mm=self._x_cmd_mm,
+            kiss_point_mm=kiss,
+            clutch_torque_nm=self._tc_last,
+            clutch_torque_mean_nm=self._tc_mean,
+            clutch_capacity_nm=lock_capacity_nm(self._x_mm, kiss, p.clutch),
+            clutch_state=cstate,
+            wheel_held=st.wheel_held,
+            engine_torque_nm=self._te_nm,
+            vehicle_speed_m_s=rw * ww,
+            vehicle_accel_m_s2=self._accel,
+            load_torque_nm=t_w,
+            road_slope_rad=self._slope,
+            below_stall=self._below,
+            stalled=self._stall_count > 0,
+            stall_count=self._stall_count,
+            first_stall_time_s=self._first_stall,
+            min_engine_speed_rad_s=self._min_we,
+            engagement_index=self._kiss.engagement,
+            lockup_count=self._lockups,
+            breakaway_count=self._breakaways,
+            driver_phase=drv.phase,
+            launch_index=drv.launch_index,
+            energy=self.energy,
+        )
+        return PlantOutputs(
+            time_s=self.time_s,
+            crank_speed_rad_s=meas.crank_speed_rad_s,
+            clutch_speed_rad_s=meas.clutch_speed_rad_s,
+            wheel_speed_rad_s=meas.wheel_speed_rad_s,
+            throwout_pos_meas_mm=meas.throwout_pos_mm,
+            vehicle_speed_m_s=rw * meas.wheel_speed_rad_s,
+            load_torque_nm=meas.load_torque_nm,
+            road_slope_rad=meas.road_slope_rad,
+            accel_pedal_pct=drv.accel_pedal_pct,
+            brake_pedal_pct=drv.brake_pedal_pct,
+            launch_request=drv.launch_request,
+            truth=truth,
+        )
+
+    def advance(self, inputs: PlantInputs) -> None:
+        """Integrate one frame at fixed steps with ``inputs`` held."""
+        p = self.params
+        h = p.step_s
+        cp = p.clutch
+        te = float(inputs.engine_torque_nm)
+        self._te_nm = te
+        self._x_cmd_mm = min(max(float(inputs.throwout_cmd_mm), p.actuator.position_min_mm),
+                             p.actuator.position_max_mm)
+        n = p.steps_per_frame
+        tc_sum = 0.0
+        for _ in range(n):
+            drv = self._driver_now()
+            x0 = self._x_mm
+            x1 = actuator_step(x0, self._x_cmd_mm, p.actuator, h)
+            x_mid = 0.5 * (x0 + x1)
+            kiss = self._kiss.kiss_point_mm
+            st = self._state
+            slip = st.slip_rad_s(self._c.ratio)
+            loads = StepLoads(
+                engine_torque_nm=te,
+                clutch_slip_nm=slip_torque_magnitude_nm(x_mid, slip, kiss, cp),
+                clutch_capacity_nm=lock_capacity_nm(x_mid, kiss, cp),
+                road=road_load(p.vehicle, p.road, drv.brake_pedal_pct),
+            )
+            ww0 = st.wheel_speed_rad_s
+            self._state, info = step_driveline(self._c, st, loads, h, self._ledger)
+            self._x_mm = x1
+            self._kiss.update(x1)
+            self._n_steps += 1
+            self._tc_last = info.clutch_torque_nm
+            tc_sum += info.clutch_torque_mean_nm
+            self._lockups += info.lockups
+            self._breakaways += info.breakaways
+            self._accel = (self._state.wheel_speed_rad_s - ww0) / h * p.vehicle.wheel_radius_m
+            self._check_stall(self.time_s)
+        self._tc_mean = tc_sum / n

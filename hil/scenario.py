@@ -1,0 +1,322 @@
+"""Scenarios: TOML files of parameter sections, loaded by name or path, with overrides.
+
+A scenario file has optional top-level ``description`` and one table per section; every
+section is optional and every key defaults to the dataclass default. Sections and their
+dataclasses are listed in ``SECTIONS``; a new one (say ``tcu``) is one line,
+``register_section("tcu", TcuParams)`` (or an entry in ``SECTIONS``), and is then reachable as
+``scenario.tcu`` / ``scenario.section("tcu")``.
+
+Overrides are ``section.key=value`` strings (the CLI's ``--set``); the value is parsed as TOML
+(``0.3``, ``5``, ``true``, ``[4.2, 4.3]``, ``"ecu"``; a bare word is taken as a string).
+Unknown sections or keys and wrong types raise ``ScenarioError`` naming the key and the file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import tomllib
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from firmware_sim.ecu import EcuParams
+from hil.plant.openloop import OpenLoopParams
+from hil.plant.params import (
+    ActuatorParams,
+    ClutchParams,
+    DriverParams,
+    EngineParams,
+    NoiseParams,
+    PlantParams,
+    RoadParams,
+    VehicleParams,
+)
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+DEFAULT_SCENARIO = "launch_flat"
+
+
+class ScenarioError(ValueError):
+    """A scenario file or override is invalid; the message names the key and the file."""
+
+
+@dataclass(frozen=True)
+class RunParams:
+    """How long to run and with which seed."""
+
+    duration_s: float = 7.0
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0.0 or self.duration_s != self.duration_s:
+            raise ValueError(f"RunParams.duration_s={self.duration_s!r}: must be > 0")
+        if self.seed < 0:
+            raise ValueError(f"RunParams.seed={self.seed!r}: must be >= 0")
+
+
+SECTIONS: dict[str, type] = {
+    "vehicle": VehicleParams,
+    "clutch": ClutchParams,
+    "actuator": ActuatorParams,
+    "engine": EngineParams,
+    "road": RoadParams,
+    "noise": NoiseParams,
+    "driver": DriverParams,
+    "ecu": EcuParams,
+    "openloop": OpenLoopParams,
+    "run": RunParams,
+}
+# the sections that are fields of ``Scenario``; any other registered section goes to ``extra``
+_CORE_SECTIONS = (
+    "vehicle", "clutch", "actuator", "engine", "road", "noise", "driver", "ecu", "openloop", "run",
+)
+_TOP_LEVEL_KEYS = ("description",)
+
+
+def register_section(name: str, cls: type) -> None:
+    """Add a section (e.g. ``tcu``) backed by a dataclass with defaults for every field."""
+    if not dataclasses.is_dataclass(cls):
+        raise ValueError(f"register_section: {cls!r} is not a dataclass")
+    if name in _TOP_LEVEL_KEYS or not name.isidentifier():
+        raise ValueError(f"register_section: bad section name {name!r}")
+    SECTIONS[name] = cls
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One parameter dataclass per section, plus the scenario's name and source."""
+
+    name: str
+    vehicle: VehicleParams
+    clutch: ClutchParams
+    actuator: ActuatorParams
+    engine: EngineParams
+    road: RoadParams
+    noise: NoiseParams
+    driver: DriverParams
+    ecu: EcuParams
+    openloop: OpenLoopParams
+    run: RunParams
+    description: str = ""
+    path: Path | None = None
+    overrides: tuple[str, ...] = ()
+    extra: Mapping[str, Any] = field(default_factory=dict)
+    """Sections registered beyond the core ones (e.g. ``tcu``)."""
+
+    def __getattr__(self, name: str) -> Any:
+        extra = self.__dict__.get("extra", {})
+        if name in extra:
+            return extra[name]
+        raise AttributeError(f"{type(self).__name__!s} has no section or attribute {name!r}")
+
+    def section(self, name: str) -> Any:
+        if name in _CORE_SECTIONS:
+            return getattr(self, name)
+        if name in self.extra:
+            return self.extra[name]
+        raise KeyError(f"scenario {self.name!r} has no section {name!r}")
+
+    def plant_params(self) -> PlantParams:
+        return PlantParams(
+            vehicle=self.vehicle,
+            clutch=self.clutch,
+            actuator=self.actuator,
+            engine=self.engine,
+            road=self.road,
+            noise=self.noise,
+            driver=self.driver,
+        )
+
+    def as_dict(self) -> dict[str, Any]:
+        """Every section's values (TOML-compatible types), e.g. for a run's metadata."""
+        out: dict[str, Any] = {"name": self.name, "description": self.description}
+        for name in list(_CORE_SECTIONS) + list(self.extra):
+            out[name] = _to_plain(dataclasses.asdict(self.section(name)))
+        return out
+
+
+def _to_plain(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _to_plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_to_plain(x) for x in v]
+    if isinstance(v, enum.Enum):
+        return v.name
+    return v
+
+
+def list_scenarios() -> list[str]:
+    """Names of the scenarios shipped in ``hil/scenarios``."""
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def _resolve(name_or_path: str | Path) -> Path:
+    text = str(name_or_path)
+    candidate = Path(text)
+    if candidate.suffix == ".toml" or candidate.is_file() or "/" in text or "\\" in text:
+        if not candidate.is_file():
+            raise ScenarioError(f"scenario file {text!r} not found")
+        return candidate.resolve()
+    path = SCENARIO_DIR / f"{text}.toml"
+    if not path.is_file():
+        raise ScenarioError(
+            f"unknown scenario {text!r}: not a file, and not one of {list_scenarios()}"
+        )
+    return path
+
+
+# ---------------------------------------------------------------------------- type checking
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value: Any, tp: Any, key: str) -> Any:
+    """Check/convert a TOML value to the field type ``tp``; raise ScenarioError naming ``key``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for alt in typing.get_args(tp):
+            if alt is type(None):
+                continue
+            try:
+                return _coerce(value, alt, key)
+            except ScenarioError as exc:
+                errors.append(str(exc))
+        raise ScenarioError(errors[-1] if errors else f"'{key}': unsupported type {tp}")
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ScenarioError(f"'{key}': expected an array, got {type(value).__name__} "
+                                f"{value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ScenarioError(f"'{key}': expected an array of {len(args)} values, got "
+                                f"{len(value)}: {value!r}")
+        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in
+                     enumerate(zip(value, args, strict=True)))
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        if isinstance(value, str):
+            try:
+                return tp[value.upper()]
+            except KeyError:
+                pass
+        elif isinstance(value, int) and not isinstance(value, bool):
+            try:
+                return tp(value)
+            except ValueError:
+                pass
+        raise ScenarioError(f"'{key}': expected one of {[m.name for m in tp]}, got {value!r}")
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+    elif tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif tp is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    elif tp is str:
+        if isinstance(value, str):
+            return value
+    else:
+        raise ScenarioError(f"'{key}': unsupported field type {_type_name(tp)}")
+    raise ScenarioError(f"'{key}': expected {_type_name(tp)}, got {type(value).__name__} "
+                        f"{value!r}")
+
+
+def _build_section(
+    name: str, values: Mapping[str, Any], source: str, origins: Mapping[str, str]
+) -> Any:
+    """Build section ``name``; ``origins`` maps a key to the override that set it."""
+    cls = SECTIONS[name]
+    hints = typing.get_type_hints(cls)
+    known = [f.name for f in dataclasses.fields(cls) if f.init]
+    kwargs = {}
+    for key, value in values.items():
+        where = source + (f": override {origins[key]!r}" if key in origins else "")
+        if key not in known:
+            raise ScenarioError(f"{where}: unknown key '{name}.{key}' (known keys of [{name}]: "
+                                f"{', '.join(known)})")
+        try:
+            kwargs[key] = _coerce(value, hints[key], f"{name}.{key}")
+        except ScenarioError as exc:
+            raise ScenarioError(f"{where}: {exc}") from None
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        via = [origins[k] for k in values if k in origins]
+        where = source + (f" (with overrides {via})" if via else "")
+        raise ScenarioError(f"{where}: [{name}] {exc}") from None
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """Split ``section.key=value`` into (section, key, value parsed as TOML)."""
+    if "=" not in text:
+        raise ScenarioError(f"override {text!r}: expected section.key=value")
+    lhs, raw = text.split("=", 1)
+    parts = lhs.strip().split(".")
+    if len(parts) != 2 or not all(parts):
+        raise ScenarioError(f"override {text!r}: the key must be section.key")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw  # a bare word: a string (the field's type check still applies)
+    return parts[0], parts[1], value
+
+
+def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Load a scenario by name (file stem in ``hil/scenarios``) or path, then apply overrides."""
+    if isinstance(overrides, str):
+        raise ScenarioError(f"overrides={overrides!r}: pass a sequence of 'section.key=value'")
+    path = _resolve(name_or_path)
+    source = str(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: invalid TOML: {exc}") from None
+
+    description = data.pop("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(f"{source}: 'description' must be a string")
+    raw: dict[str, dict[str, Any]] = {}
+    for key, value in data.items():
+        if key not in SECTIONS:
+            raise ScenarioError(f"{source}: unknown section '{key}' (known sections: "
+                                f"{', '.join(SECTIONS)})")
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{source}: '{key}' must be a table [{key}]")
+        raw[key] = dict(value)
+
+    origins: dict[str, dict[str, str]] = {}
+    for text in overrides:
+        try:
+            section, key, value = parse_override(text)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{source}: {exc}") from None
+        if section not in SECTIONS:
+            raise ScenarioError(f"{source}: override {text!r}: unknown section '{section}' "
+                                f"(known sections: {', '.join(SECTIONS)})")
+        raw.setdefault(section, {})[key] = value
+        origins.setdefault(section, {})[key] = text
+
+    built = {
+        name: _build_section(name, raw.get(name, {}), source, origins.get(name, {}))
+        for name in SECTIONS
+    }
+    core = {name: built[name] for name in _CORE_SECTIONS}
+    extra = {name: built[name] for name in SECTIONS if name not in _CORE_SECTIONS}
+    return Scenario(
+        name=path.stem,
+        description=description,
+        path=path,
+        overrides=tuple(overrides),
+        extra=extra,
+        **core,
+    )
