@@ -27,8 +27,9 @@ def test_capacity_is_the_papers_425_nm_at_zero_slip_and_falls_with_slip():
     # (3): mu - beta |w| = 0.40 - 2e-4 * 100 = 0.38, for either sign of the slip.
     assert clutch_capacity_nm(100.0, P) == pytest.approx(2 * 0.11 * 0.38 * 4830.0)
     assert clutch_capacity_nm(-100.0, P) == pytest.approx(2 * 0.11 * 0.38 * 4830.0)
-    # sat(): never negative, even at an absurd slip.
-    assert clutch_capacity_nm(5000.0, P) == 0.0
+    # sat(): never below mu_sat_min, even at an absurd slip.
+    assert clutch_capacity_nm(5000.0, P) == pytest.approx(2 * 0.11 * 0.20 * 4830.0)
+    assert clutch_capacity_nm(5000.0, ClutchMapParams(mu_sat_min=0.0)) == 0.0
 
 
 def test_torque_against_hand_values_at_kisspoint_cls_and_between():
@@ -124,7 +125,8 @@ def test_inverse_is_monotone_bounded_and_defined_outside_the_range():
     # Scalar use, vectorised slip, and zero capacity (absurd slip) -> x_cls for T > 0.
     assert float(throwout_for_torque_mm(0.0, KISS, 0.0, P, standby_gap_mm=0.5)) == 3.7
     assert throwout_for_torque_mm(50.0, KISS, np.array([0.0, 150.0]), P).shape == (2,)
-    assert float(throwout_for_torque_mm(10.0, KISS, 5000.0, P)) == P.x_cls_mm
+    no_friction = ClutchMapParams(mu_sat_min=0.0)
+    assert float(throwout_for_torque_mm(10.0, KISS, 5000.0, no_friction)) == P.x_cls_mm
 
 
 def test_bad_inputs_raise_value_errors_naming_the_parameter():
@@ -142,3 +144,5 @@ def test_bad_inputs_raise_value_errors_naming_the_parameter():
         ClutchMapParams(x_cls_mm=11.0)
     with pytest.raises(ValueError, match="mu"):
         ClutchMapParams(mu=0.0)
+    with pytest.raises(ValueError, match="mu_sat_min"):
+        ClutchMapParams(mu_sat_min=0.5)

@@ -2,7 +2,8 @@
 
 The known signal is `identdata.make_estimator_data`: equation (4) integrated at 1 ms with a
 launch-like clutch torque (0 -> 150 Nm ramp, 8 Nm 2 Hz judder, drop to 60 Nm), engine torque
-held over each 10 ms frame, speed sensor noise 0.1 rad/s.
+held over each 10 ms frame, speed sensor noise 0.1 rad/s (a good crank sensor) and 0.5 rad/s
+(the rig's default crank-speed noise, and the estimator's default).
 """
 
 from __future__ import annotations
@@ -24,12 +25,20 @@ from firmware_sim.tcu.kisspoint import IdentStatus, trust_region_kisspoint
 
 SETTLE = 30  # samples (0.3 s) discarded while the filter forgets its prior
 SEEDS = range(5)
+#: speed noise [rad/s] -> stated bound on the Kalman error std on the known signal [Nm]
+KALMAN_ERROR_BOUND_NM = {0.1: 1.3, 0.5: 3.5}
 
 
 @pytest.fixture(scope="module")
 def datasets():
-    """The known signal with speed noise 0.1 rad/s for each seed."""
-    return [make_estimator_data(np.random.default_rng(seed)) for seed in SEEDS]
+    """The known signal for each seed and speed-noise level."""
+    return {
+        sigma: [
+            make_estimator_data(np.random.default_rng(seed), speed_noise_std_rad_s=sigma)
+            for seed in SEEDS
+        ]
+        for sigma in KALMAN_ERROR_BOUND_NM
+    }
 
 
 def _run_kalman(data, params):
@@ -60,11 +69,11 @@ def test_plain_form_is_exact_on_noise_free_speed():
     assert np.max(np.abs(err)) < 0.05, f"max error {np.max(np.abs(err)):.4f} Nm"
 
 
-def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(datasets):
-    p = EstimatorParams()
-    sigma = p.speed_noise_std_rad_s
+@pytest.mark.parametrize("sigma", sorted(KALMAN_ERROR_BOUND_NM))
+def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(datasets, sigma):
+    p = EstimatorParams(speed_noise_std_rad_s=sigma)
     plain_std, kf_std, kf_bias, kf_reported = [], [], [], []
-    for data in datasets:
+    for data in datasets[sigma]:
         plain_err = _plain(data, p) - data.clutch_torque_nm[1:]
         torque, std, _ = _run_kalman(data, p)
         err = (torque - data.clutch_torque_nm)[SETTLE:]
@@ -82,7 +91,7 @@ def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(
     )
     print(report)
     assert plain_std_nm == pytest.approx(theory, rel=0.15), report
-    assert kf_std_nm < 1.3, report  # stated error bound of the filter on this signal
+    assert kf_std_nm < KALMAN_ERROR_BOUND_NM[sigma], report  # stated bound on this signal
     assert kf_std_nm < plain_std_nm / 2.5, report
     assert abs(np.mean(kf_bias)) < 0.3, report
     # The filter's own standard deviation is honest (within a factor 1.5).
@@ -91,16 +100,19 @@ def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(
 
 
 def test_random_walk_model_also_beats_the_plain_form_but_lags_the_ramp_model(datasets):
-    p_rw = EstimatorParams(model=TorqueModel.RANDOM_WALK, torque_rw_std_nm=2.0)
-    p_ramp = EstimatorParams()
+    sigma = 0.1
+    p_rw = EstimatorParams(
+        model=TorqueModel.RANDOM_WALK, torque_rw_std_nm=2.0, speed_noise_std_rad_s=sigma
+    )
+    p_ramp = EstimatorParams(speed_noise_std_rad_s=sigma)
     rms = {}
     for name, p in (("random_walk", p_rw), ("random_ramp", p_ramp)):
         errs = []
-        for data in datasets:
+        for data in datasets[sigma]:
             torque, _, _ = _run_kalman(data, p)
             errs.append((torque - data.clutch_torque_nm)[SETTLE:])
         rms[name] = float(np.sqrt(np.mean(np.concatenate(errs) ** 2)))
-    data = datasets[0]
+    data = datasets[sigma][0]
     plain_rms = float(np.sqrt(np.mean((_plain(data, p_ramp) - data.clutch_torque_nm[1:]) ** 2)))
     report = f"rms error: plain {plain_rms:.2f} Nm, " + ", ".join(
         f"{k} {v:.2f} Nm" for k, v in rms.items()
@@ -158,6 +170,8 @@ def test_bad_inputs_raise_value_errors():
 def test_estimate_is_good_enough_for_kisspoint_identification():
     """End to end: noisy speed -> Kalman torque -> trust-region kiss-point (true 4.2 mm).
 
+    The rig's sensor noise: 0.5 rad/s on the engine speed, 0.02 mm on the throwout position.
+
     A random-walk torque model lags the launch ramp (a bias of 1-2 Nm) and the lag shows up as
     a kiss-point error of a few hundredths of a mm; the ramp model has neither.
     """
@@ -178,11 +192,12 @@ def test_estimate_is_good_enough_for_kisspoint_identification():
 
     errors = {"random_ramp": [], "random_walk": [], "plain": []}
     for seed in range(3):
+        rng = np.random.default_rng(seed)
         data = make_estimator_data(
-            np.random.default_rng(seed), duration_s=t0 + ramp, clutch_torque_fn=torque_nm
+            rng, duration_s=t0 + ramp, clutch_torque_fn=torque_nm, speed_noise_std_rad_s=0.5
         )
         slip = slip_rad_s(data.time_s)
-        x = position_mm(data.time_s)
+        x = position_mm(data.time_s) + 0.02 * rng.standard_normal(data.time_s.size)
         use = data.time_s >= t0
         estimates = {
             "random_ramp": _run_kalman(data, EstimatorParams())[0],

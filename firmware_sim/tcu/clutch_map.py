@@ -9,7 +9,8 @@ x_cnt and the slip speed w_fc is (equations (1)-(3), the same expression as (16a
 
 with u clipped to [0, 1]: no torque below the kiss-point (the pads are apart), the full cushion
 force F above x_cls (the cushion spring is flat). `sat` limits the friction coefficient to
-[0, mu]. The capacity at zero slip is n R mu F (425 Nm with the nominal parameters).
+[mu_sat_min, mu] (as the plant model does; in a launch, |w_fc| <= ~150 rad/s, the lower limit
+is never reached). The capacity at zero slip is n R mu F (425 Nm with the nominal parameters).
 
 The kiss-point enters both the numerator and the denominator of u, so
 
@@ -68,6 +69,7 @@ class ClutchMapParams:
     force_max_n: maximum cushion-spring reaction F [N], reached at x_cls.
     x_cls_mm: throwout position x_cls at which the cushion spring is fully compressed [mm].
     stroke_max_mm: end of the throwout-bearing stroke [mm] (the stroke is 0..stroke_max_mm).
+    mu_sat_min: lower limit of sat() in (3) [-].
     """
 
     n_pairs: int = 2
@@ -77,6 +79,7 @@ class ClutchMapParams:
     force_max_n: float = 4830.0
     x_cls_mm: float = 7.0
     stroke_max_mm: float = 10.0
+    mu_sat_min: float = 0.20
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_pairs, int) and self.n_pairs >= 1):
@@ -87,6 +90,9 @@ class ClutchMapParams:
         _require_positive("force_max_n", self.force_max_n)
         _require_positive("x_cls_mm", self.x_cls_mm)
         _require_positive("stroke_max_mm", self.stroke_max_mm)
+        _require_non_negative("mu_sat_min", self.mu_sat_min)
+        if self.mu_sat_min > self.mu:
+            raise ValueError(f"mu_sat_min ({self.mu_sat_min!r}) must not exceed mu ({self.mu!r})")
         if self.x_cls_mm > self.stroke_max_mm:
             raise ValueError(
                 f"x_cls_mm ({self.x_cls_mm!r}) must not exceed stroke_max_mm "
@@ -114,9 +120,9 @@ def _check_kisspoint(kisspoint: FloatArray, x_cls: FloatArray | float) -> None:
 
 
 def friction_coefficient(slip_rad_s: ArrayLike, p: ClutchMapParams) -> FloatArray:
-    """Friction coefficient sat(mu - beta |w_fc|) of (3), saturated to [0, mu]."""
+    """Friction coefficient sat(mu - beta |w_fc|) of (3), saturated to [mu_sat_min, mu]."""
     slip = _as_float_array("slip_rad_s", slip_rad_s)
-    return np.clip(p.mu - p.beta_s_per_rad * np.abs(slip), 0.0, p.mu)
+    return np.clip(p.mu - p.beta_s_per_rad * np.abs(slip), p.mu_sat_min, p.mu)
 
 
 def clutch_capacity_nm(slip_rad_s: ArrayLike, p: ClutchMapParams) -> FloatArray:

@@ -62,7 +62,8 @@ class EstimatorParams:
     inertia_kg_m2: engine + flywheel inertia J_ef (6).
     damping_nm_s_rad: engine viscous damping b_e.
     dt_s: sample time of the engine speed and torque (one CAN frame).
-    speed_noise_std_rad_s: standard deviation of the engine-speed measurement noise.
+    speed_noise_std_rad_s: standard deviation of the engine-speed measurement noise (the
+        default matches the rig's crank-speed sensor, hil.plant NoiseParams).
     torque_rw_std_nm: RANDOM_WALK: standard deviation of the clutch-torque change per sample.
     torque_rate_rw_std_nm_s: RANDOM_RAMP: standard deviation of the change of the clutch-
         torque rate per sample [Nm/s].
@@ -75,7 +76,7 @@ class EstimatorParams:
     inertia_kg_m2: float = 0.20
     damping_nm_s_rad: float = 0.03
     dt_s: float = 0.01
-    speed_noise_std_rad_s: float = 0.1
+    speed_noise_std_rad_s: float = 0.5
     torque_rw_std_nm: float = 1.0
     torque_rate_rw_std_nm_s: float = 20.0
     speed_process_std_rad_s: float = 0.005
