@@ -122,7 +122,7 @@ def _check_kisspoint(kisspoint: FloatArray, x_cls: FloatArray | float) -> None:
 def friction_coefficient(slip_rad_s: ArrayLike, p: ClutchMapParams) -> FloatArray:
     """Friction coefficient sat(mu - beta |w_fc|) of (3), saturated to [mu_sat_min, mu]."""
     slip = _as_float_array("slip_rad_s", slip_rad_s)
-    return np.clip(p.mu - p.beta_s_per_rad * np.abs(slip), p.mu_sat_min, p.mu)
+    return np.minimum(np.maximum(p.mu - p.beta_s_per_rad * np.abs(slip), p.mu_sat_min), p.mu)
 
 
 def clutch_capacity_nm(slip_rad_s: ArrayLike, p: ClutchMapParams) -> FloatArray:
@@ -240,15 +240,15 @@ def throwout_for_torque_mm(
     torque = _as_float_array("torque_nm", torque_nm)
     _require_non_negative("standby_gap_mm", standby_gap_mm)
     c = float(kisspoint_mm)
-    if not math.isfinite(c):
-        raise ValueError(f"kisspoint_mm must be finite, got {kisspoint_mm!r}")
-    _check_kisspoint(np.asarray(c), p.x_cls_mm)
+    if not (math.isfinite(c) and 0.0 <= c < p.x_cls_mm):
+        raise ValueError(
+            f"kisspoint_mm must lie in [0, x_cls_mm) = [0, {p.x_cls_mm!r}), got {kisspoint_mm!r}"
+        )
     capacity = clutch_capacity_nm(slip_rad_s, p)
-    torque, capacity = np.broadcast_arrays(torque, capacity)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(capacity > 0.0, torque / capacity, np.inf)
-    frac = np.clip(frac, 0.0, 1.0)
+    # f = T / capacity in [0, 1]; a zero capacity (mu_sat_min = 0 at huge slip) gives f = 1.
+    frac = np.minimum(np.maximum(torque, 0.0), capacity)
+    frac = np.divide(frac, capacity, out=np.ones_like(frac), where=capacity > 0.0)
     u = np.sqrt(frac * (2.0 - frac))
     x = c + u * (p.x_cls_mm - c)
     x = np.where(torque > 0.0, x, max(c - standby_gap_mm, 0.0))
-    return np.clip(x, 0.0, p.stroke_max_mm)
+    return np.minimum(np.maximum(x, 0.0), p.stroke_max_mm)
