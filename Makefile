@@ -41,5 +41,10 @@ vcan:
 		ip link set up vcan0 && echo "vcan0 is up"; \
 	fi
 
+# The SocketCAN tests on a real vcan0: directly where vcan0 is up, else in a QEMU micro-VM
+# (tools/vcan-vm). CLUTCH_HIL_REQUIRE_VCAN=1 makes a missing vcan0 fail instead of skip.
+test-vcan: $(STAMP)
+	CLUTCH_HIL_REQUIRE_VCAN=1 tools/vcan-vm -- $(PY) -m pytest -m socketcan -v -p no:cacheprovider tests $(ARGS)
+
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .ruff_cache
