@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from hil import __version__
 from hil.bus import BusConfigError, add_bus_arguments, spec_from_args
@@ -91,6 +92,136 @@ def _cmd_selftest(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_PROBLEMS
 
 
+def _add_scenario_arguments(parser: argparse.ArgumentParser, *, optional: bool = True) -> None:
+    from hil.scenario import DEFAULT_SCENARIO
+
+    parser.add_argument(
+        "scenario",
+        nargs="?" if optional else None,
+        default=DEFAULT_SCENARIO,
+        help=f"scenario name (see `hil scenarios`) or TOML path (default: {DEFAULT_SCENARIO})",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=None, help="random seed (default: the scenario's run.seed)"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a scenario value, e.g. --set road.grade_pct=8 (repeatable)",
+    )
+
+
+def _load(args: argparse.Namespace):  # noqa: ANN202
+    from hil.scenario import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(args.scenario, args.overrides)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from hil.scenario import list_scenarios, load_scenario
+
+    for name in list_scenarios():
+        print(f"{name:<20} {load_scenario(name).description}")
+    return EXIT_OK
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from hil.run import run_node
+
+    scenario = _load(args)
+    spec = spec_from_args(args)
+    print(f"{args.role.upper()}: bus: {spec.describe()}", file=sys.stderr, flush=True)
+    summary = run_node(
+        args.role,
+        spec,
+        scenario,
+        clock=args.clock,
+        seed=args.seed,
+        stats_path=args.stats,
+        ready_path=args.ready_file,
+        exit_with_parent=args.exit_with_parent,
+        idle_timeout_s=args.idle_timeout,
+    )
+    print(
+        f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "
+        f"{sum(summary['rx_rejected'].values())} frames rejected",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+def _run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
+    from hil.run import new_run_dir
+
+    if args.out:
+        path = Path(args.out)
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+    return new_run_dir("runs", scenario_name)
+
+
+def _print_report(run_dir: Path) -> None:
+    from hil.report import summary_lines, write_report
+
+    metrics = write_report(run_dir)
+    for line in summary_lines(metrics):
+        print("  " + line)
+    print(f"report: {run_dir / 'metrics.json'}")
+    for name in metrics.get("figures", []):
+        print(f"figure: {run_dir / name}")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from hil.run import RunError, run_processes
+
+    scenario = _load(args)
+    spec = spec_from_args(args)
+    run_dir = _run_dir(args, scenario.name)
+    print(f"bus: {spec.describe()}", file=sys.stderr)
+    print(f"run: {scenario.name}, clock {args.clock}, folder {run_dir}", file=sys.stderr)
+    try:
+        result = run_processes(
+            args.scenario, args.overrides, spec, run_dir, clock=args.clock, seed=args.seed
+        )
+    except RunError as exc:
+        print(f"hil run: error: {exc}", file=sys.stderr)
+        return EXIT_PROBLEMS
+    print(
+        f"  {result.steps} steps in {result.wall_s:.1f} s wall: "
+        f"{result.realtime_factor:.1f}x real time ({args.clock}, 3 processes)"
+    )
+    _print_report(run_dir)
+    return EXIT_OK
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    from hil.run import simulate
+
+    scenario = _load(args)
+    run_dir = _run_dir(args, scenario.name)
+    print(f"sim: {scenario.name}, in-process on a virtual bus, folder {run_dir}", file=sys.stderr)
+    result = simulate(scenario, run_dir, seed=args.seed)
+    print(
+        f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
+    )
+    _print_report(run_dir)
+    return EXIT_OK
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "bus.log").is_file():
+        raise CliError(f"{run_dir}: no bus.log (not a run folder?)")
+    _print_report(run_dir)
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil",
@@ -145,6 +276,71 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default=None, help="where the receiver records the traffic")
     _add_dbc_argument(p)
     p.set_defaults(func=_cmd_selftest)
+
+    p = sub.add_parser(
+        "scenarios", help="list the shipped scenarios", description="List the shipped scenarios."
+    )
+    p.set_defaults(func=_cmd_scenarios)
+
+    p = sub.add_parser(
+        "node",
+        help="run one node (ecu, tcu or plant) in this process on any bus",
+        description="Run one node in this process, e.g. the ECU and plant on a PC against a TCU on a "
+        "bench interface, or this TCU against a bench. realtime: own 10 ms task; lockstep: step on "
+        "the plant's HIL_Tick (the plant is the master).",
+    )
+    p.add_argument("role", choices=("ecu", "tcu", "plant"))
+    _add_scenario_arguments(p)
+    add_bus_arguments(p)
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument(
+        "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
+    )
+    p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="lockstep followers: give up after S seconds without a tick (default 30)",
+    )
+    p.set_defaults(func=_cmd_node)
+
+    p = sub.add_parser(
+        "run",
+        help="run a scenario: ECU, TCU and plant as three processes on one bus",
+        description="Start the three node processes on one bus (default: vcan0 if it exists, else the "
+        "host-local bus), record the bus, wait for the scenario to end, stop every node, and write a "
+        "run folder with bus.log, metrics.json, node statistics and figures.",
+    )
+    _add_scenario_arguments(p)
+    add_bus_arguments(p)
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="run folder (default: a new folder under runs/)"
+    )
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "sim",
+        help="run a scenario in one process (virtual bus, stepped in order)",
+        description="The same three nodes in one process on python-can's virtual bus, stepped in "
+        "lockstep order: the reference run and the fast path for sweeps.",
+    )
+    _add_scenario_arguments(p)
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="run folder (default: a new folder under runs/)"
+    )
+    p.set_defaults(func=_cmd_sim)
+
+    p = sub.add_parser(
+        "report",
+        help="(re)write metrics.json and figures of a run folder from its bus.log",
+        description="Decode the run folder's bus.log with the DBC and write metrics.json and the figures.",
+    )
+    p.add_argument("run_dir")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 

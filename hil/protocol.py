@@ -167,6 +167,15 @@ class Protocol:
             e2e_p01_protect(data, spec.e2e_data_id, increment_counter=False)
         return bytes(data)
 
+    def saturate(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
+        """`signals` limited to the DBC range of each signal, as a sensor or a truth logger saturates."""
+        message = self.database.get_message_by_name(name)
+        out = dict(signals)
+        for sig in message.signals:
+            if sig.name in out and sig.minimum is not None and sig.maximum is not None:
+                out[sig.name] = min(max(out[sig.name], sig.minimum), sig.maximum)
+        return out
+
     # -- decode -------------------------------------------------------------------------------
     def decode(self, frame_id: int, data: bytes, *, decode_choices: bool = False) -> Decoded:
         """Check length, CRC and ranges of one frame and decode it; raise `FrameError` if bad.

@@ -1,0 +1,120 @@
+"""Typed inputs and outputs of one 10 ms TCU step (`TcuApp.step`). No CAN here.
+
+The enumerations carry the numeric values of the DBC's value tables, so a node adapter can put
+them on the bus unchanged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+
+class TcuState(IntEnum):
+    """Launch supervisor state (DBC TCU_ClutchCmd.TcuState)."""
+
+    IDLE = 0
+    LAUNCH = 1  # slip phase: MPC tracks the engine and clutch speed references
+    LOCKUP = 2  # slip and its derivative driven to zero together (no-lurch lock-up)
+    ENGAGED = 3  # locked: clutch closed, torque handed back to the driver
+    OPENING = 4  # clutch being opened (driver braking to a stop, launch aborted)
+    FAULT = 5  # an input is missing: torque request released, clutch to a safe position
+
+
+class TorqueRequestMode(IntEnum):
+    """DBC TCU_EngineTorqueReq.RequestMode."""
+
+    NONE = 0
+    OVERRIDE = 1
+    LIMIT = 2
+
+
+class QpStatus(IntEnum):
+    """DBC TCU_Diag.QpStatus."""
+
+    OPTIMAL = 0
+    INACCURATE_FALLBACK = 1
+    INFEASIBLE_FALLBACK = 2
+    NOT_RUN = 3
+    ERROR = 4
+
+
+class IdentStatus(IntEnum):
+    """DBC TCU_IdentStatus.IdentStatus."""
+
+    NO_DATA = 0
+    CONVERGED = 1
+    MAX_ITERATIONS = 2
+    INSUFFICIENT_EXCITATION = 3
+    FAILED = 4
+
+
+class FaultCode(IntEnum):
+    """DBC TCU_Diag.FaultCode, most severe first after NONE."""
+
+    NONE = 0
+    ECU_TIMEOUT = 1
+    PLANT_TIMEOUT = 2
+    DRIVER_TIMEOUT = 3
+    QP_FAILURE = 4
+    STALL_RISK = 5
+    INPUT_REJECTED = 6
+    INTERNAL = 7
+
+
+@dataclass(frozen=True)
+class TcuInputs:
+    """Everything the TCU reads in one step. `*_valid` is False when that input timed out."""
+
+    engine_torque_nm: float
+    """Actual engine torque reported by the ECU (applied over the coming 10 ms)."""
+    engine_speed_rad_s: float
+    driver_torque_demand_nm: float
+    clutch_speed_rad_s: float
+    wheel_speed_rad_s: float
+    throwout_pos_mm: float
+    """Measured throwout-bearing position."""
+    vehicle_speed_m_s: float
+    load_torque_nm: float
+    """Wheel load torque T_w of (8), the MPC's measured disturbance."""
+    road_slope_rad: float
+    accel_pedal_pct: float
+    brake_pedal_pct: float
+    launch_request: bool
+    ecu_valid: bool = True
+    driveline_valid: bool = True
+    vehicle_valid: bool = True
+    driver_valid: bool = True
+
+
+@dataclass(frozen=True)
+class TcuOutputs:
+    """Everything the TCU produces in one step (commands, status, diagnostics)."""
+
+    state: TcuState
+    throwout_cmd_mm: float
+    clutch_torque_setpoint_nm: float
+    torque_request_nm: float
+    torque_request_mode: TorqueRequestMode
+    clutch_torque_estimate_nm: float
+    engine_speed_ref_rad_s: float
+    clutch_speed_ref_rad_s: float
+    kisspoint_estimate_mm: float
+    ident_status: IdentStatus
+    ident_iterations: int
+    """Trust-region iterations of the latest identification slot."""
+    ident_residual_rms_nm: float
+    ident_window_samples: int
+    ident_slots: int
+    """Identification slots run since start."""
+    qp_status: QpStatus
+    qp_iterations: int
+    slack: float
+    fault: FaultCode
+    fault_ecu_timeout: bool
+    fault_plant_timeout: bool
+    fault_driver_timeout: bool
+    fault_qp_fallback: bool
+    fault_stall_risk: bool
+    step_time_us: float
+    """Wall time of this step (estimation, identification, MPC)."""

@@ -1,0 +1,28 @@
+"""Node adapters: decode the inbox into a firmware's or the plant's inputs, step, encode outputs."""
+
+from __future__ import annotations
+
+from hil.node import Adapter
+from hil.scenario import Scenario
+
+ROLES = ("ecu", "tcu", "plant")
+
+
+def build_adapter(role: str, scenario: Scenario, seed: int | None = None) -> Adapter:
+    """The adapter of node `role` (ecu, tcu or plant) for `scenario`; `seed` overrides run.seed."""
+    if role == "ecu":
+        from hil.adapters.ecu import EcuAdapter
+
+        return EcuAdapter(scenario.ecu)
+    if role == "tcu":
+        from hil.adapters.tcu import TcuAdapter
+
+        return TcuAdapter(scenario.tcu)
+    if role == "plant":
+        from hil.adapters.plant import PlantAdapter
+
+        run = scenario.run
+        return PlantAdapter(
+            scenario.plant_params(), run.seed if seed is None else seed, run.duration_s
+        )
+    raise ValueError(f"unknown node role {role!r}; expected one of {', '.join(ROLES)}")

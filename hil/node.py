@@ -1,0 +1,379 @@
+"""Node runtime: one bus, the protocol, one adapter (firmware or plant), a clock.
+
+A node keeps the latest valid frame of each input message (the `Inbox`), watches receive
+timeouts derived from the DBC cycle times, runs its adapter's step and sends the outputs.
+
+Clocks (DESIGN.md section 4):
+
+- ``realtime``: the node's own 10 ms task with absolute release times (no drift). Step jitter
+  (release lateness) is recorded; a step that ends after the next release is a deadline miss,
+  and releases that are already past are skipped (each counted as a miss), never bunched.
+- ``lockstep``: the plant is the master. Each step it sends its sensor frames, then
+  ``HIL_Tick``; ECU and TCU step when the tick (and, for the TCU, the ECU's frame of the same
+  step) has arrived, and reply; the plant advances when it has the replies, or after a timeout
+  that is counted as a fault. The same methods drive the in-process co-simulation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import can
+import numpy as np
+
+from hil.protocol import Decoded, Protocol, Receiver, Sender
+
+STEP_S = 0.01
+TIMEOUT_CYCLES = 3
+TICK = "HIL_Tick"
+
+Frames = list[tuple[str, dict[str, float]]]
+
+
+class Inbox:
+    """Latest valid signals of each input message, with receive-timeout supervision.
+
+    A message is valid when it has been received within `TIMEOUT_CYCLES` of its DBC cycle time.
+    """
+
+    def __init__(
+        self, protocol: Protocol, names: Iterable[str], timeout_cycles: int = TIMEOUT_CYCLES
+    ):
+        self.timeouts_s: dict[str, float] = {}
+        for name in names:
+            cycle = protocol.spec(name).cycle_time_s or STEP_S
+            self.timeouts_s[name] = timeout_cycles * cycle + 1e-9
+        self._latest: dict[str, dict[str, float]] = {}
+        self._rx_time: dict[str, float] = {}
+        self._timed_out: set[str] = set()
+        self.now_s = 0.0
+
+    def put(self, frame: Decoded, now_s: float) -> None:
+        self._latest[frame.name] = frame.signals
+        self._rx_time[frame.name] = now_s
+
+    def latest(self, name: str) -> dict[str, float] | None:
+        return self._latest.get(name)
+
+    def valid(self, name: str) -> bool:
+        """Received and not older than its timeout at the current step."""
+        t = self._rx_time.get(name)
+        return t is not None and self.now_s - t <= self.timeouts_s[name]
+
+    def supervise(self, now_s: float) -> tuple[list[str], list[str]]:
+        """Set the step time; return the messages that timed out and that recovered since last call."""
+        self.now_s = now_s
+        lost, back = [], []
+        for name in self.timeouts_s:
+            seen = name in self._rx_time
+            if seen and not self.valid(name) and name not in self._timed_out:
+                self._timed_out.add(name)
+                lost.append(name)
+            elif self.valid(name) and name in self._timed_out:
+                self._timed_out.discard(name)
+                back.append(name)
+        return lost, back
+
+
+class Adapter(ABC):
+    """The object behind a node: turns the inbox into output frames once per step."""
+
+    #: DBC node name (ECU, TCU, PLANT).
+    role: str
+    #: Lockstep only: input messages that must arrive after the tick before this node steps.
+    wait_after_tick: tuple[str, ...] = ()
+    #: Lockstep master only: the replies the plant waits for before it advances.
+    replies: tuple[str, ...] = ()
+    #: Output messages limited to their DBC ranges (sensors and logs saturate; commands must not).
+    saturate: tuple[str, ...] = ()
+
+    @abstractmethod
+    def step(self, inbox: Inbox, step_index: int) -> Frames:
+        """One 10 ms step: read the inbox, return the frames to send (in order)."""
+
+    def finished(self, step_index: int) -> bool:
+        """True when the scenario is over (the plant decides; followers never finish on their own)."""
+        return False
+
+
+@dataclass
+class NodeStats:
+    role: str
+    clock: str
+    steps: int = 0
+    deadline_misses: int = 0
+    reply_timeouts: int = 0
+    tx_frames: int = 0
+    jitter_us: list[float] = field(default_factory=list)
+    step_us: list[float] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    def summary(self, receiver: Receiver) -> dict[str, Any]:
+        def pct(values: list[float]) -> dict[str, float | None]:
+            if not values:
+                return {"p50": None, "p99": None, "max": None}
+            arr = np.asarray(values)
+            return {
+                "p50": float(np.percentile(arr, 50)),
+                "p99": float(np.percentile(arr, 99)),
+                "max": float(arr.max()),
+            }
+
+        rx = receiver.stats
+        return {
+            "role": self.role,
+            "clock": self.clock,
+            "steps": self.steps,
+            "deadline_misses": self.deadline_misses,
+            "reply_timeouts": self.reply_timeouts,
+            "jitter_us": pct(self.jitter_us),
+            "step_us": pct(self.step_us),
+            "tx_frames": self.tx_frames,
+            "rx_accepted": rx.accepted,
+            "rx_ignored": rx.ignored,
+            "rx_lost": rx.lost,
+            "rx_rejected": {reason.value: n for reason, n in rx.rejected.items()},
+            "events": self.events,
+        }
+
+
+class Node:
+    """A node on a bus. Drive it with `run` (own process) or `poll`/`master_*` (in-process)."""
+
+    def __init__(
+        self,
+        adapter: Adapter,
+        bus: can.BusABC,
+        protocol: Protocol,
+        clock: str = "lockstep",
+        *,
+        log: TextIO | None = sys.stderr,
+        reply_timeout_s: float = 2.0,
+        wait_after_tick_s: float = 1.0,
+    ) -> None:
+        if clock not in ("realtime", "lockstep"):
+            raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
+        self.adapter = adapter
+        self.bus = bus
+        self.protocol = protocol
+        self.clock = clock
+        inputs = [n for n in protocol.received_by(adapter.role) if n != TICK]
+        self.receiver = Receiver(
+            protocol, [*inputs, TICK] if TICK in protocol.received_by(adapter.role) else inputs
+        )
+        self.inbox = Inbox(protocol, inputs)
+        self.sender = Sender(protocol)
+        self.stats = NodeStats(adapter.role, clock)
+        self.log = log
+        self.reply_timeout_s = reply_timeout_s
+        self.wait_after_tick_s = wait_after_tick_s
+        self.step_index = 0
+        self.finished = False
+        # lockstep follower state
+        self._tick: int | None = None
+        self._tick_time = 0.0
+        self._waiting: set[str] = set()
+        self._t0 = time.monotonic()
+
+    # -- common ---------------------------------------------------------------------------------
+    def _say(self, text: str) -> None:
+        if self.log is not None:
+            print(f"{self.adapter.role}: {text}", file=self.log, flush=True)
+
+    def _now_s(self) -> float:
+        if self.clock == "lockstep":
+            return self.step_index * STEP_S
+        return time.monotonic() - self._t0
+
+    def handle(self, msg: can.Message) -> Decoded | None:
+        """Check one received frame and put it in the inbox; returns it if accepted."""
+        decoded = self.receiver.accept(msg)
+        if decoded is None:
+            return None
+        if decoded.name == TICK:
+            if int(decoded.signals["RunState"]) == 1:
+                self.finished = True
+            else:
+                self._tick = int(decoded.signals["StepIndex"])
+                self._tick_time = time.monotonic()
+                self._waiting = set(self.adapter.wait_after_tick)
+        else:
+            self.inbox.put(decoded, self._now_s())
+            self._waiting.discard(decoded.name)
+        return decoded
+
+    def send(self, frames: Frames) -> None:
+        for name, signals in frames:
+            if name in self.adapter.saturate:
+                signals = self.protocol.saturate(name, signals)
+            self.bus.send(self.sender.message(name, signals))
+            self.stats.tx_frames += 1
+
+    def do_step(self) -> None:
+        now = self._now_s()
+        lost, back = self.inbox.supervise(now)
+        for name in lost:
+            self.receiver.resync(name)
+            self.stats.events.append({"t_s": round(now, 3), "event": "timeout", "message": name})
+            self._say(f"t={now:.2f} s: {name} timed out: safe reaction")
+        for name in back:
+            self.stats.events.append({"t_s": round(now, 3), "event": "recovered", "message": name})
+            self._say(f"t={now:.2f} s: {name} is back")
+        if hasattr(self.adapter, "deadline_misses"):
+            self.adapter.deadline_misses = self.stats.deadline_misses
+        start = time.perf_counter_ns()
+        frames = self.adapter.step(self.inbox, self.step_index)
+        self.stats.step_us.append((time.perf_counter_ns() - start) / 1000.0)
+        self.send(frames)
+        self.stats.steps += 1
+
+    # -- lockstep follower (ECU, TCU) -----------------------------------------------------------
+    def _step_on_tick(self) -> None:
+        if self._waiting:
+            self.stats.reply_timeouts += 1
+            self._say(f"step {self._tick}: stepped without {', '.join(sorted(self._waiting))}")
+        self.step_index = self._tick
+        self._tick = None
+        self.do_step()
+
+    def poll(self, timeout_s: float = 0.0, *, force: bool = False) -> bool:
+        """Process received frames; step once when the tick (and the frames awaited after it) are in.
+
+        Returns True if a step was taken. `timeout_s` = 0 processes only the frames already
+        queued; `force` steps on a pending tick once the queue is empty even if an awaited frame
+        is missing (the in-process co-simulation, where nothing more can arrive).
+        """
+        deadline = time.monotonic() + timeout_s
+        while not self.finished:
+            if self._tick is not None and not self._waiting:
+                self._step_on_tick()
+                return True
+            remaining = deadline - time.monotonic()
+            msg = self.bus.recv(min(remaining, 0.05) if remaining > 0 else 0.0)
+            if msg is not None:
+                self.handle(msg)
+                continue
+            if self._tick is not None and (
+                force or time.monotonic() - self._tick_time > self.wait_after_tick_s
+            ):
+                self._step_on_tick()
+                return True
+            if remaining <= 0:
+                return False
+        return False
+
+    # -- lockstep master (plant) ----------------------------------------------------------------
+    def master_begin(self, k: int) -> None:
+        """Step k of the master: its frames, then the tick."""
+        self.step_index = k
+        self.do_step()
+        self._replies = set(self.adapter.replies)
+        self.send([(TICK, {"StepIndex": k, "RunState": 0})])
+        self._tick_time = time.monotonic()
+
+    def master_collect(self, timeout_s: float) -> bool:
+        """Receive until every reply of this step is in (True) or `timeout_s` passed (False)."""
+        deadline = time.monotonic() + timeout_s
+        while self._replies:
+            remaining = deadline - time.monotonic()
+            msg = self.bus.recv(max(0.0, remaining)) if remaining > 0 else self.bus.recv(0.0)
+            if msg is None:
+                if remaining <= 0:
+                    self.stats.reply_timeouts += 1
+                    self._say(f"step {self.step_index}: no {', '.join(sorted(self._replies))}")
+                    return False
+                continue
+            decoded = self.handle(msg)
+            if decoded is not None:
+                self._replies.discard(decoded.name)
+        return True
+
+    def master_finish(self) -> None:
+        self.send([(TICK, {"StepIndex": self.step_index, "RunState": 1})])
+        self.finished = True
+
+    # -- whole runs -----------------------------------------------------------------------------
+    def run(
+        self,
+        *,
+        should_stop: Callable[[], bool] = lambda: False,
+        idle_timeout_s: float = 30.0,
+        max_steps: int | None = None,
+    ) -> None:
+        """Run until the scenario ends, `should_stop()` or (follower) no tick for `idle_timeout_s`."""
+        is_master = bool(self.adapter.replies)
+        if self.clock == "lockstep" and is_master:
+            k = 0
+            while (
+                not self.adapter.finished(k)
+                and not should_stop()
+                and (max_steps is None or k < max_steps)
+            ):
+                self.master_begin(k)
+                self.master_collect(self.reply_timeout_s)
+                k += 1
+            self.master_finish()
+        elif self.clock == "lockstep":
+            last = time.monotonic()
+            while not self.finished and not should_stop():
+                if self.poll(0.1):
+                    last = time.monotonic()
+                elif time.monotonic() - last > idle_timeout_s:
+                    raise TimeoutError(
+                        f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:.0f} s"
+                    )
+        else:
+            self._run_realtime(should_stop, is_master, max_steps)
+
+    def _run_realtime(
+        self, should_stop: Callable[[], bool], is_master: bool, max_steps: int | None
+    ) -> None:
+        self._t0 = time.monotonic()
+        release = self._t0
+        k = 0
+        while not self.finished and not should_stop() and (max_steps is None or k < max_steps):
+            if is_master and self.adapter.finished(k):
+                break
+            while (remaining := release - time.monotonic()) > 0:  # receive until the release
+                msg = self.bus.recv(remaining)
+                if msg is not None:
+                    self.handle(msg)
+            if self.finished:
+                break
+            self.stats.jitter_us.append((time.monotonic() - release) * 1e6)
+            self.step_index = k
+            self.do_step()
+            if is_master:  # the tick marks the step in the log (followers keep their own clock)
+                self.send([(TICK, {"StepIndex": k, "RunState": 0})])
+            k += 1
+            release += STEP_S
+            late = time.monotonic() - release
+            if late > 0:  # the step ended after the next release: a miss; skip releases now past
+                skipped = int(late // STEP_S)
+                self.stats.deadline_misses += 1 + skipped
+                release += skipped * STEP_S
+        if is_master:
+            self.master_finish()
+
+    def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:
+        summary = self.stats.summary(self.receiver)
+        Path(path).write_text(json.dumps(summary, indent=2) + "\n")
+        return summary
+
+
+def drain(bus: can.BusABC, handlers: Sequence[Callable[[can.Message], Any]]) -> int:
+    """Hand every frame already queued on `bus` to `handlers`; return how many."""
+    n = 0
+    while (msg := bus.recv(0.0)) is not None:
+        for h in handlers:
+            h(msg)
+        n += 1
+    return n

@@ -1,0 +1,322 @@
+"""Run report from the bus log alone: `metrics.json` and the figures of the paper (Figs. 5, 6).
+
+Time base: every 10 ms message is stamped with the step of the plant's ``HIL_Tick`` frames, so
+lockstep runs (whose wall-clock timestamps are compressed) and realtime runs are read alike: a
+plant frame belongs to the tick that follows it, an ECU or TCU frame to the tick before it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hil.decode import decode_log
+from hil.node import STEP_S, TICK
+from hil.protocol import Decoded, Protocol
+
+LOCKED = 2  # HIL_Truth.ClutchState
+JERK_WINDOW_AFTER_LOCKUP_S = 1.0
+SLIP_FIT_SAMPLES = 5
+
+
+@dataclass
+class Trace:
+    """Decoded signals per message as numpy arrays, with the step time ``t_s``."""
+
+    series: dict[str, dict[str, np.ndarray]]
+    frames_logged: int
+    frames_rejected: int
+    rejected_by_reason: dict[str, int] = field(default_factory=dict)
+
+    def get(self, message: str, signal: str) -> tuple[np.ndarray, np.ndarray]:
+        data = self.series.get(message)
+        if data is None or signal not in data:
+            return np.zeros(0), np.zeros(0)
+        return data["t_s"], data[signal]
+
+    def has(self, message: str) -> bool:
+        return message in self.series and len(self.series[message]["t_s"]) > 0
+
+
+def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
+    plant_messages = set(protocol.sent_by("PLANT")) - {TICK}
+    rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
+    state = {"tick": -1}
+
+    def on_frame(where: str, frame: Decoded) -> None:
+        if frame.name == TICK:
+            if int(frame.signals["RunState"]) == 0:
+                state["tick"] = int(frame.signals["StepIndex"])
+            return
+        step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
+        rows.setdefault(frame.name, []).append((max(step, 0) * STEP_S, frame.signals))
+
+    summary = decode_log(log_path, protocol, on_frame=on_frame)
+    series = {}
+    for name, items in rows.items():
+        cols = {"t_s": np.array([t for t, _ in items])}
+        for key in items[0][1]:
+            cols[key] = np.array([float(s[key]) for _, s in items])
+        series[name] = cols
+    return Trace(
+        series,
+        summary.frames + summary.corrupt_lines,
+        sum(summary.rejected.values()) + summary.corrupt_lines,
+        dict(summary.rejected),
+    )
+
+
+def _slope(t: np.ndarray, y: np.ndarray) -> float:
+    if len(t) < 2:
+        return float("nan")
+    return float(np.polyfit(t - t[0], y, 1)[0])
+
+
+def _value_at_or_before(t: np.ndarray, y: np.ndarray, when: float) -> float:
+    idx = np.searchsorted(t, when, side="right") - 1
+    return float(y[idx]) if idx >= 0 and len(y) else float("nan")
+
+
+def launch_metrics(trace: Trace) -> list[dict[str, Any]]:
+    """One entry per launch request (rising edge of DRIVER_Input.LaunchRequest)."""
+    t_req_all, req = trace.get("DRIVER_Input", "LaunchRequest")
+    t_truth, state = trace.get("HIL_Truth", "ClutchState")
+    _, slip = trace.get("HIL_Truth", "SlipSpeed")
+    _, accel = trace.get("HIL_Truth", "VehicleAccel")
+    _, kiss_true = trace.get("HIL_Truth", "TrueKissPoint")
+    t_id, kiss_est = trace.get("TCU_IdentStatus", "KissPointEstimate")
+    if len(req) == 0:
+        return []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0.0], req])) > 0.5)
+    starts = [float(t_req_all[i]) for i in edges]
+    end_of_run = float(t_truth[-1]) if len(t_truth) else float(t_req_all[-1])
+    launches = []
+    for n, t0 in enumerate(starts):
+        t_next = starts[n + 1] if n + 1 < len(starts) else end_of_run + STEP_S
+        window = (t_truth >= t0) & (t_truth < t_next)
+        locked = np.flatnonzero(window & (state == LOCKED))
+        entry: dict[str, Any] = {"t_request_s": round(t0, 3)}
+        if len(locked):
+            i_lock = int(locked[0])
+            t_lock = float(t_truth[i_lock])
+            before = slice(max(0, i_lock - SLIP_FIT_SAMPLES), i_lock)
+            entry["t_lockup_s"] = round(t_lock, 3)
+            entry["engagement_time_s"] = round(t_lock - t0, 3)
+            entry["lockup_slip_accel_rad_s2"] = _slope(t_truth[before], slip[before])
+            jerk_window = (t_truth >= t0) & (
+                t_truth <= min(t_lock + JERK_WINDOW_AFTER_LOCKUP_S, t_next)
+            )
+        else:
+            entry["t_lockup_s"] = None
+            entry["engagement_time_s"] = None
+            entry["lockup_slip_accel_rad_s2"] = None
+            jerk_window = window
+        a = accel[jerk_window]
+        entry["max_jerk_m_s3"] = float(np.max(np.abs(np.diff(a))) / STEP_S) if len(a) > 1 else None
+        t_end = t_next - STEP_S
+        entry["kisspoint_true_mm"] = _value_at_or_before(t_truth, kiss_true, t_end)
+        entry["kisspoint_estimate_mm"] = _value_at_or_before(t_id, kiss_est, t_end)
+        entry["kisspoint_error_mm"] = entry["kisspoint_estimate_mm"] - entry["kisspoint_true_mm"]
+        launches.append(entry)
+    return launches
+
+
+def compute_metrics(trace: Trace) -> dict[str, Any]:
+    launches = launch_metrics(trace)
+    first = launches[0] if launches else {}
+    _, stalled = trace.get("HIL_Truth", "Stalled")
+    _, we = trace.get("ECU_EngineStatus", "EngineSpeed")
+    _, tfc = trace.get("HIL_Truth", "TrueClutchTorque")
+    _, slip = trace.get("HIL_Truth", "SlipSpeed")
+    _, kiss_true = trace.get("HIL_Truth", "TrueKissPoint")
+    _, kiss_est = trace.get("TCU_IdentStatus", "KissPointEstimate")
+    _, iters = trace.get("TCU_IdentStatus", "Iterations")
+    _, step_us = trace.get("TCU_Diag", "StepTime")
+    _, misses = trace.get("TCU_Diag", "DeadlineMisses")
+    _, qp = trace.get("TCU_Diag", "QpStatus")
+
+    def num(values: np.ndarray, fn: Any) -> float | None:
+        return float(fn(values)) if len(values) else None
+
+    jerks = [x["max_jerk_m_s3"] for x in launches if x.get("max_jerk_m_s3") is not None]
+    k_true = float(kiss_true[-1]) if len(kiss_true) else None
+    k_est = float(kiss_est[-1]) if len(kiss_est) else None
+    return {
+        "engagement_time_s": first.get("engagement_time_s"),
+        "lockup_reached": bool(launches) and all(x["t_lockup_s"] is not None for x in launches),
+        "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
+        "min_engine_speed_rad_s": num(we, np.min),
+        "lockup_slip_accel_rad_s2": first.get("lockup_slip_accel_rad_s2"),
+        "max_jerk_m_s3": max(jerks) if jerks else None,
+        "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S) if len(tfc) else None,
+        "kisspoint_true_mm": k_true,
+        "kisspoint_estimate_mm": k_est,
+        "kisspoint_error_mm": (k_est - k_true)
+        if k_est is not None and k_true is not None
+        else None,
+        "kisspoint_error_after_first_launch_mm": first.get("kisspoint_error_mm"),
+        "id_iterations_max": int(np.max(iters)) if len(iters) else None,
+        "tcu_step_us_p50": num(step_us, lambda v: np.percentile(v, 50)),
+        "tcu_step_us_p99": num(step_us, lambda v: np.percentile(v, 99)),
+        "deadline_misses": int(misses[-1]) if len(misses) else None,
+        "qp_fallbacks": int(np.sum((qp == 1) | (qp == 2) | (qp == 4))) if len(qp) else None,
+        "frames_logged": trace.frames_logged,
+        "frames_rejected": trace.frames_rejected,
+        "frames_rejected_by_reason": trace.rejected_by_reason,
+        "simulated_s": float(trace.series["HIL_Truth"]["t_s"][-1])
+        if trace.has("HIL_Truth")
+        else None,
+        "launches": launches,
+    }
+
+
+def _figure(
+    path: Path, title: str, panels: list[tuple[str, list[tuple[np.ndarray, np.ndarray, str, str]]]]
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(
+        len(panels), 1, figsize=(9, 3.2 * len(panels)), sharex=True, squeeze=False
+    )
+    for ax, (ylabel, lines) in zip(axes[:, 0], panels, strict=True):
+        for t, y, label, style in lines:
+            if len(t):
+                ax.plot(t, y, style, label=label, linewidth=1.2)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[0, 0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def write_figures(trace: Trace, run_dir: Path) -> list[Path]:
+    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point; [] without matplotlib."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return []
+    g = trace.get
+    paths = [run_dir / "torques.png", run_dir / "speeds.png", run_dir / "throwout.png"]
+    _figure(
+        paths[0],
+        "Clutch and engine torques (paper Fig. 5)",
+        [
+            (
+                "torque [Nm]",
+                [
+                    (*g("TCU_ControlStatus", "ClutchTorqueSetpoint"), "T_fc set-point", "k-"),
+                    (*g("TCU_ControlStatus", "ClutchTorqueEstimate"), "T_fc estimate (16b)", "b--"),
+                    (*g("ECU_EngineStatus", "EngineTorqueActual"), "T_e engine", "r-."),
+                    (*g("HIL_Truth", "TrueClutchTorque"), "T_fc true", "g:"),
+                ],
+            )
+        ],
+    )
+    _figure(
+        paths[1],
+        "Engine and clutch speeds (paper Fig. 6)",
+        [
+            (
+                "speed [rad/s]",
+                [
+                    (*g("TCU_ControlStatus", "ClutchSpeedRef"), "w_clutch reference", "r-"),
+                    (*g("ECU_EngineStatus", "EngineSpeed"), "w_engine", "k--"),
+                    (*g("PLANT_Driveline", "ClutchSpeed"), "w_clutch", "b-"),
+                    (*g("TCU_ControlStatus", "EngineSpeedRef"), "w_engine reference", "m:"),
+                ],
+            )
+        ],
+    )
+    _figure(
+        paths[2],
+        "Throwout bearing and kiss-point",
+        [
+            (
+                "position [mm]",
+                [
+                    (*g("TCU_ClutchCmd", "ThrowoutPosCmd"), "x_to command", "k-"),
+                    (*g("PLANT_Driveline", "ThrowoutPosMeas"), "x_to measured", "b-"),
+                ],
+            ),
+            (
+                "kiss-point [mm]",
+                [
+                    (*g("TCU_IdentStatus", "KissPointEstimate"), "estimate (trust region)", "r-"),
+                    (*g("HIL_Truth", "TrueKissPoint"), "true", "g--"),
+                ],
+            ),
+        ],
+    )
+    return paths
+
+
+def write_report(
+    run_dir: str | os.PathLike[str], protocol: Protocol | None = None
+) -> dict[str, Any]:
+    """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics."""
+    run_dir = Path(run_dir)
+    protocol = protocol or Protocol()
+    trace = load_trace(run_dir / "bus.log", protocol)
+    metrics = compute_metrics(trace)
+    nodes = {}
+    for path in sorted((run_dir / "nodes").glob("*.json")):
+        data = json.loads(path.read_text())
+        nodes[path.stem] = {
+            k: data.get(k)
+            for k in (
+                "clock",
+                "steps",
+                "deadline_misses",
+                "reply_timeouts",
+                "jitter_us",
+                "step_us",
+                "rx_rejected",
+            )
+        }
+    if nodes:
+        metrics["nodes"] = nodes
+    figures = write_figures(trace, run_dir)
+    metrics["figures"] = [p.name for p in figures]
+    metrics = _json_safe(metrics)
+    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
+    return metrics
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN and infinities become null: metrics.json stays strict JSON."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def summary_lines(metrics: dict[str, Any]) -> list[str]:
+    def f(key: str, fmt: str = "{:.3f}", unit: str = "") -> str:
+        v = metrics.get(key)
+        return "n/a" if v is None else fmt.format(v) + unit
+
+    return [
+        f"engagement time      {f('engagement_time_s', '{:.2f}', ' s')}",
+        f"stalled              {metrics.get('stalled')}   (min engine speed {f('min_engine_speed_rad_s', '{:.1f}', ' rad/s')})",
+        f"slip accel at lockup {f('lockup_slip_accel_rad_s2', '{:.1f}', ' rad/s^2')}",
+        f"max jerk             {f('max_jerk_m_s3', '{:.2f}', ' m/s^3')}",
+        f"dissipated energy    {f('dissipated_energy_j', '{:.0f}', ' J')}",
+        f"kiss-point           estimate {f('kisspoint_estimate_mm', '{:.3f}', ' mm')}, true {f('kisspoint_true_mm', '{:.3f}', ' mm')}, error {f('kisspoint_error_mm', '{:+.3f}', ' mm')}",
+        f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
+        f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
+        f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected",
+    ]

@@ -1,0 +1,417 @@
+"""Runs: one node in this process (`run_node`), three node processes on one bus (`run_processes`),
+and the in-process co-simulation on python-can's virtual bus (`simulate`).
+
+A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used), the nodes'
+statistics ``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
+``metrics.json`` and the figures.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+from typing import Any, TextIO
+
+import can
+
+from hil.adapters import build_adapter
+from hil.bus import BusSpec, open_bus, resolve_bus
+from hil.log import Recorder
+from hil.node import STEP_S, Node
+from hil.protocol import Protocol
+from hil.scenario import Scenario, load_scenario
+
+ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
+
+
+class RunError(RuntimeError):
+    """A run that failed: a node died, did not start, or the run was interrupted."""
+
+
+def new_run_dir(root: str | os.PathLike[str], scenario_name: str) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    base = Path(root) / f"{stamp}-{scenario_name}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    path.mkdir(parents=True)
+    return path
+
+
+def write_scenario(run_dir: Path, scenario: Scenario, seed: int) -> None:
+    data = scenario.as_dict()
+    data["seed_used"] = seed
+    (run_dir / "scenario.json").write_text(json.dumps(data, indent=2, default=str) + "\n")
+
+
+# -- one node in this process ---------------------------------------------------------------------
+def run_node(
+    role: str,
+    spec: BusSpec,
+    scenario: Scenario,
+    *,
+    clock: str,
+    seed: int | None = None,
+    stats_path: str | os.PathLike[str] | None = None,
+    ready_path: str | os.PathLike[str] | None = None,
+    exit_with_parent: bool = False,
+    idle_timeout_s: float = 30.0,
+) -> dict[str, Any]:
+    """Run node `role` until the scenario ends (plant) or the plant says it has (followers)."""
+    protocol = Protocol()
+    adapter = build_adapter(role, scenario, seed)
+    bus = open_bus(spec)
+    stop = {"flag": False}
+    parent = os.getppid()
+
+    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
+        stop["flag"] = True
+
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    node = Node(adapter, bus, protocol, clock)
+    try:
+        if ready_path:
+            Path(ready_path).write_text(str(os.getpid()))
+        node.run(
+            should_stop=lambda: stop["flag"] or (exit_with_parent and os.getppid() != parent),
+            idle_timeout_s=idle_timeout_s,
+        )
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        bus.shutdown()
+        summary = node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
+    return summary
+
+
+# -- in-process co-simulation ---------------------------------------------------------------------
+@dataclass
+class SimResult:
+    run_dir: Path
+    steps: int
+    frames: int
+    wall_s: float
+    nodes: dict[str, dict[str, Any]]
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.steps * STEP_S / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+def simulate(
+    scenario: Scenario,
+    run_dir: Path,
+    *,
+    seed: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    frame_hook: Callable[[can.Message], can.Message | None] | None = None,
+) -> SimResult:
+    """The three nodes stepped in order in this process on a private virtual bus.
+
+    Order per step: the plant sends its frames and the tick, the ECU steps, the TCU steps (it
+    has the ECU's frame of this step), the plant collects the replies - exactly the lockstep
+    order of the multi-process run. `frame_hook` may alter or drop (None) each frame on its way
+    to the TCU, for tests of what the TCU reads.
+    """
+    seed = scenario.run.seed if seed is None else seed
+    protocol = Protocol()
+    spec = resolve_bus("virtual", f"clutch-hil-sim-{uuid.uuid4().hex}")
+    buses = {role: open_bus(spec) for role in ("plant", "ecu", "tcu", "recorder")}
+    if frame_hook is not None:
+        buses["tcu"] = _HookedBus(buses["tcu"], frame_hook)
+    logs = {role: (run_dir / "nodes" / f"{role}.txt") for role in ROLES_START_ORDER}
+    (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
+    handles: dict[str, TextIO] = {role: open(path, "w") for role, path in logs.items()}  # noqa: SIM115
+    nodes = {
+        role: Node(
+            build_adapter(role, scenario, seed),
+            buses[role],
+            protocol,
+            "lockstep",
+            log=handles[role],
+        )
+        for role in ROLES_START_ORDER
+    }
+    write_scenario(run_dir, scenario, seed)
+    recorder = Recorder(run_dir / "bus.log")
+    plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
+    total = plant.adapter.n_steps  # type: ignore[attr-defined]
+    frames = 0
+
+    def record(k: int) -> None:
+        nonlocal frames
+        j = 0
+        while (msg := buses["recorder"].recv(0.0)) is not None:
+            msg.timestamp = k * STEP_S + j * 1e-5  # simulated time, order kept
+            recorder.on_message_received(msg)
+            j += 1
+        frames += j
+
+    start = time.perf_counter()
+    try:
+        k = 0
+        while not plant.adapter.finished(k):
+            plant.master_begin(k)
+            ecu.poll(0.0, force=True)
+            tcu.poll(0.0, force=True)
+            plant.master_collect(0.0)
+            record(k)
+            if progress:
+                progress(k, total)
+            k += 1
+        plant.master_finish()
+        ecu.poll(0.0)
+        tcu.poll(0.0)
+        record(k)
+        wall = time.perf_counter() - start
+    finally:
+        recorder.stop()
+        for bus in buses.values():
+            bus.shutdown()
+        for h in handles.values():
+            h.close()
+    stats = {}
+    for role, node in nodes.items():
+        stats[role] = node.write_stats(run_dir / "nodes" / f"{role}.json")
+    return SimResult(run_dir, k, frames, wall, stats)
+
+
+class _HookedBus:
+    """A bus whose received frames pass through a hook (alter, or drop with None)."""
+
+    def __init__(self, bus: can.BusABC, hook: Callable[[can.Message], can.Message | None]) -> None:
+        self._bus = bus
+        self._hook = hook
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        while True:
+            msg = self._bus.recv(timeout)
+            if msg is None:
+                return None
+            out = self._hook(msg)
+            if out is not None:
+                return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)
+
+
+# -- three node processes -------------------------------------------------------------------------
+@dataclass
+class ProcessRunResult:
+    run_dir: Path
+    wall_s: float
+    steps: int
+    frames: int
+    nodes: dict[str, dict[str, Any]]
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.steps * STEP_S / self.wall_s if self.wall_s > 0 else float("inf")
+
+
+class _Progress(can.Listener):
+    """Follows HIL_Tick frames for the progress line and the step count."""
+
+    def __init__(self) -> None:
+        self.step = -1
+        self.finished = False
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == 0x080 and len(msg.data) == 8:
+            self.step = int.from_bytes(msg.data[:4], "little")
+            self.finished = bool(msg.data[4] & 0x03)
+
+
+def node_command(
+    role: str,
+    spec: BusSpec,
+    scenario_ref: str,
+    overrides: Sequence[str],
+    *,
+    clock: str,
+    seed: int,
+    stats: Path,
+    ready: Path,
+) -> list[str]:
+    cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
+    cmd += [
+        "--clock",
+        clock,
+        "--seed",
+        str(seed),
+        "--stats",
+        str(stats),
+        "--ready-file",
+        str(ready),
+    ]
+    cmd += ["--exit-with-parent"]
+    for item in overrides:
+        cmd += ["--set", item]
+    return cmd
+
+
+def run_processes(
+    scenario_ref: str,
+    overrides: Sequence[str],
+    spec: BusSpec,
+    run_dir: Path,
+    *,
+    clock: str = "lockstep",
+    seed: int | None = None,
+    out: TextIO | None = sys.stderr,
+    start_timeout_s: float = 60.0,
+    extra_env: dict[str, str] | None = None,
+) -> ProcessRunResult:
+    """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
+
+    A child that exits with an error stops the others and raises `RunError` naming it;
+    so does Ctrl-C. No child outlives this function.
+    """
+    scenario = load_scenario(scenario_ref, overrides)
+    seed = scenario.run.seed if seed is None else seed
+    write_scenario(run_dir, scenario, seed)
+    nodes_dir = run_dir / "nodes"
+    nodes_dir.mkdir(parents=True, exist_ok=True)
+    bus = open_bus(spec)
+    recorder = Recorder(run_dir / "bus.log")
+    progress = _Progress()
+    notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)
+    children: dict[str, subprocess.Popen[bytes]] = {}
+    consoles: dict[str, Any] = {}
+    env = {**os.environ, **(extra_env or {})}
+    total_steps = int(round(scenario.run.duration_s / STEP_S))
+    start = time.monotonic()
+    try:
+        for role in ROLES_START_ORDER:
+            ready = nodes_dir / f"{role}.ready"
+            ready.unlink(missing_ok=True)
+            cmd = node_command(
+                role,
+                spec,
+                scenario_ref,
+                overrides,
+                clock=clock,
+                seed=seed,
+                stats=nodes_dir / f"{role}.json",
+                ready=ready,
+            )
+            consoles[role] = open(nodes_dir / f"{role}.txt", "wb")  # noqa: SIM115
+            children[role] = subprocess.Popen(
+                cmd, stdout=consoles[role], stderr=subprocess.STDOUT, env=env
+            )
+            _wait_ready(role, children[role], ready, start_timeout_s, nodes_dir)
+        start = time.monotonic()
+        _supervise(children, progress, total_steps, out, nodes_dir)
+        wall = time.monotonic() - start
+    except KeyboardInterrupt:
+        _stop_all(children)
+        raise RunError("interrupted (Ctrl-C): every node stopped") from None
+    except BaseException:
+        _stop_all(children)
+        raise
+    finally:
+        _stop_all(children)
+        notifier.stop()
+        recorder.stop()
+        bus.shutdown()
+        for f in consoles.values():
+            f.close()
+    stats = {}
+    for role in ROLES_START_ORDER:
+        path = nodes_dir / f"{role}.json"
+        if path.exists():
+            stats[role] = json.loads(path.read_text())
+    return ProcessRunResult(run_dir, wall, progress.step + 1, recorder.frames, stats)
+
+
+def _tail(path: Path, n: int = 5) -> str:
+    try:
+        lines = path.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return ""
+    return "\n".join("    " + line for line in lines[-n:])
+
+
+def _wait_ready(
+    role: str, child: subprocess.Popen[bytes], ready: Path, timeout_s: float, nodes_dir: Path
+) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not ready.exists():
+        code = child.poll()
+        if code is not None:
+            raise RunError(
+                f"node {role.upper()} exited with code {code} while starting "
+                f"(see {nodes_dir / (role + '.txt')}):\n{_tail(nodes_dir / (role + '.txt'))}"
+            )
+        if time.monotonic() > deadline:
+            raise RunError(f"node {role.upper()} did not open its bus within {timeout_s:.0f} s")
+        time.sleep(0.05)
+
+
+def _supervise(
+    children: dict[str, subprocess.Popen[bytes]],
+    progress: _Progress,
+    total_steps: int,
+    out: TextIO | None,
+    nodes_dir: Path,
+) -> None:
+    last_print = 0.0
+    plant_done_at: float | None = None
+    while True:
+        for role, child in children.items():
+            code = child.poll()
+            if code not in (None, 0):
+                raise RunError(
+                    f"node {role.upper()} exited with code {code} "
+                    f"(see {nodes_dir / (role + '.txt')}):\n{_tail(nodes_dir / (role + '.txt'))}"
+                )
+        if all(child.poll() == 0 for child in children.values()):
+            break
+        if children["plant"].poll() == 0:
+            plant_done_at = plant_done_at or time.monotonic()
+            if time.monotonic() - plant_done_at > 10.0:
+                late = [r.upper() for r, c in children.items() if c.poll() is None]
+                raise RunError(
+                    f"node(s) {', '.join(late)} did not stop after the end of the scenario"
+                )
+        now = time.monotonic()
+        if out is not None and now - last_print > 0.5:
+            step = max(progress.step, 0)
+            print(
+                f"\r  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s",
+                end="",
+                file=out,
+                flush=True,
+            )
+            last_print = now
+        time.sleep(0.05)
+    if out is not None:
+        print(
+            f"\r  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done",
+            file=out,
+            flush=True,
+        )
+
+
+def _stop_all(children: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:
+    """SIGTERM every live child, wait, then SIGKILL what is left; only our own children, by pid."""
+    live = [c for c in children.values() if c.poll() is None]
+    for child in live:
+        child.terminate()
+    deadline = time.monotonic() + grace_s
+    for child in live:
+        try:
+            child.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait(5.0)
