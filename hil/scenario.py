@@ -72,7 +72,16 @@ SECTIONS: dict[str, type] = {
 }
 # the sections that are fields of ``Scenario``; any other registered section goes to ``extra``
 _CORE_SECTIONS = (
-    "vehicle", "clutch", "actuator", "engine", "road", "noise", "driver", "ecu", "openloop", "run",
+    "vehicle",
+    "clutch",
+    "actuator",
+    "engine",
+    "road",
+    "noise",
+    "driver",
+    "ecu",
+    "openloop",
+    "run",
 )
 _TOP_LEVEL_KEYS = ("description",)
 
@@ -190,15 +199,16 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list | tuple):
-            raise ScenarioError(f"'{key}': expected an array, got {type(value).__name__} "
-                                f"{value!r}")
+            raise ScenarioError(f"'{key}': expected an array, got {type(value).__name__} {value!r}")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(v, args[0], f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
-            raise ScenarioError(f"'{key}': expected an array of {len(args)} values, got "
-                                f"{len(value)}: {value!r}")
-        return tuple(_coerce(v, a, f"{key}[{i}]") for i, (v, a) in
-                     enumerate(zip(value, args, strict=True)))
+            raise ScenarioError(
+                f"'{key}': expected an array of {len(args)} values, got {len(value)}: {value!r}"
+            )
+        return tuple(
+            _coerce(v, a, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         if isinstance(value, str):
             try:
@@ -225,8 +235,7 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             return value
     else:
         raise ScenarioError(f"'{key}': unsupported field type {_type_name(tp)}")
-    raise ScenarioError(f"'{key}': expected {_type_name(tp)}, got {type(value).__name__} "
-                        f"{value!r}")
+    raise ScenarioError(f"'{key}': expected {_type_name(tp)}, got {type(value).__name__} {value!r}")
 
 
 def _build_section(
@@ -240,8 +249,9 @@ def _build_section(
     for key, value in values.items():
         where = source + (f": override {origins[key]!r}" if key in origins else "")
         if key not in known:
-            raise ScenarioError(f"{where}: unknown key '{name}.{key}' (known keys of [{name}]: "
-                                f"{', '.join(known)})")
+            raise ScenarioError(
+                f"{where}: unknown key '{name}.{key}' (known keys of [{name}]: {', '.join(known)})"
+            )
         try:
             kwargs[key] = _coerce(value, hints[key], f"{name}.{key}")
         except ScenarioError as exc:
@@ -288,8 +298,9 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
     raw: dict[str, dict[str, Any]] = {}
     for key, value in data.items():
         if key not in SECTIONS:
-            raise ScenarioError(f"{source}: unknown section '{key}' (known sections: "
-                                f"{', '.join(SECTIONS)})")
+            raise ScenarioError(
+                f"{source}: unknown section '{key}' (known sections: {', '.join(SECTIONS)})"
+            )
         if not isinstance(value, dict):
             raise ScenarioError(f"{source}: '{key}' must be a table [{key}]")
         raw[key] = dict(value)
@@ -301,8 +312,10 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
         except ScenarioError as exc:
             raise ScenarioError(f"{source}: {exc}") from None
         if section not in SECTIONS:
-            raise ScenarioError(f"{source}: override {text!r}: unknown section '{section}' "
-                                f"(known sections: {', '.join(SECTIONS)})")
+            raise ScenarioError(
+                f"{source}: override {text!r}: unknown section '{section}' "
+                f"(known sections: {', '.join(SECTIONS)})"
+            )
         raw.setdefault(section, {})[key] = value
         origins.setdefault(section, {})[key] = text
 

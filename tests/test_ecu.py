@@ -49,8 +49,13 @@ def test_limits_and_rate_hold_for_any_input_sequence():
 
 def test_build_up_is_rate_limited_then_a_first_order_lag():
     ecu = EcuFirmware(P)
-    req = EcuInputs(engine_speed_rad_s=300.0, accel_pedal_pct=0.0, torque_request_nm=300.0,
-                    request_mode=TorqueRequestMode.OVERRIDE, request_valid=True)
+    req = EcuInputs(
+        engine_speed_rad_s=300.0,
+        accel_pedal_pct=0.0,
+        torque_request_nm=300.0,
+        request_mode=TorqueRequestMode.OVERRIDE,
+        request_valid=True,
+    )
     torques = [ecu.state.torque_actual_nm]
     for _ in range(60):
         out = ecu.step(req)
@@ -67,9 +72,17 @@ def test_build_up_is_rate_limited_then_a_first_order_lag():
 
 def test_override_limit_and_timeout_arbitration():
     def one(pedal, speed, req, mode, valid, params=P):
-        _, out = ecu_step(params, EcuState(torque_actual_nm=0.0), EcuInputs(
-            engine_speed_rad_s=speed, accel_pedal_pct=pedal, torque_request_nm=req,
-            request_mode=mode, request_valid=valid))
+        _, out = ecu_step(
+            params,
+            EcuState(torque_actual_nm=0.0),
+            EcuInputs(
+                engine_speed_rad_s=speed,
+                accel_pedal_pct=pedal,
+                torque_request_nm=req,
+                request_mode=mode,
+                request_valid=valid,
+            ),
+        )
         return out
 
     lag0 = replace(P, torque_lag_s=0.0, torque_rate_max_nm=1000.0)  # command = actual
@@ -100,13 +113,13 @@ def test_idle_floor_does_not_fight_an_override_above_the_anti_stall_speed():
     _, out = ecu_step(lag0, state, EcuInputs(below_idle, 0.0))
     assert out.idle_active and out.engine_torque_actual_nm > 20.0
     # with OVERRIDE the TCU's (even negative) torque is applied unchanged
-    _, out = ecu_step(lag0, state, EcuInputs(below_idle, 0.0, -30.0,
-                                             TorqueRequestMode.OVERRIDE, True))
+    _, out = ecu_step(
+        lag0, state, EcuInputs(below_idle, 0.0, -30.0, TorqueRequestMode.OVERRIDE, True)
+    )
     assert not out.idle_active and out.request_honoured
     assert out.engine_torque_actual_nm == -30.0
     # below the anti-stall speed the floor protects the engine even against the request
-    _, out = ecu_step(lag0, state, EcuInputs(65.0, 0.0, -30.0, TorqueRequestMode.OVERRIDE,
-                                             True))
+    _, out = ecu_step(lag0, state, EcuInputs(65.0, 0.0, -30.0, TorqueRequestMode.OVERRIDE, True))
     assert out.idle_active and not out.request_honoured
     assert out.engine_torque_actual_nm == pytest.approx(2.5 + 3.0 * (70.0 - 65.0) + 5.0)
 
@@ -118,8 +131,7 @@ def idle_run(load_nm, params=P, seconds=3.0, seed=5):
     force = load_nm / (cp.n_pairs * cp.radius_m * friction_coefficient(84.0, cp))
     u = math.sqrt(1.0 - (1.0 - force / cp.cushion_force_max_n) ** 2)
     x = cp.kiss_point_mm + u * (cp.close_point_mm - cp.kiss_point_mm)
-    plant = Plant(PlantParams(driver=DriverParams(launch_time_s=1e6, brake_hold_pct=100.0)),
-                  seed)
+    plant = Plant(PlantParams(driver=DriverParams(launch_time_s=1e6, brake_hold_pct=100.0)), seed)
     ecu = EcuFirmware(params)
     t, w, tc = [], [], []
     for _ in range(round(seconds / 0.01)):

@@ -63,24 +63,53 @@ def test_actuator_large_step_is_rate_limited_then_lags_and_clips_to_the_stroke()
 
 # ----------------------------------------------------------------------------- sensors
 def test_sensor_noise_has_the_configured_std_and_is_saturated():
-    noise = NoiseParams(crank_speed_std_rad_s=0.5, clutch_speed_std_rad_s=2.0,
-                        wheel_speed_std_rad_s=0.05, throwout_pos_std_mm=0.02)
+    noise = NoiseParams(
+        crank_speed_std_rad_s=0.5,
+        clutch_speed_std_rad_s=2.0,
+        wheel_speed_std_rad_s=0.05,
+        throwout_pos_std_mm=0.02,
+    )
     rng = np.random.default_rng(0)
     n = 5000
-    reads = [read_sensors(noise, rng, crank_speed_rad_s=100.0, clutch_speed_rad_s=50.0,
-                          wheel_speed_rad_s=3.0, throwout_pos_mm=5.0, load_torque_nm=60.0,
-                          road_slope_rad=0.0) for _ in range(n)]
-    for name, truth, std in (("crank_speed_rad_s", 100.0, 0.5), ("clutch_speed_rad_s", 50.0, 2.0),
-                             ("wheel_speed_rad_s", 3.0, 0.05), ("throwout_pos_mm", 5.0, 0.02)):
+    reads = [
+        read_sensors(
+            noise,
+            rng,
+            crank_speed_rad_s=100.0,
+            clutch_speed_rad_s=50.0,
+            wheel_speed_rad_s=3.0,
+            throwout_pos_mm=5.0,
+            load_torque_nm=60.0,
+            road_slope_rad=0.0,
+        )
+        for _ in range(n)
+    ]
+    for name, truth, std in (
+        ("crank_speed_rad_s", 100.0, 0.5),
+        ("clutch_speed_rad_s", 50.0, 2.0),
+        ("wheel_speed_rad_s", 3.0, 0.05),
+        ("throwout_pos_mm", 5.0, 0.02),
+    ):
         err = np.array([getattr(r, name) for r in reads]) - truth
         assert abs(err.mean()) < 4 * std / math.sqrt(n), name
         assert err.std() == pytest.approx(std, rel=0.05), name
     assert all(r.load_torque_nm == 60.0 for r in reads)  # std 0: exact
-    sat = read_sensors(QUIET, rng, crank_speed_rad_s=900.0, clutch_speed_rad_s=-80.0,
-                       wheel_speed_rad_s=70.0, throwout_pos_mm=12.0, load_torque_nm=0.0,
-                       road_slope_rad=0.0)
-    assert (sat.crank_speed_rad_s, sat.clutch_speed_rad_s, sat.wheel_speed_rad_s,
-            sat.throwout_pos_mm) == (800.0, -50.0, 55.0, 10.5)
+    sat = read_sensors(
+        QUIET,
+        rng,
+        crank_speed_rad_s=900.0,
+        clutch_speed_rad_s=-80.0,
+        wheel_speed_rad_s=70.0,
+        throwout_pos_mm=12.0,
+        load_torque_nm=0.0,
+        road_slope_rad=0.0,
+    )
+    assert (
+        sat.crank_speed_rad_s,
+        sat.clutch_speed_rad_s,
+        sat.wheel_speed_rad_s,
+        sat.throwout_pos_mm,
+    ) == (800.0, -50.0, 55.0, 10.5)
 
 
 def test_same_seed_same_run_other_seed_other_noise():
@@ -135,18 +164,21 @@ def test_plant_slipping_launch_against_closed_form():
     assert out.truth.clutch_state is ClutchState.SLIPPING
     assert out.truth.clutch_torque_nm == pytest.approx(tfc, rel=1e-12)
     assert out.truth.engine_speed_rad_s == pytest.approx(
-        fo(83.8, te - tfc, e.damping_nm_s_rad, e.inertia_kg_m2), rel=1e-8)
+        fo(83.8, te - tfc, e.damping_nm_s_rad, e.inertia_kg_m2), rel=1e-8
+    )
     # the wheel starts at once (r T_fc = 719 Nm > rolling 51 Nm) and follows (5)
     assert out.truth.wheel_speed_rad_s == pytest.approx(
-        fo(0.0, v.total_ratio * tfc - rolling, v.b_v_nm_s_rad, v.j_v_kg_m2), rel=1e-8)
+        fo(0.0, v.total_ratio * tfc - rolling, v.b_v_nm_s_rad, v.j_v_kg_m2), rel=1e-8
+    )
 
 
 def test_braked_car_on_a_grade_stands_still_then_rolls_back_when_released():
     params = PlantParams(
         road=RoadParams(grade_pct=8.0),
         noise=QUIET,
-        driver=DriverParams(launch_time_s=1.0, brake_hold_pct=30.0, brake_release_s=0.0,
-                            accel_pedal_pct=0.0),
+        driver=DriverParams(
+            launch_time_s=1.0, brake_hold_pct=30.0, brake_release_s=0.0, accel_pedal_pct=0.0
+        ),
     )
     plant = Plant(params, seed=0)
     speeds, held = [], []
@@ -174,8 +206,19 @@ def test_kiss_point_changes_only_when_the_clutch_is_fully_open():
         tracker.update(x)
         seen.append((tracker.engagement, round(tracker.kiss_point_mm, 9)))
     # engagement 0 until the touched clutch is back at <= 1.0 mm; 4.0 mm never touched 4.25
-    assert seen == [(0, 4.2), (0, 4.2), (0, 4.2), (0, 4.2), (0, 4.2), (0, 4.2), (0, 4.2),
-                    (1, 4.25), (1, 4.25), (1, 4.25), (2, 4.3)]
+    assert seen == [
+        (0, 4.2),
+        (0, 4.2),
+        (0, 4.2),
+        (0, 4.2),
+        (0, 4.2),
+        (0, 4.2),
+        (0, 4.2),
+        (1, 4.25),
+        (1, 4.25),
+        (1, 4.25),
+        (2, 4.3),
+    ]
 
 
 def test_repeated_launches_five_engagements_with_drift_no_negative_speed():
@@ -212,9 +255,12 @@ def test_energy_balance_over_a_launch_closes(scenario):
     assert abs(e.residual_j) < 1e-9 * e.engine_work_j, f"residual {e.residual_j} J"
     tr = res.traces
     # independent check of two terms on the 10 ms traces (trapezoid, so ~1 % agreement)
-    slip_work = np.trapezoid(tr["true_clutch_torque_mean_nm"][1:] * 0.5
-                             * (tr["true_slip_speed_rad_s"][1:] + tr["true_slip_speed_rad_s"][:-1]),
-                             dx=0.01)
+    slip_work = np.trapezoid(
+        tr["true_clutch_torque_mean_nm"][1:]
+        * 0.5
+        * (tr["true_slip_speed_rad_s"][1:] + tr["true_slip_speed_rad_s"][:-1]),
+        dx=0.01,
+    )
     assert slip_work == pytest.approx(e.clutch_slip_j, rel=0.02)
     v = VehicleParams()
     rd = RoadParams(grade_pct=8.0 if scenario == "launch_uphill" else 0.0)
@@ -259,8 +305,9 @@ def test_open_loop_hill_start_locks_without_stall():
 
 
 def test_too_fast_engagement_stalls_the_engine_and_it_is_reported():
-    res = run_open_loop("launch_flat", overrides=["openloop.ramp_rate_mm_s=100.0",
-                                                  "run.duration_s=2.0"])
+    res = run_open_loop(
+        "launch_flat", overrides=["openloop.ramp_rate_mm_s=100.0", "run.duration_s=2.0"]
+    )
     truth = res.final.truth
     assert truth.stalled
     assert truth.stall_count >= 1

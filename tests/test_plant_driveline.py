@@ -103,8 +103,8 @@ def test_slipping_phase_under_constant_torques_matches_closed_form_of_4_5():
     assert abs(residual(c, states[0], states[-1], led)) < 1e-9 * led.engine_work_j
     # the dissipation is the integral of T_fc times the slip speed
     slip_int = sum(
-        0.5 * (a.slip_rad_s(r) + b.slip_rad_s(r)) * H for a, b in zip(states, states[1:],
-                                                                      strict=False)
+        0.5 * (a.slip_rad_s(r) + b.slip_rad_s(r)) * H
+        for a, b in zip(states, states[1:], strict=False)
     )
     assert led.clutch_slip_j == pytest.approx(tfc * slip_int, rel=1e-9)
 
@@ -212,7 +212,7 @@ def test_braking_to_a_stop_never_goes_negative():
     k_stop = next(k for k, s in enumerate(states) if s.wheel_speed_rad_s == 0.0)
     assert k_stop == math.floor(t_stop / H) + 1
     assert min(s.wheel_speed_rad_s for s in states) == 0.0
-    assert all(s.wheel_held for s in states[k_stop + 1:])
+    assert all(s.wheel_held for s in states[k_stop + 1 :])
     ke0 = 0.5 * c.j_v * ww0**2
     # all the vehicle's kinetic energy went into the brake and the rolling resistance
     assert led.brake_j + led.rolling_j + led.driveline_damping_j == pytest.approx(ke0, rel=1e-9)
@@ -234,8 +234,9 @@ def test_roll_back_on_a_grade_when_the_brake_is_too_weak():
 
 def test_held_wheel_breaks_loose_when_the_grade_wins():
     c = consts()
-    states, _, _ = run(c, DrivelineState(84.0, 0.0), loads(2.5, 0.0, rd=road(340.0, 51.0, 300.0)),
-                       50)
+    states, _, _ = run(
+        c, DrivelineState(84.0, 0.0), loads(2.5, 0.0, rd=road(340.0, 51.0, 300.0)), 50
+    )
     assert all(s.wheel_speed_rad_s == 0.0 for s in states)
     states, _, _ = run(c, states[-1], loads(2.5, 0.0, rd=road(340.0, 51.0, 280.0)), 50)
     assert states[-1].wheel_speed_rad_s < 0.0

@@ -49,11 +49,18 @@ def test_scenario_contents():
 
 
 def test_overrides_set_any_value_parsed_as_toml():
-    s = load_scenario("launch_flat", ["clutch.mu=0.35", "run.seed=7", "driver.n_launches=2",
-                                      "clutch.kiss_points_mm=[4.1, 4.3]",
-                                      "openloop.engine_torque=constant",
-                                      'openloop.engine_torque="ecu"',
-                                      "noise.clutch_speed_range_rad_s=[-40, 500]"])
+    s = load_scenario(
+        "launch_flat",
+        [
+            "clutch.mu=0.35",
+            "run.seed=7",
+            "driver.n_launches=2",
+            "clutch.kiss_points_mm=[4.1, 4.3]",
+            "openloop.engine_torque=constant",
+            'openloop.engine_torque="ecu"',
+            "noise.clutch_speed_range_rad_s=[-40, 500]",
+        ],
+    )
     assert s.clutch.mu == 0.35 and isinstance(s.clutch.mu, float)
     assert s.run.seed == 7
     assert s.driver.n_launches == 2
@@ -72,7 +79,7 @@ def test_overrides_set_any_value_parsed_as_toml():
         ("clutch.mu=abc", "'clutch.mu': expected float, got str"),
         ("run.seed=1.5", "'run.seed': expected int, got float"),
         ("driver.n_launches=true", "'driver.n_launches': expected int, got bool"),
-        ("clutch.kiss_points_mm=[4.2, \"x\"]", "'clutch.kiss_points_mm[1]': expected float"),
+        ('clutch.kiss_points_mm=[4.2, "x"]', "'clutch.kiss_points_mm[1]': expected float"),
         ("noise.wheel_speed_range_rad_s=[1, 2, 3]", "'noise.wheel_speed_range_rad_s'"),
         ("clutch.mu=-0.1", "ClutchParams.mu=-0.1"),
         ("nodot=1", "section.key"),
@@ -92,7 +99,7 @@ def test_bad_files_are_rejected_naming_the_key_and_the_file(tmp_path):
     cases = {
         "unknown_key.toml": ("[clutch]\nkiss_pont_mm = 4.3\n", "unknown key 'clutch.kiss_pont_mm'"),
         "unknown_section.toml": ("[tcu]\nx = 1\n", "unknown section 'tcu'"),
-        "wrong_type.toml": ("[road]\ngrade_pct = \"steep\"\n", "'road.grade_pct': expected float"),
+        "wrong_type.toml": ('[road]\ngrade_pct = "steep"\n', "'road.grade_pct': expected float"),
         "bad_value.toml": ("[vehicle]\nmass_kg = -5.0\n", "VehicleParams.mass_kg=-5.0"),
         "not_a_table.toml": ("clutch = 3\n", "'clutch' must be a table"),
         "bad_toml.toml": ("[clutch\n", "invalid TOML"),
@@ -146,8 +153,18 @@ def test_as_dict_round_trips_through_toml(tmp_path):
     path.write_text("\n".join(lines) + "\n")
     tomllib.loads(path.read_text())
     again = load_scenario(str(path))
-    for name in ("vehicle", "clutch", "actuator", "engine", "road", "noise", "driver", "ecu",
-                 "openloop", "run"):
+    for name in (
+        "vehicle",
+        "clutch",
+        "actuator",
+        "engine",
+        "road",
+        "noise",
+        "driver",
+        "ecu",
+        "openloop",
+        "run",
+    ):
         assert again.section(name) == s.section(name), name
 
 

@@ -144,9 +144,7 @@ def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[Ecu
     delta = min(max(alpha * (command - prev), -rate), rate)
     actual = min(max(prev + delta, params.torque_min_nm), params.torque_max_nm)
 
-    honoured = (
-        mode is not TorqueRequestMode.NONE and not idle_active and command == unclipped
-    )
+    honoured = mode is not TorqueRequestMode.NONE and not idle_active and command == unclipped
     return EcuState(torque_actual_nm=actual, idle_integrator_nm=integ), EcuOutputs(
         engine_torque_actual_nm=actual,
         engine_speed_rad_s=w,

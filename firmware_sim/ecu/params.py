@@ -12,7 +12,15 @@ from itertools import pairwise
 # with speed, so a free-revving engine settles at a moderate speed instead of at the limiter.
 DEFAULT_PEDAL_BREAKPOINTS_PCT: tuple[float, ...] = (0.0, 10.0, 20.0, 35.0, 50.0, 75.0, 100.0)
 DEFAULT_SPEED_BREAKPOINTS_RAD_S: tuple[float, ...] = (
-    0.0, 60.0, 84.0, 150.0, 250.0, 350.0, 450.0, 550.0, 650.0,
+    0.0,
+    60.0,
+    84.0,
+    150.0,
+    250.0,
+    350.0,
+    450.0,
+    550.0,
+    650.0,
 )
 DEFAULT_TORQUE_MAP_NM: tuple[tuple[float, ...], ...] = (
     (0.0, -5.0, -8.0, -12.0, -20.0, -30.0, -40.0, -55.0, -73.0),
@@ -79,27 +87,47 @@ class EcuParams:
             if isinstance(v, float):
                 _check(math.isfinite(v), f.name, v, "must be finite")
         _check(self.dt_s > 0.0, "dt_s", self.dt_s, "> 0")
-        _check(self.torque_max_nm > self.torque_min_nm, "torque_max_nm", self.torque_max_nm,
-               f"> torque_min_nm={self.torque_min_nm}")
-        _check(self.torque_rate_max_nm > 0.0, "torque_rate_max_nm", self.torque_rate_max_nm,
-               "> 0")
+        _check(
+            self.torque_max_nm > self.torque_min_nm,
+            "torque_max_nm",
+            self.torque_max_nm,
+            f"> torque_min_nm={self.torque_min_nm}",
+        )
+        _check(self.torque_rate_max_nm > 0.0, "torque_rate_max_nm", self.torque_rate_max_nm, "> 0")
         _check(self.torque_lag_s >= 0.0, "torque_lag_s", self.torque_lag_s, ">= 0 (0 = no lag)")
-        _check(self.torque_min_nm <= self.initial_torque_nm <= self.torque_max_nm,
-               "initial_torque_nm", self.initial_torque_nm, "must lie within the torque limits")
+        _check(
+            self.torque_min_nm <= self.initial_torque_nm <= self.torque_max_nm,
+            "initial_torque_nm",
+            self.initial_torque_nm,
+            "must lie within the torque limits",
+        )
         for name in ("pedal_breakpoints_pct", "speed_breakpoints_rad_s"):
             bp = getattr(self, name)
-            _check(len(bp) >= 2 and all(b > a for a, b in pairwise(bp)), name,
-                   bp, "needs >= 2 strictly increasing breakpoints")
-        _check(len(self.torque_map_nm) == len(self.pedal_breakpoints_pct), "torque_map_nm",
-               self.torque_map_nm, "needs one row per pedal breakpoint")
+            _check(
+                len(bp) >= 2 and all(b > a for a, b in pairwise(bp)),
+                name,
+                bp,
+                "needs >= 2 strictly increasing breakpoints",
+            )
+        _check(
+            len(self.torque_map_nm) == len(self.pedal_breakpoints_pct),
+            "torque_map_nm",
+            self.torque_map_nm,
+            "needs one row per pedal breakpoint",
+        )
         for k, row in enumerate(self.torque_map_nm):
-            _check(len(row) == len(self.speed_breakpoints_rad_s), f"torque_map_nm[{k}]", row,
-                   "needs one value per speed breakpoint")
-            _check(all(math.isfinite(v) for v in row), f"torque_map_nm[{k}]", row,
-                   "must be finite")
-        _check(0.0 < self.anti_stall_speed_rad_s <= self.idle_speed_rad_s,
-               "anti_stall_speed_rad_s", self.anti_stall_speed_rad_s,
-               f"in (0, idle_speed_rad_s={self.idle_speed_rad_s}]")
-        for name in ("idle_kp_nm_s_rad", "idle_ki_nm_rad", "idle_integrator_max_nm",
-                     "idle_leak_s"):
+            _check(
+                len(row) == len(self.speed_breakpoints_rad_s),
+                f"torque_map_nm[{k}]",
+                row,
+                "needs one value per speed breakpoint",
+            )
+            _check(all(math.isfinite(v) for v in row), f"torque_map_nm[{k}]", row, "must be finite")
+        _check(
+            0.0 < self.anti_stall_speed_rad_s <= self.idle_speed_rad_s,
+            "anti_stall_speed_rad_s",
+            self.anti_stall_speed_rad_s,
+            f"in (0, idle_speed_rad_s={self.idle_speed_rad_s}]",
+        )
+        for name in ("idle_kp_nm_s_rad", "idle_ki_nm_rad", "idle_integrator_max_nm", "idle_leak_s"):
             _check(getattr(self, name) >= 0.0, name, getattr(self, name), ">= 0")

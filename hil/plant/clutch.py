@@ -48,8 +48,9 @@ def slip_torque_magnitude_nm(
     x_to_mm: float, slip_rad_s: float, kiss_point_mm: float, params: ClutchParams
 ) -> float:
     """|T_fc| of eq. (1) while slipping at ``slip_rad_s`` [Nm]."""
-    force = cushion_force_n(x_to_mm, kiss_point_mm, params.close_point_mm,
-                            params.cushion_force_max_n)
+    force = cushion_force_n(
+        x_to_mm, kiss_point_mm, params.close_point_mm, params.cushion_force_max_n
+    )
     return params.n_pairs * friction_radius_m(slip_rad_s, params) * force
 
 

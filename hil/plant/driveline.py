@@ -340,6 +340,7 @@ def step_driveline(
         if not m.lock and not last_piece:
             g0, g1 = m.s * (we - r * ww), m.s * (we1 - r * ww1)
             if g1 <= 0.0:
+
                 def g(t, we=we, ww=ww, m=m):
                     a, b = _advance(c, we, ww, ld, m, t)
                     return m.s * (a - r * b)
@@ -349,6 +350,7 @@ def step_driveline(
         if not m.hold and not last_piece:
             g0, g1 = m.d * ww, m.d * ww1
             if g1 <= 0.0:
+
                 def gw(t, we=we, ww=ww, m=m):
                     return m.d * _advance(c, we, ww, ld, m, t)[1]
 

@@ -55,11 +55,7 @@ class DriverModel:
             and t - self._t_phase >= p.drive_s
         ):
             self.phase, self._t_phase = DriverPhase.BRAKE, t
-        if (
-            self.phase is DriverPhase.BRAKE
-            and wheel_held
-            and t - self._t_phase >= p.brake_apply_s
-        ):
+        if self.phase is DriverPhase.BRAKE and wheel_held and t - self._t_phase >= p.brake_apply_s:
             self.phase, self._t_phase = DriverPhase.STANDSTILL, t
         if self.phase is DriverPhase.STANDSTILL and t - self._t_phase >= p.standstill_s:
             self._start_launch(t, p.stop_brake_pct)

@@ -138,8 +138,11 @@ def run_open_loop_params(
         out = plant.sample()
         outputs.append(out)
         if ecu is not None:
-            e = ecu.step(EcuInputs(engine_speed_rad_s=out.crank_speed_rad_s,
-                                   accel_pedal_pct=out.accel_pedal_pct))
+            e = ecu.step(
+                EcuInputs(
+                    engine_speed_rad_s=out.crank_speed_rad_s, accel_pedal_pct=out.accel_pedal_pct
+                )
+            )
             te = e.engine_torque_actual_nm
             ecu_idle[k] = e.idle_active
         else:
@@ -149,8 +152,9 @@ def run_open_loop_params(
                 request_start = out.time_s
         else:
             request_start = None
-        cmd = ol.command_mm(out.launch_request,
-                            0.0 if request_start is None else out.time_s - request_start)
+        cmd = ol.command_mm(
+            out.launch_request, 0.0 if request_start is None else out.time_s - request_start
+        )
         ecu_torque[k] = te
         commands[k] = cmd
         plant.advance(PlantInputs(engine_torque_nm=te, throwout_cmd_mm=cmd))

@@ -156,11 +156,18 @@ class ClutchParams:
             self.cushion_force_max_n,
             "> 0",
         )
-        _check(self.open_threshold_mm >= 0.0, "ClutchParams.open_threshold_mm",
-               self.open_threshold_mm, ">= 0")
+        _check(
+            self.open_threshold_mm >= 0.0,
+            "ClutchParams.open_threshold_mm",
+            self.open_threshold_mm,
+            ">= 0",
+        )
         for k, x in enumerate(self.kiss_points_mm or (self.kiss_point_mm,)):
-            name = f"ClutchParams.kiss_points_mm[{k}]" if self.kiss_points_mm else (
-                "ClutchParams.kiss_point_mm")
+            name = (
+                f"ClutchParams.kiss_points_mm[{k}]"
+                if self.kiss_points_mm
+                else ("ClutchParams.kiss_point_mm")
+            )
             _check(
                 self.open_threshold_mm < x < self.close_point_mm,
                 name,
@@ -210,12 +217,24 @@ class ActuatorParams:
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        _check(self.time_constant_s >= 0.0, "ActuatorParams.time_constant_s",
-               self.time_constant_s, ">= 0 (0 = no lag)")
-        _check(self.rate_limit_mm_s > 0.0, "ActuatorParams.rate_limit_mm_s",
-               self.rate_limit_mm_s, "> 0")
-        _check(self.position_max_mm > self.position_min_mm, "ActuatorParams.position_max_mm",
-               self.position_max_mm, f"> position_min_mm={self.position_min_mm}")
+        _check(
+            self.time_constant_s >= 0.0,
+            "ActuatorParams.time_constant_s",
+            self.time_constant_s,
+            ">= 0 (0 = no lag)",
+        )
+        _check(
+            self.rate_limit_mm_s > 0.0,
+            "ActuatorParams.rate_limit_mm_s",
+            self.rate_limit_mm_s,
+            "> 0",
+        )
+        _check(
+            self.position_max_mm > self.position_min_mm,
+            "ActuatorParams.position_max_mm",
+            self.position_max_mm,
+            f"> position_min_mm={self.position_min_mm}",
+        )
         _check(
             self.position_min_mm <= self.initial_position_mm <= self.position_max_mm,
             "ActuatorParams.initial_position_mm",
@@ -241,12 +260,24 @@ class EngineParams:
     def __post_init__(self) -> None:
         _check_finite(self)
         _check(self.inertia_kg_m2 > 0.0, "EngineParams.inertia_kg_m2", self.inertia_kg_m2, "> 0")
-        _check(self.damping_nm_s_rad >= 0.0, "EngineParams.damping_nm_s_rad",
-               self.damping_nm_s_rad, ">= 0")
-        _check(self.stall_speed_rad_s >= 0.0, "EngineParams.stall_speed_rad_s",
-               self.stall_speed_rad_s, ">= 0")
-        _check(self.initial_speed_rad_s >= 0.0, "EngineParams.initial_speed_rad_s",
-               self.initial_speed_rad_s, ">= 0")
+        _check(
+            self.damping_nm_s_rad >= 0.0,
+            "EngineParams.damping_nm_s_rad",
+            self.damping_nm_s_rad,
+            ">= 0",
+        )
+        _check(
+            self.stall_speed_rad_s >= 0.0,
+            "EngineParams.stall_speed_rad_s",
+            self.stall_speed_rad_s,
+            ">= 0",
+        )
+        _check(
+            self.initial_speed_rad_s >= 0.0,
+            "EngineParams.initial_speed_rad_s",
+            self.initial_speed_rad_s,
+            ">= 0",
+        )
 
 
 @dataclass(frozen=True)
@@ -260,12 +291,24 @@ class RoadParams:
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        _check(-50.0 <= self.grade_pct <= 50.0, "RoadParams.grade_pct", self.grade_pct,
-               "in [-50, 50] %")
-        _check(self.rolling_coefficient >= 0.0, "RoadParams.rolling_coefficient",
-               self.rolling_coefficient, ">= 0")
-        _check(self.air_density_kg_m3 >= 0.0, "RoadParams.air_density_kg_m3",
-               self.air_density_kg_m3, ">= 0")
+        _check(
+            -50.0 <= self.grade_pct <= 50.0,
+            "RoadParams.grade_pct",
+            self.grade_pct,
+            "in [-50, 50] %",
+        )
+        _check(
+            self.rolling_coefficient >= 0.0,
+            "RoadParams.rolling_coefficient",
+            self.rolling_coefficient,
+            ">= 0",
+        )
+        _check(
+            self.air_density_kg_m3 >= 0.0,
+            "RoadParams.air_density_kg_m3",
+            self.air_density_kg_m3,
+            ">= 0",
+        )
         _check(self.gravity_m_s2 > 0.0, "RoadParams.gravity_m_s2", self.gravity_m_s2, "> 0")
 
     @property
@@ -284,10 +327,10 @@ class NoiseParams:
     The vehicle speed reading is R_w times the wheel speed reading.
     """
 
-    crank_speed_std_rad_s: float = 0.5
-    clutch_speed_std_rad_s: float = 0.5
-    wheel_speed_std_rad_s: float = 0.05
-    throwout_pos_std_mm: float = 0.02
+    crank_speed_std_rad_s: float = 0.2
+    clutch_speed_std_rad_s: float = 0.3
+    wheel_speed_std_rad_s: float = 0.03
+    throwout_pos_std_mm: float = 0.03
     load_torque_std_nm: float = 0.0
     road_slope_std_rad: float = 0.0
     crank_speed_range_rad_s: tuple[float, float] = (0.0, 800.0)
@@ -300,8 +343,12 @@ class NoiseParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name.endswith("_range_rad_s") or f.name.endswith("_range_mm"):
-                _check(len(v) == 2 and v[0] < v[1], f"NoiseParams.{f.name}", v,
-                       "must be (low, high) with low < high")
+                _check(
+                    len(v) == 2 and v[0] < v[1],
+                    f"NoiseParams.{f.name}",
+                    v,
+                    "must be (low, high) with low < high",
+                )
             else:
                 _check(v >= 0.0, f"NoiseParams.{f.name}", v, ">= 0")
 
@@ -347,8 +394,13 @@ class DriverParams:
         for name in ("accel_pedal_pct", "brake_hold_pct", "stop_brake_pct"):
             v = getattr(self, name)
             _check(0.0 <= v <= 100.0, f"DriverParams.{name}", v, "in [0, 100] %")
-        for name in ("launch_time_s", "accel_ramp_s", "brake_release_s", "brake_apply_s",
-                     "standstill_s"):
+        for name in (
+            "launch_time_s",
+            "accel_ramp_s",
+            "brake_release_s",
+            "brake_apply_s",
+            "standstill_s",
+        ):
             v = getattr(self, name)
             _check(v >= 0.0, f"DriverParams.{name}", v, ">= 0")
         _check(self.n_launches >= 1, "DriverParams.n_launches", self.n_launches, ">= 1")
@@ -370,13 +422,25 @@ class PlantParams:
     frame_s: float = 0.010
 
     def __post_init__(self) -> None:
-        _check(self.step_s > 0.0 and math.isfinite(self.step_s), "PlantParams.step_s",
-               self.step_s, "> 0")
-        _check(self.frame_s >= self.step_s and math.isfinite(self.frame_s),
-               "PlantParams.frame_s", self.frame_s, f">= step_s={self.step_s}")
+        _check(
+            self.step_s > 0.0 and math.isfinite(self.step_s),
+            "PlantParams.step_s",
+            self.step_s,
+            "> 0",
+        )
+        _check(
+            self.frame_s >= self.step_s and math.isfinite(self.frame_s),
+            "PlantParams.frame_s",
+            self.frame_s,
+            f">= step_s={self.step_s}",
+        )
         ratio = self.frame_s / self.step_s
-        _check(abs(ratio - round(ratio)) < 1e-9, "PlantParams.frame_s", self.frame_s,
-               f"must be an integer multiple of step_s={self.step_s}")
+        _check(
+            abs(ratio - round(ratio)) < 1e-9,
+            "PlantParams.frame_s",
+            self.frame_s,
+            f"must be an integer multiple of step_s={self.step_s}",
+        )
 
     @property
     def steps_per_frame(self) -> int:

@@ -82,7 +82,10 @@ class EnergyBalance:
     def residual_j(self) -> float:
         """engine work - (delta kinetic energy + losses + clutch slip + potential energy)."""
         return self.engine_work_j - (
-            self.kinetic_j - self.kinetic_initial_j + self.losses_j + self.clutch_slip_j
+            self.kinetic_j
+            - self.kinetic_initial_j
+            + self.losses_j
+            + self.clutch_slip_j
             + self.grade_j
         )
 
@@ -244,8 +247,10 @@ class Plant:
         kiss = self._kiss.kiss_point_mm
         if st.locked:
             cstate = ClutchState.LOCKED
-        elif cushion_force_n(self._x_mm, kiss, p.clutch.close_point_mm,
-                             p.clutch.cushion_force_max_n) > 0.0:
+        elif (
+            cushion_force_n(self._x_mm, kiss, p.clutch.close_point_mm, p.clutch.cushion_force_max_n)
+            > 0.0
+        ):
             cstate = ClutchState.SLIPPING
         else:
             cstate = ClutchState.OPEN
@@ -302,8 +307,10 @@ class Plant:
         cp = p.clutch
         te = float(inputs.engine_torque_nm)
         self._te_nm = te
-        self._x_cmd_mm = min(max(float(inputs.throwout_cmd_mm), p.actuator.position_min_mm),
-                             p.actuator.position_max_mm)
+        self._x_cmd_mm = min(
+            max(float(inputs.throwout_cmd_mm), p.actuator.position_min_mm),
+            p.actuator.position_max_mm,
+        )
         n = p.steps_per_frame
         tc_sum = 0.0
         for _ in range(n):

@@ -43,9 +43,7 @@ class RoadLoad:
         return self.grade_nm + sign * self.resistive_nm + self.aero_nm(wheel_speed_rad_s)
 
 
-def road_load(
-    vehicle: VehicleParams, road: RoadParams, brake_pedal_pct: float
-) -> RoadLoad:
+def road_load(vehicle: VehicleParams, road: RoadParams, brake_pedal_pct: float) -> RoadLoad:
     """Evaluate the parts of (8) for a brake pedal position in [0, 100] %."""
     if not 0.0 <= brake_pedal_pct <= 100.0:
         raise ValueError(f"brake_pedal_pct={brake_pedal_pct!r}: must be in [0, 100]")
