@@ -30,7 +30,7 @@ QP): z = [T_e(0), T_fc(0), T_e(1), T_fc(1), T_e(2), T_fc(2)] / input_scale_nm, e
 
 Accuracy. With rho_eps = 1e5 the QP is stiff: when a soft bound is active its multiplier is
 ~1e6 times the tracking gradients, and OSQP at its default eps of 1e-3 misses the exact first
-move by tens of Nm. Here: torques in units of 100 Nm, soft rows divided by the same scale,
+move by tens of Nm. Here: torques in units of 100 Nm, soft-bound rows in units of 10 rad/s,
 eps_abs = eps_rel = 1e-7, polishing on (a tiny linear slack cost keeps it from being skipped),
 and a single Ruiz scaling pass (measured: fewer iterations and fewer iteration-limit failures
 than OSQP's default 10 passes on this QP). The first move then agrees with an exact dense
@@ -115,7 +115,8 @@ class MpcParams:
     active set (otherwise it skips and prints to stdout); it lowers an active slack by only
     slack_linear_weight / (2 slack_weight) = 5e-6 rad/s.
     input_scale_nm and slack_scale_rad_s scale the decision variables (z = u / input_scale,
-    z_eps = eps / slack_scale); they change the conditioning, not the optimum.
+    z_eps = eps / slack_scale) and soft_row_scale_s_rad scales the soft-bound rows (rad/s);
+    they change the conditioning, not the optimum.
     osqp_*: OSQP settings (see the module doc for the choices); osqp_time_limit_s = 0
     disables the time limit and the fixed osqp_adaptive_rho_interval replaces OSQP's
     timing-based choice, so runs are reproducible. osqp_max_iter bounds the worst case
@@ -137,6 +138,8 @@ class MpcParams:
     slack_linear_weight: float = 1.0
     input_scale_nm: float = 100.0
     slack_scale_rad_s: float = 1.0
+    soft_row_scale_s_rad: float = 0.1
+    osqp_rho: float = 0.1
     osqp_eps_abs: float = 1e-7
     osqp_eps_rel: float = 1e-7
     osqp_max_iter: int = 4000
@@ -154,6 +157,8 @@ class MpcParams:
             "slack_weight",
             "input_scale_nm",
             "slack_scale_rad_s",
+            "soft_row_scale_s_rad",
+            "osqp_rho",
             "osqp_eps_abs",
             "osqp_eps_rel",
         )
@@ -330,7 +335,10 @@ class MpcSolution:
 class DenseQp:
     """The MPC QP in dense form: minimise 0.5 z'Hz + f'z subject to lower <= A z <= upper.
 
-    The first n_simple_bounds rows of A are the identity (simple bounds on z, in order).
+    Rows of A, in order: n_simple_bounds identity rows (simple bounds on z), M engine-torque
+    rate rows (T_e(i) - T_e(i-1), the first against u_prev through its bounds), then P rows
+    each of w_e(j) + eps >= w_e_min, w_e(j) - eps <= w_e_max and w_c(j) + eps >= w_c_min
+    (j = 1..P; in rad/s times soft_row_scale_s_rad, free response moved into the bounds).
     The first move in Nm is first_move_matrix @ z (no offset: z is scaled inputs); the plan is
     plan_matrix @ z reshaped to (M, 2); the slack in rad/s is slack_scale_rad_s * z[-1].
     Infinite bounds are +-inf.
@@ -454,14 +462,14 @@ class _CondensedQp:
         self.s_u, self.s_e = s_u, s_e
 
         # Constraint rows: simple bounds on z (n), engine-torque rate (M), soft w_e >= min (P),
-        # soft w_e <= max (P), soft w_c >= min (P). Soft rows are in rad/s divided by the input
-        # scale, so that all rows are O(1) in z.
+        # soft w_e <= max (P), soft w_c >= min (P). Soft rows are in rad/s times
+        # soft_row_scale_s_rad (row scaling changes OSQP's convergence, not the solution).
         rate = np.zeros((m_h, self.n))
         for i in range(m_h):
             rate[i, 2 * i] = 1.0
             if i > 0:
                 rate[i, 2 * (i - 1)] = -1.0
-        rs = 1.0 / s_u
+        rs = params.soft_row_scale_s_rad
         g_we = self.g_u[self.sel_we] * s_u
         g_wc = ratio * self.g_u[self.sel_ww] * s_u
         col_eps = np.full((p_h, 1), s_e)
@@ -730,6 +738,7 @@ class LaunchMpc:
             # A fixed interval (not OSQP's timing-based automatic one) keeps runs reproducible.
             adaptive_rho_interval=prm.osqp_adaptive_rho_interval,
             scaling=prm.osqp_scaling,
+            rho=prm.osqp_rho,
             time_limit=prm.osqp_time_limit_s if prm.osqp_time_limit_s > 0 else 1e10,
         )
         self._last_plan: np.ndarray | None = None  # (M, 2) Nm of the last optimal solve
@@ -805,10 +814,10 @@ class LaunchMpc:
         t0 = time.perf_counter_ns()
         self._solver.update(q=f, l=lower, u=upper)
         result = self._solver.solve(raise_error=False)
+        iterations = int(result.info.iter)
         solve_time_us = (time.perf_counter_ns() - t0) / 1000.0
         info = result.info
         status_val = int(info.status_val)
-        iterations = int(info.iter)
 
         z = None if result.x is None else np.asarray(result.x, dtype=float)
         status = QpStatus.OPTIMAL
