@@ -242,13 +242,23 @@ def time_exact(qps: Sequence[DenseQp]) -> tuple[list[float], np.ndarray]:
     return times, np.asarray(moves, dtype=float)
 
 
-def time_cvxpy(qps: Sequence[DenseQp], solver: str = "CLARABEL") -> tuple[list[float], np.ndarray]:
+CLARABEL_TIGHT = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+def time_cvxpy(
+    qps: Sequence[DenseQp],
+    solver: str = "CLARABEL",
+    solver_options: dict[str, float] | None = None,
+) -> tuple[list[float], np.ndarray]:
     """A parametrised cvxpy problem, built once and re-solved per QP: (times us, first moves).
 
     minimise 0.5 |R z + c|^2 s.t. A z >= l, A z <= u on the finite rows, with H = R'R
     (Cholesky) and c = R^-T f, so the optimum is that of 0.5 z'Hz + f'z. R, c, l, u are
-    parameters (DPP), so cvxpy canonicalises once.
+    parameters (DPP), so cvxpy canonicalises once. solver_options default to CLARABEL_TIGHT
+    for Clarabel (its default tolerances miss the first move by ~0.01 Nm on the stiffest QPs).
     """
+    if solver_options is None:
+        solver_options = CLARABEL_TIGHT if solver == "CLARABEL" else {}
     import cvxpy as cp  # dev-only dependency
 
     if not qps:
@@ -282,7 +292,7 @@ def time_cvxpy(qps: Sequence[DenseQp], solver: str = "CLARABEL") -> tuple[list[f
         c_par.value = c_vec
         l_par.value = qp.lower[lo_rows]
         u_par.value = qp.upper[hi_rows]
-        problem.solve(solver=solver)
+        problem.solve(solver=solver, **solver_options)
         times.append((time.perf_counter_ns() - t0) / 1000.0)
         if problem.status != cp.OPTIMAL or z.value is None:
             raise RuntimeError(f"cvxpy ({solver}) failed on QP {i}: {problem.status}")
