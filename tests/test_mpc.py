@@ -322,6 +322,22 @@ def test_first_move_matches_exact_along_closed_loop_launches() -> None:
         assert 0.0 < stats["median_us"] <= stats["p99_us"]
 
 
+def test_runs_are_reproducible(driveline: DrivelineParams) -> None:
+    """Two controllers on the same data give bit-identical moves (lockstep golden traces)."""
+    rng = np.random.default_rng(8)
+    cases = [_random_case(rng, ("soft", "rate", "any")[i % 3]) for i in range(30)]
+    runs = []
+    for _ in range(2):
+        mpc = LaunchMpc(driveline)
+        moves = []
+        for weights, x0, u_prev, load, ref in cases:
+            mpc.set_weights(weights)
+            sol = mpc.solve(x0, u_prev, load, ref)
+            moves.append((sol.engine_torque_nm, sol.clutch_torque_nm, sol.iterations))
+        runs.append(moves)
+    assert runs[0] == runs[1]
+
+
 def test_weight_switch_updates_the_same_controller(driveline: DrivelineParams) -> None:
     rng = np.random.default_rng(5)
     prm = MpcParams()

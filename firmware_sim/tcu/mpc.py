@@ -291,7 +291,7 @@ class QpStatus(enum.IntEnum):
     """Outcome of one MPC step (integer codes for the TCU_Diag QpStatus signal)."""
 
     OPTIMAL = 0
-    INACCURATE_FALLBACK = 1  # solved inaccurate, iteration/time limit, polish failed, non-finite
+    INACCURATE_FALLBACK = 1  # solved inaccurate, iteration or time limit, non-finite solution
     INFEASIBLE_FALLBACK = 2  # OSQP reported primal or dual infeasibility
     SOLVER_ERROR_FALLBACK = 3  # any other OSQP outcome
 
