@@ -71,6 +71,48 @@ def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
     )
 
 
+#: Signals that measure the host, not the system: excluded when traces are compared.
+TIMING_SIGNALS = frozenset({("TCU_Diag", "StepTime"), ("TCU_Diag", "DeadlineMisses")})
+
+
+def trace_differences(
+    log_a: str | os.PathLike[str],
+    log_b: str | os.PathLike[str],
+    protocol: Protocol,
+    *,
+    ignore: frozenset[tuple[str, str]] = TIMING_SIGNALS,
+    limit: int = 10,
+) -> list[str]:
+    """Frame-by-frame comparison of two logs, message by message (timestamps and the order in
+    which different senders' frames interleave are not compared). Returns the differences found
+    (at most `limit`); an empty list means the traces are equal."""
+
+    def frames(path: str | os.PathLike[str]) -> dict[str, list[dict[str, float]]]:
+        out: dict[str, list[dict[str, float]]] = {}
+        summary = decode_log(
+            path, protocol, on_frame=lambda _w, f: out.setdefault(f.name, []).append(f.signals)
+        )
+        if summary.problems:
+            out["<problems>"] = [{"text": summary.text()}]  # type: ignore[dict-item]
+        return out
+
+    a, b = frames(log_a), frames(log_b)
+    diffs: list[str] = []
+    for name in sorted(set(a) | set(b)):
+        fa, fb = a.get(name, []), b.get(name, [])
+        if len(fa) != len(fb):
+            diffs.append(f"{name}: {len(fa)} frames vs {len(fb)}")
+        for i, (x, y) in enumerate(zip(fa, fb, strict=False)):
+            bad = [k for k in x if (name, k) not in ignore and x.get(k) != y.get(k)]
+            if bad:
+                k = bad[0]
+                diffs.append(f"{name} frame {i}: {k} = {x[k]} vs {y.get(k)}")
+                break
+        if len(diffs) >= limit:
+            break
+    return diffs
+
+
 def _slope(t: np.ndarray, y: np.ndarray) -> float:
     if len(t) < 2:
         return float("nan")

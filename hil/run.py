@@ -113,21 +113,21 @@ def simulate(
     *,
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
-    frame_hook: Callable[[can.Message], can.Message | None] | None = None,
+    hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
 ) -> SimResult:
     """The three nodes stepped in order in this process on a private virtual bus.
 
     Order per step: the plant sends its frames and the tick, the ECU steps, the TCU steps (it
     has the ECU's frame of this step), the plant collects the replies - exactly the lockstep
-    order of the multi-process run. `frame_hook` may alter or drop (None) each frame on its way
-    to the TCU, for tests of what the TCU reads.
+    order of the multi-process run. `hooks` maps a role (ecu, tcu, plant) to a function that may
+    alter or drop (None) each frame on its way to that node: fault injection for tests.
     """
     seed = scenario.run.seed if seed is None else seed
     protocol = Protocol()
     spec = resolve_bus("virtual", f"clutch-hil-sim-{uuid.uuid4().hex}")
     buses = {role: open_bus(spec) for role in ("plant", "ecu", "tcu", "recorder")}
-    if frame_hook is not None:
-        buses["tcu"] = _HookedBus(buses["tcu"], frame_hook)
+    for role, hook in (hooks or {}).items():
+        buses[role] = _HookedBus(buses[role], hook)
     logs = {role: (run_dir / "nodes" / f"{role}.txt") for role in ROLES_START_ORDER}
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     handles: dict[str, TextIO] = {role: open(path, "w") for role, path in logs.items()}  # noqa: SIM115
