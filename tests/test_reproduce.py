@@ -1,0 +1,233 @@
+"""`hil reproduce`: files, figures (titles, axes, decodable PNGs), the table, and the numbers of
+results.json against an independent recomputation from the documented seeding."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from firmware_sim.tcu.clutch_map import ClutchMapParams
+from firmware_sim.tcu.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
+from firmware_sim.tcu.kisspoint import IdentParams, trust_region_kisspoint
+from firmware_sim.tcu.kisspoint_lm import lm_kisspoint
+from hil import reproduce as rp
+from hil.cli import main
+
+SEED = 11
+CONFIG = rp.ReproduceConfig(
+    trials=6, seed=SEED, sequences=2, engagements=4, figure_engagements=3, skip_closed_loop=True
+)
+FIGURES = ("fig1_iterations.png", "fig2_engagements.png", "fig3_engagements.png")
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory) -> rp.ReproduceResult:
+    return rp.reproduce(tmp_path_factory.mktemp("reproduce") / "out", config=CONFIG)
+
+
+def test_the_folder_holds_the_figures_the_table_and_the_json(result):
+    out = result.out_dir
+    for name in (*FIGURES, "results.md", "results.json"):
+        assert (out / name).is_file(), name
+    assert set(result.files) == {*FIGURES, "results.md", "results.json"}
+    for name in FIGURES:
+        image = matplotlib.image.imread(out / name)  # decodes the PNG
+        assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 600, name
+        assert float(np.std(image[..., :3])) > 0.01, f"{name} is blank"
+    data = json.loads((out / "results.json").read_text())
+    assert data["config"]["trials"] == CONFIG.trials and data["config"]["seed"] == SEED
+    assert [b["figure"]["number"] for b in data["batches"]] == [1, 2, 3]
+    assert len(data["batches"][0]["runs"]) == 2 * CONFIG.trials  # both bound starts
+
+
+def test_figures_have_the_papers_titles_noise_levels_and_labelled_axes(result):
+    infos = {f.name: f for f in result.figures}
+    assert set(infos) == set(FIGURES)
+    expected = {
+        "fig1_iterations.png": ("Fig. 1", ("4.0943",)),
+        "fig2_engagements.png": ("Fig. 2", ("0.002",)),
+        "fig3_engagements.png": ("Fig. 3", ("2.031", "0.001")),
+    }
+    for name, (number, noise) in expected.items():
+        info = infos[name]
+        assert info.title.startswith(number), info.title
+        assert all(n in info.title for n in noise), info.title
+        for ax in info.axes:
+            assert ax.xlabel and ax.ylabel and ax.title, (name, ax)
+            assert "[" in ax.xlabel and "[mm]" in ax.ylabel, (name, ax)
+    fig1 = infos["fig1_iterations.png"]
+    assert [a.title for a in fig1.axes] == [
+        "proposed trust-region method (17)-(20)",
+        "Levenberg-Marquardt baseline",
+    ]
+    assert all("iteration" in a.xlabel for a in fig1.axes)
+    starts = {f"start {s:g} mm" for s in CONFIG.starts_mm}
+    assert any("truth" in label for label in fig1.legend)
+    assert all(any(s in label for label in fig1.legend) for s in starts)
+    for name in ("fig2_engagements.png", "fig3_engagements.png"):
+        axes = infos[name].axes
+        assert "iteration" in axes[0].xlabel and "engagement" in axes[1].xlabel
+        for ax in axes[:2]:
+            text = " ".join(ax.legend)
+            assert "trust region" in text and "Levenberg-Marquardt" in text and "truth" in text
+
+
+def test_the_table_compares_every_statement_and_says_why(result):
+    md = (result.out_dir / "results.md").read_text()
+    assert "| item | paper | measured | verdict | why |" in md
+    for n, paper in ((1, 6), (2, 6), (3, 8)):
+        assert f"| Fig. {n}: iterations to converge" in md
+        assert f"| {paper} iterations from the worst-case initial value |" in md
+        assert f"| Fig. {n}: TR vs LM, one engagement" in md
+        assert f"| Fig. {n}: TR vs LM across {CONFIG.engagements} engagements" in md
+    for item in ("lock-up and engagement time", "engine stall", "kiss-point in the loop"):
+        assert f"| Figs. 5-6: {item} |" in md
+    assert md.count("| not run |") == 4 and "skipped on request" in md
+    assert all(row.verdict in ("agrees", "differs", "not run") for row in result.table)
+    # One markdown row per table row, every cell filled in (the why may be empty only when
+    # the closed loop did not run).
+    rows = [line for line in md.splitlines() if line.startswith("| Fig")]
+    assert len(rows) >= len(result.table)
+    assert all(r.why for r in result.table if r.verdict != "not run")
+
+
+def test_results_json_matches_an_independent_recomputation_of_fig3(result):
+    """Regenerate the Fig. 3 batch from the seeding documented in hil/reproduce.py."""
+    data = json.loads((result.out_dir / "results.json").read_text())
+    batch = data["batches"][2]
+    setting = PAPER_NOISE_SETTINGS[2]
+    assert batch["figure"]["setting"]["name"] == setting.name
+    params, clutch = IdentParams(), ClutchMapParams()
+    rng = np.random.default_rng([SEED, 1, 2])
+    e_tr, e_lm, it_tr, it_lm = [], [], [], []
+    by_start = {}
+    for _ in range(CONFIG.trials):
+        kiss = rng.uniform(3.7, 4.7)
+        ramp_end = rng.uniform(5.8, 6.5)
+        d = make_engagement_data(
+            rng,
+            kiss,
+            CONFIG.samples,
+            setting.torque_noise_var_nm2,
+            setting.xcls_noise_var_mm2,
+            x_end_mm=ramp_end,
+        )
+        for start in (params.lower_mm, params.upper_mm):
+            tr = trust_region_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, start)
+            lm = lm_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, start, clutch)
+            e_tr.append(tr.estimate_mm - kiss)
+            e_lm.append(lm.estimate_mm - kiss)
+            it_tr.append(tr.iterations)
+            it_lm.append(lm.iterations)
+            by_start.setdefault(start, []).append(abs(lm.estimate_mm - kiss))
+    e_tr, e_lm = np.abs(e_tr), np.abs(e_lm)
+    tr_json, lm_json = batch["tr"], batch["lm"]
+    assert tr_json["n"] == lm_json["n"] == 2 * CONFIG.trials
+    assert tr_json["rmse_mm"] == pytest.approx(math.sqrt(np.mean(e_tr**2)), rel=1e-12)
+    assert lm_json["rmse_mm"] == pytest.approx(math.sqrt(np.mean(e_lm**2)), rel=1e-12)
+    assert tr_json["max_abs_error_mm"] == pytest.approx(float(np.max(e_tr)), rel=1e-12)
+    assert tr_json["failures"] == int(np.sum(e_tr > 0.05))
+    assert lm_json["failures"] == int(np.sum(e_lm > 0.05))
+    assert tr_json["iterations_median"] == float(np.median(it_tr))
+    assert tr_json["iterations_max"] == max(it_tr)
+    assert lm_json["iterations_median"] == float(np.median(it_lm))
+    assert lm_json["iterations_max"] == max(it_lm)
+    for start, errors in by_start.items():
+        assert batch["lm_by_start"][f"{start:g}"]["failures"] == int(
+            np.sum(np.array(errors) > 0.05)
+        )
+    # The table quotes these numbers.
+    row = next(r for r in data["table"] if r["item"].startswith("Fig. 3: TR vs LM, one"))
+    assert f"RMSE {math.sqrt(np.mean(e_tr**2)):.4f} mm" in row["measured"]
+    assert f"failures {int(np.sum(e_lm > 0.05))}/{2 * CONFIG.trials}" in row["measured"]
+
+
+def test_the_streaming_sequence_warm_starts_from_the_previous_engagement(result):
+    summary = result.sequences[1]
+    assert len(summary.records) == 2 * CONFIG.sequences
+    for rec in summary.records:
+        assert len(rec.tr_estimates_mm) == len(rec.kiss_true_mm) == CONFIG.engagements
+        assert len(set(rec.kiss_true_mm)) == 1  # no drift by default
+    # LM's run on engagement e starts from its estimate after e - 1: rerunning the second
+    # engagement from the first estimate gives the recorded second estimate.
+    rec = summary.records[0]
+    rng = np.random.default_rng([SEED, 2, 1, 0])
+    kiss0 = rng.uniform(3.7, 4.7)
+    assert rec.kiss_true_mm[0] == kiss0
+    setting = PAPER_NOISE_SETTINGS[1]
+    datas = []
+    for _ in range(2):
+        ramp_end = rng.uniform(5.8, 6.5)
+        datas.append(
+            make_engagement_data(
+                rng,
+                kiss0,
+                CONFIG.samples,
+                setting.torque_noise_var_nm2,
+                setting.xcls_noise_var_mm2,
+                x_end_mm=ramp_end,
+            )
+        )
+    lm1 = lm_kisspoint(datas[0].x_mm, datas[0].slip_rad_s, datas[0].torque_hat_nm, rec.start_mm)
+    lm2 = lm_kisspoint(datas[1].x_mm, datas[1].slip_rad_s, datas[1].torque_hat_nm, lm1.estimate_mm)
+    assert rec.lm_estimates_mm[:2] == (lm1.estimate_mm, lm2.estimate_mm)
+
+
+def test_lm_iterates_start_at_the_start_and_end_at_the_baselines_estimate():
+    d = make_engagement_data(np.random.default_rng(3), 4.2, 150, 4.0943, 0.0, x_end_mm=6.3)
+    for start in (3.0, 6.0):
+        trace = rp.lm_iterates_mm(d, start, CONFIG)
+        lm = lm_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, start)
+        assert trace[0] == start and trace[-1] == pytest.approx(lm.estimate_mm, abs=1e-12)
+        assert len(trace) >= 2 and abs(trace[-1] - 4.2) < 0.05
+
+
+def test_verdict_rules():
+    def stats(failures, rmse, its=(3, 4)):
+        return rp.MethodStats(100, rmse, 2 * rmse, failures, float(np.median(its)), max(its))
+
+    assert rp.comparison_verdict(stats(0, 0.004), stats(17, 0.7), 1e-3)[0] == "agrees"
+    assert rp.comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[0] == "differs"
+    assert "tie" in rp.comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[1]
+    assert rp.comparison_verdict(stats(0, 0.004), stats(0, 0.02), 1e-3)[0] == "agrees"
+    assert rp.comparison_verdict(stats(3, 0.1), stats(1, 0.01), 1e-3)[0] == "differs"
+    assert rp.iterations_verdict(6, stats(0, 0.01, (3, 4)), True)[0] == "agrees"
+    assert rp.iterations_verdict(6, stats(0, 0.01, (5, 7)), True)[0] == "differs"
+    assert rp.iterations_verdict(8, stats(0, 0.01, (3, 4)), False)[0] == "differs"
+
+
+def test_closed_loop_is_skipped_with_a_reason_when_the_tcu_firmware_is_missing(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setattr(rp, "TCU_APP_MODULE", "firmware_sim.tcu.no_such_app")
+    config = rp.ReproduceConfig(trials=1, sequences=1, engagements=1, figure_engagements=1)
+    closed = rp.run_closed_loop(tmp_path, config)
+    assert closed.status == "skipped"
+    assert "firmware_sim/tcu/no_such_app.py" in closed.message
+    assert not (tmp_path / "closed_loop").exists()
+    rows = rp.build_table([], [], closed, config)
+    assert len(rows) == 4 and all(r.verdict == "not run" for r in rows)
+    assert all("not present" in r.measured for r in rows)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="trials"):
+        rp.ReproduceConfig(trials=0)
+    with pytest.raises(ValueError, match="bounds"):
+        rp.ReproduceConfig(kiss_range_mm=(2.5, 4.0))
+    with pytest.raises(ValueError, match="bounds"):
+        rp.ReproduceConfig(drift_mm_per_engagement=0.2, engagements=12)
+
+
+def test_cli_reproduce_writes_the_folder(tmp_path, capsys):
+    out = tmp_path / "repro"
+    assert main(["reproduce", "--out", str(out), "--trials", "2", "--skip-closed-loop"]) == 0
+    text = capsys.readouterr().out
+    assert "closed loop: skipped" in text
+    assert (out / "results.md").is_file() and (out / "fig1_iterations.png").is_file()
+    assert json.loads((out / "results.json").read_text())["config"]["trials"] == 2
+    assert main(["reproduce", "--out", str(out), "--trials", "0"]) == 2
