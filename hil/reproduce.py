@@ -91,6 +91,16 @@ __all__ = [
     "method_stats",
     "iterations_verdict",
     "comparison_verdict",
+    "summarise_batch",
+    "summarise_sequences",
+    "run_closed_loop",
+    "plot_fig1",
+    "plot_sequence_figure",
+    "figure_info",
+    "AxisInfo",
+    "build_table",
+    "render_markdown",
+    "results_json",
 ]
 
 TCU_APP_MODULE = "firmware_sim.tcu.app"
@@ -328,6 +338,7 @@ class ClosedLoopResult:
     signal_samples: dict[str, int] | None = None
     steps: int | None = None
     wall_s: float | None = None
+    kisspoint_initial_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -922,6 +933,7 @@ def run_closed_loop(out_dir: Path, config: ReproduceConfig) -> ClosedLoopResult:
             shutil.copyfile(run_dir / src, out_dir / dst)
             copied.append(dst)
     samples = {f"{m}.{s}": int(len(trace.get(m, s)[1])) for m, s in (*SIGNALS_FIG5, *SIGNALS_FIG6)}
+    _, kiss_est = trace.get("TCU_IdentStatus", "KissPointEstimate")
     return ClosedLoopResult(
         "ok",
         f"{scenario.name}: {sim.steps} steps, seed {config.seed}",
@@ -932,6 +944,7 @@ def run_closed_loop(out_dir: Path, config: ReproduceConfig) -> ClosedLoopResult:
         signal_samples=samples,
         steps=sim.steps,
         wall_s=sim.wall_s,
+        kisspoint_initial_mm=float(kiss_est[0]) if len(kiss_est) else None,
     )
 
 
@@ -1067,7 +1080,7 @@ def _closed_loop_rows(closed: ClosedLoopResult, config: ReproduceConfig) -> list
     items = (
         (
             "Figs. 5-6: lock-up and engagement time",
-            "comfortable lock-up, reasonable engagement time",
+            "comfortable lock-up, reasonable engagement time (no number given)",
         ),
         ("Figs. 5-6: engine stall", "no stall: w_e >= w_e^kill = 60 rad/s (13)"),
         ("Figs. 5-6: kiss-point in the loop", "identification robust enough to update x_cnt"),
@@ -1077,8 +1090,11 @@ def _closed_loop_rows(closed: ClosedLoopResult, config: ReproduceConfig) -> list
         ),
     )
     if closed.status != "ok" or closed.metrics is None:
-        verdict = "not run" if closed.status == "skipped" else "failed"
-        return [TableRow(i, p, f"{closed.status}: {closed.message}", verdict, "") for i, p in items]
+        verdict = "not run" if closed.status == "skipped" else "differs"
+        why = "" if closed.status == "skipped" else "the closed-loop run failed"
+        return [
+            TableRow(i, p, f"{closed.status}: {closed.message}", verdict, why) for i, p in items
+        ]
     m = closed.metrics
     rows = []
     t_eng = m.get("engagement_time_s")
@@ -1095,7 +1111,9 @@ def _closed_loop_rows(closed: ClosedLoopResult, config: ReproduceConfig) -> list
                 else f"; slip acceleration at lock-up {m['lockup_slip_accel_rad_s2']:.1f} rad/s^2"
             ),
             "agrees" if locked else "differs",
-            "the paper gives no number; lock-up reached" if locked else "no lock-up",
+            "lock-up reached; the paper gives no number for the time or the comfort"
+            if locked
+            else "no lock-up",
         )
     )
     stalled = m.get("stalled")
@@ -1108,7 +1126,9 @@ def _closed_loop_rows(closed: ClosedLoopResult, config: ReproduceConfig) -> list
             f"stalled: {stalled}; min engine speed "
             + ("n/a" if w_min is None else f"{w_min:.1f} rad/s"),
             "agrees" if ok else "differs",
-            "" if ok else "stall or engine speed below 60 rad/s",
+            "no stall, engine speed stayed >= 60 rad/s"
+            if ok
+            else "stall or engine speed below 60 rad/s",
         )
     )
     err = m.get("kisspoint_error_mm")
@@ -1126,7 +1146,12 @@ def _closed_loop_rows(closed: ClosedLoopResult, config: ReproduceConfig) -> list
             + ", true "
             + ("n/a" if m.get("kisspoint_true_mm") is None else f"{m['kisspoint_true_mm']:.3f} mm")
             + ", error "
-            + ("n/a" if err is None else f"{err:+.3f} mm"),
+            + ("n/a" if err is None else f"{err:+.3f} mm")
+            + (
+                ""
+                if closed.kisspoint_initial_mm is None
+                else f" (the TCU's first reported estimate: {closed.kisspoint_initial_mm:.3f} mm)"
+            ),
             "agrees" if ok else "differs",
             f"|error| <= {config.tolerance_mm:g} mm"
             if ok

@@ -3,6 +3,7 @@ results.json against an independent recomputation from the documented seeding.""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 
@@ -231,3 +232,28 @@ def test_cli_reproduce_writes_the_folder(tmp_path, capsys):
     assert (out / "results.md").is_file() and (out / "fig1_iterations.png").is_file()
     assert json.loads((out / "results.json").read_text())["config"]["trials"] == 2
     assert main(["reproduce", "--out", str(out), "--trials", "0"]) == 2
+
+
+def test_closed_loop_launch_gives_figs_5_6_and_the_metrics_rows(tmp_path):
+    if importlib.util.find_spec(rp.TCU_APP_MODULE) is None:
+        pytest.skip(f"{rp.TCU_APP_MODULE} is not present yet: the closed loop cannot run")
+    config = rp.ReproduceConfig(trials=1, sequences=1, engagements=1, figure_engagements=1)
+    closed = rp.run_closed_loop(tmp_path, config)
+    assert closed.status == "ok", closed.message
+    assert closed.figures == ("fig5_torques.png", "fig6_speeds.png")
+    for name in closed.figures:
+        assert matplotlib.image.imread(tmp_path / name).ndim == 3
+    metrics = json.loads((tmp_path / "closed_loop" / "metrics.json").read_text())
+    assert metrics["engagement_time_s"] == closed.metrics["engagement_time_s"]
+    assert all(n > 0 for n in closed.signal_samples.values()), closed.signal_samples
+    rows = rp.build_table([], [], closed, config)
+    assert [r.item for r in rows] == [
+        "Figs. 5-6: lock-up and engagement time",
+        "Figs. 5-6: engine stall",
+        "Figs. 5-6: kiss-point in the loop",
+        "Figs. 5-6: plotted signals",
+    ]
+    assert all(r.verdict in ("agrees", "differs") and r.why for r in rows)
+    err = metrics["kisspoint_error_mm"]
+    assert f"error {err:+.3f} mm" in rows[2].measured
+    assert rows[1].verdict == ("agrees" if not metrics["stalled"] else "differs")
