@@ -915,9 +915,7 @@ def run_closed_loop(out_dir: Path, config: ReproduceConfig) -> ClosedLoopResult:
     from hil.scenario import load_scenario
 
     run_dir = out_dir / "closed_loop"
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
     try:
         scenario = load_scenario(config.scenario)
         sim = simulate(scenario, run_dir, seed=config.seed)
@@ -1295,8 +1293,11 @@ def reproduce(
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # Outputs of an earlier closed-loop run must not pass for this run's.
     for stale in ("fig5_torques.png", "fig6_speeds.png"):
         (out / stale).unlink(missing_ok=True)
+    if (out / "closed_loop").is_dir():
+        shutil.rmtree(out / "closed_loop")
 
     batches, batch_data = [], []
     for i, figure in enumerate(PAPER_FIGURES):

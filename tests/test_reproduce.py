@@ -257,3 +257,16 @@ def test_closed_loop_launch_gives_figs_5_6_and_the_metrics_rows(tmp_path):
     err = metrics["kisspoint_error_mm"]
     assert f"error {err:+.3f} mm" in rows[2].measured
     assert rows[1].verdict == ("agrees" if not metrics["stalled"] else "differs")
+
+
+def test_a_rerun_without_the_closed_loop_removes_the_old_closed_loop_outputs(tmp_path):
+    out = tmp_path / "out"
+    (out / "closed_loop").mkdir(parents=True)
+    (out / "closed_loop" / "bus.log").write_text("")
+    (out / "fig5_torques.png").write_bytes(b"old")
+    config = rp.ReproduceConfig(
+        trials=1, sequences=1, engagements=1, figure_engagements=1, skip_closed_loop=True
+    )
+    result = rp.reproduce(out, config=config)
+    assert not (out / "closed_loop").exists() and not (out / "fig5_torques.png").exists()
+    assert "closed_loop/" not in result.files
