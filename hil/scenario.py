@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_sim.ecu import EcuParams
+from firmware_sim.tcu.params import TcuParams
 from hil.plant.openloop import OpenLoopParams
 from hil.plant.params import (
     ActuatorParams,
@@ -69,6 +70,7 @@ SECTIONS: dict[str, type] = {
     "ecu": EcuParams,
     "openloop": OpenLoopParams,
     "run": RunParams,
+    "tcu": TcuParams,
 }
 # the sections that are fields of ``Scenario``; any other registered section goes to ``extra``
 _CORE_SECTIONS = (

@@ -1,0 +1,383 @@
+"""The TCU application: one 10 ms step of the paper's joint structure (Fig. 4), no CAN.
+
+`TcuApp(params).step(TcuInputs) -> TcuOutputs`, per step:
+
+1. estimate the clutch torque T_fc with the Kalman filter on (4)/(16b) from the ECU's actual
+   engine torque and engine speed (`ClutchTorqueKalman`);
+2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to measured,
+   slip w_e - w_c, T_fc estimate) to `KissPointIdentifier`, which runs the trust region
+   (17)-(20) per slot of samples, warm-started from its last estimate;
+3. the `Supervisor`: state, fault, launch references;
+4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
+   rewrites OSQP's P values) and the load torque T_w as measured disturbance;
+5. the clutch map inverse of (1)-(2) turns the MPC's T_fc set-point into a throwout-bearing
+   command with the identified kiss-point (this is how identification closes the loop); the
+   engine torque set-point becomes the OVERRIDE torque request.
+
+Timing of the loop (the rig's lockstep order): the ECU has already applied this step's engine
+torque T_e,k (reported in the inputs, acting over [t_k, t_k+1]); the torque request sent now acts
+from t_k+1 on, through the ECU's build-up (rate limit and first-order lag). The TCU therefore
+(a) starts the MPC from the state predicted to t_k+1 with the model (9) and the inputs already
+applied over [t_k, t_k+1] (T_e,k and the previous clutch set-point: the actuator lag makes the
+new clutch command act mostly after t_k+1 too), so the MPC's first move is the input over
+[t_k+1, t_k+2]; (b) asks the ECU for the torque that its nominal lag turns into that first move
+in one step, R = T_e,k + (T_e* - T_e,k) / (1 - exp(-dt / lag)), which stays within the ECU's
+rate limit because |T_e* - T_e,k| <= 20 Nm by (12).
+
+The standing car: the Coulomb parts of (8) (rolling resistance, brake) hold a standing wheel
+but cannot push it backwards, which the linear model (5) cannot express. At standstill the
+measured T_w is therefore capped at the nominal grade + rolling torque (the brake only holds),
+and a wheel speed reading within the noise band counts as zero. With that, the soft constraint
+(14) w_c >= 0 makes the MPC pre-load the clutch against the grade as the launch starts (hill
+hold), and sensor noise on a standing wheel does not look like roll-back.
+
+The step's wall time (time.perf_counter_ns) is reported in `step_time_us`; `timing` keeps
+count, p50, p99 and max.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
+from firmware_sim.tcu.estimator import ClutchTorqueKalman
+from firmware_sim.tcu.io import (
+    IdentStatus,
+    QpStatus,
+    TcuInputs,
+    TcuOutputs,
+    TcuState,
+    TorqueRequestMode,
+)
+from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
+from firmware_sim.tcu.kisspoint import IdentStatus as RunStatus
+from firmware_sim.tcu.mpc import LaunchMpc, MpcPhase, MpcSolution
+from firmware_sim.tcu.mpc import QpStatus as MpcQpStatus
+from firmware_sim.tcu.params import TcuParams
+from firmware_sim.tcu.supervisor import (
+    MPC_PHASE,
+    Supervisor,
+    SupervisorInputs,
+    SupervisorOutputs,
+    check_inputs,
+    ramp_towards,
+)
+
+__all__ = ["StepTimer", "TcuApp", "TimingStats"]
+
+_QP_STATUS = {
+    MpcQpStatus.OPTIMAL: QpStatus.OPTIMAL,
+    MpcQpStatus.INACCURATE_FALLBACK: QpStatus.INACCURATE_FALLBACK,
+    MpcQpStatus.INFEASIBLE_FALLBACK: QpStatus.INFEASIBLE_FALLBACK,
+    MpcQpStatus.SOLVER_ERROR_FALLBACK: QpStatus.ERROR,
+}
+_IDENT_STATUS = {
+    RunStatus.CONVERGED: IdentStatus.CONVERGED,
+    RunStatus.MAX_ITER: IdentStatus.MAX_ITERATIONS,
+    RunStatus.INSUFFICIENT_EXCITATION: IdentStatus.INSUFFICIENT_EXCITATION,
+    RunStatus.NO_DATA: IdentStatus.NO_DATA,
+}
+_SPEED_REF_MAX_RAD_S = 650.0  # range of the DBC's speed-reference signals
+
+
+@dataclass(frozen=True)
+class TimingStats:
+    """Step wall times [us]: count of all steps, p50/p99 over the last `window`, max of all."""
+
+    count: int
+    p50_us: float
+    p99_us: float
+    max_us: float
+    window: int
+
+
+class StepTimer:
+    """A small timing record: the last `window` step times in a ring, count and max of all."""
+
+    def __init__(self, window: int) -> None:
+        if not (isinstance(window, int) and window >= 1):
+            raise ValueError(f"window must be an integer >= 1, got {window!r}")
+        self._ring = np.zeros(window)
+        self._count = 0
+        self._max = 0.0
+
+    def record(self, time_us: float) -> None:
+        self._ring[self._count % self._ring.size] = time_us
+        self._count += 1
+        self._max = max(self._max, time_us)
+
+    @property
+    def stats(self) -> TimingStats:
+        n = min(self._count, self._ring.size)
+        if n == 0:
+            return TimingStats(0, math.nan, math.nan, math.nan, self._ring.size)
+        p50, p99 = np.percentile(self._ring[:n], [50.0, 99.0])
+        return TimingStats(self._count, float(p50), float(p99), self._max, self._ring.size)
+
+
+class TcuApp:
+    """The TCU firmware: `step(TcuInputs) -> TcuOutputs` every 10 ms (see the module doc)."""
+
+    def __init__(self, params: TcuParams | None = None) -> None:
+        p = TcuParams() if params is None else params
+        if not isinstance(p, TcuParams):
+            raise ValueError(f"params must be a TcuParams, got {p!r}")
+        self.params = p
+        self._clutch = p.clutch_map_params()
+        self._kalman = ClutchTorqueKalman(p.estimator_params())
+        self._ident = KissPointIdentifier(p.ident_params(), self._clutch, p.kisspoint_initial_mm)
+        self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
+        self._mpc = LaunchMpc(p.driveline_params(), p.mpc_params(), self._weights[MpcPhase.SLIP])
+        self._a_d, self._b_d = self._mpc.discrete_model
+        self._supervisor = Supervisor(p)
+        self._timer = StepTimer(p.timing_window)
+        self._lag_gain = (
+            1.0 if p.ecu_torque_lag_s == 0.0 else -math.expm1(-p.dt_s / p.ecu_torque_lag_s)
+        )
+        self._step_index = 0
+        self._x_cmd_mm = 0.0
+        self._tfc_sp_nm = 0.0
+        self._te_sp_nm = math.nan
+        self._request_nm = 0.0
+        self._handback_done = True
+        self._qp_fallback = False
+        self._last_mpc: MpcSolution | None = None
+        self._ident_result: IdentResult | None = None
+        self._ident_slots = 0
+        self._last_estimate_nm = 0.0
+        self._kiss_used_mm = self._ident.estimate_mm
+
+    # -- read-only views ----------------------------------------------------------------------
+    @property
+    def state(self) -> TcuState:
+        return self._supervisor.state
+
+    @property
+    def time_s(self) -> float:
+        """TCU time of the next step [s] (step index times dt)."""
+        return self._step_index * self.params.dt_s
+
+    @property
+    def kisspoint_estimate_mm(self) -> float:
+        return self._ident.estimate_mm
+
+    @property
+    def timing(self) -> TimingStats:
+        """count, p50, p99 and max of the step wall time [us]."""
+        return self._timer.stats
+
+    @property
+    def kisspoint_used_mm(self) -> float:
+        """The kiss-point the clutch map inverse uses (the estimate, slew-limited)."""
+        return self._kiss_used_mm
+
+    @property
+    def last_mpc_solution(self) -> MpcSolution | None:
+        """The MPC's solution of the last step in which it ran (None before the first)."""
+        return self._last_mpc
+
+    @property
+    def engine_torque_setpoint_nm(self) -> float:
+        """The MPC's engine-torque move T_e* of this step (NaN when the MPC did not run)."""
+        return self._te_sp_nm
+
+    @property
+    def last_ident_result(self) -> IdentResult | None:
+        return self._ident_result
+
+    @property
+    def supervisor(self) -> Supervisor:
+        return self._supervisor
+
+    # -- the step -----------------------------------------------------------------------------
+    def step(self, inputs: TcuInputs) -> TcuOutputs:
+        """One 10 ms step (see the module docstring)."""
+        t0 = time.perf_counter_ns()
+        if not isinstance(inputs, TcuInputs):
+            raise ValueError(f"inputs must be a TcuInputs, got {inputs!r}")
+        p = self.params
+        time_s = self._step_index * p.dt_s
+        self._step_index += 1
+        check = check_inputs(inputs)
+
+        # (1) clutch-torque estimate (16b), Kalman filter on the engine side (4).
+        if check.ecu_ok:
+            est = self._kalman.update(inputs.engine_torque_nm, inputs.engine_speed_rad_s)
+            engine_speed = est.speed_rad_s
+            self._last_estimate_nm = est.torque_nm
+        else:
+            self._kalman.reset()
+            engine_speed = inputs.engine_speed_rad_s
+            self._last_estimate_nm = math.nan
+        tfc_hat = self._last_estimate_nm
+        slip = inputs.engine_speed_rad_s - inputs.clutch_speed_rad_s
+
+        # (2) identification on the slip-phase samples (the position measured now results
+        # from the previous step's command, in the previous step's state).
+        if self._supervisor.state in MPC_PHASE and check.ok:
+            result = self._ident.add_sample(inputs.throwout_pos_mm, slip, tfc_hat)
+            if result is not None:
+                self._ident_result = result
+                self._ident_slots += 1
+
+        # (3) supervisor.
+        sup = self._supervisor.step(
+            SupervisorInputs(
+                time_s=time_s,
+                engine_speed_rad_s=engine_speed,
+                clutch_speed_rad_s=inputs.clutch_speed_rad_s,
+                slip_rad_s=slip,
+                accel_pedal_pct=inputs.accel_pedal_pct,
+                brake_pedal_pct=inputs.brake_pedal_pct,
+                launch_request=bool(inputs.launch_request),
+                throwout_pos_mm=inputs.throwout_pos_mm,
+                inputs=check,
+                qp_fallback=self._qp_fallback,
+            )
+        )
+        state = sup.state
+        if sup.entered and state is TcuState.LAUNCH:
+            # A new engagement: fresh identification window (estimate kept), fresh MPC plan.
+            self._ident.reset_window()
+            self._mpc.reset()
+            self._tfc_sp_nm = 0.0
+
+        # (4)-(5) commands for the state.
+        qp_status = QpStatus.NOT_RUN
+        qp_iterations = 0
+        slack = 0.0
+        self._qp_fallback = False
+        self._te_sp_nm = math.nan
+        self._kiss_used_mm = ramp_towards(
+            self._kiss_used_mm, self._ident.estimate_mm, p.kisspoint_slew_mm_s * p.dt_s
+        )
+        kiss = self._kiss_used_mm
+        mode = TorqueRequestMode.NONE
+        request = 0.0
+        we_ref = min(max(engine_speed, 0.0), _SPEED_REF_MAX_RAD_S) if check.ecu_ok else 0.0
+        wc_ref = (
+            min(max(inputs.clutch_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S)
+            if inputs.driveline_valid and math.isfinite(inputs.clutch_speed_rad_s)
+            else 0.0
+        )
+        if sup.phase is not None:
+            sol, qp_status = self._run_mpc(inputs, sup, time_s, engine_speed)
+            if sol is not None:
+                qp_iterations = sol.iterations
+                slack = sol.slack if math.isfinite(sol.slack) else 0.0
+            self._qp_fallback = qp_status is not QpStatus.OPTIMAL
+            te_now = inputs.engine_torque_nm
+            request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
+            request = min(max(request, p.mpc_engine_torque_min_nm), p.mpc_engine_torque_max_nm)
+            mode = TorqueRequestMode.OVERRIDE
+            self._x_cmd_mm = float(
+                throwout_for_torque_mm(
+                    self._tfc_sp_nm, kiss, slip, self._clutch, standby_gap_mm=p.standby_gap_mm
+                )
+            )
+            assert sup.plan is not None
+            r_e, r_c = sup.plan.references(time_s)
+            we_ref = min(float(r_e), _SPEED_REF_MAX_RAD_S)
+            wc_ref = min(float(r_c), _SPEED_REF_MAX_RAD_S)
+        elif state is TcuState.ENGAGED:
+            if sup.entered:
+                # Bumpless hand-back: start from the torque the ECU applies now.
+                self._request_nm = inputs.engine_torque_nm
+                self._handback_done = False
+            self._x_cmd_mm = ramp_towards(
+                self._x_cmd_mm, p.closed_position_mm, p.close_rate_mm_s * p.dt_s
+            )
+            if not self._handback_done:
+                demand = inputs.driver_torque_demand_nm
+                self._request_nm = ramp_towards(
+                    self._request_nm, demand, p.handback_rate_nm_s * p.dt_s
+                )
+                if abs(self._request_nm - demand) <= p.handback_tol_nm:
+                    self._handback_done = True
+                else:
+                    mode = TorqueRequestMode.OVERRIDE
+                    request = self._request_nm
+            # What the clutch can hold locked at the command.
+            self._tfc_sp_nm = float(clutch_torque_nm(self._x_cmd_mm, kiss, 0.0, self._clutch))
+        elif state is TcuState.IDLE:
+            self._x_cmd_mm = max(kiss - p.standby_gap_mm, 0.0)
+            self._tfc_sp_nm = 0.0
+        else:  # OPENING, FAULT: clutch fully open, torque request released
+            self._x_cmd_mm = 0.0
+            self._tfc_sp_nm = 0.0
+
+        result = self._ident_result
+        if result is None:
+            ident_status, ident_iter, ident_rms = IdentStatus.NO_DATA, 0, 0.0
+        else:
+            ident_status = _IDENT_STATUS.get(result.status, IdentStatus.FAILED)
+            ident_iter = result.iterations
+            ident_rms = result.residual_rms_nm if math.isfinite(result.residual_rms_nm) else 0.0
+        elapsed_us = (time.perf_counter_ns() - t0) / 1000.0
+        self._timer.record(elapsed_us)
+        return TcuOutputs(
+            state=state,
+            throwout_cmd_mm=self._x_cmd_mm,
+            clutch_torque_setpoint_nm=self._tfc_sp_nm,
+            torque_request_nm=request,
+            torque_request_mode=mode,
+            clutch_torque_estimate_nm=tfc_hat if math.isfinite(tfc_hat) else 0.0,
+            engine_speed_ref_rad_s=we_ref,
+            clutch_speed_ref_rad_s=wc_ref,
+            kisspoint_estimate_mm=self._ident.estimate_mm,
+            ident_status=ident_status,
+            ident_iterations=ident_iter,
+            ident_residual_rms_nm=ident_rms,
+            ident_window_samples=self._ident.window_size,
+            ident_slots=self._ident_slots,
+            qp_status=qp_status,
+            qp_iterations=qp_iterations,
+            slack=slack,
+            fault=sup.fault,
+            fault_ecu_timeout=check.ecu_timeout,
+            fault_plant_timeout=check.plant_timeout,
+            fault_driver_timeout=check.driver_timeout,
+            fault_qp_fallback=self._qp_fallback,
+            fault_stall_risk=sup.stall_risk,
+            step_time_us=elapsed_us,
+        )
+
+    def _run_mpc(
+        self, inputs: TcuInputs, sup: SupervisorOutputs, time_s: float, engine_speed: float
+    ) -> tuple[MpcSolution | None, QpStatus]:
+        """Step (4): the MPC from the state predicted to t_k+1 (module doc); sets the set-points."""
+        p = self.params
+        assert sup.phase is not None and sup.plan is not None
+        self._mpc.set_weights(self._weights[sup.phase])
+        wheel = inputs.wheel_speed_rad_s
+        load = inputs.load_torque_nm
+        standstill = abs(wheel) < p.wheel_standstill_rad_s
+        if standstill:
+            wheel = 0.0
+            load = min(load, p.standstill_load_nm(inputs.road_slope_rad))
+        te_now = inputs.engine_torque_nm
+        x_next = self._a_d @ np.array([engine_speed, wheel]) + self._b_d @ np.array(
+            [te_now, self._tfc_sp_nm, load]
+        )
+        if standstill:
+            x_next[1] = max(x_next[1], 0.0)  # a held wheel does not roll back
+        horizon = p.mpc_prediction_horizon
+        times = time_s + p.dt_s * np.arange(2, horizon + 2)
+        r_e, r_c = sup.plan.references(times)
+        reference = np.column_stack([r_e, r_c / p.total_ratio])
+        try:
+            sol = self._mpc.solve(x_next, (te_now, self._tfc_sp_nm), load, reference)
+        except ValueError:
+            # Non-finite data reaching the QP: hold the applied inputs (bounded), flag it.
+            self._te_sp_nm = min(
+                max(te_now, p.mpc_engine_torque_min_nm), p.mpc_engine_torque_max_nm
+            )
+            return None, QpStatus.ERROR
+        self._last_mpc = sol
+        self._te_sp_nm = sol.engine_torque_nm
+        self._tfc_sp_nm = sol.clutch_torque_nm
+        return sol, _QP_STATUS[sol.status]
