@@ -43,8 +43,11 @@ vcan:
 
 # The SocketCAN tests on a real vcan0: directly where vcan0 is up, else in a QEMU micro-VM
 # (tools/vcan-vm). CLUTCH_HIL_REQUIRE_VCAN=1 makes a missing vcan0 fail instead of skip.
+# Only the test files that mention socketcan are collected: under emulation, importing every
+# test module just to deselect it takes minutes.
 test-vcan: $(STAMP)
-	CLUTCH_HIL_REQUIRE_VCAN=1 tools/vcan-vm -- $(PY) -m pytest -m socketcan -v -p no:cacheprovider tests $(ARGS)
+	CLUTCH_HIL_REQUIRE_VCAN=1 tools/vcan-vm -- $(PY) -m pytest -m socketcan -v -p no:cacheprovider \
+		$(or $(shell grep -lw socketcan tests/test_*.py 2>/dev/null),tests) $(ARGS)
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .ruff_cache
