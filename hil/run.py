@@ -49,6 +49,7 @@ def new_run_dir(root: str | os.PathLike[str], scenario_name: str) -> Path:
 
 
 def write_scenario(run_dir: Path, scenario: Scenario, seed: int) -> None:
+    run_dir.mkdir(parents=True, exist_ok=True)
     data = scenario.as_dict()
     data["seed_used"] = seed
     (run_dir / "scenario.json").write_text(json.dumps(data, indent=2, default=str) + "\n")

@@ -1,0 +1,214 @@
+"""The closed loop over CAN: three processes vs the in-process sim, realtime metrics, orchestration,
+safe reactions to lost inputs, and HIL_Truth never reaching the firmware."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from hil.protocol import Protocol, Sender
+from hil.report import load_trace, trace_differences, write_report
+from hil.run import run_processes, simulate
+from hil.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+SHORT = ["run.duration_s=4.0"]
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_path) -> None:
+    sim_dir = tmp_path / "sim"
+    simulate(load_scenario("launch_flat", SHORT), sim_dir, seed=3)
+    run_dir = tmp_path / "run"
+    result = run_processes(
+        "launch_flat", SHORT, udp_spec, run_dir, clock="lockstep", seed=3, out=None
+    )
+    assert result.steps == 400
+    diffs = trace_differences(sim_dir / "bus.log", run_dir / "bus.log", protocol)
+    assert diffs == [], "lockstep trace differs from hil sim:\n" + "\n".join(diffs)
+    # Not vacuous: every message of the protocol is in the trace, with a frame per step.
+    trace = load_trace(run_dir / "bus.log", protocol)
+    for name in (
+        "ECU_EngineStatus",
+        "TCU_ClutchCmd",
+        "TCU_EngineTorqueReq",
+        "PLANT_Driveline",
+        "HIL_Truth",
+    ):
+        assert len(trace.series[name]["t_s"]) >= 400, name
+    assert trace.series["TCU_ClutchCmd"]["TcuState"].max() >= 2, "the launch never reached lock-up"
+    for role in ("ecu", "tcu", "plant"):
+        stats = result.nodes[role]
+        assert stats["reply_timeouts"] == 0 and sum(stats["rx_rejected"].values()) == 0, (
+            role,
+            stats,
+        )
+
+
+def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> None:
+    run_dir = tmp_path / "rt"
+    result = run_processes("launch_flat", [], udp_spec, run_dir, clock="realtime", out=None)
+    metrics = write_report(run_dir)
+    expected = {
+        "engagement_time_s",
+        "stalled",
+        "min_engine_speed_rad_s",
+        "lockup_slip_accel_rad_s2",
+        "max_jerk_m_s3",
+        "dissipated_energy_j",
+        "kisspoint_true_mm",
+        "kisspoint_estimate_mm",
+        "kisspoint_error_mm",
+        "id_iterations_max",
+        "tcu_step_us_p50",
+        "tcu_step_us_p99",
+        "deadline_misses",
+        "frames_logged",
+        "frames_rejected",
+    }
+    assert expected <= set(metrics), expected - set(metrics)
+    assert (
+        json.loads((run_dir / "metrics.json").read_text())["frames_logged"]
+        == metrics["frames_logged"]
+    )
+    assert metrics["stalled"] is False and metrics["min_engine_speed_rad_s"] > 60.0
+    assert metrics["lockup_reached"], metrics["launches"]
+    assert 0.3 < metrics["engagement_time_s"] < 3.0
+    assert abs(metrics["kisspoint_error_after_first_launch_mm"]) < 0.1, metrics["launches"]
+    assert 0 < metrics["tcu_step_us_p50"] <= metrics["tcu_step_us_p99"]
+    assert 1 <= metrics["id_iterations_max"] <= 8
+    assert metrics["dissipated_energy_j"] > 0 and metrics["max_jerk_m_s3"] > 0
+    assert metrics["frames_rejected"] == 0
+    assert metrics["frames_logged"] >= 10 * 650  # ten 10 ms messages over ~7 s
+    assert result.nodes["tcu"]["clock"] == "realtime" and result.nodes["tcu"]["steps"] > 500
+    for name in ("torques.png", "speeds.png", "throwout.png"):
+        assert (run_dir / name).stat().st_size > 10_000
+
+
+def test_a_dying_node_stops_the_run(udp_spec, tmp_path) -> None:
+    run_dir = tmp_path / "dies"
+    cmd = [
+        sys.executable,
+        "-m",
+        "hil",
+        "run",
+        "launch_flat",
+        "--clock",
+        "realtime",
+        "--out",
+        str(run_dir),
+        *udp_spec.to_cli_args(),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ready = {role: run_dir / "nodes" / f"{role}.ready" for role in ("ecu", "tcu", "plant")}
+        deadline = time.monotonic() + 60
+        while not all(p.exists() and p.read_text() for p in ready.values()):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "nodes did not start"
+            time.sleep(0.1)
+        pids = {role: int(p.read_text()) for role, p in ready.items()}
+        time.sleep(1.0)
+        os.kill(pids["tcu"], signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode != 0
+    assert "node TCU exited with code -9" in err, err
+    time.sleep(0.5)
+    assert not _pid_alive(pids["ecu"]) and not _pid_alive(pids["plant"]), "orphan node processes"
+
+
+def _tick_tracker():
+    state = {"step": -1}
+
+    def track(msg: can.Message) -> None:
+        if msg.arbitration_id == 0x080:
+            state["step"] = int.from_bytes(msg.data[:4], "little")
+
+    return state, track
+
+
+def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> None:
+    """PLANT_Driveline stops reaching the TCU, TCU_EngineTorqueReq stops reaching the ECU, mid-launch."""
+    lost = range(100, 130)  # steps 1.00..1.29 s: inside the slip phase
+    tcu_state, tcu_track = _tick_tracker()
+    ecu_state, ecu_track = _tick_tracker()
+
+    def tcu_hook(msg):
+        tcu_track(msg)
+        if msg.arbitration_id == 0x200 and tcu_state["step"] + 1 in lost:
+            return None
+        return msg
+
+    def ecu_hook(msg):
+        ecu_track(msg)
+        if msg.arbitration_id == 0x101 and ecu_state["step"] in lost:
+            return None
+        return msg
+
+    simulate(load_scenario("launch_flat"), tmp_path, hooks={"tcu": tcu_hook, "ecu": ecu_hook})
+    trace = load_trace(tmp_path / "bus.log", protocol)
+    cmd = trace.series["TCU_ClutchCmd"]
+    req = trace.series["TCU_EngineTorqueReq"]
+    ecu = trace.series["ECU_EngineStatus"]
+    t = cmd["t_s"]
+    fault = (t >= 1.03) & (t < 1.30)
+    assert (cmd["TcuState"][fault] == 5).all(), "TCU not in FAULT while its driveline input is lost"
+    assert (req["RequestMode"][fault] == 0).all(), "torque request not released in FAULT"
+    assert cmd["ThrowoutPosCmd"][(t >= 1.15) & (t < 1.30)].max() < 4.0, "clutch not opened in FAULT"
+    assert (cmd["TcuState"][t < 1.0] != 5).all() and (cmd["TcuState"][t > 1.45] != 5).all(), (
+        "no recovery"
+    )
+    # The ECU, without a valid request, fell back to the driver's demand (RequestHonoured = 0).
+    te = ecu["t_s"]
+    assert (ecu["RequestHonoured"][(te >= 1.04) & (te < 1.30)] == 0).all()
+    stats = json.loads((tmp_path / "nodes" / "tcu.json").read_text())
+    assert {"event": "timeout", "message": "PLANT_Driveline"}.items() <= stats["events"][0].items()
+    assert any(e["event"] == "recovered" for e in stats["events"])
+    metrics = write_report(tmp_path)
+    assert metrics["stalled"] is False
+
+
+def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
+    """Scrambling every HIL_Truth frame on its way to the TCU changes nothing the TCU sends."""
+    assert "TCU" not in protocol.specs["HIL_Truth"].receivers
+    sender = Sender(protocol)
+
+    def scramble(msg):
+        if msg.arbitration_id == 0x7F0:
+            return sender.message(
+                "HIL_Truth",
+                {
+                    "TrueClutchTorque": 123.4,
+                    "TrueKissPoint": 9.0,
+                    "SlipSpeed": -600.0,
+                    "VehicleAccel": 15.0,
+                    "ClutchState": 1,
+                    "Stalled": 1,
+                    "EngagementIndex": 5,
+                },
+            )
+        return msg
+
+    scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])
+    simulate(scenario, tmp_path / "a", seed=5)
+    simulate(scenario, tmp_path / "b", seed=5, hooks={"tcu": scramble})
+    diffs = trace_differences(tmp_path / "a" / "bus.log", tmp_path / "b" / "bus.log", Protocol())
+    assert diffs == [], diffs
