@@ -126,6 +126,7 @@ def simulate(
     seed = scenario.run.seed if seed is None else seed
     protocol = Protocol()
     spec = resolve_bus("virtual", f"clutch-hil-sim-{uuid.uuid4().hex}")
+    adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
     buses = {role: open_bus(spec) for role in ("plant", "ecu", "tcu", "recorder")}
     for role, hook in (hooks or {}).items():
         buses[role] = _HookedBus(buses[role], hook)
@@ -133,13 +134,7 @@ def simulate(
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     handles: dict[str, TextIO] = {role: open(path, "w") for role, path in logs.items()}  # noqa: SIM115
     nodes = {
-        role: Node(
-            build_adapter(role, scenario, seed),
-            buses[role],
-            protocol,
-            "lockstep",
-            log=handles[role],
-        )
+        role: Node(adapters[role], buses[role], protocol, "lockstep", log=handles[role])
         for role in ROLES_START_ORDER
     }
     write_scenario(run_dir, scenario, seed)
