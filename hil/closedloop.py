@@ -16,6 +16,7 @@ acceleration at lock-up, jerk, dissipated energy, identification).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,7 @@ class ClosedLoopTrace:
     slack: np.ndarray
     fault: np.ndarray
     ident_slots: np.ndarray
+    ident_window_samples: np.ndarray
     ident_iterations: np.ndarray
     ident_status: np.ndarray
     step_time_us: np.ndarray
@@ -165,11 +167,14 @@ def run_closed_loop(
     seed: int | None = None,
     tcu_params: TcuParams | None = None,
     duration_s: float | None = None,
+    input_hook: Callable[[float, TcuInputs], TcuInputs] | None = None,
 ) -> ClosedLoopTrace:
     """Run a scenario closed loop (plant + ECU + TCU, the rig's lockstep order, no CAN).
 
     scenario: a `Scenario` or a name/path for `load_scenario`. seed and duration_s default to
     the scenario's [run] section; tcu_params to its [tcu] section (or `TcuParams()`).
+    input_hook(time_s, inputs) -> inputs: fault injection, applied to the TCU's inputs of each
+    step (e.g. `dataclasses.replace(inputs, ecu_valid=False)` for an ECU timeout).
     """
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
@@ -214,14 +219,15 @@ def run_closed_loop(
                 request_valid=prev is not None,
             )
         )
-        tcu_out = tcu.step(
-            tcu_inputs(
-                out,
-                ecu_out.engine_torque_actual_nm,
-                ecu_out.engine_speed_rad_s,
-                ecu_out.driver_torque_demand_nm,
-            )
+        inputs = tcu_inputs(
+            out,
+            ecu_out.engine_torque_actual_nm,
+            ecu_out.engine_speed_rad_s,
+            ecu_out.driver_torque_demand_nm,
         )
+        if input_hook is not None:
+            inputs = input_hook(out.time_s, inputs)
+        tcu_out = tcu.step(inputs)
         plant.advance(
             PlantInputs(
                 engine_torque_nm=ecu_out.engine_torque_actual_nm,
@@ -263,6 +269,7 @@ def run_closed_loop(
         put("slack", tcu_out.slack)
         put("fault", int(tcu_out.fault))
         put("ident_slots", tcu_out.ident_slots)
+        put("ident_window_samples", tcu_out.ident_window_samples)
         put("ident_iterations", tcu_out.ident_iterations)
         put("ident_status", int(tcu_out.ident_status))
         put("step_time_us", tcu_out.step_time_us)

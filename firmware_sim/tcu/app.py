@@ -150,6 +150,7 @@ class TcuApp:
         self._ident_slots = 0
         self._last_estimate_nm = 0.0
         self._kiss_used_mm = self._ident.estimate_mm
+        self._clutch_gate_open = False
 
     # -- read-only views ----------------------------------------------------------------------
     @property
@@ -245,6 +246,9 @@ class TcuApp:
             self._ident.reset_window()
             self._mpc.reset()
             self._tfc_sp_nm = 0.0
+            self._clutch_gate_open = False
+        if state in MPC_PHASE and slip > p.clutch_gate_slip_rad_s:
+            self._clutch_gate_open = True
 
         # (4)-(5) commands for the state.
         qp_status = QpStatus.NOT_RUN
@@ -379,5 +383,6 @@ class TcuApp:
             return None, QpStatus.ERROR
         self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
-        self._tfc_sp_nm = sol.clutch_torque_nm
+        # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.
+        self._tfc_sp_nm = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
         return sol, _QP_STATUS[sol.status]

@@ -68,6 +68,11 @@ class TcuParams:
     - plan_freeze_s: the plan follows the pedal (its largest value so far) for this long;
     - launch_pedal_min_pct: a launch request needs at least this much pedal; after the pedal
       has passed it, dropping below it again aborts the launch;
+    - launch_min_slip_rad_s: the launch speed is at least the clutch speed at the start plus
+      this (a rolling start, e.g. after a fault, still closes a positive slip);
+    - clutch_gate_slip_rad_s: in LAUNCH the clutch stays at standby until the measured slip
+      has exceeded this once: the model (4)-(5) has T_fc >= 0 driving the wheels, which is
+      wrong while the engine is slower than the clutch (a rolling start from idle);
     - launch_brake_release_pct: the clutch-speed reference starts once the brake pedal is
       below this (hill start: the clutch only holds the car against the grade until then);
     - brake_abort_pct: the driver pressing the brake beyond this (having released it) aborts;
@@ -194,6 +199,8 @@ class TcuParams:
     slip_close_time_s: float = 0.5
     plan_freeze_s: float = 0.25
     launch_pedal_min_pct: float = 1.0
+    launch_min_slip_rad_s: float = 20.0
+    clutch_gate_slip_rad_s: float = 5.0
     launch_brake_release_pct: float = 2.0
     brake_abort_pct: float = 5.0
     lockup_entry_slip_rad_s: float = 20.0
@@ -251,6 +258,8 @@ class TcuParams:
             "standby_gap_mm",
             "plan_freeze_s",
             "launch_pedal_min_pct",
+            "launch_min_slip_rad_s",
+            "clutch_gate_slip_rad_s",
             "launch_brake_release_pct",
             "brake_abort_pct",
             "lockup_push_rad_s2",

@@ -134,7 +134,8 @@ class LaunchPlan:
     reference (brake released) [s], inf while it has not started; engine_speed_start_rad_s,
     clutch_speed_start_rad_s: w_e0, w_c0; launch_speed_rad_s: w_L; engagement_time_s: T (from
     the clutch start); engine_rise_time_s: T_rise; clutch_jerk_time_s: tau; slip_close_time_s:
-    L; push_rate_rad_s2, push_max_rad_s: k_push, s_push (after T).
+    L; push_rate_rad_s2, push_max_rad_s: k_push, s_push (after T); min_slip_rad_s: the launch
+    speed is at least w_c0 + min_slip_rad_s (a rolling start still gets a positive slip).
     """
 
     start_time_s: float
@@ -148,6 +149,7 @@ class LaunchPlan:
     slip_close_time_s: float
     push_rate_rad_s2: float = 0.0
     push_max_rad_s: float = 0.0
+    min_slip_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -167,7 +169,7 @@ class LaunchPlan:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"LaunchPlan.{name}={v!r}: must be finite and > 0")
-        for name in ("push_rate_rad_s2", "push_max_rad_s"):
+        for name in ("push_rate_rad_s2", "push_max_rad_s", "min_slip_rad_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"LaunchPlan.{name}={v!r}: must be finite and >= 0")
@@ -248,7 +250,7 @@ class LaunchPlan:
             self,
             clutch_start_time_s=time_s,
             clutch_speed_start_rad_s=w_c0,
-            launch_speed_rad_s=max(self.launch_speed_rad_s, w_c0),
+            launch_speed_rad_s=max(self.launch_speed_rad_s, w_c0 + self.min_slip_rad_s),
         )
 
 
@@ -279,13 +281,16 @@ def plan_launch(
         clutch_start_time_s=math.inf if clutch_start_time_s is None else clutch_start_time_s,
         engine_speed_start_rad_s=max(engine_speed_rad_s, 0.0),
         clutch_speed_start_rad_s=w_c0,
-        launch_speed_rad_s=max(launch_speed_rad_s(params, pedal_pct), w_c0),
+        launch_speed_rad_s=max(
+            launch_speed_rad_s(params, pedal_pct), w_c0 + params.launch_min_slip_rad_s
+        ),
         engagement_time_s=engagement_time_s(params, pedal_pct),
         engine_rise_time_s=params.engine_rise_time_s,
         clutch_jerk_time_s=params.clutch_jerk_time_s,
         slip_close_time_s=params.slip_close_time_s,
         push_rate_rad_s2=params.lockup_push_rad_s2,
         push_max_rad_s=params.lockup_push_max_rad_s,
+        min_slip_rad_s=params.launch_min_slip_rad_s,
     )
 
 
