@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +29,7 @@ from firmware_sim.tcu.mpc import (
     LaunchMpc,
     MpcParams,
     MpcPhase,
+    MpcProblem,
     MpcWeights,
     default_weights,
 )
@@ -37,6 +37,7 @@ from firmware_sim.tcu.mpc import (
 __all__ = [
     "MpcStepData",
     "launch_qp_sequence",
+    "build_qps",
     "qp_hard_row_count",
     "run_mpc_bench",
     "solve_exact",
@@ -47,21 +48,7 @@ __all__ = [
 ]
 
 IDLE_SPEED_RAD_S = 83.8
-
-
-@dataclass(frozen=True)
-class MpcStepData:
-    """The data of one MPC step: weights, measured state, previous input, load, reference.
-
-    starts_launch marks the first step of a launch (the TCU resets the MPC there).
-    """
-
-    weights: MpcWeights
-    x0_rad_s: tuple[float, float]
-    u_prev_nm: tuple[float, float]
-    load_torque_nm: float
-    reference_rad_s: tuple[float, float]
-    starts_launch: bool = False
+MpcStepData = MpcProblem  # the data of one MPC step
 
 
 def solve_exact(qp: DenseQp) -> tuple[np.ndarray, int, np.ndarray]:
@@ -193,7 +180,7 @@ def summarize_us(times_us: Sequence[float]) -> dict[str, float]:
     return {"median_us": float(np.median(arr)), "p99_us": float(np.quantile(arr, 0.99))}
 
 
-def _build_qps(
+def build_qps(
     steps: Sequence[MpcStepData], driveline: DrivelineParams, params: MpcParams
 ) -> list[DenseQp]:
     mpc = LaunchMpc(driveline, params)
@@ -318,7 +305,7 @@ def run_mpc_bench(
     driveline = driveline if driveline is not None else DrivelineParams.from_vehicle()
     params = params if params is not None else MpcParams()
     steps = launch_qp_sequence(n_steps_per_launch, seed, driveline, params)
-    qps = _build_qps(steps, driveline, params)
+    qps = build_qps(steps, driveline, params)
     t_osqp, u_osqp, fallback = time_osqp(steps, driveline, params)
     t_exact, u_exact = time_exact(qps)
     t_cvxpy, u_cvxpy = time_cvxpy(qps, cvxpy_solver)

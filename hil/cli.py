@@ -240,6 +240,22 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return EXIT_PROBLEMS if closed.status == "failed" else EXIT_OK
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from hil.bench import BenchConfig, run_bench, table, write_bench
+
+    config = BenchConfig(
+        scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs
+    )
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as work:
+        results = run_bench(config, Path(work), say=lambda text: print(text, file=sys.stderr))
+    write_bench(results, args.out)
+    print(table(results))
+    print(f"bench: {args.out}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil",
@@ -359,6 +375,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser(
+        "bench",
+        help="benchmark the TCU step, MPC solvers and identification on closed-loop data",
+        description="Time the TCU step, the MPC on OSQP against an exact dense solver (daqp) and cvxpy, "
+        "and the trust-region identification against Levenberg-Marquardt, side by side on the data of "
+        "one closed-loop run; also hil sim and the lockstep three-process run as multiples of real "
+        "time. Prints a table and writes a JSON file.",
+    )
+    p.add_argument("--out", default="bench.json", help="JSON output (default bench.json)")
+    p.add_argument(
+        "--scenario",
+        default="repeated_launches",
+        help="closed-loop data (default repeated_launches)",
+    )
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
+    p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
+    p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser(
         "reproduce",

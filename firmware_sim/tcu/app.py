@@ -55,7 +55,7 @@ from firmware_sim.tcu.io import (
 )
 from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
 from firmware_sim.tcu.kisspoint import IdentStatus as RunStatus
-from firmware_sim.tcu.mpc import LaunchMpc, MpcPhase, MpcSolution
+from firmware_sim.tcu.mpc import LaunchMpc, MpcPhase, MpcProblem, MpcSolution
 from firmware_sim.tcu.mpc import QpStatus as MpcQpStatus
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.supervisor import (
@@ -146,6 +146,8 @@ class TcuApp:
         self._handback_done = True
         self._qp_fallback = False
         self._last_mpc: MpcSolution | None = None
+        self._last_problem: MpcProblem | None = None
+        self._mpc_fresh = True
         self._ident_result: IdentResult | None = None
         self._ident_slots = 0
         self._last_estimate_nm = 0.0
@@ -180,6 +182,11 @@ class TcuApp:
     def last_mpc_solution(self) -> MpcSolution | None:
         """The MPC's solution of the last step in which it ran (None before the first)."""
         return self._last_mpc
+
+    @property
+    def last_mpc_problem(self) -> MpcProblem | None:
+        """The data the MPC was given in the last step in which it ran (replays, benchmarks)."""
+        return self._last_problem
 
     @property
     def engine_torque_setpoint_nm(self) -> float:
@@ -245,6 +252,7 @@ class TcuApp:
             # A new engagement: fresh identification window (estimate kept), fresh MPC plan.
             self._ident.reset_window()
             self._mpc.reset()
+            self._mpc_fresh = True
             self._tfc_sp_nm = 0.0
             self._clutch_gate_open = False
         if state in MPC_PHASE and slip > p.clutch_gate_slip_rad_s:
@@ -373,6 +381,15 @@ class TcuApp:
         times = time_s + p.dt_s * np.arange(2, horizon + 2)
         r_e, r_c = sup.plan.references(times)
         reference = np.column_stack([r_e, r_c / p.total_ratio])
+        self._last_problem = MpcProblem(
+            self._weights[sup.phase],
+            (float(x_next[0]), float(x_next[1])),
+            (te_now, self._tfc_sp_nm),
+            load,
+            reference,
+            self._mpc_fresh,
+        )
+        self._mpc_fresh = False
         try:
             sol = self._mpc.solve(x_next, (te_now, self._tfc_sp_nm), load, reference)
         except ValueError:

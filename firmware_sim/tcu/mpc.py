@@ -178,9 +178,7 @@ class MpcParams:
         ):
             _finite(name, getattr(self, name))
         if _finite("slack_linear_weight", self.slack_linear_weight) < 0.0:
-            raise ValueError(
-                f"slack_linear_weight must be >= 0, got {self.slack_linear_weight!r}"
-            )
+            raise ValueError(f"slack_linear_weight must be >= 0, got {self.slack_linear_weight!r}")
         for name in (
             "prediction_horizon",
             "control_horizon",
@@ -298,6 +296,22 @@ class QpStatus(enum.IntEnum):
     @property
     def is_fallback(self) -> bool:
         return self is not QpStatus.OPTIMAL
+
+
+@dataclass(frozen=True)
+class MpcProblem:
+    """The data of one MPC solve: weights, state, previous input, load, reference.
+
+    What `LaunchMpc.solve` was given, kept for replays and benchmarks; starts_launch marks the
+    first solve after a reset (a new launch).
+    """
+
+    weights: MpcWeights
+    x0_rad_s: tuple[float, float]
+    u_prev_nm: tuple[float, float]
+    load_torque_nm: float
+    reference_rad_s: np.ndarray | tuple[float, float]
+    starts_launch: bool = False
 
 
 @dataclass(frozen=True)

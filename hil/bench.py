@@ -1,0 +1,256 @@
+"""`hil bench`: timing and accuracy of the TCU's parts, side by side on the same closed-loop data.
+
+One closed-loop run (plant, ECU and TCU in the rig's lockstep order, `hil.closedloop`) gives
+the data: the TCU's inputs of every step, the MPC problem of every step in which the MPC ran,
+and the identification windows of every launch. On that data:
+
+- ``tcu_step``: a fresh `TcuApp` replays the recorded inputs (the same trajectory, since the
+  firmware is deterministic); its step wall time;
+- ``mpc_osqp`` / ``mpc_exact`` / ``mpc_cvxpy``: the firmware's OSQP controller, daqp (exact,
+  dense active set) and a parametrised cvxpy problem on exactly the same QPs, and the largest
+  first-move difference OSQP vs exact;
+- ``ident_tr`` / ``ident_lm``: the trust region and Levenberg-Marquardt on every sliding window
+  of slip-phase samples (measured throwout position, measured slip, the TCU's torque estimate),
+  each started from both bounds (the worst case), against the plant's true kiss-point.
+
+Times are medians and 99th percentiles in microseconds: ratios between rows are meaningful,
+absolute values depend on the machine (recorded in the output).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware_sim.tcu.app import TcuApp
+from firmware_sim.tcu.io import TcuInputs, TcuState
+from firmware_sim.tcu.kisspoint import IdentStatus, trust_region_kisspoint
+from firmware_sim.tcu.kisspoint_lm import lm_kisspoint
+from firmware_sim.tcu.params import TcuParams
+from hil.bench_mpc import MpcStepData, build_qps, summarize_us, time_cvxpy, time_exact, time_osqp
+from hil.closedloop import ClosedLoopTrace, run_closed_loop
+from hil.scenario import load_scenario
+
+FAIL_MM = 0.05
+SLIP_STATES = (TcuState.LAUNCH, TcuState.LOCKUP)
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    scenario: str = "repeated_launches"
+    seed: int = 1
+    cvxpy: bool = True
+    runs: bool = True
+    """Also measure `hil sim` and the lockstep three-process run as multiples of real time."""
+
+
+@dataclass
+class ClosedLoopData:
+    trace: ClosedLoopTrace
+    inputs: list[TcuInputs]
+    tcu_params: TcuParams
+
+
+def closed_loop_data(scenario_name: str, seed: int) -> ClosedLoopData:
+    scenario = load_scenario(scenario_name)
+    inputs: list[TcuInputs] = []
+
+    def record(_t: float, x: TcuInputs) -> TcuInputs:
+        inputs.append(x)
+        return x
+
+    trace = run_closed_loop(scenario, seed=seed, input_hook=record)
+    params = scenario.extra.get("tcu") if hasattr(scenario, "extra") else None
+    return ClosedLoopData(trace, inputs, params if isinstance(params, TcuParams) else TcuParams())
+
+
+def replay_tcu(data: ClosedLoopData) -> tuple[list[float], list[MpcStepData]]:
+    """Step times of a fresh TcuApp on the recorded inputs, and the MPC problems it solved."""
+    app = TcuApp(data.tcu_params)
+    times: list[float] = []
+    problems: list[MpcStepData] = []
+    solved = None
+    for x in data.inputs:
+        t0 = time.perf_counter_ns()
+        app.step(x)
+        times.append((time.perf_counter_ns() - t0) / 1000.0)
+        problem = app.last_mpc_problem
+        if problem is not None and problem is not solved:
+            problems.append(problem)
+            solved = problem
+    return times, problems
+
+
+def ident_windows(
+    data: ClosedLoopData,
+) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+    """Sliding windows of slip-phase samples of each launch: (x, slip, torque estimate, truth)."""
+    tr = data.trace
+    p = data.tcu_params
+    slip_phase = np.isin(tr.state, [int(s) for s in SLIP_STATES])
+    x = tr.meas_throwout_mm
+    slip = tr.meas_engine_speed_rad_s - tr.meas_clutch_speed_rad_s
+    torque = tr.clutch_torque_estimate_nm
+    windows = []
+    starts = np.flatnonzero(slip_phase & ~np.r_[False, slip_phase[:-1]])
+    for s in starts:
+        e = s
+        while e < len(slip_phase) and slip_phase[e]:
+            e += 1
+        for end in range(s + p.ident_slot_samples, e + 1, p.ident_slot_samples):
+            lo = max(s, end - p.ident_window_samples)
+            windows.append(
+                (x[lo:end], slip[lo:end], torque[lo:end], float(tr.true_kisspoint_mm[end - 1]))
+            )
+    return windows
+
+
+def bench_ident(data: ClosedLoopData) -> dict[str, Any]:
+    p = data.tcu_params
+    ident, clutch = p.ident_params(), p.clutch_map_params()
+    t_tr, t_lm, err_tr, err_lm, iters = [], [], [], [], []
+    skipped = 0
+    for x, slip, torque, truth in ident_windows(data):
+        for start in (ident.lower_mm, ident.upper_mm):
+            t0 = time.perf_counter_ns()
+            tr = trust_region_kisspoint(x, slip, torque, start, ident, clutch)
+            t1 = time.perf_counter_ns()
+            if tr.status in (IdentStatus.INSUFFICIENT_EXCITATION, IdentStatus.NO_DATA):
+                skipped += 1
+                continue
+            lm = lm_kisspoint(x, slip, torque, start, clutch, params=ident)
+            t2 = time.perf_counter_ns()
+            t_tr.append((t1 - t0) / 1000.0)
+            t_lm.append((t2 - t1) / 1000.0)
+            err_tr.append(tr.estimate_mm - truth)
+            err_lm.append(lm.estimate_mm - truth)
+            iters.append(tr.iterations)
+    e_tr, e_lm = np.asarray(err_tr), np.asarray(err_lm)
+    return {
+        "ident_tr": summarize_us(t_tr),
+        "ident_lm": summarize_us(t_lm),
+        "ident_rmse_mm_tr": float(np.sqrt(np.mean(e_tr**2))),
+        "ident_rmse_mm_lm": float(np.sqrt(np.mean(e_lm**2))),
+        "ident_iterations_max": int(max(iters)),
+        "ident_failures_tr": int(np.count_nonzero(np.abs(e_tr) > FAIL_MM)),
+        "ident_failures_lm": int(np.count_nonzero(np.abs(e_lm) > FAIL_MM)),
+        "ident_trials": len(e_tr),
+        "ident_windows_without_excitation": skipped,
+    }
+
+
+def bench_mpc(problems: list[MpcStepData], params: TcuParams, cvxpy: bool) -> dict[str, Any]:
+    driveline, mpc_params = params.driveline_params(), params.mpc_params()
+    qps = build_qps(problems, driveline, mpc_params)
+    t_osqp, u_osqp, fallback = time_osqp(problems, driveline, mpc_params)
+    t_exact, u_exact = time_exact(qps)
+    ok = ~np.asarray(fallback, dtype=bool)
+    err = np.max(np.abs(u_osqp - u_exact), axis=1)
+    out: dict[str, Any] = {
+        "mpc_osqp": summarize_us(t_osqp),
+        "mpc_exact": summarize_us(t_exact),
+        "mpc_max_first_move_error_nm": float(np.max(err[ok])) if ok.any() else None,
+        "mpc_osqp_fallbacks": int(np.count_nonzero(~ok)),
+        "mpc_qp_count": len(qps),
+    }
+    if cvxpy:
+        t_cvx, u_cvx = time_cvxpy(qps)
+        out["mpc_cvxpy"] = summarize_us(t_cvx)
+        out["mpc_cvxpy_max_first_move_error_nm"] = float(np.max(np.abs(u_cvx - u_exact)))
+    return out
+
+
+def bench_runs(scenario: str, seed: int, workdir: Path) -> dict[str, Any]:
+    """`hil sim` and the three-process lockstep run of `scenario`, as multiples of real time."""
+    from hil.bus import resolve_bus, vcan0_exists
+    from hil.run import run_processes, simulate
+
+    sim = simulate(load_scenario(scenario), workdir / "sim", seed=seed)
+    spec = (
+        resolve_bus("socketcan", "vcan0")
+        if vcan0_exists()
+        else resolve_bus("udp_multicast", port=43777)
+    )
+    proc = run_processes(
+        scenario, [], spec, workdir / "lockstep", clock="lockstep", seed=seed, out=None
+    )
+    return {
+        "sim_realtime_factor": sim.realtime_factor,
+        "lockstep_realtime_factor": proc.realtime_factor,
+        "lockstep_bus": spec.describe(),
+        "runs_scenario": scenario,
+    }
+
+
+def machine() -> dict[str, Any]:
+    import osqp
+
+    return {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "osqp": getattr(osqp, "__version__", "?"),
+        "load_average_1min": os.getloadavg()[0],
+    }
+
+
+def run_bench(
+    config: BenchConfig, workdir: Path, say: Callable[[str], None] = print
+) -> dict[str, Any]:
+    say(f"closed loop: {config.scenario}, seed {config.seed}")
+    data = closed_loop_data(config.scenario, config.seed)
+    say(f"  {len(data.inputs)} steps; replaying the TCU")
+    times, problems = replay_tcu(data)
+    results: dict[str, Any] = {"tcu_step": summarize_us(times), "tcu_steps": len(times)}
+    say(f"  {len(problems)} MPC problems: OSQP, daqp{', cvxpy' if config.cvxpy else ''}")
+    results.update(bench_mpc(problems, data.tcu_params, config.cvxpy))
+    say("  identification windows: trust region and Levenberg-Marquardt from both bounds")
+    results.update(bench_ident(data))
+    if config.runs:
+        say("  hil sim and the lockstep three-process run")
+        results.update(bench_runs("launch_flat", config.seed, workdir))
+    results["scenario"] = config.scenario
+    results["seed"] = config.seed
+    results["machine"] = machine()
+    return results
+
+
+def table(results: dict[str, Any]) -> str:
+    rows = ["| item | median [us] | p99 [us] |", "|---|---:|---:|"]
+    for key in ("tcu_step", "mpc_osqp", "mpc_exact", "mpc_cvxpy", "ident_tr", "ident_lm"):
+        if key in results:
+            rows.append(
+                f"| {key} | {results[key]['median_us']:.1f} | {results[key]['p99_us']:.1f} |"
+            )
+    rows.append("")
+    for key in (
+        "mpc_max_first_move_error_nm",
+        "mpc_osqp_fallbacks",
+        "mpc_qp_count",
+        "ident_rmse_mm_tr",
+        "ident_rmse_mm_lm",
+        "ident_iterations_max",
+        "ident_failures_tr",
+        "ident_failures_lm",
+        "ident_trials",
+        "sim_realtime_factor",
+        "lockstep_realtime_factor",
+    ):
+        if key in results:
+            v = results[key]
+            rows.append(f"{key:32s} {v:.4g}" if isinstance(v, float) else f"{key:32s} {v}")
+    return "\n".join(rows)
+
+
+def write_bench(results: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    Path(path).write_text(json.dumps(results, indent=2) + "\n")
