@@ -281,6 +281,18 @@ def test_lockup_by_time_near_the_planned_engagement():
     assert states[-2] is TcuState.LAUNCH and states[-1] is TcuState.LOCKUP
 
 
+def test_rolling_start_enters_lockup_only_after_the_slip_has_opened():
+    """Engine slower than the clutch at the start: passing through a small slip on the way up
+    is not the lock-up."""
+    d = Driver()
+    d.step(clutch_speed_rad_s=150.0)
+    d.launch()
+    for w_e in (84.0, 120.0, 140.0, 150.0, 155.0, 165.0):
+        assert d.step(engine_speed_rad_s=w_e).state is TcuState.LAUNCH, w_e
+    assert d.step(engine_speed_rad_s=175.0).state is TcuState.LAUNCH  # slip 25: opened
+    assert d.step(engine_speed_rad_s=165.0).state is TcuState.LOCKUP  # slip 15
+
+
 @pytest.mark.parametrize(
     "abort",
     [

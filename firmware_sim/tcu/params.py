@@ -77,7 +77,8 @@ class TcuParams:
       below this (hill start: the clutch only holds the car against the grade until then);
     - brake_abort_pct: the driver pressing the brake beyond this (having released it) aborts;
     - lockup_entry_slip_rad_s / lockup_lead_s: LAUNCH -> LOCKUP when the slip speed falls below
-      the first, or lockup_lead_s before the planned engagement time;
+      the first (having been above it in this launch: a rolling start begins with a negative
+      slip), or lockup_lead_s before the planned engagement time;
     - lockup_push_rad_s2 / lockup_push_max_rad_s: after the planned lock-up instant the slip
       reference goes negative at this rate, down to minus this value, so that a slip left just
       above zero crosses it (and the clutch locks) at a small rate;

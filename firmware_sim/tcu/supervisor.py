@@ -435,6 +435,7 @@ class Supervisor:
         self._pedal_max = 0.0
         self._pedal_seen = False
         self._brake_released = False
+        self._slip_opened = False
         self._slips: deque[float] = deque(maxlen=params.lock_detect_steps)
         self._valid_count = 0
         self._qp_fallbacks = 0
@@ -461,6 +462,7 @@ class Supervisor:
         self._pedal_max = inp.accel_pedal_pct
         self._pedal_seen = inp.accel_pedal_pct >= p.launch_pedal_min_pct
         self._brake_released = inp.brake_pedal_pct <= p.brake_abort_pct
+        self._slip_opened = inp.slip_rad_s >= p.lockup_entry_slip_rad_s
         released = inp.brake_pedal_pct <= p.launch_brake_release_pct
         self._plan = plan_launch(
             p,
@@ -562,8 +564,10 @@ class Supervisor:
                 self._follow_pedal(inp)
                 plan = self._plan
                 assert plan is not None
+                if inp.slip_rad_s >= p.lockup_entry_slip_rad_s:
+                    self._slip_opened = True
                 if state is TcuState.LAUNCH and (
-                    inp.slip_rad_s < p.lockup_entry_slip_rad_s
+                    (self._slip_opened and inp.slip_rad_s < p.lockup_entry_slip_rad_s)
                     or t >= plan.lockup_time_s - p.lockup_lead_s
                 ):
                     self._go(TcuState.LOCKUP, t)

@@ -1,0 +1,322 @@
+"""TcuApp.step: one 10 ms step of the joint structure on typed inputs and outputs.
+
+Synthetic inputs (no plant) for the per-state commands: standby in IDLE, the bumpless OVERRIDE
+takeover with the ECU's lag compensated, the torque hand-back ramp and the clutch closing in
+ENGAGED, the safe reaction in FAULT and the recovery; plus the parameters (and their TOML
+section), the timing record and the firmware's import hygiene.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_sim.ecu import EcuFirmware, EcuInputs, EcuParams
+from firmware_sim.ecu import TorqueRequestMode as EcuMode
+from firmware_sim.tcu.app import StepTimer, TcuApp
+from firmware_sim.tcu.estimator import TorqueModel
+from firmware_sim.tcu.io import (
+    FaultCode,
+    IdentStatus,
+    QpStatus,
+    TcuInputs,
+    TcuOutputs,
+    TcuState,
+    TorqueRequestMode,
+)
+from firmware_sim.tcu.mpc import MpcPhase
+from firmware_sim.tcu.params import TcuParams
+from hil.closedloop import run_closed_loop
+from hil.scenario import ScenarioError, load_scenario
+
+P = TcuParams()
+RATIO = P.total_ratio
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def inputs(**kw) -> TcuInputs:
+    """A standing car at idle, clutch open, no pedal; any field can be overridden."""
+    base = dict(
+        engine_torque_nm=2.5,
+        engine_speed_rad_s=83.8,
+        driver_torque_demand_nm=-8.0,
+        clutch_speed_rad_s=0.0,
+        wheel_speed_rad_s=0.0,
+        throwout_pos_mm=P.kisspoint_initial_mm - P.standby_gap_mm,
+        vehicle_speed_m_s=0.0,
+        load_torque_nm=51.2,
+        road_slope_rad=0.0,
+        accel_pedal_pct=0.0,
+        brake_pedal_pct=0.0,
+        launch_request=False,
+    )
+    base.update(kw)
+    return TcuInputs(**base)
+
+
+def moving(speed_rad_s: float, **kw) -> TcuInputs:
+    """Engine and clutch at the same speed (locked or about to lock), pedal pressed."""
+    values = dict(
+        engine_speed_rad_s=speed_rad_s,
+        clutch_speed_rad_s=speed_rad_s,
+        wheel_speed_rad_s=speed_rad_s / RATIO,
+        vehicle_speed_m_s=speed_rad_s / RATIO * 0.3,
+        launch_request=True,
+        accel_pedal_pct=30.0,
+    )
+    values.update(kw)
+    return inputs(**values)
+
+
+def run(app: TcuApp, inp: TcuInputs, n: int) -> list[TcuOutputs]:
+    return [app.step(inp) for _ in range(n)]
+
+
+def engage(app: TcuApp, torque_nm: float = 100.0) -> TcuOutputs:
+    """Drive the app to ENGAGED with synthetic inputs: launch, slip 0 -> LOCKUP -> locked."""
+    run(app, inputs(), 5)
+    out = app.step(inputs(launch_request=True, accel_pedal_pct=30.0))
+    assert out.state is TcuState.LAUNCH
+    for _ in range(2 + P.lock_detect_steps):
+        out = app.step(moving(150.0, engine_torque_nm=torque_nm, driver_torque_demand_nm=60.0))
+        if out.state is TcuState.ENGAGED:
+            return out
+    raise AssertionError(f"not ENGAGED but {out.state!r}")
+
+
+def test_idle_waits_at_standby_with_no_torque_request():
+    app = TcuApp(P)
+    outs = run(app, inputs(), 20)
+    out = outs[-1]
+    assert isinstance(out, TcuOutputs) and out.state is TcuState.IDLE
+    assert out.throwout_cmd_mm == pytest.approx(P.kisspoint_initial_mm - P.standby_gap_mm)
+    assert out.torque_request_mode is TorqueRequestMode.NONE
+    assert out.qp_status is QpStatus.NOT_RUN and out.ident_status is IdentStatus.NO_DATA
+    assert out.fault is FaultCode.NONE and not out.fault_qp_fallback
+    assert out.kisspoint_estimate_mm == P.kisspoint_initial_mm
+    assert abs(out.clutch_torque_estimate_nm) < 5.0, "an open clutch transmits nothing"
+    assert all(o.step_time_us > 0.0 for o in outs)
+
+
+def test_takeover_is_bumpless_and_the_ecu_lag_is_compensated():
+    """First OVERRIDE step: the MPC's engine-torque move starts within the rate limit (12) of
+    the ECU's actual torque, and the request is what the ECU's build-up (nominal lag, rate
+    limit) turns into exactly that move one step later."""
+    ecu_params = EcuParams(initial_torque_nm=2.5)
+    app = TcuApp(P)
+    run(app, inputs(), 10)
+    out = app.step(inputs(launch_request=True, accel_pedal_pct=30.0))
+    assert out.state is TcuState.LAUNCH and out.torque_request_mode is TorqueRequestMode.OVERRIDE
+    assert out.qp_status is QpStatus.OPTIMAL
+    te_star = app.engine_torque_setpoint_nm
+    assert abs(te_star - 2.5) <= P.mpc_engine_torque_rate_max_nm_per_step + 1e-6
+    assert te_star > 2.5 + 5.0, "the launch asks for torque"
+    ecu = EcuFirmware(ecu_params)
+    nxt = ecu.step(
+        EcuInputs(
+            engine_speed_rad_s=83.8,
+            accel_pedal_pct=30.0,
+            torque_request_nm=out.torque_request_nm,
+            request_mode=EcuMode(int(out.torque_request_mode)),
+            request_valid=True,
+        )
+    )
+    assert nxt.request_honoured
+    assert nxt.engine_torque_actual_nm == pytest.approx(te_star, abs=1e-9)
+
+
+def test_engaged_hands_the_torque_back_on_a_ramp_and_closes_the_clutch():
+    app = TcuApp(P)
+    out = engage(app, torque_nm=100.0)
+    step_nm = P.handback_rate_nm_s * P.dt_s
+    # The ramp starts from the ECU's actual torque (bumpless), then moves towards the demand.
+    assert out.torque_request_mode is TorqueRequestMode.OVERRIDE
+    assert out.torque_request_nm == pytest.approx(100.0 - step_nm)
+    requests, modes, cmds = (
+        [out.torque_request_nm],
+        [out.torque_request_mode],
+        [out.throwout_cmd_mm],
+    )
+    actual = out.torque_request_nm
+    for _ in range(120):
+        out = app.step(moving(150.0, engine_torque_nm=actual, driver_torque_demand_nm=60.0))
+        assert out.state is TcuState.ENGAGED and out.qp_status is QpStatus.NOT_RUN
+        modes.append(out.torque_request_mode)
+        cmds.append(out.throwout_cmd_mm)
+        if out.torque_request_mode is TorqueRequestMode.OVERRIDE:
+            requests.append(out.torque_request_nm)
+            actual = out.torque_request_nm
+    steps = np.abs(np.diff(requests))
+    assert np.all(steps <= step_nm + 1e-9), f"hand-back steps up to {steps.max():.2f} Nm"
+    assert abs(requests[-1] - 60.0) <= P.handback_tol_nm + step_nm
+    released = modes.index(TorqueRequestMode.NONE)
+    assert all(m is TorqueRequestMode.NONE for m in modes[released:]), "released for good"
+    assert released == pytest.approx((100.0 - 60.0) / step_nm, abs=2)
+    # The clutch closes on a ramp to x_cls + margin and stays there.
+    assert np.all(np.diff(cmds) <= P.close_rate_mm_s * P.dt_s + 1e-9)
+    assert cmds[-1] == pytest.approx(P.closed_position_mm)
+    assert out.clutch_torque_setpoint_nm == pytest.approx(425.04, abs=0.1), "full capacity"
+
+
+@pytest.mark.parametrize(
+    ("bad", "code", "flag"),
+    [
+        ({"ecu_valid": False}, FaultCode.ECU_TIMEOUT, "fault_ecu_timeout"),
+        ({"driveline_valid": False}, FaultCode.PLANT_TIMEOUT, "fault_plant_timeout"),
+        ({"vehicle_valid": False}, FaultCode.PLANT_TIMEOUT, "fault_plant_timeout"),
+        ({"driver_valid": False}, FaultCode.DRIVER_TIMEOUT, "fault_driver_timeout"),
+        ({"engine_speed_rad_s": math.nan}, FaultCode.INPUT_REJECTED, None),
+    ],
+)
+def test_fault_releases_the_torque_opens_the_clutch_and_recovers(bad, code, flag):
+    app = TcuApp(P)
+    run(app, inputs(), 5)
+    launch = inputs(launch_request=True, accel_pedal_pct=30.0, engine_speed_rad_s=120.0)
+    outs = run(app, launch, 10)
+    assert outs[-1].state is TcuState.LAUNCH
+    assert outs[-1].torque_request_mode is TorqueRequestMode.OVERRIDE
+    outs = run(app, dataclasses.replace(launch, **bad), 3)
+    for out in outs:
+        assert out.state is TcuState.FAULT and out.fault is code
+        assert out.torque_request_mode is TorqueRequestMode.NONE
+        assert out.throwout_cmd_mm == 0.0 and out.clutch_torque_setpoint_nm == 0.0
+        assert out.qp_status is QpStatus.NOT_RUN
+        assert math.isfinite(out.clutch_torque_estimate_nm)
+        assert math.isfinite(out.engine_speed_ref_rad_s) and out.engine_speed_ref_rad_s >= 0.0
+        if flag is not None:
+            assert getattr(out, flag)
+    # Inputs valid again: FAULT for fault_recover_steps - 1 steps, then IDLE (the driver has
+    # released the pedal meanwhile), with the clutch back at standby.
+    outs = run(app, inputs(), P.fault_recover_steps)
+    assert [o.state for o in outs[:-1]] == [TcuState.FAULT] * (P.fault_recover_steps - 1)
+    assert outs[-1].state is TcuState.IDLE and outs[-1].fault is FaultCode.NONE
+    assert outs[-1].throwout_cmd_mm == pytest.approx(
+        P.kisspoint_initial_mm - P.standby_gap_mm, abs=0.05
+    )
+
+
+def test_no_clutch_torque_while_the_engine_is_slower_than_the_clutch():
+    """A rolling re-launch from idle: the clutch waits at standby until the slip is positive."""
+    app = TcuApp(P)
+    run(app, moving(150.0, launch_request=False, accel_pedal_pct=0.0), 5)
+    rolling = inputs(
+        launch_request=True,
+        accel_pedal_pct=30.0,
+        engine_speed_rad_s=84.0,
+        clutch_speed_rad_s=150.0,
+        wheel_speed_rad_s=150.0 / RATIO,
+    )
+    for out in run(app, rolling, 10):
+        assert out.state is TcuState.LAUNCH
+        assert out.clutch_torque_setpoint_nm == 0.0
+        assert out.throwout_cmd_mm < app.kisspoint_used_mm
+    out = app.step(dataclasses.replace(rolling, engine_speed_rad_s=170.0))
+    assert out.clutch_torque_setpoint_nm >= 0.0 and out.qp_status is QpStatus.OPTIMAL
+
+
+def test_repeated_qp_fallbacks_put_the_tcu_in_fault_safely():
+    """OSQP limited to one iteration never solves: flagged fallbacks, then QP_FAILURE."""
+    params = dataclasses.replace(P, mpc_max_iter=1)
+    trace = run_closed_loop(load_scenario("launch_flat"), tcu_params=params, duration_s=1.5)
+    mpc = np.isin(trace.state, [TcuState.LAUNCH, TcuState.LOCKUP])
+    assert np.all(trace.qp_status[mpc] == QpStatus.INACCURATE_FALLBACK)
+    fault = trace.state == TcuState.FAULT
+    assert fault.any() and np.all(trace.fault[fault] == FaultCode.QP_FAILURE)
+    assert np.all(trace.torque_request_mode[fault] == TorqueRequestMode.NONE)
+    assert np.all(trace.throwout_cmd_mm[fault] == 0.0)
+    assert not trace.stalled and trace.min_engine_speed_rad_s > 60.0
+
+
+def test_timing_record():
+    app = TcuApp(dataclasses.replace(P, timing_window=8))
+    run(app, inputs(), 30)
+    stats = app.timing
+    assert stats.count == 30 and stats.window == 8
+    assert 0.0 < stats.p50_us <= stats.p99_us <= stats.max_us
+    timer = StepTimer(4)
+    assert timer.stats.count == 0 and math.isnan(timer.stats.p50_us)
+    for x in range(1, 11):
+        timer.record(float(x))
+    s = timer.stats
+    assert (s.count, s.max_us, s.p50_us) == (10, 10.0, 8.5), "p50 over the last 4, max of all"
+    with pytest.raises(ValueError, match="window"):
+        StepTimer(0)
+
+
+def test_app_rejects_bad_arguments():
+    with pytest.raises(ValueError, match="TcuParams"):
+        TcuApp("params")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="TcuInputs"):
+        TcuApp(P).step({"engine_speed_rad_s": 80.0})  # type: ignore[arg-type]
+
+
+# -- parameters --------------------------------------------------------------------------------
+
+
+def test_params_build_consistent_sub_parameters():
+    clutch = P.clutch_map_params()
+    assert clutch.capacity_locked_nm == pytest.approx(425.04, abs=0.01)
+    assert P.estimator_params().inertia_kg_m2 == P.j_ef_kg_m2
+    ident = P.ident_params()
+    assert (ident.lower_mm, ident.upper_mm) == (P.ident_lower_mm, P.ident_upper_mm)
+    mpc = P.mpc_params()
+    assert (mpc.engine_torque_min_nm, mpc.engine_torque_max_nm) == (-73.0, 320.0)
+    assert mpc.clutch_torque_max_nm == 425.0 and mpc.engine_torque_rate_max_nm_per_step == 20.0
+    assert P.driveline_params().total_ratio == pytest.approx(3.8 * 3.9)
+    slip, lock = P.weights(MpcPhase.SLIP), P.weights(MpcPhase.LOCKUP)
+    assert lock.slip_speed > 0.0 and lock.slip_speed_rate > 0.0 and slip.slip_speed_rate == 0.0
+    with pytest.raises(ValueError, match="ENGAGED"):
+        P.weights(MpcPhase.ENGAGED)
+    # grade + rolling torque at the wheels, m g R_w (sin + f cos)
+    assert P.standstill_load_nm(0.0) == pytest.approx(1450 * 9.81 * 0.3 * 0.012)
+
+
+@pytest.mark.parametrize(
+    ("change", "fragment"),
+    [
+        ({"kisspoint_initial_mm": 6.5}, "kisspoint_initial_mm"),
+        ({"ident_upper_mm": 7.2, "clutch_x_cls_mm": 7.0}, "ident_upper_mm"),
+        ({"close_rate_mm_s": -1.0}, "close_rate_mm_s"),
+        ({"lock_detect_steps": 0}, "lock_detect_steps"),
+        ({"lock_detect_steps": 2.5}, "lock_detect_steps"),
+        ({"j_ef_kg_m2": math.nan}, "j_ef_kg_m2"),
+        ({"engagement_time_min_s": 3.0}, "engagement_time_max_s"),
+        ({"w_launch_engine_torque_rate": 0.0}, "input_rate"),
+        ({"mpc_control_horizon": 20}, "control_horizon"),
+    ],
+)
+def test_bad_params_raise_naming_the_field(change, fragment):
+    with pytest.raises(ValueError, match=fragment):
+        dataclasses.replace(P, **change)
+
+
+def test_params_are_a_scenario_section():
+    sc = load_scenario("launch_flat", ["tcu.kisspoint_initial_mm=4.0", "tcu.est_model=random_walk"])
+    assert isinstance(sc.tcu, TcuParams)
+    assert sc.tcu.kisspoint_initial_mm == 4.0 and sc.tcu.est_model is TorqueModel.RANDOM_WALK
+    assert load_scenario("launch_uphill").tcu == TcuParams()
+    with pytest.raises(ScenarioError, match="tcu.no_such_key"):
+        load_scenario("launch_flat", ["tcu.no_such_key=1"])
+    with pytest.raises(ScenarioError, match="kisspoint_initial_mm"):
+        load_scenario("launch_flat", ["tcu.kisspoint_initial_mm=9.0"])
+
+
+def test_firmware_never_imports_can_or_the_rig():
+    """firmware_sim is pure firmware logic: no python-can, no cantools, nothing from hil."""
+    banned = ("can", "cantools", "hil")
+    for path in sorted((ROOT / "firmware_sim").rglob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                names = [node.module or ""]
+            else:
+                continue
+            for name in names:
+                assert name.split(".")[0] not in banned, f"{path.name} imports {name}"
