@@ -98,7 +98,7 @@ def test_bad_overrides_are_rejected_naming_the_key_and_the_file(override, fragme
 def test_bad_files_are_rejected_naming_the_key_and_the_file(tmp_path):
     cases = {
         "unknown_key.toml": ("[clutch]\nkiss_pont_mm = 4.3\n", "unknown key 'clutch.kiss_pont_mm'"),
-        "unknown_section.toml": ("[tcu]\nx = 1\n", "unknown section 'tcu'"),
+        "unknown_section.toml": ("[gearbox]\nx = 1\n", "unknown section 'gearbox'"),
         "wrong_type.toml": ('[road]\ngrade_pct = "steep"\n', "'road.grade_pct': expected float"),
         "bad_value.toml": ("[vehicle]\nmass_kg = -5.0\n", "VehicleParams.mass_kg=-5.0"),
         "not_a_table.toml": ("clutch = 3\n", "'clutch' must be a table"),
@@ -122,21 +122,21 @@ def test_unknown_scenario_name_lists_the_shipped_ones():
 
 def test_a_new_section_is_one_registration(tmp_path, monkeypatch):
     @dataclasses.dataclass(frozen=True)
-    class TcuParams:
+    class GearboxParams:
         horizon: int = 10
         slack_weight: float = 1e5
 
-    monkeypatch.setitem(scn.SECTIONS, "tcu", TcuParams)
-    path = tmp_path / "with_tcu.toml"
-    path.write_text("[tcu]\nhorizon = 12\n")
-    s = load_scenario(str(path), ["tcu.slack_weight=1e4"])
-    assert s.tcu == TcuParams(horizon=12, slack_weight=1e4)
-    assert s.section("tcu") is s.tcu
-    assert s.as_dict()["tcu"] == {"horizon": 12, "slack_weight": 1e4}
-    with pytest.raises(ScenarioError, match="'tcu.horizon': expected int"):
-        load_scenario(str(path), ["tcu.horizon=1.5"])
+    monkeypatch.setitem(scn.SECTIONS, "gearbox", GearboxParams)
+    path = tmp_path / "with_gearbox.toml"
+    path.write_text("[gearbox]\nhorizon = 12\n")
+    s = load_scenario(str(path), ["gearbox.slack_weight=1e4"])
+    assert s.gearbox == GearboxParams(horizon=12, slack_weight=1e4)
+    assert s.section("gearbox") is s.gearbox
+    assert s.as_dict()["gearbox"] == {"horizon": 12, "slack_weight": 1e4}
+    with pytest.raises(ScenarioError, match="'gearbox.horizon': expected int"):
+        load_scenario(str(path), ["gearbox.horizon=1.5"])
     # the default scenarios still load (the new section takes its defaults)
-    assert load_scenario("launch_flat").tcu == TcuParams()
+    assert load_scenario("launch_flat").gearbox == GearboxParams()
 
 
 def test_as_dict_round_trips_through_toml(tmp_path):
