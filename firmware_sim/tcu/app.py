@@ -153,6 +153,9 @@ class TcuApp:
         self._last_estimate_nm = 0.0
         self._kiss_used_mm = self._ident.estimate_mm
         self._clutch_gate_open = False
+        # reference sample times: now, and the predicted outputs y(1..P) at t_k+2 .. t_k+P+1
+        self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc_prediction_horizon + 2)]
+        self._ref_now = (0.0, 0.0)
 
     # -- read-only views ----------------------------------------------------------------------
     @property
@@ -291,10 +294,8 @@ class TcuApp:
                     self._tfc_sp_nm, kiss, slip, self._clutch, standby_gap_mm=p.standby_gap_mm
                 )
             )
-            assert sup.plan is not None
-            r_e, r_c = sup.plan.references(time_s)
-            we_ref = min(float(r_e), _SPEED_REF_MAX_RAD_S)
-            wc_ref = min(float(r_c), _SPEED_REF_MAX_RAD_S)
+            we_ref = min(self._ref_now[0], _SPEED_REF_MAX_RAD_S)
+            wc_ref = min(self._ref_now[1], _SPEED_REF_MAX_RAD_S)
         elif state is TcuState.ENGAGED:
             if sup.entered:
                 # Bumpless hand-back: start from the torque the ECU applies now.
@@ -377,10 +378,10 @@ class TcuApp:
         )
         if standstill:
             x_next[1] = max(x_next[1], 0.0)  # a held wheel does not roll back
-        horizon = p.mpc_prediction_horizon
-        times = time_s + p.dt_s * np.arange(2, horizon + 2)
-        r_e, r_c = sup.plan.references(times)
-        reference = np.column_stack([r_e, r_c / p.total_ratio])
+        # References now (reported) and at the predicted outputs y(1..P), t_k+2 .. t_k+P+1.
+        r_e, r_c = sup.plan.references(time_s + self._ref_offsets_s)
+        self._ref_now = (float(r_e[0]), float(r_c[0]))
+        reference = np.column_stack([r_e[1:], r_c[1:] / p.total_ratio])
         self._last_problem = MpcProblem(
             self._weights[sup.phase],
             (float(x_next[0]), float(x_next[1])),

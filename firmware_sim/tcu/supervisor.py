@@ -199,40 +199,44 @@ class LaunchPlan:
         """Planned lock-up instant [s] (TCU time; inf before the clutch start)."""
         return self.clutch_start_time_s + self.engagement_time_s
 
-    def _terms(self, time_s: ArrayLike) -> dict[str, FloatArray]:
-        t = np.maximum(np.asarray(time_s, dtype=np.float64) - self.start_time_s, 0.0)
+    def _terms(self, time_s: ArrayLike, rates: bool) -> dict[str, FloatArray]:
+        """w_e, w_c (and, with rates, their time derivatives) at TCU times time_s."""
+        t_abs = np.asarray(time_s, dtype=np.float64)
+        t = np.maximum(t_abs - self.start_time_s, 0.0)
         if self.clutch_started:
-            t_c = np.maximum(np.asarray(time_s, dtype=np.float64) - self.clutch_start_time_s, 0.0)
+            t_c = np.maximum(t_abs - self.clutch_start_time_s, 0.0)
         else:
             t_c = np.zeros_like(t)
         tau, big_t, close = self.clutch_jerk_time_s, self.engagement_time_s, self.slip_close_time_s
-        a_c = self.clutch_accel_rad_s2
+        a_c = self.clutch_accel_rad_s2 if self.clutch_started else 0.0
         w_c = self.clutch_speed_start_rad_s + a_c * np.where(
             t_c < tau, t_c * t_c / (2.0 * tau), t_c - 0.5 * tau
         )
-        dw_c = a_c * np.minimum(t_c / tau, 1.0)
-        if not self.clutch_started:
-            dw_c = np.zeros_like(t)
         w0, w_l, rise = (
             self.engine_speed_start_rad_s,
             self.launch_speed_rad_s,
             self.engine_rise_time_s,
         )
         w_hold = w0 + (w_l - w0) * smoothstep(t / rise)
-        dw_hold = (w_l - w0) * _smoothstep_slope(t / rise) / rise
         s_b = (t_c - (big_t - close)) / close
         b = smoothstep(s_b)
-        db = _smoothstep_slope(s_b) / close
         after = t_c > big_t
         push = np.minimum(self.push_rate_rad_s2 * (t_c - big_t), self.push_max_rad_s)
-        dpush = np.where(push < self.push_max_rad_s, self.push_rate_rad_s2, 0.0)
-        w_e = np.where(after, w_c - push, (1.0 - b) * w_hold + b * w_c)
-        dw_e = np.where(after, dw_c - dpush, (1.0 - b) * dw_hold + b * dw_c + db * (w_c - w_hold))
-        return {"w_e": w_e, "w_c": w_c, "dw_e": dw_e, "dw_c": dw_c}
+        out = {"w_e": np.where(after, w_c - push, (1.0 - b) * w_hold + b * w_c), "w_c": w_c}
+        if rates:
+            dw_c = a_c * np.minimum(t_c / tau, 1.0)
+            dw_hold = (w_l - w0) * _smoothstep_slope(t / rise) / rise
+            db = _smoothstep_slope(s_b) / close
+            dpush = np.where(push < self.push_max_rad_s, self.push_rate_rad_s2, 0.0)
+            out["dw_c"] = dw_c
+            out["dw_e"] = np.where(
+                after, dw_c - dpush, (1.0 - b) * dw_hold + b * dw_c + db * (w_c - w_hold)
+            )
+        return out
 
     def references(self, time_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(w_e_ref, w_c_ref) [rad/s] at TCU times time_s (vectorised); both >= 0."""
-        terms = self._terms(time_s)
+        terms = self._terms(time_s, rates=False)
         return np.maximum(terms["w_e"], 0.0), np.maximum(terms["w_c"], 0.0)
 
     def slip_reference(self, time_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -240,7 +244,7 @@ class LaunchPlan:
 
         Both reach zero at the planned lock-up instant: the no-lurch condition.
         """
-        terms = self._terms(time_s)
+        terms = self._terms(time_s, rates=True)
         return terms["w_e"] - terms["w_c"], terms["dw_e"] - terms["dw_c"]
 
     def with_clutch_start(self, time_s: float, clutch_speed_rad_s: float) -> LaunchPlan:
@@ -329,11 +333,10 @@ _DRIVER_FIELDS = ("accel_pedal_pct", "brake_pedal_pct")
 
 
 def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
-    for name in names:
-        v = getattr(inputs, name)
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            return False
-    return True
+    try:
+        return all(math.isfinite(getattr(inputs, name)) for name in names)
+    except TypeError:  # not a number
+        return False
 
 
 def check_inputs(inputs: TcuInputs) -> InputCheck:
