@@ -98,3 +98,27 @@ def test_monitor_records_a_vcan0_capture(protocol, vcan_spec, tmp_path) -> None:
 def test_missing_socketcan_interface_is_a_clear_error() -> None:
     with pytest.raises(BusConfigError, match="vcan9"):
         open_bus(resolve_bus("socketcan", "vcan9"))
+
+
+def test_lockstep_launch_on_vcan0_equals_the_in_process_sim(protocol, vcan_spec, tmp_path) -> None:
+    from hil.report import load_trace, trace_differences
+    from hil.run import run_processes, simulate
+    from hil.scenario import load_scenario
+
+    short = ["run.duration_s=1.5"]  # through the launch request into the slip phase
+    simulate(load_scenario("launch_flat", short), tmp_path / "sim", seed=2)
+    result = run_processes(
+        "launch_flat",
+        short,
+        vcan_spec,
+        tmp_path / "vcan",
+        clock="lockstep",
+        seed=2,
+        out=None,
+        start_timeout_s=240.0,
+    )
+    assert result.steps == 150
+    diffs = trace_differences(tmp_path / "sim" / "bus.log", tmp_path / "vcan" / "bus.log", protocol)
+    assert diffs == [], "lockstep trace on vcan0 differs from hil sim:\n" + "\n".join(diffs)
+    states = load_trace(tmp_path / "vcan" / "bus.log", protocol).series["TCU_ClutchCmd"]["TcuState"]
+    assert states.max() >= 1, "the launch did not start"
