@@ -46,7 +46,7 @@ vcan:
 # Only the test files that mention socketcan are collected: under emulation, importing every
 # test module just to deselect it takes minutes.
 test-vcan: $(STAMP)
-	CLUTCH_HIL_REQUIRE_VCAN=1 tools/vcan-vm -- $(PY) -m pytest -m socketcan -v -p no:cacheprovider \
+	CLUTCH_HIL_REQUIRE_VCAN=1 tools/vcan-vm --timeout 280 -- $(PY) -m pytest -m socketcan -v -p no:cacheprovider \
 		$(or $(shell grep -lw socketcan tests/test_*.py 2>/dev/null),tests) $(ARGS)
 
 clean:

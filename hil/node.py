@@ -308,7 +308,8 @@ class Node:
         idle_timeout_s: float = 30.0,
         max_steps: int | None = None,
     ) -> None:
-        """Run until the scenario ends, `should_stop()` or (follower) no tick for `idle_timeout_s`."""
+        """Run until the scenario ends, `should_stop()` or (follower) no tick for `idle_timeout_s`
+        after the first one."""
         is_master = bool(self.adapter.replies)
         if self.clock == "lockstep" and is_master:
             k = 0
@@ -322,11 +323,13 @@ class Node:
                 k += 1
             self.master_finish()
         elif self.clock == "lockstep":
-            last = time.monotonic()
+            # The silence limit counts from the first tick: before it the plant may still be
+            # starting (minutes under emulation); `should_stop` ends a node whose parent is gone.
+            last = None
             while not self.finished and not should_stop():
                 if self.poll(0.1):
                     last = time.monotonic()
-                elif time.monotonic() - last > idle_timeout_s:
+                elif last is not None and time.monotonic() - last > idle_timeout_s:
                     raise TimeoutError(
                         f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:.0f} s"
                     )

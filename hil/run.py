@@ -288,24 +288,29 @@ def run_processes(
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     start = time.monotonic()
     try:
-        for role in ROLES_START_ORDER:
-            ready = nodes_dir / f"{role}.ready"
-            ready.unlink(missing_ok=True)
-            cmd = node_command(
-                role,
-                spec,
-                scenario_ref,
-                overrides,
-                clock=clock,
-                seed=seed,
-                stats=nodes_dir / f"{role}.json",
-                ready=ready,
-            )
-            consoles[role] = open(nodes_dir / f"{role}.txt", "wb")  # noqa: SIM115
-            children[role] = subprocess.Popen(
-                cmd, stdout=consoles[role], stderr=subprocess.STDOUT, env=env
-            )
-            _wait_ready(role, children[role], ready, start_timeout_s, nodes_dir)
+        # The followers start together; the plant, which starts the clock, once they listen.
+        for group in (ROLES_START_ORDER[:2], ROLES_START_ORDER[2:]):
+            for role in group:
+                ready = nodes_dir / f"{role}.ready"
+                ready.unlink(missing_ok=True)
+                cmd = node_command(
+                    role,
+                    spec,
+                    scenario_ref,
+                    overrides,
+                    clock=clock,
+                    seed=seed,
+                    stats=nodes_dir / f"{role}.json",
+                    ready=ready,
+                )
+                consoles[role] = open(nodes_dir / f"{role}.txt", "wb")  # noqa: SIM115
+                children[role] = subprocess.Popen(
+                    cmd, stdout=consoles[role], stderr=subprocess.STDOUT, env=env
+                )
+            for role in group:
+                _wait_ready(
+                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
+                )
         start = time.monotonic()
         _supervise(children, progress, total_steps, out, nodes_dir)
         wall = time.monotonic() - start
