@@ -207,3 +207,11 @@ def test_python_can_round_trip_on_vcan0():
     tests/conftest.py skips it without vcan0, or fails it with CLUTCH_HIL_REQUIRE_VCAN=1."""
     roundtrip = _load("vcan_roundtrip", ROOT / "tools" / "vcan_vm" / "roundtrip.py")
     assert roundtrip.main(["vcan0", "20"]) == 0
+
+
+def test_a_working_directory_under_a_fresh_vm_mount_is_kept():
+    assert vm.kept_paths("/work/main") == []
+    assert vm.kept_paths("/tmp/ci/clone") == ["/tmp/ci/clone"]
+    assert vm.kept_paths("/var/tmp/x") == ["/var/tmp/x"]
+    with pytest.raises(vm.VmError, match="under /proc"):
+        vm.kept_paths("/proc/self")

@@ -45,6 +45,15 @@ mount -t 9p -o "$p9,ro,cache=loose" hostroot /newroot ||
 for d in proc sys dev tmp run; do
     [ -d "/newroot/$d" ] || fail "the host's root has no /$d to mount over"
 done
+# Host paths under /tmp, /run or /var/tmp that the command needs (a checkout in /tmp): held
+# aside now, bound back over the fresh tmpfs mounts below.
+n=0
+while read -r path; do
+    [ -n "$path" ] || continue
+    n=$((n + 1))
+    mkdir -p "/keep/$n"
+    mount -o bind "/newroot$path" "/keep/$n" || fail "cannot hold $path aside"
+done </results/keep
 mount -t proc proc /newroot/proc
 mount -t sysfs sysfs /newroot/sys
 mount -t devtmpfs devtmpfs /newroot/dev
@@ -54,6 +63,12 @@ mount -t tmpfs -o mode=1777 tmpfs /newroot/dev/shm
 mount -t tmpfs -o mode=1777 tmpfs /newroot/tmp
 mount -t tmpfs -o mode=755 tmpfs /newroot/run
 [ -d /newroot/var/tmp ] && mount -t tmpfs -o mode=1777 tmpfs /newroot/var/tmp
+n=0
+while read -r path; do
+    [ -n "$path" ] || continue
+    n=$((n + 1))
+    mkdir -p "/newroot$path" && mount -o bind "/keep/$n" "/newroot$path" || fail "cannot bind $path"
+done </results/keep
 
 ip link set lo up || fail "cannot raise lo"
 ip link add dev vcan0 type vcan || fail "ip link add dev vcan0 type vcan failed"
