@@ -21,7 +21,7 @@ import os
 import sys
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -94,6 +94,8 @@ class Adapter(ABC):
     replies: tuple[str, ...] = ()
     #: Output messages limited to their DBC ranges (sensors and logs saturate; commands must not).
     saturate: tuple[str, ...] = ()
+    #: The node's deadline misses so far, set by the runtime before each step (for diagnostics).
+    deadline_misses: int = 0
 
     @abstractmethod
     def step(self, inbox: Inbox, step_index: int) -> Frames:
@@ -166,9 +168,7 @@ class Node:
         self.protocol = protocol
         self.clock = clock
         inputs = [n for n in protocol.received_by(adapter.role) if n != TICK]
-        self.receiver = Receiver(
-            protocol, [*inputs, TICK] if TICK in protocol.received_by(adapter.role) else inputs
-        )
+        self.receiver = Receiver(protocol, protocol.received_by(adapter.role))
         self.inbox = Inbox(protocol, inputs)
         self.sender = Sender(protocol)
         self.stats = NodeStats(adapter.role, clock)
@@ -227,8 +227,7 @@ class Node:
         for name in back:
             self.stats.events.append({"t_s": round(now, 3), "event": "recovered", "message": name})
             self._say(f"t={now:.2f} s: {name} is back")
-        if hasattr(self.adapter, "deadline_misses"):
-            self.adapter.deadline_misses = self.stats.deadline_misses
+        self.adapter.deadline_misses = self.stats.deadline_misses
         start = time.perf_counter_ns()
         frames = self.adapter.step(self.inbox, self.step_index)
         self.stats.step_us.append((time.perf_counter_ns() - start) / 1000.0)
@@ -370,13 +369,3 @@ class Node:
         summary = self.stats.summary(self.receiver)
         Path(path).write_text(json.dumps(summary, indent=2) + "\n")
         return summary
-
-
-def drain(bus: can.BusABC, handlers: Sequence[Callable[[can.Message], Any]]) -> int:
-    """Hand every frame already queued on `bus` to `handlers`; return how many."""
-    n = 0
-    while (msg := bus.recv(0.0)) is not None:
-        for h in handlers:
-            h(msg)
-        n += 1
-    return n

@@ -10,9 +10,8 @@ tick), then the status frames; TCU_IdentStatus every 100 ms.
 from __future__ import annotations
 
 from firmware_sim.tcu.app import TcuApp
-from firmware_sim.tcu.params import TcuParams
-
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
+from firmware_sim.tcu.params import TcuParams
 from hil.node import Adapter, Frames, Inbox
 
 IDENT_EVERY_STEPS = 10
@@ -25,7 +24,6 @@ class TcuAdapter(Adapter):
 
     def __init__(self, params: TcuParams) -> None:
         self.app = TcuApp(params)
-        self.deadline_misses = 0  # set by the node runtime before each step
 
     def inputs(self, inbox: Inbox) -> TcuInputs:
         ecu = inbox.latest("ECU_EngineStatus") or {}
