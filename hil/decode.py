@@ -133,7 +133,7 @@ def decode_log(
     `LogReadError` if the file holds no readable frame at all.
     """
     wanted = set(messages) if messages else None
-    receiver = Receiver(protocol, protocol.specs)
+    receiver = Receiver(protocol, protocol.specs, resync_frames=2)  # a log may hold a restart
     summary = DecodeSummary()
     readable = False
     for where, item in iter_frames(path):

@@ -230,7 +230,7 @@ class Sender:
 @dataclass
 class _CounterSync:
     last: int | None = None  # counter of the last accepted frame
-    candidate: int | None = None  # counter of the last out-of-sequence frame (resync attempt)
+    candidate: int | None = None  # log analysis only: the last out-of-sequence counter
     candidate_run: int = 0
 
 
@@ -251,7 +251,11 @@ class Receiver:
 
     `accept` returns the decoded frame of a watched message, or None for a frame that is
     rejected (counted in `stats`, remembered in `last_error`) or not watched. A rejected frame
-    never changes the counter state that later frames are judged against.
+    never changes the counter state that later frames are judged against: a node resynchronises
+    with a restarted sender only through `resync`, which it calls when the message has timed
+    out. `resync_frames` = N is for log analysis (`hil decode`): there, N consecutive frames of
+    a new sequence are taken as a restarted sender, a rule a replay of N old frames would pass,
+    so a node never uses it.
     """
 
     def __init__(
@@ -260,7 +264,7 @@ class Receiver:
         watched: Iterable[str],
         *,
         max_delta_counter: int = 3,
-        resync_frames: int = 2,
+        resync_frames: int | None = None,
     ) -> None:
         self.protocol = protocol
         self.watched = frozenset(watched)
@@ -320,14 +324,17 @@ class Receiver:
             self.stats.lost += delta - 1
             sync.last, sync.candidate, sync.candidate_run = counter, None, 0
             return
-        # Out of sequence: a replayed old frame or a restarted sender. Resynchronise only after
-        # `resync_frames` consecutive frames continue the new sequence.
-        if sync.candidate is not None and (counter - sync.candidate) % E2E_COUNTER_MODULO == 1:
+        # Out of sequence: a replayed old frame or a restarted sender.
+        if (
+            self.resync_frames is not None
+            and sync.candidate is not None
+            and (counter - sync.candidate) % E2E_COUNTER_MODULO == 1
+        ):
             sync.candidate_run += 1
         else:
             sync.candidate_run = 1
         sync.candidate = counter
-        if sync.candidate_run >= self.resync_frames:
+        if self.resync_frames is not None and sync.candidate_run >= self.resync_frames:
             sync.last, sync.candidate, sync.candidate_run = counter, None, 0
             return
         raise FrameError(

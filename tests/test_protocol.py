@@ -193,13 +193,37 @@ def test_replayed_and_repeated_frames_are_rejected(protocol: Protocol) -> None:
 
 def test_lost_frames_are_counted_and_a_restarted_sender_resynchronises(protocol: Protocol) -> None:
     frames = _frames(protocol, "TCU_ClutchCmd", 12)
-    receiver = Receiver(protocol, ["TCU_ClutchCmd"], max_delta_counter=3, resync_frames=2)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"], max_delta_counter=3)
     for f in (frames[0], frames[1], frames[3]):  # frame 2 lost on the bus
         assert receiver.accept(f) is not None
     assert receiver.stats.lost == 1
-    restarted = _frames(protocol, "TCU_ClutchCmd", 3)  # a new sender starts again at counter 0
+    restarted = _frames(protocol, "TCU_ClutchCmd", 4)  # a new sender starts again at counter 0
     assert receiver.accept(restarted[0]) is None  # counter 0 after 3: out of sequence
-    assert receiver.accept(restarted[1]) is not None  # second consecutive frame: resynchronised
+    assert receiver.accept(restarted[1]) is None  # a node never resynchronises in-stream
+    receiver.resync("TCU_ClutchCmd")  # what the node does when the message has timed out
+    assert receiver.accept(restarted[2]) is not None
+    assert receiver.accept(restarted[3]) is not None
+
+
+def test_a_replay_of_consecutive_old_frames_never_gets_through(protocol: Protocol) -> None:
+    frames = _frames(protocol, "TCU_ClutchCmd", 12)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"])
+    for f in frames[:9]:
+        assert receiver.accept(f) is not None
+    for old in frames[2:7]:  # five consecutive recorded frames replayed
+        assert receiver.accept(old) is None
+    assert receiver.accept(frames[9]) is not None, "the genuine stream must go on"
+    assert receiver.stats.rejected[RejectReason.COUNTER_SEQUENCE] == 5
+
+
+def test_log_analysis_resynchronises_in_stream(protocol: Protocol) -> None:
+    frames = _frames(protocol, "TCU_ClutchCmd", 6)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"], resync_frames=2)
+    for f in frames[:4]:
+        assert receiver.accept(f) is not None
+    restarted = _frames(protocol, "TCU_ClutchCmd", 3)
+    assert receiver.accept(restarted[0]) is None
+    assert receiver.accept(restarted[1]) is not None  # second consecutive frame: restarted sender
     assert receiver.accept(restarted[2]) is not None
 
 
