@@ -188,3 +188,25 @@ def test_driver_map_interpolates_and_clamps():
     assert mid == pytest.approx(corners)
     assert driver_demand_nm(P, 0.0, 900.0) == -73.0
     assert driver_demand_nm(P, 0.0, -5.0) == 0.0
+
+
+def test_lost_crank_speed_is_limp_home_without_wind_up():
+    """A stale speed below idle must not wind the idle integrator up (the engine would race)."""
+    params = EcuParams()
+    fw = EcuFirmware(params)
+    lost = EcuInputs(
+        engine_speed_rad_s=80.0,  # the last speed read, below idle
+        accel_pedal_pct=0.0,
+        torque_request_nm=150.0,
+        request_mode=TorqueRequestMode.OVERRIDE,
+        request_valid=True,
+        speed_valid=False,
+    )
+    outs = [fw.step(lost) for _ in range(300)]  # 3 s
+    assert all(not o.speed_valid and not o.request_honoured and not o.idle_active for o in outs)
+    assert max(o.engine_torque_actual_nm for o in outs) <= params.idle_torque_ff_nm + 1e-9
+    assert fw.state.idle_integrator_nm == pytest.approx(0.0, abs=1e-6)
+    assert outs[-1].engine_torque_actual_nm == pytest.approx(params.idle_torque_ff_nm, abs=0.01)
+    # With the speed back, idle control and the request work again.
+    back = fw.step(replace(lost, speed_valid=True, engine_speed_rad_s=100.0))
+    assert back.speed_valid and back.torque_command_nm == pytest.approx(150.0)

@@ -212,3 +212,32 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
     simulate(scenario, tmp_path / "b", seed=5, hooks={"tcu": scramble})
     diffs = trace_differences(tmp_path / "a" / "bus.log", tmp_path / "b" / "bus.log", Protocol())
     assert diffs == [], diffs
+
+
+def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path) -> None:
+    """PLANT_Crank stops reaching the ECU mid-launch: the ECU goes limp home and says so
+    (SpeedValid = 0), the TCU treats it as an ECU fault, and both recover."""
+    lost = range(100, 130)
+    state, track = _tick_tracker()
+
+    def ecu_hook(msg):
+        track(msg)
+        if msg.arbitration_id == 0x202 and state["step"] + 1 in lost:
+            return None
+        return msg
+
+    simulate(load_scenario("launch_flat"), tmp_path, hooks={"ecu": ecu_hook})
+    trace = load_trace(tmp_path / "bus.log", protocol)
+    ecu, cmd, diag = (
+        trace.series["ECU_EngineStatus"],
+        trace.series["TCU_ClutchCmd"],
+        trace.series["TCU_Diag"],
+    )
+    t = ecu["t_s"]
+    blind = (t >= 1.03) & (t < 1.30)
+    assert (ecu["SpeedValid"][blind] == 0).all() and (ecu["SpeedValid"][t < 1.0] == 1).all()
+    assert ecu["EngineTorqueActual"][(t >= 1.2) & (t < 1.30)].max() < 10.0, "limp home torque"
+    tc = cmd["t_s"]
+    assert (cmd["TcuState"][(tc >= 1.04) & (tc < 1.30)] == 5).all()
+    assert (diag["FaultEcuTimeout"][(diag["t_s"] >= 1.04) & (diag["t_s"] < 1.30)] == 1).all()
+    assert (ecu["SpeedValid"][t > 1.35] == 1).all() and (cmd["TcuState"][tc > 1.5] != 5).all()

@@ -34,6 +34,10 @@ class EcuInputs:
     torque_request_nm: float = 0.0
     request_mode: TorqueRequestMode = TorqueRequestMode.NONE
     request_valid: bool = False
+    speed_valid: bool = True
+    """False when the crank speed sensor is lost: no idle control (it would wind up on a stale
+    speed), no TCU request, only the idle feed-forward torque (limp home); reported as
+    ``EcuOutputs.speed_valid`` so the TCU knows the engine speed is not usable."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.engine_speed_rad_s):
@@ -87,6 +91,7 @@ class EcuOutputs:
     idle_active: bool
     request_honoured: bool
     torque_command_nm: float = 0.0
+    speed_valid: bool = True
 
 
 def driver_demand_nm(params: EcuParams, accel_pedal_pct: float, engine_speed_rad_s: float) -> float:
@@ -105,7 +110,12 @@ def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[Ecu
     w = inputs.engine_speed_rad_s
     driver = driver_demand_nm(params, inputs.accel_pedal_pct, w)
     mode = inputs.request_mode if inputs.request_valid else TorqueRequestMode.NONE
-    if mode is TorqueRequestMode.OVERRIDE:
+    if not inputs.speed_valid:  # limp home: no closed loop on a speed we do not have
+        mode = TorqueRequestMode.NONE
+        demand = params.idle_torque_ff_nm
+        target = params.idle_speed_rad_s
+        floor_enabled = False
+    elif mode is TorqueRequestMode.OVERRIDE:
         demand = inputs.torque_request_nm
         target = params.anti_stall_speed_rad_s
         floor_enabled = w < target
@@ -152,6 +162,7 @@ def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[Ecu
         idle_active=idle_active,
         request_honoured=honoured,
         torque_command_nm=command,
+        speed_valid=inputs.speed_valid,
     )
 
 

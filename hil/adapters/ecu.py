@@ -1,7 +1,9 @@
 """ECU node adapter around `firmware_sim.ecu`.
 
 Safe reactions: a timed-out TCU request is ignored (driver demand and idle control); a lost
-driver input means pedal 0; a lost crank sensor keeps the last speed it read.
+driver input means pedal 0; a lost crank sensor puts the ECU in limp home (idle feed-forward
+torque, no idle control, no TCU request) with ``SpeedValid`` = 0 on the bus, which the TCU
+treats as an ECU fault.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ class EcuAdapter(Adapter):
 
     def step(self, inbox: Inbox, step_index: int) -> Frames:
         crank = inbox.latest("PLANT_Crank")
-        if crank is not None and inbox.valid("PLANT_Crank"):
+        speed_valid = crank is not None and inbox.valid("PLANT_Crank")
+        if speed_valid:
             self._speed = crank["CrankSpeed"]
         driver = inbox.latest("DRIVER_Input") if inbox.valid("DRIVER_Input") else None
         request = inbox.latest("TCU_EngineTorqueReq")
@@ -32,6 +35,7 @@ class EcuAdapter(Adapter):
                 torque_request_nm=request["TorqueRequest"] if request_valid else 0.0,
                 request_mode=TorqueRequestMode(int(request["RequestMode"])) if request_valid else 0,
                 request_valid=request_valid,
+                speed_valid=speed_valid,
             )
         )
         return [
@@ -40,6 +44,7 @@ class EcuAdapter(Adapter):
                 {
                     "IdleActive": int(out.idle_active),
                     "RequestHonoured": int(out.request_honoured),
+                    "SpeedValid": int(out.speed_valid),
                     "EngineTorqueActual": out.engine_torque_actual_nm,
                     "EngineSpeed": out.engine_speed_rad_s,
                     "DriverTorqueDemand": out.driver_torque_demand_nm,

@@ -43,7 +43,7 @@ class TcuAdapter(Adapter):
             accel_pedal_pct=pedals.get("AccelPedal", 0.0),
             brake_pedal_pct=pedals.get("BrakePedal", 0.0),
             launch_request=bool(pedals.get("LaunchRequest", 0)),
-            ecu_valid=inbox.valid("ECU_EngineStatus"),
+            ecu_valid=inbox.valid("ECU_EngineStatus") and ecu.get("SpeedValid", 0) == 1,
             driveline_valid=inbox.valid("PLANT_Driveline"),
             vehicle_valid=inbox.valid("PLANT_Vehicle"),
             driver_valid=inbox.valid("DRIVER_Input"),
