@@ -49,10 +49,11 @@ def monitor(
     receiver = Receiver(protocol, protocol.specs)
     formatter = FrameFormatter(protocol, "table", out) if out is not None else None
     wanted = set(messages) if messages else None
-    recorder = Recorder(log_path) if log_path else None
     frames = 0
     bus = open_bus(spec)
+    recorder = None
     try:
+        recorder = Recorder(log_path) if log_path else None
         if ready is not None:
             ready.set()  # type: ignore[attr-defined]
         deadline = None if duration_s is None else time.monotonic() + duration_s

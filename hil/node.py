@@ -283,7 +283,7 @@ class Node:
         deadline = time.monotonic() + timeout_s
         while self._replies:
             remaining = deadline - time.monotonic()
-            msg = self.bus.recv(max(0.0, remaining)) if remaining > 0 else self.bus.recv(0.0)
+            msg = self.bus.recv(max(0.0, remaining))
             if msg is None:
                 if remaining <= 0:
                     self.stats.reply_timeouts += 1

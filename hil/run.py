@@ -15,7 +15,8 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -71,26 +72,30 @@ def run_node(
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers)."""
     protocol = Protocol()
     adapter = build_adapter(role, scenario, seed)
-    bus = open_bus(spec)
     stop = {"flag": False}
     parent = os.getppid()
 
     def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
         stop["flag"] = True
 
+    bus = open_bus(spec)
     previous = signal.signal(signal.SIGTERM, on_signal)
-    node = Node(adapter, bus, protocol, clock)
     try:
+        node = Node(adapter, bus, protocol, clock)
         if ready_path:
             Path(ready_path).write_text(str(os.getpid()))
-        node.run(
-            should_stop=lambda: stop["flag"] or (exit_with_parent and os.getppid() != parent),
-            idle_timeout_s=idle_timeout_s,
-        )
+        try:
+            node.run(
+                should_stop=lambda: stop["flag"] or (exit_with_parent and os.getppid() != parent),
+                idle_timeout_s=idle_timeout_s,
+            )
+        finally:
+            summary = (
+                node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
+            )
     finally:
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
-        summary = node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
     return summary
 
 
@@ -127,33 +132,39 @@ def simulate(
     protocol = Protocol()
     spec = resolve_bus("virtual", f"clutch-hil-sim-{uuid.uuid4().hex}")
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
-    buses = {role: open_bus(spec) for role in ("plant", "ecu", "tcu", "recorder")}
-    for role, hook in (hooks or {}).items():
-        buses[role] = _HookedBus(buses[role], hook)
-    logs = {role: (run_dir / "nodes" / f"{role}.txt") for role in ROLES_START_ORDER}
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
-    handles: dict[str, TextIO] = {role: open(path, "w") for role, path in logs.items()}  # noqa: SIM115
-    nodes = {
-        role: Node(adapters[role], buses[role], protocol, "lockstep", log=handles[role])
-        for role in ROLES_START_ORDER
-    }
     write_scenario(run_dir, scenario, seed)
-    recorder = Recorder(run_dir / "bus.log")
-    plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
-    total = plant.adapter.n_steps  # type: ignore[attr-defined]
-    frames = 0
+    with ExitStack() as stack:
+        buses = {}
+        for role in ("plant", "ecu", "tcu", "recorder"):
+            buses[role] = stack.enter_context(_closing_bus(open_bus(spec)))
+        for role, hook in (hooks or {}).items():
+            buses[role] = _HookedBus(buses[role], hook)
+        nodes = {
+            role: Node(
+                adapters[role],
+                buses[role],
+                protocol,
+                "lockstep",
+                log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
+            )
+            for role in ROLES_START_ORDER
+        }
+        recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
+        plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
+        total = plant.adapter.n_steps  # type: ignore[attr-defined]
+        frames = 0
 
-    def record(k: int) -> None:
-        nonlocal frames
-        j = 0
-        while (msg := buses["recorder"].recv(0.0)) is not None:
-            msg.timestamp = k * STEP_S + j * 1e-5  # simulated time, order kept
-            recorder.on_message_received(msg)
-            j += 1
-        frames += j
+        def record(k: int) -> None:
+            nonlocal frames
+            j = 0
+            while (msg := buses["recorder"].recv(0.0)) is not None:
+                msg.timestamp = k * STEP_S + j * 1e-5  # simulated time, order kept
+                recorder.on_message_received(msg)
+                j += 1
+            frames += j
 
-    start = time.perf_counter()
-    try:
+        start = time.perf_counter()
         k = 0
         while not plant.adapter.finished(k):
             plant.master_begin(k)
@@ -169,16 +180,18 @@ def simulate(
         tcu.poll(0.0)
         record(k)
         wall = time.perf_counter() - start
-    finally:
-        recorder.stop()
-        for bus in buses.values():
-            bus.shutdown()
-        for h in handles.values():
-            h.close()
-    stats = {}
-    for role, node in nodes.items():
-        stats[role] = node.write_stats(run_dir / "nodes" / f"{role}.json")
+    stats = {
+        role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
+    }
     return SimResult(run_dir, k, frames, wall, stats)
+
+
+@contextmanager
+def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
+    try:
+        yield bus
+    finally:
+        bus.shutdown()
 
 
 class _HookedBus:
@@ -278,55 +291,49 @@ def run_processes(
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    bus = open_bus(spec)
-    recorder = Recorder(run_dir / "bus.log")
     progress = _Progress()
-    notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)
     children: dict[str, subprocess.Popen[bytes]] = {}
-    consoles: dict[str, Any] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
-    start = time.monotonic()
-    try:
-        # The followers start together; the plant, which starts the clock, once they listen.
-        for group in (ROLES_START_ORDER[:2], ROLES_START_ORDER[2:]):
-            for role in group:
-                ready = nodes_dir / f"{role}.ready"
-                ready.unlink(missing_ok=True)
-                cmd = node_command(
-                    role,
-                    spec,
-                    scenario_ref,
-                    overrides,
-                    clock=clock,
-                    seed=seed,
-                    stats=nodes_dir / f"{role}.json",
-                    ready=ready,
-                )
-                consoles[role] = open(nodes_dir / f"{role}.txt", "wb")  # noqa: SIM115
-                children[role] = subprocess.Popen(
-                    cmd, stdout=consoles[role], stderr=subprocess.STDOUT, env=env
-                )
-            for role in group:
-                _wait_ready(
-                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
-                )
-        start = time.monotonic()
-        _supervise(children, progress, total_steps, out, nodes_dir)
-        wall = time.monotonic() - start
-    except KeyboardInterrupt:
-        _stop_all(children)
-        raise RunError("interrupted (Ctrl-C): every node stopped") from None
-    except BaseException:
-        _stop_all(children)
-        raise
-    finally:
-        _stop_all(children)
-        notifier.stop()
-        recorder.stop()
-        bus.shutdown()
-        for f in consoles.values():
-            f.close()
+    with ExitStack() as stack:
+        bus = stack.enter_context(_closing_bus(open_bus(spec)))
+        recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
+        notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)
+        stack.callback(notifier.stop)
+        stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
+        try:
+            # The followers start together; the plant, which starts the clock, once they listen.
+            for group in (ROLES_START_ORDER[:2], ROLES_START_ORDER[2:]):
+                for role in group:
+                    ready = nodes_dir / f"{role}.ready"
+                    ready.unlink(missing_ok=True)
+                    cmd = node_command(
+                        role,
+                        spec,
+                        scenario_ref,
+                        overrides,
+                        clock=clock,
+                        seed=seed,
+                        stats=nodes_dir / f"{role}.json",
+                        ready=ready,
+                    )
+                    console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
+                    children[role] = subprocess.Popen(
+                        cmd, stdout=console, stderr=subprocess.STDOUT, env=env
+                    )
+                for role in group:
+                    _wait_ready(
+                        role,
+                        children[role],
+                        nodes_dir / f"{role}.ready",
+                        start_timeout_s,
+                        nodes_dir,
+                    )
+            start = time.monotonic()
+            _supervise(children, progress, total_steps, out, nodes_dir)
+            wall = time.monotonic() - start
+        except KeyboardInterrupt:
+            raise RunError("interrupted (Ctrl-C): every node stopped") from None
     stats = {}
     for role in ROLES_START_ORDER:
         path = nodes_dir / f"{role}.json"
