@@ -15,11 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from firmware_sim.tcu.clutch_map import ClutchMapParams
+from firmware_sim.tcu.clutch_map import ClutchMapParams, clutch_capacity_nm, clutch_torque_nm
 from firmware_sim.tcu.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
 from firmware_sim.tcu.kisspoint import (
     IdentParams,
     IdentStatus,
+    IdentWindow,
     KissPointIdentifier,
     kisspoint_residuals_nm,
     select_samples,
@@ -253,6 +254,52 @@ def test_samples_near_and_beyond_xcls_are_left_out_and_do_not_bias():
         assert res.status is IdentStatus.CONVERGED and res.iterations <= 8, res.message
         errs.append(res.estimate_mm - 4.2)
     assert np.max(np.abs(errs)) < TOL_MM, errs
+
+
+def test_negative_slip_samples_are_left_out_and_do_not_bias():
+    # (16a) is a torque magnitude, (16b) is signed: samples of a negative slip (engine slower
+    # than the clutch: a rolling re-launch, engine braking) carry a negative torque estimate
+    # that no kiss-point can fit. Only slip >= min_slip_rad_s (the launch direction) is used.
+    rng = np.random.default_rng(16)
+    d = make_engagement_data(rng, 4.2, N_SAMPLES, 2.031, 0.001)
+    n_neg = 40
+    x_neg = np.linspace(4.5, 6.5, n_neg)
+    slip_neg = np.linspace(-60.0, -PARAMS.min_slip_rad_s, n_neg)
+    torque_neg = -clutch_torque_nm(x_neg, 4.2, slip_neg, CLUTCH)
+    assert np.all(torque_neg < 0.0)
+    x = np.concatenate([x_neg, d.x_mm])
+    slip = np.concatenate([slip_neg, d.slip_rad_s])
+    torque = np.concatenate([torque_neg, d.torque_hat_nm])
+
+    window = select_samples(x, slip, torque, PARAMS, CLUTCH)
+    clean = select_samples(d.x_mm, d.slip_rad_s, d.torque_hat_nm, PARAMS, CLUTCH)
+    assert window.n == clean.n and np.all(window.slip_rad_s > 0.0)
+    # Kept (as a |slip| test would), they would pull the fit away from the truth.
+    biased = IdentWindow(
+        np.concatenate([x_neg, clean.x_mm]),
+        np.concatenate([slip_neg, clean.slip_rad_s]),
+        np.concatenate([torque_neg, clean.torque_hat_nm]),
+        clutch_capacity_nm(np.concatenate([slip_neg, clean.slip_rad_s]), CLUTCH),
+    )
+    grid = np.linspace(PARAMS.lower_mm, PARAMS.upper_mm, 301)
+    cost = [float(np.sum(kisspoint_residuals_nm(c, biased, CLUTCH, 7.0)[0] ** 2)) for c in grid]
+    assert abs(grid[int(np.argmin(cost))] - 4.2) > 5 * TOL_MM
+    for start in WORST_STARTS:
+        with_neg = trust_region_kisspoint(x, slip, torque, start)
+        without = trust_region_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, start)
+        assert with_neg.status is IdentStatus.CONVERGED, with_neg.message
+        assert with_neg.estimate_mm == without.estimate_mm
+        assert with_neg.n_samples == without.n_samples
+        assert abs(with_neg.estimate_mm - 4.2) < TOL_MM
+        lm_with = lm_kisspoint(x, slip, torque, start)
+        lm_without = lm_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, start)
+        assert lm_with.estimate_mm == lm_without.estimate_mm
+
+    # The streaming identifier does not let them into its window either.
+    ident = KissPointIdentifier(PARAMS, CLUTCH, initial_mm=4.0)
+    for xi, si, ti in zip(x_neg, slip_neg, torque_neg, strict=True):
+        assert ident.add_sample(xi, si, ti) is None
+    assert ident.window_size == 0 and ident.rejected_samples == n_neg
 
 
 def test_windows_without_excitation_keep_the_last_estimate_and_say_so():

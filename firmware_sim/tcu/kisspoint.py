@@ -36,7 +36,11 @@ Worst cases handled:
 - too little excitation (too few slip-phase samples, no torque transmitted, a position span too
   small, or an estimate whose Gauss-Newton standard deviation is too large): status
   INSUFFICIENT_EXCITATION and the start (the last estimate) is returned unchanged;
-- NaN/inf samples are rejected, as are samples outside the slip phase.
+- NaN/inf samples are rejected, as are samples outside the slip phase of a launch: only
+  slip >= min_slip_rad_s (engine faster than the clutch) is kept. The model (16a) is a torque
+  magnitude (|w| enters only the friction coefficient) while the estimate (16b) is signed, so a
+  negative slip (a rolling re-launch, engine braking), with its negative torque estimate, would
+  bias the fit.
 
 `KissPointIdentifier` runs this each time a new slot of samples is complete, on a sliding
 window, warm-started from the last accepted estimate.
@@ -114,7 +118,8 @@ class IdentParams:
     initial_radius_mm: R_1 of Algorithm 1 step 7, at the start of every run [mm].
     max_radius_mm: cap on the radius [mm]; None = upper_mm - lower_mm.
     step_tol_mm: converged when the projected Gauss-Newton step is below this [mm].
-    min_slip_rad_s: samples with |slip| below this are not slip phase and are rejected.
+    min_slip_rad_s: samples with slip below this (engine not faster than the clutch by at
+        least this, e.g. a negative slip) are not launch slip phase and are rejected.
     xcls_margin_mm: samples with x > x_cls - margin are left out (steep part of (16a)) [mm].
     min_samples: minimum number of usable samples in the window.
     engaged_torque_nm: a sample "transmits torque" when its estimate exceeds this [Nm].
@@ -255,7 +260,7 @@ def select_samples(
         )
     keep = np.isfinite(x) & np.isfinite(slip) & np.isfinite(torque)
     with np.errstate(invalid="ignore"):
-        keep &= np.abs(slip) >= params.min_slip_rad_s
+        keep &= slip >= params.min_slip_rad_s
         keep &= (x >= 0.0) & (x <= params.x_cls(clutch) - params.xcls_margin_mm)
     return IdentWindow(x[keep], slip[keep], torque[keep], clutch_capacity_nm(slip[keep], clutch))
 
@@ -469,7 +474,7 @@ def trust_region_kisspoint(
 class KissPointIdentifier:
     """Algorithm 1: sliding window of slip-phase samples, one trust-region run per slot.
 
-    add_sample() keeps the usable slip-phase samples (finite, |slip| >= min_slip_rad_s) in a
+    add_sample() keeps the usable slip-phase samples (finite, slip >= min_slip_rad_s) in a
     window of window_samples; every slot_samples new usable samples it runs
     `trust_region_kisspoint` on the window, warm-started from the last accepted estimate, and
     returns the IdentResult (None otherwise). A run whose status is CONVERGED or MAX_ITER
@@ -524,7 +529,7 @@ class KissPointIdentifier:
         except (TypeError, ValueError):
             x = slip = torque = math.nan
         if not (math.isfinite(x) and math.isfinite(slip) and math.isfinite(torque)) or (
-            abs(slip) < self.params.min_slip_rad_s
+            slip < self.params.min_slip_rad_s
         ):
             self.rejected_samples += 1
             return None
