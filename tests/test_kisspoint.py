@@ -23,6 +23,7 @@ from firmware_sim.tcu.kisspoint import (
     IdentWindow,
     KissPointIdentifier,
     kisspoint_residuals_nm,
+    residual_rms_and_std_mm,
     select_samples,
     trust_region_kisspoint,
 )
@@ -380,6 +381,21 @@ def test_lm_reports_its_evaluations_honestly():
     tr = trust_region_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, 3.0)
     assert tr.n_samples == lm.n_samples
     assert tr.estimate_mm == pytest.approx(lm.estimate_mm, abs=2 * PARAMS.step_tol_mm)
+
+
+def test_both_methods_report_the_fit_quality_of_one_function():
+    d = make_engagement_data(np.random.default_rng(18), 4.2, N_SAMPLES, 4.0943, 0.0)
+    window = select_samples(d.x_mm, d.slip_rad_s, d.torque_hat_nm, PARAMS, CLUTCH)
+    for res in (
+        lm_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, 3.0, CLUTCH),
+        trust_region_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, 3.0),
+    ):
+        r, j = kisspoint_residuals_nm(res.estimate_mm, window, CLUTCH, CLUTCH.x_cls_mm)
+        rms, std = residual_rms_and_std_mm(r, j)
+        assert (res.residual_rms_nm, res.estimate_std_mm) == (rms, std)
+        sigma = math.sqrt(float(r @ r) / (r.size - 1))
+        assert std == pytest.approx(sigma / math.sqrt(float(j @ j)), rel=1e-12)
+        assert rms == pytest.approx(math.sqrt(float(np.mean(r**2))), rel=1e-12)
 
 
 def test_parameter_validation():

@@ -70,6 +70,7 @@ __all__ = [
     "select_samples",
     "check_excitation",
     "kisspoint_residuals_nm",
+    "residual_rms_and_std_mm",
     "trust_region_kisspoint",
     "KissPointIdentifier",
 ]
@@ -298,8 +299,12 @@ def kisspoint_residuals_nm(
     return model - window.torque_hat_nm, jac
 
 
-def _std_mm(residual: FloatArray, jac: FloatArray) -> tuple[float, float]:
-    """(residual rms, Gauss-Newton standard deviation of the estimate)."""
+def residual_rms_and_std_mm(residual: FloatArray, jac: FloatArray) -> tuple[float, float]:
+    """(residual rms [Nm], Gauss-Newton standard deviation of the estimate [mm]).
+
+    The standard deviation is sigma / sqrt(sum J_i^2) with sigma^2 = sum r_i^2 / (n - 1)
+    (inf if J = 0). Shared by the trust-region method and the LM baseline.
+    """
     n = residual.size
     rms = float(math.sqrt(float(residual @ residual) / n)) if n else float("nan")
     h = float(jac @ jac)
@@ -349,7 +354,7 @@ def trust_region_kisspoint(
     ) -> IdentResult:
         if window.n:
             r, j = kisspoint_residuals_nm(c, window, clutch, x_cls)
-            rms, std = _std_mm(r, j)
+            rms, std = residual_rms_and_std_mm(r, j)
         else:
             rms, std = float("nan"), float("inf")
         return IdentResult(

@@ -26,6 +26,7 @@ from firmware_sim.tcu.kisspoint import (
     IdentResult,
     IdentStatus,
     kisspoint_residuals_nm,
+    residual_rms_and_std_mm,
     select_samples,
 )
 
@@ -80,10 +81,7 @@ def lm_kisspoint(
     def result(c: float, status: IdentStatus, nfev: int, njev: int, msg: str) -> IdentResult:
         if window.n:
             r, j = kisspoint_residuals_nm(c, window, clutch, x_cls_mm)
-            rms = math.sqrt(float(r @ r) / window.n)
-            h = float(j @ j)
-            sigma = math.sqrt(float(r @ r) / max(window.n - 1, 1))
-            std = sigma / math.sqrt(h) if h > 0.0 else math.inf
+            rms, std = residual_rms_and_std_mm(r, j)
         else:
             rms, std = math.nan, math.inf
         return IdentResult(
