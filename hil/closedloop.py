@@ -26,7 +26,9 @@ from firmware_sim.ecu import TorqueRequestMode as EcuRequestMode
 from firmware_sim.tcu.app import TcuApp, TimingStats
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.params import TcuParams
-from hil.plant.plant import ClutchState, Plant, PlantInputs, PlantOutputs
+from hil.metrics import LaunchMetrics, LaunchSignals, Series
+from hil.metrics import launch_metrics as compute_launch_metrics
+from hil.plant.plant import Plant, PlantInputs, PlantOutputs
 from hil.scenario import Scenario, load_scenario
 
 __all__ = ["ClosedLoopTrace", "LaunchMetrics", "launch_metrics", "run_closed_loop", "tcu_inputs"]
@@ -119,42 +121,6 @@ class ClosedLoopTrace:
     @property
     def n_steps(self) -> int:
         return int(self.time_s.size)
-
-
-@dataclass(frozen=True)
-class LaunchMetrics:
-    """Figures of one launch (from the launch request to lock-up and a little after).
-
-    request_time_s: the driver's launch request [s]; lockup_time_s: first sample with the
-    true clutch locked (NaN if never); engagement_time_s: the difference [s];
-    min_engine_speed_rad_s over [request, lock-up + 0.5 s]; slip_accel_at_lockup_rad_s2: the
-    true slip speed's rate over the last 10 ms step before lock-up (the no-lurch measure; a
-    lurch-free lock-up has slip and its rate reach zero together); max_jerk_m_s3: the largest
-    |d a / dt| of the vehicle over [request, lock-up + 1 s], a the mean acceleration per 10 ms
-    step; clutch_energy_j: energy dissipated in the clutch from the request to lock-up [J];
-    kisspoint_error_mm: estimate - truth at lock-up + 1 s (or the end); ident_slots: slots
-    run during the launch; ident_iterations_max: the most trust-region iterations of a slot;
-    min_position_m: the lowest vehicle position relative to the request (roll-back) [m].
-    """
-
-    index: int
-    request_time_s: float
-    lockup_time_s: float
-    engagement_time_s: float
-    min_engine_speed_rad_s: float
-    slip_accel_at_lockup_rad_s2: float
-    max_jerk_m_s3: float
-    clutch_energy_j: float
-    kisspoint_error_mm: float
-    kisspoint_true_mm: float
-    kisspoint_estimate_mm: float
-    ident_slots: int
-    ident_iterations_max: int
-    min_position_m: float
-
-    @property
-    def locked(self) -> bool:
-        return math.isfinite(self.lockup_time_s)
 
 
 def _default_tcu_params(scenario: Scenario) -> TcuParams:
@@ -296,67 +262,24 @@ def run_closed_loop(
     )
 
 
-def _rising_edges(flags: np.ndarray) -> np.ndarray:
-    f = np.asarray(flags, dtype=bool)
-    return np.flatnonzero(f & ~np.r_[False, f[:-1]])
-
-
 def launch_metrics(trace: ClosedLoopTrace) -> list[LaunchMetrics]:
-    """The figures of every launch in a trace (one per rising edge of the launch request)."""
-    dt = trace.dt_s
-    n = trace.n_steps
-    starts = _rising_edges(trace.launch_request)
-    locked = trace.true_clutch_state == int(ClutchState.LOCKED)
-    # Mean vehicle acceleration over each step and its rate (jerk).
+    """The figures of every launch in a trace (`hil.metrics`, the report's definitions)."""
+    t = trace.time_s
     v = trace.true_vehicle_speed_m_s
-    accel = np.diff(v) / dt
-    jerk = np.diff(accel) / dt
-    metrics = []
-    for i, k0 in enumerate(starts):
-        k_end = starts[i + 1] if i + 1 < len(starts) else n
-        lock_idx = np.flatnonzero(locked[k0:k_end])
-        if lock_idx.size:
-            k_lock = int(k0 + lock_idx[0])
-            t_lock = float(trace.time_s[k_lock])
-            slip = trace.true_slip_rad_s
-            slip_accel = (
-                float((slip[k_lock - 1] - slip[k_lock - 2]) / dt) if k_lock - 2 >= k0 else math.nan
-            )
-        else:
-            k_lock = k_end - 1
-            t_lock = math.nan
-            slip_accel = math.nan
-        k_speed = min(k_lock + round(0.5 / dt), k_end)
-        k_jerk = min(k_lock + round(1.0 / dt), k_end - 2)
-        k_kiss = min(k_lock + round(1.0 / dt), k_end - 1)
-        window = slice(k0, max(k_jerk, k0 + 1))
-        engine = trace.true_engine_speed_rad_s[k0 : max(k_speed, k0 + 1)]
-        slots = trace.ident_slots
-        iters = trace.ident_iterations[k0 : k_kiss + 1]
-        new_slot = np.diff(slots[k0 : k_kiss + 1], prepend=slots[k0]) > 0
-        metrics.append(
-            LaunchMetrics(
-                index=i,
-                request_time_s=float(trace.time_s[k0]),
-                lockup_time_s=t_lock,
-                engagement_time_s=t_lock - float(trace.time_s[k0]),
-                min_engine_speed_rad_s=float(np.min(engine)),
-                slip_accel_at_lockup_rad_s2=slip_accel,
-                max_jerk_m_s3=float(np.max(np.abs(jerk[window]))) if jerk[window].size else 0.0,
-                clutch_energy_j=float(
-                    trace.true_clutch_energy_j[k_lock] - trace.true_clutch_energy_j[k0]
-                ),
-                kisspoint_error_mm=float(
-                    trace.kisspoint_estimate_mm[k_kiss] - trace.true_kisspoint_mm[k_kiss]
-                ),
-                kisspoint_true_mm=float(trace.true_kisspoint_mm[k_kiss]),
-                kisspoint_estimate_mm=float(trace.kisspoint_estimate_mm[k_kiss]),
-                ident_slots=int(slots[k_kiss] - slots[k0]),
-                ident_iterations_max=int(np.max(iters[new_slot])) if new_slot.any() else 0,
-                min_position_m=float(
-                    np.min(trace.true_vehicle_position_m[k0:k_end])
-                    - trace.true_vehicle_position_m[k0]
-                ),
-            )
+    return compute_launch_metrics(
+        LaunchSignals(
+            dt_s=trace.dt_s,
+            t_s=t,
+            launch_request=trace.launch_request,
+            clutch_state=trace.true_clutch_state,
+            slip_rad_s=trace.true_slip_rad_s,
+            vehicle_accel_m_s2=np.diff(v, prepend=v[:1]) / trace.dt_s,
+            clutch_torque_nm=trace.true_clutch_torque_nm,
+            kiss_true_mm=trace.true_kisspoint_mm,
+            engine_speed=Series(t, trace.true_engine_speed_rad_s),
+            kiss_estimate=Series(t, trace.kisspoint_estimate_mm),
+            ident_slots=Series(t, trace.ident_slots),
+            ident_iterations=Series(t, trace.ident_iterations),
+            position_m=trace.true_vehicle_position_m,
         )
-    return metrics
+    )

@@ -9,19 +9,16 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hil.decode import decode_log
+from hil.metrics import LaunchSignals, Series, launch_metrics
 from hil.node import STEP_S, TICK
 from hil.protocol import Decoded, Protocol
-
-LOCKED = 2  # HIL_Truth.ClutchState
-JERK_WINDOW_AFTER_LOCKUP_S = 1.0
-SLIP_FIT_SAMPLES = 5
 
 
 @dataclass
@@ -113,63 +110,44 @@ def trace_differences(
     return diffs
 
 
-def _slope(t: np.ndarray, y: np.ndarray) -> float:
-    if len(t) < 2:
-        return float("nan")
-    return float(np.polyfit(t - t[0], y, 1)[0])
+def launch_signals(trace: Trace) -> LaunchSignals | None:
+    """The launch signals of a bus trace, on the time base of HIL_Truth (one frame per step)."""
+    if not trace.has("HIL_Truth") or not trace.has("DRIVER_Input"):
+        return None
+    t = trace.series["HIL_Truth"]["t_s"]
 
+    def series(message: str, signal: str) -> Series:
+        ts, values = trace.get(message, signal)
+        return Series(ts, values)
 
-def _value_at_or_before(t: np.ndarray, y: np.ndarray, when: float) -> float:
-    idx = np.searchsorted(t, when, side="right") - 1
-    return float(y[idx]) if idx >= 0 and len(y) else float("nan")
+    def on_base(message: str, signal: str) -> np.ndarray:
+        s = series(message, signal)
+        idx = np.clip(np.searchsorted(s.t_s, t + 1e-9, side="right") - 1, 0, None)
+        return s.values[idx] if len(s.values) else np.zeros_like(t)
 
-
-def launch_metrics(trace: Trace) -> list[dict[str, Any]]:
-    """One entry per launch request (rising edge of DRIVER_Input.LaunchRequest)."""
-    t_req_all, req = trace.get("DRIVER_Input", "LaunchRequest")
-    t_truth, state = trace.get("HIL_Truth", "ClutchState")
-    _, slip = trace.get("HIL_Truth", "SlipSpeed")
-    _, accel = trace.get("HIL_Truth", "VehicleAccel")
-    _, kiss_true = trace.get("HIL_Truth", "TrueKissPoint")
-    t_id, kiss_est = trace.get("TCU_IdentStatus", "KissPointEstimate")
-    if len(req) == 0:
-        return []
-    edges = np.flatnonzero(np.diff(np.concatenate([[0.0], req])) > 0.5)
-    starts = [float(t_req_all[i]) for i in edges]
-    end_of_run = float(t_truth[-1]) if len(t_truth) else float(t_req_all[-1])
-    launches = []
-    for n, t0 in enumerate(starts):
-        t_next = starts[n + 1] if n + 1 < len(starts) else end_of_run + STEP_S
-        window = (t_truth >= t0) & (t_truth < t_next)
-        locked = np.flatnonzero(window & (state == LOCKED))
-        entry: dict[str, Any] = {"t_request_s": round(t0, 3)}
-        if len(locked):
-            i_lock = int(locked[0])
-            t_lock = float(t_truth[i_lock])
-            before = slice(max(0, i_lock - SLIP_FIT_SAMPLES), i_lock)
-            entry["t_lockup_s"] = round(t_lock, 3)
-            entry["engagement_time_s"] = round(t_lock - t0, 3)
-            entry["lockup_slip_accel_rad_s2"] = _slope(t_truth[before], slip[before])
-            jerk_window = (t_truth >= t0) & (
-                t_truth <= min(t_lock + JERK_WINDOW_AFTER_LOCKUP_S, t_next)
-            )
-        else:
-            entry["t_lockup_s"] = None
-            entry["engagement_time_s"] = None
-            entry["lockup_slip_accel_rad_s2"] = None
-            jerk_window = window
-        a = accel[jerk_window]
-        entry["max_jerk_m_s3"] = float(np.max(np.abs(np.diff(a))) / STEP_S) if len(a) > 1 else None
-        t_end = t_next - STEP_S
-        entry["kisspoint_true_mm"] = _value_at_or_before(t_truth, kiss_true, t_end)
-        entry["kisspoint_estimate_mm"] = _value_at_or_before(t_id, kiss_est, t_end)
-        entry["kisspoint_error_mm"] = entry["kisspoint_estimate_mm"] - entry["kisspoint_true_mm"]
-        launches.append(entry)
-    return launches
+    truth = trace.series["HIL_Truth"]
+    return LaunchSignals(
+        dt_s=STEP_S,
+        t_s=t,
+        launch_request=on_base("DRIVER_Input", "LaunchRequest"),
+        clutch_state=truth["ClutchState"],
+        slip_rad_s=truth["SlipSpeed"],
+        vehicle_accel_m_s2=truth["VehicleAccel"],
+        clutch_torque_nm=truth["TrueClutchTorque"],
+        kiss_true_mm=truth["TrueKissPoint"],
+        engine_speed=series("ECU_EngineStatus", "EngineSpeed"),
+        kiss_estimate=series("TCU_IdentStatus", "KissPointEstimate"),
+        ident_slots=series("TCU_IdentStatus", "SlotCounter"),
+        ident_iterations=series("TCU_IdentStatus", "Iterations"),
+    )
 
 
 def compute_metrics(trace: Trace) -> dict[str, Any]:
-    launches = launch_metrics(trace)
+    signals = launch_signals(trace)
+    launches = [
+        {k: v for k, v in asdict(m).items() if k != "min_position_m"}
+        for m in (launch_metrics(signals) if signals is not None else [])
+    ]
     first = launches[0] if launches else {}
     _, stalled = trace.get("HIL_Truth", "Stalled")
     _, we = trace.get("ECU_EngineStatus", "EngineSpeed")
@@ -185,15 +163,15 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
     def num(values: np.ndarray, fn: Any) -> float | None:
         return float(fn(values)) if len(values) else None
 
-    jerks = [x["max_jerk_m_s3"] for x in launches if x.get("max_jerk_m_s3") is not None]
+    jerks = [x["max_jerk_m_s3"] for x in launches]
     k_true = float(kiss_true[-1]) if len(kiss_true) else None
     k_est = float(kiss_est[-1]) if len(kiss_est) else None
     return {
         "engagement_time_s": first.get("engagement_time_s"),
-        "lockup_reached": bool(launches) and all(x["t_lockup_s"] is not None for x in launches),
+        "lockup_reached": bool(launches) and all(np.isfinite(x["lockup_time_s"]) for x in launches),
         "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
         "min_engine_speed_rad_s": num(we, np.min),
-        "lockup_slip_accel_rad_s2": first.get("lockup_slip_accel_rad_s2"),
+        "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
         "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S) if len(tfc) else None,
         "kisspoint_true_mm": k_true,

@@ -241,3 +241,19 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
     assert (cmd["TcuState"][(tc >= 1.04) & (tc < 1.30)] == 5).all()
     assert (diag["FaultEcuTimeout"][(diag["t_s"] >= 1.04) & (diag["t_s"] < 1.30)] == 1).all()
     assert (ecu["SpeedValid"][t > 1.35] == 1).all() and (cmd["TcuState"][tc > 1.5] != 5).all()
+
+
+def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) -> None:
+    """Same scenario and seed: the bus only quantises (0.1 Nm, 0.01 rad/s, 0.001 mm)."""
+    from hil.closedloop import launch_metrics, run_closed_loop
+
+    simulate(load_scenario("launch_flat"), tmp_path, seed=4)
+    bus = write_report(tmp_path)["launches"][0]
+    ref = launch_metrics(run_closed_loop("launch_flat", seed=4))[0]
+    assert bus["engagement_time_s"] == pytest.approx(ref.engagement_time_s, abs=0.021)
+    assert bus["slip_accel_at_lockup_rad_s2"] == pytest.approx(
+        ref.slip_accel_at_lockup_rad_s2, abs=3.0
+    )
+    assert bus["max_jerk_m_s3"] == pytest.approx(ref.max_jerk_m_s3, rel=0.1, abs=1.0)
+    assert bus["clutch_energy_j"] == pytest.approx(ref.clutch_energy_j, rel=0.02)
+    assert bus["kisspoint_error_mm"] == pytest.approx(ref.kisspoint_error_mm, abs=0.01)

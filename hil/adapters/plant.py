@@ -22,6 +22,7 @@ class PlantAdapter(Adapter):
         self.n_steps = int(round(duration_s / STEP_S))
         self._torque_nm = 0.0
         self._cmd_mm = params.actuator.initial_position_mm
+        self._speed_m_s: float | None = None  # true vehicle speed of the previous step
 
     def finished(self, step_index: int) -> bool:
         return step_index >= self.n_steps
@@ -37,6 +38,8 @@ class PlantAdapter(Adapter):
             self.plant.advance(PlantInputs(self._torque_nm, self._cmd_mm))
         out = self.plant.sample()
         t = out.truth
+        prev, self._speed_m_s = self._speed_m_s, t.vehicle_speed_m_s
+        accel = 0.0 if prev is None else (t.vehicle_speed_m_s - prev) / STEP_S  # mean over the step
         return [
             (
                 "PLANT_Driveline",
@@ -69,7 +72,7 @@ class PlantAdapter(Adapter):
                     "TrueClutchTorque": t.clutch_torque_mean_nm,
                     "TrueKissPoint": t.kiss_point_mm,
                     "SlipSpeed": t.slip_speed_rad_s,
-                    "VehicleAccel": t.vehicle_accel_m_s2,
+                    "VehicleAccel": accel,
                     "ClutchState": int(t.clutch_state),
                     "Stalled": int(t.stalled),
                     "EngagementIndex": t.engagement_index % 8,
