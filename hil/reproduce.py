@@ -53,12 +53,6 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from firmware_sim.tcu.clutch_map import ClutchMapParams
-from firmware_sim.tcu.identdata import (
-    PAPER_NOISE_SETTINGS,
-    EngagementData,
-    NoiseSetting,
-    make_engagement_data,
-)
 from firmware_sim.tcu.kisspoint import (
     IdentParams,
     IdentResult,
@@ -68,7 +62,13 @@ from firmware_sim.tcu.kisspoint import (
     select_samples,
     trust_region_kisspoint,
 )
-from firmware_sim.tcu.kisspoint_lm import lm_kisspoint
+from hil.identdata import (
+    PAPER_NOISE_SETTINGS,
+    EngagementData,
+    NoiseSetting,
+    make_engagement_data,
+)
+from hil.kisspoint_lm import lm_kisspoint
 
 __all__ = [
     "PAPER_FIGURES",

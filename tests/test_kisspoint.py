@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from firmware_sim.tcu.clutch_map import ClutchMapParams, clutch_capacity_nm, clutch_torque_nm
-from firmware_sim.tcu.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
 from firmware_sim.tcu.kisspoint import (
     IdentParams,
     IdentStatus,
@@ -27,7 +26,8 @@ from firmware_sim.tcu.kisspoint import (
     select_samples,
     trust_region_kisspoint,
 )
-from firmware_sim.tcu.kisspoint_lm import lm_kisspoint
+from hil.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
+from hil.kisspoint_lm import lm_kisspoint
 
 CLUTCH = ClutchMapParams()
 PARAMS = IdentParams()

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from firmware_sim.tcu.clutch_map import ClutchMapParams
-from firmware_sim.tcu.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
 from firmware_sim.tcu.kisspoint import IdentParams, trust_region_kisspoint
-from firmware_sim.tcu.kisspoint_lm import lm_kisspoint
 from hil import reproduce as rp
 from hil.cli import main
+from hil.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
+from hil.kisspoint_lm import lm_kisspoint
 
 SEED = 11
 CONFIG = rp.ReproduceConfig(

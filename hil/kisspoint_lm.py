@@ -1,5 +1,8 @@
 """Levenberg-Marquardt baseline for the kiss-point identification (17), for comparison.
 
+Rig code, not firmware (the TCU runs `firmware_sim.tcu.kisspoint.trust_region_kisspoint`): used
+by the tests, the benchmark and `hil reproduce`.
+
 `scipy.optimize.least_squares(method="lm")` (MINPACK lmder) on exactly the residuals and the
 Jacobian of the trust-region method (`kisspoint.kisspoint_residuals_nm`) over the same
 selected samples (`kisspoint.select_samples`). LM is unconstrained: it ignores [l_lo, l_up].

@@ -1,7 +1,8 @@
 """Seeded synthetic data for the estimator and the kiss-point identification.
 
-Used by the tests, the benchmark and the reproduction of the paper's Figs. 1-3. Everything
-is driven by a caller-supplied `numpy.random.Generator`, so a seed fixes the data.
+Used by the tests, the benchmark and the reproduction of the paper's Figs. 1-3 (rig code, not
+firmware: nothing in firmware_sim uses it). Everything is driven by a caller-supplied
+`numpy.random.Generator`, so a seed fixes the data.
 
 `make_engagement_data` produces one slip phase of a launch: the throwout position moves along
 a launch ramp from just below the kiss-point towards ~6-6.5 mm, the slip speed falls from
