@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from firmware_sim._checks import require_count, require_non_negative, require_positive
 from firmware_sim.tcu.clutch_map import ClutchMapParams, clutch_torque_nm
 
 __all__ = [
@@ -59,11 +60,6 @@ PAPER_NOISE_SETTINGS: tuple[NoiseSetting, ...] = (
     NoiseSetting("fig2_xcls", 0.0, 0.002),
     NoiseSetting("fig3_both", 2.031, 0.001),
 )
-
-
-def _require_non_negative(name: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -107,11 +103,10 @@ def make_engagement_data(
     model sees the true position).
     """
     clutch = ClutchMapParams() if clutch is None else clutch
-    if not (isinstance(n_samples, int) and n_samples >= 2):
-        raise ValueError(f"n_samples must be an integer >= 2, got {n_samples!r}")
-    _require_non_negative("torque_noise_var_nm2", torque_noise_var_nm2)
-    _require_non_negative("xcls_noise_var_mm2", xcls_noise_var_mm2)
-    _require_non_negative("position_noise_std_mm", position_noise_std_mm)
+    require_count("n_samples", n_samples, 2)
+    require_non_negative("torque_noise_var_nm2", torque_noise_var_nm2)
+    require_non_negative("xcls_noise_var_mm2", xcls_noise_var_mm2)
+    require_non_negative("position_noise_std_mm", position_noise_std_mm)
     if not (0.0 <= kisspoint_mm < clutch.x_cls_mm):
         raise ValueError(
             f"kisspoint_mm must lie in [0, x_cls_mm = {clutch.x_cls_mm}), got {kisspoint_mm!r}"
@@ -191,12 +186,11 @@ def make_estimator_data(
     speed is integrated exactly over `substeps` sub-steps per frame with the clutch torque held
     at its sub-step midpoint value.
     """
-    _require_non_negative("speed_noise_std_rad_s", speed_noise_std_rad_s)
-    if not (duration_s > 0 and dt_s > 0 and inertia_kg_m2 > 0 and substeps >= 1):
-        raise ValueError(
-            "duration_s, dt_s, inertia_kg_m2 and substeps must be positive, got "
-            f"{duration_s!r}, {dt_s!r}, {inertia_kg_m2!r}, {substeps!r}"
-        )
+    require_non_negative("speed_noise_std_rad_s", speed_noise_std_rad_s)
+    require_positive("duration_s", duration_s)
+    require_positive("dt_s", dt_s)
+    require_positive("inertia_kg_m2", inertia_kg_m2)
+    require_count("substeps", substeps, 1)
     tfc_fn = _launch_clutch_torque_nm if clutch_torque_fn is None else clutch_torque_fn
     n = int(round(duration_s / dt_s)) + 1
     t = np.arange(n) * dt_s

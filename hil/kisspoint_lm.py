@@ -23,6 +23,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike
 
+from firmware_sim._checks import require_finite, require_positive
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.kisspoint import (
     IdentParams,
@@ -57,12 +58,10 @@ def lm_kisspoint(
     params = IdentParams() if params is None else params
     if x_cls_mm is None:
         x_cls_mm = params.x_cls(clutch)
-    if not (math.isfinite(x_cls_mm) and x_cls_mm > 0.0):
-        raise ValueError(f"x_cls_mm must be a finite positive number, got {x_cls_mm!r}")
+    require_positive("x_cls_mm", x_cls_mm)
     if x_cls_mm != params.x_cls(clutch):
         params = dataclasses.replace(params, x_cls_mm=x_cls_mm)
-    if not (isinstance(start_mm, int | float) and math.isfinite(start_mm)):
-        raise ValueError(f"start_mm must be finite, got {start_mm!r}")
+    require_finite("start_mm", start_mm)
     window = select_samples(x_mm, slip_rad_s, torque_hat_nm, params, clutch)
     c_max = x_cls_mm - _DOMAIN_MARGIN_MM
     start = min(max(float(start_mm), 0.0), c_max)

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_sim._checks import require_count
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
 from firmware_sim.tcu.io import (
@@ -99,8 +100,7 @@ class StepTimer:
     """A small timing record: the last `window` step times in a ring, count and max of all."""
 
     def __init__(self, window: int) -> None:
-        if not (isinstance(window, int) and window >= 1):
-            raise ValueError(f"window must be an integer >= 1, got {window!r}")
+        require_count("window", window, 1)
         self._ring = np.zeros(window)
         self._count = 0
         self._max = 0.0

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from firmware_sim._checks import require_count, require_non_negative, require_positive
+
 __all__ = [
     "ClutchMapParams",
     "friction_coefficient",
@@ -46,16 +48,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-
-def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-
-
-def _require_non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -82,15 +74,14 @@ class ClutchMapParams:
     mu_sat_min: float = 0.20
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.n_pairs, int) and self.n_pairs >= 1):
-            raise ValueError(f"n_pairs must be a positive integer, got {self.n_pairs!r}")
-        _require_positive("radius_m", self.radius_m)
-        _require_positive("mu", self.mu)
-        _require_non_negative("beta_s_per_rad", self.beta_s_per_rad)
-        _require_positive("force_max_n", self.force_max_n)
-        _require_positive("x_cls_mm", self.x_cls_mm)
-        _require_positive("stroke_max_mm", self.stroke_max_mm)
-        _require_non_negative("mu_sat_min", self.mu_sat_min)
+        require_count("n_pairs", self.n_pairs, 1)
+        require_positive("radius_m", self.radius_m)
+        require_positive("mu", self.mu)
+        require_non_negative("beta_s_per_rad", self.beta_s_per_rad)
+        require_positive("force_max_n", self.force_max_n)
+        require_positive("x_cls_mm", self.x_cls_mm)
+        require_positive("stroke_max_mm", self.stroke_max_mm)
+        require_non_negative("mu_sat_min", self.mu_sat_min)
         if self.mu_sat_min > self.mu:
             raise ValueError(f"mu_sat_min ({self.mu_sat_min!r}) must not exceed mu ({self.mu!r})")
         if self.x_cls_mm > self.stroke_max_mm:
@@ -238,7 +229,7 @@ def throwout_for_torque_mm(
     Vectorised over torque_nm and slip_rad_s.
     """
     torque = _as_float_array("torque_nm", torque_nm)
-    _require_non_negative("standby_gap_mm", standby_gap_mm)
+    require_non_negative("standby_gap_mm", standby_gap_mm)
     c = float(kisspoint_mm)
     if not (math.isfinite(c) and 0.0 <= c < p.x_cls_mm):
         raise ValueError(

@@ -11,27 +11,18 @@ and `discretize` turns it into the discrete model (9) by an exact zero-order hol
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.signal
+
+from firmware_sim._checks import require_non_negative, require_positive
 
 __all__ = [
     "DrivelineParams",
     "continuous_matrices",
     "discretize",
 ]
-
-
-def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-
-
-def _require_non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -53,12 +44,12 @@ class DrivelineParams:
     rd: float = 3.9
 
     def __post_init__(self) -> None:
-        _require_positive("j_ef_kg_m2", self.j_ef_kg_m2)
-        _require_non_negative("b_e_nm_s_rad", self.b_e_nm_s_rad)
-        _require_positive("j_v_kg_m2", self.j_v_kg_m2)
-        _require_non_negative("b_g_nm_s_rad", self.b_g_nm_s_rad)
-        _require_positive("r1", self.r1)
-        _require_positive("rd", self.rd)
+        require_positive("j_ef_kg_m2", self.j_ef_kg_m2)
+        require_non_negative("b_e_nm_s_rad", self.b_e_nm_s_rad)
+        require_positive("j_v_kg_m2", self.j_v_kg_m2)
+        require_non_negative("b_g_nm_s_rad", self.b_g_nm_s_rad)
+        require_positive("r1", self.r1)
+        require_positive("rd", self.rd)
 
     @property
     def total_ratio(self) -> float:
@@ -88,8 +79,8 @@ class DrivelineParams:
         no separate mass term), J_v = J_w + J_d + J_g2 rd^2 + (J_g1 + J_c)(r1 rd)^2.
         With the defaults J_v is about 137.1 kg m^2.
         """
-        _require_positive("vehicle_mass_kg", vehicle_mass_kg)
-        _require_positive("wheel_radius_m", wheel_radius_m)
+        require_positive("vehicle_mass_kg", vehicle_mass_kg)
+        require_positive("wheel_radius_m", wheel_radius_m)
         for name, value in (
             ("j_wheels_kg_m2", j_wheels_kg_m2),
             ("j_d_kg_m2", j_d_kg_m2),
@@ -97,9 +88,9 @@ class DrivelineParams:
             ("j_g1_kg_m2", j_g1_kg_m2),
             ("j_c_kg_m2", j_c_kg_m2),
         ):
-            _require_non_negative(name, value)
-        _require_positive("r1", r1)
-        _require_positive("rd", rd)
+            require_non_negative(name, value)
+        require_positive("r1", r1)
+        require_positive("rd", rd)
         j_w = j_wheels_kg_m2 + vehicle_mass_kg * wheel_radius_m**2
         j_v = j_w + j_d_kg_m2 + j_g2_kg_m2 * rd**2 + (j_g1_kg_m2 + j_c_kg_m2) * (r1 * rd) ** 2
         return cls(
@@ -136,7 +127,7 @@ def discretize(params: DrivelineParams, dt_s: float = 0.01) -> tuple[np.ndarray,
     Returns (A_d, B_d) with x[k+1] = A_d x[k] + B_d [T_e, T_fc, T_w][k]; A_d is 2x2, B_d is
     2x3 (columns: engine torque, clutch torque, load torque). C = I (y = x).
     """
-    _require_positive("dt_s", dt_s)
+    require_positive("dt_s", dt_s)
     a_c, b_c = continuous_matrices(params)
     a_d, b_d, _, _, _ = scipy.signal.cont2discrete(
         (a_c, b_c, np.eye(2), np.zeros((2, 3))), dt_s, method="zoh"

@@ -29,6 +29,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from firmware_sim._checks import require_non_negative, require_positive
+
 __all__ = [
     "EstimatorParams",
     "TorqueModel",
@@ -36,16 +38,6 @@ __all__ = [
     "ClutchTorqueKalman",
     "plain_clutch_torque_nm",
 ]
-
-
-def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-
-
-def _require_non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
 
 
 class TorqueModel(enum.Enum):
@@ -85,15 +77,15 @@ class EstimatorParams:
     initial_rate_std_nm_s: float = 200.0
 
     def __post_init__(self) -> None:
-        _require_positive("inertia_kg_m2", self.inertia_kg_m2)
-        _require_non_negative("damping_nm_s_rad", self.damping_nm_s_rad)
-        _require_positive("dt_s", self.dt_s)
-        _require_positive("speed_noise_std_rad_s", self.speed_noise_std_rad_s)
-        _require_non_negative("torque_rw_std_nm", self.torque_rw_std_nm)
-        _require_non_negative("torque_rate_rw_std_nm_s", self.torque_rate_rw_std_nm_s)
-        _require_non_negative("speed_process_std_rad_s", self.speed_process_std_rad_s)
-        _require_positive("initial_torque_std_nm", self.initial_torque_std_nm)
-        _require_positive("initial_rate_std_nm_s", self.initial_rate_std_nm_s)
+        require_positive("inertia_kg_m2", self.inertia_kg_m2)
+        require_non_negative("damping_nm_s_rad", self.damping_nm_s_rad)
+        require_positive("dt_s", self.dt_s)
+        require_positive("speed_noise_std_rad_s", self.speed_noise_std_rad_s)
+        require_non_negative("torque_rw_std_nm", self.torque_rw_std_nm)
+        require_non_negative("torque_rate_rw_std_nm_s", self.torque_rate_rw_std_nm_s)
+        require_non_negative("speed_process_std_rad_s", self.speed_process_std_rad_s)
+        require_positive("initial_torque_std_nm", self.initial_torque_std_nm)
+        require_positive("initial_rate_std_nm_s", self.initial_rate_std_nm_s)
         if not isinstance(self.model, TorqueModel):
             raise ValueError(f"model must be a TorqueModel, got {self.model!r}")
 

@@ -56,6 +56,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from firmware_sim._checks import (
+    require_count,
+    require_finite,
+    require_non_negative,
+    require_positive,
+)
 from firmware_sim.tcu.clutch_map import (
     ClutchMapParams,
     clutch_capacity_nm,
@@ -90,21 +96,6 @@ class IdentStatus(enum.Enum):
     def updates_estimate(self) -> bool:
         """True when the run's estimate replaces the previous one (objective decreased)."""
         return self in (IdentStatus.CONVERGED, IdentStatus.MAX_ITER)
-
-
-def _require_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
-
-
-def _require_non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
-
-
-def _require_count(name: str, value: int, minimum: int) -> None:
-    if not (isinstance(value, int) and value >= minimum):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -148,10 +139,8 @@ class IdentParams:
     max_estimate_std_mm: float = 0.05
 
     def __post_init__(self) -> None:
-        for name in ("lower_mm", "upper_mm"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value)):
-                raise ValueError(f"{name} must be finite, got {value!r}")
+        require_finite("lower_mm", self.lower_mm)
+        require_finite("upper_mm", self.upper_mm)
         if not self.lower_mm < self.upper_mm:
             raise ValueError(
                 f"lower_mm ({self.lower_mm!r}) must be below upper_mm ({self.upper_mm!r})"
@@ -159,26 +148,26 @@ class IdentParams:
         if self.lower_mm < 0.0:
             raise ValueError(f"lower_mm must be >= 0, got {self.lower_mm!r}")
         if self.x_cls_mm is not None:
-            _require_positive("x_cls_mm", self.x_cls_mm)
-        _require_count("window_samples", self.window_samples, 1)
-        _require_count("slot_samples", self.slot_samples, 1)
+            require_positive("x_cls_mm", self.x_cls_mm)
+        require_count("window_samples", self.window_samples, 1)
+        require_count("slot_samples", self.slot_samples, 1)
         if self.slot_samples > self.window_samples:
             raise ValueError(
                 f"slot_samples ({self.slot_samples!r}) must not exceed window_samples "
                 f"({self.window_samples!r})"
             )
-        _require_count("max_iterations", self.max_iterations, 1)
-        _require_positive("initial_radius_mm", self.initial_radius_mm)
+        require_count("max_iterations", self.max_iterations, 1)
+        require_positive("initial_radius_mm", self.initial_radius_mm)
         if self.max_radius_mm is not None:
-            _require_positive("max_radius_mm", self.max_radius_mm)
-        _require_positive("step_tol_mm", self.step_tol_mm)
-        _require_non_negative("min_slip_rad_s", self.min_slip_rad_s)
-        _require_non_negative("xcls_margin_mm", self.xcls_margin_mm)
-        _require_count("min_samples", self.min_samples, 1)
-        _require_non_negative("engaged_torque_nm", self.engaged_torque_nm)
-        _require_count("min_engaged_samples", self.min_engaged_samples, 1)
-        _require_non_negative("min_position_span_mm", self.min_position_span_mm)
-        _require_positive("max_estimate_std_mm", self.max_estimate_std_mm)
+            require_positive("max_radius_mm", self.max_radius_mm)
+        require_positive("step_tol_mm", self.step_tol_mm)
+        require_non_negative("min_slip_rad_s", self.min_slip_rad_s)
+        require_non_negative("xcls_margin_mm", self.xcls_margin_mm)
+        require_count("min_samples", self.min_samples, 1)
+        require_non_negative("engaged_torque_nm", self.engaged_torque_nm)
+        require_count("min_engaged_samples", self.min_engaged_samples, 1)
+        require_non_negative("min_position_span_mm", self.min_position_span_mm)
+        require_positive("max_estimate_std_mm", self.max_estimate_std_mm)
 
     def x_cls(self, clutch: ClutchMapParams) -> float:
         """The x_cls used by the model [mm]."""
@@ -314,8 +303,7 @@ def residual_rms_and_std_mm(residual: FloatArray, jac: FloatArray) -> tuple[floa
 
 
 def _validate_start(start_mm: float, params: IdentParams) -> float:
-    if not (isinstance(start_mm, int | float) and math.isfinite(start_mm)):
-        raise ValueError(f"start_mm must be finite, got {start_mm!r}")
+    require_finite("start_mm", start_mm)
     return min(max(float(start_mm), params.lower_mm), params.upper_mm)
 
 

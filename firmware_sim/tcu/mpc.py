@@ -50,6 +50,12 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from firmware_sim._checks import (
+    require_count,
+    require_finite,
+    require_non_negative,
+    require_positive,
+)
 from firmware_sim.tcu.driveline_model import DrivelineParams, discretize
 
 __all__ = [
@@ -82,6 +88,7 @@ _OSQP_POLISH_SUCCESS = 1
 
 
 def _finite(name: str, value: float) -> float:
+    # A per-step input (the measured load): any real number, converted to a float.
     try:
         out = float(value)
     except (TypeError, ValueError):
@@ -163,9 +170,7 @@ class MpcParams:
             "osqp_eps_rel",
         )
         for name in positive:
-            value = _finite(name, getattr(self, name))
-            if value <= 0.0:
-                raise ValueError(f"{name} must be positive, got {value!r}")
+            require_positive(name, getattr(self, name))
         for name in (
             "engine_torque_min_nm",
             "engine_torque_max_nm",
@@ -174,11 +179,10 @@ class MpcParams:
             "engine_speed_min_rad_s",
             "engine_speed_max_rad_s",
             "clutch_speed_min_rad_s",
-            "osqp_time_limit_s",
         ):
-            _finite(name, getattr(self, name))
-        if _finite("slack_linear_weight", self.slack_linear_weight) < 0.0:
-            raise ValueError(f"slack_linear_weight must be >= 0, got {self.slack_linear_weight!r}")
+            require_finite(name, getattr(self, name))
+        require_non_negative("slack_linear_weight", self.slack_linear_weight)
+        require_non_negative("osqp_time_limit_s", self.osqp_time_limit_s)
         for name in (
             "prediction_horizon",
             "control_horizon",
@@ -186,13 +190,9 @@ class MpcParams:
             "osqp_check_termination",
             "osqp_adaptive_rho_interval",
         ):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            require_count(name, getattr(self, name), 1)
         for name in ("osqp_polish_refine_iter", "osqp_scaling"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+            require_count(name, getattr(self, name), 0)
         if self.control_horizon > self.prediction_horizon:
             raise ValueError(
                 f"control_horizon ({self.control_horizon}) must not exceed "
@@ -213,8 +213,6 @@ class MpcParams:
                 f"engine_speed_min_rad_s ({self.engine_speed_min_rad_s}) must be below "
                 f"engine_speed_max_rad_s ({self.engine_speed_max_rad_s})"
             )
-        if self.osqp_time_limit_s < 0.0:
-            raise ValueError(f"osqp_time_limit_s must be >= 0, got {self.osqp_time_limit_s!r}")
 
 
 @dataclass(frozen=True)
@@ -243,10 +241,7 @@ class MpcWeights:
             self, "input_rate", _pair("input_rate", self.input_rate, non_negative=True)
         )
         for name in ("slip_speed", "slip_speed_rate"):
-            value = _finite(name, getattr(self, name))
-            if value < 0.0:
-                raise ValueError(f"{name} must be non-negative, got {value!r}")
-            object.__setattr__(self, name, value)
+            object.__setattr__(self, name, float(require_non_negative(name, getattr(self, name))))
         for i, label in enumerate(("engine torque", "clutch torque")):
             if self.input[i] <= 0.0 and self.input_rate[i] <= 0.0:
                 raise ValueError(

@@ -15,6 +15,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+from firmware_sim._checks import (
+    require_count,
+    require_finite,
+    require_non_negative,
+    require_positive,
+)
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.driveline_model import DrivelineParams
 from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
@@ -232,10 +238,7 @@ class TcuParams:
                 if not isinstance(value, int) or isinstance(value, bool):
                     raise ValueError(f"TcuParams.{f.name}={value!r}: must be an integer")
             elif f.type in ("float", float):
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise ValueError(f"TcuParams.{f.name}={value!r}: must be a number")
-                if not math.isfinite(value):
-                    raise ValueError(f"TcuParams.{f.name}={value!r}: must be finite")
+                require_finite(f"TcuParams.{f.name}", value)
         positive = (
             "dt_s",
             "wheel_radius_m",
@@ -251,8 +254,7 @@ class TcuParams:
             "idle_speed_rad_s",
         )
         for name in positive:
-            if getattr(self, name) <= 0.0:
-                raise ValueError(f"TcuParams.{name}={getattr(self, name)!r}: must be > 0")
+            require_positive(f"TcuParams.{name}", getattr(self, name))
         non_negative = (
             "rolling_coefficient",
             "ecu_torque_lag_s",
@@ -279,11 +281,9 @@ class TcuParams:
             "wheel_standstill_rad_s",
         )
         for name in non_negative:
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"TcuParams.{name}={getattr(self, name)!r}: must be >= 0")
+            require_non_negative(f"TcuParams.{name}", getattr(self, name))
         for name in ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps", "timing_window"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"TcuParams.{name}={getattr(self, name)!r}: must be >= 1")
+            require_count(f"TcuParams.{name}", getattr(self, name), 1)
         if self.launch_speed_max_rad_s < self.launch_speed_min_rad_s:
             raise ValueError(
                 f"TcuParams.launch_speed_max_rad_s={self.launch_speed_max_rad_s!r}: must be >= "

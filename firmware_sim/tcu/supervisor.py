@@ -63,6 +63,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from firmware_sim._checks import require_finite, require_non_negative, require_positive
 from firmware_sim.tcu.io import FaultCode, TcuInputs, TcuState
 from firmware_sim.tcu.mpc import MpcPhase
 from firmware_sim.tcu.params import TcuParams
@@ -158,21 +159,16 @@ class LaunchPlan:
             "clutch_speed_start_rad_s",
             "launch_speed_rad_s",
         ):
-            if not math.isfinite(getattr(self, name)):
-                raise ValueError(f"LaunchPlan.{name}={getattr(self, name)!r}: must be finite")
+            require_finite(f"LaunchPlan.{name}", getattr(self, name))
         if math.isnan(self.clutch_start_time_s) or self.clutch_start_time_s < self.start_time_s:
             raise ValueError(
                 f"LaunchPlan.clutch_start_time_s={self.clutch_start_time_s!r}: must be >= "
                 f"start_time_s={self.start_time_s!r} (inf: not started)"
             )
         for name in ("engagement_time_s", "engine_rise_time_s", "clutch_jerk_time_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"LaunchPlan.{name}={v!r}: must be finite and > 0")
+            require_positive(f"LaunchPlan.{name}", getattr(self, name))
         for name in ("push_rate_rad_s2", "push_max_rad_s", "min_slip_rad_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"LaunchPlan.{name}={v!r}: must be finite and >= 0")
+            require_non_negative(f"LaunchPlan.{name}", getattr(self, name))
         if not 0.0 < self.slip_close_time_s < self.engagement_time_s:
             raise ValueError(
                 f"LaunchPlan.slip_close_time_s={self.slip_close_time_s!r}: must lie in "
@@ -277,8 +273,7 @@ def plan_launch(
         ("engine_speed_rad_s", engine_speed_rad_s),
         ("clutch_speed_rad_s", clutch_speed_rad_s),
     ):
-        if not math.isfinite(v):
-            raise ValueError(f"plan_launch: {name}={v!r} must be finite")
+        require_finite(f"plan_launch: {name}", v)
     w_c0 = max(clutch_speed_rad_s, 0.0)
     return LaunchPlan(
         start_time_s=start_time_s,
