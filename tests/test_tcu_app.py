@@ -32,6 +32,7 @@ from firmware_sim.tcu.io import (
 from firmware_sim.tcu.mpc import MpcPhase
 from firmware_sim.tcu.params import TcuParams
 from hil.closedloop import run_closed_loop
+from hil.plant.params import VehicleParams
 from hil.scenario import ScenarioError, load_scenario
 
 P = TcuParams()
@@ -274,6 +275,25 @@ def test_params_build_consistent_sub_parameters():
         P.weights(MpcPhase.ENGAGED)
     # grade + rolling torque at the wheels, m g R_w (sin + f cos)
     assert P.standstill_load_nm(0.0) == pytest.approx(1450 * 9.81 * 0.3 * 0.012)
+
+
+def test_vehicle_inertia_follows_the_vehicle_fields_by_eq7():
+    # The nominal value, and the plant's (true) J_v: they coincide by default.
+    assert P.j_v_kg_m2 == pytest.approx(137.09, abs=0.01)
+    assert P.j_v_kg_m2 == pytest.approx(VehicleParams().j_v_kg_m2, rel=1e-12)
+    assert P.driveline_params().j_v_kg_m2 == P.j_v_kg_m2
+    heavy = dataclasses.replace(P, vehicle_mass_kg=1800.0)
+    assert heavy.j_v_kg_m2 == pytest.approx(P.j_v_kg_m2 + 350.0 * 0.30**2, rel=1e-12)
+    assert heavy.driveline_params().j_v_kg_m2 == heavy.j_v_kg_m2
+    big_wheels = dataclasses.replace(P, wheel_radius_m=0.33)
+    assert big_wheels.j_v_kg_m2 == pytest.approx(
+        P.j_v_kg_m2 + 1450.0 * (0.33**2 - 0.30**2), rel=1e-12
+    )
+    # A scenario's [tcu] override updates the whole nominal model; J_v has no field of its own.
+    sc = load_scenario("launch_flat", ["tcu.vehicle_mass_kg=1800.0"])
+    assert sc.tcu.driveline_params().j_v_kg_m2 == heavy.j_v_kg_m2
+    with pytest.raises(ScenarioError, match="j_v_kg_m2"):
+        load_scenario("launch_flat", ["tcu.j_v_kg_m2=150.0"])
 
 
 @pytest.mark.parametrize(

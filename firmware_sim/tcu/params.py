@@ -36,9 +36,12 @@ GRAVITY_M_S2 = 9.81
 class TcuParams:
     """All TCU parameters (nominal model, identification, MPC, supervisor).
 
-    Nominal driveline (4)-(7): j_ef_kg_m2 (J_ef), b_e_nm_s_rad (b_e), j_v_kg_m2 (J_v of (7),
-    vehicle mass included as m R_w^2), b_g_nm_s_rad (b_g), r1, rd. Nominal road load (8) at
-    standstill: vehicle_mass_kg, wheel_radius_m, rolling_coefficient (see `standstill_load_nm`).
+    Nominal driveline (4)-(7): j_ef_kg_m2 (J_ef), b_e_nm_s_rad (b_e), b_g_nm_s_rad (b_g), r1,
+    rd, vehicle_mass_kg (m), wheel_radius_m (R_w). J_v of (7) is not a field: `j_v_kg_m2` derives
+    it from m, R_w, r1 and rd (vehicle mass included as m R_w^2, the driveline inertias of
+    `DrivelineParams.from_vehicle`), so a changed mass or wheel radius changes the model too.
+    Nominal road load (8) at standstill: vehicle_mass_kg, wheel_radius_m, rolling_coefficient
+    (see `standstill_load_nm`).
 
     Clutch map (1)-(3): clutch_* (n, R, mu, beta, F, x_cls, stroke, lower limit of sat()).
 
@@ -111,7 +114,6 @@ class TcuParams:
     # -- nominal driveline (4)-(7) and road load (8) -------------------------------------------
     j_ef_kg_m2: float = 0.20
     b_e_nm_s_rad: float = 0.03
-    j_v_kg_m2: float = 137.0897888
     b_g_nm_s_rad: float = 0.01
     r1: float = 3.8
     rd: float = 3.9
@@ -337,6 +339,11 @@ class TcuParams:
         return self.r1 * self.rd
 
     @property
+    def j_v_kg_m2(self) -> float:
+        """J_v of (7) [kg m^2] from the vehicle fields (137.09 with the defaults)."""
+        return self.driveline_params().j_v_kg_m2
+
+    @property
     def closed_position_mm(self) -> float:
         """Throwout position of the fully closed clutch in ENGAGED: x_cls + closed_margin_mm."""
         return self.clutch_x_cls_mm + self.closed_margin_mm
@@ -400,11 +407,12 @@ class TcuParams:
         )
 
     def driveline_params(self) -> DrivelineParams:
-        """The nominal slip-phase driveline (4)-(5) of the MPC's model (9)."""
-        return DrivelineParams(
+        """The nominal slip-phase driveline (4)-(5) of the MPC's model (9), J_v by (7)."""
+        return DrivelineParams.from_vehicle(
+            vehicle_mass_kg=self.vehicle_mass_kg,
+            wheel_radius_m=self.wheel_radius_m,
             j_ef_kg_m2=self.j_ef_kg_m2,
             b_e_nm_s_rad=self.b_e_nm_s_rad,
-            j_v_kg_m2=self.j_v_kg_m2,
             b_g_nm_s_rad=self.b_g_nm_s_rad,
             r1=self.r1,
             rd=self.rd,
