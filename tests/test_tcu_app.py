@@ -216,8 +216,12 @@ def test_no_clutch_torque_while_the_engine_is_slower_than_the_clutch():
         assert out.state is TcuState.LAUNCH
         assert out.clutch_torque_setpoint_nm == 0.0
         assert out.throwout_cmd_mm < app.kisspoint_used_mm
+    # Slip positive (20 rad/s > clutch_gate_slip_rad_s): the gate opens, the MPC's clutch
+    # torque is passed on and the clutch leaves standby.
     out = app.step(dataclasses.replace(rolling, engine_speed_rad_s=170.0))
-    assert out.clutch_torque_setpoint_nm >= 0.0 and out.qp_status is QpStatus.OPTIMAL
+    assert out.qp_status is QpStatus.OPTIMAL
+    assert out.clutch_torque_setpoint_nm > 0.0
+    assert out.throwout_cmd_mm > app.kisspoint_used_mm
 
 
 def test_repeated_qp_fallbacks_put_the_tcu_in_fault_safely():
