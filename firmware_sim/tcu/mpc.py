@@ -774,10 +774,6 @@ class LaunchMpc:
         self._hessian = self._maps.hessian
         self._solver.update(Px=self._hessian[self._p_rows, self._p_cols])
 
-    def set_phase(self, phase: MpcPhase) -> None:
-        """Switch to `default_weights(phase)`."""
-        self.set_weights(default_weights(phase))
-
     def reset(self) -> None:
         """Forget the stored plan and the warm start (e.g. at the start of a new launch)."""
         self._last_plan = None
