@@ -391,19 +391,25 @@ def engagement_batch(
     rng = np.random.default_rng([config.seed, 1, setting_index])
     out = []
     for _ in range(config.trials):
-        kiss = float(rng.uniform(*config.kiss_range_mm))
-        ramp_end = float(rng.uniform(*config.ramp_end_range_mm))
-        data = make_engagement_data(
-            rng,
-            kiss,
-            config.samples,
-            setting.torque_noise_var_nm2,
-            setting.xcls_noise_var_mm2,
-            clutch=config.clutch,
-            x_end_mm=ramp_end,
-        )
-        out.append((kiss, ramp_end, data))
+        out.append(_engagement(rng, float(rng.uniform(*config.kiss_range_mm)), setting, config))
     return out
+
+
+def _engagement(
+    rng: np.random.Generator, kiss_mm: float, setting: Any, config: ReproduceConfig
+) -> tuple[float, float, EngagementData]:
+    """One synthetic engagement at the paper's noise of `setting`: (kiss-point, ramp end, data)."""
+    ramp_end = float(rng.uniform(*config.ramp_end_range_mm))
+    data = make_engagement_data(
+        rng,
+        kiss_mm,
+        config.samples,
+        setting.torque_noise_var_nm2,
+        setting.xcls_noise_var_mm2,
+        clutch=config.clutch,
+        x_end_mm=ramp_end,
+    )
+    return kiss_mm, ramp_end, data
 
 
 def _start_is_flat(data: EngagementData, start_mm: float, config: ReproduceConfig) -> bool:
@@ -537,17 +543,7 @@ def run_sequence(
     engagements = []
     for e in range(config.engagements):
         kiss = kiss0 + e * config.drift_mm_per_engagement
-        ramp_end = float(rng.uniform(*config.ramp_end_range_mm))
-        data = make_engagement_data(
-            rng,
-            kiss,
-            config.samples,
-            setting.torque_noise_var_nm2,
-            setting.xcls_noise_var_mm2,
-            clutch=config.clutch,
-            x_end_mm=ramp_end,
-        )
-        engagements.append((kiss, ramp_end, data))
+        engagements.append(_engagement(rng, kiss, setting, config))
     records = []
     for start in config.starts_mm:
         ident = KissPointIdentifier(config.ident, config.clutch, initial_mm=start)
