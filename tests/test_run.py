@@ -257,3 +257,34 @@ def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) 
     assert bus["max_jerk_m_s3"] == pytest.approx(ref.max_jerk_m_s3, rel=0.1, abs=1.0)
     assert bus["clutch_energy_j"] == pytest.approx(ref.clutch_energy_j, rel=0.02)
     assert bus["kisspoint_error_mm"] == pytest.approx(ref.kisspoint_error_mm, abs=0.01)
+
+
+def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
+    protocol, tmp_path
+) -> None:
+    """From step 157 the TCU's torque requests reach the ECU as from a restarted TCU (alive counter
+    starting again at 0): the ECU rejects them, times the message out, resyncs and follows again."""
+    state, track = _tick_tracker()
+    restarted = Sender(protocol)
+
+    def ecu_hook(msg):
+        track(msg)
+        if (
+            msg.arbitration_id == 0x101 and state["step"] >= 157
+        ):  # not a multiple of 15: the counter jumps
+            decoded = protocol.decode(msg.arbitration_id, bytes(msg.data))
+            signals = {k: v for k, v in decoded.signals.items() if k not in ("CRC", "AliveCounter")}
+            return restarted.message("TCU_EngineTorqueReq", signals)
+        return msg
+
+    simulate(
+        load_scenario("launch_flat", ["run.duration_s=3.0"]), tmp_path, hooks={"ecu": ecu_hook}
+    )
+    stats = json.loads((tmp_path / "nodes" / "ecu.json").read_text())
+    rejected = stats["rx_rejected"].get("alive counter out of sequence", 0)
+    assert 1 <= rejected <= 4, stats["rx_rejected"]
+    events = [(e["event"], e["message"]) for e in stats["events"]]
+    assert events == [("timeout", "TCU_EngineTorqueReq"), ("recovered", "TCU_EngineTorqueReq")]
+    ecu = load_trace(tmp_path / "bus.log", protocol).series["ECU_EngineStatus"]
+    back = (ecu["t_s"] >= 1.65) & (ecu["t_s"] < 1.95)  # resynchronised, still in the slip phase
+    assert (ecu["RequestHonoured"][back] == 1).all(), "the ECU does not follow the restarted TCU"
