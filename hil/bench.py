@@ -68,8 +68,7 @@ def closed_loop_data(scenario_name: str, seed: int) -> ClosedLoopData:
         return x
 
     trace = run_closed_loop(scenario, seed=seed, input_hook=record)
-    params = scenario.extra.get("tcu") if hasattr(scenario, "extra") else None
-    return ClosedLoopData(trace, inputs, params if isinstance(params, TcuParams) else TcuParams())
+    return ClosedLoopData(trace, inputs, scenario.tcu)
 
 
 def replay_tcu(data: ClosedLoopData) -> tuple[list[float], list[MpcStepData]]:

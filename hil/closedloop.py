@@ -123,11 +123,6 @@ class ClosedLoopTrace:
         return int(self.time_s.size)
 
 
-def _default_tcu_params(scenario: Scenario) -> TcuParams:
-    section = scenario.extra.get("tcu")
-    return section if isinstance(section, TcuParams) else TcuParams()
-
-
 def run_closed_loop(
     scenario: Scenario | str,
     seed: int | None = None,
@@ -138,7 +133,7 @@ def run_closed_loop(
     """Run a scenario closed loop (plant + ECU + TCU, the rig's lockstep order, no CAN).
 
     scenario: a `Scenario` or a name/path for `load_scenario`. seed and duration_s default to
-    the scenario's [run] section; tcu_params to its [tcu] section (or `TcuParams()`).
+    the scenario's [run] section; tcu_params to its [tcu] section (defaults where absent).
     input_hook(time_s, inputs) -> inputs: fault injection, applied to the TCU's inputs of each
     step (e.g. `dataclasses.replace(inputs, ecu_valid=False)` for an ECU timeout).
     """
@@ -150,7 +145,7 @@ def run_closed_loop(
     duration = scenario.run.duration_s if duration_s is None else duration_s
     if not (isinstance(duration, int | float) and math.isfinite(duration) and duration > 0.0):
         raise ValueError(f"duration_s={duration!r}: must be > 0")
-    params = _default_tcu_params(scenario) if tcu_params is None else tcu_params
+    params = scenario.tcu if tcu_params is None else tcu_params
     plant_params = scenario.plant_params()
     if abs(plant_params.frame_s - params.dt_s) > 1e-12:
         raise ValueError(

@@ -27,8 +27,8 @@ import can
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, resolve_bus
 from hil.log import Recorder
-from hil.node import STEP_S, Node
-from hil.protocol import Protocol
+from hil.node import STEP_S, TICK, Node
+from hil.protocol import FrameError, Protocol
 from hil.scenario import Scenario, load_scenario
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
@@ -101,7 +101,9 @@ def run_node(
 
 # -- in-process co-simulation ---------------------------------------------------------------------
 @dataclass
-class SimResult:
+class RunResult:
+    """What a run did: steps simulated, frames recorded, wall time, the nodes' statistics."""
+
     run_dir: Path
     steps: int
     frames: int
@@ -120,7 +122,7 @@ def simulate(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
-) -> SimResult:
+) -> RunResult:
     """The three nodes stepped in order in this process on a private virtual bus.
 
     Order per step: the plant sends its frames and the tick, the ECU steps, the TCU steps (it
@@ -183,7 +185,7 @@ def simulate(
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
-    return SimResult(run_dir, k, frames, wall, stats)
+    return RunResult(run_dir, k, frames, wall, stats)
 
 
 @contextmanager
@@ -215,30 +217,22 @@ class _HookedBus:
 
 
 # -- three node processes -------------------------------------------------------------------------
-@dataclass
-class ProcessRunResult:
-    run_dir: Path
-    wall_s: float
-    steps: int
-    frames: int
-    nodes: dict[str, dict[str, Any]]
-
-    @property
-    def realtime_factor(self) -> float:
-        return self.steps * STEP_S / self.wall_s if self.wall_s > 0 else float("inf")
-
-
 class _Progress(can.Listener):
-    """Follows HIL_Tick frames for the progress line and the step count."""
+    """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
 
-    def __init__(self) -> None:
+    def __init__(self, protocol: Protocol) -> None:
+        self.tick_id = protocol.spec(TICK).frame_id
+        self.protocol = protocol
         self.step = -1
-        self.finished = False
 
     def on_message_received(self, msg: can.Message) -> None:
-        if msg.arbitration_id == 0x080 and len(msg.data) == 8:
-            self.step = int.from_bytes(msg.data[:4], "little")
-            self.finished = bool(msg.data[4] & 0x03)
+        if msg.arbitration_id == self.tick_id:
+            try:
+                self.step = int(
+                    self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals["StepIndex"]
+                )
+            except FrameError:
+                pass  # counted by the report, which decodes the log
 
 
 def node_command(
@@ -280,7 +274,7 @@ def run_processes(
     out: TextIO | None = sys.stderr,
     start_timeout_s: float = 60.0,
     extra_env: dict[str, str] | None = None,
-) -> ProcessRunResult:
+) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
     A child that exits with an error stops the others and raises `RunError` naming it;
@@ -291,7 +285,7 @@ def run_processes(
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    progress = _Progress()
+    progress = _Progress(Protocol())
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
@@ -339,7 +333,7 @@ def run_processes(
         path = nodes_dir / f"{role}.json"
         if path.exists():
             stats[role] = json.loads(path.read_text())
-    return ProcessRunResult(run_dir, wall, progress.step + 1, recorder.frames, stats)
+    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, stats)
 
 
 def _tail(path: Path, n: int = 5) -> str:
