@@ -223,7 +223,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from hil.reproduce import reproduce
+    from hil.paper.reproduce import reproduce
 
     if args.trials < 1 or args.seed < 0:
         raise CliError(f"--trials must be >= 1 and --seed >= 0, got {args.trials} and {args.seed}")
@@ -243,7 +243,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import tempfile
 
-    from hil.bench import BenchConfig, run_bench, table, write_bench
+    from hil.paper.bench import BenchConfig, run_bench, table, write_bench
 
     config = BenchConfig(
         scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs

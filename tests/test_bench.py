@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from hil.bench import BenchConfig, run_bench, table, write_bench
+from hil.paper.bench import BenchConfig, run_bench, table, write_bench
 
 
 def test_bench_on_a_short_closed_loop(tmp_path) -> None:

@@ -82,8 +82,8 @@ def test_the_firmware_parameters_use_the_shared_checks(make, name):
 
 
 def test_no_module_writes_its_own_copy_of_the_checks():
-    paths = [*(ROOT / "firmware_sim" / "tcu").rglob("*.py"), ROOT / "hil" / "identdata.py"]
-    paths.append(ROOT / "hil" / "kisspoint_lm.py")
+    paths = [*(ROOT / "firmware_sim" / "tcu").rglob("*.py"), ROOT / "hil" / "paper" / "identdata.py"]
+    paths.append(ROOT / "hil" / "paper" / "kisspoint_lm.py")
     for path in paths:
         tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):

@@ -1,6 +1,6 @@
 """Clutch-torque estimators (16b): the plain backward difference and the Kalman filter.
 
-The known signal is `hil.identdata.make_estimator_data`: equation (4) integrated at 1 ms with a
+The known signal is `hil.paper.identdata.make_estimator_data`: equation (4) integrated at 1 ms with a
 launch-like clutch torque (0 -> 150 Nm ramp, 8 Nm 2 Hz judder, drop to 60 Nm), engine torque
 held over each 10 ms frame, speed sensor noise 0.1 rad/s (a good crank sensor) and 0.5 rad/s
 (the rig's default crank-speed noise, and the estimator's default).
@@ -21,7 +21,7 @@ from firmware_sim.tcu.estimator import (
     plain_clutch_torque_nm,
 )
 from firmware_sim.tcu.kisspoint import IdentStatus, trust_region_kisspoint
-from hil.identdata import make_estimator_data
+from hil.paper.identdata import make_estimator_data
 
 SETTLE = 30  # samples (0.3 s) discarded while the filter forgets its prior
 SEEDS = range(5)

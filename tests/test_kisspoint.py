@@ -26,8 +26,8 @@ from firmware_sim.tcu.kisspoint import (
     select_samples,
     trust_region_kisspoint,
 )
-from hil.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
-from hil.kisspoint_lm import lm_kisspoint
+from hil.paper.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
+from hil.paper.kisspoint_lm import lm_kisspoint
 
 CLUTCH = ClutchMapParams()
 PARAMS = IdentParams()

@@ -23,7 +23,7 @@ from firmware_sim.tcu.mpc import (
     build_qp,
     default_weights,
 )
-from hil.bench_mpc import qp_hard_row_count, run_mpc_bench, solve_exact
+from hil.paper.bench_mpc import qp_hard_row_count, run_mpc_bench, solve_exact
 
 FIRST_MOVE_TOL_NM = 0.01  # the accuracy requirement
 RATIO = 3.8 * 3.9

@@ -13,10 +13,10 @@ import pytest
 
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.kisspoint import IdentParams, trust_region_kisspoint
-from hil import reproduce as rp
 from hil.cli import main
-from hil.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
-from hil.kisspoint_lm import lm_kisspoint
+from hil.paper import reproduce as rp
+from hil.paper.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
+from hil.paper.kisspoint_lm import lm_kisspoint
 
 SEED = 11
 CONFIG = rp.ReproduceConfig(
@@ -97,7 +97,7 @@ def test_the_table_compares_every_statement_and_says_why(result):
 
 
 def test_results_json_matches_an_independent_recomputation_of_fig3(result):
-    """Regenerate the Fig. 3 batch from the seeding documented in hil/reproduce.py."""
+    """Regenerate the Fig. 3 batch from the seeding documented in hil/paper/reproduce.py."""
     data = json.loads((result.out_dir / "results.json").read_text())
     batch = data["batches"][2]
     setting = PAPER_NOISE_SETTINGS[2]

@@ -62,13 +62,13 @@ from firmware_sim.tcu.kisspoint import (
     select_samples,
     trust_region_kisspoint,
 )
-from hil.identdata import (
+from hil.paper.identdata import (
     PAPER_NOISE_SETTINGS,
     EngagementData,
     NoiseSetting,
     make_engagement_data,
 )
-from hil.kisspoint_lm import lm_kisspoint
+from hil.paper.kisspoint_lm import lm_kisspoint
 
 __all__ = [
     "PAPER_FIGURES",

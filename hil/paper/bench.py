@@ -34,9 +34,16 @@ from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.io import TcuInputs, TcuState
 from firmware_sim.tcu.kisspoint import IdentStatus, trust_region_kisspoint
 from firmware_sim.tcu.params import TcuParams
-from hil.bench_mpc import MpcStepData, build_qps, summarize_us, time_cvxpy, time_exact, time_osqp
 from hil.closedloop import ClosedLoopTrace, run_closed_loop
-from hil.kisspoint_lm import lm_kisspoint
+from hil.paper.bench_mpc import (
+    MpcStepData,
+    build_qps,
+    summarize_us,
+    time_cvxpy,
+    time_exact,
+    time_osqp,
+)
+from hil.paper.kisspoint_lm import lm_kisspoint
 from hil.scenario import load_scenario
 
 FAIL_MM = 0.05
