@@ -14,20 +14,25 @@ import pytest
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.kisspoint import IdentParams, trust_region_kisspoint
 from hil.cli import main
-from hil.paper import reproduce as rp
+from hil.paper import launch
+from hil.paper.batches import lm_iterates_mm
+from hil.paper.config import ReproduceConfig
 from hil.paper.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
 from hil.paper.kisspoint_lm import lm_kisspoint
+from hil.paper.records import MethodStats, ReproduceResult
+from hil.paper.reproduce import reproduce
+from hil.paper.table import build_table, comparison_verdict, iterations_verdict
 
 SEED = 11
-CONFIG = rp.ReproduceConfig(
+CONFIG = ReproduceConfig(
     trials=6, seed=SEED, sequences=2, engagements=4, figure_engagements=3, skip_closed_loop=True
 )
 FIGURES = ("fig1_iterations.png", "fig2_engagements.png", "fig3_engagements.png")
 
 
 @pytest.fixture(scope="module")
-def result(tmp_path_factory) -> rp.ReproduceResult:
-    return rp.reproduce(tmp_path_factory.mktemp("reproduce") / "out", config=CONFIG)
+def result(tmp_path_factory) -> ReproduceResult:
+    return reproduce(tmp_path_factory.mktemp("reproduce") / "out", config=CONFIG)
 
 
 def test_the_folder_holds_the_figures_the_table_and_the_json(result):
@@ -97,7 +102,7 @@ def test_the_table_compares_every_statement_and_says_why(result):
 
 
 def test_results_json_matches_an_independent_recomputation_of_fig3(result):
-    """Regenerate the Fig. 3 batch from the seeding documented in hil/paper/reproduce.py."""
+    """Regenerate the Fig. 3 batch from the seeding documented in hil/paper/batches.py."""
     data = json.loads((result.out_dir / "results.json").read_text())
     batch = data["batches"][2]
     setting = PAPER_NOISE_SETTINGS[2]
@@ -181,7 +186,7 @@ def test_the_streaming_sequence_warm_starts_from_the_previous_engagement(result)
 def test_lm_iterates_start_at_the_start_and_end_at_the_baselines_estimate():
     d = make_engagement_data(np.random.default_rng(3), 4.2, 150, 4.0943, 0.0, x_end_mm=6.3)
     for start in (3.0, 6.0):
-        trace = rp.lm_iterates_mm(d, start, CONFIG)
+        trace = lm_iterates_mm(d, start, CONFIG)
         lm = lm_kisspoint(d.x_mm, d.slip_rad_s, d.torque_hat_nm, start)
         assert trace[0] == start and trace[-1] == pytest.approx(lm.estimate_mm, abs=1e-12)
         assert len(trace) >= 2 and abs(trace[-1] - 4.2) < 0.05
@@ -189,39 +194,39 @@ def test_lm_iterates_start_at_the_start_and_end_at_the_baselines_estimate():
 
 def test_verdict_rules():
     def stats(failures, rmse, its=(3, 4)):
-        return rp.MethodStats(100, rmse, 2 * rmse, failures, float(np.median(its)), max(its))
+        return MethodStats(100, rmse, 2 * rmse, failures, float(np.median(its)), max(its))
 
-    assert rp.comparison_verdict(stats(0, 0.004), stats(17, 0.7), 1e-3)[0] == "agrees"
-    assert rp.comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[0] == "differs"
-    assert "tie" in rp.comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[1]
-    assert rp.comparison_verdict(stats(0, 0.004), stats(0, 0.02), 1e-3)[0] == "agrees"
-    assert rp.comparison_verdict(stats(3, 0.1), stats(1, 0.01), 1e-3)[0] == "differs"
-    assert rp.iterations_verdict(6, stats(0, 0.01, (3, 4)), True)[0] == "agrees"
-    assert rp.iterations_verdict(6, stats(0, 0.01, (5, 7)), True)[0] == "differs"
-    assert rp.iterations_verdict(8, stats(0, 0.01, (3, 4)), False)[0] == "differs"
+    assert comparison_verdict(stats(0, 0.004), stats(17, 0.7), 1e-3)[0] == "agrees"
+    assert comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[0] == "differs"
+    assert "tie" in comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[1]
+    assert comparison_verdict(stats(0, 0.004), stats(0, 0.02), 1e-3)[0] == "agrees"
+    assert comparison_verdict(stats(3, 0.1), stats(1, 0.01), 1e-3)[0] == "differs"
+    assert iterations_verdict(6, stats(0, 0.01, (3, 4)), True)[0] == "agrees"
+    assert iterations_verdict(6, stats(0, 0.01, (5, 7)), True)[0] == "differs"
+    assert iterations_verdict(8, stats(0, 0.01, (3, 4)), False)[0] == "differs"
 
 
 def test_closed_loop_is_skipped_with_a_reason_when_the_tcu_firmware_is_missing(
     tmp_path, monkeypatch
 ):
-    monkeypatch.setattr(rp, "TCU_APP_MODULE", "firmware_sim.tcu.no_such_app")
-    config = rp.ReproduceConfig(trials=1, sequences=1, engagements=1, figure_engagements=1)
-    closed = rp.run_closed_loop(tmp_path, config)
+    monkeypatch.setattr(launch, "TCU_APP_MODULE", "firmware_sim.tcu.no_such_app")
+    config = ReproduceConfig(trials=1, sequences=1, engagements=1, figure_engagements=1)
+    closed = launch.run_launch_figs_5_6(tmp_path, config)
     assert closed.status == "skipped"
     assert "firmware_sim/tcu/no_such_app.py" in closed.message
     assert not (tmp_path / "closed_loop").exists()
-    rows = rp.build_table([], [], closed, config)
+    rows = build_table([], [], closed, config)
     assert len(rows) == 4 and all(r.verdict == "not run" for r in rows)
     assert all("not present" in r.measured for r in rows)
 
 
 def test_config_validation():
     with pytest.raises(ValueError, match="trials"):
-        rp.ReproduceConfig(trials=0)
+        ReproduceConfig(trials=0)
     with pytest.raises(ValueError, match="bounds"):
-        rp.ReproduceConfig(kiss_range_mm=(2.5, 4.0))
+        ReproduceConfig(kiss_range_mm=(2.5, 4.0))
     with pytest.raises(ValueError, match="bounds"):
-        rp.ReproduceConfig(drift_mm_per_engagement=0.2, engagements=12)
+        ReproduceConfig(drift_mm_per_engagement=0.2, engagements=12)
 
 
 def test_cli_reproduce_writes_the_folder(tmp_path, capsys):
@@ -235,10 +240,10 @@ def test_cli_reproduce_writes_the_folder(tmp_path, capsys):
 
 
 def test_closed_loop_launch_gives_figs_5_6_and_the_metrics_rows(tmp_path):
-    if importlib.util.find_spec(rp.TCU_APP_MODULE) is None:
-        pytest.skip(f"{rp.TCU_APP_MODULE} is not present yet: the closed loop cannot run")
-    config = rp.ReproduceConfig(trials=1, sequences=1, engagements=1, figure_engagements=1)
-    closed = rp.run_closed_loop(tmp_path, config)
+    if importlib.util.find_spec(launch.TCU_APP_MODULE) is None:
+        pytest.skip(f"{launch.TCU_APP_MODULE} is not present yet: the closed loop cannot run")
+    config = ReproduceConfig(trials=1, sequences=1, engagements=1, figure_engagements=1)
+    closed = launch.run_launch_figs_5_6(tmp_path, config)
     assert closed.status == "ok", closed.message
     assert closed.figures == ("fig5_torques.png", "fig6_speeds.png")
     for name in closed.figures:
@@ -246,7 +251,7 @@ def test_closed_loop_launch_gives_figs_5_6_and_the_metrics_rows(tmp_path):
     metrics = json.loads((tmp_path / "closed_loop" / "metrics.json").read_text())
     assert metrics["engagement_time_s"] == closed.metrics["engagement_time_s"]
     assert all(n > 0 for n in closed.signal_samples.values()), closed.signal_samples
-    rows = rp.build_table([], [], closed, config)
+    rows = build_table([], [], closed, config)
     assert [r.item for r in rows] == [
         "Figs. 5-6: lock-up and engagement time",
         "Figs. 5-6: engine stall",
@@ -264,9 +269,9 @@ def test_a_rerun_without_the_closed_loop_removes_the_old_closed_loop_outputs(tmp
     (out / "closed_loop").mkdir(parents=True)
     (out / "closed_loop" / "bus.log").write_text("")
     (out / "fig5_torques.png").write_bytes(b"old")
-    config = rp.ReproduceConfig(
+    config = ReproduceConfig(
         trials=1, sequences=1, engagements=1, figure_engagements=1, skip_closed_loop=True
     )
-    result = rp.reproduce(out, config=config)
+    result = reproduce(out, config=config)
     assert not (out / "closed_loop").exists() and not (out / "fig5_torques.png").exists()
     assert "closed_loop/" not in result.files

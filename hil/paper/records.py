@@ -1,0 +1,184 @@
+"""The records of a reproduction: runs, statistics, batches, sequences, the closed loop, the
+figures and the table (plain frozen dataclasses, written to results.json as they are)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hil.paper.config import PaperFigure, ReproduceConfig
+
+__all__ = [
+    "AxisInfo",
+    "ClosedLoopResult",
+    "FigureInfo",
+    "MethodStats",
+    "ReproduceResult",
+    "RunRecord",
+    "SequenceRecord",
+    "SequenceSummary",
+    "SettingBatch",
+    "TableRow",
+]
+
+
+@dataclass(frozen=True)
+class RunRecord:
+    """One slip phase identified from one start by both methods.
+
+    trial: index in the batch; start_mm: the worst-case start [mm]; kiss_true_mm: the truth
+    [mm]; ramp_end_mm: end of the throwout ramp [mm]; start_flat: the objective is flat at the
+    start (no usable sample beyond it: zero gradient); tr_*/lm_*: estimate [mm], iterations
+    (TR: subproblems (19); LM: Jacobian evaluations), status; tr_settle_iterations: first
+    iteration after which every TR iterate is within tolerance_mm of the final estimate;
+    tr_history_mm: the TR iterates [mm].
+    """
+
+    trial: int
+    start_mm: float
+    kiss_true_mm: float
+    ramp_end_mm: float
+    start_flat: bool
+    tr_estimate_mm: float
+    tr_iterations: int
+    tr_status: str
+    tr_settle_iterations: int
+    tr_history_mm: tuple[float, ...]
+    lm_estimate_mm: float
+    lm_iterations: int
+    lm_function_evals: int
+    lm_status: str
+
+    @property
+    def tr_error_mm(self) -> float:
+        return self.tr_estimate_mm - self.kiss_true_mm
+
+    @property
+    def lm_error_mm(self) -> float:
+        return self.lm_estimate_mm - self.kiss_true_mm
+
+
+@dataclass(frozen=True)
+class MethodStats:
+    """Accuracy and effort of one method over a set of runs.
+
+    n: runs; rmse_mm: root mean square error of the final estimates [mm]; max_abs_error_mm
+    [mm]; failures: runs with |error| > tolerance [-]; iterations_median / iterations_max:
+    iterations per run [-] (None where not counted).
+    """
+
+    n: int
+    rmse_mm: float
+    max_abs_error_mm: float
+    failures: int
+    iterations_median: float | None
+    iterations_max: int | None
+
+
+@dataclass(frozen=True)
+class SettingBatch:
+    """The batch of one paper figure: per-start and pooled statistics and every run."""
+
+    figure: PaperFigure
+    runs: tuple[RunRecord, ...]
+    tr: MethodStats
+    lm: MethodStats
+    tr_by_start: dict[str, MethodStats]
+    lm_by_start: dict[str, MethodStats]
+    tr_settle: MethodStats
+    tr_all_converged: bool
+    lm_failures_from_flat_start: int
+    lm_failures_at_start: int
+
+
+@dataclass(frozen=True)
+class SequenceRecord:
+    """One sequence of engagements from one start (index 0 of each tuple = engagement 1).
+
+    kiss_true_mm: truth per engagement [mm]; tr_estimates_mm: the streaming identifier's
+    estimate at the end of each engagement [mm]; tr_iterations: its TR iterations summed over
+    the engagement's slots; tr_slot_runs / tr_slots_updated: slots run and slots whose result
+    updated the estimate; lm_estimates_mm / lm_iterations: LM warm-started from its previous
+    estimate, one run per engagement.
+    """
+
+    sequence: int
+    start_mm: float
+    kiss_true_mm: tuple[float, ...]
+    ramp_end_mm: tuple[float, ...]
+    tr_estimates_mm: tuple[float, ...]
+    tr_iterations: tuple[int, ...]
+    tr_slot_runs: tuple[int, ...]
+    tr_slots_updated: tuple[int, ...]
+    lm_estimates_mm: tuple[float, ...]
+    lm_iterations: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class SequenceSummary:
+    """Errors after every engagement of every sequence (both starts pooled)."""
+
+    figure: PaperFigure
+    records: tuple[SequenceRecord, ...]
+    tr: MethodStats
+    lm: MethodStats
+    tr_after_first: MethodStats
+    lm_after_first: MethodStats
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """The closed-loop launch: status "ok", "skipped" or "failed", and what it produced."""
+
+    status: str
+    message: str
+    scenario: str
+    run_dir: str | None = None
+    metrics: dict[str, Any] | None = None
+    figures: tuple[str, ...] = ()
+    signal_samples: dict[str, int] | None = None
+    steps: int | None = None
+    wall_s: float | None = None
+    kisspoint_initial_mm: float | None = None
+
+
+@dataclass(frozen=True)
+class AxisInfo:
+    title: str
+    xlabel: str
+    ylabel: str
+    legend: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class FigureInfo:
+    """A written figure: file name, title, axes and figure-level legend (read from the Figure)."""
+
+    name: str
+    title: str
+    axes: tuple[AxisInfo, ...]
+    legend: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class TableRow:
+    """One row of results.md: what, the paper's statement, ours, verdict and why."""
+
+    item: str
+    paper: str
+    measured: str
+    verdict: str
+    why: str
+
+
+@dataclass(frozen=True)
+class ReproduceResult:
+    out_dir: Path
+    config: ReproduceConfig
+    batches: tuple[SettingBatch, ...]
+    sequences: tuple[SequenceSummary, ...]
+    closed_loop: ClosedLoopResult
+    figures: tuple[FigureInfo, ...]
+    table: tuple[TableRow, ...]
+    files: tuple[str, ...]
