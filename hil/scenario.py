@@ -36,9 +36,9 @@ from hil.plant.params import (
     RoadParams,
     VehicleParams,
 )
+from hil.scenarios import DEFAULT_SCENARIO as DEFAULT_SCENARIO  # re-exported
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
-DEFAULT_SCENARIO = "launch_flat"
 
 
 class ScenarioError(ValueError):

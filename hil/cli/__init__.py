@@ -1,0 +1,84 @@
+"""The `hil` command line: one module per command in this package.
+
+Each command module has `NAME`, `HELP` (its line in `hil --help`), `add_parser(subparsers)`
+(its parser and options) and `run(args) -> int` (its exit status); the shared helpers are in
+`hil.cli.common`. To add a command, write its module and list it in `COMMANDS`.
+
+Start-up stays light: `main` builds the options of the chosen command only (the others are
+listed by name and help, all that `hil --help` shows), and every command imports the rig,
+the firmware, numpy and the like inside its `run`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Collection, Sequence
+
+from hil import __version__
+from hil.cli import (
+    bench,
+    decode,
+    monitor,
+    node,
+    report,
+    reproduce,
+    run,
+    scenarios,
+    selftest,
+    sim,
+)
+from hil.cli.common import EXIT_USAGE, CliError
+
+__all__ = ["COMMANDS", "CliError", "build_parser", "main"]
+
+COMMANDS = (decode, monitor, selftest, scenarios, node, run, sim, report, bench, reproduce)
+"""The command modules, in the order of `hil --help`."""
+
+_BY_NAME = {module.NAME: module for module in COMMANDS}
+
+
+def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
+    """The `hil` parser; with `commands`, only those commands get their options (the others
+    only their name and help line)."""
+    parser = argparse.ArgumentParser(
+        prog="hil",
+        description="clutch-hil: CAN-bus HIL emulator for AMT dry-clutch launch control.",
+    )
+    parser.add_argument("--version", action="version", version=f"clutch-hil {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in COMMANDS:
+        if commands is None or module.NAME in commands:
+            module.add_parser(sub)
+        else:
+            sub.add_parser(module.NAME, help=module.HELP)
+    return parser
+
+
+def _command_in(argv: Sequence[str]) -> str | None:
+    """The command named in `argv`: its first word that is not an option (`hil` has only flags)."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def _is_usage_error(exc: Exception) -> bool:
+    if isinstance(exc, CliError):
+        return True
+    from hil.bus import BusConfigError  # only on the error path: keeps the start-up light
+    from hil.protocol import DbcError
+
+    return isinstance(exc, BusConfigError | DbcError)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
+    try:
+        return _BY_NAME[args.command].run(args)
+    except KeyboardInterrupt:
+        print(f"hil {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if not _is_usage_error(exc):
+            raise
+        print(f"hil {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE

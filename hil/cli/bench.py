@@ -1,0 +1,50 @@
+"""`hil bench`: the TCU's parts side by side on closed-loop data, and the rig's speed
+(`hil.paper.bench`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+from hil.cli.common import EXIT_OK
+
+NAME = "bench"
+HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="Time the TCU step, the MPC on OSQP against an exact dense solver (daqp) and cvxpy, "
+        "and the trust-region identification against Levenberg-Marquardt, side by side on the data of "
+        "one closed-loop run; also hil sim and the lockstep three-process run as multiples of real "
+        "time (medians of several runs), the cost of one frame through the protocol (encode, E2E, "
+        "check, decode) and the start-up time of `hil --help`. Prints a table and writes a JSON file.",
+    )
+    p.add_argument("--out", default="bench.json", help="JSON output (default bench.json)")
+    p.add_argument(
+        "--scenario",
+        default="repeated_launches",
+        help="closed-loop data (default repeated_launches)",
+    )
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
+    p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.paper.bench import BenchConfig, run_bench, table, write_bench
+
+    config = BenchConfig(
+        scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs
+    )
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as work:
+        results = run_bench(config, Path(work), say=lambda text: print(text, file=sys.stderr))
+    write_bench(results, args.out)
+    print(table(results))
+    print(f"bench: {args.out}")
+    return EXIT_OK

@@ -1,0 +1,116 @@
+"""What several commands share: exit codes, the user-facing error, and argument helpers.
+
+Light on purpose: the bus, scenario, protocol and report modules are imported inside the helper
+that needs them, so building the parser imports only what the chosen command parses with.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from hil.scenarios import DEFAULT_SCENARIO
+
+if TYPE_CHECKING:
+    from hil.protocol import Protocol
+    from hil.scenario import Scenario
+
+EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
+
+
+class CliError(Exception):
+    """A user-facing error: printed as one line, exit status 2."""
+
+
+def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--dbc", default=None, help="DBC file (default: the packaged dbc/clutch_hil.dbc)"
+    )
+
+
+def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
+    """python-can's own bus options (`hil.bus.add_bus_arguments`)."""
+    from hil.bus import add_bus_arguments as add  # python-can: only for the commands with a bus
+
+    add(parser)
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"scenario name (see `hil scenarios`) or TOML path (default: {DEFAULT_SCENARIO})",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=None, help="random seed (default: the scenario's run.seed)"
+    )
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a scenario value, e.g. --set road.grade_pct=8 (repeatable)",
+    )
+
+
+def add_out_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--out", default=None, metavar="DIR", help="run folder (default: a new folder under runs/)"
+    )
+
+
+def load_scenario(args: argparse.Namespace) -> Scenario:
+    """The scenario of `add_scenario_arguments` options; a `CliError` if it is invalid."""
+    from hil.scenario import ScenarioError
+    from hil.scenario import load_scenario as load
+
+    try:
+        return load(args.scenario, args.overrides)
+    except ScenarioError as exc:
+        raise CliError(str(exc)) from None
+
+
+def message_names(protocol: Protocol, items: Sequence[str] | None) -> list[str] | None:
+    """`--messages` (names or ids, comma or space separated) as message names of the DBC."""
+    if not items:
+        return None
+    names = []
+    for item in (part for chunk in items for part in chunk.split(",") if part):
+        if item in protocol.specs:
+            names.append(item)
+            continue
+        try:
+            spec = protocol.spec_by_id(int(item, 16 if item.lower().startswith("0x") else 10))
+        except ValueError:
+            spec = None
+        if spec is None:
+            raise CliError(f"--messages: {item!r} is neither a message name nor an id of the DBC")
+        names.append(spec.name)
+    return names
+
+
+def run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
+    """`--out`, created, or a new folder under runs/."""
+    from hil.run import new_run_dir
+
+    if args.out:
+        path = Path(args.out)
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+    return new_run_dir("runs", scenario_name)
+
+
+def print_report(run_dir: Path) -> None:
+    """Write the run folder's report and print its summary and files."""
+    from hil.report import summary_lines, write_report
+
+    metrics = write_report(run_dir)
+    for line in summary_lines(metrics):
+        print("  " + line)
+    print(f"report: {run_dir / 'metrics.json'}")
+    for name in metrics.get("figures", []):
+        print(f"figure: {run_dir / name}")

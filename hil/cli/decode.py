@@ -1,0 +1,50 @@
+"""`hil decode`: decode a recorded log with the DBC, checking every frame like a receiver."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, add_dbc_argument, message_names
+
+NAME = "decode"
+HELP = "decode a recorded log with the DBC"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="Decode any python-can-readable log (.log candump, .asc, .blf, .trc, ...) with the "
+        "DBC. Every frame is checked like a receiver would (length, CRC, alive counter, ranges); bad "
+        "frames and lines are reported on stderr and counted. Exit status: 0 all good, 1 problems "
+        "found, 2 unreadable file.",
+    )
+    p.add_argument("log", help="the log file")
+    p.add_argument("--format", choices=("table", "csv", "jsonl"), default="table")
+    p.add_argument(
+        "--messages", nargs="+", metavar="NAME|ID", help="only these messages (names or ids)"
+    )
+    add_dbc_argument(p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.decode import FrameFormatter, LogReadError, decode_log
+    from hil.protocol import Protocol
+
+    protocol = Protocol(args.dbc)
+    names = message_names(protocol, args.messages)
+    formatter = FrameFormatter(protocol, args.format, sys.stdout)
+
+    def problem(p):  # noqa: ANN001
+        print(f"{args.log}: {p.where}: {p.detail}", file=sys.stderr)
+
+    try:
+        summary = decode_log(
+            args.log, protocol, messages=names, on_frame=formatter, on_problem=problem
+        )
+    except LogReadError as exc:
+        raise CliError(str(exc)) from None
+    print(f"{args.log}: {summary.text()}", file=sys.stderr)
+    return EXIT_PROBLEMS if summary.problems else EXIT_OK

@@ -1,0 +1,57 @@
+"""`hil monitor`: receive, check, decode and print live bus traffic, optionally recording it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil.cli.common import (
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    add_bus_arguments,
+    add_dbc_argument,
+    message_names,
+)
+
+NAME = "monitor"
+HELP = "decode live bus traffic (and record it)"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="Receive frames from a bus, check and decode them with the DBC, print them and "
+        "optionally record every frame to a log.",
+    )
+    add_bus_arguments(p)
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument(
+        "--log", default=None, help="record every frame to this log (.log, .asc, .blf, ...)"
+    )
+    p.add_argument("--messages", nargs="+", metavar="NAME|ID", help="only print these messages")
+    p.add_argument("--quiet", action="store_true", help="print only the summary")
+    add_dbc_argument(p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.bus import spec_from_args
+    from hil.monitor import monitor
+    from hil.protocol import Protocol
+
+    protocol = Protocol(args.dbc)
+    spec = spec_from_args(args)
+    print(f"bus: {spec.describe()}", file=sys.stderr)
+    stats = monitor(
+        spec,
+        protocol,
+        duration_s=args.duration,
+        max_frames=args.count,
+        log_path=args.log,
+        messages=message_names(protocol, args.messages),
+        out=sys.stdout if not args.quiet else None,
+    )
+    print(stats.text(), file=sys.stderr)
+    return EXIT_PROBLEMS if stats.rejected_total else EXIT_OK

@@ -1,0 +1,64 @@
+"""`hil node`: one node (ecu, tcu or plant) in this process on any bus."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil.cli.common import EXIT_OK, add_bus_arguments, add_scenario_arguments, load_scenario
+
+NAME = "node"
+HELP = "run one node (ecu, tcu or plant) in this process on any bus"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="Run one node in this process, e.g. the ECU and plant on a PC against a TCU on a "
+        "bench interface, or this TCU against a bench. realtime: own 10 ms task; lockstep: step on "
+        "the plant's HIL_Tick (the plant is the master).",
+    )
+    p.add_argument("role", choices=("ecu", "tcu", "plant"))
+    add_scenario_arguments(p)
+    add_bus_arguments(p)
+    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument(
+        "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
+    )
+    p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument(
+        "--idle-timeout",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="lockstep followers: give up after S seconds without a tick (default 30)",
+    )
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.bus import spec_from_args
+    from hil.run import run_node
+
+    scenario = load_scenario(args)
+    spec = spec_from_args(args)
+    print(f"{args.role.upper()}: bus: {spec.describe()}", file=sys.stderr, flush=True)
+    summary = run_node(
+        args.role,
+        spec,
+        scenario,
+        clock=args.clock,
+        seed=args.seed,
+        stats_path=args.stats,
+        ready_path=args.ready_file,
+        exit_with_parent=args.exit_with_parent,
+        idle_timeout_s=args.idle_timeout,
+    )
+    print(
+        f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "
+        f"{sum(summary['rx_rejected'].values())} frames rejected",
+        file=sys.stderr,
+    )
+    return EXIT_OK

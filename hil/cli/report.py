@@ -1,0 +1,29 @@
+"""`hil report`: (re)write metrics.json and the figures of a run folder from its bus.log."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hil.cli.common import EXIT_OK, CliError, print_report
+
+NAME = "report"
+HELP = "(re)write metrics.json and figures of a run folder from its bus.log"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="Decode the run folder's bus.log with the DBC and write metrics.json and the figures.",
+    )
+    p.add_argument("run_dir")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "bus.log").is_file():
+        raise CliError(f"{run_dir}: no bus.log (not a run folder?)")
+    print_report(run_dir)
+    return EXIT_OK

@@ -1,0 +1,40 @@
+"""`hil selftest`: check that a bus carries the protocol between two processes."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, add_bus_arguments, add_dbc_argument
+
+NAME = "selftest"
+HELP = "check that a bus carries the protocol between two processes"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="Start a receiving process on the bus, send every message of the DBC from this "
+        "process for a number of cycles, and report what the receiver accepted, rejected and lost.",
+    )
+    add_bus_arguments(p)
+    p.add_argument(
+        "--cycles", type=int, default=20, help="cycles of the whole message set (default 20)"
+    )
+    p.add_argument("--log", default=None, help="where the receiver records the traffic")
+    add_dbc_argument(p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.bus import spec_from_args
+    from hil.monitor import selftest
+    from hil.protocol import Protocol
+
+    protocol = Protocol(args.dbc)
+    spec = spec_from_args(args)
+    print(f"bus: {spec.describe()}", file=sys.stderr)
+    result = selftest(spec, protocol, cycles=args.cycles, log_path=args.log)
+    print(result.text())
+    return EXIT_OK if result.ok else EXIT_PROBLEMS

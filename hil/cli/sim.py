@@ -1,0 +1,44 @@
+"""`hil sim`: the three nodes in one process on a virtual bus, stepped in lockstep order."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil.cli.common import (
+    EXIT_OK,
+    add_out_argument,
+    add_scenario_arguments,
+    load_scenario,
+    print_report,
+    run_dir,
+)
+
+NAME = "sim"
+HELP = "run a scenario in one process (virtual bus, stepped in order)"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        NAME,
+        help=HELP,
+        description="The same three nodes in one process on python-can's virtual bus, stepped in "
+        "lockstep order: the reference run and the fast path for sweeps.",
+    )
+    add_scenario_arguments(p)
+    add_out_argument(p)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil.run import simulate
+
+    scenario = load_scenario(args)
+    folder = run_dir(args, scenario.name)
+    print(f"sim: {scenario.name}, in-process on a virtual bus, folder {folder}", file=sys.stderr)
+    result = simulate(scenario, folder, seed=args.seed)
+    print(
+        f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
+    )
+    print_report(folder)
+    return EXIT_OK
