@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from hil.paper.bench import BenchConfig, run_bench, table, write_bench
 
 
-def test_bench_on_a_short_closed_loop(tmp_path) -> None:
-    results = run_bench(
-        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False), tmp_path, say=lambda _: None
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> dict:
+    return run_bench(
+        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False),
+        tmp_path_factory.mktemp("bench"),
+        say=lambda _: None,
     )
+
+
+def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
     for key in ("tcu_step", "mpc_osqp", "mpc_exact", "ident_tr", "ident_lm"):
         assert 0 < results[key]["median_us"] <= results[key]["p99_us"], key
     assert results["tcu_steps"] == 700
@@ -24,3 +32,23 @@ def test_bench_on_a_short_closed_loop(tmp_path) -> None:
         json.loads((tmp_path / "bench.json").read_text())["mpc_qp_count"] == results["mpc_qp_count"]
     )
     assert "| mpc_osqp |" in table(results)
+
+
+def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protocol) -> None:
+    mix = results["codec_mix"]
+    assert set(mix) == set(protocol.specs), "every message of the DBC is in the mix"
+    assert mix["TCU_ClutchCmd"] == mix["PLANT_Driveline"] == results["tcu_steps"]
+    assert results["codec_batches"] == sum(mix.values()) // results["codec_frames_per_batch"]
+    assert isinstance(results["codec_us_per_frame"], float)
+    assert len(results["cli_help_runs_s"]) == 5
+    assert results["cli_help_s"] == sorted(results["cli_help_runs_s"])[2]
+    assert results["cli_help_command"].endswith("--help")
+    assert "sim_realtime_factor" not in results  # runs=False: no speed runs
+    text = table(results)
+    assert f"codec_us_per_frame (median of {results['codec_batches']} batch means)" in text
+    assert "cli_help_s (median of 5)" in text
+
+
+def test_bench_config_needs_at_least_one_speed_run() -> None:
+    with pytest.raises(ValueError, match="speed_runs"):
+        BenchConfig(speed_runs=0)

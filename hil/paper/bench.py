@@ -13,6 +13,11 @@ and the identification windows of every launch. On that data:
   of slip-phase samples (measured throwout position, measured slip, the TCU's torque estimate),
   each started from both bounds (the worst case), against the plant's true kiss-point.
 
+Besides, the rig's speed (`hil.paper.bench_speed`): ``sim_realtime_factor`` and
+``lockstep_realtime_factor`` (medians of `BenchConfig.speed_runs` runs of launch_flat),
+``codec_us_per_frame`` (one frame through `Sender.message` and `Receiver.accept`) and
+``cli_help_s`` (the start-up of ``hil --help``).
+
 Times are medians and 99th percentiles in microseconds: ratios between rows are meaningful,
 absolute values depend on the machine (recorded in the output).
 """
@@ -43,10 +48,19 @@ from hil.paper.bench_mpc import (
     time_exact,
     time_osqp,
 )
+from hil.paper.bench_speed import (
+    SPEED_RUNS,
+    bench_runs,
+    cli_help_s,
+    codec_us_per_frame,
+    logged_frames,
+    sim_bus_log,
+)
 from hil.paper.kisspoint_lm import lm_kisspoint
 from hil.scenario import load_scenario
 
 FAIL_MM = 0.05
+SPEED_SCENARIO = "launch_flat"  # the scenario of the speed runs and of the codec's frames
 SLIP_STATES = (TcuState.LAUNCH, TcuState.LOCKUP)
 
 
@@ -57,6 +71,14 @@ class BenchConfig:
     cvxpy: bool = True
     runs: bool = True
     """Also measure `hil sim` and the lockstep three-process run as multiples of real time."""
+    speed_runs: int = SPEED_RUNS
+    """Runs of each of them; the factors are the medians."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.speed_runs, int) and self.speed_runs >= 1):
+            raise ValueError(
+                f"BenchConfig.speed_runs must be an integer >= 1, got {self.speed_runs!r}"
+            )
 
 
 @dataclass
@@ -174,28 +196,6 @@ def bench_mpc(problems: list[MpcStepData], params: TcuParams, cvxpy: bool) -> di
     return out
 
 
-def bench_runs(scenario: str, seed: int, workdir: Path) -> dict[str, Any]:
-    """`hil sim` and the three-process lockstep run of `scenario`, as multiples of real time."""
-    from hil.bus import resolve_bus, vcan0_exists
-    from hil.run import run_processes, simulate
-
-    sim = simulate(load_scenario(scenario), workdir / "sim", seed=seed)
-    spec = (
-        resolve_bus("socketcan", "vcan0")
-        if vcan0_exists()
-        else resolve_bus("udp_multicast", port=43777)
-    )
-    proc = run_processes(
-        scenario, [], spec, workdir / "lockstep", clock="lockstep", seed=seed, out=None
-    )
-    return {
-        "sim_realtime_factor": sim.realtime_factor,
-        "lockstep_realtime_factor": proc.realtime_factor,
-        "lockstep_bus": spec.describe(),
-        "runs_scenario": scenario,
-    }
-
-
 def machine() -> dict[str, Any]:
     import osqp
 
@@ -223,8 +223,15 @@ def run_bench(
     say("  identification windows: trust region and Levenberg-Marquardt from both bounds")
     results.update(bench_ident(data))
     if config.runs:
-        say("  hil sim and the lockstep three-process run")
-        results.update(bench_runs("launch_flat", config.seed, workdir))
+        say(f"  hil sim and the lockstep three-process run, {config.speed_runs} runs each")
+        speed, bus_log = bench_runs(SPEED_SCENARIO, config.seed, workdir, config.speed_runs)
+        results.update(speed)
+    else:
+        bus_log = sim_bus_log(SPEED_SCENARIO, config.seed, workdir)
+    say("  one frame through the protocol (Sender.message + Receiver.accept)")
+    results.update(codec_us_per_frame(logged_frames(bus_log)))
+    say("  hil --help")
+    results.update(cli_help_s())
     results["scenario"] = config.scenario
     results["seed"] = config.seed
     results["machine"] = machine()
@@ -239,6 +246,14 @@ def table(results: dict[str, Any]) -> str:
                 f"| {key} | {results[key]['median_us']:.1f} | {results[key]['p99_us']:.1f} |"
             )
     rows.append("")
+    runs = results.get("speed_runs")
+    labels = {
+        "sim_realtime_factor": f"sim_realtime_factor (median of {runs})",
+        "lockstep_realtime_factor": f"lockstep_realtime_factor (median of {runs})",
+        "codec_us_per_frame": "codec_us_per_frame (median of "
+        f"{results.get('codec_batches')} batch means)",
+        "cli_help_s": f"cli_help_s (median of {len(results.get('cli_help_runs_s', ()))})",
+    }
     for key in (
         "mpc_max_first_move_error_nm",
         "mpc_osqp_fallbacks",
@@ -251,10 +266,12 @@ def table(results: dict[str, Any]) -> str:
         "ident_trials",
         "sim_realtime_factor",
         "lockstep_realtime_factor",
+        "codec_us_per_frame",
+        "cli_help_s",
     ):
         if key in results:
-            v = results[key]
-            rows.append(f"{key:32s} {v:.4g}" if isinstance(v, float) else f"{key:32s} {v}")
+            v, label = results[key], labels.get(key, key)
+            rows.append(f"{label:32s} {v:.4g}" if isinstance(v, float) else f"{label:32s} {v}")
     return "\n".join(rows)
 
 
