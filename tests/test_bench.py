@@ -45,8 +45,8 @@ def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protoco
     assert results["cli_help_command"].endswith("--help")
     assert "sim_realtime_factor" not in results  # runs=False: no speed runs
     text = table(results)
-    assert f"codec_us_per_frame (median of {results['codec_batches']} batch means)" in text
-    assert "cli_help_s (median of 5)" in text
+    assert f"(median of {results['codec_batches']} batch means)" in text
+    assert "(median of 5 runs)" in text.split("cli_help_s")[1]
 
 
 def test_bench_config_needs_at_least_one_speed_run() -> None:

@@ -247,12 +247,11 @@ def table(results: dict[str, Any]) -> str:
             )
     rows.append("")
     runs = results.get("speed_runs")
-    labels = {
-        "sim_realtime_factor": f"sim_realtime_factor (median of {runs})",
-        "lockstep_realtime_factor": f"lockstep_realtime_factor (median of {runs})",
-        "codec_us_per_frame": "codec_us_per_frame (median of "
-        f"{results.get('codec_batches')} batch means)",
-        "cli_help_s": f"cli_help_s (median of {len(results.get('cli_help_runs_s', ()))})",
+    notes = {
+        "sim_realtime_factor": f" (median of {runs} runs)",
+        "lockstep_realtime_factor": f" (median of {runs} runs)",
+        "codec_us_per_frame": f" (median of {results.get('codec_batches')} batch means)",
+        "cli_help_s": f" (median of {len(results.get('cli_help_runs_s', ()))} runs)",
     }
     for key in (
         "mpc_max_first_move_error_nm",
@@ -270,8 +269,9 @@ def table(results: dict[str, Any]) -> str:
         "cli_help_s",
     ):
         if key in results:
-            v, label = results[key], labels.get(key, key)
-            rows.append(f"{label:32s} {v:.4g}" if isinstance(v, float) else f"{label:32s} {v}")
+            v = results[key]
+            text = f"{key:32s} {v:.4g}" if isinstance(v, float) else f"{key:32s} {v}"
+            rows.append(text + notes.get(key, ""))
     return "\n".join(rows)
 
 
