@@ -3,7 +3,7 @@
 A node keeps the latest valid frame of each input message (the `Inbox`), watches receive
 timeouts derived from the DBC cycle times, runs its adapter's step and sends the outputs.
 
-Clocks (DESIGN.md section 4):
+Clocks (docs/architecture.md, "The clocks"):
 
 - ``realtime``: the node's own 10 ms task with absolute release times (no drift). Step jitter
   (release lateness) is recorded; a step that ends after the next release is a deadline miss,

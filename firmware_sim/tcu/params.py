@@ -7,7 +7,7 @@ trust-region kiss-point identification (17)-(20) (`ident_params`), the control m
 (`driveline_params`) and the MPC (10)-(15) (`mpc_params`, `weights`).
 
 The TCU only knows *nominal* values. The plant has its own (true) parameters; they coincide by
-default (DESIGN.md section 5), but nothing here is ever read from the plant.
+default, but nothing here is ever read from the plant.
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Parameter sets of the plant (vehicle, clutch, actuator, engine crank, road, sensors, driver).
 
 All dataclasses are frozen; units are in the field names (``_kg``, ``_m``, ``_mm``, ``_nm``,
-``_rad_s``, ``_s`` ...) or stated in the docstrings. Nominal values are those of DESIGN.md
-section 5 (a compact car, consistent with the paper's limits T_e in [-73, 320] Nm and
+``_rad_s``, ``_s`` ...) or stated in the docstrings. The defaults are the nominal values
+(a compact car, consistent with the paper's limits T_e in [-73, 320] Nm and
 T_fc <= 425 Nm). Every constructor validates its values and raises ``ValueError`` naming the
 parameter and the bad value.
 """
