@@ -104,8 +104,8 @@ def ident_windows(
         e = s
         while e < len(slip_phase) and slip_phase[e]:
             e += 1
-        for end in range(s + p.ident_slot_samples, e + 1, p.ident_slot_samples):
-            lo = max(s, end - p.ident_window_samples)
+        for end in range(s + p.ident.slot_samples, e + 1, p.ident.slot_samples):
+            lo = max(s, end - p.ident.window_samples)
             windows.append(
                 (x[lo:end], slip[lo:end], torque[lo:end], float(tr.true_kisspoint_mm[end - 1]))
             )
@@ -114,7 +114,7 @@ def ident_windows(
 
 def bench_ident(data: ClosedLoopData) -> dict[str, Any]:
     p = data.tcu_params
-    ident, clutch = p.ident_params(), p.clutch_map_params()
+    ident, clutch = p.ident, p.clutch_map
     t_tr, t_lm, err_tr, err_lm, iters = [], [], [], [], []
     skipped = 0
     for x, slip, torque, truth in ident_windows(data):
@@ -147,7 +147,7 @@ def bench_ident(data: ClosedLoopData) -> dict[str, Any]:
 
 
 def bench_mpc(problems: list[MpcStepData], params: TcuParams, cvxpy: bool) -> dict[str, Any]:
-    driveline, mpc_params = params.driveline_params(), params.mpc_params()
+    driveline, mpc_params = params.driveline_params(), params.mpc
     qps = build_qps(problems, driveline, mpc_params)
     t_osqp, u_osqp, fallback = time_osqp(problems, driveline, mpc_params)
     t_exact, u_exact = time_exact(qps)

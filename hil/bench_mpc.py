@@ -2,7 +2,8 @@
 
 Three solvers on the same sequence of QPs (the dense QP of `firmware_sim.tcu.mpc.build_qp`):
   mpc_osqp   the firmware's `LaunchMpc.solve` (OSQP, built once, vector updates, warm start);
-             its own `solve_time_us` (OSQP vector update + solve, time.perf_counter_ns);
+             the wall time of `solve` (time.perf_counter_ns around it: the data checks,
+             the vector update and the OSQP solve);
   mpc_exact  daqp, an exact dense dual active-set solver (dev-only dependency), one
              `daqp.solve` call per QP;
   mpc_cvxpy  a parametrised cvxpy problem built once (DPP), re-solved per QP with Clarabel
@@ -12,8 +13,9 @@ Each reports {"median_us", "p99_us"}; `mpc_max_first_move_error_nm` is the large
 
 The sequence comes from two closed-loop launches on the discretised model (9) driven by the
 exact solution (so it does not depend on the solver under test): a flat launch from idle with
-the phase weights SLIP -> LOCKUP -> ENGAGED, and a hard launch (uphill load, aggressive
-wheel-speed reference) in which the soft engine-speed bound (13) is active.
+the phase weights SLIP -> LOCKUP (kept after the lock-up: the TCU has no other MPC phase), and a
+hard launch (uphill load, aggressive wheel-speed reference) in which the soft engine-speed bound
+(13) is active.
 """
 
 from __future__ import annotations
@@ -105,8 +107,6 @@ def _simulate_launch(
         slip = x[0] - ratio * x[1]
         if phase is MpcPhase.SLIP and slip < 15.0:
             phase = MpcPhase.LOCKUP
-        elif phase is MpcPhase.LOCKUP and abs(slip) < 0.1:
-            phase = MpcPhase.ENGAGED
         weights = slip_weights if phase is MpcPhase.SLIP else default_weights(phase)
         w_w_lock = engine_ref_rad_s / ratio
         t_s = k * params.dt_s
@@ -206,8 +206,9 @@ def time_osqp(
         if s.starts_launch:
             mpc.reset()
         mpc.set_weights(s.weights)
+        t0 = time.perf_counter_ns()
         sol = mpc.solve(s.x0_rad_s, s.u_prev_nm, s.load_torque_nm, s.reference_rad_s)
-        times.append(sol.solve_time_us)
+        times.append((time.perf_counter_ns() - t0) / 1000.0)
         moves.append((sol.engine_torque_nm, sol.clutch_torque_nm))
         fallback.append(sol.fallback)
     return times, np.asarray(moves, dtype=float), fallback

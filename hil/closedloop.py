@@ -16,6 +16,7 @@ acceleration at lock-up, jerk, dissipated energy, identification).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -23,13 +24,14 @@ import numpy as np
 
 from firmware_sim.ecu import EcuFirmware, EcuInputs
 from firmware_sim.ecu import TorqueRequestMode as EcuRequestMode
-from firmware_sim.tcu.app import TcuApp, TimingStats
+from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.params import TcuParams
 from hil.metrics import LaunchMetrics, LaunchSignals, Series
 from hil.metrics import launch_metrics as compute_launch_metrics
 from hil.plant.plant import Plant, PlantInputs, PlantOutputs
 from hil.scenario import Scenario, load_scenario
+from hil.timing import StepTimer, TimingStats
 
 __all__ = ["ClosedLoopTrace", "LaunchMetrics", "launch_metrics", "run_closed_loop", "tcu_inputs"]
 
@@ -155,6 +157,7 @@ def run_closed_loop(
     plant = Plant(plant_params, seed)
     ecu = EcuFirmware(scenario.ecu)
     tcu = TcuApp(params)
+    timer = StepTimer()  # the closed loop is the TCU's node here: it measures the step
     n = round(duration / plant_params.frame_s)
 
     cols: dict[str, list] = {}
@@ -188,7 +191,10 @@ def run_closed_loop(
         )
         if input_hook is not None:
             inputs = input_hook(out.time_s, inputs)
+        t0 = time.perf_counter_ns()
         tcu_out = tcu.step(inputs)
+        step_us = (time.perf_counter_ns() - t0) / 1000.0
+        timer.record(step_us)
         plant.advance(
             PlantInputs(
                 engine_torque_nm=ecu_out.engine_torque_actual_nm,
@@ -233,7 +239,7 @@ def run_closed_loop(
         put("ident_window_samples", tcu_out.ident_window_samples)
         put("ident_iterations", tcu_out.ident_iterations)
         put("ident_status", int(tcu_out.ident_status))
-        put("step_time_us", tcu_out.step_time_us)
+        put("step_time_us", step_us)
         put("accel_pedal_pct", out.accel_pedal_pct)
         put("brake_pedal_pct", out.brake_pedal_pct)
         put("launch_request", bool(out.launch_request))
@@ -252,7 +258,7 @@ def run_closed_loop(
         stalled=bool(final.stalled) if final else False,
         first_stall_time_s=float(final.first_stall_time_s) if final else math.nan,
         min_engine_speed_rad_s=float(final.min_engine_speed_rad_s) if final else math.nan,
-        timing=tcu.timing,
+        timing=timer.stats,
         **arrays,
     )
 

@@ -107,6 +107,6 @@ def lm_kisspoint(
     if window.n == 0:
         return result(start, IdentStatus.NO_DATA, 0, 0, "no usable samples")
     sol = scipy.optimize.least_squares(fun, np.array([start]), jac=jac, method="lm")
-    status = IdentStatus.CONVERGED if sol.status > 0 else IdentStatus.MAX_ITER
+    status = IdentStatus.CONVERGED if sol.status > 0 else IdentStatus.MAX_ITERATIONS
     njev = int(sol.njev) if sol.njev is not None else 0
     return result(clamp(float(sol.x[0])), status, int(sol.nfev), njev, str(sol.message))

@@ -96,6 +96,9 @@ class Adapter(ABC):
     saturate: tuple[str, ...] = ()
     #: The node's deadline misses so far, set by the runtime before each step (for diagnostics).
     deadline_misses: int = 0
+    #: Wall time of the node's previous step [us], set by the runtime before each step (the
+    #: firmware keeps no wall clock; 0 before the first step).
+    last_step_us: float = 0.0
 
     @abstractmethod
     def step(self, inbox: Inbox, step_index: int) -> Frames:
@@ -228,6 +231,7 @@ class Node:
             self.stats.events.append({"t_s": round(now, 3), "event": "recovered", "message": name})
             self._say(f"t={now:.2f} s: {name} is back")
         self.adapter.deadline_misses = self.stats.deadline_misses
+        self.adapter.last_step_us = self.stats.step_us[-1] if self.stats.step_us else 0.0
         start = time.perf_counter_ns()
         frames = self.adapter.step(self.inbox, self.step_index)
         self.stats.step_us.append((time.perf_counter_ns() - start) / 1000.0)

@@ -468,13 +468,13 @@ def identify_batch(
                     start_flat=_start_is_flat(data, start, config),
                     tr_estimate_mm=tr.estimate_mm,
                     tr_iterations=tr.iterations,
-                    tr_status=tr.status.value,
+                    tr_status=tr.status.name,
                     tr_settle_iterations=_settle_iterations(tr.history_mm, config.tolerance_mm),
                     tr_history_mm=tr.history_mm,
                     lm_estimate_mm=lm.estimate_mm,
                     lm_iterations=lm.iterations,
                     lm_function_evals=lm.n_function_evals,
-                    lm_status=lm.status.value,
+                    lm_status=lm.status.name,
                 )
             )
     return records
@@ -523,7 +523,7 @@ def summarise_batch(
         tr_settle=method_stats(
             [r.tr_error_mm for r in runs], [r.tr_settle_iterations for r in runs], tol
         ),
-        tr_all_converged=all(r.tr_status == IdentStatus.CONVERGED.value for r in runs),
+        tr_all_converged=all(r.tr_status == IdentStatus.CONVERGED.name for r in runs),
         lm_failures_from_flat_start=sum(
             1 for r in runs if r.start_flat and abs(r.lm_error_mm) > tol
         ),

@@ -9,8 +9,9 @@ from firmware_sim.ecu.firmware import (
     driver_demand_nm,
     ecu_step,
 )
-from firmware_sim.ecu.params import EcuParams, TorqueRequestMode
+from firmware_sim.ecu.params import EcuParams
 from firmware_sim.ecu.torque_map import interpolate_map
+from firmware_sim.values import TorqueRequestMode
 
 __all__ = [
     "EcuFirmware",

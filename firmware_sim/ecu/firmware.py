@@ -17,8 +17,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_sim.ecu.params import EcuParams, TorqueRequestMode
+from firmware_sim._checks import is_finite_number, require, require_finite
+from firmware_sim.ecu.params import EcuParams
 from firmware_sim.ecu.torque_map import interpolate_map
+from firmware_sim.values import TorqueRequestMode
+
+_MODES = frozenset(TorqueRequestMode)
+_MODES_RULE = f"be one of {[m.name for m in TorqueRequestMode]}"
 
 
 @dataclass(frozen=True)
@@ -40,27 +45,19 @@ class EcuInputs:
     ``EcuOutputs.speed_valid`` so the TCU knows the engine speed is not usable."""
 
     def __post_init__(self) -> None:
-        if not math.isfinite(self.engine_speed_rad_s):
-            raise ValueError(
-                f"EcuInputs.engine_speed_rad_s={self.engine_speed_rad_s!r}: must be finite"
-            )
-        if not (math.isfinite(self.accel_pedal_pct) and 0.0 <= self.accel_pedal_pct <= 100.0):
-            raise ValueError(
-                f"EcuInputs.accel_pedal_pct={self.accel_pedal_pct!r}: must be in [0, 100]"
-            )
-        try:
-            mode = TorqueRequestMode(self.request_mode)
-        except ValueError:
-            raise ValueError(
-                f"EcuInputs.request_mode={self.request_mode!r}: must be one of "
-                f"{[m.name for m in TorqueRequestMode]}"
-            ) from None
-        object.__setattr__(self, "request_mode", mode)
-        if self.request_valid and not math.isfinite(self.torque_request_nm):
-            raise ValueError(
-                f"EcuInputs.torque_request_nm={self.torque_request_nm!r}: must be finite "
-                "when the request is valid"
-            )
+        require_finite("EcuInputs.engine_speed_rad_s", self.engine_speed_rad_s)
+        pedal = self.accel_pedal_pct
+        require(
+            is_finite_number(pedal) and 0.0 <= pedal <= 100.0,
+            "EcuInputs.accel_pedal_pct",
+            pedal,
+            "be in [0, 100]",
+        )
+        valid = self.request_mode in _MODES
+        require(valid, "EcuInputs.request_mode", self.request_mode, _MODES_RULE)
+        object.__setattr__(self, "request_mode", TorqueRequestMode(self.request_mode))
+        if self.request_valid:
+            require_finite("EcuInputs.torque_request_nm (a valid request)", self.torque_request_nm)
 
 
 @dataclass(frozen=True)

@@ -1,11 +1,20 @@
-"""ECU parameters and the torque-request mode. Pure data, no CAN."""
+"""ECU parameters. Pure data, no CAN. (The torque-request mode is `firmware_sim.values`.)"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from enum import IntEnum
+from dataclasses import dataclass
 from itertools import pairwise
+
+from firmware_sim._checks import (
+    require,
+    require_fields_finite,
+    require_non_negative,
+    require_positive,
+)
+from firmware_sim.values import TorqueRequestMode  # re-exported for compatibility
+
+__all__ = ["EcuParams", "TorqueRequestMode"]
 
 # Driver demand map of a compact petrol engine: rows = pedal [%], columns = engine speed [rad/s].
 # Pedal 0 % is the closed-throttle drag; 100 % the full-load curve (max 320 Nm); part pedal falls
@@ -31,20 +40,6 @@ DEFAULT_TORQUE_MAP_NM: tuple[tuple[float, ...], ...] = (
     (115.0, 160.0, 200.0, 240.0, 260.0, 250.0, 210.0, 140.0, -30.0),
     (120.0, 180.0, 220.0, 290.0, 320.0, 320.0, 300.0, 260.0, 0.0),
 )
-
-
-class TorqueRequestMode(IntEnum):
-    """How the ECU treats the TCU's torque request."""
-
-    NONE = 0  # no request: the driver's demand
-    OVERRIDE = 1  # the request replaces the driver's demand
-    LIMIT = 2  # the request is a maximum: min(driver demand, request)
-
-
-def _check(ok: bool, name: str, value: object, rule: str) -> None:
-    if not ok:
-        text = rule if rule.startswith("must") else "must be " + rule
-        raise ValueError(f"EcuParams.{name}={value!r}: {text}")
 
 
 @dataclass(frozen=True)
@@ -82,52 +77,54 @@ class EcuParams:
     idle_leak_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float):
-                _check(math.isfinite(v), f.name, v, "must be finite")
-        _check(self.dt_s > 0.0, "dt_s", self.dt_s, "> 0")
-        _check(
+        require_fields_finite(self)
+        require_positive("EcuParams.dt_s", self.dt_s)
+        require(
             self.torque_max_nm > self.torque_min_nm,
-            "torque_max_nm",
+            "EcuParams.torque_max_nm",
             self.torque_max_nm,
-            f"> torque_min_nm={self.torque_min_nm}",
+            f"be > torque_min_nm={self.torque_min_nm}",
         )
-        _check(self.torque_rate_max_nm > 0.0, "torque_rate_max_nm", self.torque_rate_max_nm, "> 0")
-        _check(self.torque_lag_s >= 0.0, "torque_lag_s", self.torque_lag_s, ">= 0 (0 = no lag)")
-        _check(
+        require_positive("EcuParams.torque_rate_max_nm", self.torque_rate_max_nm)
+        require_non_negative("EcuParams.torque_lag_s", self.torque_lag_s)  # 0 = no lag
+        require(
             self.torque_min_nm <= self.initial_torque_nm <= self.torque_max_nm,
-            "initial_torque_nm",
+            "EcuParams.initial_torque_nm",
             self.initial_torque_nm,
-            "must lie within the torque limits",
+            "lie within the torque limits",
         )
         for name in ("pedal_breakpoints_pct", "speed_breakpoints_rad_s"):
             bp = getattr(self, name)
-            _check(
+            require(
                 len(bp) >= 2 and all(b > a for a, b in pairwise(bp)),
-                name,
+                f"EcuParams.{name}",
                 bp,
-                "needs >= 2 strictly increasing breakpoints",
+                "have >= 2 strictly increasing breakpoints",
             )
-        _check(
+        require(
             len(self.torque_map_nm) == len(self.pedal_breakpoints_pct),
-            "torque_map_nm",
+            "EcuParams.torque_map_nm",
             self.torque_map_nm,
-            "needs one row per pedal breakpoint",
+            "have one row per pedal breakpoint",
         )
         for k, row in enumerate(self.torque_map_nm):
-            _check(
+            require(
                 len(row) == len(self.speed_breakpoints_rad_s),
-                f"torque_map_nm[{k}]",
+                f"EcuParams.torque_map_nm[{k}]",
                 row,
-                "needs one value per speed breakpoint",
+                "have one value per speed breakpoint",
             )
-            _check(all(math.isfinite(v) for v in row), f"torque_map_nm[{k}]", row, "must be finite")
-        _check(
+            require(
+                all(math.isfinite(v) for v in row),
+                f"EcuParams.torque_map_nm[{k}]",
+                row,
+                "be finite",
+            )
+        require(
             0.0 < self.anti_stall_speed_rad_s <= self.idle_speed_rad_s,
-            "anti_stall_speed_rad_s",
+            "EcuParams.anti_stall_speed_rad_s",
             self.anti_stall_speed_rad_s,
-            f"in (0, idle_speed_rad_s={self.idle_speed_rad_s}]",
+            f"lie in (0, idle_speed_rad_s={self.idle_speed_rad_s}]",
         )
         for name in ("idle_kp_nm_s_rad", "idle_ki_nm_rad", "idle_integrator_max_nm", "idle_leak_s"):
-            _check(getattr(self, name) >= 0.0, name, getattr(self, name), ">= 0")
+            require_non_negative(f"EcuParams.{name}", getattr(self, name))

@@ -1,6 +1,7 @@
 """The TCU application: one 10 ms step of the paper's joint structure (Fig. 4), no CAN.
 
-`TcuApp(params).step(TcuInputs) -> TcuOutputs`, per step:
+`TcuApp(params).step(TcuInputs) -> TcuOutputs`, per step (after the input checks of
+`firmware_sim.tcu.input_check`):
 
 1. estimate the clutch torque T_fc with the Kalman filter on (4)/(16b) from the ECU's actual
    engine torque and engine speed (`ClutchTorqueKalman`);
@@ -31,92 +32,62 @@ and a wheel speed reading within the noise band counts as zero. With that, the s
 (14) w_c >= 0 makes the MPC pre-load the clutch against the grade as the launch starts (hill
 hold), and sensor noise on a standing wheel does not look like roll-back.
 
-The step's wall time (time.perf_counter_ns) is reported in `step_time_us`; `timing` keeps
-count, p50, p99 and max.
+Shaped for a C port: no wall clock (the node that runs the firmware measures the step time), and
+no exception on the hot path: a missing or non-finite input, or an MPC that cannot run, is a
+status or fault code in the outputs. The step is its stages, one method each (inputs check,
+estimation, identification, supervision, the commands of the state, the outputs).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim._checks import require_count
+from firmware_sim._checks import require
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
-from firmware_sim.tcu.io import (
-    IdentStatus,
-    QpStatus,
-    TcuInputs,
-    TcuOutputs,
-    TcuState,
-    TorqueRequestMode,
-)
+from firmware_sim.tcu.input_check import InputCheck, check_inputs
+from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
-from firmware_sim.tcu.kisspoint import IdentStatus as RunStatus
-from firmware_sim.tcu.mpc import LaunchMpc, MpcPhase, MpcProblem, MpcSolution
-from firmware_sim.tcu.mpc import QpStatus as MpcQpStatus
+from firmware_sim.tcu.mpc import LaunchMpc, MpcProblem, MpcSolution
+from firmware_sim.tcu.mpc_params import MpcPhase
 from firmware_sim.tcu.params import TcuParams
-from firmware_sim.tcu.supervisor import (
-    MPC_PHASE,
-    Supervisor,
-    SupervisorInputs,
-    SupervisorOutputs,
-    check_inputs,
-    ramp_towards,
-)
+from firmware_sim.tcu.references import ramp_towards
+from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
+from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMode
 
-__all__ = ["StepTimer", "TcuApp", "TimingStats"]
+__all__ = ["TcuApp"]
 
-_QP_STATUS = {
-    MpcQpStatus.OPTIMAL: QpStatus.OPTIMAL,
-    MpcQpStatus.INACCURATE_FALLBACK: QpStatus.INACCURATE_FALLBACK,
-    MpcQpStatus.INFEASIBLE_FALLBACK: QpStatus.INFEASIBLE_FALLBACK,
-    MpcQpStatus.SOLVER_ERROR_FALLBACK: QpStatus.ERROR,
-}
-_IDENT_STATUS = {
-    RunStatus.CONVERGED: IdentStatus.CONVERGED,
-    RunStatus.MAX_ITER: IdentStatus.MAX_ITERATIONS,
-    RunStatus.INSUFFICIENT_EXCITATION: IdentStatus.INSUFFICIENT_EXCITATION,
-    RunStatus.NO_DATA: IdentStatus.NO_DATA,
-}
 _SPEED_REF_MAX_RAD_S = 650.0  # range of the DBC's speed-reference signals
 
 
 @dataclass(frozen=True)
-class TimingStats:
-    """Step wall times [us]: count of all steps, p50/p99 over the last `window`, max of all."""
+class _Sensed:
+    """What estimation makes of this step's inputs (stage 1)."""
 
-    count: int
-    p50_us: float
-    p99_us: float
-    max_us: float
-    window: int
+    check: InputCheck
+    time_s: float
+    engine_speed_rad_s: float
+    """The Kalman-filtered engine speed (the measured one while the ECU's frame is not usable)."""
+    torque_estimate_nm: float
+    """T_fc of (16b), NaN while the ECU's frame is not usable."""
+    slip_rad_s: float
+    """w_e - w_c as measured."""
 
 
-class StepTimer:
-    """A small timing record: the last `window` step times in a ring, count and max of all."""
+@dataclass(frozen=True)
+class _Commands:
+    """What the state's commands put in the outputs besides the clutch command and set-point."""
 
-    def __init__(self, window: int) -> None:
-        require_count("window", window, 1)
-        self._ring = np.zeros(window)
-        self._count = 0
-        self._max = 0.0
-
-    def record(self, time_us: float) -> None:
-        self._ring[self._count % self._ring.size] = time_us
-        self._count += 1
-        self._max = max(self._max, time_us)
-
-    @property
-    def stats(self) -> TimingStats:
-        n = min(self._count, self._ring.size)
-        if n == 0:
-            return TimingStats(0, math.nan, math.nan, math.nan, self._ring.size)
-        p50, p99 = np.percentile(self._ring[:n], [50.0, 99.0])
-        return TimingStats(self._count, float(p50), float(p99), self._max, self._ring.size)
+    torque_request_mode: TorqueRequestMode = TorqueRequestMode.NONE
+    torque_request_nm: float = 0.0
+    qp_status: QpStatus = QpStatus.NOT_RUN
+    qp_iterations: int = 0
+    slack: float = 0.0
+    engine_speed_ref_rad_s: float = 0.0
+    clutch_speed_ref_rad_s: float = 0.0
 
 
 class TcuApp:
@@ -124,17 +95,15 @@ class TcuApp:
 
     def __init__(self, params: TcuParams | None = None) -> None:
         p = TcuParams() if params is None else params
-        if not isinstance(p, TcuParams):
-            raise ValueError(f"params must be a TcuParams, got {p!r}")
+        require(isinstance(p, TcuParams), "params", p, "be a TcuParams")
         self.params = p
-        self._clutch = p.clutch_map_params()
+        self._clutch = p.clutch_map
         self._kalman = ClutchTorqueKalman(p.estimator_params())
-        self._ident = KissPointIdentifier(p.ident_params(), self._clutch, p.kisspoint_initial_mm)
+        self._ident = KissPointIdentifier(p.ident, self._clutch, p.kisspoint_initial_mm)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
-        self._mpc = LaunchMpc(p.driveline_params(), p.mpc_params(), self._weights[MpcPhase.SLIP])
+        self._mpc = LaunchMpc(p.driveline_params(), p.mpc, self._weights[MpcPhase.SLIP])
         self._a_d, self._b_d = self._mpc.discrete_model
         self._supervisor = Supervisor(p)
-        self._timer = StepTimer(p.timing_window)
         self._lag_gain = (
             1.0 if p.ecu_torque_lag_s == 0.0 else -math.expm1(-p.dt_s / p.ecu_torque_lag_s)
         )
@@ -150,12 +119,19 @@ class TcuApp:
         self._mpc_fresh = True
         self._ident_result: IdentResult | None = None
         self._ident_slots = 0
-        self._last_estimate_nm = 0.0
         self._kiss_used_mm = self._ident.estimate_mm
         self._clutch_gate_open = False
         # reference sample times: now, and the predicted outputs y(1..P) at t_k+2 .. t_k+P+1
-        self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc_prediction_horizon + 2)]
+        self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc.prediction_horizon + 2)]
         self._ref_now = (0.0, 0.0)
+        self._state_commands = {
+            TcuState.IDLE: self._idle,
+            TcuState.LAUNCH: self._slip_phase,
+            TcuState.LOCKUP: self._slip_phase,
+            TcuState.ENGAGED: self._engaged,
+            TcuState.OPENING: self._open,
+            TcuState.FAULT: self._open,
+        }
 
     # -- read-only views ----------------------------------------------------------------------
     @property
@@ -170,11 +146,6 @@ class TcuApp:
     @property
     def kisspoint_estimate_mm(self) -> float:
         return self._ident.estimate_mm
-
-    @property
-    def timing(self) -> TimingStats:
-        """count, p50, p99 and max of the step wall time [us]."""
-        return self._timer.stats
 
     @property
     def kisspoint_used_mm(self) -> float:
@@ -206,163 +177,154 @@ class TcuApp:
 
     # -- the step -----------------------------------------------------------------------------
     def step(self, inputs: TcuInputs) -> TcuOutputs:
-        """One 10 ms step (see the module docstring)."""
-        t0 = time.perf_counter_ns()
-        if not isinstance(inputs, TcuInputs):
-            raise ValueError(f"inputs must be a TcuInputs, got {inputs!r}")
-        p = self.params
-        time_s = self._step_index * p.dt_s
+        """One 10 ms step (see the module docstring); never raises on the inputs' values."""
+        require(isinstance(inputs, TcuInputs), "inputs", inputs, "be a TcuInputs")
+        time_s = self._step_index * self.params.dt_s
         self._step_index += 1
-        check = check_inputs(inputs)
+        sensed = self._estimate(inputs, check_inputs(inputs), time_s)
+        self._identify(inputs, sensed)
+        sup = self._supervise(inputs, sensed)
+        self._qp_fallback = False
+        self._te_sp_nm = math.nan
+        self._kiss_used_mm = ramp_towards(
+            self._kiss_used_mm,
+            self._ident.estimate_mm,
+            self.params.kisspoint_slew_mm_s * self.params.dt_s,
+        )
+        commands = self._state_commands[sup.state](inputs, sensed, sup)
+        return self._outputs(sensed, sup, commands)
 
-        # (1) clutch-torque estimate (16b), Kalman filter on the engine side (4).
+    def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> _Sensed:
+        """Stage 1: the clutch-torque estimate (16b), Kalman filter on the engine side (4)."""
         if check.ecu_ok:
             est = self._kalman.update(inputs.engine_torque_nm, inputs.engine_speed_rad_s)
-            engine_speed = est.speed_rad_s
-            self._last_estimate_nm = est.torque_nm
+            engine_speed, torque = est.speed_rad_s, est.torque_nm
         else:
             self._kalman.reset()
-            engine_speed = inputs.engine_speed_rad_s
-            self._last_estimate_nm = math.nan
-        tfc_hat = self._last_estimate_nm
+            engine_speed, torque = inputs.engine_speed_rad_s, math.nan
         slip = inputs.engine_speed_rad_s - inputs.clutch_speed_rad_s
+        return _Sensed(check, time_s, engine_speed, torque, slip)
 
-        # (2) identification on the slip-phase samples (the position measured now results
-        # from the previous step's command, in the previous step's state).
-        if self._supervisor.state in MPC_PHASE and check.ok:
-            result = self._ident.add_sample(inputs.throwout_pos_mm, slip, tfc_hat)
+    def _identify(self, inputs: TcuInputs, sensed: _Sensed) -> None:
+        """Stage 2: identification on the slip-phase samples (the position measured now
+        results from the previous step's command, in the previous step's state)."""
+        if self._supervisor.state in MPC_PHASE and sensed.check.ok:
+            result = self._ident.add_sample(
+                inputs.throwout_pos_mm, sensed.slip_rad_s, sensed.torque_estimate_nm
+            )
             if result is not None:
                 self._ident_result = result
                 self._ident_slots += 1
 
-        # (3) supervisor.
+    def _supervise(self, inputs: TcuInputs, sensed: _Sensed) -> SupervisorOutputs:
+        """Stage 3: the state machine; a new launch starts a fresh window and plan."""
         sup = self._supervisor.step(
             SupervisorInputs(
-                time_s=time_s,
-                engine_speed_rad_s=engine_speed,
+                time_s=sensed.time_s,
+                engine_speed_rad_s=sensed.engine_speed_rad_s,
                 clutch_speed_rad_s=inputs.clutch_speed_rad_s,
-                slip_rad_s=slip,
+                slip_rad_s=sensed.slip_rad_s,
                 accel_pedal_pct=inputs.accel_pedal_pct,
                 brake_pedal_pct=inputs.brake_pedal_pct,
                 launch_request=bool(inputs.launch_request),
                 throwout_pos_mm=inputs.throwout_pos_mm,
-                inputs=check,
+                inputs=sensed.check,
                 qp_fallback=self._qp_fallback,
             )
         )
-        state = sup.state
-        if sup.entered and state is TcuState.LAUNCH:
+        if sup.entered and sup.state is TcuState.LAUNCH:
             # A new engagement: fresh identification window (estimate kept), fresh MPC plan.
             self._ident.reset_window()
             self._mpc.reset()
             self._mpc_fresh = True
             self._tfc_sp_nm = 0.0
             self._clutch_gate_open = False
-        if state in MPC_PHASE and slip > p.clutch_gate_slip_rad_s:
+        if sup.state in MPC_PHASE and sensed.slip_rad_s > self.params.clutch_gate_slip_rad_s:
             self._clutch_gate_open = True
+        return sup
 
-        # (4)-(5) commands for the state.
-        qp_status = QpStatus.NOT_RUN
-        qp_iterations = 0
-        slack = 0.0
-        self._qp_fallback = False
-        self._te_sp_nm = math.nan
-        self._kiss_used_mm = ramp_towards(
-            self._kiss_used_mm, self._ident.estimate_mm, p.kisspoint_slew_mm_s * p.dt_s
-        )
-        kiss = self._kiss_used_mm
-        mode = TorqueRequestMode.NONE
-        request = 0.0
-        we_ref = min(max(engine_speed, 0.0), _SPEED_REF_MAX_RAD_S) if check.ecu_ok else 0.0
-        wc_ref = (
-            min(max(inputs.clutch_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S)
-            if inputs.driveline_valid and math.isfinite(inputs.clutch_speed_rad_s)
+    # -- stage 4: the commands of each state ------------------------------------------------------
+    def _measured_refs(self, inputs: TcuInputs, sensed: _Sensed) -> tuple[float, float]:
+        """The speed 'references' reported outside the MPC states: the speeds themselves."""
+        we_ref = (
+            min(max(sensed.engine_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S)
+            if sensed.check.ecu_ok
             else 0.0
         )
-        if sup.phase is not None:
-            sol, qp_status = self._run_mpc(inputs, sup, time_s, engine_speed)
-            if sol is not None:
-                qp_iterations = sol.iterations
-                slack = sol.slack if math.isfinite(sol.slack) else 0.0
-            self._qp_fallback = qp_status is not QpStatus.OPTIMAL
-            te_now = inputs.engine_torque_nm
-            request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
-            request = min(max(request, p.mpc_engine_torque_min_nm), p.mpc_engine_torque_max_nm)
-            mode = TorqueRequestMode.OVERRIDE
-            self._x_cmd_mm = float(
-                throwout_for_torque_mm(
-                    self._tfc_sp_nm, kiss, slip, self._clutch, standby_gap_mm=p.standby_gap_mm
-                )
-            )
-            we_ref = min(self._ref_now[0], _SPEED_REF_MAX_RAD_S)
-            wc_ref = min(self._ref_now[1], _SPEED_REF_MAX_RAD_S)
-        elif state is TcuState.ENGAGED:
-            if sup.entered:
-                # Bumpless hand-back: start from the torque the ECU applies now.
-                self._request_nm = inputs.engine_torque_nm
-                self._handback_done = False
-            self._x_cmd_mm = ramp_towards(
-                self._x_cmd_mm, p.closed_position_mm, p.close_rate_mm_s * p.dt_s
-            )
-            if not self._handback_done:
-                demand = inputs.driver_torque_demand_nm
-                self._request_nm = ramp_towards(
-                    self._request_nm, demand, p.handback_rate_nm_s * p.dt_s
-                )
-                if abs(self._request_nm - demand) <= p.handback_tol_nm:
-                    self._handback_done = True
-                else:
-                    mode = TorqueRequestMode.OVERRIDE
-                    request = self._request_nm
-            # What the clutch can hold locked at the command.
-            self._tfc_sp_nm = float(clutch_torque_nm(self._x_cmd_mm, kiss, 0.0, self._clutch))
-        elif state is TcuState.IDLE:
-            self._x_cmd_mm = max(kiss - p.standby_gap_mm, 0.0)
-            self._tfc_sp_nm = 0.0
-        else:  # OPENING, FAULT: clutch fully open, torque request released
-            self._x_cmd_mm = 0.0
-            self._tfc_sp_nm = 0.0
+        wc_ok = inputs.driveline_valid and math.isfinite(inputs.clutch_speed_rad_s)
+        wc_ref = min(max(inputs.clutch_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S) if wc_ok else 0.0
+        return we_ref, wc_ref
 
-        result = self._ident_result
-        if result is None:
-            ident_status, ident_iter, ident_rms = IdentStatus.NO_DATA, 0, 0.0
-        else:
-            ident_status = _IDENT_STATUS.get(result.status, IdentStatus.FAILED)
-            ident_iter = result.iterations
-            ident_rms = result.residual_rms_nm if math.isfinite(result.residual_rms_nm) else 0.0
-        elapsed_us = (time.perf_counter_ns() - t0) / 1000.0
-        self._timer.record(elapsed_us)
-        return TcuOutputs(
-            state=state,
-            throwout_cmd_mm=self._x_cmd_mm,
-            clutch_torque_setpoint_nm=self._tfc_sp_nm,
+    def _slip_phase(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+        """LAUNCH, LOCKUP: the MPC (4) and the clutch map inverse (5); OVERRIDE request."""
+        p = self.params
+        sol = self._run_mpc(inputs, sup, sensed)
+        self._qp_fallback = sol.status is not QpStatus.OPTIMAL
+        te_now = inputs.engine_torque_nm
+        request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
+        request = min(max(request, p.mpc.engine_torque_min_nm), p.mpc.engine_torque_max_nm)
+        self._x_cmd_mm = float(
+            throwout_for_torque_mm(
+                self._tfc_sp_nm,
+                self._kiss_used_mm,
+                sensed.slip_rad_s,
+                self._clutch,
+                standby_gap_mm=p.standby_gap_mm,
+            )
+        )
+        return _Commands(
+            torque_request_mode=TorqueRequestMode.OVERRIDE,
             torque_request_nm=request,
-            torque_request_mode=mode,
-            clutch_torque_estimate_nm=tfc_hat if math.isfinite(tfc_hat) else 0.0,
-            engine_speed_ref_rad_s=we_ref,
-            clutch_speed_ref_rad_s=wc_ref,
-            kisspoint_estimate_mm=self._ident.estimate_mm,
-            ident_status=ident_status,
-            ident_iterations=ident_iter,
-            ident_residual_rms_nm=ident_rms,
-            ident_window_samples=self._ident.window_size,
-            ident_slots=self._ident_slots,
-            qp_status=qp_status,
-            qp_iterations=qp_iterations,
-            slack=slack,
-            fault=sup.fault,
-            fault_ecu_timeout=check.ecu_timeout,
-            fault_plant_timeout=check.plant_timeout,
-            fault_driver_timeout=check.driver_timeout,
-            fault_qp_fallback=self._qp_fallback,
-            fault_stall_risk=sup.stall_risk,
-            step_time_us=elapsed_us,
+            qp_status=sol.status,
+            qp_iterations=sol.iterations,
+            slack=sol.slack if math.isfinite(sol.slack) else 0.0,
+            engine_speed_ref_rad_s=min(self._ref_now[0], _SPEED_REF_MAX_RAD_S),
+            clutch_speed_ref_rad_s=min(self._ref_now[1], _SPEED_REF_MAX_RAD_S),
         )
 
-    def _run_mpc(
-        self, inputs: TcuInputs, sup: SupervisorOutputs, time_s: float, engine_speed: float
-    ) -> tuple[MpcSolution | None, QpStatus]:
-        """Step (4): the MPC from the state predicted to t_k+1 (module doc); sets the set-points."""
+    def _engaged(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+        """ENGAGED: clutch ramped closed, torque request ramped to the driver's demand."""
+        p = self.params
+        if sup.entered:
+            # Bumpless hand-back: start from the torque the ECU applies now.
+            self._request_nm = inputs.engine_torque_nm
+            self._handback_done = False
+        self._x_cmd_mm = ramp_towards(
+            self._x_cmd_mm, p.closed_position_mm, p.close_rate_mm_s * p.dt_s
+        )
+        mode, request = TorqueRequestMode.NONE, 0.0
+        if not self._handback_done:
+            demand = inputs.driver_torque_demand_nm
+            self._request_nm = ramp_towards(self._request_nm, demand, p.handback_rate_nm_s * p.dt_s)
+            if abs(self._request_nm - demand) <= p.handback_tol_nm:
+                self._handback_done = True
+            else:
+                mode, request = TorqueRequestMode.OVERRIDE, self._request_nm
+        # What the clutch can hold locked at the command.
+        self._tfc_sp_nm = float(
+            clutch_torque_nm(self._x_cmd_mm, self._kiss_used_mm, 0.0, self._clutch)
+        )
+        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        return _Commands(
+            mode, request, engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref
+        )
+
+    def _idle(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+        """IDLE: the clutch waits at standby below the kiss-point; no torque request."""
+        self._x_cmd_mm = max(self._kiss_used_mm - self.params.standby_gap_mm, 0.0)
+        self._tfc_sp_nm = 0.0
+        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
+
+    def _open(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+        """OPENING, FAULT: clutch fully open, torque request released."""
+        self._x_cmd_mm = 0.0
+        self._tfc_sp_nm = 0.0
+        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
+
+    def _run_mpc(self, inputs: TcuInputs, sup: SupervisorOutputs, sensed: _Sensed) -> MpcSolution:
+        """The MPC from the state predicted to t_k+1 (module doc); sets the set-points."""
         p = self.params
         assert sup.phase is not None and sup.plan is not None
         self._mpc.set_weights(self._weights[sup.phase])
@@ -373,13 +335,13 @@ class TcuApp:
             wheel = 0.0
             load = min(load, p.standstill_load_nm(inputs.road_slope_rad))
         te_now = inputs.engine_torque_nm
-        x_next = self._a_d @ np.array([engine_speed, wheel]) + self._b_d @ np.array(
+        x_next = self._a_d @ np.array([sensed.engine_speed_rad_s, wheel]) + self._b_d @ np.array(
             [te_now, self._tfc_sp_nm, load]
         )
         if standstill:
             x_next[1] = max(x_next[1], 0.0)  # a held wheel does not roll back
         # References now (reported) and at the predicted outputs y(1..P), t_k+2 .. t_k+P+1.
-        r_e, r_c = sup.plan.references(time_s + self._ref_offsets_s)
+        r_e, r_c = sup.plan.references(sensed.time_s + self._ref_offsets_s)
         self._ref_now = (float(r_e[0]), float(r_c[0]))
         reference = np.column_stack([r_e[1:], r_c[1:] / p.total_ratio])
         self._last_problem = MpcProblem(
@@ -391,16 +353,47 @@ class TcuApp:
             self._mpc_fresh,
         )
         self._mpc_fresh = False
-        try:
-            sol = self._mpc.solve(x_next, (te_now, self._tfc_sp_nm), load, reference)
-        except ValueError:
-            # Non-finite data reaching the QP: hold the applied inputs (bounded), flag it.
-            self._te_sp_nm = min(
-                max(te_now, p.mpc_engine_torque_min_nm), p.mpc_engine_torque_max_nm
-            )
-            return None, QpStatus.ERROR
+        # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
+        sol = self._mpc.solve(x_next, (te_now, self._tfc_sp_nm), load, reference)
         self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.
         self._tfc_sp_nm = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
-        return sol, _QP_STATUS[sol.status]
+        return sol
+
+    # -- stage 5: the outputs ---------------------------------------------------------------------
+    def _outputs(self, sensed: _Sensed, sup: SupervisorOutputs, cmd: _Commands) -> TcuOutputs:
+        result = self._ident_result
+        if result is None:
+            ident_status, ident_iter, ident_rms = IdentStatus.NO_DATA, 0, 0.0
+        else:
+            ident_status = result.status
+            ident_iter = result.iterations
+            ident_rms = result.residual_rms_nm if math.isfinite(result.residual_rms_nm) else 0.0
+        tfc_hat = sensed.torque_estimate_nm
+        check = sensed.check
+        return TcuOutputs(
+            state=sup.state,
+            throwout_cmd_mm=self._x_cmd_mm,
+            clutch_torque_setpoint_nm=self._tfc_sp_nm,
+            torque_request_nm=cmd.torque_request_nm,
+            torque_request_mode=cmd.torque_request_mode,
+            clutch_torque_estimate_nm=tfc_hat if math.isfinite(tfc_hat) else 0.0,
+            engine_speed_ref_rad_s=cmd.engine_speed_ref_rad_s,
+            clutch_speed_ref_rad_s=cmd.clutch_speed_ref_rad_s,
+            kisspoint_estimate_mm=self._ident.estimate_mm,
+            ident_status=ident_status,
+            ident_iterations=ident_iter,
+            ident_residual_rms_nm=ident_rms,
+            ident_window_samples=self._ident.window_size,
+            ident_slots=self._ident_slots,
+            qp_status=cmd.qp_status,
+            qp_iterations=cmd.qp_iterations,
+            slack=cmd.slack,
+            fault=sup.fault,
+            fault_ecu_timeout=check.ecu_timeout,
+            fault_plant_timeout=check.plant_timeout,
+            fault_driver_timeout=check.driver_timeout,
+            fault_qp_fallback=self._qp_fallback,
+            fault_stall_risk=sup.stall_risk,
+        )

@@ -19,10 +19,15 @@ import scipy.signal
 from firmware_sim._checks import require_non_negative, require_positive
 
 __all__ = [
+    "NOMINAL_VEHICLE_MASS_KG",
+    "NOMINAL_WHEEL_RADIUS_M",
     "DrivelineParams",
     "continuous_matrices",
     "discretize",
 ]
+
+NOMINAL_VEHICLE_MASS_KG = 1450.0  # m of (7) and (8), the compact car of the nominal model
+NOMINAL_WHEEL_RADIUS_M = 0.30  # R_w
 
 
 @dataclass(frozen=True)
@@ -60,18 +65,19 @@ class DrivelineParams:
     def from_vehicle(
         cls,
         *,
-        vehicle_mass_kg: float = 1450.0,
-        wheel_radius_m: float = 0.30,
+        vehicle_mass_kg: float = NOMINAL_VEHICLE_MASS_KG,
+        wheel_radius_m: float = NOMINAL_WHEEL_RADIUS_M,
         j_wheels_kg_m2: float = 3.6,
         j_d_kg_m2: float = 0.05,
         j_g2_kg_m2: float = 0.02,
         j_g1_kg_m2: float = 0.002,
         j_c_kg_m2: float = 0.01,
-        j_ef_kg_m2: float = 0.20,
-        b_e_nm_s_rad: float = 0.03,
-        b_g_nm_s_rad: float = 0.01,
-        r1: float = 3.8,
-        rd: float = 3.9,
+        # the class's own defaults (the names are the fields' defaults in the class body)
+        j_ef_kg_m2: float = j_ef_kg_m2,
+        b_e_nm_s_rad: float = b_e_nm_s_rad,
+        b_g_nm_s_rad: float = b_g_nm_s_rad,
+        r1: float = r1,
+        rd: float = rd,
     ) -> DrivelineParams:
         """Build the parameters from vehicle values, with J_v by (7).
 

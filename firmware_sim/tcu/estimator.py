@@ -29,7 +29,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from firmware_sim._checks import require_non_negative, require_positive
+from firmware_sim._checks import require, require_non_negative, require_positive
+from firmware_sim.tcu.driveline_model import DrivelineParams
 
 __all__ = [
     "EstimatorParams",
@@ -51,8 +52,8 @@ class TorqueModel(enum.Enum):
 class EstimatorParams:
     """Parameters of the clutch-torque estimators.
 
-    inertia_kg_m2: engine + flywheel inertia J_ef (6).
-    damping_nm_s_rad: engine viscous damping b_e.
+    inertia_kg_m2: engine + flywheel inertia J_ef (6) (default: the nominal driveline's).
+    damping_nm_s_rad: engine viscous damping b_e (default: the nominal driveline's).
     dt_s: sample time of the engine speed and torque (one CAN frame).
     speed_noise_std_rad_s: standard deviation of the engine-speed measurement noise (the
         default matches the rig's crank-speed sensor, hil.plant NoiseParams).
@@ -65,8 +66,8 @@ class EstimatorParams:
     initial_rate_std_nm_s: prior standard deviation of dT_fc/dt at (re)start (RANDOM_RAMP).
     """
 
-    inertia_kg_m2: float = 0.20
-    damping_nm_s_rad: float = 0.03
+    inertia_kg_m2: float = DrivelineParams.j_ef_kg_m2
+    damping_nm_s_rad: float = DrivelineParams.b_e_nm_s_rad
     dt_s: float = 0.01
     speed_noise_std_rad_s: float = 0.5
     torque_rw_std_nm: float = 1.0
@@ -86,8 +87,7 @@ class EstimatorParams:
         require_non_negative("speed_process_std_rad_s", self.speed_process_std_rad_s)
         require_positive("initial_torque_std_nm", self.initial_torque_std_nm)
         require_positive("initial_rate_std_nm_s", self.initial_rate_std_nm_s)
-        if not isinstance(self.model, TorqueModel):
-            raise ValueError(f"model must be a TorqueModel, got {self.model!r}")
+        require(isinstance(self.model, TorqueModel), "model", self.model, "be a TorqueModel")
 
 
 @dataclass(frozen=True)

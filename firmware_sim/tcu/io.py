@@ -1,65 +1,24 @@
 """Typed inputs and outputs of one 10 ms TCU step (`TcuApp.step`). No CAN here.
 
-The enumerations carry the numeric values of the DBC's value tables, so a node adapter can put
-them on the bus unchanged.
+The enumerations are the DBC's value tables of `firmware_sim.values` (re-exported here), so a
+node adapter can put them on the bus unchanged.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 
+from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
 
-class TcuState(IntEnum):
-    """Launch supervisor state (DBC TCU_ClutchCmd.TcuState)."""
-
-    IDLE = 0
-    LAUNCH = 1  # slip phase: MPC tracks the engine and clutch speed references
-    LOCKUP = 2  # slip and its derivative driven to zero together (no-lurch lock-up)
-    ENGAGED = 3  # locked: clutch closed, torque handed back to the driver
-    OPENING = 4  # clutch being opened (driver braking to a stop, launch aborted)
-    FAULT = 5  # an input is missing: torque request released, clutch to a safe position
-
-
-class TorqueRequestMode(IntEnum):
-    """DBC TCU_EngineTorqueReq.RequestMode."""
-
-    NONE = 0
-    OVERRIDE = 1
-    LIMIT = 2
-
-
-class QpStatus(IntEnum):
-    """DBC TCU_Diag.QpStatus."""
-
-    OPTIMAL = 0
-    INACCURATE_FALLBACK = 1
-    INFEASIBLE_FALLBACK = 2
-    NOT_RUN = 3
-    ERROR = 4
-
-
-class IdentStatus(IntEnum):
-    """DBC TCU_IdentStatus.IdentStatus."""
-
-    NO_DATA = 0
-    CONVERGED = 1
-    MAX_ITERATIONS = 2
-    INSUFFICIENT_EXCITATION = 3
-    FAILED = 4
-
-
-class FaultCode(IntEnum):
-    """DBC TCU_Diag.FaultCode, most severe first after NONE."""
-
-    NONE = 0
-    ECU_TIMEOUT = 1
-    PLANT_TIMEOUT = 2
-    DRIVER_TIMEOUT = 3
-    QP_FAILURE = 4
-    STALL_RISK = 5
-    INPUT_REJECTED = 6
-    INTERNAL = 7
+__all__ = [
+    "FaultCode",
+    "IdentStatus",
+    "QpStatus",
+    "TcuInputs",
+    "TcuOutputs",
+    "TcuState",
+    "TorqueRequestMode",
+]
 
 
 @dataclass(frozen=True)
@@ -116,5 +75,3 @@ class TcuOutputs:
     fault_driver_timeout: bool
     fault_qp_fallback: bool
     fault_stall_risk: bool
-    step_time_us: float
-    """Wall time of this step (estimation, identification, MPC)."""

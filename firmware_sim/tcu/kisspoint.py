@@ -21,7 +21,7 @@ Each iteration k of `trust_region_kisspoint`:
   R_k+1 = 0.5 |s_k| (in [0.25 |s_k|, 0.5 R_k]) if r_k < 0.25, else 2 R_k if r_k > 0.75 and
   the step reached the radius, else R_k (in [R_k, 2 R_k]);
 - stops when the projected Gauss-Newton step is below step_tol_mm (converged), or after
-  max_iterations subproblems (MAX_ITER).
+  max_iterations subproblems (MAX_ITERATIONS).
 
 Worst cases handled:
 
@@ -48,15 +48,17 @@ window, warm-started from the last accepted estimate.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from firmware_sim._checks import (
+    is_finite_number,
+    require,
+    require_below,
     require_count,
     require_finite,
     require_non_negative,
@@ -67,6 +69,7 @@ from firmware_sim.tcu.clutch_map import (
     clutch_capacity_nm,
     clutch_torque_kernel,
 )
+from firmware_sim.values import IdentStatus
 
 __all__ = [
     "IdentStatus",
@@ -82,20 +85,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-
-
-class IdentStatus(enum.Enum):
-    """Outcome of one identification run."""
-
-    CONVERGED = "converged"
-    MAX_ITER = "max_iter"
-    INSUFFICIENT_EXCITATION = "insufficient_excitation"
-    NO_DATA = "no_data"
-
-    @property
-    def updates_estimate(self) -> bool:
-        """True when the run's estimate replaces the previous one (objective decreased)."""
-        return self in (IdentStatus.CONVERGED, IdentStatus.MAX_ITER)
 
 
 @dataclass(frozen=True)
@@ -141,21 +130,15 @@ class IdentParams:
     def __post_init__(self) -> None:
         require_finite("lower_mm", self.lower_mm)
         require_finite("upper_mm", self.upper_mm)
-        if not self.lower_mm < self.upper_mm:
-            raise ValueError(
-                f"lower_mm ({self.lower_mm!r}) must be below upper_mm ({self.upper_mm!r})"
-            )
-        if self.lower_mm < 0.0:
-            raise ValueError(f"lower_mm must be >= 0, got {self.lower_mm!r}")
+        require_below("lower_mm", self.lower_mm, "upper_mm", self.upper_mm)
+        require(self.lower_mm >= 0.0, "lower_mm", self.lower_mm, "be >= 0")
         if self.x_cls_mm is not None:
             require_positive("x_cls_mm", self.x_cls_mm)
         require_count("window_samples", self.window_samples, 1)
         require_count("slot_samples", self.slot_samples, 1)
-        if self.slot_samples > self.window_samples:
-            raise ValueError(
-                f"slot_samples ({self.slot_samples!r}) must not exceed window_samples "
-                f"({self.window_samples!r})"
-            )
+        require_below(
+            "slot_samples", self.slot_samples, "window_samples", self.window_samples, strict=False
+        )
         require_count("max_iterations", self.max_iterations, 1)
         require_positive("initial_radius_mm", self.initial_radius_mm)
         if self.max_radius_mm is not None:
@@ -307,6 +290,65 @@ def _validate_start(start_mm: float, params: IdentParams) -> float:
     return min(max(float(start_mm), params.lower_mm), params.upper_mm)
 
 
+@dataclass
+class _Trace:
+    """What one run records: iterates, radii, trial steps, ratios and evaluation counts."""
+
+    history: list[float]
+    radii: list[float] = field(default_factory=list)
+    steps: list[float] = field(default_factory=list)
+    ratios: list[float] = field(default_factory=list)
+    nfev: int = 0
+    njev: int = 0
+
+    @property
+    def iterations(self) -> int:
+        return len(self.steps)
+
+    def record(self, radius: float, step: float, ratio: float) -> None:
+        self.radii.append(radius)
+        self.steps.append(step)
+        self.ratios.append(ratio)
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """The fixed data of one run: the window, the model and the bounds [lo, up] of (17)."""
+
+    window: IdentWindow
+    clutch: ClutchMapParams
+    x_cls: float
+    lo: float
+    up: float
+    start: float
+
+    def residuals(self, c: float) -> tuple[FloatArray, FloatArray]:
+        return kisspoint_residuals_nm(c, self.window, self.clutch, self.x_cls)
+
+    def result(self, c: float, status: IdentStatus, trace: _Trace, message: str) -> IdentResult:
+        if self.window.n:
+            rms, std = residual_rms_and_std_mm(*self.residuals(c))
+        else:
+            rms, std = float("nan"), float("inf")
+        return IdentResult(
+            estimate_mm=c,
+            status=status,
+            iterations=trace.iterations,
+            history_mm=tuple(trace.history),
+            radius_history_mm=tuple(trace.radii),
+            step_history_mm=tuple(trace.steps),
+            ratio_history=tuple(trace.ratios),
+            residual_rms_nm=rms,
+            estimate_std_mm=std,
+            n_samples=self.window.n,
+            n_function_evals=trace.nfev,
+            n_jacobian_evals=trace.njev,
+            at_bound=c <= self.lo or c >= self.up,
+            start_mm=self.start,
+            message=message,
+        )
+
+
 def trust_region_kisspoint(
     x_mm: ArrayLike,
     slip_rad_s: ArrayLike,
@@ -322,146 +364,98 @@ def trust_region_kisspoint(
     params = IdentParams() if params is None else params
     clutch = ClutchMapParams() if clutch is None else clutch
     x_cls = params.x_cls(clutch)
-    if params.upper_mm >= x_cls:
-        raise ValueError(f"upper_mm ({params.upper_mm!r}) must be below x_cls ({x_cls!r})")
-    lo, up = params.lower_mm, params.upper_mm
+    require_below("upper_mm", params.upper_mm, "x_cls", x_cls)
     start = _validate_start(start_mm, params)
     window = select_samples(x_mm, slip_rad_s, torque_hat_nm, params, clutch)
-
-    def finish(
-        c: float,
-        status: IdentStatus,
-        iterations: int,
-        history: list[float],
-        radii: list[float],
-        steps: list[float],
-        ratios: list[float],
-        nfev: int,
-        njev: int,
-        message: str,
-    ) -> IdentResult:
-        if window.n:
-            r, j = kisspoint_residuals_nm(c, window, clutch, x_cls)
-            rms, std = residual_rms_and_std_mm(r, j)
-        else:
-            rms, std = float("nan"), float("inf")
-        return IdentResult(
-            estimate_mm=c,
-            status=status,
-            iterations=iterations,
-            history_mm=tuple(history),
-            radius_history_mm=tuple(radii),
-            step_history_mm=tuple(steps),
-            ratio_history=tuple(ratios),
-            residual_rms_nm=rms,
-            estimate_std_mm=std,
-            n_samples=window.n,
-            n_function_evals=nfev,
-            n_jacobian_evals=njev,
-            at_bound=c <= lo or c >= up,
-            start_mm=start,
-            message=message,
-        )
-
+    fit = _Fit(window, clutch, x_cls, params.lower_mm, params.upper_mm, start)
     if window.n == 0:
-        return finish(start, IdentStatus.NO_DATA, 0, [start], [], [], [], 0, 0, "no usable samples")
+        return fit.result(start, IdentStatus.NO_DATA, _Trace([start]), "no usable samples")
     reason = check_excitation(window, params)
     if reason is not None:
-        return finish(
-            start, IdentStatus.INSUFFICIENT_EXCITATION, 0, [start], [], [], [], 0, 0, reason
+        return fit.result(start, IdentStatus.INSUFFICIENT_EXCITATION, _Trace([start]), reason)
+    c, status, message, trace = _iterate(fit, params)
+    result = fit.result(c, status, trace, message)
+    if result.estimate_std_mm > params.max_estimate_std_mm:
+        message = (
+            f"estimate std {result.estimate_std_mm:.3g} mm > max_estimate_std_mm="
+            f"{params.max_estimate_std_mm} (found {c:.4f} mm, kept the start)"
         )
+        return fit.result(start, IdentStatus.INSUFFICIENT_EXCITATION, trace, message)
+    return result
 
+
+def _converged(g: float, h: float, r: FloatArray, c: float, fit: _Fit, tol: float) -> str:
+    """Convergence test ("while not converged"): the reason, or "" to go on."""
+    if h > 0.0:
+        s_gn = min(max(-g / h, fit.lo - c), fit.up - c)  # the projected Gauss-Newton step
+        return "projected Gauss-Newton step below tol" if abs(s_gn) <= tol else ""
+    if float(np.sum(r)) >= 0.0:
+        # J = 0 for every sample (so g = H = 0) and the model does not transmit too little
+        # torque: no descent direction (excluded by the excitation check in practice).
+        return "zero gradient, no descent direction"
+    return ""
+
+
+def _ratio(actual: float, predicted: float, probe: bool) -> float:
+    """r_k of step 8.3 for an actual and a predicted decrease of f."""
+    if probe or predicted <= 0.0:
+        # The model predicted no change. Getting a decrease, or no change either (the
+        # trial is still in the flat region: look further), is at least as good as
+        # predicted (r_k = 1, the radius grows); an increase is not (r_k = 0).
+        return 1.0 if actual >= 0.0 else 0.0
+    return actual / predicted
+
+
+def _new_radius(radius: float, step: float, ratio: float, cap: float) -> float:
+    """Radius update, step 8.3."""
+    if ratio < 0.25:
+        return 0.5 * abs(step)
+    if ratio > 0.75 and abs(step) >= 0.99 * radius:
+        return min(2.0 * radius, cap)
+    return radius
+
+
+def _iterate(fit: _Fit, params: IdentParams) -> tuple[float, IdentStatus, str, _Trace]:
+    """Algorithm 1's iterations from fit.start: (estimate, status, message, trace)."""
+    lo, up = fit.lo, fit.up
     radius_cap = params.radius_cap()
     radius = min(params.initial_radius_mm, radius_cap)
-    c = start
-    r, j = kisspoint_residuals_nm(c, window, clutch, x_cls)
+    c = fit.start
+    r, j = fit.residuals(c)
     f = 0.5 * float(r @ r)
-    nfev = njev = 1
-    history = [c]
-    radii: list[float] = []
-    steps: list[float] = []
-    ratios: list[float] = []
-    status = IdentStatus.MAX_ITER
-    message = f"not converged in {params.max_iterations} iterations"
-    iterations = 0
+    trace = _Trace([c], nfev=1, njev=1)
     while True:
         g = float(r @ j)
         h = float(j @ j)
-        # Convergence test ("while not converged"): the projected Gauss-Newton step.
-        if h > 0.0:
-            s_gn = min(max(-g / h, lo - c), up - c)
-            if abs(s_gn) <= params.step_tol_mm:
-                status, message = IdentStatus.CONVERGED, "projected Gauss-Newton step below tol"
-                break
-        elif float(np.sum(r)) >= 0.0:
-            # J = 0 for every sample (so g = H = 0) and the model does not transmit too little
-            # torque: no descent direction (excluded by the excitation check in practice).
-            status, message = IdentStatus.CONVERGED, "zero gradient, no descent direction"
-            break
-        if iterations >= params.max_iterations:
-            break
+        reason = _converged(g, h, r, c, fit, params.step_tol_mm)
+        if reason:
+            return c, IdentStatus.CONVERGED, reason, trace
+        if trace.iterations >= params.max_iterations:
+            message = f"not converged in {params.max_iterations} iterations"
+            return c, IdentStatus.MAX_ITERATIONS, message, trace
         # Subproblem (19) on [a, b] = [-R, R] intersected with the bounds.
         a, b = max(-radius, lo - c), min(radius, up - c)
-        probe = False
-        if h > 0.0:
-            s = min(max(-g / h, a), b)
-        else:
-            # Zero gradient (J = 0): probe towards lower kiss-points, since the model
-            # transmits too little torque (sum r < 0, tested above).
-            s, probe = a, True
+        # Zero gradient (J = 0): probe towards lower kiss-points, since the model transmits
+        # too little torque (sum r < 0, tested above).
+        s, probe = (min(max(-g / h, a), b), False) if h > 0.0 else (a, True)
         if s == 0.0:
             # Only a probe at l_lo gets here: the data want a kiss-point below the bound.
-            status, message = IdentStatus.CONVERGED, "at the lower bound, zero gradient"
-            break
+            return c, IdentStatus.CONVERGED, "at the lower bound, zero gradient", trace
         psi = g * s + 0.5 * h * s * s
         c_trial = min(max(c + s, lo), up)  # c + (up - c) may round 1 ulp past the bound
-        r_trial, j_trial = kisspoint_residuals_nm(c_trial, window, clutch, x_cls)
-        nfev += 1
-        njev += 1
+        r_trial, j_trial = fit.residuals(c_trial)
+        trace.nfev += 1
+        trace.njev += 1
         f_trial = 0.5 * float(r_trial @ r_trial)
-        actual = f - f_trial
-        predicted = -psi
-        if probe or predicted <= 0.0:
-            # The model predicted no change. Getting a decrease, or no change either (the
-            # trial is still in the flat region: look further), is at least as good as
-            # predicted (r_k = 1, the radius grows); an increase is not (r_k = 0).
-            ratio = 1.0 if actual >= 0.0 else 0.0
-        else:
-            ratio = actual / predicted
-        iterations += 1
-        radii.append(radius)
-        steps.append(s)
-        ratios.append(ratio)
-        # Acceptance rule (20).
-        accepted = f_trial < f and lo <= c_trial <= up
+        ratio = _ratio(f - f_trial, -psi, probe)
+        trace.record(radius, s, ratio)
+        accepted = f_trial < f and lo <= c_trial <= up  # acceptance rule (20)
         if accepted:
             c, r, j, f = c_trial, r_trial, j_trial, f_trial
-        history.append(c)
-        # Radius update, step 8.3.
-        if ratio < 0.25:
-            radius = 0.5 * abs(s)
-        elif ratio > 0.75 and abs(s) >= 0.99 * radius:
-            radius = min(2.0 * radius, radius_cap)
+        trace.history.append(c)
+        radius = _new_radius(radius, s, ratio, radius_cap)
         if accepted and abs(s) <= params.step_tol_mm:
-            status, message = IdentStatus.CONVERGED, "accepted step below tol"
-            break
-
-    result = finish(c, status, iterations, history, radii, steps, ratios, nfev, njev, message)
-    if result.estimate_std_mm > params.max_estimate_std_mm:
-        return finish(
-            start,
-            IdentStatus.INSUFFICIENT_EXCITATION,
-            iterations,
-            history,
-            radii,
-            steps,
-            ratios,
-            nfev,
-            njev,
-            f"estimate std {result.estimate_std_mm:.3g} mm > max_estimate_std_mm="
-            f"{params.max_estimate_std_mm} (found {c:.4f} mm, kept the start)",
-        )
-    return result
+            return c, IdentStatus.CONVERGED, "accepted step below tol", trace
 
 
 class KissPointIdentifier:
@@ -470,7 +464,7 @@ class KissPointIdentifier:
     add_sample() keeps the usable slip-phase samples (finite, slip >= min_slip_rad_s) in a
     window of window_samples; every slot_samples new usable samples it runs
     `trust_region_kisspoint` on the window, warm-started from the last accepted estimate, and
-    returns the IdentResult (None otherwise). A run whose status is CONVERGED or MAX_ITER
+    returns the IdentResult (None otherwise). A run whose status is CONVERGED or MAX_ITERATIONS
     updates the estimate; INSUFFICIENT_EXCITATION / NO_DATA keep it (and say so in the result).
     """
 
@@ -483,8 +477,7 @@ class KissPointIdentifier:
         self.params = IdentParams() if params is None else params
         self.clutch = ClutchMapParams() if clutch is None else clutch
         x_cls = self.params.x_cls(self.clutch)
-        if self.params.upper_mm >= x_cls:
-            raise ValueError(f"upper_mm ({self.params.upper_mm!r}) must be below x_cls ({x_cls!r})")
+        require_below("upper_mm", self.params.upper_mm, "x_cls", x_cls)
         if initial_mm is None:
             initial_mm = 0.5 * (self.params.lower_mm + self.params.upper_mm)
         self._estimate = _validate_start(initial_mm, self.params)
@@ -517,15 +510,16 @@ class KissPointIdentifier:
         self, x_mm: float, slip_rad_s: float, torque_hat_nm: float
     ) -> IdentResult | None:
         """Add one sample; returns the run's result when this sample completes a slot."""
-        try:
-            x, slip, torque = float(x_mm), float(slip_rad_s), float(torque_hat_nm)
-        except (TypeError, ValueError):
-            x = slip = torque = math.nan
-        if not (math.isfinite(x) and math.isfinite(slip) and math.isfinite(torque)) or (
-            slip < self.params.min_slip_rad_s
-        ):
+        usable = (
+            is_finite_number(x_mm)
+            and is_finite_number(slip_rad_s)
+            and is_finite_number(torque_hat_nm)
+            and slip_rad_s >= self.params.min_slip_rad_s
+        )
+        if not usable:
             self.rejected_samples += 1
             return None
+        x, slip, torque = float(x_mm), float(slip_rad_s), float(torque_hat_nm)
         self._x.append(x)
         self._slip.append(slip)
         self._torque.append(torque)

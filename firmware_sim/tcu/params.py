@@ -1,59 +1,112 @@
-"""TCU parameters: one flat, frozen dataclass (`TcuParams`) for the whole joint structure.
+"""TCU parameters: one frozen dataclass (`TcuParams`) for the whole joint structure.
 
-Flat fields with units in their names, so a scenario's ``[tcu]`` table can override any of them.
-`TcuParams` builds the sub-parameters of the parts it feeds: the clutch map (1)-(3)
-(`clutch_map_params`), the Kalman clutch-torque estimator (16b) (`estimator_params`), the
-trust-region kiss-point identification (17)-(20) (`ident_params`), the control model (4)-(5)/(9)
-(`driveline_params`) and the MPC (10)-(15) (`mpc_params`, `weights`).
+Fields with units in their names, so a scenario's ``[tcu]`` table can override any of them; the
+parameter sets of the parts that have their own dataclass are nested, with that dataclass's
+defaults (the one source of each default): the clutch map (1)-(3) `clutch_map`
+(``[tcu.clutch_map]``), the trust-region kiss-point identification (17)-(20) `ident`
+(``[tcu.ident]``) and the MPC (9)-(15) `mpc` (``[tcu.mpc]``). `TcuParams` builds the rest:
+the Kalman clutch-torque estimator (16b) (`estimator_params`), the control model (4)-(5)/(9)
+(`driveline_params`) and the MPC weights of each phase (`weights`).
 
 The TCU only knows *nominal* values. The plant has its own (true) parameters; they coincide by
-default (DESIGN.md section 5), but nothing here is ever read from the plant.
+default, but nothing here is ever read from the plant.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field
 
 from firmware_sim._checks import (
+    require,
+    require_below,
     require_count,
-    require_finite,
+    require_field_types,
     require_non_negative,
     require_positive,
 )
 from firmware_sim.tcu.clutch_map import ClutchMapParams
-from firmware_sim.tcu.driveline_model import DrivelineParams
+from firmware_sim.tcu.driveline_model import (
+    NOMINAL_VEHICLE_MASS_KG,
+    NOMINAL_WHEEL_RADIUS_M,
+    DrivelineParams,
+)
 from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
 from firmware_sim.tcu.kisspoint import IdentParams
-from firmware_sim.tcu.mpc import MpcParams, MpcPhase, MpcWeights
+from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights
 
 __all__ = ["TcuParams"]
 
 GRAVITY_M_S2 = 9.81
+
+_POSITIVE = (
+    "dt_s",
+    "wheel_radius_m",
+    "vehicle_mass_kg",
+    "launch_speed_min_rad_s",
+    "engagement_time_min_s",
+    "engine_rise_time_s",
+    "clutch_jerk_time_s",
+    "slip_close_time_s",
+    "close_rate_mm_s",
+    "handback_rate_nm_s",
+    "kisspoint_slew_mm_s",
+    "idle_speed_rad_s",
+)
+_NON_NEGATIVE = (
+    "rolling_coefficient",
+    "ecu_torque_lag_s",
+    "standby_gap_mm",
+    "plan_freeze_s",
+    "launch_pedal_min_pct",
+    "launch_min_slip_rad_s",
+    "clutch_gate_slip_rad_s",
+    "launch_brake_release_pct",
+    "brake_abort_pct",
+    "lockup_push_rad_s2",
+    "lockup_push_max_rad_s",
+    "lock_slip_mean_tol_rad_s",
+    "lockup_entry_slip_rad_s",
+    "lockup_lead_s",
+    "lock_slip_tol_rad_s",
+    "lockup_timeout_s",
+    "closed_margin_mm",
+    "handback_tol_nm",
+    "engaged_open_brake_pct",
+    "engaged_open_speed_rad_s",
+    "stall_risk_speed_rad_s",
+    "open_done_mm",
+    "wheel_standstill_rad_s",
+)
+_COUNTS = ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps")
+_NESTED = {"clutch_map": ClutchMapParams, "ident": IdentParams, "mpc": MpcParams}
 
 
 @dataclass(frozen=True)
 class TcuParams:
     """All TCU parameters (nominal model, identification, MPC, supervisor).
 
-    Nominal driveline (4)-(7): j_ef_kg_m2 (J_ef), b_e_nm_s_rad (b_e), b_g_nm_s_rad (b_g), r1,
-    rd, vehicle_mass_kg (m), wheel_radius_m (R_w). J_v of (7) is not a field: `j_v_kg_m2` derives
+    Nominal driveline (4)-(7) (defaults: `DrivelineParams`'): j_ef_kg_m2 (J_ef), b_e_nm_s_rad
+    (b_e), b_g_nm_s_rad (b_g), r1, rd, vehicle_mass_kg (m), wheel_radius_m (R_w). J_v of (7) is not a field: `j_v_kg_m2` derives
     it from m, R_w, r1 and rd (vehicle mass included as m R_w^2, the driveline inertias of
     `DrivelineParams.from_vehicle`), so a changed mass or wheel radius changes the model too.
     Nominal road load (8) at standstill: vehicle_mass_kg, wheel_radius_m, rolling_coefficient
     (see `standstill_load_nm`).
 
-    Clutch map (1)-(3): clutch_* (n, R, mu, beta, F, x_cls, stroke, lower limit of sat()).
+    Clutch map (1)-(3): clutch_map, a `ClutchMapParams` (TOML table ``[tcu.clutch_map]``).
 
-    Estimator (16b) (Kalman filter on [w_e, T_fc(, dT_fc/dt)]): est_*.
+    Estimator (16b) (Kalman filter on [w_e, T_fc(, dT_fc/dt)]): est_*, the noise and model
+    fields of `EstimatorParams` (their defaults are that class's); the engine model (J_ef, b_e)
+    and the sample time are the nominal driveline's and dt_s.
 
     Identification (17)-(20): kisspoint_initial_mm is the estimate the TCU starts from (its
-    stored value); ident_* are the fields of `IdentParams`. The clutch map inverse follows a
-    new estimate at most kisspoint_slew_mm_s (a jump of the kiss-point used by the inverse
-    would be a step of the clutch torque, i.e. a jerk).
+    stored value); ident, an `IdentParams` (``[tcu.ident]``), whose x_cls is the clutch map's
+    unless it sets its own. The clutch map inverse follows a new estimate at most
+    kisspoint_slew_mm_s (a jump of the kiss-point used by the inverse would be a step of the
+    clutch torque, i.e. a jerk).
 
-    MPC (9)-(15): mpc_* horizons and solver accuracy, limits of (10)-(14), slack weight rho_eps.
-    Weights per phase (the diagonals of W_y, W_u, W_du of (15), entering squared):
+    MPC (9)-(15): mpc, an `MpcParams` (``[tcu.mpc]``): horizons, limits of (10)-(14), slack
+    weight rho_eps, solver settings; its dt_s must be the TCU's. Weights per phase (the diagonals of W_y, W_u, W_du of (15), entering squared):
     w_<phase>_engine_speed, w_<phase>_wheel_speed [1/(rad/s)], w_<phase>_engine_torque,
     w_<phase>_clutch_torque [1/Nm] (input weights), w_<phase>_engine_torque_rate,
     w_<phase>_clutch_torque_rate [1/Nm] (input-rate weights), w_<phase>_slip_speed,
@@ -62,7 +115,7 @@ class TcuParams:
 
     ECU, nominal (the TCU compensates the delay of its torque request through the ECU):
     ecu_torque_lag_s is the ECU's torque build-up lag (0: none, the request is the set-point);
-    the build-up rate limit is mpc_engine_torque_rate_max_nm_per_step.
+    the build-up rate limit is mpc.engine_torque_rate_max_nm_per_step.
 
     Supervisor (see `firmware_sim.tcu.supervisor`):
     - idle_speed_rad_s: the ECU's idle speed (the launch starts from it);
@@ -105,74 +158,42 @@ class TcuParams:
     - open_done_mm: OPENING is over when the measured bearing position is below it;
     - wheel_standstill_rad_s: a wheel speed reading within +- this is standstill;
     - fault_recover_steps: valid inputs needed for that many steps to leave FAULT;
-    - qp_fault_steps: that many consecutive MPC fallbacks are a QP_FAILURE fault;
-    - timing_window: step times kept for the p50/p99 figures.
+    - qp_fault_steps: that many consecutive MPC fallbacks are a QP_FAILURE fault.
+
+    The firmware keeps no wall-clock figures: the node that runs it measures the step time.
     """
 
     dt_s: float = 0.01
 
     # -- nominal driveline (4)-(7) and road load (8) -------------------------------------------
-    j_ef_kg_m2: float = 0.20
-    b_e_nm_s_rad: float = 0.03
-    b_g_nm_s_rad: float = 0.01
-    r1: float = 3.8
-    rd: float = 3.9
-    vehicle_mass_kg: float = 1450.0
-    wheel_radius_m: float = 0.30
+    j_ef_kg_m2: float = DrivelineParams.j_ef_kg_m2
+    b_e_nm_s_rad: float = DrivelineParams.b_e_nm_s_rad
+    b_g_nm_s_rad: float = DrivelineParams.b_g_nm_s_rad
+    r1: float = DrivelineParams.r1
+    rd: float = DrivelineParams.rd
+    vehicle_mass_kg: float = NOMINAL_VEHICLE_MASS_KG
+    wheel_radius_m: float = NOMINAL_WHEEL_RADIUS_M
     rolling_coefficient: float = 0.012
 
     # -- clutch map (1)-(3) ---------------------------------------------------------------------
-    clutch_n_pairs: int = 2
-    clutch_radius_m: float = 0.11
-    clutch_mu: float = 0.40
-    clutch_beta_s_per_rad: float = 2e-4
-    clutch_force_max_n: float = 4830.0
-    clutch_x_cls_mm: float = 7.0
-    clutch_stroke_max_mm: float = 10.0
-    clutch_mu_sat_min: float = 0.20
+    clutch_map: ClutchMapParams = field(default_factory=ClutchMapParams)
 
     # -- estimator (16b) ------------------------------------------------------------------------
-    est_model: TorqueModel = TorqueModel.RANDOM_RAMP
-    est_speed_noise_std_rad_s: float = 0.5
-    est_torque_rw_std_nm: float = 1.0
-    est_torque_rate_rw_std_nm_s: float = 20.0
-    est_speed_process_std_rad_s: float = 0.005
-    est_initial_torque_std_nm: float = 50.0
-    est_initial_rate_std_nm_s: float = 200.0
+    est_model: TorqueModel = EstimatorParams.model
+    est_speed_noise_std_rad_s: float = EstimatorParams.speed_noise_std_rad_s
+    est_torque_rw_std_nm: float = EstimatorParams.torque_rw_std_nm
+    est_torque_rate_rw_std_nm_s: float = EstimatorParams.torque_rate_rw_std_nm_s
+    est_speed_process_std_rad_s: float = EstimatorParams.speed_process_std_rad_s
+    est_initial_torque_std_nm: float = EstimatorParams.initial_torque_std_nm
+    est_initial_rate_std_nm_s: float = EstimatorParams.initial_rate_std_nm_s
 
     # -- identification (17)-(20) ---------------------------------------------------------------
     kisspoint_initial_mm: float = 4.5
     kisspoint_slew_mm_s: float = 3.0
-    ident_lower_mm: float = 3.0
-    ident_upper_mm: float = 6.0
-    ident_window_samples: int = 150
-    ident_slot_samples: int = 25
-    ident_max_iterations: int = 8
-    ident_initial_radius_mm: float = 1.0
-    ident_step_tol_mm: float = 1e-3
-    ident_min_slip_rad_s: float = 2.0
-    ident_xcls_margin_mm: float = 0.25
-    ident_min_samples: int = 20
-    ident_engaged_torque_nm: float = 15.0
-    ident_min_engaged_samples: int = 10
-    ident_min_position_span_mm: float = 0.3
-    ident_max_estimate_std_mm: float = 0.05
+    ident: IdentParams = field(default_factory=IdentParams)
 
     # -- MPC (9)-(15) ---------------------------------------------------------------------------
-    mpc_prediction_horizon: int = 10
-    mpc_control_horizon: int = 3
-    mpc_engine_torque_min_nm: float = -73.0
-    mpc_engine_torque_max_nm: float = 320.0
-    mpc_clutch_torque_min_nm: float = 0.0
-    mpc_clutch_torque_max_nm: float = 425.0
-    mpc_engine_torque_rate_max_nm_per_step: float = 20.0
-    mpc_engine_speed_min_rad_s: float = 60.0
-    mpc_engine_speed_max_rad_s: float = 600.0
-    mpc_clutch_speed_min_rad_s: float = 0.0
-    mpc_slack_weight: float = 1e5
-    mpc_eps_abs: float = 1e-7
-    mpc_eps_rel: float = 1e-7
-    mpc_max_iter: int = 4000
+    mpc: MpcParams = field(default_factory=MpcParams)
 
     # weights, slip (launch) phase
     w_launch_engine_speed: float = 1.0
@@ -231,105 +252,79 @@ class TcuParams:
     wheel_standstill_rad_s: float = 0.15
     fault_recover_steps: int = 5
     qp_fault_steps: int = 5
-    timing_window: int = 10000
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.type in ("int", int):
-                if not isinstance(value, int) or isinstance(value, bool):
-                    raise ValueError(f"TcuParams.{f.name}={value!r}: must be an integer")
-            elif f.type in ("float", float):
-                require_finite(f"TcuParams.{f.name}", value)
-        positive = (
-            "dt_s",
-            "wheel_radius_m",
-            "vehicle_mass_kg",
-            "launch_speed_min_rad_s",
-            "engagement_time_min_s",
-            "engine_rise_time_s",
-            "clutch_jerk_time_s",
-            "slip_close_time_s",
-            "close_rate_mm_s",
-            "handback_rate_nm_s",
-            "kisspoint_slew_mm_s",
-            "idle_speed_rad_s",
-        )
-        for name in positive:
+        for name, cls in _NESTED.items():
+            value = getattr(self, name)
+            require(isinstance(value, cls), f"TcuParams.{name}", value, f"be a {cls.__name__}")
+        require_field_types(self)
+        for name in _POSITIVE:
             require_positive(f"TcuParams.{name}", getattr(self, name))
-        non_negative = (
-            "rolling_coefficient",
-            "ecu_torque_lag_s",
-            "standby_gap_mm",
-            "plan_freeze_s",
-            "launch_pedal_min_pct",
-            "launch_min_slip_rad_s",
-            "clutch_gate_slip_rad_s",
-            "launch_brake_release_pct",
-            "brake_abort_pct",
-            "lockup_push_rad_s2",
-            "lockup_push_max_rad_s",
-            "lock_slip_mean_tol_rad_s",
-            "lockup_entry_slip_rad_s",
-            "lockup_lead_s",
-            "lock_slip_tol_rad_s",
-            "lockup_timeout_s",
-            "closed_margin_mm",
-            "handback_tol_nm",
-            "engaged_open_brake_pct",
-            "engaged_open_speed_rad_s",
-            "stall_risk_speed_rad_s",
-            "open_done_mm",
-            "wheel_standstill_rad_s",
-        )
-        for name in non_negative:
+        for name in _NON_NEGATIVE:
             require_non_negative(f"TcuParams.{name}", getattr(self, name))
-        for name in ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps", "timing_window"):
+        for name in _COUNTS:
             require_count(f"TcuParams.{name}", getattr(self, name), 1)
-        if self.launch_speed_max_rad_s < self.launch_speed_min_rad_s:
-            raise ValueError(
-                f"TcuParams.launch_speed_max_rad_s={self.launch_speed_max_rad_s!r}: must be >= "
-                f"launch_speed_min_rad_s={self.launch_speed_min_rad_s!r}"
+        require(
+            isinstance(self.est_model, TorqueModel),
+            "TcuParams.est_model",
+            self.est_model,
+            "be a TorqueModel",
+        )
+        self._check_plan_limits()
+        self._check_parts()
+
+    def _check_plan_limits(self) -> None:
+        """The pedal maps and the plan's times fit together (see `LaunchPlan`)."""
+        for low, high in (
+            ("launch_speed_min_rad_s", "launch_speed_max_rad_s"),
+            ("engagement_time_min_s", "engagement_time_max_s"),
+        ):
+            require(
+                getattr(self, high) >= getattr(self, low),
+                f"TcuParams.{high}",
+                getattr(self, high),
+                f"be >= {low}={getattr(self, low)!r}",
             )
-        if self.engagement_time_max_s < self.engagement_time_min_s:
-            raise ValueError(
-                f"TcuParams.engagement_time_max_s={self.engagement_time_max_s!r}: must be >= "
-                f"engagement_time_min_s={self.engagement_time_min_s!r}"
-            )
-        if self.slip_close_time_s >= self.engagement_time_min_s:
-            raise ValueError(
-                f"TcuParams.slip_close_time_s={self.slip_close_time_s!r}: must be below "
-                f"engagement_time_min_s={self.engagement_time_min_s!r}"
-            )
-        if 2.0 * self.engagement_time_min_s <= self.clutch_jerk_time_s:
-            raise ValueError(
-                f"TcuParams.clutch_jerk_time_s={self.clutch_jerk_time_s!r}: must be below twice "
-                f"engagement_time_min_s={self.engagement_time_min_s!r}"
-            )
-        if not isinstance(self.est_model, TorqueModel):
-            raise ValueError(f"TcuParams.est_model={self.est_model!r}: must be a TorqueModel")
-        # Build every sub-parameter set once, so a bad combination fails here, by name.
-        clutch = self.clutch_map_params()
-        ident = self.ident_params()
-        if not ident.lower_mm <= self.kisspoint_initial_mm <= ident.upper_mm:
-            raise ValueError(
-                f"TcuParams.kisspoint_initial_mm={self.kisspoint_initial_mm!r}: must lie in "
-                f"[ident_lower_mm, ident_upper_mm] = [{ident.lower_mm}, {ident.upper_mm}]"
-            )
-        if ident.upper_mm >= clutch.x_cls_mm:
-            raise ValueError(
-                f"TcuParams.ident_upper_mm={ident.upper_mm!r}: must be below "
-                f"clutch_x_cls_mm={clutch.x_cls_mm!r}"
-            )
-        if clutch.x_cls_mm + self.closed_margin_mm > clutch.stroke_max_mm:
-            raise ValueError(
-                f"TcuParams.closed_margin_mm={self.closed_margin_mm!r}: x_cls + margin must not "
-                f"exceed clutch_stroke_max_mm={clutch.stroke_max_mm!r}"
-            )
+        t_min = self.engagement_time_min_s
+        require_below(
+            "TcuParams.slip_close_time_s", self.slip_close_time_s, "engagement_time_min_s", t_min
+        )
+        require_below(
+            "TcuParams.clutch_jerk_time_s",
+            self.clutch_jerk_time_s,
+            "twice engagement_time_min_s",
+            2.0 * t_min,
+        )
+
+    def _check_parts(self) -> None:
+        """The nested parameter sets fit together; every built one is built once, so a bad
+        combination fails here, by name."""
+        clutch, ident = self.clutch_map, self.ident
+        require(
+            self.mpc.dt_s == self.dt_s,
+            "TcuParams.mpc.dt_s",
+            self.mpc.dt_s,
+            f"equal TcuParams.dt_s={self.dt_s!r} (the model (9) is discretised at the TCU step)",
+        )
+        require(
+            ident.lower_mm <= self.kisspoint_initial_mm <= ident.upper_mm,
+            "TcuParams.kisspoint_initial_mm",
+            self.kisspoint_initial_mm,
+            f"lie in [ident.lower_mm, ident.upper_mm] = [{ident.lower_mm}, {ident.upper_mm}]",
+        )
+        require_below(
+            "TcuParams.ident.upper_mm", ident.upper_mm, "its x_cls_mm", ident.x_cls(clutch)
+        )
+        require_below(
+            "TcuParams.closed_margin_mm",
+            self.closed_margin_mm,
+            "clutch_map.stroke_max_mm - x_cls_mm",
+            clutch.stroke_max_mm - clutch.x_cls_mm,
+            strict=False,
+        )
         self.estimator_params()
         self.driveline_params()
-        self.mpc_params()
-        for phase in (MpcPhase.SLIP, MpcPhase.LOCKUP):
+        for phase in MpcPhase:
             self.weights(phase)
 
     # -- derived values -----------------------------------------------------------------------
@@ -346,7 +341,7 @@ class TcuParams:
     @property
     def closed_position_mm(self) -> float:
         """Throwout position of the fully closed clutch in ENGAGED: x_cls + closed_margin_mm."""
-        return self.clutch_x_cls_mm + self.closed_margin_mm
+        return self.clutch_map.x_cls_mm + self.closed_margin_mm
 
     def standstill_load_nm(self, road_slope_rad: float) -> float:
         """Nominal grade + rolling part of T_w (8) at the wheels [Nm]: m g R_w (sin + f cos).
@@ -358,20 +353,7 @@ class TcuParams:
             math.sin(road_slope_rad) + self.rolling_coefficient * math.cos(road_slope_rad)
         )
 
-    # -- sub-parameter sets -------------------------------------------------------------------
-    def clutch_map_params(self) -> ClutchMapParams:
-        """The nominal clutch map (1)-(3)."""
-        return ClutchMapParams(
-            n_pairs=self.clutch_n_pairs,
-            radius_m=self.clutch_radius_m,
-            mu=self.clutch_mu,
-            beta_s_per_rad=self.clutch_beta_s_per_rad,
-            force_max_n=self.clutch_force_max_n,
-            x_cls_mm=self.clutch_x_cls_mm,
-            stroke_max_mm=self.clutch_stroke_max_mm,
-            mu_sat_min=self.clutch_mu_sat_min,
-        )
-
+    # -- built parameter sets -------------------------------------------------------------------
     def estimator_params(self) -> EstimatorParams:
         """The Kalman clutch-torque estimator (16b) on the nominal engine side (4)."""
         return EstimatorParams(
@@ -387,25 +369,6 @@ class TcuParams:
             initial_rate_std_nm_s=self.est_initial_rate_std_nm_s,
         )
 
-    def ident_params(self) -> IdentParams:
-        """The trust-region identification (17)-(20) (x_cls from the clutch map)."""
-        return IdentParams(
-            lower_mm=self.ident_lower_mm,
-            upper_mm=self.ident_upper_mm,
-            window_samples=self.ident_window_samples,
-            slot_samples=self.ident_slot_samples,
-            max_iterations=self.ident_max_iterations,
-            initial_radius_mm=self.ident_initial_radius_mm,
-            step_tol_mm=self.ident_step_tol_mm,
-            min_slip_rad_s=self.ident_min_slip_rad_s,
-            xcls_margin_mm=self.ident_xcls_margin_mm,
-            min_samples=self.ident_min_samples,
-            engaged_torque_nm=self.ident_engaged_torque_nm,
-            min_engaged_samples=self.ident_min_engaged_samples,
-            min_position_span_mm=self.ident_min_position_span_mm,
-            max_estimate_std_mm=self.ident_max_estimate_std_mm,
-        )
-
     def driveline_params(self) -> DrivelineParams:
         """The nominal slip-phase driveline (4)-(5) of the MPC's model (9), J_v by (7)."""
         return DrivelineParams.from_vehicle(
@@ -418,35 +381,9 @@ class TcuParams:
             rd=self.rd,
         )
 
-    def mpc_params(self) -> MpcParams:
-        """Horizons, constraints (10)-(14), slack weight and solver accuracy of the MPC."""
-        return MpcParams(
-            dt_s=self.dt_s,
-            prediction_horizon=self.mpc_prediction_horizon,
-            control_horizon=self.mpc_control_horizon,
-            engine_torque_min_nm=self.mpc_engine_torque_min_nm,
-            engine_torque_max_nm=self.mpc_engine_torque_max_nm,
-            clutch_torque_min_nm=self.mpc_clutch_torque_min_nm,
-            clutch_torque_max_nm=self.mpc_clutch_torque_max_nm,
-            engine_torque_rate_max_nm_per_step=self.mpc_engine_torque_rate_max_nm_per_step,
-            engine_speed_min_rad_s=self.mpc_engine_speed_min_rad_s,
-            engine_speed_max_rad_s=self.mpc_engine_speed_max_rad_s,
-            clutch_speed_min_rad_s=self.mpc_clutch_speed_min_rad_s,
-            slack_weight=self.mpc_slack_weight,
-            osqp_eps_abs=self.mpc_eps_abs,
-            osqp_eps_rel=self.mpc_eps_rel,
-            osqp_max_iter=self.mpc_max_iter,
-        )
-
     def weights(self, phase: MpcPhase) -> MpcWeights:
         """The weights of (15) for a phase (SLIP = LAUNCH state, LOCKUP = LOCKUP state)."""
-        phase = MpcPhase(phase)
-        if phase is MpcPhase.ENGAGED:
-            raise ValueError(
-                "TcuParams.weights: the MPC does not run in ENGAGED (the clutch is locked and "
-                "the slip-phase model (4)-(5) does not hold); only SLIP and LOCKUP have weights"
-            )
-        p = "launch" if phase is MpcPhase.SLIP else "lockup"
+        p = "launch" if MpcPhase(phase) is MpcPhase.SLIP else "lockup"
 
         def w(name: str) -> float:
             return getattr(self, f"w_{p}_{name}")

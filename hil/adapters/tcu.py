@@ -78,7 +78,7 @@ class TcuAdapter(Adapter):
             (
                 "TCU_Diag",
                 {
-                    "StepTime": round(out.step_time_us),
+                    "StepTime": round(self.last_step_us),
                     "DeadlineMisses": self.deadline_misses % 65536,
                     "Slack": out.slack,
                     "QpStatus": int(out.qp_status),
