@@ -38,6 +38,8 @@ def _is_number(value: object) -> bool:
 def is_finite_number(value: object) -> bool:
     """True for a finite real number (numpy scalars and bools included: a bool is a valid
     0/1 input value); never raises, so the hot path can use it."""
+    if type(value) is float:  # the common case, first
+        return math.isfinite(value)
     return isinstance(value, _REAL_TYPES) and math.isfinite(value)
 
 

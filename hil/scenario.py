@@ -1,14 +1,16 @@
 """Scenarios: TOML files of parameter sections, loaded by name or path, with overrides.
 
 A scenario file has optional top-level ``description`` and one table per section; every
-section is optional and every key defaults to the dataclass default. Sections and their
-dataclasses are listed in ``SECTIONS``; a new one (say ``tcu``) is one line,
-``register_section("tcu", TcuParams)`` (or an entry in ``SECTIONS``), and is then reachable as
-``scenario.tcu`` / ``scenario.section("tcu")``.
+section is optional and every key defaults to the dataclass default. The sections are the typed
+fields of `Scenario` (``scenario.tcu`` is a `TcuParams`); a field whose type is itself a
+dataclass is a sub-table (``[tcu.mpc]``, ``[tcu.ident]``, ``[tcu.clutch_map]``). A section
+beyond the typed ones can be registered (``register_section``) and is reached as
+``scenario.section(name)``.
 
-Overrides are ``section.key=value`` strings (the CLI's ``--set``); the value is parsed as TOML
-(``0.3``, ``5``, ``true``, ``[4.2, 4.3]``, ``"ecu"``; a bare word is taken as a string).
-Unknown sections or keys and wrong types raise ``ScenarioError`` naming the key and the file.
+Overrides are ``section.key=value`` strings (the CLI's ``--set``), ``section.table.key=value``
+for a sub-table (``tcu.mpc.prediction_horizon=12``); the value is parsed as TOML (``0.3``,
+``5``, ``true``, ``[4.2, 4.3]``, ``"ecu"``; a bare word is taken as a string). Unknown sections
+or keys and wrong types raise ``ScenarioError`` naming the key and the file.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from firmware_sim._checks import require_count, require_positive
 from firmware_sim.ecu import EcuParams
 from firmware_sim.tcu.params import TcuParams
 from hil.plant.openloop import OpenLoopParams
@@ -53,79 +56,37 @@ class RunParams:
     seed: int = 1
 
     def __post_init__(self) -> None:
-        if not self.duration_s > 0.0 or self.duration_s != self.duration_s:
-            raise ValueError(f"RunParams.duration_s={self.duration_s!r}: must be > 0")
-        if self.seed < 0:
-            raise ValueError(f"RunParams.seed={self.seed!r}: must be >= 0")
+        require_positive("RunParams.duration_s", self.duration_s)
+        require_count("RunParams.seed", self.seed, 0)
 
 
-SECTIONS: dict[str, type] = {
-    "vehicle": VehicleParams,
-    "clutch": ClutchParams,
-    "actuator": ActuatorParams,
-    "engine": EngineParams,
-    "road": RoadParams,
-    "noise": NoiseParams,
-    "driver": DriverParams,
-    "ecu": EcuParams,
-    "openloop": OpenLoopParams,
-    "run": RunParams,
-    "tcu": TcuParams,
-}
-# the sections that are fields of ``Scenario``; any other registered section goes to ``extra``
-_CORE_SECTIONS = (
-    "vehicle",
-    "clutch",
-    "actuator",
-    "engine",
-    "road",
-    "noise",
-    "driver",
-    "ecu",
-    "openloop",
-    "run",
-)
 _TOP_LEVEL_KEYS = ("description",)
-
-
-def register_section(name: str, cls: type) -> None:
-    """Add a section (e.g. ``tcu``) backed by a dataclass with defaults for every field."""
-    if not dataclasses.is_dataclass(cls):
-        raise ValueError(f"register_section: {cls!r} is not a dataclass")
-    if name in _TOP_LEVEL_KEYS or not name.isidentifier():
-        raise ValueError(f"register_section: bad section name {name!r}")
-    SECTIONS[name] = cls
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """One parameter dataclass per section, plus the scenario's name and source."""
+    """One parameter dataclass per section (the typed fields), plus the name and source."""
 
     name: str
-    vehicle: VehicleParams
-    clutch: ClutchParams
-    actuator: ActuatorParams
-    engine: EngineParams
-    road: RoadParams
-    noise: NoiseParams
-    driver: DriverParams
-    ecu: EcuParams
-    openloop: OpenLoopParams
-    run: RunParams
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    clutch: ClutchParams = field(default_factory=ClutchParams)
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)
+    engine: EngineParams = field(default_factory=EngineParams)
+    road: RoadParams = field(default_factory=RoadParams)
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    driver: DriverParams = field(default_factory=DriverParams)
+    ecu: EcuParams = field(default_factory=EcuParams)
+    openloop: OpenLoopParams = field(default_factory=OpenLoopParams)
+    run: RunParams = field(default_factory=RunParams)
+    tcu: TcuParams = field(default_factory=TcuParams)
     description: str = ""
     path: Path | None = None
     overrides: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
-    """Sections registered beyond the core ones (e.g. ``tcu``)."""
-
-    def __getattr__(self, name: str) -> Any:
-        extra = self.__dict__.get("extra", {})
-        if name in extra:
-            return extra[name]
-        raise AttributeError(f"{type(self).__name__!s} has no section or attribute {name!r}")
+    """Sections registered beyond the typed ones (`register_section`)."""
 
     def section(self, name: str) -> Any:
-        if name in _CORE_SECTIONS:
+        if name in _TYPED_SECTIONS:
             return getattr(self, name)
         if name in self.extra:
             return self.extra[name]
@@ -143,11 +104,30 @@ class Scenario:
         )
 
     def as_dict(self) -> dict[str, Any]:
-        """Every section's values (TOML-compatible types), e.g. for a run's metadata."""
+        """Every section's values (TOML-compatible types, sub-tables as nested dicts, None for
+        an unset optional value), e.g. for a run's metadata."""
         out: dict[str, Any] = {"name": self.name, "description": self.description}
-        for name in list(_CORE_SECTIONS) + list(self.extra):
+        for name in list(_TYPED_SECTIONS) + list(self.extra):
             out[name] = _to_plain(dataclasses.asdict(self.section(name)))
         return out
+
+
+#: The typed sections of `Scenario` (every field whose type is a dataclass), in order.
+_TYPED_SECTIONS: dict[str, type] = {
+    name: tp for name, tp in typing.get_type_hints(Scenario).items() if dataclasses.is_dataclass(tp)
+}
+#: Every section and its dataclass: the typed ones and any registered beyond them.
+SECTIONS: dict[str, type] = dict(_TYPED_SECTIONS)
+
+
+def register_section(name: str, cls: type) -> None:
+    """Add a section beyond the typed ones, backed by a dataclass with defaults for every field
+    (reached as ``scenario.section(name)``)."""
+    if not dataclasses.is_dataclass(cls):
+        raise ValueError(f"register_section: {cls!r} is not a dataclass")
+    if name in _TOP_LEVEL_KEYS or name in _TYPED_SECTIONS or not name.isidentifier():
+        raise ValueError(f"register_section: bad section name {name!r}")
+    SECTIONS[name] = cls
 
 
 def _to_plain(v: Any) -> Any:
@@ -243,57 +223,70 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
 def _build_section(
     name: str, values: Mapping[str, Any], source: str, origins: Mapping[str, str]
 ) -> Any:
-    """Build section ``name``; ``origins`` maps a key to the override that set it."""
-    cls = SECTIONS[name]
+    """Build section ``name``; ``origins`` maps a (dotted) key to the override that set it."""
+    return _build(SECTIONS[name], name, values, source, origins)
+
+
+def _build(
+    cls: type, path: str, values: Mapping[str, Any], source: str, origins: Mapping[str, str]
+) -> Any:
+    """Build the dataclass ``cls`` of table ``path`` (``tcu``, ``tcu.mpc``) from its values; a
+    field whose type is a dataclass is built from its sub-table."""
     hints = typing.get_type_hints(cls)
     known = [f.name for f in dataclasses.fields(cls) if f.init]
     kwargs = {}
     for key, value in values.items():
-        where = source + (f": override {origins[key]!r}" if key in origins else "")
+        set_by = [t for k, t in origins.items() if k == key or k.startswith(key + ".")]
+        where = source + (f": override {set_by[-1]!r}" if set_by else "")
         if key not in known:
             raise ScenarioError(
-                f"{where}: unknown key '{name}.{key}' (known keys of [{name}]: {', '.join(known)})"
+                f"{where}: unknown key '{path}.{key}' (known keys of [{path}]: {', '.join(known)})"
             )
+        tp = hints[key]
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{where}: '{path}.{key}' must be a table [{path}.{key}]")
+            prefix = key + "."
+            inner = {k[len(prefix) :]: t for k, t in origins.items() if k.startswith(prefix)}
+            kwargs[key] = _build(tp, f"{path}.{key}", value, source, inner)
+            continue
         try:
-            kwargs[key] = _coerce(value, hints[key], f"{name}.{key}")
+            kwargs[key] = _coerce(value, tp, f"{path}.{key}")
         except ScenarioError as exc:
             raise ScenarioError(f"{where}: {exc}") from None
     try:
         return cls(**kwargs)
     except ValueError as exc:
-        via = [origins[k] for k in values if k in origins]
+        via = [text for k, text in origins.items() if k.split(".")[0] in values]
         where = source + (f" (with overrides {via})" if via else "")
-        raise ScenarioError(f"{where}: [{name}] {exc}") from None
+        raise ScenarioError(f"{where}: [{path}] {exc}") from None
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
-    """Split ``section.key=value`` into (section, key, value parsed as TOML)."""
+    """Split ``section.key=value`` (or ``section.table.key=value``) into (section, key, value
+    parsed as TOML); the key of a sub-table's field is dotted (``mpc.prediction_horizon``)."""
     if "=" not in text:
         raise ScenarioError(f"override {text!r}: expected section.key=value")
     lhs, raw = text.split("=", 1)
     parts = lhs.strip().split(".")
-    if len(parts) != 2 or not all(parts):
+    if len(parts) < 2 or not all(parts):
         raise ScenarioError(f"override {text!r}: the key must be section.key")
     raw = raw.strip()
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw  # a bare word: a string (the field's type check still applies)
-    return parts[0], parts[1], value
+    return parts[0], ".".join(parts[1:]), value
 
 
-def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
-    """Load a scenario by name (file stem in ``hil/scenarios``) or path, then apply overrides."""
-    if isinstance(overrides, str):
-        raise ScenarioError(f"overrides={overrides!r}: pass a sequence of 'section.key=value'")
-    path = _resolve(name_or_path)
+def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
+    """(description, the tables by section) of a scenario file."""
     source = str(path)
     try:
         with path.open("rb") as fh:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: invalid TOML: {exc}") from None
-
     description = data.pop("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{source}: 'description' must be a string")
@@ -305,8 +298,14 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
             )
         if not isinstance(value, dict):
             raise ScenarioError(f"{source}: '{key}' must be a table [{key}]")
-        raw[key] = dict(value)
+        raw[key] = value
+    return description, raw
 
+
+def _apply_overrides(
+    raw: dict[str, dict[str, Any]], overrides: Sequence[str], source: str
+) -> dict[str, dict[str, str]]:
+    """Write the overrides into raw; returns, per section, the override that set each key."""
     origins: dict[str, dict[str, str]] = {}
     for text in overrides:
         try:
@@ -318,20 +317,37 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
                 f"{source}: override {text!r}: unknown section '{section}' "
                 f"(known sections: {', '.join(SECTIONS)})"
             )
-        raw.setdefault(section, {})[key] = value
+        table = raw.setdefault(section, {})
+        *tables, leaf = key.split(".")
+        for depth, name in enumerate(tables):
+            table = table.setdefault(name, {})
+            if not isinstance(table, dict):
+                inner = ".".join([section, *tables[: depth + 1]])
+                raise ScenarioError(f"{source}: override {text!r}: '{inner}' is not a table")
+        table[leaf] = value
         origins.setdefault(section, {})[key] = text
+    return origins
 
+
+def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Scenario:
+    """Load a scenario by name (file stem in ``hil/scenarios``) or path, then apply overrides."""
+    if isinstance(overrides, str):
+        raise ScenarioError(f"overrides={overrides!r}: pass a sequence of 'section.key=value'")
+    path = _resolve(name_or_path)
+    source = str(path)
+    description, raw = _read_file(path)
+    origins = _apply_overrides(raw, overrides, source)
     built = {
         name: _build_section(name, raw.get(name, {}), source, origins.get(name, {}))
         for name in SECTIONS
     }
-    core = {name: built[name] for name in _CORE_SECTIONS}
-    extra = {name: built[name] for name in SECTIONS if name not in _CORE_SECTIONS}
+    typed = {name: built[name] for name in _TYPED_SECTIONS}
+    extra = {name: built[name] for name in SECTIONS if name not in _TYPED_SECTIONS}
     return Scenario(
         name=path.stem,
         description=description,
         path=path,
         overrides=tuple(overrides),
         extra=extra,
-        **core,
+        **typed,
     )

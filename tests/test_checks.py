@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import ast
+import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from firmware_sim._checks import (
+    is_finite_number,
+    require,
+    require_below,
     require_count,
+    require_field_types,
+    require_fields_finite,
     require_finite,
     require_non_negative,
     require_positive,
@@ -60,6 +67,40 @@ def test_count_needs_an_integer_at_least_the_minimum(value):
         require_count("n", value, 1)
 
 
+def test_rules_order_and_field_checks_name_what_and_where():
+    with pytest.raises(ValueError, match=r"^x must lie in \[0, 1\], got 2$"):
+        require(False, "x", 2, "lie in [0, 1]")
+    require(True, "x", 2, "lie in [0, 1]")
+    assert require_below("lo", 1.0, "hi", 2.0) == 1.0
+    assert require_below("lo", 2.0, "hi", 2.0, strict=False) == 2.0
+    with pytest.raises(ValueError, match=r"^lo must be below hi=2.0, got 2.0$"):
+        require_below("lo", 2.0, "hi", 2.0)
+    with pytest.raises(ValueError, match=r"^lo must be at most hi=2.0, got 3.0$"):
+        require_below("lo", 3.0, "hi", 2.0, strict=False)
+
+    @dataclasses.dataclass
+    class Part:
+        gain: float = 1.0
+        steps: int = 3
+        table: tuple[tuple[float, ...], ...] = ((1.0, 2.0),)
+
+    require_fields_finite(Part())
+    require_field_types(Part())
+    with pytest.raises(ValueError, match=r"^Part.table must be finite, got "):
+        require_fields_finite(Part(table=((1.0, math.inf),)))
+    with pytest.raises(ValueError, match=r"^Part.gain must be a finite number, got nan$"):
+        require_field_types(Part(gain=math.nan))
+    with pytest.raises(ValueError, match=r"^Part.steps must be an integer, got 2.5$"):
+        require_field_types(Part(steps=2.5))
+
+
+def test_the_hot_path_test_never_raises():
+    for value in (1, 2.5, np.float32(3.0), np.int64(4), True):
+        assert is_finite_number(value), value
+    for value in (math.nan, math.inf, np.float64("nan"), "1.0", None, [1.0], 1j):
+        assert not is_finite_number(value), value
+
+
 @pytest.mark.parametrize(
     ("make", "name"),
     [
@@ -73,7 +114,8 @@ def test_count_needs_an_integer_at_least_the_minimum(value):
         (lambda: MpcParams(osqp_scaling=-1), "osqp_scaling"),
         (lambda: TcuParams(dt_s=-0.01), "TcuParams.dt_s"),
         (lambda: TcuParams(standby_gap_mm=-0.1), "TcuParams.standby_gap_mm"),
-        (lambda: TcuParams(clutch_mu=math.nan), "TcuParams.clutch_mu"),
+        (lambda: TcuParams(clutch_map=ClutchMapParams(mu=math.nan)), "mu"),
+        (lambda: TcuParams(mpc=MpcParams(osqp_max_iter=0)), "osqp_max_iter"),
     ],
 )
 def test_the_firmware_parameters_use_the_shared_checks(make, name):
@@ -82,10 +124,14 @@ def test_the_firmware_parameters_use_the_shared_checks(make, name):
 
 
 def test_no_module_writes_its_own_copy_of_the_checks():
-    paths = [*(ROOT / "firmware_sim" / "tcu").rglob("*.py"), ROOT / "hil" / "identdata.py"]
-    paths.append(ROOT / "hil" / "kisspoint_lm.py")
+    """One validation helper: no firmware or rig parameter module defines its own check."""
+    paths = [p for p in (ROOT / "firmware_sim").rglob("*.py") if p.name != "_checks.py"]
+    paths += [ROOT / "hil" / name for name in ("identdata.py", "kisspoint_lm.py", "scenario.py")]
+    paths += [ROOT / "hil" / "plant" / name for name in ("params.py", "openloop.py")]
     for path in paths:
         tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):
             if isinstance(node, ast.FunctionDef):
-                assert not node.name.startswith("_require"), f"{path.name}: {node.name}"
+                name = node.name.lstrip("_")
+                assert not name.startswith(("require", "check_finite")), f"{path}: {node.name}"
+                assert name != "check", f"{path}: {node.name}"

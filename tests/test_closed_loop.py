@@ -232,8 +232,9 @@ def test_closed_loop_is_reproducible():
 def test_run_closed_loop_rejects_bad_arguments():
     with pytest.raises(ValueError, match="duration_s"):
         run_closed_loop("launch_flat", duration_s=-1.0)
+    slow_tcu = dataclasses.replace(P, dt_s=0.02, mpc=dataclasses.replace(P.mpc, dt_s=0.02))
     with pytest.raises(ValueError, match="differ"):
-        run_closed_loop("launch_flat", tcu_params=dataclasses.replace(P, dt_s=0.02))
+        run_closed_loop("launch_flat", tcu_params=slow_tcu)
     with pytest.raises(ValueError, match="Scenario"):
         run_closed_loop(42)  # type: ignore[arg-type]
     short = launch_metrics(run_closed_loop("launch_flat", duration_s=0.8))

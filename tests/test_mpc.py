@@ -26,6 +26,9 @@ from firmware_sim.tcu.mpc import (
 from hil.bench_mpc import qp_hard_row_count, run_mpc_bench, solve_exact
 
 FIRST_MOVE_TOL_NM = 0.01  # the issue's accuracy requirement
+# Small weights on everything (not a TCU phase: a third weight set for the random cases).
+SMALL_WEIGHTS = MpcWeights(output=(0.1, 0.1), input=(0.0, 0.0), input_rate=(0.1, 0.1))
+WEIGHT_SETS = (default_weights(MpcPhase.SLIP), default_weights(MpcPhase.LOCKUP), SMALL_WEIGHTS)
 RATIO = 3.8 * 3.9
 IDLE_RAD_S = 83.8
 
@@ -237,13 +240,13 @@ def _random_case(rng: np.random.Generator, kind: str):
         ref = (rng.uniform(60.0, 90.0), rng.uniform(5.0, 8.0))
         load = rng.uniform(50.0, 350.0)
     elif kind == "rate":
-        weights = default_weights(MpcPhase(int(rng.integers(3))))
+        weights = WEIGHT_SETS[int(rng.integers(3))]
         x0 = (rng.uniform(80.0, 200.0), rng.uniform(0.0, 10.0))
         u_prev = (rng.uniform(-73.0, 320.0), rng.uniform(0.0, 300.0))
         ref = (x0[0] + rng.choice([-1.0, 1.0]) * rng.uniform(40.0, 120.0), x0[1])
         load = rng.uniform(0.0, 200.0)
     else:
-        weights = default_weights(MpcPhase(int(rng.integers(3))))
+        weights = WEIGHT_SETS[int(rng.integers(3))]
         x0 = (rng.uniform(60.0, 400.0), rng.uniform(0.0, 30.0))
         u_prev = (rng.uniform(-73.0, 320.0), rng.uniform(0.0, 425.0))
         ref = (rng.uniform(70.0, 350.0), rng.uniform(0.0, 30.0))
@@ -344,7 +347,7 @@ def test_weight_switch_updates_the_same_controller(driveline: DrivelineParams) -
     switched = LaunchMpc(driveline, prm)
     schedule = [
         default_weights(MpcPhase.LOCKUP),
-        default_weights(MpcPhase.ENGAGED),
+        SMALL_WEIGHTS,
         MpcWeights(output=(0.0, 3.0), input=(0.0, 0.05), input_rate=(0.2, 0.0)),
         default_weights(MpcPhase.SLIP),
     ]
@@ -381,7 +384,7 @@ def test_reference_held_equals_full_trajectory(driveline: DrivelineParams) -> No
 def test_predicted_outputs_simulate_the_plan(driveline: DrivelineParams) -> None:
     prm = MpcParams()
     sol = LaunchMpc(driveline, prm).solve((90.0, 1.0), (30.0, 20.0), 50.0, (110.0, 3.0))
-    assert sol.status is QpStatus.OPTIMAL and sol.iterations > 0 and sol.solve_time_us > 0
+    assert sol.status is QpStatus.OPTIMAL and sol.iterations > 0
     assert sol.planned_inputs.shape == (3, 2) and sol.predicted_outputs.shape == (10, 2)
     np.testing.assert_allclose(sol.planned_inputs[0], [sol.engine_torque_nm, sol.clutch_torque_nm])
     expected = _direct_outputs(driveline, prm, (90.0, 1.0), 50.0, sol.planned_inputs)
@@ -519,16 +522,44 @@ def test_lockup_weights_close_the_clutch_without_lurch(driveline: DrivelineParam
 @pytest.mark.parametrize(
     ("args", "name"),
     [
-        (((float("nan"), 1.0), (0.0, 0.0), 0.0, (90.0, 1.0)), "x0_rad_s"),
         (((90.0, 1.0, 3.0), (0.0, 0.0), 0.0, (90.0, 1.0)), "x0_rad_s"),
         (((90.0, 1.0), (0.0,), 0.0, (90.0, 1.0)), "u_prev_nm"),
-        (((90.0, 1.0), (0.0, 0.0), float("inf"), (90.0, 1.0)), "load_torque_nm"),
+        (((90.0, 1.0), (0.0, 0.0), "heavy", (90.0, 1.0)), "load_torque_nm"),
         (((90.0, 1.0), (0.0, 0.0), 0.0, np.zeros((5, 2))), "reference"),
     ],
 )
-def test_solve_rejects_bad_input(driveline: DrivelineParams, args, name: str) -> None:
+def test_solve_rejects_wrongly_shaped_input(driveline: DrivelineParams, args, name: str) -> None:
+    """A wrong shape or a non-number is a programming error: ValueError naming the argument."""
     with pytest.raises(ValueError, match=name):
         LaunchMpc(driveline).solve(*args)
+
+
+@pytest.mark.parametrize(
+    ("args", "name"),
+    [
+        (((float("nan"), 1.0), (10.0, 5.0), 0.0, (90.0, 1.0)), "x0_rad_s"),
+        (((90.0, 1.0), (10.0, math.inf), 0.0, (90.0, 1.0)), "u_prev_nm"),
+        (((90.0, 1.0), (10.0, 5.0), float("inf"), (90.0, 1.0)), "load_torque_nm"),
+        (((90.0, 1.0), (10.0, 5.0), 0.0, (90.0, math.nan)), "reference"),
+    ],
+)
+def test_non_finite_data_is_a_status_not_an_exception(
+    driveline: DrivelineParams, args, name: str
+) -> None:
+    """Bad data on the hot path: no exception, status ERROR, a bounded fallback move; the dense
+    QP of the same data (offline) refuses it naming the argument."""
+    prm = MpcParams()
+    mpc = LaunchMpc(driveline, prm)
+    sol = mpc.solve(*args)
+    assert sol.status is QpStatus.ERROR and sol.fallback and sol.iterations == 0
+    assert name in sol.osqp_status
+    u_prev = np.nan_to_num(np.asarray(args[1]), nan=0.0, posinf=0.0)
+    assert_hard_constraints(prm, u_prev, sol.engine_torque_nm, sol.clutch_torque_nm, name)
+    np.testing.assert_array_equal(sol.planned_inputs[0], u_prev)  # no plan yet: held input
+    good = mpc.solve((90.0, 1.0), (10.0, 5.0), 0.0, (90.0, 1.0))
+    assert good.status is QpStatus.OPTIMAL, "the controller works again on finite data"
+    with pytest.raises(ValueError, match=f"{name} must be finite"):
+        mpc.build_qp(*args)
 
 
 @pytest.mark.parametrize(

@@ -24,6 +24,7 @@ from hil.plant import (
     run_open_loop,
 )
 from hil.plant.sensors import read_sensors
+from hil.scenario import load_scenario
 
 QUIET = NoiseParams(
     crank_speed_std_rad_s=0.0,
@@ -113,9 +114,9 @@ def test_sensor_noise_has_the_configured_std_and_is_saturated():
 
 
 def test_same_seed_same_run_other_seed_other_noise():
-    a = run_open_loop("launch_flat", overrides=["run.duration_s=2.0"])
-    b = run_open_loop("launch_flat", overrides=["run.duration_s=2.0"])
-    c = run_open_loop("launch_flat", overrides=["run.duration_s=2.0", "run.seed=99"])
+    a = run_open_loop(load_scenario("launch_flat", ["run.duration_s=2.0"]))
+    b = run_open_loop(load_scenario("launch_flat", ["run.duration_s=2.0"]))
+    c = run_open_loop(load_scenario("launch_flat", ["run.duration_s=2.0", "run.seed=99"]))
     assert a.traces.keys() == b.traces.keys()
     for key in a.traces:
         assert np.array_equal(a.traces[key], b.traces[key], equal_nan=True), key
@@ -222,7 +223,7 @@ def test_kiss_point_changes_only_when_the_clutch_is_fully_open():
 
 
 def test_repeated_launches_five_engagements_with_drift_no_negative_speed():
-    res = run_open_loop("repeated_launches")
+    res = run_open_loop(load_scenario("repeated_launches"))
     tr = res.traces
     lock_times = res.lockup_times_s()
     assert len(lock_times) == 5, f"lock-ups at {lock_times}"
@@ -247,7 +248,7 @@ def test_repeated_launches_five_engagements_with_drift_no_negative_speed():
 # ----------------------------------------------------------------------------- energy
 @pytest.mark.parametrize("scenario", ["launch_flat", "launch_uphill"])
 def test_energy_balance_over_a_launch_closes(scenario):
-    res = run_open_loop(scenario)
+    res = run_open_loop(load_scenario(scenario))
     e = res.final.truth.energy
     assert e.engine_work_j > 5e4
     assert e.clutch_slip_j > 1e3 and e.losses_j > 0.0
@@ -271,7 +272,7 @@ def test_energy_balance_over_a_launch_closes(scenario):
 
 # ----------------------------------------------------------------------------- open-loop launches
 def test_open_loop_launch_flat_gives_sensible_traces():
-    res = run_open_loop("launch_flat")
+    res = run_open_loop(load_scenario("launch_flat"))
     tr = res.traces
     t = tr["time_s"]
     assert t[-1] == pytest.approx(6.99)
@@ -295,7 +296,7 @@ def test_open_loop_launch_flat_gives_sensible_traces():
 
 
 def test_open_loop_hill_start_locks_without_stall():
-    res = run_open_loop("launch_uphill")
+    res = run_open_loop(load_scenario("launch_uphill"))
     assert not res.stalled
     assert len(res.lockup_times_s()) == 1
     tr = res.traces
@@ -306,7 +307,7 @@ def test_open_loop_hill_start_locks_without_stall():
 
 def test_too_fast_engagement_stalls_the_engine_and_it_is_reported():
     res = run_open_loop(
-        "launch_flat", overrides=["openloop.ramp_rate_mm_s=100.0", "run.duration_s=2.0"]
+        load_scenario("launch_flat", ["openloop.ramp_rate_mm_s=100.0", "run.duration_s=2.0"])
     )
     truth = res.final.truth
     assert truth.stalled

@@ -81,7 +81,12 @@ def test_overrides_set_any_value_parsed_as_toml():
         ("driver.n_launches=true", "'driver.n_launches': expected int, got bool"),
         ('clutch.kiss_points_mm=[4.2, "x"]', "'clutch.kiss_points_mm[1]': expected float"),
         ("noise.wheel_speed_range_rad_s=[1, 2, 3]", "'noise.wheel_speed_range_rad_s'"),
-        ("clutch.mu=-0.1", "ClutchParams.mu=-0.1"),
+        ("clutch.mu=-0.1", "ClutchParams.mu must be in (0, 1.5], got -0.1"),
+        ("tcu.mpc.horizon=3", "unknown key 'tcu.mpc.horizon'"),
+        ("tcu.mpc.prediction_horizon=2.5", "'tcu.mpc.prediction_horizon': expected int"),
+        ("tcu.mpc.control_horizon=20", "[tcu.mpc] control_horizon must be at most"),
+        ("tcu.mpc=3", "'tcu.mpc' must be a table [tcu.mpc]"),
+        ("tcu.ident.upper_mm=7.5", "TcuParams.ident.upper_mm must be below its x_cls_mm=7.0"),
         ("nodot=1", "section.key"),
         ("clutch.mu", "section.key=value"),
     ],
@@ -100,7 +105,11 @@ def test_bad_files_are_rejected_naming_the_key_and_the_file(tmp_path):
         "unknown_key.toml": ("[clutch]\nkiss_pont_mm = 4.3\n", "unknown key 'clutch.kiss_pont_mm'"),
         "unknown_section.toml": ("[gearbox]\nx = 1\n", "unknown section 'gearbox'"),
         "wrong_type.toml": ('[road]\ngrade_pct = "steep"\n', "'road.grade_pct': expected float"),
-        "bad_value.toml": ("[vehicle]\nmass_kg = -5.0\n", "VehicleParams.mass_kg=-5.0"),
+        "bad_value.toml": (
+            "[vehicle]\nmass_kg = -5.0\n",
+            "VehicleParams.mass_kg must be > 0, got -5.0",
+        ),
+        "bad_sub_table.toml": ("[tcu.clutch_map]\nmux = 0.3\n", "unknown key 'tcu.clutch_map.mux'"),
         "not_a_table.toml": ("clutch = 3\n", "'clutch' must be a table"),
         "bad_toml.toml": ("[clutch\n", "invalid TOML"),
     }
@@ -130,25 +139,29 @@ def test_a_new_section_is_one_registration(tmp_path, monkeypatch):
     path = tmp_path / "with_gearbox.toml"
     path.write_text("[gearbox]\nhorizon = 12\n")
     s = load_scenario(str(path), ["gearbox.slack_weight=1e4"])
-    assert s.gearbox == GearboxParams(horizon=12, slack_weight=1e4)
-    assert s.section("gearbox") is s.gearbox
+    assert s.section("gearbox") == GearboxParams(horizon=12, slack_weight=1e4)
+    assert s.section("gearbox") is s.extra["gearbox"]
     assert s.as_dict()["gearbox"] == {"horizon": 12, "slack_weight": 1e4}
     with pytest.raises(ScenarioError, match="'gearbox.horizon': expected int"):
         load_scenario(str(path), ["gearbox.horizon=1.5"])
     # the default scenarios still load (the new section takes its defaults)
-    assert load_scenario("launch_flat").gearbox == GearboxParams()
+    assert load_scenario("launch_flat").section("gearbox") == GearboxParams()
 
 
 def test_as_dict_round_trips_through_toml(tmp_path):
-    s = load_scenario("repeated_launches", ["clutch.kiss_points_mm=[4.2, 4.4]"])
+    s = load_scenario(
+        "repeated_launches",
+        [
+            "clutch.kiss_points_mm=[4.2, 4.4]",
+            "tcu.mpc.prediction_horizon=12",
+            "tcu.ident.x_cls_mm=6.9",
+        ],
+    )
     d = s.as_dict()
-    lines = []
+    lines: list[str] = []
     for section, values in d.items():
-        if not isinstance(values, dict):
-            continue
-        lines.append(f"[{section}]")
-        for k, v in values.items():
-            lines.append(f"{k} = {_toml_value(v)}")
+        if isinstance(values, dict):
+            _toml_table(section, values, lines)
     path = tmp_path / "round.toml"
     path.write_text("\n".join(lines) + "\n")
     tomllib.loads(path.read_text())
@@ -164,8 +177,39 @@ def test_as_dict_round_trips_through_toml(tmp_path):
         "ecu",
         "openloop",
         "run",
+        "tcu",
     ):
         assert again.section(name) == s.section(name), name
+    assert again.tcu.mpc.prediction_horizon == 12 and again.tcu.ident.x_cls_mm == 6.9
+
+
+def test_the_tcu_section_is_typed_with_nested_tables(tmp_path):
+    from firmware_sim.tcu.params import TcuParams
+
+    assert Scenario.__dataclass_fields__["tcu"].type in ("TcuParams", TcuParams)
+    s = load_scenario("launch_flat")
+    assert isinstance(s.tcu, TcuParams) and s.section("tcu") is s.tcu
+    path = tmp_path / "nested.toml"
+    path.write_text("[tcu]\nkisspoint_initial_mm = 4.0\n[tcu.mpc]\ncontrol_horizon = 2\n")
+    s = load_scenario(str(path), ["tcu.mpc.prediction_horizon=8", "tcu.ident.slot_samples=20"])
+    assert s.tcu.kisspoint_initial_mm == 4.0
+    assert (s.tcu.mpc.control_horizon, s.tcu.mpc.prediction_horizon) == (2, 8)
+    assert s.tcu.ident.slot_samples == 20 and s.tcu.ident.window_samples == 150
+    assert s.tcu.clutch_map == TcuParams().clutch_map
+    assert parse_override("tcu.mpc.prediction_horizon=8") == ("tcu", "mpc.prediction_horizon", 8)
+    with pytest.raises(AttributeError):
+        s.no_such_section  # noqa: B018 - typed fields, no dynamic lookup
+
+
+def _toml_table(name, values, lines):
+    """Write a table, its sub-tables after it ([a.b]); None (an unset optional) is left out."""
+    lines.append(f"[{name}]")
+    for k, v in values.items():
+        if v is not None and not isinstance(v, dict):
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, v in values.items():
+        if isinstance(v, dict):
+            _toml_table(f"{name}.{k}", v, lines)
 
 
 def _toml_value(v):

@@ -12,20 +12,20 @@ import math
 import numpy as np
 import pytest
 
-from firmware_sim.tcu.io import FaultCode, TcuInputs, TcuState
-from firmware_sim.tcu.mpc import MpcPhase
+from firmware_sim.tcu.input_check import check_inputs
+from firmware_sim.tcu.io import TcuInputs
+from firmware_sim.tcu.mpc_params import MpcPhase
 from firmware_sim.tcu.params import TcuParams
-from firmware_sim.tcu.supervisor import (
+from firmware_sim.tcu.references import (
     LaunchPlan,
-    Supervisor,
-    SupervisorInputs,
-    check_inputs,
     engagement_time_s,
     launch_speed_rad_s,
     plan_launch,
     ramp_towards,
     smoothstep,
 )
+from firmware_sim.tcu.supervisor import Supervisor, SupervisorInputs
+from firmware_sim.values import FaultCode, TcuState
 
 P = TcuParams()
 DT = P.dt_s

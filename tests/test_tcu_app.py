@@ -3,7 +3,8 @@
 Synthetic inputs (no plant) for the per-state commands: standby in IDLE, the bumpless OVERRIDE
 takeover with the ECU's lag compensated, the torque hand-back ramp and the clutch closing in
 ENGAGED, the safe reaction in FAULT and the recovery; plus the parameters (and their TOML
-section), the timing record and the firmware's import hygiene.
+section), the rig's timing record and the firmware's import hygiene (no CAN, no rig, no wall
+clock).
 """
 
 from __future__ import annotations
@@ -18,8 +19,10 @@ import pytest
 
 from firmware_sim.ecu import EcuFirmware, EcuInputs, EcuParams
 from firmware_sim.ecu import TorqueRequestMode as EcuMode
-from firmware_sim.tcu.app import StepTimer, TcuApp
-from firmware_sim.tcu.estimator import TorqueModel
+from firmware_sim.tcu.app import TcuApp
+from firmware_sim.tcu.clutch_map import ClutchMapParams
+from firmware_sim.tcu.driveline_model import DrivelineParams
+from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
 from firmware_sim.tcu.io import (
     FaultCode,
     IdentStatus,
@@ -29,11 +32,13 @@ from firmware_sim.tcu.io import (
     TcuState,
     TorqueRequestMode,
 )
-from firmware_sim.tcu.mpc import MpcPhase
+from firmware_sim.tcu.kisspoint import IdentParams
+from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase
 from firmware_sim.tcu.params import TcuParams
 from hil.closedloop import run_closed_loop
 from hil.plant.params import VehicleParams
 from hil.scenario import ScenarioError, load_scenario
+from hil.timing import StepTimer
 
 P = TcuParams()
 RATIO = P.total_ratio
@@ -101,7 +106,6 @@ def test_idle_waits_at_standby_with_no_torque_request():
     assert out.fault is FaultCode.NONE and not out.fault_qp_fallback
     assert out.kisspoint_estimate_mm == P.kisspoint_initial_mm
     assert abs(out.clutch_torque_estimate_nm) < 5.0, "an open clutch transmits nothing"
-    assert all(o.step_time_us > 0.0 for o in outs)
 
 
 def test_takeover_is_bumpless_and_the_ecu_lag_is_compensated():
@@ -115,7 +119,7 @@ def test_takeover_is_bumpless_and_the_ecu_lag_is_compensated():
     assert out.state is TcuState.LAUNCH and out.torque_request_mode is TorqueRequestMode.OVERRIDE
     assert out.qp_status is QpStatus.OPTIMAL
     te_star = app.engine_torque_setpoint_nm
-    assert abs(te_star - 2.5) <= P.mpc_engine_torque_rate_max_nm_per_step + 1e-6
+    assert abs(te_star - 2.5) <= P.mpc.engine_torque_rate_max_nm_per_step + 1e-6
     assert te_star > 2.5 + 5.0, "the launch asks for torque"
     ecu = EcuFirmware(ecu_params)
     nxt = ecu.step(
@@ -201,6 +205,24 @@ def test_fault_releases_the_torque_opens_the_clutch_and_recovers(bad, code, flag
     )
 
 
+@pytest.mark.parametrize(
+    "name", [f.name for f in dataclasses.fields(TcuInputs) if f.type in ("float", float)]
+)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, "12"])
+def test_a_step_never_raises_on_bad_data_it_reports_a_fault(name, bad):
+    """Status codes, not exceptions, on the hot path: in the middle of a launch (the MPC and
+    the identification running) any input field non-finite, or not a number, is reported."""
+    app = TcuApp(P)
+    run(app, inputs(), 5)
+    launch = inputs(launch_request=True, accel_pedal_pct=30.0, engine_speed_rad_s=120.0)
+    assert run(app, launch, 10)[-1].state is TcuState.LAUNCH
+    out = app.step(dataclasses.replace(launch, **{name: bad}))
+    assert out.state is TcuState.FAULT and out.fault is FaultCode.INPUT_REJECTED
+    assert out.torque_request_mode is TorqueRequestMode.NONE and out.throwout_cmd_mm == 0.0
+    for value in (out.clutch_torque_estimate_nm, out.engine_speed_ref_rad_s, out.slack):
+        assert math.isfinite(value)
+
+
 def test_no_clutch_torque_while_the_engine_is_slower_than_the_clutch():
     """A rolling re-launch from idle: the clutch waits at standby until the slip is positive."""
     app = TcuApp(P)
@@ -226,7 +248,7 @@ def test_no_clutch_torque_while_the_engine_is_slower_than_the_clutch():
 
 def test_repeated_qp_fallbacks_put_the_tcu_in_fault_safely():
     """OSQP limited to one iteration never solves: flagged fallbacks, then QP_FAILURE."""
-    params = dataclasses.replace(P, mpc_max_iter=1)
+    params = dataclasses.replace(P, mpc=dataclasses.replace(P.mpc, osqp_max_iter=1))
     trace = run_closed_loop(load_scenario("launch_flat"), tcu_params=params, duration_s=1.5)
     mpc = np.isin(trace.state, [TcuState.LAUNCH, TcuState.LOCKUP])
     assert np.all(trace.qp_status[mpc] == QpStatus.INACCURATE_FALLBACK)
@@ -237,12 +259,15 @@ def test_repeated_qp_fallbacks_put_the_tcu_in_fault_safely():
     assert not trace.stalled and trace.min_engine_speed_rad_s > 60.0
 
 
-def test_timing_record():
-    app = TcuApp(dataclasses.replace(P, timing_window=8))
-    run(app, inputs(), 30)
-    stats = app.timing
-    assert stats.count == 30 and stats.window == 8
-    assert 0.0 < stats.p50_us <= stats.p99_us <= stats.max_us
+def test_the_rig_times_the_step():
+    """The firmware keeps no clock: the CAN-free closed loop (the TCU's node there) records
+    every step's wall time."""
+    trace = run_closed_loop(load_scenario("launch_flat"), duration_s=0.3)
+    stats = trace.timing
+    assert stats.count == trace.n_steps == 30 and stats.window >= 30
+    assert stats.max_us == pytest.approx(float(np.max(trace.step_time_us)))
+    assert stats.p50_us == pytest.approx(float(np.median(trace.step_time_us)))
+    assert not hasattr(TcuOutputs, "step_time_us") and not hasattr(TcuApp, "timing")
     timer = StepTimer(4)
     assert timer.stats.count == 0 and math.isnan(timer.stats.p50_us)
     for x in range(1, 11):
@@ -264,21 +289,46 @@ def test_app_rejects_bad_arguments():
 
 
 def test_params_build_consistent_sub_parameters():
-    clutch = P.clutch_map_params()
-    assert clutch.capacity_locked_nm == pytest.approx(425.04, abs=0.01)
+    assert P.clutch_map.capacity_locked_nm == pytest.approx(425.04, abs=0.01)
     assert P.estimator_params().inertia_kg_m2 == P.j_ef_kg_m2
-    ident = P.ident_params()
-    assert (ident.lower_mm, ident.upper_mm) == (P.ident_lower_mm, P.ident_upper_mm)
-    mpc = P.mpc_params()
+    mpc = P.mpc
     assert (mpc.engine_torque_min_nm, mpc.engine_torque_max_nm) == (-73.0, 320.0)
     assert mpc.clutch_torque_max_nm == 425.0 and mpc.engine_torque_rate_max_nm_per_step == 20.0
     assert P.driveline_params().total_ratio == pytest.approx(3.8 * 3.9)
     slip, lock = P.weights(MpcPhase.SLIP), P.weights(MpcPhase.LOCKUP)
     assert lock.slip_speed > 0.0 and lock.slip_speed_rate > 0.0 and slip.slip_speed_rate == 0.0
-    with pytest.raises(ValueError, match="ENGAGED"):
-        P.weights(MpcPhase.ENGAGED)
+    assert list(MpcPhase) == [MpcPhase.SLIP, MpcPhase.LOCKUP], "the MPC runs in two phases only"
     # grade + rolling torque at the wheels, m g R_w (sin + f cos)
     assert P.standstill_load_nm(0.0) == pytest.approx(1450 * 9.81 * 0.3 * 0.012)
+
+
+def test_every_sub_default_has_one_source():
+    """The parts' parameter sets are nested with their own defaults, never copied field by
+    field: the defaults are the parts' classes', and no flat field repeats a nested one."""
+    assert P.mpc == MpcParams() and P.ident == IdentParams() and P.clutch_map == ClutchMapParams()
+    assert P.estimator_params() == EstimatorParams(), "est_* and J_ef, b_e, dt from one source"
+    nominal = DrivelineParams()
+    assert (P.j_ef_kg_m2, P.b_e_nm_s_rad, P.b_g_nm_s_rad, P.r1, P.rd) == (
+        nominal.j_ef_kg_m2,
+        nominal.b_e_nm_s_rad,
+        nominal.b_g_nm_s_rad,
+        nominal.r1,
+        nominal.rd,
+    )
+    flat = {f.name for f in dataclasses.fields(TcuParams)}
+    for cls, prefixes in (
+        (MpcParams, ("mpc_", "")),
+        (IdentParams, ("ident_",)),
+        (ClutchMapParams, ("clutch_",)),
+    ):
+        for f in dataclasses.fields(cls):
+            if f.name == "dt_s":
+                continue  # the MPC's sample time must equal the TCU's step (checked)
+            repeated = [p + f.name for p in prefixes if p + f.name in flat]
+            assert not repeated, f"TcuParams repeats {cls.__name__}.{f.name} as {repeated}"
+    # A nested value set on its own takes effect where it is used.
+    app = TcuApp(dataclasses.replace(P, ident=IdentParams(slot_samples=10)))
+    assert app._ident.params.slot_samples == 10
 
 
 def test_vehicle_inertia_follows_the_vehicle_fields_by_eq7():
@@ -304,19 +354,23 @@ def test_vehicle_inertia_follows_the_vehicle_fields_by_eq7():
     ("change", "fragment"),
     [
         ({"kisspoint_initial_mm": 6.5}, "kisspoint_initial_mm"),
-        ({"ident_upper_mm": 7.2, "clutch_x_cls_mm": 7.0}, "ident_upper_mm"),
+        ({"ident": lambda: IdentParams(upper_mm=7.2)}, "ident.upper_mm"),
+        ({"ident": lambda: IdentParams(upper_mm=6.5, x_cls_mm=6.4)}, "ident.upper_mm"),
+        ({"mpc": lambda: MpcParams(dt_s=0.02)}, "mpc.dt_s"),
+        ({"mpc": "not a table"}, "TcuParams.mpc must be a MpcParams"),
+        ({"closed_margin_mm": 3.5}, "closed_margin_mm"),
         ({"close_rate_mm_s": -1.0}, "close_rate_mm_s"),
         ({"lock_detect_steps": 0}, "lock_detect_steps"),
         ({"lock_detect_steps": 2.5}, "lock_detect_steps"),
         ({"j_ef_kg_m2": math.nan}, "j_ef_kg_m2"),
         ({"engagement_time_min_s": 3.0}, "engagement_time_max_s"),
         ({"w_launch_engine_torque_rate": 0.0}, "input_rate"),
-        ({"mpc_control_horizon": 20}, "control_horizon"),
+        ({"mpc": lambda: MpcParams(control_horizon=20)}, "control_horizon"),
     ],
 )
 def test_bad_params_raise_naming_the_field(change, fragment):
     with pytest.raises(ValueError, match=fragment):
-        dataclasses.replace(P, **change)
+        dataclasses.replace(P, **{k: v() if callable(v) else v for k, v in change.items()})
 
 
 def test_params_are_a_scenario_section():
@@ -324,6 +378,11 @@ def test_params_are_a_scenario_section():
     assert isinstance(sc.tcu, TcuParams)
     assert sc.tcu.kisspoint_initial_mm == 4.0 and sc.tcu.est_model is TorqueModel.RANDOM_WALK
     assert load_scenario("launch_uphill").tcu == TcuParams()
+    nested = load_scenario(
+        "launch_flat", ["tcu.mpc.prediction_horizon=12", "tcu.ident.window_samples=100"]
+    )
+    assert nested.tcu.mpc.prediction_horizon == 12 and nested.tcu.ident.window_samples == 100
+    assert nested.tcu.mpc.control_horizon == MpcParams().control_horizon
     with pytest.raises(ScenarioError, match="tcu.no_such_key"):
         load_scenario("launch_flat", ["tcu.no_such_key=1"])
     with pytest.raises(ScenarioError, match="kisspoint_initial_mm"):
@@ -331,8 +390,9 @@ def test_params_are_a_scenario_section():
 
 
 def test_firmware_never_imports_can_or_the_rig():
-    """firmware_sim is pure firmware logic: no python-can, no cantools, nothing from hil."""
-    banned = ("can", "cantools", "hil")
+    """firmware_sim is pure firmware logic: no python-can, no cantools, nothing from hil, no
+    wall clock (the node that runs the firmware measures its step time)."""
+    banned = ("can", "cantools", "hil", "time", "datetime")
     for path in sorted((ROOT / "firmware_sim").rglob("*.py")):
         tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim._checks import require
+from firmware_sim._checks import is_finite_number, require
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
 from firmware_sim.tcu.input_check import InputCheck, check_inputs
@@ -61,6 +61,11 @@ from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMo
 __all__ = ["TcuApp"]
 
 _SPEED_REF_MAX_RAD_S = 650.0  # range of the DBC's speed-reference signals
+
+
+def _number(value: object) -> float:
+    """value if it is a finite number, else NaN (a rejected input: the step goes on)."""
+    return value if is_finite_number(value) else math.nan  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -196,14 +201,14 @@ class TcuApp:
 
     def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> _Sensed:
         """Stage 1: the clutch-torque estimate (16b), Kalman filter on the engine side (4)."""
+        w_e, w_c = _number(inputs.engine_speed_rad_s), _number(inputs.clutch_speed_rad_s)
         if check.ecu_ok:
-            est = self._kalman.update(inputs.engine_torque_nm, inputs.engine_speed_rad_s)
+            est = self._kalman.update(inputs.engine_torque_nm, w_e)
             engine_speed, torque = est.speed_rad_s, est.torque_nm
         else:
             self._kalman.reset()
-            engine_speed, torque = inputs.engine_speed_rad_s, math.nan
-        slip = inputs.engine_speed_rad_s - inputs.clutch_speed_rad_s
-        return _Sensed(check, time_s, engine_speed, torque, slip)
+            engine_speed, torque = w_e, math.nan
+        return _Sensed(check, time_s, engine_speed, torque, w_e - w_c)
 
     def _identify(self, inputs: TcuInputs, sensed: _Sensed) -> None:
         """Stage 2: identification on the slip-phase samples (the position measured now
@@ -251,7 +256,7 @@ class TcuApp:
             if sensed.check.ecu_ok
             else 0.0
         )
-        wc_ok = inputs.driveline_valid and math.isfinite(inputs.clutch_speed_rad_s)
+        wc_ok = inputs.driveline_valid and is_finite_number(inputs.clutch_speed_rad_s)
         wc_ref = min(max(inputs.clutch_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S) if wc_ok else 0.0
         return we_ref, wc_ref
 

@@ -45,7 +45,10 @@ _DRIVER_FIELDS = ("accel_pedal_pct", "brake_pedal_pct")
 
 
 def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
-    return all(is_finite_number(getattr(inputs, name)) for name in names)
+    for name in names:
+        if not is_finite_number(getattr(inputs, name)):
+            return False
+    return True
 
 
 def check_inputs(inputs: TcuInputs) -> InputCheck:

@@ -85,7 +85,8 @@ class MpcSolution:
     slack: eps in rad/s (soft-bound relaxation of the plan; for a fallback, the smallest eps
         that its held input would need; NaN when the data were not finite).
     iterations: OSQP ADMM iterations (0 when OSQP did not run).
-    predicted_outputs: (P, 2) [w_e, w_w] in rad/s for the returned plan.
+    predicted_outputs: (P, 2) [w_e, w_w] in rad/s for the returned plan (NaN when the data
+        were not finite).
     planned_inputs: (M, 2) [T_e, T_fc] in Nm, the control-horizon moves.
     osqp_status: OSQP's status text; polished: OSQP's solution polishing succeeded.
     """
@@ -295,7 +296,7 @@ class LaunchMpc:
             status=QpStatus.ERROR,
             slack=float("nan"),
             iterations=0,
-            predicted_outputs=self._qp.predict(step.x0, step.load_nm, plan),
+            predicted_outputs=np.full((self._qp.p, 2), np.nan),
             planned_inputs=plan,
             osqp_status=f"not run: {step.non_finite()} not finite",
         )

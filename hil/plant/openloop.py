@@ -9,7 +9,6 @@ the driver's pedal (``engine_torque = "ecu"``, no TCU request) or a constant
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, is_dataclass
 from enum import Enum
@@ -17,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from firmware_sim._checks import require, require_fields_finite, require_positive
 from firmware_sim.ecu import EcuFirmware, EcuInputs, EcuParams
 from hil.plant.params import PlantParams
 from hil.plant.plant import Plant, PlantInputs, PlantOutputs
@@ -39,17 +39,14 @@ class OpenLoopParams:
     engine_torque_nm: float = 0.0
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"OpenLoopParams.{f.name}={v!r}: must be finite")
-        if self.ramp_rate_mm_s <= 0.0:
-            raise ValueError(f"OpenLoopParams.ramp_rate_mm_s={self.ramp_rate_mm_s!r}: must be > 0")
-        if self.engine_torque not in ENGINE_TORQUE_SOURCES:
-            raise ValueError(
-                f"OpenLoopParams.engine_torque={self.engine_torque!r}: must be one of "
-                f"{ENGINE_TORQUE_SOURCES}"
-            )
+        require_fields_finite(self)
+        require_positive("OpenLoopParams.ramp_rate_mm_s", self.ramp_rate_mm_s)
+        require(
+            self.engine_torque in ENGINE_TORQUE_SOURCES,
+            "OpenLoopParams.engine_torque",
+            self.engine_torque,
+            f"be one of {ENGINE_TORQUE_SOURCES}",
+        )
 
     def command_mm(self, launch_request: bool, time_since_request_s: float) -> float:
         if not launch_request:
@@ -123,8 +120,7 @@ def run_open_loop_params(
     ecu_params: EcuParams | None = None,
 ) -> OpenLoopResult:
     """Run the open-loop launch on explicit parameter sets."""
-    if not (math.isfinite(duration_s) and duration_s > 0.0):
-        raise ValueError(f"duration_s={duration_s!r}: must be > 0")
+    require_positive("duration_s", duration_s)
     ol = openloop if openloop is not None else OpenLoopParams()
     plant = Plant(plant_params, seed)
     ecu = EcuFirmware(ecu_params) if ol.engine_torque == "ecu" else None
@@ -166,23 +162,13 @@ def run_open_loop_params(
 
 
 def run_open_loop(
-    scenario: Scenario | str,
-    *,
-    overrides: Sequence[str] = (),
-    duration_s: float | None = None,
-    seed: int | None = None,
+    scenario: Scenario, *, duration_s: float | None = None, seed: int | None = None
 ) -> OpenLoopResult:
-    """Run the open-loop launch of a scenario (a ``Scenario`` or a name/path to load).
+    """Run the open-loop launch of a scenario (load it with `hil.scenario.load_scenario`).
 
     The ramp and torque source come from the scenario's ``[openloop]`` section; ``duration_s``
     and ``seed`` default to its ``[run]`` section.
     """
-    if isinstance(scenario, str):
-        from hil.scenario import load_scenario  # late import: hil.scenario imports this package
-
-        scenario = load_scenario(scenario, overrides)
-    elif overrides:
-        raise ValueError("overrides: only with a scenario name or path (apply them when loading)")
     return run_open_loop_params(
         scenario.plant_params(),
         seed=scenario.run.seed if seed is None else seed,

@@ -1,10 +1,10 @@
 """Parameter sets of the plant (vehicle, clutch, actuator, engine crank, road, sensors, driver).
 
 All dataclasses are frozen; units are in the field names (``_kg``, ``_m``, ``_mm``, ``_nm``,
-``_rad_s``, ``_s`` ...) or stated in the docstrings. Nominal values are those of DESIGN.md
-section 5 (a compact car, consistent with the paper's limits T_e in [-73, 320] Nm and
-T_fc <= 425 Nm). Every constructor validates its values and raises ``ValueError`` naming the
-parameter and the bad value.
+``_rad_s``, ``_s`` ...) or stated in the docstrings. Nominal values are those of a compact car,
+consistent with the paper's limits T_e in [-73, 320] Nm and T_fc <= 425 Nm. Every constructor
+validates its values with the shared checks of `firmware_sim._checks` and raises
+``ValueError`` naming the parameter and the bad value.
 """
 
 from __future__ import annotations
@@ -12,26 +12,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+from firmware_sim._checks import require, require_count, require_fields_finite
+
 GRAVITY_M_S2 = 9.81
-
-
-def _check(ok: bool, name: str, value: object, rule: str) -> None:
-    if not ok:
-        text = rule if rule.startswith("must") else "must be " + rule
-        raise ValueError(f"{name}={value!r}: {text}")
-
-
-def _check_finite(obj: object) -> None:
-    """Every float field must be finite (no NaN, no inf)."""
-    cls = type(obj).__name__
-    for f in fields(obj):  # type: ignore[arg-type]
-        v = getattr(obj, f.name)
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ValueError(f"{cls}.{f.name}={v!r}: must be finite")
-        if isinstance(v, tuple):
-            for item in v:
-                if isinstance(item, float) and not math.isfinite(item):
-                    raise ValueError(f"{cls}.{f.name}={v!r}: all entries must be finite")
 
 
 @dataclass(frozen=True)
@@ -59,14 +42,16 @@ class VehicleParams:
     """Total brake torque at the wheels at 100 % brake pedal (T_brake of (8))."""
 
     def __post_init__(self) -> None:
-        _check_finite(self)
+        require_fields_finite(self)
         for name in (
             "mass_kg",
             "wheel_radius_m",
             "gear_ratio",
             "final_drive_ratio",
         ):
-            _check(getattr(self, name) > 0.0, f"VehicleParams.{name}", getattr(self, name), "> 0")
+            require(
+                getattr(self, name) > 0.0, f"VehicleParams.{name}", getattr(self, name), "be > 0"
+            )
         for name in (
             "wheel_inertia_kg_m2",
             "clutch_disc_inertia_kg_m2",
@@ -78,7 +63,9 @@ class VehicleParams:
             "drag_coefficient",
             "brake_torque_max_nm",
         ):
-            _check(getattr(self, name) >= 0.0, f"VehicleParams.{name}", getattr(self, name), ">= 0")
+            require(
+                getattr(self, name) >= 0.0, f"VehicleParams.{name}", getattr(self, name), "be >= 0"
+            )
 
     @property
     def total_ratio(self) -> float:
@@ -139,28 +126,28 @@ class ClutchParams:
     open_threshold_mm: float = 1.0  # bearing position counted as "fully open"
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        _check(self.n_pairs >= 1, "ClutchParams.n_pairs", self.n_pairs, ">= 1")
-        _check(self.radius_m > 0.0, "ClutchParams.radius_m", self.radius_m, "> 0")
-        _check(0.0 < self.mu <= 1.5, "ClutchParams.mu", self.mu, "in (0, 1.5]")
-        _check(self.beta_s_rad >= 0.0, "ClutchParams.beta_s_rad", self.beta_s_rad, ">= 0")
-        _check(
+        require_fields_finite(self)
+        require(self.n_pairs >= 1, "ClutchParams.n_pairs", self.n_pairs, "be >= 1")
+        require(self.radius_m > 0.0, "ClutchParams.radius_m", self.radius_m, "be > 0")
+        require(0.0 < self.mu <= 1.5, "ClutchParams.mu", self.mu, "be in (0, 1.5]")
+        require(self.beta_s_rad >= 0.0, "ClutchParams.beta_s_rad", self.beta_s_rad, "be >= 0")
+        require(
             0.0 <= self.mu_sat_min <= self.mu,
             "ClutchParams.mu_sat_min",
             self.mu_sat_min,
-            f"in [0, mu={self.mu}]",
+            f"be in [0, mu={self.mu}]",
         )
-        _check(
+        require(
             self.cushion_force_max_n > 0.0,
             "ClutchParams.cushion_force_max_n",
             self.cushion_force_max_n,
-            "> 0",
+            "be > 0",
         )
-        _check(
+        require(
             self.open_threshold_mm >= 0.0,
             "ClutchParams.open_threshold_mm",
             self.open_threshold_mm,
-            ">= 0",
+            "be >= 0",
         )
         for k, x in enumerate(self.kiss_points_mm or (self.kiss_point_mm,)):
             name = (
@@ -168,11 +155,11 @@ class ClutchParams:
                 if self.kiss_points_mm
                 else ("ClutchParams.kiss_point_mm")
             )
-            _check(
+            require(
                 self.open_threshold_mm < x < self.close_point_mm,
                 name,
                 x,
-                f"must lie in (open_threshold_mm={self.open_threshold_mm}, "
+                f"lie in (open_threshold_mm={self.open_threshold_mm}, "
                 f"close_point_mm={self.close_point_mm})",
             )
         self.kiss_point_for(0)  # validates kiss_point_mm in the drift case too
@@ -184,19 +171,18 @@ class ClutchParams:
 
     def kiss_point_for(self, engagement: int) -> float:
         """True kiss-point [mm] of engagement ``engagement`` (0-based)."""
-        if engagement < 0:
-            raise ValueError(f"engagement={engagement!r}: must be >= 0")
+        require_count("engagement", engagement, 0)
         if self.kiss_points_mm:
             x = self.kiss_points_mm[min(engagement, len(self.kiss_points_mm) - 1)]
         else:
             x = self.kiss_point_mm + engagement * self.kiss_point_drift_mm
-        if not self.open_threshold_mm < x < self.close_point_mm:
-            raise ValueError(
-                f"ClutchParams.kiss_point_drift_mm={self.kiss_point_drift_mm!r}: engagement "
-                f"{engagement} would put the kiss-point at {x:.4f} mm, outside "
-                f"(open_threshold_mm={self.open_threshold_mm}, "
-                f"close_point_mm={self.close_point_mm})"
-            )
+        require(
+            self.open_threshold_mm < x < self.close_point_mm,
+            "ClutchParams.kiss_point_drift_mm",
+            self.kiss_point_drift_mm,
+            f"keep the kiss-point of engagement {engagement} ({x:.4f} mm) in "
+            f"(open_threshold_mm={self.open_threshold_mm}, close_point_mm={self.close_point_mm})",
+        )
         return x
 
 
@@ -216,30 +202,30 @@ class ActuatorParams:
     initial_position_mm: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        _check(
+        require_fields_finite(self)
+        require(
             self.time_constant_s >= 0.0,
             "ActuatorParams.time_constant_s",
             self.time_constant_s,
-            ">= 0 (0 = no lag)",
+            "be >= 0 (0 = no lag)",
         )
-        _check(
+        require(
             self.rate_limit_mm_s > 0.0,
             "ActuatorParams.rate_limit_mm_s",
             self.rate_limit_mm_s,
-            "> 0",
+            "be > 0",
         )
-        _check(
+        require(
             self.position_max_mm > self.position_min_mm,
             "ActuatorParams.position_max_mm",
             self.position_max_mm,
-            f"> position_min_mm={self.position_min_mm}",
+            f"be > position_min_mm={self.position_min_mm}",
         )
-        _check(
+        require(
             self.position_min_mm <= self.initial_position_mm <= self.position_max_mm,
             "ActuatorParams.initial_position_mm",
             self.initial_position_mm,
-            "must lie within the stroke",
+            "lie within the stroke",
         )
 
 
@@ -258,25 +244,27 @@ class EngineParams:
     initial_speed_rad_s: float = 83.8  # idle
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        _check(self.inertia_kg_m2 > 0.0, "EngineParams.inertia_kg_m2", self.inertia_kg_m2, "> 0")
-        _check(
+        require_fields_finite(self)
+        require(
+            self.inertia_kg_m2 > 0.0, "EngineParams.inertia_kg_m2", self.inertia_kg_m2, "be > 0"
+        )
+        require(
             self.damping_nm_s_rad >= 0.0,
             "EngineParams.damping_nm_s_rad",
             self.damping_nm_s_rad,
-            ">= 0",
+            "be >= 0",
         )
-        _check(
+        require(
             self.stall_speed_rad_s >= 0.0,
             "EngineParams.stall_speed_rad_s",
             self.stall_speed_rad_s,
-            ">= 0",
+            "be >= 0",
         )
-        _check(
+        require(
             self.initial_speed_rad_s >= 0.0,
             "EngineParams.initial_speed_rad_s",
             self.initial_speed_rad_s,
-            ">= 0",
+            "be >= 0",
         )
 
 
@@ -290,26 +278,26 @@ class RoadParams:
     gravity_m_s2: float = GRAVITY_M_S2
 
     def __post_init__(self) -> None:
-        _check_finite(self)
-        _check(
+        require_fields_finite(self)
+        require(
             -50.0 <= self.grade_pct <= 50.0,
             "RoadParams.grade_pct",
             self.grade_pct,
-            "in [-50, 50] %",
+            "be in [-50, 50] %",
         )
-        _check(
+        require(
             self.rolling_coefficient >= 0.0,
             "RoadParams.rolling_coefficient",
             self.rolling_coefficient,
-            ">= 0",
+            "be >= 0",
         )
-        _check(
+        require(
             self.air_density_kg_m3 >= 0.0,
             "RoadParams.air_density_kg_m3",
             self.air_density_kg_m3,
-            ">= 0",
+            "be >= 0",
         )
-        _check(self.gravity_m_s2 > 0.0, "RoadParams.gravity_m_s2", self.gravity_m_s2, "> 0")
+        require(self.gravity_m_s2 > 0.0, "RoadParams.gravity_m_s2", self.gravity_m_s2, "be > 0")
 
     @property
     def slope_rad(self) -> float:
@@ -339,18 +327,18 @@ class NoiseParams:
     throwout_pos_range_mm: tuple[float, float] = (-0.5, 10.5)
 
     def __post_init__(self) -> None:
-        _check_finite(self)
+        require_fields_finite(self)
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name.endswith("_range_rad_s") or f.name.endswith("_range_mm"):
-                _check(
+                require(
                     len(v) == 2 and v[0] < v[1],
                     f"NoiseParams.{f.name}",
                     v,
-                    "must be (low, high) with low < high",
+                    "be (low, high) with low < high",
                 )
             else:
-                _check(v >= 0.0, f"NoiseParams.{f.name}", v, ">= 0")
+                require(v >= 0.0, f"NoiseParams.{f.name}", v, "be >= 0")
 
     def stds(self) -> tuple[float, ...]:
         """The standard deviations in draw order."""
@@ -390,10 +378,10 @@ class DriverParams:
     standstill_s: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_finite(self)
+        require_fields_finite(self)
         for name in ("accel_pedal_pct", "brake_hold_pct", "stop_brake_pct"):
             v = getattr(self, name)
-            _check(0.0 <= v <= 100.0, f"DriverParams.{name}", v, "in [0, 100] %")
+            require(0.0 <= v <= 100.0, f"DriverParams.{name}", v, "be in [0, 100] %")
         for name in (
             "launch_time_s",
             "accel_ramp_s",
@@ -402,9 +390,9 @@ class DriverParams:
             "standstill_s",
         ):
             v = getattr(self, name)
-            _check(v >= 0.0, f"DriverParams.{name}", v, ">= 0")
-        _check(self.n_launches >= 1, "DriverParams.n_launches", self.n_launches, ">= 1")
-        _check(self.drive_s > 0.0, "DriverParams.drive_s", self.drive_s, "> 0")
+            require(v >= 0.0, f"DriverParams.{name}", v, "be >= 0")
+        require(self.n_launches >= 1, "DriverParams.n_launches", self.n_launches, "be >= 1")
+        require(self.drive_s > 0.0, "DriverParams.drive_s", self.drive_s, "be > 0")
 
 
 @dataclass(frozen=True)
@@ -422,24 +410,24 @@ class PlantParams:
     frame_s: float = 0.010
 
     def __post_init__(self) -> None:
-        _check(
+        require(
             self.step_s > 0.0 and math.isfinite(self.step_s),
             "PlantParams.step_s",
             self.step_s,
-            "> 0",
+            "be > 0",
         )
-        _check(
+        require(
             self.frame_s >= self.step_s and math.isfinite(self.frame_s),
             "PlantParams.frame_s",
             self.frame_s,
-            f">= step_s={self.step_s}",
+            f"be >= step_s={self.step_s}",
         )
         ratio = self.frame_s / self.step_s
-        _check(
+        require(
             abs(ratio - round(ratio)) < 1e-9,
             "PlantParams.frame_s",
             self.frame_s,
-            f"must be an integer multiple of step_s={self.step_s}",
+            f"be an integer multiple of step_s={self.step_s}",
         )
 
     @property
