@@ -42,7 +42,7 @@ def test_scenario_contents():
     rep = load_scenario("repeated_launches")
     assert rep.driver.n_launches >= 5
     assert rep.clutch.kiss_point_drift_mm == pytest.approx(0.05)
-    # nominal values of DESIGN.md section 5 where the files say nothing
+    # the nominal values (a compact car) where the files say nothing
     assert flat.vehicle.j_w_kg_m2 == pytest.approx(3.6 + 1450 * 0.3**2)
     assert flat.clutch.capacity_max_nm == pytest.approx(425.04)
     assert flat.ecu.torque_min_nm == -73.0 and flat.ecu.torque_max_nm == 320.0

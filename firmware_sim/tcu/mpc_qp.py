@@ -224,13 +224,8 @@ class CondensedQp:
 
     def _constant_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(l0, u0): the bounds (10)-(14) without the data-dependent parts."""
-        prm, p_h, m_h, s_u, rs = (
-            self.params,
-            self.p,
-            self.m,
-            self.s_u,
-            self.params.soft_row_scale_s_rad,
-        )
+        prm, p_h, m_h, s_u = self.params, self.p, self.m, self.s_u
+        rs = prm.soft_row_scale_s_rad
         inf = np.inf
         lo_b = np.empty(self.n)
         hi_b = np.empty(self.n)
