@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 SCENARIO ?= launch_flat
 ARGS   ?=
 
-.PHONY: setup test run bench lint vcan test-vcan clean
+.PHONY: setup test test-fast run bench lint vcan test-vcan clean
 
 setup: $(STAMP)
 
@@ -18,6 +18,11 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)
+
+# Everything but the tests marked slow (processes, long closed loops, bench, reproduce) or
+# realtime (wall-clock runs): the quick check while editing. `make test` runs everything.
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow and not realtime" $(ARGS)
 
 run: $(STAMP)
 	$(VENV)/bin/hil run $(SCENARIO) $(ARGS)

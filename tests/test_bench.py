@@ -8,6 +8,8 @@ import pytest
 
 from hil.paper.bench import BenchConfig, run_bench, table, write_bench
 
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> dict:
@@ -19,8 +21,12 @@ def results(tmp_path_factory) -> dict:
 
 
 def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
-    for key in ("tcu_step", "mpc_osqp", "mpc_exact", "ident_tr", "ident_lm"):
-        assert 0 < results[key]["median_us"] <= results[key]["p99_us"], key
+    # every item timed once: each row has as many samples as the items it names
+    assert results["tcu_step"]["n"] == results["tcu_steps"]
+    for key in ("mpc_osqp", "mpc_exact"):
+        assert results[key]["n"] == results["mpc_qp_count"], key
+    for key in ("ident_tr", "ident_lm"):
+        assert results[key]["n"] == results["ident_trials"], key
     assert results["tcu_steps"] == 700
     assert results["mpc_qp_count"] > 50, "the MPC hardly ran in the launch"
     assert results["mpc_max_first_move_error_nm"] < 0.01

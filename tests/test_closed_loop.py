@@ -23,6 +23,8 @@ from hil.closedloop import ClosedLoopTrace, launch_metrics, run_closed_loop, tcu
 from hil.plant.plant import Plant
 from hil.scenario import load_scenario
 
+pytestmark = pytest.mark.slow
+
 P = TcuParams()
 RUNS = [
     ("launch_flat", 1),

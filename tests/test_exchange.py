@@ -5,8 +5,12 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from hil.decode import decode_log
 from hil.monitor import selftest
+
+pytestmark = pytest.mark.slow
 
 
 def test_two_processes_exchange_every_message(protocol, udp_spec, tmp_path) -> None:

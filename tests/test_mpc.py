@@ -321,8 +321,8 @@ def test_first_move_matches_exact_along_closed_loop_launches() -> None:
     assert result["mpc_cvxpy_max_first_move_error_nm"] < FIRST_MOVE_TOL_NM
     for key in ("mpc_osqp", "mpc_exact", "mpc_cvxpy"):
         stats = result[key]
-        assert set(stats) == {"median_us", "p99_us"}
-        assert 0.0 < stats["median_us"] <= stats["p99_us"]
+        assert set(stats) == {"median_us", "p99_us", "n"}
+        assert stats["n"] == result["mpc_qp_count"], key  # every QP timed once
 
 
 def test_runs_are_reproducible(driveline: DrivelineParams) -> None:

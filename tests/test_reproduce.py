@@ -23,6 +23,8 @@ from hil.paper.records import MethodStats, ReproduceResult
 from hil.paper.reproduce import reproduce
 from hil.paper.table import build_table, comparison_verdict, iterations_verdict
 
+pytestmark = pytest.mark.slow
+
 SEED = 11
 CONFIG = ReproduceConfig(
     trials=6, seed=SEED, sequences=2, engagements=4, figure_engagements=3, skip_closed_loop=True

@@ -59,6 +59,7 @@ def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_pat
         )
 
 
+@pytest.mark.realtime
 def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> None:
     run_dir = tmp_path / "rt"
     result = run_processes("launch_flat", [], udp_spec, run_dir, clock="realtime", out=None)
@@ -89,9 +90,14 @@ def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> 
     assert metrics["lockup_reached"], metrics["launches"]
     assert 0.3 < metrics["engagement_time_s"] < 3.0
     assert abs(metrics["kisspoint_error_after_first_launch_mm"]) < 0.1, metrics["launches"]
-    assert 0 < metrics["tcu_step_us_p50"] <= metrics["tcu_step_us_p99"]
+    # the step time on the bus (TCU_Diag.StepTime) is the node's own measurement
+    node_p50 = result.nodes["tcu"]["step_us"]["p50"]
+    assert abs(metrics["tcu_step_us_p50"] - node_p50) <= 0.1 * node_p50 + 5.0
     assert 1 <= metrics["id_iterations_max"] <= 8
-    assert metrics["dissipated_energy_j"] > 0 and metrics["max_jerk_m_s3"] > 0
+    # the default launch dissipates ~6.6 kJ (hil sim); a launch from rest has a jerk (its bound
+    # in real time, where host load shows in it, is the launch-quality issue's)
+    assert 3e3 < metrics["dissipated_energy_j"] < 12e3
+    assert metrics["max_jerk_m_s3"] > 1.0
     assert metrics["frames_rejected"] == 0
     assert metrics["frames_logged"] >= 10 * 650  # ten 10 ms messages over ~7 s
     assert result.nodes["tcu"]["clock"] == "realtime" and result.nodes["tcu"]["steps"] > 500
@@ -99,6 +105,7 @@ def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> 
         assert (run_dir / name).stat().st_size > 10_000
 
 
+@pytest.mark.realtime
 def test_a_dying_node_stops_the_run(udp_spec, tmp_path) -> None:
     run_dir = tmp_path / "dies"
     cmd = [

@@ -173,11 +173,15 @@ def launch_qp_sequence(
 
 
 def summarize_us(times_us: Sequence[float]) -> dict[str, float]:
-    """{"median_us", "p99_us"} of a list of durations in microseconds."""
+    """{"median_us", "p99_us", "n"} of a list of durations in microseconds (n: how many timed)."""
     arr = np.asarray(times_us, dtype=float)
     if arr.size == 0:
         raise ValueError("times_us must not be empty")
-    return {"median_us": float(np.median(arr)), "p99_us": float(np.quantile(arr, 0.99))}
+    return {
+        "median_us": float(np.median(arr)),
+        "p99_us": float(np.quantile(arr, 0.99)),
+        "n": int(arr.size),
+    }
 
 
 def build_qps(
