@@ -22,6 +22,7 @@ import can
 from can.io.canutils import CanutilsLogReader
 
 from hil.protocol import Decoded, Protocol, Receiver
+from hil.protocol.e2e import COUNTER_SIGNAL
 
 
 class LogReadError(Exception):
@@ -184,13 +185,14 @@ class FrameFormatter:
             self.t0 = frame.timestamp
         t_rel = frame.timestamp - self.t0
         message = self.protocol.database.get_message_by_frame_id(frame.frame_id)
+        signals = frame.signals
         rows = []
-        for sig in message.signals:
-            value = frame.signals[sig.name]
-            choice = (
-                str(sig.choices[int(value)]) if sig.choices and int(value) in sig.choices else ""
-            )
-            rows.append((sig.name, value, sig.unit or "", choice))
+        if frame.counter is not None:  # checked with the CRC; shown, the CRC itself is not
+            rows.append((COUNTER_SIGNAL, frame.counter, "", ""))
+        for name, value in signals.items():
+            sig = message.get_signal_by_name(name)
+            choice = str(sig.choices[value]) if sig.choices and value in sig.choices else ""
+            rows.append((name, value, sig.unit or "", choice))
         if self.fmt == "table":
             text = "  ".join(
                 f"{name}={choice or _num(value)}{(' ' + unit) if unit and not choice else ''}"

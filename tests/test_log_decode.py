@@ -69,7 +69,11 @@ def test_log_decodes_with_hil_decode_in_every_format(protocol, tmp_path, capsys)
     code, out, _ = _run(capsys, "decode", str(path), "--format", "csv", "--messages", "PLANT_Crank")
     rows = list(csv.DictReader(io.StringIO(out)))
     assert code == 0 and {r["message"] for r in rows} == {"PLANT_Crank"}
-    assert {r["signal"] for r in rows} == {"CRC", "AliveCounter", "CrankSpeed"}
+    assert {r["signal"] for r in rows} == {
+        "AliveCounter",
+        "CrankSpeed",
+    }  # the CRC checked, not shown
+    assert [r["value"] for r in rows if r["signal"] == "AliveCounter"] == ["0", "1", "2"]
 
     code, out, _ = _run(capsys, "decode", str(path), "--messages", "0x300")
     assert code == 0 and out.count("DRIVER_Input") == 3 and "AccelPedal=" in out

@@ -104,7 +104,8 @@ def test_round_trip_at_every_signal_edge(protocol: Protocol) -> None:
                         expected, abs=sig.scale / 2 + 1e-9
                     ), f"{name}.{key}: sent {expected}, got {decoded.signals[key]}"
                 if spec.e2e_data_id is not None:
-                    assert decoded.signals["AliveCounter"] == counter
+                    assert decoded.counter == counter
+                    assert "AliveCounter" not in decoded.signals and "CRC" not in decoded.signals
                 checked += 1
     assert checked > 200
 
@@ -149,7 +150,10 @@ def _frames(protocol: Protocol, name: str, n: int) -> list[can.Message]:
 
 
 def test_alive_counter_wraps_at_14(protocol: Protocol) -> None:
-    counters = [f.data[1] & 0x0F for f in _frames(protocol, "TCU_ClutchCmd", 32)]
+    counters = [
+        protocol.decode(f.arbitration_id, f.data).counter
+        for f in _frames(protocol, "TCU_ClutchCmd", 32)
+    ]
     assert counters[:16] == [*range(15), 0]
     receiver = Receiver(protocol, ["TCU_ClutchCmd"])
     for frame in _frames(protocol, "TCU_ClutchCmd", 32):
@@ -242,12 +246,16 @@ def test_length_unknown_id_and_range_errors(protocol: Protocol) -> None:
     assert (
         receiver.accept(extended) is None and receiver.last_error.reason is RejectReason.NOT_CLASSIC
     )
-    # AccelPedal raw 1023 = 102.3 % with a valid CRC: out of range.
-    data = bytearray(8)
-    data[2] = 0xFF
-    data[3] = 0x03
-    e2e_p01_protect(data, protocol.specs["DRIVER_Input"].e2e_data_id, increment_counter=False)
-    frame = can.Message(arbitration_id=0x300, data=data, is_extended_id=False)
+    # AccelPedal 102.3 % (raw 1023, what its 10 bits hold) with a valid CRC: out of range.
+    driver = protocol.spec("DRIVER_Input")
+    data = bytearray(
+        protocol.database.get_message_by_name("DRIVER_Input").encode(
+            {"CRC": 0, "AliveCounter": 0, "LaunchRequest": 0, "AccelPedal": 102.3, "BrakePedal": 0},
+            strict=False,
+        )
+    )
+    e2e_p01_protect(data, driver.e2e_data_id, increment_counter=False)
+    frame = can.Message(arbitration_id=driver.frame_id, data=data, is_extended_id=False)
     assert receiver.accept(frame) is None
     assert receiver.last_error.reason is RejectReason.RANGE and "AccelPedal" in str(
         receiver.last_error

@@ -1,0 +1,301 @@
+"""A precompiled codec per message: shifts, masks, scale and offset taken from the DBC at load.
+
+Bit-identical to cantools (``Message.encode(strict=True)`` / ``Message.decode``), which stays the
+DBC loader and the reference (`tests/test_codec.py` compares both on every message over random
+values): raw = round((value - offset) / scale) on encode (Python's round, as cantools), value =
+raw * scale + offset on decode; the strict range check of cantools on encode (min/max with a
+tolerance of 1e-6 of the scale, skipped for a raw value in the value table); on decode the
+receiving node's check, within half a step of the range. Little-endian integer signals only
+(what the DBC uses); anything else is refused at load with `DbcError`.
+
+Each message's encode and decode are straight-line Python compiled at load from its layouts
+(one statement per signal with the DBC's constants inlined: no per-signal loop, no lookups);
+`MessageCodec.source` shows the generated code.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from operator import attrgetter
+from typing import Any
+
+from cantools.database.can import Message, Signal
+
+from hil.messages import CanMessage
+from hil.protocol import e2e
+from hil.protocol.dbc import MessageSpec
+from hil.protocol.errors import DbcError, EncodeError, FrameError, RejectReason
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """Where one signal sits in the frame and how it is scaled, for one typed field."""
+
+    field: str
+    signal: str
+    label: str  # "Message.Signal", for errors
+    shift: int
+    length: int
+    signed: bool
+    linear: bool  # False: raw value = physical value (scale 1, offset 0)
+    scale: float
+    offset: float
+    minimum: float
+    maximum: float
+    choices: frozenset[int]
+    table: tuple[Any, ...] | None  # raw value -> bool or enumeration member; None: a number
+
+    @classmethod
+    def of(
+        cls, message: Message, sig: Signal, field: str, table: tuple[Any, ...] | None
+    ) -> SignalLayout:
+        label = f"{message.name}.{sig.name}"
+        if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer:
+            raise DbcError(f"{label}: the codec supports little-endian integer signals only")
+        if message.is_multiplexed():
+            raise DbcError(f"{message.name}: multiplexed messages are not supported")
+        if sig.minimum is None or sig.maximum is None:
+            raise DbcError(f"{label}: no range [min|max]")
+        identity = sig.scale == 1 and sig.offset == 0
+        if not identity and float(sig.scale).is_integer() and float(sig.offset).is_integer():
+            raise DbcError(f"{label}: integer scale and offset (other than 1, 0) are not supported")
+        layout = cls(
+            field=field,
+            signal=sig.name,
+            label=label,
+            shift=sig.start,
+            length=sig.length,
+            signed=sig.is_signed,
+            linear=not identity,
+            scale=sig.scale,
+            offset=sig.offset,
+            minimum=sig.minimum,
+            maximum=sig.maximum,
+            choices=frozenset(int(k) for k in (sig.choices or {})),
+            table=table,
+        )
+        lo, hi = layout.raw_limits
+        raws = [layout.raw(layout.minimum), layout.raw(layout.maximum), *layout.choices]
+        if min(raws) < lo or max(raws) > hi:
+            raise DbcError(
+                f"{label}: range [{sig.minimum}, {sig.maximum}] (raw {min(raws)}..{max(raws)})"
+                f" does not fit {sig.length} {'signed' if sig.is_signed else 'unsigned'} bits"
+            )
+        return layout
+
+    @property
+    def raw_limits(self) -> tuple[int, int]:
+        if self.signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, (1 << self.length) - 1
+
+    @property
+    def mask(self) -> int:
+        return (1 << self.length) - 1
+
+    def raw(self, value: float) -> int:
+        return round((value - self.offset) / self.scale) if self.linear else round(value)
+
+    def physical(self, raw: int) -> float:
+        return raw * self.scale + self.offset if self.linear else raw
+
+    @property
+    def encode_limits(self) -> tuple[float, float]:
+        """cantools' strict limits: the range widened by 1e-6 of the scale."""
+        tol = abs(self.scale) * 1e-6
+        return self.minimum - tol, self.maximum + tol
+
+    @property
+    def decode_limits(self) -> tuple[float, float]:
+        """The receiver's limits: the range widened by half a step."""
+        tol = abs(self.scale) / 2
+        return self.minimum - tol, self.maximum + tol
+
+
+def _encode_source(spec: MessageSpec, layouts: Sequence[SignalLayout], saturate: bool) -> str:
+    names = [f"v{i}" for i in range(len(layouts))]
+    lines = [f"def {'encode_saturated' if saturate else 'encode'}(values, counter):"]
+    lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = values")
+    lines.append("    x = 0")
+    for i, s in enumerate(layouts):
+        v = names[i]
+        lt, ht = s.encode_limits
+        # x - 0 is x for every float and int: the subtraction goes when the offset is 0
+        shifted = f"({v} - {s.offset!r})" if s.offset != 0 else v
+        raw = f"round({shifted} / {s.scale!r})" if s.linear else f"round({v})"
+        lines.append(
+            f"    if {v}.__class__ is not float and not _is_number({v}): _not_number({i}, {v})"
+        )
+        if saturate:
+            lo, hi = repr(s.minimum), repr(s.maximum)
+            lines.append(f"    {v} = {lo} if {v} < {lo} else {hi} if {v} > {hi} else {v}")
+        lines += [
+            f"    if not ({lt!r} <= {v} <= {ht!r}): _outside({i}, {v})",
+            f"    x |= ({raw} & {s.mask}) << {s.shift}",
+        ]
+    if spec.e2e_data_id is None:
+        lines.append(f"    return bytearray(x.to_bytes({spec.length}, 'little'))")
+    else:
+        lines += [
+            f"    if counter.__class__ is not int or not 0 <= counter < {e2e.COUNTER_MODULO}: _bad_counter(counter)",
+            f"    data = bytearray((x | counter << {e2e.COUNTER_SHIFT}).to_bytes({spec.length}, 'little'))",
+            f"    _protect(data, {spec.e2e_data_id})",
+            "    return data",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def _decode_source(spec: MessageSpec, layouts: Sequence[SignalLayout]) -> str:
+    n = spec.length
+    lines = [
+        "def decode(data):",
+        f"    if len(data) != {n}: _bad_length(data)",
+    ]
+    if spec.e2e_data_id is None:
+        lines.append("    counter = None")
+    else:
+        lines += [
+            "    if data.__class__ is not bytearray: data = bytearray(data)",
+            f"    if not _crc_ok(data, {spec.e2e_data_id}): _bad_crc(data)",
+            "    counter = data[1] & 15",
+        ]
+    lines.append("    x = int.from_bytes(data, 'little')")
+    for i, s in enumerate(layouts):
+        v = f"v{i}"
+        lines.append(f"    {v} = (x >> {s.shift}) & {s.mask}")
+        if s.signed:
+            sign = 1 << (s.length - 1)
+            lines.append(f"    if {v} & {sign}: {v} -= {sign << 1}")
+        if s.linear:
+            lines.append(f"    {v} = {v} * {s.scale!r} + {s.offset!r}")
+        lo, hi = s.decode_limits
+        raw_lo, raw_hi = s.raw_limits
+        if not (lo <= s.physical(raw_lo) and s.physical(raw_hi) <= hi):  # else always in range
+            lines.append(f"    if not ({lo!r} <= {v} <= {hi!r}): _range_error({i}, {v})")
+    lines.append("    m = _new(_cls)")
+    for i, s in enumerate(layouts):
+        value = f"v{i}" if s.table is None else f"_t{i}[v{i}]"
+        lines.append(f"    _set{i}(m, {value})")
+    lines.append("    return m, counter")
+    return "\n".join(lines) + "\n"
+
+
+class MessageCodec:
+    """Encode, protect, check and decode one message of the DBC (typed as `message_type`)."""
+
+    def __init__(
+        self, spec: MessageSpec, message_type: type[CanMessage], layouts: Sequence[SignalLayout]
+    ) -> None:
+        self.spec = spec
+        self.message_type = message_type
+        self.layouts = tuple(layouts)
+        self.fields = tuple(s.field for s in self.layouts)
+        self.signal_names = tuple(s.signal for s in self.layouts)
+        getter = attrgetter(*self.fields)
+        #: The field values of a typed message, in field order (a tuple).
+        self.field_values = getter if len(self.fields) > 1 else (lambda m: (getter(m),))
+        self.source = "\n".join(
+            (
+                _encode_source(spec, self.layouts, saturate=False),
+                _encode_source(spec, self.layouts, saturate=True),
+                _decode_source(spec, self.layouts),
+            )
+        )
+        namespace: dict[str, Any] = {
+            "_is_number": _is_number,
+            "_not_number": self._not_number,
+            "_outside": self._outside,
+            "_bad_counter": self._bad_counter,
+            "_protect": e2e.protect,
+            "_bad_length": self._bad_length,
+            "_crc_ok": e2e.crc_ok,
+            "_bad_crc": self._bad_crc,
+            "_range_error": self._range_error,
+            "_new": object.__new__,
+            "_cls": message_type,
+        }
+        for i, s in enumerate(self.layouts):
+            namespace[f"_t{i}"] = s.table
+            namespace[f"_set{i}"] = message_type.__dict__[s.field].__set__  # the slot itself
+        exec(compile(self.source, f"<codec {spec.name}>", "exec"), namespace)  # noqa: S102
+        self._encode = (namespace["encode"], namespace["encode_saturated"])
+        #: ``decode(data) -> (typed message, alive counter or None)``: length, CRC, counter and
+        #: ranges checked; raises `FrameError` for a frame to reject.
+        self.decode = namespace["decode"]
+
+    # -- encode ---------------------------------------------------------------------------------
+    def encode(self, values: Sequence[Any], counter: int = 0, saturate: bool = False) -> bytearray:
+        """The frame of physical `values` (field order); E2E messages get `counter` and the CRC.
+
+        Strict like cantools: every value finite and within its DBC range, else `EncodeError`;
+        `saturate` limits each value to its range first (sensors and logs, never commands).
+        """
+        if len(values) != len(self.layouts):
+            raise EncodeError(
+                f"{self.spec.name}: {len(values)} values for {len(self.layouts)} signals"
+            )
+        return self._encode[saturate](values, counter)
+
+    def encode_message(
+        self, message: CanMessage, counter: int = 0, saturate: bool = False
+    ) -> bytearray:
+        return self._encode[saturate](self.field_values(message), counter)
+
+    def values_of(self, signals: Mapping[str, Any]) -> list[Any]:
+        """Values in field order from DBC signal name -> value; unknown or missing names raise."""
+        name = self.spec.name
+        e2e_given = sorted(set(signals) & e2e.E2E_SIGNALS)
+        if e2e_given and self.spec.e2e_data_id is not None:
+            raise EncodeError(f"{name}: {', '.join(e2e_given)} are set by the E2E protection")
+        unknown = sorted(set(signals) - set(self.signal_names))
+        if unknown:
+            raise EncodeError(f"{name}: unknown signal(s) {', '.join(unknown)}")
+        missing = [s for s in self.signal_names if s not in signals]
+        if missing:
+            raise EncodeError(f"{name}: missing signal(s) {', '.join(missing)}")
+        return [signals[s] for s in self.signal_names]
+
+    # -- the slow paths of the generated code ---------------------------------------------------
+    def _not_number(self, i: int, value: Any) -> None:
+        raise EncodeError(f"{self.layouts[i].label}: value {value!r} is not a finite number")
+
+    def _outside(self, i: int, value: float) -> None:
+        """Outside the range: an error, unless the raw value is in the value table (cantools)."""
+        s = self.layouts[i]
+        if not math.isfinite(value):
+            self._not_number(i, value)
+        if s.raw(value) not in s.choices:
+            raise EncodeError(f"{s.label} = {value} outside [{s.minimum}, {s.maximum}]")
+
+    def _bad_counter(self, counter: Any) -> None:
+        raise EncodeError(f"{self.spec.name}: alive counter {counter!r} outside 0..14")
+
+    def _bad_length(self, data: bytes | bytearray) -> None:
+        raise FrameError(
+            RejectReason.LENGTH,
+            self.spec.frame_id,
+            f"{self.spec.name} has {len(data)} bytes, expected {self.spec.length}",
+        )
+
+    def _bad_crc(self, data: bytearray) -> None:
+        """The profile 1 check failed: a CRC mismatch, or the invalid alive counter 15."""
+        detail = (
+            "alive counter 15 (invalid in E2E profile 1)"
+            if e2e.counter_of(data) == e2e.COUNTER_MODULO
+            else "CRC-8 mismatch"
+        )
+        raise FrameError(RejectReason.CRC, self.spec.frame_id, f"{self.spec.name}: {detail}")
+
+    def _range_error(self, i: int, value: float) -> None:
+        s = self.layouts[i]
+        raise FrameError(
+            RejectReason.RANGE,
+            self.spec.frame_id,
+            f"{s.label} = {value} outside [{s.minimum}, {s.maximum}]",
+        )
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float)

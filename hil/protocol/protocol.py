@@ -1,0 +1,141 @@
+"""`Protocol`: the DBC loaded once (cantools), its messages bound to the typed classes of
+`hil.messages` and compiled into one `MessageCodec` each. Stateless: strict encode and checked
+decode of one frame by message name, id or typed message."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from cantools.database.can import Database
+
+from hil.messages import CanMessage, as_signals
+from hil.protocol.binding import bind_all
+from hil.protocol.codec import MessageCodec
+from hil.protocol.dbc import MessageSpec, default_dbc_path, load_database
+from hil.protocol.errors import EncodeError, FrameError, RejectReason
+
+
+class Decoded(NamedTuple):
+    """A frame that passed every check: its typed message; the alive counter (None for an
+    unprotected message) apart from the values, the CRC gone. (A named tuple: built for every
+    received frame, it costs a third of a frozen dataclass.)"""
+
+    name: str
+    frame_id: int
+    message: CanMessage
+    counter: int | None = None
+    timestamp: float = 0.0
+
+    @property
+    def signals(self) -> dict[str, int | float]:
+        """DBC signal name -> physical value (bools and enumerations as int), as cantools decodes."""
+        return as_signals(self.message)
+
+
+class Protocol:
+    """The DBC protocol. Load once, then encode/decode frames by name, id or typed message.
+
+    Loading fails with `DbcError` for an unreadable DBC and with `MessageTypeError` (a
+    `DbcError`) when a typed message class does not fit its DBC message.
+    """
+
+    def __init__(self, dbc_path: str | os.PathLike[str] | None = None) -> None:
+        path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
+        self.database: Database = load_database(path)
+        self.dbc_path = path
+        self.specs: dict[str, MessageSpec] = {
+            m.name: MessageSpec.of(m) for m in self.database.messages
+        }
+        self.codecs: dict[str, MessageCodec] = {
+            name: MessageCodec(self.specs[name], cls, layouts)
+            for name, (cls, layouts) in bind_all(self.database).items()
+        }
+        self._by_id = {c.spec.frame_id: c for c in self.codecs.values()}
+        self._by_type = {c.message_type: c for c in self.codecs.values()}
+
+    # -- lookup -------------------------------------------------------------------------------
+    def spec(self, name: str) -> MessageSpec:
+        return self.codec(name).spec
+
+    def spec_by_id(self, frame_id: int) -> MessageSpec | None:
+        codec = self._by_id.get(frame_id)
+        return codec.spec if codec is not None else None
+
+    def codec(self, name: str) -> MessageCodec:
+        try:
+            return self.codecs[name]
+        except KeyError:
+            raise EncodeError(f"unknown message {name!r}") from None
+
+    def codec_by_id(self, frame_id: int) -> MessageCodec | None:
+        return self._by_id.get(frame_id)
+
+    def codec_of(self, message: CanMessage) -> MessageCodec:
+        try:
+            return self._by_type[type(message)]
+        except KeyError:
+            raise EncodeError(f"{message!r} is not a typed message of this protocol") from None
+
+    def message_type(self, name: str) -> type[CanMessage]:
+        return self.codec(name).message_type
+
+    def received_by(self, node: str) -> list[str]:
+        """Names of the messages that the DBC lists `node` as a receiver of."""
+        return [s.name for s in self.specs.values() if node in s.receivers]
+
+    def sent_by(self, node: str) -> list[str]:
+        return [s.name for s in self.specs.values() if node in s.senders]
+
+    # -- typed <-> signals --------------------------------------------------------------------
+    def from_signals(self, name: str, signals: Mapping[str, Any]) -> CanMessage:
+        """The typed message of DBC signal name -> value (every signal, no CRC or counter)."""
+        codec = self.codec(name)
+        values = codec.values_of(signals)
+        args = []
+        for v, layout in zip(values, codec.layouts, strict=True):
+            table = layout.table
+            exact = isinstance(v, int) or (isinstance(v, float) and v.is_integer())
+            if table is not None and exact and 0 <= v < len(table) and table[int(v)] is not None:
+                v = table[int(v)]
+            args.append(v)
+        return codec.message_type(*args)
+
+    # -- encode -------------------------------------------------------------------------------
+    def encode(self, name: str, signals: Mapping[str, Any], counter: int = 0) -> bytes:
+        """Encode `signals` of message `name` strictly; E2E messages get `counter` and the CRC.
+
+        Every signal except CRC and AliveCounter must be given, finite and within the DBC range.
+        """
+        codec = self.codec(name)
+        return bytes(codec.encode(codec.values_of(signals), counter))
+
+    def encode_message(
+        self, message: CanMessage, counter: int = 0, *, saturate: bool = False
+    ) -> bytes:
+        """Encode a typed message (strictly, or limited to the DBC ranges with `saturate`)."""
+        return bytes(self.codec_of(message).encode_message(message, counter, saturate))
+
+    def saturate(self, name: str, signals: Mapping[str, float]) -> dict[str, float]:
+        """`signals` limited to the DBC range of each signal, as a sensor or a truth logger saturates."""
+        layouts = {s.signal: s for s in self.codec(name).layouts}
+        out = dict(signals)
+        for key, value in out.items():
+            s = layouts.get(key)
+            if s is not None:
+                out[key] = min(max(value, s.minimum), s.maximum)
+        return out
+
+    # -- decode -------------------------------------------------------------------------------
+    def decode(self, frame_id: int, data: bytes | bytearray) -> Decoded:
+        """Check length, CRC and ranges of one frame and decode it; raise `FrameError` if bad.
+
+        The alive counter sequence is checked by `Receiver`, which has the state for it.
+        """
+        codec = self._by_id.get(frame_id)
+        if codec is None:
+            raise FrameError(RejectReason.UNKNOWN_ID, frame_id, "not in the DBC")
+        message, counter = codec.decode(data)
+        return Decoded(codec.spec.name, frame_id, message, counter)
