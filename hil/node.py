@@ -1,7 +1,8 @@
 """Node runtime: one bus, the protocol, one adapter (firmware or plant), a clock.
 
-A node keeps the latest valid frame of each input message (the `Inbox`), watches receive
-timeouts derived from the DBC cycle times, runs its adapter's step and sends the outputs.
+A node keeps the latest valid message of each input (the `hil.inbox.Inbox`), watches receive
+timeouts derived from the DBC cycle times, runs its adapter's step (`hil.adapters.base`) with a
+`StepContext` and sends the typed messages it returns.
 
 Clocks (DESIGN.md section 4):
 
@@ -20,8 +21,7 @@ import json
 import os
 import sys
 import time
-from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -29,81 +29,15 @@ from typing import Any, TextIO
 import can
 import numpy as np
 
+from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
+from hil.inbox import TIMEOUT_CYCLES, Inbox
+from hil.messages import HilTick, RunState
 from hil.protocol import Decoded, Protocol, Receiver, Sender
+from hil.wiring import SATURATED
 
-STEP_S = 0.01
-TIMEOUT_CYCLES = 3
-TICK = "HIL_Tick"
+TICK = HilTick.NAME
 
-Frames = list[tuple[str, dict[str, float]]]
-
-
-class Inbox:
-    """Latest valid signals of each input message, with receive-timeout supervision.
-
-    A message is valid when it has been received within `TIMEOUT_CYCLES` of its DBC cycle time.
-    """
-
-    def __init__(
-        self, protocol: Protocol, names: Iterable[str], timeout_cycles: int = TIMEOUT_CYCLES
-    ):
-        self.timeouts_s: dict[str, float] = {}
-        for name in names:
-            cycle = protocol.spec(name).cycle_time_s or STEP_S
-            self.timeouts_s[name] = timeout_cycles * cycle + 1e-9
-        self._latest: dict[str, dict[str, float]] = {}
-        self._rx_time: dict[str, float] = {}
-        self._timed_out: set[str] = set()
-        self.now_s = 0.0
-
-    def put(self, frame: Decoded, now_s: float) -> None:
-        self._latest[frame.name] = frame.signals
-        self._rx_time[frame.name] = now_s
-
-    def latest(self, name: str) -> dict[str, float] | None:
-        return self._latest.get(name)
-
-    def valid(self, name: str) -> bool:
-        """Received and not older than its timeout at the current step."""
-        t = self._rx_time.get(name)
-        return t is not None and self.now_s - t <= self.timeouts_s[name]
-
-    def supervise(self, now_s: float) -> tuple[list[str], list[str]]:
-        """Set the step time; return the messages that timed out and that recovered since last call."""
-        self.now_s = now_s
-        lost, back = [], []
-        for name in self.timeouts_s:
-            seen = name in self._rx_time
-            if seen and not self.valid(name) and name not in self._timed_out:
-                self._timed_out.add(name)
-                lost.append(name)
-            elif self.valid(name) and name in self._timed_out:
-                self._timed_out.discard(name)
-                back.append(name)
-        return lost, back
-
-
-class Adapter(ABC):
-    """The object behind a node: turns the inbox into output frames once per step."""
-
-    #: DBC node name (ECU, TCU, PLANT).
-    role: str
-    #: Lockstep only: input messages that must arrive after the tick before this node steps.
-    wait_after_tick: tuple[str, ...] = ()
-    #: Lockstep master only: the replies the plant waits for before it advances.
-    replies: tuple[str, ...] = ()
-    #: Output messages limited to their DBC ranges (sensors and logs saturate; commands must not).
-    saturate: tuple[str, ...] = ()
-    #: The node's deadline misses so far, set by the runtime before each step (for diagnostics).
-    deadline_misses: int = 0
-
-    @abstractmethod
-    def step(self, inbox: Inbox, step_index: int) -> Frames:
-        """One 10 ms step: read the inbox, return the frames to send (in order)."""
-
-    def finished(self, step_index: int) -> bool:
-        """True when the scenario is over (the plant decides; followers never finish on their own)."""
-        return False
+__all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
 
 @dataclass
@@ -168,9 +102,13 @@ class Node:
         self.protocol = protocol
         self.clock = clock
         inputs = [n for n in protocol.received_by(adapter.role) if n != TICK]
+        for name in (*adapter.wait_after_tick, *adapter.replies):
+            if name not in inputs:
+                raise ValueError(f"{adapter.role}: {name!r} is not a DBC input of this node")
         self.receiver = Receiver(protocol, protocol.received_by(adapter.role))
-        self.inbox = Inbox(protocol, inputs)
+        self.inbox = Inbox({n: protocol.spec(n).cycle_time_s for n in inputs})
         self.sender = Sender(protocol)
+        self._last_step_us = 0.0
         self.stats = NodeStats(adapter.role, clock)
         self.log = log
         self.reply_timeout_s = reply_timeout_s
@@ -199,22 +137,22 @@ class Node:
         if decoded is None:
             return None
         if decoded.name == TICK:
-            if int(decoded.signals["RunState"]) == 1:
+            tick = decoded.message
+            if tick.run_state is RunState.FINISHED:
                 self.finished = True
             else:
-                self._tick = int(decoded.signals["StepIndex"])
+                self._tick = tick.step_index
                 self._tick_time = time.monotonic()
                 self._waiting = set(self.adapter.wait_after_tick)
         else:
-            self.inbox.put(decoded, self._now_s())
+            self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
 
     def send(self, frames: Frames) -> None:
-        for name, signals in frames:
-            if name in self.adapter.saturate:
-                signals = self.protocol.saturate(name, signals)
-            self.bus.send(self.sender.message(name, signals))
+        """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
+        for message in frames:
+            self.bus.send(self.sender.message(message, saturate=message.NAME in SATURATED))
             self.stats.tx_frames += 1
 
     def do_step(self) -> None:
@@ -227,10 +165,11 @@ class Node:
         for name in back:
             self.stats.events.append({"t_s": round(now, 3), "event": "recovered", "message": name})
             self._say(f"t={now:.2f} s: {name} is back")
-        self.adapter.deadline_misses = self.stats.deadline_misses
+        ctx = StepContext(self.step_index, now, self.stats.deadline_misses, self._last_step_us)
         start = time.perf_counter_ns()
-        frames = self.adapter.step(self.inbox, self.step_index)
-        self.stats.step_us.append((time.perf_counter_ns() - start) / 1000.0)
+        frames = self.adapter.step(self.inbox, ctx)
+        self._last_step_us = (time.perf_counter_ns() - start) / 1000.0
+        self.stats.step_us.append(self._last_step_us)
         self.send(frames)
         self.stats.steps += 1
 
@@ -275,7 +214,7 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
-        self.send([(TICK, {"StepIndex": k, "RunState": 0})])
+        self.send([HilTick(k, RunState.RUNNING)])
         self._tick_time = time.monotonic()
 
     def master_collect(self, timeout_s: float) -> bool:
@@ -296,7 +235,7 @@ class Node:
         return True
 
     def master_finish(self) -> None:
-        self.send([(TICK, {"StepIndex": self.step_index, "RunState": 1})])
+        self.send([HilTick(self.step_index, RunState.FINISHED)])
         self.finished = True
 
     # -- whole runs -----------------------------------------------------------------------------
@@ -354,7 +293,7 @@ class Node:
             self.step_index = k
             self.do_step()
             if is_master:  # the tick marks the step in the log (followers keep their own clock)
-                self.send([(TICK, {"StepIndex": k, "RunState": 0})])
+                self.send([HilTick(k, RunState.RUNNING)])
             k += 1
             release += STEP_S
             late = time.monotonic() - release

@@ -1,8 +1,9 @@
-"""Node adapters: decode the inbox into a firmware's or the plant's inputs, step, encode outputs."""
+"""Node adapters: the inbox mapped to a firmware's or the plant's inputs, a step, the outputs as
+typed messages (`hil.adapters.base.Adapter`; the mapping itself is `hil.wiring`)."""
 
 from __future__ import annotations
 
-from hil.node import Adapter
+from hil.adapters.base import Adapter
 from hil.scenario import Scenario
 
 ROLES = ("ecu", "tcu", "plant")

@@ -113,7 +113,9 @@ class PlantTruth:
     """T_e applied over the last frame."""
     vehicle_speed_m_s: float
     vehicle_accel_m_s2: float
-    """Over the last 1 ms step."""
+    """Mean over the last frame (10 ms): (v(t_k) - v(t_k-1)) / frame, 0 before the first; its
+    difference over a frame is the jerk. The one definition: HIL_Truth.VehicleAccel and the
+    closed loop's launch metrics both use it."""
     load_torque_nm: float
     road_slope_rad: float
     below_stall: bool
@@ -313,6 +315,7 @@ class Plant:
         )
         n = p.steps_per_frame
         tc_sum = 0.0
+        v_start = p.vehicle.wheel_radius_m * self._state.wheel_speed_rad_s
         for _ in range(n):
             drv = self._driver_now()
             x0 = self._x_mm
@@ -327,7 +330,6 @@ class Plant:
                 clutch_capacity_nm=lock_capacity_nm(x_mid, kiss, cp),
                 road=road_load(p.vehicle, p.road, drv.brake_pedal_pct),
             )
-            ww0 = st.wheel_speed_rad_s
             self._state, info = step_driveline(self._c, st, loads, h, self._ledger)
             self._x_mm = x1
             self._kiss.update(x1)
@@ -336,6 +338,7 @@ class Plant:
             tc_sum += info.clutch_torque_mean_nm
             self._lockups += info.lockups
             self._breakaways += info.breakaways
-            self._accel = (self._state.wheel_speed_rad_s - ww0) / h * p.vehicle.wheel_radius_m
             self._check_stall(self.time_s)
         self._tc_mean = tc_sum / n
+        v_end = p.vehicle.wheel_radius_m * self._state.wheel_speed_rad_s
+        self._accel = (v_end - v_start) / p.frame_s

@@ -1,0 +1,77 @@
+"""The inbox of a node: the latest accepted typed message of each input, with receive-timeout
+supervision. No CAN here: the CAN node (`hil.node`) and the CAN-free closed loop
+(`hil.closedloop`) both put their messages in one, so both time inputs out alike.
+
+A message is valid while it was received within `TIMEOUT_CYCLES` of its DBC cycle time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from hil.messages import CanMessage
+
+STEP_S = 0.01
+TIMEOUT_CYCLES = 3
+
+M = TypeVar("M", bound=CanMessage)
+
+
+@dataclass(frozen=True, slots=True)
+class Rx(Generic[M]):
+    """One input as a node sees it at a step: the latest accepted message (None before the
+    first) and whether it is still valid (received within its timeout)."""
+
+    message: M | None
+    valid: bool
+
+
+class Inbox:
+    """Latest valid message of each input (by DBC name), with receive-timeout supervision."""
+
+    def __init__(
+        self,
+        cycle_times_s: Mapping[str, float | None],
+        timeout_cycles: int = TIMEOUT_CYCLES,
+    ) -> None:
+        """`cycle_times_s`: DBC cycle time of each input message (None: one step)."""
+        self.timeouts_s = {
+            name: timeout_cycles * (cycle or STEP_S) + 1e-9 for name, cycle in cycle_times_s.items()
+        }
+        self._latest: dict[str, CanMessage] = {}
+        self._rx_time: dict[str, float] = {}
+        self._timed_out: set[str] = set()
+        self.now_s = 0.0
+
+    def put(self, name: str, message: CanMessage, now_s: float) -> None:
+        self._latest[name] = message
+        self._rx_time[name] = now_s
+
+    def latest(self, name: str) -> CanMessage | None:
+        return self._latest.get(name)
+
+    def valid(self, name: str) -> bool:
+        """Received and not older than its timeout at the current step."""
+        t = self._rx_time.get(name)
+        return t is not None and self.now_s - t <= self.timeouts_s[name]
+
+    def rx(self, message_type: type[M]) -> Rx[M]:
+        """The input `message_type` (a class of `hil.messages`) as the node sees it now."""
+        name = message_type.NAME
+        return Rx(self._latest.get(name), self.valid(name))  # type: ignore[arg-type]
+
+    def supervise(self, now_s: float) -> tuple[list[str], list[str]]:
+        """Set the step time; return the messages that timed out and that recovered since last call."""
+        self.now_s = now_s
+        lost, back = [], []
+        for name in self.timeouts_s:
+            seen = name in self._rx_time
+            if seen and not self.valid(name) and name not in self._timed_out:
+                self._timed_out.add(name)
+                lost.append(name)
+            elif self.valid(name) and name in self._timed_out:
+                self._timed_out.discard(name)
+                back.append(name)
+        return lost, back

@@ -1,0 +1,243 @@
+"""The wiring of the loop, defined once: typed messages (with their validity) -> the inputs of
+the ECU, the TCU and the plant, and their outputs -> typed messages.
+
+Pure functions, no CAN and no state: what must be held across steps (the ECU's last valid
+engine speed, the plant's last valid torque and command) is passed in and comes back in the
+returned inputs. The CAN node adapters (`hil.adapters`) and the CAN-free closed loop
+(`hil.closedloop`) both call these, so the two cannot map a frame differently.
+
+Safe reactions to a timed-out (invalid) input:
+
+- ECU: a timed-out TCU request is ignored (driver demand and idle control); a lost driver input
+  means pedal 0; a lost crank sensor puts the ECU in limp home with its last valid speed
+  (``SpeedValid`` = 0 on the bus, which the TCU treats as an ECU fault);
+- TCU: every input is passed on with its validity (the firmware takes its safe reaction:
+  FAULT, torque request released, clutch opened); before the first frame the values are zero;
+- plant: the last valid engine torque and throwout command are held.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from firmware_sim.ecu.firmware import EcuInputs, EcuOutputs
+from firmware_sim.ecu.params import TorqueRequestMode as EcuRequestMode
+from firmware_sim.tcu.io import TcuInputs, TcuOutputs
+from hil.inbox import Rx
+from hil.messages import (
+    DriverInput,
+    EcuEngineStatus,
+    HilTruth,
+    PlantCrank,
+    PlantDriveline,
+    PlantVehicle,
+    TcuClutchCmd,
+    TcuControlStatus,
+    TcuDiag,
+    TcuEngineTorqueReq,
+    TcuIdentStatus,
+)
+from hil.plant.plant import PlantInputs, PlantOutputs
+
+#: Outputs limited to their DBC ranges when sent, as a sensor or a logger saturates;
+#: commands (TCU_ClutchCmd, TCU_EngineTorqueReq, ECU_EngineStatus) never are.
+SATURATED = frozenset(
+    {
+        "PLANT_Driveline",
+        "PLANT_Vehicle",
+        "PLANT_Crank",
+        "DRIVER_Input",
+        "HIL_Truth",
+        "TCU_ControlStatus",
+        "TCU_IdentStatus",
+        "TCU_Diag",
+    }
+)
+
+#: TCU_IdentStatus goes out every this many steps (its DBC cycle time, 100 ms).
+IDENT_EVERY_STEPS = 10
+
+# What the TCU reads of an input never received: zeros, passed on as invalid.
+_NO_ECU = EcuEngineStatus(False, False, False, 0.0, 0.0, 0.0)
+_NO_DRIVELINE = PlantDriveline(0.0, 0.0, 0.0)
+_NO_VEHICLE = PlantVehicle(0.0, 0.0, 0.0)
+_NO_DRIVER = DriverInput(False, 0.0, 0.0)
+
+
+# -- ECU ------------------------------------------------------------------------------------------
+def ecu_inputs(
+    crank: Rx[PlantCrank],
+    driver: Rx[DriverInput],
+    request: Rx[TcuEngineTorqueReq],
+    held_speed_rad_s: float,
+) -> EcuInputs:
+    """The ECU's inputs; `held_speed_rad_s` is the last valid crank speed (the previous step's
+    ``engine_speed_rad_s``; the idle speed at start)."""
+    speed_valid = crank.valid and crank.message is not None
+    req = request.message if request.valid else None
+    return EcuInputs(
+        engine_speed_rad_s=crank.message.crank_speed_rad_s if speed_valid else held_speed_rad_s,
+        accel_pedal_pct=driver.message.accel_pedal_pct
+        if driver.valid and driver.message is not None
+        else 0.0,
+        torque_request_nm=req.torque_request_nm if req is not None else 0.0,
+        request_mode=EcuRequestMode(int(req.request_mode))
+        if req is not None
+        else EcuRequestMode.NONE,
+        request_valid=req is not None,
+        speed_valid=speed_valid,
+    )
+
+
+def ecu_status(out: EcuOutputs) -> EcuEngineStatus:
+    return EcuEngineStatus(
+        idle_active=out.idle_active,
+        request_honoured=out.request_honoured,
+        speed_valid=out.speed_valid,
+        engine_torque_actual_nm=out.engine_torque_actual_nm,
+        engine_speed_rad_s=out.engine_speed_rad_s,
+        driver_torque_demand_nm=out.driver_torque_demand_nm,
+    )
+
+
+# -- TCU ------------------------------------------------------------------------------------------
+def tcu_inputs(
+    ecu: Rx[EcuEngineStatus],
+    driveline: Rx[PlantDriveline],
+    vehicle: Rx[PlantVehicle],
+    driver: Rx[DriverInput],
+) -> TcuInputs:
+    """The TCU's inputs (never the plant's truth: HIL_Truth has no receiver). An ECU without a
+    valid engine speed (``SpeedValid`` = 0) counts as an invalid ECU input."""
+    e = ecu.message or _NO_ECU
+    d = driveline.message or _NO_DRIVELINE
+    v = vehicle.message or _NO_VEHICLE
+    p = driver.message or _NO_DRIVER
+    return TcuInputs(
+        engine_torque_nm=e.engine_torque_actual_nm,
+        engine_speed_rad_s=e.engine_speed_rad_s,
+        driver_torque_demand_nm=e.driver_torque_demand_nm,
+        clutch_speed_rad_s=d.clutch_speed_rad_s,
+        wheel_speed_rad_s=d.wheel_speed_rad_s,
+        throwout_pos_mm=d.throwout_pos_meas_mm,
+        vehicle_speed_m_s=v.vehicle_speed_m_s,
+        load_torque_nm=v.load_torque_nm,
+        road_slope_rad=v.road_slope_rad,
+        accel_pedal_pct=p.accel_pedal_pct,
+        brake_pedal_pct=p.brake_pedal_pct,
+        launch_request=p.launch_request,
+        ecu_valid=ecu.valid and e.speed_valid,
+        driveline_valid=driveline.valid,
+        vehicle_valid=vehicle.valid,
+        driver_valid=driver.valid,
+    )
+
+
+class TcuFrames(NamedTuple):
+    """The TCU's messages of one step, in sending order: the torque request first, then the
+    clutch command (the plant waits for it in lockstep, so the ECU always has the request before
+    the next tick), then the status frames."""
+
+    torque_request: TcuEngineTorqueReq
+    clutch_cmd: TcuClutchCmd
+    control_status: TcuControlStatus
+    diag: TcuDiag
+
+
+def tcu_frames(out: TcuOutputs, step_time_us: float, deadline_misses: int) -> TcuFrames:
+    """The TCU's 10 ms messages; `step_time_us` and `deadline_misses` are the node's facts."""
+    return TcuFrames(
+        TcuEngineTorqueReq(
+            request_mode=out.torque_request_mode, torque_request_nm=out.torque_request_nm
+        ),
+        TcuClutchCmd(state=out.state, throwout_pos_cmd_mm=out.throwout_cmd_mm),
+        TcuControlStatus(
+            clutch_torque_setpoint_nm=out.clutch_torque_setpoint_nm,
+            clutch_torque_estimate_nm=out.clutch_torque_estimate_nm,
+            clutch_speed_ref_rad_s=out.clutch_speed_ref_rad_s,
+            engine_speed_ref_rad_s=out.engine_speed_ref_rad_s,
+        ),
+        TcuDiag(
+            step_time_us=round(step_time_us),
+            deadline_misses=deadline_misses % 65536,
+            slack=out.slack,
+            qp_status=out.qp_status,
+            fault_code=out.fault,
+            fault_ecu_timeout=out.fault_ecu_timeout,
+            fault_plant_timeout=out.fault_plant_timeout,
+            fault_driver_timeout=out.fault_driver_timeout,
+            fault_qp_fallback=out.fault_qp_fallback,
+            fault_stall_risk=out.fault_stall_risk,
+            qp_iterations=min(out.qp_iterations, 255),
+        ),
+    )
+
+
+def tcu_ident(out: TcuOutputs) -> TcuIdentStatus:
+    """Kiss-point identification status (every `IDENT_EVERY_STEPS` steps)."""
+    return TcuIdentStatus(
+        kisspoint_estimate_mm=out.kisspoint_estimate_mm,
+        iterations=min(out.ident_iterations, 255),
+        residual_rms_nm=out.ident_residual_rms_nm,
+        status=out.ident_status,
+        window_samples=min(out.ident_window_samples, 4095),
+        slot_counter=out.ident_slots % 256,
+    )
+
+
+# -- plant ----------------------------------------------------------------------------------------
+def plant_inputs(
+    engine: Rx[EcuEngineStatus], clutch_cmd: Rx[TcuClutchCmd], held: PlantInputs
+) -> PlantInputs:
+    """The plant's inputs over the next frame; `held` (the previous frame's inputs) stands in
+    for an input that timed out."""
+    return PlantInputs(
+        engine_torque_nm=engine.message.engine_torque_actual_nm
+        if engine.valid and engine.message is not None
+        else held.engine_torque_nm,
+        throwout_cmd_mm=clutch_cmd.message.throwout_pos_cmd_mm
+        if clutch_cmd.valid and clutch_cmd.message is not None
+        else held.throwout_cmd_mm,
+    )
+
+
+class PlantFrames(NamedTuple):
+    """The plant's messages of one step, in sending order (the tick follows them)."""
+
+    driveline: PlantDriveline
+    vehicle: PlantVehicle
+    crank: PlantCrank
+    driver: DriverInput
+    truth: HilTruth
+
+
+def plant_frames(out: PlantOutputs) -> PlantFrames:
+    """Sensor readings, driver inputs and the truth (for evaluation only) of one sample."""
+    t = out.truth
+    return PlantFrames(
+        PlantDriveline(
+            clutch_speed_rad_s=out.clutch_speed_rad_s,
+            wheel_speed_rad_s=out.wheel_speed_rad_s,
+            throwout_pos_meas_mm=out.throwout_pos_meas_mm,
+        ),
+        PlantVehicle(
+            vehicle_speed_m_s=out.vehicle_speed_m_s,
+            load_torque_nm=out.load_torque_nm,
+            road_slope_rad=out.road_slope_rad,
+        ),
+        PlantCrank(crank_speed_rad_s=out.crank_speed_rad_s),
+        DriverInput(
+            launch_request=out.launch_request,
+            accel_pedal_pct=out.accel_pedal_pct,
+            brake_pedal_pct=out.brake_pedal_pct,
+        ),
+        HilTruth(
+            true_clutch_torque_nm=t.clutch_torque_mean_nm,
+            true_kiss_point_mm=t.kiss_point_mm,
+            slip_speed_rad_s=t.slip_speed_rad_s,
+            vehicle_accel_m_s2=t.vehicle_accel_m_s2,
+            clutch_state=t.clutch_state,
+            stalled=t.stalled,
+            engagement_index=t.engagement_index % 8,
+        ),
+    )
