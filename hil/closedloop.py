@@ -1,12 +1,19 @@
-"""Closed loop without CAN: plant, ECU firmware and TCU firmware stepped in the rig's order.
+"""Closed loop without CAN: plant, ECU firmware and TCU firmware stepped in the rig's order,
+wired as on the bus.
 
-Per 10 ms step k (the lockstep order of the CAN rig, which only adds the bus quantisation):
+Per 10 ms step k (the lockstep order of the CAN rig):
 
-1. the plant samples its sensors at t_k (`Plant.sample`);
+1. the plant advances to t_k with the inputs it holds (the ECU's actual torque and the TCU's
+   throwout command of step k-1) and samples its sensors (`Plant.sample`);
 2. the ECU steps with the crank speed, the pedal and the TCU's torque request of step k-1;
 3. the TCU steps with the ECU's outputs of step k (actual torque, engine speed, driver demand)
-   and the plant's sensor readings and driver inputs of step k - never the plant's truth;
-4. the plant advances to t_k+1 with the ECU's actual torque and the TCU's throwout command.
+   and the plant's sensor readings and driver inputs of step k - never the plant's truth.
+
+Messages go between them as typed messages (`hil.messages`) through an `hil.inbox.Inbox` per
+part with the DBC's receivers, cycle times and receive timeouts, and `hil.wiring` maps them to
+the inputs, exactly as the node adapters do on the bus. Only the bus's quantisation is absent,
+unless ``quantise``: then every message goes through the DBC codec as on the bus (saturated
+sensors included), and the firmware sees what it sees in `hil sim`, frame by frame.
 
 `run_closed_loop` returns a `ClosedLoopTrace` of numpy arrays (one entry per step, at t_k);
 `launch_metrics` measures each launch in it (engagement time, minimum engine speed, slip
@@ -16,42 +23,58 @@ acceleration at lock-up, jerk, dissipated energy, identification).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from functools import cache
 
 import numpy as np
 
-from firmware_sim.ecu import EcuFirmware, EcuInputs
-from firmware_sim.ecu import TorqueRequestMode as EcuRequestMode
+from firmware_sim.ecu import EcuFirmware
+from firmware_sim.ecu.firmware import EcuOutputs
 from firmware_sim.tcu.app import TcuApp, TimingStats
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.params import TcuParams
+from hil.inbox import Inbox
+from hil.messages import (
+    CanMessage,
+    DriverInput,
+    EcuEngineStatus,
+    PlantCrank,
+    PlantDriveline,
+    PlantVehicle,
+    TcuClutchCmd,
+    TcuEngineTorqueReq,
+)
 from hil.metrics import LaunchMetrics, LaunchSignals, Series
 from hil.metrics import launch_metrics as compute_launch_metrics
 from hil.plant.plant import Plant, PlantInputs, PlantOutputs
+from hil.protocol import Protocol
 from hil.scenario import Scenario, load_scenario
+from hil.wiring import (
+    IDENT_EVERY_STEPS,
+    SATURATED,
+    ecu_inputs,
+    ecu_status,
+    plant_frames,
+    plant_inputs,
+    tcu_frames,
+    tcu_ident,
+    tcu_inputs,
+)
 
-__all__ = ["ClosedLoopTrace", "LaunchMetrics", "launch_metrics", "run_closed_loop", "tcu_inputs"]
+__all__ = ["ClosedLoopTrace", "LaunchMetrics", "MessageHook", "launch_metrics", "run_closed_loop"]
+
+ROLES = ("PLANT", "ECU", "TCU")
+
+#: ``hook(role, time_s, message) -> message or None``: alter or drop (None) a message on its way
+#: to the part `role` (ECU, TCU, PLANT) - fault injection, as `hil.run.simulate`'s hooks.
+MessageHook = Callable[[str, float, CanMessage], CanMessage | None]
 
 
-def tcu_inputs(
-    plant: PlantOutputs, ecu_torque_nm: float, ecu_speed_rad_s: float, driver_demand_nm: float
-) -> TcuInputs:
-    """The TCU's inputs from the plant's sensor readings and the ECU's outputs (no truth)."""
-    return TcuInputs(
-        engine_torque_nm=ecu_torque_nm,
-        engine_speed_rad_s=ecu_speed_rad_s,
-        driver_torque_demand_nm=driver_demand_nm,
-        clutch_speed_rad_s=plant.clutch_speed_rad_s,
-        wheel_speed_rad_s=plant.wheel_speed_rad_s,
-        throwout_pos_mm=plant.throwout_pos_meas_mm,
-        vehicle_speed_m_s=plant.vehicle_speed_m_s,
-        load_torque_nm=plant.load_torque_nm,
-        road_slope_rad=plant.road_slope_rad,
-        accel_pedal_pct=plant.accel_pedal_pct,
-        brake_pedal_pct=plant.brake_pedal_pct,
-        launch_request=plant.launch_request,
-    )
+@cache
+def _protocol() -> Protocol:
+    """The DBC: receivers, cycle times (timeouts) and, with ``quantise``, the codec."""
+    return Protocol()
 
 
 @dataclass(frozen=True)
@@ -123,12 +146,124 @@ class ClosedLoopTrace:
         return int(self.time_s.size)
 
 
+class _Bus:
+    """Delivers typed messages to the inboxes of their DBC receivers, stamped with each
+    receiver's clock (the time of its latest step, as a node stamps what it receives)."""
+
+    def __init__(self, protocol: Protocol, hook: MessageHook | None, quantise: bool) -> None:
+        self.protocol = protocol
+        self.hook = hook
+        self.quantise = quantise
+        self.clock = dict.fromkeys(ROLES, 0.0)
+        self.inboxes = {
+            role: Inbox(
+                {
+                    n: protocol.spec(n).cycle_time_s
+                    for n in protocol.received_by(role)
+                    if n != "HIL_Tick"
+                }
+            )
+            for role in ROLES
+        }
+        self._receivers = {
+            name: [r for r in ROLES if r in spec.receivers] for name, spec in protocol.specs.items()
+        }
+
+    def deliver(self, messages: Iterable[CanMessage], sent_s: float) -> None:
+        """`messages` sent at step time `sent_s` (what a hook is told)."""
+        for message in messages:
+            if self.quantise:
+                codec = self.protocol.codec_of(message)
+                data = codec.encode_message(message, 0, saturate=message.NAME in SATURATED)
+                message = codec.decode(data)[0]
+            for role in self._receivers[message.NAME]:
+                received = message if self.hook is None else self.hook(role, sent_s, message)
+                if received is not None:
+                    self.inboxes[role].put(message.NAME, received, self.clock[role])
+
+    def step(self, role: str, now_s: float) -> Inbox:
+        """The inbox of `role` at its step at `now_s` (timeouts supervised)."""
+        self.clock[role] = now_s
+        inbox = self.inboxes[role]
+        inbox.supervise(now_s)
+        return inbox
+
+
+@dataclass
+class _Step:
+    """What one step produced, for the trace."""
+
+    out: PlantOutputs
+    ecu: EcuOutputs
+    tcu: TcuOutputs
+    engine_torque_setpoint_nm: float
+
+
+class _Loop:
+    """Plant, ECU and TCU with their held inputs, stepped in the rig's lockstep order."""
+
+    def __init__(self, scenario: Scenario, seed: int, params: TcuParams, bus: _Bus) -> None:
+        plant_params = scenario.plant_params()
+        self.dt_s = plant_params.frame_s
+        self.plant = Plant(plant_params, seed)
+        self.ecu = EcuFirmware(scenario.ecu)
+        self.tcu = TcuApp(params)
+        self.bus = bus
+        self.held_plant = PlantInputs(0.0, plant_params.actuator.initial_position_mm)
+        self.held_speed_rad_s = scenario.ecu.idle_speed_rad_s
+
+    def advance_plant(self, k: int) -> None:
+        """The plant's inputs at step k (the replies of step k-1) held over its next frame."""
+        inbox = self.bus.step("PLANT", k * self.dt_s)
+        self.held_plant = plant_inputs(
+            inbox.rx(EcuEngineStatus), inbox.rx(TcuClutchCmd), self.held_plant
+        )
+        self.plant.advance(self.held_plant)
+
+    def step(self, k: int, input_hook: Callable[[float, TcuInputs], TcuInputs] | None) -> _Step:
+        t = k * self.dt_s
+        if k > 0:
+            self.advance_plant(k)
+        else:
+            self.bus.step("PLANT", t)
+        out = self.plant.sample()
+        self.bus.deliver(plant_frames(out), t)
+        inbox = self.bus.step("ECU", t)
+        inputs = ecu_inputs(
+            inbox.rx(PlantCrank),
+            inbox.rx(DriverInput),
+            inbox.rx(TcuEngineTorqueReq),
+            self.held_speed_rad_s,
+        )
+        self.held_speed_rad_s = inputs.engine_speed_rad_s
+        ecu_out = self.ecu.step(inputs)
+        self.bus.deliver([ecu_status(ecu_out)], t)
+        inbox = self.bus.step("TCU", t)
+        tcu_in = tcu_inputs(
+            inbox.rx(EcuEngineStatus),
+            inbox.rx(PlantDriveline),
+            inbox.rx(PlantVehicle),
+            inbox.rx(DriverInput),
+        )
+        if input_hook is not None:
+            tcu_in = input_hook(out.time_s, tcu_in)
+        tcu_out = self.tcu.step(tcu_in)
+        frames: list[CanMessage] = list(tcu_frames(tcu_out, tcu_out.step_time_us, 0))
+        if k % IDENT_EVERY_STEPS == 0:
+            frames.append(tcu_ident(tcu_out))
+        self.bus.deliver(frames, t)
+        return _Step(out, ecu_out, tcu_out, self.tcu.engine_torque_setpoint_nm)
+
+
 def run_closed_loop(
     scenario: Scenario | str,
     seed: int | None = None,
     tcu_params: TcuParams | None = None,
     duration_s: float | None = None,
     input_hook: Callable[[float, TcuInputs], TcuInputs] | None = None,
+    *,
+    message_hook: MessageHook | None = None,
+    quantise: bool = False,
 ) -> ClosedLoopTrace:
     """Run a scenario closed loop (plant + ECU + TCU, the rig's lockstep order, no CAN).
 
@@ -136,6 +271,8 @@ def run_closed_loop(
     the scenario's [run] section; tcu_params to its [tcu] section (defaults where absent).
     input_hook(time_s, inputs) -> inputs: fault injection, applied to the TCU's inputs of each
     step (e.g. `dataclasses.replace(inputs, ecu_valid=False)` for an ECU timeout).
+    message_hook(role, time_s, message): alters or drops messages on their way to a part (its
+    inputs then time out as on the bus). quantise: messages through the DBC codec as on the bus.
     """
     if isinstance(scenario, str):
         scenario = load_scenario(scenario)
@@ -152,115 +289,81 @@ def run_closed_loop(
             f"the plant's frame ({plant_params.frame_s} s) and the TCU's step "
             f"({params.dt_s} s) differ"
         )
-    plant = Plant(plant_params, seed)
-    ecu = EcuFirmware(scenario.ecu)
-    tcu = TcuApp(params)
+    loop = _Loop(scenario, seed, params, _Bus(_protocol(), message_hook, quantise))
     n = round(duration / plant_params.frame_s)
-
     cols: dict[str, list] = {}
-
-    def put(name: str, value: object) -> None:
-        cols.setdefault(name, []).append(value)
-
-    prev: TcuOutputs | None = None
-    last = None
-    for _ in range(n):
-        out = plant.sample()
-        truth = out.truth
-        ecu_out = ecu.step(
-            EcuInputs(
-                engine_speed_rad_s=out.crank_speed_rad_s,
-                accel_pedal_pct=out.accel_pedal_pct,
-                torque_request_nm=0.0 if prev is None else prev.torque_request_nm,
-                request_mode=(
-                    EcuRequestMode.NONE
-                    if prev is None
-                    else EcuRequestMode(int(prev.torque_request_mode))
-                ),
-                request_valid=prev is not None,
-            )
-        )
-        inputs = tcu_inputs(
-            out,
-            ecu_out.engine_torque_actual_nm,
-            ecu_out.engine_speed_rad_s,
-            ecu_out.driver_torque_demand_nm,
-        )
-        if input_hook is not None:
-            inputs = input_hook(out.time_s, inputs)
-        tcu_out = tcu.step(inputs)
-        plant.advance(
-            PlantInputs(
-                engine_torque_nm=ecu_out.engine_torque_actual_nm,
-                throwout_cmd_mm=tcu_out.throwout_cmd_mm,
-            )
-        )
-        prev = tcu_out
-        last = truth
-
-        put("time_s", out.time_s)
-        put("true_engine_speed_rad_s", truth.engine_speed_rad_s)
-        put("meas_engine_speed_rad_s", out.crank_speed_rad_s)
-        put("true_clutch_speed_rad_s", truth.clutch_speed_rad_s)
-        put("meas_clutch_speed_rad_s", out.clutch_speed_rad_s)
-        put("true_wheel_speed_rad_s", truth.wheel_speed_rad_s)
-        put("meas_wheel_speed_rad_s", out.wheel_speed_rad_s)
-        put("true_slip_rad_s", truth.slip_speed_rad_s)
-        put("true_vehicle_speed_m_s", truth.vehicle_speed_m_s)
-        put("true_vehicle_accel_m_s2", truth.vehicle_accel_m_s2)
-        put("true_clutch_torque_nm", truth.clutch_torque_mean_nm)
-        put("true_clutch_state", int(truth.clutch_state))
-        put("clutch_torque_setpoint_nm", tcu_out.clutch_torque_setpoint_nm)
-        put("clutch_torque_estimate_nm", tcu_out.clutch_torque_estimate_nm)
-        put("engine_torque_nm", ecu_out.engine_torque_actual_nm)
-        put("engine_torque_setpoint_nm", tcu.engine_torque_setpoint_nm)
-        put("torque_request_nm", tcu_out.torque_request_nm)
-        put("torque_request_mode", int(tcu_out.torque_request_mode))
-        put("driver_demand_nm", ecu_out.driver_torque_demand_nm)
-        put("throwout_cmd_mm", tcu_out.throwout_cmd_mm)
-        put("true_throwout_mm", truth.throwout_pos_mm)
-        put("meas_throwout_mm", out.throwout_pos_meas_mm)
-        put("true_kisspoint_mm", truth.kiss_point_mm)
-        put("kisspoint_estimate_mm", tcu_out.kisspoint_estimate_mm)
-        put("engine_speed_ref_rad_s", tcu_out.engine_speed_ref_rad_s)
-        put("clutch_speed_ref_rad_s", tcu_out.clutch_speed_ref_rad_s)
-        put("state", int(tcu_out.state))
-        put("qp_status", int(tcu_out.qp_status))
-        put("qp_iterations", tcu_out.qp_iterations)
-        put("slack", tcu_out.slack)
-        put("fault", int(tcu_out.fault))
-        put("ident_slots", tcu_out.ident_slots)
-        put("ident_window_samples", tcu_out.ident_window_samples)
-        put("ident_iterations", tcu_out.ident_iterations)
-        put("ident_status", int(tcu_out.ident_status))
-        put("step_time_us", tcu_out.step_time_us)
-        put("accel_pedal_pct", out.accel_pedal_pct)
-        put("brake_pedal_pct", out.brake_pedal_pct)
-        put("launch_request", bool(out.launch_request))
-        put("true_clutch_energy_j", truth.energy.clutch_slip_j)
-
+    for k in range(n):
+        _record(cols, loop.step(k, input_hook))
+    loop.advance_plant(n)
+    final = loop.plant.sample().truth
     arrays = {k: np.asarray(v) for k, v in cols.items()}
     dt = plant_params.frame_s
     position = np.concatenate([[0.0], np.cumsum(arrays["true_vehicle_speed_m_s"][:-1]) * dt])
-    final = plant.sample().truth if last is not None else None
     return ClosedLoopTrace(
         scenario=scenario.name,
         scenario_description=scenario.description,
         seed=int(seed),
         dt_s=dt,
         true_vehicle_position_m=position,
-        stalled=bool(final.stalled) if final else False,
-        first_stall_time_s=float(final.first_stall_time_s) if final else math.nan,
-        min_engine_speed_rad_s=float(final.min_engine_speed_rad_s) if final else math.nan,
-        timing=tcu.timing,
+        stalled=bool(final.stalled),
+        first_stall_time_s=float(final.first_stall_time_s),
+        min_engine_speed_rad_s=float(final.min_engine_speed_rad_s),
+        timing=loop.tcu.timing,
         **arrays,
     )
+
+
+def _record(cols: dict[str, list], step: _Step) -> None:
+    out, truth, ecu_out, tcu_out = step.out, step.out.truth, step.ecu, step.tcu
+    row = {
+        "time_s": out.time_s,
+        "true_engine_speed_rad_s": truth.engine_speed_rad_s,
+        "meas_engine_speed_rad_s": out.crank_speed_rad_s,
+        "true_clutch_speed_rad_s": truth.clutch_speed_rad_s,
+        "meas_clutch_speed_rad_s": out.clutch_speed_rad_s,
+        "true_wheel_speed_rad_s": truth.wheel_speed_rad_s,
+        "meas_wheel_speed_rad_s": out.wheel_speed_rad_s,
+        "true_slip_rad_s": truth.slip_speed_rad_s,
+        "true_vehicle_speed_m_s": truth.vehicle_speed_m_s,
+        "true_vehicle_accel_m_s2": truth.vehicle_accel_m_s2,
+        "true_clutch_torque_nm": truth.clutch_torque_mean_nm,
+        "true_clutch_state": int(truth.clutch_state),
+        "clutch_torque_setpoint_nm": tcu_out.clutch_torque_setpoint_nm,
+        "clutch_torque_estimate_nm": tcu_out.clutch_torque_estimate_nm,
+        "engine_torque_nm": ecu_out.engine_torque_actual_nm,
+        "engine_torque_setpoint_nm": step.engine_torque_setpoint_nm,
+        "torque_request_nm": tcu_out.torque_request_nm,
+        "torque_request_mode": int(tcu_out.torque_request_mode),
+        "driver_demand_nm": ecu_out.driver_torque_demand_nm,
+        "throwout_cmd_mm": tcu_out.throwout_cmd_mm,
+        "true_throwout_mm": truth.throwout_pos_mm,
+        "meas_throwout_mm": out.throwout_pos_meas_mm,
+        "true_kisspoint_mm": truth.kiss_point_mm,
+        "kisspoint_estimate_mm": tcu_out.kisspoint_estimate_mm,
+        "engine_speed_ref_rad_s": tcu_out.engine_speed_ref_rad_s,
+        "clutch_speed_ref_rad_s": tcu_out.clutch_speed_ref_rad_s,
+        "state": int(tcu_out.state),
+        "qp_status": int(tcu_out.qp_status),
+        "qp_iterations": tcu_out.qp_iterations,
+        "slack": tcu_out.slack,
+        "fault": int(tcu_out.fault),
+        "ident_slots": tcu_out.ident_slots,
+        "ident_window_samples": tcu_out.ident_window_samples,
+        "ident_iterations": tcu_out.ident_iterations,
+        "ident_status": int(tcu_out.ident_status),
+        "step_time_us": tcu_out.step_time_us,
+        "accel_pedal_pct": out.accel_pedal_pct,
+        "brake_pedal_pct": out.brake_pedal_pct,
+        "launch_request": bool(out.launch_request),
+        "true_clutch_energy_j": truth.energy.clutch_slip_j,
+    }
+    for key, value in row.items():
+        cols.setdefault(key, []).append(value)
 
 
 def launch_metrics(trace: ClosedLoopTrace) -> list[LaunchMetrics]:
     """The figures of every launch in a trace (`hil.metrics`, the report's definitions)."""
     t = trace.time_s
-    v = trace.true_vehicle_speed_m_s
     return compute_launch_metrics(
         LaunchSignals(
             dt_s=trace.dt_s,
@@ -268,7 +371,7 @@ def launch_metrics(trace: ClosedLoopTrace) -> list[LaunchMetrics]:
             launch_request=trace.launch_request,
             clutch_state=trace.true_clutch_state,
             slip_rad_s=trace.true_slip_rad_s,
-            vehicle_accel_m_s2=np.diff(v, prepend=v[:1]) / trace.dt_s,
+            vehicle_accel_m_s2=trace.true_vehicle_accel_m_s2,
             clutch_torque_nm=trace.true_clutch_torque_nm,
             kiss_true_mm=trace.true_kisspoint_mm,
             engine_speed=Series(t, trace.true_engine_speed_rad_s),

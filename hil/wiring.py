@@ -37,7 +37,7 @@ from hil.messages import (
     TcuEngineTorqueReq,
     TcuIdentStatus,
 )
-from hil.plant.plant import PlantInputs, PlantOutputs
+from hil.plant.plant import PlantInputs, PlantOutputs, PlantTruth
 
 #: Outputs limited to their DBC ranges when sent, as a sensor or a logger saturates;
 #: commands (TCU_ClutchCmd, TCU_EngineTorqueReq, ECU_EngineStatus) never are.
@@ -213,8 +213,14 @@ class PlantFrames(NamedTuple):
 
 def plant_frames(out: PlantOutputs) -> PlantFrames:
     """Sensor readings, driver inputs and the truth (for evaluation only) of one sample."""
-    t = out.truth
-    return PlantFrames(
+    return PlantFrames(*sensor_frames(out), truth_frame(out.truth))
+
+
+def sensor_frames(
+    out: PlantOutputs,
+) -> tuple[PlantDriveline, PlantVehicle, PlantCrank, DriverInput]:
+    """What the firmware may read of the plant: sensors and driver inputs, never the truth."""
+    return (
         PlantDriveline(
             clutch_speed_rad_s=out.clutch_speed_rad_s,
             wheel_speed_rad_s=out.wheel_speed_rad_s,
@@ -231,13 +237,17 @@ def plant_frames(out: PlantOutputs) -> PlantFrames:
             accel_pedal_pct=out.accel_pedal_pct,
             brake_pedal_pct=out.brake_pedal_pct,
         ),
-        HilTruth(
-            true_clutch_torque_nm=t.clutch_torque_mean_nm,
-            true_kiss_point_mm=t.kiss_point_mm,
-            slip_speed_rad_s=t.slip_speed_rad_s,
-            vehicle_accel_m_s2=t.vehicle_accel_m_s2,
-            clutch_state=t.clutch_state,
-            stalled=t.stalled,
-            engagement_index=t.engagement_index % 8,
-        ),
+    )
+
+
+def truth_frame(t: PlantTruth) -> HilTruth:
+    """HIL_Truth (no receiver: for the log and the report only)."""
+    return HilTruth(
+        true_clutch_torque_nm=t.clutch_torque_mean_nm,
+        true_kiss_point_mm=t.kiss_point_mm,
+        slip_speed_rad_s=t.slip_speed_rad_s,
+        vehicle_accel_m_s2=t.vehicle_accel_m_s2,
+        clutch_state=t.clutch_state,
+        stalled=t.stalled,
+        engagement_index=t.engagement_index % 8,
     )

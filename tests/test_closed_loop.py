@@ -19,9 +19,12 @@ import pytest
 
 from firmware_sim.tcu.io import FaultCode, QpStatus, TcuState, TorqueRequestMode
 from firmware_sim.tcu.params import TcuParams
-from hil.closedloop import ClosedLoopTrace, launch_metrics, run_closed_loop, tcu_inputs
+from hil.closedloop import ClosedLoopTrace, launch_metrics, run_closed_loop
+from hil.inbox import Rx
+from hil.messages import EcuEngineStatus
 from hil.plant.plant import Plant
 from hil.scenario import load_scenario
+from hil.wiring import sensor_frames, tcu_inputs
 
 P = TcuParams()
 RUNS = [
@@ -214,7 +217,13 @@ def test_tcu_inputs_never_touch_the_plant_truth():
     plant = Plant(load_scenario("launch_flat").plant_params(), 1)
     out = plant.sample()
     blind = dataclasses.replace(out, truth=NoTruth())
-    assert tcu_inputs(blind, 2.5, 83.8, 0.0) == tcu_inputs(out, 2.5, 83.8, 0.0)
+    ecu = Rx(EcuEngineStatus(False, False, True, 2.5, 83.8, 0.0), True)
+
+    def inputs(plant_out):
+        driveline, vehicle, _, driver = sensor_frames(plant_out)
+        return tcu_inputs(ecu, Rx(driveline, True), Rx(vehicle, True), Rx(driver, True))
+
+    assert inputs(blind) == inputs(out)
 
 
 def test_closed_loop_is_reproducible():

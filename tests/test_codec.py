@@ -170,7 +170,7 @@ def test_saturation_limits_to_the_dbc_range(protocol: Protocol) -> None:
     typed = protocol.from_signals(name, wild)
     expected = protocol.encode(name, protocol.saturate(name, wild), 2)
     assert protocol.encode_message(typed, 2, saturate=True) == expected
-    assert protocol.decode(0x200, expected).signals == {
+    assert protocol.decode(protocol.spec(name).frame_id, expected).signals == {
         "ClutchSpeed": 600.0,
         "WheelSpeed": -10.0,
         "ThrowoutPosMeas": 3.0,

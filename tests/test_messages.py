@@ -60,7 +60,7 @@ def test_every_enumerated_signal_of_the_dbc_has_a_checked_enumeration(protocol) 
 def test_typed_messages_round_trip_with_their_types(protocol) -> None:
     sender = Sender(protocol)
     cmd = TcuClutchCmd(state=TcuState.LOCKUP, throwout_pos_cmd_mm=4.2)
-    decoded = protocol.decode(0x100, sender.message(cmd).data)
+    decoded = protocol.decode(protocol.spec("TCU_ClutchCmd").frame_id, sender.message(cmd).data)
     assert decoded.message == TcuClutchCmd(TcuState.LOCKUP, 4.2)
     assert decoded.message.state is TcuState.LOCKUP and decoded.counter == 0
     assert decoded.signals == {"TcuState": 2, "ThrowoutPosCmd": 4.2}

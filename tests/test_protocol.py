@@ -242,7 +242,9 @@ def test_length_unknown_id_and_range_errors(protocol: Protocol) -> None:
     assert (
         receiver.accept(unknown) is None and receiver.last_error.reason is RejectReason.UNKNOWN_ID
     )
-    extended = can.Message(arbitration_id=0x100, data=bytes(good.data), is_extended_id=True)
+    extended = can.Message(
+        arbitration_id=good.arbitration_id, data=bytes(good.data), is_extended_id=True
+    )
     assert (
         receiver.accept(extended) is None and receiver.last_error.reason is RejectReason.NOT_CLASSIC
     )

@@ -13,6 +13,8 @@ import time
 import can
 import pytest
 
+from hil.messages import HilTruth
+from hil.plant.plant import ClutchState
 from hil.protocol import Protocol, Sender
 from hil.report import load_trace, trace_differences, write_report
 from hil.run import run_processes, simulate
@@ -135,12 +137,19 @@ def test_a_dying_node_stops_the_run(udp_spec, tmp_path) -> None:
     assert not _pid_alive(pids["ecu"]) and not _pid_alive(pids["plant"]), "orphan node processes"
 
 
+PROTOCOL = Protocol()
+
+
+def _name(msg: can.Message) -> str:
+    return PROTOCOL.spec_by_id(msg.arbitration_id).name
+
+
 def _tick_tracker():
     state = {"step": -1}
 
     def track(msg: can.Message) -> None:
-        if msg.arbitration_id == 0x080:
-            state["step"] = int.from_bytes(msg.data[:4], "little")
+        if _name(msg) == "HIL_Tick":
+            state["step"] = PROTOCOL.decode(msg.arbitration_id, msg.data).message.step_index
 
     return state, track
 
@@ -153,13 +162,13 @@ def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> N
 
     def tcu_hook(msg):
         tcu_track(msg)
-        if msg.arbitration_id == 0x200 and tcu_state["step"] + 1 in lost:
+        if _name(msg) == "PLANT_Driveline" and tcu_state["step"] + 1 in lost:
             return None
         return msg
 
     def ecu_hook(msg):
         ecu_track(msg)
-        if msg.arbitration_id == 0x101 and ecu_state["step"] in lost:
+        if _name(msg) == "TCU_EngineTorqueReq" and ecu_state["step"] in lost:
             return None
         return msg
 
@@ -192,19 +201,8 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
     sender = Sender(protocol)
 
     def scramble(msg):
-        if msg.arbitration_id == 0x7F0:
-            return sender.message(
-                "HIL_Truth",
-                {
-                    "TrueClutchTorque": 123.4,
-                    "TrueKissPoint": 9.0,
-                    "SlipSpeed": -600.0,
-                    "VehicleAccel": 15.0,
-                    "ClutchState": 1,
-                    "Stalled": 1,
-                    "EngagementIndex": 5,
-                },
-            )
+        if _name(msg) == "HIL_Truth":
+            return sender.message(HilTruth(123.4, 9.0, -600.0, 15.0, ClutchState.SLIPPING, True, 5))
         return msg
 
     scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])
@@ -222,7 +220,7 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
 
     def ecu_hook(msg):
         track(msg)
-        if msg.arbitration_id == 0x202 and state["step"] + 1 in lost:
+        if _name(msg) == "PLANT_Crank" and state["step"] + 1 in lost:
             return None
         return msg
 
@@ -269,12 +267,9 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
 
     def ecu_hook(msg):
         track(msg)
-        if (
-            msg.arbitration_id == 0x101 and state["step"] >= 157
-        ):  # not a multiple of 15: the counter jumps
-            decoded = protocol.decode(msg.arbitration_id, bytes(msg.data))
-            signals = {k: v for k, v in decoded.signals.items() if k not in ("CRC", "AliveCounter")}
-            return restarted.message("TCU_EngineTorqueReq", signals)
+        # from step 157 (not a multiple of 15: the counter jumps)
+        if _name(msg) == "TCU_EngineTorqueReq" and state["step"] >= 157:
+            return restarted.message(protocol.decode(msg.arbitration_id, msg.data).message)
         return msg
 
     simulate(

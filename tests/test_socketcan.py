@@ -50,7 +50,11 @@ def test_bad_frames_on_vcan0_are_rejected_not_fatal(protocol, vcan_spec) -> None
             good,
             corrupt,
             good,
-            can.Message(arbitration_id=0x202, data=b"\x00", is_extended_id=False),
+            can.Message(
+                arbitration_id=protocol.spec("PLANT_Crank").frame_id,
+                data=b"\x00",
+                is_extended_id=False,
+            ),
         ):
             tx.send(frame)
         receiver = Receiver(protocol, ["PLANT_Crank"])
