@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from hil.decode import decode_log
+from hil.inbox import STEP_S
+from hil.messages import HilTick, RunState
 from hil.metrics import LaunchSignals, Series, launch_metrics
-from hil.node import STEP_S, TICK
 from hil.protocol import Decoded, Protocol
 
 
@@ -41,14 +42,14 @@ class Trace:
 
 
 def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
-    plant_messages = set(protocol.sent_by("PLANT")) - {TICK}
+    plant_messages = set(protocol.sent_by("PLANT")) - {HilTick.NAME}
     rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
     state = {"tick": -1}
 
     def on_frame(where: str, frame: Decoded) -> None:
-        if frame.name == TICK:
-            if int(frame.signals["RunState"]) == 0:
-                state["tick"] = int(frame.signals["StepIndex"])
+        if isinstance(frame.message, HilTick):
+            if frame.message.run_state is RunState.RUNNING:
+                state["tick"] = frame.message.step_index
             return
         step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
         rows.setdefault(frame.name, []).append((max(step, 0) * STEP_S, frame.signals))

@@ -1,6 +1,8 @@
 """Per-frame cost of the message layer: encode + E2E protect (Sender.message) and
-check + decode (Receiver.accept), microseconds per frame, median of repeats, over every message
-of the DBC with the values `hil.monitor.example_signals` gives.
+check + decode (Receiver.accept), microseconds per frame (the best of the repeats: the machine's
+load only adds), over every message of the DBC with the values `hil.monitor.example_signals`
+gives. The names and dicts path of the old API and, where the protocol has them, typed
+messages.
 
     .venv/bin/python tools/codec_timeit.py [--repeat 7] [--frames 2000]
 """
@@ -8,7 +10,6 @@ of the DBC with the values `hil.monitor.example_signals` gives.
 from __future__ import annotations
 
 import argparse
-import statistics
 import timeit
 
 from hil.monitor import example_signals
@@ -38,7 +39,7 @@ def measure(repeat: int, frames: int) -> dict[str, float]:
     out = {}
     for label, fn in (("encode_us", encode), ("decode_us", decode)):
         times = timeit.repeat(fn, number=1, repeat=repeat)
-        out[label] = statistics.median(times) / n * 1e6
+        out[label] = min(times) / n * 1e6
     typed = getattr(protocol, "message_type", None)
     if typed is not None:  # the typed path, where the protocol has one
         objs = [protocol.from_signals(name, signals) for name, signals in values]
@@ -49,7 +50,7 @@ def measure(repeat: int, frames: int) -> dict[str, float]:
                 sender.message(obj)
 
         times = timeit.repeat(encode_typed, number=1, repeat=repeat)
-        out["encode_typed_us"] = statistics.median(times) / n * 1e6
+        out["encode_typed_us"] = min(times) / n * 1e6
     return out
 
 
