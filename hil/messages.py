@@ -15,12 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from enum import IntEnum
 from functools import cache
 from typing import Any, ClassVar
 
 from firmware_sim.tcu.io import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
-from hil.plant.plant import ClutchState
+from hil.values import ClutchState, RunState
 
 SIGNAL = "dbc_signal"
 
@@ -28,13 +27,6 @@ SIGNAL = "dbc_signal"
 def signal(name: str) -> Any:
     """A dataclass field carried by DBC signal `name`."""
     return dataclasses.field(metadata={SIGNAL: name})
-
-
-class RunState(IntEnum):
-    """DBC HIL_Tick.RunState."""
-
-    RUNNING = 0
-    FINISHED = 1
 
 
 class CanMessage:

@@ -4,7 +4,7 @@ A node keeps the latest valid message of each input (the `hil.inbox.Inbox`), wat
 timeouts derived from the DBC cycle times, runs its adapter's step (`hil.adapters.base`) with a
 `StepContext` and sends the typed messages it returns.
 
-Clocks (DESIGN.md section 4):
+Clocks:
 
 - ``realtime``: the node's own 10 ms task with absolute release times (no drift). Step jitter
   (release lateness) is recorded; a step that ends after the next release is a deadline miss,
@@ -31,8 +31,9 @@ import numpy as np
 
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.inbox import TIMEOUT_CYCLES, Inbox
-from hil.messages import HilTick, RunState
+from hil.messages import HilTick
 from hil.protocol import Decoded, Protocol, Receiver, Sender
+from hil.values import RunState
 from hil.wiring import SATURATED
 
 TICK = HilTick.NAME

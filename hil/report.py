@@ -17,9 +17,10 @@ import numpy as np
 
 from hil.decode import decode_log
 from hil.inbox import STEP_S
-from hil.messages import HilTick, RunState
+from hil.messages import HilTick
 from hil.metrics import LaunchSignals, Series, launch_metrics
 from hil.protocol import Decoded, Protocol
+from hil.values import RunState
 
 
 @dataclass

@@ -13,10 +13,11 @@ import pytest
 # After the firmware's enumerations move to firmware_sim/values.py only these imports change.
 from firmware_sim.ecu.params import TorqueRequestMode as EcuRequestMode
 from firmware_sim.tcu.io import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
-from hil.messages import MESSAGE_TYPES, RunState, TcuClutchCmd, as_signals
+from hil.messages import MESSAGE_TYPES, TcuClutchCmd, as_signals
 from hil.plant.plant import ClutchState
 from hil.protocol import DbcError, MessageTypeError, Protocol, Sender
 from hil.protocol.dbc import default_dbc_path
+from hil.values import RunState
 
 ENUMS: list[tuple[type[IntEnum], str, str]] = [
     (TcuState, "TCU_ClutchCmd", "TcuState"),

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
@@ -28,12 +27,9 @@ from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
 from hil.plant.params import PlantParams
 from hil.plant.road import road_load
 from hil.plant.sensors import read_sensors
+from hil.values import ClutchState
 
-
-class ClutchState(IntEnum):
-    OPEN = 0  # no contact: bearing at or below the kiss-point, no torque
-    SLIPPING = 1
-    LOCKED = 2
+__all__ = ["ClutchState", "EnergyBalance", "Plant", "PlantInputs", "PlantOutputs", "PlantTruth"]
 
 
 @dataclass(frozen=True)

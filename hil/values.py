@@ -1,0 +1,22 @@
+"""Value tables of the rig's own signals (the firmware's are in `firmware_sim`), as on the bus:
+each is checked against its DBC ``VAL_`` table when the protocol loads. Pure enumerations, so
+the message layer imports them without the plant."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class ClutchState(IntEnum):
+    """DBC HIL_Truth.ClutchState (the plant's truth)."""
+
+    OPEN = 0  # no contact: bearing at or below the kiss-point, no torque
+    SLIPPING = 1
+    LOCKED = 2
+
+
+class RunState(IntEnum):
+    """DBC HIL_Tick.RunState."""
+
+    RUNNING = 0
+    FINISHED = 1
