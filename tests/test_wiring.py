@@ -3,6 +3,7 @@ plant the same inputs for the same messages, receive timeouts included."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from firmware_sim.ecu.firmware import EcuFirmware, EcuInputs
@@ -22,6 +23,7 @@ from hil.messages import (
     TcuEngineTorqueReq,
 )
 from hil.plant.plant import Plant
+from hil.report import load_trace
 from hil.run import simulate
 from hil.scenario import load_scenario
 from hil.wiring import ecu_inputs
@@ -175,3 +177,18 @@ def test_runtime_facts_reach_an_adapter_as_its_step_context():
     ecu = EcuAdapter(load_scenario("launch_flat").ecu)
     (status,) = ecu.step(Inbox({"PLANT_Crank": 0.01}), StepContext(0, 0.0))
     assert isinstance(status, EcuEngineStatus) and status.speed_valid is False
+
+
+def test_one_vehicle_acceleration_the_10_ms_mean(tmp_path, protocol):
+    """The plant's truth, HIL_Truth on the bus and the closed loop's metrics use one definition:
+    (v(t_k) - v(t_k-1)) / 10 ms, 0 at the start."""
+    trace = run_closed_loop("launch_flat", seed=2, duration_s=2.5, quantise=True)
+    v = trace.true_vehicle_speed_m_s
+    mean = np.concatenate([[0.0], (v[1:] - v[:-1]) / trace.dt_s])
+    assert np.array_equal(trace.true_vehicle_accel_m_s2, mean)
+    assert trace.true_vehicle_accel_m_s2.max() > 0.5  # the launch accelerates the car
+    simulate(load_scenario("launch_flat", ["run.duration_s=2.5"]), tmp_path, seed=2)
+    truth = load_trace(tmp_path / "bus.log", protocol).series["HIL_Truth"]
+    # the same run on the bus (the loop sees the bus's values), HIL_Truth to 0.002 m/s^2
+    assert np.abs(truth["VehicleAccel"] - mean).max() <= 0.001 + 1e-9
+    assert truth["VehicleAccel"][0] == 0.0
