@@ -35,31 +35,20 @@ from firmware_sim.tcu.app import TcuApp, TimingStats
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.params import TcuParams
 from hil.inbox import Inbox
-from hil.messages import (
-    CanMessage,
-    DriverInput,
-    EcuEngineStatus,
-    PlantCrank,
-    PlantDriveline,
-    PlantVehicle,
-    TcuClutchCmd,
-    TcuEngineTorqueReq,
-)
+from hil.messages import CanMessage
 from hil.metrics import LaunchMetrics, LaunchSignals, Series
 from hil.metrics import launch_metrics as compute_launch_metrics
 from hil.plant.plant import Plant, PlantInputs, PlantOutputs
 from hil.protocol import Protocol
 from hil.scenario import Scenario, load_scenario
 from hil.wiring import (
-    IDENT_EVERY_STEPS,
     SATURATED,
-    ecu_inputs,
+    ecu_inputs_of,
     ecu_status,
     plant_frames,
-    plant_inputs,
-    tcu_frames,
-    tcu_ident,
-    tcu_inputs,
+    plant_inputs_of,
+    tcu_inputs_of,
+    tcu_messages,
 )
 
 __all__ = ["ClosedLoopTrace", "LaunchMetrics", "MessageHook", "launch_metrics", "run_closed_loop"]
@@ -215,9 +204,7 @@ class _Loop:
     def advance_plant(self, k: int) -> None:
         """The plant's inputs at step k (the replies of step k-1) held over its next frame."""
         inbox = self.bus.step("PLANT", k * self.dt_s)
-        self.held_plant = plant_inputs(
-            inbox.rx(EcuEngineStatus), inbox.rx(TcuClutchCmd), self.held_plant
-        )
+        self.held_plant = plant_inputs_of(inbox, self.held_plant)
         self.plant.advance(self.held_plant)
 
     def step(self, k: int, input_hook: Callable[[float, TcuInputs], TcuInputs] | None) -> _Step:
@@ -228,30 +215,15 @@ class _Loop:
             self.bus.step("PLANT", t)
         out = self.plant.sample()
         self.bus.deliver(plant_frames(out), t)
-        inbox = self.bus.step("ECU", t)
-        inputs = ecu_inputs(
-            inbox.rx(PlantCrank),
-            inbox.rx(DriverInput),
-            inbox.rx(TcuEngineTorqueReq),
-            self.held_speed_rad_s,
-        )
+        inputs = ecu_inputs_of(self.bus.step("ECU", t), self.held_speed_rad_s)
         self.held_speed_rad_s = inputs.engine_speed_rad_s
         ecu_out = self.ecu.step(inputs)
         self.bus.deliver([ecu_status(ecu_out)], t)
-        inbox = self.bus.step("TCU", t)
-        tcu_in = tcu_inputs(
-            inbox.rx(EcuEngineStatus),
-            inbox.rx(PlantDriveline),
-            inbox.rx(PlantVehicle),
-            inbox.rx(DriverInput),
-        )
+        tcu_in = tcu_inputs_of(self.bus.step("TCU", t))
         if input_hook is not None:
             tcu_in = input_hook(out.time_s, tcu_in)
         tcu_out = self.tcu.step(tcu_in)
-        frames: list[CanMessage] = list(tcu_frames(tcu_out, tcu_out.step_time_us, 0))
-        if k % IDENT_EVERY_STEPS == 0:
-            frames.append(tcu_ident(tcu_out))
-        self.bus.deliver(frames, t)
+        self.bus.deliver(tcu_messages(tcu_out, k, tcu_out.step_time_us, 0), t)
         return _Step(out, ecu_out, tcu_out, self.tcu.engine_torque_setpoint_nm)
 
 

@@ -23,8 +23,9 @@ from typing import NamedTuple
 from firmware_sim.ecu.firmware import EcuInputs, EcuOutputs
 from firmware_sim.ecu.params import TorqueRequestMode as EcuRequestMode
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
-from hil.inbox import Rx
+from hil.inbox import Inbox, Rx
 from hil.messages import (
+    CanMessage,
     DriverInput,
     EcuEngineStatus,
     HilTruth,
@@ -89,6 +90,13 @@ def ecu_inputs(
     )
 
 
+def ecu_inputs_of(inbox: Inbox, held_speed_rad_s: float) -> EcuInputs:
+    """`ecu_inputs` of the ECU's inbox at its step."""
+    return ecu_inputs(
+        inbox.rx(PlantCrank), inbox.rx(DriverInput), inbox.rx(TcuEngineTorqueReq), held_speed_rad_s
+    )
+
+
 def ecu_status(out: EcuOutputs) -> EcuEngineStatus:
     return EcuEngineStatus(
         idle_active=out.idle_active,
@@ -131,6 +139,27 @@ def tcu_inputs(
         vehicle_valid=vehicle.valid,
         driver_valid=driver.valid,
     )
+
+
+def tcu_inputs_of(inbox: Inbox) -> TcuInputs:
+    """`tcu_inputs` of the TCU's inbox at its step."""
+    return tcu_inputs(
+        inbox.rx(EcuEngineStatus),
+        inbox.rx(PlantDriveline),
+        inbox.rx(PlantVehicle),
+        inbox.rx(DriverInput),
+    )
+
+
+def tcu_messages(
+    out: TcuOutputs, step_index: int, step_time_us: float, deadline_misses: int
+) -> list[CanMessage]:
+    """What the TCU sends at step `step_index`: `TcuFrames`, then TCU_IdentStatus every
+    `IDENT_EVERY_STEPS` steps."""
+    messages: list[CanMessage] = list(tcu_frames(out, step_time_us, deadline_misses))
+    if step_index % IDENT_EVERY_STEPS == 0:
+        messages.append(tcu_ident(out))
+    return messages
 
 
 class TcuFrames(NamedTuple):
@@ -199,6 +228,11 @@ def plant_inputs(
         if clutch_cmd.valid and clutch_cmd.message is not None
         else held.throwout_cmd_mm,
     )
+
+
+def plant_inputs_of(inbox: Inbox, held: PlantInputs) -> PlantInputs:
+    """`plant_inputs` of the plant's inbox at its step."""
+    return plant_inputs(inbox.rx(EcuEngineStatus), inbox.rx(TcuClutchCmd), held)
 
 
 class PlantFrames(NamedTuple):

@@ -5,8 +5,7 @@ from __future__ import annotations
 from firmware_sim.ecu.firmware import EcuFirmware
 from firmware_sim.ecu.params import EcuParams
 from hil.adapters.base import Adapter, Frames, Inbox, StepContext
-from hil.messages import DriverInput, PlantCrank, TcuEngineTorqueReq
-from hil.wiring import ecu_inputs, ecu_status
+from hil.wiring import ecu_inputs_of, ecu_status
 
 
 class EcuAdapter(Adapter):
@@ -17,11 +16,6 @@ class EcuAdapter(Adapter):
         self._speed_rad_s = params.idle_speed_rad_s  # last valid crank speed
 
     def step(self, inbox: Inbox, ctx: StepContext) -> Frames:
-        inputs = ecu_inputs(
-            inbox.rx(PlantCrank),
-            inbox.rx(DriverInput),
-            inbox.rx(TcuEngineTorqueReq),
-            self._speed_rad_s,
-        )
+        inputs = ecu_inputs_of(inbox, self._speed_rad_s)
         self._speed_rad_s = inputs.engine_speed_rad_s
         return [ecu_status(self.firmware.step(inputs))]

@@ -8,10 +8,9 @@ them with the driver inputs and the truth frame (`hil.wiring`).
 from __future__ import annotations
 
 from hil.adapters.base import STEP_S, Adapter, Frames, Inbox, StepContext
-from hil.messages import EcuEngineStatus, TcuClutchCmd
 from hil.plant.params import PlantParams
 from hil.plant.plant import Plant, PlantInputs
-from hil.wiring import plant_frames, plant_inputs
+from hil.wiring import plant_frames, plant_inputs_of
 
 
 class PlantAdapter(Adapter):
@@ -28,6 +27,6 @@ class PlantAdapter(Adapter):
 
     def step(self, inbox: Inbox, ctx: StepContext) -> Frames:
         if ctx.step_index > 0:
-            self._held = plant_inputs(inbox.rx(EcuEngineStatus), inbox.rx(TcuClutchCmd), self._held)
+            self._held = plant_inputs_of(inbox, self._held)
             self.plant.advance(self._held)
         return list(plant_frames(self.plant.sample()))

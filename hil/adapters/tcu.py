@@ -10,8 +10,7 @@ from __future__ import annotations
 from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.params import TcuParams
 from hil.adapters.base import Adapter, Frames, Inbox, StepContext
-from hil.messages import DriverInput, EcuEngineStatus, PlantDriveline, PlantVehicle
-from hil.wiring import IDENT_EVERY_STEPS, tcu_frames, tcu_ident, tcu_inputs
+from hil.wiring import tcu_inputs_of, tcu_messages
 
 
 class TcuAdapter(Adapter):
@@ -22,14 +21,5 @@ class TcuAdapter(Adapter):
         self.app = TcuApp(params)
 
     def step(self, inbox: Inbox, ctx: StepContext) -> Frames:
-        inputs = tcu_inputs(
-            inbox.rx(EcuEngineStatus),
-            inbox.rx(PlantDriveline),
-            inbox.rx(PlantVehicle),
-            inbox.rx(DriverInput),
-        )
-        out = self.app.step(inputs)
-        frames: Frames = list(tcu_frames(out, out.step_time_us, ctx.deadline_misses))
-        if ctx.step_index % IDENT_EVERY_STEPS == 0:
-            frames.append(tcu_ident(out))
-        return frames
+        out = self.app.step(tcu_inputs_of(inbox))
+        return tcu_messages(out, ctx.step_index, out.step_time_us, ctx.deadline_misses)
