@@ -1,15 +1,17 @@
-"""The identification batches of Figs. 1-3: the trust region (TR) against Levenberg-Marquardt
-(LM) on seeded synthetic slip phases at the paper's noise levels.
+"""The identification batches of Figs. 1-3: the firmware's trust region (TR), Algorithm 1 as
+written (A1) and Levenberg-Marquardt (LM) on seeded synthetic slip phases at the paper's noise
+levels.
 
 - `engagement_batch` / `identify_batch` / `summarise_batch`: `trials` slip phases per noise
   setting, each identified from both worst-case starts (the bounds l_lo and l_up of (17)) by
-  `trust_region_kisspoint` (one run on the whole slip phase) and by `lm_kisspoint` on the same
-  data: iterations (TR: subproblems (19) solved; LM: Jacobian evaluations), RMSE of the final
-  estimate against the truth, failures (|error| > tolerance_mm).
+  `trust_region_kisspoint` (one run on the whole slip phase), by `algorithm1_kisspoint` and by
+  `lm_kisspoint` on the same data: iterations (TR, A1: subproblems (19) whose step was tried;
+  LM: Jacobian evaluations), RMSE of the final estimate against the truth, failures
+  (|error| > tolerance_mm). A1 also runs with every choice of `RADIUS_CHOICES`.
 - `run_sequence` / `summarise_sequences`: sequences of `engagements` launches (Algorithm 1's
   joint structure): the streaming `KissPointIdentifier` keeps its estimate from one engagement
-  to the next (`reset_window` between engagements); LM is warm-started from its own previous
-  estimate; both start the first engagement at a bound.
+  to the next (`reset_window` between engagements); A1 and LM are warm-started from their own
+  previous estimate, one run per engagement; all start the first engagement at a bound.
 - `lm_iterates_mm`: the LM iterates, for the figures.
 
 Seeding (so anyone can regenerate one number by hand): the batch of setting i (0, 1, 2 for
@@ -37,6 +39,7 @@ from firmware_sim.tcu.kisspoint import (
     select_samples,
     trust_region_kisspoint,
 )
+from hil.paper.algorithm1 import RADIUS_CHOICES, Algorithm1Params, algorithm1_kisspoint
 from hil.paper.config import PAPER_FIGURES, PaperFigure, ReproduceConfig
 from hil.paper.identdata import EngagementData, NoiseSetting, make_engagement_data
 from hil.paper.kisspoint_lm import lm_kisspoint
@@ -44,6 +47,7 @@ from hil.paper.records import MethodStats, RunRecord, SequenceRecord, SequenceSu
 
 __all__ = [
     "engagement_batch",
+    "identify_a1",
     "identify_batch",
     "identify_lm",
     "identify_tr",
@@ -112,6 +116,24 @@ def identify_tr(data: EngagementData, start_mm: float, config: ReproduceConfig) 
     )
 
 
+def identify_a1(
+    data: EngagementData,
+    start_mm: float,
+    config: ReproduceConfig,
+    params: Algorithm1Params | None = None,
+) -> IdentResult:
+    """Algorithm 1 as written on the same data, model and bounds as `identify_tr`."""
+    return algorithm1_kisspoint(
+        data.x_mm,
+        data.slip_rad_s,
+        data.torque_hat_nm,
+        start_mm,
+        config.ident,
+        config.clutch,
+        config.algorithm1 if params is None else params,
+    )
+
+
 def identify_lm(data: EngagementData, start_mm: float, config: ReproduceConfig) -> IdentResult:
     """The Levenberg-Marquardt baseline on the same data, model and bounds as `identify_tr`."""
     return lm_kisspoint(
@@ -127,12 +149,16 @@ def identify_lm(data: EngagementData, start_mm: float, config: ReproduceConfig) 
 def identify_batch(
     batch: Sequence[tuple[float, float, EngagementData]], config: ReproduceConfig
 ) -> list[RunRecord]:
-    """Both methods from both worst-case starts on every slip phase of a batch."""
+    """The three methods from both worst-case starts on every slip phase of a batch."""
     records = []
     for trial, (kiss, ramp_end, data) in enumerate(batch):
         for start in config.starts_mm:
             tr = identify_tr(data, start, config)
+            a1 = identify_a1(data, start, config)
             lm = identify_lm(data, start, config)
+            choices = tuple(
+                identify_a1(data, start, config, p).estimate_mm for _, p in RADIUS_CHOICES
+            )
             records.append(
                 RunRecord(
                     trial=trial,
@@ -145,6 +171,11 @@ def identify_batch(
                     tr_status=tr.status.name,
                     tr_settle_iterations=_settle_iterations(tr.history_mm, config.tolerance_mm),
                     tr_history_mm=tr.history_mm,
+                    a1_estimate_mm=a1.estimate_mm,
+                    a1_iterations=a1.iterations,
+                    a1_status=a1.status.name,
+                    a1_history_mm=a1.history_mm,
+                    a1_choice_estimates_mm=choices,
                     lm_estimate_mm=lm.estimate_mm,
                     lm_iterations=lm.iterations,
                     lm_function_evals=lm.n_function_evals,
@@ -157,18 +188,26 @@ def identify_batch(
 def method_stats(
     errors_mm: Sequence[float], iterations: Sequence[int] | None, tolerance_mm: float
 ) -> MethodStats:
-    """RMSE, max |error|, failures (|error| > tolerance) and iteration median/max."""
+    """RMSE, max |error|, failures (|error| > tolerance) and iteration min/median/max (of all
+    runs, and of the runs that did not fail)."""
     e = np.abs(np.asarray(errors_mm, dtype=float))
     if e.size == 0:
         raise ValueError("method_stats needs at least one error")
     its = None if iterations is None else np.asarray(iterations, dtype=int)
+    ok = e <= tolerance_mm
+    success = None
+    if its is not None and np.any(ok):
+        good = its[ok]
+        success = (int(np.min(good)), float(np.median(good)), int(np.max(good)))
     return MethodStats(
         n=int(e.size),
         rmse_mm=float(math.sqrt(float(np.mean(e**2)))),
         max_abs_error_mm=float(np.max(e)),
-        failures=int(np.count_nonzero(e > tolerance_mm)),
+        failures=int(np.count_nonzero(~ok)),
         iterations_median=None if its is None else float(np.median(its)),
         iterations_max=None if its is None else int(np.max(its)),
+        iterations_min=None if its is None else int(np.min(its)),
+        success_iterations=success,
     )
 
 
@@ -182,11 +221,15 @@ def summarise_batch(
     tol = config.tolerance_mm
 
     def stats(rs: Sequence[RunRecord], method: str) -> MethodStats:
-        if method == "tr":
-            return method_stats([r.tr_error_mm for r in rs], [r.tr_iterations for r in rs], tol)
-        return method_stats([r.lm_error_mm for r in rs], [r.lm_iterations for r in rs], tol)
+        errors = [getattr(r, f"{method}_error_mm") for r in rs]
+        return method_stats(errors, [getattr(r, f"{method}_iterations") for r in rs], tol)
+
+    def failures(rs: Sequence[RunRecord], method: str) -> int:
+        return sum(1 for r in rs if abs(getattr(r, f"{method}_error_mm")) > tol)
 
     by_start = {_start_key(s): [r for r in runs if r.start_mm == s] for s in config.starts_mm}
+    flat = [r for r in runs if r.start_flat]
+    differ = [r for r in runs if abs(r.tr_estimate_mm - r.a1_estimate_mm) > tol]
     return SettingBatch(
         figure=figure,
         runs=tuple(runs),
@@ -198,12 +241,20 @@ def summarise_batch(
             [r.tr_error_mm for r in runs], [r.tr_settle_iterations for r in runs], tol
         ),
         tr_all_converged=all(r.tr_status == IdentStatus.CONVERGED.name for r in runs),
-        lm_failures_from_flat_start=sum(
-            1 for r in runs if r.start_flat and abs(r.lm_error_mm) > tol
-        ),
+        lm_failures_from_flat_start=failures(flat, "lm"),
         lm_failures_at_start=sum(
             1 for r in runs if r.lm_estimate_mm == r.start_mm and abs(r.lm_error_mm) > tol
         ),
+        a1=stats(runs, "a1"),
+        a1_by_start={k: stats(v, "a1") for k, v in by_start.items()},
+        a1_all_converged=all(r.a1_status == IdentStatus.CONVERGED.name for r in runs),
+        a1_failures_from_flat_start=failures(flat, "a1"),
+        a1_choice_failures={
+            label: sum(1 for r in runs if abs(r.a1_choice_estimates_mm[i] - r.kiss_true_mm) > tol)
+            for i, (label, _) in enumerate(RADIUS_CHOICES)
+        },
+        tr_a1_differ=len(differ),
+        tr_a1_differ_flat=sum(1 for r in differ if r.start_flat),
     )
 
 
@@ -221,8 +272,9 @@ def run_sequence(
     records = []
     for start in config.starts_mm:
         ident = KissPointIdentifier(config.ident, config.clutch, initial_mm=start)
-        lm_estimate = start
+        lm_estimate = a1_estimate = start
         tr_est, tr_it, tr_runs, tr_upd, lm_est, lm_it = [], [], [], [], [], []
+        a1_est, a1_it = [], []
         for _, _, data in engagements:
             ident.reset_window()
             iterations = runs = updated = 0
@@ -236,6 +288,10 @@ def run_sequence(
             tr_it.append(iterations)
             tr_runs.append(runs)
             tr_upd.append(updated)
+            a1 = identify_a1(data, a1_estimate, config)
+            a1_estimate = a1.estimate_mm
+            a1_est.append(a1.estimate_mm)
+            a1_it.append(a1.iterations)
             lm = identify_lm(data, lm_estimate, config)
             lm_estimate = lm.estimate_mm
             lm_est.append(lm.estimate_mm)
@@ -250,6 +306,8 @@ def run_sequence(
                 tr_iterations=tuple(tr_it),
                 tr_slot_runs=tuple(tr_runs),
                 tr_slots_updated=tuple(tr_upd),
+                a1_estimates_mm=tuple(a1_est),
+                a1_iterations=tuple(a1_it),
                 lm_estimates_mm=tuple(lm_est),
                 lm_iterations=tuple(lm_it),
             )
@@ -262,28 +320,26 @@ def summarise_sequences(
 ) -> SequenceSummary:
     tol = config.tolerance_mm
 
-    def errors(method: str, first_only: bool) -> list[float]:
-        out = []
+    def stats(method: str, first_only: bool) -> MethodStats:
+        errors: list[float] = []
+        its: list[int] = []
         for r in records:
-            est = r.tr_estimates_mm if method == "tr" else r.lm_estimates_mm
+            est = getattr(r, f"{method}_estimates_mm")
             pairs = list(zip(est, r.kiss_true_mm, strict=True))
-            out += [e - k for e, k in (pairs[:1] if first_only else pairs)]
-        return out
-
-    def iters(method: str, first_only: bool) -> list[int]:
-        out: list[int] = []
-        for r in records:
-            its = r.tr_iterations if method == "tr" else r.lm_iterations
-            out += list(its[:1] if first_only else its)
-        return out
+            errors += [e - k for e, k in (pairs[:1] if first_only else pairs)]
+            runs = getattr(r, f"{method}_iterations")
+            its += list(runs[:1] if first_only else runs)
+        return method_stats(errors, its, tol)
 
     return SequenceSummary(
         figure=figure,
         records=tuple(records),
-        tr=method_stats(errors("tr", False), iters("tr", False), tol),
-        lm=method_stats(errors("lm", False), iters("lm", False), tol),
-        tr_after_first=method_stats(errors("tr", True), iters("tr", True), tol),
-        lm_after_first=method_stats(errors("lm", True), iters("lm", True), tol),
+        tr=stats("tr", False),
+        lm=stats("lm", False),
+        tr_after_first=stats("tr", True),
+        lm_after_first=stats("lm", True),
+        a1=stats("a1", False),
+        a1_after_first=stats("a1", True),
     )
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.kisspoint import IdentParams
+from hil.paper.algorithm1 import Algorithm1Params
 from hil.paper.identdata import PAPER_NOISE_SETTINGS, NoiseSetting
 
 __all__ = ["PAPER_FIGURES", "PaperFigure", "ReproduceConfig"]
@@ -73,7 +74,8 @@ class ReproduceConfig:
     tolerance_mm: an estimate further than this from the truth is a failure [mm].
     figure_engagements: batch engagements overlaid in Fig. 1.
     scenario: closed-loop scenario for Figs. 5, 6; skip_closed_loop: do not run it.
-    ident: identification parameters (bounds, window, slot, tolerances) of both methods.
+    ident: identification parameters (bounds, window, slot, tolerances) of every method.
+    algorithm1: the choices Algorithm 1 as written leaves open (`hil.paper.algorithm1`).
     clutch: clutch map of the identification model (and of the data generator).
     """
 
@@ -90,6 +92,7 @@ class ReproduceConfig:
     scenario: str = "launch_flat"
     skip_closed_loop: bool = False
     ident: IdentParams = dataclasses.field(default_factory=IdentParams)
+    algorithm1: Algorithm1Params = dataclasses.field(default_factory=Algorithm1Params)
     clutch: ClutchMapParams = dataclasses.field(default_factory=ClutchMapParams)
 
     def __post_init__(self) -> None:

@@ -29,10 +29,13 @@ class RunRecord:
 
     trial: index in the batch; start_mm: the worst-case start [mm]; kiss_true_mm: the truth
     [mm]; ramp_end_mm: end of the throwout ramp [mm]; start_flat: the objective is flat at the
-    start (no usable sample beyond it: zero gradient); tr_*/lm_*: estimate [mm], iterations
-    (TR: subproblems (19); LM: Jacobian evaluations), status; tr_settle_iterations: first
-    iteration after which every TR iterate is within tolerance_mm of the final estimate;
-    tr_history_mm: the TR iterates [mm].
+    start (no usable sample beyond it: zero gradient); tr_* (the firmware's trust region),
+    a1_* (Algorithm 1 as written, `hil.paper.algorithm1`), lm_* (Levenberg-Marquardt):
+    estimate [mm], iterations (TR, A1: subproblems (19) whose step was tried; LM: Jacobian
+    evaluations), status; tr_settle_iterations: first iteration after which every TR iterate is
+    within tolerance_mm of the final estimate; tr_history_mm / a1_history_mm: the iterates [mm];
+    a1_choice_estimates_mm: Algorithm 1's estimate for each choice of `algorithm1.RADIUS_CHOICES` (where
+    in the intervals of step 8.3 the radius goes) [mm].
     """
 
     trial: int
@@ -45,6 +48,11 @@ class RunRecord:
     tr_status: str
     tr_settle_iterations: int
     tr_history_mm: tuple[float, ...]
+    a1_estimate_mm: float
+    a1_iterations: int
+    a1_status: str
+    a1_history_mm: tuple[float, ...]
+    a1_choice_estimates_mm: tuple[float, ...]
     lm_estimate_mm: float
     lm_iterations: int
     lm_function_evals: int
@@ -53,6 +61,10 @@ class RunRecord:
     @property
     def tr_error_mm(self) -> float:
         return self.tr_estimate_mm - self.kiss_true_mm
+
+    @property
+    def a1_error_mm(self) -> float:
+        return self.a1_estimate_mm - self.kiss_true_mm
 
     @property
     def lm_error_mm(self) -> float:
@@ -65,7 +77,9 @@ class MethodStats:
 
     n: runs; rmse_mm: root mean square error of the final estimates [mm]; max_abs_error_mm
     [mm]; failures: runs with |error| > tolerance [-]; iterations_median / iterations_max:
-    iterations per run [-] (None where not counted).
+    iterations per run [-] (None where not counted); iterations_min: the fewest [-];
+    success_iterations: iterations (min, median, max) over the runs that did not fail (None
+    when every run failed or iterations are not counted).
     """
 
     n: int
@@ -74,11 +88,21 @@ class MethodStats:
     failures: int
     iterations_median: float | None
     iterations_max: int | None
+    iterations_min: int | None = None
+    success_iterations: tuple[int, float, int] | None = None
 
 
 @dataclass(frozen=True)
 class SettingBatch:
-    """The batch of one paper figure: per-start and pooled statistics and every run."""
+    """The batch of one paper figure: per-start and pooled statistics and every run.
+
+    tr / a1 / lm: the firmware's trust region, Algorithm 1 as written, Levenberg-Marquardt;
+    *_failures_from_flat_start: failures of runs that start on a flat objective;
+    lm_failures_at_start: LM failures that end exactly at their start; a1_choice_failures:
+    Algorithm 1's failures for each choice of `algorithm1.RADIUS_CHOICES` (label -> failures);
+    tr_a1_differ / tr_a1_differ_flat: runs where the firmware's and Algorithm 1's estimates
+    differ by more than tolerance_mm, and of those the runs that start on a flat objective.
+    """
 
     figure: PaperFigure
     runs: tuple[RunRecord, ...]
@@ -90,6 +114,13 @@ class SettingBatch:
     tr_all_converged: bool
     lm_failures_from_flat_start: int
     lm_failures_at_start: int
+    a1: MethodStats
+    a1_by_start: dict[str, MethodStats]
+    a1_all_converged: bool
+    a1_failures_from_flat_start: int
+    a1_choice_failures: dict[str, int]
+    tr_a1_differ: int
+    tr_a1_differ_flat: int
 
 
 @dataclass(frozen=True)
@@ -99,8 +130,9 @@ class SequenceRecord:
     kiss_true_mm: truth per engagement [mm]; tr_estimates_mm: the streaming identifier's
     estimate at the end of each engagement [mm]; tr_iterations: its TR iterations summed over
     the engagement's slots; tr_slot_runs / tr_slots_updated: slots run and slots whose result
-    updated the estimate; lm_estimates_mm / lm_iterations: LM warm-started from its previous
-    estimate, one run per engagement.
+    updated the estimate; a1_estimates_mm / a1_iterations and lm_estimates_mm / lm_iterations:
+    Algorithm 1 as written and LM, each warm-started from its own previous estimate, one run
+    per engagement.
     """
 
     sequence: int
@@ -111,6 +143,8 @@ class SequenceRecord:
     tr_iterations: tuple[int, ...]
     tr_slot_runs: tuple[int, ...]
     tr_slots_updated: tuple[int, ...]
+    a1_estimates_mm: tuple[float, ...]
+    a1_iterations: tuple[int, ...]
     lm_estimates_mm: tuple[float, ...]
     lm_iterations: tuple[int, ...]
 
@@ -125,6 +159,8 @@ class SequenceSummary:
     lm: MethodStats
     tr_after_first: MethodStats
     lm_after_first: MethodStats
+    a1: MethodStats
+    a1_after_first: MethodStats
 
 
 @dataclass(frozen=True)
