@@ -42,7 +42,7 @@ below x_cls - xcls_margin_mm), so all three minimise the same objective on the s
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -151,10 +151,56 @@ class _State:
     h: float
 
 
-def _evaluate(c: float, window: IdentWindow, clutch: ClutchMapParams, x_cls: float) -> _State:
-    r, j = kisspoint_residuals_nm(c, window, clutch, x_cls)
-    t2 = kisspoint_second_derivative(c, window, x_cls)
-    return _State(c, 0.5 * float(r @ r), float(r @ j), float(j @ j + r @ t2))
+@dataclass
+class _Trace:
+    """Iterates c_1, c_2, ...; and per iteration R_k, s_k and r_k (NaN: undefined)."""
+
+    history: list[float]
+    radii: list[float] = field(default_factory=list)
+    steps: list[float] = field(default_factory=list)
+    ratios: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """The fixed data of one run: the selected samples, the model and the bounds."""
+
+    window: IdentWindow
+    clutch: ClutchMapParams
+    x_cls: float
+    ident: IdentParams
+
+    def evaluate(self, c: float) -> _State:
+        """f, g_k and the exact H_k of (18) at c."""
+        r, j = kisspoint_residuals_nm(c, self.window, self.clutch, self.x_cls)
+        t2 = kisspoint_second_derivative(c, self.window, self.x_cls)
+        return _State(c, 0.5 * float(r @ r), float(r @ j), float(j @ j + r @ t2))
+
+    def result(
+        self, c: float, status: IdentStatus, trace: _Trace, nfev: int, message: str
+    ) -> IdentResult:
+        if self.window.n:
+            r, j = kisspoint_residuals_nm(c, self.window, self.clutch, self.x_cls)
+            rms, std = residual_rms_and_std_mm(r, j)
+        else:
+            rms, std = math.nan, math.inf
+        return IdentResult(
+            estimate_mm=c,
+            status=status,
+            iterations=len(trace.steps),
+            history_mm=tuple(trace.history),
+            radius_history_mm=tuple(trace.radii),
+            step_history_mm=tuple(trace.steps),
+            ratio_history=tuple(trace.ratios),
+            residual_rms_nm=rms,
+            estimate_std_mm=std,
+            n_samples=self.window.n,
+            n_function_evals=nfev,
+            n_jacobian_evals=nfev,
+            at_bound=c <= self.ident.lower_mm or c >= self.ident.upper_mm,
+            start_mm=trace.history[0],
+            message=message,
+        )
 
 
 def algorithm1_kisspoint(
@@ -175,76 +221,37 @@ def algorithm1_kisspoint(
     ident = IdentParams() if ident is None else ident
     clutch = ClutchMapParams() if clutch is None else clutch
     params = Algorithm1Params() if params is None else params
-    lo, up, x_cls = ident.lower_mm, ident.upper_mm, ident.x_cls(clutch)
+    lo, up = ident.lower_mm, ident.upper_mm
     start = require_finite("start_mm", start_mm)
     require(lo <= start <= up, "start_mm", start, f"lie in the bounds [{lo}, {up}] mm")
     window = select_samples(x_mm, slip_rad_s, torque_hat_nm, ident, clutch)
-    history, radii, steps, ratios = [start], [], [], []
+    problem = _Problem(window, clutch, ident.x_cls(clutch), ident)
+    trace = _Trace([start])
     if window.n == 0:
-        return _result(window, clutch, x_cls, ident, start, IdentStatus.NO_DATA,
-                       (history, radii, steps, ratios), 0, "no usable samples")
-    state = _evaluate(start, window, clutch, x_cls)
+        return problem.result(start, IdentStatus.NO_DATA, trace, 0, "no usable samples")
+    state = problem.evaluate(start)
     radius, nfev = ident.initial_radius_mm, 1
     status, message = IdentStatus.MAX_ITERATIONS, f"not converged in {params.max_iterations}"
-    while len(steps) < params.max_iterations:
+    while len(trace.steps) < params.max_iterations:
         s = solve_subproblem(state.g, state.h, radius)  # 8.1
         if abs(s) <= ident.step_tol_mm:
             status = IdentStatus.CONVERGED
-            message = (
-                "stationary: zero gradient and Hessian (flat objective), s = 0"
-                if state.g == 0.0 and state.h == 0.0
-                else "step of (19) below tol"
-            )
+            flat = state.g == 0.0 and state.h == 0.0
+            message = "stationary: flat objective (g = H = 0), s = 0" if flat else "step below tol"
             break
         psi = state.g * s + 0.5 * state.h * s * s
         trial = state.c + s
+        ratio = math.nan  # (20): outside [l_lo, l_up] the step is kept out, er not evaluated
         if lo <= trial <= up:
-            trial_state = _evaluate(trial, window, clutch, x_cls)
+            trial_state = problem.evaluate(trial)
             nfev += 1
-            ratio = (state.f - trial_state.f) / -psi if psi < 0.0 else math.nan
+            if psi < 0.0:
+                ratio = (state.f - trial_state.f) / -psi
             if trial_state.f < state.f:  # 8.2, (20)
                 state = trial_state
-        else:
-            ratio = math.nan  # (20): outside [l_lo, l_up], kept out, er not evaluated
-        radii.append(radius)
-        steps.append(s)
-        ratios.append(ratio)
-        history.append(state.c)
+        trace.radii.append(radius)
+        trace.steps.append(s)
+        trace.ratios.append(ratio)
+        trace.history.append(state.c)
         radius = new_radius(radius, s, ratio, params)  # 8.3
-    return _result(window, clutch, x_cls, ident, state.c, status,
-                   (history, radii, steps, ratios), nfev, message)
-
-
-def _result(
-    window: IdentWindow,
-    clutch: ClutchMapParams,
-    x_cls: float,
-    ident: IdentParams,
-    c: float,
-    status: IdentStatus,
-    trace: tuple[list[float], list[float], list[float], list[float]],
-    nfev: int,
-    message: str,
-) -> IdentResult:
-    history, radii, steps, ratios = trace
-    if window.n:
-        rms, std = residual_rms_and_std_mm(*kisspoint_residuals_nm(c, window, clutch, x_cls))
-    else:
-        rms, std = math.nan, math.inf
-    return IdentResult(
-        estimate_mm=c,
-        status=status,
-        iterations=len(steps),
-        history_mm=tuple(history),
-        radius_history_mm=tuple(radii),
-        step_history_mm=tuple(steps),
-        ratio_history=tuple(ratios),
-        residual_rms_nm=rms,
-        estimate_std_mm=std,
-        n_samples=window.n,
-        n_function_evals=nfev,
-        n_jacobian_evals=nfev,
-        at_bound=c <= ident.lower_mm or c >= ident.upper_mm,
-        start_mm=history[0],
-        message=message,
-    )
+    return problem.result(state.c, status, trace, nfev, message)
