@@ -1,5 +1,8 @@
 """The figures of the identification batches: Fig. 1 (estimate vs. iteration) and Figs. 2, 3
-(estimate across engagements), drawn on matplotlib's Agg canvas (no pyplot state)."""
+(estimate across engagements), drawn on matplotlib's Agg canvas (no pyplot state).
+
+Three methods: the firmware's trust region (TR), Algorithm 1 as written (A1) and
+Levenberg-Marquardt (LM)."""
 
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
-from hil.paper.batches import identify_tr, lm_iterates_mm
+from hil.paper.batches import identify_a1, identify_tr, lm_iterates_mm
 from hil.paper.config import ReproduceConfig
 from hil.paper.identdata import EngagementData
 from hil.paper.records import (
@@ -27,6 +30,12 @@ from hil.paper.records import (
 __all__ = ["figure_info", "plot_fig1", "plot_sequence_figure", "save_figure"]
 
 _START_COLOURS = ("C0", "C3")  # Figs. 2, 3: one colour per worst-case start
+_METHODS = (  # key, name, line style, colour in panel (c)
+    ("tr", "firmware trust region", "-o", "C0"),
+    ("a1", "Algorithm 1 as written", "-.^", "C2"),
+    ("lm", "Levenberg-Marquardt", "--s", "C3"),
+)
+_ERROR_FLOOR_MM = 1e-5  # |error| drawn at least this on the log scale of panel (c)
 
 
 def _new_figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Figure, np.ndarray]:
@@ -57,13 +66,6 @@ def _integer_ticks(ax: Any) -> None:
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))
 
 
-def _summary_text(label: str, tr: MethodStats, lm: MethodStats) -> str:
-    return (
-        f"{label}:\nTR failures {tr.failures}/{tr.n}, RMSE {tr.rmse_mm:.4f} mm\n"
-        f"LM failures {lm.failures}/{lm.n}, RMSE {lm.rmse_mm:.4f} mm"
-    )
-
-
 def _annotate(ax: Any, text: str) -> None:
     ax.text(
         0.99,
@@ -82,29 +84,34 @@ def plot_fig1(
     data: Sequence[tuple[float, float, EngagementData]],
     config: ReproduceConfig,
 ) -> Figure:
-    """Fig. 1: kiss-point estimate versus iteration, TR and LM side by side, both starts.
+    """Fig. 1: kiss-point estimate versus iteration, TR, A1 and LM side by side, both starts.
 
-    The first `figure_engagements` slip phases of the batch, each from both bounds; the truth of
-    each as a dotted line of its colour; the whole batch's failures and RMSE in a box.
+    The first `figure_engagements` slip phases of the batch (the last replaced by the first one
+    with a flat start, if none of them has one), each from both bounds; the truth of each as a
+    dotted line of its colour; the whole batch's failures and RMSE in a box.
     """
     setting = batch.figure.setting
-    fig, axes = _new_figure(1, 2, (12.0, 5.6))
-    ax_tr, ax_lm = axes[0]
-    n = min(config.figure_engagements, len(data))
-    for i in range(n):
+    fig, axes = _new_figure(1, 3, (16.0, 5.6))
+    ax_tr, ax_a1, ax_lm = axes[0]
+    for slot, i in enumerate(_fig1_trials(batch, min(config.figure_engagements, len(data)))):
         kiss, _, d = data[i]
-        colour = f"C{i % 10}"
+        colour = f"C{slot % 10}"
         for start, style in zip(config.starts_mm, ("-o", "--s"), strict=True):
-            hist = next(r.tr_history_mm for r in batch.runs if r.trial == i and r.start_mm == start)
+            run = next(r for r in batch.runs if r.trial == i and r.start_mm == start)
             label = f"engagement {i + 1}, start {start:g} mm"
-            ax_tr.plot(range(len(hist)), hist, style, color=colour, markersize=3, label=label)
-            lm_hist = lm_iterates_mm(d, start, config)
-            ax_lm.plot(range(len(lm_hist)), lm_hist, style, color=colour, markersize=3)
-        for ax in (ax_tr, ax_lm):
+            for ax, hist in (
+                (ax_tr, run.tr_history_mm),
+                (ax_a1, run.a1_history_mm),
+                (ax_lm, lm_iterates_mm(d, start, config)),
+            ):
+                _iterates(ax, hist, style, colour, label if ax is ax_tr else None)
+        for ax in (ax_tr, ax_a1, ax_lm):
             ax.axhline(kiss, color=colour, linewidth=0.9, linestyle=":")
     ax_tr.plot([], [], ":", color="k", label="truth (dotted, colour of its engagement)")
+    ax_tr.plot([], [], **_STUCK, color="k", label=_STUCK_LABEL)
     for ax, title, xlabel in (
-        (ax_tr, "proposed trust-region method (17)-(20)", "iteration k (subproblems (19)) [-]"),
+        (ax_tr, "firmware trust region (17)-(20) + probe", "iteration k (subproblems (19)) [-]"),
+        (ax_a1, "Algorithm 1 as written (17)-(20)", "iteration k (subproblems (19)) [-]"),
         (ax_lm, "Levenberg-Marquardt baseline", "iteration k (Jacobian evaluations) [-]"),
     ):
         _bounds(ax, config)
@@ -113,8 +120,11 @@ def plot_fig1(
         ax.set_xlabel(xlabel)
         ax.set_ylabel("kiss-point estimate x_cnt [mm]")
         ax.grid(True, alpha=0.3)
+    ax_a1.sharey(ax_tr)
     ax_lm.sharey(ax_tr)
-    _annotate(ax_lm, _summary_text(f"whole batch ({batch.tr.n} runs)", batch.tr, batch.lm))
+    _annotate(ax_tr, _method_text("TR", batch.tr))
+    _annotate(ax_a1, _method_text("A1", batch.a1))
+    _annotate(ax_lm, _method_text("LM", batch.lm))
     handles, labels = ax_tr.get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=4)
     fig.suptitle(
@@ -125,27 +135,70 @@ def plot_fig1(
     return fig
 
 
+_STUCK = {"marker": "X", "markersize": 11, "fillstyle": "none", "linestyle": "none"}
+_STUCK_LABEL = "X: never leaves its start (flat objective)"
+
+
+def _iterates(ax: Any, hist: Sequence[float], style: str, colour: str, label: str | None) -> None:
+    """The iterates of one run; a run that never leaves its start also gets a large X."""
+    ax.plot(range(len(hist)), hist, style, color=colour, markersize=3, label=label)
+    if all(h == hist[0] for h in hist):
+        ax.plot([0], [hist[0]], **_STUCK, color=colour)
+
+
+def _fig1_trials(batch: SettingBatch, n: int) -> list[int]:
+    """The trials of Fig. 1: the first n, with a flat start among them when the batch has one."""
+    trials = list(range(n))
+    flat = [r.trial for r in batch.runs if r.start_flat]
+    if flat and not any(r.start_flat for r in batch.runs if r.trial in trials):
+        trials[-1] = flat[0]
+    return trials
+
+
+def _method_text(name: str, stats: MethodStats) -> str:
+    return f"whole batch ({stats.n} runs), {name}:\nfailures {stats.failures}/{stats.n}, RMSE {stats.rmse_mm:.4f} mm"
+
+
+def _shown_sequence(summary: SequenceSummary, config: ReproduceConfig) -> int:
+    """The first sequence in which LM fails (|error| > tolerance) after some engagement, else 0."""
+    for rec in summary.records:
+        errors = np.abs(np.asarray(rec.lm_estimates_mm) - np.asarray(rec.kiss_true_mm))
+        if np.any(errors > config.tolerance_mm):
+            return rec.sequence
+    return 0
+
+
 def plot_sequence_figure(
     summary: SequenceSummary,
-    first_engagement: EngagementData,
+    first_engagements: Sequence[EngagementData],
     config: ReproduceConfig,
 ) -> Figure:
-    """Figs. 2, 3: (a) iterations in engagement 1, (b) estimate across the engagements (real
-    scale), (c) its error against the truth, zoomed to +-5 tolerance_mm (points beyond drawn at
-    the edge as triangles). Sequence 0, both starts; the batch's figures in a box."""
+    """Figs. 2, 3: (a) iterations in engagement 1 and (b) the estimate across the engagements
+    (real scale) of the first sequence in which LM fails (sequence 0 if none does), both
+    starts; (c) |estimate - truth| after every engagement of every sequence and start on a log
+    scale, one column per method, failures (> tolerance_mm) marked. first_engagements: the
+    first engagement's data of each sequence."""
     figure = summary.figure
     setting = figure.setting
-    records = [r for r in summary.records if r.sequence == 0]
-    fig, axes = _new_figure(3, 1, (10.0, 11.5))
+    shown = _shown_sequence(summary, config)
+    records = [r for r in summary.records if r.sequence == shown]
+    fig, axes = _new_figure(3, 1, (10.0, 12.5))
     ax_it, ax_seq, ax_err = axes[:, 0]
-    _plot_first_engagement(ax_it, first_engagement, records[0].kiss_true_mm[0], config)
-    _plot_engagements(ax_seq, ax_err, records, config)
+    _plot_first_engagement(ax_it, first_engagements[shown], records[0].kiss_true_mm[0], config)
+    ax_it.set_title(f"(a) sequence {shown}, engagement 1: one run on the whole slip phase")
+    _plot_engagements(ax_seq, records, config)
+    ax_seq.set_title(
+        f"(b) sequence {shown}"
+        + (" (the first with an LM failure)" if shown or _lm_fails(records, config) else "")
+        + ": estimate after each engagement, warm-started from the previous one"
+    )
+    _plot_errors(ax_err, summary, config)
     _annotate(
         ax_err,
-        _summary_text(
-            f"all {summary.tr.n} engagement ends of {config.sequences} sequences x 2 starts",
-            summary.tr,
-            summary.lm,
+        f"all {summary.tr.n} engagement ends of {config.sequences} sequences x 2 starts:\n"
+        + "\n".join(
+            f"{key.upper()} failures {s.failures}/{s.n}, RMSE {s.rmse_mm:.4f} mm"
+            for key, s in (("tr", summary.tr), ("a1", summary.a1), ("lm", summary.lm))
         ),
     )
     noise = []
@@ -160,67 +213,61 @@ def plot_sequence_figure(
     return fig
 
 
+def _lm_fails(records: Sequence[SequenceRecord], config: ReproduceConfig) -> bool:
+    return any(
+        abs(e - k) > config.tolerance_mm
+        for r in records
+        for e, k in zip(r.lm_estimates_mm, r.kiss_true_mm, strict=True)
+    )
+
+
 def _plot_first_engagement(
     ax: Any, data: EngagementData, kiss_mm: float, config: ReproduceConfig
 ) -> None:
-    """Panel (a): the TR and LM iterates on engagement 1 from both starts."""
+    """Panel (a): the TR, A1 and LM iterates on engagement 1 from both starts."""
     for start, colour in zip(config.starts_mm, _START_COLOURS, strict=True):
-        tr = identify_tr(data, start, config)
-        lm_hist = lm_iterates_mm(data, start, config)
-        ax.plot(
-            range(len(tr.history_mm)),
-            tr.history_mm,
-            "-o",
-            color=colour,
-            markersize=3,
-            label=f"trust region, start {start:g} mm",
-        )
-        ax.plot(
-            range(len(lm_hist)),
-            lm_hist,
-            "--s",
-            color=colour,
-            markersize=3,
-            label=f"Levenberg-Marquardt, start {start:g} mm",
-        )
+        histories = {
+            "tr": identify_tr(data, start, config).history_mm,
+            "a1": identify_a1(data, start, config).history_mm,
+            "lm": lm_iterates_mm(data, start, config),
+        }
+        for key, name, style, _ in _METHODS:
+            _iterates(ax, histories[key], style, colour, f"{name}, start {start:g} mm")
     ax.axhline(kiss_mm, color="k", linestyle=":", linewidth=1.0, label="truth")
+    ax.plot([], [], **_STUCK, color="k", label=_STUCK_LABEL)
     _bounds(ax, config)
     _integer_ticks(ax)
-    ax.set_title("(a) engagement 1: one identification run on the whole slip phase")
-    ax.set_xlabel("iteration k (TR: subproblems (19); LM: Jacobian evaluations) [-]")
+    ax.set_xlabel("iteration k (TR, A1: subproblems (19); LM: Jacobian evaluations) [-]")
     ax.set_ylabel("kiss-point estimate x_cnt [mm]")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper right")
 
 
 def _plot_engagements(
-    ax_seq: Any, ax_err: Any, records: Sequence[SequenceRecord], config: ReproduceConfig
+    ax_seq: Any, records: Sequence[SequenceRecord], config: ReproduceConfig
 ) -> None:
-    """Panels (b) and (c): the estimate after each engagement and its error, both starts."""
+    """Panel (b): the estimate after each engagement of one sequence, both starts; failures
+    (|error| > tolerance_mm) ringed in black."""
     n = len(records[0].kiss_true_mm)
     eng = np.arange(n + 1)
-    limit = 5.0 * config.tolerance_mm
     for rec, colour in zip(records, _START_COLOURS, strict=True):
-        for est, style, name in (
-            (rec.tr_estimates_mm, "-o", "trust region (Algorithm 1, streaming)"),
-            (rec.lm_estimates_mm, "--s", "Levenberg-Marquardt (warm-started)"),
-        ):
+        for key, name, style, _ in _METHODS:
+            est = np.asarray(getattr(rec, f"{key}_estimates_mm"))
             label = f"{name}, start {rec.start_mm:g} mm"
             ax_seq.plot(eng, (rec.start_mm, *est), style, color=colour, markersize=3, label=label)
-            err = np.asarray(est) - np.asarray(rec.kiss_true_mm)
-            ax_err.plot(
-                eng[1:], np.clip(err, -limit, limit), style, color=colour, markersize=3, label=label
+            off = np.abs(est - np.asarray(rec.kiss_true_mm)) > config.tolerance_mm
+            ax_seq.plot(
+                eng[1:][off],
+                est[off],
+                "o",
+                color="k",
+                fillstyle="none",
+                markersize=10,
+                linestyle="none",
             )
-            off = np.abs(err) > limit
-            if np.any(off):
-                ax_err.plot(
-                    eng[1:][off],
-                    np.sign(err[off]) * limit,
-                    "^" if style.startswith("-") else "v",
-                    color=colour,
-                    markersize=8,
-                    linestyle="none",
-                )
+    ax_seq.plot(
+        [], [], "o", color="k", fillstyle="none", label=f"failure (> {config.tolerance_mm:g} mm)"
+    )
     ax_seq.step(
         np.arange(1, n + 1),
         records[0].kiss_true_mm,
@@ -230,21 +277,50 @@ def _plot_engagements(
         label="truth",
     )
     _bounds(ax_seq, config)
-    ax_seq.set_title("(b) estimate after each engagement, warm-started from the previous one")
     ax_seq.set_ylabel("kiss-point estimate x_cnt [mm]")
-    ax_seq.legend(fontsize=7, loc="upper right")
-    ax_err.axhline(0.0, color="k", linestyle=":", linewidth=1.2, label="truth (error 0)")
-    ax_err.axhspan(-config.tolerance_mm, config.tolerance_mm, color="0.85", alpha=0.5)
-    ax_err.set_ylim(-1.1 * limit, 1.1 * limit)
-    ax_err.set_title(
-        f"(c) error of (b), band +-{config.tolerance_mm:g} mm, triangles: beyond +-{limit:g} mm"
+    ax_seq.set_xlabel("engagement [-] (0 = worst-case initial value)")
+    ax_seq.set_xlim(-0.3, n + 0.3)
+    _integer_ticks(ax_seq)
+    ax_seq.grid(True, alpha=0.3)
+    ax_seq.legend(fontsize=7, loc="upper right", ncol=2)
+
+
+def _plot_errors(ax: Any, summary: SequenceSummary, config: ReproduceConfig) -> None:
+    """Panel (c): |error| after every engagement of every sequence and start, log scale; each
+    method in its own column beside the engagement, failures as large crosses."""
+    n = len(summary.records[0].kiss_true_mm)
+    tol = config.tolerance_mm
+    for offset, (key, name, _, colour) in zip((-0.25, 0.0, 0.25), _METHODS, strict=True):
+        eng, err = [], []
+        for rec in summary.records:
+            e = np.abs(np.asarray(getattr(rec, f"{key}_estimates_mm")) - rec.kiss_true_mm)
+            eng += list(np.arange(1, n + 1) + offset)
+            err += list(e)
+        eng_a, err_a = np.asarray(eng), np.maximum(np.asarray(err), _ERROR_FLOOR_MM)
+        fails = err_a > tol
+        ax.plot(eng_a[~fails], err_a[~fails], ".", color=colour, alpha=0.5, label=name)
+        ax.plot(
+            eng_a[fails],
+            err_a[fails],
+            "X",
+            color=colour,
+            markeredgecolor="k",
+            markersize=9,
+            linestyle="none",
+            label=f"{name}: {int(np.sum(fails))} failures",
+        )
+    ax.axhline(tol, color="k", linestyle="--", linewidth=1.0, label=f"tolerance {tol:g} mm")
+    ax.set_yscale("log")
+    ax.set_title(
+        f"(c) |estimate - truth| after each engagement, all {config.sequences} sequences x 2 "
+        "starts (log scale)"
     )
-    ax_err.set_ylabel("estimate - truth [mm]")
-    for ax in (ax_seq, ax_err):
-        ax.set_xlabel("engagement [-] (0 = worst-case initial value)")
-        ax.set_xlim(-0.3, n + 0.3)
-        _integer_ticks(ax)
-        ax.grid(True, alpha=0.3)
+    ax.set_ylabel("|estimate - truth| [mm]")
+    ax.set_xlabel("engagement [-] (columns: TR, A1, LM)")
+    ax.set_xlim(0.5, n + 0.5)
+    _integer_ticks(ax)
+    ax.grid(True, alpha=0.3, which="both")
+    ax.legend(fontsize=7, loc="upper right", ncol=2)
 
 
 def save_figure(fig: Figure, path: Path) -> FigureInfo:

@@ -1,7 +1,8 @@
 """The closed-loop launch of Figs. 5, 6: `hil.run.simulate` on the configured scenario
 (`launch_flat`), then `hil.report.write_report` (metrics.json, torques.png, speeds.png from the
-bus log), copied as fig5_torques.png and fig6_speeds.png. Skipped, with the reason, when the
-TCU firmware (`firmware_sim/tcu/app.py`) is not there or when asked to."""
+bus log), copied as fig5_torques.png and fig6_speeds.png, and the quantities of Figs. 5-6
+measured on the decoded bus log (`launch_rows.measure_launch`). Skipped, with the reason, when
+the TCU firmware (`firmware_sim/tcu/app.py`) is not there or when asked to."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import shutil
 from pathlib import Path
 
 from hil.paper.config import ReproduceConfig
+from hil.paper.launch_rows import measure_launch
 from hil.paper.records import ClosedLoopResult
 
 __all__ = ["SIGNALS_FIG5", "SIGNALS_FIG6", "TCU_APP_MODULE", "run_launch_figs_5_6"]
@@ -52,6 +54,9 @@ def run_launch_figs_5_6(out_dir: Path, config: ReproduceConfig) -> ClosedLoopRes
         sim = simulate(scenario, run_dir, seed=config.seed)
         metrics = write_report(run_dir)
         trace = load_trace(run_dir / "bus.log", Protocol())
+        quantities = measure_launch(
+            trace, scenario.clutch.close_point_mm, scenario.noise.clutch_speed_std_rad_s
+        )
     except Exception as exc:  # noqa: BLE001 - reported in the table and by the CLI's exit status
         return ClosedLoopResult(
             "failed", f"{type(exc).__name__}: {exc}", config.scenario, run_dir=str(run_dir)
@@ -74,4 +79,5 @@ def run_launch_figs_5_6(out_dir: Path, config: ReproduceConfig) -> ClosedLoopRes
         steps=sim.steps,
         wall_s=sim.wall_s,
         kisspoint_initial_mm=float(kiss_est[0]) if len(kiss_est) else None,
+        quantities=quantities,
     )

@@ -13,6 +13,7 @@ __all__ = [
     "AxisInfo",
     "ClosedLoopResult",
     "FigureInfo",
+    "LaunchQuantities",
     "MethodStats",
     "ReproduceResult",
     "RunRecord",
@@ -164,6 +165,63 @@ class SequenceSummary:
 
 
 @dataclass(frozen=True)
+class LaunchQuantities:
+    """What Figs. 5-6 show, measured on the closed-loop launch's decoded bus log (None: no
+    sample). Slip phase: HIL_Truth.ClutchState = slipping; after lock-up: from the first locked
+    sample on.
+
+    engine_torque_*_nm: ECU_EngineStatus.EngineTorqueActual range [Nm];
+    request_step_max_nm / request_steps_over_limit / request_steps: the largest change of
+    TCU_EngineTorqueReq.TorqueRequest between consecutive steps with a request active, the
+    changes above the paper's 20 Nm, and the changes counted [Nm, -, -];
+    engine_torque_step_max_nm: the largest change of EngineTorqueActual per step [Nm];
+    setpoint_*_nm: TCU_ControlStatus.ClutchTorqueSetpoint range [Nm];
+    request_time_s: the first rising edge of DRIVER_Input.LaunchRequest [s]; lockup_time_s:
+    the first locked sample [s]; engagement_time_s: their difference [s]; setpoint_full_after_s: time from lock-up to the
+    set-point at the paper's T_fc^max [s]; throwout_after_full_mm: the median measured throwout
+    position from then on [mm]; x_cls_mm: the plant's x_cls [mm];
+    estimate_rms_nm / estimate_max_nm / slip_samples: |ClutchTorqueEstimate - TrueClutchTorque|
+    over the slip phase [Nm, Nm, -];
+    engine_speed_*_rad_s: EngineSpeed range [rad/s]; clutch_speed_min_rad_s: the lowest measured
+    ClutchSpeed [rad/s] and clutch_speed_noise_rad_s its sensor's noise std [rad/s];
+    speed_ref_rms_rad_s / speed_ref_max_rad_s: |ClutchSpeed - ClutchSpeedRef| over the slip
+    phase [rad/s]; slip_max_after_lockup_rad_s: max |HIL_Truth.SlipSpeed| after lock-up
+    [rad/s]; stays_locked: ClutchState locked at every sample after lock-up.
+    """
+
+    engine_torque_min_nm: float | None
+    engine_torque_max_nm: float | None
+    request_step_max_nm: float | None
+    request_steps_over_limit: int
+    request_steps: int
+    engine_torque_step_max_nm: float | None
+    setpoint_min_nm: float | None
+    setpoint_max_nm: float | None
+    request_time_s: float | None
+    lockup_time_s: float | None
+    setpoint_full_after_s: float | None
+    throwout_after_full_mm: float | None
+    x_cls_mm: float
+    estimate_rms_nm: float | None
+    estimate_max_nm: float | None
+    slip_samples: int
+    engine_speed_min_rad_s: float | None
+    engine_speed_max_rad_s: float | None
+    clutch_speed_min_rad_s: float | None
+    clutch_speed_noise_rad_s: float
+    speed_ref_rms_rad_s: float | None
+    speed_ref_max_rad_s: float | None
+    slip_max_after_lockup_rad_s: float | None
+    stays_locked: bool | None
+
+    @property
+    def engagement_time_s(self) -> float | None:
+        if self.request_time_s is None or self.lockup_time_s is None:
+            return None
+        return self.lockup_time_s - self.request_time_s
+
+
+@dataclass(frozen=True)
 class ClosedLoopResult:
     """The closed-loop launch: status "ok", "skipped" or "failed", and what it produced."""
 
@@ -177,6 +235,7 @@ class ClosedLoopResult:
     steps: int | None = None
     wall_s: float | None = None
     kisspoint_initial_mm: float | None = None
+    quantities: LaunchQuantities | None = None
 
 
 @dataclass(frozen=True)

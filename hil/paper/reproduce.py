@@ -49,7 +49,8 @@ from hil.paper.config import PAPER_FIGURES, ReproduceConfig
 from hil.paper.figures import plot_fig1, plot_sequence_figure, save_figure
 from hil.paper.launch import run_launch_figs_5_6
 from hil.paper.records import ReproduceResult, SequenceRecord
-from hil.paper.table import build_table, render_markdown, results_json
+from hil.paper.results_md import render_markdown, results_json
+from hil.paper.table import build_table
 
 __all__ = ["reproduce"]
 
@@ -92,13 +93,13 @@ def reproduce(
     seq_summaries, first_engagements = [], []
     for i, figure in enumerate(PAPER_FIGURES):
         records: list[SequenceRecord] = []
-        first = None
+        firsts = []
         for j in range(config.sequences):
             recs, first_data = run_sequence(i, j, config)
             records += recs
-            first = first_data if j == 0 else first
+            firsts.append(first_data)
         seq_summaries.append(summarise_sequences(figure, records, config))
-        first_engagements.append(first)
+        first_engagements.append(firsts)
 
     figures = [
         save_figure(plot_fig1(batches[0], batch_data[0], config), out / "fig1_iterations.png")

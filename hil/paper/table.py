@@ -1,76 +1,84 @@
-"""The comparison with the paper: verdicts, the table of results.md, and results.json."""
+"""The comparison with the paper: verdicts and the rows of results.md.
+
+Three kiss-point identifications are compared: the firmware's trust region (TR, what the TCU
+runs: Algorithm 1 plus a zero-gradient probe and other additions), Algorithm 1 as written (A1,
+`hil.paper.algorithm1`) and Levenberg-Marquardt (LM). The paper's "the proposed algorithm shows
+better results than the Levenberg-Marquardt algorithm" is tested on both TR and A1, from each
+worst-case start; the rows of Figs. 5-6 are `hil.paper.launch_rows`'.
+"""
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from collections.abc import Sequence
-from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from hil.paper.config import ReproduceConfig
 from hil.paper.identdata import NoiseSetting
+from hil.paper.launch_rows import closed_loop_rows
 from hil.paper.records import (
     ClosedLoopResult,
     MethodStats,
-    ReproduceResult,
     SequenceSummary,
     SettingBatch,
     TableRow,
 )
 
-__all__ = [
-    "build_table",
-    "comparison_verdict",
-    "iterations_verdict",
-    "render_markdown",
-    "results_json",
-]
+__all__ = ["build_table", "comparison_verdict", "iterations_verdict"]
+
+METHOD_NAMES = {
+    "tr": "firmware TR",
+    "a1": "Algorithm 1 as written",
+    "lm": "LM",
+}
 
 
-def iterations_verdict(
-    paper_iterations: int, tr: MethodStats, all_converged: bool
-) -> tuple[str, str]:
-    """The paper: "convergence in N iterations" from the worst-case start, read as an upper bound.
+def iterations_verdict(paper_iterations: int, stats: MethodStats, all_converged: bool) -> str:
+    """The paper: "convergence in N iterations" from the worst-case initial value.
 
-    agrees when every run of the batch converged within N iterations, else differs.
+    Compared on the runs that reached the kiss-point (|error| <= tolerance), by their range
+    (fewest-most): "fewer than the paper (a-b vs N)" when the most is below N, "as many as the
+    paper" when it is N, "more than the paper" above; "; k/n runs fail" is added when some runs
+    did not reach the kiss-point, "never reaches the kiss-point" when none did, "; not converged
+    in every run" when some stopped at their iteration limit.
     """
-    assert tr.iterations_max is not None and tr.iterations_median is not None
+    if stats.success_iterations is None:
+        return f"never reaches the kiss-point ({stats.failures}/{stats.n} runs fail)"
+    low, _, high = stats.success_iterations
+    if high < paper_iterations:
+        word = "fewer than the paper"
+    elif high == paper_iterations:
+        word = "as many as the paper"
+    else:
+        word = "more than the paper"
+    verdict = f"{word} ({low}-{high} vs {paper_iterations})"
+    if stats.failures:
+        verdict += f"; {stats.failures}/{stats.n} runs fail"
     if not all_converged:
-        return "differs", "some trust-region runs stopped at max_iterations without converging"
-    if tr.iterations_max <= paper_iterations:
-        fewer = (
-            f"; ours needs fewer (median {tr.iterations_median:g}, max {tr.iterations_max})"
-            if tr.iterations_max < paper_iterations
-            else ""
-        )
-        return "agrees", f"every run converged within {paper_iterations}{fewer}"
-    return (
-        "differs",
-        f"up to {tr.iterations_max} iterations (median {tr.iterations_median:g}) > {paper_iterations}",
-    )
+        verdict += "; not converged in every run"
+    return verdict
 
 
-def comparison_verdict(tr: MethodStats, lm: MethodStats, tie_mm: float) -> tuple[str, str]:
+def comparison_verdict(
+    tr: MethodStats, lm: MethodStats, tie_mm: float, name: str = "TR"
+) -> tuple[str, str]:
     """The paper: the trust-region method "shows better results" than LM.
 
-    TR better: fewer failures, or as many and an RMSE lower by more than tie_mm. A tie (same
-    failures, RMSEs within tie_mm: the two minimise the same objective) and LM better differ.
+    TR (called `name` in the why) better: fewer failures, or as many and an RMSE lower by more
+    than tie_mm. A tie (same failures, RMSEs within tie_mm: the two minimise the same objective)
+    and LM better differ.
     """
     if tr.failures < lm.failures:
-        return "agrees", f"TR fails {tr.failures}/{tr.n}, LM {lm.failures}/{lm.n}"
+        return "agrees", f"{name} fails {tr.failures}/{tr.n}, LM {lm.failures}/{lm.n}"
     if tr.failures == lm.failures:
         if tr.rmse_mm < lm.rmse_mm - tie_mm:
-            return "agrees", f"same failures, TR RMSE lower by {lm.rmse_mm - tr.rmse_mm:.4f} mm"
+            gain = lm.rmse_mm - tr.rmse_mm
+            return "agrees", f"same failures, {name} RMSE lower by {gain:.4f} mm"
         if abs(tr.rmse_mm - lm.rmse_mm) <= tie_mm:
             return (
                 "differs",
                 f"a tie: same failures ({tr.failures}), RMSEs within {tie_mm:g} mm "
                 "(same objective, same minimiser)",
             )
-    return "differs", f"LM better: TR fails {tr.failures}, LM {lm.failures}"
+    return "differs", f"LM better: {name} fails {tr.failures}, LM {lm.failures}"
 
 
 def _fmt_stats(s: MethodStats, iterations: bool = False) -> str:
@@ -89,6 +97,176 @@ def _noise_text(setting: NoiseSetting) -> str:
     return ", ".join(parts)
 
 
+def _iteration_text(s: MethodStats, name: str) -> str:
+    text = f"{name} median {s.iterations_median:g}, max {s.iterations_max}"
+    if s.success_iterations is not None:
+        low, median, high = s.success_iterations
+        text += f" (runs that reach the kiss-point: {low}-{high}, median {median:g})"
+    return text
+
+
+def _iteration_rows(b: SettingBatch, config: ReproduceConfig) -> list[TableRow]:
+    f = b.figure
+    paper = f"{f.iterations} iterations from the worst-case initial value"
+    runs = f"over {b.tr.n} runs ({config.trials} engagements x 2 bound starts)"
+    tr_why = (
+        "every run converged" if b.tr_all_converged else "some runs stopped at max_iterations"
+    ) + (
+        f"; within {config.tolerance_mm:g} mm of the final value after median "
+        f"{b.tr_settle.iterations_median:g}, max {b.tr_settle.iterations_max}; "
+        f"{_iteration_text(b.lm, 'LM')} Jacobian evaluations"
+    )
+    a1_stuck = sum(1 for r in b.runs if r.a1_iterations == 0 and r.a1_estimate_mm == r.start_mm)
+    a1_why = (
+        f"{a1_stuck} runs stop at their start with 0 iterations (a flat objective: g = H = 0, "
+        f"s = 0 solves (19)); {b.a1_failures_from_flat_start} of its {b.a1.failures} failures "
+        "start on a flat objective"
+    )
+    return [
+        TableRow(
+            f"Fig. {f.number}: iterations to converge, firmware TR ({_noise_text(f.setting)})",
+            paper,
+            f"{_iteration_text(b.tr, 'TR')} {runs}",
+            iterations_verdict(f.iterations, b.tr, b.tr_all_converged),
+            tr_why,
+        ),
+        TableRow(
+            f"Fig. {f.number}: iterations to converge, Algorithm 1 as written "
+            f"({_noise_text(f.setting)})",
+            paper,
+            f"{_iteration_text(b.a1, 'A1')} {runs}",
+            iterations_verdict(f.iterations, b.a1, b.a1_all_converged),
+            a1_why,
+        ),
+    ]
+
+
+def _lm_failure_text(b: SettingBatch) -> str:
+    if not b.lm.failures:
+        return ""
+    return (
+        f"; of LM's {b.lm.failures} failures, {b.lm_failures_from_flat_start} start on a flat "
+        "objective (no usable sample beyond the start: zero gradient) and "
+        f"{b.lm_failures_at_start} end exactly at their start"
+    )
+
+
+def _tr_vs_lm_row(b: SettingBatch, config: ReproduceConfig) -> TableRow:
+    tie = config.ident.step_tol_mm
+    verdict, why = comparison_verdict(b.tr, b.lm, tie)
+    per_start = []
+    for key, tr_s in b.tr_by_start.items():
+        v, w = comparison_verdict(tr_s, b.lm_by_start[key], tie)
+        per_start.append(f"from {key} mm: {v} ({w})")
+    f = b.figure
+    return TableRow(
+        f"Fig. {f.number}: TR vs LM, one engagement ({_noise_text(f.setting)})",
+        "trust region better than LM",
+        f"firmware TR {_fmt_stats(b.tr)}; LM {_fmt_stats(b.lm)}",
+        verdict,
+        why + "; " + "; ".join(per_start) + _lm_failure_text(b),
+    )
+
+
+def _a1_vs_lm_rows(b: SettingBatch, config: ReproduceConfig) -> list[TableRow]:
+    """Algorithm 1 as written against LM, one row per worst-case start."""
+    tol, f, rows = config.tolerance_mm, b.figure, []
+    for key, a1 in b.a1_by_start.items():
+        lm = b.lm_by_start[key]
+        runs = [r for r in b.runs if f"{r.start_mm:g}" == key]
+        a1_fail = [r for r in runs if abs(r.a1_error_mm) > tol]
+        both = sum(1 for r in a1_fail if abs(r.lm_error_mm) > tol)
+        flat = sum(1 for r in a1_fail if r.start_flat)
+        verdict, why = comparison_verdict(a1, lm, config.ident.step_tol_mm, "A1")
+        if a1_fail:
+            why += (
+                f"; {both} of A1's {len(a1_fail)} failures are LM failures too, {flat} start on "
+                "a flat objective (A1 stops there: no probe)"
+            )
+        rows.append(
+            TableRow(
+                f"Fig. {f.number}: Algorithm 1 as written vs LM, one engagement, start {key} mm "
+                f"({_noise_text(f.setting)})",
+                "trust region better than LM",
+                f"A1 {_fmt_stats(a1, True)}; LM {_fmt_stats(lm, True)}",
+                verdict,
+                why,
+            )
+        )
+    return rows
+
+
+def _additions_row(b: SettingBatch, config: ReproduceConfig) -> TableRow:
+    """The firmware's TR against Algorithm 1 as written: the share of the additions."""
+    tol, f = config.tolerance_mm, b.figure
+    same = [abs(r.tr_estimate_mm - r.a1_estimate_mm) for r in b.runs]
+    close = [d for d in same if d <= tol]
+    choices = ", ".join(f"{label}: {n}" for label, n in b.a1_choice_failures.items())
+    measured = (
+        f"firmware TR {_fmt_stats(b.tr)}; A1 {_fmt_stats(b.a1)}; estimates differ by more than "
+        f"{tol:g} mm in {b.tr_a1_differ}/{len(b.runs)} runs, {b.tr_a1_differ_flat} of them start "
+        f"on a flat objective; elsewhere max |TR - A1| {max(close, default=0.0):.4f} mm; A1 "
+        f"failures at the ends of the 8.3 intervals: {choices}"
+    )
+    if b.tr_a1_differ == 0:
+        return TableRow(
+            f"Fig. {f.number}: firmware TR vs Algorithm 1 as written ({_noise_text(f.setting)})",
+            "Algorithm 1 is the proposed method",
+            measured,
+            "agrees",
+            "the firmware's additions change no estimate by more than the tolerance",
+        )
+    share = (
+        "all of them start on a flat objective: the difference is the firmware's zero-gradient "
+        "probe"
+        if b.tr_a1_differ_flat == b.tr_a1_differ
+        else f"{b.tr_a1_differ - b.tr_a1_differ_flat} do not start flat: other additions count"
+    )
+    return TableRow(
+        f"Fig. {f.number}: firmware TR vs Algorithm 1 as written ({_noise_text(f.setting)})",
+        "Algorithm 1 is the proposed method",
+        measured,
+        "differs",
+        f"the firmware fails {b.tr.failures}, Algorithm 1 as written {b.a1.failures}; of the "
+        f"{b.tr_a1_differ} runs that differ, {share}",
+    )
+
+
+def _sequence_rows(s: SequenceSummary, config: ReproduceConfig) -> list[TableRow]:
+    f, tie, tol = s.figure, config.ident.step_tol_mm, config.tolerance_mm
+    head = f"Fig. {f.number}: %s across {config.engagements} engagements ({_noise_text(f.setting)})"
+    scope = f"after every engagement of {config.sequences} sequences x 2 starts"
+    rows = []
+    for method, name, first in (("tr", "TR vs LM", s.tr_after_first), ("a1", "", s.a1_after_first)):
+        stats = getattr(s, method)
+        label = "TR" if method == "tr" else "A1"
+        verdict, why = comparison_verdict(stats, s.lm, tie, label)
+        per_start = []
+        for start in config.starts_mm:
+            recs = [r for r in s.records if r.start_mm == start]
+            fails = {
+                m: sum(
+                    abs(e - k) > tol
+                    for r in recs
+                    for e, k in zip(getattr(r, f"{m}_estimates_mm"), r.kiss_true_mm, strict=True)
+                )
+                for m in (method, "lm")
+            }
+            per_start.append(f"from {start:g} mm: {label} fails {fails[method]}, LM {fails['lm']}")
+        rows.append(
+            TableRow(
+                head % (name or "Algorithm 1 as written vs LM"),
+                "trust region better than LM",
+                f"{scope}: {label} {_fmt_stats(stats)}; LM {_fmt_stats(s.lm)}; after engagement 1 "
+                f"only: {label} failures {first.failures}/{first.n}, LM "
+                f"{s.lm_after_first.failures}/{s.lm_after_first.n}",
+                verdict,
+                why + "; " + "; ".join(per_start),
+            )
+        )
+    return rows
+
+
 def build_table(
     batches: Sequence[SettingBatch],
     sequences: Sequence[SequenceSummary],
@@ -97,263 +275,12 @@ def build_table(
 ) -> list[TableRow]:
     rows = []
     for b in batches:
-        f = b.figure
-        verdict, why = iterations_verdict(f.iterations, b.tr, b.tr_all_converged)
-        rows.append(
-            TableRow(
-                f"Fig. {f.number}: iterations to converge ({_noise_text(f.setting)})",
-                f"{f.iterations} iterations from the worst-case initial value",
-                f"TR median {b.tr.iterations_median:g}, max {b.tr.iterations_max} over {b.tr.n} "
-                f"runs ({config.trials} engagements x 2 bound starts); within "
-                f"{config.tolerance_mm:g} mm of the final value after median "
-                f"{b.tr_settle.iterations_median:g}, max {b.tr_settle.iterations_max}; "
-                f"LM median {b.lm.iterations_median:g}, max {b.lm.iterations_max} Jacobian "
-                "evaluations",
-                verdict,
-                why,
-            )
-        )
+        rows += _iteration_rows(b, config)
     for b in batches:
-        f = b.figure
-        verdict, why = comparison_verdict(b.tr, b.lm, config.ident.step_tol_mm)
-        per_start = []
-        for key, tr_s in b.tr_by_start.items():
-            v, w = comparison_verdict(tr_s, b.lm_by_start[key], config.ident.step_tol_mm)
-            per_start.append(f"from {key} mm: {v} ({w})")
-        why += "; " + "; ".join(per_start)
-        if b.lm.failures:
-            why += (
-                f"; of LM's {b.lm.failures} failures, {b.lm_failures_from_flat_start} start on "
-                "a flat objective (no usable sample beyond the start: zero gradient) and "
-                f"{b.lm_failures_at_start} end exactly at their start"
-            )
-        rows.append(
-            TableRow(
-                f"Fig. {f.number}: TR vs LM, one engagement ({_noise_text(f.setting)})",
-                "trust region better than LM",
-                f"TR {_fmt_stats(b.tr)}; LM {_fmt_stats(b.lm)}",
-                verdict,
-                why,
-            )
-        )
+        rows.append(_tr_vs_lm_row(b, config))
+        rows += _a1_vs_lm_rows(b, config)
+        rows.append(_additions_row(b, config))
     for s in sequences:
-        f = s.figure
-        verdict, why = comparison_verdict(s.tr, s.lm, config.ident.step_tol_mm)
-        rows.append(
-            TableRow(
-                f"Fig. {f.number}: TR vs LM across {config.engagements} engagements "
-                f"({_noise_text(f.setting)})",
-                "trust region better than LM",
-                f"after every engagement of {config.sequences} sequences x 2 starts: TR "
-                f"{_fmt_stats(s.tr)}; LM {_fmt_stats(s.lm)}; after engagement 1 only: TR "
-                f"failures {s.tr_after_first.failures}/{s.tr_after_first.n}, LM "
-                f"{s.lm_after_first.failures}/{s.lm_after_first.n}",
-                verdict,
-                why,
-            )
-        )
-    rows += _closed_loop_rows(closed, config)
+        rows += _sequence_rows(s, config)
+    rows += closed_loop_rows(closed, config)
     return rows
-
-
-_CLOSED_LOOP_ITEMS = (
-    (
-        "Figs. 5-6: lock-up and engagement time",
-        "comfortable lock-up, reasonable engagement time (no number given)",
-    ),
-    ("Figs. 5-6: engine stall", "no stall: w_e >= w_e^kill = 60 rad/s (13)"),
-    ("Figs. 5-6: kiss-point in the loop", "identification robust enough to update x_cnt"),
-    (
-        "Figs. 5-6: plotted signals",
-        "T_fc set-point, T_fc estimate, T_eng; w_engine, w_clutch, w_clutch^ref",
-    ),
-)
-
-
-def _closed_loop_rows(closed: ClosedLoopResult, config: ReproduceConfig) -> list[TableRow]:
-    """The four rows of Figs. 5-6, from the closed-loop run's metrics (or why there are none)."""
-    items = _CLOSED_LOOP_ITEMS
-    if closed.status != "ok" or closed.metrics is None:
-        verdict = "not run" if closed.status == "skipped" else "differs"
-        why = "" if closed.status == "skipped" else "the closed-loop run failed"
-        return [
-            TableRow(i, p, f"{closed.status}: {closed.message}", verdict, why) for i, p in items
-        ]
-    m = closed.metrics
-    return [
-        TableRow(*items[0], *_lockup_cells(m)),
-        TableRow(*items[1], *_stall_cells(m)),
-        TableRow(*items[2], *_kisspoint_cells(m, closed, config)),
-        TableRow(*items[3], *_signal_cells(closed)),
-    ]
-
-
-def _lockup_cells(m: dict[str, Any]) -> tuple[str, str, str]:
-    """measured, verdict, why of the lock-up row."""
-    t_eng = m.get("engagement_time_s")
-    locked = bool(m.get("lockup_reached"))
-    measured = (
-        f"lock-up reached: {locked}; engagement time "
-        + ("n/a" if t_eng is None else f"{t_eng:.2f} s")
-        + (
-            ""
-            if m.get("lockup_slip_accel_rad_s2") is None
-            else f"; slip acceleration at lock-up {m['lockup_slip_accel_rad_s2']:.1f} rad/s^2"
-        )
-    )
-    if locked:
-        return (
-            measured,
-            "agrees",
-            "lock-up reached; the paper gives no number for the time or the comfort",
-        )
-    return measured, "differs", "no lock-up"
-
-
-def _stall_cells(m: dict[str, Any]) -> tuple[str, str, str]:
-    """measured, verdict, why of the engine-stall row."""
-    stalled = m.get("stalled")
-    w_min = m.get("min_engine_speed_rad_s")
-    ok = stalled is False and w_min is not None and w_min >= 60.0
-    measured = f"stalled: {stalled}; min engine speed " + (
-        "n/a" if w_min is None else f"{w_min:.1f} rad/s"
-    )
-    if ok:
-        return measured, "agrees", "no stall, engine speed stayed >= 60 rad/s"
-    return measured, "differs", "stall or engine speed below 60 rad/s"
-
-
-def _kisspoint_cells(
-    m: dict[str, Any], closed: ClosedLoopResult, config: ReproduceConfig
-) -> tuple[str, str, str]:
-    """measured, verdict, why of the kiss-point row."""
-    err = m.get("kisspoint_error_mm")
-    ok = err is not None and abs(err) <= config.tolerance_mm
-    measured = (
-        "estimate "
-        + (
-            "n/a"
-            if m.get("kisspoint_estimate_mm") is None
-            else f"{m['kisspoint_estimate_mm']:.3f} mm"
-        )
-        + ", true "
-        + ("n/a" if m.get("kisspoint_true_mm") is None else f"{m['kisspoint_true_mm']:.3f} mm")
-        + ", error "
-        + ("n/a" if err is None else f"{err:+.3f} mm")
-        + (
-            ""
-            if closed.kisspoint_initial_mm is None
-            else f" (the TCU's first reported estimate: {closed.kisspoint_initial_mm:.3f} mm)"
-        )
-    )
-    if ok:
-        return measured, "agrees", f"|error| <= {config.tolerance_mm:g} mm"
-    return measured, "differs", f"|error| > {config.tolerance_mm:g} mm or no estimate"
-
-
-def _signal_cells(closed: ClosedLoopResult) -> tuple[str, str, str]:
-    """measured, verdict, why of the plotted-signals row."""
-    samples = closed.signal_samples or {}
-    missing = [k for k, v in samples.items() if v == 0]
-    measured = ", ".join(f"{k.split('.')[1]}: {v} samples" for k, v in samples.items())
-    if not missing:
-        return measured, "agrees", "every signal logged"
-    return measured, "differs", "not logged: " + ", ".join(missing)
-
-
-def _md_cell(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
-
-
-def render_markdown(result: ReproduceResult) -> str:
-    c = result.config
-    lines = [
-        "# Reproduction of the paper's section 5",
-        "",
-        f"Generated by `hil reproduce --trials {c.trials} --seed {c.seed}` "
-        f"({c.sequences} sequences of {c.engagements} engagements, {c.samples} slip-phase samples "
-        f"per engagement, true kiss-point drawn in [{c.kiss_range_mm[0]:g}, "
-        f"{c.kiss_range_mm[1]:g}] mm, ramp end in [{c.ramp_end_range_mm[0]:g}, "
-        f"{c.ramp_end_range_mm[1]:g}] mm, drift {c.drift_mm_per_engagement:g} mm per engagement, "
-        f"worst-case starts {c.starts_mm[0]:g} and {c.starts_mm[1]:g} mm, failure: |error| > "
-        f"{c.tolerance_mm:g} mm). Every number below is computed; `results.json` holds every run.",
-        "",
-        "| item | paper | measured | verdict | why |",
-        "|---|---|---|---|---|",
-    ]
-    for r in result.table:
-        lines.append(
-            "| "
-            + " | ".join(_md_cell(x) for x in (r.item, r.paper, r.measured, r.verdict, r.why))
-            + " |"
-        )
-    lines += [
-        "",
-        "## One engagement, by start",
-        "",
-        "| figure | start [mm] | TR RMSE [mm] | TR failures | TR iterations median / max "
-        "| LM RMSE [mm] | LM failures | LM iterations median / max |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for b in result.batches:
-        for key, tr in b.tr_by_start.items():
-            lm = b.lm_by_start[key]
-            lines.append(
-                f"| Fig. {b.figure.number} | {key} | {tr.rmse_mm:.4f} | {tr.failures}/{tr.n} | "
-                f"{tr.iterations_median:g} / {tr.iterations_max} | {lm.rmse_mm:.4f} | "
-                f"{lm.failures}/{lm.n} | {lm.iterations_median:g} / {lm.iterations_max} |"
-            )
-    lines += [
-        "",
-        "## Definitions",
-        "",
-        "- TR iterations: subproblems (19) solved until the projected Gauss-Newton step is below "
-        f"{c.ident.step_tol_mm:g} mm (`IdentResult.iterations`); LM iterations: Jacobian "
-        "evaluations of MINPACK (one per outer iteration).",
-        "- Iterations verdict: the paper's count read as an upper bound from the worst-case "
-        "start; agrees when every run of the batch converged within it.",
-        "- TR vs LM verdict: agrees when TR has fewer failures, or as many and an RMSE lower by "
-        f"more than {c.ident.step_tol_mm:g} mm; a tie or LM better differs.",
-        "- Across engagements: the trust region is the streaming identifier of Algorithm 1 "
-        f"(window {c.ident.window_samples}, slot {c.ident.slot_samples} samples), its estimate "
-        "carried from one engagement to the next; LM runs once per engagement, started from its "
-        "previous estimate.",
-        "",
-        "## Files",
-        "",
-    ]
-    lines += [f"- `{name}`" for name in result.files]
-    if result.closed_loop.status != "ok":
-        lines += ["", f"Closed loop {result.closed_loop.status}: {result.closed_loop.message}."]
-    return "\n".join(lines) + "\n"
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, np.generic):
-        return _plain(value.item())
-    return value
-
-
-def results_json(result: ReproduceResult) -> dict[str, Any]:
-    """Everything of the result as plain JSON (NaN/inf as null)."""
-    return _plain(
-        {
-            "config": result.config,
-            "batches": result.batches,
-            "sequences": result.sequences,
-            "closed_loop": result.closed_loop,
-            "figures": result.figures,
-            "table": result.table,
-            "files": result.files,
-        }
-    )
