@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 
 import matplotlib.image
 import numpy as np
@@ -15,13 +16,17 @@ from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.kisspoint import IdentParams, trust_region_kisspoint
 from hil.cli import main
 from hil.paper import launch
+from hil.paper.algorithm1 import RADIUS_CHOICES, algorithm1_kisspoint
 from hil.paper.batches import lm_iterates_mm
 from hil.paper.config import ReproduceConfig
 from hil.paper.identdata import PAPER_NOISE_SETTINGS, make_engagement_data
 from hil.paper.kisspoint_lm import lm_kisspoint
+from hil.paper.launch_rows import QUANTITY_ITEMS
 from hil.paper.records import MethodStats, ReproduceResult
 from hil.paper.reproduce import reproduce
 from hil.paper.table import build_table, comparison_verdict, iterations_verdict
+from hil.protocol import Protocol
+from hil.report import load_trace
 
 pytestmark = pytest.mark.slow
 
@@ -30,6 +35,12 @@ CONFIG = ReproduceConfig(
     trials=6, seed=SEED, sequences=2, engagements=4, figure_engagements=3, skip_closed_loop=True
 )
 FIGURES = ("fig1_iterations.png", "fig2_engagements.png", "fig3_engagements.png")
+CLOSED_LOOP_ROWS = 4 + len(QUANTITY_ITEMS)
+VERDICTS = ("agrees", "differs", "not run", "not stated")
+ITERATION_VERDICT = re.compile(
+    r"^(fewer than|as many as|more than) the paper \((\d+)-(\d+) vs (\d+)\)"
+    r"(; (\d+)/(\d+) runs fail)?(; not converged in every run)?$"
+)
 
 
 @pytest.fixture(scope="module")
@@ -69,33 +80,77 @@ def test_figures_have_the_papers_titles_noise_levels_and_labelled_axes(result):
             assert "[" in ax.xlabel and "[mm]" in ax.ylabel, (name, ax)
     fig1 = infos["fig1_iterations.png"]
     assert [a.title for a in fig1.axes] == [
-        "proposed trust-region method (17)-(20)",
+        "firmware trust region (17)-(20) + probe",
+        "Algorithm 1 as written (17)-(20)",
         "Levenberg-Marquardt baseline",
     ]
     assert all("iteration" in a.xlabel for a in fig1.axes)
     starts = {f"start {s:g} mm" for s in CONFIG.starts_mm}
     assert any("truth" in label for label in fig1.legend)
     assert all(any(s in label for label in fig1.legend) for s in starts)
-    for name in ("fig2_engagements.png", "fig3_engagements.png"):
+    for index, name in ((1, "fig2_engagements.png"), (2, "fig3_engagements.png")):
         axes = infos[name].axes
         assert "iteration" in axes[0].xlabel and "engagement" in axes[1].xlabel
         for ax in axes[:2]:
             text = " ".join(ax.legend)
             assert "trust region" in text and "Levenberg-Marquardt" in text and "truth" in text
+            assert "Algorithm 1 as written" in text
+        # (a), (b): the first sequence in which LM fails; (c) counts every failure per method.
+        summary = result.sequences[index]
+        failing = [
+            r.sequence
+            for r in summary.records
+            if any(
+                abs(e - k) > CONFIG.tolerance_mm
+                for e, k in zip(r.lm_estimates_mm, r.kiss_true_mm, strict=True)
+            )
+        ]
+        shown = min(failing) if failing else 0
+        assert axes[0].title.startswith(f"(a) sequence {shown},")
+        assert axes[1].title.startswith(f"(b) sequence {shown}")
+        assert ("the first with an LM failure" in axes[1].title) == bool(failing)
+        legend = " ".join(axes[2].legend)
+        for method, stats in (
+            ("firmware trust region", summary.tr),
+            ("Algorithm 1 as written", summary.a1),
+            ("Levenberg-Marquardt", summary.lm),
+        ):
+            assert f"{method}: {stats.failures} failures" in legend
+        assert "|estimate - truth|" in axes[2].ylabel
 
 
 def test_the_table_compares_every_statement_and_says_why(result):
     md = (result.out_dir / "results.md").read_text()
     assert "| item | paper | measured | verdict | why |" in md
     for n, paper in ((1, 6), (2, 6), (3, 8)):
-        assert f"| Fig. {n}: iterations to converge" in md
+        assert f"| Fig. {n}: iterations to converge, firmware TR" in md
+        assert f"| Fig. {n}: iterations to converge, Algorithm 1 as written" in md
         assert f"| {paper} iterations from the worst-case initial value |" in md
         assert f"| Fig. {n}: TR vs LM, one engagement" in md
+        for start in CONFIG.starts_mm:
+            assert (
+                f"| Fig. {n}: Algorithm 1 as written vs LM, one engagement, start {start:g} mm"
+                in md
+            )
+        assert f"| Fig. {n}: firmware TR vs Algorithm 1 as written" in md
         assert f"| Fig. {n}: TR vs LM across {CONFIG.engagements} engagements" in md
+        assert (
+            f"| Fig. {n}: Algorithm 1 as written vs LM across {CONFIG.engagements} engagements"
+            in md
+        )
     for item in ("lock-up and engagement time", "engine stall", "kiss-point in the loop"):
         assert f"| Figs. 5-6: {item} |" in md
-    assert md.count("| not run |") == 4 and "skipped on request" in md
-    assert all(row.verdict in ("agrees", "differs", "not run") for row in result.table)
+    for item, paper, _ in QUANTITY_ITEMS:
+        assert f"| {item} | {paper} |" in md
+    assert md.count("| not run |") == CLOSED_LOOP_ROWS and "skipped on request" in md
+    iteration_rows = [r for r in result.table if "iterations to converge" in r.item]
+    assert len(iteration_rows) == 6
+    for row in result.table:
+        if row in iteration_rows:
+            assert ITERATION_VERDICT.match(row.verdict), row.verdict
+            assert "agrees" not in row.verdict
+        else:
+            assert row.verdict in VERDICTS, row
     # One markdown row per table row, every cell filled in (the why may be empty only when
     # the closed loop did not run).
     rows = [line for line in md.splitlines() if line.startswith("| Fig")]
@@ -154,6 +209,92 @@ def test_results_json_matches_an_independent_recomputation_of_fig3(result):
     assert f"failures {int(np.sum(e_lm > 0.05))}/{2 * CONFIG.trials}" in row["measured"]
 
 
+def _fig3_batch() -> list[tuple[float, object]]:
+    """The Fig. 3 batch regenerated from the seeding documented in hil/paper/batches.py."""
+    setting = PAPER_NOISE_SETTINGS[2]
+    rng = np.random.default_rng([SEED, 1, 2])
+    out = []
+    for _ in range(CONFIG.trials):
+        kiss = rng.uniform(3.7, 4.7)
+        ramp_end = rng.uniform(5.8, 6.5)
+        d = make_engagement_data(
+            rng,
+            kiss,
+            CONFIG.samples,
+            setting.torque_noise_var_nm2,
+            setting.xcls_noise_var_mm2,
+            x_end_mm=ramp_end,
+        )
+        out.append((kiss, d))
+    return out
+
+
+def _rmse(errors) -> float:
+    return math.sqrt(float(np.mean(np.asarray(errors) ** 2)))
+
+
+def test_the_algorithm1_rows_match_an_independent_recomputation_of_fig3(result):
+    """Algorithm 1 as written rerun on the regenerated Fig. 3 batch: the JSON and the rows."""
+    data = json.loads((result.out_dir / "results.json").read_text())
+    batch = data["batches"][2]
+    params = IdentParams()
+    starts = (params.lower_mm, params.upper_mm)
+    err = {m: {s: [] for s in starts} for m in ("a1", "tr", "lm")}
+    its = {s: [] for s in starts}
+    flat_fail, differ, choice_fail = 0, 0, [0] * len(RADIUS_CHOICES)
+    for kiss, d in _fig3_batch():
+        for start in starts:
+            args = (d.x_mm, d.slip_rad_s, d.torque_hat_nm, start)
+            a1 = algorithm1_kisspoint(*args)
+            tr = trust_region_kisspoint(*args)
+            lm = lm_kisspoint(*args)
+            for key, res in (("a1", a1), ("tr", tr), ("lm", lm)):
+                err[key][start].append(abs(res.estimate_mm - kiss))
+            its[start].append(a1.iterations)
+            fails = abs(a1.estimate_mm - kiss) > 0.05
+            flat_fail += int(fails and a1.iterations == 0 and a1.estimate_mm == start)
+            differ += int(abs(a1.estimate_mm - tr.estimate_mm) > 0.05)
+            for i, (_, choice) in enumerate(RADIUS_CHOICES):
+                alt = algorithm1_kisspoint(*args, params, None, choice)
+                choice_fail[i] += int(abs(alt.estimate_mm - kiss) > 0.05)
+    a1_all = np.array(err["a1"][starts[0]] + err["a1"][starts[1]])
+    assert batch["a1"]["n"] == a1_all.size == 2 * CONFIG.trials
+    assert batch["a1"]["rmse_mm"] == pytest.approx(_rmse(a1_all), rel=1e-12)
+    assert batch["a1"]["failures"] == int(np.sum(a1_all > 0.05))
+    assert batch["a1_failures_from_flat_start"] == flat_fail  # every A1 failure here is flat
+    assert batch["tr_a1_differ"] == differ
+    assert list(batch["a1_choice_failures"].values()) == choice_fail
+    rows = {r["item"]: r for r in data["table"]}
+
+    def row(prefix: str) -> dict:
+        return next(r for item, r in rows.items() if item.startswith(prefix))
+
+    for start in starts:
+        key = f"{start:g}"
+        e_a1, e_lm = np.array(err["a1"][start]), np.array(err["lm"][start])
+        f_a1, f_lm = int(np.sum(e_a1 > 0.05)), int(np.sum(e_lm > 0.05))
+        stats = batch["a1_by_start"][key]
+        assert stats["failures"] == f_a1
+        assert stats["iterations_median"] == float(np.median(its[start]))
+        assert stats["iterations_max"] == max(its[start])
+        r = row(f"Fig. 3: Algorithm 1 as written vs LM, one engagement, start {key} mm")
+        assert f"A1 RMSE {_rmse(e_a1):.4f} mm, failures {f_a1}/{CONFIG.trials}" in r["measured"]
+        assert f"LM RMSE {_rmse(e_lm):.4f} mm, failures {f_lm}/{CONFIG.trials}" in r["measured"]
+        # The paper's claim tested on Algorithm 1 as written: a tie is a "differs".
+        if f_a1 == f_lm and abs(_rmse(e_a1) - _rmse(e_lm)) <= 1e-3:
+            assert r["verdict"] == "differs" and r["why"].startswith("a tie")
+        elif f_a1 < f_lm:
+            assert r["verdict"] == "agrees"
+    assert batch["a1_by_start"]["6"]["failures"] > 0  # this batch has a flat start
+    # The iteration row quotes the range of the runs that reach the kiss-point.
+    ok = [n for s in starts for n, e in zip(its[s], err["a1"][s], strict=True) if e <= 0.05]
+    verdict = row("Fig. 3: iterations to converge, Algorithm 1")["verdict"]
+    assert verdict.startswith(f"fewer than the paper ({min(ok)}-{max(ok)} vs 8)")
+    assert f"; {int(np.sum(a1_all > 0.05))}/{a1_all.size} runs fail" in verdict
+    additions = row("Fig. 3: firmware TR vs Algorithm 1")
+    assert f"in {differ}/{2 * CONFIG.trials} runs" in additions["measured"]
+
+
 def test_the_streaming_sequence_warm_starts_from_the_previous_engagement(result):
     summary = result.sequences[1]
     assert len(summary.records) == 2 * CONFIG.sequences
@@ -183,6 +324,14 @@ def test_the_streaming_sequence_warm_starts_from_the_previous_engagement(result)
     lm1 = lm_kisspoint(datas[0].x_mm, datas[0].slip_rad_s, datas[0].torque_hat_nm, rec.start_mm)
     lm2 = lm_kisspoint(datas[1].x_mm, datas[1].slip_rad_s, datas[1].torque_hat_nm, lm1.estimate_mm)
     assert rec.lm_estimates_mm[:2] == (lm1.estimate_mm, lm2.estimate_mm)
+    a1 = algorithm1_kisspoint(
+        datas[0].x_mm, datas[0].slip_rad_s, datas[0].torque_hat_nm, rec.start_mm
+    )
+    a2 = algorithm1_kisspoint(
+        datas[1].x_mm, datas[1].slip_rad_s, datas[1].torque_hat_nm, a1.estimate_mm
+    )
+    assert rec.a1_estimates_mm[:2] == (a1.estimate_mm, a2.estimate_mm)
+    assert rec.a1_iterations[:2] == (a1.iterations, a2.iterations)
 
 
 def test_lm_iterates_start_at_the_start_and_end_at_the_baselines_estimate():
@@ -203,9 +352,19 @@ def test_verdict_rules():
     assert "tie" in comparison_verdict(stats(0, 0.004), stats(0, 0.0045), 1e-3)[1]
     assert comparison_verdict(stats(0, 0.004), stats(0, 0.02), 1e-3)[0] == "agrees"
     assert comparison_verdict(stats(3, 0.1), stats(1, 0.01), 1e-3)[0] == "differs"
-    assert iterations_verdict(6, stats(0, 0.01, (3, 4)), True)[0] == "agrees"
-    assert iterations_verdict(6, stats(0, 0.01, (5, 7)), True)[0] == "differs"
-    assert iterations_verdict(8, stats(0, 0.01, (3, 4)), False)[0] == "differs"
+
+    def its(failures, success):
+        return MethodStats(100, 0.01, 0.02, failures, 3.0, 9, 0, success)
+
+    assert iterations_verdict(6, its(0, (3, 3.0, 4)), True) == "fewer than the paper (3-4 vs 6)"
+    assert iterations_verdict(6, its(0, (2, 4.0, 6)), True) == "as many as the paper (2-6 vs 6)"
+    assert iterations_verdict(6, its(0, (5, 6.0, 7)), True) == "more than the paper (5-7 vs 6)"
+    assert (
+        iterations_verdict(8, its(17, (2, 3.0, 5)), True)
+        == "fewer than the paper (2-5 vs 8); 17/100 runs fail"
+    )
+    assert iterations_verdict(8, its(0, (3, 3.0, 4)), False).endswith("not converged in every run")
+    assert iterations_verdict(6, its(100, None), True).startswith("never reaches the kiss-point")
 
 
 def test_closed_loop_is_skipped_with_a_reason_when_the_tcu_firmware_is_missing(
@@ -218,7 +377,7 @@ def test_closed_loop_is_skipped_with_a_reason_when_the_tcu_firmware_is_missing(
     assert "firmware_sim/tcu/no_such_app.py" in closed.message
     assert not (tmp_path / "closed_loop").exists()
     rows = build_table([], [], closed, config)
-    assert len(rows) == 4 and all(r.verdict == "not run" for r in rows)
+    assert len(rows) == CLOSED_LOOP_ROWS and all(r.verdict == "not run" for r in rows)
     assert all("not present" in r.measured for r in rows)
 
 
@@ -259,11 +418,58 @@ def test_closed_loop_launch_gives_figs_5_6_and_the_metrics_rows(tmp_path):
         "Figs. 5-6: engine stall",
         "Figs. 5-6: kiss-point in the loop",
         "Figs. 5-6: plotted signals",
-    ]
-    assert all(r.verdict in ("agrees", "differs") and r.why for r in rows)
+    ] + [item for item, _, _ in QUANTITY_ITEMS]
+    assert all(r.verdict in VERDICTS and r.why for r in rows)
     err = metrics["kisspoint_error_mm"]
     assert f"error {err:+.3f} mm" in rows[2].measured
     assert rows[1].verdict == ("agrees" if not metrics["stalled"] else "differs")
+    _check_figs_5_6_rows(tmp_path / "closed_loop" / "bus.log", closed, metrics, rows)
+
+
+def _check_figs_5_6_rows(log, closed, metrics, rows) -> None:
+    """The quantities of Figs. 5-6 recomputed from the decoded log, one array per signal."""
+    trace = load_trace(log, Protocol())
+
+    def sig(message, signal):
+        values = trace.get(message, signal)[1]
+        assert len(values) == closed.steps, (message, signal)  # one frame per step
+        return values
+
+    by_item = {r.item: r for r in rows}
+    q = closed.quantities
+    torque = sig("ECU_EngineStatus", "EngineTorqueActual")
+    assert (q.engine_torque_min_nm, q.engine_torque_max_nm) == (torque.min(), torque.max())
+    cell = f"EngineTorqueActual {torque.min():.1f} .. {torque.max():.1f} Nm"
+    assert by_item["Fig. 5: engine torque T_eng"].measured == cell
+    request, mode = (
+        sig("TCU_EngineTorqueReq", "TorqueRequest"),
+        sig("TCU_EngineTorqueReq", "RequestMode"),
+    )
+    both = (mode[1:] != 0) & (mode[:-1] != 0)
+    steps = np.abs(np.diff(request))[both]
+    over = int(np.sum(steps > 20.0 + 1e-6))
+    row = by_item["Fig. 5: engine torque change per step"]
+    assert (
+        f"max change {steps.max():.1f} Nm per step, {over} of {steps.size} changes" in row.measured
+    )
+    assert row.verdict == ("agrees" if over == 0 else "differs")
+    state = sig("HIL_Truth", "ClutchState")
+    launch_at = int(np.argmax(sig("DRIVER_Input", "LaunchRequest") > 0.5))
+    slip = (state == 1) & (np.arange(state.size) >= launch_at)
+    e = sig("TCU_ControlStatus", "ClutchTorqueEstimate") - sig("HIL_Truth", "TrueClutchTorque")
+    rms, peak = math.sqrt(float(np.mean(e[slip] ** 2))), float(np.max(np.abs(e[slip])))
+    row = by_item["Fig. 5: clutch-torque estimate T_fc^b"]
+    assert (
+        f"over {int(slip.sum())} slip samples: RMS {rms:.2f} Nm, max {peak:.2f} Nm" in row.measured
+    )
+    assert row.verdict == "not stated"
+    assert q.engagement_time_s == pytest.approx(metrics["engagement_time_s"], abs=1e-9)
+    speed = sig("ECU_EngineStatus", "EngineSpeed")
+    assert by_item["Fig. 6: engine speed w_e"].verdict == (
+        "agrees" if 60.0 <= speed.min() and speed.max() <= 600.0 else "differs"
+    )
+    setpoint = sig("TCU_ControlStatus", "ClutchTorqueSetpoint")
+    assert (q.setpoint_min_nm, q.setpoint_max_nm) == (setpoint.min(), setpoint.max())
 
 
 def test_a_rerun_without_the_closed_loop_removes_the_old_closed_loop_outputs(tmp_path):
