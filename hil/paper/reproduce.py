@@ -4,27 +4,31 @@ What is computed (everything seeded; one seed fixes every number):
 
 - A batch per noise setting of `hil.paper.identdata.PAPER_NOISE_SETTINGS` (Fig. 1:
   torque-estimate noise variance 4.0943 N^2 m^2; Fig. 2: x_cls noise 0.002 mm^2; Fig. 3:
-  2.031 N^2 m^2 and 0.001 mm^2): `trials` synthetic slip phases, each identified from both worst-case starts (the
-  bounds l_lo and l_up of (17)) by the trust-region method (`trust_region_kisspoint`, one run on
-  the whole slip phase) and by the Levenberg-Marquardt baseline (`lm_kisspoint`) on the same
-  data. Measured: iterations (TR: subproblems (19) solved; LM: Jacobian evaluations), the
-  error of the final estimate against the truth (RMSE) and failures (|error| > tolerance_mm).
+  2.031 N^2 m^2 and 0.001 mm^2): `trials` synthetic slip phases, each identified from both
+  worst-case starts (the bounds l_lo and l_up of (17)) by the firmware's trust-region method
+  (`trust_region_kisspoint`, one run on the whole slip phase), by Algorithm 1 as written
+  (`hil.paper.algorithm1`: no zero-gradient probe, no additions) and by the Levenberg-Marquardt
+  baseline (`lm_kisspoint`) on the same data. Measured: iterations (TR, A1: subproblems (19);
+  LM: Jacobian evaluations), the error of the final estimate against the truth (RMSE) and
+  failures (|error| > tolerance_mm); the paper's "better than LM" is tested on TR and on A1.
 - Sequences of `engagements` launches per setting (Algorithm 1's joint structure): the
   streaming `KissPointIdentifier` (sliding window, one TR run per slot) keeps its estimate from
-  one engagement to the next (`reset_window` between engagements), and LM is warm-started from
-  its own previous estimate; both start the first engagement at a bound. The true kiss-point is
-  constant within a sequence by default (the paper: "average value of them are considered");
-  `drift_mm_per_engagement` adds a wear-like drift.
+  one engagement to the next (`reset_window` between engagements); A1 and LM are warm-started
+  from their own previous estimate; all start the first engagement at a bound. The true
+  kiss-point is constant within a sequence by default (the paper: "average value of them are
+  considered"); `drift_mm_per_engagement` adds a wear-like drift.
 - The closed-loop launch (Figs. 5, 6): `hil.run.simulate` on the `launch_flat` scenario, then
-  `hil.report.write_report` (metrics.json, torques.png, speeds.png from the bus log).
-  Skipped, with the reason in the table, when the TCU firmware (`firmware_sim/tcu/app.py`) is
-  not there or when asked to.
+  `hil.report.write_report` (metrics.json, torques.png, speeds.png from the bus log) and the
+  figures' quantities measured on the decoded log (`hil.paper.launch_rows`). Skipped, with the
+  reason in the table, when the TCU firmware (`firmware_sim/tcu/app.py`) is not there or when
+  asked to.
 
 Seeding (so anyone can regenerate one number by hand): `hil.paper.batches`.
 
-The parts: `config` (the paper's figures, `ReproduceConfig`), `records` (results), `batches`
-(TR vs LM), `figures` (Figs. 1-3), `launch` (the closed loop of Figs. 5, 6), `table` (verdicts,
-results.md, results.json); this module runs them in order.
+The parts: `config` (the paper's figures, `ReproduceConfig`), `records` (results), `algorithm1`
+(Algorithm 1 as written), `batches` (TR, A1, LM), `figures` (Figs. 1-3), `launch` and
+`launch_rows` (the closed loop of Figs. 5, 6 and its rows), `table` (verdicts, rows),
+`results_md` (results.md, results.json); this module runs them in order.
 
 Files written to the output folder: ``fig1_iterations.png``, ``fig2_engagements.png``,
 ``fig3_engagements.png``, ``fig5_torques.png`` and ``fig6_speeds.png`` (copies of the closed-loop
