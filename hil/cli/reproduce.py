@@ -15,7 +15,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         NAME,
         help=HELP,
         description="Seeded kiss-point identification batches with the paper's noise levels "
-        "(trust region vs Levenberg-Marquardt, worst-case starts, Figs. 1-3), a closed-loop "
+        "(the firmware's trust region and Algorithm 1 as written vs Levenberg-Marquardt, "
+        "worst-case starts, Figs. 1-3), a closed-loop "
         "launch_flat run (Figs. 5-6), and results.md / results.json comparing them with the "
         "paper's statements. Exit status 1 when the closed-loop run failed.",
     )
@@ -48,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
         args.out, trials=args.trials, seed=args.seed, skip_closed_loop=args.skip_closed_loop
     )
     for row in result.table:
-        print(f"  {row.verdict:<8} {row.item}")
+        print(f"  {row.item}: {row.verdict}")
     closed = result.closed_loop
     print(f"closed loop: {closed.status}: {closed.message}")
     for name in result.files:

@@ -165,7 +165,8 @@ def _torque_step_cells(q: LaunchQuantities) -> tuple[str, str, str]:
     return (
         measured,
         "differs",
-        f"{q.request_steps_over_limit} changes of what the TCU sends exceed +-{limit:g} Nm",
+        f"{q.request_steps_over_limit} of {q.request_steps} changes of what the TCU sends exceed "
+        f"+-{limit:g} Nm",
     )
 
 
