@@ -11,8 +11,10 @@ the rig, so the one helper lives here.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import fields
-from typing import Any
+from types import MappingProxyType
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -24,9 +26,15 @@ __all__ = [
     "require_field_types",
     "require_fields_finite",
     "require_finite",
+    "require_in_range",
     "require_non_negative",
     "require_positive",
+    "require_ranges",
+    "with_ranges",
 ]
+
+Range = tuple[float, float]
+_T = TypeVar("_T", bound=type)
 
 _REAL_TYPES = (int, float, np.integer, np.floating)
 
@@ -83,6 +91,66 @@ def require_below(
     ok = value < other if strict else value <= other
     require(ok, name, value, f"be {'below' if strict else 'at most'} {other_name}={other!r}")
     return value
+
+
+def require_in_range(name: str, value: float, low: float, high: float) -> float:
+    """value if it is a finite number in the closed range [low, high], else ValueError
+    ``<name> must be in [low, high], got <value>``."""
+    ok = _is_number(value) and math.isfinite(value) and low <= value <= high
+    require(ok, name, value, f"be in {_range_text((low, high))}")
+    return value
+
+
+def require_ranges(
+    obj: Any, ranges: Mapping[str, Range] | None = None, *, qualified: bool = True
+) -> None:
+    """Every field of the dataclass obj named in `ranges` (default: its class's ``RANGES``, see
+    `with_ranges`) lies in its closed range, each element of a tuple field too (an optional
+    field left at None is not checked); the message names ``<Class>.<field>`` (``<field>``
+    when not `qualified`; ``[i]`` appended for an element), the value and the range."""
+    cls = f"{type(obj).__name__}." if qualified else ""
+    for name, (low, high) in (type(obj).RANGES if ranges is None else ranges).items():
+        value = getattr(obj, name)
+        if value is None:
+            continue
+        if isinstance(value, tuple):
+            for i, item in enumerate(_flat(value)):
+                require_in_range(f"{cls}{name}[{i}]", item, low, high)  # type: ignore[arg-type]
+        else:
+            require_in_range(f"{cls}{name}", value, low, high)
+
+
+def with_ranges(ranges: Mapping[str, Range]) -> Callable[[_T], _T]:
+    """Class decorator (put it above ``@dataclass``): the accepted closed range of each named
+    field, the one source of both the check and its documentation. It stores the ranges as the
+    class's read-only ``RANGES`` (checked by `require_ranges(self)` in ``__post_init__``) and
+    lists them at the end of the class docstring."""
+
+    def decorate(cls: _T) -> _T:
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(ranges) - names)
+        if unknown:
+            raise TypeError(f"{cls.__name__}: ranges for unknown fields {unknown}")
+        for name, (low, high) in ranges.items():
+            if not (math.isfinite(low) and math.isfinite(high) and low < high):
+                raise TypeError(f"{cls.__name__}.{name}: bad range {(low, high)!r}")
+        cls.RANGES = MappingProxyType(dict(ranges))  # type: ignore[attr-defined]
+        lines = [f"    - {name}: {_range_text(r)}" for name, r in ranges.items()]
+        doc = (cls.__doc__ or "").rstrip()
+        cls.__doc__ = f"{doc}\n\n    Accepted ranges (closed; checked at construction):\n" + "\n".join(
+            lines
+        )
+        return cls
+
+    return decorate
+
+
+def _range_text(r: Range) -> str:
+    return f"[{_num(r[0])}, {_num(r[1])}]"
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e16 else f"{v:g}"
 
 
 def require_fields_finite(obj: Any) -> None:

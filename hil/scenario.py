@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from firmware_sim._checks import require_count, require_positive
+from firmware_sim._checks import require_count, require_ranges, with_ranges
 from firmware_sim.ecu import EcuParams
 from firmware_sim.tcu.params import TcuParams
 from hil.plant.openloop import OpenLoopParams
@@ -48,15 +48,22 @@ class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the key and the file."""
 
 
+MAX_DURATION_S = 3600.0
+"""The longest run a scenario may ask for: an hour (360 000 steps)."""
+MAX_SEED = 2**32 - 1
+
+
+@with_ranges({"duration_s": (0.01, MAX_DURATION_S), "seed": (0, MAX_SEED)})
 @dataclass(frozen=True)
 class RunParams:
-    """How long to run and with which seed."""
+    """How long to run (one 10 ms step to an hour) and with which seed (a 32-bit unsigned
+    integer, as numpy's and most test benches' generators take)."""
 
     duration_s: float = 7.0
     seed: int = 1
 
     def __post_init__(self) -> None:
-        require_positive("RunParams.duration_s", self.duration_s)
+        require_ranges(self)
         require_count("RunParams.seed", self.seed, 0)
 
 
@@ -84,6 +91,9 @@ class Scenario:
     overrides: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
     """Sections registered beyond the typed ones (`register_section`)."""
+
+    def __post_init__(self) -> None:
+        self.plant_params()  # the plant's sections fit together (the clutch within the stroke)
 
     def section(self, name: str) -> Any:
         if name in _TYPED_SECTIONS:
@@ -259,7 +269,20 @@ def _build(
     except ValueError as exc:
         via = [text for k, text in origins.items() if k.split(".")[0] in values]
         where = source + (f" (with overrides {via})" if via else "")
-        raise ScenarioError(f"{where}: [{path}] {exc}") from None
+        raise ScenarioError(f"{where}: {_keyed(str(exc), cls, path)}") from None
+
+
+def _keyed(message: str, cls: type, path: str) -> str:
+    """A parameter check's message with the scenario key of the value it names:
+    ``VehicleParams.mass_kg must ...`` (or ``mass_kg must ...``) becomes ``vehicle.mass_kg must
+    ...``; any other message is prefixed with its table, ``[vehicle] ...``."""
+    qualified = f"{cls.__name__}."
+    if message.startswith(qualified):
+        return f"{path}.{message[len(qualified) :]}"
+    head = message.split(" ", 1)[0].split("[", 1)[0].split(".", 1)[0]
+    if head in {f.name for f in dataclasses.fields(cls)}:
+        return f"{path}.{message}"
+    return f"[{path}] {message}"
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:
@@ -287,6 +310,13 @@ def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: invalid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:  # TOML is UTF-8 text
+        raise ScenarioError(
+            f"{source}: not a TOML text file: byte {exc.object[exc.start]:#04x} at offset "
+            f"{exc.start} is not UTF-8"
+        ) from None
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
     description = data.pop("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{source}: 'description' must be a string")
@@ -343,11 +373,15 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
     }
     typed = {name: built[name] for name in _TYPED_SECTIONS}
     extra = {name: built[name] for name in SECTIONS if name not in _TYPED_SECTIONS}
-    return Scenario(
-        name=path.stem,
-        description=description,
-        path=path,
-        overrides=tuple(overrides),
-        extra=extra,
-        **typed,
-    )
+    try:
+        return Scenario(
+            name=path.stem,
+            description=description,
+            path=path,
+            overrides=tuple(overrides),
+            extra=extra,
+            **typed,
+        )
+    except ValueError as exc:  # the sections do not fit together
+        where = source + (f" (with overrides {list(overrides)})" if overrides else "")
+        raise ScenarioError(f"{where}: {exc}") from None

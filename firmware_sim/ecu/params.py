@@ -11,6 +11,8 @@ from firmware_sim._checks import (
     require_fields_finite,
     require_non_negative,
     require_positive,
+    require_ranges,
+    with_ranges,
 )
 from firmware_sim.values import TorqueRequestMode  # re-exported for compatibility
 
@@ -42,6 +44,27 @@ DEFAULT_TORQUE_MAP_NM: tuple[tuple[float, ...], ...] = (
 )
 
 
+_ECU_RANGES = {
+    "dt_s": (0.001, 0.1),
+    "torque_min_nm": (-1000.0, 0.0),
+    "torque_max_nm": (10.0, 5000.0),  # a small car engine to a heavy truck's
+    "torque_rate_max_nm": (0.1, 5000.0),  # per step
+    "torque_lag_s": (0.0, 1.0),  # 0 = no lag
+    "initial_torque_nm": (-1000.0, 5000.0),
+    "pedal_breakpoints_pct": (0.0, 100.0),  # every entry
+    "speed_breakpoints_rad_s": (0.0, 1500.0),  # every entry
+    "torque_map_nm": (-1000.0, 5000.0),  # every entry
+    "idle_speed_rad_s": (30.0, 200.0),  # 290 to 1900 rpm
+    "anti_stall_speed_rad_s": (0.0, 200.0),
+    "idle_torque_ff_nm": (-500.0, 500.0),
+    "idle_kp_nm_s_rad": (0.0, 100.0),
+    "idle_ki_nm_rad": (0.0, 1000.0),
+    "idle_integrator_max_nm": (0.0, 5000.0),
+    "idle_leak_s": (0.0, 100.0),
+}
+
+
+@with_ranges(_ECU_RANGES)
 @dataclass(frozen=True)
 class EcuParams:
     """Engine ECU firmware parameters.
@@ -77,6 +100,7 @@ class EcuParams:
     idle_leak_s: float = 0.5
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         require_positive("EcuParams.dt_s", self.dt_s)
         require(

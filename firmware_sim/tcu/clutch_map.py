@@ -33,7 +33,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from firmware_sim._checks import require_count, require_non_negative, require_positive
+from firmware_sim._checks import (
+    require_count,
+    require_non_negative,
+    require_positive,
+    require_ranges,
+    with_ranges,
+)
 
 __all__ = [
     "ClutchMapParams",
@@ -50,6 +56,18 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+@with_ranges(
+    {
+        "n_pairs": (1, 12),
+        "radius_m": (0.03, 0.4),
+        "mu": (0.05, 1.0),
+        "beta_s_per_rad": (0.0, 0.01),
+        "force_max_n": (100.0, 100_000.0),
+        "x_cls_mm": (0.1, 50.0),
+        "stroke_max_mm": (0.1, 50.0),
+        "mu_sat_min": (0.0, 1.0),
+    }
+)
 @dataclass(frozen=True)
 class ClutchMapParams:
     """Parameters of the clutch torque map (1)-(3).
@@ -89,6 +107,7 @@ class ClutchMapParams:
                 f"x_cls_mm ({self.x_cls_mm!r}) must not exceed stroke_max_mm "
                 f"({self.stroke_max_mm!r})"
             )
+        require_ranges(self, qualified=False)
 
     @property
     def capacity_locked_nm(self) -> float:

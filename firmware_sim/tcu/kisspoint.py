@@ -63,6 +63,8 @@ from firmware_sim._checks import (
     require_finite,
     require_non_negative,
     require_positive,
+    require_ranges,
+    with_ranges,
 )
 from firmware_sim.tcu.clutch_map import (
     ClutchMapParams,
@@ -87,6 +89,23 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 
+@with_ranges(
+    {
+        "lower_mm": (0.0, 50.0),
+        "upper_mm": (0.0, 50.0),
+        "x_cls_mm": (0.1, 50.0),
+        "window_samples": (1, 100_000),
+        "slot_samples": (1, 100_000),
+        "max_iterations": (1, 1000),
+        "initial_radius_mm": (1e-4, 50.0),
+        "max_radius_mm": (1e-4, 50.0),
+        "min_slip_rad_s": (0.0, 500.0),
+        "xcls_margin_mm": (0.0, 10.0),
+        "engaged_torque_nm": (0.0, 5000.0),
+        "min_position_span_mm": (0.0, 50.0),
+        "max_estimate_std_mm": (1e-6, 50.0),
+    }
+)
 @dataclass(frozen=True)
 class IdentParams:
     """Parameters of the kiss-point identification.
@@ -151,6 +170,7 @@ class IdentParams:
         require_count("min_engaged_samples", self.min_engaged_samples, 1)
         require_non_negative("min_position_span_mm", self.min_position_span_mm)
         require_positive("max_estimate_std_mm", self.max_estimate_std_mm)
+        require_ranges(self, qualified=False)
 
     def x_cls(self, clutch: ClutchMapParams) -> float:
         """The x_cls used by the model [mm]."""

@@ -22,6 +22,8 @@ from firmware_sim._checks import (
     require_finite,
     require_non_negative,
     require_positive,
+    require_ranges,
+    with_ranges,
 )
 
 __all__ = ["MpcParams", "MpcPhase", "MpcWeights", "default_weights"]
@@ -65,6 +67,23 @@ def _pair(name: str, value: Sequence[float], *, non_negative: bool = False) -> t
     return float(arr[0]), float(arr[1])
 
 
+@with_ranges(
+    {
+        "dt_s": (0.001, 0.1),
+        "prediction_horizon": (1, 100),
+        "control_horizon": (1, 100),
+        "engine_torque_min_nm": (-1000.0, 0.0),
+        "engine_torque_max_nm": (10.0, 5000.0),
+        "clutch_torque_min_nm": (0.0, 1000.0),
+        "clutch_torque_max_nm": (10.0, 20_000.0),
+        "engine_torque_rate_max_nm_per_step": (0.1, 5000.0),
+        "engine_speed_min_rad_s": (0.0, 300.0),
+        "engine_speed_max_rad_s": (50.0, 1500.0),
+        "clutch_speed_min_rad_s": (-100.0, 100.0),
+        "osqp_max_iter": (1, 1_000_000),
+        "osqp_time_limit_s": (0.0, 1.0),
+    }
+)
 @dataclass(frozen=True)
 class MpcParams:
     """Horizons, constraints (10)-(14), slack weight and solver settings.
@@ -132,6 +151,7 @@ class MpcParams:
             ("engine_speed_min_rad_s", "engine_speed_max_rad_s"),
         ):
             require_below(low, getattr(self, low), high, getattr(self, high))
+        require_ranges(self, qualified=False)
 
 
 @dataclass(frozen=True)

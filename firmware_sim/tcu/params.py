@@ -24,6 +24,8 @@ from firmware_sim._checks import (
     require_field_types,
     require_non_negative,
     require_positive,
+    require_ranges,
+    with_ranges,
 )
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.driveline_model import (
@@ -82,6 +84,83 @@ _COUNTS = ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps")
 _NESTED = {"clutch_map": ClutchMapParams, "ident": IdentParams, "mpc": MpcParams}
 
 
+_PCT = (0.0, 100.0)
+_TCU_RANGES = {
+    "dt_s": (0.001, 0.1),
+    # nominal driveline and road load: a small car to a loaded 40 t truck
+    "j_ef_kg_m2": (0.02, 10.0),
+    "b_e_nm_s_rad": (0.0, 5.0),
+    "b_g_nm_s_rad": (0.0, 10.0),
+    "r1": (0.3, 20.0),
+    "rd": (1.0, 10.0),
+    "vehicle_mass_kg": (300.0, 40_000.0),
+    "wheel_radius_m": (0.15, 0.8),
+    "rolling_coefficient": (0.0, 0.5),
+    # estimator noise
+    "est_speed_noise_std_rad_s": (0.0, 10.0),
+    "est_torque_rw_std_nm": (0.0, 1000.0),
+    "est_torque_rate_rw_std_nm_s": (0.0, 10_000.0),
+    "est_speed_process_std_rad_s": (0.0, 10.0),
+    "est_initial_torque_std_nm": (0.0, 5000.0),
+    "est_initial_rate_std_nm_s": (0.0, 50_000.0),
+    # identification
+    "kisspoint_initial_mm": (0.0, 50.0),
+    "kisspoint_slew_mm_s": (0.01, 1000.0),
+    # MPC weights (15)
+    **{
+        f"w_{phase}_{name}": (0.0, 1e4)
+        for phase in ("launch", "lockup")
+        for name in (
+            "engine_speed",
+            "wheel_speed",
+            "engine_torque",
+            "clutch_torque",
+            "engine_torque_rate",
+            "clutch_torque_rate",
+            "slip_speed",
+            "slip_speed_rate",
+        )
+    },
+    "ecu_torque_lag_s": (0.0, 1.0),
+    # supervisor
+    "idle_speed_rad_s": (30.0, 200.0),
+    "standby_gap_mm": (0.0, 10.0),
+    "launch_speed_min_rad_s": (30.0, 800.0),
+    "launch_speed_max_rad_s": (30.0, 800.0),
+    "engagement_time_max_s": (0.05, 10.0),
+    "engagement_time_min_s": (0.05, 10.0),
+    "engine_rise_time_s": (0.01, 10.0),
+    "clutch_jerk_time_s": (0.01, 10.0),
+    "slip_close_time_s": (0.01, 10.0),
+    "plan_freeze_s": (0.0, 10.0),
+    "launch_pedal_min_pct": _PCT,
+    "launch_min_slip_rad_s": (0.0, 500.0),
+    "clutch_gate_slip_rad_s": (0.0, 500.0),
+    "launch_brake_release_pct": _PCT,
+    "brake_abort_pct": _PCT,
+    "lockup_entry_slip_rad_s": (0.0, 500.0),
+    "lockup_lead_s": (0.0, 10.0),
+    "lockup_push_rad_s2": (0.0, 1000.0),
+    "lockup_push_max_rad_s": (0.0, 100.0),
+    "lock_slip_tol_rad_s": (0.0, 100.0),
+    "lock_slip_mean_tol_rad_s": (0.0, 100.0),
+    "lock_detect_steps": (1, 1000),
+    "lockup_timeout_s": (0.0, 60.0),
+    "closed_margin_mm": (0.0, 10.0),
+    "close_rate_mm_s": (0.01, 1000.0),
+    "handback_rate_nm_s": (0.1, 100_000.0),
+    "handback_tol_nm": (0.0, 1000.0),
+    "engaged_open_brake_pct": _PCT,
+    "engaged_open_speed_rad_s": (0.0, 500.0),
+    "stall_risk_speed_rad_s": (0.0, 500.0),
+    "open_done_mm": (0.0, 50.0),
+    "wheel_standstill_rad_s": (0.0, 10.0),
+    "fault_recover_steps": (1, 10_000),
+    "qp_fault_steps": (1, 10_000),
+}
+
+
+@with_ranges(_TCU_RANGES)
 @dataclass(frozen=True)
 class TcuParams:
     """All TCU parameters (nominal model, identification, MPC, supervisor).
@@ -258,6 +337,7 @@ class TcuParams:
             value = getattr(self, name)
             require(isinstance(value, cls), f"TcuParams.{name}", value, f"be a {cls.__name__}")
         require_field_types(self)
+        require_ranges(self)
         for name in _POSITIVE:
             require_positive(f"TcuParams.{name}", getattr(self, name))
         for name in _NON_NEGATIVE:

@@ -7,6 +7,7 @@ that needs them, so building the parser imports only what the chosen command par
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -69,9 +70,15 @@ def load_scenario(args: argparse.Namespace) -> Scenario:
     from hil.scenario import load_scenario as load
 
     try:
-        return load(args.scenario, args.overrides)
+        scenario = load(args.scenario, args.overrides)
     except ScenarioError as exc:
         raise CliError(str(exc)) from None
+    if args.seed is not None:  # the range of run.seed applies to --seed too
+        try:
+            dataclasses.replace(scenario.run, seed=args.seed)
+        except ValueError as exc:
+            raise CliError(f"--seed: {str(exc).replace('RunParams.', 'run.')}") from None
+    return scenario
 
 
 def message_names(protocol: Protocol, items: Sequence[str] | None) -> list[str] | None:

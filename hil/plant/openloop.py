@@ -16,7 +16,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from firmware_sim._checks import require, require_fields_finite, require_positive
+from firmware_sim._checks import (
+    require,
+    require_fields_finite,
+    require_positive,
+    require_ranges,
+    with_ranges,
+)
 from firmware_sim.ecu import EcuFirmware, EcuInputs, EcuParams
 from hil.plant.params import PlantParams
 from hil.plant.plant import Plant, PlantInputs, PlantOutputs
@@ -27,6 +33,15 @@ if TYPE_CHECKING:
 ENGINE_TORQUE_SOURCES = ("ecu", "constant")
 
 
+@with_ranges(
+    {
+        "start_mm": (0.0, 50.0),
+        "ramp_rate_mm_s": (0.01, 1000.0),
+        "end_mm": (0.0, 50.0),
+        "open_mm": (0.0, 50.0),
+        "engine_torque_nm": (-1000.0, 5000.0),
+    }
+)
 @dataclass(frozen=True)
 class OpenLoopParams:
     """Scripted throw-out ramp and engine-torque source of the open-loop launch."""
@@ -39,6 +54,7 @@ class OpenLoopParams:
     engine_torque_nm: float = 0.0
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         require_positive("OpenLoopParams.ramp_rate_mm_s", self.ramp_rate_mm_s)
         require(

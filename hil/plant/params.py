@@ -5,6 +5,11 @@ All dataclasses are frozen; units are in the field names (``_kg``, ``_m``, ``_mm
 consistent with the paper's limits T_e in [-73, 320] Nm and T_fc <= 425 Nm. Every constructor
 validates its values with the shared checks of `firmware_sim._checks` and raises
 ``ValueError`` naming the parameter and the bad value.
+
+Each class also has the closed range of every physical value (``RANGES``, listed in its
+docstring, checked first): wide enough for anything from a small city car to a loaded 40 t
+truck with an AMT, narrow enough to refuse a typo (a mass of 1 kg or 1e30 kg, a noise of
+1e9 rad/s) before it becomes a meaningless run.
 """
 
 from __future__ import annotations
@@ -12,11 +17,35 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
-from firmware_sim._checks import require, require_count, require_fields_finite
+from firmware_sim._checks import (
+    require,
+    require_count,
+    require_fields_finite,
+    require_ranges,
+    with_ranges,
+)
 
 GRAVITY_M_S2 = 9.81
 
 
+_VEHICLE_RANGES = {
+    "mass_kg": (300.0, 40_000.0),  # a light quadricycle to a loaded 40 t truck
+    "wheel_radius_m": (0.15, 0.8),
+    "wheel_inertia_kg_m2": (0.0, 500.0),  # every wheel and axle together
+    "clutch_disc_inertia_kg_m2": (0.0, 2.0),
+    "gear_input_inertia_kg_m2": (0.0, 2.0),
+    "gear_output_inertia_kg_m2": (0.0, 5.0),
+    "differential_inertia_kg_m2": (0.0, 10.0),
+    "gear_ratio": (0.3, 20.0),  # first gear of a car (3-4) to a truck's crawler gear
+    "final_drive_ratio": (1.0, 10.0),
+    "gearbox_damping_nm_s_rad": (0.0, 10.0),
+    "frontal_area_m2": (0.0, 15.0),
+    "drag_coefficient": (0.0, 2.0),
+    "brake_torque_max_nm": (0.0, 200_000.0),  # 0.8 g for 40 t on 0.5 m wheels: 157 kNm
+}
+
+
+@with_ranges(_VEHICLE_RANGES)
 @dataclass(frozen=True)
 class VehicleParams:
     """Vehicle and driveline (paper eqs. (5), (7), (8)); first gear engaged during the launch.
@@ -42,6 +71,7 @@ class VehicleParams:
     """Total brake torque at the wheels at 100 % brake pedal (T_brake of (8))."""
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         for name in (
             "mass_kg",
@@ -95,6 +125,22 @@ class VehicleParams:
         return self.gearbox_damping_nm_s_rad * self.total_ratio**2
 
 
+_CLUTCH_RANGES = {
+    "n_pairs": (1, 12),  # a single dry disc (2) to a multi-plate clutch
+    "radius_m": (0.03, 0.4),
+    "mu": (0.05, 1.0),  # organic facings 0.25-0.5, sintered up to 0.6
+    "beta_s_rad": (0.0, 0.01),
+    "mu_sat_min": (0.0, 1.0),
+    "cushion_force_max_n": (100.0, 100_000.0),
+    "kiss_point_mm": (0.0, 50.0),  # and within the actuator's stroke (`PlantParams`)
+    "close_point_mm": (0.0, 50.0),
+    "kiss_point_drift_mm": (-1.0, 1.0),  # per engagement
+    "kiss_points_mm": (0.0, 50.0),  # every entry
+    "open_threshold_mm": (0.0, 50.0),
+}
+
+
+@with_ranges(_CLUTCH_RANGES)
 @dataclass(frozen=True)
 class ClutchParams:
     """Dry clutch, paper eqs. (1)-(3), and the drift of its true kiss-point.
@@ -126,6 +172,7 @@ class ClutchParams:
     open_threshold_mm: float = 1.0  # bearing position counted as "fully open"
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         require(self.n_pairs >= 1, "ClutchParams.n_pairs", self.n_pairs, "be >= 1")
         require(self.radius_m > 0.0, "ClutchParams.radius_m", self.radius_m, "be > 0")
@@ -186,6 +233,16 @@ class ClutchParams:
         return x
 
 
+_ACTUATOR_RANGES = {
+    "time_constant_s": (0.0, 1.0),  # 0 = no lag
+    "rate_limit_mm_s": (1.0, 10_000.0),
+    "position_min_mm": (-10.0, 50.0),
+    "position_max_mm": (0.0, 50.0),
+    "initial_position_mm": (-10.0, 50.0),
+}
+
+
+@with_ranges(_ACTUATOR_RANGES)
 @dataclass(frozen=True)
 class ActuatorParams:
     """Throw-out bearing actuator: first-order lag with rate and position limits.
@@ -202,6 +259,7 @@ class ActuatorParams:
     initial_position_mm: float = 0.0
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         require(
             self.time_constant_s >= 0.0,
@@ -229,6 +287,15 @@ class ActuatorParams:
         )
 
 
+_ENGINE_RANGES = {
+    "inertia_kg_m2": (0.02, 10.0),  # engine and flywheel: a small car (0.1) to a truck (5)
+    "damping_nm_s_rad": (0.0, 5.0),
+    "stall_speed_rad_s": (0.0, 200.0),  # 0 to 1900 rpm
+    "initial_speed_rad_s": (0.0, 1000.0),  # 0 to 9500 rpm
+}
+
+
+@with_ranges(_ENGINE_RANGES)
 @dataclass(frozen=True)
 class EngineParams:
     """Engine crank side of eq. (4): J_ef dw_e/dt = T_e - b_e w_e - T_fc.
@@ -244,6 +311,7 @@ class EngineParams:
     initial_speed_rad_s: float = 83.8  # idle
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         require(
             self.inertia_kg_m2 > 0.0, "EngineParams.inertia_kg_m2", self.inertia_kg_m2, "be > 0"
@@ -268,6 +336,15 @@ class EngineParams:
         )
 
 
+_ROAD_RANGES = {
+    "grade_pct": (-50.0, 50.0),
+    "rolling_coefficient": (0.0, 0.5),  # 0.01 on asphalt, 0.3 in loose sand
+    "air_density_kg_m3": (0.0, 2.0),  # 0 = no air drag
+    "gravity_m_s2": (9.7, 9.9),  # on the Earth's surface
+}
+
+
+@with_ranges(_ROAD_RANGES)
 @dataclass(frozen=True)
 class RoadParams:
     """Road and air, eq. (8). The grade is given in percent (rise / run * 100)."""
@@ -278,6 +355,7 @@ class RoadParams:
     gravity_m_s2: float = GRAVITY_M_S2
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         require(
             -50.0 <= self.grade_pct <= 50.0,
@@ -305,6 +383,21 @@ class RoadParams:
         return math.atan(self.grade_pct / 100.0)
 
 
+_NOISE_RANGES = {
+    "crank_speed_std_rad_s": (0.0, 10.0),
+    "clutch_speed_std_rad_s": (0.0, 10.0),
+    "wheel_speed_std_rad_s": (0.0, 2.0),
+    "throwout_pos_std_mm": (0.0, 1.0),
+    "load_torque_std_nm": (0.0, 1000.0),
+    "road_slope_std_rad": (0.0, 0.1),  # 0.1 rad: a 10 % grade
+    "crank_speed_range_rad_s": (-1000.0, 2000.0),
+    "clutch_speed_range_rad_s": (-1000.0, 2000.0),
+    "wheel_speed_range_rad_s": (-500.0, 500.0),
+    "throwout_pos_range_mm": (-10.0, 60.0),
+}
+
+
+@with_ranges(_NOISE_RANGES)
 @dataclass(frozen=True)
 class NoiseParams:
     """Sensors: Gaussian noise standard deviations and the ranges the readings saturate to.
@@ -327,6 +420,7 @@ class NoiseParams:
     throwout_pos_range_mm: tuple[float, float] = (-0.5, 10.5)
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         for f in fields(self):
             v = getattr(self, f.name)
@@ -352,6 +446,21 @@ class NoiseParams:
         )
 
 
+_DRIVER_RANGES = {
+    "launch_time_s": (0.0, 1e6),  # beyond the run's duration: no launch
+    "accel_pedal_pct": (0.0, 100.0),
+    "accel_ramp_s": (0.0, 10.0),
+    "brake_hold_pct": (0.0, 100.0),
+    "brake_release_s": (0.0, 10.0),
+    "n_launches": (1, 1000),
+    "drive_s": (0.1, 600.0),
+    "stop_brake_pct": (0.0, 100.0),
+    "brake_apply_s": (0.0, 10.0),
+    "standstill_s": (0.0, 600.0),
+}
+
+
+@with_ranges(_DRIVER_RANGES)
 @dataclass(frozen=True)
 class DriverParams:
     """Driver model: pedal profiles for one or repeated launches.
@@ -378,6 +487,7 @@ class DriverParams:
     standstill_s: float = 1.0
 
     def __post_init__(self) -> None:
+        require_ranges(self)
         require_fields_finite(self)
         for name in ("accel_pedal_pct", "brake_hold_pct", "stop_brake_pct"):
             v = getattr(self, name)
@@ -428,6 +538,27 @@ class PlantParams:
             "PlantParams.frame_s",
             self.frame_s,
             f"be an integer multiple of step_s={self.step_s}",
+        )
+        self._check_stroke()
+
+    def _check_stroke(self) -> None:
+        """The clutch works within the actuator's stroke: the bearing can open it fully
+        (position_min_mm <= open_threshold_mm) and close it fully (close_point_mm <=
+        position_max_mm), so every kiss-point, which lies between the two, is within the stroke."""
+        clutch, actuator = self.clutch, self.actuator
+        require(
+            actuator.position_min_mm <= clutch.open_threshold_mm,
+            "clutch.open_threshold_mm",
+            clutch.open_threshold_mm,
+            f"be at least actuator.position_min_mm={actuator.position_min_mm!r} "
+            "(the bearing must be able to open the clutch)",
+        )
+        require(
+            clutch.close_point_mm <= actuator.position_max_mm,
+            "clutch.close_point_mm",
+            clutch.close_point_mm,
+            f"be at most actuator.position_max_mm={actuator.position_max_mm!r} "
+            "(the kiss-point and the close point lie within the actuator's stroke)",
         )
 
     @property
