@@ -156,6 +156,23 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         raise BusConfigError(f"cannot open bus {spec.describe()}: {exc}{hint}") from exc
 
 
+PROCESS_LOCAL_INTERFACES = ("virtual",)
+"""python-can interfaces whose bus exists only inside one process."""
+
+
+def require_shared_bus(spec: BusSpec, what: str) -> BusSpec:
+    """`spec` if processes can share it, else a `BusConfigError` saying why not: `what` (e.g.
+    ``hil run``) starts processes, and python-can's virtual bus exists only inside one."""
+    if spec.interface in PROCESS_LOCAL_INTERFACES:
+        raise BusConfigError(
+            f"{what} starts processes, but python-can's {spec.interface!r} bus exists only "
+            "inside one process, so they would never hear each other; use `hil sim` for the "
+            "in-process run, or a bus that processes share (udp_multicast, the default without "
+            "vcan0, or socketcan)"
+        )
+    return spec
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """python-can's own bus options (-i/--interface, -c/--channel, -b/--bitrate, --bus-kwargs)."""
     can.cli.add_bus_arguments(

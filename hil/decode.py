@@ -103,14 +103,24 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[str, can.Message
 
 
 def _iter_candump(path: Path) -> Iterator[tuple[str, can.Message | LogProblem]]:
+    """candump lines one by one: a line with bad bytes or bad text is one problem, the other
+    lines are decoded; a file with NUL bytes is binary, not a candump log at all."""
     try:
-        text = path.read_text(encoding="ascii")
-    except UnicodeDecodeError:
-        raise LogReadError(f"{path}: not a candump log (binary data)") from None
-    for number, line in enumerate(text.splitlines(), start=1):
+        data = path.read_bytes()
+    except OSError as exc:
+        raise LogReadError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if b"\0" in data:
+        raise LogReadError(f"{path}: not a candump log (binary data)")
+    for number, raw in enumerate(data.splitlines(), start=1):
+        where = f"line {number}"
+        try:
+            line = raw.decode("ascii")
+        except UnicodeDecodeError as exc:
+            detail = f"not ASCII text: byte {raw[exc.start]:#04x} at column {exc.start + 1}"
+            yield where, LogProblem(where, f"{detail} in {raw.strip()[:60]!r}")
+            continue
         if not line.strip():
             continue
-        where = f"line {number}"
         try:
             messages = list(CanutilsLogReader(io.StringIO(line)))
         except Exception as exc:  # noqa: BLE001 - the reader raises ValueError/IndexError on garbage

@@ -9,7 +9,7 @@ import time
 from dataclasses import dataclass
 from typing import TextIO
 
-from hil.bus import BusSpec, open_bus
+from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.decode import FrameFormatter
 from hil.log import Recorder
 from hil.protocol import Protocol, Receiver, ReceiverStats, Sender
@@ -125,6 +125,7 @@ def selftest(
     spec: BusSpec, protocol: Protocol, *, cycles: int = 20, log_path: str | None = None
 ) -> SelftestResult:
     """Send `cycles` of the whole message set to a receiver in another process and compare."""
+    require_shared_bus(spec, "the selftest (its receiver is another process)")
     names = list(protocol.specs)
     expected = cycles * len(names)
     ctx = multiprocessing.get_context("spawn")

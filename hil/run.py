@@ -25,9 +25,10 @@ from typing import Any, TextIO
 import can
 
 from hil.adapters import build_adapter
-from hil.bus import BusSpec, open_bus, resolve_bus
+from hil.bus import BusSpec, open_bus, require_shared_bus, resolve_bus
 from hil.log import Recorder
 from hil.node import STEP_S, TICK, Node
+from hil.progress import ProgressLine
 from hil.protocol import FrameError, Protocol
 from hil.scenario import Scenario, load_scenario
 
@@ -280,6 +281,7 @@ def run_processes(
     A child that exits with an error stops the others and raises `RunError` naming it;
     so does Ctrl-C. No child outlives this function.
     """
+    require_shared_bus(spec, "a run of three node processes")
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
     write_scenario(run_dir, scenario, seed)
@@ -367,7 +369,7 @@ def _supervise(
     out: TextIO | None,
     nodes_dir: Path,
 ) -> None:
-    last_print = 0.0
+    line = ProgressLine(out)
     plant_done_at: float | None = None
     while True:
         for role, child in children.items():
@@ -386,23 +388,10 @@ def _supervise(
                 raise RunError(
                     f"node(s) {', '.join(late)} did not stop after the end of the scenario"
                 )
-        now = time.monotonic()
-        if out is not None and now - last_print > 0.5:
-            step = max(progress.step, 0)
-            print(
-                f"\r  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s",
-                end="",
-                file=out,
-                flush=True,
-            )
-            last_print = now
+        step = max(progress.step, 0)
+        line.update(f"  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s")
         time.sleep(0.05)
-    if out is not None:
-        print(
-            f"\r  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done",
-            file=out,
-            flush=True,
-        )
+    line.done(f"  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done")
 
 
 def _stop_all(children: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:

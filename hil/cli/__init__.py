@@ -7,11 +7,16 @@ Each command module has `NAME`, `HELP` (its line in `hil --help`), `add_parser(s
 Start-up stays light: `main` builds the options of the chosen command only (the others are
 listed by name and help, all that `hil --help` shows), and every command imports the rig,
 the firmware, numpy and the like inside its `run`.
+
+Exit status: 0 good, 1 problems found (the command says which), 2 bad input (one line on
+stderr, no traceback), 130 interrupted (Ctrl-C), 141 the output pipe was closed by its reader
+(`hil decode x.log | head`: nothing more is printed, as for any tool stopped by SIGPIPE).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Collection, Sequence
 
@@ -28,7 +33,7 @@ from hil.cli import (
     selftest,
     sim,
 )
-from hil.cli.common import EXIT_USAGE, CliError
+from hil.cli.common import EXIT_BROKEN_PIPE, EXIT_USAGE, CliError
 
 __all__ = ["COMMANDS", "CliError", "build_parser", "main"]
 
@@ -72,6 +77,26 @@ def _is_usage_error(exc: Exception) -> bool:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
+    try:
+        return _run(args)
+    except BrokenPipeError:  # the reader went away (`hil decode x.log | head`): end quietly
+        return _closed_pipe()
+
+
+def _closed_pipe() -> int:
+    """The recipe of the Python docs (signal module, "Note on SIGPIPE"): point stdout at
+    devnull so that the interpreter's last flush does not fail again, print nothing (stderr may
+    be the same closed pipe), and exit 141 = 128 + SIGPIPE, what a shell reports for a tool
+    that the closed pipe stopped (`cat big | head` under `set -o pipefail`)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout without a descriptor (e.g. replaced in tests)
+        pass
+    return EXIT_BROKEN_PIPE
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return _BY_NAME[args.command].run(args)
     except KeyboardInterrupt:

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
     from hil.scenario import Scenario
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: the output pipe was closed by its reader
 
 
 class CliError(Exception):

@@ -36,11 +36,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import spec_from_args
+    from hil.bus import require_shared_bus, spec_from_args
     from hil.run import RunError, run_processes
 
     scenario = load_scenario(args)
-    spec = spec_from_args(args)
+    spec = require_shared_bus(spec_from_args(args), "hil run")
     folder = run_dir(args, scenario.name)
     print(f"bus: {spec.describe()}", file=sys.stderr)
     print(f"run: {scenario.name}, clock {args.clock}, folder {folder}", file=sys.stderr)

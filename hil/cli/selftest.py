@@ -28,12 +28,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import spec_from_args
+    from hil.bus import require_shared_bus, spec_from_args
     from hil.monitor import selftest
     from hil.protocol import Protocol
 
     protocol = Protocol(args.dbc)
-    spec = spec_from_args(args)
+    spec = require_shared_bus(spec_from_args(args), "hil selftest")  # the receiver is a process
     print(f"bus: {spec.describe()}", file=sys.stderr)
     result = selftest(spec, protocol, cycles=args.cycles, log_path=args.log)
     print(result.text())

@@ -31,12 +31,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.node import STEP_S
+    from hil.progress import ProgressLine
     from hil.run import simulate
 
     scenario = load_scenario(args)
     folder = run_dir(args, scenario.name)
     print(f"sim: {scenario.name}, in-process on a virtual bus, folder {folder}", file=sys.stderr)
-    result = simulate(scenario, folder, seed=args.seed)
+    line = ProgressLine(sys.stderr)
+    result = simulate(
+        scenario,
+        folder,
+        seed=args.seed,
+        progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
+    )
+    line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
     )
