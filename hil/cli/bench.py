@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK
+from hil.cli.common import EXIT_OK, CliError
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
@@ -37,8 +37,28 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.paper.bench import BenchConfig, run_bench, table, write_bench
+    from hil.paper.bench import (
+        DEV_EXTRA,
+        BenchConfig,
+        missing_modules,
+        run_bench,
+        table,
+        write_bench,
+    )
+    from hil.scenario import ScenarioError, load_scenario
 
+    missing = missing_modules(cvxpy=not args.no_cvxpy)
+    if missing:
+        raise CliError(
+            f"the benchmark needs {' and '.join(missing)} (not installed here): "
+            f"pip install 'clutch-hil[{DEV_EXTRA}]' (in a source checkout: pip install -e "
+            f"'.[{DEV_EXTRA}]')"
+            + ("; or skip cvxpy with --no-cvxpy" if missing == ["cvxpy"] else "")
+        )
+    try:
+        load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise CliError(f"--scenario: {exc}") from None
     config = BenchConfig(
         scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs
     )

@@ -64,6 +64,24 @@ SPEED_SCENARIO = "launch_flat"  # the scenario of the speed runs and of the code
 SLIP_STATES = (TcuState.LAUNCH, TcuState.LOCKUP)
 
 
+DEV_EXTRA = "dev"
+"""The extra of clutch-hil (pyproject) that brings the bench's reference solvers."""
+
+
+def missing_modules(cvxpy: bool = True) -> list[str]:
+    """The bench's optional modules (of the `DEV_EXTRA` extra) that cannot be imported: daqp
+    (the exact MPC reference) always, cvxpy unless skipped."""
+    import importlib
+
+    missing = []
+    for name in ("daqp", "cvxpy") if cvxpy else ("daqp",):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            missing.append(name)
+    return missing
+
+
 @dataclass(frozen=True)
 class BenchConfig:
     scenario: str = "repeated_launches"
