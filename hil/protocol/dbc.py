@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import importlib.resources
 import os
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,15 +13,19 @@ from cantools.database.can import Database, Message
 from hil.protocol.errors import DbcError
 
 
+DBC_RESOURCE = ("dbc", "clutch_hil.dbc")
+"""Where the DBC is inside the `hil` package (package data: a symlink to the repository's
+``dbc/clutch_hil.dbc`` in a source tree, the file itself in an installed package)."""
+
+
 def default_dbc_path() -> Path:
-    """The DBC: ``$CLUTCH_HIL_DBC``, else ``dbc/`` of the source tree, else the installed copy."""
+    """The DBC: ``$CLUTCH_HIL_DBC`` if set, else the one shipped in the `hil` package, found
+    with `importlib.resources` wherever the package is installed."""
     env = os.environ.get("CLUTCH_HIL_DBC")
     if env:
         return Path(env)
-    source = Path(__file__).resolve().parents[2] / "dbc" / "clutch_hil.dbc"
-    if source.is_file():
-        return source
-    return Path(sys.prefix) / "share" / "clutch-hil" / "dbc" / "clutch_hil.dbc"
+    resource = importlib.resources.files("hil").joinpath(*DBC_RESOURCE)
+    return Path(str(resource))
 
 
 def load_database(path: Path) -> Database:
