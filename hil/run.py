@@ -1,8 +1,9 @@
 """Runs: one node in this process (`run_node`), three node processes on one bus (`run_processes`),
 and the in-process co-simulation on python-can's virtual bus (`simulate`).
 
-A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used), the nodes'
-statistics ``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
+A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
+``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
+``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
 ``metrics.json`` and the figures.
 """
 
@@ -24,6 +25,7 @@ from typing import Any, TextIO
 
 import can
 
+from hil import provenance
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus, resolve_bus
 from hil.log import Recorder
@@ -138,6 +140,7 @@ def simulate(
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     write_scenario(run_dir, scenario, seed)
     with ExitStack() as stack:
+        stack.enter_context(provenance.recording(run_dir, kind="sim", clock="lockstep", bus=spec))
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
             buses[role] = stack.enter_context(_closing_bus(open_bus(spec)))
@@ -292,6 +295,8 @@ def run_processes(
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
+        # first in, last out: written after every child has ended, with their CPU time
+        stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(open_bus(spec)))
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
         notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)

@@ -12,7 +12,6 @@ from cantools.database.can import Database, Message
 
 from hil.protocol.errors import DbcError
 
-
 DBC_RESOURCE = ("dbc", "clutch_hil.dbc")
 """Where the DBC is inside the `hil` package (package data: a symlink to the repository's
 ``dbc/clutch_hil.dbc`` in a source tree, the file itself in an installed package)."""
