@@ -86,9 +86,32 @@ def test_out_of_range_values_are_refused_naming_key_value_and_range(
     assert not out.exists(), "a refused scenario leaves no run folder"
 
 
-def test_seed_option_has_the_range_of_run_seed(capsys, tmp_path) -> None:
-    err = _refused(capsys, ["sim", "--seed", "4294967296", "--out", str(tmp_path / "x")])
-    assert "--seed: run.seed must be in [0, 4294967295], got 4294967296" in err
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["sim", "--seed", "4294967296"], "argument --seed: must be in [0, 4294967295], got"),
+        (["bench", "--seed", "-2"], "argument --seed: must be in [0, 4294967295], got -2"),
+        (["sim", "--seed", "x"], "argument --seed: expected an integer, got 'x'"),
+        (["monitor", "--duration", "-1"], "argument --duration: must be in [0.001, 10000000]"),
+        (["monitor", "--count", "1.5"], "argument --count: expected an integer, got '1.5'"),
+        (["selftest", "--cycles", "0"], "argument --cycles: must be in [1, 100000], got 0"),
+        (["node", "ecu", "--idle-timeout", "nan"], "argument --idle-timeout: must be in [0.1,"),
+    ],
+)
+def test_numeric_options_are_checked_by_the_parser(capsys, argv, fragment) -> None:
+    """The option's range (a seed: that of run.seed), refused before anything starts."""
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err, err
+
+
+def test_an_out_folder_that_cannot_be_made_is_refused(capsys, tmp_path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    err = _refused(capsys, ["sim", "--set", "run.duration_s=0.1", "--out", str(blocker / "sub")])
+    assert f"--out {blocker / 'sub'}: cannot make the run folder: Not a directory" in err
 
 
 @pytest.mark.slow

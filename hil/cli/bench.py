@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, CliError
+from hil.cli.common import EXIT_OK, CliError, seed
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
@@ -30,7 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default="repeated_launches",
         help="closed-loop data (default repeated_launches)",
     )
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
     p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
     return p

@@ -7,8 +7,8 @@ that needs them, so building the parser imports only what the chosen command par
 from __future__ import annotations
 
 import argparse
-import dataclasses
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -24,6 +24,36 @@ EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: the output pipe was closed by its reade
 
 class CliError(Exception):
     """A user-facing error: printed as one line, exit status 2."""
+
+
+def number_in(low: float, high: float, *, integer: bool = False) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number (an integer if `integer`) in [low, high]; else
+    argparse's usage error (exit status 2) naming the option, the value and the range."""
+
+    def parse(text: str) -> float:
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'an integer' if integer else 'a number'}, got {text!r}"
+            ) from None
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"must be in [{_num(low)}, {_num(high)}], got {text}")
+        return value
+
+    parse.__name__ = "integer" if integer else "number"  # argparse names the type with it
+    return parse
+
+
+def _num(v: float) -> str:
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e16 else f"{v:g}"
+
+
+def seed(text: str) -> int:
+    """An argparse ``type`` for a seed: the range of a scenario's run.seed."""
+    from hil.scenario import MAX_SEED  # only when a seed is given: keeps the start-up light
+
+    return int(number_in(0, MAX_SEED, integer=True)(text))
 
 
 def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
@@ -47,7 +77,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"scenario name (see `hil scenarios`) or TOML path (default: {DEFAULT_SCENARIO})",
     )
     parser.add_argument(
-        "--seed", type=int, default=None, help="random seed (default: the scenario's run.seed)"
+        "--seed", type=seed, default=None, help="random seed (default: the scenario's run.seed)"
     )
     parser.add_argument(
         "--set",
@@ -71,15 +101,9 @@ def load_scenario(args: argparse.Namespace) -> Scenario:
     from hil.scenario import load_scenario as load
 
     try:
-        scenario = load(args.scenario, args.overrides)
+        return load(args.scenario, args.overrides)
     except ScenarioError as exc:
-        raise CliError(str(exc)) from None
-    if args.seed is not None:  # the range of run.seed applies to --seed too
-        try:
-            dataclasses.replace(scenario.run, seed=args.seed)
-        except ValueError as exc:
-            raise CliError(f"--seed: {str(exc).replace('RunParams.', 'run.')}") from None
-    return scenario
+        raise CliError(str(exc)) from None  # --seed has the range of run.seed already (`seed`)
 
 
 def message_names(protocol: Protocol, items: Sequence[str] | None) -> list[str] | None:
@@ -105,11 +129,17 @@ def run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
     """`--out`, created, or a new folder under runs/."""
     from hil.run import new_run_dir
 
-    if args.out:
-        path = Path(args.out)
-        path.mkdir(parents=True, exist_ok=True)
-        return path
-    return new_run_dir("runs", scenario_name)
+    try:
+        if args.out:
+            path = Path(args.out)
+            path.mkdir(parents=True, exist_ok=True)
+            return path
+        return new_run_dir("runs", scenario_name)
+    except OSError as exc:
+        where = args.out or "runs/"
+        raise CliError(
+            f"--out {where}: cannot make the run folder: {exc.strerror or exc}"
+        ) from None
 
 
 def print_report(run_dir: Path) -> None:

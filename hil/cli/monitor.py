@@ -11,6 +11,7 @@ from hil.cli.common import (
     add_bus_arguments,
     add_dbc_argument,
     message_names,
+    number_in,
 )
 
 NAME = "monitor"
@@ -25,8 +26,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "optionally record every frame to a log.",
     )
     add_bus_arguments(p)
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--count", type=int, default=None, metavar="N", help="stop after N frames")
+    p.add_argument(
+        "--duration",
+        type=number_in(0.001, 1e7),
+        default=None,
+        metavar="S",
+        help="stop after S seconds",
+    )
+    p.add_argument(
+        "--count",
+        type=number_in(1, 1e12, integer=True),
+        default=None,
+        metavar="N",
+        help="stop after N frames",
+    )
     p.add_argument(
         "--log", default=None, help="record every frame to this log (.log, .asc, .blf, ...)"
     )

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil.cli.common import EXIT_OK, add_bus_arguments, add_scenario_arguments, load_scenario
+from hil.cli.common import (
+    EXIT_OK,
+    add_bus_arguments,
+    add_scenario_arguments,
+    load_scenario,
+    number_in,
+)
 
 NAME = "node"
 HELP = "run one node (ecu, tcu or plant) in this process on any bus"
@@ -30,7 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--idle-timeout",
-        type=float,
+        type=number_in(0.1, 86_400.0),
         default=30.0,
         metavar="S",
         help="lockstep followers: give up after S seconds without a tick (default 30)",

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, add_bus_arguments, add_dbc_argument
+from hil.cli.common import (
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    add_bus_arguments,
+    add_dbc_argument,
+    number_in,
+)
 
 NAME = "selftest"
 HELP = "check that a bus carries the protocol between two processes"
@@ -20,7 +26,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_bus_arguments(p)
     p.add_argument(
-        "--cycles", type=int, default=20, help="cycles of the whole message set (default 20)"
+        "--cycles",
+        type=number_in(1, 100_000, integer=True),
+        default=20,
+        help="cycles of the whole message set (default 20)",
     )
     p.add_argument("--log", default=None, help="where the receiver records the traffic")
     add_dbc_argument(p)
