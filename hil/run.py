@@ -1,8 +1,9 @@
 """Runs: one node in this process (`run_node`), three node processes on one bus (`run_processes`),
 and the in-process co-simulation on python-can's virtual bus (`simulate`).
 
-A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used), the nodes'
-statistics ``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
+A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
+``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
+``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
 ``metrics.json`` and the figures.
 """
 
@@ -24,10 +25,12 @@ from typing import Any, TextIO
 
 import can
 
+from hil import provenance
 from hil.adapters import build_adapter
-from hil.bus import BusSpec, open_bus, resolve_bus
+from hil.bus import BusSpec, open_bus, require_shared_bus, resolve_bus
 from hil.log import Recorder
 from hil.node import STEP_S, TICK, Node
+from hil.progress import ProgressLine
 from hil.protocol import FrameError, Protocol
 from hil.scenario import Scenario, load_scenario
 
@@ -137,6 +140,7 @@ def simulate(
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     write_scenario(run_dir, scenario, seed)
     with ExitStack() as stack:
+        stack.enter_context(provenance.recording(run_dir, kind="sim", clock="lockstep", bus=spec))
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
             buses[role] = stack.enter_context(_closing_bus(open_bus(spec)))
@@ -280,6 +284,7 @@ def run_processes(
     A child that exits with an error stops the others and raises `RunError` naming it;
     so does Ctrl-C. No child outlives this function.
     """
+    require_shared_bus(spec, "a run of three node processes")
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
     write_scenario(run_dir, scenario, seed)
@@ -290,6 +295,8 @@ def run_processes(
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
+        # first in, last out: written after every child has ended, with their CPU time
+        stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(open_bus(spec)))
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
         notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)
@@ -367,7 +374,7 @@ def _supervise(
     out: TextIO | None,
     nodes_dir: Path,
 ) -> None:
-    last_print = 0.0
+    line = ProgressLine(out)
     plant_done_at: float | None = None
     while True:
         for role, child in children.items():
@@ -386,23 +393,10 @@ def _supervise(
                 raise RunError(
                     f"node(s) {', '.join(late)} did not stop after the end of the scenario"
                 )
-        now = time.monotonic()
-        if out is not None and now - last_print > 0.5:
-            step = max(progress.step, 0)
-            print(
-                f"\r  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s",
-                end="",
-                file=out,
-                flush=True,
-            )
-            last_print = now
+        step = max(progress.step, 0)
+        line.update(f"  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s")
         time.sleep(0.05)
-    if out is not None:
-        print(
-            f"\r  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done",
-            file=out,
-            flush=True,
-        )
+    line.done(f"  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done")
 
 
 def _stop_all(children: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:

@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK
+from hil.cli.common import EXIT_OK, CliError, seed
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
@@ -30,15 +30,35 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default="repeated_launches",
         help="closed-loop data (default repeated_launches)",
     )
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
     p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.paper.bench import BenchConfig, run_bench, table, write_bench
+    from hil.paper.bench import (
+        DEV_EXTRA,
+        BenchConfig,
+        missing_modules,
+        run_bench,
+        table,
+        write_bench,
+    )
+    from hil.scenario import ScenarioError, load_scenario
 
+    missing = missing_modules(cvxpy=not args.no_cvxpy)
+    if missing:
+        raise CliError(
+            f"the benchmark needs {' and '.join(missing)} (not installed here): "
+            f"pip install 'clutch-hil[{DEV_EXTRA}]' (in a source checkout: pip install -e "
+            f"'.[{DEV_EXTRA}]')"
+            + ("; or skip cvxpy with --no-cvxpy" if missing == ["cvxpy"] else "")
+        )
+    try:
+        load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise CliError(f"--scenario: {exc}") from None
     config = BenchConfig(
         scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs
     )
