@@ -7,22 +7,35 @@ import math
 from hil.plant.params import ActuatorParams, ClutchParams
 
 
-def actuator_step(position_mm: float, command_mm: float, params: ActuatorParams, h: float) -> float:
-    """Advance the bearing position by ``h`` seconds towards ``command_mm``.
+class ActuatorLag:
+    """The actuator of ``params`` at the fixed step ``h`` [s], its constants computed once.
 
     First-order lag (time constant ``params.time_constant_s``, exact over the step for a held
     command) whose change per step is limited to ``rate_limit_mm_s * h``; the command and the
     position are clipped to the stroke [position_min_mm, position_max_mm].
     """
-    lo, hi = params.position_min_mm, params.position_max_mm
-    cmd = min(max(command_mm, lo), hi)
-    if params.time_constant_s > 0.0:
-        alpha = -math.expm1(-h / params.time_constant_s)
-    else:
-        alpha = 1.0
-    max_move = params.rate_limit_mm_s * h
-    move = min(max(alpha * (cmd - position_mm), -max_move), max_move)
-    return min(max(position_mm + move, lo), hi)
+
+    __slots__ = ("lo", "hi", "alpha", "max_move")
+
+    def __init__(self, params: ActuatorParams, h: float) -> None:
+        self.lo, self.hi = params.position_min_mm, params.position_max_mm
+        if params.time_constant_s > 0.0:
+            self.alpha = -math.expm1(-h / params.time_constant_s)
+        else:
+            self.alpha = 1.0
+        self.max_move = params.rate_limit_mm_s * h
+
+    def step(self, position_mm: float, command_mm: float) -> float:
+        """The bearing position one step later, moving towards ``command_mm``."""
+        lo, hi, max_move = self.lo, self.hi, self.max_move
+        cmd = min(max(command_mm, lo), hi)
+        move = min(max(self.alpha * (cmd - position_mm), -max_move), max_move)
+        return min(max(position_mm + move, lo), hi)
+
+
+def actuator_step(position_mm: float, command_mm: float, params: ActuatorParams, h: float) -> float:
+    """Advance the bearing position by ``h`` seconds towards ``command_mm`` (see `ActuatorLag`)."""
+    return ActuatorLag(params, h).step(position_mm, command_mm)
 
 
 class KissPointTracker:

@@ -69,3 +69,17 @@ def slip_torque_nm(
 def lock_capacity_nm(x_to_mm: float, kiss_point_mm: float, params: ClutchParams) -> float:
     """Largest |T_fc| the locked clutch can hold: n R mu F_fc(x_to) [Nm] (eq. (1) at zero slip)."""
     return slip_torque_magnitude_nm(x_to_mm, 0.0, kiss_point_mm, params)
+
+
+def clutch_torques_nm(
+    x_to_mm: float, slip_rad_s: float, kiss_point_mm: float, params: ClutchParams
+) -> tuple[float, float]:
+    """(`slip_torque_magnitude_nm`, `lock_capacity_nm`) at one position, F_fc of (2) once."""
+    force = cushion_force_n(
+        x_to_mm, kiss_point_mm, params.close_point_mm, params.cushion_force_max_n
+    )
+    n = params.n_pairs
+    return (
+        n * friction_radius_m(slip_rad_s, params) * force,
+        n * friction_radius_m(0.0, params) * force,
+    )

@@ -31,6 +31,7 @@ tiny kinetic-energy difference booked to the clutch or to the wheel resistances)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 from hil.plant.params import EngineParams, VehicleParams
 from hil.plant.road import RoadLoad
@@ -59,12 +60,12 @@ class DrivelineConstants:
             ratio=vehicle.total_ratio,
         )
 
-    @property
+    @cached_property
     def j_locked(self) -> float:
         """Inertia of the locked driveline reduced to the wheels, J_ef r^2 + J_v."""
         return self.j_e * self.ratio**2 + self.j_v
 
-    @property
+    @cached_property
     def b_locked(self) -> float:
         """Viscous coefficient of the locked driveline reduced to the wheels."""
         return self.b_e * self.ratio**2 + self.b_v
@@ -176,7 +177,7 @@ def _forces(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode
     r = c.ratio
     road = ld.road
     fe0 = ld.engine_torque_nm - c.b_e * we
-    fw0 = -c.b_v * ww - road.grade_nm - road.aero_nm(ww)
+    fw0 = -c.b_v * ww - road.grade_nm - road.aero_coefficient_nm_s2 * ww * abs(ww)
     if m.lock and m.hold:
         tc = fe0
         return 0.0, 0.0, tc, r * tc + fw0
@@ -192,9 +193,9 @@ def _forces(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode
     return ae, aw, tc, 0.0
 
 
-def _candidates(c_bd: bool, w_bd: bool, slip: float, ww: float):
-    s_opts = (1.0, -1.0) if c_bd else (_sign(slip),)
-    d_opts = (1.0, -1.0) if w_bd else (_sign(ww),)
+def _build_candidates(c_bd: bool, w_bd: bool, s_sign: float, d_sign: float) -> tuple[_Mode, ...]:
+    s_opts = (1.0, -1.0) if c_bd else (s_sign,)
+    d_opts = (1.0, -1.0) if w_bd else (d_sign,)
     out = []
     if c_bd and w_bd:
         out.append(_Mode(True, True, 0.0, 0.0))
@@ -203,7 +204,22 @@ def _candidates(c_bd: bool, w_bd: bool, slip: float, ww: float):
     if w_bd:
         out.extend(_Mode(False, True, s, 0.0) for s in s_opts)
     out.extend(_Mode(False, False, s, d) for s in s_opts for d in d_opts)
-    return out
+    return tuple(out)
+
+
+# Every candidate list, built once: (clutch at its boundary, wheel at its boundary, slip sign,
+# wheel sign) -> the modes to try, in order (a sign is 0.0 where its boundary makes it moot).
+_CANDIDATES = {
+    (c_bd, w_bd, s, d): _build_candidates(c_bd, w_bd, s, d)
+    for c_bd in (False, True)
+    for w_bd in (False, True)
+    for s in ((0.0,) if c_bd else (1.0, -1.0, 0.0))
+    for d in ((0.0,) if w_bd else (1.0, -1.0, 0.0))
+}
+
+
+def _candidates(c_bd: bool, w_bd: bool, slip: float, ww: float) -> tuple[_Mode, ...]:
+    return _CANDIDATES[(c_bd, w_bd, 0.0 if c_bd else _sign(slip), 0.0 if w_bd else _sign(ww))]
 
 
 def _valid(c, we, ww, ld, m: _Mode, c_bd: bool, w_bd: bool, strict: bool) -> bool:
@@ -224,12 +240,12 @@ def _valid(c, we, ww, ld, m: _Mode, c_bd: bool, w_bd: bool, strict: bool) -> boo
     return True
 
 
-def select_mode(c: DrivelineConstants, st: DrivelineState, ld: StepLoads) -> _Mode:
-    """The consistent stick/slip mode at the current speeds (see the module docstring)."""
-    we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
+def _select(
+    c: DrivelineConstants, we: float, ww: float, locked: bool, held: bool, ld: StepLoads
+) -> _Mode:
     slip = we - c.ratio * ww
-    c_bd = st.locked or slip == 0.0
-    w_bd = st.wheel_held or ww == 0.0
+    c_bd = locked or slip == 0.0
+    w_bd = held or ww == 0.0
     cands = _candidates(c_bd, w_bd, slip, ww)
     if len(cands) == 1:
         return cands[0]
@@ -240,25 +256,32 @@ def select_mode(c: DrivelineConstants, st: DrivelineState, ld: StepLoads) -> _Mo
     return cands[-1]  # pragma: no cover - the enumeration always finds a consistent mode
 
 
+def select_mode(c: DrivelineConstants, st: DrivelineState, ld: StepLoads) -> _Mode:
+    """The consistent stick/slip mode at the current speeds (see the module docstring)."""
+    return _select(c, st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held, ld)
+
+
 def _advance(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode, tau: float):
     """Implicit-midpoint update of the speeds over ``tau`` in mode ``m`` (torques frozen)."""
-    r = c.ratio
-    road = ld.road
-    aero = road.aero_nm(ww)
     if m.lock and m.hold:
         return 0.0, 0.0
+    road = ld.road
+    aero = road.aero_coefficient_nm_s2 * ww * abs(ww)
     if m.lock:
+        r = c.ratio
         f = r * ld.engine_torque_nm - road.grade_nm - aero - m.d * road.resistive_nm
         jl, bl = c.j_locked, c.b_locked
         ww1 = (jl * ww + tau * (f - 0.5 * bl * ww)) / (jl + 0.5 * tau * bl)
         return r * ww1, ww1
     tc = m.s * ld.clutch_slip_nm
     fe = ld.engine_torque_nm - tc
-    we1 = (c.j_e * we + tau * (fe - 0.5 * c.b_e * we)) / (c.j_e + 0.5 * tau * c.b_e)
+    j_e, b_e = c.j_e, c.b_e
+    we1 = (j_e * we + tau * (fe - 0.5 * b_e * we)) / (j_e + 0.5 * tau * b_e)
     if m.hold:
         return we1, 0.0
-    fw = r * tc - road.grade_nm - aero - m.d * road.resistive_nm
-    ww1 = (c.j_v * ww + tau * (fw - 0.5 * c.b_v * ww)) / (c.j_v + 0.5 * tau * c.b_v)
+    fw = c.ratio * tc - road.grade_nm - aero - m.d * road.resistive_nm
+    j_v, b_v = c.j_v, c.b_v
+    ww1 = (j_v * ww + tau * (fw - 0.5 * b_v * ww)) / (j_v + 0.5 * tau * b_v)
     return we1, ww1
 
 
@@ -278,7 +301,7 @@ def _book(c, we0, ww0, we1, ww1, ld: StepLoads, m: _Mode, tau: float, led: Energ
         led.grade_j += road.grade_nm * wwm * tau
         led.rolling_j += m.d * road.rolling_nm * wwm * tau
         led.brake_j += m.d * road.brake_nm * wwm * tau
-        led.aero_j += road.aero_nm(ww0) * wwm * tau
+        led.aero_j += road.aero_coefficient_nm_s2 * ww0 * abs(ww0) * wwm * tau
 
 
 def _crossing(fun, tau: float, g0: float, g1: float) -> float:
@@ -306,6 +329,103 @@ def _crossing(fun, tau: float, g0: float, g1: float) -> float:
     return t
 
 
+def _first_event(c, we, ww, we1, ww1, ld: StepLoads, m: _Mode, tau: float):
+    """The first zero crossing of the slip ("clutch") or wheel speed ("wheel") within ``tau``.
+
+    Returns (time of the piece, event or None): ``tau`` and None if nothing crosses.
+    """
+    r = c.ratio
+    event = None
+    t_end = tau
+    if not m.lock:
+        g0, g1 = m.s * (we - r * ww), m.s * (we1 - r * ww1)
+        if g1 <= 0.0:
+
+            def g(t):
+                a, b = _advance(c, we, ww, ld, m, t)
+                return m.s * (a - r * b)
+
+            t_end = _crossing(g, tau, g0, g1)
+            event = "clutch"
+    if not m.hold:
+        g0, g1 = m.d * ww, m.d * ww1
+        if g1 <= 0.0:
+
+            def gw(t):
+                return m.d * _advance(c, we, ww, ld, m, t)[1]
+
+            tw = _crossing(gw, tau, g0, g1)
+            if event is None or tw < t_end:
+                t_end, event = tw, "wheel"
+    return t_end, event
+
+
+def _snap(c, we, ww, locked: bool, held: bool, ld: StepLoads, event: str, led: EnergyLedger):
+    """Put the speeds exactly on the constraint an event reached; book the kinetic-energy step."""
+    ke0 = kinetic_energy_j(c, we, ww)
+    if event == "clutch":
+        if held:
+            we = 0.0
+        else:
+            ww = (c.j_e * c.ratio * we + c.j_v * ww) / c.j_locked
+            we = c.ratio * ww
+        led.clutch_slip_j += ke0 - kinetic_energy_j(c, we, ww)
+        return we, ww
+    ww = 0.0
+    if locked:
+        we = 0.0
+    lost = ke0 - kinetic_energy_j(c, we, ww)
+    res = ld.road.resistive_nm
+    share = ld.road.brake_nm / res if res > 0.0 else 0.0
+    led.brake_j += share * lost
+    led.rolling_j += (1.0 - share) * lost
+    return we, ww
+
+
+def integrate_step(
+    c: DrivelineConstants,
+    we: float,
+    ww: float,
+    locked: bool,
+    held: bool,
+    ld: StepLoads,
+    h: float,
+    ledger: EnergyLedger,
+) -> tuple[float, float, bool, bool, float, float, int, int, int]:
+    """`step_driveline` on plain values, for the plant's inner loop.
+
+    Returns (w_e, w_w, locked, held, T_fc at the end, mean T_fc, lockups, breakaways, pieces).
+    """
+    remaining = h
+    lockups = breakaways = pieces = 0
+    tc_int = 0.0
+    tc_last = 0.0
+    while remaining > 0.0 and pieces < _MAX_PIECES:
+        pieces += 1
+        m = _select(c, we, ww, locked, held, ld)
+        if locked and not m.lock:
+            breakaways += 1
+        if m.lock and not locked:
+            lockups += 1
+        locked, held = m.lock, m.hold
+        tc_last = _forces(c, we, ww, ld, m)[2]
+        we1, ww1 = _advance(c, we, ww, ld, m, remaining)
+        tau, event = remaining, None
+        if pieces < _MAX_PIECES:
+            tau, event = _first_event(c, we, ww, we1, ww1, ld, m, remaining)
+            if event is not None:
+                we1, ww1 = _advance(c, we, ww, ld, m, tau)
+        _book(c, we, ww, we1, ww1, ld, m, tau, ledger)
+        tc_int += tc_last * tau
+        we, ww = we1, ww1
+        remaining -= tau
+        if remaining < 1e-12 * h:
+            remaining = 0.0
+        if event is not None:
+            we, ww = _snap(c, we, ww, locked, held, ld, event, ledger)
+    return we, ww, locked, held, tc_last, tc_int / h, lockups, breakaways, pieces
+
+
 def step_driveline(
     c: DrivelineConstants,
     st: DrivelineState,
@@ -317,76 +437,12 @@ def step_driveline(
 
     Accumulates the energy terms into ``ledger`` and returns the new state and what happened.
     """
-    r = c.ratio
-    we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
-    locked, held = st.locked, st.wheel_held
-    remaining = h
-    lockups = breakaways = pieces = 0
-    tc_int = 0.0
-    tc_last = 0.0
-    while remaining > 0.0 and pieces < _MAX_PIECES:
-        pieces += 1
-        m = select_mode(c, DrivelineState(we, ww, locked, held), ld)
-        if locked and not m.lock:
-            breakaways += 1
-        if m.lock and not locked:
-            lockups += 1
-        locked, held = m.lock, m.hold
-        tc_last = _forces(c, we, ww, ld, m)[2]
-        we1, ww1 = _advance(c, we, ww, ld, m, remaining)
-        tau = remaining
-        event = None
-        last_piece = pieces == _MAX_PIECES
-        if not m.lock and not last_piece:
-            g0, g1 = m.s * (we - r * ww), m.s * (we1 - r * ww1)
-            if g1 <= 0.0:
-
-                def g(t, we=we, ww=ww, m=m):
-                    a, b = _advance(c, we, ww, ld, m, t)
-                    return m.s * (a - r * b)
-
-                tau = _crossing(g, remaining, g0, g1)
-                event = "clutch"
-        if not m.hold and not last_piece:
-            g0, g1 = m.d * ww, m.d * ww1
-            if g1 <= 0.0:
-
-                def gw(t, we=we, ww=ww, m=m):
-                    return m.d * _advance(c, we, ww, ld, m, t)[1]
-
-                tw = _crossing(gw, remaining, g0, g1)
-                if event is None or tw < tau:
-                    tau, event = tw, "wheel"
-        if event is not None:
-            we1, ww1 = _advance(c, we, ww, ld, m, tau)
-        _book(c, we, ww, we1, ww1, ld, m, tau, ledger)
-        tc_int += tc_last * tau
-        we, ww = we1, ww1
-        remaining -= tau
-        if remaining < 1e-12 * h:
-            remaining = 0.0
-        if event == "clutch":
-            ke0 = kinetic_energy_j(c, we, ww)
-            if held:
-                we = 0.0
-            else:
-                ww = (c.j_e * r * we + c.j_v * ww) / c.j_locked
-                we = r * ww
-            ledger.clutch_slip_j += ke0 - kinetic_energy_j(c, we, ww)
-        elif event == "wheel":
-            ke0 = kinetic_energy_j(c, we, ww)
-            ww = 0.0
-            if locked:
-                we = 0.0
-            lost = ke0 - kinetic_energy_j(c, we, ww)
-            res = ld.road.resistive_nm
-            share = ld.road.brake_nm / res if res > 0.0 else 0.0
-            ledger.brake_j += share * lost
-            ledger.rolling_j += (1.0 - share) * lost
-    new = DrivelineState(we, ww, locked, held)
-    return new, StepInfo(
+    we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, pieces = integrate_step(
+        c, st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held, ld, h, ledger
+    )
+    return DrivelineState(we, ww, locked, held), StepInfo(
         clutch_torque_nm=tc_last,
-        clutch_torque_mean_nm=tc_int / h,
+        clutch_torque_mean_nm=tc_mean,
         lockups=lockups,
         breakaways=breakaways,
         pieces=pieces,

@@ -45,7 +45,7 @@ class DriverModel:
         self._t_phase = t
         self._brake_from = brake_from
 
-    def update(self, t: float, wheel_held: bool) -> DriverCommand:
+    def _transition(self, t: float, wheel_held: bool) -> None:
         p = self._p
         if self.phase is DriverPhase.WAIT and t >= p.launch_time_s:
             self._start_launch(p.launch_time_s, p.brake_hold_pct)
@@ -60,6 +60,8 @@ class DriverModel:
         if self.phase is DriverPhase.STANDSTILL and t - self._t_phase >= p.standstill_s:
             self._start_launch(t, p.stop_brake_pct)
 
+    def _pedals(self, t: float) -> tuple[float, float]:
+        p = self._p
         tau = t - self._t_phase
         if self.phase is DriverPhase.WAIT:
             accel, brake = 0.0, p.brake_hold_pct
@@ -72,6 +74,11 @@ class DriverModel:
             brake = p.stop_brake_pct * (min(1.0, tau / p.brake_apply_s) if p.brake_apply_s else 1.0)
         else:
             accel, brake = 0.0, p.stop_brake_pct
+        return accel, brake
+
+    def update(self, t: float, wheel_held: bool) -> DriverCommand:
+        self._transition(t, wheel_held)
+        accel, brake = self._pedals(t)
         return DriverCommand(
             accel_pedal_pct=accel,
             brake_pedal_pct=brake,
@@ -79,3 +86,8 @@ class DriverModel:
             phase=self.phase,
             launch_index=self.launch_index,
         )
+
+    def brake_pedal_pct(self, t: float, wheel_held: bool) -> float:
+        """The brake pedal of `update` alone (the plant's 1 ms steps need only the brake)."""
+        self._transition(t, wheel_held)
+        return self._pedals(t)[1]

@@ -14,19 +14,19 @@ from enum import IntEnum
 
 import numpy as np
 
-from hil.plant.actuator import KissPointTracker, actuator_step
-from hil.plant.clutch import cushion_force_n, lock_capacity_nm, slip_torque_magnitude_nm
+from hil.plant.actuator import ActuatorLag, KissPointTracker
+from hil.plant.clutch import clutch_torques_nm, cushion_force_n, lock_capacity_nm
 from hil.plant.driveline import (
     DrivelineConstants,
     DrivelineState,
     EnergyLedger,
     StepLoads,
+    integrate_step,
     kinetic_energy_j,
-    step_driveline,
 )
 from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
 from hil.plant.params import PlantParams
-from hil.plant.road import road_load
+from hil.plant.road import RoadLoad, road_load
 from hil.plant.sensors import read_sensors
 
 
@@ -180,8 +180,12 @@ class Plant:
         self._first_stall = math.nan
         self._below = False
         self._min_we = self._state.engine_speed_rad_s
-        self._check_stall(0.0)
+        self._check_stall(0.0, self._state.engine_speed_rad_s)
         self._slope = params.road.slope_rad
+        self._actuator = ActuatorLag(params.actuator, params.step_s)
+        self._steps_per_frame = params.steps_per_frame
+        self._road_brake_pct = math.nan
+        self._road = self._road_load(params.driver.brake_hold_pct)
 
     # ------------------------------------------------------------------ time and state
     @property
@@ -210,8 +214,7 @@ class Plant:
             grade_j=led.grade_j,
         )
 
-    def _check_stall(self, t: float) -> None:
-        we = self._state.engine_speed_rad_s
+    def _check_stall(self, t: float, we: float) -> None:
         self._min_we = min(self._min_we, we)
         below = we < self.params.engine.stall_speed_rad_s
         if below and not self._below:
@@ -219,6 +222,13 @@ class Plant:
             if math.isnan(self._first_stall):
                 self._first_stall = t
         self._below = below
+
+    def _road_load(self, brake_pedal_pct: float) -> RoadLoad:
+        """The road load at this brake pedal (kept while the pedal does not move)."""
+        if brake_pedal_pct != self._road_brake_pct:
+            self._road = road_load(self.params.vehicle, self.params.road, brake_pedal_pct)
+            self._road_brake_pct = brake_pedal_pct
+        return self._road
 
     def _driver_now(self) -> DriverCommand:
         return self._driver.update(self.time_s, self._state.wheel_held)
@@ -232,7 +242,7 @@ class Plant:
         we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
         wc = r * ww
         drv = self._driver_now()
-        load = road_load(p.vehicle, p.road, drv.brake_pedal_pct)
+        load = self._road_load(drv.brake_pedal_pct)
         t_w = load.total_nm(ww)
         meas = read_sensors(
             p.noise,
@@ -305,37 +315,38 @@ class Plant:
         p = self.params
         h = p.step_s
         cp = p.clutch
+        c = self._c
         te = float(inputs.engine_torque_nm)
         self._te_nm = te
-        self._x_cmd_mm = min(
+        self._x_cmd_mm = x_cmd = min(
             max(float(inputs.throwout_cmd_mm), p.actuator.position_min_mm),
             p.actuator.position_max_mm,
         )
-        n = p.steps_per_frame
+        actuator, kiss, driver, ledger = self._actuator, self._kiss, self._driver, self._ledger
+        rw = p.vehicle.wheel_radius_m
+        st = self._state
+        we, ww, locked, held = st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held
+        n = self._steps_per_frame
         tc_sum = 0.0
         for _ in range(n):
-            drv = self._driver_now()
+            road = self._road_load(driver.brake_pedal_pct(self._n_steps * h, held))
             x0 = self._x_mm
-            x1 = actuator_step(x0, self._x_cmd_mm, p.actuator, h)
-            x_mid = 0.5 * (x0 + x1)
-            kiss = self._kiss.kiss_point_mm
-            st = self._state
-            slip = st.slip_rad_s(self._c.ratio)
-            loads = StepLoads(
-                engine_torque_nm=te,
-                clutch_slip_nm=slip_torque_magnitude_nm(x_mid, slip, kiss, cp),
-                clutch_capacity_nm=lock_capacity_nm(x_mid, kiss, cp),
-                road=road_load(p.vehicle, p.road, drv.brake_pedal_pct),
+            x1 = actuator.step(x0, x_cmd)
+            slip_nm, capacity_nm = clutch_torques_nm(
+                0.5 * (x0 + x1), we - c.ratio * ww, kiss.kiss_point_mm, cp
             )
-            ww0 = st.wheel_speed_rad_s
-            self._state, info = step_driveline(self._c, st, loads, h, self._ledger)
+            ww0 = ww
+            we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
+                c, we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road), h, ledger
+            )
             self._x_mm = x1
-            self._kiss.update(x1)
+            kiss.update(x1)
             self._n_steps += 1
-            self._tc_last = info.clutch_torque_nm
-            tc_sum += info.clutch_torque_mean_nm
-            self._lockups += info.lockups
-            self._breakaways += info.breakaways
-            self._accel = (self._state.wheel_speed_rad_s - ww0) / h * p.vehicle.wheel_radius_m
-            self._check_stall(self.time_s)
+            self._tc_last = tc_last
+            tc_sum += tc_mean
+            self._lockups += lockups
+            self._breakaways += breakaways
+            self._accel = (ww - ww0) / h * rw
+            self._check_stall(self._n_steps * h, we)
+        self._state = DrivelineState(we, ww, locked, held)
         self._tc_mean = tc_sum / n

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 from hil.plant.params import RoadParams, VehicleParams
 
@@ -29,7 +30,7 @@ class RoadLoad:
     aero_coefficient_nm_s2: float
     """1/2 rho A C_x R_w^3: aerodynamic torque = coefficient * w_w |w_w|."""
 
-    @property
+    @cached_property
     def resistive_nm(self) -> float:
         """Coulomb part (rolling + brake): also the largest torque that holds a standing wheel."""
         return self.rolling_nm + self.brake_nm
