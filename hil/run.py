@@ -1,5 +1,5 @@
 """Runs: one node in this process (`run_node`), three node processes on one bus (`run_processes`),
-and the in-process co-simulation on python-can's virtual bus (`simulate`).
+and the in-process co-simulation on a copy-free in-process bus (`simulate`, `hil.localbus`).
 
 A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used), the nodes'
 statistics ``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
@@ -14,7 +14,6 @@ import signal
 import subprocess
 import sys
 import time
-import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
@@ -25,7 +24,8 @@ from typing import Any, TextIO
 import can
 
 from hil.adapters import build_adapter
-from hil.bus import BusSpec, open_bus, resolve_bus
+from hil.bus import BusSpec, open_bus
+from hil.localbus import LocalChannel
 from hil.log import Recorder
 from hil.node import STEP_S, TICK, Node
 from hil.protocol import FrameError, Protocol
@@ -115,6 +115,22 @@ class RunResult:
         return self.steps * STEP_S / self.wall_s if self.wall_s > 0 else float("inf")
 
 
+class _SimClock:
+    """Simulated send times: step k's j-th frame at k * STEP_S + j * 10 us (order kept)."""
+
+    def __init__(self) -> None:
+        self.step = 0
+        self._stamped_step = 0
+        self._j = 0
+
+    def __call__(self) -> float:
+        if self.step != self._stamped_step:
+            self._stamped_step, self._j = self.step, 0
+        t = self.step * STEP_S + self._j * 1e-5
+        self._j += 1
+        return t
+
+
 def simulate(
     scenario: Scenario,
     run_dir: Path,
@@ -123,23 +139,26 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
 ) -> RunResult:
-    """The three nodes stepped in order in this process on a private virtual bus.
+    """The three nodes stepped in order in this process on a private in-process bus.
 
     Order per step: the plant sends its frames and the tick, the ECU steps, the TCU steps (it
     has the ECU's frame of this step), the plant collects the replies - exactly the lockstep
-    order of the multi-process run. `hooks` maps a role (ecu, tcu, plant) to a function that may
-    alter or drop (None) each frame on its way to that node: fault injection for tests.
+    order of the multi-process run. Frames carry the simulated time. `hooks` maps a role (ecu,
+    tcu, plant) to a function that may replace or drop (None) each frame on its way to that
+    node: fault injection for tests. Frames are shared between the receivers: a hook returns
+    a new message instead of altering the one it is given.
     """
     seed = scenario.run.seed if seed is None else seed
     protocol = Protocol()
-    spec = resolve_bus("virtual", f"clutch-hil-sim-{uuid.uuid4().hex}")
+    clock = _SimClock()
+    channel = LocalChannel(clock=clock)
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     write_scenario(run_dir, scenario, seed)
     with ExitStack() as stack:
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
-            buses[role] = stack.enter_context(_closing_bus(open_bus(spec)))
+            buses[role] = stack.enter_context(_closing_bus(channel.bus()))
         for role, hook in (hooks or {}).items():
             buses[role] = _HookedBus(buses[role], hook)
         nodes = {
@@ -155,37 +174,33 @@ def simulate(
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
-        frames = 0
-
-        def record(k: int) -> None:
-            nonlocal frames
-            j = 0
-            while (msg := buses["recorder"].recv(0.0)) is not None:
-                msg.timestamp = k * STEP_S + j * 1e-5  # simulated time, order kept
-                recorder.on_message_received(msg)
-                j += 1
-            frames += j
+        recv = buses["recorder"].recv
+        record = recorder.on_message_received
 
         start = time.perf_counter()
         k = 0
         while not plant.adapter.finished(k):
+            clock.step = k
             plant.master_begin(k)
             ecu.poll(0.0, force=True)
             tcu.poll(0.0, force=True)
             plant.master_collect(0.0)
-            record(k)
+            while (msg := recv(0.0)) is not None:
+                record(msg)
             if progress:
                 progress(k, total)
             k += 1
+        clock.step = k
         plant.master_finish()
         ecu.poll(0.0)
         tcu.poll(0.0)
-        record(k)
+        while (msg := recv(0.0)) is not None:
+            record(msg)
         wall = time.perf_counter() - start
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
-    return RunResult(run_dir, k, frames, wall, stats)
+    return RunResult(run_dir, k, recorder.frames, wall, stats)
 
 
 @contextmanager
@@ -197,7 +212,7 @@ def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
 
 
 class _HookedBus:
-    """A bus whose received frames pass through a hook (alter, or drop with None)."""
+    """A bus whose received frames pass through a hook (replace, or drop with None)."""
 
     def __init__(self, bus: can.BusABC, hook: Callable[[can.Message], can.Message | None]) -> None:
         self._bus = bus
