@@ -114,6 +114,10 @@ class NodeStats:
     deadline_misses: int = 0
     reply_timeouts: int = 0
     tx_frames: int = 0
+    run_s: float = 0.0
+    """Wall time of `Node.run` (a follower's includes the wait for the first tick)."""
+    cpu_s: float = 0.0
+    """CPU time of this process during `Node.run`."""
     jitter_us: list[float] = field(default_factory=list)
     step_us: list[float] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
@@ -139,6 +143,8 @@ class NodeStats:
             "jitter_us": pct(self.jitter_us),
             "step_us": pct(self.step_us),
             "tx_frames": self.tx_frames,
+            "run_s": round(self.run_s, 6),
+            "cpu_s": round(self.cpu_s, 6),
             "rx_accepted": rx.accepted,
             "rx_ignored": rx.ignored,
             "rx_lost": rx.lost,
@@ -308,32 +314,43 @@ class Node:
         max_steps: int | None = None,
     ) -> None:
         """Run until the scenario ends, `should_stop()` or (follower) no tick for `idle_timeout_s`
-        after the first one."""
+        after the first one. The wall and CPU time of the run go to the statistics."""
         is_master = bool(self.adapter.replies)
-        if self.clock == "lockstep" and is_master:
-            k = 0
-            while (
-                not self.adapter.finished(k)
-                and not should_stop()
-                and (max_steps is None or k < max_steps)
-            ):
-                self.master_begin(k)
-                self.master_collect(self.reply_timeout_s)
-                k += 1
-            self.master_finish()
-        elif self.clock == "lockstep":
-            # The silence limit counts from the first tick: before it the plant may still be
-            # starting (minutes under emulation); `should_stop` ends a node whose parent is gone.
-            last = None
-            while not self.finished and not should_stop():
-                if self.poll(0.1):
-                    last = time.monotonic()
-                elif last is not None and time.monotonic() - last > idle_timeout_s:
-                    raise TimeoutError(
-                        f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:.0f} s"
-                    )
-        else:
-            self._run_realtime(should_stop, is_master, max_steps)
+        wall0, cpu0 = time.monotonic(), time.process_time()
+        try:
+            if self.clock == "lockstep" and is_master:
+                self._run_lockstep_master(should_stop, max_steps)
+            elif self.clock == "lockstep":
+                self._run_lockstep_follower(should_stop, idle_timeout_s)
+            else:
+                self._run_realtime(should_stop, is_master, max_steps)
+        finally:
+            self.stats.run_s = time.monotonic() - wall0
+            self.stats.cpu_s = time.process_time() - cpu0
+
+    def _run_lockstep_master(self, should_stop: Callable[[], bool], max_steps: int | None) -> None:
+        k = 0
+        while (
+            not self.adapter.finished(k)
+            and not should_stop()
+            and (max_steps is None or k < max_steps)
+        ):
+            self.master_begin(k)
+            self.master_collect(self.reply_timeout_s)
+            k += 1
+        self.master_finish()
+
+    def _run_lockstep_follower(
+        self, should_stop: Callable[[], bool], idle_timeout_s: float
+    ) -> None:
+        # The silence limit counts from the first tick: before it the plant may still be
+        # starting (minutes under emulation); `should_stop` ends a node whose parent is gone.
+        last = None
+        while not self.finished and not should_stop():
+            if self.poll(0.1):
+                last = time.monotonic()
+            elif last is not None and time.monotonic() - last > idle_timeout_s:
+                raise TimeoutError(f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:.0f} s")
 
     def _run_realtime(
         self, should_stop: Callable[[], bool], is_master: bool, max_steps: int | None

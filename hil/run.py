@@ -8,6 +8,7 @@ statistics ``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; 
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -32,6 +33,8 @@ from hil.protocol import FrameError, Protocol
 from hil.scenario import Scenario, load_scenario
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
+POLL_S = 0.005
+"""How often the parent looks at the children: the start and the end of a run are seen within it."""
 
 
 class RunError(RuntimeError):
@@ -82,13 +85,19 @@ def run_node(
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Node(adapter, bus, protocol, clock)
+        # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
+        # collector's way, full collections during the run and the exit skip it.
+        gc.freeze()
         if ready_path:
             Path(ready_path).write_text(str(os.getpid()))
         try:
-            node.run(
-                should_stop=lambda: stop["flag"] or (exit_with_parent and os.getppid() != parent),
-                idle_timeout_s=idle_timeout_s,
-            )
+            with _profiled(role):
+                node.run(
+                    should_stop=lambda: (
+                        stop["flag"] or (exit_with_parent and os.getppid() != parent)
+                    ),
+                    idle_timeout_s=idle_timeout_s,
+                )
         finally:
             summary = (
                 node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
@@ -97,6 +106,28 @@ def run_node(
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
     return summary
+
+
+PROFILE_ENV = "CLUTCH_HIL_PROFILE_DIR"
+
+
+@contextmanager
+def _profiled(role: str) -> Iterator[None]:
+    """With ``CLUTCH_HIL_PROFILE_DIR`` set: cProfile the node's run into ``<dir>/<role>.prof``."""
+    folder = os.environ.get(PROFILE_ENV)
+    if not folder:
+        yield
+        return
+    import cProfile
+
+    profile = cProfile.Profile()
+    profile.enable()
+    try:
+        yield
+    finally:
+        profile.disable()
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        profile.dump_stats(Path(folder) / f"{role}.prof")
 
 
 # -- in-process co-simulation ---------------------------------------------------------------------
@@ -372,7 +403,7 @@ def _wait_ready(
             )
         if time.monotonic() > deadline:
             raise RunError(f"node {role.upper()} did not open its bus within {timeout_s:.0f} s")
-        time.sleep(0.05)
+        time.sleep(POLL_S)
 
 
 def _supervise(
@@ -411,7 +442,7 @@ def _supervise(
                 flush=True,
             )
             last_print = now
-        time.sleep(0.05)
+        time.sleep(POLL_S)
     if out is not None:
         print(
             f"\r  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done",
