@@ -81,3 +81,18 @@ def test_kiss_point_schedule_drift_and_list():
         ClutchParams(kiss_point_drift_mm=1.0).kiss_point_for(3)  # 7.2 mm > x_cls
     with pytest.raises(ValueError, match=r"kiss_points_mm\[1\]"):
         ClutchParams(kiss_points_mm=(4.2, 7.5))
+
+
+def test_both_torques_at_once_equal_the_single_functions_exactly():
+    """The plant's per-step `clutch_torques_nm` is (1) and its lock capacity, bit for bit."""
+    from hil.plant.clutch import clutch_torques_nm, slip_torque_magnitude_nm
+
+    params = ClutchParams(beta_s_rad=1e-3, mu_sat_min=0.25)  # the saturation is reached too
+    for x in (0.0, 4.2, 4.2001, 5.0, 6.9, 7.0, 9.0):
+        for slip in (-400.0, -3.0, 0.0, 2.5, 150.0, 900.0):
+            got = clutch_torques_nm(x, slip, 4.2, params)
+            want = (
+                slip_torque_magnitude_nm(x, slip, 4.2, params),
+                lock_capacity_nm(x, 4.2, params),
+            )
+            assert got == want, (x, slip)

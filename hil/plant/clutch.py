@@ -78,6 +78,8 @@ def clutch_torques_nm(
     force = cushion_force_n(
         x_to_mm, kiss_point_mm, params.close_point_mm, params.cushion_force_max_n
     )
+    if force == 0.0:  # open: both products are exactly zero
+        return 0.0, 0.0
     n = params.n_pairs
     return (
         n * friction_radius_m(slip_rad_s, params) * force,

@@ -246,6 +246,8 @@ def _select(
     slip = we - c.ratio * ww
     c_bd = locked or slip == 0.0
     w_bd = held or ww == 0.0
+    if not (c_bd or w_bd):  # slipping, wheel turning: the only candidate
+        return _CANDIDATES[(False, False, _sign(slip), _sign(ww))][0]
     cands = _candidates(c_bd, w_bd, slip, ww)
     if len(cands) == 1:
         return cands[0]
@@ -408,10 +410,12 @@ def integrate_step(
         if m.lock and not locked:
             lockups += 1
         locked, held = m.lock, m.hold
-        tc_last = _forces(c, we, ww, ld, m)[2]
+        tc_last = m.s * ld.clutch_slip_nm if not locked else _forces(c, we, ww, ld, m)[2]
         we1, ww1 = _advance(c, we, ww, ld, m, remaining)
         tau, event = remaining, None
-        if pieces < _MAX_PIECES:
+        if pieces < _MAX_PIECES and (
+            (not locked and m.s * (we1 - c.ratio * ww1) <= 0.0) or (not held and m.d * ww1 <= 0.0)
+        ):  # a speed may cross zero within the piece
             tau, event = _first_event(c, we, ww, we1, ww1, ld, m, remaining)
             if event is not None:
                 we1, ww1 = _advance(c, we, ww, ld, m, tau)
