@@ -2,8 +2,10 @@
 
 The file suffix picks the format, as in python-can: ``.log`` (candump -L, readable by
 ``python -m cantools decode`` and by ``hil decode``), ``.asc``, ``.blf``, ``.csv``, ``.trc``, ...
-Text formats are flushed after every frame, so a crash loses nothing already received; binary
-container formats (BLF, MF4) are complete only after `stop`.
+Text formats are flushed after every frame, so a crash loses nothing already received (unless
+``flush_each_frame=False``: the in-process co-simulation, where the run and the recorder share
+one process, writes in blocks); binary container formats (BLF, MF4) are complete only after
+`stop`.
 """
 
 from __future__ import annotations
@@ -18,13 +20,20 @@ import can
 class Recorder(can.Listener):
     """A `can.Listener` that writes every frame it is given to `path`."""
 
-    def __init__(self, path: str | os.PathLike[str], channel_label: str = "can0") -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        channel_label: str = "can0",
+        *,
+        flush_each_frame: bool = True,
+    ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         kwargs = {"channel": channel_label} if self.path.suffix.lower() == ".log" else {}
         self._writer = can.Logger(self.path, **kwargs)
         self.frames = 0
         self._stopped = False
+        self._file = getattr(self._writer, "file", None) if flush_each_frame else None
 
     def on_message_received(self, msg: can.Message) -> None:
         if self._stopped:
@@ -34,9 +43,8 @@ class Recorder(can.Listener):
             msg.channel = None
         self._writer.on_message_received(msg)
         self.frames += 1
-        file = getattr(self._writer, "file", None)
-        if file is not None:
-            file.flush()
+        if self._file is not None:
+            self._file.flush()
 
     def stop(self) -> None:
         if not self._stopped:

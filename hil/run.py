@@ -202,7 +202,7 @@ def simulate(
             )
             for role in ROLES_START_ORDER
         }
-        recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
+        recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
         recv = buses["recorder"].recv
