@@ -323,30 +323,33 @@ class Plant:
             p.actuator.position_max_mm,
         )
         actuator, kiss, driver, ledger = self._actuator, self._kiss, self._driver, self._ledger
-        rw = p.vehicle.wheel_radius_m
         st = self._state
         we, ww, locked, held = st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held
+        x = self._x_mm
+        k = self._n_steps
         n = self._steps_per_frame
         tc_sum = 0.0
+        tc_last = ww0 = 0.0
         for _ in range(n):
-            road = self._road_load(driver.brake_pedal_pct(self._n_steps * h, held))
-            x0 = self._x_mm
-            x1 = actuator.step(x0, x_cmd)
+            road = self._road_load(driver.brake_pedal_pct(k * h, held))
+            x1 = actuator.step(x, x_cmd)
             slip_nm, capacity_nm = clutch_torques_nm(
-                0.5 * (x0 + x1), we - c.ratio * ww, kiss.kiss_point_mm, cp
+                0.5 * (x + x1), we - c.ratio * ww, kiss.kiss_point_mm, cp
             )
             ww0 = ww
             we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
                 c, we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road), h, ledger
             )
-            self._x_mm = x1
+            x = x1
             kiss.update(x1)
-            self._n_steps += 1
-            self._tc_last = tc_last
+            k += 1
             tc_sum += tc_mean
             self._lockups += lockups
             self._breakaways += breakaways
-            self._accel = (ww - ww0) / h * rw
-            self._check_stall(self._n_steps * h, we)
+            self._check_stall(k * h, we)
+        self._x_mm = x
+        self._n_steps = k
+        self._tc_last = tc_last
+        self._accel = (ww - ww0) / h * p.vehicle.wheel_radius_m
         self._state = DrivelineState(we, ww, locked, held)
         self._tc_mean = tc_sum / n
