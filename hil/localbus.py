@@ -124,9 +124,12 @@ class LocalBus(can.BusABC):
             return False
         self._queue.append(msg)
         if self._waiting:
-            with self._ready:
-                self._ready.notify_all()
+            self._wake()
         return True
+
+    def _wake(self) -> None:
+        with self._ready:
+            self._ready.notify_all()
 
     # -- send ----------------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:  # noqa: ARG002
@@ -134,42 +137,22 @@ class LocalBus(can.BusABC):
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info}: send on a closed bus")
         channel = self.local_channel
-        shared = can.Message(
-            timestamp=msg.timestamp if self.preserve_timestamps else channel.clock(),
-            arbitration_id=msg.arbitration_id,
-            is_extended_id=msg.is_extended_id,
-            is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame,
-            channel=channel.name,
-            dlc=msg.dlc,
-            data=bytes(msg.data),
-            is_fd=msg.is_fd,
-            is_rx=True,
-            bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator,
-        )
+        timestamp = msg.timestamp if self.preserve_timestamps else channel.clock()
+        shared = _copy(msg, timestamp, channel.name, bytes(msg.data), True)
         full = []
         for bus in channel._buses:
-            if bus is self:
-                if self.receive_own_messages:
-                    own = can.Message(
-                        timestamp=shared.timestamp,
-                        arbitration_id=shared.arbitration_id,
-                        is_extended_id=shared.is_extended_id,
-                        is_remote_frame=shared.is_remote_frame,
-                        is_error_frame=shared.is_error_frame,
-                        channel=shared.channel,
-                        dlc=shared.dlc,
-                        data=shared.data,
-                        is_fd=shared.is_fd,
-                        is_rx=False,
-                        bitrate_switch=shared.bitrate_switch,
-                        error_state_indicator=shared.error_state_indicator,
-                    )
-                    if not bus._put(own):
-                        full.append(bus)
-            elif not bus._put(shared):
-                full.append(bus)
+            if bus is not self:
+                queue = bus._queue  # `_put`, inline: the hot path of `hil sim`
+                if len(queue) < bus.rx_queue_size:
+                    queue.append(shared)
+                    if bus._waiting:
+                        bus._wake()
+                else:
+                    full.append(bus)
+            elif self.receive_own_messages and not self._put(
+                _copy(shared, shared.timestamp, shared.channel, shared.data, False)
+            ):
+                full.append(self)
         if full:
             names = ", ".join(
                 f"{b.channel_info} (queue full: {b.rx_queue_size} frames)" for b in full
@@ -189,3 +172,23 @@ class LocalBus(can.BusABC):
                 self._ready.notify_all()
             self._queue.clear()
         super().shutdown()
+
+
+def _copy(
+    msg: can.Message, timestamp: float, channel: str | None, data: bytes | bytearray, is_rx: bool
+) -> can.Message:
+    """A new message with the frame of `msg` and the given reception fields."""
+    return can.Message(
+        timestamp=timestamp,
+        arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id,
+        is_remote_frame=msg.is_remote_frame,
+        is_error_frame=msg.is_error_frame,
+        channel=channel,
+        dlc=msg.dlc,
+        data=data,
+        is_fd=msg.is_fd,
+        is_rx=is_rx,
+        bitrate_switch=msg.bitrate_switch,
+        error_state_indicator=msg.error_state_indicator,
+    )

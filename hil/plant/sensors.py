@@ -35,12 +35,12 @@ def read_sensors(
     road_slope_rad: float,
 ) -> SensorReadings:
     """One reading of every sensor. Always draws six standard normals, in a fixed order."""
-    z = rng.standard_normal(6) * np.asarray(noise.stds())
+    z = [u * std for u, std in zip(rng.standard_normal(6).tolist(), noise.stds(), strict=True)]
     return SensorReadings(
-        crank_speed_rad_s=_sat(crank_speed_rad_s + float(z[0]), noise.crank_speed_range_rad_s),
-        clutch_speed_rad_s=_sat(clutch_speed_rad_s + float(z[1]), noise.clutch_speed_range_rad_s),
-        wheel_speed_rad_s=_sat(wheel_speed_rad_s + float(z[2]), noise.wheel_speed_range_rad_s),
-        throwout_pos_mm=_sat(throwout_pos_mm + float(z[3]), noise.throwout_pos_range_mm),
-        load_torque_nm=load_torque_nm + float(z[4]),
-        road_slope_rad=road_slope_rad + float(z[5]),
+        crank_speed_rad_s=_sat(crank_speed_rad_s + z[0], noise.crank_speed_range_rad_s),
+        clutch_speed_rad_s=_sat(clutch_speed_rad_s + z[1], noise.clutch_speed_range_rad_s),
+        wheel_speed_rad_s=_sat(wheel_speed_rad_s + z[2], noise.wheel_speed_range_rad_s),
+        throwout_pos_mm=_sat(throwout_pos_mm + z[3], noise.throwout_pos_range_mm),
+        load_torque_nm=load_torque_nm + z[4],
+        road_slope_rad=road_slope_rad + z[5],
     )
