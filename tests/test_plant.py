@@ -61,6 +61,20 @@ def test_actuator_large_step_is_rate_limited_then_lags_and_clips_to_the_stroke()
     assert min(lows) >= 0.0 and x < 1e-4
 
 
+def test_actuator_step_is_the_clipped_lag_of_its_docstring_bit_for_bit():
+    """x += clip((clip(x_cmd) - x)(1 - exp(-h/tau)), -rate h, rate h), then clipped to the stroke."""
+    p = ActuatorParams(time_constant_s=0.02, rate_limit_mm_s=200.0)
+    h = 0.001
+    alpha = -math.expm1(-h / p.time_constant_s)
+    values = (-3.0, -0.0, 0.0, 1e-9, 0.1999, 0.2, 4.2, 9.9, 10.0, 12.0)
+    for x in values:
+        for cmd in values:
+            move = min(max(alpha * (min(max(cmd, 0.0), 10.0) - x), -0.2), 0.2)
+            expected = min(max(x + move, 0.0), 10.0)
+            got = actuator_step(x, cmd, p, h)
+            assert (got, math.copysign(1.0, got)) == (expected, math.copysign(1.0, expected))
+
+
 # ----------------------------------------------------------------------------- sensors
 def test_sensor_noise_has_the_configured_std_and_is_saturated():
     noise = NoiseParams(

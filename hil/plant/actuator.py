@@ -26,11 +26,20 @@ class ActuatorLag:
         self.max_move = params.rate_limit_mm_s * h
 
     def step(self, position_mm: float, command_mm: float) -> float:
-        """The bearing position one step later, moving towards ``command_mm``."""
+        """The bearing position one step later, moving towards ``command_mm``.
+
+        The clips are written out: the same values as ``min(max(v, lo), hi)``, without the calls
+        (this runs 1000 times per simulated second).
+        """
         lo, hi, max_move = self.lo, self.hi, self.max_move
-        cmd = min(max(command_mm, lo), hi)
-        move = min(max(self.alpha * (cmd - position_mm), -max_move), max_move)
-        return min(max(position_mm + move, lo), hi)
+        cmd = lo if command_mm < lo else command_mm
+        cmd = hi if hi < cmd else cmd
+        move = self.alpha * (cmd - position_mm)
+        move = -max_move if move < -max_move else move
+        move = max_move if max_move < move else move
+        x = position_mm + move
+        x = lo if x < lo else x
+        return hi if hi < x else x
 
 
 def actuator_step(position_mm: float, command_mm: float, params: ActuatorParams, h: float) -> float:

@@ -35,8 +35,10 @@ def cushion_force_n(
 
 def friction_coefficient(slip_rad_s: float, params: ClutchParams) -> float:
     """sat(mu - beta |w_fc|) of eq. (3) with sat limits [mu_sat_min, mu]."""
-    z = params.mu - params.beta_s_rad * abs(slip_rad_s)
-    return min(max(z, params.mu_sat_min), params.mu)
+    mu = params.mu
+    z = mu - params.beta_s_rad * abs(slip_rad_s)
+    z = params.mu_sat_min if z < params.mu_sat_min else z  # min(max(z, lo), mu), written out
+    return mu if mu < z else z
 
 
 def friction_radius_m(slip_rad_s: float, params: ClutchParams) -> float:
