@@ -111,3 +111,21 @@ def test_virtual_bus_opens_and_carries_frames() -> None:
 def test_unavailable_socketcan_channel_is_a_clear_error() -> None:
     with pytest.raises(BusConfigError, match="cannot open bus socketcan nosuchcan9"):
         open_bus(resolve_bus("socketcan", "nosuchcan9"))
+
+
+def test_udp_bus_buffers_a_burst_far_beyond_the_kernel_default(udp_spec) -> None:
+    """A receiver kept off the CPU (a loaded host) must not lose frames: 3000 frames sent while
+    nobody reads all arrive (the default buffer held about 250)."""
+    tx, rx = open_bus(udp_spec), open_bus(udp_spec)
+    try:
+        for i in range(3000):
+            tx.send(
+                can.Message(arbitration_id=0x100 + i % 16, data=b"\x00" * 8, is_extended_id=False)
+            )
+        got = 0
+        while rx.recv(0.2) is not None:
+            got += 1
+        assert got == 3000
+    finally:
+        tx.shutdown()
+        rx.shutdown()
