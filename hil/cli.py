@@ -145,6 +145,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
         seed=args.seed,
         stats_path=args.stats,
         ready_path=args.ready_file,
+        start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
         idle_timeout_s=args.idle_timeout,
     )
@@ -331,6 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
     )
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--start-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--idle-timeout",

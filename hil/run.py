@@ -35,6 +35,8 @@ from hil.scenario import Scenario, load_scenario
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
 POLL_S = 0.005
 """How often the parent looks at the children: the start and the end of a run are seen within it."""
+START_POLL_S = 0.001
+"""How often a node waiting for its start signal looks for it."""
 
 
 class RunError(RuntimeError):
@@ -69,10 +71,16 @@ def run_node(
     seed: int | None = None,
     stats_path: str | os.PathLike[str] | None = None,
     ready_path: str | os.PathLike[str] | None = None,
+    start_path: str | os.PathLike[str] | None = None,
     exit_with_parent: bool = False,
     idle_timeout_s: float = 30.0,
 ) -> dict[str, Any]:
-    """Run node `role` until the scenario ends (plant) or the plant says it has (followers)."""
+    """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
+
+    `ready_path` is written once the node listens; with `start_path` the node then waits until
+    that file exists before it runs (the parent's go for the plant, once the followers listen;
+    at most `idle_timeout_s`).
+    """
     protocol = Protocol()
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
@@ -90,14 +98,15 @@ def run_node(
         gc.freeze()
         if ready_path:
             Path(ready_path).write_text(str(os.getpid()))
+
+        def should_stop() -> bool:
+            return stop["flag"] or (exit_with_parent and os.getppid() != parent)
+
+        if start_path:
+            _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
         try:
             with _profiled(role):
-                node.run(
-                    should_stop=lambda: (
-                        stop["flag"] or (exit_with_parent and os.getppid() != parent)
-                    ),
-                    idle_timeout_s=idle_timeout_s,
-                )
+                node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
         finally:
             summary = (
                 node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
@@ -106,6 +115,16 @@ def run_node(
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
     return summary
+
+
+def _wait_for_start(path: Path, should_stop: Callable[[], bool], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if should_stop():
+            return  # the run below ends at once
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no start signal ({path}) within {timeout_s:.0f} s")
+        time.sleep(START_POLL_S)
 
 
 PROFILE_ENV = "CLUTCH_HIL_PROFILE_DIR"
@@ -291,6 +310,7 @@ def node_command(
     seed: int,
     stats: Path,
     ready: Path,
+    start: Path | None = None,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
     cmd += [
@@ -303,6 +323,8 @@ def node_command(
         "--ready-file",
         str(ready),
     ]
+    if start is not None:
+        cmd += ["--start-file", str(start)]
     cmd += ["--exit-with-parent"]
     for item in overrides:
         cmd += ["--set", item]
@@ -342,33 +364,33 @@ def run_processes(
         stack.callback(notifier.stop)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
-            # The followers start together; the plant, which starts the clock, once they listen.
-            for group in (ROLES_START_ORDER[:2], ROLES_START_ORDER[2:]):
-                for role in group:
-                    ready = nodes_dir / f"{role}.ready"
-                    ready.unlink(missing_ok=True)
-                    cmd = node_command(
-                        role,
-                        spec,
-                        scenario_ref,
-                        overrides,
-                        clock=clock,
-                        seed=seed,
-                        stats=nodes_dir / f"{role}.json",
-                        ready=ready,
-                    )
-                    console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
-                    children[role] = subprocess.Popen(
-                        cmd, stdout=console, stderr=subprocess.STDOUT, env=env
-                    )
-                for role in group:
-                    _wait_ready(
-                        role,
-                        children[role],
-                        nodes_dir / f"{role}.ready",
-                        start_timeout_s,
-                        nodes_dir,
-                    )
+            # All three start at once (their start-ups overlap); the plant, which starts the
+            # clock, waits for its start file, written once every node listens.
+            go = nodes_dir / "plant.start"
+            go.unlink(missing_ok=True)
+            for role in ROLES_START_ORDER:
+                ready = nodes_dir / f"{role}.ready"
+                ready.unlink(missing_ok=True)
+                cmd = node_command(
+                    role,
+                    spec,
+                    scenario_ref,
+                    overrides,
+                    clock=clock,
+                    seed=seed,
+                    stats=nodes_dir / f"{role}.json",
+                    ready=ready,
+                    start=go if role == "plant" else None,
+                )
+                console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
+                children[role] = subprocess.Popen(
+                    cmd, stdout=console, stderr=subprocess.STDOUT, env=env
+                )
+            for role in ROLES_START_ORDER:
+                _wait_ready(
+                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
+                )
+            go.write_text("")
             start = time.monotonic()
             _supervise(children, progress, total_steps, out, nodes_dir)
             wall = time.monotonic() - start
