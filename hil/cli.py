@@ -206,7 +206,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     scenario = _load(args)
     run_dir = _run_dir(args, scenario.name)
-    print(f"sim: {scenario.name}, in-process on a virtual bus, folder {run_dir}", file=sys.stderr)
+    print(f"sim: {scenario.name}, in-process bus, folder {run_dir}", file=sys.stderr)
     result = simulate(scenario, run_dir, seed=args.seed)
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
@@ -360,8 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "sim",
-        help="run a scenario in one process (virtual bus, stepped in order)",
-        description="The same three nodes in one process on python-can's virtual bus, stepped in "
+        help="run a scenario in one process (in-process bus, stepped in order)",
+        description="The same three nodes in one process on a copy-free in-process bus, stepped in "
         "lockstep order: the reference run and the fast path for sweeps.",
     )
     _add_scenario_arguments(p)
