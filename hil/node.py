@@ -217,13 +217,10 @@ class Node:
         return decoded
 
     def send(self, frames: Frames) -> None:
-        messages = []
         for name, signals in frames:
             if name in self.adapter.saturate:
                 signals = self.protocol.saturate(name, signals)
-            messages.append(self.sender.message(name, signals))
-        for msg in messages:
-            self.bus.send(msg)
+            self.bus.send(self.sender.message(name, signals))
             self.stats.tx_frames += 1
 
     def do_step(self) -> None:
