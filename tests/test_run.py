@@ -288,3 +288,22 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
     ecu = load_trace(tmp_path / "bus.log", protocol).series["ECU_EngineStatus"]
     back = (ecu["t_s"] >= 1.65) & (ecu["t_s"] < 1.95)  # resynchronised, still in the slip phase
     assert (ecu["RequestHonoured"][back] == 1).all(), "the ECU does not follow the restarted TCU"
+
+
+def test_a_node_without_its_start_signal_gives_up_naming_the_file(udp_spec, tmp_path) -> None:
+    from hil.run import run_node
+
+    never = tmp_path / "plant.start"
+    t0 = time.monotonic()
+    with pytest.raises(TimeoutError, match="no start signal .*plant.start"):
+        run_node(
+            "plant",
+            udp_spec,
+            load_scenario("launch_flat", SHORT),
+            clock="lockstep",
+            ready_path=tmp_path / "plant.ready",
+            start_path=never,
+            idle_timeout_s=0.3,
+        )
+    assert (tmp_path / "plant.ready").exists()
+    assert time.monotonic() - t0 < 30.0
