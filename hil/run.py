@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -37,6 +38,8 @@ POLL_S = 0.005
 """How often the parent looks at the children: the start and the end of a run are seen within it."""
 START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
+RECORDER_DRAIN_S = 10.0
+"""How long the end of a run waits for the recorder to reach the last tick."""
 
 
 class RunError(RuntimeError):
@@ -282,6 +285,27 @@ class _HookedBus:
 
 
 # -- three node processes -------------------------------------------------------------------------
+class _Yield(can.Listener):
+    """Lowers the priority of the thread that records the bus (the notifier's), at its first frame.
+
+    The recorder is off the lockstep's critical path (plant -> ECU -> TCU -> plant): on a host
+    with fewer cores than busy processes it should get the CPU after the nodes. Its lag is
+    absorbed by the enlarged receive buffer (`hil.bus.UDP_RECEIVE_BUFFER_BYTES`).
+    """
+
+    def __init__(self, nice: int = 10) -> None:
+        self.nice = nice
+        self._done = False
+
+    def on_message_received(self, msg: can.Message) -> None:  # noqa: ARG002
+        if not self._done:
+            self._done = True
+            try:  # Linux: a per-thread nice value
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except (AttributeError, OSError):
+                pass  # not supported here: the recorder simply keeps its priority
+
+
 class _Progress(can.Listener):
     """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
 
@@ -289,15 +313,19 @@ class _Progress(can.Listener):
         self.tick_id = protocol.spec(TICK).frame_id
         self.protocol = protocol
         self.step = -1
+        self.finished = threading.Event()
+        """Set at the tick that ends the run (RunState 1)."""
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.arbitration_id == self.tick_id:
             try:
-                self.step = int(
-                    self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals["StepIndex"]
-                )
+                signals = self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals
             except FrameError:
-                pass  # counted by the report, which decodes the log
+                return  # counted by the report, which decodes the log
+            if int(signals["RunState"]) == 1:
+                self.finished.set()
+            else:
+                self.step = int(signals["StepIndex"])
 
 
 def node_command(
@@ -360,7 +388,7 @@ def run_processes(
     with ExitStack() as stack:
         bus = stack.enter_context(_closing_bus(open_bus(spec)))
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
-        notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)
+        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)
         stack.callback(notifier.stop)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
@@ -393,6 +421,9 @@ def run_processes(
             go.write_text("")
             start = time.monotonic()
             _supervise(children, progress, total_steps, out, nodes_dir)
+            # The log is complete once the recorder has the plant's last tick (every node has
+            # exited: nothing follows it); the run ends then.
+            progress.finished.wait(RECORDER_DRAIN_S)
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
