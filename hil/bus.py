@@ -6,17 +6,14 @@ works without code change. `resolve_bus` fills what was not given, in this order
 line, python-can's own configuration (``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``,
 ``~/.canrc``, ``/etc/can.conf``), then vcan0 if it exists, else the host-local udp_multicast bus.
 
-The udp_multicast bus always runs with ``hop_limit=0``: its datagrams never leave this host. Its
-receive buffer is enlarged (`UDP_RECEIVE_BUFFER_BYTES`, within the host's ``net.core.rmem_max``):
-the default holds about 250 frames, which a recorder or node kept off the CPU for some 40 ms
-(a loaded host) would overflow, silently dropping frames.
+The udp_multicast bus always runs with ``hop_limit=0``: its datagrams never leave this host. It
+is opened as `hil.udpbus.HostUdpBus`: python-can's bus with a leaner receive and a larger
+receive buffer.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import socket
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,12 +23,12 @@ import can
 import can.cli
 import can.util
 
+from hil.udpbus import HostUdpBus
+
 DEFAULT_SOCKETCAN_CHANNEL = "vcan0"
 DEFAULT_VIRTUAL_CHANNEL = "clutch-hil"
 UDP_MULTICAST_GROUP = "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"  # python-can's default IPv6 group
 UDP_MULTICAST_PORT = 43113
-UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
-"""Receive buffer asked for on a udp_multicast bus (the kernel caps it at ``net.core.rmem_max``)."""
 
 
 class BusConfigError(ValueError):
@@ -152,7 +149,9 @@ def resolve_bus(
 def open_bus(spec: BusSpec) -> can.BusABC:
     """Open `spec` as a python-can bus; a clear `BusConfigError` if the interface is unavailable."""
     try:
-        bus = can.Bus(**spec.kwargs())
+        if spec.interface == "udp_multicast":  # python-can's bus, leaner receive, larger buffer
+            return HostUdpBus(**{k: v for k, v in spec.kwargs().items() if k != "interface"})
+        return can.Bus(**spec.kwargs())
     except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
         hint = ""
         if spec.interface == "socketcan":
@@ -161,17 +160,6 @@ def open_bus(spec: BusSpec) -> can.BusABC:
                 "`--interface udp_multicast` or `make test-vcan`"
             )
         raise BusConfigError(f"cannot open bus {spec.describe()}: {exc}{hint}") from exc
-    if spec.interface == "udp_multicast":
-        enlarge_receive_buffer(bus)
-    return bus
-
-
-def enlarge_receive_buffer(bus: can.BusABC, size: int = UDP_RECEIVE_BUFFER_BYTES) -> int:
-    """Ask for a receive buffer of `size` bytes on a socket-based bus; returns what the kernel
-    granted (it caps the request at ``net.core.rmem_max`` and reports twice the usable size)."""
-    with socket.socket(fileno=os.dup(bus.fileno())) as sock:  # the bus's own socket, duplicated
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
-        return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

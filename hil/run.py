@@ -290,7 +290,7 @@ class _Yield(can.Listener):
 
     The recorder is off the lockstep's critical path (plant -> ECU -> TCU -> plant): on a host
     with fewer cores than busy processes it should get the CPU after the nodes. Its lag is
-    absorbed by the enlarged receive buffer (`hil.bus.UDP_RECEIVE_BUFFER_BYTES`).
+    absorbed by the enlarged receive buffer (`hil.udpbus.UDP_RECEIVE_BUFFER_BYTES`).
     """
 
     def __init__(self, nice: int = 10) -> None:
