@@ -10,8 +10,10 @@ returns a new message, as `hil.run.simulate`'s hooks do).
 Semantics as python-can's virtual bus: frames arrive in send order; a bus does not receive its
 own frames unless ``receive_own_messages`` (then as a copy with ``is_rx = False``); received
 frames have ``is_rx = True`` and the send time as timestamp (the channel's clock, or the sent
-frame's own timestamp with ``preserve_timestamps``); the sender's message object is never
-modified. Receive queues are bounded: a send that finds a queue full still reaches the other
+frame's own timestamp with ``preserve_timestamps``); the sender's message object is not
+modified (a bus opened with ``copy_on_send=False`` instead delivers the sent object itself,
+stamped: for a sender that builds a new message per frame and never touches it again, as
+`hil.node.Node` does). Receive queues are bounded: a send that finds a queue full still reaches the other
 buses and then raises `can.CanOperationError` naming the bus that does not read. ``-i virtual``
 stays available for users; this bus is opened directly, not through `can.Bus`.
 """
@@ -70,6 +72,7 @@ class LocalBus(can.BusABC):
         receive_own_messages: bool = False,
         rx_queue_size: int = DEFAULT_QUEUE_FRAMES,
         preserve_timestamps: bool = False,
+        copy_on_send: bool = True,
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: object,
     ) -> None:
@@ -80,6 +83,7 @@ class LocalBus(can.BusABC):
         self.local_channel = channel
         self.receive_own_messages = receive_own_messages
         self.preserve_timestamps = preserve_timestamps
+        self.copy_on_send = copy_on_send
         self.rx_queue_size = rx_queue_size
         label = f" {channel.name!r}" if channel.name else ""
         self.channel_info = f"local bus {len(channel.buses)} on channel{label}"
@@ -138,7 +142,11 @@ class LocalBus(can.BusABC):
             raise can.CanOperationError(f"{self.channel_info}: send on a closed bus")
         channel = self.local_channel
         timestamp = msg.timestamp if self.preserve_timestamps else channel.clock()
-        shared = _copy(msg, timestamp, channel.name, bytes(msg.data), True)
+        if self.copy_on_send:
+            shared = _copy(msg, timestamp, channel.name, bytes(msg.data), True)
+        else:  # the caller gave the message away
+            shared = msg
+            msg.timestamp, msg.channel, msg.is_rx = timestamp, channel.name, True
         full = []
         for bus in channel._buses:
             if bus is not self:

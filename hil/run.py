@@ -211,7 +211,8 @@ def simulate(
     with ExitStack() as stack:
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
-            buses[role] = stack.enter_context(_closing_bus(channel.bus()))
+            # a node sends a new message per frame and never touches it again: no copies at all
+            buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
         for role, hook in (hooks or {}).items():
             buses[role] = _HookedBus(buses[role], hook)
         nodes = {

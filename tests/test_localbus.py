@@ -187,3 +187,17 @@ def test_bad_arguments_name_what_is_wrong() -> None:
         LocalBus("clutch-hil")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="rx_queue_size=0"):
         LocalChannel().bus(rx_queue_size=0)
+
+
+def test_copy_on_send_false_delivers_the_sent_object_itself_stamped() -> None:
+    channel = LocalChannel(name="sim", clock=lambda: 7.5)
+    a, b, c = channel.bus(copy_on_send=False), channel.bus(), channel.bus()
+    sent = frame(0x55)
+    sent.is_rx = False
+    a.send(sent)
+    got_b, got_c = b.recv(0.0), c.recv(0.0)
+    assert got_b is sent and got_c is sent
+    assert (sent.timestamp, sent.channel, sent.is_rx) == (7.5, "sim", True)
+    assert a.recv(0.0) is None
+    for bus in (a, b, c):
+        bus.shutdown()

@@ -77,13 +77,24 @@ def clutch_torques_nm(
     x_to_mm: float, slip_rad_s: float, kiss_point_mm: float, params: ClutchParams
 ) -> tuple[float, float]:
     """(`slip_torque_magnitude_nm`, `lock_capacity_nm`) at one position, F_fc of (2) once."""
-    force = cushion_force_n(
-        x_to_mm, kiss_point_mm, params.close_point_mm, params.cushion_force_max_n
-    )
-    if force == 0.0:  # open: both products are exactly zero
-        return 0.0, 0.0
-    n = params.n_pairs
-    return (
-        n * friction_radius_m(slip_rad_s, params) * force,
-        n * friction_radius_m(0.0, params) * force,
-    )
+    return ClutchTorques(params)(x_to_mm, slip_rad_s, kiss_point_mm)
+
+
+class ClutchTorques:
+    """`clutch_torques_nm` of one `ClutchParams`, its zero-slip factor n R_mu(0) computed once."""
+
+    __slots__ = ("params", "_n", "_n_r0")
+
+    def __init__(self, params: ClutchParams) -> None:
+        self.params = params
+        self._n = params.n_pairs
+        self._n_r0 = params.n_pairs * friction_radius_m(0.0, params)
+
+    def __call__(
+        self, x_to_mm: float, slip_rad_s: float, kiss_point_mm: float
+    ) -> tuple[float, float]:
+        p = self.params
+        force = cushion_force_n(x_to_mm, kiss_point_mm, p.close_point_mm, p.cushion_force_max_n)
+        if force == 0.0:  # open: both products are exactly zero
+            return 0.0, 0.0
+        return self._n * friction_radius_m(slip_rad_s, p) * force, self._n_r0 * force

@@ -15,7 +15,7 @@ from enum import IntEnum
 import numpy as np
 
 from hil.plant.actuator import ActuatorLag, KissPointTracker
-from hil.plant.clutch import clutch_torques_nm, cushion_force_n, lock_capacity_nm
+from hil.plant.clutch import ClutchTorques, cushion_force_n, lock_capacity_nm
 from hil.plant.driveline import (
     DrivelineConstants,
     DrivelineState,
@@ -183,6 +183,7 @@ class Plant:
         self._check_stall(0.0, self._state.engine_speed_rad_s)
         self._slope = params.road.slope_rad
         self._actuator = ActuatorLag(params.actuator, params.step_s)
+        self._clutch_torques = ClutchTorques(params.clutch)
         self._steps_per_frame = params.steps_per_frame
         self._road_brake_pct = math.nan
         self._road = self._road_load(params.driver.brake_hold_pct)
@@ -314,7 +315,6 @@ class Plant:
         """Integrate one frame at fixed steps with ``inputs`` held."""
         p = self.params
         h = p.step_s
-        cp = p.clutch
         c = self._c
         te = float(inputs.engine_torque_nm)
         self._te_nm = te
@@ -323,6 +323,7 @@ class Plant:
             p.actuator.position_max_mm,
         )
         actuator, kiss, driver, ledger = self._actuator, self._kiss, self._driver, self._ledger
+        clutch_torques = self._clutch_torques
         st = self._state
         we, ww, locked, held = st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held
         x = self._x_mm
@@ -333,8 +334,8 @@ class Plant:
         for _ in range(n):
             road = self._road_load(driver.brake_pedal_pct(k * h, held))
             x1 = actuator.step(x, x_cmd)
-            slip_nm, capacity_nm = clutch_torques_nm(
-                0.5 * (x + x1), we - c.ratio * ww, kiss.kiss_point_mm, cp
+            slip_nm, capacity_nm = clutch_torques(
+                0.5 * (x + x1), we - c.ratio * ww, kiss.kiss_point_mm
             )
             ww0 = ww
             we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
