@@ -256,13 +256,15 @@ class Node:
         queued; `force` steps on a pending tick once the queue is empty even if an awaited frame
         is missing (the in-process co-simulation, where nothing more can arrive).
         """
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s if timeout_s > 0.0 else None
+        recv = self.bus.recv
         while not self.finished:
             if self._tick is not None and not self._waiting:
                 self._step_on_tick()
                 return True
-            remaining = deadline - time.monotonic()
-            msg = self.bus.recv(min(remaining, 0.05) if remaining > 0 else 0.0)
+            # no clock reading per frame when only the queued frames are wanted
+            remaining = 0.0 if deadline is None else deadline - time.monotonic()
+            msg = recv(min(remaining, 0.05) if remaining > 0 else 0.0)
             if msg is not None:
                 self.handle(msg)
                 continue
@@ -286,10 +288,11 @@ class Node:
 
     def master_collect(self, timeout_s: float) -> bool:
         """Receive until every reply of this step is in (True) or `timeout_s` passed (False)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s if timeout_s > 0.0 else None
+        recv = self.bus.recv
         while self._replies:
-            remaining = deadline - time.monotonic()
-            msg = self.bus.recv(max(0.0, remaining))
+            remaining = 0.0 if deadline is None else deadline - time.monotonic()
+            msg = recv(max(0.0, remaining))
             if msg is None:
                 if remaining <= 0:
                     self.stats.reply_timeouts += 1
