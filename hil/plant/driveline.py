@@ -246,8 +246,10 @@ def _select(
     slip = we - c.ratio * ww
     c_bd = locked or slip == 0.0
     w_bd = held or ww == 0.0
-    if not (c_bd or w_bd):  # slipping, wheel turning: the only candidate
-        return _CANDIDATES[(False, False, _sign(slip), _sign(ww))][0]
+    if not (c_bd or w_bd):  # slipping, wheel turning: the only candidate (signs as `_sign`)
+        s = 1.0 if slip > 0.0 else (-1.0 if slip < 0.0 else 0.0)
+        d = 1.0 if ww > 0.0 else (-1.0 if ww < 0.0 else 0.0)
+        return _CANDIDATES[(False, False, s, d)][0]
     cands = _candidates(c_bd, w_bd, slip, ww)
     if len(cands) == 1:
         return cands[0]
