@@ -4,15 +4,29 @@ from __future__ import annotations
 
 import json
 
-from hil.bench import BenchConfig, run_bench, table, write_bench
+import pytest
+
+from hil.paper.bench import BenchConfig, run_bench, table, write_bench
+
+pytestmark = pytest.mark.slow
 
 
-def test_bench_on_a_short_closed_loop(tmp_path) -> None:
-    results = run_bench(
-        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False), tmp_path, say=lambda _: None
+@pytest.fixture(scope="module")
+def results(tmp_path_factory) -> dict:
+    return run_bench(
+        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False),
+        tmp_path_factory.mktemp("bench"),
+        say=lambda _: None,
     )
-    for key in ("tcu_step", "mpc_osqp", "mpc_exact", "ident_tr", "ident_lm"):
-        assert 0 < results[key]["median_us"] <= results[key]["p99_us"], key
+
+
+def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
+    # every item timed once: each row has as many samples as the items it names
+    assert results["tcu_step"]["n"] == results["tcu_steps"]
+    for key in ("mpc_osqp", "mpc_exact"):
+        assert results[key]["n"] == results["mpc_qp_count"], key
+    for key in ("ident_tr", "ident_lm"):
+        assert results[key]["n"] == results["ident_trials"], key
     assert results["tcu_steps"] == 700
     assert results["mpc_qp_count"] > 50, "the MPC hardly ran in the launch"
     assert results["mpc_max_first_move_error_nm"] < 0.01
@@ -24,3 +38,23 @@ def test_bench_on_a_short_closed_loop(tmp_path) -> None:
         json.loads((tmp_path / "bench.json").read_text())["mpc_qp_count"] == results["mpc_qp_count"]
     )
     assert "| mpc_osqp |" in table(results)
+
+
+def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protocol) -> None:
+    mix = results["codec_mix"]
+    assert set(mix) == set(protocol.specs), "every message of the DBC is in the mix"
+    assert mix["TCU_ClutchCmd"] == mix["PLANT_Driveline"] == results["tcu_steps"]
+    assert results["codec_batches"] == sum(mix.values()) // results["codec_frames_per_batch"]
+    assert isinstance(results["codec_us_per_frame"], float)
+    assert len(results["cli_help_runs_s"]) == 5
+    assert results["cli_help_s"] == sorted(results["cli_help_runs_s"])[2]
+    assert results["cli_help_command"].endswith("--help")
+    assert "sim_realtime_factor" not in results  # runs=False: no speed runs
+    text = table(results)
+    assert f"(median of {results['codec_batches']} batch means)" in text
+    assert "(median of 5 runs)" in text.split("cli_help_s")[1]
+
+
+def test_bench_config_needs_at_least_one_speed_run() -> None:
+    with pytest.raises(ValueError, match="speed_runs"):
+        BenchConfig(speed_runs=0)

@@ -13,6 +13,8 @@ import time
 import can
 import pytest
 
+from hil.messages import HilTruth
+from hil.plant.plant import ClutchState
 from hil.protocol import Protocol, Sender
 from hil.report import load_trace, trace_differences, write_report
 from hil.run import run_processes, simulate
@@ -59,6 +61,7 @@ def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_pat
         )
 
 
+@pytest.mark.realtime
 def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> None:
     run_dir = tmp_path / "rt"
     result = run_processes("launch_flat", [], udp_spec, run_dir, clock="realtime", out=None)
@@ -89,9 +92,14 @@ def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> 
     assert metrics["lockup_reached"], metrics["launches"]
     assert 0.3 < metrics["engagement_time_s"] < 3.0
     assert abs(metrics["kisspoint_error_after_first_launch_mm"]) < 0.1, metrics["launches"]
-    assert 0 < metrics["tcu_step_us_p50"] <= metrics["tcu_step_us_p99"]
+    # the step time on the bus (TCU_Diag.StepTime) is the node's own measurement
+    node_p50 = result.nodes["tcu"]["step_us"]["p50"]
+    assert abs(metrics["tcu_step_us_p50"] - node_p50) <= 0.1 * node_p50 + 5.0
     assert 1 <= metrics["id_iterations_max"] <= 8
-    assert metrics["dissipated_energy_j"] > 0 and metrics["max_jerk_m_s3"] > 0
+    # the default launch dissipates ~6.6 kJ (hil sim); a launch from rest has a jerk (its bound
+    # in real time, where host load shows in it, is the launch-quality issue's)
+    assert 3e3 < metrics["dissipated_energy_j"] < 12e3
+    assert metrics["max_jerk_m_s3"] > 1.0
     assert metrics["frames_rejected"] == 0
     assert metrics["frames_logged"] >= 10 * 650  # ten 10 ms messages over ~7 s
     assert result.nodes["tcu"]["clock"] == "realtime" and result.nodes["tcu"]["steps"] > 500
@@ -99,6 +107,7 @@ def test_realtime_default_launch_over_the_host_local_bus(udp_spec, tmp_path) -> 
         assert (run_dir / name).stat().st_size > 10_000
 
 
+@pytest.mark.realtime
 def test_a_dying_node_stops_the_run(udp_spec, tmp_path) -> None:
     run_dir = tmp_path / "dies"
     cmd = [
@@ -135,12 +144,19 @@ def test_a_dying_node_stops_the_run(udp_spec, tmp_path) -> None:
     assert not _pid_alive(pids["ecu"]) and not _pid_alive(pids["plant"]), "orphan node processes"
 
 
+PROTOCOL = Protocol()
+
+
+def _name(msg: can.Message) -> str:
+    return PROTOCOL.spec_by_id(msg.arbitration_id).name
+
+
 def _tick_tracker():
     state = {"step": -1}
 
     def track(msg: can.Message) -> None:
-        if msg.arbitration_id == 0x080:
-            state["step"] = int.from_bytes(msg.data[:4], "little")
+        if _name(msg) == "HIL_Tick":
+            state["step"] = PROTOCOL.decode(msg.arbitration_id, msg.data).message.step_index
 
     return state, track
 
@@ -153,13 +169,13 @@ def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> N
 
     def tcu_hook(msg):
         tcu_track(msg)
-        if msg.arbitration_id == 0x200 and tcu_state["step"] + 1 in lost:
+        if _name(msg) == "PLANT_Driveline" and tcu_state["step"] + 1 in lost:
             return None
         return msg
 
     def ecu_hook(msg):
         ecu_track(msg)
-        if msg.arbitration_id == 0x101 and ecu_state["step"] in lost:
+        if _name(msg) == "TCU_EngineTorqueReq" and ecu_state["step"] in lost:
             return None
         return msg
 
@@ -192,19 +208,8 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
     sender = Sender(protocol)
 
     def scramble(msg):
-        if msg.arbitration_id == 0x7F0:
-            return sender.message(
-                "HIL_Truth",
-                {
-                    "TrueClutchTorque": 123.4,
-                    "TrueKissPoint": 9.0,
-                    "SlipSpeed": -600.0,
-                    "VehicleAccel": 15.0,
-                    "ClutchState": 1,
-                    "Stalled": 1,
-                    "EngagementIndex": 5,
-                },
-            )
+        if _name(msg) == "HIL_Truth":
+            return sender.message(HilTruth(123.4, 9.0, -600.0, 15.0, ClutchState.SLIPPING, True, 5))
         return msg
 
     scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])
@@ -222,7 +227,7 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
 
     def ecu_hook(msg):
         track(msg)
-        if msg.arbitration_id == 0x202 and state["step"] + 1 in lost:
+        if _name(msg) == "PLANT_Crank" and state["step"] + 1 in lost:
             return None
         return msg
 
@@ -269,12 +274,9 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
 
     def ecu_hook(msg):
         track(msg)
-        if (
-            msg.arbitration_id == 0x101 and state["step"] >= 157
-        ):  # not a multiple of 15: the counter jumps
-            decoded = protocol.decode(msg.arbitration_id, bytes(msg.data))
-            signals = {k: v for k, v in decoded.signals.items() if k not in ("CRC", "AliveCounter")}
-            return restarted.message("TCU_EngineTorqueReq", signals)
+        # from step 157 (not a multiple of 15: the counter jumps)
+        if _name(msg) == "TCU_EngineTorqueReq" and state["step"] >= 157:
+            return restarted.message(protocol.decode(msg.arbitration_id, msg.data).message)
         return msg
 
     simulate(

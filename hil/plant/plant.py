@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import IntEnum
 
 import numpy as np
 
@@ -28,12 +27,9 @@ from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
 from hil.plant.params import PlantParams
 from hil.plant.road import RoadLoad, road_load
 from hil.plant.sensors import read_sensors
+from hil.values import ClutchState
 
-
-class ClutchState(IntEnum):
-    OPEN = 0  # no contact: bearing at or below the kiss-point, no torque
-    SLIPPING = 1
-    LOCKED = 2
+__all__ = ["ClutchState", "EnergyBalance", "Plant", "PlantInputs", "PlantOutputs", "PlantTruth"]
 
 
 @dataclass(frozen=True)
@@ -113,7 +109,9 @@ class PlantTruth:
     """T_e applied over the last frame."""
     vehicle_speed_m_s: float
     vehicle_accel_m_s2: float
-    """Over the last 1 ms step."""
+    """Mean over the last frame (10 ms): (v(t_k) - v(t_k-1)) / frame, 0 before the first; its
+    difference over a frame is the jerk. The one definition: HIL_Truth.VehicleAccel and the
+    closed loop's launch metrics both use it."""
     load_torque_nm: float
     road_slope_rad: float
     below_stall: bool
@@ -330,14 +328,14 @@ class Plant:
         k = self._n_steps
         n = self._steps_per_frame
         tc_sum = 0.0
-        tc_last = ww0 = 0.0
+        tc_last = 0.0
+        v_start = p.vehicle.wheel_radius_m * ww
         for _ in range(n):
             road = self._road_load(driver.brake_pedal_pct(k * h, held))
             x1 = actuator.step(x, x_cmd)
             slip_nm, capacity_nm = clutch_torques(
                 0.5 * (x + x1), we - c.ratio * ww, kiss.kiss_point_mm
             )
-            ww0 = ww
             we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
                 c, we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road), h, ledger
             )
@@ -351,6 +349,6 @@ class Plant:
         self._x_mm = x
         self._n_steps = k
         self._tc_last = tc_last
-        self._accel = (ww - ww0) / h * p.vehicle.wheel_radius_m
         self._state = DrivelineState(we, ww, locked, held)
         self._tc_mean = tc_sum / n
+        self._accel = (p.vehicle.wheel_radius_m * ww - v_start) / p.frame_s  # the 10 ms mean
