@@ -1,5 +1,5 @@
 """Runs: one node in this process (`run_node`), three node processes on one bus (`run_processes`),
-and the in-process co-simulation on python-can's virtual bus (`simulate`).
+and the in-process co-simulation on a copy-free in-process bus (`simulate`, `hil.localbus`).
 
 A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
 ``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
@@ -9,13 +9,14 @@ A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter use
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
@@ -27,7 +28,8 @@ import can
 
 from hil import provenance
 from hil.adapters import build_adapter
-from hil.bus import BusSpec, open_bus, require_shared_bus, resolve_bus
+from hil.bus import BusSpec, open_bus, require_shared_bus
+from hil.localbus import LocalChannel
 from hil.log import Recorder
 from hil.node import STEP_S, TICK, Node
 from hil.progress import ProgressLine
@@ -35,6 +37,12 @@ from hil.protocol import FrameError, Protocol
 from hil.scenario import Scenario, load_scenario
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
+POLL_S = 0.005
+"""How often the parent looks at the children: the start and the end of a run are seen within it."""
+START_POLL_S = 0.001
+"""How often a node waiting for its start signal looks for it."""
+RECORDER_DRAIN_S = 10.0
+"""How long the end of a run waits for the recorder to reach the last tick."""
 
 
 class RunError(RuntimeError):
@@ -69,10 +77,16 @@ def run_node(
     seed: int | None = None,
     stats_path: str | os.PathLike[str] | None = None,
     ready_path: str | os.PathLike[str] | None = None,
+    start_path: str | os.PathLike[str] | None = None,
     exit_with_parent: bool = False,
     idle_timeout_s: float = 30.0,
 ) -> dict[str, Any]:
-    """Run node `role` until the scenario ends (plant) or the plant says it has (followers)."""
+    """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
+
+    `ready_path` is written once the node listens; with `start_path` the node then waits until
+    that file exists before it runs (the parent's go for the plant, once the followers listen;
+    at most `idle_timeout_s`).
+    """
     protocol = Protocol()
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
@@ -85,13 +99,20 @@ def run_node(
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Node(adapter, bus, protocol, clock)
+        # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
+        # collector's way, full collections during the run and the exit skip it.
+        gc.freeze()
         if ready_path:
             Path(ready_path).write_text(str(os.getpid()))
+
+        def should_stop() -> bool:
+            return stop["flag"] or (exit_with_parent and os.getppid() != parent)
+
+        if start_path:
+            _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
         try:
-            node.run(
-                should_stop=lambda: stop["flag"] or (exit_with_parent and os.getppid() != parent),
-                idle_timeout_s=idle_timeout_s,
-            )
+            with _profiled(role):
+                node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
         finally:
             summary = (
                 node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
@@ -100,6 +121,38 @@ def run_node(
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
     return summary
+
+
+def _wait_for_start(path: Path, should_stop: Callable[[], bool], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if should_stop():
+            return  # the run below ends at once
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no start signal ({path}) within {timeout_s:.0f} s")
+        time.sleep(START_POLL_S)
+
+
+PROFILE_ENV = "CLUTCH_HIL_PROFILE_DIR"
+
+
+@contextmanager
+def _profiled(role: str) -> Iterator[None]:
+    """With ``CLUTCH_HIL_PROFILE_DIR`` set: cProfile the node's run into ``<dir>/<role>.prof``."""
+    folder = os.environ.get(PROFILE_ENV)
+    if not folder:
+        yield
+        return
+    import cProfile
+
+    profile = cProfile.Profile()
+    profile.enable()
+    try:
+        yield
+    finally:
+        profile.disable()
+        Path(folder).mkdir(parents=True, exist_ok=True)
+        profile.dump_stats(Path(folder) / f"{role}.prof")
 
 
 # -- in-process co-simulation ---------------------------------------------------------------------
@@ -118,6 +171,22 @@ class RunResult:
         return self.steps * STEP_S / self.wall_s if self.wall_s > 0 else float("inf")
 
 
+class _SimClock:
+    """Simulated send times: step k's j-th frame at k * STEP_S + j * 10 us (order kept)."""
+
+    def __init__(self) -> None:
+        self.step = 0
+        self._stamped_step = 0
+        self._j = 0
+
+    def __call__(self) -> float:
+        if self.step != self._stamped_step:
+            self._stamped_step, self._j = self.step, 0
+        t = self.step * STEP_S + self._j * 1e-5
+        self._j += 1
+        return t
+
+
 def simulate(
     scenario: Scenario,
     run_dir: Path,
@@ -126,24 +195,29 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
 ) -> RunResult:
-    """The three nodes stepped in order in this process on a private virtual bus.
+    """The three nodes stepped in order in this process on a private in-process bus.
 
     Order per step: the plant sends its frames and the tick, the ECU steps, the TCU steps (it
     has the ECU's frame of this step), the plant collects the replies - exactly the lockstep
-    order of the multi-process run. `hooks` maps a role (ecu, tcu, plant) to a function that may
-    alter or drop (None) each frame on its way to that node: fault injection for tests.
+    order of the multi-process run. Frames carry the simulated time. `hooks` maps a role (ecu,
+    tcu, plant) to a function that may replace or drop (None) each frame on its way to that
+    node: fault injection for tests. Frames are shared between the receivers: a hook returns
+    a new message instead of altering the one it is given.
     """
     seed = scenario.run.seed if seed is None else seed
     protocol = Protocol()
-    spec = resolve_bus("virtual", f"clutch-hil-sim-{uuid.uuid4().hex}")
+    clock = _SimClock()
+    channel = LocalChannel(clock=clock)
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     write_scenario(run_dir, scenario, seed)
     with ExitStack() as stack:
-        stack.enter_context(provenance.recording(run_dir, kind="sim", clock="lockstep", bus=spec))
+        local = BusSpec("hil.localbus", reason="in-process, copy-free")
+        stack.enter_context(provenance.recording(run_dir, kind="sim", clock="lockstep", bus=local))
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
-            buses[role] = stack.enter_context(_closing_bus(open_bus(spec)))
+            # a node sends a new message per frame and never touches it again: no copies at all
+            buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
         for role, hook in (hooks or {}).items():
             buses[role] = _HookedBus(buses[role], hook)
         nodes = {
@@ -156,40 +230,36 @@ def simulate(
             )
             for role in ROLES_START_ORDER
         }
-        recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
+        recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
-        frames = 0
-
-        def record(k: int) -> None:
-            nonlocal frames
-            j = 0
-            while (msg := buses["recorder"].recv(0.0)) is not None:
-                msg.timestamp = k * STEP_S + j * 1e-5  # simulated time, order kept
-                recorder.on_message_received(msg)
-                j += 1
-            frames += j
+        recv = buses["recorder"].recv
+        record = recorder.on_message_received
 
         start = time.perf_counter()
         k = 0
         while not plant.adapter.finished(k):
+            clock.step = k
             plant.master_begin(k)
             ecu.poll(0.0, force=True)
             tcu.poll(0.0, force=True)
             plant.master_collect(0.0)
-            record(k)
+            while (msg := recv(0.0)) is not None:
+                record(msg)
             if progress:
                 progress(k, total)
             k += 1
+        clock.step = k
         plant.master_finish()
         ecu.poll(0.0)
         tcu.poll(0.0)
-        record(k)
+        while (msg := recv(0.0)) is not None:
+            record(msg)
         wall = time.perf_counter() - start
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
-    return RunResult(run_dir, k, frames, wall, stats)
+    return RunResult(run_dir, k, recorder.frames, wall, stats)
 
 
 @contextmanager
@@ -201,7 +271,7 @@ def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
 
 
 class _HookedBus:
-    """A bus whose received frames pass through a hook (alter, or drop with None)."""
+    """A bus whose received frames pass through a hook (replace, or drop with None)."""
 
     def __init__(self, bus: can.BusABC, hook: Callable[[can.Message], can.Message | None]) -> None:
         self._bus = bus
@@ -221,6 +291,27 @@ class _HookedBus:
 
 
 # -- three node processes -------------------------------------------------------------------------
+class _Yield(can.Listener):
+    """Lowers the priority of the thread that records the bus (the notifier's), at its first frame.
+
+    The recorder is off the lockstep's critical path (plant -> ECU -> TCU -> plant): on a host
+    with fewer cores than busy processes it should get the CPU after the nodes. Its lag is
+    absorbed by the enlarged receive buffer (`hil.udpbus.UDP_RECEIVE_BUFFER_BYTES`).
+    """
+
+    def __init__(self, nice: int = 10) -> None:
+        self.nice = nice
+        self._done = False
+
+    def on_message_received(self, msg: can.Message) -> None:  # noqa: ARG002
+        if not self._done:
+            self._done = True
+            try:  # Linux: a per-thread nice value
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
+            except (AttributeError, OSError):
+                pass  # not supported here: the recorder simply keeps its priority
+
+
 class _Progress(can.Listener):
     """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
 
@@ -228,15 +319,19 @@ class _Progress(can.Listener):
         self.tick_id = protocol.spec(TICK).frame_id
         self.protocol = protocol
         self.step = -1
+        self.finished = threading.Event()
+        """Set at the tick that ends the run (RunState 1)."""
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.arbitration_id == self.tick_id:
             try:
-                self.step = int(
-                    self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals["StepIndex"]
-                )
+                signals = self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals
             except FrameError:
-                pass  # counted by the report, which decodes the log
+                return  # counted by the report, which decodes the log
+            if int(signals["RunState"]) == 1:
+                self.finished.set()
+            else:
+                self.step = int(signals["StepIndex"])
 
 
 def node_command(
@@ -249,6 +344,7 @@ def node_command(
     seed: int,
     stats: Path,
     ready: Path,
+    start: Path | None = None,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
     cmd += [
@@ -261,6 +357,8 @@ def node_command(
         "--ready-file",
         str(ready),
     ]
+    if start is not None:
+        cmd += ["--start-file", str(start)]
     cmd += ["--exit-with-parent"]
     for item in overrides:
         cmd += ["--set", item]
@@ -299,39 +397,42 @@ def run_processes(
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(open_bus(spec)))
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
-        notifier = can.Notifier(bus, [recorder, progress], timeout=0.05)
+        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)
         stack.callback(notifier.stop)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
-            # The followers start together; the plant, which starts the clock, once they listen.
-            for group in (ROLES_START_ORDER[:2], ROLES_START_ORDER[2:]):
-                for role in group:
-                    ready = nodes_dir / f"{role}.ready"
-                    ready.unlink(missing_ok=True)
-                    cmd = node_command(
-                        role,
-                        spec,
-                        scenario_ref,
-                        overrides,
-                        clock=clock,
-                        seed=seed,
-                        stats=nodes_dir / f"{role}.json",
-                        ready=ready,
-                    )
-                    console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
-                    children[role] = subprocess.Popen(
-                        cmd, stdout=console, stderr=subprocess.STDOUT, env=env
-                    )
-                for role in group:
-                    _wait_ready(
-                        role,
-                        children[role],
-                        nodes_dir / f"{role}.ready",
-                        start_timeout_s,
-                        nodes_dir,
-                    )
+            # All three start at once (their start-ups overlap); the plant, which starts the
+            # clock, waits for its start file, written once every node listens.
+            go = nodes_dir / "plant.start"
+            go.unlink(missing_ok=True)
+            for role in ROLES_START_ORDER:
+                ready = nodes_dir / f"{role}.ready"
+                ready.unlink(missing_ok=True)
+                cmd = node_command(
+                    role,
+                    spec,
+                    scenario_ref,
+                    overrides,
+                    clock=clock,
+                    seed=seed,
+                    stats=nodes_dir / f"{role}.json",
+                    ready=ready,
+                    start=go if role == "plant" else None,
+                )
+                console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
+                children[role] = subprocess.Popen(
+                    cmd, stdout=console, stderr=subprocess.STDOUT, env=env
+                )
+            for role in ROLES_START_ORDER:
+                _wait_ready(
+                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
+                )
+            go.write_text("")
             start = time.monotonic()
             _supervise(children, progress, total_steps, out, nodes_dir)
+            # The log is complete once the recorder has the plant's last tick (every node has
+            # exited: nothing follows it); the run ends then.
+            progress.finished.wait(RECORDER_DRAIN_S)
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
@@ -364,7 +465,7 @@ def _wait_ready(
             )
         if time.monotonic() > deadline:
             raise RunError(f"node {role.upper()} did not open its bus within {timeout_s:.0f} s")
-        time.sleep(0.05)
+        time.sleep(POLL_S)
 
 
 def _supervise(
@@ -395,7 +496,7 @@ def _supervise(
                 )
         step = max(progress.step, 0)
         line.update(f"  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s")
-        time.sleep(0.05)
+        time.sleep(POLL_S)
     line.done(f"  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done")
 
 

@@ -33,6 +33,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
     )
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--start-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--idle-timeout",
@@ -59,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         stats_path=args.stats,
         ready_path=args.ready_file,
+        start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
         idle_timeout_s=args.idle_timeout,
     )
