@@ -72,3 +72,4 @@ class FaultCode(IntEnum):
     STALL_RISK = 5
     INPUT_REJECTED = 6
     INTERNAL = 7
+    ACTUATOR_TRACKING = 8  # the measured bearing position does not follow the command

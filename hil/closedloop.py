@@ -47,6 +47,7 @@ from hil.wiring import (
     SATURATED,
     ecu_inputs_of,
     ecu_status,
+    limp_home_ramp,
     plant_frames,
     plant_inputs_of,
     tcu_inputs_of,
@@ -205,12 +206,13 @@ class _Loop:
         self.timer = StepTimer()  # the closed loop is the TCU's node here: it measures the step
         self.last_step_us = 0.0
         self.held_plant = PlantInputs(0.0, plant_params.actuator.initial_position_mm)
+        self.limp_home = limp_home_ramp(plant_params.actuator, plant_params.frame_s)
         self.held_speed_rad_s = scenario.ecu.idle_speed_rad_s
 
     def advance_plant(self, k: int) -> None:
         """The plant's inputs at step k (the replies of step k-1) held over its next frame."""
         inbox = self.bus.step("PLANT", k * self.dt_s)
-        self.held_plant = plant_inputs_of(inbox, self.held_plant)
+        self.held_plant = plant_inputs_of(inbox, self.held_plant, self.limp_home)
         self.plant.advance(self.held_plant)
 
     def step(self, k: int, input_hook: Callable[[float, TcuInputs], TcuInputs] | None) -> _Step:

@@ -167,8 +167,11 @@ class Node:
         lost, back = self.inbox.supervise(now)
         for name in lost:
             self.receiver.resync(name)
-            self.stats.events.append({"t_s": round(now, 3), "event": "timeout", "message": name})
-            self._say(f"t={now:.2f} s: {name} timed out: safe reaction")
+            reaction = self.adapter.reactions.get(name, "safe reaction")
+            self.stats.events.append(
+                {"t_s": round(now, 3), "event": "timeout", "message": name, "reaction": reaction}
+            )
+            self._say(f"t={now:.2f} s: {name} timed out: {reaction}")
         for name in back:
             self.stats.events.append({"t_s": round(now, 3), "event": "recovered", "message": name})
             self._say(f"t={now:.2f} s: {name} is back")

@@ -292,8 +292,10 @@ def write_report(
     trace = load_trace(run_dir / "bus.log", protocol)
     metrics = compute_metrics(trace)
     nodes = {}
+    reactions: list[dict[str, Any]] = []
     for path in sorted((run_dir / "nodes").glob("*.json")):
         data = json.loads(path.read_text())
+        reactions.extend(_reactions(path.stem, data.get("events") or []))
         nodes[path.stem] = {
             k: data.get(k)
             for k in (
@@ -308,11 +310,34 @@ def write_report(
         }
     if nodes:
         metrics["nodes"] = nodes
+    metrics["reactions"] = sorted(reactions, key=lambda r: (r["t_s"], r["node"]))
     figures = write_figures(trace, run_dir)
     metrics["figures"] = [p.name for p in figures]
     metrics = _json_safe(metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     return metrics
+
+
+def _reactions(node: str, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """A node's input timeouts with its safe reaction, and when each input came back."""
+    out: list[dict[str, Any]] = []
+    for e in events:
+        if e.get("event") == "timeout":
+            out.append(
+                {
+                    "node": node,
+                    "t_s": e.get("t_s"),
+                    "message": e.get("message"),
+                    "reaction": e.get("reaction", "safe reaction"),
+                    "recovered_t_s": None,
+                }
+            )
+        elif e.get("event") == "recovered":
+            for r in reversed(out):
+                if r["message"] == e.get("message") and r["recovered_t_s"] is None:
+                    r["recovered_t_s"] = e.get("t_s")
+                    break
+    return out
 
 
 def _json_safe(value: Any) -> Any:

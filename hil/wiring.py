@@ -2,7 +2,7 @@
 the ECU, the TCU and the plant, and their outputs -> typed messages.
 
 Pure functions, no CAN and no state: what must be held across steps (the ECU's last valid
-engine speed, the plant's last valid torque and command) is passed in and comes back in the
+engine speed, the plant's last command) is passed in and comes back in the
 returned inputs. The CAN node adapters (`hil.adapters`) and the CAN-free closed loop
 (`hil.closedloop`) both call these, so the two cannot map a frame differently.
 
@@ -13,7 +13,9 @@ Safe reactions to a timed-out (invalid) input:
   (``SpeedValid`` = 0 on the bus, which the TCU treats as an ECU fault);
 - TCU: every input is passed on with its validity (the firmware takes its safe reaction:
   FAULT, torque request released, clutch opened); before the first frame the values are zero;
-- plant: the last valid engine torque and throwout command are held.
+- plant: a lost engine status is a fuel cut (0 Nm, the engine runs down); a lost clutch
+  command is the actuator's limp home (the clutch opens at its limp-home rate, or the command
+  is held: `hil.plant.params.ActuatorParams.limp_home`).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from hil.messages import (
     TcuEngineTorqueReq,
     TcuIdentStatus,
 )
+from hil.plant.params import ActuatorParams
 from hil.plant.plant import PlantInputs, PlantOutputs, PlantTruth
 
 #: Outputs limited to their DBC ranges when sent, as a sensor or a logger saturates;
@@ -216,23 +219,52 @@ def tcu_ident(out: TcuOutputs) -> TcuIdentStatus:
 
 # -- plant ----------------------------------------------------------------------------------------
 def plant_inputs(
-    engine: Rx[EcuEngineStatus], clutch_cmd: Rx[TcuClutchCmd], held: PlantInputs
+    engine: Rx[EcuEngineStatus],
+    clutch_cmd: Rx[TcuClutchCmd],
+    held: PlantInputs,
+    limp_home: LimpHomeRamp | None = None,
 ) -> PlantInputs:
-    """The plant's inputs over the next frame; `held` (the previous frame's inputs) stands in
-    for an input that timed out."""
+    """The plant's inputs over the next frame; `held` is the previous frame's inputs.
+
+    A timed-out engine status is a fuel cut: 0 Nm combustion torque (the engine runs down on
+    its friction and drag, as a real engine without its ECU). A timed-out clutch command is the
+    actuator's limp home: with a `limp_home` ramp its set-point falls from the held command by
+    `limp_home.step_mm` per frame to `limp_home.open_mm` (the clutch opens); without one the
+    held command stays.
+    """
+    if clutch_cmd.valid and clutch_cmd.message is not None:
+        cmd = clutch_cmd.message.throwout_pos_cmd_mm
+    elif limp_home is not None:
+        cmd = max(held.throwout_cmd_mm - limp_home.step_mm, limp_home.open_mm)
+        cmd = min(cmd, held.throwout_cmd_mm)  # never closes: a command below open stays
+    else:
+        cmd = held.throwout_cmd_mm
     return PlantInputs(
         engine_torque_nm=engine.message.engine_torque_actual_nm
         if engine.valid and engine.message is not None
-        else held.engine_torque_nm,
-        throwout_cmd_mm=clutch_cmd.message.throwout_pos_cmd_mm
-        if clutch_cmd.valid and clutch_cmd.message is not None
-        else held.throwout_cmd_mm,
+        else 0.0,
+        throwout_cmd_mm=cmd,
     )
 
 
-def plant_inputs_of(inbox: Inbox, held: PlantInputs) -> PlantInputs:
+class LimpHomeRamp(NamedTuple):
+    """The actuator's limp-home opening: the set-point falls `step_mm` per frame to `open_mm`."""
+
+    step_mm: float
+    open_mm: float
+
+
+def limp_home_ramp(actuator: ActuatorParams, frame_s: float) -> LimpHomeRamp | None:
+    """The limp-home ramp of `actuator` at frames of `frame_s` (None: it holds the command)."""
+    step = actuator.limp_home_step_mm(frame_s)
+    return None if step is None else LimpHomeRamp(step, actuator.position_min_mm)
+
+
+def plant_inputs_of(
+    inbox: Inbox, held: PlantInputs, limp_home: LimpHomeRamp | None = None
+) -> PlantInputs:
     """`plant_inputs` of the plant's inbox at its step."""
-    return plant_inputs(inbox.rx(EcuEngineStatus), inbox.rx(TcuClutchCmd), held)
+    return plant_inputs(inbox.rx(EcuEngineStatus), inbox.rx(TcuClutchCmd), held, limp_home)
 
 
 class PlantFrames(NamedTuple):

@@ -195,13 +195,18 @@ def test_hill_start_holds_the_car_and_does_not_roll_back(traces, seed):
 
 
 def test_ecu_timeout_mid_launch_is_safe_and_the_launch_completes():
+    # The ECU's frame timed out from 1.2 s to 1.28 s: bridged for input_debounce_steps - 1
+    # steps, then FAULT until it is back (plus the recovery steps).
+    p = P
+
     def ecu_lost(t: float, inputs):
-        return dataclasses.replace(inputs, ecu_valid=False) if 1.2 <= t < 1.25 else inputs
+        return dataclasses.replace(inputs, ecu_valid=False) if 1.2 <= t < 1.28 else inputs
 
     trace = run_closed_loop(load_scenario("launch_flat"), input_hook=ecu_lost)
     fault = trace.state == TcuState.FAULT
     t_fault = trace.time_s[fault]
-    assert t_fault.min() == pytest.approx(1.2) and t_fault.max() < 1.25 + 0.1
+    first = 1.2 + (p.input_debounce_steps - 1) * p.dt_s
+    assert t_fault.min() == pytest.approx(first) and t_fault.max() < 1.28 + 0.1
     assert np.all(trace.fault[fault] == FaultCode.ECU_TIMEOUT)
     assert np.all(trace.torque_request_mode[fault] == TorqueRequestMode.NONE)
     assert np.all(trace.throwout_cmd_mm[fault] == 0.0)

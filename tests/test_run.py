@@ -13,12 +13,16 @@ import time
 import can
 import pytest
 
+from firmware_sim.tcu.params import TcuParams
 from hil.messages import HilTruth
 from hil.plant.plant import ClutchState
 from hil.protocol import Protocol, Sender
 from hil.report import load_trace, trace_differences, write_report
 from hil.run import run_processes, simulate
 from hil.scenario import load_scenario
+
+#: A timed-out input is bridged by the TCU for input_debounce_steps - 1 steps before FAULT.
+BRIDGE_S = (TcuParams().input_debounce_steps - 1) * 0.01
 
 pytestmark = pytest.mark.slow
 SHORT = ["run.duration_s=4.0"]
@@ -185,7 +189,7 @@ def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> N
     req = trace.series["TCU_EngineTorqueReq"]
     ecu = trace.series["ECU_EngineStatus"]
     t = cmd["t_s"]
-    fault = (t >= 1.03) & (t < 1.30)
+    fault = (t >= 1.03 + BRIDGE_S) & (t < 1.30)
     assert (cmd["TcuState"][fault] == 5).all(), "TCU not in FAULT while its driveline input is lost"
     assert (req["RequestMode"][fault] == 0).all(), "torque request not released in FAULT"
     assert cmd["ThrowoutPosCmd"][(t >= 1.15) & (t < 1.30)].max() < 4.0, "clutch not opened in FAULT"
@@ -243,8 +247,9 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
     assert (ecu["SpeedValid"][blind] == 0).all() and (ecu["SpeedValid"][t < 1.0] == 1).all()
     assert ecu["EngineTorqueActual"][(t >= 1.2) & (t < 1.30)].max() < 10.0, "limp home torque"
     tc = cmd["t_s"]
-    assert (cmd["TcuState"][(tc >= 1.04) & (tc < 1.30)] == 5).all()
-    assert (diag["FaultEcuTimeout"][(diag["t_s"] >= 1.04) & (diag["t_s"] < 1.30)] == 1).all()
+    assert (cmd["TcuState"][(tc >= 1.04 + BRIDGE_S) & (tc < 1.30)] == 5).all()
+    td = diag["t_s"]
+    assert (diag["FaultEcuTimeout"][(td >= 1.04 + BRIDGE_S) & (td < 1.30)] == 1).all()
     assert (ecu["SpeedValid"][t > 1.35] == 1).all() and (cmd["TcuState"][tc > 1.5] != 5).all()
 
 

@@ -185,7 +185,12 @@ def test_fault_releases_the_torque_opens_the_clutch_and_recovers(bad, code, flag
     outs = run(app, launch, 10)
     assert outs[-1].state is TcuState.LAUNCH
     assert outs[-1].torque_request_mode is TorqueRequestMode.OVERRIDE
-    outs = run(app, dataclasses.replace(launch, **bad), 3)
+    lost = dataclasses.replace(launch, **bad)
+    if code is not FaultCode.INPUT_REJECTED:
+        # A lost input is bridged (last valid values) for input_debounce_steps - 1 steps.
+        for out in run(app, lost, P.input_debounce_steps - 1):
+            assert out.state is TcuState.LAUNCH and out.fault is FaultCode.NONE
+    outs = run(app, lost, 3)
     for out in outs:
         assert out.state is TcuState.FAULT and out.fault is code
         assert out.torque_request_mode is TorqueRequestMode.NONE

@@ -48,7 +48,7 @@ import numpy as np
 from firmware_sim._checks import is_finite_number, require
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
-from firmware_sim.tcu.input_check import InputCheck, check_inputs
+from firmware_sim.tcu.input_check import InputCheck, InputDebounce, check_inputs
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
 from firmware_sim.tcu.mpc import LaunchMpc, MpcProblem, MpcSolution
@@ -56,6 +56,7 @@ from firmware_sim.tcu.mpc_params import MpcPhase
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.references import ramp_towards
 from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
+from firmware_sim.tcu.tracking import TrackingMonitor
 from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMode
 
 __all__ = ["TcuApp"]
@@ -109,6 +110,8 @@ class TcuApp:
         self._mpc = LaunchMpc(p.driveline_params(), p.mpc, self._weights[MpcPhase.SLIP])
         self._a_d, self._b_d = self._mpc.discrete_model
         self._supervisor = Supervisor(p)
+        self._debounce = InputDebounce(p.input_debounce_steps)
+        self._tracking = TrackingMonitor(p)
         self._lag_gain = (
             1.0 if p.ecu_torque_lag_s == 0.0 else -math.expm1(-p.dt_s / p.ecu_torque_lag_s)
         )
@@ -186,9 +189,14 @@ class TcuApp:
         require(isinstance(inputs, TcuInputs), "inputs", inputs, "be a TcuInputs")
         time_s = self._step_index * self.params.dt_s
         self._step_index += 1
+        inputs = self._debounce.step(inputs)  # isolated losses bridged, lasting ones kept
         sensed = self._estimate(inputs, check_inputs(inputs), time_s)
+        # the bearing measured now against the command of the previous step (still in _x_cmd_mm)
+        tracking = self._tracking.step(
+            self._x_cmd_mm, inputs.throwout_pos_mm, inputs.driveline_valid
+        )
         self._identify(inputs, sensed)
-        sup = self._supervise(inputs, sensed)
+        sup = self._supervise(inputs, sensed, tracking)
         self._qp_fallback = False
         self._te_sp_nm = math.nan
         self._kiss_used_mm = ramp_towards(
@@ -221,7 +229,7 @@ class TcuApp:
                 self._ident_result = result
                 self._ident_slots += 1
 
-    def _supervise(self, inputs: TcuInputs, sensed: _Sensed) -> SupervisorOutputs:
+    def _supervise(self, inputs: TcuInputs, sensed: _Sensed, tracking: bool) -> SupervisorOutputs:
         """Stage 3: the state machine; a new launch starts a fresh window and plan."""
         sup = self._supervisor.step(
             SupervisorInputs(
@@ -235,6 +243,7 @@ class TcuApp:
                 throwout_pos_mm=inputs.throwout_pos_mm,
                 inputs=sensed.check,
                 qp_fallback=self._qp_fallback,
+                tracking_fault=tracking,
             )
         )
         if sup.entered and sup.state is TcuState.LAUNCH:

@@ -1,18 +1,21 @@
 """Input checks of the TCU: which needed inputs are missing or rejected (the FAULT codes).
 
 Status codes, not exceptions: a timed-out or non-finite input is reported, never raised, so
-the step that follows can take its safe reaction.
+the step that follows can take its safe reaction. `InputDebounce` comes first: it bridges
+isolated losses (an input flagged invalid for a step or two) with the input's last valid
+values, so only a loss that lasts is a fault.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
-from firmware_sim._checks import is_finite_number
+from firmware_sim._checks import is_finite_number, require
 from firmware_sim.tcu.io import TcuInputs
 from firmware_sim.values import FaultCode
 
-__all__ = ["InputCheck", "check_inputs"]
+__all__ = ["InputCheck", "InputDebounce", "check_inputs"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,15 @@ _ECU_FIELDS = ("engine_torque_nm", "engine_speed_rad_s", "driver_torque_demand_n
 _DRIVELINE_FIELDS = ("clutch_speed_rad_s", "wheel_speed_rad_s", "throwout_pos_mm")
 _VEHICLE_FIELDS = ("vehicle_speed_m_s", "load_torque_nm", "road_slope_rad")
 _DRIVER_FIELDS = ("accel_pedal_pct", "brake_pedal_pct")
+
+#: Each validity flag of `TcuInputs`: the numeric fields it covers (checked finite) and every
+#: field held with them while a loss is bridged.
+_GROUPS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "ecu_valid": (_ECU_FIELDS, _ECU_FIELDS),
+    "driveline_valid": (_DRIVELINE_FIELDS, _DRIVELINE_FIELDS),
+    "vehicle_valid": (_VEHICLE_FIELDS, _VEHICLE_FIELDS),
+    "driver_valid": (_DRIVER_FIELDS, (*_DRIVER_FIELDS, "launch_request")),
+}
 
 
 def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
@@ -85,3 +97,49 @@ def check_inputs(inputs: TcuInputs) -> InputCheck:
         rejected=rejected,
         ecu_rejected=ecu_bad,
     )
+
+
+class InputDebounce:
+    """Bridges isolated lost input frames; a loss that lasts stays a timeout.
+
+    Per validity flag of `TcuInputs` a debounce count: +1 for a step with the flag False, -1
+    (down to 0) for a step with it True, capped at `debounce_steps`. While the flag is False
+    and the count is below `debounce_steps`, the flag is set True again and the group's fields
+    carry its last valid (and finite) values: an input that is never lost for long does not
+    fault the TCU. Once the count reaches `debounce_steps` the timeout passes through (the
+    fault); after a long loss a single lost step is then a fault again at once (the count
+    decays one step per valid step), so frequent losses cannot hide behind short gaps. An input
+    never seen valid is never bridged.
+    """
+
+    def __init__(self, debounce_steps: int) -> None:
+        require(
+            isinstance(debounce_steps, int) and debounce_steps >= 1,
+            "InputDebounce.debounce_steps",
+            debounce_steps,
+            "be an int >= 1",
+        )
+        self.debounce_steps = debounce_steps
+        self._count = dict.fromkeys(_GROUPS, 0)
+        self._last: dict[str, dict[str, object]] = {}
+        self.bridged_steps = 0
+        """Steps in which at least one lost input was bridged (a statistic)."""
+
+    def step(self, inputs: TcuInputs) -> TcuInputs:
+        """The inputs the checks and the controller see this step."""
+        changes: dict[str, object] = {}
+        for flag, (numeric, held) in _GROUPS.items():
+            if getattr(inputs, flag):
+                self._count[flag] = max(self._count[flag] - 1, 0)
+                if _finite(inputs, numeric):
+                    self._last[flag] = {name: getattr(inputs, name) for name in held}
+                continue
+            self._count[flag] = min(self._count[flag] + 1, self.debounce_steps)
+            last = self._last.get(flag)
+            if last is not None and self._count[flag] < self.debounce_steps:
+                changes[flag] = True
+                changes.update(last)
+        if not changes:
+            return inputs
+        self.bridged_steps += 1
+        return dataclasses.replace(inputs, **changes)  # type: ignore[arg-type]

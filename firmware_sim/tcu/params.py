@@ -80,7 +80,12 @@ _NON_NEGATIVE = (
     "open_done_mm",
     "wheel_standstill_rad_s",
 )
-_COUNTS = ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps")
+_COUNTS = (
+    "lock_detect_steps",
+    "fault_recover_steps",
+    "qp_fault_steps",
+    "input_debounce_steps",
+)
 _NESTED = {"clutch_map": ClutchMapParams, "ident": IdentParams, "mpc": MpcParams}
 
 
@@ -157,6 +162,11 @@ _TCU_RANGES = {
     "wheel_standstill_rad_s": (0.0, 10.0),
     "fault_recover_steps": (1, 10_000),
     "qp_fault_steps": (1, 10_000),
+    "input_debounce_steps": (1, 100),
+    "actuator_time_constant_s": (0.0, 1.0),
+    "actuator_rate_mm_s": (1.0, 10_000.0),
+    "tracking_tolerance_mm": (0.05, 10.0),
+    "tracking_time_s": (0.01, 10.0),
 }
 
 
@@ -237,7 +247,16 @@ class TcuParams:
     - open_done_mm: OPENING is over when the measured bearing position is below it;
     - wheel_standstill_rad_s: a wheel speed reading within +- this is standstill;
     - fault_recover_steps: valid inputs needed for that many steps to leave FAULT;
-    - qp_fault_steps: that many consecutive MPC fallbacks are a QP_FAILURE fault.
+    - qp_fault_steps: that many consecutive MPC fallbacks are a QP_FAILURE fault;
+    - input_debounce_steps: an input flagged invalid (timed out) is a fault only once its
+      debounce count reaches this (+1 per invalid step, -1 per valid one, as opendbc counts bad
+      counters); until then its last valid values stand in (`tcu.input_check.InputDebounce`).
+      With the receiver's 3-cycle timeout, 4 makes a fault of 7 consecutive lost frames;
+    - actuator_time_constant_s / actuator_rate_mm_s: the nominal throwout actuator (first-order
+      lag with a rate limit) that the command-tracking monitor expects the bearing to follow;
+    - tracking_tolerance_mm / tracking_time_s: the measured bearing position further than the
+      tolerance from that expectation for longer than the time is an ACTUATOR_TRACKING fault
+      (`tcu.tracking.TrackingMonitor`).
 
     The firmware keeps no wall-clock figures: the node that runs it measures the step time.
     """
@@ -331,6 +350,11 @@ class TcuParams:
     wheel_standstill_rad_s: float = 0.15
     fault_recover_steps: int = 5
     qp_fault_steps: int = 5
+    input_debounce_steps: int = 4
+    actuator_time_constant_s: float = 0.020
+    actuator_rate_mm_s: float = 200.0
+    tracking_tolerance_mm: float = 1.0
+    tracking_time_s: float = 0.15
 
     def __post_init__(self) -> None:
         for name, cls in _NESTED.items():

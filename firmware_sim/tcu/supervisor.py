@@ -10,7 +10,7 @@ States (`TcuState`, values of the DBC):
       |                                  v                                           v
       +----(bearing open)----------- OPENING <---(braking / engine slow)----------- ENGAGED
                                                                  (locked for a few samples)
-    any state --(an input invalid, QP failing)--> FAULT --(inputs valid again)--> IDLE
+    any state --(an input invalid, QP failing, bearing not following)--> FAULT --(ok again)--> IDLE
 
 - IDLE: clutch at standby just below the kiss-point estimate, no torque request (the ECU holds
   idle).
@@ -25,7 +25,8 @@ States (`TcuState`, values of the DBC):
   stop in gear: the clutch opens fully and fast, the torque request is released; back to IDLE
   once the bearing is measured open. (Fully open: that is also when the plant starts a new
   engagement, with its possibly drifted kiss-point.)
-- FAULT: a needed input is invalid (timed out or not finite) or the MPC keeps failing: torque
+- FAULT: a needed input is invalid (timed out or not finite), the bearing does not follow the
+  command (`firmware_sim.tcu.tracking`) or the MPC keeps failing: torque
   request released, clutch to the safe (open) position; IDLE after `fault_recover_steps` valid
   steps.
 
@@ -63,7 +64,8 @@ class SupervisorInputs:
     time_s: TCU time [s]; engine_speed_rad_s: the (filtered) engine speed; clutch_speed_rad_s,
     slip_rad_s (w_e - w_c as measured), pedals and the launch request as received;
     throwout_pos_mm: measured bearing position; inputs: the `check_inputs` result;
-    qp_fallback: the MPC's previous solve fell back.
+    qp_fallback: the MPC's previous solve fell back; tracking_fault: the bearing does not follow
+    the command (`firmware_sim.tcu.tracking.TrackingMonitor`).
     """
 
     time_s: float
@@ -76,6 +78,7 @@ class SupervisorInputs:
     throwout_pos_mm: float
     inputs: InputCheck
     qp_fallback: bool = False
+    tracking_fault: bool = False
 
 
 @dataclass(frozen=True)
@@ -228,6 +231,8 @@ class Supervisor:
         p = self.params
         self._qp_fallbacks = self._qp_fallbacks + 1 if inp.qp_fallback else 0
         fault = inp.inputs.fault
+        if fault is FaultCode.NONE and inp.tracking_fault:
+            fault = FaultCode.ACTUATOR_TRACKING
         if fault is FaultCode.NONE and self._qp_fallbacks >= p.qp_fault_steps:
             fault = FaultCode.QP_FAILURE
         if fault is not FaultCode.NONE:

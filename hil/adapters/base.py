@@ -8,7 +8,9 @@ facts reach it as a `StepContext`, an argument of its step.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 
 from hil.inbox import STEP_S, Inbox
 from hil.messages import CanMessage
@@ -38,6 +40,9 @@ class Adapter(ABC):
     wait_after_tick: tuple[str, ...] = ()
     #: Lockstep master only: the replies the plant waits for before it advances.
     replies: tuple[str, ...] = ()
+    #: The safe reaction to each input's timeout, as the console and the report say it
+    #: (an input not listed: "safe reaction").
+    reactions: Mapping[str, str] = MappingProxyType({})
 
     @abstractmethod
     def step(self, inbox: Inbox, ctx: StepContext) -> Frames:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 from firmware_sim.ecu.firmware import EcuFirmware
 from firmware_sim.ecu.params import EcuParams
 from hil.adapters.base import Adapter, Frames, Inbox, StepContext
@@ -10,6 +12,13 @@ from hil.wiring import ecu_inputs_of, ecu_status
 
 class EcuAdapter(Adapter):
     role = "ECU"
+    reactions = MappingProxyType(
+        {
+            "TCU_EngineTorqueReq": "request ignored: driver demand and idle control",
+            "DRIVER_Input": "pedal 0 %",
+            "PLANT_Crank": "limp home: idle torque, SpeedValid = 0",
+        }
+    )
 
     def __init__(self, params: EcuParams) -> None:
         self.firmware = EcuFirmware(params)

@@ -7,6 +7,8 @@ Outputs per step: `hil.wiring.TcuFrames` in its order; TCU_IdentStatus every 100
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.params import TcuParams
 from hil.adapters.base import Adapter, Frames, Inbox, StepContext
@@ -16,6 +18,12 @@ from hil.wiring import tcu_inputs_of, tcu_messages
 class TcuAdapter(Adapter):
     role = "TCU"
     wait_after_tick = ("ECU_EngineStatus",)
+    reactions = MappingProxyType(
+        dict.fromkeys(
+            ("ECU_EngineStatus", "PLANT_Driveline", "PLANT_Vehicle", "DRIVER_Input"),
+            "last values bridged, FAULT if the loss lasts (torque released, clutch opened)",
+        )
+    )
 
     def __init__(self, params: TcuParams) -> None:
         self.app = TcuApp(params)

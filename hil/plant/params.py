@@ -14,6 +14,7 @@ truck with an AMT, narrow enough to refuse a typo (a mass of 1 kg or 1e30 kg, a 
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, field, fields
 
@@ -233,9 +234,17 @@ class ClutchParams:
         return x
 
 
+class LimpHome(enum.Enum):
+    """What the throwout actuator does when its command (TCU_ClutchCmd) times out."""
+
+    OPEN = "open"  # a real actuator's limp home: it opens the clutch (at limp_home_rate_mm_s)
+    HOLD = "hold"  # it holds the last command (a clutch left where the TCU died)
+
+
 _ACTUATOR_RANGES = {
     "time_constant_s": (0.0, 1.0),  # 0 = no lag
     "rate_limit_mm_s": (1.0, 10_000.0),
+    "limp_home_rate_mm_s": (1.0, 10_000.0),
     "position_min_mm": (-10.0, 50.0),
     "position_max_mm": (0.0, 50.0),
     "initial_position_mm": (-10.0, 50.0),
@@ -250,6 +259,10 @@ class ActuatorParams:
     Per 1 ms step: x += clip((x_cmd - x)(1 - exp(-h/tau)), -rate h, +rate h), then
     x is clipped to [``position_min_mm``, ``position_max_mm``] (the commanded position is
     clipped to the same stroke first).
+
+    Limp home: when the command times out, ``limp_home`` OPEN ramps the actuator's own
+    set-point from the last command down to ``position_min_mm`` at ``limp_home_rate_mm_s``
+    (and the lag and rate limit still apply); HOLD keeps the last command.
     """
 
     time_constant_s: float = 0.020
@@ -257,6 +270,14 @@ class ActuatorParams:
     position_min_mm: float = 0.0
     position_max_mm: float = 10.0
     initial_position_mm: float = 0.0
+    limp_home: LimpHome = LimpHome.OPEN
+    limp_home_rate_mm_s: float = 50.0
+
+    def limp_home_step_mm(self, frame_s: float) -> float | None:
+        """How far the limp-home set-point falls per frame of `frame_s` seconds (None: HOLD)."""
+        if self.limp_home is LimpHome.HOLD:
+            return None
+        return self.limp_home_rate_mm_s * frame_s
 
     def __post_init__(self) -> None:
         require_ranges(self)

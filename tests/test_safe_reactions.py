@@ -1,0 +1,241 @@
+"""Safe reactions over the in-process bus (`hil sim` with fault-injection hooks): the plant's
+limp home when the TCU dies, isolated lost frames bridged by the TCU (20 % random loss of its
+inputs), and the TCU's command-tracking monitor."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import random
+
+import can
+import numpy as np
+import pytest
+
+from firmware_sim.tcu.params import TcuParams
+from firmware_sim.values import FaultCode, TcuState
+from hil.plant.params import ActuatorParams
+from hil.protocol import Protocol, Sender
+from hil.report import load_trace, write_report
+from hil.run import simulate
+from hil.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+
+PROTOCOL = Protocol()
+TCU_IDS = {s.frame_id for s in PROTOCOL.specs.values() if "TCU" in s.senders}
+TCU_INPUT_IDS = {
+    PROTOCOL.spec(name).frame_id
+    for name in ("ECU_EngineStatus", "PLANT_Driveline", "PLANT_Vehicle", "DRIVER_Input")
+}
+TICK_ID = PROTOCOL.spec("HIL_Tick").frame_id
+
+
+def _step_tracker():
+    """The step index of the last HIL_Tick a hook saw (-1 before the first)."""
+    state = {"step": -1}
+
+    def track(msg: can.Message) -> None:
+        if msg.arbitration_id == TICK_ID:
+            state["step"] = PROTOCOL.decode(msg.arbitration_id, msg.data).message.step_index
+
+    return state, track
+
+
+def _tcu_dies_at(step: int):
+    """Hooks for the ECU and the plant that drop every TCU frame from `step` on: what they see
+    when the TCU dies. (The plant sends the tick and never receives it: the ECU's hook follows
+    it for both; in each step the ECU receives the tick before the plant the TCU's replies.)"""
+    state, track = _step_tracker()
+
+    def ecu(msg: can.Message) -> can.Message | None:
+        track(msg)
+        return None if msg.arbitration_id in TCU_IDS and state["step"] >= step else msg
+
+    def plant(msg: can.Message) -> can.Message | None:
+        return None if msg.arbitration_id in TCU_IDS and state["step"] >= step else msg
+
+    return {"ecu": ecu, "plant": plant}
+
+
+def test_the_clutch_opens_at_the_limp_home_rate_when_the_tcu_dies(tmp_path) -> None:
+    """The TCU dies mid-launch (slipping clutch): the actuator opens the clutch at its
+    limp-home rate, the engine does not stall, console and report name the limp home."""
+    dies = 120  # 1.2 s: in the slip phase of launch_flat
+    simulate(
+        load_scenario("launch_flat", ["run.duration_s=3.0"]),
+        tmp_path,
+        hooks=_tcu_dies_at(dies),
+    )
+    trace = load_trace(tmp_path / "bus.log", PROTOCOL)
+    drv = trace.series["PLANT_Driveline"]
+    t, x = drv["t_s"], drv["ThrowoutPosMeas"]
+    rate = ActuatorParams().limp_home_rate_mm_s
+    x_dead = float(np.median(x[(t >= dies * 0.01 - 0.03) & (t < dies * 0.01)]))
+    assert x_dead > 4.5, "the clutch was not slipping when the TCU died"
+    # The command times out after 3 cycles; then the set-point falls at the limp-home rate.
+    opened = t[(t > dies * 0.01) & (x < 0.2)]
+    assert opened.size, "the clutch never opened"
+    t_open = float(opened[0]) - dies * 0.01
+    expected = x_dead / rate
+    assert expected - 0.02 <= t_open <= expected + 0.1, (t_open, expected)
+    assert np.all(x[t > opened[0] + 0.05] < 0.2), "the clutch did not stay open"
+    # Falling at the rate: not faster than the ramp (what the actuator's lag allows).
+    falling = (t > dies * 0.01 + 0.04) & (t < dies * 0.01 + 0.04 + t_open - 0.1)
+    slope = np.polyfit(t[falling], x[falling], 1)[0]
+    assert slope == pytest.approx(-rate, rel=0.15), slope
+    truth = trace.series["HIL_Truth"]
+    assert not truth["Stalled"].any()
+    assert trace.series["ECU_EngineStatus"]["EngineSpeed"].min() > 60.0
+    console = (tmp_path / "nodes" / "plant.txt").read_text()
+    assert (
+        f"TCU_ClutchCmd timed out: actuator limp home: clutch opening at {rate:g} mm/s" in console
+    )
+    metrics = write_report(tmp_path)
+    assert metrics["stalled"] is False
+    limp = [r for r in metrics["reactions"] if r["node"] == "plant"]
+    assert [r["message"] for r in limp] == ["TCU_ClutchCmd"], metrics["reactions"]
+    assert "limp home" in limp[0]["reaction"] and limp[0]["recovered_t_s"] is None
+
+
+def test_limp_home_hold_keeps_the_last_command(tmp_path) -> None:
+    """limp_home = "hold": the clutch stays where the TCU left it (what the rig did before)."""
+    dies = 120
+    simulate(
+        load_scenario("launch_flat", ["run.duration_s=2.0", 'actuator.limp_home="hold"']),
+        tmp_path,
+        hooks=_tcu_dies_at(dies),
+    )
+    drv = load_trace(tmp_path / "bus.log", PROTOCOL).series["PLANT_Driveline"]
+    t, x = drv["t_s"], drv["ThrowoutPosMeas"]
+    x_dead = float(np.median(x[(t >= 1.17) & (t < 1.2)]))
+    assert np.all(np.abs(x[t > 1.3] - x_dead) < 0.5)
+    assert "last command held" in (tmp_path / "nodes" / "plant.txt").read_text()
+
+
+def _lossy(rate: float, seed: int, counts: dict[str, int]):
+    """Drops each frame of the TCU's inputs with probability `rate` (seeded) on its way to it."""
+    rng = random.Random(seed)
+
+    def hook(msg: can.Message) -> can.Message | None:
+        if msg.arbitration_id not in TCU_INPUT_IDS:
+            return msg
+        counts["inputs"] += 1
+        if rng.random() < rate:
+            counts["dropped"] += 1
+            return None
+        return msg
+
+    return hook
+
+
+def _launch(run_dir) -> dict:
+    metrics = write_report(run_dir)
+    assert len(metrics["launches"]) == 1
+    return metrics["launches"][0] | {"stalled": metrics["stalled"]}
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_launch_with_20_percent_loss_of_the_tcu_inputs_locks_up(tmp_path, seed) -> None:
+    """Isolated lost frames are bridged: with 20 % of the TCU's input frames lost at random the
+    launch locks up without a stall, close to the clean run, and the TCU never faults."""
+    scenario = load_scenario("launch_flat", ["run.duration_s=4.0"])
+    simulate(scenario, tmp_path / "clean")
+    clean = _launch(tmp_path / "clean")
+    counts = {"inputs": 0, "dropped": 0}
+    simulate(scenario, tmp_path / "lossy", hooks={"tcu": _lossy(0.2, seed, counts)})
+    assert counts["dropped"] / counts["inputs"] == pytest.approx(0.2, abs=0.02), counts
+    lossy = _launch(tmp_path / "lossy")
+    assert lossy["stalled"] is False and lossy["lockup_time_s"] is not None, lossy
+    assert lossy["engagement_time_s"] == pytest.approx(clean["engagement_time_s"], abs=0.3)
+    cmd = load_trace(tmp_path / "lossy" / "bus.log", PROTOCOL).series["TCU_ClutchCmd"]
+    # (At start-up an input not yet received is a fault: never bridged.)
+    running = cmd["t_s"] >= 0.1
+    assert not np.any(cmd["TcuState"][running] == TcuState.FAULT), "a lost frame faulted the TCU"
+    # Not vacuous: the receiver did time inputs out (3 cycles), the firmware bridged them.
+    stats = json.loads((tmp_path / "lossy" / "nodes" / "tcu.json").read_text())
+    assert sum(e["event"] == "timeout" for e in stats["events"]) >= 3, stats["events"]
+
+
+def test_a_lasting_loss_still_faults_after_the_debounce(tmp_path) -> None:
+    """The bridging has an end: PLANT_Driveline lost for good from 1.0 s is FAULT (plant
+    timeout) once the receiver's timeout and the debounce are over, and stays FAULT."""
+    state, track = _step_tracker()
+    lost_id = PROTOCOL.spec("PLANT_Driveline").frame_id
+
+    def hook(msg: can.Message) -> can.Message | None:
+        track(msg)
+        return None if msg.arbitration_id == lost_id and state["step"] + 1 >= 100 else msg
+
+    simulate(load_scenario("launch_flat", ["run.duration_s=2.0"]), tmp_path, hooks={"tcu": hook})
+    trace = load_trace(tmp_path / "bus.log", PROTOCOL)
+    cmd, diag = trace.series["TCU_ClutchCmd"], trace.series["TCU_Diag"]
+    p = TcuParams()
+    t_fault = 1.0 + 0.03 + (p.input_debounce_steps - 1) * p.dt_s  # timeout, then the debounce
+    faulted = cmd["t_s"][cmd["TcuState"] == TcuState.FAULT]
+    assert faulted.size and faulted[0] == pytest.approx(t_fault, abs=0.015), faulted[:3]
+    assert np.all(cmd["TcuState"][cmd["t_s"] >= faulted[0]] == TcuState.FAULT)
+    assert np.all(diag["FaultCode"][diag["t_s"] > t_fault + 0.01] == FaultCode.PLANT_TIMEOUT)
+
+
+def _stuck_actuator(from_step: int, position_mm: float):
+    """Hooks that rewrite every TCU_ClutchCmd on its way to the plant (a valid frame, in
+    sequence) and, from `from_step`, command `position_mm` instead of the TCU's position: an
+    actuator that no longer follows the TCU."""
+    state, track = _step_tracker()
+    sender = Sender(PROTOCOL)
+    cmd_id = PROTOCOL.spec("TCU_ClutchCmd").frame_id
+
+    def ecu(msg: can.Message) -> can.Message:
+        track(msg)
+        return msg
+
+    def plant(msg: can.Message) -> can.Message:
+        if msg.arbitration_id != cmd_id:
+            return msg
+        cmd = PROTOCOL.decode(msg.arbitration_id, msg.data).message
+        if state["step"] >= from_step:
+            cmd = dataclasses.replace(cmd, throwout_pos_cmd_mm=position_mm)
+        out = sender.message(cmd)
+        out.timestamp = msg.timestamp
+        return out
+
+    return {"ecu": ecu, "plant": plant}
+
+
+def test_a_bearing_that_does_not_follow_the_command_faults_the_tcu(tmp_path) -> None:
+    """The actuator obeys another command (0 mm) from 1.0 s, mid-launch: the TCU's tracking
+    monitor sees the bearing away from its command and enters FAULT (ActuatorTracking) within
+    the monitor time: torque request released, clutch commanded open."""
+    p = TcuParams()
+    start = 100
+    simulate(
+        load_scenario("launch_flat", ["run.duration_s=2.0"]),
+        tmp_path,
+        hooks=_stuck_actuator(start, 0.0),
+    )
+    trace = load_trace(tmp_path / "bus.log", PROTOCOL)
+    cmd, diag, req = (trace.series[n] for n in ("TCU_ClutchCmd", "TCU_Diag", "TCU_EngineTorqueReq"))
+    before = cmd["t_s"] < start * 0.01
+    assert np.any(cmd["TcuState"][before] == TcuState.LAUNCH) and not np.any(
+        cmd["TcuState"][before & (cmd["t_s"] >= 0.1)] == TcuState.FAULT
+    )
+    tracking = diag["t_s"][diag["FaultCode"] == FaultCode.ACTUATOR_TRACKING]
+    assert tracking.size, "no tracking fault"
+    # The command is applied from step start + 1; the bearing leaves the band within a step or
+    # two (200 mm/s), the fault follows tracking_time_s later.
+    delay = float(tracking[0]) - (start + 1) * 0.01
+    assert p.tracking_time_s - 0.01 <= delay <= p.tracking_time_s + 0.04, delay
+    at = cmd["t_s"] == tracking[0]
+    assert cmd["TcuState"][at][0] == TcuState.FAULT and cmd["ThrowoutPosCmd"][at][0] == 0.0
+    assert req["RequestMode"][req["t_s"] == tracking[0]][0] == 0
+    assert not trace.series["HIL_Truth"]["Stalled"].any()
+
+
+@pytest.mark.parametrize("name", ["launch_flat", "launch_uphill", "repeated_launches"])
+def test_no_tracking_fault_on_the_normal_launches(tmp_path, name) -> None:
+    simulate(load_scenario(name), tmp_path)
+    trace = load_trace(tmp_path / "bus.log", PROTOCOL)
+    codes = set(trace.series["TCU_Diag"]["FaultCode"].tolist())
+    assert FaultCode.ACTUATOR_TRACKING not in codes, codes
+    assert all(m["lockup_time_s"] is not None for m in write_report(tmp_path)["launches"])
