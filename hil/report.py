@@ -311,6 +311,9 @@ def write_report(
     if nodes:
         metrics["nodes"] = nodes
     metrics["reactions"] = sorted(reactions, key=lambda r: (r["t_s"], r["node"]))
+    status = run_dir / "run_status.json"
+    if status.exists():  # written by hil run: run_complete, and failed_node after a failure
+        metrics.update(json.loads(status.read_text()))
     figures = write_figures(trace, run_dir)
     metrics["figures"] = [p.name for p in figures]
     metrics = _json_safe(metrics)

@@ -46,7 +46,17 @@ RECORDER_DRAIN_S = 10.0
 
 
 class RunError(RuntimeError):
-    """A run that failed: a node died, did not start, or the run was interrupted."""
+    """A run that failed: a node died, did not start, or the run was interrupted.
+
+    `failed_node`: the role of the node that failed (None when no node is to blame)."""
+
+    def __init__(self, message: str, failed_node: str | None = None) -> None:
+        super().__init__(message)
+        self.failed_node = failed_node
+
+
+class NodeDied(RuntimeError):
+    """A node ended on purpose at its `die_at_step` (a test hook for a crashing node)."""
 
 
 def new_run_dir(root: str | os.PathLike[str], scenario_name: str) -> Path:
@@ -80,12 +90,15 @@ def run_node(
     start_path: str | os.PathLike[str] | None = None,
     exit_with_parent: bool = False,
     idle_timeout_s: float = 30.0,
+    die_at_step: int | None = None,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
     `ready_path` is written once the node listens; with `start_path` the node then waits until
     that file exists before it runs (the parent's go for the plant, once the followers listen;
-    at most `idle_timeout_s`).
+    at most `idle_timeout_s`). `die_at_step` (a test hook): the node stops sending once it
+    reaches that step and raises `NodeDied`, as a crashing node; its statistics are written
+    all the same (as on any exception and on SIGTERM).
     """
     protocol = Protocol()
     adapter = build_adapter(role, scenario, seed)
@@ -105,14 +118,19 @@ def run_node(
         if ready_path:
             Path(ready_path).write_text(str(os.getpid()))
 
+        def dying() -> bool:
+            return die_at_step is not None and node.step_index >= die_at_step
+
         def should_stop() -> bool:
-            return stop["flag"] or (exit_with_parent and os.getppid() != parent)
+            return stop["flag"] or (exit_with_parent and os.getppid() != parent) or dying()
 
         if start_path:
             _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
         try:
             with _profiled(role):
                 node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
+            if dying() and not stop["flag"]:
+                raise NodeDied(f"died at step {node.step_index} (--die-at-step, a test hook)")
         finally:
             summary = (
                 node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
@@ -376,11 +394,13 @@ def run_processes(
     out: TextIO | None = sys.stderr,
     start_timeout_s: float = 60.0,
     extra_env: dict[str, str] | None = None,
+    node_args: dict[str, list[str]] | None = None,
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
-    A child that exits with an error stops the others and raises `RunError` naming it;
-    so does Ctrl-C. No child outlives this function.
+    A child that exits with an error fails the run (`_supervise`, `_report_failure`: partial
+    metrics.json, `RunError` naming the node); so does Ctrl-C. No child outlives this function.
+    `node_args` adds arguments to a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``).
     """
     require_shared_bus(spec, "a run of three node processes")
     scenario = load_scenario(scenario_ref, overrides)
@@ -418,30 +438,33 @@ def run_processes(
                     stats=nodes_dir / f"{role}.json",
                     ready=ready,
                     start=go if role == "plant" else None,
-                )
+                ) + list((node_args or {}).get(role, []))
                 console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
                 children[role] = subprocess.Popen(
                     cmd, stdout=console, stderr=subprocess.STDOUT, env=env
                 )
-            for role in ROLES_START_ORDER:
-                _wait_ready(
-                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
-                )
+            for role, child in children.items():
+                _wait_ready(role, child, nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir)
             go.write_text("")
             start = time.monotonic()
-            _supervise(children, progress, total_steps, out, nodes_dir)
+            failure = _supervise(children, progress, total_steps, out, nodes_dir)
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
-            progress.finished.wait(RECORDER_DRAIN_S)
+            if failure is None:
+                progress.finished.wait(RECORDER_DRAIN_S)
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
-    stats = {}
-    for role in ROLES_START_ORDER:
-        path = nodes_dir / f"{role}.json"
-        if path.exists():
-            stats[role] = json.loads(path.read_text())
-    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, stats)
+    if failure is not None:  # every node stopped, their statistics written, the log closed
+        raise _report_failure(run_dir, failure)
+    (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
+    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
+
+
+def _node_stats(nodes_dir: Path) -> dict[str, Any]:
+    """The statistics every node wrote (nodes/<role>.json), by role."""
+    paths = {role: nodes_dir / f"{role}.json" for role in ROLES_START_ORDER}
+    return {role: json.loads(p.read_text()) for role, p in paths.items() if p.exists()}
 
 
 def _tail(path: Path, n: int = 5) -> str:
@@ -468,23 +491,57 @@ def _wait_ready(
         time.sleep(POLL_S)
 
 
+#: After a follower (ECU, TCU) fails, the run goes on this long (wall time, or until the plant
+#: ends) so that the log shows how the others react; then every node is stopped.
+FOLLOWER_FAILURE_GRACE_S = 3.0
+
+
+@dataclass(frozen=True)
+class _Failure:
+    """A node that exited with an error: its role, exit code and the step the run had reached."""
+
+    role: str
+    code: int
+    step: int
+    nodes_dir: Path
+
+    def message(self) -> str:
+        console = self.nodes_dir / f"{self.role}.txt"
+        return (
+            f"node {self.role.upper()} exited with code {self.code} at step {self.step} "
+            f"(see {console}):\n{_tail(console)}"
+        )
+
+
 def _supervise(
     children: dict[str, subprocess.Popen[bytes]],
     progress: _Progress,
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,
-) -> None:
+) -> _Failure | None:
+    """Wait for the end of the run; return the first node that failed (None: every node
+    ended well). A failed plant ends the run at once; after a failed follower the run goes on
+    for `FOLLOWER_FAILURE_GRACE_S` or until the plant has ended."""
     line = ProgressLine(out)
     plant_done_at: float | None = None
+    failure: _Failure | None = None
+    failed_at = 0.0
     while True:
         for role, child in children.items():
             code = child.poll()
-            if code not in (None, 0):
-                raise RunError(
-                    f"node {role.upper()} exited with code {code} "
-                    f"(see {nodes_dir / (role + '.txt')}):\n{_tail(nodes_dir / (role + '.txt'))}"
-                )
+            if code not in (None, 0) and failure is None:
+                failure = _Failure(role, code, max(progress.step, 0), nodes_dir)
+                failed_at = time.monotonic()
+        if failure is not None and (
+            failure.role == "plant"
+            or children["plant"].poll() is not None
+            or time.monotonic() - failed_at > FOLLOWER_FAILURE_GRACE_S
+        ):
+            line.done(
+                f"  t = {max(progress.step, 0) * STEP_S:6.2f} s: {failure.role.upper()} failed"
+            )
+            return failure
         if all(child.poll() == 0 for child in children.values()):
             break
         if children["plant"].poll() == 0:
@@ -498,6 +555,22 @@ def _supervise(
         line.update(f"  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s")
         time.sleep(POLL_S)
     line.done(f"  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done")
+    return None
+
+
+def _report_failure(run_dir: Path, failure: _Failure) -> RunError:
+    """metrics.json for the partial log, marked incomplete and naming the failed node; the
+    error that ends the run."""
+    from hil.report import write_report  # noqa: PLC0415  (the report stack: only on failure)
+
+    message = failure.message()
+    status = {"run_complete": False, "failed_node": failure.role.upper(), "failure": message}
+    (run_dir / "run_status.json").write_text(json.dumps(status, indent=2) + "\n")
+    try:
+        write_report(run_dir)
+    except Exception as exc:  # noqa: BLE001  (the run failed already: say why, keep the cause)
+        message += f"\n(no metrics.json for the partial log: {type(exc).__name__}: {exc})"
+    return RunError(message, failed_node=failure.role.upper())
 
 
 def _stop_all(children: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:

@@ -149,7 +149,15 @@ def test_engaged_hands_the_torque_back_on_a_ramp_and_closes_the_clutch():
     )
     actual = out.torque_request_nm
     for _ in range(120):
-        out = app.step(moving(150.0, engine_torque_nm=actual, driver_torque_demand_nm=60.0))
+        # the bearing follows the command (else the tracking monitor faults the TCU)
+        out = app.step(
+            moving(
+                150.0,
+                engine_torque_nm=actual,
+                driver_torque_demand_nm=60.0,
+                throwout_pos_mm=out.throwout_cmd_mm,
+            )
+        )
         assert out.state is TcuState.ENGAGED and out.qp_status is QpStatus.NOT_RUN
         modes.append(out.torque_request_mode)
         cmds.append(out.throwout_cmd_mm)

@@ -22,6 +22,7 @@ from hil.messages import (
     TcuDiag,
     TcuEngineTorqueReq,
 )
+from hil.plant.params import ActuatorParams
 from hil.plant.plant import Plant
 from hil.report import load_trace
 from hil.run import simulate
@@ -34,7 +35,7 @@ SEED = 5
 LOSSES = [
     ("ECU", "TCU_EngineTorqueReq", range(100, 112)),  # the request times out at the ECU
     ("TCU", "PLANT_Driveline", range(120, 150)),  # FAULT, then recovery
-    ("PLANT", "TCU_ClutchCmd", range(160, 166)),  # the plant holds the last command
+    ("PLANT", "TCU_ClutchCmd", range(160, 166)),  # the actuator holds, then limp home
     ("ECU", "PLANT_Crank", range(200, 230)),  # limp home, SpeedValid = 0 to the TCU
     ("TCU", "DRIVER_Input", range(240, 242)),  # two frames: no timeout
 ]
@@ -111,9 +112,14 @@ def test_the_closed_loop_and_the_bus_give_the_same_inputs_with_timeouts(protocol
     assert [k for k in range(n) if not tcu[k].driveline_valid] == list(range(122, 150))
     assert all(tcu[k].driver_valid for k in range(n))
     assert [k for k in range(n) if not tcu[k].ecu_valid] == list(range(202, 230))
-    # plant.advance at step k (k >= 1) is call k - 1: steps 160..166 all get step 159's command
-    held = [loop["plant"][k - 1].throwout_cmd_mm for k in range(160, 167)]
-    assert held == [held[0]] * 7 and loop["plant"][166].throwout_cmd_mm != held[0]
+    # plant.advance at step k (k >= 1) is call k - 1: steps 160..162 get step 159's command
+    # (stale, still valid), then the command times out and the actuator's limp home ramps it
+    # down (steps 163..166), until the TCU's command is back (step 167).
+    ramp = ActuatorParams().limp_home_rate_mm_s * 0.01
+    cmds = [loop["plant"][k - 1].throwout_cmd_mm for k in range(160, 167)]
+    assert cmds[:3] == [cmds[0]] * 3
+    assert cmds[3:] == pytest.approx([cmds[0] - ramp * i for i in range(1, 5)])
+    assert loop["plant"][166].throwout_cmd_mm > cmds[-1] + ramp
 
 
 def test_without_quantisation_only_the_values_differ(spy):

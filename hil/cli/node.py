@@ -36,6 +36,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--start-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
+        "--die-at-step",
+        type=int,
+        default=None,
+        metavar="K",
+        help="test hook: the node fails (exit code 3) once it reaches step K, as a crashing node "
+        "would; its statistics are still written",
+    )
+    p.add_argument(
         "--idle-timeout",
         type=number_in(0.1, 86_400.0),
         default=30.0,
@@ -47,12 +55,30 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from hil.bus import spec_from_args
-    from hil.run import run_node
+    from hil.run import NodeDied, run_node
 
     scenario = load_scenario(args)
     spec = spec_from_args(args)
     print(f"{args.role.upper()}: bus: {spec.describe()}", file=sys.stderr, flush=True)
-    summary = run_node(
+    try:
+        summary = _run(args, scenario, spec, run_node)
+    except NodeDied as exc:
+        print(f"{args.role.upper()}: {exc}", file=sys.stderr, flush=True)
+        return EXIT_DIED
+    print(
+        f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "
+        f"{sum(summary['rx_rejected'].values())} frames rejected",
+        file=sys.stderr,
+    )
+    return EXIT_OK
+
+
+#: Exit code of a node that died on purpose (--die-at-step).
+EXIT_DIED = 3
+
+
+def _run(args: argparse.Namespace, scenario, spec, run_node) -> dict:  # noqa: ANN001
+    return run_node(
         args.role,
         spec,
         scenario,
@@ -63,10 +89,5 @@ def run(args: argparse.Namespace) -> int:
         start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
         idle_timeout_s=args.idle_timeout,
+        die_at_step=args.die_at_step,
     )
-    print(
-        f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "
-        f"{sum(summary['rx_rejected'].values())} frames rejected",
-        file=sys.stderr,
-    )
-    return EXIT_OK
