@@ -239,3 +239,51 @@ def test_no_tracking_fault_on_the_normal_launches(tmp_path, name) -> None:
     codes = set(trace.series["TCU_Diag"]["FaultCode"].tolist())
     assert FaultCode.ACTUATOR_TRACKING not in codes, codes
     assert all(m["lockup_time_s"] is not None for m in write_report(tmp_path)["launches"])
+
+
+def test_the_ecu_dies_mid_launch_in_a_process_run(udp_spec, tmp_path) -> None:
+    """The ECU process fails at step 120 (realtime, three processes): the run exits non-zero
+    naming the ECU, keeps every node's statistics, writes metrics.json for the partial log
+    marked incomplete; the plant's engine loses its torque (fuel cut) and runs down, the TCU
+    enters FAULT (ECU timeout) and opens the clutch."""
+    from hil.run import RunError, run_processes
+
+    dies = 120
+    with pytest.raises(RunError, match="node ECU exited with code 3") as info:
+        run_processes(
+            "launch_flat",
+            ["run.duration_s=4.0"],
+            udp_spec,
+            tmp_path,
+            clock="realtime",
+            out=None,
+            node_args={"ecu": ["--die-at-step", str(dies)]},
+        )
+    assert info.value.failed_node == "ECU"
+    for role in ("ecu", "tcu", "plant"):
+        stats = json.loads((tmp_path / "nodes" / f"{role}.json").read_text())
+        assert stats["steps"] > 0, role
+    assert "died at step" in (tmp_path / "nodes" / "ecu.txt").read_text()
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["run_complete"] is False and metrics["failed_node"] == "ECU"
+    assert any(
+        r["node"] == "plant" and r["message"] == "ECU_EngineStatus" and "fuel cut" in r["reaction"]
+        for r in metrics["reactions"]
+    ), metrics["reactions"]
+    trace = load_trace(tmp_path / "bus.log", PROTOCOL)
+    ecu_t = trace.series["ECU_EngineStatus"]["t_s"]
+    t_dead = float(ecu_t.max())
+    assert ecu_t.size <= dies + 2
+    # The engine runs down: the crank speed after the ECU's last frame falls.
+    crank = trace.series["PLANT_Crank"]
+    after = crank["t_s"] > t_dead + 0.1
+    assert after.sum() > 20, "the run did not go on after the ECU died"
+    speed = crank["CrankSpeed"][after]
+    assert speed[-1] < speed[0] - 20.0, (speed[0], speed[-1])
+    cmd, diag = trace.series["TCU_ClutchCmd"], trace.series["TCU_Diag"]
+    late = cmd["t_s"] > t_dead + 0.2
+    assert np.all(cmd["TcuState"][late] == TcuState.FAULT)
+    assert np.all(cmd["ThrowoutPosCmd"][late] == 0.0)
+    assert np.all(diag["FaultCode"][diag["t_s"] > t_dead + 0.2] == FaultCode.ECU_TIMEOUT)
+    drv = trace.series["PLANT_Driveline"]
+    assert np.all(drv["ThrowoutPosMeas"][drv["t_s"] > t_dead + 0.3] < 0.3), "clutch not opened"
