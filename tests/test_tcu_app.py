@@ -149,7 +149,15 @@ def test_engaged_hands_the_torque_back_on_a_ramp_and_closes_the_clutch():
     )
     actual = out.torque_request_nm
     for _ in range(120):
-        out = app.step(moving(150.0, engine_torque_nm=actual, driver_torque_demand_nm=60.0))
+        # the bearing follows the command (else the tracking monitor faults the TCU)
+        out = app.step(
+            moving(
+                150.0,
+                engine_torque_nm=actual,
+                driver_torque_demand_nm=60.0,
+                throwout_pos_mm=out.throwout_cmd_mm,
+            )
+        )
         assert out.state is TcuState.ENGAGED and out.qp_status is QpStatus.NOT_RUN
         modes.append(out.torque_request_mode)
         cmds.append(out.throwout_cmd_mm)
@@ -185,7 +193,12 @@ def test_fault_releases_the_torque_opens_the_clutch_and_recovers(bad, code, flag
     outs = run(app, launch, 10)
     assert outs[-1].state is TcuState.LAUNCH
     assert outs[-1].torque_request_mode is TorqueRequestMode.OVERRIDE
-    outs = run(app, dataclasses.replace(launch, **bad), 3)
+    lost = dataclasses.replace(launch, **bad)
+    if code is not FaultCode.INPUT_REJECTED:
+        # A lost input is bridged (last valid values) for input_debounce_steps - 1 steps.
+        for out in run(app, lost, P.input_debounce_steps - 1):
+            assert out.state is TcuState.LAUNCH and out.fault is FaultCode.NONE
+    outs = run(app, lost, 3)
     for out in outs:
         assert out.state is TcuState.FAULT and out.fault is code
         assert out.torque_request_mode is TorqueRequestMode.NONE
