@@ -33,6 +33,7 @@ from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.inbox import TIMEOUT_CYCLES, Inbox
 from hil.messages import HilTick
 from hil.protocol import Decoded, Protocol, Receiver, Sender
+from hil.rxguard import GuardedBus
 from hil.values import RunState
 from hil.wiring import SATURATED
 
@@ -57,7 +58,9 @@ class NodeStats:
     step_us: list[float] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
 
-    def summary(self, receiver: Receiver) -> dict[str, Any]:
+    def summary(
+        self, receiver: Receiver, rx_errors: dict[str, int] | None = None
+    ) -> dict[str, Any]:
         def pct(values: list[float]) -> dict[str, float | None]:
             if not values:
                 return {"p50": None, "p99": None, "max": None}
@@ -84,6 +87,7 @@ class NodeStats:
             "rx_ignored": rx.ignored,
             "rx_lost": rx.lost,
             "rx_rejected": {reason.value: n for reason, n in rx.rejected.items()},
+            "rx_errors": dict(rx_errors or {}),
             "events": self.events,
         }
 
@@ -105,7 +109,11 @@ class Node:
         if clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
         self.adapter = adapter
-        self.bus = bus
+        # the receive survives any datagram, frame or receive error (counted: `hil.rxguard`)
+        guarded = bus if isinstance(bus, GuardedBus) else GuardedBus(bus, name=type(bus).__name__)
+        if guarded.say is None:
+            guarded.say = self._say
+        self.bus = guarded
         self.protocol = protocol
         self.clock = clock
         inputs = [n for n in protocol.received_by(adapter.role) if n != TICK]
@@ -325,7 +333,11 @@ class Node:
         if is_master:
             self.master_finish()
 
+    def summary(self) -> dict[str, Any]:
+        """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""
+        return self.stats.summary(self.receiver, self.bus.summary())
+
     def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:
-        summary = self.stats.summary(self.receiver)
+        summary = self.summary()
         Path(path).write_text(json.dumps(summary, indent=2) + "\n")
         return summary

@@ -34,6 +34,7 @@ from hil.log import Recorder
 from hil.node import STEP_S, TICK, Node
 from hil.progress import ProgressLine
 from hil.protocol import FrameError, Protocol
+from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
@@ -95,7 +96,7 @@ def run_node(
     def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
         stop["flag"] = True
 
-    bus = open_bus(spec)
+    bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Node(adapter, bus, protocol, clock)
@@ -114,9 +115,7 @@ def run_node(
             with _profiled(role):
                 node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
         finally:
-            summary = (
-                node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
-            )
+            summary = node.write_stats(stats_path) if stats_path else node.summary()
     finally:
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
@@ -395,9 +394,10 @@ def run_processes(
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
-        bus = stack.enter_context(_closing_bus(open_bus(spec)))
+        bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
-        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)
+        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)  # type: ignore[arg-type]
+        stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
         stack.callback(notifier.stop)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
@@ -429,7 +429,7 @@ def run_processes(
                 )
             go.write_text("")
             start = time.monotonic()
-            _supervise(children, progress, total_steps, out, nodes_dir)
+            _supervise(children, progress, total_steps, out, nodes_dir, notifier)
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
             progress.finished.wait(RECORDER_DRAIN_S)
@@ -442,6 +442,27 @@ def run_processes(
         if path.exists():
             stats[role] = json.loads(path.read_text())
     return RunResult(run_dir, progress.step + 1, recorder.frames, wall, stats)
+
+
+def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:
+    """The recorder's bus: survives any traffic (`hil.rxguard`), logs error frames too."""
+
+    def say(text: str) -> None:
+        if out is not None:
+            print(f"\nrecorder: {text}", file=out, flush=True)
+
+    return GuardedBus(
+        open_bus(spec),
+        name=spec.describe(),
+        reopen=lambda: open_bus(spec),
+        say=say,
+        pass_error_frames=True,
+    )
+
+
+def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: Recorder) -> None:
+    summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": bus.summary()}
+    (nodes_dir / "recorder.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def _tail(path: Path, n: int = 5) -> str:
@@ -474,10 +495,13 @@ def _supervise(
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,
+    notifier: can.Notifier,
 ) -> None:
     line = ProgressLine(out)
     plant_done_at: float | None = None
     while True:
+        if notifier.exception is not None:  # the recorder's bus broke for good
+            raise RunError(f"the recorder stopped: {notifier.exception}")
         for role, child in children.items():
             code = child.poll()
             if code not in (None, 0):

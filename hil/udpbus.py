@@ -1,7 +1,7 @@
 """python-can's ``udp_multicast`` bus with a leaner receive path: the transport of `hil run`.
 
-Same socket, same wire format (python-can's msgpack datagrams, packed and unpacked by
-python-can's own functions), so any python-can tool on the same group and port interoperates.
+Same socket, same wire format (python-can's msgpack datagrams, packed by python-can and
+unpacked as python-can does), so any python-can tool on the same group and port interoperates.
 What differs is the receive: python-can's generic path (`can.BusABC.recv` -> a ``select`` ->
 ``recvmsg`` -> unpack) costs about 6.4 us per frame; here a frame already queued is read at
 once without ``select``, and the generic wrapper is skipped when no filters are set, 3.6 us.
@@ -11,6 +11,9 @@ CPU of a lockstep run. With receive filters set, python-can's own path is used u
 The receive buffer is enlarged (`UDP_RECEIVE_BUFFER_BYTES`, within the host's
 ``net.core.rmem_max``): the default holds about 250 frames, which a recorder or node kept off
 the CPU for some 40 ms (a loaded host) would overflow, silently dropping frames.
+
+A datagram that is no frame raises `DatagramError`, whose `kind` tells a datagram that is not
+msgpack from one that unpacks to no valid frame (`hil.rxguard` counts both and goes on).
 """
 
 from __future__ import annotations
@@ -23,14 +26,22 @@ import time
 from typing import Any
 
 import can
+import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
-from can.interfaces.udp_multicast.utils import unpack_message
 
 _TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; python-can asks for it
 _TIMESPEC = struct.Struct("@ll")
 _MAX_DATAGRAM = 4096  # python-can's receive buffer size
 UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Receive buffer asked for (the kernel caps it at ``net.core.rmem_max``)."""
+
+
+class DatagramError(can.CanOperationError):
+    """A received datagram that is no frame; `kind` says how (`hil.rxguard.RxError` values)."""
+
+    def __init__(self, kind: str, detail: str) -> None:
+        super().__init__(f"could not unpack received message: {kind}: {detail}")
+        self.kind = kind
 
 
 class HostUdpBus(UdpMulticastBus):
@@ -82,13 +93,16 @@ class HostUdpBus(UdpMulticastBus):
                 seconds, nanoseconds = _TIMESPEC.unpack(payload)
                 timestamp = seconds + nanoseconds * 1.0e-9
         try:
-            return unpack_message(
-                data,
-                replace={"timestamp": time.time() if timestamp is None else timestamp},
-                check=True,
-            )
+            fields = msgpack.unpackb(data, raw=False)
+            if not isinstance(fields, dict):
+                raise TypeError(f"a {type(fields).__name__}, not a map")
         except Exception as exc:  # as python-can: any undecodable datagram
-            raise can.CanOperationError("could not unpack received message") from exc
+            raise DatagramError("undecodable datagram", f"{len(data)} bytes: {exc}") from exc
+        fields["timestamp"] = time.time() if timestamp is None else timestamp
+        try:
+            return can.Message(check=True, **fields)
+        except Exception as exc:  # unpacks, but to no valid frame (e.g. an id >= 2^29)
+            raise DatagramError("invalid message datagram", str(exc)) from exc
 
     def shutdown(self) -> None:
         super().shutdown()
