@@ -61,6 +61,7 @@ class HilTick(CanMessage):
     NAME: ClassVar[str] = "HIL_Tick"
     step_index: int = signal("StepIndex")
     run_state: RunState = signal("RunState")
+    run_id: int = signal("RunId")
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import sys
 import time
 from collections.abc import Callable
@@ -30,14 +31,24 @@ import can
 import numpy as np
 
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
+from hil.foreign import ForeignRigError
 from hil.inbox import TIMEOUT_CYCLES, Inbox
 from hil.messages import HilTick
-from hil.protocol import Decoded, Protocol, Receiver, Sender
+from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
 from hil.rxguard import GuardedBus
 from hil.values import RunState
 from hil.wiring import SATURATED
 
 TICK = HilTick.NAME
+RUN_ID_BITS = 16
+"""Width of HIL_Tick.RunId."""
+TICK_RESYNC_S = 3 * STEP_S
+"""A follower that has accepted no tick for this long takes the next one as a new sequence."""
+
+
+def new_run_id() -> int:
+    """A run id drawn at random (HIL_Tick.RunId): two runs on one bus tell each other apart."""
+    return secrets.randbelow(1 << RUN_ID_BITS)
 
 __all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
@@ -105,7 +116,12 @@ class Node:
         log: TextIO | None = sys.stderr,
         reply_timeout_s: float = 2.0,
         wait_after_tick_s: float = 1.0,
+        run_id: int | None = None,
     ) -> None:
+        """`run_id`: the run's HIL_Tick.RunId (the master's is drawn if None; a follower's is
+        then taken from the first tick)."""
+        if run_id is not None and not 0 <= run_id < 1 << RUN_ID_BITS:
+            raise ValueError(f"run id must be in [0, {(1 << RUN_ID_BITS) - 1}], got {run_id}")
         if clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
         self.adapter = adapter
@@ -130,6 +146,10 @@ class Node:
         self.wait_after_tick_s = wait_after_tick_s
         self.step_index = 0
         self.finished = False
+        self.is_master = bool(adapter.replies)
+        self.run_id = new_run_id() if run_id is None and self.is_master else run_id
+        self._tick_id = protocol.spec(TICK).frame_id
+        self._last_tick_ok = time.monotonic()
         # lockstep follower state
         self._tick: int | None = None
         self._tick_time = 0.0
@@ -150,9 +170,15 @@ class Node:
         """Check one received frame and put it in the inbox; returns it if accepted."""
         decoded = self.receiver.accept(msg)
         if decoded is None:
-            return None
+            if msg.arbitration_id != self._tick_id or not self._tick_sequence_lost():
+                return None
+            decoded = self.receiver.accept(msg)  # the ticks' counter sequence starts again
+            if decoded is None:
+                return None
         if decoded.name == TICK:
             tick = decoded.message
+            self._check_run(tick)
+            self._last_tick_ok = time.monotonic()
             if tick.run_state is RunState.FINISHED:
                 self.finished = True
             else:
@@ -163,6 +189,32 @@ class Node:
             self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
+
+    def _tick_sequence_lost(self) -> bool:
+        """After a silence of `TICK_RESYNC_S`, an out-of-sequence tick starts a new sequence."""
+        error = self.receiver.last_error
+        if error is None or error.reason is not RejectReason.COUNTER_SEQUENCE:
+            return False
+        if time.monotonic() - self._last_tick_ok <= TICK_RESYNC_S:
+            return False
+        rejected = self.receiver.stats.rejected  # the tick was no bad frame: uncounted
+        rejected[RejectReason.COUNTER_SEQUENCE] -= 1
+        if not rejected[RejectReason.COUNTER_SEQUENCE]:
+            del rejected[RejectReason.COUNTER_SEQUENCE]
+        self.receiver.resync(TICK)
+        return True
+
+    def _check_run(self, tick: HilTick) -> None:
+        """The first tick gives a follower the run id (unless given); a tick of another is
+        another rig on this bus: the node stops."""
+        if self.run_id is None:
+            self.run_id = tick.run_id
+            self._say(f"run id {tick.run_id} (from the first HIL_Tick)")
+        elif tick.run_id != self.run_id:
+            raise ForeignRigError(
+                f"{self.adapter.role}: HIL_Tick of run id {tick.run_id} (step {tick.step_index}) "
+                f"on the bus of run {self.run_id}: another rig shares this bus"
+            )
 
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
@@ -231,7 +283,7 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
-        self.send([HilTick(k, RunState.RUNNING)])
+        self.send([HilTick(k, RunState.RUNNING, self.run_id)])
         self._tick_time = time.monotonic()
 
     def master_collect(self, timeout_s: float) -> bool:
@@ -253,7 +305,7 @@ class Node:
         return True
 
     def master_finish(self) -> None:
-        self.send([HilTick(self.step_index, RunState.FINISHED)])
+        self.send([HilTick(self.step_index, RunState.FINISHED, self.run_id)])
         self.finished = True
 
     # -- whole runs -----------------------------------------------------------------------------
@@ -266,7 +318,7 @@ class Node:
     ) -> None:
         """Run until the scenario ends, `should_stop()` or (follower) no tick for `idle_timeout_s`
         after the first one. The wall and CPU time of the run go to the statistics."""
-        is_master = bool(self.adapter.replies)
+        is_master = self.is_master
         wall0, cpu0 = time.monotonic(), time.process_time()
         try:
             if self.clock == "lockstep" and is_master:
@@ -322,7 +374,7 @@ class Node:
             self.step_index = k
             self.do_step()
             if is_master:  # the tick marks the step in the log (followers keep their own clock)
-                self.send([HilTick(k, RunState.RUNNING)])
+                self.send([HilTick(k, RunState.RUNNING, self.run_id)])
             k += 1
             release += STEP_S
             late = time.monotonic() - release
@@ -335,7 +387,7 @@ class Node:
 
     def summary(self) -> dict[str, Any]:
         """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""
-        return self.stats.summary(self.receiver, self.bus.summary())
+        return {**self.stats.summary(self.receiver, self.bus.summary()), "run_id": self.run_id}
 
     def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:
         summary = self.summary()

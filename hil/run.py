@@ -31,7 +31,7 @@ from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.node import STEP_S, TICK, Node
+from hil.node import RUN_ID_BITS, STEP_S, TICK, Node, new_run_id
 from hil.progress import ProgressLine
 from hil.protocol import FrameError, Protocol
 from hil.rxguard import GuardedBus
@@ -42,6 +42,8 @@ POLL_S = 0.005
 """How often the parent looks at the children: the start and the end of a run are seen within it."""
 START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
+FOLLOWER_GRACE_S = 5.0
+"""How long the plant may take to exit after a follower has: longer, the follower ended first."""
 RECORDER_DRAIN_S = 10.0
 """How long the end of a run waits for the recorder to reach the last tick."""
 
@@ -81,6 +83,7 @@ def run_node(
     start_path: str | os.PathLike[str] | None = None,
     exit_with_parent: bool = False,
     idle_timeout_s: float = 30.0,
+    run_id: int | None = None,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
@@ -89,6 +92,7 @@ def run_node(
     at most `idle_timeout_s`).
     """
     protocol = Protocol()
+    print(f"{role.upper()}: protocol {protocol.version}", file=sys.stderr, flush=True)
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
     parent = os.getppid()
@@ -99,7 +103,7 @@ def run_node(
     bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
-        node = Node(adapter, bus, protocol, clock)
+        node = Node(adapter, bus, protocol, clock, run_id=run_id)
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()
@@ -193,6 +197,7 @@ def simulate(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
+    run_id: int | None = None,
 ) -> RunResult:
     """The three nodes stepped in order in this process on a private in-process bus.
 
@@ -201,9 +206,12 @@ def simulate(
     order of the multi-process run. Frames carry the simulated time. `hooks` maps a role (ecu,
     tcu, plant) to a function that may replace or drop (None) each frame on its way to that
     node: fault injection for tests. Frames are shared between the receivers: a hook returns
-    a new message instead of altering the one it is given.
+    a new message instead of altering the one it is given. `run_id` is HIL_Tick's; by default
+    the seed's low 16 bits, so that a sim is reproduced frame by frame from its seed; a lockstep
+    run given the same seed and run id sends the same frames.
     """
     seed = scenario.run.seed if seed is None else seed
+    run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
     protocol = Protocol()
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
@@ -226,6 +234,7 @@ def simulate(
                 protocol,
                 "lockstep",
                 log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
+                run_id=run_id,
             )
             for role in ROLES_START_ORDER
         }
@@ -314,9 +323,10 @@ class _Yield(can.Listener):
 class _Progress(can.Listener):
     """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
 
-    def __init__(self, protocol: Protocol) -> None:
+    def __init__(self, protocol: Protocol, run_id: int) -> None:
         self.tick_id = protocol.spec(TICK).frame_id
         self.protocol = protocol
+        self.run_id = run_id
         self.step = -1
         self.finished = threading.Event()
         """Set at the tick that ends the run (RunState 1)."""
@@ -327,6 +337,8 @@ class _Progress(can.Listener):
                 signals = self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals
             except FrameError:
                 return  # counted by the report, which decodes the log
+            if int(signals["RunId"]) != self.run_id:
+                return  # another rig's: the nodes stop the run
             if int(signals["RunState"]) == 1:
                 self.finished.set()
             else:
@@ -344,8 +356,11 @@ def node_command(
     stats: Path,
     ready: Path,
     start: Path | None = None,
+    run_id: int | None = None,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
+    if run_id is not None:
+        cmd += ["--run-id", str(run_id)]
     cmd += [
         "--clock",
         clock,
@@ -375,19 +390,22 @@ def run_processes(
     out: TextIO | None = sys.stderr,
     start_timeout_s: float = 60.0,
     extra_env: dict[str, str] | None = None,
+    run_id: int | None = None,
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
     A child that exits with an error stops the others and raises `RunError` naming it;
-    so does Ctrl-C. No child outlives this function.
+    so does a follower that ends before the plant, and Ctrl-C. No child outlives this function.
+    `run_id` is HIL_Tick's (drawn if None), given to every node.
     """
     require_shared_bus(spec, "a run of three node processes")
+    run_id = new_run_id() if run_id is None else run_id
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(Protocol())
+    progress = _Progress(Protocol(), run_id)
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
@@ -418,6 +436,7 @@ def run_processes(
                     stats=nodes_dir / f"{role}.json",
                     ready=ready,
                     start=go if role == "plant" else None,
+                    run_id=run_id,
                 )
                 console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
                 children[role] = subprocess.Popen(
@@ -499,6 +518,7 @@ def _supervise(
 ) -> None:
     line = ProgressLine(out)
     plant_done_at: float | None = None
+    early_at: float | None = None
     while True:
         if notifier.exception is not None:  # the recorder's bus broke for good
             raise RunError(f"the recorder stopped: {notifier.exception}")
@@ -511,6 +531,15 @@ def _supervise(
                 )
         if all(child.poll() == 0 for child in children.values()):
             break
+        early = [r for r, c in children.items() if r != "plant" and c.poll() == 0]
+        if early and children["plant"].poll() is None:  # only the plant ends a run
+            early_at = early_at or time.monotonic()
+            if time.monotonic() - early_at > FOLLOWER_GRACE_S:
+                raise RunError(
+                    f"node {early[0].upper()} ended before the plant ended the run "
+                    f"(see {nodes_dir / (early[0] + '.txt')}):\n"
+                    f"{_tail(nodes_dir / (early[0] + '.txt'))}"
+                )
         if children["plant"].poll() == 0:
             plant_done_at = plant_done_at or time.monotonic()
             if time.monotonic() - plant_done_at > 10.0:

@@ -6,6 +6,7 @@ import pytest
 
 from hil import __version__
 from hil.cli import build_parser, main
+from hil.protocol import Protocol
 
 
 def _subcommands() -> list[str]:
@@ -18,7 +19,9 @@ def test_version(capsys) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["--version"])
     assert exc.value.code == 0
-    assert __version__ in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert __version__ in out
+    assert f"protocol {Protocol().version}" in out and Protocol().version != "unversioned"
 
 
 @pytest.mark.parametrize("command", _subcommands())

@@ -34,10 +34,10 @@ def _pid_alive(pid: int) -> bool:
 
 def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_path) -> None:
     sim_dir = tmp_path / "sim"
-    simulate(load_scenario("launch_flat", SHORT), sim_dir, seed=3)
+    simulate(load_scenario("launch_flat", SHORT), sim_dir, seed=3, run_id=4242)
     run_dir = tmp_path / "run"
     result = run_processes(
-        "launch_flat", SHORT, udp_spec, run_dir, clock="lockstep", seed=3, out=None
+        "launch_flat", SHORT, udp_spec, run_dir, clock="lockstep", seed=3, out=None, run_id=4242
     )
     assert result.steps == 400
     diffs = trace_differences(sim_dir / "bus.log", run_dir / "bus.log", protocol)

@@ -19,6 +19,7 @@ import argparse
 import os
 import sys
 from collections.abc import Collection, Sequence
+from typing import Any
 
 from hil import __version__
 from hil.cli import (
@@ -43,6 +44,19 @@ COMMANDS = (decode, monitor, selftest, scenarios, node, run, sim, report, bench,
 _BY_NAME = {module.NAME: module for module in COMMANDS}
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the project's version and the protocol's, read only when asked for."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:  # noqa: ARG002
+        from hil.protocol import Protocol
+
+        print(f"clutch-hil {__version__} (protocol {Protocol().version})")  # as argparse: stdout
+        parser.exit()
+
+
 def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
     """The `hil` parser; with `commands`, only those commands get their options (the others
     only their name and help line)."""
@@ -50,7 +64,9 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
         prog="hil",
         description="clutch-hil: CAN-bus HIL emulator for AMT dry-clutch launch control.",
     )
-    parser.add_argument("--version", action="version", version=f"clutch-hil {__version__}")
+    parser.add_argument(
+        "--version", action=_VersionAction, help="show the version and the protocol version"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in COMMANDS:
         if commands is None or module.NAME in commands:

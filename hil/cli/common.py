@@ -45,6 +45,19 @@ def number_in(low: float, high: float, *, integer: bool = False) -> Callable[[st
     return parse
 
 
+def add_run_id_argument(p: argparse.ArgumentParser) -> None:
+    """``--run-id``: HIL_Tick's run id (drawn per run if not given; docs/protocol-changelog.md)."""
+    p.add_argument(
+        "--run-id",
+        type=number_in(0, 65535, integer=True),
+        default=None,
+        metavar="N",
+        help="HIL_Tick's run id, 0..65535 (default: drawn per run; hil sim: the seed's low 16 "
+        "bits; a follower node without it takes the run id of the first tick); a lockstep run "
+        "and hil sim with the same seed and run id send the same frames",
+    )
+
+
 def _num(v: float) -> str:
     return str(int(v)) if float(v).is_integer() and abs(v) < 1e16 else f"{v:g}"
 

@@ -8,6 +8,7 @@ import sys
 from hil.cli.common import (
     EXIT_OK,
     add_bus_arguments,
+    add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
     number_in,
@@ -32,6 +33,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
     )
+    add_run_id_argument(p)
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--start-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
@@ -63,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
         idle_timeout_s=args.idle_timeout,
+        run_id=args.run_id,
     )
     print(
         f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "

@@ -10,6 +10,7 @@ from hil.cli.common import (
     EXIT_PROBLEMS,
     add_bus_arguments,
     add_out_argument,
+    add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
     print_report,
@@ -31,6 +32,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_scenario_arguments(p)
     add_bus_arguments(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    add_run_id_argument(p)
     add_out_argument(p)
     return p
 
@@ -46,7 +48,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"run: {scenario.name}, clock {args.clock}, folder {folder}", file=sys.stderr)
     try:
         result = run_processes(
-            args.scenario, args.overrides, spec, folder, clock=args.clock, seed=args.seed
+            args.scenario,
+            args.overrides,
+            spec,
+            folder,
+            clock=args.clock,
+            seed=args.seed,
+            run_id=args.run_id,
         )
     except RunError as exc:
         print(f"hil run: error: {exc}", file=sys.stderr)

@@ -8,6 +8,7 @@ import sys
 from hil.cli.common import (
     EXIT_OK,
     add_out_argument,
+    add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
     print_report,
@@ -26,6 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "lockstep order: the reference run and the fast path for sweeps.",
     )
     add_scenario_arguments(p)
+    add_run_id_argument(p)
     add_out_argument(p)
     return p
 
@@ -43,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         scenario,
         folder,
         seed=args.seed,
+        run_id=args.run_id,
         progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
     )
     line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")

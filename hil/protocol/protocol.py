@@ -56,6 +56,11 @@ class Protocol:
         self._by_id = {c.spec.frame_id: c for c in self.codecs.values()}
         self._by_type = {c.message_type: c for c in self.codecs.values()}
 
+    @property
+    def version(self) -> str:
+        """The protocol version this rig speaks: the DBC's ``VERSION`` (docs/protocol-changelog.md)."""
+        return self.database.version or "unversioned"
+
     # -- lookup -------------------------------------------------------------------------------
     def spec(self, name: str) -> MessageSpec:
         return self.codec(name).spec
