@@ -1,10 +1,124 @@
 """Foreign traffic on a run's bus: another rig, and intruders.
 
-Another rig (a tick of another run id, a second tick stream) ends a run: `ForeignRigError`.
+A node knows what it sent (`OwnFrames`). A frame of one of its own transmit ids that it did not
+send is foreign (`Intruders.judge`):
+
+- a ``HIL_Tick`` at the plant, a tick of another run id at a follower (`hil.node`): **another
+  rig** on the bus: `ForeignRigError`, the node stops and the run with it;
+- any other: an **intruder**, counted by id and reason (``nodes/<role>.json`` ``intruders``,
+  ``metrics.json`` ``intruders``). A frame that no receiver would take (not a classic data
+  frame, wrong length, CRC, range) is only counted. One that passes those checks could have
+  reached a receiver's inputs undetected (there is no authentication yet), so the node raises
+  `IntrusionError`: never a run built on mixed data.
+
+With udp_multicast a node receives its own frames back (the multicast loop): `OwnFrames` takes
+each of them once, as the echo of a frame sent within `ECHO_WINDOW_S`; a second copy is foreign.
 """
 
 from __future__ import annotations
 
+import time
+from collections import Counter, deque
+from collections.abc import Callable, Iterable
+
+import can
+
+from hil.protocol import FrameError, Protocol
+
+ECHO_WINDOW_S = 2.0
+"""How long a sent frame is expected back as the bus's echo of it."""
+TICK = "HIL_Tick"
+
 
 class ForeignRigError(RuntimeError):
     """Another rig's traffic on this run's bus: the run stops, naming what was heard."""
+
+
+class IntrusionError(ForeignRigError):
+    """A foreign frame of a node's own id that could have reached another node's inputs."""
+
+
+def _key(msg: can.Message) -> tuple[int, bool, bool, bool, bytes]:
+    return (
+        msg.arbitration_id,
+        msg.is_extended_id,
+        msg.is_remote_frame,
+        msg.is_fd,
+        bytes(msg.data),
+    )
+
+
+class OwnFrames:
+    """The frames one node sent recently, each to be taken once as its echo."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self._pending: Counter[tuple[int, bool, bool, bool, bytes]] = Counter()
+        self._order: deque[tuple[float, tuple[int, bool, bool, bool, bytes]]] = deque()
+        self._clock = clock
+
+    def sent(self, msg: can.Message) -> None:
+        now = self._clock()
+        key = _key(msg)
+        self._pending[key] += 1
+        self._order.append((now, key))
+        while self._order and now - self._order[0][0] > ECHO_WINDOW_S:  # never echoed
+            _, old = self._order.popleft()
+            self._pending[old] -= 1
+            if self._pending[old] <= 0:
+                del self._pending[old]
+
+    def is_echo(self, msg: can.Message) -> bool:
+        """True (and forgotten) if `msg` is a frame this node sent and has not had back yet."""
+        key = _key(msg)
+        if self._pending.get(key, 0) <= 0:
+            return False
+        self._pending[key] -= 1
+        if not self._pending[key]:
+            del self._pending[key]
+        return True
+
+
+class Intruders:
+    """The foreign frames of one node's own ids, by id and reason."""
+
+    def __init__(self, protocol: Protocol, role: str, own: Iterable[str]) -> None:
+        self.protocol = protocol
+        self.role = role
+        self.own_ids = {protocol.spec(name).frame_id: name for name in own}
+        self.counts: dict[int, Counter[str]] = {}
+
+    def judge(self, msg: can.Message) -> str:
+        """Count a foreign frame of an own id and return its reason; raise if it is another rig
+        or could have reached an input undetected."""
+        name = self.own_ids[msg.arbitration_id]
+        spec = self.protocol.spec(name)
+        where = f"{self.role}: a {name} (0x{msg.arbitration_id:03X}) this node did not send"
+        if name == TICK:
+            self._count(msg, "a second tick stream")
+            raise ForeignRigError(f"{where}: a second tick stream, another rig on this bus")
+        if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            reason = "not a classic data frame"
+        else:
+            try:
+                self.protocol.decode(msg.arbitration_id, bytes(msg.data))
+            except FrameError as exc:
+                reason = f"rejected: {exc.reason.value}"
+            else:
+                reason = "valid frame"
+        self._count(msg, reason)
+        if reason == "valid frame" and spec.receivers:
+            raise IntrusionError(
+                f"{where}, valid (length, CRC, ranges): {', '.join(spec.receivers)} could have "
+                "taken it as input (no authentication): the run's data may be mixed"
+            )
+        return reason
+
+    def _count(self, msg: can.Message, reason: str) -> None:
+        self.counts.setdefault(msg.arbitration_id, Counter())[reason] += 1
+
+    def summary(self) -> dict[str, dict[str, int]]:
+        """``{"0x0C0 ECU_EngineStatus": {reason: n}}`` for ``nodes/<role>.json``."""
+        return {
+            f"0x{fid:03X} {self.own_ids[fid]}": dict(sorted(c.items()))
+            for fid, c in sorted(self.counts.items())
+        }

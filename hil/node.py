@@ -31,7 +31,7 @@ import can
 import numpy as np
 
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
-from hil.foreign import ForeignRigError
+from hil.foreign import ForeignRigError, Intruders, OwnFrames
 from hil.inbox import TIMEOUT_CYCLES, Inbox
 from hil.messages import HilTick
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
@@ -49,6 +49,7 @@ TICK_RESYNC_S = 3 * STEP_S
 def new_run_id() -> int:
     """A run id drawn at random (HIL_Tick.RunId): two runs on one bus tell each other apart."""
     return secrets.randbelow(1 << RUN_ID_BITS)
+
 
 __all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
@@ -150,6 +151,10 @@ class Node:
         self.run_id = new_run_id() if run_id is None and self.is_master else run_id
         self._tick_id = protocol.spec(TICK).frame_id
         self._last_tick_ok = time.monotonic()
+        self._own = OwnFrames()  # what this node sent: its echoes are not foreign
+        self.intruders = Intruders(protocol, adapter.role, protocol.sent_by(adapter.role))
+        self._own_ids = frozenset(self.intruders.own_ids)
+        self._intruder_said = -1.0
         # lockstep follower state
         self._tick: int | None = None
         self._tick_time = 0.0
@@ -168,6 +173,10 @@ class Node:
 
     def handle(self, msg: can.Message) -> Decoded | None:
         """Check one received frame and put it in the inbox; returns it if accepted."""
+        if msg.arbitration_id in self._own_ids and not msg.is_extended_id:
+            if not self._own.is_echo(msg):
+                self._intruder(msg)
+            return None
         decoded = self.receiver.accept(msg)
         if decoded is None:
             if msg.arbitration_id != self._tick_id or not self._tick_sequence_lost():
@@ -189,6 +198,14 @@ class Node:
             self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
+
+    def _intruder(self, msg: can.Message) -> None:
+        """A frame of an own id this node did not send (`hil.foreign`): counted, or the end."""
+        reason = self.intruders.judge(msg)  # raises for another rig, or a frame that may mix data
+        now = time.monotonic()
+        if now - self._intruder_said >= 1.0:  # rate-limited
+            self._intruder_said = now
+            self._say(f"intruder: 0x{msg.arbitration_id:03X} not sent by this node ({reason})")
 
     def _tick_sequence_lost(self) -> bool:
         """After a silence of `TICK_RESYNC_S`, an out-of-sequence tick starts a new sequence."""
@@ -219,7 +236,9 @@ class Node:
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
         for message in frames:
-            self.bus.send(self.sender.message(message, saturate=message.NAME in SATURATED))
+            frame = self.sender.message(message, saturate=message.NAME in SATURATED)
+            self._own.sent(frame)
+            self.bus.send(frame)
             self.stats.tx_frames += 1
 
     def do_step(self) -> None:
@@ -387,7 +406,8 @@ class Node:
 
     def summary(self) -> dict[str, Any]:
         """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""
-        return {**self.stats.summary(self.receiver, self.bus.summary()), "run_id": self.run_id}
+        summary = self.stats.summary(self.receiver, self.bus.summary())
+        return {**summary, "intruders": self.intruders.summary(), "run_id": self.run_id}
 
     def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:
         summary = self.summary()

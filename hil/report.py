@@ -304,10 +304,14 @@ def write_report(
                 "jitter_us",
                 "step_us",
                 "rx_rejected",
+                "rx_errors",
+                "intruders",
             )
         }
     if nodes:
         metrics["nodes"] = nodes
+    # frames of a node's own ids that it did not send (hil.foreign), by node, id and reason
+    metrics["intruders"] = {role: n["intruders"] for role, n in nodes.items() if n.get("intruders")}
     figures = write_figures(trace, run_dir)
     metrics["figures"] = [p.name for p in figures]
     metrics = _json_safe(metrics)

@@ -198,6 +198,13 @@ GARBAGE = {
 }
 
 
+OWN_GARBAGE = {
+    "ecu": ("0x0C0 ECU_EngineStatus", "not a classic data frame"),  # the remote frame
+    "tcu": ("0x100 TCU_ClutchCmd", "not a classic data frame"),  # the FD frame
+    "plant": ("0x200 PLANT_Driveline", "rejected: wrong length"),
+}
+
+
 @pytest.mark.slow
 def test_a_run_survives_every_kind_of_garbage(udp_spec, tmp_path) -> None:
     run_dir = tmp_path / "garbage"
@@ -237,6 +244,7 @@ def test_a_run_survives_every_kind_of_garbage(udp_spec, tmp_path) -> None:
     assert sent["rounds"] >= 20, "the garbage went out too late to mean anything"
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["lockup_reached"] and metrics["stalled"] is False, metrics
+    assert set(metrics["intruders"]) == {"ecu", "tcu", "plant"}, metrics["intruders"]
     for role in ("ecu", "tcu", "plant", "recorder"):
         stats = json.loads((run_dir / "nodes" / f"{role}.json").read_text())
         errors = stats["rx_errors"]
@@ -247,7 +255,13 @@ def test_a_run_survives_every_kind_of_garbage(udp_spec, tmp_path) -> None:
         assert abs(errors.get("invalid message datagram", 0) - 3 * rounds) <= 6, (role, errors)
         if role != "recorder":
             rejected = stats["rx_rejected"]  # the remote and the FD frame, the unknown id
-            assert rejected.get("extended, remote, error or FD frame", 0) >= 2 * rounds - 4
+            # a frame of the node's own id that it did not send is an intruder (only counted:
+            # no receiver takes it), any other is rejected
+            own, kind = OWN_GARBAGE[role]
+            intruders = stats["intruders"][own]
+            assert intruders == {kind: intruders[kind]} and intruders[kind] >= rounds - 2, stats
+            not_classic = rejected.get("extended, remote, error or FD frame", 0)
+            assert not_classic >= (2 - (role != "plant")) * rounds - 4, (role, rejected)
             assert rejected.get("unknown id", 0) >= rounds - 2, (role, rejected)
             assert stats["reply_timeouts"] == 0, (role, stats)
     # every node said so on its console, and went on
