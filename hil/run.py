@@ -29,6 +29,7 @@ import can
 from hil import provenance
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
+from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
 from hil.node import RUN_ID_BITS, STEP_S, TICK, Node, new_run_id
@@ -391,14 +392,17 @@ def run_processes(
     start_timeout_s: float = 60.0,
     extra_env: dict[str, str] | None = None,
     run_id: int | None = None,
+    listen_s: float = LISTEN_S,
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
-    A child that exits with an error stops the others and raises `RunError` naming it;
-    so does a follower that ends before the plant, and Ctrl-C. No child outlives this function.
-    `run_id` is HIL_Tick's (drawn if None), given to every node.
+    First it listens for `listen_s` and refuses (`RunError`) a bus that carries another rig's
+    traffic (`hil.isolation.listen`). A child that exits with an error stops the others and
+    raises `RunError` naming it; so does a follower that ends before the plant, and Ctrl-C. No
+    child outlives this function. `run_id` is HIL_Tick's (drawn if None), given to every node.
     """
     require_shared_bus(spec, "a run of three node processes")
+    _refuse_busy_bus(spec, listen_s)
     run_id = new_run_id() if run_id is None else run_id
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
@@ -424,8 +428,6 @@ def run_processes(
             go = nodes_dir / "plant.start"
             go.unlink(missing_ok=True)
             for role in ROLES_START_ORDER:
-                ready = nodes_dir / f"{role}.ready"
-                ready.unlink(missing_ok=True)
                 cmd = node_command(
                     role,
                     spec,
@@ -434,14 +436,11 @@ def run_processes(
                     clock=clock,
                     seed=seed,
                     stats=nodes_dir / f"{role}.json",
-                    ready=ready,
+                    ready=nodes_dir / f"{role}.ready",
                     start=go if role == "plant" else None,
                     run_id=run_id,
                 )
-                console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
-                children[role] = subprocess.Popen(
-                    cmd, stdout=console, stderr=subprocess.STDOUT, env=env
-                )
+                children[role] = _start_child(stack, cmd, nodes_dir / role, env)
             for role in ROLES_START_ORDER:
                 _wait_ready(
                     role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
@@ -455,12 +454,33 @@ def run_processes(
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
+    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
+
+
+def _refuse_busy_bus(spec: BusSpec, listen_s: float) -> None:
+    """`RunError` if `spec` carries another rig's traffic (`hil.isolation.listen`)."""
+    try:
+        listen(spec, Protocol(), [r.upper() for r in ROLES_START_ORDER], listen_s)
+    except BusInUseError as exc:
+        raise RunError(str(exc)) from None
+
+
+def _node_stats(nodes_dir: Path) -> dict[str, dict[str, Any]]:
     stats = {}
     for role in ROLES_START_ORDER:
         path = nodes_dir / f"{role}.json"
         if path.exists():
             stats[role] = json.loads(path.read_text())
-    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, stats)
+    return stats
+
+
+def _start_child(
+    stack: ExitStack, cmd: list[str], base: Path, env: dict[str, str]
+) -> subprocess.Popen[bytes]:
+    """Start one node process; its console goes to ``<base>.txt`` (``<base>.ready`` cleared)."""
+    base.with_suffix(".ready").unlink(missing_ok=True)
+    console = stack.enter_context(open(base.with_suffix(".txt"), "wb"))  # noqa: SIM115
+    return subprocess.Popen(cmd, stdout=console, stderr=subprocess.STDOUT, env=env)
 
 
 def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:

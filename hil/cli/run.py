@@ -13,6 +13,7 @@ from hil.cli.common import (
     add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
+    number_in,
     print_report,
     run_dir,
 )
@@ -33,16 +34,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_bus_arguments(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     add_run_id_argument(p)
+    p.add_argument(
+        "--listen",
+        type=number_in(0.0, 60.0),
+        default=None,
+        metavar="S",
+        help="listen S seconds before starting and refuse a bus that carries another rig's "
+        "traffic (default hil.isolation.LISTEN_S, 0.3 s; 0: do not listen)",
+    )
     add_out_argument(p)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.bus import require_shared_bus, spec_from_args
+    from hil.isolation import LISTEN_S, private_bus
     from hil.run import RunError, run_processes
 
     scenario = load_scenario(args)
-    spec = require_shared_bus(spec_from_args(args), "hil run")
+    given = any(getattr(args, k, None) for k in ("interface", "channel", "bus_kwargs"))
+    spec = private_bus(require_shared_bus(spec_from_args(args), "hil run"), given)
     folder = run_dir(args, scenario.name)
     print(f"bus: {spec.describe()}", file=sys.stderr)
     print(f"run: {scenario.name}, clock {args.clock}, folder {folder}", file=sys.stderr)
@@ -55,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
             clock=args.clock,
             seed=args.seed,
             run_id=args.run_id,
+            listen_s=LISTEN_S if args.listen is None else args.listen,
         )
     except RunError as exc:
         print(f"hil run: error: {exc}", file=sys.stderr)

@@ -1,0 +1,202 @@
+"""Isolation and detection: a private bus per run, a listen before the start, another rig and
+intruders during a run."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import can
+import pytest
+from can.interfaces.udp_multicast.utils import pack_message
+
+from hil.bus import BusSpec, resolve_bus
+from hil.foreign import ForeignRigError, Intruders, IntrusionError, OwnFrames
+from hil.isolation import PRIVATE_PORTS, BusInUseError, listen, private_bus
+from hil.messages import EcuEngineStatus, HilTick
+from hil.protocol import Protocol, Sender
+from hil.values import RunState
+
+
+def _garbage_socket() -> socket.socket:
+    """A UDP socket that sends as python-can's bus does, with hop limit 0: never off this host."""
+    sock = socket.socket(socket.AF_INET6, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, struct.pack("@i", 0))
+    sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_LOOP, 1)
+    return sock
+
+
+def test_a_run_gets_a_private_port_unless_the_bus_was_given(monkeypatch) -> None:
+    monkeypatch.setattr("hil.bus.vcan0_exists", lambda: False)
+    monkeypatch.setattr("hil.bus._configured", lambda: {})
+    default = resolve_bus()
+    ports = {private_bus(default, given=False).options["port"] for _ in range(5)}
+    assert all(PRIVATE_PORTS[0] <= p <= PRIVATE_PORTS[1] for p in ports) and len(ports) > 1
+    assert private_bus(default, given=False).options["hop_limit"] == 0
+    assert "private" in private_bus(default, given=False).describe()
+    assert private_bus(default, given=True) == default
+    explicit = resolve_bus("udp_multicast", port=43113)
+    assert private_bus(explicit, given=False) == explicit  # from the command line: as given
+    vcan = BusSpec("socketcan", "vcan0", reason="vcan0 exists")
+    assert private_bus(vcan, given=False) == vcan
+
+
+def _keep_sending(spec: BusSpec, frames: Callable[[int], list[can.Message]], stop: threading.Event):
+    def run() -> None:
+        sock = _garbage_socket()
+        k = 0
+        try:
+            while not stop.is_set():
+                for msg in frames(k):
+                    sock.sendto(pack_message(msg), (spec.channel, spec.options["port"]))
+                k += 1
+                time.sleep(0.01)
+        finally:
+            sock.close()
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_listen_refuses_a_tick_stream_and_the_run_s_own_messages(udp_spec, protocol) -> None:
+    assert not listen(udp_spec, protocol, ["ECU", "TCU", "PLANT"], 0.2)  # a quiet bus
+    sender = Sender(protocol)
+    stop = threading.Event()
+    thread = _keep_sending(
+        udp_spec, lambda k: [sender.message(HilTick(k, RunState.RUNNING, 4711))], stop
+    )
+    try:
+        with pytest.raises(BusInUseError, match=r"HIL_Tick x\d+ \(run id 4711\)"):
+            listen(udp_spec, protocol, ["ECU", "TCU", "PLANT"], 0.3)
+    finally:
+        stop.set()
+        thread.join(5)
+
+
+def test_listen_expects_a_bench_node_s_frames(udp_spec, protocol) -> None:
+    tcu = Sender(protocol)
+    frame = tcu.message("TCU_Diag", {s: 0 for s in _signals(protocol, "TCU_Diag")})
+    stop = threading.Event()
+    thread = _keep_sending(udp_spec, lambda k: [frame], stop)
+    try:
+        assert not listen(udp_spec, protocol, ["ECU", "PLANT"], 0.3)  # a bench TCU: expected
+        with pytest.raises(BusInUseError, match="TCU_Diag"):
+            listen(udp_spec, protocol, ["ECU", "TCU", "PLANT"], 0.3)
+    finally:
+        stop.set()
+        thread.join(5)
+
+
+def _signals(protocol: Protocol, name: str) -> list[str]:
+    message = protocol.database.get_message_by_name(name)
+    return [s.name for s in message.signals if s.name not in ("CRC", "AliveCounter")]
+
+
+def test_own_frames_are_echoes_once_and_a_copy_is_foreign(protocol) -> None:
+    own = OwnFrames()
+    sender = Sender(protocol)
+    frames = [sender.message(EcuEngineStatus(False, True, True, 10.0, 80.0, 5.0)) for _ in range(2)]
+    for msg in frames:
+        own.sent(msg)
+    assert own.is_echo(frames[1]) and own.is_echo(frames[0])
+    assert not own.is_echo(frames[0])  # a replay of an echoed frame
+    intruders = Intruders(protocol, "ECU", protocol.sent_by("ECU"))
+    with pytest.raises(IntrusionError, match="PLANT, TCU could have taken it"):
+        intruders.judge(frames[0])
+    short = can.Message(arbitration_id=0x0C0, data=b"\x00", is_extended_id=False)
+    assert intruders.judge(short) == "rejected: wrong length"
+    assert intruders.summary() == {
+        "0x0C0 ECU_EngineStatus": {"rejected: wrong length": 1, "valid frame": 1}
+    }
+    plant = Intruders(protocol, "PLANT", protocol.sent_by("PLANT"))
+    with pytest.raises(ForeignRigError, match="second tick stream"):
+        plant.judge(Sender(protocol).message(HilTick(1, RunState.RUNNING, 1)))
+
+
+# -- whole runs -----------------------------------------------------------------------------------
+def _hil_run(
+    spec: BusSpec, out: Path, *extra: str, clock: str = "lockstep"
+) -> subprocess.Popen[str]:
+    cmd = [sys.executable, "-m", "hil", "run", "launch_flat", "--clock", clock]
+    cmd += ["--out", str(out), *spec.to_cli_args(), *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _wait_started(run_dir: Path, proc: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + 120
+    while not (run_dir / "nodes" / "plant.start").exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.02)
+
+
+def _finish(proc: subprocess.Popen[str], timeout: float = 300) -> tuple[str, str]:
+    try:
+        return proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.slow
+def test_two_runs_given_one_bus_the_second_is_refused(udp_spec, tmp_path) -> None:
+    # the first in real time, so that it still runs when the second starts
+    first = _hil_run(udp_spec, tmp_path / "a", "--set", "run.duration_s=60", clock="realtime")
+    try:
+        _wait_started(tmp_path / "a", first)
+        second = _hil_run(udp_spec, tmp_path / "b")
+        _, err = _finish(second, 120)
+        assert second.returncode != 0
+        assert "already carries another rig's traffic: heard" in err and "HIL_Tick" in err, err
+        assert not (tmp_path / "b" / "nodes" / "plant.json").exists()  # no node started
+    finally:
+        first.terminate()
+        _finish(first, 60)
+
+
+def _during_run(udp_spec, run_dir: Path, frames: Callable[[int], list[can.Message]]) -> str:
+    proc = _hil_run(udp_spec, run_dir)
+    stop = threading.Event()
+    try:
+        _wait_started(run_dir, proc)
+        thread = _keep_sending(udp_spec, frames, stop)
+        _, err = _finish(proc)
+    finally:
+        stop.set()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    thread.join(5)
+    assert proc.returncode != 0, err
+    return err
+
+
+@pytest.mark.slow
+def test_a_forged_input_frame_during_a_run_ends_it_naming_the_frame(udp_spec, tmp_path) -> None:
+    forger = Sender(Protocol())
+    err = _during_run(
+        udp_spec,
+        tmp_path / "forged",
+        lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0))],
+    )
+    assert "ECU_EngineStatus (0x0C0) this node did not send" in err, err
+    assert "could have taken it as input" in err, err
+
+
+@pytest.mark.slow
+def test_another_rig_s_ticks_during_a_run_end_it(udp_spec, tmp_path) -> None:
+    other = Sender(Protocol())
+    err = _during_run(
+        udp_spec,
+        tmp_path / "rig",
+        lambda k: [other.message(HilTick(k, RunState.RUNNING, 1))],
+    )
+    assert "another rig" in err, err
