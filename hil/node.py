@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import sys
 import time
 from collections.abc import Callable
@@ -30,13 +31,25 @@ import can
 import numpy as np
 
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
+from hil.foreign import ForeignRigError, Intruders, OwnFrames
 from hil.inbox import TIMEOUT_CYCLES, Inbox
 from hil.messages import HilTick
-from hil.protocol import Decoded, Protocol, Receiver, Sender
+from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
+from hil.rxguard import GuardedBus
 from hil.values import RunState
 from hil.wiring import SATURATED
 
 TICK = HilTick.NAME
+RUN_ID_BITS = 16
+"""Width of HIL_Tick.RunId."""
+TICK_RESYNC_S = 3 * STEP_S
+"""A follower that has accepted no tick for this long takes the next one as a new sequence."""
+
+
+def new_run_id() -> int:
+    """A run id drawn at random (HIL_Tick.RunId): two runs on one bus tell each other apart."""
+    return secrets.randbelow(1 << RUN_ID_BITS)
+
 
 __all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
@@ -57,7 +70,9 @@ class NodeStats:
     step_us: list[float] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
 
-    def summary(self, receiver: Receiver) -> dict[str, Any]:
+    def summary(
+        self, receiver: Receiver, rx_errors: dict[str, int] | None = None
+    ) -> dict[str, Any]:
         def pct(values: list[float]) -> dict[str, float | None]:
             if not values:
                 return {"p50": None, "p99": None, "max": None}
@@ -84,6 +99,7 @@ class NodeStats:
             "rx_ignored": rx.ignored,
             "rx_lost": rx.lost,
             "rx_rejected": {reason.value: n for reason, n in rx.rejected.items()},
+            "rx_errors": dict(rx_errors or {}),
             "events": self.events,
         }
 
@@ -101,11 +117,20 @@ class Node:
         log: TextIO | None = sys.stderr,
         reply_timeout_s: float = 2.0,
         wait_after_tick_s: float = 1.0,
+        run_id: int | None = None,
     ) -> None:
+        """`run_id`: the run's HIL_Tick.RunId (the master's is drawn if None; a follower's is
+        then taken from the first tick)."""
+        if run_id is not None and not 0 <= run_id < 1 << RUN_ID_BITS:
+            raise ValueError(f"run id must be in [0, {(1 << RUN_ID_BITS) - 1}], got {run_id}")
         if clock not in ("realtime", "lockstep"):
             raise ValueError(f"clock must be 'realtime' or 'lockstep', got {clock!r}")
         self.adapter = adapter
-        self.bus = bus
+        # the receive survives any datagram, frame or receive error (counted: `hil.rxguard`)
+        guarded = bus if isinstance(bus, GuardedBus) else GuardedBus(bus, name=type(bus).__name__)
+        if guarded.say is None:
+            guarded.say = self._say
+        self.bus = guarded
         self.protocol = protocol
         self.clock = clock
         inputs = [n for n in protocol.received_by(adapter.role) if n != TICK]
@@ -122,6 +147,14 @@ class Node:
         self.wait_after_tick_s = wait_after_tick_s
         self.step_index = 0
         self.finished = False
+        self.is_master = bool(adapter.replies)
+        self.run_id = new_run_id() if run_id is None and self.is_master else run_id
+        self._tick_id = protocol.spec(TICK).frame_id
+        self._last_tick_ok = time.monotonic()
+        self._own = OwnFrames()  # what this node sent: its echoes are not foreign
+        self.intruders = Intruders(protocol, adapter.role, protocol.sent_by(adapter.role))
+        self._own_ids = frozenset(self.intruders.own_ids)
+        self._intruder_said = -1.0
         # lockstep follower state
         self._tick: int | None = None
         self._tick_time = 0.0
@@ -140,11 +173,21 @@ class Node:
 
     def handle(self, msg: can.Message) -> Decoded | None:
         """Check one received frame and put it in the inbox; returns it if accepted."""
+        if msg.arbitration_id in self._own_ids and not msg.is_extended_id:
+            if not self._own.is_echo(msg):
+                self._intruder(msg)
+            return None
         decoded = self.receiver.accept(msg)
         if decoded is None:
-            return None
+            if msg.arbitration_id != self._tick_id or not self._tick_sequence_lost():
+                return None
+            decoded = self.receiver.accept(msg)  # the ticks' counter sequence starts again
+            if decoded is None:
+                return None
         if decoded.name == TICK:
             tick = decoded.message
+            self._check_run(tick)
+            self._last_tick_ok = time.monotonic()
             if tick.run_state is RunState.FINISHED:
                 self.finished = True
             else:
@@ -156,10 +199,46 @@ class Node:
             self._waiting.discard(decoded.name)
         return decoded
 
+    def _intruder(self, msg: can.Message) -> None:
+        """A frame of an own id this node did not send (`hil.foreign`): counted, or the end."""
+        reason = self.intruders.judge(msg)  # raises for another rig, or a frame that may mix data
+        now = time.monotonic()
+        if now - self._intruder_said >= 1.0:  # rate-limited
+            self._intruder_said = now
+            self._say(f"intruder: 0x{msg.arbitration_id:03X} not sent by this node ({reason})")
+
+    def _tick_sequence_lost(self) -> bool:
+        """After a silence of `TICK_RESYNC_S`, an out-of-sequence tick starts a new sequence."""
+        error = self.receiver.last_error
+        if error is None or error.reason is not RejectReason.COUNTER_SEQUENCE:
+            return False
+        if time.monotonic() - self._last_tick_ok <= TICK_RESYNC_S:
+            return False
+        rejected = self.receiver.stats.rejected  # the tick was no bad frame: uncounted
+        rejected[RejectReason.COUNTER_SEQUENCE] -= 1
+        if not rejected[RejectReason.COUNTER_SEQUENCE]:
+            del rejected[RejectReason.COUNTER_SEQUENCE]
+        self.receiver.resync(TICK)
+        return True
+
+    def _check_run(self, tick: HilTick) -> None:
+        """The first tick gives a follower the run id (unless given); a tick of another is
+        another rig on this bus: the node stops."""
+        if self.run_id is None:
+            self.run_id = tick.run_id
+            self._say(f"run id {tick.run_id} (from the first HIL_Tick)")
+        elif tick.run_id != self.run_id:
+            raise ForeignRigError(
+                f"{self.adapter.role}: HIL_Tick of run id {tick.run_id} (step {tick.step_index}) "
+                f"on the bus of run {self.run_id}: another rig shares this bus"
+            )
+
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
         for message in frames:
-            self.bus.send(self.sender.message(message, saturate=message.NAME in SATURATED))
+            frame = self.sender.message(message, saturate=message.NAME in SATURATED)
+            self._own.sent(frame)
+            self.bus.send(frame)
             self.stats.tx_frames += 1
 
     def do_step(self) -> None:
@@ -226,7 +305,7 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
-        self.send([HilTick(k, RunState.RUNNING)])
+        self.send([HilTick(k, RunState.RUNNING, self.run_id)])
         self._tick_time = time.monotonic()
 
     def master_collect(self, timeout_s: float) -> bool:
@@ -248,7 +327,7 @@ class Node:
         return True
 
     def master_finish(self) -> None:
-        self.send([HilTick(self.step_index, RunState.FINISHED)])
+        self.send([HilTick(self.step_index, RunState.FINISHED, self.run_id)])
         self.finished = True
 
     # -- whole runs -----------------------------------------------------------------------------
@@ -261,7 +340,7 @@ class Node:
     ) -> None:
         """Run until the scenario ends, `should_stop()` or (follower) no tick for `idle_timeout_s`
         after the first one. The wall and CPU time of the run go to the statistics."""
-        is_master = bool(self.adapter.replies)
+        is_master = self.is_master
         wall0, cpu0 = time.monotonic(), time.process_time()
         try:
             if self.clock == "lockstep" and is_master:
@@ -317,7 +396,7 @@ class Node:
             self.step_index = k
             self.do_step()
             if is_master:  # the tick marks the step in the log (followers keep their own clock)
-                self.send([HilTick(k, RunState.RUNNING)])
+                self.send([HilTick(k, RunState.RUNNING, self.run_id)])
             k += 1
             release += STEP_S
             late = time.monotonic() - release
@@ -328,7 +407,12 @@ class Node:
         if is_master:
             self.master_finish()
 
+    def summary(self) -> dict[str, Any]:
+        """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""
+        summary = self.stats.summary(self.receiver, self.bus.summary())
+        return {**summary, "intruders": self.intruders.summary(), "run_id": self.run_id}
+
     def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:
-        summary = self.stats.summary(self.receiver)
+        summary = self.summary()
         Path(path).write_text(json.dumps(summary, indent=2) + "\n")
         return summary

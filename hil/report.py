@@ -306,10 +306,14 @@ def write_report(
                 "jitter_us",
                 "step_us",
                 "rx_rejected",
+                "rx_errors",
+                "intruders",
             )
         }
     if nodes:
         metrics["nodes"] = nodes
+    # frames of a node's own ids that it did not send (hil.foreign), by node, id and reason
+    metrics["intruders"] = {role: n["intruders"] for role, n in nodes.items() if n.get("intruders")}
     metrics["reactions"] = sorted(reactions, key=lambda r: (r["t_s"], r["node"]))
     status = run_dir / "run_status.json"
     if status.exists():  # written by hil run: run_complete, and failed_node after a failure

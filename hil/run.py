@@ -29,11 +29,13 @@ import can
 from hil import provenance
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
+from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.node import STEP_S, TICK, Node
+from hil.node import RUN_ID_BITS, STEP_S, TICK, Node, new_run_id
 from hil.progress import ProgressLine
 from hil.protocol import FrameError, Protocol
+from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
@@ -41,6 +43,8 @@ POLL_S = 0.005
 """How often the parent looks at the children: the start and the end of a run are seen within it."""
 START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
+FOLLOWER_GRACE_S = 5.0
+"""How long the plant may take to exit after a follower has: longer, the follower ended first."""
 RECORDER_DRAIN_S = 10.0
 """How long the end of a run waits for the recorder to reach the last tick."""
 
@@ -91,6 +95,7 @@ def run_node(
     exit_with_parent: bool = False,
     idle_timeout_s: float = 30.0,
     die_at_step: int | None = None,
+    run_id: int | None = None,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
@@ -101,6 +106,7 @@ def run_node(
     all the same (as on any exception and on SIGTERM).
     """
     protocol = Protocol()
+    print(f"{role.upper()}: protocol {protocol.version}", file=sys.stderr, flush=True)
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
     parent = os.getppid()
@@ -108,10 +114,10 @@ def run_node(
     def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
         stop["flag"] = True
 
-    bus = open_bus(spec)
+    bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
-        node = Node(adapter, bus, protocol, clock)
+        node = Node(adapter, bus, protocol, clock, run_id=run_id)
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()
@@ -132,9 +138,7 @@ def run_node(
             if dying() and not stop["flag"]:
                 raise NodeDied(f"died at step {node.step_index} (--die-at-step, a test hook)")
         finally:
-            summary = (
-                node.write_stats(stats_path) if stats_path else node.stats.summary(node.receiver)
-            )
+            summary = node.write_stats(stats_path) if stats_path else node.summary()
     finally:
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
@@ -212,6 +216,7 @@ def simulate(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
+    run_id: int | None = None,
 ) -> RunResult:
     """The three nodes stepped in order in this process on a private in-process bus.
 
@@ -220,9 +225,12 @@ def simulate(
     order of the multi-process run. Frames carry the simulated time. `hooks` maps a role (ecu,
     tcu, plant) to a function that may replace or drop (None) each frame on its way to that
     node: fault injection for tests. Frames are shared between the receivers: a hook returns
-    a new message instead of altering the one it is given.
+    a new message instead of altering the one it is given. `run_id` is HIL_Tick's; by default
+    the seed's low 16 bits, so that a sim is reproduced frame by frame from its seed; a lockstep
+    run given the same seed and run id sends the same frames.
     """
     seed = scenario.run.seed if seed is None else seed
+    run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
     protocol = Protocol()
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
@@ -245,6 +253,7 @@ def simulate(
                 protocol,
                 "lockstep",
                 log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
+                run_id=run_id,
             )
             for role in ROLES_START_ORDER
         }
@@ -333,9 +342,10 @@ class _Yield(can.Listener):
 class _Progress(can.Listener):
     """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
 
-    def __init__(self, protocol: Protocol) -> None:
+    def __init__(self, protocol: Protocol, run_id: int) -> None:
         self.tick_id = protocol.spec(TICK).frame_id
         self.protocol = protocol
+        self.run_id = run_id
         self.step = -1
         self.finished = threading.Event()
         """Set at the tick that ends the run (RunState 1)."""
@@ -346,6 +356,8 @@ class _Progress(can.Listener):
                 signals = self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals
             except FrameError:
                 return  # counted by the report, which decodes the log
+            if int(signals["RunId"]) != self.run_id:
+                return  # another rig's: the nodes stop the run
             if int(signals["RunState"]) == 1:
                 self.finished.set()
             else:
@@ -363,8 +375,11 @@ def node_command(
     stats: Path,
     ready: Path,
     start: Path | None = None,
+    run_id: int | None = None,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
+    if run_id is not None:
+        cmd += ["--run-id", str(run_id)]
     cmd += [
         "--clock",
         clock,
@@ -395,29 +410,37 @@ def run_processes(
     start_timeout_s: float = 60.0,
     extra_env: dict[str, str] | None = None,
     node_args: dict[str, list[str]] | None = None,
+    run_id: int | None = None,
+    listen_s: float = LISTEN_S,
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
-    A child that exits with an error fails the run (`_supervise`, `_report_failure`: partial
-    metrics.json, `RunError` naming the node); so does Ctrl-C. No child outlives this function.
-    `node_args` adds arguments to a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``).
+    First it listens for `listen_s` and refuses (`RunError`) a bus that carries another rig's
+    traffic (`hil.isolation.listen`). A child that exits with an error fails the run
+    (`_supervise`, `_report_failure`: partial metrics.json, `RunError` naming the node); so does
+    a follower that ends before the plant, and Ctrl-C. No child outlives this function.
+    `run_id` is HIL_Tick's (drawn if None), given to every node. `node_args` adds arguments to
+    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``).
     """
     require_shared_bus(spec, "a run of three node processes")
+    _refuse_busy_bus(spec, listen_s)
+    run_id = new_run_id() if run_id is None else run_id
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(Protocol())
+    progress = _Progress(Protocol(), run_id)
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
-        bus = stack.enter_context(_closing_bus(open_bus(spec)))
+        bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
         recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
-        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)
+        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)  # type: ignore[arg-type]
+        stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
         stack.callback(notifier.stop)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
@@ -426,8 +449,6 @@ def run_processes(
             go = nodes_dir / "plant.start"
             go.unlink(missing_ok=True)
             for role in ROLES_START_ORDER:
-                ready = nodes_dir / f"{role}.ready"
-                ready.unlink(missing_ok=True)
                 cmd = node_command(
                     role,
                     spec,
@@ -436,18 +457,18 @@ def run_processes(
                     clock=clock,
                     seed=seed,
                     stats=nodes_dir / f"{role}.json",
-                    ready=ready,
+                    ready=nodes_dir / f"{role}.ready",
                     start=go if role == "plant" else None,
+                    run_id=run_id,
                 ) + list((node_args or {}).get(role, []))
-                console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
-                children[role] = subprocess.Popen(
-                    cmd, stdout=console, stderr=subprocess.STDOUT, env=env
+                children[role] = _start_child(stack, cmd, nodes_dir / role, env)
+            for role in ROLES_START_ORDER:
+                _wait_ready(
+                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
                 )
-            for role, child in children.items():
-                _wait_ready(role, child, nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir)
             go.write_text("")
             start = time.monotonic()
-            failure = _supervise(children, progress, total_steps, out, nodes_dir)
+            failure = _supervise(children, progress, total_steps, out, nodes_dir, notifier)
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
             if failure is None:
@@ -465,6 +486,44 @@ def _node_stats(nodes_dir: Path) -> dict[str, Any]:
     """The statistics every node wrote (nodes/<role>.json), by role."""
     paths = {role: nodes_dir / f"{role}.json" for role in ROLES_START_ORDER}
     return {role: json.loads(p.read_text()) for role, p in paths.items() if p.exists()}
+
+
+def _refuse_busy_bus(spec: BusSpec, listen_s: float) -> None:
+    """`RunError` if `spec` carries another rig's traffic (`hil.isolation.listen`)."""
+    try:
+        listen(spec, Protocol(), [r.upper() for r in ROLES_START_ORDER], listen_s)
+    except BusInUseError as exc:
+        raise RunError(str(exc)) from None
+
+
+def _start_child(
+    stack: ExitStack, cmd: list[str], base: Path, env: dict[str, str]
+) -> subprocess.Popen[bytes]:
+    """Start one node process; its console goes to ``<base>.txt`` (``<base>.ready`` cleared)."""
+    base.with_suffix(".ready").unlink(missing_ok=True)
+    console = stack.enter_context(open(base.with_suffix(".txt"), "wb"))  # noqa: SIM115
+    return subprocess.Popen(cmd, stdout=console, stderr=subprocess.STDOUT, env=env)
+
+
+def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:
+    """The recorder's bus: survives any traffic (`hil.rxguard`), logs error frames too."""
+
+    def say(text: str) -> None:
+        if out is not None:
+            print(f"\nrecorder: {text}", file=out, flush=True)
+
+    return GuardedBus(
+        open_bus(spec),
+        name=spec.describe(),
+        reopen=lambda: open_bus(spec),
+        say=say,
+        pass_error_frames=True,
+    )
+
+
+def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: Recorder) -> None:
+    summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": bus.summary()}
+    (nodes_dir / "recorder.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
 def _tail(path: Path, n: int = 5) -> str:
@@ -519,15 +578,19 @@ def _supervise(
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,
+    notifier: can.Notifier,
 ) -> _Failure | None:
     """Wait for the end of the run; return the first node that failed (None: every node
     ended well). A failed plant ends the run at once; after a failed follower the run goes on
     for `FOLLOWER_FAILURE_GRACE_S` or until the plant has ended."""
     line = ProgressLine(out)
     plant_done_at: float | None = None
+    early_at: float | None = None
     failure: _Failure | None = None
     failed_at = 0.0
     while True:
+        if notifier.exception is not None:  # the recorder's bus broke for good
+            raise RunError(f"the recorder stopped: {notifier.exception}")
         for role, child in children.items():
             code = child.poll()
             if code not in (None, 0) and failure is None:
@@ -544,6 +607,15 @@ def _supervise(
             return failure
         if all(child.poll() == 0 for child in children.values()):
             break
+        early = [r for r, c in children.items() if r != "plant" and c.poll() == 0]
+        if early and children["plant"].poll() is None:  # only the plant ends a run
+            early_at = early_at or time.monotonic()
+            if time.monotonic() - early_at > FOLLOWER_GRACE_S:
+                raise RunError(
+                    f"node {early[0].upper()} ended before the plant ended the run "
+                    f"(see {nodes_dir / (early[0] + '.txt')}):\n"
+                    f"{_tail(nodes_dir / (early[0] + '.txt'))}"
+                )
         if children["plant"].poll() == 0:
             plant_done_at = plant_done_at or time.monotonic()
             if time.monotonic() - plant_done_at > 10.0:
