@@ -83,13 +83,19 @@ def run(app: TcuApp, inp: TcuInputs, n: int) -> list[TcuOutputs]:
     return [app.step(inp) for _ in range(n)]
 
 
-def engage(app: TcuApp, torque_nm: float = 100.0) -> TcuOutputs:
-    """Drive the app to ENGAGED with synthetic inputs: launch, slip 0 -> LOCKUP -> locked."""
+def engage(
+    app: TcuApp, torque_nm: float = 100.0, seen: list[TcuOutputs] | None = None
+) -> TcuOutputs:
+    """Drive the app to ENGAGED with synthetic inputs: launch, slip 0 -> LOCKUP -> locked
+    (every output on the way appended to `seen`)."""
+    seen = [] if seen is None else seen
     run(app, inputs(), 5)
     out = app.step(inputs(launch_request=True, accel_pedal_pct=30.0))
+    seen.append(out)
     assert out.state is TcuState.LAUNCH
     for _ in range(2 + P.lock_detect_steps):
         out = app.step(moving(150.0, engine_torque_nm=torque_nm, driver_torque_demand_nm=60.0))
+        seen.append(out)
         if out.state is TcuState.ENGAGED:
             return out
     raise AssertionError(f"not ENGAGED but {out.state!r}")
@@ -137,11 +143,20 @@ def test_takeover_is_bumpless_and_the_ecu_lag_is_compensated():
 
 def test_engaged_hands_the_torque_back_on_a_ramp_and_closes_the_clutch():
     app = TcuApp(P)
-    out = engage(app, torque_nm=100.0)
+    seen: list[TcuOutputs] = []
+    out = engage(app, torque_nm=100.0, seen=seen)
     step_nm = P.handback_rate_nm_s * P.dt_s
-    # The ramp starts from the ECU's actual torque (bumpless), then moves towards the demand.
+    # The ramp starts from the ECU's actual torque (bumpless) as far as the request's rate
+    # limit (12) from the last launch request allows (the synthetic inputs hold the actual
+    # torque at 100 Nm whatever the MPC asks), then moves towards the demand.
+    last = seen[-2]
+    assert last.torque_request_mode is TorqueRequestMode.OVERRIDE
+    window = P.mpc.engine_torque_rate_max_nm_per_step - P.torque_request_resolution_nm
+    lo, hi = last.torque_request_nm - window, last.torque_request_nm + window
+    start = min(max(100.0 - step_nm, lo), hi)
     assert out.torque_request_mode is TorqueRequestMode.OVERRIDE
-    assert out.torque_request_nm == pytest.approx(100.0 - step_nm)
+    assert out.torque_request_nm == pytest.approx(start)
+    assert abs(out.torque_request_nm - last.torque_request_nm) <= 20.0
     requests, modes, cmds = (
         [out.torque_request_nm],
         [out.torque_request_mode],
@@ -161,7 +176,7 @@ def test_engaged_hands_the_torque_back_on_a_ramp_and_closes_the_clutch():
     assert abs(requests[-1] - 60.0) <= P.handback_tol_nm + step_nm
     released = modes.index(TorqueRequestMode.NONE)
     assert all(m is TorqueRequestMode.NONE for m in modes[released:]), "released for good"
-    assert released == pytest.approx((100.0 - 60.0) / step_nm, abs=2)
+    assert released == pytest.approx((start - 60.0) / step_nm, abs=2)
     # The clutch closes on a ramp to x_cls + margin and stays there.
     assert np.all(np.diff(cmds) <= P.close_rate_mm_s * P.dt_s + 1e-9)
     assert cmds[-1] == pytest.approx(P.closed_position_mm)

@@ -23,7 +23,13 @@ applied over [t_k, t_k+1] (T_e,k and the previous clutch set-point: the actuator
 new clutch command act mostly after t_k+1 too), so the MPC's first move is the input over
 [t_k+1, t_k+2]; (b) asks the ECU for the torque that its nominal lag turns into that first move
 in one step, R = T_e,k + (T_e* - T_e,k) / (1 - exp(-dt / lag)), which stays within the ECU's
-rate limit because |T_e* - T_e,k| <= 20 Nm by (12).
+rate limit because |T_e* - T_e,k| <= 20 Nm by (12). The request is what the TCU sends, so the
+limits (10) and (12) hold for it too: R_k within [-73, 320] Nm and within 20 Nm of the last
+request R_k-1 (less the request's resolution on the bus, so the rounded values keep it). Through
+the inversion these are bounds on T_e*, handed to the MPC as bounds on its first engine move
+(`LaunchMpc.solve(first_engine_bounds_nm=...)`), so the move is the optimum under them. The
+first request of a launch starts within 20 Nm of the torque the ECU applies, the hand-back
+(ENGAGED) within 20 Nm of the last request.
 
 The standing car: the Coulomb parts of (8) (rolling resistance, brake) hold a standing wheel
 but cannot push it backwards, which the linear model (5) cannot express. At standstill the
@@ -117,6 +123,7 @@ class TcuApp:
         self._tfc_sp_nm = 0.0
         self._te_sp_nm = math.nan
         self._request_nm = 0.0
+        self._request_active = False  # the last step sent a torque request (mode not NONE)
         self._handback_done = True
         self._qp_fallback = False
         self._last_mpc: MpcSolution | None = None
@@ -197,6 +204,9 @@ class TcuApp:
             self.params.kisspoint_slew_mm_s * self.params.dt_s,
         )
         commands = self._state_commands[sup.state](inputs, sensed, sup)
+        self._request_active = commands.torque_request_mode is not TorqueRequestMode.NONE
+        if self._request_active:
+            self._request_nm = commands.torque_request_nm
         return self._outputs(sensed, sup, commands)
 
     def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> _Sensed:
@@ -263,11 +273,12 @@ class TcuApp:
     def _slip_phase(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
         """LAUNCH, LOCKUP: the MPC (4) and the clutch map inverse (5); OVERRIDE request."""
         p = self.params
-        sol = self._run_mpc(inputs, sup, sensed)
-        self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         te_now = inputs.engine_torque_nm
+        req_lo, req_hi = self._request_window(te_now)
+        sol = self._run_mpc(inputs, sup, sensed, self._first_move_bounds(te_now, req_lo, req_hi))
+        self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
-        request = min(max(request, p.mpc.engine_torque_min_nm), p.mpc.engine_torque_max_nm)
+        request = min(max(request, req_lo), req_hi)
         self._x_cmd_mm = float(
             throwout_for_torque_mm(
                 self._tfc_sp_nm,
@@ -287,9 +298,37 @@ class TcuApp:
             clutch_speed_ref_rad_s=min(self._ref_now[1], _SPEED_REF_MAX_RAD_S),
         )
 
+    def _request_window(self, te_now: float) -> tuple[float, float]:
+        """Where this step's torque request may lie: (10) and within the rate (12) of the last
+        request (of the applied torque if none was sent), less the bus resolution."""
+        p = self.params
+        step = p.mpc.engine_torque_rate_max_nm_per_step - p.torque_request_resolution_nm
+        origin = self._request_nm if self._request_active else te_now
+        lo = max(origin - step, p.mpc.engine_torque_min_nm)
+        hi = min(origin + step, p.mpc.engine_torque_max_nm)
+        if lo > hi:  # the origin is outside (10): the nearest bound
+            lo = hi = min(max(origin, p.mpc.engine_torque_min_nm), p.mpc.engine_torque_max_nm)
+        return lo, hi
+
+    def _first_move_bounds(
+        self, te_now: float, req_lo: float, req_hi: float
+    ) -> tuple[float, float]:
+        """The request window through the ECU's lag: the range of first engine moves T_e*
+        whose request lies in [req_lo, req_hi], met with the rate window T_e,k +- 20 Nm of (12)
+        (the nearest point of that window if they do not meet, e.g. after the ECU's idle floor
+        has raised the torque)."""
+        g = self._lag_gain
+        lo, hi = te_now + g * (req_lo - te_now), te_now + g * (req_hi - te_now)
+        rate = self.params.mpc.engine_torque_rate_max_nm_per_step
+        r_lo, r_hi = te_now - rate, te_now + rate
+        if lo > r_hi or hi < r_lo:
+            lo = hi = r_hi if lo > r_hi else r_lo
+        return max(lo, r_lo), min(hi, r_hi)
+
     def _engaged(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
         """ENGAGED: clutch ramped closed, torque request ramped to the driver's demand."""
         p = self.params
+        window = self._request_window(inputs.engine_torque_nm)
         if sup.entered:
             # Bumpless hand-back: start from the torque the ECU applies now.
             self._request_nm = inputs.engine_torque_nm
@@ -301,6 +340,8 @@ class TcuApp:
         if not self._handback_done:
             demand = inputs.driver_torque_demand_nm
             self._request_nm = ramp_towards(self._request_nm, demand, p.handback_rate_nm_s * p.dt_s)
+            # within the rate (12) of the last request (the launch's, in the first step)
+            self._request_nm = min(max(self._request_nm, window[0]), window[1])
             if abs(self._request_nm - demand) <= p.handback_tol_nm:
                 self._handback_done = True
             else:
@@ -328,7 +369,13 @@ class TcuApp:
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
         return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
-    def _run_mpc(self, inputs: TcuInputs, sup: SupervisorOutputs, sensed: _Sensed) -> MpcSolution:
+    def _run_mpc(
+        self,
+        inputs: TcuInputs,
+        sup: SupervisorOutputs,
+        sensed: _Sensed,
+        first_bounds: tuple[float, float],
+    ) -> MpcSolution:
         """The MPC from the state predicted to t_k+1 (module doc); sets the set-points."""
         p = self.params
         assert sup.phase is not None and sup.plan is not None
@@ -356,10 +403,13 @@ class TcuApp:
             load,
             reference,
             self._mpc_fresh,
+            first_bounds,
         )
         self._mpc_fresh = False
         # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
-        sol = self._mpc.solve(x_next, (te_now, self._tfc_sp_nm), load, reference)
+        sol = self._mpc.solve(
+            x_next, (te_now, self._tfc_sp_nm), load, reference, first_engine_bounds_nm=first_bounds
+        )
         self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.

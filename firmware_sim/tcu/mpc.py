@@ -60,7 +60,8 @@ _OSQP_POLISH_SUCCESS = 1
 
 @dataclass(frozen=True)
 class MpcProblem:
-    """The data of one MPC solve: weights, state, previous input, load, reference.
+    """The data of one MPC solve: weights, state, previous input, load, reference and the
+    bounds of the first engine-torque move.
 
     What `LaunchMpc.solve` was given, kept for replays and benchmarks; starts_launch marks the
     first solve after a reset (a new launch).
@@ -72,6 +73,7 @@ class MpcProblem:
     load_torque_nm: float
     reference_rad_s: np.ndarray | tuple[float, float]
     starts_launch: bool = False
+    first_engine_bounds_nm: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -224,10 +226,19 @@ class LaunchMpc:
         load_torque_nm: float,
         reference: object,
         u_target: object | None = None,
+        first_engine_bounds_nm: Sequence[float] | None = None,
     ) -> DenseQp:
         """The dense QP that `solve` would hand to OSQP for this data and the current weights
         (finite data only: raises ValueError naming a non-finite argument)."""
-        step = step_data(self._qp.p, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target)
+        step = step_data(
+            self._qp.p,
+            x0_rad_s,
+            u_prev_nm,
+            load_torque_nm,
+            reference,
+            u_target,
+            first_engine_bounds_nm,
+        )
         return self._qp.dense(self._maps, step)
 
     def solve(
@@ -237,6 +248,7 @@ class LaunchMpc:
         load_torque_nm: float,
         reference: object,
         u_target: object | None = None,
+        first_engine_bounds_nm: Sequence[float] | None = None,
     ) -> MpcSolution:
         """One MPC step (9)-(15).
 
@@ -244,14 +256,25 @@ class LaunchMpc:
         the origin of the rate limit (12) and of du_0. load_torque_nm: T_w, held over the
         horizon. reference: (w_e, w_w) held, or (P, 2) for y(1..P). u_target: (T_e, T_fc) held,
         or (P, 2) for u(0..P-1); None means zero (used only with a positive input weight).
+        first_engine_bounds_nm: (low, high), a narrower range for the first engine move T_e(0)
+        (the caller's limits on what it sends; it must meet u_prev +- 20 Nm, or the QP is
+        infeasible and the fallback, held within it, runs); None: (10) only.
         A wrong shape raises ValueError (a programming error); non-finite values give the
         fallback with status ERROR.
         """
-        step = step_data(self._qp.p, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target)
+        step = step_data(
+            self._qp.p,
+            x0_rad_s,
+            u_prev_nm,
+            load_torque_nm,
+            reference,
+            u_target,
+            first_engine_bounds_nm,
+        )
         if step.non_finite() is not None:
             return self._bad_data(step)
         qp = self._qp
-        f, lower, upper = qp.vectors(self._maps, qp.data_vector(step))
+        f, lower, upper = qp.step_vectors(self._maps, step)
         if self._reset_warm_start:
             self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.n_rows))
             self._reset_warm_start = False
@@ -262,12 +285,12 @@ class LaunchMpc:
         status = _qp_status(int(info.status_val), z, qp.n)
         if status is QpStatus.OPTIMAL:
             assert z is not None
-            plan = self._project_plan(qp.plan_matrix @ z, step.u_prev)
+            plan = self._project_plan(qp.plan_matrix @ z, step.u_prev, step.first_engine_bounds)
             slack = max(0.0, float(z[-1]) * qp.s_e)
             self._last_plan = plan
             self._steps_since_plan = 0
         else:
-            plan = self._fallback_plan(step.u_prev)
+            plan = self._fallback_plan(step.u_prev, step.first_engine_bounds)
             self._reset_warm_start = True
         predicted = qp.predict(step.x0, step.load_nm, plan)
         if status is not QpStatus.OPTIMAL:
@@ -288,7 +311,9 @@ class LaunchMpc:
         """Non-finite data: OSQP does not run; the fallback plan from the finite part of u_prev
         (a non-finite entry counts as 0 Nm), status ERROR."""
         u_prev = np.where(np.isfinite(step.u_prev), step.u_prev, 0.0)
-        plan = self._fallback_plan(u_prev)
+        bounds = step.first_engine_bounds
+        bounds = np.where(np.isnan(bounds), [-np.inf, np.inf], bounds)
+        plan = self._fallback_plan(u_prev, bounds)
         self._reset_warm_start = True
         return MpcSolution(
             engine_torque_nm=float(plan[0, 0]),
@@ -303,13 +328,16 @@ class LaunchMpc:
 
     # -- safety ---------------------------------------------------------------------------
 
-    def _project_plan(self, plan_flat: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
-        """Clip a plan onto the hard bounds and the rate limit along the horizon.
+    def _project_plan(
+        self, plan_flat: np.ndarray, u_prev: np.ndarray, first_bounds: np.ndarray
+    ) -> np.ndarray:
+        """Clip a plan onto the hard bounds and the rate limit along the horizon (the first
+        engine move also onto first_bounds).
 
         For an optimal OSQP solution this only removes round-off (<= the solver tolerance);
         for a fallback it is what makes the input safe. If the previous engine torque lies
         farther outside the bounds than one rate step, the bounds win over the rate limit (the
-        move goes to the nearest bound).
+        move goes to the nearest bound); first_bounds win over both for the first move.
         """
         prm = self.params
         plan = np.asarray(plan_flat, dtype=float).reshape(-1, 2).copy()
@@ -321,11 +349,13 @@ class LaunchMpc:
             if lo > hi:  # rate window outside the bounds: the bound nearest to prev_te
                 lo = hi = min(max(prev_te, prm.engine_torque_min_nm), prm.engine_torque_max_nm)
             plan[i, 0] = min(max(plan[i, 0], lo), hi)
+            if i == 0:
+                plan[0, 0] = min(max(plan[0, 0], first_bounds[0]), first_bounds[1])
             plan[i, 1] = min(max(plan[i, 1], prm.clutch_torque_min_nm), prm.clutch_torque_max_nm)
             prev_te = plan[i, 0]
         return plan
 
-    def _fallback_plan(self, u_prev: np.ndarray) -> np.ndarray:
+    def _fallback_plan(self, u_prev: np.ndarray, first_bounds: np.ndarray) -> np.ndarray:
         """Previous optimal plan shifted by the steps since it was computed (last move held),
         or the previous input held; projected onto the hard constraints."""
         m_h = self._qp.m
@@ -336,4 +366,4 @@ class LaunchMpc:
             candidate = self._last_plan[idx]
         else:
             candidate = np.tile(u_prev, (m_h, 1))
-        return self._project_plan(candidate.reshape(-1), u_prev)
+        return self._project_plan(candidate.reshape(-1), u_prev, first_bounds)

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -312,6 +312,17 @@ class CondensedQp:
             self.upper0 + self.upper_map @ data,
         )
 
+    def step_vectors(
+        self, maps: CostMaps, step: StepData
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f, lower, upper) for one step: `vectors` of its data vector, with the simple bounds
+        of the first engine-torque move narrowed to step.first_engine_bounds (see StepData)."""
+        f, lower, upper = self.vectors(maps, self.data_vector(step))
+        lo, hi = step.first_engine_bounds / self.s_u
+        lower[0] = max(lower[0], lo)
+        upper[0] = min(upper[0], hi)
+        return f, lower, upper
+
     def predict(self, x0: np.ndarray, load_nm: float, plan_nm: np.ndarray) -> np.ndarray:
         """(P, 2) predicted outputs [w_e, w_w] for a (M, 2) plan (last move held)."""
         y = self.phi @ x0 + self.g_w * load_nm + self.g_u @ plan_nm.reshape(self.n_u)
@@ -333,7 +344,7 @@ class CondensedQp:
         bad = step.non_finite()
         if bad is not None:
             raise ValueError(f"{bad} must be finite, got {getattr(step, _FIELD_OF[bad])!r}")
-        f, lower, upper = self.vectors(maps, self.data_vector(step))
+        f, lower, upper = self.step_vectors(maps, step)
         return DenseQp(
             hessian=maps.hessian.copy(),
             gradient=f,
@@ -357,7 +368,11 @@ class StepData:
     """One step's data, shapes checked; the values may be non-finite (`non_finite` says which).
 
     x0: (w_e, w_w) [rad/s]; u_prev: (T_e, T_fc) [Nm] applied in the last step; load_nm: T_w;
-    reference: (P, 2) [w_e, w_w] for y(1..P); u_target: (P, 2) [T_e, T_fc] for u(0..P-1).
+    reference: (P, 2) [w_e, w_w] for y(1..P); u_target: (P, 2) [T_e, T_fc] for u(0..P-1);
+    first_engine_bounds: (low, high) [Nm], a narrower range for the first engine-torque move
+    T_e(0) than (10) (the caller's own limits on what it sends, e.g. the TCU's torque request
+    through the ECU's lag; +-inf: none). They narrow the simple bounds of T_e(0) only; the
+    rate rows (12) stay, so a range disjoint from u_prev +- 20 Nm makes the QP infeasible.
     """
 
     x0: np.ndarray
@@ -365,6 +380,7 @@ class StepData:
     load_nm: float
     reference: np.ndarray
     u_target: np.ndarray
+    first_engine_bounds: np.ndarray = field(default_factory=lambda: np.array([-np.inf, np.inf]))
 
     def non_finite(self) -> str | None:
         """The argument name of the first non-finite datum, None if all are finite."""
@@ -378,6 +394,8 @@ class StepData:
             return "reference"
         if not np.all(np.isfinite(self.u_target)):
             return "u_target"
+        if np.any(np.isnan(self.first_engine_bounds)):
+            return "first_engine_bounds_nm"
         return None
 
 
@@ -387,6 +405,7 @@ _FIELD_OF = {
     "load_torque_nm": "load_nm",
     "reference": "reference",
     "u_target": "u_target",
+    "first_engine_bounds_nm": "first_engine_bounds",
 }
 
 
@@ -415,11 +434,13 @@ def step_data(
     load_torque_nm: float,
     reference: object,
     u_target: object | None = None,
+    first_engine_bounds_nm: Sequence[float] | None = None,
 ) -> StepData:
     """The step data as arrays (see `LaunchMpc.solve` for the arguments).
 
     A wrong shape or a non-number is a programming error and raises ValueError naming the
-    argument; non-finite values are data and pass (the controller reports them as a status).
+    argument; non-finite values are data and pass (the controller reports them as a status);
+    first_engine_bounds_nm may be infinite (no bound on that side), not NaN.
     """
     try:
         load = float(load_torque_nm)
@@ -435,6 +456,11 @@ def step_data(
             if u_target is None
             else _trajectory("u_target", u_target, horizon)
         ),
+        first_engine_bounds=(
+            np.array([-np.inf, np.inf])
+            if first_engine_bounds_nm is None
+            else _pair("first_engine_bounds_nm", first_engine_bounds_nm, "torques (low, high)")
+        ),
     )
 
 
@@ -447,11 +473,14 @@ def build_qp(
     load_torque_nm: float,
     reference: object,
     u_target: object | None = None,
+    first_engine_bounds_nm: Sequence[float] | None = None,
 ) -> DenseQp:
     """The dense QP that `LaunchMpc.solve` hands to OSQP for the same data (see the module doc).
 
     For repeated use prefer `LaunchMpc.build_qp`, which reuses the prediction matrices.
     """
     qp = CondensedQp(driveline, params)
-    step = step_data(qp.p, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target)
+    step = step_data(
+        qp.p, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target, first_engine_bounds_nm
+    )
     return qp.dense(qp.cost_maps(weights), step)

@@ -56,6 +56,7 @@ _POSITIVE = (
 _NON_NEGATIVE = (
     "rolling_coefficient",
     "ecu_torque_lag_s",
+    "torque_request_resolution_nm",
     "standby_gap_mm",
     "plan_freeze_s",
     "launch_pedal_min_pct",
@@ -115,7 +116,9 @@ class TcuParams:
 
     ECU, nominal (the TCU compensates the delay of its torque request through the ECU):
     ecu_torque_lag_s is the ECU's torque build-up lag (0: none, the request is the set-point);
-    the build-up rate limit is mpc.engine_torque_rate_max_nm_per_step.
+    the build-up rate limit is mpc.engine_torque_rate_max_nm_per_step, which the request itself
+    keeps too, less torque_request_resolution_nm (the resolution it is sent with, the DBC's
+    TorqueRequest factor), so that the rounded requests on the bus keep it.
 
     Supervisor (see `firmware_sim.tcu.supervisor`):
     - idle_speed_rad_s: the ECU's idle speed (the launch starts from it);
@@ -216,6 +219,7 @@ class TcuParams:
 
     # -- ECU (nominal) --------------------------------------------------------------------------
     ecu_torque_lag_s: float = 0.02
+    torque_request_resolution_nm: float = 0.1
 
     # -- supervisor -----------------------------------------------------------------------------
     idle_speed_rad_s: float = 83.8
@@ -321,6 +325,12 @@ class TcuParams:
             "clutch_map.stroke_max_mm - x_cls_mm",
             clutch.stroke_max_mm - clutch.x_cls_mm,
             strict=False,
+        )
+        require_below(
+            "TcuParams.torque_request_resolution_nm",
+            self.torque_request_resolution_nm,
+            "mpc.engine_torque_rate_max_nm_per_step",
+            self.mpc.engine_torque_rate_max_nm_per_step,
         )
         self.estimator_params()
         self.driveline_params()

@@ -191,7 +191,15 @@ def build_qps(
     qps = []
     for s in steps:
         mpc.set_weights(s.weights)
-        qps.append(mpc.build_qp(s.x0_rad_s, s.u_prev_nm, s.load_torque_nm, s.reference_rad_s))
+        qps.append(
+            mpc.build_qp(
+                s.x0_rad_s,
+                s.u_prev_nm,
+                s.load_torque_nm,
+                s.reference_rad_s,
+                first_engine_bounds_nm=s.first_engine_bounds_nm,
+            )
+        )
     return qps
 
 
@@ -211,7 +219,13 @@ def time_osqp(
             mpc.reset()
         mpc.set_weights(s.weights)
         t0 = time.perf_counter_ns()
-        sol = mpc.solve(s.x0_rad_s, s.u_prev_nm, s.load_torque_nm, s.reference_rad_s)
+        sol = mpc.solve(
+            s.x0_rad_s,
+            s.u_prev_nm,
+            s.load_torque_nm,
+            s.reference_rad_s,
+            first_engine_bounds_nm=s.first_engine_bounds_nm,
+        )
         times.append((time.perf_counter_ns() - t0) / 1000.0)
         moves.append((sol.engine_torque_nm, sol.clutch_torque_nm))
         fallback.append(sol.fallback)
