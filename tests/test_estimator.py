@@ -3,7 +3,11 @@
 The known signal is `hil.paper.identdata.make_estimator_data`: equation (4) integrated at 1 ms with a
 launch-like clutch torque (0 -> 150 Nm ramp, 8 Nm 2 Hz judder, drop to 60 Nm), engine torque
 held over each 10 ms frame, speed sensor noise 0.1 rad/s (a good crank sensor) and 0.5 rad/s
-(the rig's default crank-speed noise, and the estimator's default).
+(a poor one; the rig's crank sensor, and the estimator's default, is 0.2 rad/s).
+
+The RANDOM_RAMP model (the former default, with its former rate noise of 20 Nm/s) estimates the
+torque at the sample, and is checked against it; the FRAME_MEAN model (the default) estimates
+the mean over the frame that the sample closes, and is checked against that mean.
 """
 
 from __future__ import annotations
@@ -27,6 +31,13 @@ SETTLE = 30  # samples (0.3 s) discarded while the filter forgets its prior
 SEEDS = range(5)
 #: speed noise [rad/s] -> stated bound on the Kalman error std on the known signal [Nm]
 KALMAN_ERROR_BOUND_NM = {0.1: 1.3, 0.5: 3.5}
+#: the former default estimator: random ramp, its rate noise 20 Nm/s
+RAMP = {"model": TorqueModel.RANDOM_RAMP, "torque_rate_rw_std_nm_s": 20.0}
+#: model -> (its parameters besides the speed noise, the truth it estimates)
+MODELS = {
+    TorqueModel.RANDOM_RAMP: (RAMP, "clutch_torque_nm"),
+    TorqueModel.FRAME_MEAN: ({}, "clutch_torque_mean_nm"),
+}
 
 
 @pytest.fixture(scope="module")
@@ -69,14 +80,18 @@ def test_plain_form_is_exact_on_noise_free_speed():
     assert np.max(np.abs(err)) < 0.05, f"max error {np.max(np.abs(err)):.4f} Nm"
 
 
+@pytest.mark.parametrize("model", list(MODELS))
 @pytest.mark.parametrize("sigma", sorted(KALMAN_ERROR_BOUND_NM))
-def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(datasets, sigma):
-    p = EstimatorParams(speed_noise_std_rad_s=sigma)
+def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(
+    datasets, sigma, model
+):
+    extra, truth = MODELS[model]
+    p = EstimatorParams(speed_noise_std_rad_s=sigma, **extra)
     plain_std, kf_std, kf_bias, kf_reported = [], [], [], []
     for data in datasets[sigma]:
         plain_err = _plain(data, p) - data.clutch_torque_nm[1:]
         torque, std, _ = _run_kalman(data, p)
-        err = (torque - data.clutch_torque_nm)[SETTLE:]
+        err = (torque - getattr(data, truth))[SETTLE:]
         plain_std.append(np.std(plain_err[SETTLE:]))
         kf_std.append(np.std(err))
         kf_bias.append(np.mean(err))
@@ -85,7 +100,7 @@ def test_kalman_recovers_known_torque_from_noisy_speed_and_beats_the_plain_form(
     kf_std_nm = float(np.mean(kf_std))
     theory = math.sqrt(2.0) * p.inertia_kg_m2 * sigma / p.dt_s
     report = (
-        f"speed noise {sigma} rad/s: plain (16b) error std {plain_std_nm:.2f} Nm "
+        f"{model.value}, speed noise {sigma} rad/s: plain (16b) error std {plain_std_nm:.2f} Nm "
         f"(theory sqrt(2) J sigma / dt = {theory:.2f} Nm), Kalman error std {kf_std_nm:.2f} Nm, "
         f"bias {np.mean(kf_bias):+.2f} Nm, reported std {np.mean(kf_reported):.2f} Nm"
     )
@@ -104,7 +119,7 @@ def test_random_walk_model_also_beats_the_plain_form_but_lags_the_ramp_model(dat
     p_rw = EstimatorParams(
         model=TorqueModel.RANDOM_WALK, torque_rw_std_nm=2.0, speed_noise_std_rad_s=sigma
     )
-    p_ramp = EstimatorParams(speed_noise_std_rad_s=sigma)
+    p_ramp = EstimatorParams(speed_noise_std_rad_s=sigma, **RAMP)
     rms = {}
     for name, p in (("random_walk", p_rw), ("random_ramp", p_ramp)):
         errs = []
@@ -170,10 +185,11 @@ def test_bad_inputs_raise_value_errors():
 def test_estimate_is_good_enough_for_kisspoint_identification():
     """End to end: noisy speed -> Kalman torque -> trust-region kiss-point (true 4.2 mm).
 
-    The rig's sensor noise: 0.5 rad/s on the engine speed, 0.02 mm on the throwout position.
+    Sensor noise: 0.5 rad/s on the engine speed (a poor sensor), 0.02 mm on the throwout
+    position.
 
     A random-walk torque model lags the launch ramp (a bias of 1-2 Nm) and the lag shows up as
-    a kiss-point error of a few hundredths of a mm; the ramp model has neither.
+    a kiss-point error of a few hundredths of a mm; the ramp and frame-mean models have neither.
     """
     clutch = ClutchMapParams()
     kiss, t0, ramp = 4.2, 0.2, 1.5
@@ -190,7 +206,7 @@ def test_estimate_is_good_enough_for_kisspoint_identification():
     def torque_nm(t):
         return clutch_torque_nm(position_mm(t), kiss, slip_rad_s(t), clutch)
 
-    errors = {"random_ramp": [], "random_walk": [], "plain": []}
+    errors = {"frame_mean": [], "random_ramp": [], "random_walk": [], "plain": []}
     for seed in range(3):
         rng = np.random.default_rng(seed)
         data = make_estimator_data(
@@ -200,17 +216,24 @@ def test_estimate_is_good_enough_for_kisspoint_identification():
         x = position_mm(data.time_s) + 0.02 * rng.standard_normal(data.time_s.size)
         use = data.time_s >= t0
         estimates = {
-            "random_ramp": _run_kalman(data, EstimatorParams())[0],
+            "frame_mean": _run_kalman(data, EstimatorParams(speed_noise_std_rad_s=0.5))[0],
+            "random_ramp": _run_kalman(data, EstimatorParams(speed_noise_std_rad_s=0.5, **RAMP))[0],
             "random_walk": _run_kalman(
                 data, EstimatorParams(model=TorqueModel.RANDOM_WALK, torque_rw_std_nm=2.0)
             )[0],
             "plain": np.r_[np.nan, _plain(data, EstimatorParams())],
         }
+        # The frame mean pairs with the position and slip over the same frame (as the TCU
+        # feeds it to the identification: the mean of the sample and the one before).
+        x_frame = np.r_[x[0], 0.5 * (x[1:] + x[:-1])]
+        slip_frame = np.r_[slip[0], 0.5 * (slip[1:] + slip[:-1])]
         for name, torque in estimates.items():
-            res = trust_region_kisspoint(x[use], slip[use], torque[use], 6.0)
+            xs, ss = (x_frame, slip_frame) if name == "frame_mean" else (x, slip)
+            res = trust_region_kisspoint(xs[use], ss[use], torque[use], 6.0)
             assert res.status is IdentStatus.CONVERGED, (name, res.message)
             errors[name].append(res.estimate_mm - kiss)
     report = ", ".join(f"{k}: max |error| {np.max(np.abs(v)):.4f} mm" for k, v in errors.items())
     print("kiss-point from estimated torque:", report)
     assert np.max(np.abs(errors["random_ramp"])) < 0.01, report
+    assert np.max(np.abs(errors["frame_mean"])) < 0.01, report
     assert np.max(np.abs(errors["plain"])) < 0.05, report

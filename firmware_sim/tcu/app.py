@@ -4,10 +4,14 @@
 `firmware_sim.tcu.input_check`):
 
 1. estimate the clutch torque T_fc with the Kalman filter on (4)/(16b) from the ECU's actual
-   engine torque and engine speed (`ClutchTorqueKalman`);
-2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to measured,
-   slip w_e - w_c, T_fc estimate) to `KissPointIdentifier`, which runs the trust region
-   (17)-(20) per slot of samples, warm-started from its last estimate;
+   engine torque and engine speed (`ClutchTorqueKalman`, delay-aware: the estimate is the mean
+   torque over the frame the speed sample closes, [t_k-1, t_k]; its known input besides the
+   engine torque is the change of the clutch torque that the TCU's own clutch command makes
+   through the actuator and the map, `ClutchTorquePredictor`, given after stage 4);
+2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to, slip
+   w_e - w_c, T_fc estimate) over the same frame (x_to and slip the mean of this sample and
+   the last) to `KissPointIdentifier`, which runs the trust region (17)-(20) per slot of
+   samples, warm-started from its last estimate;
 3. the `Supervisor`: state, fault, launch references;
 4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
    rewrites OSQP's P values) and the load torque T_w as measured disturbance;
@@ -52,6 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim._checks import is_finite_number, require
+from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
 from firmware_sim.tcu.input_check import InputCheck, check_inputs
@@ -86,6 +91,10 @@ class _Sensed:
     """T_fc of (16b), NaN while the ECU's frame is not usable."""
     slip_rad_s: float
     """w_e - w_c as measured."""
+    frame_slip_rad_s: float
+    """The slip over the last frame (the mean of this sample's and the last)."""
+    frame_throwout_mm: float
+    """The bearing position over the last frame (the mean of this sample's and the last)."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +119,8 @@ class TcuApp:
         self.params = p
         self._clutch = p.clutch_map
         self._kalman = ClutchTorqueKalman(p.estimator_params())
+        self._torque_model = ClutchTorquePredictor(p.actuator, p.clutch_map, p.dt_s)
+        self._last_sample = (math.nan, math.nan)  # (slip, throwout position) of the last step
         self._ident = KissPointIdentifier(p.ident, self._clutch, p.kisspoint_initial_mm)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
         self._mpc = LaunchMpc(p.driveline_params(), p.mpc, self._weights[MpcPhase.SLIP])
@@ -204,6 +215,14 @@ class TcuApp:
             self.params.kisspoint_slew_mm_s * self.params.dt_s,
         )
         commands = self._state_commands[sup.state](inputs, sensed, sup)
+        self._kalman.set_increment(
+            self._torque_model.increment_nm(
+                self._x_cmd_mm,
+                _number(inputs.throwout_pos_mm),
+                self._kiss_used_mm,
+                sensed.slip_rad_s,
+            )
+        )
         self._request_active = commands.torque_request_mode is not TorqueRequestMode.NONE
         if self._request_active:
             self._request_nm = commands.torque_request_nm
@@ -218,14 +237,27 @@ class TcuApp:
         else:
             self._kalman.reset()
             engine_speed, torque = w_e, math.nan
-        return _Sensed(check, time_s, engine_speed, torque, w_e - w_c)
+        slip, x_to = w_e - w_c, _number(inputs.throwout_pos_mm)
+        last_slip, last_x = self._last_sample
+        self._last_sample = (slip, x_to)
+        # NaN if either sample is missing: such a frame is not used by the identification
+        return _Sensed(
+            check,
+            time_s,
+            engine_speed,
+            torque,
+            slip,
+            0.5 * (slip + last_slip),
+            0.5 * (x_to + last_x),
+        )
 
     def _identify(self, inputs: TcuInputs, sensed: _Sensed) -> None:
-        """Stage 2: identification on the slip-phase samples (the position measured now
-        results from the previous step's command, in the previous step's state)."""
+        """Stage 2: identification on the slip-phase frames (the frame that ends now results
+        from the previous step's command, in the previous step's state): the torque estimate
+        is the frame's mean, and so are the position and slip it is paired with."""
         if self._supervisor.state in MPC_PHASE and sensed.check.ok:
             result = self._ident.add_sample(
-                inputs.throwout_pos_mm, sensed.slip_rad_s, sensed.torque_estimate_nm
+                sensed.frame_throwout_mm, sensed.frame_slip_rad_s, sensed.torque_estimate_nm
             )
             if result is not None:
                 self._ident_result = result

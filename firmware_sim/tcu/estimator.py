@@ -5,18 +5,36 @@ The engine side of the driveline (4) is J_ef dw_e/dt = T_e - b_e w_e - T_fc, so
     T_fc_hat = T_e - b_e w_e - J_ef dw_e/dt                                        (16b)
 
 `plain_clutch_torque_nm` is that form with a backward difference, kept for comparison: with a
-speed sensor of noise sigma it has a noise of about sqrt(2) J_ef sigma / dt (28 sigma Nm at
-J_ef = 0.2 kg m^2, dt = 10 ms), which is why the raw derivative is useless.
+speed sensor of noise sigma it has a noise of about sqrt(2) J_ef sigma / dt (5.7 Nm at the rig's
+sigma = 0.2 rad/s, J_ef = 0.2 kg m^2, dt = 10 ms), which is why the raw derivative is useless.
 
-`ClutchTorqueKalman` is a linear Kalman filter on (4) with the clutch torque as a state:
+`ClutchTorqueKalman` is a linear Kalman filter on (4) with the clutch torque as a state; the
+measured output is w_e, the ECU's actual engine torque a known input (it reports at t_k the
+torque it applies over [t_k, t_k+1]). Three models of the clutch torque:
 
-    x = [w_e, T_fc]            (TorqueModel.RANDOM_WALK: T_fc_{k+1} = T_fc_k + v_k), or
-    x = [w_e, T_fc, dT_fc/dt]  (TorqueModel.RANDOM_RAMP: the rate is a random walk, so ramps
-                                of the launch are tracked without lag),
+- TorqueModel.FRAME_MEAN (the default): the delay-aware form of (16b). A speed sample w_e(t_k)
+  carries the clutch torque *averaged over the frame it closes*, [t_k-1, t_k], and nothing
+  newer, so that mean is the state: x = [w_e, Tm, r] with Tm_k the mean clutch torque over
+  [t_k-1, t_k] and r its change per frame (a random walk), and
 
-discretised exactly (matrix exponential) with the engine torque as a zero-order-hold input:
-the ECU reports at t_k the actual torque it applies over [t_k, t_k+1], so the torque passed
-with the speed sample w_e(t_k) drives the prediction to t_k+1. The measured output is w_e.
+      Tm_k+1 = Tm_k + r_k + u_k + v_k,    w_e,k+1 = a w_e,k + g (T_e,k - Tm_k+1)
+
+  (a = exp(-b_e dt / J_ef), g = (1 - a) / b_e: (4) over one frame). u_k is a known change of
+  the clutch torque from frame k to k+1: the TCU's own clutch command through the actuator and
+  the clutch map (`firmware_sim.tcu.clutch_dynamics`), so the filter does not wait for the speed
+  to show a grip it has commanded; 0 when not given. The increment's own error (a kiss-point
+  still off, the map) is white noise of std increment_error_fraction |u_k| on v_k. The estimate
+  at t_k is the mean over the frame that ends at t_k, which is what the plant's truth
+  (HIL_Truth.TrueClutchTorque) reports too: no lag between the two.
+- TorqueModel.RANDOM_WALK: x = [w_e, T_fc], T_fc_k+1 = T_fc_k + v_k, T_fc held over the frame
+  (zero-order hold) after the sample;
+- TorqueModel.RANDOM_RAMP: x = [w_e, T_fc, dT_fc/dt], the rate a random walk (the paper-era
+  baseline of this project: it smooths the speed's noise but its estimate is the torque at t_k
+  as if held over the next frame, i.e. half a frame ahead of what a sample can tell, and its
+  smoothing lags the grip by 1-2 frames).
+
+The discretisation is exact (matrix exponential) with the engine torque as a zero-order-hold
+input.
 """
 
 from __future__ import annotations
@@ -46,6 +64,7 @@ class TorqueModel(enum.Enum):
 
     RANDOM_WALK = "random_walk"  # states [w_e, T_fc]
     RANDOM_RAMP = "random_ramp"  # states [w_e, T_fc, dT_fc/dt]
+    FRAME_MEAN = "frame_mean"  # states [w_e, mean T_fc over the last frame, its change per frame]
 
 
 @dataclass(frozen=True)
@@ -57,23 +76,29 @@ class EstimatorParams:
     dt_s: sample time of the engine speed and torque (one CAN frame).
     speed_noise_std_rad_s: standard deviation of the engine-speed measurement noise (the
         default matches the rig's crank-speed sensor, hil.plant NoiseParams).
-    torque_rw_std_nm: RANDOM_WALK: standard deviation of the clutch-torque change per sample.
+    torque_rw_std_nm: RANDOM_WALK: standard deviation of the clutch-torque change per sample;
+        FRAME_MEAN: of the frame mean's change besides its rate and the known increment.
     torque_rate_rw_std_nm_s: RANDOM_RAMP: standard deviation of the change of the clutch-
-        torque rate per sample [Nm/s].
+        torque rate per sample [Nm/s]; FRAME_MEAN: of the change of the frame mean's change
+        per frame, divided by dt (so in Nm/s too).
+    increment_error_fraction: FRAME_MEAN: standard deviation of the known increment's error
+        as a fraction of the increment.
     speed_process_std_rad_s: model error of (4) per sample (unmodelled torques) on w_e.
     model: which clutch-torque model the filter uses.
     initial_torque_std_nm: prior standard deviation of T_fc at (re)start.
-    initial_rate_std_nm_s: prior standard deviation of dT_fc/dt at (re)start (RANDOM_RAMP).
+    initial_rate_std_nm_s: prior standard deviation of dT_fc/dt at (re)start (RANDOM_RAMP,
+        FRAME_MEAN).
     """
 
     inertia_kg_m2: float = DrivelineParams.j_ef_kg_m2
     damping_nm_s_rad: float = DrivelineParams.b_e_nm_s_rad
     dt_s: float = 0.01
-    speed_noise_std_rad_s: float = 0.5
-    torque_rw_std_nm: float = 1.0
-    torque_rate_rw_std_nm_s: float = 20.0
+    speed_noise_std_rad_s: float = 0.2
+    torque_rw_std_nm: float = 0.0
+    torque_rate_rw_std_nm_s: float = 40.0
+    increment_error_fraction: float = 0.5
     speed_process_std_rad_s: float = 0.005
-    model: TorqueModel = TorqueModel.RANDOM_RAMP
+    model: TorqueModel = TorqueModel.FRAME_MEAN
     initial_torque_std_nm: float = 50.0
     initial_rate_std_nm_s: float = 200.0
 
@@ -84,6 +109,7 @@ class EstimatorParams:
         require_positive("speed_noise_std_rad_s", self.speed_noise_std_rad_s)
         require_non_negative("torque_rw_std_nm", self.torque_rw_std_nm)
         require_non_negative("torque_rate_rw_std_nm_s", self.torque_rate_rw_std_nm_s)
+        require_non_negative("increment_error_fraction", self.increment_error_fraction)
         require_non_negative("speed_process_std_rad_s", self.speed_process_std_rad_s)
         require_positive("initial_torque_std_nm", self.initial_torque_std_nm)
         require_positive("initial_rate_std_nm_s", self.initial_rate_std_nm_s)
@@ -123,8 +149,18 @@ def plain_clutch_torque_nm(
 
 
 def _discretise(p: EstimatorParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact ZOH discretisation of (4) with the torque model: returns (A_d, B_d, Q_d)."""
+    """Exact ZOH discretisation of (4) with the torque model: returns (A_d, B_d, Q_d).
+
+    FRAME_MEAN: Q_d is the part without the increment's error (see `_frame_mean_noise`)."""
     j, b, dt = p.inertia_kg_m2, p.damping_nm_s_rad, p.dt_s
+    if p.model is TorqueModel.FRAME_MEAN:
+        a = math.exp(-b * dt / j)
+        g = dt / j if b == 0.0 else -math.expm1(-b * dt / j) / b
+        a_d = np.array([[a, -g, -g], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+        b_d = np.array([g, 0.0, 0.0])
+        q = _frame_mean_noise(p, p.torque_rw_std_nm, g)
+        q[0, 0] += p.speed_process_std_rad_s**2
+        return a_d, b_d, q
     if p.model is TorqueModel.RANDOM_WALK:
         a_c = np.array([[-b / j, -1.0 / j], [0.0, 0.0]])
         b_c = np.array([[1.0 / j], [0.0]])
@@ -148,13 +184,25 @@ def _discretise(p: EstimatorParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return a_d, b_d, q
 
 
+def _frame_mean_noise(p: EstimatorParams, torque_std_nm: float, g: float) -> np.ndarray:
+    """FRAME_MEAN process noise: v (std torque_std_nm) on the frame mean, w (std
+    torque_rate_rw_std_nm_s dt) on its change; the new mean enters the speed's step, so both
+    reach w_e through -g (the speed and the torque noise are correlated)."""
+    shape = np.array([[-g, -g], [1.0, 1.0], [0.0, 1.0]])
+    stds = np.array([torque_std_nm, p.torque_rate_rw_std_nm_s * p.dt_s])
+    return (shape * stds**2) @ shape.T
+
+
 class ClutchTorqueKalman:
     """Kalman filter for the clutch torque on the engine-side model (4).
 
     Call `update(engine_torque_nm, engine_speed_rad_s)` once per sample t_k with the speed
-    measured at t_k and the engine torque reported at t_k (applied over [t_k, t_k+1]). The
-    first call after construction or `reset()` initialises the state from that sample (speed
-    as measured, clutch torque T_e - b_e w_e unless given to `reset`).
+    measured at t_k and the engine torque reported at t_k (applied over [t_k, t_k+1]); it fuses
+    the sample and returns the estimate at t_k. The prediction to t_k+1 uses that engine torque
+    and, with FRAME_MEAN, the clutch-torque increment of the next frame if `set_increment` gave
+    one before the next update (the TCU knows it only once its clutch command of step k is
+    out). The first call after construction or `reset()` initialises the state from that
+    sample (speed as measured, clutch torque T_e - b_e w_e unless given to `reset`).
     """
 
     def __init__(self, params: EstimatorParams | None = None) -> None:
@@ -162,9 +210,14 @@ class ClutchTorqueKalman:
         self._a, self._b, self._q = _discretise(self.params)
         self._n = self._a.shape[0]
         self._r = self.params.speed_noise_std_rad_s**2
+        self._frame_mean = self.params.model is TorqueModel.FRAME_MEAN
+        g = -self._a[0, 1]
+        self._increment_gain = np.array([-g, 1.0, 0.0]) if self._frame_mean else None
         self._x: np.ndarray | None = None
         self._p = np.zeros((self._n, self._n))
         self._init_torque_nm: float | None = None
+        self._engine_torque_nm = 0.0  # the input over the frame after the last sample
+        self._increment_nm = 0.0
 
     @property
     def initialised(self) -> bool:
@@ -181,6 +234,13 @@ class ClutchTorqueKalman:
             raise ValueError(f"torque_nm must be finite or None, got {torque_nm!r}")
         self._x = None
         self._init_torque_nm = torque_nm
+        self._increment_nm = 0.0
+
+    def set_increment(self, increment_nm: float) -> None:
+        """FRAME_MEAN: the known change u_k of the frame-mean clutch torque from the frame that
+        ended at the last sample to the next one (ignored by the other models; a non-finite
+        value counts as unknown, 0)."""
+        self._increment_nm = increment_nm if math.isfinite(increment_nm) else 0.0
 
     def _initialise(self, engine_torque_nm: float, speed: float) -> None:
         p = self.params
@@ -193,12 +253,27 @@ class ClutchTorqueKalman:
         x[0], x[1] = speed, torque0
         diag = [p.speed_noise_std_rad_s**2, p.initial_torque_std_nm**2]
         if self._n == 3:
-            diag.append(p.initial_rate_std_nm_s**2)
+            rate_std = p.initial_rate_std_nm_s * (p.dt_s if self._frame_mean else 1.0)
+            diag.append(rate_std**2)
         self._x = x
         self._p = np.diag(diag)
 
+    def _predict(self) -> tuple[np.ndarray, np.ndarray]:
+        """The state and covariance at this sample from the last one and the held inputs."""
+        assert self._x is not None
+        x = self._a @ self._x + self._b * self._engine_torque_nm
+        q = self._q
+        if self._increment_gain is not None:
+            x = x + self._increment_gain * self._increment_nm
+            extra = self.params.increment_error_fraction * abs(self._increment_nm)
+            if extra > 0.0:
+                q = q + _frame_mean_noise(self.params, extra, -self._a[0, 1])
+        p_cov = self._a @ self._p @ self._a.T + q
+        return x, p_cov
+
     def update(self, engine_torque_nm: float, engine_speed_rad_s: float) -> ClutchTorqueEstimate:
-        """Fuse the speed sample w_e(t_k), then predict to t_k+1 with T_e over [t_k, t_k+1]."""
+        """Predict to t_k with the inputs held since the last sample, fuse the speed sample
+        w_e(t_k); T_e (over [t_k, t_k+1]) is kept for the next prediction."""
         if not math.isfinite(engine_torque_nm):
             raise ValueError(f"engine_torque_nm must be finite, got {engine_torque_nm!r}")
         if not math.isfinite(engine_speed_rad_s):
@@ -207,7 +282,7 @@ class ClutchTorqueKalman:
             self._initialise(engine_torque_nm, engine_speed_rad_s)
             x, p_cov = self._x, self._p
         else:
-            x, p_cov = self._x, self._p
+            x, p_cov = self._predict()
             innovation = engine_speed_rad_s - x[0]
             s = p_cov[0, 0] + self._r
             k = p_cov[:, 0] / s
@@ -215,11 +290,11 @@ class ClutchTorqueKalman:
             # Scalar measurement of the first state: P - K H P, symmetrised.
             p_cov = p_cov - np.outer(k, p_cov[0])
             p_cov = 0.5 * (p_cov + p_cov.T)
-        estimate = ClutchTorqueEstimate(
+        self._x, self._p = x, p_cov
+        self._engine_torque_nm = engine_torque_nm
+        self._increment_nm = 0.0
+        return ClutchTorqueEstimate(
             torque_nm=float(x[1]),
             speed_rad_s=float(x[0]),
             torque_std_nm=float(math.sqrt(max(p_cov[1, 1], 0.0))),
         )
-        self._x = self._a @ x + self._b * engine_torque_nm
-        self._p = self._a @ p_cov @ self._a.T + self._q
-        return estimate

@@ -25,6 +25,7 @@ from firmware_sim._checks import (
     require_non_negative,
     require_positive,
 )
+from firmware_sim.tcu.clutch_dynamics import ActuatorModelParams
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.driveline_model import (
     NOMINAL_VEHICLE_MASS_KG,
@@ -80,7 +81,12 @@ _NON_NEGATIVE = (
     "wheel_standstill_rad_s",
 )
 _COUNTS = ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps")
-_NESTED = {"clutch_map": ClutchMapParams, "ident": IdentParams, "mpc": MpcParams}
+_NESTED = {
+    "clutch_map": ClutchMapParams,
+    "actuator": ActuatorModelParams,
+    "ident": IdentParams,
+    "mpc": MpcParams,
+}
 
 
 @dataclass(frozen=True)
@@ -98,7 +104,10 @@ class TcuParams:
 
     Estimator (16b) (Kalman filter on [w_e, T_fc(, dT_fc/dt)]): est_*, the noise and model
     fields of `EstimatorParams` (their defaults are that class's); the engine model (J_ef, b_e)
-    and the sample time are the nominal driveline's and dt_s.
+    and the sample time are the nominal driveline's and dt_s. The clutch torque's known change
+    per frame (the FRAME_MEAN model's input) comes from the clutch commands through the nominal
+    actuator, actuator, an `ActuatorModelParams` (``[tcu.actuator]``, see
+    `firmware_sim.tcu.clutch_dynamics`).
 
     Identification (17)-(20): kisspoint_initial_mm is the estimate the TCU starts from (its
     stored value); ident, an `IdentParams` (``[tcu.ident]``), whose x_cls is the clutch map's
@@ -186,9 +195,11 @@ class TcuParams:
     est_speed_noise_std_rad_s: float = EstimatorParams.speed_noise_std_rad_s
     est_torque_rw_std_nm: float = EstimatorParams.torque_rw_std_nm
     est_torque_rate_rw_std_nm_s: float = EstimatorParams.torque_rate_rw_std_nm_s
+    est_increment_error_fraction: float = EstimatorParams.increment_error_fraction
     est_speed_process_std_rad_s: float = EstimatorParams.speed_process_std_rad_s
     est_initial_torque_std_nm: float = EstimatorParams.initial_torque_std_nm
     est_initial_rate_std_nm_s: float = EstimatorParams.initial_rate_std_nm_s
+    actuator: ActuatorModelParams = field(default_factory=ActuatorModelParams)
 
     # -- identification (17)-(20) ---------------------------------------------------------------
     kisspoint_initial_mm: float = 4.5
@@ -373,6 +384,7 @@ class TcuParams:
             speed_noise_std_rad_s=self.est_speed_noise_std_rad_s,
             torque_rw_std_nm=self.est_torque_rw_std_nm,
             torque_rate_rw_std_nm_s=self.est_torque_rate_rw_std_nm_s,
+            increment_error_fraction=self.est_increment_error_fraction,
             speed_process_std_rad_s=self.est_speed_process_std_rad_s,
             model=self.est_model,
             initial_torque_std_nm=self.est_initial_torque_std_nm,

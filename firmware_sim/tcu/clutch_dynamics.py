@@ -1,0 +1,135 @@
+"""Clutch-torque dynamics from the actuator: the known input of the clutch-torque estimator.
+
+The TCU knows what it commands. The throwout bearing follows the command through the
+actuator's lag (first order, time constant tau, rate limited; the nominal actuator as the TCU
+knows it), and the clutch map (1)-(3) with the kiss-point the map inverse uses turns the bearing
+positions into clutch torque. So the command history predicts how the clutch torque changes
+from one 10 ms frame to the next - before the engine speed can show it. That change is the
+known increment u_k of the estimator's FRAME_MEAN model (`firmware_sim.tcu.estimator`): only
+the change, never the level, so a map that is off (a kiss-point not identified yet) shifts
+nothing for good; the filter's speed measurement keeps the level and corrects the rest.
+
+`ClutchTorquePredictor.increment_nm(command, measured position, kiss-point, slip)` once per step,
+after the step's command: the bearing model runs over the next frame (`substeps` exact first-
+order steps, each rate limited; the torque of a sub-step at its midpoint position), the result
+is the mean map torque of that frame minus the mean of the frame before (both with this step's
+kiss-point and slip, so a new kiss-point estimate is no step of the increment). The modelled
+position is pulled towards the measured one by `position_gain` per step (so it cannot drift
+from the real bearing). With the slip below `slip_min_rad_s` the clutch is locked or about to
+be, its torque is not the map's, and the increment is 0. Signed: the torque opposes the slip.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_sim._checks import (
+    is_finite_number,
+    require,
+    require_count,
+    require_non_negative,
+    require_positive,
+)
+from firmware_sim.tcu.clutch_map import ClutchMapParams, clutch_capacity_nm, clutch_torque_kernel
+
+__all__ = ["ActuatorModelParams", "ClutchTorquePredictor"]
+
+
+@dataclass(frozen=True)
+class ActuatorModelParams:
+    """The TCU's nominal model of the throwout-bearing actuator and of its use.
+
+    time_constant_s: first-order lag of the bearing behind its command (0: none).
+    rate_limit_mm_s: largest bearing speed.
+    substeps: sub-steps per frame of the bearing model and the mean torque.
+    position_gain: share of the measured-minus-modelled position the model takes per step
+        (0: pure model, 1: the measurement; small, the measurement is noisy).
+    slip_min_rad_s: below this measured |slip| the increment is 0 (locked clutch).
+    """
+
+    time_constant_s: float = 0.020
+    rate_limit_mm_s: float = 200.0
+    substeps: int = 5
+    position_gain: float = 0.05
+    slip_min_rad_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        require_non_negative("ActuatorModelParams.time_constant_s", self.time_constant_s)
+        require_positive("ActuatorModelParams.rate_limit_mm_s", self.rate_limit_mm_s)
+        require_count("ActuatorModelParams.substeps", self.substeps, 1)
+        gain = self.position_gain
+        require(
+            isinstance(gain, int | float) and 0.0 <= gain <= 1.0,
+            "ActuatorModelParams.position_gain",
+            gain,
+            "be in [0, 1]",
+        )
+        require_non_negative("ActuatorModelParams.slip_min_rad_s", self.slip_min_rad_s)
+
+
+class ClutchTorquePredictor:
+    """The frame-to-frame change of the clutch torque predicted from the clutch commands (see
+    the module doc). No exception on the step's values: a non-finite one gives 0."""
+
+    def __init__(self, params: ActuatorModelParams, clutch: ClutchMapParams, dt_s: float) -> None:
+        require(
+            isinstance(params, ActuatorModelParams), "params", params, "be an ActuatorModelParams"
+        )
+        require_positive("dt_s", dt_s)
+        self.params = params
+        self._clutch = clutch
+        h = dt_s / params.substeps
+        self._alpha = (
+            1.0 if params.time_constant_s == 0.0 else -math.expm1(-h / params.time_constant_s)
+        )
+        self._max_move_mm = params.rate_limit_mm_s * h
+        self._position_mm = math.nan  # modelled bearing position now (NaN: not started)
+        self._last_frame_mm = np.zeros(params.substeps)  # midpoints of the frame just ended
+
+    def reset(self) -> None:
+        """Start again from the next measured position."""
+        self._position_mm = math.nan
+
+    @property
+    def position_mm(self) -> float:
+        """The modelled bearing position at the end of the predicted frame (NaN before)."""
+        return self._position_mm
+
+    def _frame(self, command_mm: float) -> np.ndarray:
+        """Advance the model over one frame under the command; its sub-step midpoints."""
+        x = self._position_mm
+        mids = np.empty(self.params.substeps)
+        for i in range(self.params.substeps):
+            move = min(max(self._alpha * (command_mm - x), -self._max_move_mm), self._max_move_mm)
+            mids[i] = x + 0.5 * move
+            x += move
+        self._position_mm = x
+        return mids
+
+    def increment_nm(
+        self, command_mm: float, measured_mm: float, kisspoint_mm: float, slip_rad_s: float
+    ) -> float:
+        """The change of the mean clutch torque from the frame that just ended to the next one,
+        under this step's command (signed with the slip; 0 below slip_min_rad_s)."""
+        if not all(is_finite_number(v) for v in (command_mm, kisspoint_mm, slip_rad_s)):
+            return 0.0
+        measured = is_finite_number(measured_mm)
+        if math.isnan(self._position_mm):
+            start = measured_mm if measured else command_mm
+            self._position_mm = start
+            self._last_frame_mm[:] = start
+        elif measured:
+            self._position_mm += self.params.position_gain * (measured_mm - self._position_mm)
+        frame = self._frame(command_mm)
+        last, self._last_frame_mm = self._last_frame_mm, frame
+        p = self._clutch
+        if abs(slip_rad_s) < self.params.slip_min_rad_s or not 0.0 <= kisspoint_mm < p.x_cls_mm:
+            return 0.0
+        capacity = float(clutch_capacity_nm(abs(slip_rad_s), p))
+        torque, _ = clutch_torque_kernel(np.r_[frame, last], kisspoint_mm, capacity, p.x_cls_mm)
+        n = self.params.substeps
+        change = float(np.mean(torque[:n]) - np.mean(torque[n:]))
+        return math.copysign(change, slip_rad_s)
