@@ -73,7 +73,9 @@ def test_the_rig_does_not_import_the_paper():
         for p in sorted(HIL.rglob("*.py"))
         if not any(p.relative_to(ROOT).as_posix().startswith(a) for a in ALLOWED)
     ]
-    assert len(rig) > 10 and HIL / "protocol" / "codec.py" in rig and HIL / "plant" / "plant.py" in rig
+    assert (
+        len(rig) > 10 and HIL / "protocol" / "codec.py" in rig and HIL / "plant" / "plant.py" in rig
+    )
     offenders = {}
     for path in rig:
         found = paper_imports(path.read_text(), _module_name(path), path.name == "__init__.py")

@@ -153,8 +153,11 @@ def test_qp_cost_is_eq15_on_the_model(driveline: DrivelineParams) -> None:
     rng = np.random.default_rng(1)
     prm = MpcParams()
     w = MpcWeights(
-        output=(0.7, 2.0), input=(0.01, 0.02), input_rate=(0.1, 0.3),
-        slip_speed=1.5, slip_speed_rate=4.0,
+        output=(0.7, 2.0),
+        input=(0.01, 0.02),
+        input_rate=(0.1, 0.3),
+        slip_speed=1.5,
+        slip_speed_rate=4.0,
     )
     for trial in range(5):
         x0 = (rng.uniform(60, 300), rng.uniform(0, 20))
@@ -195,8 +198,10 @@ def test_qp_constraints_are_eq10_to_eq14_on_the_model(driveline: DrivelineParams
         y = _direct_outputs(driveline, prm, x0, load, plan)
         az = qp.constraint_matrix @ z
         # Simple bounds (10)-(11) on every move, eps >= 0.
-        np.testing.assert_allclose(az[:n] * prm.input_scale_nm, np.append(plan.ravel(), 0)
-                                   + np.append(np.zeros(2 * m_h), eps * prm.input_scale_nm))
+        np.testing.assert_allclose(
+            az[:n] * prm.input_scale_nm,
+            np.append(plan.ravel(), 0) + np.append(np.zeros(2 * m_h), eps * prm.input_scale_nm),
+        )
         assert qp.lower[0] * prm.input_scale_nm == pytest.approx(prm.engine_torque_min_nm)
         assert qp.upper[1] * prm.input_scale_nm == pytest.approx(prm.clutch_torque_max_nm)
         # Rate (12): T_e(i) - T_e(i-1) within +-20 Nm, T_e(-1) = u_prev.
@@ -373,7 +378,10 @@ def test_reference_held_equals_full_trajectory(driveline: DrivelineParams) -> No
     mpc = LaunchMpc(driveline)
     held = mpc.build_qp((90.0, 1.0), (30.0, 20.0), 50.0, (110.0, 3.0), u_target=(10.0, 5.0))
     full = mpc.build_qp(
-        (90.0, 1.0), (30.0, 20.0), 50.0, np.tile([110.0, 3.0], (10, 1)),
+        (90.0, 1.0),
+        (30.0, 20.0),
+        50.0,
+        np.tile([110.0, 3.0], (10, 1)),
         u_target=np.tile([10.0, 5.0], (10, 1)),
     )
     np.testing.assert_array_equal(held.gradient, full.gradient)

@@ -113,7 +113,8 @@ def test_pending_clutch_start_holds_the_clutch_reference_and_the_engine_still_ri
     assert np.all(w_c == 0.0)
     assert w_e[-1] == pytest.approx(plan.launch_speed_rad_s)
     started = plan.with_clutch_start(1.3, 0.0)
-    assert started.clutch_started and started.lockup_time_s == pytest.approx(1.3 + 1.4)
+    assert started.clutch_started
+    assert started.lockup_time_s == pytest.approx(1.3 + engagement_time_s(P, 40.0))
     assert started.references([1.3])[1][0] == 0.0 and started.references([2.0])[1][0] > 0.0
 
 

@@ -379,7 +379,7 @@ def test_vehicle_inertia_follows_the_vehicle_fields_by_eq7():
         ({"lock_detect_steps": 2.5}, "lock_detect_steps"),
         ({"j_ef_kg_m2": math.nan}, "j_ef_kg_m2"),
         ({"engagement_time_min_s": 3.0}, "engagement_time_max_s"),
-        ({"w_launch_engine_torque_rate": 0.0}, "input_rate"),
+        ({"w_launch_engine_torque_rate": 0.0, "w_launch_engine_torque": 0.0}, "input_rate"),
         ({"mpc": lambda: MpcParams(control_horizon=20)}, "control_horizon"),
     ],
 )

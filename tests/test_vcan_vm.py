@@ -55,14 +55,17 @@ def test_default_cache_follows_xdg_cache_home(monkeypatch):
     assert args.cache == Path("/somewhere/clutch-hil/vcan-vm")
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["true"], "after `--`"),
-    (["--"], "no COMMAND"),
-    (["--timeout", "0", "--", "true"], "more than 0"),
-    (["--timeout", "soon", "--", "true"], "not a number"),
-    (["--accel", "hvf", "--", "true"], "invalid choice"),
-    (["--smp", "0", "--", "true"], "at least 1"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["true"], "after `--`"),
+        (["--"], "no COMMAND"),
+        (["--timeout", "0", "--", "true"], "more than 0"),
+        (["--timeout", "soon", "--", "true"], "not a number"),
+        (["--accel", "hvf", "--", "true"], "invalid choice"),
+        (["--smp", "0", "--", "true"], "at least 1"),
+    ],
+)
 def test_bad_usage_exits_2_with_a_message(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
         vm.parse_args(argv)
@@ -71,8 +74,12 @@ def test_bad_usage_exits_2_with_a_message(argv, message, capsys):
 
 
 def test_script_runs_and_reports_bad_usage():
-    result = subprocess.run([sys.executable, str(ROOT / "tools" / "vcan-vm"), "true"],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "vcan-vm"), "true"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert result.returncode == 2
     assert "put it after `--`" in result.stderr
 
@@ -94,11 +101,24 @@ kernel/net/can/can-raw.ko: kernel/net/can/can.ko
 
 
 def test_module_order_puts_dependencies_first_and_skips_builtins():
-    order = vm.module_load_order(MODULES_DEP, "kernel/drivers/virtio/virtio_pci.ko\n",
-                                 ["virtio_pci", "9pnet_virtio", "9p", "can_raw", "vcan"])
+    order = vm.module_load_order(
+        MODULES_DEP,
+        "kernel/drivers/virtio/virtio_pci.ko\n",
+        ["virtio_pci", "9pnet_virtio", "9p", "can_raw", "vcan"],
+    )
     names = [vm.module_name(p) for p in order]
-    assert names == ["9pnet", "virtio", "9pnet_virtio", "netfs", "fscache", "9p",
-                     "can", "can_raw", "can_dev", "vcan"]
+    assert names == [
+        "9pnet",
+        "virtio",
+        "9pnet_virtio",
+        "netfs",
+        "fscache",
+        "9p",
+        "can",
+        "can_raw",
+        "can_dev",
+        "vcan",
+    ]
     assert order[-1] == "kernel/drivers/net/can/vcan.ko.xz"
 
 
@@ -123,8 +143,9 @@ def _elf(phdrs: list[tuple[int, bytes]]) -> bytes:
     table, data = b"", b""
     offset = 64 + 56 * len(phdrs)
     for ptype, content in phdrs:
-        table += struct.pack("<IIQQQQQQ", ptype, 0, offset + len(data), 0, 0,
-                             len(content), len(content), 8)
+        table += struct.pack(
+            "<IIQQQQQQ", ptype, 0, offset + len(data), 0, 0, len(content), len(content), 8
+        )
         data += content
     return bytes(header) + table + data
 
@@ -157,15 +178,27 @@ def test_pvh_kernel_is_found_inside_a_compressed_image():
 
 
 def test_job_script_keeps_argv_cwd_and_environment(tmp_path):
-    command = [sys.executable, "-c",
-               "import json, os, sys; print(json.dumps([sys.argv[1:], os.getcwd(), "
-               "dict(os.environ)]))", "two words", "it's", "$HOME", "a\nb"]
-    environ = {"KEEP": "x y 'z' $PATH", "HOME": "/root", "TMPDIR": "/elsewhere",
-               "BASH_FUNC_f%%": "() { :; }", "PATH": os.environ["PATH"]}
+    command = [
+        sys.executable,
+        "-c",
+        "import json, os, sys; print(json.dumps([sys.argv[1:], os.getcwd(), dict(os.environ)]))",
+        "two words",
+        "it's",
+        "$HOME",
+        "a\nb",
+    ]
+    environ = {
+        "KEEP": "x y 'z' $PATH",
+        "HOME": "/root",
+        "TMPDIR": "/elsewhere",
+        "BASH_FUNC_f%%": "() { :; }",
+        "PATH": os.environ["PATH"],
+    }
     home = tmp_path / "home"
     script = vm.job_script(command, str(tmp_path), environ, home=str(home))
-    result = subprocess.run(["/bin/sh", "-c", script], capture_output=True, text=True,
-                            env={}, timeout=60)
+    result = subprocess.run(
+        ["/bin/sh", "-c", script], capture_output=True, text=True, env={}, timeout=60
+    )
     assert result.returncode == 0, result.stderr
     argv, cwd, env = json.loads(result.stdout)
     assert argv == ["two words", "it's", "$HOME", "a\nb"]
@@ -180,14 +213,14 @@ def test_job_script_exit_status_is_the_commands(tmp_path):
     script = vm.job_script(["/bin/sh", "-c", "exit 7"], str(tmp_path), {}, home=str(tmp_path))
     assert subprocess.run(["/bin/sh", "-c", script], timeout=60).returncode == 7
     script = vm.job_script(["true"], str(tmp_path / "missing"), {}, home=str(tmp_path))
-    result = subprocess.run(["/bin/sh", "-c", script], capture_output=True, text=True,
-                            timeout=60)
+    result = subprocess.run(["/bin/sh", "-c", script], capture_output=True, text=True, timeout=60)
     assert result.returncode == 125 and "cannot cd" in result.stderr
 
 
 def test_qemu_command_has_no_network_and_a_read_only_host_root(tmp_path):
-    cmd = vm.qemu_command("qemu", "tcg", Path("/k"), Path("/i"), Path("/tmp/a,b"),
-                          tmp_path / "console.log")
+    cmd = vm.qemu_command(
+        "qemu", "tcg", Path("/k"), Path("/i"), Path("/tmp/a,b"), tmp_path / "console.log"
+    )
     joined = " ".join(cmd)
     assert cmd[cmd.index("-nic") + 1] == "none"
     assert cmd[cmd.index("-cpu") + 1] == "max"

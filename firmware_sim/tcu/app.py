@@ -7,14 +7,17 @@
    engine torque and engine speed (`ClutchTorqueKalman`, delay-aware: the estimate is the mean
    torque over the frame the speed sample closes, [t_k-1, t_k]; its known input besides the
    engine torque is the change of the clutch torque that the TCU's own clutch command makes
-   through the actuator and the map, `ClutchTorquePredictor`, given after stage 4);
+   through the actuator and the map, `ClutchTorquePredictor`, given after stage 4); the
+   wheel speed with the vehicle-side observer on (5) (`WheelSpeedObserver`);
 2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to, slip
    w_e - w_c, T_fc estimate) over the same frame (x_to and slip the mean of this sample and
    the last) to `KissPointIdentifier`, which runs the trust region (17)-(20) per slot of
    samples, warm-started from its last estimate;
 3. the `Supervisor`: state, fault, launch references;
 4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
-   rewrites OSQP's P values) and the load torque T_w as measured disturbance;
+   rewrites OSQP's P values), the load torque T_w as measured disturbance and the plan's
+   feed-forward torques as input targets (`InputFeedForward`); in LAUNCH the clutch-torque
+   set-point rises by at most clutch_torque_rise_nm_per_step per step;
 5. the clutch map inverse of (1)-(2) turns the MPC's T_fc set-point into a throwout-bearing
    command with the identified kiss-point (this is how identification closes the loop); the
    engine torque set-point becomes the OVERRIDE torque request.
@@ -59,6 +62,7 @@ from firmware_sim._checks import is_finite_number, require
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
+from firmware_sim.tcu.feedforward import InputFeedForward
 from firmware_sim.tcu.input_check import InputCheck, check_inputs
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
@@ -67,6 +71,7 @@ from firmware_sim.tcu.mpc_params import MpcPhase
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.references import ramp_towards
 from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
+from firmware_sim.tcu.wheel_observer import WheelSpeedObserver
 from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMode
 
 __all__ = ["TcuApp"]
@@ -95,6 +100,8 @@ class _Sensed:
     """The slip over the last frame (the mean of this sample's and the last)."""
     frame_throwout_mm: float
     """The bearing position over the last frame (the mean of this sample's and the last)."""
+    wheel_speed_rad_s: float
+    """The wheel speed of the observer (`WheelSpeedObserver`; NaN without a measurement)."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +127,7 @@ class TcuApp:
         self._clutch = p.clutch_map
         self._kalman = ClutchTorqueKalman(p.estimator_params())
         self._torque_model = ClutchTorquePredictor(p.actuator, p.clutch_map, p.dt_s)
+        self._wheel_observer = WheelSpeedObserver(p.wheel_observer, p.driveline_params(), p.dt_s)
         self._last_sample = (math.nan, math.nan)  # (slip, throwout position) of the last step
         self._ident = KissPointIdentifier(p.ident, self._clutch, p.kisspoint_initial_mm)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
@@ -146,6 +154,9 @@ class TcuApp:
         self._clutch_gate_open = False
         # reference sample times: now, and the predicted outputs y(1..P) at t_k+2 .. t_k+P+1
         self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc.prediction_horizon + 2)]
+        # the inputs u(0..P-1) act over [t_k+1+i, t_k+2+i]: their targets at the midpoints
+        self._input_offsets_s = p.dt_s * (1.5 + np.arange(p.mpc.prediction_horizon))
+        self._feedforward = InputFeedForward(p.driveline_params(), p.mpc)
         self._ref_now = (0.0, 0.0)
         self._state_commands = {
             TcuState.IDLE: self._idle,
@@ -209,19 +220,15 @@ class TcuApp:
         sup = self._supervise(inputs, sensed)
         self._qp_fallback = False
         self._te_sp_nm = math.nan
+        p = self.params
+        standstill = abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s
+        slew = p.kisspoint_slew_standstill_mm_s if standstill else p.kisspoint_slew_mm_s
         self._kiss_used_mm = ramp_towards(
-            self._kiss_used_mm,
-            self._ident.estimate_mm,
-            self.params.kisspoint_slew_mm_s * self.params.dt_s,
+            self._kiss_used_mm, self._ident.estimate_mm, slew * p.dt_s
         )
         commands = self._state_commands[sup.state](inputs, sensed, sup)
         self._kalman.set_increment(
-            self._torque_model.increment_nm(
-                self._x_cmd_mm,
-                _number(inputs.throwout_pos_mm),
-                self._kiss_used_mm,
-                sensed.slip_rad_s,
-            )
+            self._torque_model.increment_nm(self._x_cmd_mm, self._kiss_used_mm, sensed.slip_rad_s)
         )
         self._request_active = commands.torque_request_mode is not TorqueRequestMode.NONE
         if self._request_active:
@@ -238,8 +245,15 @@ class TcuApp:
             self._kalman.reset()
             engine_speed, torque = w_e, math.nan
         slip, x_to = w_e - w_c, _number(inputs.throwout_pos_mm)
+        self._torque_model.observe(x_to)
         last_slip, last_x = self._last_sample
         self._last_sample = (slip, x_to)
+        wheel = self._wheel_observer.update(
+            _number(inputs.wheel_speed_rad_s) if inputs.driveline_valid else math.nan,
+            w_c,
+            torque,
+            _number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan,
+        )
         # NaN if either sample is missing: such a frame is not used by the identification
         return _Sensed(
             check,
@@ -249,6 +263,7 @@ class TcuApp:
             slip,
             0.5 * (slip + last_slip),
             0.5 * (x_to + last_x),
+            wheel,
         )
 
     def _identify(self, inputs: TcuInputs, sensed: _Sensed) -> None:
@@ -412,7 +427,7 @@ class TcuApp:
         p = self.params
         assert sup.phase is not None and sup.plan is not None
         self._mpc.set_weights(self._weights[sup.phase])
-        wheel = inputs.wheel_speed_rad_s
+        wheel = sensed.wheel_speed_rad_s
         load = inputs.load_torque_nm
         standstill = abs(wheel) < p.wheel_standstill_rad_s
         if standstill:
@@ -428,6 +443,7 @@ class TcuApp:
         r_e, r_c = sup.plan.references(sensed.time_s + self._ref_offsets_s)
         self._ref_now = (float(r_e[0]), float(r_c[0]))
         reference = np.column_stack([r_e[1:], r_c[1:] / p.total_ratio])
+        targets = self._feedforward.targets(sup.plan, sensed.time_s + self._input_offsets_s, load)
         self._last_problem = MpcProblem(
             self._weights[sup.phase],
             (float(x_next[0]), float(x_next[1])),
@@ -436,16 +452,25 @@ class TcuApp:
             reference,
             self._mpc_fresh,
             first_bounds,
+            targets,
         )
         self._mpc_fresh = False
         # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
         sol = self._mpc.solve(
-            x_next, (te_now, self._tfc_sp_nm), load, reference, first_engine_bounds_nm=first_bounds
+            x_next,
+            (te_now, self._tfc_sp_nm),
+            load,
+            reference,
+            targets,
+            first_engine_bounds_nm=first_bounds,
         )
         self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.
-        self._tfc_sp_nm = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
+        tfc = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
+        if p.clutch_torque_rise_nm_per_step > 0.0 and sup.state is TcuState.LAUNCH:
+            tfc = min(tfc, self._tfc_sp_nm + p.clutch_torque_rise_nm_per_step)
+        self._tfc_sp_nm = tfc
         return sol
 
     # -- stage 5: the outputs ---------------------------------------------------------------------

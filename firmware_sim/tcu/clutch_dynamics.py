@@ -9,14 +9,15 @@ known increment u_k of the estimator's FRAME_MEAN model (`firmware_sim.tcu.estim
 the change, never the level, so a map that is off (a kiss-point not identified yet) shifts
 nothing for good; the filter's speed measurement keeps the level and corrects the rest.
 
-`ClutchTorquePredictor.increment_nm(command, measured position, kiss-point, slip)` once per step,
-after the step's command: the bearing model runs over the next frame (`substeps` exact first-
-order steps, each rate limited; the torque of a sub-step at its midpoint position), the result
-is the mean map torque of that frame minus the mean of the frame before (both with this step's
-kiss-point and slip, so a new kiss-point estimate is no step of the increment). The modelled
-position is pulled towards the measured one by `position_gain` per step (so it cannot drift
-from the real bearing). With the slip below `slip_min_rad_s` the clutch is locked or about to
-be, its torque is not the map's, and the increment is 0. Signed: the torque opposes the slip.
+Per step: `observe(measured position)` before the step's command pulls the modelled position
+at t_k towards the measured one by `position_gain` (so it cannot drift from the real bearing)
+and returns it; `increment_nm(command, kiss-point, slip)` after the command runs the bearing
+model over the next frame (`substeps` exact first-order steps, each rate limited; the torque of
+a sub-step at its midpoint position) and returns the mean map torque of that frame minus the
+mean of the frame before (both with this step's kiss-point and slip, so a new kiss-point
+estimate is no step of the increment). With the slip below `slip_min_rad_s` the clutch is
+locked or about to be, its torque is not the map's, and the increment is 0. Signed: the torque
+opposes the slip.
 """
 
 from __future__ import annotations
@@ -109,20 +110,26 @@ class ClutchTorquePredictor:
         self._position_mm = x
         return mids
 
-    def increment_nm(
-        self, command_mm: float, measured_mm: float, kisspoint_mm: float, slip_rad_s: float
-    ) -> float:
+    def observe(self, measured_mm: float) -> float:
+        """The modelled bearing position now, pulled towards the measured one (NaN before the
+        first finite measurement)."""
+        if not is_finite_number(measured_mm):
+            return self._position_mm
+        if math.isnan(self._position_mm):
+            self._position_mm = measured_mm
+            self._last_frame_mm[:] = measured_mm
+        else:
+            self._position_mm += self.params.position_gain * (measured_mm - self._position_mm)
+        return self._position_mm
+
+    def increment_nm(self, command_mm: float, kisspoint_mm: float, slip_rad_s: float) -> float:
         """The change of the mean clutch torque from the frame that just ended to the next one,
         under this step's command (signed with the slip; 0 below slip_min_rad_s)."""
         if not all(is_finite_number(v) for v in (command_mm, kisspoint_mm, slip_rad_s)):
             return 0.0
-        measured = is_finite_number(measured_mm)
         if math.isnan(self._position_mm):
-            start = measured_mm if measured else command_mm
-            self._position_mm = start
-            self._last_frame_mm[:] = start
-        elif measured:
-            self._position_mm += self.params.position_gain * (measured_mm - self._position_mm)
+            self._position_mm = command_mm
+            self._last_frame_mm[:] = command_mm
         frame = self._frame(command_mm)
         last, self._last_frame_mm = self._last_frame_mm, frame
         p = self._clutch
@@ -132,4 +139,4 @@ class ClutchTorquePredictor:
         torque, _ = clutch_torque_kernel(np.r_[frame, last], kisspoint_mm, capacity, p.x_cls_mm)
         n = self.params.substeps
         change = float(np.mean(torque[:n]) - np.mean(torque[n:]))
-        return math.copysign(change, slip_rad_s)
+        return change if slip_rad_s > 0.0 else -change

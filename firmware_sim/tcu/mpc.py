@@ -60,8 +60,8 @@ _OSQP_POLISH_SUCCESS = 1
 
 @dataclass(frozen=True)
 class MpcProblem:
-    """The data of one MPC solve: weights, state, previous input, load, reference and the
-    bounds of the first engine-torque move.
+    """The data of one MPC solve: weights, state, previous input, load, reference, the
+    bounds of the first engine-torque move and the input targets.
 
     What `LaunchMpc.solve` was given, kept for replays and benchmarks; starts_launch marks the
     first solve after a reset (a new launch).
@@ -74,6 +74,7 @@ class MpcProblem:
     reference_rad_s: np.ndarray | tuple[float, float]
     starts_launch: bool = False
     first_engine_bounds_nm: tuple[float, float] | None = None
+    u_target_nm: np.ndarray | tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,7 @@ from firmware_sim.tcu.driveline_model import (
 from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
 from firmware_sim.tcu.kisspoint import IdentParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights
+from firmware_sim.tcu.wheel_observer import WheelObserverParams
 
 __all__ = ["TcuParams"]
 
@@ -52,6 +53,7 @@ _POSITIVE = (
     "close_rate_mm_s",
     "handback_rate_nm_s",
     "kisspoint_slew_mm_s",
+    "kisspoint_slew_standstill_mm_s",
     "idle_speed_rad_s",
 )
 _NON_NEGATIVE = (
@@ -63,6 +65,7 @@ _NON_NEGATIVE = (
     "launch_pedal_min_pct",
     "launch_min_slip_rad_s",
     "clutch_gate_slip_rad_s",
+    "clutch_torque_rise_nm_per_step",
     "launch_brake_release_pct",
     "brake_abort_pct",
     "lockup_push_rad_s2",
@@ -84,6 +87,7 @@ _COUNTS = ("lock_detect_steps", "fault_recover_steps", "qp_fault_steps")
 _NESTED = {
     "clutch_map": ClutchMapParams,
     "actuator": ActuatorModelParams,
+    "wheel_observer": WheelObserverParams,
     "ident": IdentParams,
     "mpc": MpcParams,
 }
@@ -113,7 +117,8 @@ class TcuParams:
     stored value); ident, an `IdentParams` (``[tcu.ident]``), whose x_cls is the clutch map's
     unless it sets its own. The clutch map inverse follows a new estimate at most
     kisspoint_slew_mm_s (a jump of the kiss-point used by the inverse would be a step of the
-    clutch torque, i.e. a jerk).
+    clutch torque, i.e. a jerk), or kisspoint_slew_standstill_mm_s while the wheel stands (a
+    held car does not feel it: a hill start corrects its kiss-point before it moves off).
 
     MPC (9)-(15): mpc, an `MpcParams` (``[tcu.mpc]``): horizons, limits of (10)-(14), slack
     weight rho_eps, solver settings; its dt_s must be the TCU's. Weights per phase (the diagonals of W_y, W_u, W_du of (15), entering squared):
@@ -121,7 +126,19 @@ class TcuParams:
     w_<phase>_clutch_torque [1/Nm] (input weights), w_<phase>_engine_torque_rate,
     w_<phase>_clutch_torque_rate [1/Nm] (input-rate weights), w_<phase>_slip_speed,
     w_<phase>_slip_speed_rate [1/(rad/s)] (slip-speed error and its change per step, the
-    lock-up terms of `firmware_sim.tcu.mpc`); <phase> is `launch` (slip) or `lockup`.
+    lock-up terms of `firmware_sim.tcu.mpc`); <phase> is `launch` (slip) or `lockup`. The input
+    weights pull the moves towards the plan's feed-forward torques
+    (`firmware_sim.tcu.feedforward`), so the launch is as smooth as its plan.
+    clutch_torque_rise_nm_per_step: in LAUNCH the clutch-torque set-point rises by at most this
+    per step (0: no limit). The vehicle's jerk in the slip phase is R_w r1 rd / J_v times the
+    clutch torque's rate (1.5 Nm per step: 4.9 m/s^3), and a kiss-point not yet identified
+    makes the real torque rise faster than its set-point at the first grip; on a hill the
+    pre-load against the grade becomes a ramp, which spreads the first identification slot
+    over the positions it needs (excitation). Falling torque is not limited.
+
+    Vehicle side: the MPC starts from the wheel speed of `WheelSpeedObserver` (Kalman filter
+    on (5) with the clutch-torque estimate, the measured load, the wheel- and the clutch-speed
+    sensors), wheel_observer, a `WheelObserverParams` (``[tcu.wheel_observer]``).
 
     ECU, nominal (the TCU compensates the delay of its torque request through the ECU):
     ecu_torque_lag_s is the ECU's torque build-up lag (0: none, the request is the set-point);
@@ -200,10 +217,13 @@ class TcuParams:
     est_initial_torque_std_nm: float = EstimatorParams.initial_torque_std_nm
     est_initial_rate_std_nm_s: float = EstimatorParams.initial_rate_std_nm_s
     actuator: ActuatorModelParams = field(default_factory=ActuatorModelParams)
+    wheel_observer: WheelObserverParams = field(default_factory=WheelObserverParams)
 
     # -- identification (17)-(20) ---------------------------------------------------------------
     kisspoint_initial_mm: float = 4.5
     kisspoint_slew_mm_s: float = 3.0
+    kisspoint_slew_standstill_mm_s: float = 30.0
+    clutch_torque_rise_nm_per_step: float = 1.5
     ident: IdentParams = field(default_factory=IdentParams)
 
     # -- MPC (9)-(15) ---------------------------------------------------------------------------
@@ -212,8 +232,8 @@ class TcuParams:
     # weights, slip (launch) phase
     w_launch_engine_speed: float = 1.0
     w_launch_wheel_speed: float = 15.0
-    w_launch_engine_torque: float = 0.0
-    w_launch_clutch_torque: float = 0.0
+    w_launch_engine_torque: float = 0.1
+    w_launch_clutch_torque: float = 0.3
     w_launch_engine_torque_rate: float = 0.1
     w_launch_clutch_torque_rate: float = 0.4
     w_launch_slip_speed: float = 0.0
@@ -221,8 +241,8 @@ class TcuParams:
     # weights, lock-up phase (no-lurch: slip speed and its rate to zero together)
     w_lockup_engine_speed: float = 0.2
     w_lockup_wheel_speed: float = 3.0
-    w_lockup_engine_torque: float = 0.0
-    w_lockup_clutch_torque: float = 0.0
+    w_lockup_engine_torque: float = 0.3
+    w_lockup_clutch_torque: float = 0.3
     w_lockup_engine_torque_rate: float = 0.1
     w_lockup_clutch_torque_rate: float = 0.2
     w_lockup_slip_speed: float = 3.0
@@ -237,7 +257,7 @@ class TcuParams:
     standby_gap_mm: float = 0.3
     launch_speed_min_rad_s: float = 100.0
     launch_speed_max_rad_s: float = 260.0
-    engagement_time_max_s: float = 1.8
+    engagement_time_max_s: float = 1.7
     engagement_time_min_s: float = 0.8
     engine_rise_time_s: float = 0.35
     clutch_jerk_time_s: float = 0.4
@@ -250,10 +270,10 @@ class TcuParams:
     brake_abort_pct: float = 5.0
     lockup_entry_slip_rad_s: float = 20.0
     lockup_lead_s: float = 0.2
-    lockup_push_rad_s2: float = 10.0
+    lockup_push_rad_s2: float = 5.0
     lockup_push_max_rad_s: float = 1.0
     lock_slip_tol_rad_s: float = 2.5
-    lock_slip_mean_tol_rad_s: float = 0.3
+    lock_slip_mean_tol_rad_s: float = 0.15
     lock_detect_steps: int = 6
     lockup_timeout_s: float = 1.0
     closed_margin_mm: float = 0.5

@@ -203,6 +203,12 @@ class LaunchPlan:
         terms = self._terms(time_s, rates=False)
         return np.maximum(terms["w_e"], 0.0), np.maximum(terms["w_c"], 0.0)
 
+    def reference_rates(self, time_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """(d w_e_ref / dt, d w_c_ref / dt) [rad/s^2] at TCU times time_s (vectorised): what the
+        input feed-forward of the MPC is built from (`firmware_sim.tcu.feedforward`)."""
+        terms = self._terms(time_s, rates=True)
+        return terms["dw_e"], terms["dw_c"]
+
     def slip_reference(self, time_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(slip_ref, d slip_ref / dt) [rad/s, rad/s^2] at TCU times time_s (vectorised).
 

@@ -197,6 +197,7 @@ def build_qps(
                 s.u_prev_nm,
                 s.load_torque_nm,
                 s.reference_rad_s,
+                s.u_target_nm,
                 first_engine_bounds_nm=s.first_engine_bounds_nm,
             )
         )
@@ -224,6 +225,7 @@ def time_osqp(
             s.u_prev_nm,
             s.load_torque_nm,
             s.reference_rad_s,
+            s.u_target_nm,
             first_engine_bounds_nm=s.first_engine_bounds_nm,
         )
         times.append((time.perf_counter_ns() - t0) / 1000.0)

@@ -1,0 +1,52 @@
+"""Input feed-forward of the launch MPC: the torques that make the nominal model follow the plan.
+
+The launch plan (`firmware_sim.tcu.references.LaunchPlan`) gives the engine- and clutch-speed
+references and their rates. The slip-phase model (4)-(5), x' = A x + B u + B_w T_w with
+x = [w_e, w_w] and u = [T_e, T_fc], has an invertible input matrix B, so along the plan
+
+    u_ff = B^-1 (x_ref' - A x_ref - B_w T_w)
+
+is the input that keeps the model exactly on the references: T_fc_ff accelerates the vehicle as
+planned against the load, T_e_ff = T_fc_ff + b_e w_e_ref + J_ef w_e_ref' the engine with it.
+The MPC takes it as the target u_target of its input weights W_u (15): with a small W_u the MPC
+follows the plan's own torque profile - as smooth as the plan, which is what limits the jerk -
+and its output weights correct the tracking errors. At lock-up the plan's slip and slip rate
+reach zero together, so the feed-forward's engine acceleration equals the clutch's: the
+no-lurch condition is in the targets too. (This project's addition; the paper's MPC has
+u_target = 0 and W_u = 0.)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from firmware_sim.tcu.driveline_model import DrivelineParams, continuous_matrices
+from firmware_sim.tcu.mpc_params import MpcParams
+from firmware_sim.tcu.references import LaunchPlan
+
+__all__ = ["InputFeedForward"]
+
+
+class InputFeedForward:
+    """u_ff along a launch plan for the nominal driveline (see the module doc)."""
+
+    def __init__(self, driveline: DrivelineParams, limits: MpcParams) -> None:
+        a_c, b_c = continuous_matrices(driveline)
+        self._a = a_c
+        self._b_inv = np.linalg.inv(b_c[:, :2])
+        self._b_w = b_c[:, 2]
+        self._ratio = driveline.total_ratio
+        self._lo = np.array([limits.engine_torque_min_nm, limits.clutch_torque_min_nm])
+        self._hi = np.array([limits.engine_torque_max_nm, limits.clutch_torque_max_nm])
+
+    def targets(self, plan: LaunchPlan, time_s: ArrayLike, load_torque_nm: float) -> np.ndarray:
+        """(len(time_s), 2) [T_e, T_fc] in Nm at TCU times time_s with the load T_w held,
+        clipped to the bounds (10)-(11)."""
+        r_e, r_c = plan.references(time_s)
+        d_e, d_c = plan.reference_rates(time_s)
+        x_ref = np.vstack([r_e, r_c / self._ratio])
+        x_dot = np.vstack([d_e, d_c / self._ratio])
+        rhs = x_dot - self._a @ x_ref - np.outer(self._b_w, np.full(x_ref.shape[1], load_torque_nm))
+        u = (self._b_inv @ rhs).T
+        return np.clip(u, self._lo, self._hi)
