@@ -14,6 +14,11 @@ measures every launch, from a rising edge of the driver's launch request to the 
 - kiss-point estimate, truth and error at lock-up + 1 s (or the end of the launch);
 - identification slots run and the most iterations of one slot in the launch;
 - min position relative to the request (roll-back), when the position is known.
+
+Over a whole run: `estimate_error` (the clutch-torque estimate (16b) against the truth while the
+clutch slips: RMS, max and the lag of the best cross-correlation) and `request_figures` (the
+torque requests as sent: the largest step between active requests against (12), and the
+requests outside (10)).
 """
 
 from __future__ import annotations
@@ -150,3 +155,93 @@ def launch_metrics(sig: LaunchSignals) -> list[LaunchMetrics]:
             )
         )
     return out
+
+
+#: Lags searched for the estimate's delay (steps either side).
+ESTIMATE_MAX_LAG_STEPS = 5
+#: The torque request's limits (10) and (12), for what the TCU sends.
+REQUEST_LIMITS_NM = (-73.0, 320.0)
+REQUEST_STEP_MAX_NM = 20.0
+
+
+@dataclass(frozen=True)
+class EstimateError:
+    """The clutch-torque estimate against the truth over the slipping samples.
+
+    rms_nm, max_nm: of estimate - truth; lag_steps: the shift of the estimate (positive: behind
+    the truth) at which its normalised cross-correlation with the truth peaks, searched over
+    +- ESTIMATE_MAX_LAG_STEPS; samples: slipping samples compared.
+    """
+
+    rms_nm: float
+    max_nm: float
+    lag_steps: int
+    samples: int
+
+
+def estimate_error(
+    estimate_nm: np.ndarray, truth_nm: np.ndarray, slipping: np.ndarray
+) -> EstimateError | None:
+    """Estimate vs truth on one time base (both per step), over the samples where slipping is
+    true; None without such samples."""
+    est = np.asarray(estimate_nm, dtype=float)
+    true = np.asarray(truth_nm, dtype=float)
+    mask = np.asarray(slipping, dtype=bool)
+    if not (est.shape == true.shape == mask.shape):
+        raise ValueError(
+            f"estimate, truth and slipping must have one shape, got {est.shape}, {true.shape}, "
+            f"{mask.shape}"
+        )
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return None
+    err = est[idx] - true[idx]
+    lags = ESTIMATE_MAX_LAG_STEPS
+    inner = idx[(idx >= lags) & (idx < est.size - lags)]
+    lag = 0
+    if inner.size > 2:
+        t = true[inner] - np.mean(true[inner])
+        best = -np.inf
+        for shift in range(-lags, lags + 1):
+            e = est[inner + shift] - np.mean(est[inner + shift])
+            norm = math.sqrt(float(np.dot(e, e) * np.dot(t, t)))
+            corr = float(np.dot(e, t)) / norm if norm > 0.0 else -np.inf
+            if corr > best:
+                best, lag = corr, shift
+    return EstimateError(
+        rms_nm=float(np.sqrt(np.mean(err**2))),
+        max_nm=float(np.max(np.abs(err))),
+        lag_steps=lag,
+        samples=int(idx.size),
+    )
+
+
+@dataclass(frozen=True)
+class RequestFigures:
+    """The torque requests as sent, while a request is active (mode not NONE).
+
+    step_max_nm: the largest change between two consecutive active requests; step_violations:
+    how many such changes exceed REQUEST_STEP_MAX_NM (12); bound_violations: active requests
+    outside REQUEST_LIMITS_NM (10); active: how many requests were active.
+    """
+
+    step_max_nm: float
+    step_violations: int
+    bound_violations: int
+    active: int
+
+
+def request_figures(request_nm: np.ndarray, mode: np.ndarray) -> RequestFigures:
+    """The figures of a sequence of sent requests and their modes (0 = NONE)."""
+    req = np.asarray(request_nm, dtype=float)
+    active = np.asarray(mode) != 0
+    both = active[1:] & active[:-1]
+    steps = np.abs(np.diff(req))[both]
+    lo, hi = REQUEST_LIMITS_NM
+    tol = 1e-6  # decoded values are multiples of the signal's factor in floating point
+    return RequestFigures(
+        step_max_nm=float(np.max(steps)) if steps.size else 0.0,
+        step_violations=int(np.count_nonzero(steps > REQUEST_STEP_MAX_NM + tol)),
+        bound_violations=int(np.count_nonzero(active & ((req < lo - tol) | (req > hi + tol)))),
+        active=int(np.count_nonzero(active)),
+    )

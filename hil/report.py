@@ -18,9 +18,17 @@ import numpy as np
 from hil.decode import decode_log
 from hil.inbox import STEP_S
 from hil.messages import HilTick
-from hil.metrics import LaunchSignals, Series, launch_metrics
+from hil.metrics import (
+    LaunchSignals,
+    Series,
+    estimate_error,
+    launch_metrics,
+    request_figures,
+)
 from hil.protocol import Decoded, Protocol
-from hil.values import RunState
+from hil.values import ClutchState, RunState
+
+SLIPPING = int(ClutchState.SLIPPING)
 
 
 @dataclass
@@ -144,6 +152,50 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
     )
 
 
+def _on_truth_base(trace: Trace, message: str, signal: str) -> np.ndarray:
+    """A signal sampled on HIL_Truth's steps (its last value at or before each; NaN before)."""
+    t = trace.series["HIL_Truth"]["t_s"]
+    ts, values = trace.get(message, signal)
+    if not len(values):
+        return np.full_like(t, np.nan)
+    idx = np.searchsorted(ts, t + 1e-9, side="right") - 1
+    return np.where(idx >= 0, values[np.clip(idx, 0, None)], np.nan)
+
+
+def estimate_and_request_figures(trace: Trace) -> dict[str, Any]:
+    """The clutch-torque estimate against the truth while slipping (`hil.metrics.estimate_error`)
+    and the sent torque requests against (10) and (12) (`hil.metrics.request_figures`)."""
+    out: dict[str, Any] = {
+        "estimate_rms_nm": None,
+        "estimate_max_nm": None,
+        "estimate_lag_steps": None,
+        "estimate_samples": 0,
+    }
+    if trace.has("HIL_Truth") and trace.has("TCU_ControlStatus"):
+        truth = trace.series["HIL_Truth"]
+        est = estimate_error(
+            _on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate"),
+            truth["TrueClutchTorque"],
+            truth["ClutchState"] == SLIPPING,
+        )
+        if est is not None:
+            out.update(
+                estimate_rms_nm=est.rms_nm,
+                estimate_max_nm=est.max_nm,
+                estimate_lag_steps=est.lag_steps,
+                estimate_samples=est.samples,
+            )
+    _, req = trace.get("TCU_EngineTorqueReq", "TorqueRequest")
+    _, mode = trace.get("TCU_EngineTorqueReq", "RequestMode")
+    figures = request_figures(req, mode)
+    out.update(
+        torque_request_step_max_nm=figures.step_max_nm,
+        torque_request_step_violations=figures.step_violations,
+        torque_request_bound_violations=figures.bound_violations,
+    )
+    return out
+
+
 def compute_metrics(trace: Trace) -> dict[str, Any]:
     signals = launch_signals(trace)
     launches = [
@@ -187,6 +239,7 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         "tcu_step_us_p99": num(step_us, lambda v: np.percentile(v, 99)),
         "deadline_misses": int(misses[-1]) if len(misses) else None,
         "qp_fallbacks": int(np.sum((qp == 1) | (qp == 2) | (qp == 4))) if len(qp) else None,
+        **estimate_and_request_figures(trace),
         "frames_logged": trace.frames_logged,
         "frames_rejected": trace.frames_rejected,
         "frames_rejected_by_reason": trace.rejected_by_reason,
@@ -229,7 +282,12 @@ def write_figures(trace: Trace, run_dir: Path) -> list[Path]:
     except ImportError:
         return []
     g = trace.get
-    paths = [run_dir / "torques.png", run_dir / "speeds.png", run_dir / "throwout.png"]
+    paths = [
+        run_dir / "torques.png",
+        run_dir / "speeds.png",
+        run_dir / "throwout.png",
+        run_dir / "estimate.png",
+    ]
     _figure(
         paths[0],
         "Clutch and engine torques (paper Fig. 5)",
@@ -280,7 +338,35 @@ def write_figures(trace: Trace, run_dir: Path) -> list[Path]:
             ),
         ],
     )
+    _estimate_figure(trace, paths[3])
     return paths
+
+
+def _estimate_figure(trace: Trace, path: Path) -> None:
+    """The clutch-torque estimate (16b) against the truth, and their difference while slipping."""
+    t, truth = trace.get("HIL_Truth", "TrueClutchTorque")
+    est = _on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate") if len(t) else t
+    _, state = trace.get("HIL_Truth", "ClutchState")
+    err = np.where(state == SLIPPING, est - truth, np.nan) if len(t) else t
+    figures = estimate_and_request_figures(trace)
+    rms, peak = figures["estimate_rms_nm"], figures["estimate_max_nm"]
+    title = "Clutch-torque estimate (16b) against the truth"
+    if rms is not None:
+        title += (
+            f": in slip RMS {rms:.2f} Nm, max {peak:.1f} Nm, "
+            f"lag {figures['estimate_lag_steps']} steps"
+        )
+    _figure(
+        path,
+        title,
+        [
+            (
+                "torque [Nm]",
+                [(t, truth, "T_fc true (HIL_Truth)", "g-"), (t, est, "T_fc estimate", "b--")],
+            ),
+            ("estimate - true [Nm]", [(t, err, "error while slipping", "r-")]),
+        ],
+    )
 
 
 def write_report(
@@ -337,6 +423,8 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"slip accel at lockup {f('lockup_slip_accel_rad_s2', '{:.1f}', ' rad/s^2')}",
         f"max jerk             {f('max_jerk_m_s3', '{:.2f}', ' m/s^3')}",
         f"dissipated energy    {f('dissipated_energy_j', '{:.0f}', ' J')}",
+        f"clutch-torque est.   RMS {f('estimate_rms_nm', '{:.2f}', ' Nm')}, max {f('estimate_max_nm', '{:.1f}', ' Nm')} in slip, lag {metrics.get('estimate_lag_steps')} steps",
+        f"torque request       max step {f('torque_request_step_max_nm', '{:.1f}', ' Nm')}, {metrics.get('torque_request_step_violations')} above 20 Nm, {metrics.get('torque_request_bound_violations')} outside [-73, 320] Nm",
         f"kiss-point           estimate {f('kisspoint_estimate_mm', '{:.3f}', ' mm')}, true {f('kisspoint_true_mm', '{:.3f}', ' mm')}, error {f('kisspoint_error_mm', '{:+.3f}', ' mm')}",
         f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
         f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",

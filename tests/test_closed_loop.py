@@ -187,11 +187,15 @@ def test_hill_start_holds_the_car_and_does_not_roll_back(traces, seed):
     assert m.min_position_m > -ROLLBACK_MAX_M, f"rolled back {-m.min_position_m * 100:.1f} cm"
     k0 = round(m.request_time_s / trace.dt_s)
     assert np.min(trace.true_vehicle_speed_m_s[k0:]) > -0.02
-    # While the driver releases the brake the clutch holds the grade (MPC constraint (14)).
+    # While the driver releases the brake the clutch holds the grade (MPC constraint (14)):
+    # the pre-load ramps up (at most clutch_torque_rise_nm_per_step per step) to the grade
+    # torque, and holds it, before the brake is off.
     hold = (trace.state == TcuState.LAUNCH) & (trace.brake_pedal_pct > P.launch_brake_release_pct)
     grade_nm = P.standstill_load_nm(float(np.arctan(0.08))) / P.total_ratio
     sp = trace.clutch_torque_setpoint_nm[hold]
-    assert hold.sum() >= 20 and np.all(np.abs(sp[5:] - grade_nm) < 2.0), sp
+    ramp = math.ceil(grade_nm / P.clutch_torque_rise_nm_per_step) + 1
+    assert np.all(np.diff(sp) <= P.clutch_torque_rise_nm_per_step + 1e-9), sp
+    assert hold.sum() >= ramp + 5 and np.all(np.abs(sp[ramp:] - grade_nm) < 2.0), sp
 
 
 def test_ecu_timeout_mid_launch_is_safe_and_the_launch_completes():
