@@ -14,7 +14,7 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> dict:
     return run_bench(
-        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False),
+        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False, quality_seeds=(1,)),
         tmp_path_factory.mktemp("bench"),
         say=lambda _: None,
     )
@@ -58,3 +58,19 @@ def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protoco
 def test_bench_config_needs_at_least_one_speed_run() -> None:
     with pytest.raises(ValueError, match="speed_runs"):
         BenchConfig(speed_runs=0)
+
+
+def test_bench_measures_launch_quality_from_the_bus_logs(results) -> None:
+    quality = results["launch_quality"]
+    rows = quality["rows"]
+    assert [(r["scenario"], r["seed"]) for r in rows] == [("launch_flat", 1), ("launch_uphill", 1)]
+    for r in rows:
+        assert 0.8 < r["engagement_time_s"] < 2.5 and r["max_jerk_m_s3"] > 1.0, r
+        assert r["estimate_lag_steps"] == 0 and r["estimate_rms_nm"] < 2.5, r
+        assert r["torque_request_step_max_nm"] <= 20.0 + 1e-6 and r["stalled"] is False, r
+        assert r["meets_goals"] is True, r
+    assert quality["summary"]["launch_flat"]["runs"] == 1
+    text = table(results)
+    assert "launch_quality" in text and "| launch_uphill | 1 |" in text
+    with pytest.raises(ValueError, match="quality_seeds"):
+        BenchConfig(quality_seeds=[1, 2])

@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK
+from hil.cli.common import EXIT_OK, EXIT_USAGE
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
@@ -33,14 +33,28 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
     p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
+    p.add_argument(
+        "--quality-seeds",
+        type=int,
+        default=10,
+        help="launch quality of launch_flat and launch_uphill over seeds 1..N (0: skip; "
+        "default 10)",
+    )
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     from hil.paper.bench import BenchConfig, run_bench, table, write_bench
 
+    if args.quality_seeds < 0:
+        print(f"bench: --quality-seeds must be >= 0, got {args.quality_seeds}", file=sys.stderr)
+        return EXIT_USAGE
     config = BenchConfig(
-        scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs
+        scenario=args.scenario,
+        seed=args.seed,
+        cvxpy=not args.no_cvxpy,
+        runs=not args.no_runs,
+        quality_seeds=tuple(range(1, args.quality_seeds + 1)),
     )
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as work:
         results = run_bench(config, Path(work), say=lambda text: print(text, file=sys.stderr))

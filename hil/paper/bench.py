@@ -13,6 +13,11 @@ and the identification windows of every launch. On that data:
   of slip-phase samples (measured throwout position, measured slip, the TCU's torque estimate),
   each started from both bounds (the worst case), against the plant's true kiss-point.
 
+``launch_quality`` (`hil.paper.launch_quality`): launch_flat and launch_uphill over seeds 1-10
+with `hil sim`, from their bus logs: engagement time, max jerk, min engine speed, the lurch
+measure, the clutch-torque estimate's RMS, max and lag, the largest request step, each row
+against the goals.
+
 Besides, the rig's speed (`hil.paper.bench_speed`): ``sim_realtime_factor`` and
 ``lockstep_realtime_factor`` (medians of `BenchConfig.speed_runs` runs of launch_flat),
 ``codec_us_per_frame`` (one frame through `Sender.message` and `Receiver.accept`) and
@@ -57,6 +62,8 @@ from hil.paper.bench_speed import (
     sim_bus_log,
 )
 from hil.paper.kisspoint_lm import lm_kisspoint
+from hil.paper.launch_quality import SEEDS as QUALITY_SEEDS
+from hil.paper.launch_quality import launch_quality, quality_table
 from hil.scenario import load_scenario
 
 FAIL_MM = 0.05
@@ -73,8 +80,13 @@ class BenchConfig:
     """Also measure `hil sim` and the lockstep three-process run as multiples of real time."""
     speed_runs: int = SPEED_RUNS
     """Runs of each of them; the factors are the medians."""
+    quality_seeds: tuple[int, ...] = QUALITY_SEEDS
+    """Seeds of the launch_quality section (empty: no section)."""
 
     def __post_init__(self) -> None:
+        seeds = self.quality_seeds
+        if not (isinstance(seeds, tuple) and all(isinstance(x, int) for x in seeds)):
+            raise ValueError(f"BenchConfig.quality_seeds must be a tuple of ints, got {seeds!r}")
         if not (isinstance(self.speed_runs, int) and self.speed_runs >= 1):
             raise ValueError(
                 f"BenchConfig.speed_runs must be an integer >= 1, got {self.speed_runs!r}"
@@ -232,6 +244,11 @@ def run_bench(
     results.update(codec_us_per_frame(logged_frames(bus_log)))
     say("  hil --help")
     results.update(cli_help_s())
+    if config.quality_seeds:
+        say(f"  launch quality: hil sim, seeds {list(config.quality_seeds)}")
+        results["launch_quality"] = launch_quality(
+            workdir / "quality", seeds=config.quality_seeds, say=say
+        )
     results["scenario"] = config.scenario
     results["seed"] = config.seed
     results["machine"] = machine()
@@ -272,6 +289,9 @@ def table(results: dict[str, Any]) -> str:
             v = results[key]
             text = f"{key:32s} {v:.4g}" if isinstance(v, float) else f"{key:32s} {v}"
             rows.append(text + notes.get(key, ""))
+    if "launch_quality" in results:
+        rows += ["", "launch_quality (hil sim, bus logs decoded with the DBC):"]
+        rows.append(quality_table(results["launch_quality"]))
     return "\n".join(rows)
 
 

@@ -21,13 +21,18 @@ def main(argv: list[str]) -> int:
     import can
 
     t1 = time.perf_counter()
-    with can.Bus(interface="socketcan", channel=channel) as tx, \
-            can.Bus(interface="socketcan", channel=channel) as rx:
+    with (
+        can.Bus(interface="socketcan", channel=channel) as tx,
+        can.Bus(interface="socketcan", channel=channel) as rx,
+    ):
         t2 = time.perf_counter()
         trips = []
         for i in range(count):
-            sent = can.Message(arbitration_id=0x100 + (i % 16), is_extended_id=False,
-                               data=i.to_bytes(4, "little") + b"\xca\xfe\x00\x01")
+            sent = can.Message(
+                arbitration_id=0x100 + (i % 16),
+                is_extended_id=False,
+                data=i.to_bytes(4, "little") + b"\xca\xfe\x00\x01",
+            )
             start = time.perf_counter()
             tx.send(sent, timeout=1.0)
             got = rx.recv(timeout=2.0)
@@ -39,11 +44,15 @@ def main(argv: list[str]) -> int:
                 print(f"roundtrip: frame {i} differs: sent {sent}, received {got}")
                 return 1
     trips.sort()
-    print(f"roundtrip: {count} frames sent and received intact on socketcan {channel} "
-          f"(python-can {can.__version__})")
-    print(f"roundtrip: import can {1e3 * (t1 - t0):.0f} ms, open 2 buses {1e3 * (t2 - t1):.1f} ms,"
-          f" round trip median {1e6 * trips[len(trips) // 2]:.0f} us,"
-          f" max {1e6 * trips[-1]:.0f} us")
+    print(
+        f"roundtrip: {count} frames sent and received intact on socketcan {channel} "
+        f"(python-can {can.__version__})"
+    )
+    print(
+        f"roundtrip: import can {1e3 * (t1 - t0):.0f} ms, open 2 buses {1e3 * (t2 - t1):.1f} ms,"
+        f" round trip median {1e6 * trips[len(trips) // 2]:.0f} us,"
+        f" max {1e6 * trips[-1]:.0f} us"
+    )
     return 0
 
 
