@@ -6,7 +6,9 @@ works without code change. `resolve_bus` fills what was not given, in this order
 line, python-can's own configuration (``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``,
 ``~/.canrc``, ``/etc/can.conf``), then vcan0 if it exists, else the host-local udp_multicast bus.
 
-The udp_multicast bus always runs with ``hop_limit=0``: its datagrams never leave this host.
+The udp_multicast bus always runs with ``hop_limit=0``: its datagrams never leave this host. It
+is opened as `hil.udpbus.HostUdpBus`: python-can's bus with a leaner receive and a larger
+receive buffer.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from typing import Any
 import can
 import can.cli
 import can.util
+
+from hil.udpbus import HostUdpBus
 
 DEFAULT_SOCKETCAN_CHANNEL = "vcan0"
 DEFAULT_VIRTUAL_CHANNEL = "clutch-hil"
@@ -145,6 +149,8 @@ def resolve_bus(
 def open_bus(spec: BusSpec) -> can.BusABC:
     """Open `spec` as a python-can bus; a clear `BusConfigError` if the interface is unavailable."""
     try:
+        if spec.interface == "udp_multicast":  # python-can's bus, leaner receive, larger buffer
+            return HostUdpBus(**{k: v for k, v in spec.kwargs().items() if k != "interface"})
         return can.Bus(**spec.kwargs())
     except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
         hint = ""
@@ -154,6 +160,23 @@ def open_bus(spec: BusSpec) -> can.BusABC:
                 "`--interface udp_multicast` or `make test-vcan`"
             )
         raise BusConfigError(f"cannot open bus {spec.describe()}: {exc}{hint}") from exc
+
+
+PROCESS_LOCAL_INTERFACES = ("virtual",)
+"""python-can interfaces whose bus exists only inside one process."""
+
+
+def require_shared_bus(spec: BusSpec, what: str) -> BusSpec:
+    """`spec` if processes can share it, else a `BusConfigError` saying why not: `what` (e.g.
+    ``hil run``) starts processes, and python-can's virtual bus exists only inside one."""
+    if spec.interface in PROCESS_LOCAL_INTERFACES:
+        raise BusConfigError(
+            f"{what} starts processes, but python-can's {spec.interface!r} bus exists only "
+            "inside one process, so they would never hear each other; use `hil sim` for the "
+            "in-process run, or a bus that processes share (udp_multicast, the default without "
+            "vcan0, or socketcan)"
+        )
+    return spec
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -30,15 +30,24 @@ import numpy as np
 from firmware_sim._checks import (
     is_finite_number,
     require,
-    require_count,
-    require_non_negative,
     require_positive,
+    require_ranges,
+    with_ranges,
 )
 from firmware_sim.tcu.clutch_map import ClutchMapParams, clutch_capacity_nm, clutch_torque_kernel
 
 __all__ = ["ActuatorModelParams", "ClutchTorquePredictor"]
 
 
+@with_ranges(
+    {
+        "time_constant_s": (0.0, 1.0),  # 0 = no lag
+        "rate_limit_mm_s": (0.1, 10_000.0),
+        "substeps": (1, 100),
+        "position_gain": (0.0, 1.0),
+        "slip_min_rad_s": (0.0, 100.0),
+    }
+)
 @dataclass(frozen=True)
 class ActuatorModelParams:
     """The TCU's nominal model of the throwout-bearing actuator and of its use.
@@ -58,17 +67,7 @@ class ActuatorModelParams:
     slip_min_rad_s: float = 3.0
 
     def __post_init__(self) -> None:
-        require_non_negative("ActuatorModelParams.time_constant_s", self.time_constant_s)
-        require_positive("ActuatorModelParams.rate_limit_mm_s", self.rate_limit_mm_s)
-        require_count("ActuatorModelParams.substeps", self.substeps, 1)
-        gain = self.position_gain
-        require(
-            isinstance(gain, int | float) and 0.0 <= gain <= 1.0,
-            "ActuatorModelParams.position_gain",
-            gain,
-            "be in [0, 1]",
-        )
-        require_non_negative("ActuatorModelParams.slip_min_rad_s", self.slip_min_rad_s)
+        require_ranges(self)
 
 
 class ClutchTorquePredictor:

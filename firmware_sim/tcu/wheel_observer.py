@@ -27,12 +27,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_sim._checks import is_finite_number, require_non_negative, require_positive
+from firmware_sim._checks import (
+    is_finite_number,
+    require_positive,
+    require_ranges,
+    with_ranges,
+)
 from firmware_sim.tcu.driveline_model import DrivelineParams
 
 __all__ = ["WheelObserverParams", "WheelSpeedObserver"]
 
 
+@with_ranges(
+    {
+        "wheel_speed_noise_std_rad_s": (1e-6, 10.0),
+        "clutch_speed_noise_std_rad_s": (1e-6, 100.0),
+        "speed_process_std_rad_s": (0.0, 10.0),
+        "disturbance_rw_std_nm": (0.0, 10_000.0),
+        "standstill_rad_s": (0.0, 10.0),
+    }
+)
 @dataclass(frozen=True)
 class WheelObserverParams:
     """Noise figures of the wheel-speed observer.
@@ -51,11 +65,7 @@ class WheelObserverParams:
     standstill_rad_s: float = 0.15
 
     def __post_init__(self) -> None:
-        require_positive("wheel_speed_noise_std_rad_s", self.wheel_speed_noise_std_rad_s)
-        require_positive("clutch_speed_noise_std_rad_s", self.clutch_speed_noise_std_rad_s)
-        require_non_negative("speed_process_std_rad_s", self.speed_process_std_rad_s)
-        require_non_negative("disturbance_rw_std_nm", self.disturbance_rw_std_nm)
-        require_non_negative("standstill_rad_s", self.standstill_rad_s)
+        require_ranges(self)
 
 
 class WheelSpeedObserver:

@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, EXIT_USAGE
+from hil.cli.common import EXIT_OK, CliError, number_in, seed
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
@@ -30,12 +30,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default="repeated_launches",
         help="closed-loop data (default repeated_launches)",
     )
-    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
     p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
     p.add_argument(
         "--quality-seeds",
-        type=int,
+        type=number_in(0, 100, integer=True),
         default=10,
         help="launch quality of launch_flat and launch_uphill over seeds 1..N (0: skip; "
         "default 10)",
@@ -44,11 +44,28 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.paper.bench import BenchConfig, run_bench, table, write_bench
+    from hil.paper.bench import (
+        DEV_EXTRA,
+        BenchConfig,
+        missing_modules,
+        run_bench,
+        table,
+        write_bench,
+    )
+    from hil.scenario import ScenarioError, load_scenario
 
-    if args.quality_seeds < 0:
-        print(f"bench: --quality-seeds must be >= 0, got {args.quality_seeds}", file=sys.stderr)
-        return EXIT_USAGE
+    missing = missing_modules(cvxpy=not args.no_cvxpy)
+    if missing:
+        raise CliError(
+            f"the benchmark needs {' and '.join(missing)} (not installed here): "
+            f"pip install 'clutch-hil[{DEV_EXTRA}]' (in a source checkout: pip install -e "
+            f"'.[{DEV_EXTRA}]')"
+            + ("; or skip cvxpy with --no-cvxpy" if missing == ["cvxpy"] else "")
+        )
+    try:
+        load_scenario(args.scenario)
+    except ScenarioError as exc:
+        raise CliError(f"--scenario: {exc}") from None
     config = BenchConfig(
         scenario=args.scenario,
         seed=args.seed,

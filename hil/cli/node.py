@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil.cli.common import EXIT_OK, add_bus_arguments, add_scenario_arguments, load_scenario
+from hil.cli.common import (
+    EXIT_OK,
+    add_bus_arguments,
+    add_scenario_arguments,
+    load_scenario,
+    number_in,
+)
 
 NAME = "node"
 HELP = "run one node (ecu, tcu or plant) in this process on any bus"
@@ -27,10 +33,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
     )
     p.add_argument("--ready-file", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--start-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--idle-timeout",
-        type=float,
+        type=number_in(0.1, 86_400.0),
         default=30.0,
         metavar="S",
         help="lockstep followers: give up after S seconds without a tick (default 30)",
@@ -53,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         stats_path=args.stats,
         ready_path=args.ready_file,
+        start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
         idle_timeout_s=args.idle_timeout,
     )

@@ -1,4 +1,4 @@
-"""`hil sim`: the three nodes in one process on a virtual bus, stepped in lockstep order."""
+"""`hil sim`: the three nodes in one process on an in-process bus, stepped in lockstep order."""
 
 from __future__ import annotations
 
@@ -15,14 +15,14 @@ from hil.cli.common import (
 )
 
 NAME = "sim"
-HELP = "run a scenario in one process (virtual bus, stepped in order)"
+HELP = "run a scenario in one process (in-process bus, stepped in order)"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         NAME,
         help=HELP,
-        description="The same three nodes in one process on python-can's virtual bus, stepped in "
+        description="The same three nodes in one process on a copy-free in-process bus, stepped in "
         "lockstep order: the reference run and the fast path for sweeps.",
     )
     add_scenario_arguments(p)
@@ -31,12 +31,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.node import STEP_S
+    from hil.progress import ProgressLine
     from hil.run import simulate
 
     scenario = load_scenario(args)
     folder = run_dir(args, scenario.name)
-    print(f"sim: {scenario.name}, in-process on a virtual bus, folder {folder}", file=sys.stderr)
-    result = simulate(scenario, folder, seed=args.seed)
+    print(f"sim: {scenario.name}, in-process bus, folder {folder}", file=sys.stderr)
+    line = ProgressLine(sys.stderr)
+    result = simulate(
+        scenario,
+        folder,
+        seed=args.seed,
+        progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
+    )
+    line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
     )

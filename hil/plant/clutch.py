@@ -35,8 +35,10 @@ def cushion_force_n(
 
 def friction_coefficient(slip_rad_s: float, params: ClutchParams) -> float:
     """sat(mu - beta |w_fc|) of eq. (3) with sat limits [mu_sat_min, mu]."""
-    z = params.mu - params.beta_s_rad * abs(slip_rad_s)
-    return min(max(z, params.mu_sat_min), params.mu)
+    mu = params.mu
+    z = mu - params.beta_s_rad * abs(slip_rad_s)
+    z = params.mu_sat_min if z < params.mu_sat_min else z  # min(max(z, lo), mu), written out
+    return mu if mu < z else z
 
 
 def friction_radius_m(slip_rad_s: float, params: ClutchParams) -> float:
@@ -69,3 +71,30 @@ def slip_torque_nm(
 def lock_capacity_nm(x_to_mm: float, kiss_point_mm: float, params: ClutchParams) -> float:
     """Largest |T_fc| the locked clutch can hold: n R mu F_fc(x_to) [Nm] (eq. (1) at zero slip)."""
     return slip_torque_magnitude_nm(x_to_mm, 0.0, kiss_point_mm, params)
+
+
+def clutch_torques_nm(
+    x_to_mm: float, slip_rad_s: float, kiss_point_mm: float, params: ClutchParams
+) -> tuple[float, float]:
+    """(`slip_torque_magnitude_nm`, `lock_capacity_nm`) at one position, F_fc of (2) once."""
+    return ClutchTorques(params)(x_to_mm, slip_rad_s, kiss_point_mm)
+
+
+class ClutchTorques:
+    """`clutch_torques_nm` of one `ClutchParams`, its zero-slip factor n R_mu(0) computed once."""
+
+    __slots__ = ("params", "_n", "_n_r0")
+
+    def __init__(self, params: ClutchParams) -> None:
+        self.params = params
+        self._n = params.n_pairs
+        self._n_r0 = params.n_pairs * friction_radius_m(0.0, params)
+
+    def __call__(
+        self, x_to_mm: float, slip_rad_s: float, kiss_point_mm: float
+    ) -> tuple[float, float]:
+        p = self.params
+        force = cushion_force_n(x_to_mm, kiss_point_mm, p.close_point_mm, p.cushion_force_max_n)
+        if force == 0.0:  # open: both products are exactly zero
+            return 0.0, 0.0
+        return self._n * friction_radius_m(slip_rad_s, p) * force, self._n_r0 * force
