@@ -111,7 +111,7 @@ def test_wheel_observer_filters_the_sensor_noise_without_lag():
     times closer to the truth than the wheel sensor and does not lag the ramp."""
     driveline = DrivelineParams()
     params = WheelObserverParams()
-    obs = WheelSpeedObserver(params, driveline, DT)
+    obs = WheelSpeedObserver(params, driveline, DT, standstill_rad_s=0.15)
     rng = np.random.default_rng(4)
     r, j_v = driveline.total_ratio, driveline.j_v_kg_m2
     n = 200

@@ -127,7 +127,9 @@ class TcuApp:
         self._clutch = p.clutch_map
         self._kalman = ClutchTorqueKalman(p.estimator_params())
         self._torque_model = ClutchTorquePredictor(p.actuator, p.clutch_map, p.dt_s)
-        self._wheel_observer = WheelSpeedObserver(p.wheel_observer, p.driveline_params(), p.dt_s)
+        self._wheel_observer = WheelSpeedObserver(
+            p.wheel_observer, p.driveline_params(), p.dt_s, p.wheel_standstill_rad_s
+        )
         self._last_sample = (math.nan, math.nan)  # (slip, throwout position) of the last step
         self._ident = KissPointIdentifier(p.ident, self._clutch, p.kisspoint_initial_mm)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}

@@ -44,7 +44,6 @@ __all__ = ["WheelObserverParams", "WheelSpeedObserver"]
         "clutch_speed_noise_std_rad_s": (1e-6, 100.0),
         "speed_process_std_rad_s": (0.0, 10.0),
         "disturbance_rw_std_nm": (0.0, 10_000.0),
-        "standstill_rad_s": (0.0, 10.0),
     }
 )
 @dataclass(frozen=True)
@@ -55,31 +54,35 @@ class WheelObserverParams:
         defaults match the rig's, hil.plant NoiseParams).
     speed_process_std_rad_s: model error of (5) per frame on w_w.
     disturbance_rw_std_nm: change per frame of the unknown wheel torque d.
-    standstill_rad_s: a measured |w_w| below this is a standing wheel.
     """
 
     wheel_speed_noise_std_rad_s: float = 0.03
     clutch_speed_noise_std_rad_s: float = 0.3
     speed_process_std_rad_s: float = 0.002
     disturbance_rw_std_nm: float = 5.0
-    standstill_rad_s: float = 0.15
 
     def __post_init__(self) -> None:
         require_ranges(self)
 
 
 class WheelSpeedObserver:
-    """`update(wheel, clutch, T_fc, T_w) -> w_w` once per step (see the module doc).
+    """`update(wheel, clutch, T_fc, T_w) -> w_w` once per step (see the module doc); a
+    measured |w_w| below standstill_rad_s is a standing wheel.
 
     T_fc is the clutch torque over the frame that ends at this sample, T_w the load measured
     at the last sample (held over the frame).
     """
 
     def __init__(
-        self, params: WheelObserverParams, driveline: DrivelineParams, dt_s: float
+        self,
+        params: WheelObserverParams,
+        driveline: DrivelineParams,
+        dt_s: float,
+        standstill_rad_s: float,
     ) -> None:
         require_positive("dt_s", dt_s)
         self.params = params
+        self._standstill = standstill_rad_s
         j_v, r = driveline.j_v_kg_m2, driveline.total_ratio
         k = driveline.b_g_nm_s_rad * r * r / j_v
         a = math.exp(-k * dt_s)
@@ -119,7 +122,7 @@ class WheelSpeedObserver:
         values = (clutch_torque_nm, load)
         if (
             self._x is None
-            or abs(wheel_rad_s) < self.params.standstill_rad_s
+            or abs(wheel_rad_s) < self._standstill
             or not all(is_finite_number(v) for v in values)
         ):
             return self._restart(wheel_rad_s)
