@@ -5,7 +5,9 @@
 - the clutch-torque estimate (16b) against HIL_Truth.TrueClutchTorque while the clutch slips,
   the first grip included: RMS <= 2.5 Nm, max <= 8 Nm, the cross-correlation's peak at lag 0;
 - identification from the first slot: the first slot of a launch updates the kiss-point, and on
-  the hill its estimate is within 0.05 mm of the truth.
+  the hill its estimate is within 0.05 mm of the truth;
+- comfort without losing time: max jerk <= 10 m/s^3, engagement <= 1.5 s flat, <= 1.8 s on
+  the 8 % hill.
 
 Measured with the defaults (launch_flat seed 1, launch_uphill seed 2): the largest request step
 19.9 Nm, estimate RMS 1.6 / 1.6 Nm, max 4.1 / 4.7 Nm, lag 0; first-slot kiss-point error
@@ -122,3 +124,22 @@ def test_the_first_identification_slot_gives_a_usable_kiss_point(runs, name):
     assert abs(error) < FIRST_SLOT_ERROR_MAX_MM, report
     # The TCU started 0.3 mm off: the first slot is what corrected it.
     assert abs(estimate[first - 1] - true) > 0.2, report
+
+
+@pytest.mark.parametrize(
+    ("name", "engagement_max_s"), [("launch_flat", 1.5), ("launch_uphill", 1.8)]
+)
+def test_comfort_without_losing_time(runs, name, engagement_max_s):
+    """Max jerk (launch to lock-up + 1 s) <= 10 m/s^3 and the engagement within its goal, no
+    stall, from the bus log (seeds 1-10: the launch_quality section of `make bench`)."""
+    metrics = write_report(runs[name][0])
+    launch = metrics["launches"][0]
+    report = (
+        f"{name}: engagement {launch['engagement_time_s']:.2f} s, max jerk "
+        f"{launch['max_jerk_m_s3']:.1f} m/s^3, slip accel at lock-up "
+        f"{launch['slip_accel_at_lockup_rad_s2']:+.0f} rad/s^2"
+    )
+    print(report)
+    assert launch["engagement_time_s"] <= engagement_max_s, report
+    assert launch["max_jerk_m_s3"] <= 10.0, report
+    assert metrics["stalled"] is False and abs(launch["slip_accel_at_lockup_rad_s2"]) < 40.0
