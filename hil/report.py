@@ -25,6 +25,7 @@ from hil.metrics import (
     launch_metrics,
     request_figures,
 )
+from hil.phase import node_phases
 from hil.protocol import Decoded, Protocol
 from hil.values import ClutchState, RunState
 
@@ -39,6 +40,8 @@ class Trace:
     frames_logged: int
     frames_rejected: int
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    frame_times: list[tuple[float, str]] = field(default_factory=list)
+    """(timestamp, message name) of every decoded frame in log order (`hil.phase`)."""
 
     def get(self, message: str, signal: str) -> tuple[np.ndarray, np.ndarray]:
         data = self.series.get(message)
@@ -55,7 +58,10 @@ def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
     rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
     state = {"tick": -1}
 
+    frame_times: list[tuple[float, str]] = []
+
     def on_frame(where: str, frame: Decoded) -> None:
+        frame_times.append((frame.timestamp, frame.name))
         if isinstance(frame.message, HilTick):
             if frame.message.run_state is RunState.RUNNING:
                 state["tick"] = frame.message.step_index
@@ -75,6 +81,7 @@ def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
         summary.frames + summary.corrupt_lines,
         sum(summary.rejected.values()) + summary.corrupt_lines,
         dict(summary.rejected),
+        frame_times,
     )
 
 
@@ -240,6 +247,7 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         "deadline_misses": int(misses[-1]) if len(misses) else None,
         "qp_fallbacks": int(np.sum((qp == 1) | (qp == 2) | (qp == 4))) if len(qp) else None,
         **estimate_and_request_figures(trace),
+        "node_phases": {name: asdict(fig) for name, fig in node_phases(trace.frame_times).items()},
         "frames_logged": trace.frames_logged,
         "frames_rejected": trace.frames_rejected,
         "frames_rejected_by_reason": trace.rejected_by_reason,
@@ -429,4 +437,23 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
         f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
         f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected",
+        *_phase_lines(metrics.get("node_phases") or {}),
     ]
+
+
+def _phase_lines(phases: dict[str, Any]) -> list[str]:
+    """Realtime runs: each node's phase after the plant's step and its lost/doubled steps."""
+    if not phases or all(
+        p["periods_without"] == p["periods_with_more"] == 0 for p in phases.values()
+    ):
+        return []
+    parts = []
+    for name, p in phases.items():
+        share = p.get("same_step_input_share")
+        parts.append(
+            f"{name.split('_')[0]} +{p['phase_ms'][1]:.1f} ms (p5-p95 {p['phase_ms'][0]:.1f}-"
+            f"{p['phase_ms'][2]:.1f}), {p['periods_without']} lost / "
+            f"{p['periods_with_more']} doubled"
+            + ("" if share is None else f", {share:.0%} after the ECU's frame of its step")
+        )
+    return ["node phase           after the plant's step: " + "; ".join(parts)]

@@ -160,3 +160,25 @@ def test_request_figures_count_steps_and_bounds_of_active_requests_only():
     # steps between active neighbours: 19, 21.5, 15.5, 290; the jumps to/from mode 0 not
     assert fig.step_max_nm == pytest.approx(290.0) and fig.step_violations == 2
     assert fig.bound_violations == 1 and fig.active == 6
+
+
+def test_node_phases_count_lost_and_doubled_steps_and_the_input_order():
+    from hil.phase import node_phases
+
+    frames = []
+    for k in range(10):
+        t0 = k * 0.01
+        frames.append((t0, "HIL_Tick"))
+        if k == 5:  # the TCU's frame of period 4 slipped past the tick, before the ECU's
+            frames.append((t0 + 0.0001, "TCU_ClutchCmd"))
+        frames.append((t0 + 0.002, "ECU_EngineStatus"))
+        if k != 4:
+            frames.append((t0 + 0.004, "TCU_ClutchCmd"))
+    frames.append((0.1, "HIL_Tick"))
+    figures = node_phases(frames)
+    ecu, tcu = figures["ECU_EngineStatus"], figures["TCU_ClutchCmd"]
+    assert (ecu.periods_without, ecu.periods_with_one, ecu.periods_with_more) == (0, 10, 0)
+    assert ecu.phase_ms[1] == pytest.approx(2.0) and ecu.same_step_input_share is None
+    assert (tcu.periods_without, tcu.periods_with_one, tcu.periods_with_more) == (1, 8, 1)
+    assert tcu.phase_ms[1] == pytest.approx(4.0)
+    assert tcu.same_step_input_share == pytest.approx(9 / 10)
