@@ -22,7 +22,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "and the trust-region identification against Levenberg-Marquardt, side by side on the data of "
         "one closed-loop run; also hil sim and the lockstep three-process run as multiples of real "
         "time (medians of several runs), the cost of one frame through the protocol (encode, E2E, "
-        "check, decode) and the start-up time of `hil --help`. Prints a table and writes a JSON file.",
+        "check, decode), the start-up time of `hil --help` and the launch quality of launch_flat and "
+        "launch_uphill over seeds (hil sim, measured from the bus logs against the goals). Prints a "
+        "table and writes a JSON file.",
     )
     p.add_argument("--out", default="bench.json", help="JSON output (default bench.json)")
     p.add_argument(
