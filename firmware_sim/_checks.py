@@ -137,8 +137,8 @@ def with_ranges(ranges: Mapping[str, Range]) -> Callable[[_T], _T]:
         cls.RANGES = MappingProxyType(dict(ranges))  # type: ignore[attr-defined]
         lines = [f"    - {name}: {_range_text(r)}" for name, r in ranges.items()]
         doc = (cls.__doc__ or "").rstrip()
-        cls.__doc__ = f"{doc}\n\n    Accepted ranges (closed; checked at construction):\n" + "\n".join(
-            lines
+        cls.__doc__ = (
+            f"{doc}\n\n    Accepted ranges (closed; checked at construction):\n" + "\n".join(lines)
         )
         return cls
 

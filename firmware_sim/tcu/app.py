@@ -4,13 +4,20 @@
 `firmware_sim.tcu.input_check`):
 
 1. estimate the clutch torque T_fc with the Kalman filter on (4)/(16b) from the ECU's actual
-   engine torque and engine speed (`ClutchTorqueKalman`);
-2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to measured,
-   slip w_e - w_c, T_fc estimate) to `KissPointIdentifier`, which runs the trust region
-   (17)-(20) per slot of samples, warm-started from its last estimate;
+   engine torque and engine speed (`ClutchTorqueKalman`, delay-aware: the estimate is the mean
+   torque over the frame the speed sample closes, [t_k-1, t_k]; its known input besides the
+   engine torque is the change of the clutch torque that the TCU's own clutch command makes
+   through the actuator and the map, `ClutchTorquePredictor`, given after stage 4); the
+   wheel speed with the vehicle-side observer on (5) (`WheelSpeedObserver`);
+2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to, slip
+   w_e - w_c, T_fc estimate) over the same frame (x_to and slip the mean of this sample and
+   the last) to `KissPointIdentifier`, which runs the trust region (17)-(20) per slot of
+   samples, warm-started from its last estimate;
 3. the `Supervisor`: state, fault, launch references;
 4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
-   rewrites OSQP's P values) and the load torque T_w as measured disturbance;
+   rewrites OSQP's P values), the load torque T_w as measured disturbance and the plan's
+   feed-forward torques as input targets (`InputFeedForward`); in LAUNCH the clutch-torque
+   set-point rises by at most clutch_torque_rise_nm_per_step per step;
 5. the clutch map inverse of (1)-(2) turns the MPC's T_fc set-point into a throwout-bearing
    command with the identified kiss-point (this is how identification closes the loop); the
    engine torque set-point becomes the OVERRIDE torque request.
@@ -23,7 +30,13 @@ applied over [t_k, t_k+1] (T_e,k and the previous clutch set-point: the actuator
 new clutch command act mostly after t_k+1 too), so the MPC's first move is the input over
 [t_k+1, t_k+2]; (b) asks the ECU for the torque that its nominal lag turns into that first move
 in one step, R = T_e,k + (T_e* - T_e,k) / (1 - exp(-dt / lag)), which stays within the ECU's
-rate limit because |T_e* - T_e,k| <= 20 Nm by (12).
+rate limit because |T_e* - T_e,k| <= 20 Nm by (12). The request is what the TCU sends, so the
+limits (10) and (12) hold for it too: R_k within [-73, 320] Nm and within 20 Nm of the last
+request R_k-1 (less the request's resolution on the bus, so the rounded values keep it). Through
+the inversion these are bounds on T_e*, handed to the MPC as bounds on its first engine move
+(`LaunchMpc.solve(first_engine_bounds_nm=...)`), so the move is the optimum under them. The
+first request of a launch starts within 20 Nm of the torque the ECU applies, the hand-back
+(ENGAGED) within 20 Nm of the last request.
 
 The standing car: the Coulomb parts of (8) (rolling resistance, brake) hold a standing wheel
 but cannot push it backwards, which the linear model (5) cannot express. At standstill the
@@ -46,8 +59,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim._checks import is_finite_number, require
+from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
 from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
+from firmware_sim.tcu.feedforward import InputFeedForward
 from firmware_sim.tcu.input_check import InputCheck, InputDebounce, check_inputs
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
@@ -57,6 +72,7 @@ from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.references import ramp_towards
 from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
 from firmware_sim.tcu.tracking import TrackingMonitor
+from firmware_sim.tcu.wheel_observer import WheelSpeedObserver
 from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMode
 
 __all__ = ["TcuApp"]
@@ -81,6 +97,12 @@ class _Sensed:
     """T_fc of (16b), NaN while the ECU's frame is not usable."""
     slip_rad_s: float
     """w_e - w_c as measured."""
+    frame_slip_rad_s: float
+    """The slip over the last frame (the mean of this sample's and the last)."""
+    frame_throwout_mm: float
+    """The bearing position over the last frame (the mean of this sample's and the last)."""
+    wheel_speed_rad_s: float
+    """The wheel speed of the observer (`WheelSpeedObserver`; NaN without a measurement)."""
 
 
 @dataclass(frozen=True)
@@ -105,6 +127,11 @@ class TcuApp:
         self.params = p
         self._clutch = p.clutch_map
         self._kalman = ClutchTorqueKalman(p.estimator_params())
+        self._torque_model = ClutchTorquePredictor(p.actuator, p.clutch_map, p.dt_s)
+        self._wheel_observer = WheelSpeedObserver(
+            p.wheel_observer, p.driveline_params(), p.dt_s, p.wheel_standstill_rad_s
+        )
+        self._last_sample = (math.nan, math.nan)  # (slip, throwout position) of the last step
         self._ident = KissPointIdentifier(p.ident, self._clutch, p.kisspoint_initial_mm)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
         self._mpc = LaunchMpc(p.driveline_params(), p.mpc, self._weights[MpcPhase.SLIP])
@@ -120,6 +147,7 @@ class TcuApp:
         self._tfc_sp_nm = 0.0
         self._te_sp_nm = math.nan
         self._request_nm = 0.0
+        self._request_active = False  # the last step sent a torque request (mode not NONE)
         self._handback_done = True
         self._qp_fallback = False
         self._last_mpc: MpcSolution | None = None
@@ -131,6 +159,9 @@ class TcuApp:
         self._clutch_gate_open = False
         # reference sample times: now, and the predicted outputs y(1..P) at t_k+2 .. t_k+P+1
         self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc.prediction_horizon + 2)]
+        # the inputs u(0..P-1) act over [t_k+1+i, t_k+2+i]: their targets at the midpoints
+        self._input_offsets_s = p.dt_s * (1.5 + np.arange(p.mpc.prediction_horizon))
+        self._feedforward = InputFeedForward(p.driveline_params(), p.mpc)
         self._ref_now = (0.0, 0.0)
         self._state_commands = {
             TcuState.IDLE: self._idle,
@@ -199,12 +230,19 @@ class TcuApp:
         sup = self._supervise(inputs, sensed, tracking)
         self._qp_fallback = False
         self._te_sp_nm = math.nan
+        p = self.params
+        standstill = abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s
+        slew = p.kisspoint_slew_standstill_mm_s if standstill else p.kisspoint_slew_mm_s
         self._kiss_used_mm = ramp_towards(
-            self._kiss_used_mm,
-            self._ident.estimate_mm,
-            self.params.kisspoint_slew_mm_s * self.params.dt_s,
+            self._kiss_used_mm, self._ident.estimate_mm, slew * p.dt_s
         )
         commands = self._state_commands[sup.state](inputs, sensed, sup)
+        self._kalman.set_increment(
+            self._torque_model.increment_nm(self._x_cmd_mm, self._kiss_used_mm, sensed.slip_rad_s)
+        )
+        self._request_active = commands.torque_request_mode is not TorqueRequestMode.NONE
+        if self._request_active:
+            self._request_nm = commands.torque_request_nm
         return self._outputs(sensed, sup, commands)
 
     def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> _Sensed:
@@ -216,14 +254,35 @@ class TcuApp:
         else:
             self._kalman.reset()
             engine_speed, torque = w_e, math.nan
-        return _Sensed(check, time_s, engine_speed, torque, w_e - w_c)
+        slip, x_to = w_e - w_c, _number(inputs.throwout_pos_mm)
+        self._torque_model.observe(x_to)
+        last_slip, last_x = self._last_sample
+        self._last_sample = (slip, x_to)
+        wheel = self._wheel_observer.update(
+            _number(inputs.wheel_speed_rad_s) if inputs.driveline_valid else math.nan,
+            w_c,
+            torque,
+            _number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan,
+        )
+        # NaN if either sample is missing: such a frame is not used by the identification
+        return _Sensed(
+            check,
+            time_s,
+            engine_speed,
+            torque,
+            slip,
+            0.5 * (slip + last_slip),
+            0.5 * (x_to + last_x),
+            wheel,
+        )
 
     def _identify(self, inputs: TcuInputs, sensed: _Sensed) -> None:
-        """Stage 2: identification on the slip-phase samples (the position measured now
-        results from the previous step's command, in the previous step's state)."""
+        """Stage 2: identification on the slip-phase frames (the frame that ends now results
+        from the previous step's command, in the previous step's state): the torque estimate
+        is the frame's mean, and so are the position and slip it is paired with."""
         if self._supervisor.state in MPC_PHASE and sensed.check.ok:
             result = self._ident.add_sample(
-                inputs.throwout_pos_mm, sensed.slip_rad_s, sensed.torque_estimate_nm
+                sensed.frame_throwout_mm, sensed.frame_slip_rad_s, sensed.torque_estimate_nm
             )
             if result is not None:
                 self._ident_result = result
@@ -272,11 +331,12 @@ class TcuApp:
     def _slip_phase(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
         """LAUNCH, LOCKUP: the MPC (4) and the clutch map inverse (5); OVERRIDE request."""
         p = self.params
-        sol = self._run_mpc(inputs, sup, sensed)
-        self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         te_now = inputs.engine_torque_nm
+        req_lo, req_hi = self._request_window(te_now)
+        sol = self._run_mpc(inputs, sup, sensed, self._first_move_bounds(te_now, req_lo, req_hi))
+        self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
-        request = min(max(request, p.mpc.engine_torque_min_nm), p.mpc.engine_torque_max_nm)
+        request = min(max(request, req_lo), req_hi)
         self._x_cmd_mm = float(
             throwout_for_torque_mm(
                 self._tfc_sp_nm,
@@ -296,9 +356,37 @@ class TcuApp:
             clutch_speed_ref_rad_s=min(self._ref_now[1], _SPEED_REF_MAX_RAD_S),
         )
 
+    def _request_window(self, te_now: float) -> tuple[float, float]:
+        """Where this step's torque request may lie: (10) and within the rate (12) of the last
+        request (of the applied torque if none was sent), less the bus resolution."""
+        p = self.params
+        step = p.mpc.engine_torque_rate_max_nm_per_step - p.torque_request_resolution_nm
+        origin = self._request_nm if self._request_active else te_now
+        lo = max(origin - step, p.mpc.engine_torque_min_nm)
+        hi = min(origin + step, p.mpc.engine_torque_max_nm)
+        if lo > hi:  # the origin is outside (10): the nearest bound
+            lo = hi = min(max(origin, p.mpc.engine_torque_min_nm), p.mpc.engine_torque_max_nm)
+        return lo, hi
+
+    def _first_move_bounds(
+        self, te_now: float, req_lo: float, req_hi: float
+    ) -> tuple[float, float]:
+        """The request window through the ECU's lag: the range of first engine moves T_e*
+        whose request lies in [req_lo, req_hi], met with the rate window T_e,k +- 20 Nm of (12)
+        (the nearest point of that window if they do not meet, e.g. after the ECU's idle floor
+        has raised the torque)."""
+        g = self._lag_gain
+        lo, hi = te_now + g * (req_lo - te_now), te_now + g * (req_hi - te_now)
+        rate = self.params.mpc.engine_torque_rate_max_nm_per_step
+        r_lo, r_hi = te_now - rate, te_now + rate
+        if lo > r_hi or hi < r_lo:
+            lo = hi = r_hi if lo > r_hi else r_lo
+        return max(lo, r_lo), min(hi, r_hi)
+
     def _engaged(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
         """ENGAGED: clutch ramped closed, torque request ramped to the driver's demand."""
         p = self.params
+        window = self._request_window(inputs.engine_torque_nm)
         if sup.entered:
             # Bumpless hand-back: start from the torque the ECU applies now.
             self._request_nm = inputs.engine_torque_nm
@@ -310,6 +398,8 @@ class TcuApp:
         if not self._handback_done:
             demand = inputs.driver_torque_demand_nm
             self._request_nm = ramp_towards(self._request_nm, demand, p.handback_rate_nm_s * p.dt_s)
+            # within the rate (12) of the last request (the launch's, in the first step)
+            self._request_nm = min(max(self._request_nm, window[0]), window[1])
             if abs(self._request_nm - demand) <= p.handback_tol_nm:
                 self._handback_done = True
             else:
@@ -337,12 +427,18 @@ class TcuApp:
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
         return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
-    def _run_mpc(self, inputs: TcuInputs, sup: SupervisorOutputs, sensed: _Sensed) -> MpcSolution:
+    def _run_mpc(
+        self,
+        inputs: TcuInputs,
+        sup: SupervisorOutputs,
+        sensed: _Sensed,
+        first_bounds: tuple[float, float],
+    ) -> MpcSolution:
         """The MPC from the state predicted to t_k+1 (module doc); sets the set-points."""
         p = self.params
         assert sup.phase is not None and sup.plan is not None
         self._mpc.set_weights(self._weights[sup.phase])
-        wheel = inputs.wheel_speed_rad_s
+        wheel = sensed.wheel_speed_rad_s
         load = inputs.load_torque_nm
         standstill = abs(wheel) < p.wheel_standstill_rad_s
         if standstill:
@@ -358,6 +454,7 @@ class TcuApp:
         r_e, r_c = sup.plan.references(sensed.time_s + self._ref_offsets_s)
         self._ref_now = (float(r_e[0]), float(r_c[0]))
         reference = np.column_stack([r_e[1:], r_c[1:] / p.total_ratio])
+        targets = self._feedforward.targets(sup.plan, sensed.time_s + self._input_offsets_s, load)
         self._last_problem = MpcProblem(
             self._weights[sup.phase],
             (float(x_next[0]), float(x_next[1])),
@@ -365,14 +462,26 @@ class TcuApp:
             load,
             reference,
             self._mpc_fresh,
+            first_bounds,
+            targets,
         )
         self._mpc_fresh = False
         # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
-        sol = self._mpc.solve(x_next, (te_now, self._tfc_sp_nm), load, reference)
+        sol = self._mpc.solve(
+            x_next,
+            (te_now, self._tfc_sp_nm),
+            load,
+            reference,
+            targets,
+            first_engine_bounds_nm=first_bounds,
+        )
         self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.
-        self._tfc_sp_nm = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
+        tfc = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
+        if p.clutch_torque_rise_nm_per_step > 0.0 and sup.state is TcuState.LAUNCH:
+            tfc = min(tfc, self._tfc_sp_nm + p.clutch_torque_rise_nm_per_step)
+        self._tfc_sp_nm = tfc
         return sol
 
     # -- stage 5: the outputs ---------------------------------------------------------------------

@@ -27,6 +27,7 @@ from firmware_sim._checks import (
     require_ranges,
     with_ranges,
 )
+from firmware_sim.tcu.clutch_dynamics import ActuatorModelParams
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.driveline_model import (
     NOMINAL_VEHICLE_MASS_KG,
@@ -36,6 +37,7 @@ from firmware_sim.tcu.driveline_model import (
 from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
 from firmware_sim.tcu.kisspoint import IdentParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights
+from firmware_sim.tcu.wheel_observer import WheelObserverParams
 
 __all__ = ["TcuParams"]
 
@@ -53,16 +55,19 @@ _POSITIVE = (
     "close_rate_mm_s",
     "handback_rate_nm_s",
     "kisspoint_slew_mm_s",
+    "kisspoint_slew_standstill_mm_s",
     "idle_speed_rad_s",
 )
 _NON_NEGATIVE = (
     "rolling_coefficient",
     "ecu_torque_lag_s",
+    "torque_request_resolution_nm",
     "standby_gap_mm",
     "plan_freeze_s",
     "launch_pedal_min_pct",
     "launch_min_slip_rad_s",
     "clutch_gate_slip_rad_s",
+    "clutch_torque_rise_nm_per_step",
     "launch_brake_release_pct",
     "brake_abort_pct",
     "lockup_push_rad_s2",
@@ -86,7 +91,13 @@ _COUNTS = (
     "qp_fault_steps",
     "input_debounce_steps",
 )
-_NESTED = {"clutch_map": ClutchMapParams, "ident": IdentParams, "mpc": MpcParams}
+_NESTED = {
+    "clutch_map": ClutchMapParams,
+    "actuator": ActuatorModelParams,
+    "wheel_observer": WheelObserverParams,
+    "ident": IdentParams,
+    "mpc": MpcParams,
+}
 
 
 _PCT = (0.0, 100.0)
@@ -108,9 +119,11 @@ _TCU_RANGES = {
     "est_speed_process_std_rad_s": (0.0, 10.0),
     "est_initial_torque_std_nm": (0.0, 5000.0),
     "est_initial_rate_std_nm_s": (0.0, 50_000.0),
+    "est_increment_error_fraction": (0.0, 10.0),
     # identification
     "kisspoint_initial_mm": (0.0, 50.0),
     "kisspoint_slew_mm_s": (0.01, 1000.0),
+    "kisspoint_slew_standstill_mm_s": (0.01, 1000.0),
     # MPC weights (15)
     **{
         f"w_{phase}_{name}": (0.0, 1e4)
@@ -127,6 +140,7 @@ _TCU_RANGES = {
         )
     },
     "ecu_torque_lag_s": (0.0, 1.0),
+    "torque_request_resolution_nm": (0.0, 10.0),
     # supervisor
     "idle_speed_rad_s": (30.0, 200.0),
     "standby_gap_mm": (0.0, 10.0),
@@ -141,6 +155,7 @@ _TCU_RANGES = {
     "launch_pedal_min_pct": _PCT,
     "launch_min_slip_rad_s": (0.0, 500.0),
     "clutch_gate_slip_rad_s": (0.0, 500.0),
+    "clutch_torque_rise_nm_per_step": (0.0, 1000.0),  # 0 = no limit
     "launch_brake_release_pct": _PCT,
     "brake_abort_pct": _PCT,
     "lockup_entry_slip_rad_s": (0.0, 500.0),
@@ -163,8 +178,6 @@ _TCU_RANGES = {
     "fault_recover_steps": (1, 10_000),
     "qp_fault_steps": (1, 10_000),
     "input_debounce_steps": (1, 100),
-    "actuator_time_constant_s": (0.0, 1.0),
-    "actuator_rate_mm_s": (1.0, 10_000.0),
     "tracking_tolerance_mm": (0.05, 10.0),
     "tracking_time_s": (0.01, 10.0),
 }
@@ -186,13 +199,17 @@ class TcuParams:
 
     Estimator (16b) (Kalman filter on [w_e, T_fc(, dT_fc/dt)]): est_*, the noise and model
     fields of `EstimatorParams` (their defaults are that class's); the engine model (J_ef, b_e)
-    and the sample time are the nominal driveline's and dt_s.
+    and the sample time are the nominal driveline's and dt_s. The clutch torque's known change
+    per frame (the FRAME_MEAN model's input) comes from the clutch commands through the nominal
+    actuator, actuator, an `ActuatorModelParams` (``[tcu.actuator]``, see
+    `firmware_sim.tcu.clutch_dynamics`).
 
     Identification (17)-(20): kisspoint_initial_mm is the estimate the TCU starts from (its
     stored value); ident, an `IdentParams` (``[tcu.ident]``), whose x_cls is the clutch map's
     unless it sets its own. The clutch map inverse follows a new estimate at most
     kisspoint_slew_mm_s (a jump of the kiss-point used by the inverse would be a step of the
-    clutch torque, i.e. a jerk).
+    clutch torque, i.e. a jerk), or kisspoint_slew_standstill_mm_s while the wheel stands (a
+    held car does not feel it: a hill start corrects its kiss-point before it moves off).
 
     MPC (9)-(15): mpc, an `MpcParams` (``[tcu.mpc]``): horizons, limits of (10)-(14), slack
     weight rho_eps, solver settings; its dt_s must be the TCU's. Weights per phase (the diagonals of W_y, W_u, W_du of (15), entering squared):
@@ -200,11 +217,25 @@ class TcuParams:
     w_<phase>_clutch_torque [1/Nm] (input weights), w_<phase>_engine_torque_rate,
     w_<phase>_clutch_torque_rate [1/Nm] (input-rate weights), w_<phase>_slip_speed,
     w_<phase>_slip_speed_rate [1/(rad/s)] (slip-speed error and its change per step, the
-    lock-up terms of `firmware_sim.tcu.mpc`); <phase> is `launch` (slip) or `lockup`.
+    lock-up terms of `firmware_sim.tcu.mpc`); <phase> is `launch` (slip) or `lockup`. The input
+    weights pull the moves towards the plan's feed-forward torques
+    (`firmware_sim.tcu.feedforward`), so the launch is as smooth as its plan.
+    clutch_torque_rise_nm_per_step: in LAUNCH the clutch-torque set-point rises by at most this
+    per step (0: no limit). The vehicle's jerk in the slip phase is R_w r1 rd / J_v times the
+    clutch torque's rate (1.5 Nm per step: 4.9 m/s^3), and a kiss-point not yet identified
+    makes the real torque rise faster than its set-point at the first grip; on a hill the
+    pre-load against the grade becomes a ramp, which spreads the first identification slot
+    over the positions it needs (excitation). Falling torque is not limited.
+
+    Vehicle side: the MPC starts from the wheel speed of `WheelSpeedObserver` (Kalman filter
+    on (5) with the clutch-torque estimate, the measured load, the wheel- and the clutch-speed
+    sensors), wheel_observer, a `WheelObserverParams` (``[tcu.wheel_observer]``).
 
     ECU, nominal (the TCU compensates the delay of its torque request through the ECU):
     ecu_torque_lag_s is the ECU's torque build-up lag (0: none, the request is the set-point);
-    the build-up rate limit is mpc.engine_torque_rate_max_nm_per_step.
+    the build-up rate limit is mpc.engine_torque_rate_max_nm_per_step, which the request itself
+    keeps too, less torque_request_resolution_nm (the resolution it is sent with, the DBC's
+    TorqueRequest factor), so that the rounded requests on the bus keep it.
 
     Supervisor (see `firmware_sim.tcu.supervisor`):
     - idle_speed_rad_s: the ECU's idle speed (the launch starts from it);
@@ -252,11 +283,10 @@ class TcuParams:
       debounce count reaches this (+1 per invalid step, -1 per valid one, as opendbc counts bad
       counters); until then its last valid values stand in (`tcu.input_check.InputDebounce`).
       With the receiver's 3-cycle timeout, 4 makes a fault of 7 consecutive lost frames;
-    - actuator_time_constant_s / actuator_rate_mm_s: the nominal throwout actuator (first-order
-      lag with a rate limit) that the command-tracking monitor expects the bearing to follow;
     - tracking_tolerance_mm / tracking_time_s: the measured bearing position further than the
       tolerance from that expectation for longer than the time is an ACTUATOR_TRACKING fault
-      (`tcu.tracking.TrackingMonitor`).
+      (`tcu.tracking.TrackingMonitor`), which expects the bearing to follow the nominal
+      actuator of `actuator` (first-order lag with a rate limit, [tcu.actuator]);
 
     The firmware keeps no wall-clock figures: the node that runs it measures the step time.
     """
@@ -281,13 +311,18 @@ class TcuParams:
     est_speed_noise_std_rad_s: float = EstimatorParams.speed_noise_std_rad_s
     est_torque_rw_std_nm: float = EstimatorParams.torque_rw_std_nm
     est_torque_rate_rw_std_nm_s: float = EstimatorParams.torque_rate_rw_std_nm_s
+    est_increment_error_fraction: float = EstimatorParams.increment_error_fraction
     est_speed_process_std_rad_s: float = EstimatorParams.speed_process_std_rad_s
     est_initial_torque_std_nm: float = EstimatorParams.initial_torque_std_nm
     est_initial_rate_std_nm_s: float = EstimatorParams.initial_rate_std_nm_s
+    actuator: ActuatorModelParams = field(default_factory=ActuatorModelParams)
+    wheel_observer: WheelObserverParams = field(default_factory=WheelObserverParams)
 
     # -- identification (17)-(20) ---------------------------------------------------------------
     kisspoint_initial_mm: float = 4.5
     kisspoint_slew_mm_s: float = 3.0
+    kisspoint_slew_standstill_mm_s: float = 30.0
+    clutch_torque_rise_nm_per_step: float = 1.5
     ident: IdentParams = field(default_factory=IdentParams)
 
     # -- MPC (9)-(15) ---------------------------------------------------------------------------
@@ -296,8 +331,8 @@ class TcuParams:
     # weights, slip (launch) phase
     w_launch_engine_speed: float = 1.0
     w_launch_wheel_speed: float = 15.0
-    w_launch_engine_torque: float = 0.0
-    w_launch_clutch_torque: float = 0.0
+    w_launch_engine_torque: float = 0.1
+    w_launch_clutch_torque: float = 0.3
     w_launch_engine_torque_rate: float = 0.1
     w_launch_clutch_torque_rate: float = 0.4
     w_launch_slip_speed: float = 0.0
@@ -305,8 +340,8 @@ class TcuParams:
     # weights, lock-up phase (no-lurch: slip speed and its rate to zero together)
     w_lockup_engine_speed: float = 0.2
     w_lockup_wheel_speed: float = 3.0
-    w_lockup_engine_torque: float = 0.0
-    w_lockup_clutch_torque: float = 0.0
+    w_lockup_engine_torque: float = 0.3
+    w_lockup_clutch_torque: float = 0.3
     w_lockup_engine_torque_rate: float = 0.1
     w_lockup_clutch_torque_rate: float = 0.2
     w_lockup_slip_speed: float = 3.0
@@ -314,13 +349,14 @@ class TcuParams:
 
     # -- ECU (nominal) --------------------------------------------------------------------------
     ecu_torque_lag_s: float = 0.02
+    torque_request_resolution_nm: float = 0.1
 
     # -- supervisor -----------------------------------------------------------------------------
     idle_speed_rad_s: float = 83.8
     standby_gap_mm: float = 0.3
     launch_speed_min_rad_s: float = 100.0
     launch_speed_max_rad_s: float = 260.0
-    engagement_time_max_s: float = 1.8
+    engagement_time_max_s: float = 1.7
     engagement_time_min_s: float = 0.8
     engine_rise_time_s: float = 0.35
     clutch_jerk_time_s: float = 0.4
@@ -333,10 +369,10 @@ class TcuParams:
     brake_abort_pct: float = 5.0
     lockup_entry_slip_rad_s: float = 20.0
     lockup_lead_s: float = 0.2
-    lockup_push_rad_s2: float = 10.0
+    lockup_push_rad_s2: float = 5.0
     lockup_push_max_rad_s: float = 1.0
     lock_slip_tol_rad_s: float = 2.5
-    lock_slip_mean_tol_rad_s: float = 0.3
+    lock_slip_mean_tol_rad_s: float = 0.15
     lock_detect_steps: int = 6
     lockup_timeout_s: float = 1.0
     closed_margin_mm: float = 0.5
@@ -351,8 +387,6 @@ class TcuParams:
     fault_recover_steps: int = 5
     qp_fault_steps: int = 5
     input_debounce_steps: int = 4
-    actuator_time_constant_s: float = 0.020
-    actuator_rate_mm_s: float = 200.0
     tracking_tolerance_mm: float = 1.0
     tracking_time_s: float = 0.15
 
@@ -426,6 +460,12 @@ class TcuParams:
             clutch.stroke_max_mm - clutch.x_cls_mm,
             strict=False,
         )
+        require_below(
+            "TcuParams.torque_request_resolution_nm",
+            self.torque_request_resolution_nm,
+            "mpc.engine_torque_rate_max_nm_per_step",
+            self.mpc.engine_torque_rate_max_nm_per_step,
+        )
         self.estimator_params()
         self.driveline_params()
         for phase in MpcPhase:
@@ -467,6 +507,7 @@ class TcuParams:
             speed_noise_std_rad_s=self.est_speed_noise_std_rad_s,
             torque_rw_std_nm=self.est_torque_rw_std_nm,
             torque_rate_rw_std_nm_s=self.est_torque_rate_rw_std_nm_s,
+            increment_error_fraction=self.est_increment_error_fraction,
             speed_process_std_rad_s=self.est_speed_process_std_rad_s,
             model=self.est_model,
             initial_torque_std_nm=self.est_initial_torque_std_nm,

@@ -1,7 +1,7 @@
 """Command-tracking monitor of the throwout actuator: does the bearing follow the TCU's command?
 
 The TCU knows its own commands and the nominal actuator (a first-order lag with a rate limit,
-`TcuParams.actuator_time_constant_s` / `actuator_rate_mm_s`). From the commands it predicts
+`TcuParams.actuator`: time_constant_s, rate_limit_mm_s). From the commands it predicts
 where the bearing should be and compares the measured position (PLANT_Driveline
 ThrowoutPosMeas) with it. A measured position outside the band for longer than
 `tracking_time_s` is an ACTUATOR_TRACKING fault: an actuator that is stuck, hijacked by another
@@ -30,9 +30,9 @@ class TrackingMonitor:
     def __init__(self, params: TcuParams) -> None:
         require(isinstance(params, TcuParams), "params", params, "be a TcuParams")
         h = params.dt_s / SUBSTEPS
-        tau = params.actuator_time_constant_s
+        tau = params.actuator.time_constant_s
         self._alpha = 1.0 if tau == 0.0 else -math.expm1(-h / tau)
-        self._max_move = params.actuator_rate_mm_s * h
+        self._max_move = params.actuator.rate_limit_mm_s * h
         self._tol = params.tracking_tolerance_mm
         self._limit = max(1, math.ceil(params.tracking_time_s / params.dt_s - 1e-9))
         self._expected: float | None = None

@@ -8,7 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, CliError, seed
+from hil.cli.common import EXIT_OK, CliError, number_in, seed
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
@@ -22,7 +22,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "and the trust-region identification against Levenberg-Marquardt, side by side on the data of "
         "one closed-loop run; also hil sim and the lockstep three-process run as multiples of real "
         "time (medians of several runs), the cost of one frame through the protocol (encode, E2E, "
-        "check, decode) and the start-up time of `hil --help`. Prints a table and writes a JSON file.",
+        "check, decode), the start-up time of `hil --help` and the launch quality of launch_flat and "
+        "launch_uphill over seeds (hil sim, measured from the bus logs against the goals). Prints a "
+        "table and writes a JSON file.",
     )
     p.add_argument("--out", default="bench.json", help="JSON output (default bench.json)")
     p.add_argument(
@@ -33,6 +35,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--seed", type=seed, default=1)
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
     p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
+    p.add_argument(
+        "--quality-seeds",
+        type=number_in(0, 100, integer=True),
+        default=10,
+        help="launch quality of launch_flat and launch_uphill over seeds 1..N (0: skip; "
+        "default 10)",
+    )
     return p
 
 
@@ -60,7 +69,11 @@ def run(args: argparse.Namespace) -> int:
     except ScenarioError as exc:
         raise CliError(f"--scenario: {exc}") from None
     config = BenchConfig(
-        scenario=args.scenario, seed=args.seed, cvxpy=not args.no_cvxpy, runs=not args.no_runs
+        scenario=args.scenario,
+        seed=args.seed,
+        cvxpy=not args.no_cvxpy,
+        runs=not args.no_runs,
+        quality_seeds=tuple(range(1, args.quality_seeds + 1)),
     )
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as work:
         results = run_bench(config, Path(work), say=lambda text: print(text, file=sys.stderr))
