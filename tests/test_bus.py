@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import can
 import pytest
@@ -113,6 +114,16 @@ def test_unavailable_socketcan_channel_is_a_clear_error() -> None:
         open_bus(resolve_bus("socketcan", "nosuchcan9"))
 
 
+def _rmem_max() -> int:
+    try:
+        return int(Path("/proc/sys/net/core/rmem_max").read_text())
+    except (OSError, ValueError):
+        return 0
+
+
+@pytest.mark.skipif(
+    _rmem_max() < 4 * 1024 * 1024, reason="net.core.rmem_max below 4 MiB caps the receive buffer"
+)
 def test_udp_bus_buffers_a_burst_far_beyond_the_kernel_default(udp_spec) -> None:
     """A receiver kept off the CPU (a loaded host) must not lose frames: 3000 frames sent while
     nobody reads all arrive (the default buffer held about 250)."""
