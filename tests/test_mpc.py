@@ -587,3 +587,18 @@ def test_weights_reject_bad_values(kwargs: dict, name: str) -> None:
 def test_params_reject_bad_values(kwargs: dict, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         MpcParams(**kwargs)
+
+
+@pytest.mark.parametrize("dt", [0.001, 0.01, 0.05])
+def test_discretize_is_scipys_zero_order_hold_bit_for_bit(driveline: DrivelineParams, dt) -> None:
+    """The model (9) without importing scipy.signal: the same bits as its cont2discrete."""
+    import scipy.signal
+
+    from firmware_sim.tcu.driveline_model import continuous_matrices
+
+    a_c, b_c = continuous_matrices(driveline)
+    a_ref, b_ref, _, _, _ = scipy.signal.cont2discrete(
+        (a_c, b_c, np.eye(2), np.zeros((2, 3))), dt, method="zoh"
+    )
+    a_d, b_d = discretize(driveline, dt)
+    assert np.array_equal(a_d, a_ref) and np.array_equal(b_d, b_ref)

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
+import scipy.linalg
 
 from firmware_sim._checks import require_non_negative, require_positive
 
@@ -135,7 +135,10 @@ def discretize(params: DrivelineParams, dt_s: float = 0.01) -> tuple[np.ndarray,
     """
     require_positive("dt_s", dt_s)
     a_c, b_c = continuous_matrices(params)
-    a_d, b_d, _, _, _ = scipy.signal.cont2discrete(
-        (a_c, b_c, np.eye(2), np.zeros((2, 3))), dt_s, method="zoh"
-    )
-    return np.asarray(a_d, dtype=float), np.asarray(b_d, dtype=float)
+    # exp(dt [[A, B], [0, 0]]) = [[A_d, B_d], [0, I]]: the zero-order hold, computed as
+    # scipy.signal.cont2discrete(..., method="zoh") does (same bits), without importing
+    # scipy.signal (0.6 s of every node's start-up)
+    n, m = a_c.shape[0], b_c.shape[1]
+    em = np.vstack((np.hstack((a_c, b_c)), np.hstack((np.zeros((m, n)), np.zeros((m, m))))))
+    ms = scipy.linalg.expm(dt_s * em)[:n, :]
+    return np.asarray(ms[:, :n], dtype=float), np.asarray(ms[:, n:], dtype=float)
