@@ -166,6 +166,14 @@ class HilTruth(CanMessage):
     engagement_index: int = signal("EngagementIndex")
 
 
+@dataclass(frozen=True, slots=True)
+class HilLogAck(CanMessage):
+    """The recorder of a lockstep run holds every frame of step `step_index` (`hil.runlog`)."""
+
+    NAME: ClassVar[str] = "HIL_LogAck"
+    step_index: int = signal("StepIndex")
+
+
 #: Every typed message, by DBC message name.
 MESSAGE_TYPES: dict[str, type[CanMessage]] = {
     cls.NAME: cls
@@ -182,5 +190,6 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         TcuIdentStatus,
         TcuDiag,
         HilTruth,
+        HilLogAck,
     )
 }

@@ -31,12 +31,13 @@ import numpy as np
 
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.inbox import TIMEOUT_CYCLES, Inbox
-from hil.messages import HilTick
+from hil.messages import HilLogAck, HilTick
 from hil.protocol import Decoded, Protocol, Receiver, Sender
 from hil.values import RunState
 from hil.wiring import SATURATED
 
 TICK = HilTick.NAME
+LOG_ACK = HilLogAck.NAME
 
 __all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
@@ -90,6 +91,9 @@ class NodeStats:
 
 class Node:
     """A node on a bus. Drive it with `run` (own process) or `poll`/`master_*` (in-process)."""
+
+    wait_log_ack = False
+    """Lockstep master: also wait for the recorder's HIL_LogAck of each step (`hil.runlog`)."""
 
     def __init__(
         self,
@@ -223,6 +227,8 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
+        if self.wait_log_ack:
+            self._replies.add(LOG_ACK)
         self.send([HilTick(k, RunState.RUNNING)])
         self._tick_time = time.monotonic()
 
@@ -240,7 +246,9 @@ class Node:
                     return False
                 continue
             decoded = self.handle(msg)
-            if decoded is not None:
+            if decoded is not None and (
+                decoded.name != LOG_ACK or decoded.message.step_index == self.step_index
+            ):
                 self._replies.discard(decoded.name)
         return True
 

@@ -15,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -31,9 +30,10 @@ from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.node import STEP_S, TICK, Node
+from hil.node import STEP_S, Node
 from hil.progress import ProgressLine
-from hil.protocol import FrameError, Protocol
+from hil.protocol import Protocol
+from hil.runlog import RunRecorder
 from hil.scenario import Scenario, load_scenario
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
@@ -80,12 +80,14 @@ def run_node(
     start_path: str | os.PathLike[str] | None = None,
     exit_with_parent: bool = False,
     idle_timeout_s: float = 30.0,
+    log_ack: bool = False,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
     `ready_path` is written once the node listens; with `start_path` the node then waits until
     that file exists before it runs (the parent's go for the plant, once the followers listen;
-    at most `idle_timeout_s`).
+    at most `idle_timeout_s`). `log_ack`: a lockstep plant also waits for the recorder's
+    HIL_LogAck of each step (`hil.runlog`).
     """
     protocol = Protocol()
     adapter = build_adapter(role, scenario, seed)
@@ -99,6 +101,7 @@ def run_node(
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Node(adapter, bus, protocol, clock)
+        node.wait_log_ack = log_ack
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()
@@ -291,49 +294,6 @@ class _HookedBus:
 
 
 # -- three node processes -------------------------------------------------------------------------
-class _Yield(can.Listener):
-    """Lowers the priority of the thread that records the bus (the notifier's), at its first frame.
-
-    The recorder is off the lockstep's critical path (plant -> ECU -> TCU -> plant): on a host
-    with fewer cores than busy processes it should get the CPU after the nodes. Its lag is
-    absorbed by the enlarged receive buffer (`hil.udpbus.UDP_RECEIVE_BUFFER_BYTES`).
-    """
-
-    def __init__(self, nice: int = 10) -> None:
-        self.nice = nice
-        self._done = False
-
-    def on_message_received(self, msg: can.Message) -> None:  # noqa: ARG002
-        if not self._done:
-            self._done = True
-            try:  # Linux: a per-thread nice value
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-            except (AttributeError, OSError):
-                pass  # not supported here: the recorder simply keeps its priority
-
-
-class _Progress(can.Listener):
-    """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
-
-    def __init__(self, protocol: Protocol) -> None:
-        self.tick_id = protocol.spec(TICK).frame_id
-        self.protocol = protocol
-        self.step = -1
-        self.finished = threading.Event()
-        """Set at the tick that ends the run (RunState 1)."""
-
-    def on_message_received(self, msg: can.Message) -> None:
-        if msg.arbitration_id == self.tick_id:
-            try:
-                signals = self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals
-            except FrameError:
-                return  # counted by the report, which decodes the log
-            if int(signals["RunState"]) == 1:
-                self.finished.set()
-            else:
-                self.step = int(signals["StepIndex"])
-
-
 def node_command(
     role: str,
     spec: BusSpec,
@@ -345,6 +305,7 @@ def node_command(
     stats: Path,
     ready: Path,
     start: Path | None = None,
+    log_ack: bool = False,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
     cmd += [
@@ -359,6 +320,8 @@ def node_command(
     ]
     if start is not None:
         cmd += ["--start-file", str(start)]
+    if log_ack:
+        cmd += ["--log-ack"]
     cmd += ["--exit-with-parent"]
     for item in overrides:
         cmd += ["--set", item]
@@ -388,7 +351,7 @@ def run_processes(
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(Protocol())
+    lockstep = clock == "lockstep"
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
@@ -396,9 +359,9 @@ def run_processes(
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(open_bus(spec)))
-        recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
-        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)
-        stack.callback(notifier.stop)
+        recorder = stack.enter_context(
+            RunRecorder(bus, run_dir / "bus.log", Protocol(), lockstep=lockstep)
+        )
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
@@ -418,6 +381,7 @@ def run_processes(
                     stats=nodes_dir / f"{role}.json",
                     ready=ready,
                     start=go if role == "plant" else None,
+                    log_ack=lockstep and role == "plant",
                 )
                 console = stack.enter_context(open(nodes_dir / f"{role}.txt", "wb"))  # noqa: SIM115
                 children[role] = subprocess.Popen(
@@ -429,10 +393,10 @@ def run_processes(
                 )
             go.write_text("")
             start = time.monotonic()
-            _supervise(children, progress, total_steps, out, nodes_dir)
+            _supervise(children, recorder, total_steps, out, nodes_dir)
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
-            progress.finished.wait(RECORDER_DRAIN_S)
+            recorder.finished.wait(RECORDER_DRAIN_S)
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
@@ -441,7 +405,9 @@ def run_processes(
         path = nodes_dir / f"{role}.json"
         if path.exists():
             stats[role] = json.loads(path.read_text())
-    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, stats)
+    if recorder.errors:
+        stats["recorder"] = {"rx_errors": dict(recorder.errors)}
+    return RunResult(run_dir, recorder.step + 1, recorder.frames, wall, stats)
 
 
 def _tail(path: Path, n: int = 5) -> str:
@@ -470,7 +436,7 @@ def _wait_ready(
 
 def _supervise(
     children: dict[str, subprocess.Popen[bytes]],
-    progress: _Progress,
+    progress: RunRecorder,
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,

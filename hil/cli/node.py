@@ -36,6 +36,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--start-file", default=None, help=argparse.SUPPRESS)
     p.add_argument("--exit-with-parent", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
+        "--log-ack",
+        action="store_true",
+        help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
+    )
+    p.add_argument(
         "--idle-timeout",
         type=number_in(0.1, 86_400.0),
         default=30.0,
@@ -63,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
         start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
         idle_timeout_s=args.idle_timeout,
+        log_ack=args.log_ack,
     )
     print(
         f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "

@@ -1,0 +1,178 @@
+"""The recorder of `hil run`: every frame of the run in the log, also on a loaded host.
+
+Two threads: the receive thread reads the bus (never blocked by the file) and hands each frame
+to the writer thread through a queue; the writer writes the log. In lockstep the receive thread
+also knows, from the DBC (`hil.logaudit.StepSchedule`), which frames each step holds; once it
+has all of step k it sends ``HIL_LogAck(k)`` (node LOGGER), which the plant waits for with its
+other replies before step k+1: the rig cannot run ahead of its log. In realtime nothing can
+hold the rig; losses are counted from the log afterwards (`hil.logaudit.LogAudit`).
+
+Lockstep logs carry the simulated time, as `hil sim` writes them: step k's j-th frame at
+k * 10 ms + j * 10 us, frames in the order of their step (written two steps behind the newest,
+so a late reply of the previous step still lands in its place). Realtime logs keep the
+receive time. The recorder's own acknowledgements are not logged.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import queue
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import can
+
+from hil.inbox import STEP_S
+from hil.logaudit import StepSchedule, StepTracker
+from hil.messages import HilLogAck
+from hil.protocol import Protocol, Sender
+from hil.values import RunState
+
+FRAME_SPACING_S = 1e-5
+"""Simulated time between two frames of one step in a lockstep log (as `hil sim`)."""
+RECEIVE_POLL_S = 0.05
+ERROR_BACKOFF_S = 0.01
+WRITER_NICE = 10
+"""The writer thread's nice value: off the critical path, it yields the CPU to the nodes."""
+
+
+class RunRecorder:
+    """Records `bus` into `path` (any python-can log format) with a receive and a writer thread."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        path: str | os.PathLike[str],
+        protocol: Protocol,
+        *,
+        lockstep: bool,
+        channel_label: str = "can0",
+    ) -> None:
+        self.bus = bus
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.lockstep = lockstep
+        self.schedule = StepSchedule(protocol)
+        self.tracker = StepTracker(self.schedule)
+        self._sender = Sender(protocol)
+        self._ack_id = protocol.spec(HilLogAck.NAME).frame_id
+        kwargs = {"channel": channel_label} if self.path.suffix.lower() == ".log" else {}
+        self._writer = can.Logger(self.path, **kwargs)
+        self._file = getattr(self._writer, "file", None)
+        self._queue: queue.SimpleQueue[tuple[int, can.Message] | None] = queue.SimpleQueue()
+        self._held: dict[int, set[str]] = {}
+        self._stop = threading.Event()
+        self.finished = threading.Event()
+        """Set once the plant's last tick (RunState 1) is recorded."""
+        self.step = -1
+        """The newest step of the plant's ticks."""
+        self.frames = 0
+        self.acks_sent = 0
+        self.errors: Counter[str] = Counter()
+        """Receive and send errors by kind (the recording goes on)."""
+        self._threads = [
+            threading.Thread(target=self._receive, name="recorder-rx", daemon=True),
+            threading.Thread(target=self._write, name="recorder-writer", daemon=True),
+        ]
+        self._started = False
+
+    def start(self) -> RunRecorder:
+        for thread in self._threads:
+            thread.start()
+        self._started = True
+        return self
+
+    def stop(self) -> None:
+        """Stop receiving, write what is queued and close the log."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._started:
+            self._threads[0].join(5.0)
+            self._queue.put(None)
+            self._threads[1].join(30.0)
+        self._writer.stop()
+
+    def __enter__(self) -> RunRecorder:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # -- receive thread -------------------------------------------------------------------------
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(RECEIVE_POLL_S)
+            except (can.CanError, OSError, ValueError) as exc:
+                self.errors[type(exc).__name__] += 1
+                time.sleep(ERROR_BACKOFF_S)
+                continue
+            if msg is not None and msg.arbitration_id != self._ack_id:
+                self._on_frame(msg)
+
+    def _on_frame(self, msg: can.Message) -> None:
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            self._queue.put((max(self.tracker.last_tick, 0), msg))
+            return
+        placed = self.tracker.place(msg.arbitration_id, bytes(msg.data))
+        self._queue.put((placed.step, msg))
+        if placed.tick is not None:
+            if placed.tick.run_state is RunState.FINISHED:
+                self.finished.set()
+            else:
+                self.step = placed.tick.step_index
+        if self.lockstep and placed.name in self.schedule.period_steps:
+            self._hold(placed.step, placed.name)
+
+    def _hold(self, step: int, name: str) -> None:
+        held = self._held.setdefault(step, set())
+        held.add(name)
+        if held >= self.schedule.expected(step):
+            del self._held[step]
+            for old in [k for k in self._held if k < step - 1]:
+                del self._held[old]  # a step that never completed: the log audit reports it
+            try:
+                self.bus.send(self._sender.message(HilLogAck(step)))
+                self.acks_sent += 1
+            except (can.CanError, OSError) as exc:
+                self.errors[f"ack {type(exc).__name__}"] += 1
+
+    # -- writer thread --------------------------------------------------------------------------
+    def _write(self) -> None:
+        try:  # Linux: a per-thread nice value
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
+        except (AttributeError, OSError):
+            pass
+        buckets: dict[int, list[can.Message]] = {}
+        newest = -1
+        while (item := self._queue.get()) is not None:
+            step, msg = item
+            if not self.lockstep:
+                self._emit(msg)
+                continue
+            buckets.setdefault(step, []).append(msg)
+            if step > newest:
+                newest = step
+                for k in sorted(k for k in buckets if k < newest - 1):
+                    self._emit_step(k, buckets.pop(k))
+        for k in sorted(buckets):
+            self._emit_step(k, buckets.pop(k))
+
+    def _emit_step(self, step: int, frames: list[can.Message]) -> None:
+        for j, msg in enumerate(frames):
+            msg = copy.copy(msg)
+            msg.timestamp = step * STEP_S + j * FRAME_SPACING_S
+            self._emit(msg, copied=True)
+
+    def _emit(self, msg: can.Message, *, copied: bool = False) -> None:
+        if msg.channel is not None:  # the writer's channel label, not the transport's address
+            msg = msg if copied else copy.copy(msg)
+            msg.channel = None
+        self._writer.on_message_received(msg)
+        self.frames += 1
+        if self._file is not None and self._queue.empty():
+            self._file.flush()
