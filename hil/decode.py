@@ -21,7 +21,8 @@ from typing import TextIO
 import can
 from can.io.canutils import CanutilsLogReader
 
-from hil.protocol import Decoded, Protocol, Receiver
+from hil.logaudit import Completeness, LogAudit
+from hil.protocol import Decoded, FrameError, Protocol, Receiver, RejectReason
 from hil.protocol.e2e import COUNTER_SIGNAL
 
 
@@ -44,10 +45,16 @@ class DecodeSummary:
     corrupt_lines: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     truncated: bool = False
+    completeness: Completeness | None = None
+    """What the log lacks, by step and alive counter (`hil.logaudit`)."""
+
+    @property
+    def lost(self) -> int:
+        return self.completeness.lost_frames if self.completeness else 0
 
     @property
     def problems(self) -> int:
-        return self.corrupt_lines + sum(self.rejected.values()) + int(self.truncated)
+        return self.corrupt_lines + sum(self.rejected.values()) + int(self.truncated) + self.lost
 
     def text(self) -> str:
         parts = [f"{self.frames} frames", f"{self.decoded} decoded"]
@@ -56,7 +63,10 @@ class DecodeSummary:
         parts += [f"{n} {reason}" for reason, n in sorted(self.rejected.items())]
         if self.truncated:
             parts.append("file truncated or corrupt")
-        return ", ".join(parts)
+        text = ", ".join(parts)
+        if self.completeness is not None and self.completeness.first_step is not None:
+            text += "; " + self.completeness.text()
+        return text
 
 
 def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[str, can.Message | LogProblem]]:
@@ -137,12 +147,16 @@ def decode_log(
     messages: Iterable[str] | None = None,
     on_frame: Callable[[str, Decoded], None] | None = None,
     on_problem: Callable[[LogProblem], None] | None = None,
+    audit: LogAudit | None = None,
 ) -> DecodeSummary:
     """Decode every frame of a log; call `on_frame` for good frames and `on_problem` for bad ones.
 
-    `messages` restricts the output to these message names (all are still checked). Raises
-    `LogReadError` if the file holds no readable frame at all.
+    `messages` restricts the output to these message names (all are still checked). Every
+    well-formed frame (a counter out of sequence included: it is in the log) goes to `audit`
+    (default: a `LogAudit` with the first tick as the first step), whose result is the
+    summary's `completeness`. Raises `LogReadError` if the file holds no readable frame at all.
     """
+    audit = audit if audit is not None else LogAudit(protocol)
     wanted = set(messages) if messages else None
     receiver = Receiver(protocol, protocol.specs, resync_frames=2)  # a log may hold a restart
     summary = DecodeSummary()
@@ -163,15 +177,28 @@ def decode_log(
             error = receiver.last_error
             reason = error.reason.value if error else "unknown"
             summary.rejected[reason] += 1
+            if error is not None and error.reason is RejectReason.COUNTER_SEQUENCE:
+                _audit_raw(audit, protocol, item)
             if on_problem:
                 on_problem(LogProblem(where, str(error)))
             continue
         summary.decoded += 1
+        audit.add(decoded.frame_id, bytes(item.data), decoded.counter)
         if on_frame and (wanted is None or decoded.name in wanted):
             on_frame(where, decoded)
     if not readable:
         raise LogReadError(f"{path}: no readable CAN frame (empty, garbage or wrong format)")
+    summary.completeness = audit.finish()
     return summary
+
+
+def _audit_raw(audit: LogAudit, protocol: Protocol, msg: can.Message) -> None:
+    """A frame rejected for its counter only is still a frame the log holds."""
+    try:
+        decoded = protocol.decode(msg.arbitration_id, bytes(msg.data))
+    except FrameError:
+        return
+    audit.add(decoded.frame_id, bytes(msg.data), decoded.counter)
 
 
 class FrameFormatter:

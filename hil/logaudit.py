@@ -34,6 +34,8 @@ from hil.values import RunState
 RIG_NODES = ("PLANT", "ECU", "TCU")
 """The nodes whose frames a run's log must hold (the LOGGER's acknowledgements are not among them)."""
 MASTER = "PLANT"
+FAULTS_FILE = "faults.jsonl"
+"""A run's fault record: one JSON line per frame its fault injection withheld or replaced."""
 
 
 class StepSchedule:
@@ -59,38 +61,53 @@ class StepSchedule:
 
 @dataclass
 class Placed:
-    """A frame placed on the step axis: its step, and for a tick its StepIndex and RunState."""
+    """A frame placed on the step axis: its step, name (None: not a DBC message), for a tick its
+    message, and what the caller passed with it (`item`)."""
 
     step: int
     name: str | None
     tick: HilTick | None = None
+    item: Any = None
 
 
 class StepTracker:
-    """Places frames in log (or receive) order on the steps of the plant's ``HIL_Tick``."""
+    """Places frames in log (or receive) order on the steps of the plant's ``HIL_Tick``.
+
+    A frame of the plant belongs to the next tick's step: it is held until that tick comes (so
+    a gap in the log cannot shift it), then returned with the tick; the ECU's and the TCU's
+    frames belong to the last tick's step and are returned at once.
+    """
 
     def __init__(self, schedule: StepSchedule) -> None:
         self.schedule = schedule
         self.last_tick = -1
-        self._names = {
-            schedule.protocol.spec(n).frame_id: n for n in schedule.protocol.specs
-        }
+        self._names = {schedule.protocol.spec(n).frame_id: n for n in schedule.protocol.specs}
+        self._pending: list[Placed] = []
 
-    def place(self, frame_id: int, data: bytes) -> Placed:
+    def feed(self, frame_id: int, data: bytes, item: Any = None) -> list[Placed]:
+        """The frames placed by this one, in order (none while a plant frame waits for its tick)."""
         name = self._names.get(frame_id)
         if frame_id == self.schedule.tick_id:
             try:
                 tick = self.schedule.protocol.decode(frame_id, data).message
             except FrameError:
-                return Placed(max(self.last_tick, 0), None)
+                return [Placed(max(self.last_tick, 0), None, None, item)]
             assert isinstance(tick, HilTick)
             if tick.run_state is RunState.FINISHED:
-                return Placed(max(self.last_tick, 0), name, tick)
+                return [*self.flush(), Placed(max(self.last_tick, 0), name, tick, item)]
             self.last_tick = tick.step_index
-            return Placed(tick.step_index, name, tick)
+            placed = [Placed(tick.step_index, p.name, None, p.item) for p in self._pending]
+            self._pending = []
+            return [*placed, Placed(tick.step_index, name, tick, item)]
         if name in self.schedule.master_names:
-            return Placed(self.last_tick + 1, name)
-        return Placed(max(self.last_tick, 0), name)
+            self._pending.append(Placed(self.last_tick + 1, name, None, item))
+            return []
+        return [Placed(max(self.last_tick, 0), name, None, item)]
+
+    def flush(self) -> list[Placed]:
+        """The plant frames still waiting for a tick, at the step after the last tick."""
+        placed, self._pending = self._pending, []
+        return placed
 
 
 def ranges(steps: Iterable[int]) -> list[list[int]]:
@@ -132,9 +149,7 @@ class Completeness:
     def as_dict(self) -> dict[str, Any]:
         return {
             "log_complete": self.complete,
-            "steps_logged": None
-            if self.first_step is None
-            else [self.first_step, self.last_step],
+            "steps_logged": None if self.first_step is None else [self.first_step, self.last_step],
             "lost_frames": self.lost_frames,
             "lost_frames_by_message": dict(sorted(self.lost_by_message.items())),
             "missing_steps": self.missing_steps,
@@ -150,13 +165,14 @@ class Completeness:
             return f"log complete: {span}"
         parts = [f"{span}: {self.lost_frames} frames lost"]
         if self.missing_steps:
-            parts.append("missing steps " + _ranges_text(self.missing_steps))
+            parts.append("missing steps " + ranges_text(self.missing_steps))
         if self.injected_steps:
-            parts.append("injected gaps " + _ranges_text(self.injected_steps))
+            parts.append("injected gaps " + ranges_text(self.injected_steps))
         return ("log incomplete: " if not self.complete else "log complete: ") + ", ".join(parts)
 
 
-def _ranges_text(items: list[list[int]], limit: int = 8) -> str:
+def ranges_text(items: list[list[int]], limit: int = 8) -> str:
+    """Closed step ranges as text: ``1-3, 7``."""
     text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in items[:limit])
     return text + (f" (+{len(items) - limit} more)" if len(items) > limit else "")
 
@@ -190,29 +206,31 @@ class LogAudit:
             return False
         return self.lockstep or name in s.master_names or name in s.protected
 
-    def add(self, frame_id: int, data: bytes, counter: int | None) -> Placed:
+    def add(self, frame_id: int, data: bytes, counter: int | None) -> None:
         """One frame whose CRC and ranges are good (its counter may be out of sequence)."""
-        placed = self.tracker.place(frame_id, data)
+        for placed in self.tracker.feed(frame_id, data, counter):
+            self._count(placed)
+
+    def _count(self, placed: Placed) -> None:
         name = placed.name
         if placed.tick is not None:
             if placed.tick.run_state is RunState.RUNNING:
                 self._ticks.append(placed.tick.step_index)
-            return placed
+            return
         if name is None or not self.audited(name):
-            return placed
-        step = placed.step
+            return
+        step, counter = placed.step, placed.item
         self._first.setdefault(name, step)
         previous = self._last.get(name)
         self._last[name] = (step, counter)
         if previous is not None:
             period = self.schedule.period_steps[name]
             n = _frames_elapsed(step - previous[0], period, previous[1], counter)
-            self._missing.setdefault(name, []).extend(
-                previous[0] + i * period for i in range(1, n)
-            )
-        return placed
+            self._missing.setdefault(name, []).extend(previous[0] + i * period for i in range(1, n))
 
     def finish(self) -> Completeness:
+        for placed in self.tracker.flush():
+            self._count(placed)
         if not self._ticks:
             return Completeness(None, None, unaudited=self._unaudited())
         first = self._ticks[0] if self.first_step is None else self.first_step
@@ -266,6 +284,6 @@ def _frames_elapsed(steps: int, period: int, c0: int | None, c1: int | None) -> 
     if residue > COUNTER_MODULO // 2:
         residue -= COUNTER_MODULO
     n = estimate + residue
-    while n < 1:
-        n += COUNTER_MODULO
+    if n < 1:  # the same step (a repeat or a reordering), or a counter that wrapped
+        return n + COUNTER_MODULO if estimate >= 1 else 0
     return n

@@ -17,6 +17,7 @@ import numpy as np
 
 from hil.decode import decode_log
 from hil.inbox import STEP_S
+from hil.logaudit import FAULTS_FILE, Completeness, LogAudit, ranges_text
 from hil.messages import HilTick
 from hil.metrics import LaunchSignals, Series, launch_metrics
 from hil.protocol import Decoded, Protocol
@@ -31,6 +32,7 @@ class Trace:
     frames_logged: int
     frames_rejected: int
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    completeness: Completeness | None = None
 
     def get(self, message: str, signal: str) -> tuple[np.ndarray, np.ndarray]:
         data = self.series.get(message)
@@ -42,7 +44,9 @@ class Trace:
         return message in self.series and len(self.series[message]["t_s"]) > 0
 
 
-def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
+def load_trace(
+    log_path: str | os.PathLike[str], protocol: Protocol, audit: LogAudit | None = None
+) -> Trace:
     plant_messages = set(protocol.sent_by("PLANT")) - {HilTick.NAME}
     rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
     state = {"tick": -1}
@@ -55,7 +59,7 @@ def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
         step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
         rows.setdefault(frame.name, []).append((max(step, 0) * STEP_S, frame.signals))
 
-    summary = decode_log(log_path, protocol, on_frame=on_frame)
+    summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit)
     series = {}
     for name, items in rows.items():
         cols = {"t_s": np.array([t for t, _ in items])}
@@ -67,6 +71,7 @@ def load_trace(log_path: str | os.PathLike[str], protocol: Protocol) -> Trace:
         summary.frames + summary.corrupt_lines,
         sum(summary.rejected.values()) + summary.corrupt_lines,
         dict(summary.rejected),
+        summary.completeness,
     )
 
 
@@ -144,12 +149,45 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
     )
 
 
+def _withhold_cut_launches(
+    launches: list[dict[str, Any]], gaps: list[list[int]], end_s: float
+) -> list[str]:
+    """Null the figures of every launch whose window a gap of the log cuts; return the reasons.
+
+    A launch's window runs from the step before its request (without it the rising edge itself
+    may be lost) to the next request or the end of the log.
+    """
+    reasons = []
+    for i, launch in enumerate(launches):
+        k0 = round(launch["request_time_s"] / STEP_S) - 1
+        t1 = launches[i + 1]["request_time_s"] if i + 1 < len(launches) else end_s
+        k1 = round(t1 / STEP_S)
+        cut = [g for g in gaps if g[0] <= k1 and g[1] >= k0]
+        if not cut:
+            continue
+        text = ", ".join(f"{a}-{b}" for a, b in cut)
+        reason = f"launch {launch['index']}: frames missing in steps {text}"
+        for key in launch:
+            if key not in ("index", "request_time_s"):
+                launch[key] = None
+        launch["withheld"] = reason
+        reasons.append(reason)
+    return reasons
+
+
 def compute_metrics(trace: Trace) -> dict[str, Any]:
+    """The run's figures; a launch that a gap of the log cuts has its figures withheld (null,
+    with the reason), and so have the sums over the whole log."""
     signals = launch_signals(trace)
     launches = [
         {k: v for k, v in asdict(m).items() if k != "min_position_m"}
         for m in (launch_metrics(signals) if signals is not None else [])
     ]
+    completeness = trace.completeness
+    gaps = completeness.gap_steps() if completeness is not None else []
+    end_s = float(signals.t_s[-1]) if signals is not None and len(signals.t_s) else 0.0
+    withheld = _withhold_cut_launches(launches, gaps, end_s)
+    whole = [x for x in launches if "withheld" not in x]
     first = launches[0] if launches else {}
     _, stalled = trace.get("HIL_Truth", "Stalled")
     _, we = trace.get("ECU_EngineStatus", "EngineSpeed")
@@ -165,17 +203,23 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
     def num(values: np.ndarray, fn: Any) -> float | None:
         return float(fn(values)) if len(values) else None
 
-    jerks = [x["max_jerk_m_s3"] for x in launches]
+    jerks = [x["max_jerk_m_s3"] for x in whole]
     k_true = float(kiss_true[-1]) if len(kiss_true) else None
     k_est = float(kiss_est[-1]) if len(kiss_est) else None
     return {
         "engagement_time_s": first.get("engagement_time_s"),
-        "lockup_reached": bool(launches) and all(np.isfinite(x["lockup_time_s"]) for x in launches),
+        "lockup_reached": (
+            bool(launches) and all(np.isfinite(x["lockup_time_s"]) for x in launches)
+        )
+        if not withheld
+        else None,
         "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
         "min_engine_speed_rad_s": num(we, np.min),
         "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
-        "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S) if len(tfc) else None,
+        "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S)
+        if len(tfc) and not gaps
+        else None,
         "kisspoint_true_mm": k_true,
         "kisspoint_estimate_mm": k_est,
         "kisspoint_error_mm": (k_est - k_true)
@@ -194,6 +238,8 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         if trace.has("HIL_Truth")
         else None,
         "launches": launches,
+        **(completeness.as_dict() if completeness is not None else {"log_complete": None}),
+        "figures_withheld": withheld + (["dissipated_energy_j: the log has gaps"] if gaps else []),
     }
 
 
@@ -289,7 +335,13 @@ def write_report(
     """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics."""
     run_dir = Path(run_dir)
     protocol = protocol or Protocol()
-    trace = load_trace(run_dir / "bus.log", protocol)
+    audit = LogAudit(
+        protocol,
+        lockstep=run_clock(run_dir) == "lockstep",
+        first_step=0,
+        injected=injected_gaps(run_dir),
+    )
+    trace = load_trace(run_dir / "bus.log", protocol, audit)
     metrics = compute_metrics(trace)
     nodes = {}
     for path in sorted((run_dir / "nodes").glob("*.json")):
@@ -313,6 +365,32 @@ def write_report(
     metrics = _json_safe(metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     return metrics
+
+
+def run_clock(run_dir: Path) -> str | None:
+    """The clock of a run folder (provenance.json, else a node's statistics); None if unknown."""
+    candidates = [run_dir / "provenance.json", *sorted((run_dir / "nodes").glob("*.json"))]
+    for path in candidates:
+        try:
+            clock = json.loads(path.read_text()).get("clock")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if clock in ("lockstep", "realtime"):
+            return str(clock)
+    return None
+
+
+def injected_gaps(run_dir: Path) -> list[tuple[int, str]]:
+    """(step, message) of every frame the run's fault injection kept from the log on purpose."""
+    path = run_dir / FAULTS_FILE
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        record = json.loads(line)
+        if record.get("node") == "recorder" and record.get("action") == "dropped":
+            out.append((int(record["step"]), str(record["message"])))
+    return out
 
 
 def _json_safe(value: Any) -> Any:
@@ -340,5 +418,22 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"kiss-point           estimate {f('kisspoint_estimate_mm', '{:.3f}', ' mm')}, true {f('kisspoint_true_mm', '{:.3f}', ' mm')}, error {f('kisspoint_error_mm', '{:+.3f}', ' mm')}",
         f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
         f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
-        f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected",
+        f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected, {metrics.get('lost_frames')} lost",
+        *_log_lines(metrics),
     ]
+
+
+def _log_lines(metrics: dict[str, Any]) -> list[str]:
+    if metrics.get("log_complete") is not False and not metrics.get("injected_gap_steps"):
+        return []
+    lines = []
+    if metrics.get("log_complete") is False:
+        lines.append(
+            f"LOG INCOMPLETE       missing steps {ranges_text(metrics.get('missing_steps') or [])}"
+        )
+    if metrics.get("injected_gap_steps"):
+        lines.append(
+            f"injected gaps        steps {ranges_text(metrics['injected_gap_steps'])} (fault injection)"
+        )
+    lines += [f"withheld             {reason}" for reason in metrics.get("figures_withheld", [])]
+    return lines

@@ -3,7 +3,8 @@ and the in-process co-simulation on a copy-free in-process bus (`simulate`, `hil
 
 A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
 ``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
-``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
+``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; a simulation with fault
+hooks adds its fault record ``faults.jsonl`` (`simulate`); the report adds
 ``metrics.json`` and the figures.
 """
 
@@ -30,6 +31,7 @@ from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.localbus import LocalChannel
 from hil.log import Recorder
+from hil.logaudit import FAULTS_FILE
 from hil.node import STEP_S, Node
 from hil.progress import ProgressLine
 from hil.protocol import Protocol
@@ -221,8 +223,9 @@ def simulate(
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
+        faults = _FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
-            buses[role] = _HookedBus(buses[role], hook)
+            buses[role] = _HookedBus(buses[role], hook, faults.noter(role))
         nodes = {
             role: Node(
                 adapters[role],
@@ -259,6 +262,8 @@ def simulate(
         while (msg := recv(0.0)) is not None:
             record(msg)
         wall = time.perf_counter() - start
+    if hooks:
+        faults.write(run_dir / FAULTS_FILE)
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
@@ -273,12 +278,49 @@ def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
         bus.shutdown()
 
 
-class _HookedBus:
-    """A bus whose received frames pass through a hook (replace, or drop with None)."""
+class _FaultRecord:
+    """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
+    step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
 
-    def __init__(self, bus: can.BusABC, hook: Callable[[can.Message], can.Message | None]) -> None:
+    def __init__(self, protocol: Protocol, clock: _SimClock) -> None:
+        self._protocol = protocol
+        self._clock = clock
+        self.records: list[dict[str, Any]] = []
+
+    def noter(self, role: str) -> Callable[[can.Message, can.Message | None], None]:
+        def note(msg: can.Message, out: can.Message | None) -> None:
+            if out is msg:
+                return
+            spec = self._protocol.spec_by_id(msg.arbitration_id)
+            self.records.append(
+                {
+                    "step": self._clock.step,
+                    "node": role,
+                    "id": msg.arbitration_id,
+                    "message": spec.name if spec else None,
+                    "action": "dropped" if out is None else "replaced",
+                }
+            )
+
+        return note
+
+    def write(self, path: Path) -> None:
+        path.write_text("".join(json.dumps(r) + "\n" for r in self.records))
+
+
+class _HookedBus:
+    """A bus whose received frames pass through a hook (replace, or drop with None); `note`
+    hears of each frame and what the hook made of it."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        hook: Callable[[can.Message], can.Message | None],
+        note: Callable[[can.Message, can.Message | None], None],
+    ) -> None:
         self._bus = bus
         self._hook = hook
+        self._note = note
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         while True:
@@ -286,6 +328,7 @@ class _HookedBus:
             if msg is None:
                 return None
             out = self._hook(msg)
+            self._note(msg, out)
             if out is not None:
                 return out
 

@@ -92,6 +92,8 @@ class RunRecorder:
         self._stop.set()
         if self._started:
             self._threads[0].join(5.0)
+            for placed in self.tracker.flush():  # plant frames after the last tick (a cut run)
+                self._queue.put((placed.step, placed.item))
             self._queue.put(None)
             self._threads[1].join(30.0)
         self._writer.stop()
@@ -118,15 +120,15 @@ class RunRecorder:
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
             self._queue.put((max(self.tracker.last_tick, 0), msg))
             return
-        placed = self.tracker.place(msg.arbitration_id, bytes(msg.data))
-        self._queue.put((placed.step, msg))
-        if placed.tick is not None:
-            if placed.tick.run_state is RunState.FINISHED:
-                self.finished.set()
-            else:
-                self.step = placed.tick.step_index
-        if self.lockstep and placed.name in self.schedule.period_steps:
-            self._hold(placed.step, placed.name)
+        for placed in self.tracker.feed(msg.arbitration_id, bytes(msg.data), msg):
+            self._queue.put((placed.step, placed.item))
+            if placed.tick is not None:
+                if placed.tick.run_state is RunState.FINISHED:
+                    self.finished.set()
+                else:
+                    self.step = placed.tick.step_index
+            if self.lockstep and placed.name in self.schedule.period_steps:
+                self._hold(placed.step, placed.name)
 
     def _hold(self, step: int, name: str) -> None:
         held = self._held.setdefault(step, set())

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from hil.scenarios import DEFAULT_SCENARIO
 
@@ -142,8 +143,8 @@ def run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
         ) from None
 
 
-def print_report(run_dir: Path) -> None:
-    """Write the run folder's report and print its summary and files."""
+def print_report(run_dir: Path) -> dict[str, Any]:
+    """Write the run folder's report, print its summary and files; return the metrics."""
     from hil.report import summary_lines, write_report
 
     metrics = write_report(run_dir)
@@ -152,3 +153,16 @@ def print_report(run_dir: Path) -> None:
     print(f"report: {run_dir / 'metrics.json'}")
     for name in metrics.get("figures", []):
         print(f"figure: {run_dir / name}")
+    return metrics
+
+
+def log_incomplete(metrics: dict[str, Any], command: str) -> bool:
+    """True (and said on stderr) when the report found frames missing from the run's log."""
+    if metrics.get("log_complete") is not False:
+        return False
+    print(
+        f"{command}: error: the log is incomplete: {metrics.get('lost_frames')} frames lost "
+        f"in steps {metrics.get('missing_steps')}",
+        file=sys.stderr,
+    )
+    return True

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, CliError, print_report
+from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, log_incomplete, print_report
 
 NAME = "report"
 HELP = "(re)write metrics.json and figures of a run folder from its bus.log"
@@ -25,5 +25,5 @@ def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir)
     if not (run_dir / "bus.log").is_file():
         raise CliError(f"{run_dir}: no bus.log (not a run folder?)")
-    print_report(run_dir)
-    return EXIT_OK
+    metrics = print_report(run_dir)
+    return EXIT_PROBLEMS if log_incomplete(metrics, "hil report") else EXIT_OK

@@ -12,6 +12,7 @@ from hil.cli.common import (
     add_out_argument,
     add_scenario_arguments,
     load_scenario,
+    log_incomplete,
     print_report,
     run_dir,
 )
@@ -55,5 +56,5 @@ def run(args: argparse.Namespace) -> int:
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: "
         f"{result.realtime_factor:.1f}x real time ({args.clock}, 3 processes)"
     )
-    print_report(folder)
-    return EXIT_OK
+    metrics = print_report(folder)
+    return EXIT_PROBLEMS if log_incomplete(metrics, "hil run") else EXIT_OK
