@@ -94,7 +94,7 @@ class StepTracker:
                 return [Placed(max(self.last_tick, 0), None, None, item)]
             assert isinstance(tick, HilTick)
             if tick.run_state is RunState.FINISHED:
-                return [*self.flush(), Placed(max(self.last_tick, 0), name, tick, item)]
+                return [*self.flush(), Placed(self.last_tick + 1, name, tick, item)]
             self.last_tick = tick.step_index
             placed = [Placed(tick.step_index, p.name, None, p.item) for p in self._pending]
             self._pending = []

@@ -1,0 +1,145 @@
+"""Every frame in the log: the lockstep recorder under CPU load, and logs with gaps reported
+by step (hil decode, hil report, metrics.json) with the figures kept off the gaps."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import can
+import pytest
+
+from hil.decode import decode_log, iter_frames
+from hil.logaudit import StepSchedule, StepTracker
+from hil.messages import HilTick
+from hil.report import write_report
+from hil.run import run_processes, simulate
+from hil.scenario import load_scenario
+from hil.values import RunState
+
+SHORT = ["run.duration_s=4.0"]
+BURN_S = 600  # the CPU burners end by themselves at the latest after this
+
+
+def _steps_of_every_message(log, protocol) -> dict[str, set[int]]:
+    """Message name -> the steps (placed by HIL_Tick) it has frames in; every frame must decode."""
+    summary = decode_log(log, protocol)
+    assert summary.problems == 0, summary.text()
+    tracker = StepTracker(StepSchedule(protocol))
+    seen: dict[str, set[int]] = {}
+    placed = []
+    for _where, msg in iter_frames(log):
+        placed += tracker.feed(msg.arbitration_id, bytes(msg.data))
+    for p in placed + tracker.flush():
+        if p.name is not None and (p.tick is None or p.tick.run_state is RunState.RUNNING):
+            seen.setdefault(p.name, set()).add(p.step)
+    return seen
+
+
+@pytest.mark.slow
+def test_a_lockstep_run_under_cpu_load_leaves_a_complete_log(protocol, udp_spec, tmp_path) -> None:
+    burners = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                f"import time\nend = time.monotonic() + {BURN_S}\n"
+                "while time.monotonic() < end: pass",
+            ]
+        )
+        for _ in range(3)
+    ]
+    try:
+        time.sleep(0.2)
+        result = run_processes(
+            "repeated_launches", [], udp_spec, tmp_path, clock="lockstep", out=None
+        )
+    finally:
+        for p in burners:  # ours, by pid
+            p.kill()
+            p.wait(10)
+    n = int(round(load_scenario("repeated_launches").run.duration_s / 0.01))
+    assert result.steps == n
+    seen = _steps_of_every_message(tmp_path / "bus.log", protocol)
+    schedule = StepSchedule(protocol)
+    for name, period in schedule.period_steps.items():
+        want = {k for k in range(n) if k % period == 0}
+        assert seen.get(name, set()) >= want, (name, sorted(want - seen.get(name, set()))[:20])
+    metrics = write_report(tmp_path)
+    assert metrics["log_complete"] is True
+    assert metrics["lost_frames"] == 0 and metrics["missing_steps"] == []
+    assert metrics["steps_logged"] == [0, n - 1]
+    assert metrics["lockup_reached"] is True
+
+
+def _cut(log, first_s: float, end_s: float) -> int:
+    lines = log.read_text().splitlines()
+    keep = [x for x in lines if not first_s <= float(x.split(")")[0][1:]) < end_s]
+    log.write_text("\n".join(keep) + "\n")
+    return len(lines) - len(keep)
+
+
+def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol, tmp_path) -> None:
+    simulate(load_scenario("launch_flat", SHORT), tmp_path, seed=1)
+    whole = write_report(tmp_path)
+    assert whole["log_complete"] is True and whole["missing_steps"] == []
+    assert whole["engagement_time_s"] is not None
+    # 17 steps cut out of the launch, as the issue saw: the 4-bit counter wraps within the gap
+    removed = _cut(tmp_path / "bus.log", 1.00, 1.17)
+    assert removed == 189
+    summary = decode_log(tmp_path / "bus.log", protocol)
+    assert summary.completeness.missing_steps == [[100, 116]]
+    assert summary.completeness.lost_by_message["ECU_EngineStatus"] == 17
+    assert summary.completeness.lost_by_message[HilTick.NAME] == 17
+    assert summary.problems > 0
+    metrics = write_report(tmp_path)
+    assert metrics["log_complete"] is False
+    assert metrics["missing_steps"] == [[100, 116]]
+    assert metrics["lost_frames"] == 189
+    assert metrics["engagement_time_s"] is None and metrics["max_jerk_m_s3"] is None
+    assert metrics["launches"][0]["withheld"].endswith("steps 100-116")
+    cli = subprocess.run(
+        [sys.executable, "-m", "hil", "report", str(tmp_path)], capture_output=True, text=True
+    )
+    assert cli.returncode != 0 and "incomplete" in cli.stderr, cli.stderr
+    cli = subprocess.run(
+        [sys.executable, "-m", "hil", "decode", str(tmp_path / "bus.log"), "--format", "jsonl"],
+        capture_output=True,
+        text=True,
+    )
+    assert cli.returncode != 0 and "missing steps 100-116" in cli.stderr, cli.stderr[-400:]
+
+
+def test_a_gap_made_by_fault_injection_is_listed_as_such(protocol, tmp_path) -> None:
+    simulate(
+        load_scenario("launch_flat", SHORT),
+        tmp_path,
+        seed=1,
+        hooks={"recorder": _drop_between(protocol, 50, 52)},
+    )
+    metrics = write_report(tmp_path)
+    assert metrics["injected_gap_steps"] == [[50, 52]]
+    assert metrics["log_complete"] is True and metrics["lost_frames"] == 0
+    assert (tmp_path / "faults.jsonl").read_text().count('"dropped"') >= 3 * 11
+
+
+def _drop_between(protocol, first: int, last: int):  # noqa: ANN202
+    """A recorder hook that drops every frame of steps first..last (from HIL_Tick: a plant
+    frame belongs to the tick after it)."""
+    tick_id = protocol.spec(HilTick.NAME).frame_id
+    plant = set(StepSchedule(protocol).master_names) - {HilTick.NAME}
+    plant_ids = {protocol.spec(n).frame_id for n in plant}
+    state = {"tick": -1}
+
+    def hook(msg: can.Message) -> can.Message | None:
+        if msg.arbitration_id == tick_id:
+            state["tick"] = protocol.decode(tick_id, bytes(msg.data)).message.step_index
+            step = state["tick"]
+        elif msg.arbitration_id in plant_ids:
+            step = state["tick"] + 1
+        else:
+            step = state["tick"]
+        return None if first <= step <= last else msg
+
+    return hook
