@@ -12,11 +12,15 @@ from typing import TextIO
 from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.decode import FrameFormatter
 from hil.log import Recorder
+from hil.logaudit import Completeness, LogAudit
 from hil.protocol import Protocol, Receiver, ReceiverStats, Sender
 
 
-def stats_text(stats: ReceiverStats) -> str:
-    parts = [f"{stats.accepted} accepted", f"{stats.rejected_total} rejected", f"{stats.lost} lost"]
+def stats_text(stats: ReceiverStats, lost: int | None = None) -> str:
+    """Accepted, rejected and lost frames; `lost` replaces the receiver's own count (a 4-bit
+    counter difference, which a long gap wraps) when the steps gave a better one."""
+    lost = stats.lost if lost is None else lost
+    parts = [f"{stats.accepted} accepted", f"{stats.rejected_total} rejected", f"{lost} lost"]
     parts += [f"{n} {reason.value}" for reason, n in sorted(stats.rejected.items())]
     return ", ".join(parts)
 
@@ -25,13 +29,23 @@ def stats_text(stats: ReceiverStats) -> str:
 class MonitorStats:
     frames: int
     receiver: ReceiverStats
+    completeness: Completeness | None = None
+    """Frames and steps missing, by HIL_Tick and the alive counters (`hil.logaudit`)."""
 
     @property
     def rejected_total(self) -> int:
         return self.receiver.rejected_total
 
+    @property
+    def lost(self) -> int:
+        return self.completeness.lost_frames if self.completeness else 0
+
     def text(self) -> str:
-        return f"{self.frames} frames: {stats_text(self.receiver)}"
+        stepped = self.completeness is not None and self.completeness.first_step is not None
+        text = f"{self.frames} frames: {stats_text(self.receiver, self.lost if stepped else None)}"
+        if stepped:
+            text += "; " + self.completeness.text()  # type: ignore[union-attr]
+        return text
 
 
 def monitor(
@@ -47,13 +61,20 @@ def monitor(
 ) -> MonitorStats:
     """Receive, check and print frames until `duration_s` or `max_frames` (or Ctrl-C)."""
     receiver = Receiver(protocol, protocol.specs)
+    audit = LogAudit(protocol)
     formatter = FrameFormatter(protocol, "table", out) if out is not None else None
     wanted = set(messages) if messages else None
     frames = 0
-    bus = open_bus(spec)
-    recorder = None
+    # The writer first: opening it may import a large library (asammdf for MF4, a second or
+    # more), during which the bus would queue frames unread.
+    recorder = Recorder(log_path) if log_path else None
     try:
-        recorder = Recorder(log_path) if log_path else None
+        bus = open_bus(spec)
+    except BaseException:
+        if recorder:
+            recorder.stop()
+        raise
+    try:
         if ready is not None:
             ready.set()  # type: ignore[attr-defined]
         deadline = None if duration_s is None else time.monotonic() + duration_s
@@ -68,6 +89,8 @@ def monitor(
             if recorder:
                 recorder.on_message_received(msg)
             decoded = receiver.accept(msg)
+            if decoded is not None:
+                audit.add(decoded.frame_id, bytes(msg.data), decoded.counter)
             if decoded is not None and formatter and (wanted is None or decoded.name in wanted):
                 formatter("", decoded)
     except KeyboardInterrupt:
@@ -76,7 +99,7 @@ def monitor(
         bus.shutdown()
         if recorder:
             recorder.stop()
-    return MonitorStats(frames, receiver.stats)
+    return MonitorStats(frames, receiver.stats, audit.finish())
 
 
 def example_signals(protocol: Protocol, name: str, k: int) -> dict[str, float]:

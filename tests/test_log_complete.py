@@ -143,3 +143,39 @@ def _drop_between(protocol, first: int, last: int):  # noqa: ANN202
         return None if first <= step <= last else msg
 
     return hook
+
+
+@pytest.mark.slow
+def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, tmp_path) -> None:
+    pytest.importorskip("asammdf", reason="the mf4 extra is not installed")
+    import threading
+
+    from hil.monitor import monitor
+
+    ready, out = threading.Event(), {}
+    log = tmp_path / "monitor.mf4"
+    schedule = StepSchedule(protocol)
+    # every step's frames, the final tick, and the recorder's acknowledgement of each step
+    expected = sum(len(schedule.expected(k)) for k in range(400)) + 1 + 400
+    thread = threading.Thread(
+        target=lambda: out.setdefault(
+            "stats",
+            monitor(
+                udp_spec, protocol, duration_s=120.0, max_frames=expected, log_path=log, ready=ready
+            ),
+        ),
+        daemon=True,
+    )
+    thread.start()
+    assert ready.wait(30)
+    result = run_processes(
+        "launch_flat", SHORT, udp_spec, tmp_path / "run", clock="lockstep", out=None
+    )
+    thread.join(120)
+    assert not thread.is_alive()
+    assert result.steps == 400
+    frames = list(can.LogReader(log))
+    assert len(frames) == out["stats"].frames == expected == result.frames + result.steps
+    assert out["stats"].completeness.complete and out["stats"].lost == 0
+    summary = decode_log(log, protocol)
+    assert summary.completeness.complete and summary.problems == 0, summary.text()

@@ -67,4 +67,4 @@ def run(args: argparse.Namespace) -> int:
         out=sys.stdout if not args.quiet else None,
     )
     print(stats.text(), file=sys.stderr)
-    return EXIT_PROBLEMS if stats.rejected_total else EXIT_OK
+    return EXIT_PROBLEMS if stats.rejected_total or stats.lost else EXIT_OK
