@@ -159,7 +159,7 @@ class Completeness:
 
     def text(self) -> str:
         if self.first_step is None:
-            return "log: no HIL_Tick, steps unknown"
+            return "log: steps unknown (no HIL_Tick stream of one run)"
         span = f"steps {self.first_step}..{self.last_step}"
         if self.complete and not self.injected_steps:
             return f"log complete: {span}"
@@ -219,6 +219,8 @@ class LogAudit:
             return
         if name is None or not self.audited(name):
             return
+        if not self._ticks and name not in self.schedule.master_names:
+            return  # before the first tick a follower's frame has no step
         step, counter = placed.step, placed.item
         self._first.setdefault(name, step)
         previous = self._last.get(name)
@@ -231,7 +233,7 @@ class LogAudit:
     def finish(self) -> Completeness:
         for placed in self.tracker.flush():
             self._count(placed)
-        if not self._ticks:
+        if not self._one_run():
             return Completeness(None, None, unaudited=self._unaudited())
         first = self._ticks[0] if self.first_step is None else self.first_step
         last = max(self._ticks)
@@ -266,6 +268,14 @@ class LogAudit:
             ranges(injected_steps - lost_steps),
             self._unaudited(),
         )
+
+    def _one_run(self) -> bool:
+        """The ticks count one run's steps: increasing, and most steps between the first and
+        the last have theirs (not a selftest's arbitrary indices, not two runs in a row)."""
+        ticks = self._ticks
+        if not ticks or any(b <= a for a, b in zip(ticks, ticks[1:], strict=False)):
+            return False
+        return 2 * len(ticks) >= ticks[-1] - ticks[0] + 1
 
     def _unaudited(self) -> list[str]:
         return sorted(n for n in self.schedule.period_steps if not self.audited(n))

@@ -28,7 +28,7 @@ def _base_values(protocol: Protocol, name: str) -> dict[str, float]:
 
 
 def test_dbc_nodes_senders_cycle_times(protocol: Protocol) -> None:
-    assert sorted(n.name for n in protocol.database.nodes) == ["ECU", "PLANT", "TCU"]
+    assert sorted(n.name for n in protocol.database.nodes) == ["ECU", "LOGGER", "PLANT", "TCU"]
     for spec in protocol.specs.values():
         assert spec.senders, f"{spec.name} has no sender"
         assert spec.cycle_time_s is not None and spec.cycle_time_s > 0, (
