@@ -42,7 +42,9 @@ def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
 
 def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protocol) -> None:
     mix = results["codec_mix"]
-    assert set(mix) == set(protocol.specs), "every message of the DBC is in the mix"
+    # every message of the DBC that hil sim sends (the recorder's HIL_LogAck is hil run's only)
+    sim_sends = {n for n, s in protocol.specs.items() if s.senders != ("LOGGER",)}
+    assert set(mix) == sim_sends, "every message of the sim's DBC traffic is in the mix"
     assert mix["TCU_ClutchCmd"] == mix["PLANT_Driveline"] == results["tcu_steps"]
     assert results["codec_batches"] == sum(mix.values()) // results["codec_frames_per_batch"]
     assert isinstance(results["codec_us_per_frame"], float)
