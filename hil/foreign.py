@@ -12,21 +12,23 @@ send is foreign (`Intruders.judge`):
   `IntrusionError`: never a run built on mixed data.
 
 With udp_multicast a node receives its own frames back (the multicast loop): `OwnFrames` takes
-each of them once, as the echo of a frame sent within `ECHO_WINDOW_S`; a second copy is foreign.
+each of them once, as the echo of one of the last `ECHO_WINDOW_FRAMES` frames it sent; a second
+copy is foreign. The window counts frames, not seconds: a node starved of the CPU on a loaded
+host reads its echoes late, and they are still its own.
 """
 
 from __future__ import annotations
 
-import time
 from collections import Counter, deque
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 import can
 
 from hil.protocol import FrameError, Protocol
 
-ECHO_WINDOW_S = 2.0
-"""How long a sent frame is expected back as the bus's echo of it."""
+ECHO_WINDOW_FRAMES = 4096
+"""How many of its last sent frames a node expects back as the bus's echo (a bus without the
+echo, e.g. SocketCAN, lets the oldest drop out of the window)."""
 TICK = "HIL_Tick"
 
 
@@ -51,21 +53,26 @@ def _key(msg: can.Message) -> tuple[int, bool, bool, bool, bytes]:
 class OwnFrames:
     """The frames one node sent recently, each to be taken once as its echo."""
 
-    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, window: int = ECHO_WINDOW_FRAMES) -> None:
         self._pending: Counter[tuple[int, bool, bool, bool, bytes]] = Counter()
-        self._order: deque[tuple[float, tuple[int, bool, bool, bool, bytes]]] = deque()
-        self._clock = clock
+        """Copies sent and not echoed yet (echoes come back in sending order)."""
+        self._in_window: Counter[tuple[int, bool, bool, bool, bytes]] = Counter()
+        self._order: deque[tuple[int, bool, bool, bool, bytes]] = deque()
+        self._window = window
 
     def sent(self, msg: can.Message) -> None:
-        now = self._clock()
         key = _key(msg)
         self._pending[key] += 1
-        self._order.append((now, key))
-        while self._order and now - self._order[0][0] > ECHO_WINDOW_S:  # never echoed
-            _, old = self._order.popleft()
-            self._pending[old] -= 1
-            if self._pending[old] <= 0:
-                del self._pending[old]
+        self._in_window[key] += 1
+        self._order.append(key)
+        if len(self._order) > self._window:  # the oldest copy leaves: echoed long ago, or never
+            old = self._order.popleft()
+            self._in_window[old] -= 1
+            # the copies still pending are the newest ones: at most as many as are in the window
+            self._pending[old] = min(self._pending[old], self._in_window[old])
+            for counter in (self._pending, self._in_window):
+                if not counter[old]:
+                    del counter[old]
 
     def is_echo(self, msg: can.Message) -> bool:
         """True (and forgotten) if `msg` is a frame this node sent and has not had back yet."""

@@ -33,7 +33,7 @@ import numpy as np
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.foreign import ForeignRigError, Intruders, OwnFrames
 from hil.inbox import TIMEOUT_CYCLES, Inbox
-from hil.messages import HilTick
+from hil.messages import HilLogAck, HilTick
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
 from hil.rxguard import GuardedBus
 from hil.values import RunState
@@ -50,6 +50,8 @@ def new_run_id() -> int:
     """A run id drawn at random (HIL_Tick.RunId): two runs on one bus tell each other apart."""
     return secrets.randbelow(1 << RUN_ID_BITS)
 
+
+LOG_ACK = HilLogAck.NAME
 
 __all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
@@ -106,6 +108,9 @@ class NodeStats:
 
 class Node:
     """A node on a bus. Drive it with `run` (own process) or `poll`/`master_*` (in-process)."""
+
+    wait_log_ack = False
+    """Lockstep master: also wait for the recorder's HIL_LogAck of each step (`hil.runlog`)."""
 
     def __init__(
         self,
@@ -305,6 +310,8 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
+        if self.wait_log_ack:
+            self._replies.add(LOG_ACK)
         self.send([HilTick(k, RunState.RUNNING, self.run_id)])
         self._tick_time = time.monotonic()
 
@@ -322,7 +329,9 @@ class Node:
                     return False
                 continue
             decoded = self.handle(msg)
-            if decoded is not None:
+            if decoded is not None and (
+                decoded.name != LOG_ACK or decoded.message.step_index == self.step_index
+            ):
                 self._replies.discard(decoded.name)
         return True
 

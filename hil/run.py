@@ -3,7 +3,8 @@ and the in-process co-simulation on a copy-free in-process bus (`simulate`, `hil
 
 A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
 ``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
-``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; the report adds
+``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; a simulation with fault
+hooks adds its fault record ``faults.jsonl`` (`simulate`); the report adds
 ``metrics.json`` and the figures.
 """
 
@@ -15,7 +16,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -32,9 +32,11 @@ from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.node import RUN_ID_BITS, STEP_S, TICK, Node, new_run_id
+from hil.logaudit import FAULTS_FILE
+from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
 from hil.progress import ProgressLine
-from hil.protocol import FrameError, Protocol
+from hil.protocol import Protocol
+from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
 
@@ -96,6 +98,7 @@ def run_node(
     idle_timeout_s: float = 30.0,
     die_at_step: int | None = None,
     run_id: int | None = None,
+    log_ack: bool = False,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
@@ -104,6 +107,8 @@ def run_node(
     at most `idle_timeout_s`). `die_at_step` (a test hook): the node stops sending once it
     reaches that step and raises `NodeDied`, as a crashing node; its statistics are written
     all the same (as on any exception and on SIGTERM).
+    `log_ack`: a lockstep plant also waits for the recorder's
+    HIL_LogAck of each step (`hil.runlog`).
     """
     protocol = Protocol()
     print(f"{role.upper()}: protocol {protocol.version}", file=sys.stderr, flush=True)
@@ -118,6 +123,7 @@ def run_node(
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Node(adapter, bus, protocol, clock, run_id=run_id)
+        node.wait_log_ack = log_ack
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()
@@ -244,8 +250,9 @@ def simulate(
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
+        faults = _FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
-            buses[role] = _HookedBus(buses[role], hook)
+            buses[role] = _HookedBus(buses[role], hook, faults.noter(role))
         nodes = {
             role: Node(
                 adapters[role],
@@ -283,6 +290,8 @@ def simulate(
         while (msg := recv(0.0)) is not None:
             record(msg)
         wall = time.perf_counter() - start
+    if hooks:
+        faults.write(run_dir / FAULTS_FILE)
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
@@ -297,12 +306,49 @@ def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
         bus.shutdown()
 
 
-class _HookedBus:
-    """A bus whose received frames pass through a hook (replace, or drop with None)."""
+class _FaultRecord:
+    """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
+    step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
 
-    def __init__(self, bus: can.BusABC, hook: Callable[[can.Message], can.Message | None]) -> None:
+    def __init__(self, protocol: Protocol, clock: _SimClock) -> None:
+        self._protocol = protocol
+        self._clock = clock
+        self.records: list[dict[str, Any]] = []
+
+    def noter(self, role: str) -> Callable[[can.Message, can.Message | None], None]:
+        def note(msg: can.Message, out: can.Message | None) -> None:
+            if out is msg:
+                return
+            spec = self._protocol.spec_by_id(msg.arbitration_id)
+            self.records.append(
+                {
+                    "step": self._clock.step,
+                    "node": role,
+                    "id": msg.arbitration_id,
+                    "message": spec.name if spec else None,
+                    "action": "dropped" if out is None else "replaced",
+                }
+            )
+
+        return note
+
+    def write(self, path: Path) -> None:
+        path.write_text("".join(json.dumps(r) + "\n" for r in self.records))
+
+
+class _HookedBus:
+    """A bus whose received frames pass through a hook (replace, or drop with None); `note`
+    hears of each frame and what the hook made of it."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        hook: Callable[[can.Message], can.Message | None],
+        note: Callable[[can.Message, can.Message | None], None],
+    ) -> None:
         self._bus = bus
         self._hook = hook
+        self._note = note
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         while True:
@@ -310,6 +356,7 @@ class _HookedBus:
             if msg is None:
                 return None
             out = self._hook(msg)
+            self._note(msg, out)
             if out is not None:
                 return out
 
@@ -318,52 +365,6 @@ class _HookedBus:
 
 
 # -- three node processes -------------------------------------------------------------------------
-class _Yield(can.Listener):
-    """Lowers the priority of the thread that records the bus (the notifier's), at its first frame.
-
-    The recorder is off the lockstep's critical path (plant -> ECU -> TCU -> plant): on a host
-    with fewer cores than busy processes it should get the CPU after the nodes. Its lag is
-    absorbed by the enlarged receive buffer (`hil.udpbus.UDP_RECEIVE_BUFFER_BYTES`).
-    """
-
-    def __init__(self, nice: int = 10) -> None:
-        self.nice = nice
-        self._done = False
-
-    def on_message_received(self, msg: can.Message) -> None:  # noqa: ARG002
-        if not self._done:
-            self._done = True
-            try:  # Linux: a per-thread nice value
-                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self.nice)
-            except (AttributeError, OSError):
-                pass  # not supported here: the recorder simply keeps its priority
-
-
-class _Progress(can.Listener):
-    """Follows the plant's HIL_Tick frames: the step reached, for the progress line and the count."""
-
-    def __init__(self, protocol: Protocol, run_id: int) -> None:
-        self.tick_id = protocol.spec(TICK).frame_id
-        self.protocol = protocol
-        self.run_id = run_id
-        self.step = -1
-        self.finished = threading.Event()
-        """Set at the tick that ends the run (RunState 1)."""
-
-    def on_message_received(self, msg: can.Message) -> None:
-        if msg.arbitration_id == self.tick_id:
-            try:
-                signals = self.protocol.decode(msg.arbitration_id, bytes(msg.data)).signals
-            except FrameError:
-                return  # counted by the report, which decodes the log
-            if int(signals["RunId"]) != self.run_id:
-                return  # another rig's: the nodes stop the run
-            if int(signals["RunState"]) == 1:
-                self.finished.set()
-            else:
-                self.step = int(signals["StepIndex"])
-
-
 def node_command(
     role: str,
     spec: BusSpec,
@@ -376,6 +377,7 @@ def node_command(
     ready: Path,
     start: Path | None = None,
     run_id: int | None = None,
+    log_ack: bool = False,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
     if run_id is not None:
@@ -392,6 +394,8 @@ def node_command(
     ]
     if start is not None:
         cmd += ["--start-file", str(start)]
+    if log_ack:
+        cmd += ["--log-ack"]
     cmd += ["--exit-with-parent"]
     for item in overrides:
         cmd += ["--set", item]
@@ -430,7 +434,7 @@ def run_processes(
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    progress = _Progress(Protocol(), run_id)
+    lockstep = clock == "lockstep"
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
@@ -438,10 +442,10 @@ def run_processes(
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
-        recorder = stack.enter_context(Recorder(run_dir / "bus.log"))
-        notifier = can.Notifier(bus, [_Yield(), recorder, progress], timeout=0.05)  # type: ignore[arg-type]
+        recorder = stack.enter_context(
+            RunRecorder(bus, run_dir / "bus.log", Protocol(), lockstep=lockstep)
+        )
         stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
-        stack.callback(notifier.stop)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
@@ -460,6 +464,7 @@ def run_processes(
                     ready=nodes_dir / f"{role}.ready",
                     start=go if role == "plant" else None,
                     run_id=run_id,
+                    log_ack=lockstep and role == "plant",
                 ) + list((node_args or {}).get(role, []))
                 children[role] = _start_child(stack, cmd, nodes_dir / role, env)
             for role in ROLES_START_ORDER:
@@ -468,18 +473,18 @@ def run_processes(
                 )
             go.write_text("")
             start = time.monotonic()
-            failure = _supervise(children, progress, total_steps, out, nodes_dir, notifier)
+            failure = _supervise(children, recorder, total_steps, out, nodes_dir)
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
             if failure is None:
-                progress.finished.wait(RECORDER_DRAIN_S)
+                recorder.finished.wait(RECORDER_DRAIN_S)
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
     if failure is not None:  # every node stopped, their statistics written, the log closed
         raise _report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
-    return RunResult(run_dir, progress.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
+    return RunResult(run_dir, recorder.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
 
 
 def _node_stats(nodes_dir: Path) -> dict[str, Any]:
@@ -521,8 +526,9 @@ def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:
     )
 
 
-def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: Recorder) -> None:
-    summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": bus.summary()}
+def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: RunRecorder) -> None:
+    errors = {**bus.summary(), **{f"recorder {k}": n for k, n in recorder.errors.items()}}
+    summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": errors}
     (nodes_dir / "recorder.json").write_text(json.dumps(summary, indent=2) + "\n")
 
 
@@ -574,11 +580,10 @@ class _Failure:
 
 def _supervise(
     children: dict[str, subprocess.Popen[bytes]],
-    progress: _Progress,
+    progress: RunRecorder,
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,
-    notifier: can.Notifier,
 ) -> _Failure | None:
     """Wait for the end of the run; return the first node that failed (None: every node
     ended well). A failed plant ends the run at once; after a failed follower the run goes on
@@ -589,8 +594,8 @@ def _supervise(
     failure: _Failure | None = None
     failed_at = 0.0
     while True:
-        if notifier.exception is not None:  # the recorder's bus broke for good
-            raise RunError(f"the recorder stopped: {notifier.exception}")
+        if progress.broken is not None:  # the recorder's bus broke for good
+            raise RunError(f"the recorder stopped: {progress.broken}")
         for role, child in children.items():
             code = child.poll()
             if code not in (None, 0) and failure is None:

@@ -120,6 +120,25 @@ def test_own_frames_are_echoes_once_and_a_copy_is_foreign(protocol) -> None:
         plant.judge(Sender(protocol).message(HilTick(1, RunState.RUNNING, 1)))
 
 
+def test_the_echo_window_counts_frames_and_keeps_newer_copies_pending() -> None:
+    """A starved node reads its echoes late: the window is frames, not seconds; a copy that
+    leaves the window takes no newer identical copy with it."""
+
+    def frame(i: int) -> can.Message:
+        return can.Message(arbitration_id=0x100, data=bytes([i]), is_extended_id=False)
+
+    own = OwnFrames(window=3)
+    own.sent(frame(1))
+    assert own.is_echo(frame(1))
+    for i in (1, 2, 3):  # the first copy of 1 leaves the window
+        own.sent(frame(i))
+    assert own.is_echo(frame(1)), "the second copy is still this node's"
+    own = OwnFrames(window=2)
+    for i in (1, 2, 3):  # 1 never came back and leaves
+        own.sent(frame(i))
+    assert not own.is_echo(frame(1)) and own.is_echo(frame(2)) and own.is_echo(frame(3))
+
+
 # -- whole runs -----------------------------------------------------------------------------------
 def _hil_run(
     spec: BusSpec, out: Path, *extra: str, clock: str = "lockstep"

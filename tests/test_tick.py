@@ -36,7 +36,7 @@ def _ticks(protocol: Protocol, run_id: int, states: list[RunState]) -> list[can.
 def test_the_tick_is_e2e_protected_and_carries_the_run_id(protocol) -> None:
     spec = protocol.spec("HIL_Tick")
     assert spec.e2e_data_id == spec.frame_id == 0x080
-    assert protocol.version == "clutch-hil 1.2"
+    assert protocol.version == "clutch-hil 1.3"
     msg = Sender(protocol).message(HilTick(7, RunState.RUNNING, 0xBEEF))
     decoded = protocol.decode(msg.arbitration_id, bytes(msg.data))
     assert decoded.message == HilTick(7, RunState.RUNNING, 0xBEEF)
@@ -115,10 +115,7 @@ class _Child:
 
 class _Progress:
     step = 0
-
-
-class _Notifier:
-    exception = None
+    broken = None
 
 
 def test_a_follower_that_ends_before_the_plant_fails_the_run(tmp_path, monkeypatch) -> None:
@@ -127,11 +124,11 @@ def test_a_follower_that_ends_before_the_plant_fails_the_run(tmp_path, monkeypat
     children = {"ecu": _Child(now + 0.05), "tcu": _Child(None), "plant": _Child(None)}
     (tmp_path / "ecu.txt").write_text("ECU: finished\n")
     with pytest.raises(RunError, match="node ECU ended before the plant ended the run"):
-        _supervise(children, _Progress(), 100, None, tmp_path, _Notifier())  # type: ignore[arg-type]
+        _supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
 
 
 def test_followers_ending_just_before_the_plant_are_a_normal_end(tmp_path) -> None:
     now = time.monotonic()
     children = {"ecu": _Child(now + 0.05), "tcu": _Child(now + 0.05), "plant": _Child(now + 0.3)}
-    _supervise(children, _Progress(), 100, None, tmp_path, _Notifier())  # type: ignore[arg-type]
+    _supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
     assert all(c.poll() == 0 for c in children.values())

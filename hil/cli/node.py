@@ -46,6 +46,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "would; its statistics are still written",
     )
     p.add_argument(
+        "--log-ack",
+        action="store_true",
+        help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
+    )
+    p.add_argument(
         "--idle-timeout",
         type=number_in(0.1, 86_400.0),
         default=30.0,
@@ -93,4 +98,5 @@ def _run(args: argparse.Namespace, scenario, spec, run_node) -> dict:  # noqa: A
         idle_timeout_s=args.idle_timeout,
         die_at_step=args.die_at_step,
         run_id=args.run_id,
+        log_ack=args.log_ack,
     )

@@ -13,6 +13,7 @@ from hil.cli.common import (
     add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
+    log_incomplete,
     number_in,
     print_report,
     run_dir,
@@ -75,5 +76,5 @@ def run(args: argparse.Namespace) -> int:
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: "
         f"{result.realtime_factor:.1f}x real time ({args.clock}, 3 processes)"
     )
-    print_report(folder)
-    return EXIT_OK
+    metrics = print_report(folder)
+    return EXIT_PROBLEMS if log_incomplete(metrics, "hil run") else EXIT_OK
