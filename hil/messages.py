@@ -163,8 +163,16 @@ class HilTruth(CanMessage):
     slip_speed_rad_s: float = signal("SlipSpeed")
     vehicle_accel_m_s2: float = signal("VehicleAccel")
     clutch_state: ClutchState = signal("ClutchState")
-    stalled: bool = signal("Stalled")
     engagement_index: int = signal("EngagementIndex")
+
+
+@dataclass(frozen=True, slots=True)
+class HilTruthEngine(CanMessage):
+    NAME: ClassVar[str] = "HIL_TruthEngine"
+    true_engine_speed_rad_s: float = signal("TrueEngineSpeed")
+    true_clutch_speed_rad_s: float = signal("TrueClutchSpeed")
+    min_engine_speed_rad_s: float = signal("MinEngineSpeed")
+    stalled: bool = signal("Stalled")
 
 
 #: Every typed message, by DBC message name.
@@ -183,5 +191,6 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         TcuIdentStatus,
         TcuDiag,
         HilTruth,
+        HilTruthEngine,
     )
 }

@@ -137,7 +137,7 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
         vehicle_accel_m_s2=truth["VehicleAccel"],
         clutch_torque_nm=truth["TrueClutchTorque"],
         kiss_true_mm=truth["TrueKissPoint"],
-        engine_speed=series("ECU_EngineStatus", "EngineSpeed"),
+        engine_speed=series("HIL_TruthEngine", "TrueEngineSpeed"),
         kiss_estimate=series("TCU_IdentStatus", "KissPointEstimate"),
         ident_slots=series("TCU_IdentStatus", "SlotCounter"),
         ident_iterations=series("TCU_IdentStatus", "Iterations"),
@@ -151,8 +151,10 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         for m in (launch_metrics(signals) if signals is not None else [])
     ]
     first = launches[0] if launches else {}
-    _, stalled = trace.get("HIL_Truth", "Stalled")
-    _, we = trace.get("ECU_EngineStatus", "EngineSpeed")
+    # stall and minimum engine speed from one source, the plant's truth (not the ECU's frames,
+    # which end when the ECU does)
+    _, stalled = trace.get("HIL_TruthEngine", "Stalled")
+    _, we_min = trace.get("HIL_TruthEngine", "MinEngineSpeed")
     _, tfc = trace.get("HIL_Truth", "TrueClutchTorque")
     _, slip = trace.get("HIL_Truth", "SlipSpeed")
     _, kiss_true = trace.get("HIL_Truth", "TrueKissPoint")
@@ -172,7 +174,7 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         "engagement_time_s": first.get("engagement_time_s"),
         "lockup_reached": bool(launches) and all(np.isfinite(x["lockup_time_s"]) for x in launches),
         "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
-        "min_engine_speed_rad_s": num(we, np.min),
+        "min_engine_speed_rad_s": num(we_min, np.min),
         "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
         "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S) if len(tfc) else None,

@@ -31,6 +31,7 @@ from hil.messages import (
     DriverInput,
     EcuEngineStatus,
     HilTruth,
+    HilTruthEngine,
     PlantCrank,
     PlantDriveline,
     PlantVehicle,
@@ -52,6 +53,7 @@ SATURATED = frozenset(
         "PLANT_Crank",
         "DRIVER_Input",
         "HIL_Truth",
+        "HIL_TruthEngine",
         "TCU_ControlStatus",
         "TCU_IdentStatus",
         "TCU_Diag",
@@ -275,11 +277,12 @@ class PlantFrames(NamedTuple):
     crank: PlantCrank
     driver: DriverInput
     truth: HilTruth
+    truth_engine: HilTruthEngine
 
 
 def plant_frames(out: PlantOutputs) -> PlantFrames:
     """Sensor readings, driver inputs and the truth (for evaluation only) of one sample."""
-    return PlantFrames(*sensor_frames(out), truth_frame(out.truth))
+    return PlantFrames(*sensor_frames(out), truth_frame(out.truth), truth_engine_frame(out.truth))
 
 
 def sensor_frames(
@@ -314,6 +317,16 @@ def truth_frame(t: PlantTruth) -> HilTruth:
         slip_speed_rad_s=t.slip_speed_rad_s,
         vehicle_accel_m_s2=t.vehicle_accel_m_s2,
         clutch_state=t.clutch_state,
-        stalled=t.stalled,
         engagement_index=t.engagement_index % 8,
+    )
+
+
+def truth_engine_frame(t: PlantTruth) -> HilTruthEngine:
+    """HIL_TruthEngine (no receiver): the true engine and clutch speeds, the run's minimum
+    engine speed and the stall flag, one source (the plant's integration steps) for both."""
+    return HilTruthEngine(
+        true_engine_speed_rad_s=t.engine_speed_rad_s,
+        true_clutch_speed_rad_s=t.clutch_speed_rad_s,
+        min_engine_speed_rad_s=t.min_engine_speed_rad_s,
+        stalled=t.stalled,
     )

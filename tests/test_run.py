@@ -14,7 +14,7 @@ import can
 import pytest
 
 from firmware_sim.tcu.params import TcuParams
-from hil.messages import HilTruth
+from hil.messages import HilTruth, HilTruthEngine
 from hil.plant.plant import ClutchState
 from hil.protocol import Protocol, Sender
 from hil.report import load_trace, trace_differences, write_report
@@ -54,6 +54,7 @@ def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_pat
         "TCU_EngineTorqueReq",
         "PLANT_Driveline",
         "HIL_Truth",
+        "HIL_TruthEngine",
     ):
         assert len(trace.series[name]["t_s"]) >= 400, name
     assert trace.series["TCU_ClutchCmd"]["TcuState"].max() >= 2, "the launch never reached lock-up"
@@ -207,13 +208,17 @@ def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> N
 
 
 def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
-    """Scrambling every HIL_Truth frame on its way to the TCU changes nothing the TCU sends."""
+    """Scrambling every HIL_Truth and HIL_TruthEngine frame on its way to the TCU changes
+    nothing the TCU sends."""
     assert "TCU" not in protocol.specs["HIL_Truth"].receivers
+    assert "TCU" not in protocol.specs["HIL_TruthEngine"].receivers
     sender = Sender(protocol)
 
     def scramble(msg):
         if _name(msg) == "HIL_Truth":
-            return sender.message(HilTruth(123.4, 9.0, -600.0, 15.0, ClutchState.SLIPPING, True, 5))
+            return sender.message(HilTruth(123.4, 9.0, -600.0, 15.0, ClutchState.SLIPPING, 5))
+        if _name(msg) == "HIL_TruthEngine":
+            return sender.message(HilTruthEngine(12.0, -40.0, 3.0, True))
         return msg
 
     scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])
@@ -267,6 +272,8 @@ def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) 
     assert bus["max_jerk_m_s3"] == pytest.approx(ref.max_jerk_m_s3, rel=0.1, abs=1.0)
     assert bus["clutch_energy_j"] == pytest.approx(ref.clutch_energy_j, rel=0.02)
     assert bus["kisspoint_error_mm"] == pytest.approx(ref.kisspoint_error_mm, abs=0.01)
+    # both the plant's true engine speed (HIL_TruthEngine, 0.01 rad/s on the bus)
+    assert bus["min_engine_speed_rad_s"] == pytest.approx(ref.min_engine_speed_rad_s, abs=0.006)
 
 
 def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(

@@ -84,8 +84,8 @@ def test_the_clutch_opens_at_the_limp_home_rate_when_the_tcu_dies(tmp_path) -> N
     falling = (t > dies * 0.01 + 0.04) & (t < dies * 0.01 + 0.04 + t_open - 0.1)
     slope = np.polyfit(t[falling], x[falling], 1)[0]
     assert slope == pytest.approx(-rate, rel=0.15), slope
-    truth = trace.series["HIL_Truth"]
-    assert not truth["Stalled"].any()
+    truth = trace.series["HIL_TruthEngine"]
+    assert not truth["Stalled"].any() and truth["MinEngineSpeed"].min() > 60.0
     assert trace.series["ECU_EngineStatus"]["EngineSpeed"].min() > 60.0
     console = (tmp_path / "nodes" / "plant.txt").read_text()
     assert (
@@ -229,7 +229,7 @@ def test_a_bearing_that_does_not_follow_the_command_faults_the_tcu(tmp_path) -> 
     at = cmd["t_s"] == tracking[0]
     assert cmd["TcuState"][at][0] == TcuState.FAULT and cmd["ThrowoutPosCmd"][at][0] == 0.0
     assert req["RequestMode"][req["t_s"] == tracking[0]][0] == 0
-    assert not trace.series["HIL_Truth"]["Stalled"].any()
+    assert not trace.series["HIL_TruthEngine"]["Stalled"].any()
 
 
 @pytest.mark.parametrize("name", ["launch_flat", "launch_uphill", "repeated_launches"])
@@ -287,3 +287,42 @@ def test_the_ecu_dies_mid_launch_in_a_process_run(udp_spec, tmp_path) -> None:
     assert np.all(diag["FaultCode"][diag["t_s"] > t_dead + 0.2] == FaultCode.ECU_TIMEOUT)
     drv = trace.series["PLANT_Driveline"]
     assert np.all(drv["ThrowoutPosMeas"][drv["t_s"] > t_dead + 0.3] < 0.3), "clutch not opened"
+
+
+def test_stall_and_min_engine_speed_agree_when_the_ecu_stops_early(tmp_path) -> None:
+    """Every frame to the ECU is dropped from step 120 (mid-launch): it stops stepping and
+    sending, the plant cuts the fuel, the TCU opens the clutch and the engine runs down below
+    the stall speed (at about 6.7 s, its friction alone). The report
+    takes the stall flag and the minimum engine speed from one source (HIL_TruthEngine, the
+    plant's truth over its whole run): stalled, with a minimum below the stall speed - not the
+    last ECU frames' minimum."""
+    scenario = load_scenario("launch_flat", ["run.duration_s=8.0"])
+    stall_rad_s = scenario.plant_params().engine.stall_speed_rad_s
+    stops = 120
+    state, track = _step_tracker()
+
+    def ecu(msg: can.Message) -> can.Message | None:
+        track(msg)
+        return None if state["step"] >= stops else msg
+
+    simulate(scenario, tmp_path, hooks={"ecu": ecu})
+    trace = load_trace(tmp_path / "bus.log", PROTOCOL)
+    ecu_speed = trace.series["ECU_EngineStatus"]["EngineSpeed"]
+    assert ecu_speed.size <= stops + 1, "the ECU went on sending"
+    assert ecu_speed.min() > stall_rad_s  # what the ECU saw before it stopped
+    truth = trace.series["HIL_TruthEngine"]
+    assert truth["t_s"].size >= 799, "the plant did not run on"
+    metrics = write_report(tmp_path)
+    assert metrics["stalled"] is True
+    assert metrics["min_engine_speed_rad_s"] < stall_rad_s
+    # One source: the reported minimum is the plant's running minimum at the end of the run,
+    # at most the lowest 10 ms sample of the true speed (the plant integrates in finer steps).
+    assert metrics["min_engine_speed_rad_s"] == pytest.approx(truth["MinEngineSpeed"][-1])
+    assert metrics["min_engine_speed_rad_s"] <= truth["TrueEngineSpeed"].min() + 0.005
+    # min < stall speed iff stalled, frame by frame over the plant's whole run
+    below = truth["MinEngineSpeed"] < stall_rad_s
+    assert np.array_equal(below, truth["Stalled"] > 0.5)
+    # the same run without the hook: no stall, and a minimum above the stall speed
+    simulate(scenario, tmp_path / "ok")
+    ok = write_report(tmp_path / "ok")
+    assert ok["stalled"] is False and ok["min_engine_speed_rad_s"] > stall_rad_s
