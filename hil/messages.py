@@ -163,7 +163,6 @@ class HilTruth(CanMessage):
     slip_speed_rad_s: float = signal("SlipSpeed")
     vehicle_accel_m_s2: float = signal("VehicleAccel")
     clutch_state: ClutchState = signal("ClutchState")
-    stalled: bool = signal("Stalled")
     engagement_index: int = signal("EngagementIndex")
 
 
@@ -173,6 +172,15 @@ class HilLogAck(CanMessage):
 
     NAME: ClassVar[str] = "HIL_LogAck"
     step_index: int = signal("StepIndex")
+
+
+@dataclass(frozen=True, slots=True)
+class HilTruthEngine(CanMessage):
+    NAME: ClassVar[str] = "HIL_TruthEngine"
+    true_engine_speed_rad_s: float = signal("TrueEngineSpeed")
+    true_clutch_speed_rad_s: float = signal("TrueClutchSpeed")
+    min_engine_speed_rad_s: float = signal("MinEngineSpeed")
+    stalled: bool = signal("Stalled")
 
 
 #: Every typed message, by DBC message name.
@@ -192,5 +200,6 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         TcuDiag,
         HilTruth,
         HilLogAck,
+        HilTruthEngine,
     )
 }

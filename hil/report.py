@@ -157,7 +157,7 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
         vehicle_accel_m_s2=truth["VehicleAccel"],
         clutch_torque_nm=truth["TrueClutchTorque"],
         kiss_true_mm=truth["TrueKissPoint"],
-        engine_speed=series("ECU_EngineStatus", "EngineSpeed"),
+        engine_speed=series("HIL_TruthEngine", "TrueEngineSpeed"),
         kiss_estimate=series("TCU_IdentStatus", "KissPointEstimate"),
         ident_slots=series("TCU_IdentStatus", "SlotCounter"),
         ident_iterations=series("TCU_IdentStatus", "Iterations"),
@@ -248,8 +248,10 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
     withheld = _withhold_cut_launches(launches, gaps, end_s)
     whole = [x for x in launches if "withheld" not in x]
     first = launches[0] if launches else {}
-    _, stalled = trace.get("HIL_Truth", "Stalled")
-    _, we = trace.get("ECU_EngineStatus", "EngineSpeed")
+    # stall and minimum engine speed from one source, the plant's truth (not the ECU's frames,
+    # which end when the ECU does)
+    _, stalled = trace.get("HIL_TruthEngine", "Stalled")
+    _, we_min = trace.get("HIL_TruthEngine", "MinEngineSpeed")
     _, tfc = trace.get("HIL_Truth", "TrueClutchTorque")
     _, slip = trace.get("HIL_Truth", "SlipSpeed")
     _, kiss_true = trace.get("HIL_Truth", "TrueKissPoint")
@@ -273,7 +275,7 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         if not withheld
         else None,
         "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
-        "min_engine_speed_rad_s": num(we, np.min),
+        "min_engine_speed_rad_s": num(we_min, np.min),
         "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
         "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S)

@@ -87,7 +87,8 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
     assert whole["engagement_time_s"] is not None
     # 17 steps cut out of the launch, as the issue saw: the 4-bit counter wraps within the gap
     removed = _cut(tmp_path / "bus.log", 1.00, 1.17)
-    assert removed == 189
+    # every 10 ms message of the 17 steps (IdentStatus at 100 and 110): 17 x 12 + 2
+    assert removed == 17 * 12 + 2
     summary = decode_log(tmp_path / "bus.log", protocol)
     assert summary.completeness.missing_steps == [[100, 116]]
     assert summary.completeness.lost_by_message["ECU_EngineStatus"] == 17
@@ -96,7 +97,7 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
     metrics = write_report(tmp_path)
     assert metrics["log_complete"] is False
     assert metrics["missing_steps"] == [[100, 116]]
-    assert metrics["lost_frames"] == 189
+    assert metrics["lost_frames"] == removed
     assert metrics["engagement_time_s"] is None and metrics["max_jerk_m_s3"] is None
     assert metrics["launches"][0]["withheld"].endswith("steps 100-116")
     cli = subprocess.run(
