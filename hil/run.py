@@ -1,5 +1,5 @@
-"""Runs: one node in this process (`run_node`), three node processes on one bus (`run_processes`),
-and the in-process co-simulation on a copy-free in-process bus (`simulate`, `hil.localbus`).
+"""Runs: three node processes on one bus (`run_processes`) and the in-process co-simulation on a
+copy-free in-process bus (`simulate`, `hil.localbus`); one node in this process is `hil.runnode`.
 
 A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
 ``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
@@ -10,10 +10,8 @@ hooks adds its fault record ``faults.jsonl`` (`simulate`); the report adds
 
 from __future__ import annotations
 
-import gc
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -43,8 +41,6 @@ from hil.scenario import Scenario, load_scenario
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
 POLL_S = 0.005
 """How often the parent looks at the children: the start and the end of a run are seen within it."""
-START_POLL_S = 0.001
-"""How often a node waiting for its start signal looks for it."""
 FOLLOWER_GRACE_S = 5.0
 """How long the plant may take to exit after a follower has: longer, the follower ended first."""
 RECORDER_DRAIN_S = 10.0
@@ -59,10 +55,6 @@ class RunError(RuntimeError):
     def __init__(self, message: str, failed_node: str | None = None) -> None:
         super().__init__(message)
         self.failed_node = failed_node
-
-
-class NodeDied(RuntimeError):
-    """A node ended on purpose at its `die_at_step` (a test hook for a crashing node)."""
 
 
 def new_run_dir(root: str | os.PathLike[str], scenario_name: str) -> Path:
@@ -81,106 +73,6 @@ def write_scenario(run_dir: Path, scenario: Scenario, seed: int) -> None:
     data = scenario.as_dict()
     data["seed_used"] = seed
     (run_dir / "scenario.json").write_text(json.dumps(data, indent=2, default=str) + "\n")
-
-
-# -- one node in this process ---------------------------------------------------------------------
-def run_node(
-    role: str,
-    spec: BusSpec,
-    scenario: Scenario,
-    *,
-    clock: str,
-    seed: int | None = None,
-    stats_path: str | os.PathLike[str] | None = None,
-    ready_path: str | os.PathLike[str] | None = None,
-    start_path: str | os.PathLike[str] | None = None,
-    exit_with_parent: bool = False,
-    idle_timeout_s: float = 30.0,
-    die_at_step: int | None = None,
-    run_id: int | None = None,
-    log_ack: bool = False,
-) -> dict[str, Any]:
-    """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
-
-    `ready_path` is written once the node listens; with `start_path` the node then waits until
-    that file exists before it runs (the parent's go for the plant, once the followers listen;
-    at most `idle_timeout_s`). `die_at_step` (a test hook): the node stops sending once it
-    reaches that step and raises `NodeDied`, as a crashing node; its statistics are written
-    all the same (as on any exception and on SIGTERM).
-    `log_ack`: a lockstep plant also waits for the recorder's
-    HIL_LogAck of each step (`hil.runlog`).
-    """
-    protocol = Protocol()
-    print(f"{role.upper()}: protocol {protocol.version}", file=sys.stderr, flush=True)
-    adapter = build_adapter(role, scenario, seed)
-    stop = {"flag": False}
-    parent = os.getppid()
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop["flag"] = True
-
-    bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
-    previous = signal.signal(signal.SIGTERM, on_signal)
-    try:
-        node = Node(adapter, bus, protocol, clock, run_id=run_id)
-        node.wait_log_ack = log_ack
-        # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
-        # collector's way, full collections during the run and the exit skip it.
-        gc.freeze()
-        if ready_path:
-            Path(ready_path).write_text(str(os.getpid()))
-
-        def dying() -> bool:
-            return die_at_step is not None and node.step_index >= die_at_step
-
-        def should_stop() -> bool:
-            return stop["flag"] or (exit_with_parent and os.getppid() != parent) or dying()
-
-        if start_path:
-            _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
-        try:
-            with _profiled(role):
-                node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
-            if dying() and not stop["flag"]:
-                raise NodeDied(f"died at step {node.step_index} (--die-at-step, a test hook)")
-        finally:
-            summary = node.write_stats(stats_path) if stats_path else node.summary()
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        bus.shutdown()
-    return summary
-
-
-def _wait_for_start(path: Path, should_stop: Callable[[], bool], timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        if should_stop():
-            return  # the run below ends at once
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"no start signal ({path}) within {timeout_s:.0f} s")
-        time.sleep(START_POLL_S)
-
-
-PROFILE_ENV = "CLUTCH_HIL_PROFILE_DIR"
-
-
-@contextmanager
-def _profiled(role: str) -> Iterator[None]:
-    """With ``CLUTCH_HIL_PROFILE_DIR`` set: cProfile the node's run into ``<dir>/<role>.prof``."""
-    folder = os.environ.get(PROFILE_ENV)
-    if not folder:
-        yield
-        return
-    import cProfile
-
-    profile = cProfile.Profile()
-    profile.enable()
-    try:
-        yield
-    finally:
-        profile.disable()
-        Path(folder).mkdir(parents=True, exist_ok=True)
-        profile.dump_stats(Path(folder) / f"{role}.prof")
 
 
 # -- in-process co-simulation ---------------------------------------------------------------------
@@ -253,17 +145,7 @@ def simulate(
         faults = _FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
             buses[role] = _HookedBus(buses[role], hook, faults.noter(role))
-        nodes = {
-            role: Node(
-                adapters[role],
-                buses[role],
-                protocol,
-                "lockstep",
-                log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
-                run_id=run_id,
-            )
-            for role in ROLES_START_ORDER
-        }
+        nodes = _sim_nodes(stack, adapters, buses, protocol, run_dir, run_id)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
@@ -296,6 +178,28 @@ def simulate(
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
     return RunResult(run_dir, k, recorder.frames, wall, stats)
+
+
+def _sim_nodes(
+    stack: ExitStack,
+    adapters: dict[str, Any],
+    buses: dict[str, Any],
+    protocol: Protocol,
+    run_dir: Path,
+    run_id: int,
+) -> dict[str, Node]:
+    """The three lockstep nodes of `simulate`, each with its console in ``nodes/<role>.txt``."""
+    return {
+        role: Node(
+            adapters[role],
+            buses[role],
+            protocol,
+            "lockstep",
+            log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
+            run_id=run_id,
+        )
+        for role in ROLES_START_ORDER
+    }
 
 
 @contextmanager
@@ -434,7 +338,6 @@ def run_processes(
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    lockstep = clock == "lockstep"
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
@@ -443,7 +346,7 @@ def run_processes(
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
         recorder = stack.enter_context(
-            RunRecorder(bus, run_dir / "bus.log", Protocol(), lockstep=lockstep)
+            RunRecorder(bus, run_dir / "bus.log", Protocol(), lockstep=clock == "lockstep")
         )
         stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
@@ -452,20 +355,10 @@ def run_processes(
             # clock, waits for its start file, written once every node listens.
             go = nodes_dir / "plant.start"
             go.unlink(missing_ok=True)
-            for role in ROLES_START_ORDER:
-                cmd = node_command(
-                    role,
-                    spec,
-                    scenario_ref,
-                    overrides,
-                    clock=clock,
-                    seed=seed,
-                    stats=nodes_dir / f"{role}.json",
-                    ready=nodes_dir / f"{role}.ready",
-                    start=go if role == "plant" else None,
-                    run_id=run_id,
-                    log_ack=lockstep and role == "plant",
-                ) + list((node_args or {}).get(role, []))
+            commands = _node_commands(
+                scenario_ref, overrides, spec, nodes_dir, clock, seed, run_id, node_args or {}
+            )
+            for role, cmd in commands.items():
                 children[role] = _start_child(stack, cmd, nodes_dir / role, env)
             for role in ROLES_START_ORDER:
                 _wait_ready(
@@ -485,6 +378,37 @@ def run_processes(
         raise _report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
     return RunResult(run_dir, recorder.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
+
+
+def _node_commands(
+    scenario_ref: str,
+    overrides: Sequence[str],
+    spec: BusSpec,
+    nodes_dir: Path,
+    clock: str,
+    seed: int,
+    run_id: int,
+    node_args: dict[str, list[str]],
+) -> dict[str, list[str]]:
+    """The `hil node` command of each role; the plant waits for ``nodes/plant.start`` and, in
+    lockstep, for the recorder's HIL_LogAck of each step."""
+    return {
+        role: node_command(
+            role,
+            spec,
+            scenario_ref,
+            overrides,
+            clock=clock,
+            seed=seed,
+            stats=nodes_dir / f"{role}.json",
+            ready=nodes_dir / f"{role}.ready",
+            start=nodes_dir / "plant.start" if role == "plant" else None,
+            run_id=run_id,
+            log_ack=clock == "lockstep" and role == "plant",
+        )
+        + list(node_args.get(role, []))
+        for role in ROLES_START_ORDER
+    }
 
 
 def _node_stats(nodes_dir: Path) -> dict[str, Any]:

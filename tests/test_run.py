@@ -305,7 +305,7 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
 
 
 def test_a_node_without_its_start_signal_gives_up_naming_the_file(udp_spec, tmp_path) -> None:
-    from hil.run import run_node
+    from hil.runnode import run_node
 
     never = tmp_path / "plant.start"
     t0 = time.monotonic()

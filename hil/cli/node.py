@@ -62,7 +62,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from hil.bus import spec_from_args
-    from hil.run import NodeDied, run_node
+    from hil.runnode import NodeDied, run_node
 
     scenario = load_scenario(args)
     spec = spec_from_args(args)
