@@ -40,6 +40,8 @@ from hil.values import RunState
 from hil.wiring import SATURATED
 
 TICK = HilTick.NAME
+PHASE_SLEW_S = 0.001
+"""Realtime followers: the largest move of the next release toward its place after a tick."""
 RUN_ID_BITS = 16
 """Width of HIL_Tick.RunId."""
 TICK_RESYNC_S = 3 * STEP_S
@@ -398,7 +400,10 @@ class Node:
             while (remaining := release - time.monotonic()) > 0:  # receive until the release
                 msg = self.bus.recv(remaining)
                 if msg is not None:
+                    tick_before = self._tick_time
                     self.handle(msg)
+                    if not is_master and self._tick_time != tick_before:
+                        release = self._phase_locked(release, self._tick_time)
             if self.finished:
                 break
             self.stats.jitter_us.append((time.monotonic() - release) * 1e6)
@@ -415,6 +420,15 @@ class Node:
                 release += skipped * STEP_S
         if is_master:
             self.master_finish()
+
+    def _phase_locked(self, release: float, tick_s: float) -> float:
+        """A realtime follower's next release moved toward the plant's tick plus its offset
+        (`Adapter.phase_offset_s`), at most `PHASE_SLEW_S` per tick: the node keeps its own
+        10 ms task (no tick: its own clock), but at a fixed place in the plant's cycle, so it
+        always steps on the plant's frames (and the TCU on the ECU's) of the same step."""
+        target = tick_s + self.adapter.phase_offset_s
+        error = (release - target + STEP_S / 2) % STEP_S - STEP_S / 2
+        return release - max(-PHASE_SLEW_S, min(PHASE_SLEW_S, error))
 
     def summary(self) -> dict[str, Any]:
         """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""

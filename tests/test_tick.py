@@ -132,3 +132,24 @@ def test_followers_ending_just_before_the_plant_are_a_normal_end(tmp_path) -> No
     children = {"ecu": _Child(now + 0.05), "tcu": _Child(now + 0.05), "plant": _Child(now + 0.3)}
     _supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
     assert all(c.poll() == 0 for c in children.values())
+
+
+def test_a_realtime_follower_locks_its_release_to_the_plants_tick_plus_its_offset() -> None:
+    """The ECU's task 2 ms, the TCU's 4 ms after the plant's tick: at most 1 ms per tick."""
+    from hil.adapters.ecu import EcuAdapter
+    from hil.adapters.tcu import TcuAdapter
+    from hil.node import PHASE_SLEW_S, STEP_S, Node
+
+    assert EcuAdapter.phase_offset_s < TcuAdapter.phase_offset_s < STEP_S
+    node = Node.__new__(Node)  # only the phase rule, no bus
+    node.adapter = TcuAdapter.__new__(TcuAdapter)
+    tick = 100.0
+    on_time = tick + TcuAdapter.phase_offset_s
+    assert node._phase_locked(on_time, tick) == pytest.approx(on_time)
+    assert node._phase_locked(on_time + STEP_S, tick) == pytest.approx(on_time + STEP_S)
+    late = on_time + 0.0003  # a small error is taken out at once
+    assert node._phase_locked(late, tick) == pytest.approx(on_time)
+    far = on_time + 0.004  # a large one at most PHASE_SLEW_S per tick, never a bunch of steps
+    assert node._phase_locked(far, tick) == pytest.approx(far - PHASE_SLEW_S)
+    early = on_time - 0.004
+    assert node._phase_locked(early, tick) == pytest.approx(early + PHASE_SLEW_S)

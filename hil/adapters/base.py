@@ -40,6 +40,9 @@ class Adapter(ABC):
     wait_after_tick: tuple[str, ...] = ()
     #: Lockstep master only: the replies the plant waits for before it advances.
     replies: tuple[str, ...] = ()
+    #: Realtime followers: where the node's 10 ms task sits in the plant's cycle, after the
+    #: plant's HIL_Tick (a time-triggered schedule: the plant, then the ECU, then the TCU).
+    phase_offset_s: float = 0.0
     #: The safe reaction to each input's timeout, as the console and the report say it
     #: (an input not listed: "safe reaction").
     reactions: Mapping[str, str] = MappingProxyType({})

@@ -12,6 +12,7 @@ from hil.wiring import ecu_inputs_of, ecu_status
 
 class EcuAdapter(Adapter):
     role = "ECU"
+    phase_offset_s = 0.002  # after the plant's sensor frames and tick
     reactions = MappingProxyType(
         {
             "TCU_EngineTorqueReq": "request ignored: driver demand and idle control",

@@ -18,6 +18,7 @@ from hil.wiring import tcu_inputs_of, tcu_messages
 class TcuAdapter(Adapter):
     role = "TCU"
     wait_after_tick = ("ECU_EngineStatus",)
+    phase_offset_s = 0.004  # after the ECU's frame of the same step
     reactions = MappingProxyType(
         dict.fromkeys(
             ("ECU_EngineStatus", "PLANT_Driveline", "PLANT_Vehicle", "DRIVER_Input"),
