@@ -151,7 +151,10 @@ def open_bus(spec: BusSpec) -> can.BusABC:
     try:
         if spec.interface == "udp_multicast":  # python-can's bus, leaner receive, larger buffer
             return HostUdpBus(**{k: v for k, v in spec.kwargs().items() if k != "interface"})
-        return can.Bus(**spec.kwargs())
+        bus = can.Bus(**spec.kwargs())
+        if spec.interface == "socketcan":  # the kernel echoes only with receive_own_messages
+            bus.echoes_own_frames = bool(spec.kwargs().get("receive_own_messages", False))
+        return bus
     except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
         hint = ""
         if spec.interface == "socketcan":

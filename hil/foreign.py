@@ -14,7 +14,9 @@ send is foreign (`Intruders.judge`):
 With udp_multicast a node receives its own frames back (the multicast loop): `OwnFrames` takes
 each of them once, as the echo of one of the last `ECHO_WINDOW_FRAMES` frames it sent; a second
 copy is foreign. The window counts frames, not seconds: a node starved of the CPU on a loaded
-host reads its echoes late, and they are still its own.
+host reads its echoes late, and they are still its own. A bus that does not echo
+(`bus_echoes`: hil.localbus and SocketCAN without ``receive_own_messages``) needs no
+tracking: every frame of an own id it delivers is foreign.
 """
 
 from __future__ import annotations
@@ -30,6 +32,18 @@ ECHO_WINDOW_FRAMES = 4096
 """How many of its last sent frames a node expects back as the bus's echo (a bus without the
 echo, e.g. SocketCAN, lets the oldest drop out of the window)."""
 TICK = "HIL_Tick"
+
+
+def bus_echoes(bus: object) -> bool:
+    """Whether `bus` gives a node its own frames back: its ``echoes_own_frames`` (set by
+    `hil.localbus.LocalBus`, `hil.udpbus.HostUdpBus` and `hil.bus.open_bus`), else python-can's
+    ``receive_own_messages`` if the bus keeps it; unknown: True (echoes are tracked, the safe
+    side: a bus that does not echo lets them drop out of the window)."""
+    for name in ("echoes_own_frames", "receive_own_messages"):
+        value = getattr(bus, name, None)
+        if isinstance(value, bool):
+            return value
+    return True
 
 
 class ForeignRigError(RuntimeError):

@@ -82,6 +82,8 @@ class LocalBus(can.BusABC):
             raise ValueError(f"LocalBus rx_queue_size={rx_queue_size!r}: must be an int >= 1")
         self.local_channel = channel
         self.receive_own_messages = receive_own_messages
+        self.echoes_own_frames = receive_own_messages
+        """A sender gets its own frames back (`hil.foreign.bus_echoes`)."""
         self.preserve_timestamps = preserve_timestamps
         self.copy_on_send = copy_on_send
         self.rx_queue_size = rx_queue_size

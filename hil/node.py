@@ -31,7 +31,7 @@ import can
 import numpy as np
 
 from hil.adapters.base import STEP_S, Adapter, Frames, StepContext
-from hil.foreign import ForeignRigError, Intruders, OwnFrames
+from hil.foreign import ForeignRigError, Intruders, OwnFrames, bus_echoes
 from hil.inbox import TIMEOUT_CYCLES, Inbox
 from hil.messages import HilLogAck, HilTick
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
@@ -158,7 +158,8 @@ class Node:
         self.run_id = new_run_id() if run_id is None and self.is_master else run_id
         self._tick_id = protocol.spec(TICK).frame_id
         self._last_tick_ok = time.monotonic()
-        self._own = OwnFrames()  # what this node sent: its echoes are not foreign
+        # what this node sent: its echoes are not foreign (a bus without echoes needs no record)
+        self._own = OwnFrames() if bus_echoes(bus) else None
         self.intruders = Intruders(protocol, adapter.role, protocol.sent_by(adapter.role))
         self._own_ids = frozenset(self.intruders.own_ids)
         self._intruder_said = -1.0
@@ -181,7 +182,7 @@ class Node:
     def handle(self, msg: can.Message) -> Decoded | None:
         """Check one received frame and put it in the inbox; returns it if accepted."""
         if msg.arbitration_id in self._own_ids and not msg.is_extended_id:
-            if not self._own.is_echo(msg):
+            if self._own is None or not self._own.is_echo(msg):
                 self._intruder(msg)
             return None
         decoded = self.receiver.accept(msg)
@@ -242,10 +243,12 @@ class Node:
 
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
+        own, send, encode = self._own, self.bus.send, self.sender.message
         for message in frames:
-            frame = self.sender.message(message, saturate=message.NAME in SATURATED)
-            self._own.sent(frame)
-            self.bus.send(frame)
+            frame = encode(message, saturate=message.NAME in SATURATED)
+            if own is not None:
+                own.sent(frame)
+            send(frame)
             self.stats.tx_frames += 1
 
     def do_step(self) -> None:

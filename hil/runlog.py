@@ -18,9 +18,11 @@ from __future__ import annotations
 import copy
 import os
 import queue
+import sys
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -36,8 +38,14 @@ FRAME_SPACING_S = 1e-5
 """Simulated time between two frames of one step in a lockstep log (as `hil sim`)."""
 RECEIVE_POLL_S = 0.05
 ERROR_BACKOFF_S = 0.01
-WRITER_NICE = 10
-"""The writer thread's nice value: off the critical path, it yields the CPU to the nodes."""
+WRITER_BATCH_S = 0.02
+"""The writer thread takes what is queued at most this often: few wake-ups, few GIL hand-overs
+to the receive thread, which acknowledges the steps."""
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval while a recorder runs: a frame that arrives while
+the writer holds the GIL waits at most this long for the receive thread (Python's default is
+5 ms, which delayed each HIL_LogAck and with it the plant). The writer is not niced: a thread
+holding the GIL at a low priority would hold up the receive thread with it."""
 
 
 class RunRecorder:
@@ -81,8 +89,11 @@ class RunRecorder:
             threading.Thread(target=self._write, name="recorder-writer", daemon=True),
         ]
         self._started = False
+        self._switch_interval: float | None = None
 
     def start(self) -> RunRecorder:
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         for thread in self._threads:
             thread.start()
         self._started = True
@@ -100,6 +111,8 @@ class RunRecorder:
             self._queue.put(None)
             self._threads[1].join(30.0)
         self._writer.stop()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
 
     def __enter__(self) -> RunRecorder:
         return self.start()
@@ -150,23 +163,38 @@ class RunRecorder:
                 self.errors[f"ack {type(exc).__name__}"] += 1
 
     # -- writer thread --------------------------------------------------------------------------
+    def _batches(self) -> Iterator[list[tuple[int, can.Message]]]:
+        """What is queued, at most every `WRITER_BATCH_S`, until the end of the queue."""
+        get, get_nowait, empty = self._queue.get, self._queue.get_nowait, self._queue.empty
+        while True:
+            batch = []
+            item = get()
+            while item is not None:
+                batch.append(item)
+                if empty():
+                    break
+                item = get_nowait()
+            if batch:
+                yield batch
+            if item is None:
+                return
+            time.sleep(WRITER_BATCH_S)  # the GIL and the CPU to the receive thread meanwhile
+
     def _write(self) -> None:
-        try:  # Linux: a per-thread nice value
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), WRITER_NICE)
-        except (AttributeError, OSError):
-            pass
         buckets: dict[int, list[can.Message]] = {}
         newest = -1
-        while (item := self._queue.get()) is not None:
-            step, msg = item
-            if not self.lockstep:
-                self._emit(msg)
-                continue
-            buckets.setdefault(step, []).append(msg)
-            if step > newest:
-                newest = step
-                for k in sorted(k for k in buckets if k < newest - 1):
-                    self._emit_step(k, buckets.pop(k))
+        for batch in self._batches():
+            for step, msg in batch:
+                if not self.lockstep:
+                    self._emit(msg)
+                    continue
+                buckets.setdefault(step, []).append(msg)
+                if step > newest:
+                    newest = step
+                    for k in sorted(k for k in buckets if k < newest - 1):
+                        self._emit_step(k, buckets.pop(k))
+            if self._file is not None:
+                self._file.flush()
         for k in sorted(buckets):
             self._emit_step(k, buckets.pop(k))
 
@@ -182,5 +210,3 @@ class RunRecorder:
             msg.channel = None
         self._writer.on_message_received(msg)
         self.frames += 1
-        if self._file is not None and self._queue.empty():
-            self._file.flush()

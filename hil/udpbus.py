@@ -47,6 +47,9 @@ class DatagramError(can.CanOperationError):
 class HostUdpBus(UdpMulticastBus):
     """A `UdpMulticastBus` whose `recv` reads queued datagrams without a ``select`` first."""
 
+    echoes_own_frames = True
+    """The multicast loop gives every sender its own frames back (`hil.foreign.bus_echoes`)."""
+
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._rx = socket.socket(fileno=os.dup(self.fileno()))  # the same socket, our handle
