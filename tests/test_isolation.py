@@ -219,3 +219,41 @@ def test_another_rig_s_ticks_during_a_run_end_it(udp_spec, tmp_path) -> None:
         lambda k: [other.message(HilTick(k, RunState.RUNNING, 1))],
     )
     assert "another rig" in err, err
+
+
+def _ecu_on(bus: can.BusABC, protocol: Protocol):
+    from hil.adapters import build_adapter
+    from hil.node import Node
+    from hil.scenario import load_scenario
+
+    return Node(build_adapter("ecu", load_scenario("launch_flat")), bus, protocol, log=None)
+
+
+def test_on_a_bus_without_echo_a_copy_of_a_node_s_own_frame_is_foreign(protocol) -> None:
+    from hil.foreign import bus_echoes
+    from hil.localbus import LocalChannel
+    from hil.udpbus import HostUdpBus
+
+    channel = LocalChannel()
+    quiet, echoing, other = channel.bus(), channel.bus(receive_own_messages=True), channel.bus()
+    try:
+        assert not bus_echoes(quiet) and bus_echoes(echoing) and HostUdpBus.echoes_own_frames
+        assert bus_echoes(object())  # unknown: echoes tracked
+        status = EcuEngineStatus(False, True, True, 50.0, 150.0, 60.0)
+        node = _ecu_on(quiet, protocol)
+        node.send([status])
+        sent = other.recv(0.0)
+        assert sent is not None and sent.arbitration_id == 0x0C0
+        other.send(can.Message(arbitration_id=0x0C0, data=bytes(sent.data), is_extended_id=False))
+        copy = quiet.recv(0.0)
+        with pytest.raises(IntrusionError, match="did not send"):  # not taken for an echo
+            node.handle(copy)
+        node = _ecu_on(echoing, protocol)
+        node.send([status])
+        echo = echoing.recv(0.0)
+        assert node.handle(echo) is None and not node.intruders.counts  # its own echo, once
+        with pytest.raises(IntrusionError):
+            node.handle(echo)  # a second copy
+    finally:
+        for bus in (quiet, echoing, other):
+            bus.shutdown()
