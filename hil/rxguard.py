@@ -100,7 +100,8 @@ class GuardedBus:
         return {kind.value: n for kind, n in sorted(self.errors.items())}
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        deadline = None if timeout is None else self._clock() + timeout
+        # a wait of 0 (the frames already queued) needs no deadline: no clock reading per frame
+        deadline = None if timeout is None or timeout <= 0.0 else self._clock() + timeout
         while True:
             try:
                 msg = self.bus.recv(timeout)
@@ -113,8 +114,11 @@ class GuardedBus:
                 msg = None
                 bad_datagram = True
             else:
+                if self._failures:
+                    self._failing_since, self._failures = None, 0
+                if msg is not None and not msg.is_error_frame:  # the common case: a frame
+                    return msg
                 bad_datagram = False
-                self._failing_since, self._failures = None, 0
             if msg is not None:
                 if not msg.is_error_frame or self.pass_error_frames:
                     if msg.is_error_frame:
