@@ -21,6 +21,7 @@ lacks (`LogAudit`):
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -53,10 +54,18 @@ class StepSchedule:
             if MASTER in spec.senders:
                 self.master_names.add(spec.name)
         self.protected = {n for n in self.period_steps if protocol.spec(n).e2e_data_id is not None}
+        self._cycle = math.lcm(*self.period_steps.values()) if self.period_steps else 1
+        """The schedule repeats after this many steps (`expected` is kept per residue)."""
+        self._expected: dict[int, frozenset[str]] = {}
 
     def expected(self, step: int) -> frozenset[str]:
         """The messages the log must hold for step `step` (the tick included)."""
-        return frozenset(n for n, p in self.period_steps.items() if step % p == 0)
+        residue = step % self._cycle
+        names = self._expected.get(residue)
+        if names is None:
+            names = frozenset(n for n, p in self.period_steps.items() if residue % p == 0)
+            self._expected[residue] = names
+        return names
 
 
 @dataclass
