@@ -1,7 +1,8 @@
 """The recorder of `hil run`: every frame of the run in the log, also on a loaded host.
 
 Two threads: the receive thread reads the bus (never blocked by the file) and hands each frame
-to the writer thread through a queue; the writer writes the log. In lockstep the receive thread
+to the writer thread through a queue; the writer writes the log, taking what is queued in
+batches (`WRITER_BATCH_S`) and flushing the file after each. In lockstep the receive thread
 also knows, from the DBC (`hil.logaudit.StepSchedule`), which frames each step holds; once it
 has all of step k it sends ``HIL_LogAck(k)`` (node LOGGER), which the plant waits for with its
 other replies before step k+1: the rig cannot run ahead of its log. In realtime nothing can
