@@ -87,7 +87,10 @@ class ClutchTorquePredictor:
         )
         self._max_move_mm = params.rate_limit_mm_s * h
         self._position_mm = math.nan  # modelled bearing position now (NaN: not started)
-        self._last_frame_mm = np.zeros(params.substeps)  # midpoints of the frame just ended
+        self._last_frame_mm = [0.0] * params.substeps  # midpoints of the frame just ended
+        self._capacity_gain = clutch.n_pairs * clutch.radius_m * clutch.force_max_n
+        # numpy sums fewer than 8 elements in order: the scalar mean below is np.mean's
+        self._scalar_mean = params.substeps < 8
 
     def reset(self) -> None:
         """Start again from the next measured position."""
@@ -98,13 +101,14 @@ class ClutchTorquePredictor:
         """The modelled bearing position at the end of the predicted frame (NaN before)."""
         return self._position_mm
 
-    def _frame(self, command_mm: float) -> np.ndarray:
+    def _frame(self, command_mm: float) -> list[float]:
         """Advance the model over one frame under the command; its sub-step midpoints."""
         x = self._position_mm
-        mids = np.empty(self.params.substeps)
-        for i in range(self.params.substeps):
-            move = min(max(self._alpha * (command_mm - x), -self._max_move_mm), self._max_move_mm)
-            mids[i] = x + 0.5 * move
+        alpha, max_move = self._alpha, self._max_move_mm
+        mids = []
+        for _ in range(self.params.substeps):
+            move = min(max(alpha * (command_mm - x), -max_move), max_move)
+            mids.append(x + 0.5 * move)
             x += move
         self._position_mm = x
         return mids
@@ -116,7 +120,7 @@ class ClutchTorquePredictor:
             return self._position_mm
         if math.isnan(self._position_mm):
             self._position_mm = measured_mm
-            self._last_frame_mm[:] = measured_mm
+            self._last_frame_mm = [measured_mm] * self.params.substeps
         else:
             self._position_mm += self.params.position_gain * (measured_mm - self._position_mm)
         return self._position_mm
@@ -124,18 +128,41 @@ class ClutchTorquePredictor:
     def increment_nm(self, command_mm: float, kisspoint_mm: float, slip_rad_s: float) -> float:
         """The change of the mean clutch torque from the frame that just ended to the next one,
         under this step's command (signed with the slip; 0 below slip_min_rad_s)."""
-        if not all(is_finite_number(v) for v in (command_mm, kisspoint_mm, slip_rad_s)):
+        if not (
+            is_finite_number(command_mm)
+            and is_finite_number(kisspoint_mm)
+            and is_finite_number(slip_rad_s)
+        ):
             return 0.0
         if math.isnan(self._position_mm):
             self._position_mm = command_mm
-            self._last_frame_mm[:] = command_mm
+            self._last_frame_mm = [command_mm] * self.params.substeps
         frame = self._frame(command_mm)
         last, self._last_frame_mm = self._last_frame_mm, frame
         p = self._clutch
         if abs(slip_rad_s) < self.params.slip_min_rad_s or not 0.0 <= kisspoint_mm < p.x_cls_mm:
             return 0.0
-        capacity = float(clutch_capacity_nm(abs(slip_rad_s), p))
-        torque, _ = clutch_torque_kernel(np.r_[frame, last], kisspoint_mm, capacity, p.x_cls_mm)
-        n = self.params.substeps
-        change = float(np.mean(torque[:n]) - np.mean(torque[n:]))
+        if not self._scalar_mean:
+            capacity = float(clutch_capacity_nm(abs(slip_rad_s), p))
+            torque, _ = clutch_torque_kernel(np.r_[frame, last], kisspoint_mm, capacity, p.x_cls_mm)
+            n = self.params.substeps
+            change = float(np.mean(torque[:n]) - np.mean(torque[n:]))
+        else:
+            change = self._mean_torque(frame, kisspoint_mm, slip_rad_s) - self._mean_torque(
+                last, kisspoint_mm, slip_rad_s
+            )
         return change if slip_rad_s > 0.0 else -change
+
+    def _mean_torque(self, positions: list[float], kisspoint_mm: float, slip: float) -> float:
+        """The mean map torque (1)-(3) over the positions, in scalar arithmetic that gives
+        what `clutch_torque_kernel` and np.mean give (same operations, same order)."""
+        p = self._clutch
+        mu = min(max(p.mu - p.beta_s_per_rad * abs(slip), p.mu_sat_min), p.mu)
+        capacity = self._capacity_gain * mu
+        span = p.x_cls_mm - kisspoint_mm
+        total = 0.0
+        for i, x in enumerate(positions):
+            u = min(max((x - kisspoint_mm) / span, 0.0), 1.0)
+            torque = capacity * (1.0 - math.sqrt(1.0 - u * u))
+            total = torque if i == 0 else total + torque
+        return total / len(positions)
