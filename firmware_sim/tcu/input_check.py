@@ -9,7 +9,9 @@ values, so only a loss that lasts is a fault.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
+from operator import attrgetter
 
 from firmware_sim._checks import is_finite_number, require
 from firmware_sim.tcu.io import TcuInputs
@@ -56,11 +58,27 @@ _GROUPS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 }
 
 
-def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
-    for name in names:
-        if not is_finite_number(getattr(inputs, name)):
+#: Per group: a getter of its numeric fields and one of its held fields (tuples of values).
+_GETTERS = {
+    flag: (attrgetter(*numeric, "ecu_valid"), attrgetter(*held, "ecu_valid"))
+    for flag, (numeric, held) in _GROUPS.items()
+}
+_FIELDS_GETTER = {names: attrgetter(*names, "ecu_valid") for names, _ in _GROUPS.values()}
+
+
+def _all_finite(values: tuple[object, ...]) -> bool:
+    """All but the last of the values (the padding of the getters) are finite numbers."""
+    for value in values[:-1]:
+        if type(value) is float:  # the common case, without a call
+            if not math.isfinite(value):
+                return False
+        elif not is_finite_number(value):
             return False
     return True
+
+
+def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
+    return _all_finite(_FIELDS_GETTER[names](inputs))
 
 
 def check_inputs(inputs: TcuInputs) -> InputCheck:
@@ -121,24 +139,25 @@ class InputDebounce:
         )
         self.debounce_steps = debounce_steps
         self._count = dict.fromkeys(_GROUPS, 0)
-        self._last: dict[str, dict[str, object]] = {}
+        self._last: dict[str, tuple[object, ...]] = {}  # held values (and padding)
         self.bridged_steps = 0
         """Steps in which at least one lost input was bridged (a statistic)."""
 
     def step(self, inputs: TcuInputs) -> TcuInputs:
         """The inputs the checks and the controller see this step."""
         changes: dict[str, object] = {}
-        for flag, (numeric, held) in _GROUPS.items():
+        for flag, (_numeric, held) in _GROUPS.items():
             if getattr(inputs, flag):
                 self._count[flag] = max(self._count[flag] - 1, 0)
-                if _finite(inputs, numeric):
-                    self._last[flag] = {name: getattr(inputs, name) for name in held}
+                get_numeric, get_held = _GETTERS[flag]
+                if _all_finite(get_numeric(inputs)):
+                    self._last[flag] = get_held(inputs)
                 continue
             self._count[flag] = min(self._count[flag] + 1, self.debounce_steps)
             last = self._last.get(flag)
             if last is not None and self._count[flag] < self.debounce_steps:
                 changes[flag] = True
-                changes.update(last)
+                changes.update(zip(held, last, strict=False))  # without the padding
         if not changes:
             return inputs
         self.bridged_steps += 1
