@@ -43,10 +43,9 @@ class InputFeedForward:
     def targets(self, plan: LaunchPlan, time_s: ArrayLike, load_torque_nm: float) -> np.ndarray:
         """(len(time_s), 2) [T_e, T_fc] in Nm at TCU times time_s with the load T_w held,
         clipped to the bounds (10)-(11)."""
-        r_e, r_c = plan.references(time_s)
-        d_e, d_c = plan.reference_rates(time_s)
+        r_e, r_c, d_e, d_c = plan.references_and_rates(time_s)
         x_ref = np.vstack([r_e, r_c / self._ratio])
         x_dot = np.vstack([d_e, d_c / self._ratio])
-        rhs = x_dot - self._a @ x_ref - np.outer(self._b_w, np.full(x_ref.shape[1], load_torque_nm))
+        rhs = x_dot - self._a @ x_ref - self._b_w[:, np.newaxis] * load_torque_nm
         u = (self._b_inv @ rhs).T
         return np.clip(u, self._lo, self._hi)

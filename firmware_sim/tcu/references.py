@@ -209,6 +209,15 @@ class LaunchPlan:
         terms = self._terms(time_s, rates=True)
         return terms["dw_e"], terms["dw_c"]
 
+    def references_and_rates(
+        self, time_s: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """`references` and `reference_rates` at the same times in one evaluation:
+        (w_e_ref, w_c_ref, d w_e_ref / dt, d w_c_ref / dt)."""
+        terms = self._terms(time_s, rates=True)
+        w_e, w_c = np.maximum(terms["w_e"], 0.0), np.maximum(terms["w_c"], 0.0)
+        return w_e, w_c, terms["dw_e"], terms["dw_c"]
+
     def slip_reference(self, time_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(slip_ref, d slip_ref / dt) [rad/s, rad/s^2] at TCU times time_s (vectorised).
 
