@@ -288,7 +288,7 @@ class ClutchTorqueKalman:
             k = p_cov[:, 0] / s
             x = x + k * innovation
             # Scalar measurement of the first state: P - K H P, symmetrised.
-            p_cov = p_cov - np.outer(k, p_cov[0])
+            p_cov = p_cov - k[:, np.newaxis] * p_cov[0]  # np.outer(k, P[0, :])
             p_cov = 0.5 * (p_cov + p_cov.T)
         self._x, self._p = x, p_cov
         self._engine_torque_nm = engine_torque_nm

@@ -140,5 +140,5 @@ class WheelSpeedObserver:
         """Scalar measurement z of the first state with variance r."""
         k = p[:, 0] / (p[0, 0] + r)
         x = x + k * (z - x[0])
-        p = p - np.outer(k, p[0])
+        p = p - k[:, np.newaxis] * p[0]  # np.outer(k, P[0, :])
         return x, 0.5 * (p + p.T)
