@@ -146,3 +146,30 @@ def test_bad_inputs_raise_value_errors_naming_the_parameter():
         ClutchMapParams(mu=0.0)
     with pytest.raises(ValueError, match="mu_sat_min"):
         ClutchMapParams(mu_sat_min=0.5)
+
+
+def test_the_scalar_forms_equal_the_vectorised_ones_bit_for_bit() -> None:
+    from firmware_sim.tcu.clutch_map import (
+        clutch_torque_nm,
+        clutch_torque_scalar_nm,
+        throwout_for_torque_mm,
+        throwout_for_torque_scalar_mm,
+    )
+
+    p = ClutchMapParams()
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        kiss = float(rng.uniform(0.0, p.x_cls_mm * 0.99))
+        x = float(rng.uniform(-1.0, p.x_cls_mm + 1.0))
+        slip = float(rng.uniform(-400.0, 400.0))
+        torque = float(rng.uniform(-50.0, 1.2 * p.capacity_locked_nm))
+        assert clutch_torque_scalar_nm(x, kiss, slip, p) == float(
+            clutch_torque_nm(x, kiss, slip, p)
+        )
+        assert throwout_for_torque_scalar_mm(torque, kiss, slip, p, 0.3) == float(
+            throwout_for_torque_mm(torque, kiss, slip, p, standby_gap_mm=0.3)
+        )
+    with pytest.raises(ValueError, match="kisspoint_mm"):
+        clutch_torque_scalar_nm(1.0, p.x_cls_mm, 0.0, p)
+    with pytest.raises(ValueError, match="torque_nm"):
+        throwout_for_torque_scalar_mm(math.nan, 1.0, 0.0, p)

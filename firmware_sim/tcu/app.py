@@ -60,7 +60,7 @@ import numpy as np
 
 from firmware_sim._checks import is_finite_number, require
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
-from firmware_sim.tcu.clutch_map import clutch_torque_nm, throwout_for_torque_mm
+from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm, throwout_for_torque_scalar_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
 from firmware_sim.tcu.feedforward import InputFeedForward
 from firmware_sim.tcu.input_check import InputCheck, InputDebounce, check_inputs
@@ -337,14 +337,12 @@ class TcuApp:
         self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
         request = min(max(request, req_lo), req_hi)
-        self._x_cmd_mm = float(
-            throwout_for_torque_mm(
-                self._tfc_sp_nm,
-                self._kiss_used_mm,
-                sensed.slip_rad_s,
-                self._clutch,
-                standby_gap_mm=p.standby_gap_mm,
-            )
+        self._x_cmd_mm = throwout_for_torque_scalar_mm(
+            self._tfc_sp_nm,
+            self._kiss_used_mm,
+            sensed.slip_rad_s,
+            self._clutch,
+            standby_gap_mm=p.standby_gap_mm,
         )
         return _Commands(
             torque_request_mode=TorqueRequestMode.OVERRIDE,
@@ -405,8 +403,8 @@ class TcuApp:
             else:
                 mode, request = TorqueRequestMode.OVERRIDE, self._request_nm
         # What the clutch can hold locked at the command.
-        self._tfc_sp_nm = float(
-            clutch_torque_nm(self._x_cmd_mm, self._kiss_used_mm, 0.0, self._clutch)
+        self._tfc_sp_nm = clutch_torque_scalar_nm(
+            self._x_cmd_mm, self._kiss_used_mm, 0.0, self._clutch
         )
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
         return _Commands(

@@ -51,6 +51,8 @@ __all__ = [
     "clutch_torque_and_dkiss",
     "clutch_torque_kernel",
     "throwout_for_torque_mm",
+    "clutch_torque_scalar_nm",
+    "throwout_for_torque_scalar_mm",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -262,3 +264,59 @@ def throwout_for_torque_mm(
     x = c + u * (p.x_cls_mm - c)
     x = np.where(torque > 0.0, x, max(c - standby_gap_mm, 0.0))
     return np.minimum(np.maximum(x, 0.0), p.stroke_max_mm)
+
+
+# -- scalar forms for the TCU's 10 ms step: the same operations in the same order as the
+# vectorised functions above (numpy and Python floats are both IEEE doubles, sqrt is correctly
+# rounded in both), so the results are identical; only the numpy call overhead is gone.
+
+
+def _require_scalar_inputs(values: dict[str, float], kisspoint_mm: float, x_cls_mm: float) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value)):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+    if not 0.0 <= kisspoint_mm < x_cls_mm:
+        raise ValueError(
+            f"kisspoint_mm must lie in [0, x_cls_mm) = [0, {x_cls_mm!r}), got {kisspoint_mm!r}"
+        )
+
+
+def _scalar_capacity_nm(slip_rad_s: float, p: ClutchMapParams) -> float:
+    """`clutch_capacity_nm` of one slip: n R sat(mu - beta |w|) F of (3) [Nm]."""
+    mu = min(max(p.mu - p.beta_s_per_rad * abs(slip_rad_s), p.mu_sat_min), p.mu)
+    return p.n_pairs * p.radius_m * p.force_max_n * mu
+
+
+def clutch_torque_scalar_nm(
+    x_mm: float, kisspoint_mm: float, slip_rad_s: float, p: ClutchMapParams
+) -> float:
+    """`clutch_torque_nm` of one position, kiss-point and slip: T_fc of (1)-(3) [Nm], as a
+    float; the same ValueError for non-finite inputs or a kiss-point outside [0, x_cls)."""
+    values = {"x_mm": x_mm, "kisspoint_mm": kisspoint_mm, "slip_rad_s": slip_rad_s}
+    _require_scalar_inputs(values, kisspoint_mm, p.x_cls_mm)
+    capacity = _scalar_capacity_nm(slip_rad_s, p)
+    u = min(max((x_mm - kisspoint_mm) / (p.x_cls_mm - kisspoint_mm), 0.0), 1.0)
+    return float(capacity * (1.0 - math.sqrt(1.0 - u * u)))
+
+
+def throwout_for_torque_scalar_mm(
+    torque_nm: float,
+    kisspoint_mm: float,
+    slip_rad_s: float,
+    p: ClutchMapParams,
+    standby_gap_mm: float = 0.3,
+) -> float:
+    """`throwout_for_torque_mm` of one torque and slip: the inverse of (1)-(2) [mm], as a float
+    (same cases, same errors)."""
+    values = {"torque_nm": torque_nm, "kisspoint_mm": kisspoint_mm, "slip_rad_s": slip_rad_s}
+    _require_scalar_inputs(values, kisspoint_mm, p.x_cls_mm)
+    require_non_negative("standby_gap_mm", standby_gap_mm)
+    c = float(kisspoint_mm)
+    if not torque_nm > 0.0:
+        x = max(c - standby_gap_mm, 0.0)
+    else:
+        capacity = _scalar_capacity_nm(slip_rad_s, p)
+        frac = min(max(torque_nm, 0.0), capacity)
+        frac = frac / capacity if capacity > 0.0 else 1.0
+        x = c + math.sqrt(frac * (2.0 - frac)) * (p.x_cls_mm - c)
+    return float(min(max(x, 0.0), p.stroke_max_mm))
