@@ -166,7 +166,7 @@ def clutch_torque_kernel(
     -capacity / (x_cls - x_cnt) * u sqrt((1 - u) / (1 + u)) [Nm/mm].
     """
     span = x_cls_mm - kisspoint_mm
-    u = np.clip((x_mm - kisspoint_mm) / span, 0.0, 1.0)
+    u = np.minimum(np.maximum((x_mm - kisspoint_mm) / span, 0.0), 1.0)  # np.clip, less overhead
     torque = capacity_nm * (1.0 - np.sqrt(1.0 - u * u))
     dkiss = -capacity_nm / span * u * np.sqrt((1.0 - u) / (1.0 + u))
     return torque, dkiss

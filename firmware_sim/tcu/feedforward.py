@@ -48,4 +48,4 @@ class InputFeedForward:
         x_dot = np.vstack([d_e, d_c / self._ratio])
         rhs = x_dot - self._a @ x_ref - self._b_w[:, np.newaxis] * load_torque_nm
         u = (self._b_inv @ rhs).T
-        return np.clip(u, self._lo, self._hi)
+        return np.minimum(np.maximum(u, self._lo), self._hi)  # np.clip, less overhead

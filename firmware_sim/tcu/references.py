@@ -58,7 +58,7 @@ FloatArray = NDArray[np.float64]
 
 def smoothstep(s: ArrayLike) -> FloatArray:
     """3 s^2 - 2 s^3 on s clipped to [0, 1]: 0 -> 1 with zero slope at both ends."""
-    s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
+    s = np.minimum(np.maximum(np.asarray(s, dtype=np.float64), 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
 
 
