@@ -237,3 +237,21 @@ def test_estimate_is_good_enough_for_kisspoint_identification():
     assert np.max(np.abs(errors["random_ramp"])) < 0.01, report
     assert np.max(np.abs(errors["frame_mean"])) < 0.01, report
     assert np.max(np.abs(errors["plain"])) < 0.05, report
+
+
+def test_the_scalar_measurement_update_equals_its_numpy_form_bit_for_bit() -> None:
+    from firmware_sim.tcu.kalman_update import fuse_first_state
+
+    rng = np.random.default_rng(3)
+    for n in (2, 3):
+        for _ in range(500):
+            m = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-3, 3)
+            p = m @ m.T
+            x = rng.normal(size=n) * 100.0
+            z, r = float(rng.normal() * 100.0), float(rng.uniform(1e-4, 10.0))
+            k = p[:, 0] / (p[0, 0] + r)
+            x_ref = x + k * (z - x[0])
+            q = p - np.outer(k, p[0])
+            p_ref = 0.5 * (q + q.T)
+            x_new, p_new = fuse_first_state(x, p, z, r)
+            assert np.array_equal(x_new, x_ref) and np.array_equal(p_new, p_ref)

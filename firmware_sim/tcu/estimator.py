@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from firmware_sim._checks import require, require_non_negative, require_positive
 from firmware_sim.tcu.driveline_model import DrivelineParams
+from firmware_sim.tcu.kalman_update import fuse_first_state
 
 __all__ = [
     "EstimatorParams",
@@ -283,13 +284,8 @@ class ClutchTorqueKalman:
             x, p_cov = self._x, self._p
         else:
             x, p_cov = self._predict()
-            innovation = engine_speed_rad_s - x[0]
-            s = p_cov[0, 0] + self._r
-            k = p_cov[:, 0] / s
-            x = x + k * innovation
             # Scalar measurement of the first state: P - K H P, symmetrised.
-            p_cov = p_cov - k[:, np.newaxis] * p_cov[0]  # np.outer(k, P[0, :])
-            p_cov = 0.5 * (p_cov + p_cov.T)
+            x, p_cov = fuse_first_state(x, p_cov, engine_speed_rad_s, self._r)
         self._x, self._p = x, p_cov
         self._engine_torque_nm = engine_torque_nm
         self._increment_nm = 0.0

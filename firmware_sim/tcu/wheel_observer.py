@@ -34,6 +34,7 @@ from firmware_sim._checks import (
     with_ranges,
 )
 from firmware_sim.tcu.driveline_model import DrivelineParams
+from firmware_sim.tcu.kalman_update import fuse_first_state
 
 __all__ = ["WheelObserverParams", "WheelSpeedObserver"]
 
@@ -129,16 +130,8 @@ class WheelSpeedObserver:
         x = self._a @ self._x
         x[0] += self._g * (self._ratio * clutch_torque_nm - load)
         p = self._a @ self._p @ self._a.T + self._q
-        x, p = self._fuse(x, p, wheel_rad_s, self._r_wheel)
+        x, p = fuse_first_state(x, p, wheel_rad_s, self._r_wheel)
         if is_finite_number(clutch_rad_s):
-            x, p = self._fuse(x, p, clutch_rad_s / self._ratio, self._r_clutch)
+            x, p = fuse_first_state(x, p, clutch_rad_s / self._ratio, self._r_clutch)
         self._x, self._p = x, p
         return float(x[0])
-
-    @staticmethod
-    def _fuse(x: np.ndarray, p: np.ndarray, z: float, r: float) -> tuple[np.ndarray, np.ndarray]:
-        """Scalar measurement z of the first state with variance r."""
-        k = p[:, 0] / (p[0, 0] + r)
-        x = x + k * (z - x[0])
-        p = p - k[:, np.newaxis] * p[0]  # np.outer(k, P[0, :])
-        return x, 0.5 * (p + p.T)
