@@ -34,7 +34,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from firmware_sim._checks import (
+    require,
     require_count,
+    require_finite,
     require_non_negative,
     require_positive,
     require_ranges,
@@ -271,14 +273,16 @@ def throwout_for_torque_mm(
 # rounded in both), so the results are identical; only the numpy call overhead is gone.
 
 
-def _require_scalar_inputs(values: dict[str, float], kisspoint_mm: float, x_cls_mm: float) -> None:
+def _scalar_inputs_ok(values: dict[str, float], kisspoint_mm: float, x_cls_mm: float) -> None:
+    """ValueError unless every value is a finite number and the kiss-point lies in [0, x_cls)."""
     for name, value in values.items():
-        if not (isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value)):
-            raise ValueError(f"{name} must be finite, got {value!r}")
-    if not 0.0 <= kisspoint_mm < x_cls_mm:
-        raise ValueError(
-            f"kisspoint_mm must lie in [0, x_cls_mm) = [0, {x_cls_mm!r}), got {kisspoint_mm!r}"
-        )
+        require_finite(name, value)
+    require(
+        0.0 <= kisspoint_mm < x_cls_mm,
+        "kisspoint_mm",
+        kisspoint_mm,
+        f"lie in [0, x_cls_mm) = [0, {x_cls_mm!r})",
+    )
 
 
 def _scalar_capacity_nm(slip_rad_s: float, p: ClutchMapParams) -> float:
@@ -293,7 +297,7 @@ def clutch_torque_scalar_nm(
     """`clutch_torque_nm` of one position, kiss-point and slip: T_fc of (1)-(3) [Nm], as a
     float; the same ValueError for non-finite inputs or a kiss-point outside [0, x_cls)."""
     values = {"x_mm": x_mm, "kisspoint_mm": kisspoint_mm, "slip_rad_s": slip_rad_s}
-    _require_scalar_inputs(values, kisspoint_mm, p.x_cls_mm)
+    _scalar_inputs_ok(values, kisspoint_mm, p.x_cls_mm)
     capacity = _scalar_capacity_nm(slip_rad_s, p)
     u = min(max((x_mm - kisspoint_mm) / (p.x_cls_mm - kisspoint_mm), 0.0), 1.0)
     return float(capacity * (1.0 - math.sqrt(1.0 - u * u)))
@@ -309,7 +313,7 @@ def throwout_for_torque_scalar_mm(
     """`throwout_for_torque_mm` of one torque and slip: the inverse of (1)-(2) [mm], as a float
     (same cases, same errors)."""
     values = {"torque_nm": torque_nm, "kisspoint_mm": kisspoint_mm, "slip_rad_s": slip_rad_s}
-    _require_scalar_inputs(values, kisspoint_mm, p.x_cls_mm)
+    _scalar_inputs_ok(values, kisspoint_mm, p.x_cls_mm)
     require_non_negative("standby_gap_mm", standby_gap_mm)
     c = float(kisspoint_mm)
     if not torque_nm > 0.0:
