@@ -58,7 +58,7 @@ FloatArray = NDArray[np.float64]
 
 def smoothstep(s: ArrayLike) -> FloatArray:
     """3 s^2 - 2 s^3 on s clipped to [0, 1]: 0 -> 1 with zero slope at both ends."""
-    s = np.clip(np.asarray(s, dtype=np.float64), 0.0, 1.0)
+    s = np.minimum(np.maximum(np.asarray(s, dtype=np.float64), 0.0), 1.0)
     return s * s * (3.0 - 2.0 * s)
 
 
@@ -208,6 +208,15 @@ class LaunchPlan:
         input feed-forward of the MPC is built from (`firmware_sim.tcu.feedforward`)."""
         terms = self._terms(time_s, rates=True)
         return terms["dw_e"], terms["dw_c"]
+
+    def references_and_rates(
+        self, time_s: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """`references` and `reference_rates` at the same times in one evaluation:
+        (w_e_ref, w_c_ref, d w_e_ref / dt, d w_c_ref / dt)."""
+        terms = self._terms(time_s, rates=True)
+        w_e, w_c = np.maximum(terms["w_e"], 0.0), np.maximum(terms["w_c"], 0.0)
+        return w_e, w_c, terms["dw_e"], terms["dw_c"]
 
     def slip_reference(self, time_s: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """(slip_ref, d slip_ref / dt) [rad/s, rad/s^2] at TCU times time_s (vectorised).
