@@ -90,7 +90,15 @@ def _is_usage_error(exc: Exception) -> bool:
     return isinstance(exc, BusConfigError | DbcError)
 
 
+#: One BLAS thread per process: the firmware's matrices are at most a few tens of rows, where
+#: BLAS threads only add CPU time (measured: ~100 us per TCU step in other threads), and the
+#: rig runs several processes on few cores. Set before numpy is imported; a user's value wins.
+BLAS_THREADS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    for name in BLAS_THREADS_ENV:
+        os.environ.setdefault(name, "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
     try:
