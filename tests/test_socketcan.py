@@ -110,7 +110,8 @@ def test_lockstep_launch_on_vcan0_equals_the_in_process_sim(protocol, vcan_spec,
     from hil.scenario import load_scenario
 
     short = ["run.duration_s=1.5"]  # through the launch request into the slip phase
-    simulate(load_scenario("launch_flat", short), tmp_path / "sim", seed=2)
+    # the same run id in both (HIL_Tick carries it): the frames are then the same
+    simulate(load_scenario("launch_flat", short), tmp_path / "sim", seed=2, run_id=4242)
     result = run_processes(
         "launch_flat",
         short,
@@ -120,6 +121,7 @@ def test_lockstep_launch_on_vcan0_equals_the_in_process_sim(protocol, vcan_spec,
         seed=2,
         out=None,
         start_timeout_s=240.0,
+        run_id=4242,
     )
     assert result.steps == 150
     diffs = trace_differences(tmp_path / "sim" / "bus.log", tmp_path / "vcan" / "bus.log", protocol)
