@@ -33,7 +33,8 @@ class Recorder(can.Listener):
         self._writer = can.Logger(self.path, **kwargs)
         self.frames = 0
         self._stopped = False
-        self._file = getattr(self._writer, "file", None) if flush_each_frame else None
+        self._text_file = getattr(self._writer, "file", None)
+        self._file = self._text_file if flush_each_frame else None
 
     def on_message_received(self, msg: can.Message) -> None:
         if self._stopped:
@@ -45,6 +46,11 @@ class Recorder(can.Listener):
         self.frames += 1
         if self._file is not None:
             self._file.flush()
+
+    def flush(self) -> None:
+        """Write what a text format holds so far (binary containers are complete at `stop`)."""
+        if self._text_file is not None and not self._stopped:
+            self._text_file.flush()
 
     def stop(self) -> None:
         if not self._stopped:

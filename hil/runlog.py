@@ -29,6 +29,7 @@ from pathlib import Path
 import can
 
 from hil.inbox import STEP_S
+from hil.log import Recorder
 from hil.logaudit import StepSchedule, StepTracker
 from hil.messages import HilLogAck
 from hil.protocol import Protocol, Sender
@@ -63,15 +64,12 @@ class RunRecorder:
     ) -> None:
         self.bus = bus
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.lockstep = lockstep
         self.schedule = StepSchedule(protocol)
         self.tracker = StepTracker(self.schedule)
         self._sender = Sender(protocol)
         self._ack_id = protocol.spec(HilLogAck.NAME).frame_id
-        kwargs = {"channel": channel_label} if self.path.suffix.lower() == ".log" else {}
-        self._writer = can.Logger(self.path, **kwargs)
-        self._file = getattr(self._writer, "file", None)
+        self._log = Recorder(self.path, channel_label, flush_each_frame=False)
         self._queue: queue.SimpleQueue[tuple[int, can.Message] | None] = queue.SimpleQueue()
         self._held: dict[int, set[str]] = {}
         self._stop = threading.Event()
@@ -79,7 +77,6 @@ class RunRecorder:
         """Set once the plant's last tick (RunState 1) is recorded."""
         self.step = -1
         """The newest step of the plant's ticks."""
-        self.frames = 0
         self.acks_sent = 0
         self.errors: Counter[str] = Counter()
         """Receive and send errors by kind (the recording goes on)."""
@@ -111,7 +108,7 @@ class RunRecorder:
                 self._queue.put((placed.step, placed.item))
             self._queue.put(None)
             self._threads[1].join(30.0)
-        self._writer.stop()
+        self._log.stop()
         if self._switch_interval is not None:
             sys.setswitchinterval(self._switch_interval)
 
@@ -187,15 +184,14 @@ class RunRecorder:
         for batch in self._batches():
             for step, msg in batch:
                 if not self.lockstep:
-                    self._emit(msg)
+                    self._log.on_message_received(msg)
                     continue
                 buckets.setdefault(step, []).append(msg)
                 if step > newest:
                     newest = step
                     for k in sorted(k for k in buckets if k < newest - 1):
                         self._emit_step(k, buckets.pop(k))
-            if self._file is not None:
-                self._file.flush()
+            self._log.flush()
         for k in sorted(buckets):
             self._emit_step(k, buckets.pop(k))
 
@@ -203,11 +199,10 @@ class RunRecorder:
         for j, msg in enumerate(frames):
             msg = copy.copy(msg)
             msg.timestamp = step * STEP_S + j * FRAME_SPACING_S
-            self._emit(msg, copied=True)
+            msg.channel = None  # the writer's label (`Recorder`), on this copy already
+            self._log.on_message_received(msg)
 
-    def _emit(self, msg: can.Message, *, copied: bool = False) -> None:
-        if msg.channel is not None:  # the writer's channel label, not the transport's address
-            msg = msg if copied else copy.copy(msg)
-            msg.channel = None
-        self._writer.on_message_received(msg)
-        self.frames += 1
+    @property
+    def frames(self) -> int:
+        """Frames written to the log so far."""
+        return self._log.frames
