@@ -331,7 +331,8 @@ def run_processes(
     a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``).
     """
     require_shared_bus(spec, "a run of three node processes")
-    _refuse_busy_bus(spec, listen_s)
+    protocol = Protocol()
+    _refuse_busy_bus(spec, protocol, listen_s)
     run_id = new_run_id() if run_id is None else run_id
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
@@ -346,7 +347,7 @@ def run_processes(
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
         bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
         recorder = stack.enter_context(
-            RunRecorder(bus, run_dir / "bus.log", Protocol(), lockstep=clock == "lockstep")
+            RunRecorder(bus, run_dir / "bus.log", protocol, lockstep=clock == "lockstep")
         )
         stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
@@ -417,10 +418,10 @@ def _node_stats(nodes_dir: Path) -> dict[str, Any]:
     return {role: json.loads(p.read_text()) for role, p in paths.items() if p.exists()}
 
 
-def _refuse_busy_bus(spec: BusSpec, listen_s: float) -> None:
+def _refuse_busy_bus(spec: BusSpec, protocol: Protocol, listen_s: float) -> None:
     """`RunError` if `spec` carries another rig's traffic (`hil.isolation.listen`)."""
     try:
-        listen(spec, Protocol(), [r.upper() for r in ROLES_START_ORDER], listen_s)
+        listen(spec, protocol, [r.upper() for r in ROLES_START_ORDER], listen_s)
     except BusInUseError as exc:
         raise RunError(str(exc)) from None
 
