@@ -25,6 +25,9 @@ from hil.logaudit import Completeness, LogAudit
 from hil.protocol import Decoded, FrameError, Protocol, Receiver, RejectReason
 from hil.protocol.e2e import COUNTER_SIGNAL
 
+FORGED = frozenset({"failed MAC", "stale"})
+"""The verdicts (`hil.authlog`) of frames that are skipped: forged or replayed."""
+
 
 class LogReadError(Exception):
     """The log cannot be read (missing, unknown format, or not a log at all)."""
@@ -148,13 +151,16 @@ def decode_log(
     on_frame: Callable[[str, Decoded], None] | None = None,
     on_problem: Callable[[LogProblem], None] | None = None,
     audit: LogAudit | None = None,
+    verdicts: list[str] | None = None,
 ) -> DecodeSummary:
     """Decode every frame of a log; call `on_frame` for good frames and `on_problem` for bad ones.
 
     `messages` restricts the output to these message names (all are still checked). Every
     well-formed frame (a counter out of sequence included: it is in the log) goes to `audit`
     (default: a `LogAudit` with the first tick as the first step), whose result is the
-    summary's `completeness`. Raises `LogReadError` if the file holds no readable frame at all.
+    summary's `completeness`. `verdicts` (`hil.authlog`, one per frame): a forged or replayed
+    frame (failed MAC, stale) is counted by its verdict and goes nowhere else. Raises
+    `LogReadError` if the file holds no readable frame at all.
     """
     audit = audit if audit is not None else LogAudit(protocol)
     wanted = set(messages) if messages else None
@@ -172,6 +178,13 @@ def decode_log(
             continue
         readable = True
         summary.frames += 1
+        if verdicts is not None and summary.frames <= len(verdicts):
+            verdict = verdicts[summary.frames - 1]
+            if verdict in FORGED:
+                summary.rejected[verdict] += 1
+                if on_problem:
+                    on_problem(LogProblem(where, f"0x{item.arbitration_id:03X}: {verdict}"))
+                continue
         decoded = receiver.accept(item)
         if decoded is None:
             error = receiver.last_error

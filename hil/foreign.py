@@ -102,8 +102,16 @@ class OwnFrames:
 class Intruders:
     """The foreign frames of one node's own ids, by id and reason."""
 
-    def __init__(self, protocol: Protocol, role: str, own: Iterable[str]) -> None:
+    def __init__(
+        self, protocol: Protocol, role: str, own: Iterable[str], *, authenticated: bool = False
+    ) -> None:
+        """`authenticated`: the rig checks SecOC MACs, so a foreign frame of an authenticated
+        message (or a crypto PDU) cannot reach an input without the sender's key."""
         self.protocol = protocol
+        self.authenticated = authenticated
+        self._secured = (
+            (set(protocol.secured) | set(protocol.crypto_names)) if authenticated else set()
+        )
         self.role = role
         self.own_ids = {protocol.spec(name).frame_id: name for name in own}
         self.counts: dict[int, Counter[str]] = {}
@@ -126,6 +134,8 @@ class Intruders:
                 reason = f"rejected: {exc.reason.value}"
             else:
                 reason = "valid frame"
+        if reason == "valid frame" and name in self._secured:
+            reason = "valid E2E, authenticated: taken only with its sender's MAC"
         self._count(msg, reason)
         if reason == "valid frame" and spec.receivers:
             raise IntrusionError(

@@ -42,7 +42,8 @@ FAULTS_FILE = "faults.jsonl"
 class StepSchedule:
     """The messages the rig sends per step, from the DBC's senders and cycle times."""
 
-    def __init__(self, protocol: Protocol) -> None:
+    def __init__(self, protocol: Protocol, *, authenticated: bool = True) -> None:
+        """`authenticated`: the rig sends the SecOC crypto PDUs (not with ``--no-auth``)."""
         self.protocol = protocol
         self.tick_id = protocol.spec(HilTick.NAME).frame_id
         self.period_steps: dict[str, int] = {}
@@ -50,10 +51,13 @@ class StepSchedule:
         for spec in protocol.specs.values():
             if not spec.cycle_time_s or not set(spec.senders) & set(RIG_NODES):
                 continue
+            if spec.authentic_id is not None and not authenticated:
+                continue
             self.period_steps[spec.name] = max(1, round(spec.cycle_time_s / STEP_S))
-            if MASTER in spec.senders:
-                self.master_names.add(spec.name)
+            if MASTER in spec.senders and spec.authentic_id != self.tick_id:
+                self.master_names.add(spec.name)  # the tick's crypto PDU follows the tick
         self.protected = {n for n in self.period_steps if protocol.spec(n).e2e_data_id is not None}
+        self.protected |= set(protocol.crypto_names) & set(self.period_steps)
         self._cycle = math.lcm(*self.period_steps.values()) if self.period_steps else 1
         """The schedule repeats after this many steps (`expected` is kept per residue)."""
         self._expected: dict[int, frozenset[str]] = {}
@@ -196,9 +200,11 @@ class LogAudit:
         lockstep: bool = False,
         first_step: int | None = None,
         injected: Iterable[tuple[int, str]] = (),
+        authenticated: bool | None = None,
     ) -> None:
         """`first_step`: the step the log must start at (0 for a run's own log; default: its
-        first tick). `injected`: (step, message) frames the rig's fault injection withheld."""
+        first tick). `injected`: (step, message) frames the rig's fault injection withheld.
+        `authenticated`: whether the log must hold the SecOC crypto PDUs (None: if it has one)."""
         self.schedule = StepSchedule(protocol)
         self.tracker = StepTracker(self.schedule)
         self.lockstep = lockstep
@@ -208,11 +214,15 @@ class LogAudit:
         self._first: dict[str, int] = {}
         self._ticks: list[int] = []
         self._missing: dict[str, list[int]] = {}
+        self.authenticated = authenticated
+        self._crypto = protocol.crypto_names
 
     def audited(self, name: str) -> bool:
         s = self.schedule
         if name not in s.period_steps:
             return False
+        if name in self._crypto and not self.authenticated:
+            return False  # a log without SecOC has no crypto PDUs
         return self.lockstep or name in s.master_names or name in s.protected
 
     def add(self, frame_id: int, data: bytes, counter: int | None) -> None:
@@ -226,6 +236,8 @@ class LogAudit:
             if placed.tick.run_state is RunState.RUNNING:
                 self._ticks.append(placed.tick.step_index)
             return
+        if name in self._crypto and self.authenticated is None:
+            self.authenticated = True
         if name is None or not self.audited(name):
             return
         if not self._ticks and name not in self.schedule.master_names:

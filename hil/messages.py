@@ -4,8 +4,9 @@ Each field names its DBC signal (``signal("EngineTorqueActual")``); `hil.protoco
 class against the DBC when it loads (`hil.protocol.binding`): every signal except the E2E ones
 (CRC, AliveCounter) has a field and every field a signal, 1-bit signals are ``bool``,
 value-table signals their ``IntEnum``, integer counts ``int``, scaled values ``float`` with the
-DBC unit as the name's suffix. The E2E protection and the 4 bytes reserved for a MAC in
-TCU_ClutchCmd and TCU_EngineTorqueReq are the codec's business, never a field.
+DBC unit as the name's suffix. The E2E protection (CRC, AliveCounter) and the SecOC
+authentication (Freshness, Mac, Epoch: `hil.protocol.secoc`) are the protocol's business,
+never a field; a cryptographic PDU's typed message holds only its message link.
 
 Pure data (no CAN, no DBC): the wiring (`hil.wiring`) and the CAN-free closed loop use these
 classes without a bus.
@@ -183,6 +184,35 @@ class HilTruthEngine(CanMessage):
     stalled: bool = signal("Stalled")
 
 
+@dataclass(frozen=True, slots=True)
+class HilTickAuth(CanMessage):
+    """Cryptographic PDU of HIL_Tick (SecOC): its link; epoch, freshness and MAC are the protocol's."""
+
+    NAME: ClassVar[str] = "HIL_TickAuth"
+    link_counter: int = signal("LinkCounter")
+
+
+@dataclass(frozen=True, slots=True)
+class EcuEngineStatusAuth(CanMessage):
+    NAME: ClassVar[str] = "ECU_EngineStatusAuth"
+    link_crc: int = signal("LinkCrc")
+    link_counter: int = signal("LinkCounter")
+
+
+@dataclass(frozen=True, slots=True)
+class PlantDrivelineAuth(CanMessage):
+    NAME: ClassVar[str] = "PLANT_DrivelineAuth"
+    link_crc: int = signal("LinkCrc")
+    link_counter: int = signal("LinkCounter")
+
+
+@dataclass(frozen=True, slots=True)
+class DriverInputAuth(CanMessage):
+    NAME: ClassVar[str] = "DRIVER_InputAuth"
+    link_crc: int = signal("LinkCrc")
+    link_counter: int = signal("LinkCounter")
+
+
 #: Every typed message, by DBC message name.
 MESSAGE_TYPES: dict[str, type[CanMessage]] = {
     cls.NAME: cls
@@ -201,5 +231,9 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         HilTruth,
         HilLogAck,
         HilTruthEngine,
+        HilTickAuth,
+        EcuEngineStatusAuth,
+        PlantDrivelineAuth,
+        DriverInputAuth,
     )
 }

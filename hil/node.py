@@ -35,6 +35,7 @@ from hil.foreign import ForeignRigError, Intruders, OwnFrames, bus_echoes
 from hil.inbox import TIMEOUT_CYCLES, Inbox
 from hil.messages import HilLogAck, HilTick
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
+from hil.protocol.secoc import AuthConfig
 from hil.rxguard import GuardedBus
 from hil.values import RunState
 from hil.wiring import SATURATED
@@ -125,9 +126,11 @@ class Node:
         reply_timeout_s: float = 2.0,
         wait_after_tick_s: float = 1.0,
         run_id: int | None = None,
+        auth: AuthConfig | None = None,
     ) -> None:
         """`run_id`: the run's HIL_Tick.RunId (the master's is drawn if None; a follower's is
-        then taken from the first tick)."""
+        then taken from the first tick). `auth`: SecOC keys and epoch (None: E2E only, the
+        ``--no-auth`` rig)."""
         if run_id is not None and not 0 <= run_id < 1 << RUN_ID_BITS:
             raise ValueError(f"run id must be in [0, {(1 << RUN_ID_BITS) - 1}], got {run_id}")
         if clock not in ("realtime", "lockstep"):
@@ -140,13 +143,19 @@ class Node:
         self.bus = guarded
         self.protocol = protocol
         self.clock = clock
-        inputs = [n for n in protocol.received_by(adapter.role) if n != TICK]
+        inputs = [
+            n
+            for n in protocol.received_by(adapter.role)
+            if n != TICK and n not in protocol.crypto_names
+        ]
         for name in (*adapter.wait_after_tick, *adapter.replies):
             if name not in inputs:
                 raise ValueError(f"{adapter.role}: {name!r} is not a DBC input of this node")
-        self.receiver = Receiver(protocol, protocol.received_by(adapter.role))
+        self.is_master = bool(adapter.replies)
+        self.session = auth.session(self.is_master) if auth is not None else None
+        self.receiver = Receiver(protocol, protocol.received_by(adapter.role), session=self.session)
         self.inbox = Inbox({n: protocol.spec(n).cycle_time_s for n in inputs})
-        self.sender = Sender(protocol)
+        self.sender = Sender(protocol, self.session)
         self._last_step_us = 0.0
         self.stats = NodeStats(adapter.role, clock)
         self.log = log
@@ -154,13 +163,16 @@ class Node:
         self.wait_after_tick_s = wait_after_tick_s
         self.step_index = 0
         self.finished = False
-        self.is_master = bool(adapter.replies)
         self.run_id = new_run_id() if run_id is None and self.is_master else run_id
-        self._tick_id = protocol.spec(TICK).frame_id
+        self._tick_ids = frozenset(
+            protocol.spec(n).frame_id for n in (TICK, *protocol.crypto_names) if n.startswith(TICK)
+        )
         self._last_tick_ok = time.monotonic()
         # what this node sent: its echoes are not foreign (a bus without echoes needs no record)
         self._own = OwnFrames() if bus_echoes(bus) else None
-        self.intruders = Intruders(protocol, adapter.role, protocol.sent_by(adapter.role))
+        self.intruders = Intruders(
+            protocol, adapter.role, protocol.sent_by(adapter.role), authenticated=auth is not None
+        )
         self._own_ids = frozenset(self.intruders.own_ids)
         self._intruder_said = -1.0
         # lockstep follower state
@@ -187,7 +199,7 @@ class Node:
             return None
         decoded = self.receiver.accept(msg)
         if decoded is None:
-            if msg.arbitration_id != self._tick_id or not self._tick_sequence_lost():
+            if msg.arbitration_id not in self._tick_ids or not self._tick_sequence_lost():
                 return None
             decoded = self.receiver.accept(msg)  # the ticks' counter sequence starts again
             if decoded is None:
@@ -200,6 +212,8 @@ class Node:
                 self.finished = True
             else:
                 self._tick = tick.step_index
+                if self.session is not None:  # the freshness time base of this node
+                    self.session.step = tick.step_index
                 self._tick_time = time.monotonic()
                 self._waiting = set(self.adapter.wait_after_tick)
         else:
@@ -243,15 +257,17 @@ class Node:
 
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
-        own, send, encode = self._own, self.bus.send, self.sender.message
+        own, send, encode = self._own, self.bus.send, self.sender.frames
         for message in frames:
-            frame = encode(message, saturate=message.NAME in SATURATED)
-            if own is not None:
-                own.sent(frame)
-            send(frame)
-            self.stats.tx_frames += 1
+            for frame in encode(message, saturate=message.NAME in SATURATED):
+                if own is not None:
+                    own.sent(frame)
+                send(frame)
+                self.stats.tx_frames += 1
 
     def do_step(self) -> None:
+        if self.is_master and self.session is not None:  # the master's step is the time base
+            self.session.step = self.step_index
         now = self._now_s()
         lost, back = self.inbox.supervise(now)
         for name in lost:

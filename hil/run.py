@@ -34,9 +34,11 @@ from hil.logaudit import FAULTS_FILE
 from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
 from hil.progress import ProgressLine
 from hil.protocol import Protocol
+from hil.runauth import KEY_STDIN_FLAG, RunAuth, run_auth
 from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
+from hil.simhooks import FaultRecord, HookedBus
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
 POLL_S = 0.005
@@ -115,6 +117,7 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
     run_id: int | None = None,
+    auth: RunAuth | None = None,
 ) -> RunResult:
     """The three nodes stepped in order in this process on a private in-process bus.
 
@@ -125,8 +128,10 @@ def simulate(
     node: fault injection for tests. Frames are shared between the receivers: a hook returns
     a new message instead of altering the one it is given. `run_id` is HIL_Tick's; by default
     the seed's low 16 bits, so that a sim is reproduced frame by frame from its seed; a lockstep
-    run given the same seed and run id sends the same frames.
+    run given the same seed and run id sends the same frames. `auth`: SecOC (default: a fresh
+    master key and epoch; `hil.runauth`); the verdicts go to ``bus.auth`` (`hil.authlog`).
     """
+    auth = run_auth() if auth is None else auth
     seed = scenario.run.seed if seed is None else seed
     run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
     protocol = Protocol()
@@ -137,15 +142,19 @@ def simulate(
     write_scenario(run_dir, scenario, seed)
     with ExitStack() as stack:
         local = BusSpec("hil.localbus", reason="in-process, copy-free")
-        stack.enter_context(provenance.recording(run_dir, kind="sim", clock="lockstep", bus=local))
+        stack.enter_context(
+            provenance.recording(
+                run_dir, kind="sim", clock="lockstep", bus=local, authentication=auth.provenance
+            )
+        )
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
-        faults = _FaultRecord(protocol, clock)
+        faults = FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
-            buses[role] = _HookedBus(buses[role], hook, faults.noter(role))
-        nodes = _sim_nodes(stack, adapters, buses, protocol, run_dir, run_id)
+            buses[role] = HookedBus(buses[role], hook, faults.noter(role))
+        nodes = _sim_nodes(stack, adapters, buses, protocol, run_dir, run_id, auth)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
@@ -174,6 +183,7 @@ def simulate(
         wall = time.perf_counter() - start
     if hooks:
         faults.write(run_dir / FAULTS_FILE)
+    _write_verdicts(run_dir, protocol, auth)
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
@@ -187,8 +197,11 @@ def _sim_nodes(
     protocol: Protocol,
     run_dir: Path,
     run_id: int,
+    auth: RunAuth,
 ) -> dict[str, Node]:
-    """The three lockstep nodes of `simulate`, each with its console in ``nodes/<role>.txt``."""
+    """The three lockstep nodes of `simulate`, each with its console in ``nodes/<role>.txt``;
+    their MAC memo is shared (a receiver's verify reuses the sender's CMAC)."""
+    memo: dict = {}
     return {
         role: Node(
             adapters[role],
@@ -197,9 +210,19 @@ def _sim_nodes(
             "lockstep",
             log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
             run_id=run_id,
+            auth=auth.config(role, protocol, memo),
         )
         for role in ROLES_START_ORDER
     }
+
+
+def _write_verdicts(run_dir: Path, protocol: Protocol, auth: RunAuth) -> None:
+    """``bus.auth``: the recorder, which holds every key, judges each frame (`hil.authlog`)."""
+    config = auth.config(None, protocol)
+    if config is not None and (run_dir / "bus.log").exists():
+        from hil.authlog import write_verdicts  # noqa: PLC0415  (decode stack: only here)
+
+        write_verdicts(run_dir, protocol, config)
 
 
 @contextmanager
@@ -208,64 +231,6 @@ def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
         yield bus
     finally:
         bus.shutdown()
-
-
-class _FaultRecord:
-    """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
-    step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
-
-    def __init__(self, protocol: Protocol, clock: _SimClock) -> None:
-        self._protocol = protocol
-        self._clock = clock
-        self.records: list[dict[str, Any]] = []
-
-    def noter(self, role: str) -> Callable[[can.Message, can.Message | None], None]:
-        def note(msg: can.Message, out: can.Message | None) -> None:
-            if out is msg:
-                return
-            spec = self._protocol.spec_by_id(msg.arbitration_id)
-            self.records.append(
-                {
-                    "step": self._clock.step,
-                    "node": role,
-                    "id": msg.arbitration_id,
-                    "message": spec.name if spec else None,
-                    "action": "dropped" if out is None else "replaced",
-                }
-            )
-
-        return note
-
-    def write(self, path: Path) -> None:
-        path.write_text("".join(json.dumps(r) + "\n" for r in self.records))
-
-
-class _HookedBus:
-    """A bus whose received frames pass through a hook (replace, or drop with None); `note`
-    hears of each frame and what the hook made of it."""
-
-    def __init__(
-        self,
-        bus: can.BusABC,
-        hook: Callable[[can.Message], can.Message | None],
-        note: Callable[[can.Message, can.Message | None], None],
-    ) -> None:
-        self._bus = bus
-        self._hook = hook
-        self._note = note
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        while True:
-            msg = self._bus.recv(timeout)
-            if msg is None:
-                return None
-            out = self._hook(msg)
-            self._note(msg, out)
-            if out is not None:
-                return out
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._bus, name)
 
 
 # -- three node processes -------------------------------------------------------------------------
@@ -282,8 +247,10 @@ def node_command(
     start: Path | None = None,
     run_id: int | None = None,
     log_ack: bool = False,
+    authenticated: bool = True,
 ) -> list[str]:
     cmd = [sys.executable, "-m", "hil", "node", role, scenario_ref, *spec.to_cli_args()]
+    cmd += [KEY_STDIN_FLAG] if authenticated else ["--no-auth"]  # the keys come on stdin
     if run_id is not None:
         cmd += ["--run-id", str(run_id)]
     cmd += [
@@ -320,6 +287,7 @@ def run_processes(
     node_args: dict[str, list[str]] | None = None,
     run_id: int | None = None,
     listen_s: float = LISTEN_S,
+    auth: RunAuth | None = None,
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
@@ -328,8 +296,10 @@ def run_processes(
     (`_supervise`, `_report_failure`: partial metrics.json, `RunError` naming the node); so does
     a follower that ends before the plant, and Ctrl-C. No child outlives this function.
     `run_id` is HIL_Tick's (drawn if None), given to every node. `node_args` adds arguments to
-    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``).
+    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``). `auth`: SecOC (default: a
+    fresh master key and epoch), each node's keys handed over on its stdin (`hil.runauth`).
     """
+    auth = run_auth() if auth is None else auth
     require_shared_bus(spec, "a run of three node processes")
     protocol = Protocol()
     _refuse_busy_bus(spec, protocol, listen_s)
@@ -344,10 +314,20 @@ def run_processes(
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
-        stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
+        stack.enter_context(
+            provenance.recording(
+                run_dir, kind="processes", clock=clock, bus=spec, authentication=auth.provenance
+            )
+        )
         bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
         recorder = stack.enter_context(
-            RunRecorder(bus, run_dir / "bus.log", protocol, lockstep=clock == "lockstep")
+            RunRecorder(
+                bus,
+                run_dir / "bus.log",
+                protocol,
+                lockstep=clock == "lockstep",
+                authenticated=auth.on,
+            )
         )
         stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
@@ -357,10 +337,19 @@ def run_processes(
             go = nodes_dir / "plant.start"
             go.unlink(missing_ok=True)
             commands = _node_commands(
-                scenario_ref, overrides, spec, nodes_dir, clock, seed, run_id, node_args or {}
+                scenario_ref,
+                overrides,
+                spec,
+                nodes_dir,
+                clock,
+                seed,
+                run_id,
+                node_args or {},
+                auth.on,
             )
             for role, cmd in commands.items():
-                children[role] = _start_child(stack, cmd, nodes_dir / role, env)
+                key_line = auth.line_for(role, protocol) if auth.on else None
+                children[role] = _start_child(stack, cmd, nodes_dir / role, env, key_line)
             for role in ROLES_START_ORDER:
                 _wait_ready(
                     role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
@@ -375,6 +364,7 @@ def run_processes(
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
+    _write_verdicts(run_dir, protocol, auth)
     if failure is not None:  # every node stopped, their statistics written, the log closed
         raise _report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
@@ -390,6 +380,7 @@ def _node_commands(
     seed: int,
     run_id: int,
     node_args: dict[str, list[str]],
+    authenticated: bool,
 ) -> dict[str, list[str]]:
     """The `hil node` command of each role; the plant waits for ``nodes/plant.start`` and, in
     lockstep, for the recorder's HIL_LogAck of each step."""
@@ -406,6 +397,7 @@ def _node_commands(
             start=nodes_dir / "plant.start" if role == "plant" else None,
             run_id=run_id,
             log_ack=clock == "lockstep" and role == "plant",
+            authenticated=authenticated,
         )
         + list(node_args.get(role, []))
         for role in ROLES_START_ORDER
@@ -427,12 +419,18 @@ def _refuse_busy_bus(spec: BusSpec, protocol: Protocol, listen_s: float) -> None
 
 
 def _start_child(
-    stack: ExitStack, cmd: list[str], base: Path, env: dict[str, str]
+    stack: ExitStack, cmd: list[str], base: Path, env: dict[str, str], key_line: bytes | None
 ) -> subprocess.Popen[bytes]:
-    """Start one node process; its console goes to ``<base>.txt`` (``<base>.ready`` cleared)."""
+    """Start one node process; its console goes to ``<base>.txt`` (``<base>.ready`` cleared);
+    `key_line` (its keys) is written to its stdin, which is then closed."""
     base.with_suffix(".ready").unlink(missing_ok=True)
     console = stack.enter_context(open(base.with_suffix(".txt"), "wb"))  # noqa: SIM115
-    return subprocess.Popen(cmd, stdout=console, stderr=subprocess.STDOUT, env=env)
+    stdin = subprocess.PIPE if key_line is not None else subprocess.DEVNULL
+    child = subprocess.Popen(cmd, stdin=stdin, stdout=console, stderr=subprocess.STDOUT, env=env)
+    if key_line is not None and child.stdin is not None:
+        child.stdin.write(key_line)
+        child.stdin.close()
+    return child
 
 
 def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:

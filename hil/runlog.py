@@ -31,7 +31,7 @@ import can
 from hil.inbox import STEP_S
 from hil.log import Recorder
 from hil.logaudit import StepSchedule, StepTracker
-from hil.messages import HilLogAck
+from hil.messages import HilLogAck, HilTick
 from hil.protocol import Protocol, Sender
 from hil.rxguard import BusBrokenError
 from hil.values import RunState
@@ -61,11 +61,15 @@ class RunRecorder:
         *,
         lockstep: bool,
         channel_label: str = "can0",
+        authenticated: bool = True,
     ) -> None:
         self.bus = bus
         self.path = Path(path)
         self.lockstep = lockstep
-        self.schedule = StepSchedule(protocol)
+        self.schedule = StepSchedule(protocol, authenticated=authenticated)
+        tick_auth = protocol.secured[HilTick.NAME].crypto_id
+        self._tick_auth_id = tick_auth if authenticated else None
+        self._final_tick = False
         self.tracker = StepTracker(self.schedule)
         self._sender = Sender(protocol)
         self._ack_id = protocol.spec(HilLogAck.NAME).frame_id
@@ -141,11 +145,15 @@ class RunRecorder:
             self._queue.put((placed.step, placed.item))
             if placed.tick is not None:
                 if placed.tick.run_state is RunState.FINISHED:
-                    self.finished.set()
+                    self._final_tick = True
+                    if self._tick_auth_id is None:
+                        self.finished.set()
                 else:
                     self.step = placed.tick.step_index
             if self.lockstep and placed.name in self.schedule.period_steps:
                 self._hold(placed.step, placed.name)
+        if self._final_tick and msg.arbitration_id == self._tick_auth_id:
+            self.finished.set()  # the last tick's crypto PDU: the last frame of the run
 
     def _hold(self, step: int, name: str) -> None:
         held = self._held.setdefault(step, set())

@@ -17,6 +17,7 @@ from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus
 from hil.node import Node
 from hil.protocol import Protocol
+from hil.protocol.secoc import AuthConfig
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario
 
@@ -43,6 +44,7 @@ def run_node(
     die_at_step: int | None = None,
     run_id: int | None = None,
     log_ack: bool = False,
+    auth: AuthConfig | None = None,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
@@ -52,10 +54,12 @@ def run_node(
     reaches that step and raises `NodeDied`, as a crashing node; its statistics are written
     all the same (as on any exception and on SIGTERM).
     `log_ack`: a lockstep plant also waits for the recorder's
-    HIL_LogAck of each step (`hil.runlog`).
+    HIL_LogAck of each step (`hil.runlog`). `auth`: the node's SecOC keys and the run's epoch
+    (None: E2E only, ``--no-auth``).
     """
     protocol = Protocol()
-    print(f"{role.upper()}: protocol {protocol.version}", file=sys.stderr, flush=True)
+    state = "SecOC on" if auth is not None else "SecOC off (--no-auth)"
+    print(f"{role.upper()}: protocol {protocol.version}, {state}", file=sys.stderr, flush=True)
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
     parent = os.getppid()
@@ -66,7 +70,7 @@ def run_node(
     bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
-        node = Node(adapter, bus, protocol, clock, run_id=run_id)
+        node = Node(adapter, bus, protocol, clock, run_id=run_id, auth=auth)
         node.wait_log_ack = log_ack
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.

@@ -59,6 +59,34 @@ def add_run_id_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_auth_arguments(p: argparse.ArgumentParser) -> None:
+    """``--key-file`` and ``--no-auth``: the SecOC authentication (docs/architecture.md)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--key-file",
+        default=None,
+        metavar="FILE",
+        help="SecOC master key: 32 hex digits in a file only its owner may read (chmod 600); "
+        "default for hil run / hil sim: a fresh key per run, handed to the nodes on a pipe",
+    )
+    g.add_argument(
+        "--no-auth",
+        action="store_true",
+        help="no SecOC MACs (E2E only): interoperates with a TCU that lacks authentication",
+    )
+
+
+def run_auth_of(args: argparse.Namespace):  # noqa: ANN201  (hil.runauth.RunAuth: a late import)
+    """The run's authentication from ``--key-file`` / ``--no-auth`` (exit 2 for a bad key file)."""
+    from hil.protocol.secoc import KeyFileError
+    from hil.runauth import run_auth
+
+    try:
+        return run_auth(no_auth=args.no_auth, key_file=args.key_file)
+    except KeyFileError as exc:
+        raise CliError(str(exc)) from None
+
+
 def _num(v: float) -> str:
     return str(int(v)) if float(v).is_integer() and abs(v) < 1e16 else f"{v:g}"
 

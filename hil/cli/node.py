@@ -7,6 +7,8 @@ import sys
 
 from hil.cli.common import (
     EXIT_OK,
+    CliError,
+    add_auth_arguments,
     add_bus_arguments,
     add_run_id_argument,
     add_scenario_arguments,
@@ -50,6 +52,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="store_true",
         help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
     )
+    add_auth_arguments(p)
+    p.add_argument("--key-stdin", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
         "--idle-timeout",
         type=number_in(0.1, 86_400.0),
@@ -62,13 +66,24 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from hil.bus import spec_from_args
+    from hil.protocol.secoc import KeyFileError
+    from hil.runauth import node_auth
     from hil.runnode import NodeDied, run_node
 
     scenario = load_scenario(args)
+    try:
+        auth = node_auth(
+            no_auth=args.no_auth,
+            key_file=args.key_file,
+            key_stdin=args.key_stdin,
+            stdin=sys.stdin,
+        )
+    except (KeyFileError, ValueError) as exc:
+        raise CliError(str(exc)) from None
     spec = spec_from_args(args)
     print(f"{args.role.upper()}: bus: {spec.describe()}", file=sys.stderr, flush=True)
     try:
-        summary = _run(args, scenario, spec, run_node)
+        summary = _run(args, scenario, spec, run_node, auth)
     except NodeDied as exc:
         print(f"{args.role.upper()}: {exc}", file=sys.stderr, flush=True)
         return EXIT_DIED
@@ -84,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
 EXIT_DIED = 3
 
 
-def _run(args: argparse.Namespace, scenario, spec, run_node) -> dict:  # noqa: ANN001
+def _run(args: argparse.Namespace, scenario, spec, run_node, auth) -> dict:  # noqa: ANN001
     return run_node(
         args.role,
         spec,
@@ -99,4 +114,5 @@ def _run(args: argparse.Namespace, scenario, spec, run_node) -> dict:  # noqa: A
         die_at_step=args.die_at_step,
         run_id=args.run_id,
         log_ack=args.log_ack,
+        auth=auth,
     )

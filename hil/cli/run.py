@@ -8,6 +8,7 @@ import sys
 from hil.cli.common import (
     EXIT_OK,
     EXIT_PROBLEMS,
+    add_auth_arguments,
     add_bus_arguments,
     add_out_argument,
     add_run_id_argument,
@@ -16,6 +17,7 @@ from hil.cli.common import (
     log_incomplete,
     number_in,
     print_report,
+    run_auth_of,
     run_dir,
 )
 
@@ -35,6 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_bus_arguments(p)
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
     add_run_id_argument(p)
+    add_auth_arguments(p)
     p.add_argument(
         "--listen",
         type=number_in(0.0, 60.0),
@@ -53,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.run import RunError, run_processes
 
     scenario = load_scenario(args)
+    auth = run_auth_of(args)
     given = any(getattr(args, k, None) for k in ("interface", "channel", "bus_kwargs"))
     spec = private_bus(require_shared_bus(spec_from_args(args), "hil run"), given)
     folder = run_dir(args, scenario.name)
@@ -67,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
             clock=args.clock,
             seed=args.seed,
             run_id=args.run_id,
+            auth=auth,
             listen_s=LISTEN_S if args.listen is None else args.listen,
         )
     except RunError as exc:

@@ -7,11 +7,13 @@ import sys
 
 from hil.cli.common import (
     EXIT_OK,
+    add_auth_arguments,
     add_out_argument,
     add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
     print_report,
+    run_auth_of,
     run_dir,
 )
 
@@ -28,6 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_scenario_arguments(p)
     add_run_id_argument(p)
+    add_auth_arguments(p)
     add_out_argument(p)
     return p
 
@@ -38,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from hil.run import simulate
 
     scenario = load_scenario(args)
+    auth = run_auth_of(args)
     folder = run_dir(args, scenario.name)
     print(f"sim: {scenario.name}, in-process bus, folder {folder}", file=sys.stderr)
     line = ProgressLine(sys.stderr)
@@ -46,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
         folder,
         seed=args.seed,
         run_id=args.run_id,
+        auth=auth,
         progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
     )
     line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")

@@ -1,7 +1,8 @@
 """Typed messages checked against the DBC when the protocol loads.
 
 Every DBC message has its class in `hil.messages.MESSAGE_TYPES` and every class a message;
-every signal except CRC and AliveCounter of a protected message has exactly one field and every
+every signal except CRC and AliveCounter of a protected message and the SecOC signals
+(Freshness, Mac, Epoch) has exactly one field and every
 field a signal; the field's type fits the signal: 1 bit -> ``bool``, a value table -> an
 ``IntEnum`` with the same values and names (``LockUp`` = ``LOCKUP``), an unscaled integer ->
 ``int``, a scaled value -> ``float``; a signal with a unit has it as the field name's suffix
@@ -21,6 +22,7 @@ from hil.protocol import e2e
 from hil.protocol.codec import SignalLayout
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.errors import MessageTypeError
+from hil.protocol.secoc_layout import SECOC_SIGNALS
 
 #: Field-name suffix of each DBC unit.
 UNIT_SUFFIX = {
@@ -57,7 +59,11 @@ def bind(message: Message, cls: type[CanMessage]) -> tuple[SignalLayout, ...]:
     protected = MessageSpec.of(message).e2e_data_id is not None
     if protected:
         e2e.check_layout(message)
-    dbc = {s.name: s for s in message.signals if not (protected and s.name in e2e.E2E_SIGNALS)}
+    dbc = {
+        s.name: s
+        for s in message.signals
+        if not (protected and s.name in e2e.E2E_SIGNALS) and s.name not in SECOC_SIGNALS
+    }
     try:
         fields = signal_fields(cls)
         hints = typing.get_type_hints(cls)
@@ -65,9 +71,11 @@ def bind(message: Message, cls: type[CanMessage]) -> tuple[SignalLayout, ...]:
         raise MessageTypeError(name, None, f"class {cls.__name__}: {exc}") from None
     layouts, seen = [], set()
     for field, sig_name in fields:
-        if protected and sig_name in e2e.E2E_SIGNALS:
+        if (protected and sig_name in e2e.E2E_SIGNALS) or sig_name in SECOC_SIGNALS:
             raise MessageTypeError(
-                name, sig_name, f"{cls.__name__}.{field}: set by the E2E protection, not a field"
+                name,
+                sig_name,
+                f"{cls.__name__}.{field}: set by the protocol (E2E, SecOC), not a field",
             )
         sig = dbc.get(sig_name)
         if sig is None:

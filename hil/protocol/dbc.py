@@ -48,11 +48,16 @@ class MessageSpec:
     e2e_data_id: int | None
     senders: tuple[str, ...]
     receivers: tuple[str, ...]
+    authentic_id: int | None = None
+    """A SecOC cryptographic PDU: the frame id of its authentic message (``SecOCAuthenticId``)."""
 
     @classmethod
     def of(cls, msg: Message) -> MessageSpec:
         attributes = msg.dbc.attributes if msg.dbc else {}
         data_id = attributes["E2EDataId"].value if "E2EDataId" in attributes else None
+        authentic = (
+            attributes["SecOCAuthenticId"].value if "SecOCAuthenticId" in attributes else None
+        )
         return cls(
             name=msg.name,
             frame_id=msg.frame_id,
@@ -61,4 +66,5 @@ class MessageSpec:
             e2e_data_id=int(data_id) if data_id else None,
             senders=tuple(msg.senders),
             receivers=tuple(sorted(msg.receivers)),
+            authentic_id=int(authentic) if authentic else None,
         )

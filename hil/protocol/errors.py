@@ -38,6 +38,9 @@ class RejectReason(StrEnum):
     COUNTER_REPEATED = "repeated alive counter"
     COUNTER_SEQUENCE = "alive counter out of sequence"
     RANGE = "value out of range"
+    MAC = "mac"
+    FRESHNESS = "freshness"
+    UNLINKED = "crypto PDU without its authentic frame"
 
 
 class FrameError(ProtocolError):

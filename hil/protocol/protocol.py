@@ -16,6 +16,7 @@ from hil.protocol.binding import bind_all
 from hil.protocol.codec import MessageCodec
 from hil.protocol.dbc import MessageSpec, default_dbc_path, load_database
 from hil.protocol.errors import EncodeError, FrameError, RejectReason
+from hil.protocol.secoc_layout import SecuredPdu, secured_pdus
 
 
 class Decoded(NamedTuple):
@@ -55,6 +56,13 @@ class Protocol:
         }
         self._by_id = {c.spec.frame_id: c for c in self.codecs.values()}
         self._by_type = {c.message_type: c for c in self.codecs.values()}
+        #: The authenticated messages (SecOC), by authentic message name.
+        self.secured: dict[str, SecuredPdu] = secured_pdus(self.database)
+        #: The cryptographic PDUs (secured I-PDU collections), by their frame id.
+        self.crypto_by_id: dict[int, SecuredPdu] = {
+            p.crypto_id: p for p in self.secured.values() if p.crypto_id is not None
+        }
+        self.crypto_names = frozenset(p.crypto_name for p in self.crypto_by_id.values())
 
     @property
     def version(self) -> str:

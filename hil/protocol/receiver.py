@@ -15,14 +15,23 @@ from hil.protocol.dbc import MessageSpec
 from hil.protocol.e2e import COUNTER_MODULO
 from hil.protocol.errors import FrameError, RejectReason
 from hil.protocol.protocol import Decoded, Protocol
+from hil.protocol.secoc import Authenticator, Pending, Session, Verifier
+from hil.protocol.secoc_layout import SecuredPdu
+
+PENDING_LIMIT = 4
+"""Authentic frames of one collection message kept waiting for their crypto PDU (a forged
+frame between a real one and its crypto PDU must not push the real one out)."""
 
 
 class Sender:
-    """One transmitting node: encodes frames with its own alive counters."""
+    """One transmitting node: encodes frames with its own alive counters and, with a SecOC
+    `session`, authenticates them (`hil.protocol.secoc`)."""
 
-    def __init__(self, protocol: Protocol) -> None:
+    def __init__(self, protocol: Protocol, session: Session | None = None) -> None:
         self.protocol = protocol
         self._counters: dict[str, int] = {}
+        self._auth = Authenticator(session) if session is not None else None
+        self._secured = protocol.secured if session is not None else {}
 
     def message(
         self,
@@ -31,10 +40,21 @@ class Sender:
         *,
         saturate: bool = False,
     ) -> can.Message:
-        """The frame of a typed message, or of message `name` with DBC `signals`.
+        """The (authentic) frame of a typed message, or of message `name` with DBC `signals`.
 
         `saturate` limits every value to its DBC range (sensors and logs; commands must not).
         """
+        return self.frames(message, signals, saturate=saturate)[0]
+
+    def frames(
+        self,
+        message: CanMessage | str,
+        signals: Mapping[str, Any] | None = None,
+        *,
+        saturate: bool = False,
+    ) -> tuple[can.Message, ...]:
+        """The frames of one message: its frame and, for a secured I-PDU collection, its
+        cryptographic PDU after it."""
         if isinstance(message, str):
             codec = self.protocol.codec(message)
             values = codec.values_of(signals or {})
@@ -43,10 +63,25 @@ class Sender:
             values = codec.field_values(message)
         spec = codec.spec
         counter = self._counters.get(spec.name, 0)
+        # 1. signals and alive counter, E2E CRC (free bytes zero)
         data = codec.encode(values, counter, saturate)
         if spec.e2e_data_id is not None:
             self._counters[spec.name] = (counter + 1) % COUNTER_MODULO
-        return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+        frame = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+        pdu = self._secured.get(spec.name)
+        if pdu is None:
+            return (frame,)
+        auth = self._auth
+        assert auth is not None
+        if pdu.in_frame:
+            # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then the
+            # E2E CRC again, last, over the whole frame
+            auth.secure_in_frame(pdu, data)
+            return (frame,)
+        # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
+        step = values[codec.fields.index("step_index")] if pdu.epoch_shift is not None else None
+        crypto = auth.crypto_pdu(pdu, data, step)
+        return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
 
 
 @dataclass
@@ -87,7 +122,10 @@ class Receiver:
         *,
         max_delta_counter: int = 3,
         resync_frames: int | None = None,
+        session: Session | None = None,
     ) -> None:
+        """`session`: verify the SecOC MAC and freshness of authenticated messages (None:
+        E2E only; a cryptographic PDU is then a message like any other)."""
         self.protocol = protocol
         self.watched = frozenset(watched)
         for name in self.watched:
@@ -99,12 +137,25 @@ class Receiver:
         self.stats = ReceiverStats()
         self.last_error: FrameError | None = None
         self._sync: dict[str, _CounterSync] = {}
+        self.verifier = Verifier(session) if session is not None else None
+        self._secured = protocol.secured if session is not None else {}
+        self._crypto = protocol.crypto_by_id
+        #: log analysis (`hil.authlog`): the frame the last `accept` held, the held frame a
+        #: crypto PDU authenticated, the held frames it rejected
+        self.held: Pending | None = None
+        self.linked: Pending | None = None
+        self.dropped: list[Pending] = []
 
     def resync(self, name: str) -> None:
         """Forget the counter history of `name` (after a receive timeout: the sender may have restarted)."""
         self._sync.pop(name, None)
+        if self.verifier is not None:
+            self.verifier.resync(name)
 
     def accept(self, msg: can.Message) -> Decoded | None:
+        self.held = self.linked = None
+        if self.dropped:
+            self.dropped = []
         try:
             return self.check(msg)
         except FrameError as exc:
@@ -126,10 +177,61 @@ class Receiver:
             self.stats.ignored += 1
             return None
         message, counter = codec.decode(msg.data)
+        if spec.authentic_id is not None and self.verifier is not None:  # a crypto PDU
+            return self._accept_crypto(self._crypto[spec.frame_id], msg)
+        pdu = self._secured.get(spec.name)
+        fresh = None
+        if pdu is not None:
+            if not pdu.in_frame:  # wait for the crypto PDU: no state changes before it
+                self._hold(pdu, msg, message, counter)
+                return None
+            fresh = self.verifier.verify_in_frame(pdu, msg.data)  # type: ignore[union-attr]
         if counter is not None:
             self._check_counter(spec, counter)
+        if fresh is not None:
+            self.verifier.commit(pdu, fresh)  # type: ignore[union-attr, arg-type]
         self.stats.accepted += 1
         return Decoded(spec.name, spec.frame_id, message, counter, msg.timestamp or 0.0)
+
+    def _hold(self, pdu: SecuredPdu, msg: can.Message, message: Any, counter: int | None) -> None:
+        waiting = self.verifier.pending.setdefault(pdu.name, [])  # type: ignore[union-attr]
+        self.held = Pending(bytes(msg.data), message, counter, msg.timestamp or 0.0)
+        waiting.append(self.held)
+        if len(waiting) > PENDING_LIMIT:  # the oldest never got a valid crypto PDU
+            self.dropped.append(waiting.pop(0))
+            self.stats.rejected[RejectReason.MAC] += 1
+
+    def _accept_crypto(self, pdu: SecuredPdu, msg: can.Message) -> Decoded:
+        """The authentic frame a crypto PDU authenticates (newest linked one whose MAC and
+        freshness pass); the frames that waited before it are rejected (no valid MAC)."""
+        verifier = self.verifier
+        assert verifier is not None
+        crypto = bytes(msg.data)
+        waiting = verifier.pending.get(pdu.name, [])
+        linked = [p for p in reversed(waiting) if verifier.links(pdu, crypto, p.data)]
+        if not linked:
+            raise FrameError(RejectReason.UNLINKED, msg.arbitration_id, f"{pdu.name}: no frame")
+        error: FrameError | None = None
+        for p in linked:
+            step = p.message.step_index if pdu.epoch_shift is not None else None  # type: ignore[attr-defined]
+            try:
+                fresh, epoch = verifier.verify_crypto(pdu, crypto, p.data, step)
+            except FrameError as exc:
+                error = exc
+                continue
+            if p.counter is not None:  # raises: the frame waits on (a tick's new sequence)
+                self._check_counter(self.protocol.spec(pdu.name), p.counter)
+            verifier.commit(pdu, fresh, epoch)
+            i = waiting.index(p)
+            if i:
+                self.stats.rejected[RejectReason.MAC] += i
+                self.dropped.extend(waiting[:i])
+            del waiting[: i + 1]
+            self.linked = p
+            self.stats.accepted += 1
+            return Decoded(pdu.name, pdu.frame_id, p.message, p.counter, p.timestamp)  # type: ignore[arg-type]
+        assert error is not None
+        raise error
 
     def _check_counter(self, spec: MessageSpec, counter: int) -> None:
         sync = self._sync.setdefault(spec.name, _CounterSync())
