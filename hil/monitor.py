@@ -14,6 +14,7 @@ from hil.decode import FrameFormatter
 from hil.log import Recorder
 from hil.logaudit import Completeness, LogAudit
 from hil.protocol import Protocol, Receiver, ReceiverStats, Sender
+from hil.protocol.secoc_layout import SECOC_SIGNALS
 
 
 def stats_text(stats: ReceiverStats, lost: int | None = None) -> str:
@@ -107,7 +108,7 @@ def example_signals(protocol: Protocol, name: str, k: int) -> dict[str, float]:
     message = protocol.database.get_message_by_name(name)
     values: dict[str, float] = {}
     for i, sig in enumerate(message.signals):
-        if sig.name in ("CRC", "AliveCounter"):
+        if sig.name in ("CRC", "AliveCounter") or sig.name in SECOC_SIGNALS:
             continue
         raw_lo = round((sig.minimum - sig.offset) / sig.scale)
         raw_hi = round((sig.maximum - sig.offset) / sig.scale)

@@ -15,10 +15,13 @@ from hil.protocol import EncodeError, FrameError, Protocol, RejectReason
 
 SEED = 20240611
 E2E = ("CRC", "AliveCounter")
+SECOC = ("Freshness", "Mac", "Epoch")  # set by the protocol (SecOC), zero in the codec's frame
 
 
 def _signals(protocol: Protocol, name: str):
-    return [s for s in protocol.database.get_message_by_name(name).signals if s.name not in E2E]
+    return [
+        s for s in protocol.database.get_message_by_name(name).signals if s.name not in E2E + SECOC
+    ]
 
 
 def _random_value(rng: random.Random, sig) -> float | int:
@@ -44,6 +47,7 @@ def _random_value(rng: random.Random, sig) -> float | int:
 
 def _cantools_frame(message, values: dict, data_id: int | None, counter: int) -> bytes:
     full = dict(values)
+    full.update({s.name: 0 for s in message.signals if s.name in SECOC})
     if data_id is not None:
         full.update(CRC=0, AliveCounter=counter)
     data = bytearray(message.encode(full, strict=True, padding=False))

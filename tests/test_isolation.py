@@ -96,7 +96,11 @@ def test_listen_expects_a_bench_node_s_frames(udp_spec, protocol) -> None:
 
 def _signals(protocol: Protocol, name: str) -> list[str]:
     message = protocol.database.get_message_by_name(name)
-    return [s.name for s in message.signals if s.name not in ("CRC", "AliveCounter")]
+    return [
+        s.name
+        for s in message.signals
+        if s.name not in ("CRC", "AliveCounter", "Freshness", "Mac", "Epoch")
+    ]
 
 
 def test_own_frames_are_echoes_once_and_a_copy_is_foreign(protocol) -> None:

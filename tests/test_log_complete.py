@@ -87,8 +87,9 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
     assert whole["engagement_time_s"] is not None
     # 17 steps cut out of the launch, as the issue saw: the 4-bit counter wraps within the gap
     removed = _cut(tmp_path / "bus.log", 1.00, 1.17)
-    # every 10 ms message of the 17 steps (IdentStatus at 100 and 110): 17 x 12 + 2
-    assert removed == 17 * 12 + 2
+    # every 10 ms message of the 17 steps (IdentStatus at 100 and 110) and the 4 SecOC crypto
+    # PDUs of each step: 17 x 16 + 2
+    assert removed == 17 * 16 + 2
     summary = decode_log(tmp_path / "bus.log", protocol)
     assert summary.completeness.missing_steps == [[100, 116]]
     assert summary.completeness.lost_by_message["ECU_EngineStatus"] == 17

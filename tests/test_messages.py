@@ -148,7 +148,7 @@ def test_a_message_without_a_class_and_an_unsupported_layout_fail_at_load(tmp_pa
     with pytest.raises(DbcError, match="little-endian"):
         Protocol(big_endian)
     moved_crc = _dbc_with(
-        tmp_path, r"(BO_ 256 TCU_ClutchCmd: 8 TCU\n) SG_ CRC : 0\|8", r"\1 SG_ CRC : 32|8"
+        tmp_path, r"(BO_ 768 DRIVER_Input: 8 PLANT\n) SG_ CRC : 0\|8", r"\1 SG_ CRC : 40|8"
     )
-    with pytest.raises(DbcError, match=r"TCU_ClutchCmd: E2E profile 1 needs signal CRC at 0\|8"):
+    with pytest.raises(DbcError, match=r"DRIVER_Input: E2E profile 1 needs signal CRC at 0\|8"):
         Protocol(moved_crc)

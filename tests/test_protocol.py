@@ -24,7 +24,11 @@ def _raw_limits(sig):
 
 def _base_values(protocol: Protocol, name: str) -> dict[str, float]:
     message = protocol.database.get_message_by_name(name)
-    return {s.name: s.minimum for s in message.signals if s.name not in ("CRC", "AliveCounter")}
+    return {
+        s.name: s.minimum
+        for s in message.signals
+        if s.name not in ("CRC", "AliveCounter", "Freshness", "Mac", "Epoch")
+    }
 
 
 def test_dbc_nodes_senders_cycle_times(protocol: Protocol) -> None:
@@ -51,10 +55,14 @@ def test_dbc_nodes_senders_cycle_times(protocol: Protocol) -> None:
         "PLANT_Crank",
         "DRIVER_Input",
     }
-    for name in ("TCU_ClutchCmd", "TCU_EngineTorqueReq"):
+    for name in ("TCU_ClutchCmd", "TCU_EngineTorqueReq"):  # bytes 4..7: freshness and MAC
         message = protocol.database.get_message_by_name(name)
-        used = max(s.start + s.length for s in message.signals)
-        assert used <= 32, f"{name} uses bits up to {used}; bytes 4..7 must stay free for the MAC"
+        layout = {s.name: (s.start, s.length) for s in message.signals}
+        assert layout["Freshness"] == (32, 8) and layout["Mac"] == (40, 24), name
+        used = max(
+            s.start + s.length for s in message.signals if s.name not in ("Freshness", "Mac")
+        )
+        assert used <= 32, f"{name} uses bits up to {used}; bytes 4..7 are SecOC's"
     # HIL_Truth has no receiver: no firmware may read it.
     assert protocol.specs["HIL_Truth"].receivers == ()
 
@@ -90,7 +98,7 @@ def test_round_trip_at_every_signal_edge(protocol: Protocol) -> None:
     for name, spec in protocol.specs.items():
         message = protocol.database.get_message_by_name(name)
         for sig in message.signals:
-            if sig.name in ("CRC", "AliveCounter"):
+            if sig.name in ("CRC", "AliveCounter", "Freshness", "Mac", "Epoch"):
                 continue
             lo, hi = _raw_limits(sig)
             for raw in (lo, lo + 1, (lo + hi) // 2, hi - 1, hi):
@@ -114,7 +122,7 @@ def test_strict_encoding_refuses_out_of_range(protocol: Protocol) -> None:
     for name in protocol.specs:
         message = protocol.database.get_message_by_name(name)
         for sig in message.signals:
-            if sig.name in ("CRC", "AliveCounter"):
+            if sig.name in ("CRC", "AliveCounter", "Freshness", "Mac", "Epoch"):
                 continue
             for bad in (sig.minimum - sig.scale, sig.maximum + sig.scale):
                 values = _base_values(protocol, name)

@@ -53,7 +53,8 @@ def _check_common(record: dict, *, kind: str, clock: str, interface: str) -> Non
     for name in CORE:
         assert packages[name] == metadata.version(name), name
     run = record["run"]
-    assert (run["kind"], run["clock"], run["authentication"]) == (kind, clock, "off")
+    assert (run["kind"], run["clock"]) == (kind, clock)
+    assert run["authentication"] == "on (SecOC AES-128-CMAC/24, fresh key per run)"
     assert run["bus"]["interface"] == interface and interface in run["bus"]["described"]
     assert run["outcome"] == "completed" and run["wall_s"] > 0
     assert run["started_utc"] <= run["ended_utc"]
