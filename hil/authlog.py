@@ -15,6 +15,8 @@ import os
 from collections import Counter
 from pathlib import Path
 
+import can
+
 from hil.decode import FORGED, LogProblem, iter_frames
 from hil.messages import HilTick
 from hil.protocol import Protocol, Receiver, RejectReason
@@ -26,30 +28,38 @@ FAILED_MAC = "failed MAC"
 STALE = "stale"
 UNAUTHENTICATED = "not authenticated"
 REJECTED = "rejected"
+TICK = HilTick.NAME
 """Not judged by its MAC: bad length, CRC, range or alive counter (the E2E checks)."""
 VERDICTS = (AUTHENTIC, FAILED_MAC, STALE, UNAUTHENTICATED, REJECTED)
 assert frozenset({FAILED_MAC, STALE}) == FORGED  # the frames that never enter a figure
 
 
-def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> list[str]:
-    """The verdict of every frame of the log at `path`, in log order."""
-    session = auth.session()
-    receiver = Receiver(protocol, protocol.specs, resync_frames=2, session=session)
-    verdicts: list[str] = []
-    held: dict[int, int] = {}  # id(Pending) -> index of its frame
-    tick = HilTick.NAME
-    for _where, item in iter_frames(path):
-        if isinstance(item, LogProblem):
-            continue
+class LogVerifier:
+    """Judges frames in log order as a receiver of every message would; `verdicts` grows by one
+    per frame (a collection's authentic frame is judged when its crypto PDU comes)."""
+
+    def __init__(self, protocol: Protocol, auth: AuthConfig) -> None:
+        self.protocol = protocol
+        self.session = auth.session()
+        self.receiver = Receiver(protocol, protocol.specs, resync_frames=2, session=self.session)
+        self.verdicts: list[str] = []
+        self._held: dict[int, int] = {}  # id(Pending) -> index of its frame
+        self._judged = {p.frame_id for p in protocol.secured.values()} | set(protocol.crypto_by_id)
+
+    def judge(self, msg: can.Message) -> None:
+        verdicts, receiver, held = self.verdicts, self.receiver, self._held
+        if msg.arbitration_id not in self._judged:  # no SecOC: nothing to verify
+            verdicts.append(UNAUTHENTICATED)
+            return
         index = len(verdicts)
         verdicts.append(REJECTED)
-        decoded = receiver.accept(item)
+        decoded = receiver.accept(msg)
         for p in receiver.dropped:  # waited for a crypto PDU that never verified
             verdicts[held.pop(id(p))] = FAILED_MAC
         if receiver.held is not None:
             held[id(receiver.held)] = index
             verdicts[index] = AUTHENTIC  # for now: until its crypto PDU says otherwise
-            continue
+            return
         if decoded is None:
             error = receiver.last_error
             reason = error.reason if error is not None else None
@@ -57,26 +67,47 @@ def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfi
                 verdicts[index] = FAILED_MAC
             elif reason is RejectReason.FRESHNESS:
                 verdicts[index] = STALE
-            continue
+            return
         if receiver.linked is not None:
             verdicts[held.pop(id(receiver.linked))] = AUTHENTIC
             verdicts[index] = AUTHENTIC
-        elif decoded.name in protocol.secured:
+        elif decoded.name in self.protocol.secured:
             verdicts[index] = AUTHENTIC
         else:
             verdicts[index] = UNAUTHENTICATED
-        if decoded.name == tick:
-            session.step = decoded.message.step_index  # type: ignore[attr-defined]
-    for index in held.values():  # no crypto PDU came
-        verdicts[index] = FAILED_MAC
-    return verdicts
+        if decoded.name == TICK:
+            self.session.step = decoded.message.step_index  # type: ignore[attr-defined]
+
+    def finish(self) -> list[str]:
+        """The verdicts; an authentic frame still waiting for its crypto PDU has none: failed."""
+        for index in self._held.values():
+            self.verdicts[index] = FAILED_MAC
+        self._held.clear()
+        return self.verdicts
+
+    def write(self, run_dir: Path) -> Counter[str]:
+        """``bus.auth`` of a run folder; returns the count of each verdict."""
+        verdicts = self.finish()
+        (Path(run_dir) / VERDICTS_FILE).write_text("".join(v + "\n" for v in verdicts))
+        return Counter(verdicts)
+
+
+def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> list[str]:
+    """The verdict of every frame of the log at `path`, in log order."""
+    verifier = LogVerifier(protocol, auth)
+    for _where, item in iter_frames(path):
+        if not isinstance(item, LogProblem):
+            verifier.judge(item)
+    return verifier.finish()
 
 
 def write_verdicts(run_dir: Path, protocol: Protocol, auth: AuthConfig) -> Counter[str]:
     """``bus.auth`` of a run folder; returns the count of each verdict."""
-    verdicts = verify_log(run_dir / "bus.log", protocol, auth)
-    (run_dir / VERDICTS_FILE).write_text("".join(v + "\n" for v in verdicts))
-    return Counter(verdicts)
+    verifier = LogVerifier(protocol, auth)
+    for _where, item in iter_frames(run_dir / "bus.log"):
+        if not isinstance(item, LogProblem):
+            verifier.judge(item)
+    return verifier.write(run_dir)
 
 
 def read_verdicts(run_dir: Path) -> list[str] | None:

@@ -159,7 +159,7 @@ def simulate(
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
         recv = buses["recorder"].recv
-        record = recorder.on_message_received
+        record, verifier = _judging(recorder.on_message_received, protocol, auth, nodes["plant"])
 
         start = time.perf_counter()
         k = 0
@@ -183,7 +183,8 @@ def simulate(
         wall = time.perf_counter() - start
     if hooks:
         faults.write(run_dir / FAULTS_FILE)
-    _write_verdicts(run_dir, protocol, auth)
+    if verifier is not None:
+        verifier.write(run_dir)
     stats = {
         role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
     }
@@ -214,6 +215,26 @@ def _sim_nodes(
         )
         for role in ROLES_START_ORDER
     }
+
+
+def _judging(
+    record: Callable[[can.Message], None], protocol: Protocol, auth: RunAuth, memo: Node
+) -> tuple[Callable[[can.Message], None], Any]:
+    """The sim's recorder: records each frame and, holding every key, judges it (`hil.authlog`;
+    its verify reuses the senders' MACs through the nodes' memo)."""
+    from hil.authlog import LogVerifier  # noqa: PLC0415  (decode stack: only with SecOC)
+
+    config = auth.config(None, protocol, memo.session.keys.memo if memo.session else None)
+    verifier = LogVerifier(protocol, config) if config is not None else None
+    if verifier is None:
+        return record, None
+    judge = verifier.judge
+
+    def both(msg: can.Message) -> None:
+        record(msg)
+        judge(msg)
+
+    return both, verifier
 
 
 def _write_verdicts(run_dir: Path, protocol: Protocol, auth: RunAuth) -> None:

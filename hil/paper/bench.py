@@ -20,7 +20,8 @@ against the goals.
 
 Besides, the rig's speed (`hil.paper.bench_speed`): ``sim_realtime_factor`` and
 ``lockstep_realtime_factor`` (medians of `BenchConfig.speed_runs` runs of launch_flat),
-``codec_us_per_frame`` (one frame through `Sender.message` and `Receiver.accept`) and
+``codec_us_per_frame`` (one frame through `Sender.message` and `Receiver.accept`),
+``secoc_us_per_frame`` (what SecOC adds per authenticated frame: freshness, MAC, verify) and
 ``cli_help_s`` (the start-up of ``hil --help``).
 
 Times are medians and 99th percentiles in microseconds: ratios between rows are meaningful,
@@ -59,6 +60,7 @@ from hil.paper.bench_speed import (
     cli_help_s,
     codec_us_per_frame,
     logged_frames,
+    secoc_us_per_frame,
     sim_bus_log,
 )
 from hil.paper.kisspoint_lm import lm_kisspoint
@@ -260,6 +262,7 @@ def run_bench(
         bus_log = sim_bus_log(SPEED_SCENARIO, config.seed, workdir)
     say("  one frame through the protocol (Sender.message + Receiver.accept)")
     results.update(codec_us_per_frame(logged_frames(bus_log)))
+    results.update(secoc_us_per_frame(logged_frames(bus_log)))
     say("  hil --help")
     results.update(cli_help_s())
     if config.quality_seeds:
@@ -286,6 +289,7 @@ def table(results: dict[str, Any]) -> str:
         "sim_realtime_factor": f" (median of {runs} runs)",
         "lockstep_realtime_factor": f" (median of {runs} runs)",
         "codec_us_per_frame": f" (median of {results.get('codec_batches')} batch means)",
+        "secoc_us_per_frame": " (MAC + verify, per authenticated frame)",
         "cli_help_s": f" (median of {len(results.get('cli_help_runs_s', ()))} runs)",
     }
     for key in (
@@ -301,6 +305,7 @@ def table(results: dict[str, Any]) -> str:
         "sim_realtime_factor",
         "lockstep_realtime_factor",
         "codec_us_per_frame",
+        "secoc_us_per_frame",
         "cli_help_s",
     ):
         if key in results:

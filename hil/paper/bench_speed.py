@@ -98,12 +98,17 @@ def logged_frames(bus_log: Path) -> list[Frame]:
     from hil.protocol import default_dbc_path
 
     database = cantools.database.load_file(str(default_dbc_path()), strict=True)
+    from hil.protocol.secoc_layout import SECOC_SIGNALS
+
     frames: list[Frame] = []
+    skip = set(E2E_SIGNALS) | SECOC_SIGNALS
     with can.LogReader(str(bus_log)) as reader:
         for msg in reader:
             message = database.get_message_by_frame_id(msg.arbitration_id)
+            if message.dbc is not None and "SecOCAuthenticId" in message.dbc.attributes:
+                continue  # a crypto PDU: the Sender makes it with its authentic frame
             values = message.decode(bytes(msg.data), decode_choices=False)
-            frames.append((message.name, {k: v for k, v in values.items() if k not in E2E_SIGNALS}))
+            frames.append((message.name, {k: v for k, v in values.items() if k not in skip}))
     if not frames:
         raise ValueError(f"{bus_log}: no frames")
     return frames
@@ -135,6 +140,50 @@ def codec_us_per_frame(
         "codec_batches": len(means),
         "codec_frames_per_batch": batch_frames,
         "codec_mix": dict(sorted(Counter(name for name, _ in frames).items())),
+    }
+
+
+def secoc_us_per_frame(
+    frames: Sequence[Frame], batch_frames: int = CODEC_BATCH_FRAMES
+) -> dict[str, Any]:
+    """The cost of SecOC per authenticated frame [us]: `Sender.frames` + `Receiver.accept` of
+    the authenticated messages of `frames` with keys (freshness and MAC in, verified; one CMAC
+    on each side, no memo: the nodes in processes of their own) minus the same without."""
+    from hil.protocol import Protocol, Receiver, Sender
+    from hil.protocol.secoc import AuthConfig, new_master_key
+
+    protocol = Protocol()
+    secured = [(n, v) for n, v in frames if n in protocol.secured]
+    if len(secured) < batch_frames:
+        raise ValueError(f"need {batch_frames} authenticated frames, got {len(secured)}")
+    config = AuthConfig.from_master(new_master_key(), epoch=0x5EC0C)
+
+    def medians(auth: AuthConfig | None) -> float:
+        sender = Sender(protocol, auth.session() if auth else None)
+        receiver = Receiver(
+            protocol, sorted(protocol.specs), session=auth.session() if auth else None
+        )
+        means = []
+        for start in range(0, len(secured) - batch_frames + 1, batch_frames):
+            batch = secured[start : start + batch_frames]
+            t0 = time.perf_counter_ns()
+            for name, values in batch:
+                for frame in sender.frames(name, values):
+                    receiver.accept(frame)
+            t1 = time.perf_counter_ns()
+            means.append((t1 - t0) / 1000.0 / len(batch))
+        if (
+            receiver.stats.rejected_total
+            or receiver.stats.accepted != len(secured) // batch_frames * batch_frames
+        ):
+            raise RuntimeError(f"secoc bench: frames rejected: {dict(receiver.stats.rejected)}")
+        return statistics.median(means)
+
+    with_auth, without = medians(config), medians(None)
+    return {
+        "secoc_us_per_frame": with_auth - without,
+        "secoc_codec_us_per_frame": with_auth,
+        "secoc_frames": len(secured),
     }
 
 

@@ -140,6 +140,7 @@ class Receiver:
         self.verifier = Verifier(session) if session is not None else None
         self._secured = protocol.secured if session is not None else {}
         self._crypto = protocol.crypto_by_id
+        self._specs = protocol.specs
         #: log analysis (`hil.authlog`): the frame the last `accept` held, the held frame a
         #: crypto PDU authenticated, the held frames it rejected
         self.held: Pending | None = None
@@ -176,9 +177,11 @@ class Receiver:
         if spec.name not in self.watched:
             self.stats.ignored += 1
             return None
-        message, counter = codec.decode(msg.data)
         if spec.authentic_id is not None and self.verifier is not None:  # a crypto PDU
+            if len(msg.data) != spec.length:
+                codec.decode(msg.data)  # raises: wrong length
             return self._accept_crypto(self._crypto[spec.frame_id], msg)
+        message, counter = codec.decode(msg.data)
         pdu = self._secured.get(spec.name)
         fresh = None
         if pdu is not None:
@@ -220,7 +223,7 @@ class Receiver:
                 error = exc
                 continue
             if p.counter is not None:  # raises: the frame waits on (a tick's new sequence)
-                self._check_counter(self.protocol.spec(pdu.name), p.counter)
+                self._check_counter(self._specs[pdu.name], p.counter)
             verifier.commit(pdu, fresh, epoch)
             i = waiting.index(p)
             if i:

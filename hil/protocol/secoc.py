@@ -107,11 +107,11 @@ class KeyRing:
     def __init__(self, keys: Mapping[str, bytes], memo: dict | None = None) -> None:
         self.nodes = frozenset(keys)
         self._cmac = {node: CMAC(algorithms.AES(key)) for node, key in keys.items()}
-        self._memo = memo
+        self.memo = memo
 
     def mac(self, node: str, data: bytes) -> int:
         """The first 3 bytes of AES-CMAC(key of `node`, data), as the little-endian Mac signal."""
-        memo = self._memo
+        memo = self.memo
         if memo is not None:
             tag = memo.get((node, data))
             if tag is not None:
