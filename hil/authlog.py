@@ -17,6 +17,7 @@ from pathlib import Path
 
 import can
 
+from hil import provenance
 from hil.decode import FORGED, LogProblem, iter_frames
 from hil.messages import HilTick
 from hil.protocol import Protocol, Receiver, RejectReason
@@ -116,3 +117,18 @@ def read_verdicts(run_dir: Path) -> list[str] | None:
     if not path.exists():
         return None
     return path.read_text().splitlines()
+
+
+def authentication_summary(run_dir: Path, verdicts: list[str] | None) -> dict[str, object]:
+    """``metrics.json`` ``authentication``: on or off (``provenance.json``) and, when the log was
+    verified, the count of each verdict (its figures use the authentic frames only)."""
+    try:
+        state = provenance.read(Path(run_dir))["run"]["authentication"]
+    except (OSError, KeyError, ValueError):
+        state = "unknown (no provenance.json)"
+    out: dict[str, object] = {"state": state, "verified": verdicts is not None}
+    if verdicts is not None:
+        out["verdicts"] = dict(sorted(Counter(verdicts).items()))
+    else:
+        out["note"] = "MACs not verified: no bus.auth (a --no-auth run, or a log without keys)"
+    return out

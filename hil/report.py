@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from hil.authlog import authentication_summary, read_verdicts
 from hil.decode import decode_log
 from hil.inbox import STEP_S
 from hil.logaudit import FAULTS_FILE, Completeness, LogAudit, ranges_text
@@ -56,8 +57,12 @@ class Trace:
 
 
 def load_trace(
-    log_path: str | os.PathLike[str], protocol: Protocol, audit: LogAudit | None = None
+    log_path: str | os.PathLike[str],
+    protocol: Protocol,
+    audit: LogAudit | None = None,
+    verdicts: list[str] | None = None,
 ) -> Trace:
+    """The trace of a log; with `verdicts` (`hil.authlog`) of its authentic frames only."""
     plant_messages = set(protocol.sent_by("PLANT")) - {HilTick.NAME}
     rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
     state = {"tick": -1}
@@ -73,7 +78,7 @@ def load_trace(
         step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
         rows.setdefault(frame.name, []).append((max(step, 0) * STEP_S, frame.signals))
 
-    summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit)
+    summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
     series = {}
     for name, items in rows.items():
         cols = {"t_s": np.array([t for t, _ in items])}
@@ -431,14 +436,17 @@ def write_report(
     """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics."""
     run_dir = Path(run_dir)
     protocol = protocol or Protocol()
+    verdicts = read_verdicts(run_dir)  # the figures from authentic frames only
     audit = LogAudit(
         protocol,
         lockstep=run_clock(run_dir) == "lockstep",
         first_step=0,
         injected=injected_gaps(run_dir),
+        authenticated=verdicts is not None,
     )
-    trace = load_trace(run_dir / "bus.log", protocol, audit)
+    trace = load_trace(run_dir / "bus.log", protocol, audit, verdicts)
     metrics = compute_metrics(trace)
+    metrics["authentication"] = authentication_summary(run_dir, verdicts)
     nodes = {}
     reactions: list[dict[str, Any]] = []
     for path in sorted((run_dir / "nodes").glob("*.json")):
@@ -549,6 +557,7 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
         f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
         f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected, {metrics.get('lost_frames')} lost",
+        f"authentication       {(metrics.get('authentication') or {}).get('state')}, verdicts {(metrics.get('authentication') or {}).get('verdicts', 'not verified')}",
         *_phase_lines(metrics.get("node_phases") or {}),
         *_log_lines(metrics),
     ]

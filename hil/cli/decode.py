@@ -4,10 +4,27 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 
 from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, add_dbc_argument, message_names
 
 NAME = "decode"
+
+
+def _verdicts(args: argparse.Namespace, protocol) -> list[str] | None:  # noqa: ANN001
+    """The SecOC verdict of every frame with ``--key-file`` (None without)."""
+    if args.key_file is None:
+        return None
+    from hil.authlog import verify_log
+    from hil.protocol.secoc import AuthConfig, KeyFileError, read_key_file
+
+    try:
+        key = read_key_file(args.key_file)
+    except KeyFileError as exc:
+        raise CliError(str(exc)) from None
+    return verify_log(args.log, protocol, AuthConfig.from_master(key))
+
+
 HELP = "decode a recorded log with the DBC"
 
 
@@ -26,6 +43,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--messages", nargs="+", metavar="NAME|ID", help="only these messages (names or ids)"
     )
     add_dbc_argument(p)
+    p.add_argument(
+        "--key-file",
+        default=None,
+        metavar="FILE",
+        help="verify the SecOC MACs and freshness with the run's master key (32 hex digits, "
+        "chmod 600): forged frames count as 'failed MAC', replayed ones as 'stale'",
+    )
     return p
 
 
@@ -41,10 +65,21 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.log}: {p.where}: {p.detail}", file=sys.stderr)
 
     try:
+        verdicts = _verdicts(args, protocol)
         summary = decode_log(
-            args.log, protocol, messages=names, on_frame=formatter, on_problem=problem
+            args.log,
+            protocol,
+            messages=names,
+            on_frame=formatter,
+            on_problem=problem,
+            verdicts=verdicts,
         )
     except LogReadError as exc:
         raise CliError(str(exc)) from None
     print(f"{args.log}: {summary.text()}", file=sys.stderr)
+    if verdicts is None:
+        print(f"{args.log}: SecOC MACs not verified (no --key-file)", file=sys.stderr)
+    else:
+        counts = ", ".join(f"{n} {v}" for v, n in sorted(Counter(verdicts).items()))
+        print(f"{args.log}: SecOC verified: {counts}", file=sys.stderr)
     return EXIT_PROBLEMS if summary.problems else EXIT_OK

@@ -276,7 +276,9 @@ class Verifier:
         counter, window_ok = self._reconstruct(pdu, truncated)
         epoch = self.session.epoch
         if epoch is None:
-            raise FrameError(RejectReason.FRESHNESS, pdu.frame_id, f"{pdu.name}: no epoch yet")
+            raise FrameError(
+                RejectReason.MAC, pdu.frame_id, f"{pdu.name}: no epoch yet (unverifiable)"
+            )
         return self._check(pdu, counter, window_ok, epoch, payload, tag)
 
     def verify_crypto(
@@ -300,7 +302,9 @@ class Verifier:
         else:
             epoch = self.session.epoch
             if epoch is None:
-                raise FrameError(RejectReason.FRESHNESS, pdu.frame_id, f"{pdu.name}: no epoch yet")
+                raise FrameError(
+                    RejectReason.MAC, pdu.frame_id, f"{pdu.name}: no epoch yet (unverifiable)"
+                )
             counter, window_ok = self._reconstruct(pdu, truncated)
         return self._check(pdu, counter, window_ok, epoch, bytes(authentic[1:]), tag), epoch
 
