@@ -94,21 +94,26 @@ class LogVerifier:
 
 
 def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> list[str]:
-    """The verdict of every frame of the log at `path`, in log order."""
-    verifier = LogVerifier(protocol, auth)
+    """The verdict of every frame of the log at `path`, in log order. Without the run's epoch
+    (`hil decode --key-file`), a first pass takes it from the first authentic tick, so that the
+    plant's frames before that tick are judged too."""
+    if auth.epoch is None:
+        first = _verify(path, LogVerifier(protocol, auth))
+        if first.session.epoch is not None:
+            auth = AuthConfig(auth.keys, first.session.epoch, auth.memo)
+    return _verify(path, LogVerifier(protocol, auth)).finish()
+
+
+def _verify(path: str | os.PathLike[str], verifier: LogVerifier) -> LogVerifier:
     for _where, item in iter_frames(path):
         if not isinstance(item, LogProblem):
             verifier.judge(item)
-    return verifier.finish()
+    return verifier
 
 
 def write_verdicts(run_dir: Path, protocol: Protocol, auth: AuthConfig) -> Counter[str]:
     """``bus.auth`` of a run folder; returns the count of each verdict."""
-    verifier = LogVerifier(protocol, auth)
-    for _where, item in iter_frames(run_dir / "bus.log"):
-        if not isinstance(item, LogProblem):
-            verifier.judge(item)
-    return verifier.write(run_dir)
+    return _verify(run_dir / "bus.log", LogVerifier(protocol, auth)).write(run_dir)
 
 
 def read_verdicts(run_dir: Path) -> list[str] | None:

@@ -96,6 +96,10 @@ class StepTracker:
         self.last_tick = -1
         self._names = {schedule.protocol.spec(n).frame_id: n for n in schedule.protocol.specs}
         self._pending: list[Placed] = []
+        self._finished_at: int | None = None
+        self._tick_auth_ids = {
+            p.crypto_id for p in schedule.protocol.secured.values() if p.epoch_shift is not None
+        }
 
     def feed(self, frame_id: int, data: bytes, item: Any = None) -> list[Placed]:
         """The frames placed by this one, in order (none while a plant frame waits for its tick)."""
@@ -107,6 +111,7 @@ class StepTracker:
                 return [Placed(max(self.last_tick, 0), None, None, item)]
             assert isinstance(tick, HilTick)
             if tick.run_state is RunState.FINISHED:
+                self._finished_at = self.last_tick + 1  # its crypto PDU goes with it
                 return [*self.flush(), Placed(self.last_tick + 1, name, tick, item)]
             self.last_tick = tick.step_index
             placed = [Placed(tick.step_index, p.name, None, p.item) for p in self._pending]
@@ -115,6 +120,8 @@ class StepTracker:
         if name in self.schedule.master_names:
             self._pending.append(Placed(self.last_tick + 1, name, None, item))
             return []
+        if self._finished_at is not None and frame_id in self._tick_auth_ids:
+            return [Placed(self._finished_at, name, None, item)]
         return [Placed(max(self.last_tick, 0), name, None, item)]
 
     def flush(self) -> list[Placed]:
