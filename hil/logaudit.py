@@ -223,6 +223,7 @@ class LogAudit:
         self._missing: dict[str, list[int]] = {}
         self.authenticated = authenticated
         self._crypto = protocol.crypto_names
+        self._link_shift = {i: p.link_counter_shift for i, p in protocol.crypto_by_id.items()}
 
     def audited(self, name: str) -> bool:
         s = self.schedule
@@ -233,7 +234,10 @@ class LogAudit:
         return self.lockstep or name in s.master_names or name in s.protected
 
     def add(self, frame_id: int, data: bytes, counter: int | None) -> None:
-        """One frame whose CRC and ranges are good (its counter may be out of sequence)."""
+        """One frame whose CRC and ranges are good (its counter may be out of sequence); a
+        crypto PDU counts by its LinkCounter (its authentic frame's alive counter)."""
+        if counter is None and frame_id in self._link_shift:
+            counter = (int.from_bytes(data, "little") >> self._link_shift[frame_id]) & 0x0F
         for placed in self.tracker.feed(frame_id, data, counter):
             self._count(placed)
 

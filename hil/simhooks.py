@@ -69,3 +69,15 @@ class HookedBus:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)
+
+
+def sender_of(protocol: Protocol, auth: Any, role: str) -> tuple[Any, Any]:
+    """A `Sender` that signs as node `role` of a run with `auth` (a `hil.runauth.RunAuth`),
+    and its SecOC session (None without authentication): a hook that rewrites a frame of that
+    node (a faulty actuator, a restarted sender) signs it as the node would, with the session's
+    ``step`` set to the step it is in. Fault injection holds the key: it acts at the sender."""
+    from hil.protocol import Sender
+
+    config = auth.config(role, protocol)
+    session = config.session() if config is not None else None
+    return Sender(protocol, session), session

@@ -42,12 +42,20 @@ def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
 
 def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protocol) -> None:
     mix = results["codec_mix"]
-    # every message of the DBC that hil sim sends (the recorder's HIL_LogAck is hil run's only)
-    sim_sends = {n for n, s in protocol.specs.items() if s.senders != ("LOGGER",)}
+    # every message of the DBC that hil sim sends (the recorder's HIL_LogAck is hil run's only;
+    # a crypto PDU comes with its authentic frame)
+    sim_sends = {
+        n
+        for n, s in protocol.specs.items()
+        if s.senders != ("LOGGER",) and n not in protocol.crypto_names
+    }
     assert set(mix) == sim_sends, "every message of the sim's DBC traffic is in the mix"
     assert mix["TCU_ClutchCmd"] == mix["PLANT_Driveline"] == results["tcu_steps"]
     assert results["codec_batches"] == sum(mix.values()) // results["codec_frames_per_batch"]
     assert isinstance(results["codec_us_per_frame"], float)
+    # SecOC's share: more than nothing, and less than a whole frame's cost over again twice
+    assert 0.0 < results["secoc_us_per_frame"] < 2 * results["secoc_codec_us_per_frame"]
+    assert results["secoc_frames"] == sum(mix[n] for n in protocol.secured)
     assert len(results["cli_help_runs_s"]) == 5
     assert results["cli_help_s"] == sorted(results["cli_help_runs_s"])[2]
     assert results["cli_help_command"].endswith("--help")

@@ -185,8 +185,10 @@ def test_two_runs_given_one_bus_the_second_is_refused(udp_spec, tmp_path) -> Non
         _finish(first, 60)
 
 
-def _during_run(udp_spec, run_dir: Path, frames: Callable[[int], list[can.Message]]) -> str:
-    proc = _hil_run(udp_spec, run_dir)
+def _during_run(
+    udp_spec, run_dir: Path, frames: Callable[[int], list[can.Message]], *extra: str, fails=True
+) -> str:
+    proc = _hil_run(udp_spec, run_dir, *extra)
     stop = threading.Event()
     try:
         _wait_started(run_dir, proc)
@@ -198,20 +200,55 @@ def _during_run(udp_spec, run_dir: Path, frames: Callable[[int], list[can.Messag
             proc.kill()
             proc.wait()
     thread.join(5)
-    assert proc.returncode != 0, err
+    assert (proc.returncode != 0) == fails, err
     return err
 
 
 @pytest.mark.slow
-def test_a_forged_input_frame_during_a_run_ends_it_naming_the_frame(udp_spec, tmp_path) -> None:
+def test_a_forged_input_frame_ends_a_run_without_authentication(udp_spec, tmp_path) -> None:
     forger = Sender(Protocol())
     err = _during_run(
         udp_spec,
         tmp_path / "forged",
         lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0))],
+        "--no-auth",
     )
     assert "ECU_EngineStatus (0x0C0) this node did not send" in err, err
     assert "could have taken it as input" in err, err
+
+
+@pytest.mark.slow
+def test_with_authentication_a_forged_input_frame_is_rejected_and_the_run_goes_on(
+    udp_spec, tmp_path
+) -> None:
+    """A forged ECU_EngineStatus (an authentic frame of a secured I-PDU collection, without
+    its crypto PDU): each rejected once by the TCU and the plant (``mac``), an intruder at the
+    ECU, never fatal; the launch locks up."""
+    import json
+
+    forger = Sender(Protocol())
+    run_dir = tmp_path / "forged"
+    _during_run(
+        udp_spec,
+        run_dir,
+        lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0))],
+        fails=False,
+    )
+    nodes = {
+        r: json.loads((run_dir / "nodes" / f"{r}.json").read_text())
+        for r in ("ecu", "tcu", "plant")
+    }
+    heard = sum(nodes["ecu"]["intruders"]["0x0C0 ECU_EngineStatus"].values())
+    assert heard > 50, nodes["ecu"]["intruders"]
+    for role in ("tcu", "plant"):
+        rejected = nodes[role]["rx_rejected"]
+        assert set(rejected) == {"mac"} and abs(rejected["mac"] - heard) <= 2, (
+            role,
+            rejected,
+            heard,
+        )
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["lockup_reached"] is True and metrics["stalled"] is False
 
 
 @pytest.mark.slow

@@ -280,23 +280,35 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
     protocol, tmp_path
 ) -> None:
     """From step 157 the TCU's torque requests reach the ECU as from a restarted TCU (alive counter
-    starting again at 0): the ECU rejects them, times the message out, resyncs and follows again."""
+    starting again at 0, SecOC freshness counter at the current step, signed with the TCU's
+    key): the ECU rejects them by their counter, times the message out, resyncs and follows
+    again, without restarting anything else; never a MAC or freshness rejection."""
+    from hil.protocol.secoc import derive_keys
+    from hil.runauth import RunAuth
+    from hil.simhooks import sender_of
+
+    auth = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
     state, track = _tick_tracker()
-    restarted = Sender(protocol)
+    restarted, session = sender_of(protocol, auth, "tcu")
 
     def ecu_hook(msg):
         track(msg)
         # from step 157 (not a multiple of 15: the counter jumps)
         if _name(msg) == "TCU_EngineTorqueReq" and state["step"] >= 157:
+            session.step = state["step"]
             return restarted.message(protocol.decode(msg.arbitration_id, msg.data).message)
         return msg
 
     simulate(
-        load_scenario("launch_flat", ["run.duration_s=3.0"]), tmp_path, hooks={"ecu": ecu_hook}
+        load_scenario("launch_flat", ["run.duration_s=3.0"]),
+        tmp_path,
+        hooks={"ecu": ecu_hook},
+        auth=auth,
     )
     stats = json.loads((tmp_path / "nodes" / "ecu.json").read_text())
     rejected = stats["rx_rejected"].get("alive counter out of sequence", 0)
     assert 1 <= rejected <= 4, stats["rx_rejected"]
+    assert set(stats["rx_rejected"]) == {"alive counter out of sequence"}, stats["rx_rejected"]
     events = [(e["event"], e["message"]) for e in stats["events"]]
     assert events == [("timeout", "TCU_EngineTorqueReq"), ("recovered", "TCU_EngineTorqueReq")]
     ecu = load_trace(tmp_path / "bus.log", protocol).series["ECU_EngineStatus"]

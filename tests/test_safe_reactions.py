@@ -15,14 +15,19 @@ import pytest
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import FaultCode, TcuState
 from hil.plant.params import ActuatorParams
-from hil.protocol import Protocol, Sender
+from hil.protocol import Protocol
+from hil.protocol.secoc import derive_keys
 from hil.report import load_trace, write_report
 from hil.run import simulate
+from hil.runauth import RunAuth
 from hil.scenario import load_scenario
+from hil.simhooks import sender_of
 
 pytestmark = pytest.mark.slow
 
 PROTOCOL = Protocol()
+TEST_AUTH = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
+"""A known key: the hooks that rewrite a node's frames sign them as that node (`sender_of`)."""
 TCU_IDS = {s.frame_id for s in PROTOCOL.specs.values() if "TCU" in s.senders}
 TCU_INPUT_IDS = {
     PROTOCOL.spec(name).frame_id
@@ -183,7 +188,7 @@ def _stuck_actuator(from_step: int, position_mm: float):
     sequence) and, from `from_step`, command `position_mm` instead of the TCU's position: an
     actuator that no longer follows the TCU."""
     state, track = _step_tracker()
-    sender = Sender(PROTOCOL)
+    sender, session = sender_of(PROTOCOL, TEST_AUTH, "tcu")  # signs as the TCU
     cmd_id = PROTOCOL.spec("TCU_ClutchCmd").frame_id
 
     def ecu(msg: can.Message) -> can.Message:
@@ -196,6 +201,7 @@ def _stuck_actuator(from_step: int, position_mm: float):
         cmd = PROTOCOL.decode(msg.arbitration_id, msg.data).message
         if state["step"] >= from_step:
             cmd = dataclasses.replace(cmd, throwout_pos_cmd_mm=position_mm)
+        session.step = max(state["step"], 0)
         out = sender.message(cmd)
         out.timestamp = msg.timestamp
         return out
@@ -213,6 +219,7 @@ def test_a_bearing_that_does_not_follow_the_command_faults_the_tcu(tmp_path) -> 
         load_scenario("launch_flat", ["run.duration_s=2.0"]),
         tmp_path,
         hooks=_stuck_actuator(start, 0.0),
+        auth=TEST_AUTH,
     )
     trace = load_trace(tmp_path / "bus.log", PROTOCOL)
     cmd, diag, req = (trace.series[n] for n in ("TCU_ClutchCmd", "TCU_Diag", "TCU_EngineTorqueReq"))

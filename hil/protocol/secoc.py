@@ -11,10 +11,10 @@ step * 4) per sender and message, ``step`` the latest tick's StepIndex (the plan
 a sender may send up to 4 frames of one message in a tick and a restarted sender starts at the
 current step. On the wire: the low 8 bits (4 for the tick, whose step is in the frame).
 
-Receiver (`Verifier`): the full counter is reconstructed from the truncated bits against the
-latest accepted one (the smallest larger value with those low bits: 1..256 ahead) and must be at
-most `WINDOW` ahead; with no latest accepted within the last 3 steps (start, a receive timeout,
-a restarted sender) against the node's current step * 4 (the nearest value, within +-128). Accepted only above every counter accepted
+Receiver (`Verifier`): the full counter is reconstructed from the truncated bits as the value
+nearest to a reference (within -128..+127): the latest accepted counter, or, when that is more
+than 3 steps old (start, a receive timeout, a restarted sender), the node's current step * 4;
+against the latest accepted one it must be at most `WINDOW` ahead. Accepted only above every counter accepted
 before (never reused) and when the MAC over data id, payload and full freshness value matches;
 no state changes otherwise. A frame of another epoch fails the MAC (another run) or, for a tick
 whose epoch differs from the session's, is stale.
@@ -233,15 +233,19 @@ class Verifier:
             state.latest = None
 
     def _reconstruct(self, pdu: SecuredPdu, truncated: int) -> tuple[int, bool]:
-        """(full counter, inside the window)."""
+        """(full counter, inside the window): the value with these low bits nearest to the
+        reference (within -HALF..HALF-1), the latest accepted counter while it is recent (at
+        most `RECENT` behind the step), else the current step * 4; in the window when at most
+        `WINDOW` ahead of the latest accepted one (always, against the step)."""
         state = self.fresh.get(pdu.name)
         mod = 1 << pdu.fv_bits
         now = self.session.step << SUB_BITS
-        if state is not None and state.latest is not None and state.latest >= now - RECENT:
-            delta = (truncated - state.latest) % mod or mod
-            return state.latest + delta, delta <= WINDOW
-        ref = max(0, now - HALF)
-        return ref + (truncated - ref) % mod, True
+        latest = state.latest if state is not None else None
+        recent = latest is not None and latest >= now - RECENT
+        ref = latest if recent else now
+        low = max(0, ref - HALF)  # type: ignore[operator]
+        counter = low + (truncated - low) % mod
+        return counter, not recent or counter - latest <= WINDOW  # type: ignore[operator]
 
     def _check(
         self, pdu: SecuredPdu, counter: int, window_ok: bool, epoch: int, payload: bytes, tag: int
