@@ -34,7 +34,7 @@ from hil.logaudit import FAULTS_FILE
 from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
 from hil.progress import ProgressLine
 from hil.protocol import Protocol
-from hil.runauth import KEY_STDIN_FLAG, RunAuth, run_auth
+from hil.runauth import KEY_STDIN_FLAG, RunAuth, judging, run_auth, write_run_verdicts
 from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
@@ -142,11 +142,7 @@ def simulate(
     write_scenario(run_dir, scenario, seed)
     with ExitStack() as stack:
         local = BusSpec("hil.localbus", reason="in-process, copy-free")
-        stack.enter_context(
-            provenance.recording(
-                run_dir, kind="sim", clock="lockstep", bus=local, authentication=auth.provenance
-            )
-        )
+        stack.enter_context(_provenance(run_dir, "sim", "lockstep", local, auth))
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
@@ -159,7 +155,8 @@ def simulate(
         plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
         recv = buses["recorder"].recv
-        record, verifier = _judging(recorder.on_message_received, protocol, auth, nodes["plant"])
+        memo = nodes["plant"].session.keys.memo if nodes["plant"].session else None
+        record, verifier = judging(recorder.on_message_received, protocol, auth, memo)
 
         start = time.perf_counter()
         k = 0
@@ -217,33 +214,11 @@ def _sim_nodes(
     }
 
 
-def _judging(
-    record: Callable[[can.Message], None], protocol: Protocol, auth: RunAuth, memo: Node
-) -> tuple[Callable[[can.Message], None], Any]:
-    """The sim's recorder: records each frame and, holding every key, judges it (`hil.authlog`;
-    its verify reuses the senders' MACs through the nodes' memo)."""
-    from hil.authlog import LogVerifier  # noqa: PLC0415  (decode stack: only with SecOC)
-
-    config = auth.config(None, protocol, memo.session.keys.memo if memo.session else None)
-    verifier = LogVerifier(protocol, config) if config is not None else None
-    if verifier is None:
-        return record, None
-    judge = verifier.judge
-
-    def both(msg: can.Message) -> None:
-        record(msg)
-        judge(msg)
-
-    return both, verifier
-
-
-def _write_verdicts(run_dir: Path, protocol: Protocol, auth: RunAuth) -> None:
-    """``bus.auth``: the recorder, which holds every key, judges each frame (`hil.authlog`)."""
-    config = auth.config(None, protocol)
-    if config is not None and (run_dir / "bus.log").exists():
-        from hil.authlog import write_verdicts  # noqa: PLC0415  (decode stack: only here)
-
-        write_verdicts(run_dir, protocol, config)
+def _provenance(run_dir: Path, kind: str, clock: str, bus: BusSpec, auth: RunAuth) -> Any:
+    """``provenance.json`` of the run (`hil.provenance.recording`), authentication included."""
+    return provenance.recording(
+        run_dir, kind=kind, clock=clock, bus=bus, authentication=auth.provenance
+    )
 
 
 @contextmanager
@@ -317,9 +292,8 @@ def run_processes(
     (`_supervise`, `_report_failure`: partial metrics.json, `RunError` naming the node); so does
     a follower that ends before the plant, and Ctrl-C. No child outlives this function.
     `run_id` is HIL_Tick's (drawn if None), given to every node. `node_args` adds arguments to
-    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``). `auth`: SecOC (default: a
-    fresh master key and epoch), each node's keys handed over on its stdin (`hil.runauth`).
-    """
+    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``). `auth`: SecOC (default:
+    fresh key and epoch; `hil.runauth`)."""
     auth = run_auth() if auth is None else auth
     require_shared_bus(spec, "a run of three node processes")
     protocol = Protocol()
@@ -328,35 +302,24 @@ def run_processes(
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
     write_scenario(run_dir, scenario, seed)
-    nodes_dir = run_dir / "nodes"
-    nodes_dir.mkdir(parents=True, exist_ok=True)
+    (nodes_dir := run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
-        stack.enter_context(
-            provenance.recording(
-                run_dir, kind="processes", clock=clock, bus=spec, authentication=auth.provenance
-            )
-        )
+        stack.enter_context(_provenance(run_dir, "processes", clock, spec, auth))
         bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
+        log, lockstep = run_dir / "bus.log", clock == "lockstep"
         recorder = stack.enter_context(
-            RunRecorder(
-                bus,
-                run_dir / "bus.log",
-                protocol,
-                lockstep=clock == "lockstep",
-                authenticated=auth.on,
-            )
+            RunRecorder(bus, log, protocol, lockstep=lockstep, authenticated=auth.on)
         )
         stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
             # clock, waits for its start file, written once every node listens.
-            go = nodes_dir / "plant.start"
-            go.unlink(missing_ok=True)
+            (go := nodes_dir / "plant.start").unlink(missing_ok=True)
             commands = _node_commands(
                 scenario_ref,
                 overrides,
@@ -368,13 +331,9 @@ def run_processes(
                 node_args or {},
                 auth.on,
             )
-            for role, cmd in commands.items():
-                key_line = auth.line_for(role, protocol) if auth.on else None
-                children[role] = _start_child(stack, cmd, nodes_dir / role, env, key_line)
-            for role in ROLES_START_ORDER:
-                _wait_ready(
-                    role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
-                )
+            _start_nodes(
+                stack, children, commands, nodes_dir, env, (auth, protocol), start_timeout_s
+            )
             go.write_text("")
             start = time.monotonic()
             failure = _supervise(children, recorder, total_steps, out, nodes_dir)
@@ -385,7 +344,7 @@ def run_processes(
             wall = time.monotonic() - start
         except KeyboardInterrupt:
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
-    _write_verdicts(run_dir, protocol, auth)
+    write_run_verdicts(run_dir, protocol, auth)
     if failure is not None:  # every node stopped, their statistics written, the log closed
         raise _report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
@@ -437,6 +396,24 @@ def _refuse_busy_bus(spec: BusSpec, protocol: Protocol, listen_s: float) -> None
         listen(spec, protocol, [r.upper() for r in ROLES_START_ORDER], listen_s)
     except BusInUseError as exc:
         raise RunError(str(exc)) from None
+
+
+def _start_nodes(
+    stack: ExitStack,
+    children: dict[str, subprocess.Popen[bytes]],
+    commands: dict[str, list[str]],
+    nodes_dir: Path,
+    env: dict[str, str],
+    keys: tuple[RunAuth, Protocol],
+    timeout_s: float,
+) -> None:
+    """Start every node (into `children`, their keys on stdin) and wait until each listens."""
+    auth, protocol = keys
+    for role, cmd in commands.items():
+        key_line = auth.line_for(role, protocol) if auth.on else None
+        children[role] = _start_child(stack, cmd, nodes_dir / role, env, key_line)
+    for role in ROLES_START_ORDER:
+        _wait_ready(role, children[role], nodes_dir / f"{role}.ready", timeout_s, nodes_dir)
 
 
 def _start_child(

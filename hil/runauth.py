@@ -13,9 +13,14 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO
 
+import can
+
+from hil.authlog import LogVerifier, write_verdicts
 from hil.protocol import Protocol
 from hil.protocol.secoc import (
     AuthConfig,
@@ -105,3 +110,29 @@ def node_auth(
     if key_file is not None:
         return AuthConfig(derive_keys(read_key_file(key_file)))
     raise ValueError("hil node needs keys: --key-file FILE (hex master key, mode 600) or --no-auth")
+
+
+def judging(
+    record: Callable[[can.Message], None], protocol: Protocol, auth: RunAuth, memo: dict | None
+) -> tuple[Callable[[can.Message], None], LogVerifier | None]:
+    """`hil sim`'s recorder: records each frame and, holding every key, judges it
+    (`hil.authlog`); its verify reuses the senders' MACs through the nodes' `memo`."""
+    config = auth.config(None, protocol, memo)
+    if config is None:
+        return record, None
+    verifier = LogVerifier(protocol, config)
+    judge = verifier.judge
+
+    def both(msg: can.Message) -> None:
+        record(msg)
+        judge(msg)
+
+    return both, verifier
+
+
+def write_run_verdicts(run_dir: Path, protocol: Protocol, auth: RunAuth) -> None:
+    """``bus.auth`` of a `hil run`: its parent, the recorder, holds every key and judges each
+    frame of the log after the run (`hil.authlog`)."""
+    config = auth.config(None, protocol)
+    if config is not None and (run_dir / "bus.log").exists():
+        write_verdicts(run_dir, protocol, config)
