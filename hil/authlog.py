@@ -30,6 +30,7 @@ STALE = "stale"
 UNAUTHENTICATED = "not authenticated"
 REJECTED = "rejected"
 TICK = HilTick.NAME
+COUNTER_REASONS = (RejectReason.COUNTER_SEQUENCE, RejectReason.COUNTER_REPEATED)
 """Not judged by its MAC: bad length, CRC, range or alive counter (the E2E checks)."""
 VERDICTS = (AUTHENTIC, FAILED_MAC, STALE, UNAUTHENTICATED, REJECTED)
 assert frozenset({FAILED_MAC, STALE}) == FORGED  # the frames that never enter a figure
@@ -56,7 +57,8 @@ class LogVerifier:
         verdicts.append(REJECTED)
         decoded = receiver.accept(msg)
         for p in receiver.dropped:  # waited for a crypto PDU that never verified
-            verdicts[held.pop(id(p))] = FAILED_MAC
+            if (i := held.pop(id(p), None)) is not None:
+                verdicts[i] = FAILED_MAC
         if receiver.held is not None:
             held[id(receiver.held)] = index
             verdicts[index] = AUTHENTIC  # for now: until its crypto PDU says otherwise
@@ -64,13 +66,21 @@ class LogVerifier:
         if decoded is None:
             error = receiver.last_error
             reason = error.reason if error is not None else None
-            if reason in (RejectReason.MAC, RejectReason.UNLINKED):
+            if reason in COUNTER_REASONS and msg.arbitration_id in self._judged:
+                # the MAC and the freshness passed (they come first): authentic; its alive
+                # counter is the E2E check's business (`hil.decode` counts it)
+                verdicts[index] = AUTHENTIC
+                if receiver.linked is not None:
+                    if (i := held.pop(id(receiver.linked), None)) is not None:
+                        verdicts[i] = AUTHENTIC
+            elif reason in (RejectReason.MAC, RejectReason.UNLINKED):
                 verdicts[index] = FAILED_MAC
             elif reason is RejectReason.FRESHNESS:
                 verdicts[index] = STALE
             return
         if receiver.linked is not None:
-            verdicts[held.pop(id(receiver.linked))] = AUTHENTIC
+            if (i := held.pop(id(receiver.linked), None)) is not None:
+                verdicts[i] = AUTHENTIC
             verdicts[index] = AUTHENTIC
         elif decoded.name in self.protocol.secured:
             verdicts[index] = AUTHENTIC

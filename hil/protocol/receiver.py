@@ -222,15 +222,20 @@ class Receiver:
             except FrameError as exc:
                 error = exc
                 continue
-            if p.counter is not None:  # raises: the frame waits on (a tick's new sequence)
-                self._check_counter(self._specs[pdu.name], p.counter)
+            self.linked = p  # authentic (log analysis), whatever its alive counter says
+            if p.counter is not None:
+                try:
+                    self._check_counter(self._specs[pdu.name], p.counter)
+                except FrameError:  # judged by its counter; a tick waits on (a new sequence)
+                    if pdu.epoch_shift is None:
+                        waiting.remove(p)
+                    raise
             verifier.commit(pdu, fresh, epoch)
             i = waiting.index(p)
             if i:
                 self.stats.rejected[RejectReason.MAC] += i
                 self.dropped.extend(waiting[:i])
             del waiting[: i + 1]
-            self.linked = p
             self.stats.accepted += 1
             return Decoded(pdu.name, pdu.frame_id, p.message, p.counter, p.timestamp)  # type: ignore[arg-type]
         assert error is not None
