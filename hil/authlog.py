@@ -73,7 +73,7 @@ class LogVerifier:
                 if receiver.linked is not None:
                     if (i := held.pop(id(receiver.linked), None)) is not None:
                         verdicts[i] = AUTHENTIC
-            elif reason in (RejectReason.MAC, RejectReason.UNLINKED):
+            elif reason in (RejectReason.MAC, RejectReason.UNLINKED, RejectReason.NO_EPOCH):
                 verdicts[index] = FAILED_MAC
             elif reason is RejectReason.FRESHNESS:
                 verdicts[index] = STALE

@@ -45,6 +45,7 @@ def run_node(
     run_id: int | None = None,
     log_ack: bool = False,
     auth: AuthConfig | None = None,
+    reply_timeout_s: float = 2.0,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
@@ -70,7 +71,9 @@ def run_node(
     bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
-        node = Node(adapter, bus, protocol, clock, run_id=run_id, auth=auth)
+        node = Node(
+            adapter, bus, protocol, clock, run_id=run_id, auth=auth, reply_timeout_s=reply_timeout_s
+        )
         node.wait_log_ack = log_ack
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.

@@ -52,6 +52,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="store_true",
         help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
     )
+    p.add_argument(
+        "--reply-timeout",
+        type=number_in(0.01, 3600.0),
+        default=2.0,
+        metavar="S",
+        help="lockstep plant: advance after S seconds without a reply (default 2)",
+    )
     add_auth_arguments(p)
     p.add_argument("--key-stdin", action="store_true", help=argparse.SUPPRESS)
     p.add_argument(
@@ -115,4 +122,5 @@ def _run(args: argparse.Namespace, scenario, spec, run_node, auth) -> dict:  # n
         run_id=args.run_id,
         log_ack=args.log_ack,
         auth=auth,
+        reply_timeout_s=args.reply_timeout,
     )

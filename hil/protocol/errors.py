@@ -41,6 +41,8 @@ class RejectReason(StrEnum):
     MAC = "mac"
     FRESHNESS = "freshness"
     UNLINKED = "crypto PDU without its authentic frame"
+    NO_EPOCH = "unverifiable: no epoch yet"
+    """A follower before its first authentic tick (started without the run's epoch)."""
 
 
 class FrameError(ProtocolError):

@@ -13,7 +13,7 @@ import can
 from hil.messages import CanMessage
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.e2e import COUNTER_MODULO
-from hil.protocol.errors import FrameError, RejectReason
+from hil.protocol.errors import EncodeError, FrameError, RejectReason
 from hil.protocol.protocol import Decoded, Protocol
 from hil.protocol.secoc import Authenticator, Pending, Session, Verifier
 from hil.protocol.secoc_layout import SecuredPdu
@@ -44,7 +44,10 @@ class Sender:
 
         `saturate` limits every value to its DBC range (sensors and logs; commands must not).
         """
-        return self.frames(message, signals, saturate=saturate)[0]
+        frames = self.frames(message, signals, saturate=saturate)
+        if not frames:
+            raise EncodeError(f"{message!r}: no SecOC epoch yet (no authentic HIL_Tick)")
+        return frames[0]
 
     def frames(
         self,
@@ -54,7 +57,8 @@ class Sender:
         saturate: bool = False,
     ) -> tuple[can.Message, ...]:
         """The frames of one message: its frame and, for a secured I-PDU collection, its
-        cryptographic PDU after it."""
+        cryptographic PDU after it; none for an authenticated message while the session has no
+        epoch (a follower before the first authentic tick)."""
         if isinstance(message, str):
             codec = self.protocol.codec(message)
             values = codec.values_of(signals or {})
@@ -73,6 +77,8 @@ class Sender:
             return (frame,)
         auth = self._auth
         assert auth is not None
+        if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
+            return ()
         if pdu.in_frame:
             # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then the
             # E2E CRC again, last, over the whole frame
@@ -186,6 +192,8 @@ class Receiver:
         fresh = None
         if pdu is not None:
             if not pdu.in_frame:  # wait for the crypto PDU: no state changes before it
+                if self.verifier.session.epoch is None and pdu.epoch_shift is None:  # type: ignore[union-attr]
+                    raise FrameError(RejectReason.NO_EPOCH, spec.frame_id, spec.name)
                 self._hold(pdu, msg, message, counter)
                 return None
             fresh = self.verifier.verify_in_frame(pdu, msg.data)  # type: ignore[union-attr]
@@ -210,6 +218,8 @@ class Receiver:
         verifier = self.verifier
         assert verifier is not None
         crypto = bytes(msg.data)
+        if verifier.session.epoch is None and pdu.epoch_shift is None:
+            raise FrameError(RejectReason.NO_EPOCH, msg.arbitration_id, pdu.name)
         waiting = verifier.pending.get(pdu.name, [])
         linked = [p for p in reversed(waiting) if verifier.links(pdu, crypto, p.data)]
         if not linked:

@@ -280,9 +280,7 @@ class Verifier:
         counter, window_ok = self._reconstruct(pdu, truncated)
         epoch = self.session.epoch
         if epoch is None:
-            raise FrameError(
-                RejectReason.MAC, pdu.frame_id, f"{pdu.name}: no epoch yet (unverifiable)"
-            )
+            raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
         return self._check(pdu, counter, window_ok, epoch, payload, tag)
 
     def verify_crypto(
@@ -306,9 +304,7 @@ class Verifier:
         else:
             epoch = self.session.epoch
             if epoch is None:
-                raise FrameError(
-                    RejectReason.MAC, pdu.frame_id, f"{pdu.name}: no epoch yet (unverifiable)"
-                )
+                raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
             counter, window_ok = self._reconstruct(pdu, truncated)
         return self._check(pdu, counter, window_ok, epoch, bytes(authentic[1:]), tag), epoch
 
