@@ -15,6 +15,7 @@ import os
 from pathlib import Path
 
 import can
+from can.io.canutils import CanutilsLogWriter
 
 
 class Recorder(can.Listener):
@@ -35,14 +36,44 @@ class Recorder(can.Listener):
         self._stopped = False
         self._text_file = getattr(self._writer, "file", None)
         self._file = self._text_file if flush_each_frame else None
+        # candump: classic data frames are formatted here, as python-can's writer does
+        self._candump = type(self._writer) is CanutilsLogWriter
+        if self._candump:
+            label = self._writer.channel
+            if isinstance(label, int) or (isinstance(label, str) and label.isdigit()):
+                label = f"can{label}"
+            self._candump_label = label
 
     def on_message_received(self, msg: can.Message) -> None:
         if self._stopped:
+            return
+        if self._candump and not (
+            msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame or msg.is_fd
+        ):
+            self._write_candump(msg)
             return
         if msg.channel is not None:  # the writer's channel label, not the transport's address
             msg = copy.copy(msg)
             msg.channel = None
         self._writer.on_message_received(msg)
+        self.frames += 1
+        if self._file is not None:
+            self._file.flush()
+
+    def _write_candump(self, msg: can.Message) -> None:
+        """One classic data frame in the line `CanutilsLogWriter.on_message_received` writes
+        (its timestamp rule included; the writer's channel label), without its generic path."""
+        writer = self._writer
+        first = writer.last_timestamp
+        if first is None:
+            first = writer.last_timestamp = msg.timestamp or 0.0
+        ts = msg.timestamp
+        if ts is None or ts < first:
+            ts = first
+        writer.file.write(
+            f"({ts:f}) {self._candump_label} {msg.arbitration_id:03X}#"
+            f"{msg.data.hex().upper()}{' R' if msg.is_rx else ' T'}\n"
+        )
         self.frames += 1
         if self._file is not None:
             self._file.flush()
