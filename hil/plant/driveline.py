@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 from hil.plant.params import EngineParams, VehicleParams
 from hil.plant.road import RoadLoad
@@ -88,9 +89,9 @@ class DrivelineState:
         return self.engine_speed_rad_s - ratio * self.wheel_speed_rad_s
 
 
-@dataclass(frozen=True)
-class StepLoads:
-    """Torques frozen over one integration step."""
+class StepLoads(NamedTuple):
+    """Torques frozen over one integration step (a named tuple: the plant builds one per 1 ms
+    step, a third of the cost of a frozen dataclass)."""
 
     engine_torque_nm: float
     """T_e applied to the crank."""
@@ -222,47 +223,52 @@ def _candidates(c_bd: bool, w_bd: bool, slip: float, ww: float) -> tuple[_Mode, 
     return _CANDIDATES[(c_bd, w_bd, 0.0 if c_bd else _sign(slip), 0.0 if w_bd else _sign(ww))]
 
 
-def _valid(c, we, ww, ld, m: _Mode, c_bd: bool, w_bd: bool, strict: bool) -> bool:
-    ae, aw, tc, rh = _forces(c, we, ww, ld, m)
+def _valid(c, we, ww, ld, m: _Mode, c_bd: bool, w_bd: bool, strict: bool):
+    """The forces of mode `m` (`_forces`) if it is consistent, else None."""
+    forces = _forces(c, we, ww, ld, m)
+    ae, aw, tc, rh = forces
     tol = 1e-12
     if m.lock and abs(tc) > ld.clutch_capacity_nm * (1.0 + tol) + tol:
-        return False
+        return None
     if m.hold and abs(rh) > ld.road.resistive_nm * (1.0 + tol) + tol:
-        return False
+        return None
     if not m.lock and c_bd:
         rel = m.s * (ae - c.ratio * aw)
         if rel < 0.0 or (strict and rel == 0.0):
-            return False
+            return None
     if not m.hold and w_bd:
         rel = m.d * aw
         if rel < 0.0 or (strict and rel == 0.0):
-            return False
-    return True
+            return None
+    return forces
 
 
 def _select(
     c: DrivelineConstants, we: float, ww: float, locked: bool, held: bool, ld: StepLoads
-) -> _Mode:
+) -> tuple[_Mode, tuple[float, float, float, float] | None]:
+    """The consistent mode, with its forces where the choice computed them (else None)."""
     slip = we - c.ratio * ww
     c_bd = locked or slip == 0.0
     w_bd = held or ww == 0.0
     if not (c_bd or w_bd):  # slipping, wheel turning: the only candidate (signs as `_sign`)
         s = 1.0 if slip > 0.0 else (-1.0 if slip < 0.0 else 0.0)
         d = 1.0 if ww > 0.0 else (-1.0 if ww < 0.0 else 0.0)
-        return _CANDIDATES[(False, False, s, d)][0]
+        return _CANDIDATES[(False, False, s, d)][0], None
     cands = _candidates(c_bd, w_bd, slip, ww)
     if len(cands) == 1:
-        return cands[0]
+        return cands[0], None
     for strict in (True, False):
         for m in cands:
-            if _valid(c, we, ww, ld, m, c_bd, w_bd, strict):
-                return m
-    return cands[-1]  # pragma: no cover - the enumeration always finds a consistent mode
+            forces = _valid(c, we, ww, ld, m, c_bd, w_bd, strict)
+            if forces is not None:
+                return m, forces
+    return cands[-1], None  # pragma: no cover - the enumeration always finds a consistent mode
 
 
 def select_mode(c: DrivelineConstants, st: DrivelineState, ld: StepLoads) -> _Mode:
     """The consistent stick/slip mode at the current speeds (see the module docstring)."""
-    return _select(c, st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held, ld)
+    m, _ = _select(c, st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held, ld)
+    return m
 
 
 def _advance(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode, tau: float):
@@ -406,13 +412,16 @@ def integrate_step(
     tc_last = 0.0
     while remaining > 0.0 and pieces < _MAX_PIECES:
         pieces += 1
-        m = _select(c, we, ww, locked, held, ld)
+        m, forces = _select(c, we, ww, locked, held, ld)
         if locked and not m.lock:
             breakaways += 1
         if m.lock and not locked:
             lockups += 1
         locked, held = m.lock, m.hold
-        tc_last = m.s * ld.clutch_slip_nm if not locked else _forces(c, we, ww, ld, m)[2]
+        if not locked:
+            tc_last = m.s * ld.clutch_slip_nm
+        else:  # the needed torque: as the mode's choice computed it, or now
+            tc_last = (forces if forces is not None else _forces(c, we, ww, ld, m))[2]
         we1, ww1 = _advance(c, we, ww, ld, m, remaining)
         tau, event = remaining, None
         if pieces < _MAX_PIECES and (

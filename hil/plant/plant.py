@@ -330,11 +330,18 @@ class Plant:
         tc_sum = 0.0
         tc_last = 0.0
         v_start = p.vehicle.wheel_radius_m * ww
+        brake_pedal_pct, road_load_at, check_stall = (
+            driver.brake_pedal_pct,
+            self._road_load,
+            self._check_stall,
+        )
+        ratio = c.ratio
+        stall_speed = p.engine.stall_speed_rad_s
         for _ in range(n):
-            road = self._road_load(driver.brake_pedal_pct(k * h, held))
+            road = road_load_at(brake_pedal_pct(k * h, held))
             x1 = actuator.step(x, x_cmd)
             slip_nm, capacity_nm = clutch_torques(
-                0.5 * (x + x1), we - c.ratio * ww, kiss.kiss_point_mm
+                0.5 * (x + x1), we - ratio * ww, kiss.kiss_point_mm
             )
             we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
                 c, we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road), h, ledger
@@ -343,9 +350,11 @@ class Plant:
             kiss.update(x1)
             k += 1
             tc_sum += tc_mean
-            self._lockups += lockups
-            self._breakaways += breakaways
-            self._check_stall(k * h, we)
+            if lockups or breakaways:
+                self._lockups += lockups
+                self._breakaways += breakaways
+            if we < self._min_we or (we < stall_speed) is not self._below:
+                check_stall(k * h, we)  # a new minimum, or the engine crossed the stall speed
         self._x_mm = x
         self._n_steps = k
         self._tc_last = tc_last
