@@ -214,6 +214,10 @@ class ClutchTorqueKalman:
         self._frame_mean = self.params.model is TorqueModel.FRAME_MEAN
         g = -self._a[0, 1]
         self._increment_gain = np.array([-g, 1.0, 0.0]) if self._frame_mean else None
+        # the constant parts of `_frame_mean_noise` for the increment's error (`_predict`)
+        self._noise_shape = np.array([[-g, -g], [1.0, 1.0], [0.0, 1.0]])
+        rate_std = self.params.torque_rate_rw_std_nm_s * self.params.dt_s
+        self._rate_var = rate_std * rate_std  # as numpy squares: x * x
         self._x: np.ndarray | None = None
         self._p = np.zeros((self._n, self._n))
         self._init_torque_nm: float | None = None
@@ -267,8 +271,9 @@ class ClutchTorqueKalman:
         if self._increment_gain is not None:
             x = x + self._increment_gain * self._increment_nm
             extra = self.params.increment_error_fraction * abs(self._increment_nm)
-            if extra > 0.0:
-                q = q + _frame_mean_noise(self.params, extra, -self._a[0, 1])
+            if extra > 0.0:  # `_frame_mean_noise(params, extra, g)`, its constants kept
+                shape = self._noise_shape
+                q = q + (shape * np.array([extra * extra, self._rate_var])) @ shape.T
         p_cov = self._a @ self._p @ self._a.T + q
         return x, p_cov
 
