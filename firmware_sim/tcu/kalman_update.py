@@ -12,21 +12,24 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fuse_first_state"]
+__all__ = ["fuse_first_state", "fuse_first_state_values"]
 
 
 def fuse_first_state(
     x: np.ndarray, p: np.ndarray, z: float, r: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """(x+, P+) after the measurement z of x[0] with variance r (see the module doc)."""
-    xs, rows = x.tolist(), p.tolist()
-    if len(xs) == 2:
-        x_new, sym = _fuse2(xs, rows, z, r)
-    elif len(xs) == 3:
-        x_new, sym = _fuse3(xs, rows, z, r)
-    else:
-        x_new, sym = _fuse(xs, rows, z, r)
+    x_new, sym = fuse_first_state_values(x.tolist(), p.tolist(), z, r)
     return np.array(x_new), np.array(sym)
+
+
+def fuse_first_state_values(xs: list, rows: list, z: float, r: float) -> tuple[list, list]:
+    """`fuse_first_state` on Python lists (x, and P by rows): for updates in a row."""
+    if len(xs) == 2:
+        return _fuse2(xs, rows, z, r)
+    if len(xs) == 3:
+        return _fuse3(xs, rows, z, r)
+    return _fuse(xs, rows, z, r)
 
 
 def _fuse(xs: list, rows: list, z: float, r: float) -> tuple[list, list]:

@@ -34,7 +34,7 @@ from firmware_sim._checks import (
     with_ranges,
 )
 from firmware_sim.tcu.driveline_model import DrivelineParams
-from firmware_sim.tcu.kalman_update import fuse_first_state
+from firmware_sim.tcu.kalman_update import fuse_first_state_values
 
 __all__ = ["WheelObserverParams", "WheelSpeedObserver"]
 
@@ -130,8 +130,8 @@ class WheelSpeedObserver:
         x = self._a @ self._x
         x[0] += self._g * (self._ratio * clutch_torque_nm - load)
         p = self._a @ self._p @ self._a.T + self._q
-        x, p = fuse_first_state(x, p, wheel_rad_s, self._r_wheel)
+        xs, rows = fuse_first_state_values(x.tolist(), p.tolist(), wheel_rad_s, self._r_wheel)
         if is_finite_number(clutch_rad_s):
-            x, p = fuse_first_state(x, p, clutch_rad_s / self._ratio, self._r_clutch)
-        self._x, self._p = x, p
-        return float(x[0])
+            xs, rows = fuse_first_state_values(xs, rows, clutch_rad_s / self._ratio, self._r_clutch)
+        self._x, self._p = np.array(xs), np.array(rows)
+        return xs[0]
