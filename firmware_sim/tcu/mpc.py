@@ -160,6 +160,7 @@ class LaunchMpc:
         self._maps = self._qp.cost_maps(self._weights)
         self._p_rows, self._p_cols, p_indptr = _triu_pattern(self._qp.n)
         self._solver = self._setup_osqp(p_indptr)
+        self._osqp_infty = self._solver.constant("OSQP_INFTY")
         self._last_plan: np.ndarray | None = None  # (M, 2) Nm of the last optimal solve
         self._steps_since_plan = 0
         self._reset_warm_start = False
@@ -194,6 +195,22 @@ class LaunchMpc:
             time_limit=prm.osqp_time_limit_s if prm.osqp_time_limit_s > 0 else 1e10,
         )
         return solver
+
+    def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+        """OSQP with new q, l, u: (its info, its x). On the solver object of the osqp package's
+        interface where it has one (the calls that `OSQP.update` and `OSQP.solve` make, with
+        the bounds clipped to OSQP's infinity as there, without the result namespaces those
+        build), else through that interface."""
+        ext = getattr(self._solver, "_solver", None)
+        if ext is None or not hasattr(ext, "update_data_vec"):
+            self._solver.update(q=q, l=lower, u=upper)
+            result = self._solver.solve(raise_error=False)
+            return result.info, result.x
+        ext.update_data_vec(
+            q=q, l=np.maximum(lower, -self._osqp_infty), u=np.minimum(upper, self._osqp_infty)
+        )
+        ext.solve()
+        return ext.info, ext.solution.x
 
     @property
     def weights(self) -> MpcWeights:
@@ -279,10 +296,8 @@ class LaunchMpc:
         if self._reset_warm_start:
             self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.n_rows))
             self._reset_warm_start = False
-        self._solver.update(q=f, l=lower, u=upper)
-        result = self._solver.solve(raise_error=False)
-        info = result.info
-        z = None if result.x is None else np.asarray(result.x, dtype=float)
+        info, x = self._solve_vectors(f, lower, upper)
+        z = None if x is None else np.asarray(x, dtype=float)
         status = _qp_status(int(info.status_val), z, qp.n)
         if status is QpStatus.OPTIMAL:
             assert z is not None
