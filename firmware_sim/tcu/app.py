@@ -161,6 +161,8 @@ class TcuApp:
         self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc.prediction_horizon + 2)]
         # the inputs u(0..P-1) act over [t_k+1+i, t_k+2+i]: their targets at the midpoints
         self._input_offsets_s = p.dt_s * (1.5 + np.arange(p.mpc.prediction_horizon))
+        # both, for one evaluation of the plan per step: references first, then input times
+        self._plan_offsets_s = np.concatenate([self._ref_offsets_s, self._input_offsets_s])
         self._feedforward = InputFeedForward(p.driveline_params(), p.mpc)
         self._ref_now = (0.0, 0.0)
         self._state_commands = {
@@ -449,10 +451,16 @@ class TcuApp:
         if standstill:
             x_next[1] = max(x_next[1], 0.0)  # a held wheel does not roll back
         # References now (reported) and at the predicted outputs y(1..P), t_k+2 .. t_k+P+1.
-        r_e, r_c = sup.plan.references(sensed.time_s + self._ref_offsets_s)
+        # the plan at the reference and at the input times in one evaluation (elementwise)
+        w_e, w_c, dw_e, dw_c = sup.plan.references_and_rates(sensed.time_s + self._plan_offsets_s)
+        n_ref = len(self._ref_offsets_s)
+        r_e, r_c = w_e[:n_ref], w_c[:n_ref]
         self._ref_now = (float(r_e[0]), float(r_c[0]))
         reference = np.column_stack([r_e[1:], r_c[1:] / p.total_ratio])
-        targets = self._feedforward.targets(sup.plan, sensed.time_s + self._input_offsets_s, load)
+        inputs_at = slice(n_ref, None)
+        targets = self._feedforward.targets_of(
+            w_e[inputs_at], w_c[inputs_at], dw_e[inputs_at], dw_c[inputs_at], load
+        )
         self._last_problem = MpcProblem(
             self._weights[sup.phase],
             (float(x_next[0]), float(x_next[1])),

@@ -43,7 +43,18 @@ class InputFeedForward:
     def targets(self, plan: LaunchPlan, time_s: ArrayLike, load_torque_nm: float) -> np.ndarray:
         """(len(time_s), 2) [T_e, T_fc] in Nm at TCU times time_s with the load T_w held,
         clipped to the bounds (10)-(11)."""
-        r_e, r_c, d_e, d_c = plan.references_and_rates(time_s)
+        return self.targets_of(*plan.references_and_rates(time_s), load_torque_nm)
+
+    def targets_of(
+        self,
+        r_e: np.ndarray,
+        r_c: np.ndarray,
+        d_e: np.ndarray,
+        d_c: np.ndarray,
+        load_torque_nm: float,
+    ) -> np.ndarray:
+        """`targets` from the plan's references and rates at those times
+        (`LaunchPlan.references_and_rates`)."""
         x_ref = np.vstack([r_e, r_c / self._ratio])
         x_dot = np.vstack([d_e, d_c / self._ratio])
         rhs = x_dot - self._a @ x_ref - self._b_w[:, np.newaxis] * load_torque_nm
