@@ -23,6 +23,8 @@ class Sender:
     def __init__(self, protocol: Protocol) -> None:
         self.protocol = protocol
         self._counters: dict[str, int] = {}
+        # per typed message class: what `message` needs of its codec, looked up once
+        self._plans: dict[type, tuple[Any, ...]] = {}
 
     def message(
         self,
@@ -35,18 +37,31 @@ class Sender:
 
         `saturate` limits every value to its DBC range (sensors and logs; commands must not).
         """
-        if isinstance(message, str):
-            codec = self.protocol.codec(message)
-            values = codec.values_of(signals or {})
-        else:
-            codec = self.protocol.codec_of(message)
-            values = codec.field_values(message)
+        if not isinstance(message, str):
+            return self._typed(message, saturate)
+        codec = self.protocol.codec(message)
+        values = codec.values_of(signals or {})
         spec = codec.spec
         counter = self._counters.get(spec.name, 0)
         data = codec.encode(values, counter, saturate)
         if spec.e2e_data_id is not None:
             self._counters[spec.name] = (counter + 1) % COUNTER_MODULO
         return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+
+    def _typed(self, message: CanMessage, saturate: bool) -> can.Message:
+        """`message` of a typed message: the same frame, the codec's parts looked up once."""
+        plan = self._plans.get(type(message))
+        if plan is None:
+            codec = self.protocol.codec_of(message)  # raises for a foreign type
+            spec = codec.spec
+            plan = (spec.name, spec.frame_id, spec.e2e_data_id is not None, codec)
+            self._plans[type(message)] = plan
+        name, frame_id, protected, codec = plan
+        counter = self._counters.get(name, 0)
+        data = codec.encode_message(message, counter, saturate)
+        if protected:
+            self._counters[name] = (counter + 1) % COUNTER_MODULO
+        return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
 
 
 @dataclass
@@ -99,6 +114,12 @@ class Receiver:
         self.stats = ReceiverStats()
         self.last_error: FrameError | None = None
         self._sync: dict[str, _CounterSync] = {}
+        # frame id -> codec of the watched messages (`check`'s lookup)
+        self._watched_codecs = {
+            spec.frame_id: protocol.codec(name)
+            for name in self.watched
+            for spec in (protocol.spec(name),)
+        }
 
     def resync(self, name: str) -> None:
         """Forget the counter history of `name` (after a receive timeout: the sender may have restarted)."""
@@ -118,13 +139,13 @@ class Receiver:
             raise FrameError(
                 RejectReason.NOT_CLASSIC, msg.arbitration_id, "not a classic data frame"
             )
-        codec = self.protocol.codec_by_id(msg.arbitration_id)
+        codec = self._watched_codecs.get(msg.arbitration_id)
         if codec is None:
-            raise FrameError(RejectReason.UNKNOWN_ID, msg.arbitration_id, "not in the DBC")
-        spec = codec.spec
-        if spec.name not in self.watched:
+            if self.protocol.codec_by_id(msg.arbitration_id) is None:
+                raise FrameError(RejectReason.UNKNOWN_ID, msg.arbitration_id, "not in the DBC")
             self.stats.ignored += 1
             return None
+        spec = codec.spec
         message, counter = codec.decode(msg.data)
         if counter is not None:
             self._check_counter(spec, counter)
