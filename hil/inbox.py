@@ -8,8 +8,7 @@ A message is valid while it was received within `TIMEOUT_CYCLES` of its DBC cycl
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import Generic, NamedTuple, TypeVar
 
 from hil.messages import CanMessage
 
@@ -19,10 +18,10 @@ TIMEOUT_CYCLES = 3
 M = TypeVar("M", bound=CanMessage)
 
 
-@dataclass(frozen=True, slots=True)
-class Rx(Generic[M]):
+class Rx(NamedTuple, Generic[M]):
     """One input as a node sees it at a step: the latest accepted message (None before the
-    first) and whether it is still valid (received within its timeout)."""
+    first) and whether it is still valid (received within its timeout). (A named tuple: a node
+    builds one per input and step.)"""
 
     message: M | None
     valid: bool
@@ -66,12 +65,16 @@ class Inbox:
         """Set the step time; return the messages that timed out and that recovered since last call."""
         self.now_s = now_s
         lost, back = [], []
-        for name in self.timeouts_s:
-            seen = name in self._rx_time
-            if seen and not self.valid(name) and name not in self._timed_out:
-                self._timed_out.add(name)
+        rx_time, timed_out = self._rx_time, self._timed_out
+        for name, timeout_s in self.timeouts_s.items():
+            t = rx_time.get(name)
+            if t is None:  # never received: neither lost nor back
+                continue
+            if now_s - t <= timeout_s:  # valid (`valid`)
+                if name in timed_out:
+                    timed_out.discard(name)
+                    back.append(name)
+            elif name not in timed_out:
+                timed_out.add(name)
                 lost.append(name)
-            elif self.valid(name) and name in self._timed_out:
-                self._timed_out.discard(name)
-                back.append(name)
         return lost, back
