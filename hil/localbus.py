@@ -56,10 +56,17 @@ class LocalChannel:
     def _attach(self, bus: LocalBus) -> None:
         with self._lock:
             self._buses = [*self._buses, bus]  # a new list: a send in progress keeps its own
+            self._refresh()
 
     def _detach(self, bus: LocalBus) -> None:
         with self._lock:
             self._buses = [b for b in self._buses if b is not bus]
+            self._refresh()
+
+    def _refresh(self) -> None:
+        """Give every open bus the tuple of the others (what its `send` delivers to)."""
+        for bus in self._buses:
+            bus._others = tuple(b for b in self._buses if b is not bus)
 
 
 class LocalBus(can.BusABC):
@@ -90,6 +97,7 @@ class LocalBus(can.BusABC):
         label = f" {channel.name!r}" if channel.name else ""
         self.channel_info = f"local bus {len(channel.buses)} on channel{label}"
         self._queue: deque[can.Message] = deque()
+        self._others: tuple[LocalBus, ...] = ()  # the other open buses (`LocalChannel._refresh`)
         self._ready = threading.Condition(threading.Lock())
         self._waiting = 0
         self._open = True
@@ -150,19 +158,18 @@ class LocalBus(can.BusABC):
             shared = msg
             msg.timestamp, msg.channel, msg.is_rx = timestamp, channel.name, True
         full = []
-        for bus in channel._buses:
-            if bus is not self:
-                queue = bus._queue  # `_put`, inline: the hot path of `hil sim`
-                if len(queue) < bus.rx_queue_size:
-                    queue.append(shared)
-                    if bus._waiting:
-                        bus._wake()
-                else:
-                    full.append(bus)
-            elif self.receive_own_messages and not self._put(
-                _copy(shared, shared.timestamp, shared.channel, shared.data, False)
-            ):
-                full.append(self)
+        for bus in self._others:
+            queue = bus._queue  # `_put`, inline: the hot path of `hil sim`
+            if len(queue) < bus.rx_queue_size:
+                queue.append(shared)
+                if bus._waiting:
+                    bus._wake()
+            else:
+                full.append(bus)
+        if self.receive_own_messages and not self._put(
+            _copy(shared, shared.timestamp, shared.channel, shared.data, False)
+        ):
+            full.append(self)
         if full:
             names = ", ".join(
                 f"{b.channel_info} (queue full: {b.rx_queue_size} frames)" for b in full
