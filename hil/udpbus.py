@@ -56,6 +56,29 @@ class HostUdpBus(UdpMulticastBus):
         self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size)
         self._fd = self.protocol is can.CanProtocol.CAN_FD
+        self._packer = msgpack.Packer(use_bin_type=True)  # python-can's (`packb`: one per call)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """As python-can's `send`: the same datagram (`pack_message`'s map, packed by one
+        reused msgpack packer instead of a new one per frame)."""
+        if not self._fd and msg.is_fd:
+            raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
+        data = self._packer.pack(
+            {
+                "timestamp": msg.timestamp,
+                "arbitration_id": msg.arbitration_id,
+                "is_extended_id": msg.is_extended_id,
+                "is_remote_frame": msg.is_remote_frame,
+                "is_error_frame": msg.is_error_frame,
+                "channel": msg.channel,
+                "dlc": msg.dlc,
+                "data": msg.data,
+                "is_fd": msg.is_fd,
+                "bitrate_switch": msg.bitrate_switch,
+                "error_state_indicator": msg.error_state_indicator,
+            }
+        )
+        self._multicast.send(data, timeout)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
