@@ -112,7 +112,8 @@ class Node:
     """A node on a bus. Drive it with `run` (own process) or `poll`/`master_*` (in-process)."""
 
     wait_log_ack = False
-    """Lockstep master: also wait for the recorder's HIL_LogAck of each step (`hil.runlog`)."""
+    """Lockstep master: the tick of step k waits for the recorder's HIL_LogAck of step k-1, the
+    end of the run for that of the last step (`hil.runlog`)."""
 
     def __init__(
         self,
@@ -167,6 +168,8 @@ class Node:
         self._tick: int | None = None
         self._tick_time = 0.0
         self._waiting: set[str] = set()
+        # lockstep master with `wait_log_ack`: the last step the recorder acknowledged
+        self._log_acked = -1
         self._t0 = time.monotonic()
 
     # -- common ---------------------------------------------------------------------------------
@@ -311,12 +314,14 @@ class Node:
 
     # -- lockstep master (plant) ----------------------------------------------------------------
     def master_begin(self, k: int) -> None:
-        """Step k of the master: its frames, then the tick."""
+        """Step k of the master: its frames, then the tick. With `wait_log_ack` the tick waits
+        for the recorder's HIL_LogAck of step k-1: the recorder has logged every frame of a step
+        before the next tick (it acknowledges step k-1 while the master computes step k)."""
         self.step_index = k
         self.do_step()
+        if self.wait_log_ack and k > 0:
+            self._await_log_ack(k - 1, self.reply_timeout_s)
         self._replies = set(self.adapter.replies)
-        if self.wait_log_ack:
-            self._replies.add(LOG_ACK)
         self.send([HilTick(k, RunState.RUNNING, self.run_id)])
         self._tick_time = time.monotonic()
 
@@ -334,13 +339,34 @@ class Node:
                     return False
                 continue
             decoded = self.handle(msg)
-            if decoded is not None and (
-                decoded.name != LOG_ACK or decoded.message.step_index == self.step_index
-            ):
-                self._replies.discard(decoded.name)
+            if decoded is not None:
+                if decoded.name == LOG_ACK:
+                    self._log_acked = max(self._log_acked, decoded.message.step_index)
+                else:
+                    self._replies.discard(decoded.name)
+        return True
+
+    def _await_log_ack(self, step: int, timeout_s: float) -> bool:
+        """Receive until the recorder has acknowledged `step` (True) or `timeout_s` passed."""
+        deadline = time.monotonic() + timeout_s
+        recv = self.bus.recv
+        while self._log_acked < step:
+            remaining = deadline - time.monotonic()
+            msg = recv(max(0.0, remaining))
+            if msg is None:
+                if remaining <= 0:
+                    self.stats.reply_timeouts += 1
+                    self._say(f"step {step}: no {LOG_ACK}")
+                    return False
+                continue
+            decoded = self.handle(msg)
+            if decoded is not None and decoded.name == LOG_ACK:
+                self._log_acked = max(self._log_acked, decoded.message.step_index)
         return True
 
     def master_finish(self) -> None:
+        if self.wait_log_ack:  # the last step logged before the end
+            self._await_log_ack(self.step_index, self.reply_timeout_s)
         self.send([HilTick(self.step_index, RunState.FINISHED, self.run_id)])
         self.finished = True
 

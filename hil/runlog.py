@@ -4,8 +4,8 @@ Two threads: the receive thread reads the bus (never blocked by the file) and ha
 to the writer thread through a queue; the writer writes the log, taking what is queued in
 batches (`WRITER_BATCH_S`) and flushing the file after each. In lockstep the receive thread
 also knows, from the DBC (`hil.logaudit.StepSchedule`), which frames each step holds; once it
-has all of step k it sends ``HIL_LogAck(k)`` (node LOGGER), which the plant waits for with its
-other replies before step k+1: the rig cannot run ahead of its log. In realtime nothing can
+has all of step k it sends ``HIL_LogAck(k)`` (node LOGGER), which the plant waits for before
+it sends the tick of step k+1 (`hil.node.Node.master_begin`): the rig cannot run ahead of its log. In realtime nothing can
 hold the rig; losses are counted from the log afterwards (`hil.logaudit.LogAudit`).
 
 Lockstep logs carry the simulated time, as `hil sim` writes them: step k's j-th frame at

@@ -48,7 +48,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "--log-ack",
         action="store_true",
-        help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
+        help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next tick",
     )
     p.add_argument(
         "--idle-timeout",
