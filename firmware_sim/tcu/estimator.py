@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from firmware_sim._checks import require, require_non_negative, require_positive
 from firmware_sim.tcu.driveline_model import DrivelineParams
-from firmware_sim.tcu.kalman_update import fuse_first_state
+from firmware_sim.tcu.kalman_update import fuse_first_state_values
 
 __all__ = [
     "EstimatorParams",
@@ -214,6 +214,10 @@ class ClutchTorqueKalman:
         self._frame_mean = self.params.model is TorqueModel.FRAME_MEAN
         g = -self._a[0, 1]
         self._increment_gain = np.array([-g, 1.0, 0.0]) if self._frame_mean else None
+        self._b_values = self._b.tolist()
+        self._increment_gain_values = (
+            None if self._increment_gain is None else self._increment_gain.tolist()
+        )
         # the constant parts of `_frame_mean_noise` for the increment's error (`_predict`)
         self._noise_shape = np.array([[-g, -g], [1.0, 1.0], [0.0, 1.0]])
         rate_std = self.params.torque_rate_rw_std_nm_s * self.params.dt_s
@@ -263,14 +267,20 @@ class ClutchTorqueKalman:
         self._x = x
         self._p = np.diag(diag)
 
-    def _predict(self) -> tuple[np.ndarray, np.ndarray]:
-        """The state and covariance at this sample from the last one and the held inputs."""
+    def _predict(self) -> tuple[list[float], np.ndarray]:
+        """The state (a list) and covariance at this sample from the last one and the held
+        inputs. The matrix products are numpy's; the elementwise terms on the state are the
+        same IEEE operations in Python floats."""
         assert self._x is not None
-        x = self._a @ self._x + self._b * self._engine_torque_nm
+        te = self._engine_torque_nm
+        x = [
+            ax + b * te for ax, b in zip((self._a @ self._x).tolist(), self._b_values, strict=True)
+        ]
         q = self._q
         if self._increment_gain is not None:
-            x = x + self._increment_gain * self._increment_nm
-            extra = self.params.increment_error_fraction * abs(self._increment_nm)
+            inc = self._increment_nm
+            x = [xi + g * inc for xi, g in zip(x, self._increment_gain_values, strict=True)]
+            extra = self.params.increment_error_fraction * abs(inc)
             if extra > 0.0:  # `_frame_mean_noise(params, extra, g)`, its constants kept
                 shape = self._noise_shape
                 q = q + (shape * np.array([extra * extra, self._rate_var])) @ shape.T
@@ -286,16 +296,16 @@ class ClutchTorqueKalman:
             raise ValueError(f"engine_speed_rad_s must be finite, got {engine_speed_rad_s!r}")
         if self._x is None:
             self._initialise(engine_torque_nm, engine_speed_rad_s)
-            x, p_cov = self._x, self._p
+            xs, rows = self._x.tolist(), self._p.tolist()
         else:
-            x, p_cov = self._predict()
+            xs, p_cov = self._predict()
             # Scalar measurement of the first state: P - K H P, symmetrised.
-            x, p_cov = fuse_first_state(x, p_cov, engine_speed_rad_s, self._r)
-        self._x, self._p = x, p_cov
+            xs, rows = fuse_first_state_values(xs, p_cov.tolist(), engine_speed_rad_s, self._r)
+            self._x, self._p = np.array(xs), np.array(rows)
         self._engine_torque_nm = engine_torque_nm
         self._increment_nm = 0.0
         return ClutchTorqueEstimate(
-            torque_nm=float(x[1]),
-            speed_rad_s=float(x[0]),
-            torque_std_nm=float(math.sqrt(max(p_cov[1, 1], 0.0))),
+            torque_nm=xs[1],
+            speed_rad_s=xs[0],
+            torque_std_nm=math.sqrt(max(rows[1][1], 0.0)),
         )
