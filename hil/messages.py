@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any, ClassVar
 
+from firmware_sim._frozen import quick_init
 from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
 from hil.values import ClutchState, RunState
 
@@ -203,3 +204,8 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         HilTruthEngine,
     )
 }
+
+# Every typed message is built once per frame sent or received: the faster frozen __init__
+# (`firmware_sim._frozen.quick_init`: the same fields, checks and object).
+for _cls in MESSAGE_TYPES.values():
+    quick_init(_cls)

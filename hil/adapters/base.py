@@ -12,6 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from firmware_sim._frozen import quick_init
 from hil.inbox import STEP_S, Inbox
 from hil.messages import CanMessage
 
@@ -20,6 +21,7 @@ __all__ = ["STEP_S", "Adapter", "Frames", "Inbox", "StepContext"]
 Frames = list[CanMessage]
 
 
+@quick_init
 @dataclass(frozen=True, slots=True)
 class StepContext:
     """What the node runtime knows at one step: its index and time, the deadline misses so far

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from typing import NamedTuple
 
+from firmware_sim._frozen import quick_init
 from hil.plant.params import EngineParams, VehicleParams
 from hil.plant.road import RoadLoad
 
@@ -72,6 +73,7 @@ class DrivelineConstants:
         return self.b_e * self.ratio**2 + self.b_v
 
 
+@quick_init
 @dataclass(frozen=True)
 class DrivelineState:
     """Speeds [rad/s] and the stick/slip flags.

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
+from firmware_sim._frozen import quick_init
 from hil.plant.params import DriverParams
 
 
@@ -15,6 +16,7 @@ class DriverPhase(IntEnum):
     STANDSTILL = 3  # standing with the brake held, before the next launch
 
 
+@quick_init
 @dataclass(frozen=True)
 class DriverCommand:
     accel_pedal_pct: float

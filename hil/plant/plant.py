@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_sim._frozen import quick_init
 from hil.plant.actuator import ActuatorLag, KissPointTracker
 from hil.plant.clutch import ClutchTorques, cushion_force_n, lock_capacity_nm
 from hil.plant.driveline import (
@@ -32,6 +33,7 @@ from hil.values import ClutchState
 __all__ = ["ClutchState", "EnergyBalance", "Plant", "PlantInputs", "PlantOutputs", "PlantTruth"]
 
 
+@quick_init
 @dataclass(frozen=True)
 class PlantInputs:
     """What the plant receives each frame (held over the frame)."""
@@ -48,6 +50,7 @@ class PlantInputs:
                 raise ValueError(f"PlantInputs.{name}={v!r}: must be a finite number")
 
 
+@quick_init
 @dataclass(frozen=True)
 class EnergyBalance:
     """Energy terms [J] since the start of the run (see ``EnergyLedger``)."""
@@ -86,6 +89,7 @@ class EnergyBalance:
         )
 
 
+@quick_init
 @dataclass(frozen=True)
 class PlantTruth:
     """True values, for evaluation, logs and the HIL_Truth frame (no firmware may read them)."""
@@ -130,6 +134,7 @@ class PlantTruth:
     energy: EnergyBalance
 
 
+@quick_init
 @dataclass(frozen=True)
 class PlantOutputs:
     """Sensor readings (with noise, saturated to the sensor ranges), driver pedals, truth."""

@@ -6,9 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_sim._frozen import quick_init
 from hil.plant.params import NoiseParams
 
 
+@quick_init
 @dataclass(frozen=True)
 class SensorReadings:
     crank_speed_rad_s: float
