@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 from firmware_sim._checks import is_finite_number, require, require_finite
+from firmware_sim._frozen import quick_init
 from firmware_sim.ecu.params import EcuParams
 from firmware_sim.ecu.torque_map import interpolate_map
 from firmware_sim.values import TorqueRequestMode
@@ -26,6 +27,7 @@ _MODES = frozenset(TorqueRequestMode)
 _MODES_RULE = f"be one of {[m.name for m in TorqueRequestMode]}"
 
 
+@quick_init
 @dataclass(frozen=True)
 class EcuInputs:
     """What the ECU reads each step.
@@ -60,6 +62,7 @@ class EcuInputs:
             require_finite("EcuInputs.torque_request_nm (a valid request)", self.torque_request_nm)
 
 
+@quick_init
 @dataclass(frozen=True)
 class EcuState:
     """The ECU's memory: actual (built-up) torque and the idle controller's integrator."""
@@ -72,6 +75,7 @@ class EcuState:
         return cls(torque_actual_nm=params.initial_torque_nm, idle_integrator_nm=0.0)
 
 
+@quick_init
 @dataclass(frozen=True)
 class EcuOutputs:
     """What the ECU reports each step (ECU_EngineStatus).

@@ -59,6 +59,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim._checks import is_finite_number, require
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
 from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm, throwout_for_torque_scalar_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
@@ -85,6 +86,7 @@ def _number(value: object) -> float:
     return value if is_finite_number(value) else math.nan  # type: ignore[return-value]
 
 
+@quick_init
 @dataclass(frozen=True)
 class _Sensed:
     """What estimation makes of this step's inputs (stage 1)."""
@@ -105,6 +107,7 @@ class _Sensed:
     """The wheel speed of the observer (`WheelSpeedObserver`; NaN without a measurement)."""
 
 
+@quick_init
 @dataclass(frozen=True)
 class _Commands:
     """What the state's commands put in the outputs besides the clutch command and set-point."""

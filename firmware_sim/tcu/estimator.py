@@ -48,6 +48,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from firmware_sim._checks import require, require_non_negative, require_positive
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams
 from firmware_sim.tcu.kalman_update import fuse_first_state_values
 
@@ -117,6 +118,7 @@ class EstimatorParams:
         require(isinstance(self.model, TorqueModel), "model", self.model, "be a TorqueModel")
 
 
+@quick_init
 @dataclass(frozen=True)
 class ClutchTorqueEstimate:
     """Output of the estimator at one sample t_k.

@@ -14,12 +14,14 @@ from dataclasses import dataclass
 from operator import attrgetter
 
 from firmware_sim._checks import is_finite_number, require
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.io import TcuInputs
 from firmware_sim.values import FaultCode
 
 __all__ = ["InputCheck", "InputDebounce", "check_inputs"]
 
 
+@quick_init
 @dataclass(frozen=True)
 class InputCheck:
     """Which needed inputs are missing: the timeout flags of TCU_Diag and the fault code."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from firmware_sim._frozen import quick_init
 from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
 ]
 
 
+@quick_init
 @dataclass(frozen=True)
 class TcuInputs:
     """Everything the TCU reads in one step. `*_valid` is False when that input timed out."""
@@ -46,6 +48,7 @@ class TcuInputs:
     driver_valid: bool = True
 
 
+@quick_init
 @dataclass(frozen=True)
 class TcuOutputs:
     """Everything the TCU produces in one step (commands, status, diagnostics)."""

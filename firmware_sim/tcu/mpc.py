@@ -25,6 +25,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights, default_weights
 from firmware_sim.tcu.mpc_qp import CondensedQp, DenseQp, StepData, build_qp, step_data
@@ -58,6 +59,7 @@ _OSQP_INACCURATE = {
 _OSQP_POLISH_SUCCESS = 1
 
 
+@quick_init
 @dataclass(frozen=True)
 class MpcProblem:
     """The data of one MPC solve: weights, state, previous input, load, reference, the
@@ -77,6 +79,7 @@ class MpcProblem:
     u_target_nm: np.ndarray | tuple[float, float] | None = None
 
 
+@quick_init
 @dataclass(frozen=True)
 class MpcSolution:
     """One MPC step: the move to apply and how it was obtained.

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams, discretize
 from firmware_sim.tcu.mpc_params import MpcParams, MpcWeights
 
@@ -363,6 +364,7 @@ class CondensedQp:
 # ----------------------------------------------------------------------------------------------
 
 
+@quick_init
 @dataclass(frozen=True)
 class StepData:
     """One step's data, shapes checked; the values may be non-finite (`non_finite` says which).

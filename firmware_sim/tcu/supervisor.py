@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim._checks import require
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.input_check import InputCheck
 from firmware_sim.tcu.mpc_params import MpcPhase
 from firmware_sim.tcu.params import TcuParams
@@ -57,6 +58,7 @@ MPC_PHASE: dict[TcuState, MpcPhase] = {
 }
 
 
+@quick_init
 @dataclass(frozen=True)
 class SupervisorInputs:
     """What the supervisor looks at in one step (prepared by `TcuApp` from `TcuInputs`).
@@ -81,6 +83,7 @@ class SupervisorInputs:
     tracking_fault: bool = False
 
 
+@quick_init
 @dataclass(frozen=True)
 class SupervisorOutputs:
     """The state for this step and what goes with it.
