@@ -76,8 +76,9 @@ class OwnFrames:
 
     def sent(self, msg: can.Message) -> None:
         key = _key(msg)
-        self._pending[key] += 1
-        self._in_window[key] += 1
+        pending, in_window = self._pending, self._in_window
+        pending[key] = pending.get(key, 0) + 1  # `+= 1`, without Counter.__missing__
+        in_window[key] = in_window.get(key, 0) + 1
         self._order.append(key)
         if len(self._order) > self._window:  # the oldest copy leaves: echoed long ago, or never
             old = self._order.popleft()
@@ -91,11 +92,14 @@ class OwnFrames:
     def is_echo(self, msg: can.Message) -> bool:
         """True (and forgotten) if `msg` is a frame this node sent and has not had back yet."""
         key = _key(msg)
-        if self._pending.get(key, 0) <= 0:
+        pending = self._pending
+        n = pending.get(key, 0)
+        if n <= 0:
             return False
-        self._pending[key] -= 1
-        if not self._pending[key]:
-            del self._pending[key]
+        if n == 1:
+            del pending[key]
+        else:
+            pending[key] = n - 1
         return True
 
 
