@@ -153,7 +153,9 @@ class Receiver:
         return Decoded(spec.name, spec.frame_id, message, counter, msg.timestamp or 0.0)
 
     def _check_counter(self, spec: MessageSpec, counter: int) -> None:
-        sync = self._sync.setdefault(spec.name, _CounterSync())
+        sync = self._sync.get(spec.name)
+        if sync is None:  # (not setdefault: that builds a _CounterSync per frame)
+            sync = self._sync[spec.name] = _CounterSync()
         if sync.last is None:
             sync.last = counter
             return
