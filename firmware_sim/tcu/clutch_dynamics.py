@@ -107,7 +107,9 @@ class ClutchTorquePredictor:
         alpha, max_move = self._alpha, self._max_move_mm
         mids = []
         for _ in range(self.params.substeps):
-            move = min(max(alpha * (command_mm - x), -max_move), max_move)
+            move = alpha * (command_mm - x)
+            # min(max(move, -max_move), max_move), written out (the same value, NaN included)
+            move = -max_move if move < -max_move else (max_move if move > max_move else move)
             mids.append(x + 0.5 * move)
             x += move
         self._position_mm = x

@@ -46,9 +46,11 @@ class TrackingMonitor:
         return self._out_steps >= self._limit
 
     def _advance(self, x: float, command_mm: float) -> float:
+        alpha, max_move = self._alpha, self._max_move
         for _ in range(SUBSTEPS):
-            move = self._alpha * (command_mm - x)
-            x += min(max(move, -self._max_move), self._max_move)
+            move = alpha * (command_mm - x)
+            # min(max(move, -max_move), max_move), written out (the same value, NaN included)
+            x += -max_move if move < -max_move else (max_move if move > max_move else move)
         return x
 
     def step(self, command_mm: float, measured_mm: float, measured_valid: bool) -> bool:
