@@ -359,20 +359,23 @@ class LaunchMpc:
         move goes to the nearest bound); first_bounds win over both for the first move.
         """
         prm = self.params
-        plan = np.asarray(plan_flat, dtype=float).reshape(-1, 2).copy()
+        # the moves as Python floats (the same comparisons as on the array, without numpy's
+        # per-element access)
+        rows = np.asarray(plan_flat, dtype=float).reshape(-1, 2).tolist()
+        first_lo, first_hi = float(first_bounds[0]), float(first_bounds[1])
         prev_te = float(u_prev[0])
         d = prm.engine_torque_rate_max_nm_per_step
-        for i in range(plan.shape[0]):
+        for i, row in enumerate(rows):
             lo = max(prm.engine_torque_min_nm, prev_te - d)
             hi = min(prm.engine_torque_max_nm, prev_te + d)
             if lo > hi:  # rate window outside the bounds: the bound nearest to prev_te
                 lo = hi = min(max(prev_te, prm.engine_torque_min_nm), prm.engine_torque_max_nm)
-            plan[i, 0] = min(max(plan[i, 0], lo), hi)
+            row[0] = min(max(row[0], lo), hi)
             if i == 0:
-                plan[0, 0] = min(max(plan[0, 0], first_bounds[0]), first_bounds[1])
-            plan[i, 1] = min(max(plan[i, 1], prm.clutch_torque_min_nm), prm.clutch_torque_max_nm)
-            prev_te = plan[i, 0]
-        return plan
+                row[0] = min(max(row[0], first_lo), first_hi)
+            row[1] = min(max(row[1], prm.clutch_torque_min_nm), prm.clutch_torque_max_nm)
+            prev_te = row[0]
+        return np.array(rows, dtype=float).reshape(-1, 2)
 
     def _fallback_plan(self, u_prev: np.ndarray, first_bounds: np.ndarray) -> np.ndarray:
         """Previous optimal plan shifted by the steps since it was computed (last move held),
