@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from firmware_sim._frozen import quick_init
 from hil.plant.actuator import ActuatorLag, KissPointTracker
 from hil.plant.clutch import ClutchTorques, cushion_force_n, lock_capacity_nm
 from hil.plant.driveline import (
@@ -32,6 +33,7 @@ from hil.values import ClutchState
 __all__ = ["ClutchState", "EnergyBalance", "Plant", "PlantInputs", "PlantOutputs", "PlantTruth"]
 
 
+@quick_init
 @dataclass(frozen=True)
 class PlantInputs:
     """What the plant receives each frame (held over the frame)."""
@@ -48,6 +50,7 @@ class PlantInputs:
                 raise ValueError(f"PlantInputs.{name}={v!r}: must be a finite number")
 
 
+@quick_init
 @dataclass(frozen=True)
 class EnergyBalance:
     """Energy terms [J] since the start of the run (see ``EnergyLedger``)."""
@@ -86,6 +89,7 @@ class EnergyBalance:
         )
 
 
+@quick_init
 @dataclass(frozen=True)
 class PlantTruth:
     """True values, for evaluation, logs and the HIL_Truth frame (no firmware may read them)."""
@@ -130,6 +134,7 @@ class PlantTruth:
     energy: EnergyBalance
 
 
+@quick_init
 @dataclass(frozen=True)
 class PlantOutputs:
     """Sensor readings (with noise, saturated to the sensor ranges), driver pedals, truth."""
@@ -330,11 +335,18 @@ class Plant:
         tc_sum = 0.0
         tc_last = 0.0
         v_start = p.vehicle.wheel_radius_m * ww
+        brake_pedal_pct, road_load_at, check_stall = (
+            driver.brake_pedal_pct,
+            self._road_load,
+            self._check_stall,
+        )
+        ratio = c.ratio
+        stall_speed = p.engine.stall_speed_rad_s
         for _ in range(n):
-            road = self._road_load(driver.brake_pedal_pct(k * h, held))
+            road = road_load_at(brake_pedal_pct(k * h, held))
             x1 = actuator.step(x, x_cmd)
             slip_nm, capacity_nm = clutch_torques(
-                0.5 * (x + x1), we - c.ratio * ww, kiss.kiss_point_mm
+                0.5 * (x + x1), we - ratio * ww, kiss.kiss_point_mm
             )
             we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
                 c, we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road), h, ledger
@@ -343,9 +355,11 @@ class Plant:
             kiss.update(x1)
             k += 1
             tc_sum += tc_mean
-            self._lockups += lockups
-            self._breakaways += breakaways
-            self._check_stall(k * h, we)
+            if lockups or breakaways:
+                self._lockups += lockups
+                self._breakaways += breakaways
+            if we < self._min_we or (we < stall_speed) is not self._below:
+                check_stall(k * h, we)  # a new minimum, or the engine crossed the stall speed
         self._x_mm = x
         self._n_steps = k
         self._tc_last = tc_last

@@ -32,6 +32,7 @@ class Sender:
         self._counters: dict[str, int] = {}
         self._auth = Authenticator(session) if session is not None else None
         self._secured = protocol.secured if session is not None else {}
+        self._codecs: dict[type, Any] = {}  # per typed message class, looked up once
 
     def message(
         self,
@@ -63,7 +64,9 @@ class Sender:
             codec = self.protocol.codec(message)
             values = codec.values_of(signals or {})
         else:
-            codec = self.protocol.codec_of(message)
+            codec = self._codecs.get(type(message))
+            if codec is None:
+                codec = self._codecs[type(message)] = self.protocol.codec_of(message)
             values = codec.field_values(message)
         spec = codec.spec
         counter = self._counters.get(spec.name, 0)
@@ -152,6 +155,12 @@ class Receiver:
         self.held: Pending | None = None
         self.linked: Pending | None = None
         self.dropped: list[Pending] = []
+        # frame id -> codec of the watched messages (`check`'s lookup)
+        self._watched_codecs = {
+            spec.frame_id: protocol.codec(name)
+            for name in self.watched
+            for spec in (protocol.spec(name),)
+        }
 
     def resync(self, name: str) -> None:
         """Forget the counter history of `name` (after a receive timeout: the sender may have restarted)."""
@@ -176,13 +185,13 @@ class Receiver:
             raise FrameError(
                 RejectReason.NOT_CLASSIC, msg.arbitration_id, "not a classic data frame"
             )
-        codec = self.protocol.codec_by_id(msg.arbitration_id)
+        codec = self._watched_codecs.get(msg.arbitration_id)
         if codec is None:
-            raise FrameError(RejectReason.UNKNOWN_ID, msg.arbitration_id, "not in the DBC")
-        spec = codec.spec
-        if spec.name not in self.watched:
+            if self.protocol.codec_by_id(msg.arbitration_id) is None:
+                raise FrameError(RejectReason.UNKNOWN_ID, msg.arbitration_id, "not in the DBC")
             self.stats.ignored += 1
             return None
+        spec = codec.spec
         if spec.authentic_id is not None and self.verifier is not None:  # a crypto PDU
             if len(msg.data) != spec.length:
                 codec.decode(msg.data)  # raises: wrong length
@@ -252,7 +261,9 @@ class Receiver:
         raise error
 
     def _check_counter(self, spec: MessageSpec, counter: int) -> None:
-        sync = self._sync.setdefault(spec.name, _CounterSync())
+        sync = self._sync.get(spec.name)
+        if sync is None:  # (not setdefault: that builds a _CounterSync per frame)
+            sync = self._sync[spec.name] = _CounterSync()
         if sync.last is None:
             sync.last = counter
             return
