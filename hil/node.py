@@ -274,7 +274,7 @@ class Node:
         now = self._now_s()
         lost, back = self.inbox.supervise(now)
         for name in lost:
-            self.receiver.resync(name)
+            self.receiver.resync(name, confirm=True)
             reaction = self.adapter.reactions.get(name, "safe reaction")
             self.stats.events.append(
                 {"t_s": round(now, 3), "event": "timeout", "message": name, "reaction": reaction}

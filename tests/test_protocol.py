@@ -217,6 +217,24 @@ def test_lost_frames_are_counted_and_a_restarted_sender_resynchronises(protocol:
     assert receiver.accept(restarted[3]) is not None
 
 
+def test_a_frozen_counter_stays_rejected_after_the_timeout_resync(protocol: Protocol) -> None:
+    """A sender whose alive counter froze repeats it: the node's timeout resync must not take
+    the frozen counter once per timeout; a counter that moves on (or a restart) is taken."""
+    frames = _frames(protocol, "TCU_ClutchCmd", 6)
+    receiver = Receiver(protocol, ["TCU_ClutchCmd"])
+    for f in frames[:4]:
+        assert receiver.accept(f) is not None
+    for _ in range(3):  # the counter froze at frame 3's: every resync sees it again
+        assert receiver.accept(frames[3]) is None
+        receiver.resync("TCU_ClutchCmd", confirm=True)
+        assert receiver.accept(frames[3]) is None
+        assert receiver.last_error.reason is RejectReason.COUNTER_REPEATED
+    assert receiver.accept(frames[5]) is not None  # the counter moves again (frame 4 lost)
+    restarted = _frames(protocol, "TCU_ClutchCmd", 2)  # counter 0 again, after a timeout
+    receiver.resync("TCU_ClutchCmd", confirm=True)
+    assert receiver.accept(restarted[0]) is not None
+
+
 def test_a_replay_of_consecutive_old_frames_never_gets_through(protocol: Protocol) -> None:
     frames = _frames(protocol, "TCU_ClutchCmd", 12)
     receiver = Receiver(protocol, ["TCU_ClutchCmd"])

@@ -98,6 +98,7 @@ class _CounterSync:
     last: int | None = None  # counter of the last accepted frame
     candidate: int | None = None  # log analysis only: the last out-of-sequence counter
     candidate_run: int = 0
+    stale: int | None = None  # after a timeout: the counter before it, not taken again
 
 
 @dataclass
@@ -162,9 +163,15 @@ class Receiver:
             for spec in (protocol.spec(name),)
         }
 
-    def resync(self, name: str) -> None:
-        """Forget the counter history of `name` (after a receive timeout: the sender may have restarted)."""
-        self._sync.pop(name, None)
+    def resync(self, name: str, *, confirm: bool = False) -> None:
+        """Forget the counter history of `name` (after a receive timeout: the sender may have
+        restarted). `confirm`: the next frame is taken unless it repeats the last counter taken
+        before the timeout, so a frozen alive counter stays rejected (it would otherwise pass
+        once per timeout) while a restarted sender or the end of a loss is followed at once."""
+        old = self._sync.pop(name, None)
+        stale = None if old is None else old.stale if old.last is None else old.last
+        if confirm and stale is not None:
+            self._sync[name] = _CounterSync(stale=stale)
         if self.verifier is not None:
             self.verifier.resync(name)
 
@@ -265,7 +272,13 @@ class Receiver:
         if sync is None:  # (not setdefault: that builds a _CounterSync per frame)
             sync = self._sync[spec.name] = _CounterSync()
         if sync.last is None:
-            sync.last = counter
+            if counter == sync.stale:
+                raise FrameError(
+                    RejectReason.COUNTER_REPEATED,
+                    spec.frame_id,
+                    f"{spec.name}: counter {counter} again after a timeout (frozen?)",
+                )
+            sync.last, sync.stale = counter, None
             return
         delta = (counter - sync.last) % COUNTER_MODULO
         if delta == 0:
