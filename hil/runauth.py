@@ -99,17 +99,31 @@ def read_key_line(stream: IO[str]) -> AuthConfig:
 
 
 def node_auth(
-    *, no_auth: bool, key_file: str | None, key_stdin: bool, stdin: IO[str]
+    *,
+    no_auth: bool,
+    key_file: str | None,
+    key_stdin: bool,
+    stdin: IO[str],
+    role: str | None = None,
+    protocol: Protocol | None = None,
 ) -> AuthConfig | None:
     """The authentication of `hil node`: keys from stdin (`hil run`), a key file (a bench) or
-    none (``--no-auth``)."""
+    none (``--no-auth``). With `role`, the node keeps only its own key and those of the
+    senders it receives from (`keys_for`); the master key of a key file is not kept."""
     if no_auth:
         return None
     if key_stdin:
-        return read_key_line(stdin)
-    if key_file is not None:
-        return AuthConfig(derive_keys(read_key_file(key_file)))
-    raise ValueError("hil node needs keys: --key-file FILE (hex master key, mode 600) or --no-auth")
+        config = read_key_line(stdin)
+    elif key_file is not None:
+        config = AuthConfig(derive_keys(read_key_file(key_file)))
+    else:
+        raise ValueError(
+            "hil node needs keys: --key-file FILE (hex master key, mode 600) or --no-auth"
+        )
+    if role is None:
+        return config
+    keys = keys_for(role, protocol or Protocol(), dict(config.keys))
+    return AuthConfig(keys, config.epoch, config.memo)
 
 
 def judging(

@@ -252,3 +252,98 @@ def test_a_sim_s_verdicts_and_the_keys_never_in_the_run_folder(tmp_path) -> None
     stats = json.loads((tmp_path / "nodes" / "plant.json").read_text())
     assert stats["rx_rejected"] == {}
     assert os.environ.get("CLUTCH_HIL_KEY") is None
+
+
+def _bad_key_files(tmp_path):
+    """(file, what the error says) for every kind of bad key file a user could give."""
+    good = MASTER.hex() + "\n"
+    cases = {
+        "missing.key": (None, 0o600, "No such file"),
+        "binary.key": (b"\xff\xfe" + os.urandom(16), 0o600, "not hex"),
+        "prefixed.key": (("0x" + good).encode(), 0o600, "not hex"),
+        "short.key": (MASTER.hex()[:30].encode(), 0o600, "30 hex digits, expected 32"),
+        "long.key": ((MASTER.hex() * 2).encode(), 0o600, "64 hex digits, expected 32"),
+        "empty.key": (b"", 0o600, "0 hex digits"),
+        "group.key": (good.encode(), 0o640, "accessible by others .*chmod 600"),
+        "world.key": (good.encode(), 0o604, "accessible by others"),
+        "groupwrite.key": (good.encode(), 0o620, "accessible by others"),
+    }
+    for name, (content, mode, message) in cases.items():
+        path = tmp_path / name
+        if content is not None:
+            path.write_bytes(content)
+            path.chmod(mode)
+        yield path, message
+    fifo = tmp_path / "fifo.key"
+    os.mkfifo(fifo, 0o600)  # reading it would block: refused before
+    yield fifo, "not a regular file"
+    yield tmp_path, "not a regular file"
+
+
+def test_every_bad_key_file_is_refused_naming_it(tmp_path, capsys) -> None:
+    import re
+
+    for path, message in _bad_key_files(tmp_path):
+        with pytest.raises(KeyFileError, match=message):
+            read_key_file(path)
+        commands = (
+            ["sim", "--out", str(tmp_path / "never")],
+            ["run", "--out", str(tmp_path / "never")],
+            ["node", "tcu"],
+            ["decode", str(tmp_path / "no.log")],
+        )
+        for command in commands:
+            assert main([*command, "--key-file", str(path)]) == 2, (command, path)
+            err = capsys.readouterr().err
+            assert str(path) in err and re.search(message, err), (command, err)
+            assert "Traceback" not in err
+    assert not (tmp_path / "never").exists()  # no run folder for a run that cannot start
+
+
+def test_a_node_with_a_key_file_keeps_only_the_keys_it_needs(tmp_path) -> None:
+    import io
+
+    from hil.runauth import node_auth
+
+    path = tmp_path / "master.key"
+    path.write_text(MASTER.hex())
+    path.chmod(0o600)
+    keys = derive_keys(MASTER)
+    for role in ("ecu", "tcu", "plant"):
+        config = node_auth(
+            no_auth=False, key_file=str(path), key_stdin=False, stdin=io.StringIO(), role=role
+        )
+        assert dict(config.keys) == keys_for(role, PROTOCOL, keys) and config.epoch is None
+        assert MASTER not in config.keys.values()
+        line = RunAuth(keys, EPOCH, "test").line_for(role, PROTOCOL).decode()
+        config = node_auth(
+            no_auth=False, key_file=None, key_stdin=True, stdin=io.StringIO(line), role=role
+        )
+        assert dict(config.keys) == keys_for(role, PROTOCOL, keys) and config.epoch == EPOCH
+    # a receiver holds no key of a sender it does not hear: a PLANT_-only listener
+    assert set(keys_for("tcu", PROTOCOL, {"ECU": b"e" * 16, "X": b"x" * 16})) == {"ECU"}
+
+
+def test_a_replayed_tick_of_an_earlier_run_with_the_same_key_changes_nothing() -> None:
+    """An earlier run's HIL_Tick and HIL_TickAuth (same master key, another epoch) against a
+    node of this run: rejected (freshness: not this run's epoch), its step not taken."""
+    earlier = AuthConfig.from_master(MASTER, EPOCH + 1).session()
+    now = AuthConfig.from_master(MASTER, EPOCH)
+    plant, tcu = now.session(), now.session()
+    receiver = Receiver(PROTOCOL, PROTOCOL.received_by("TCU"), session=tcu)
+    real = Sender(PROTOCOL, plant)
+    replay = Sender(PROTOCOL, earlier)
+    for k in range(3):
+        _at(plant, k)
+        for frame in real.frames(HilTick(k, RunState.RUNNING, 7)):
+            decoded = receiver.accept(frame)
+        assert decoded is not None and decoded.message.step_index == k, receiver.last_error
+    _at(earlier, 50)
+    tick, auth = replay.frames(HilTick(50, RunState.RUNNING, 7))
+    assert receiver.accept(tick) is None and receiver.accept(auth) is None
+    assert receiver.last_error.reason.value == "freshness"
+    assert tcu.epoch == EPOCH
+    _at(plant, 3)
+    frames = real.frames(HilTick(3, RunState.RUNNING, 7))
+    assert receiver.accept(frames[0]) is None and receiver.accept(frames[1]) is not None
+    assert receiver.stats.rejected["freshness"] == 1

@@ -84,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
             key_file=args.key_file,
             key_stdin=args.key_stdin,
             stdin=sys.stdin,
+            role=args.role,
         )
     except (KeyFileError, ValueError) as exc:
         raise CliError(str(exc)) from None

@@ -51,6 +51,8 @@ MASTER_KEY_BYTES = 16
 KEY_INFO = b"clutch-hil SecOC 1.5 key "
 SENDERS = ("ECU", "TCU", "PLANT")
 MEMO_LIMIT = 4096
+KEY_FILE_MAX_BYTES = 4096
+"""A key file is read no further (32 hex digits and whitespace are expected)."""
 
 
 class KeyFileError(ValueError):
@@ -78,21 +80,32 @@ def derive_keys(master: bytes, nodes: tuple[str, ...] = SENDERS) -> dict[str, by
 def read_key_file(path: str | os.PathLike[str]) -> bytes:
     """The master key of a file of 32 hex digits, refused unless only its owner may read it."""
     p = Path(path)
+    digits = MASTER_KEY_BYTES * 2
     try:
-        mode = p.stat().st_mode
-        text = p.read_text().strip()
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # a directory, a fifo (would block), a device
+            raise KeyFileError(f"key file {p}: not a regular file")
+        if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):  # before reading it
+            raise KeyFileError(
+                f"key file {p} is accessible by others (mode {stat.S_IMODE(st.st_mode):o}): "
+                f"chmod 600 {p}"
+            )
+        with p.open("rb") as f:
+            raw = f.read(KEY_FILE_MAX_BYTES + 1)
     except OSError as exc:
         raise KeyFileError(f"key file {p}: {exc.strerror or exc}") from None
-    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+    if len(raw) > KEY_FILE_MAX_BYTES:
         raise KeyFileError(
-            f"key file {p} is accessible by others (mode {stat.S_IMODE(mode):o}): chmod 600 {p}"
+            f"key file {p}: longer than {KEY_FILE_MAX_BYTES} bytes ({digits} hex digits expected)"
         )
     try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        raise KeyFileError(f"key file {p}: not hex ({MASTER_KEY_BYTES * 2} hex digits)") from None
+        key = bytes.fromhex(raw.decode("ascii").strip())
+    except (UnicodeDecodeError, ValueError):
+        raise KeyFileError(f"key file {p}: not hex (expected {digits} hex digits)") from None
     if len(key) != MASTER_KEY_BYTES:
-        raise KeyFileError(f"key file {p}: {len(key)} bytes, expected {MASTER_KEY_BYTES}")
+        raise KeyFileError(
+            f"key file {p}: {len(key) * 2} hex digits, expected {digits} ({MASTER_KEY_BYTES} bytes)"
+        )
     return key
 
 
