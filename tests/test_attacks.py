@@ -70,6 +70,7 @@ class Attacker(threading.Thread):
         self.mode = mode
         self.recorded = recorded
         self.sent: Counter[int] = Counter()
+        self.replayed: Counter[str] = Counter()
         self.stop = threading.Event()
         self.rng = random.Random(7)
         self._own = 0
@@ -126,19 +127,28 @@ class Attacker(threading.Thread):
             if self.recorded:  # a recorded earlier run's TCU_ClutchCmd
                 old = self.recorded.pop(0)
                 self.send(can.Message(arbitration_id=CMD, data=old.data, is_extended_id=False))
+                self.replayed["earlier run"] += 1
             if len(self._seen) > 5:  # this run's, 5 steps old
                 old = self._seen.pop(0)
                 self.send(can.Message(arbitration_id=CMD, data=old.data, is_extended_id=False))
+                self.replayed["this run"] += 1
 
 
 @pytest.fixture(scope="module")
-def unattacked(tmp_path_factory) -> tuple[float, list[can.Message]]:
+def key(tmp_path_factory) -> Path:
+    """The key file of every run here: the replayed frames come from an earlier run with the
+    same --key-file (another epoch), the hardest replay to tell apart."""
+    return _key_file(tmp_path_factory.mktemp("key"))
+
+
+@pytest.fixture(scope="module")
+def unattacked(tmp_path_factory, key) -> tuple[float, list[can.Message]]:
     """The unattacked run's engagement time (hil sim: the frames of lockstep) and its
-    TCU_ClutchCmd frames, recorded for the replay."""
+    TCU_ClutchCmd frames, recorded for the replay (the same key file as the attacked runs)."""
     from hil.report import write_report
 
     folder = tmp_path_factory.mktemp("unattacked")
-    simulate(load_scenario(SCENARIO, OVERRIDES), folder, seed=SEED)
+    simulate(load_scenario(SCENARIO, OVERRIDES), folder, seed=SEED, auth=run_auth(key_file=key))
     metrics = write_report(folder)
     recorded = [m for _, m in iter_frames(folder / "bus.log") if m.arbitration_id == CMD]
     return metrics["launches"][0]["engagement_time_s"], recorded
@@ -152,11 +162,10 @@ def _key_file(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("mode", ["forged", "flood_and_replay"])
-def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, udp_spec, tmp_path) -> None:
+def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, key, udp_spec, tmp_path) -> None:
     from hil.report import write_report
 
     reference_s, recorded = unattacked
-    key = _key_file(tmp_path)
     attacker = Attacker(udp_spec, mode, list(recorded[50:]))
     run_dir = tmp_path / "run"
     attacker.start()
@@ -184,7 +193,12 @@ def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, udp_spec, tmp_pa
         assert forged - 3 <= sum(rejected.values()) <= forged, (role, rejected, forged)
         assert stats["rx_lost"] == 0, (role, stats["rx_lost"])  # the real sender: every frame
         if mode == "flood_and_replay" and role == "plant":
-            assert rejected.get("mac", 0) > 0 and rejected.get("freshness", 0) > 0, rejected
+            # an earlier run's frames (same key file, another epoch) fail the MAC; this run's
+            # are used up (freshness); the flood fails the MAC
+            earlier, now = attacker.replayed["earlier run"], attacker.replayed["this run"]
+            assert earlier > 20 and now > 20, attacker.replayed
+            assert 0 < rejected.get("freshness", 0) <= now, (rejected, attacker.replayed)
+            assert rejected.get("mac", 0) >= earlier, (rejected, attacker.replayed)
     # The recorder's verdicts: every real command authentic, every forged one not.
     verdicts = (run_dir / VERDICTS_FILE).read_text().splitlines()
     frames = [m for _, m in iter_frames(run_dir / "bus.log")]
