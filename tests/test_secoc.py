@@ -347,3 +347,27 @@ def test_a_replayed_tick_of_an_earlier_run_with_the_same_key_changes_nothing() -
     frames = real.frames(HilTick(3, RunState.RUNNING, 7))
     assert receiver.accept(frames[0]) is None and receiver.accept(frames[1]) is not None
     assert receiver.stats.rejected["freshness"] == 1
+
+
+def test_a_burst_of_forged_frames_before_the_crypto_pdu_does_not_push_the_real_one_out() -> None:
+    """On CAN a forged DRIVER_Input (0x300) wins the arbitration against the real one's crypto
+    PDU (0x301): a burst of them between the two must not make the real frame fail."""
+    from hil.protocol.receiver import PENDING_LIMIT
+
+    config = AuthConfig.from_master(MASTER, EPOCH)
+    plant, tcu = config.session(), config.session()
+    sender = Sender(PROTOCOL, plant)
+    receiver = Receiver(PROTOCOL, PROTOCOL.received_by("TCU"), session=tcu)
+    for k in range(3):
+        _at(plant, k)
+        _at(tcu, k)
+        authentic, crypto = sender.frames(DriverInput(True, 30.0 + k, 0.0))
+        assert receiver.accept(authentic) is None
+        for i in range(PENDING_LIMIT - 1):  # pedal 100 %, a valid CRC, any counter
+            burst = _forged(authentic, bytes={1: authentic.data[1] & 0xF0 | i % 15, 2: 0xE8})
+            assert receiver.accept(burst) is None
+        decoded = receiver.accept(crypto)
+        assert decoded is not None and decoded.message.accel_pedal_pct == 30.0 + k
+    assert receiver.stats.accepted == 3
+    # the forged frames: rejected (mac) once each, as the real frame after them is taken
+    assert dict(receiver.stats.rejected) == {"mac": 2 * (PENDING_LIMIT - 1)}

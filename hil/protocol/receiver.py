@@ -18,9 +18,12 @@ from hil.protocol.protocol import Decoded, Protocol
 from hil.protocol.secoc import Authenticator, Pending, Session, Verifier
 from hil.protocol.secoc_layout import SecuredPdu
 
-PENDING_LIMIT = 4
-"""Authentic frames of one collection message kept waiting for their crypto PDU (a forged
-frame between a real one and its crypto PDU must not push the real one out)."""
+PENDING_LIMIT = 64
+"""Authentic frames of one collection message kept waiting for their crypto PDU: forged frames
+between a real one and its crypto PDU must not push the real one out. On CAN an attacker with
+the authentic frame's id wins the arbitration against the crypto PDU (a higher id) and can put
+a burst of forged frames in between: 64 is about 15 ms of a 500 kbit/s bus full of them, more
+than the collection's receive timeout allows before the real frame is missed anyway."""
 
 
 class Sender:
