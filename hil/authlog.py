@@ -21,7 +21,9 @@ from hil import provenance
 from hil.decode import FORGED, LogProblem, iter_frames
 from hil.messages import HilTick
 from hil.protocol import Protocol, Receiver, RejectReason
-from hil.protocol.secoc import AuthConfig
+from hil.protocol.errors import FrameError
+from hil.protocol.secoc import SUB_BITS, AuthConfig, KeyRing, Verifier, auth_data
+from hil.protocol.secoc_layout import MAC_BITS
 
 VERDICTS_FILE = "bus.auth"
 AUTHENTIC = "authentic"
@@ -108,10 +110,44 @@ def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfi
     (`hil decode --key-file`), a first pass takes it from the first authentic tick, so that the
     plant's frames before that tick are judged too."""
     if auth.epoch is None:
-        first = _verify(path, LogVerifier(protocol, auth))
-        if first.session.epoch is not None:
-            auth = AuthConfig(auth.keys, first.session.epoch, auth.memo)
+        epochs = tick_epochs(path, protocol, auth)
+        if epochs:
+            auth = AuthConfig(auth.keys, epochs.most_common(1)[0][0], auth.memo)
     return _verify(path, LogVerifier(protocol, auth)).finish()
+
+
+def tick_epochs(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> Counter[int]:
+    """How many ticks of the log each epoch authenticates (a HIL_Tick and the HIL_TickAuth
+    after it that links it, its MAC valid under the epoch it announces). The run's epoch is
+    the most common: a replayed tick of an earlier run with the same key (another epoch)
+    before the run's first tick does not decide the verdicts of the whole log."""
+    pdu = protocol.secured.get(TICK)
+    out: Counter[int] = Counter()
+    if pdu is None or pdu.sender not in auth.keys or pdu.epoch_shift is None:
+        return out
+    keys = KeyRing({pdu.sender: auth.keys[pdu.sender]})
+    tick: bytes | None = None
+    for _where, item in iter_frames(path):
+        if isinstance(item, LogProblem) or item.is_extended_id:
+            continue
+        if item.arbitration_id == pdu.frame_id:
+            try:
+                decoded = protocol.decode(pdu.frame_id, bytes(item.data))
+            except FrameError:
+                tick = None
+                continue
+            tick, step = bytes(item.data), decoded.message.step_index  # type: ignore[attr-defined]
+        elif item.arbitration_id == pdu.crypto_id and tick is not None:
+            crypto = bytes(item.data)
+            if len(crypto) != pdu.crypto_length or not Verifier.links(pdu, crypto, tick):
+                continue
+            x = int.from_bytes(crypto, "little")
+            epoch = (x >> pdu.epoch_shift) & 0xFFFFFFFF
+            counter = step << SUB_BITS | (x >> pdu.fv_shift) & ((1 << SUB_BITS) - 1)
+            tag = (x >> pdu.mac_shift) & ((1 << MAC_BITS) - 1)
+            if keys.mac(pdu.sender, auth_data(pdu, tick[1:], epoch << 32 | counter)) == tag:
+                out[epoch] += 1
+    return out
 
 
 def _verify(path: str | os.PathLike[str], verifier: LogVerifier) -> LogVerifier:

@@ -371,3 +371,36 @@ def test_a_burst_of_forged_frames_before_the_crypto_pdu_does_not_push_the_real_o
     assert receiver.stats.accepted == 3
     # the forged frames: rejected (mac) once each, as the real frame after them is taken
     assert dict(receiver.stats.rejected) == {"mac": 2 * (PENDING_LIMIT - 1)}
+
+
+def test_decode_takes_the_run_s_epoch_not_a_replayed_earlier_tick(tmp_path, capsys) -> None:
+    """`hil decode --key-file` on a log that starts with an earlier run's frames (the same key
+    file, another epoch: a replay before the run's first tick): the run's own frames are
+    authentic, the replayed ones not."""
+    import re
+
+    key = tmp_path / "master.key"
+    key.write_text(MASTER.hex() + "\n")
+    key.chmod(0o600)
+    runs = []
+    for name in ("earlier", "now"):
+        folder = tmp_path / name
+        scenario = load_scenario("launch_flat", ["run.duration_s=0.3"])
+        simulate(scenario, folder, auth=run_auth(key_file=key))
+        runs.append((folder / "bus.log").read_text().splitlines(keepends=True))
+    earlier, now = runs
+    replayed = earlier[40:80]  # a few steps of the earlier run, ticks included
+    log = tmp_path / "attacked.log"
+    log.write_text("".join(replayed + now))
+    assert main(["decode", str(log), "--key-file", str(key)]) == 1
+    summary = capsys.readouterr().err.splitlines()[-1]
+    counts = {v: int(n) for n, v in re.findall(r"(\d+) (authentic|failed MAC|stale)", summary)}
+    expected = (tmp_path / "now" / "bus.auth").read_text().splitlines().count("authentic")
+    assert counts.get("authentic") == expected, summary
+    replayed_auth = sum(
+        1
+        for line in replayed
+        if line.split()[2][:3]
+        in ("080", "081", "300", "301", "0C0", "0C1", "100", "101", "200", "203")
+    )
+    assert counts.get("failed MAC", 0) + counts.get("stale", 0) >= replayed_auth > 10, summary
