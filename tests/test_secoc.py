@@ -404,3 +404,18 @@ def test_decode_takes_the_run_s_epoch_not_a_replayed_earlier_tick(tmp_path, caps
         in ("080", "081", "300", "301", "0C0", "0C1", "100", "101", "200", "203")
     )
     assert counts.get("failed MAC", 0) + counts.get("stale", 0) >= replayed_auth > 10, summary
+
+
+def test_decode_with_a_key_of_a_no_auth_log_says_why_nothing_is_authentic(tmp_path, capsys):
+    simulate(
+        load_scenario("launch_flat", ["run.duration_s=0.2"]), tmp_path, auth=run_auth(no_auth=True)
+    )
+    key = tmp_path / "master.key"
+    key.write_text(MASTER.hex())
+    key.chmod(0o600)
+    assert main(["decode", str(tmp_path / "bus.log"), "--key-file", str(key)]) == 1
+    err = capsys.readouterr().err.splitlines()
+    assert "no frame is authentic" in err[-2] and "--no-auth" in err[-2]
+    assert "SecOC verified" in err[-1] and "failed MAC" in err[-1]
+    assert main(["decode", str(tmp_path / "bus.log")]) == 0
+    assert "MACs not verified" in capsys.readouterr().err.splitlines()[-1]

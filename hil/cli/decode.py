@@ -81,5 +81,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.log}: SecOC MACs not verified (no --key-file)", file=sys.stderr)
     else:
         counts = ", ".join(f"{n} {v}" for v, n in sorted(Counter(verdicts).items()))
+        if "authentic" not in verdicts and "failed MAC" in verdicts:
+            print(
+                f"{args.log}: no frame is authentic with {args.key_file}: another run's key, "
+                "or a log of a --no-auth run (no MACs)",
+                file=sys.stderr,
+            )
         print(f"{args.log}: SecOC verified: {counts}", file=sys.stderr)
     return EXIT_PROBLEMS if summary.problems else EXIT_OK
