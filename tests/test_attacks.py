@@ -44,6 +44,7 @@ SCENARIO = "launch_flat"
 OVERRIDES = ["run.duration_s=3.0"]
 SEED = 1
 CMD, REQ, TICK = 0x100, 0x101, 0x080
+ROLES = ("ecu", "tcu", "plant")
 DB = cantools.database.load_file(str(default_dbc_path()))
 
 
@@ -199,6 +200,14 @@ def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, key, udp_spec, t
             assert earlier > 20 and now > 20, attacker.replayed
             assert 0 < rejected.get("freshness", 0) <= now, (rejected, attacker.replayed)
             assert rejected.get("mac", 0) >= earlier, (rejected, attacker.replayed)
+    # Zero forged or replayed frames accepted: each node took exactly the real senders' frames
+    # (lockstep: every frame of every step), the plant TCU_ClutchCmd, ECU_EngineStatus and
+    # HIL_LogAck, the ECU HIL_Tick (and the final one), TCU_EngineTorqueReq, DRIVER_Input and
+    # PLANT_Crank.
+    steps_of = {r: json.loads((run_dir / "nodes" / f"{r}.json").read_text()) for r in ROLES}
+    n = {r: s["steps"] for r, s in steps_of.items()}
+    assert steps_of["plant"]["rx_accepted"] == n["tcu"] + n["ecu"] + n["plant"], n
+    assert steps_of["ecu"]["rx_accepted"] == n["plant"] + 1 + n["tcu"] + 2 * n["plant"], n
     # The recorder's verdicts: every real command authentic, every forged one not.
     verdicts = (run_dir / VERDICTS_FILE).read_text().splitlines()
     frames = [m for _, m in iter_frames(run_dir / "bus.log")]
