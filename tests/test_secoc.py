@@ -419,3 +419,9 @@ def test_decode_with_a_key_of_a_no_auth_log_says_why_nothing_is_authentic(tmp_pa
     assert "SecOC verified" in err[-1] and "failed MAC" in err[-1]
     assert main(["decode", str(tmp_path / "bus.log")]) == 0
     assert "MACs not verified" in capsys.readouterr().err.splitlines()[-1]
+
+
+def test_monitor_says_it_does_not_verify_macs(udp_spec, capsys) -> None:
+    assert main(["monitor", *udp_spec.to_cli_args(), "--duration", "0.05", "--quiet"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert "SecOC MACs not verified" in err[-2] and "accepted" in err[-1]

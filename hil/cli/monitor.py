@@ -66,5 +66,10 @@ def run(args: argparse.Namespace) -> int:
         messages=message_names(protocol, args.messages),
         out=sys.stdout if not args.quiet else None,
     )
+    print(
+        "SecOC MACs not verified (hil monitor checks E2E only; hil decode --key-file on the "
+        "--log verifies them)",
+        file=sys.stderr,
+    )
     print(stats.text(), file=sys.stderr)
     return EXIT_PROBLEMS if stats.rejected_total or stats.lost else EXIT_OK
