@@ -34,6 +34,7 @@ from hil.bus import open_bus
 from hil.cli import main
 from hil.decode import iter_frames
 from hil.protocol import default_dbc_path
+from hil.protocol.secoc import derive_keys
 from hil.run import run_processes, simulate
 from hil.runauth import run_auth
 from hil.scenario import load_scenario
@@ -135,6 +136,46 @@ class Attacker(threading.Thread):
                 self.replayed["this run"] += 1
 
 
+def _secrets(key: Path) -> list[bytes]:
+    """The master key of a key file and the sender keys derived from it: hex, and raw."""
+    master = bytes.fromhex(key.read_text())
+    keys = [master, *derive_keys(master).values()]
+    return [k.hex().encode() for k in keys] + [k.hex().upper().encode() for k in keys] + keys
+
+
+class ProcScanner(threading.Thread):
+    """Reads the command line and environment of the run's `hil node` processes (those on its
+    bus port) while the run lasts."""
+
+    def __init__(self, secrets: list[bytes], spec) -> None:
+        super().__init__(daemon=True)
+        self.secrets = secrets
+        self.marker = next(a for a in spec.to_cli_args() if a.startswith("port=")).encode()
+        self.stop = threading.Event()
+        self.nodes: set[str] = set()
+        self.hits: list[tuple[str, bytes]] = []
+
+    @property
+    def nodes_seen(self) -> int:
+        return len(self.nodes)
+
+    def run(self) -> None:
+        deadline = time.monotonic() + 120
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+                try:
+                    cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+                    if b"hil\0node" not in cmdline or self.marker not in cmdline:
+                        continue  # not a node of this run: not read further
+                    environ = Path(f"/proc/{pid}/environ").read_bytes()
+                except OSError:
+                    continue
+                self.nodes.add(pid)
+                for text in (cmdline, environ):
+                    self.hits += [(pid, s) for s in self.secrets if s in text]
+            self.stop.wait(0.05)
+
+
 @pytest.fixture(scope="module")
 def key(tmp_path_factory) -> Path:
     """The key file of every run here: the replayed frames come from an earlier run with the
@@ -169,7 +210,10 @@ def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, key, udp_spec, t
     reference_s, recorded = unattacked
     attacker = Attacker(udp_spec, mode, list(recorded[50:]))
     run_dir = tmp_path / "run"
+    secrets = _secrets(key)
+    scanner = ProcScanner(secrets, udp_spec)
     attacker.start()
+    scanner.start()
     try:
         run_processes(
             SCENARIO,
@@ -183,7 +227,15 @@ def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, key, udp_spec, t
         )
     finally:
         attacker.stop.set()
+        scanner.stop.set()
         attacker.join(10)
+        scanner.join(10)
+    # The keys were never on a command line or in an environment, nor in the run folder.
+    assert scanner.nodes_seen >= 3 and scanner.hits == [], (scanner.nodes_seen, scanner.hits)
+    for path in run_dir.rglob("*"):
+        if path.is_file():
+            data = path.read_bytes()
+            assert not any(s in data for s in secrets), path
     forged_cmd, forged_req = attacker.sent[CMD], attacker.sent[REQ]
     assert forged_cmd + forged_req > 100, attacker.sent
     # Each forged or replayed frame rejected once, by MAC or freshness; nothing else rejected.
