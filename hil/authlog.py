@@ -107,8 +107,8 @@ class LogVerifier:
 
 def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> list[str]:
     """The verdict of every frame of the log at `path`, in log order. Without the run's epoch
-    (`hil decode --key-file`), a first pass takes it from the first authentic tick, so that the
-    plant's frames before that tick are judged too."""
+    (`hil decode --key-file`), a first pass takes the epoch that the most ticks authenticate
+    (`tick_epochs`), so that the plant's frames before the first tick are judged too."""
     if auth.epoch is None:
         epochs = tick_epochs(path, protocol, auth)
         if epochs:
