@@ -425,3 +425,16 @@ def test_monitor_says_it_does_not_verify_macs(udp_spec, capsys) -> None:
     assert main(["monitor", *udp_spec.to_cli_args(), "--duration", "0.05", "--quiet"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert "SecOC MACs not verified" in err[-2] and "accepted" in err[-1]
+
+
+def test_frames_still_waiting_at_the_end_are_counted_once() -> None:
+    config = AuthConfig.from_master(MASTER, EPOCH)
+    plant, tcu = config.session(), config.session()
+    sender = Sender(PROTOCOL, plant)
+    receiver = Receiver(PROTOCOL, PROTOCOL.received_by("TCU"), session=tcu)
+    authentic, crypto = sender.frames(DriverInput(True, 30.0, 0.0))
+    for frame in (authentic, _forged(authentic, bytes={2: 0xE8}), crypto):
+        receiver.accept(frame)
+    assert receiver.stats.accepted == 1 and receiver.stats.rejected_total == 0
+    assert receiver.flush_pending() == 1 and receiver.flush_pending() == 0
+    assert dict(receiver.stats.rejected) == {"mac": 1}

@@ -178,6 +178,19 @@ class Receiver:
         if self.verifier is not None:
             self.verifier.resync(name)
 
+    def flush_pending(self) -> int:
+        """At the end of a run: the collection frames still waiting for a crypto PDU never got
+        a valid one; each is counted as rejected (`mac`) once and dropped. Returns how many."""
+        if self.verifier is None:
+            return 0
+        n = sum(len(waiting) for waiting in self.verifier.pending.values())
+        for waiting in self.verifier.pending.values():
+            self.dropped.extend(waiting)
+            waiting.clear()
+        if n:
+            self.stats.rejected[RejectReason.MAC] += n
+        return n
+
     def accept(self, msg: can.Message) -> Decoded | None:
         self.held = self.linked = None
         if self.dropped:
