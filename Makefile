@@ -16,8 +16,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	@touch $(STAMP)
 
+# Two workers (pytest-xdist) for everything but the wall-clock runs, then those alone, so that
+# their 10 ms tasks never share the 2 cores with another test (exit 5: none selected by ARGS).
 test: $(STAMP)
-	$(PY) -m pytest -q $(ARGS)
+	$(PY) -m pytest -q -n 2 -m "not realtime" $(ARGS) || [ $$? -eq 5 ]
+	$(PY) -m pytest -q -m realtime $(ARGS) || [ $$? -eq 5 ]
 
 # Everything but the tests marked slow (processes, long closed loops, bench, reproduce) or
 # realtime (wall-clock runs): the quick check while editing. `make test` runs everything.
