@@ -20,11 +20,14 @@ M = TypeVar("M", bound=CanMessage)
 
 class Rx(NamedTuple, Generic[M]):
     """One input as a node sees it at a step: the latest accepted message (None before the
-    first) and whether it is still valid (received within its timeout). (A named tuple: a node
-    builds one per input and step.)"""
+    first), whether it is still valid (received within its timeout) and whether it is fresh
+    (a frame of it was accepted since the last step: AUTOSAR COM's update bit; a valid input
+    that is not fresh carries the last frame's values again). (A named tuple: a node builds
+    one per input and step.)"""
 
     message: M | None
     valid: bool
+    fresh: bool = True
 
 
 class Inbox:
@@ -42,11 +45,18 @@ class Inbox:
         self._latest: dict[str, CanMessage] = {}
         self._rx_time: dict[str, float] = {}
         self._timed_out: set[str] = set()
+        self._put_since: set[str] = set()  # accepted since the last `supervise`
+        self._fresh: set[str] = set()  # accepted between the last two `supervise` calls
         self.now_s = 0.0
 
     def put(self, name: str, message: CanMessage, now_s: float) -> None:
         self._latest[name] = message
         self._rx_time[name] = now_s
+        self._put_since.add(name)
+
+    def fresh(self, name: str) -> bool:
+        """A frame of `name` was accepted since the step before the current one."""
+        return name in self._fresh
 
     def latest(self, name: str) -> CanMessage | None:
         return self._latest.get(name)
@@ -59,11 +69,13 @@ class Inbox:
     def rx(self, message_type: type[M]) -> Rx[M]:
         """The input `message_type` (a class of `hil.messages`) as the node sees it now."""
         name = message_type.NAME
-        return Rx(self._latest.get(name), self.valid(name))  # type: ignore[arg-type]
+        return Rx(self._latest.get(name), self.valid(name), name in self._fresh)  # type: ignore[arg-type]
 
     def supervise(self, now_s: float) -> tuple[list[str], list[str]]:
-        """Set the step time; return the messages that timed out and that recovered since last call."""
+        """Set the step time (the messages accepted since the last call are this step's
+        fresh ones); return the messages that timed out and that recovered since last call."""
         self.now_s = now_s
+        self._fresh, self._put_since = self._put_since, set()
         lost, back = [], []
         rx_time, timed_out = self._rx_time, self._timed_out
         for name, timeout_s in self.timeouts_s.items():

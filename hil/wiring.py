@@ -143,6 +143,8 @@ def tcu_inputs(
         driveline_valid=driveline.valid,
         vehicle_valid=vehicle.valid,
         driver_valid=driver.valid,
+        ecu_fresh=ecu.fresh,
+        driveline_fresh=driveline.fresh,
     )
 
 

@@ -53,6 +53,7 @@ estimation, identification, supervision, the commands of the state, the outputs)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -146,6 +147,9 @@ class TcuApp:
             1.0 if p.ecu_torque_lag_s == 0.0 else -math.expm1(-p.dt_s / p.ecu_torque_lag_s)
         )
         self._step_index = 0
+        self._fresh = (True, True)  # this step's ECU and driveline frames are new
+        self._last_fresh = True
+        self._engine_torque_nm = 0.0  # the engine torque of the last step (as used)
         self._x_cmd_mm = 0.0
         self._tfc_sp_nm = 0.0
         self._te_sp_nm = math.nan
@@ -225,7 +229,15 @@ class TcuApp:
         require(isinstance(inputs, TcuInputs), "inputs", inputs, "be a TcuInputs")
         time_s = self._step_index * self.params.dt_s
         self._step_index += 1
+        fresh = (
+            inputs.ecu_valid and inputs.ecu_fresh,
+            inputs.driveline_valid and inputs.driveline_fresh,
+        )
         inputs = self._debounce.step(inputs)  # isolated losses bridged, lasting ones kept
+        if not fresh[0] and self._kalman.initialised:
+            # no new ECU frame: the torque the ECU applies now, from its nominal lag
+            inputs = dataclasses.replace(inputs, engine_torque_nm=self._expected_engine_torque())
+        self._fresh = fresh
         sensed = self._estimate(inputs, check_inputs(inputs), time_s)
         # the bearing measured now against the command of the previous step (still in _x_cmd_mm)
         tracking = self._tracking.step(
@@ -235,6 +247,7 @@ class TcuApp:
         sup = self._supervise(inputs, sensed, tracking)
         self._qp_fallback = False
         self._te_sp_nm = math.nan
+        self._engine_torque_nm = inputs.engine_torque_nm
         p = self.params
         standstill = abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s
         slew = p.kisspoint_slew_standstill_mm_s if standstill else p.kisspoint_slew_mm_s
@@ -250,25 +263,49 @@ class TcuApp:
             self._request_nm = commands.torque_request_nm
         return self._outputs(sensed, sup, commands)
 
+    def _expected_engine_torque(self) -> float:
+        """The engine torque the ECU applies now when its frame is missing: the last one
+        moved towards the TCU's last request through the ECU's nominal lag, within the rate
+        (12); the last one itself without a request."""
+        te = self._engine_torque_nm
+        if not self._request_active:
+            return te
+        rate = self.params.mpc.engine_torque_rate_max_nm_per_step
+        step = self._lag_gain * (self._request_nm - te)
+        return te + min(max(step, -rate), rate)
+
     def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> _Sensed:
         """Stage 1: the clutch-torque estimate (16b), Kalman filter on the engine side (4)."""
         w_e, w_c = _number(inputs.engine_speed_rad_s), _number(inputs.clutch_speed_rad_s)
-        if check.ecu_ok:
+        fresh_ecu, fresh_driveline = self._fresh
+        if check.ecu_ok and (fresh_ecu or not self._kalman.initialised):
             est = self._kalman.update(inputs.engine_torque_nm, w_e)
             engine_speed, torque = est.speed_rad_s, est.torque_nm
+        elif check.ecu_ok:  # a lost frame: the filter's prediction, no measurement update
+            est = self._kalman.predict(inputs.engine_torque_nm)
+            engine_speed, torque = est.speed_rad_s, est.torque_nm
+            w_e = engine_speed
         else:
             self._kalman.reset()
             engine_speed, torque = w_e, math.nan
+        load = _number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan
+        if fresh_driveline or not inputs.driveline_valid:
+            wheel = math.nan  # the measurement update below, after the slip
+        else:  # a lost frame: the observer's prediction, the clutch speed through the ratio
+            wheel = self._wheel_observer.predict(torque, load)
+            if math.isfinite(wheel):
+                w_c = wheel * self._wheel_observer.ratio
         slip, x_to = w_e - w_c, _number(inputs.throwout_pos_mm)
         self._torque_model.observe(x_to)
         last_slip, last_x = self._last_sample
         self._last_sample = (slip, x_to)
-        wheel = self._wheel_observer.update(
-            _number(inputs.wheel_speed_rad_s) if inputs.driveline_valid else math.nan,
-            w_c,
-            torque,
-            _number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan,
-        )
+        if fresh_driveline or not inputs.driveline_valid:
+            wheel = self._wheel_observer.update(
+                _number(inputs.wheel_speed_rad_s) if inputs.driveline_valid else math.nan,
+                w_c,
+                torque,
+                load,
+            )
         # NaN if either sample is missing: such a frame is not used by the identification
         return _Sensed(
             check,
@@ -285,7 +322,9 @@ class TcuApp:
         """Stage 2: identification on the slip-phase frames (the frame that ends now results
         from the previous step's command, in the previous step's state): the torque estimate
         is the frame's mean, and so are the position and slip it is paired with."""
-        if self._supervisor.state in MPC_PHASE and sensed.check.ok:
+        fresh = all(self._fresh) and self._last_fresh
+        self._last_fresh = all(self._fresh)
+        if self._supervisor.state in MPC_PHASE and sensed.check.ok and fresh:
             result = self._ident.add_sample(
                 sensed.frame_throwout_mm, sensed.frame_slip_rad_s, sensed.torque_estimate_nm
             )
@@ -301,6 +340,7 @@ class TcuApp:
                 engine_speed_rad_s=sensed.engine_speed_rad_s,
                 clutch_speed_rad_s=inputs.clutch_speed_rad_s,
                 slip_rad_s=sensed.slip_rad_s,
+                slip_measured=all(self._fresh),
                 accel_pedal_pct=inputs.accel_pedal_pct,
                 brake_pedal_pct=inputs.brake_pedal_pct,
                 launch_request=bool(inputs.launch_request),

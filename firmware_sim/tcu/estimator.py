@@ -289,6 +289,25 @@ class ClutchTorqueKalman:
         p_cov = self._a @ self._p @ self._a.T + q
         return x, p_cov
 
+    def predict(self, engine_torque_nm: float) -> ClutchTorqueEstimate:
+        """A sample without a new speed measurement (a lost frame): predict to t_k with the
+        inputs held since the last sample and fuse nothing (the covariance grows); T_e (the
+        engine torque the TCU expects over [t_k, t_k+1]) is kept for the next prediction.
+        Before the first sample there is nothing to predict from: `update` first."""
+        if not math.isfinite(engine_torque_nm):
+            raise ValueError(f"engine_torque_nm must be finite, got {engine_torque_nm!r}")
+        if self._x is None:
+            raise ValueError("predict before the first update: no state to predict from")
+        xs, p_cov = self._predict()
+        self._x, self._p = np.array(xs), p_cov
+        self._engine_torque_nm = engine_torque_nm
+        self._increment_nm = 0.0
+        return ClutchTorqueEstimate(
+            torque_nm=xs[1],
+            speed_rad_s=xs[0],
+            torque_std_nm=math.sqrt(max(float(p_cov[1, 1]), 0.0)),
+        )
+
     def update(self, engine_torque_nm: float, engine_speed_rad_s: float) -> ClutchTorqueEstimate:
         """Predict to t_k with the inputs held since the last sample, fuse the speed sample
         w_e(t_k); T_e (over [t_k, t_k+1]) is kept for the next prediction."""

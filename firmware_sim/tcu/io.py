@@ -25,7 +25,10 @@ __all__ = [
 @quick_init
 @dataclass(frozen=True)
 class TcuInputs:
-    """Everything the TCU reads in one step. `*_valid` is False when that input timed out."""
+    """Everything the TCU reads in one step. `*_valid` is False when that input timed out;
+    `*_fresh` is False when no new frame of it came since the last step (its values are then
+    the last frame's again, the COM layer's update bit cleared): the firmware bridges such a
+    sample with its own models instead of taking the old values as a new measurement."""
 
     engine_torque_nm: float
     """Actual engine torque reported by the ECU (applied over the coming 10 ms)."""
@@ -46,6 +49,8 @@ class TcuInputs:
     driveline_valid: bool = True
     vehicle_valid: bool = True
     driver_valid: bool = True
+    ecu_fresh: bool = True
+    driveline_fresh: bool = True
 
 
 @quick_init

@@ -81,6 +81,9 @@ class SupervisorInputs:
     inputs: InputCheck
     qp_fallback: bool = False
     tracking_fault: bool = False
+    slip_measured: bool = True
+    """The slip is of this step's speed frames, not bridged over a lost one by the TCU's
+    models: only a measured slip enters LOCKUP early or counts towards lock-up."""
 
 
 @quick_init
@@ -285,12 +288,13 @@ class Supervisor:
         if inp.slip_rad_s >= p.lockup_entry_slip_rad_s:
             self._slip_opened = True
         if state is TcuState.LAUNCH and (
-            (self._slip_opened and inp.slip_rad_s < p.lockup_entry_slip_rad_s)
+            (self._slip_opened and inp.slip_measured and inp.slip_rad_s < p.lockup_entry_slip_rad_s)
             or t >= plan.lockup_time_s - p.lockup_lead_s
         ):
             self._go(TcuState.LOCKUP, t)
         elif state is TcuState.LOCKUP:
-            if self._locked(inp.slip_rad_s) or t - self._entered_s >= p.lockup_timeout_s:
+            locked = inp.slip_measured and self._locked(inp.slip_rad_s)
+            if locked or t - self._entered_s >= p.lockup_timeout_s:
                 self._go(TcuState.ENGAGED, t)
 
     def _engaged(self, inp: SupervisorInputs) -> None:

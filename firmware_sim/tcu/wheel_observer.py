@@ -135,3 +135,23 @@ class WheelSpeedObserver:
             xs, rows = fuse_first_state_values(xs, rows, clutch_rad_s / self._ratio, self._r_clutch)
         self._x, self._p = np.array(xs), np.array(rows)
         return xs[0]
+
+    def predict(self, clutch_torque_nm: float, load_torque_nm: float) -> float:
+        """The wheel speed at this sample without a new speed measurement (a lost frame):
+        the model (5) over the frame, nothing fused (NaN before the first sample; the last
+        value while the wheel stands)."""
+        load, self._load_nm = self._load_nm, load_torque_nm
+        if self._x is None:
+            return math.nan
+        standing = abs(float(self._x[0])) < self._standstill
+        if standing or not all(is_finite_number(v) for v in (clutch_torque_nm, load)):
+            return float(self._x[0])
+        x = self._a @ self._x
+        x[0] += self._g * (self._ratio * clutch_torque_nm - load)
+        self._x, self._p = x, self._a @ self._p @ self._a.T + self._q
+        return float(x[0])
+
+    @property
+    def ratio(self) -> float:
+        """The total ratio: the clutch speed of a wheel speed."""
+        return self._ratio
