@@ -148,7 +148,6 @@ class TcuApp:
         )
         self._step_index = 0
         self._fresh = (True, True)  # this step's ECU and driveline frames are new
-        self._last_fresh = True
         self._engine_torque_nm = 0.0  # the engine torque of the last step (as used)
         self._x_cmd_mm = 0.0
         self._tfc_sp_nm = 0.0
@@ -322,9 +321,7 @@ class TcuApp:
         """Stage 2: identification on the slip-phase frames (the frame that ends now results
         from the previous step's command, in the previous step's state): the torque estimate
         is the frame's mean, and so are the position and slip it is paired with."""
-        fresh = all(self._fresh) and self._last_fresh
-        self._last_fresh = all(self._fresh)
-        if self._supervisor.state in MPC_PHASE and sensed.check.ok and fresh:
+        if self._supervisor.state in MPC_PHASE and sensed.check.ok:
             result = self._ident.add_sample(
                 sensed.frame_throwout_mm, sensed.frame_slip_rad_s, sensed.torque_estimate_nm
             )
