@@ -255,3 +255,21 @@ def test_the_scalar_measurement_update_equals_its_numpy_form_bit_for_bit() -> No
             p_ref = 0.5 * (q + q.T)
             x_new, p_new = fuse_first_state(x, p, z, r)
             assert np.array_equal(x_new, x_ref) and np.array_equal(p_new, p_ref)
+
+
+def test_a_lost_speed_sample_is_predicted_not_fused():
+    """`predict` (a lost frame) advances the state on the model without a measurement: it
+    equals the prediction `update` starts from, and the torque's uncertainty grows; the
+    next `update` fuses again. Before any sample there is nothing to predict."""
+    p = EstimatorParams()
+    with pytest.raises(ValueError, match="before the first update"):
+        ClutchTorqueKalman(p).predict(50.0)
+    a, b = ClutchTorqueKalman(p), ClutchTorqueKalman(p)
+    for w in (100.0, 100.4, 100.7):
+        a.update(60.0, w)
+        b.update(60.0, w)
+    fused = a.update(60.0, 200.0)  # a wild sample moves the fused estimate
+    predicted = b.predict(60.0)  # the held value is not a measurement: nothing moves it
+    assert predicted.speed_rad_s != fused.speed_rad_s
+    assert 100.7 < predicted.speed_rad_s < 102.0
+    assert predicted.torque_std_nm > b.update(60.0, 101.2).torque_std_nm

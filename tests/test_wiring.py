@@ -27,7 +27,7 @@ from hil.plant.plant import Plant
 from hil.report import load_trace
 from hil.run import simulate
 from hil.scenario import load_scenario
-from hil.wiring import ecu_inputs
+from hil.wiring import ecu_inputs, tcu_inputs_of
 
 SECONDS = 3.0
 SEED = 5
@@ -198,3 +198,19 @@ def test_one_vehicle_acceleration_the_10_ms_mean(tmp_path, protocol):
     # the same run on the bus (the loop sees the bus's values), HIL_Truth to 0.002 m/s^2
     assert np.abs(truth["VehicleAccel"] - mean).max() <= 0.001 + 1e-9
     assert truth["VehicleAccel"][0] == 0.0
+
+
+def test_an_input_is_fresh_only_in_the_step_after_its_frame_came():
+    """`Rx.fresh` (COM's update bit): a frame accepted since the last step; a valid input held
+    from an older frame is not fresh, and the TCU's inputs say so."""
+    inbox = Inbox({"ECU_EngineStatus": 0.01, "PLANT_Driveline": 0.01})
+    status = EcuEngineStatus(False, False, True, 2.5, 83.8, 0.0)
+    inbox.put("ECU_EngineStatus", status, 0.0)
+    inbox.supervise(0.0)
+    assert inbox.rx(EcuEngineStatus) == Rx(status, True, True)
+    inbox.supervise(0.01)  # no frame in this step: still valid (3-cycle timeout), not fresh
+    assert inbox.rx(EcuEngineStatus) == Rx(status, True, False)
+    assert not tcu_inputs_of(inbox).ecu_fresh
+    inbox.put("ECU_EngineStatus", status, 0.02)
+    inbox.supervise(0.02)
+    assert inbox.fresh("ECU_EngineStatus") and not inbox.fresh("PLANT_Driveline")
