@@ -35,8 +35,6 @@ from hil.values import RunState
 RIG_NODES = ("PLANT", "ECU", "TCU")
 """The nodes whose frames a run's log must hold (the LOGGER's acknowledgements are not among them)."""
 MASTER = "PLANT"
-FAULTS_FILE = "faults.jsonl"
-"""A run's fault record: one JSON line per frame its fault injection withheld or replaced."""
 
 
 class StepSchedule:

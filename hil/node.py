@@ -113,6 +113,8 @@ class Node:
 
     wait_log_ack = False
     """Lockstep master: also wait for the recorder's HIL_LogAck of each step (`hil.runlog`)."""
+    absent: Callable[[int], frozenset[str]] | None = None
+    """Lockstep: the inputs a fault keeps off the wire at a step (`hil.faults`): not waited for."""
 
     def __init__(
         self,
@@ -202,10 +204,19 @@ class Node:
                 self._tick = tick.step_index
                 self._tick_time = time.monotonic()
                 self._waiting = set(self.adapter.wait_after_tick)
+                if self.absent is not None:
+                    self._waiting -= self.absent(tick.step_index)
         else:
             self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
+
+    def withheld(self, name: str) -> None:
+        """A fault kept this step's `name` from the node (`hil.faults.delivery`): no wait for it."""
+        self._waiting.discard(name)
+        replies = getattr(self, "_replies", None)
+        if replies:
+            replies.discard(name)
 
     def _intruder(self, msg: can.Message) -> None:
         """A frame of an own id this node did not send (`hil.foreign`): counted, or the end."""
@@ -315,6 +326,8 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
+        if self.absent is not None:
+            self._replies -= self.absent(k)
         if self.wait_log_ack:
             self._replies.add(LOG_ACK)
         self.send([HilTick(k, RunState.RUNNING, self.run_id)])

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 
 from hil.decode import decode_log
+from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.inbox import STEP_S
-from hil.logaudit import FAULTS_FILE, Completeness, LogAudit, ranges_text
+from hil.logaudit import Completeness, LogAudit, ranges_text
 from hil.messages import HilTick
 from hil.metrics import (
     LaunchSignals,
@@ -435,7 +436,7 @@ def write_report(
         protocol,
         lockstep=run_clock(run_dir) == "lockstep",
         first_step=0,
-        injected=injected_gaps(run_dir),
+        injected=injected_gaps(run_dir, protocol),
     )
     trace = load_trace(run_dir / "bus.log", protocol, audit)
     metrics = compute_metrics(trace)
@@ -466,6 +467,7 @@ def write_report(
     status = run_dir / "run_status.json"
     if status.exists():  # written by hil run: run_complete, and failed_node after a failure
         metrics.update(json.loads(status.read_text()))
+    metrics["faults"] = fault_reactions(run_dir, trace.series)
     figures = write_figures(trace, run_dir)
     metrics["figures"] = [p.name for p in figures]
     metrics = _json_safe(metrics)
@@ -506,19 +508,6 @@ def run_clock(run_dir: Path) -> str | None:
         if clock in ("lockstep", "realtime"):
             return str(clock)
     return None
-
-
-def injected_gaps(run_dir: Path) -> list[tuple[int, str]]:
-    """(step, message) of every frame the run's fault injection kept from the log on purpose."""
-    path = run_dir / FAULTS_FILE
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        record = json.loads(line)
-        if record.get("node") == "recorder" and record.get("action") == "dropped":
-            out.append((int(record["step"]), str(record["message"])))
-    return out
 
 
 def _json_safe(value: Any) -> Any:

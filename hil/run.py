@@ -27,10 +27,14 @@ import can
 from hil import provenance
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
+from hil.faults.hooks import FaultRecord, HookedBus
+from hil.faults.plan import ATTACK, FaultPlan
+from hil.faults.process import ProcessFaults, SimFaults
+from hil.faults.record import write_specs
+from hil.faults.spec import FaultSpec
 from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.logaudit import FAULTS_FILE
 from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
 from hil.progress import ProgressLine
 from hil.protocol import Protocol
@@ -115,6 +119,7 @@ def simulate(
     progress: Callable[[int, int], None] | None = None,
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
     run_id: int | None = None,
+    faults: Sequence[FaultSpec] = (),
 ) -> RunResult:
     """The three nodes stepped in order in this process on a private in-process bus.
 
@@ -125,16 +130,19 @@ def simulate(
     node: fault injection for tests. Frames are shared between the receivers: a hook returns
     a new message instead of altering the one it is given. `run_id` is HIL_Tick's; by default
     the seed's low 16 bits, so that a sim is reproduced frame by frame from its seed; a lockstep
-    run given the same seed and run id sends the same frames.
+    run given the same seed and run id sends the same frames. `faults` (after the scenario's
+    ``[[faults]]``) act as in a process run (`hil.faults`); every run writes ``faults.jsonl``.
     """
     seed = scenario.run.seed if seed is None else seed
     run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
     protocol = Protocol()
+    plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     write_scenario(run_dir, scenario, seed)
+    write_specs(run_dir, plan.specs)
     with ExitStack() as stack:
         local = BusSpec("hil.localbus", reason="in-process, copy-free")
         stack.enter_context(provenance.recording(run_dir, kind="sim", clock="lockstep", bus=local))
@@ -142,12 +150,15 @@ def simulate(
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
-        faults = _FaultRecord(protocol, clock)
+        hooked = FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
-            buses[role] = _HookedBus(buses[role], hook, faults.noter(role))
-        nodes = _sim_nodes(stack, adapters, buses, protocol, run_dir, run_id)
+            buses[role] = HookedBus(buses[role], hook, hooked.noter(role))
+        sim = SimFaults(plan, lambda: channel.bus(copy_on_send=False))
+        make = lambda a, bus, key: _sim_node(stack, a, bus, protocol, run_dir, run_id, key)  # noqa: E731
+        fresh = lambda role: build_adapter(role, scenario, seed)  # noqa: E731
+        nodes, followers, extra, buses = sim.nodes(stack, adapters, buses, make, fresh)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
-        plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
+        plant = nodes["plant"]
         total = plant.adapter.n_steps  # type: ignore[attr-defined]
         recv = buses["recorder"].recv
         record = recorder.on_message_received
@@ -157,8 +168,8 @@ def simulate(
         while not plant.adapter.finished(k):
             clock.step = k
             plant.master_begin(k)
-            ecu.poll(0.0, force=True)
-            tcu.poll(0.0, force=True)
+            for node in followers:
+                node.poll(0.0, force=True)
             plant.master_collect(0.0)
             while (msg := recv(0.0)) is not None:
                 record(msg)
@@ -167,39 +178,30 @@ def simulate(
             k += 1
         clock.step = k
         plant.master_finish()
-        ecu.poll(0.0)
-        tcu.poll(0.0)
+        for node in followers:
+            node.poll(0.0)
         while (msg := recv(0.0)) is not None:
             record(msg)
         wall = time.perf_counter() - start
-    if hooks:
-        faults.write(run_dir / FAULTS_FILE)
-    stats = {
-        role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
-    }
+    sim.write(run_dir, hooked.records)
+    stats = {r: n.write_stats(run_dir / "nodes" / f"{r}.json") for r, n in nodes.items()}
+    for node in extra:
+        node.write_stats(run_dir / "nodes" / f"{node.adapter.role.lower()}.2.json")
     return RunResult(run_dir, k, recorder.frames, wall, stats)
 
 
-def _sim_nodes(
+def _sim_node(
     stack: ExitStack,
-    adapters: dict[str, Any],
-    buses: dict[str, Any],
+    adapter: Any,
+    bus: Any,
     protocol: Protocol,
     run_dir: Path,
     run_id: int,
-) -> dict[str, Node]:
-    """The three lockstep nodes of `simulate`, each with its console in ``nodes/<role>.txt``."""
-    return {
-        role: Node(
-            adapters[role],
-            buses[role],
-            protocol,
-            "lockstep",
-            log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
-            run_id=run_id,
-        )
-        for role in ROLES_START_ORDER
-    }
+    name: str,
+) -> Node:
+    """One lockstep node of `simulate`, its console in ``nodes/<name>.txt``."""
+    console = stack.enter_context(open(run_dir / "nodes" / f"{name}.txt", "w"))  # noqa: SIM115
+    return Node(adapter, bus, protocol, "lockstep", log=console, run_id=run_id)
 
 
 @contextmanager
@@ -208,64 +210,6 @@ def _closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
         yield bus
     finally:
         bus.shutdown()
-
-
-class _FaultRecord:
-    """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
-    step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
-
-    def __init__(self, protocol: Protocol, clock: _SimClock) -> None:
-        self._protocol = protocol
-        self._clock = clock
-        self.records: list[dict[str, Any]] = []
-
-    def noter(self, role: str) -> Callable[[can.Message, can.Message | None], None]:
-        def note(msg: can.Message, out: can.Message | None) -> None:
-            if out is msg:
-                return
-            spec = self._protocol.spec_by_id(msg.arbitration_id)
-            self.records.append(
-                {
-                    "step": self._clock.step,
-                    "node": role,
-                    "id": msg.arbitration_id,
-                    "message": spec.name if spec else None,
-                    "action": "dropped" if out is None else "replaced",
-                }
-            )
-
-        return note
-
-    def write(self, path: Path) -> None:
-        path.write_text("".join(json.dumps(r) + "\n" for r in self.records))
-
-
-class _HookedBus:
-    """A bus whose received frames pass through a hook (replace, or drop with None); `note`
-    hears of each frame and what the hook made of it."""
-
-    def __init__(
-        self,
-        bus: can.BusABC,
-        hook: Callable[[can.Message], can.Message | None],
-        note: Callable[[can.Message, can.Message | None], None],
-    ) -> None:
-        self._bus = bus
-        self._hook = hook
-        self._note = note
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        while True:
-            msg = self._bus.recv(timeout)
-            if msg is None:
-                return None
-            out = self._hook(msg)
-            self._note(msg, out)
-            if out is not None:
-                return out
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._bus, name)
 
 
 # -- three node processes -------------------------------------------------------------------------
@@ -320,6 +264,7 @@ def run_processes(
     node_args: dict[str, list[str]] | None = None,
     run_id: int | None = None,
     listen_s: float = LISTEN_S,
+    faults: Sequence[FaultSpec] = (),
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
@@ -328,7 +273,8 @@ def run_processes(
     (`_supervise`, `_report_failure`: partial metrics.json, `RunError` naming the node); so does
     a follower that ends before the plant, and Ctrl-C. No child outlives this function.
     `run_id` is HIL_Tick's (drawn if None), given to every node. `node_args` adds arguments to
-    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``).
+    a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``). `faults` (after the
+    scenario's) are given to every node (`hil.faults.process.ProcessFaults`).
     """
     require_shared_bus(spec, "a run of three node processes")
     protocol = Protocol()
@@ -339,35 +285,38 @@ def run_processes(
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
+    plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
+    write_specs(run_dir, plan.specs)
+    injected = ProcessFaults(plan, faults, nodes_dir)
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(provenance.recording(run_dir, kind="processes", clock=clock, bus=spec))
-        bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
-        recorder = stack.enter_context(
-            RunRecorder(bus, run_dir / "bus.log", protocol, lockstep=clock == "lockstep")
-        )
-        stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
+        recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock)
         stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
             # clock, waits for its start file, written once every node listens.
             go = nodes_dir / "plant.start"
             go.unlink(missing_ok=True)
+            args = injected.args(ROLES_START_ORDER, node_args or {})
             commands = _node_commands(
-                scenario_ref, overrides, spec, nodes_dir, clock, seed, run_id, node_args or {}
+                scenario_ref, overrides, spec, nodes_dir, clock, seed, run_id, args
             )
+            commands.update(injected.standby(commands))
             for role, cmd in commands.items():
                 children[role] = _start_child(stack, cmd, nodes_dir / role, env)
-            for role in ROLES_START_ORDER:
+            for role in commands:
                 _wait_ready(
                     role, children[role], nodes_dir / f"{role}.ready", start_timeout_s, nodes_dir
                 )
             go.write_text("")
             start = time.monotonic()
-            failure = _supervise(children, recorder, total_steps, out, nodes_dir)
+            failure = _supervise(
+                children, recorder, total_steps, out, nodes_dir, injected.may_end()
+            )
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
             if failure is None:
@@ -379,6 +328,31 @@ def run_processes(
         raise _report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
     return RunResult(run_dir, recorder.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
+
+
+def _recorder(
+    stack: ExitStack,
+    spec: BusSpec,
+    out: TextIO | None,
+    injected: ProcessFaults,
+    run_dir: Path,
+    protocol: Protocol,
+    clock: str,
+) -> RunRecorder:
+    """The run's recorder, its statistics and the faults' record written at the end."""
+    bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out, injected)))
+    recorder = stack.enter_context(
+        RunRecorder(
+            bus,
+            run_dir / "bus.log",
+            protocol,
+            lockstep=clock == "lockstep",
+            absent=injected.absent if injected.plan else None,
+        )
+    )
+    stack.callback(injected.write, run_dir)
+    stack.callback(_write_recorder_stats, run_dir / "nodes", bus, recorder)
+    return recorder
 
 
 def _node_commands(
@@ -435,13 +409,17 @@ def _start_child(
     return subprocess.Popen(cmd, stdout=console, stderr=subprocess.STDOUT, env=env)
 
 
-def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:
+def _recorder_bus(spec: BusSpec, out: TextIO | None, injected: ProcessFaults) -> GuardedBus:
     """The recorder's bus: survives any traffic (`hil.rxguard`), logs error frames too."""
 
     def say(text: str) -> None:
         if out is not None:
             print(f"\nrecorder: {text}", file=out, flush=True)
 
+    if injected.plan.of(ATTACK):  # frames from outside: on the wire, so in the log
+        return injected.recorder_bus(
+            open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec), say=say
+        )
     return GuardedBus(
         open_bus(spec),
         name=spec.describe(),
@@ -509,6 +487,7 @@ def _supervise(
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,
+    may_end: set[str] = frozenset(),  # type: ignore[assignment]
 ) -> _Failure | None:
     """Wait for the end of the run; return the first node that failed (None: every node
     ended well). A failed plant ends the run at once; after a failed follower the run goes on
@@ -535,9 +514,9 @@ def _supervise(
                 f"  t = {max(progress.step, 0) * STEP_S:6.2f} s: {failure.role.upper()} failed"
             )
             return failure
-        if all(child.poll() == 0 for child in children.values()):
+        if all(c.poll() == 0 for r, c in children.items() if r not in may_end):
             break
-        early = [r for r, c in children.items() if r != "plant" and c.poll() == 0]
+        early = [r for r, c in children.items() if r not in ("plant", *may_end) and c.poll() == 0]
         if early and children["plant"].poll() is None:  # only the plant ends a run
             early_at = early_at or time.monotonic()
             if time.monotonic() - early_at > FOLLOWER_GRACE_S:

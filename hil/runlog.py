@@ -23,7 +23,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
@@ -61,10 +61,14 @@ class RunRecorder:
         *,
         lockstep: bool,
         channel_label: str = "can0",
+        absent: Callable[[int], frozenset[str]] | None = None,
     ) -> None:
+        """`absent`: the messages a fault keeps off the wire at a step (`hil.faults`): a step
+        is complete without them."""
         self.bus = bus
         self.path = Path(path)
         self.lockstep = lockstep
+        self.absent = absent
         self.schedule = StepSchedule(protocol)
         self.tracker = StepTracker(self.schedule)
         self._sender = Sender(protocol)
@@ -150,7 +154,10 @@ class RunRecorder:
     def _hold(self, step: int, name: str) -> None:
         held = self._held.setdefault(step, set())
         held.add(name)
-        if held >= self.schedule.expected(step):
+        expected = self.schedule.expected(step)
+        if self.absent is not None:
+            expected = expected - self.absent(step)
+        if held >= expected:
             del self._held[step]
             for old in [k for k in self._held if k < step - 1]:
                 del self._held[old]  # a step that never completed: the log audit reports it

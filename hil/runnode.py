@@ -8,13 +8,16 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus
+from hil.faults.install import NodeFaults
+from hil.faults.plan import FaultPlan
+from hil.faults.spec import FaultSpec
 from hil.node import Node
 from hil.protocol import Protocol
 from hil.rxguard import GuardedBus
@@ -43,6 +46,9 @@ def run_node(
     die_at_step: int | None = None,
     run_id: int | None = None,
     log_ack: bool = False,
+    faults: Sequence[FaultSpec] = (),
+    fault_instance: int = 0,
+    faults_path: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Run node `role` until the scenario ends (plant) or the plant says it has (followers).
 
@@ -51,8 +57,9 @@ def run_node(
     at most `idle_timeout_s`). `die_at_step` (a test hook): the node stops sending once it
     reaches that step and raises `NodeDied`, as a crashing node; its statistics are written
     all the same (as on any exception and on SIGTERM).
-    `log_ack`: a lockstep plant also waits for the recorder's
-    HIL_LogAck of each step (`hil.runlog`).
+    `log_ack`: a lockstep plant also waits for the recorder's HIL_LogAck of each step.
+    `faults` (after the scenario's) act on this node (`hil.faults`), events to `faults_path`;
+    `fault_instance` 1: a restarted node's fresh instance. A killed node ends without error.
     """
     protocol = Protocol()
     print(f"{role.upper()}: protocol {protocol.version}", file=sys.stderr, flush=True)
@@ -63,11 +70,15 @@ def run_node(
     def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
         stop["flag"] = True
 
-    bus = GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec))
+    bus, injected = _node_bus(role, spec, scenario, seed, clock, faults, fault_instance)
+    if injected is not None:
+        adapter = injected.wrap_adapter(adapter)
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
         node = Node(adapter, bus, protocol, clock, run_id=run_id)
         node.wait_log_ack = log_ack
+        if injected is not None:
+            injected.attach(node)
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()
@@ -78,7 +89,9 @@ def run_node(
             return die_at_step is not None and node.step_index >= die_at_step
 
         def should_stop() -> bool:
-            return stop["flag"] or (exit_with_parent and os.getppid() != parent) or dying()
+            parent_gone = exit_with_parent and os.getppid() != parent
+            killed = injected is not None and injected.dead
+            return stop["flag"] or parent_gone or dying() or killed
 
         if start_path:
             _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
@@ -87,12 +100,36 @@ def run_node(
                 node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
             if dying() and not stop["flag"]:
                 raise NodeDied(f"died at step {node.step_index} (--die-at-step, a test hook)")
+            if injected is not None and injected.dead:
+                print(f"{role.upper()}: killed by fault at step {node.step_index}", file=sys.stderr)
         finally:
             summary = node.write_stats(stats_path) if stats_path else node.summary()
+            if injected is not None and faults_path:
+                injected.log.write(Path(faults_path))
     finally:
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
     return summary
+
+
+def _node_bus(
+    role: str,
+    spec: BusSpec,
+    scenario: Scenario,
+    seed: int | None,
+    clock: str,
+    faults: Sequence[FaultSpec],
+    instance: int,
+) -> tuple[Any, NodeFaults | None]:
+    """The node's guarded bus, with its faults (`hil.faults.install`) when there are any."""
+    plan = FaultPlan((*scenario.faults, *faults), scenario.run.seed if seed is None else seed)
+    if not plan:
+        return GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec)), None
+    injected = NodeFaults(
+        role, plan, open_bus(spec), clock=clock, name=spec.describe(),
+        reopen=lambda: open_bus(spec), instance=instance,
+    )  # fmt: skip
+    return injected.port, injected
 
 
 def _wait_for_start(path: Path, should_stop: Callable[[], bool], timeout_s: float) -> None:

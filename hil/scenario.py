@@ -28,6 +28,7 @@ from typing import Any
 from firmware_sim._checks import require_count, require_ranges, with_ranges
 from firmware_sim.ecu import EcuParams
 from firmware_sim.tcu.params import TcuParams
+from hil.faults.spec import FaultError, FaultSpec, fault_from_table
 from hil.plant.openloop import OpenLoopParams
 from hil.plant.params import (
     ActuatorParams,
@@ -67,7 +68,7 @@ class RunParams:
         require_count("RunParams.seed", self.seed, 0)
 
 
-_TOP_LEVEL_KEYS = ("description",)
+_TOP_LEVEL_KEYS = ("description", "faults")
 
 
 @dataclass(frozen=True)
@@ -91,6 +92,8 @@ class Scenario:
     overrides: tuple[str, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict)
     """Sections registered beyond the typed ones (`register_section`)."""
+    faults: tuple[FaultSpec, ...] = ()
+    """The file's ``[[faults]]`` tables (`hil.faults`), in order."""
 
     def __post_init__(self) -> None:
         self.plant_params()  # the plant's sections fit together (the clutch within the stroke)
@@ -119,6 +122,7 @@ class Scenario:
         out: dict[str, Any] = {"name": self.name, "description": self.description}
         for name in list(_TYPED_SECTIONS) + list(self.extra):
             out[name] = _to_plain(dataclasses.asdict(self.section(name)))
+        out["faults"] = [f.text for f in self.faults]
         return out
 
 
@@ -302,8 +306,22 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     return parts[0], ".".join(parts[1:]), value
 
 
-def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
-    """(description, the tables by section) of a scenario file."""
+def _read_faults(data: dict[str, Any], source: str) -> tuple[FaultSpec, ...]:
+    """The ``[[faults]]`` array of a scenario file, each table checked (`hil.faults`)."""
+    tables = data.pop("faults", [])
+    if not isinstance(tables, list):
+        raise ScenarioError(f"{source}: 'faults' must be an array of tables [[faults]]")
+    try:
+        return tuple(
+            fault_from_table(t, f"{source}: [[faults]] #{i + 1}") for i, t in enumerate(tables)
+        )
+    except FaultError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]], tuple[FaultSpec, ...]]:
+    """(description, the tables by section) of a scenario file (its ``faults`` array goes to
+    `_read_faults` first)."""
     source = str(path)
     try:
         with path.open("rb") as fh:
@@ -317,6 +335,7 @@ def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
         ) from None
     except OSError as exc:
         raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    faults = _read_faults(data, source)
     description = data.pop("description", "")
     if not isinstance(description, str):
         raise ScenarioError(f"{source}: 'description' must be a string")
@@ -329,7 +348,7 @@ def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]]]:
         if not isinstance(value, dict):
             raise ScenarioError(f"{source}: '{key}' must be a table [{key}]")
         raw[key] = value
-    return description, raw
+    return description, raw, faults
 
 
 def _apply_overrides(
@@ -365,7 +384,7 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
         raise ScenarioError(f"overrides={overrides!r}: pass a sequence of 'section.key=value'")
     path = _resolve(name_or_path)
     source = str(path)
-    description, raw = _read_file(path)
+    description, raw, faults = _read_file(path)
     origins = _apply_overrides(raw, overrides, source)
     built = {
         name: _build_section(name, raw.get(name, {}), source, origins.get(name, {}))
@@ -380,6 +399,7 @@ def load_scenario(name_or_path: str | Path, overrides: Sequence[str] = ()) -> Sc
             path=path,
             overrides=tuple(overrides),
             extra=extra,
+            faults=faults,
             **typed,
         )
     except ValueError as exc:  # the sections do not fit together

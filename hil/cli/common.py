@@ -103,6 +103,30 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def fault(text: str) -> Any:
+    """An argparse ``type`` for ``--fault KIND:key=value,...`` (`hil.faults.parse_fault`)."""
+    from hil.faults import FaultError, parse_fault  # only when a fault is given
+
+    try:
+        return parse_fault(text)
+    except FaultError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_fault_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--fault",
+        dest="faults",
+        action="append",
+        type=fault,
+        default=[],
+        metavar="KIND:KEY=VALUE,...",
+        help="inject a fault (repeatable), e.g. drop:target=tcu,rate=0.2 or "
+        "blackout:message=ECU_EngineStatus,start_s=1,duration_s=1; kinds and keys: README, "
+        "'Faults'; after the scenario's [[faults]]",
+    )
+
+
 def add_out_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--out", default=None, metavar="DIR", help="run folder (default: a new folder under runs/)"

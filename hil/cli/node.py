@@ -8,6 +8,7 @@ import sys
 from hil.cli.common import (
     EXIT_OK,
     add_bus_arguments,
+    add_fault_argument,
     add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
@@ -50,6 +51,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="store_true",
         help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
     )
+    add_fault_argument(p)
+    p.add_argument("--faults-file", default=None, help="write the faults' events here (JSON lines)")
+    p.add_argument("--fault-instance", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument(
         "--idle-timeout",
         type=number_in(0.1, 86_400.0),
@@ -99,4 +103,7 @@ def _run(args: argparse.Namespace, scenario, spec, run_node) -> dict:  # noqa: A
         die_at_step=args.die_at_step,
         run_id=args.run_id,
         log_ack=args.log_ack,
+        faults=args.faults,
+        fault_instance=args.fault_instance,
+        faults_path=args.faults_file,
     )

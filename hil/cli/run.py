@@ -9,6 +9,7 @@ from hil.cli.common import (
     EXIT_OK,
     EXIT_PROBLEMS,
     add_bus_arguments,
+    add_fault_argument,
     add_out_argument,
     add_run_id_argument,
     add_scenario_arguments,
@@ -43,6 +44,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="listen S seconds before starting and refuse a bus that carries another rig's "
         "traffic (default hil.isolation.LISTEN_S, 0.3 s; 0: do not listen)",
     )
+    add_fault_argument(p)
     add_out_argument(p)
     return p
 
@@ -68,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             run_id=args.run_id,
             listen_s=LISTEN_S if args.listen is None else args.listen,
+            faults=args.faults,
         )
     except RunError as exc:
         print(f"hil run: error: {exc}", file=sys.stderr)

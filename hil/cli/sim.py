@@ -7,6 +7,7 @@ import sys
 
 from hil.cli.common import (
     EXIT_OK,
+    add_fault_argument,
     add_out_argument,
     add_run_id_argument,
     add_scenario_arguments,
@@ -28,6 +29,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_scenario_arguments(p)
     add_run_id_argument(p)
+    add_fault_argument(p)
     add_out_argument(p)
     return p
 
@@ -46,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
         folder,
         seed=args.seed,
         run_id=args.run_id,
+        faults=args.faults,
         progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
     )
     line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")

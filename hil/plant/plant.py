@@ -188,6 +188,15 @@ class Plant:
 
     # ------------------------------------------------------------------ time and state
     @property
+    def actuator(self) -> ActuatorLag:
+        """The throwout actuator's model (a fault injection may put a faulty one in its place)."""
+        return self._actuator
+
+    @actuator.setter
+    def actuator(self, model: ActuatorLag) -> None:
+        self._actuator = model
+
+    @property
     def time_s(self) -> float:
         return self._n_steps * self.params.step_s
 

@@ -23,6 +23,11 @@ class Sender:
     def __init__(self, protocol: Protocol) -> None:
         self.protocol = protocol
         self._counters: dict[str, int] = {}
+        self.fault_hook: Any = None
+        """Sender-side fault injection (`hil.faults.sender.SenderFaults`), None without faults:
+        ``before_encode(codec, values, counter) -> (values, counter)`` sees the values and the
+        alive counter, ``after_e2e(codec, data) -> data`` the protected bytes (before any
+        authentication is added: a faulted frame is still authentic)."""
 
     def message(
         self,
@@ -42,10 +47,15 @@ class Sender:
             codec = self.protocol.codec_of(message)
             values = codec.field_values(message)
         spec = codec.spec
-        counter = self._counters.get(spec.name, 0)
+        counter = next_counter = self._counters.get(spec.name, 0)
+        hook = self.fault_hook
+        if hook is not None:
+            values, counter = hook.before_encode(codec, values, counter)
         data = codec.encode(values, counter, saturate)
+        if hook is not None:
+            data = hook.after_e2e(codec, data)
         if spec.e2e_data_id is not None:
-            self._counters[spec.name] = (counter + 1) % COUNTER_MODULO
+            self._counters[spec.name] = (next_counter + 1) % COUNTER_MODULO
         return can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
 
 

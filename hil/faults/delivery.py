@@ -1,0 +1,239 @@
+"""Faults on delivery to one node: its bus port (`FaultPort`, a `hil.rxguard.GuardedBus`).
+
+Every frame on its way to the node passes the port's faults: ``drop`` (random loss at `rate`,
+seeded: the same frames in ``hil sim`` and lockstep), ``delay`` (held back `delay_s`; in
+lockstep and ``hil sim`` whole steps, at least one: a frame of step k reaches the node after
+the tick of step k + d); attacks from outside (`hil.faults.attack`) enter here too, after each
+tick, and a node that is down (`hil.faults.process`) gets nothing. Time is the step a frame
+belongs to (the plant's frames precede the tick of their step, the others follow it), from the
+ticks that pass the port, or the node's own step (the plant, which sends the ticks); in
+realtime it is the node's wall time. A frame withheld from a node it waits for is said to the
+node (`withheld`), so a lockstep step is not held up by a frame that cannot come.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from hil.faults.plan import FaultPlan
+from hil.faults.record import FaultLog
+from hil.faults.spec import FaultSpec
+from hil.inbox import STEP_S
+from hil.protocol import FrameError, Protocol
+from hil.rxguard import GuardedBus, RxError
+
+TICK = "HIL_Tick"
+
+
+class PortClock:
+    """The step a received frame belongs to, from the ticks seen (lockstep followers, the
+    recorder), the node's own step (`own_step`: the plant) or wall time (`wall`: realtime)."""
+
+    def __init__(
+        self,
+        protocol: Protocol,
+        own_step: Callable[[], int] | None = None,
+        wall: Callable[[], float] | None = None,
+    ) -> None:
+        self.protocol = protocol
+        self.tick_id = protocol.spec(TICK).frame_id
+        self.master_ids = {protocol.spec(n).frame_id for n in protocol.sent_by("PLANT")}
+        self.own_step = own_step
+        self.wall = wall
+        self.last_tick = -1
+
+    def observe(self, msg: can.Message) -> bool:
+        """Follow the ticks; True for a tick of a new step."""
+        if msg.arbitration_id != self.tick_id or msg.is_error_frame:
+            return False
+        try:
+            tick = self.protocol.decode(msg.arbitration_id, msg.data).message
+        except FrameError:
+            return False
+        if tick.run_state != 0 or tick.step_index == self.last_tick:
+            return False
+        self.last_tick = tick.step_index
+        return True
+
+    def step_of(self, msg: can.Message | None) -> int:
+        if self.wall is not None:
+            return int(self.wall() / STEP_S + 1e-9)
+        if self.own_step is not None:
+            return self.own_step()
+        if (
+            msg is not None
+            and msg.arbitration_id in self.master_ids
+            and msg.arbitration_id != self.tick_id
+        ):
+            return self.last_tick + 1
+        return max(self.last_tick, 0)
+
+    def time_of(self, msg: can.Message | None) -> float:
+        if self.wall is not None:
+            return self.wall()
+        return self.step_of(msg) * STEP_S
+
+    @property
+    def now_step(self) -> int:
+        return self.step_of(None)
+
+
+class FaultPort(GuardedBus):
+    """A node's guarded bus with its delivery faults (see the module docstring)."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        role: str,
+        plan: FaultPlan,
+        clock: PortClock,
+        log: FaultLog,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(bus, **kwargs)
+        self.role = role
+        self.plan = plan
+        self.port_clock = clock
+        self.fault_log = log
+        self.protocol = plan.protocol
+        self.withheld: Callable[[str], None] = lambda name: None
+        """Told of every input frame kept from the node (the node does not wait for it)."""
+        self.attacks: Any = None
+        """`hil.faults.attack.Attackers` of the run (frames from outside), or None."""
+        inputs = set(self.protocol.received_by(role.upper())) - {TICK, "HIL_LogAck"}
+        self._inputs = {self.protocol.spec(n).frame_id: n for n in inputs}
+        self._faults: list[tuple[FaultSpec, random.Random]] = [
+            (s, random.Random(s.seed_for(plan.run_seed))) for s in plan.delivery_for(role)
+        ]
+        self._blackouts = [s for s in plan.of(("blackout",)) if plan.sender_of(s) == role]
+        self._own = {self.protocol.spec(n).frame_id: n for n in self.protocol.sent_by(role.upper())}
+        self._ready: deque[can.Message] = deque()
+        self._step_seen = -1
+        self._delayed: deque[tuple[float, can.Message]] = deque()
+        down = plan.down(role)
+        self.down = down
+        self.dormant_until = 0
+        """A restarted node's fresh instance: frames of earlier steps are not for it."""
+        self.dead = False
+        self._up_said = False
+        """Set once the node is down (killed): it receives nothing more."""
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        while True:
+            clock = self.port_clock
+            if clock.own_step is not None and clock.own_step() != self._step_seen:
+                self._step_seen = clock.own_step()  # the plant: its new step has begun
+                self._after_tick(self._step_seen)
+            self._release()
+            if self._ready:
+                return self._ready.popleft()
+            msg = super().recv(self._wait(timeout))
+            if msg is None:
+                self._release()
+                return self._ready.popleft() if self._ready else None
+            new_step = self.port_clock.observe(msg)
+            if self._down_at(msg):
+                continue
+            out = self._deliver(msg)
+            if new_step and clock.own_step is None:
+                self._after_tick(clock.last_tick)
+            if out is not None:
+                return out
+            timeout = 0.0 if timeout is not None and timeout <= 0.0 else timeout
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """A blacked-out message does not reach the wire (the sender's counter went on)."""
+        if self._blackouts:
+            name = self._own.get(msg.arbitration_id)
+            if name is not None:
+                clock = self.port_clock
+                step = (
+                    clock.step_of(None) if clock.own_step is not None else max(clock.last_tick, 0)
+                )
+                t = clock.wall() if clock.wall is not None else step * STEP_S
+                for spec in self._blackouts:
+                    if spec.message == name and spec.active(t):
+                        self.fault_log.add(spec, step, t, msg, gap=name)
+                        return
+        super().send(msg, timeout)
+
+    def _wait(self, timeout: float | None) -> float | None:
+        """Realtime: wake up for the next delayed frame."""
+        if not self._delayed or self.port_clock.wall is None:
+            return timeout
+        until = max(0.0, self._delayed[0][0] - self.port_clock.wall())
+        return until if timeout is None else min(timeout, until)
+
+    def _down_at(self, msg: can.Message) -> bool:
+        step = self.port_clock.step_of(msg)
+        if step < self.dormant_until:
+            return True
+        if self.dormant_until and not self._up_said:
+            self._up_said = True
+            self._note_process(step, "started again (a fresh instance)")
+        if self.dead:
+            return True
+        if self.down is not None and self.dormant_until == 0 and step >= self.down[0]:
+            self.dead = True
+            self._note_process(step, "down")
+            return True
+        return False
+
+    def _note_process(self, step: int, what: str) -> None:
+        for spec in self.plan.of(("kill", "restart")):
+            if spec.node == self.role:
+                self.fault_log.add(spec, step, step * STEP_S, None, event=what)
+
+    def _deliver(self, msg: can.Message) -> can.Message | None:
+        name = self._inputs.get(msg.arbitration_id)
+        if name is None or not self._faults or msg.is_error_frame:
+            return msg
+        t = self.port_clock.time_of(msg)
+        for spec, rng in self._faults:
+            if spec.message is not None and spec.message != name:
+                continue
+            if not spec.active(t):
+                continue
+            step = self.port_clock.step_of(msg)
+            if spec.kind == "drop":
+                if rng.random() < float(spec.rate):
+                    self.fault_log.add(spec, step, t, msg)
+                    self.withheld(name)
+                    return None
+            elif spec.kind == "delay":
+                self._delayed.append((self._due(msg, spec), msg))
+                self.fault_log.add(spec, step, t, msg)
+                self.withheld(name)
+                return None
+        return msg
+
+    def _due(self, msg: can.Message, spec: FaultSpec) -> float:
+        delay = float(spec.delay_s)
+        if self.port_clock.wall is not None:
+            return self.port_clock.wall() + delay
+        return self.port_clock.step_of(msg) + max(1, round(delay / STEP_S))
+
+    def _release(self) -> None:
+        if not self._delayed:
+            return
+        clock = self.port_clock
+        now = clock.wall() if clock.wall is not None else clock.now_step
+        while self._delayed and self._delayed[0][0] <= now + 1e-9:
+            self._ready.append(self._delayed.popleft()[1])
+
+    def _after_tick(self, step: int) -> None:
+        """After the tick of a new step: the delayed frames due, then the attackers' frames."""
+        self._release()
+        if self.attacks is None:
+            return
+        for frame in self.attacks.frames(step):
+            if frame.is_error_frame:
+                self._count(RxError.ERROR_FRAME, f"injected at step {step}")
+                if not self.pass_error_frames:
+                    continue
+            self._ready.append(frame)

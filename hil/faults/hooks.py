@@ -1,0 +1,74 @@
+"""The Python fault hooks of `hil.run.simulate` (tests): a hook per role sees every frame on its
+way to that node and returns it, a new frame, or None (lost); `FaultRecord` keeps what they did
+in the run's fault record (``faults.jsonl``, `hil.faults.record`)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from hil.faults.record import frame_dict
+from hil.inbox import STEP_S
+from hil.protocol import Protocol
+
+
+class FaultRecord:
+    """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
+    step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
+
+    def __init__(self, protocol: Protocol, clock: Any) -> None:
+        self._protocol = protocol
+        self._clock = clock
+        self.records: list[dict[str, Any]] = []
+
+    def noter(self, role: str) -> Callable[[can.Message, can.Message | None], None]:
+        def note(msg: can.Message, out: can.Message | None) -> None:
+            if out is msg:
+                return
+            spec = self._protocol.spec_by_id(msg.arbitration_id)
+            self.records.append(
+                {
+                    "t_s": round(self._clock.step * STEP_S, 6),
+                    "step": self._clock.step,
+                    "kind": "hook",
+                    "target": role,
+                    "node": role,
+                    "frame": frame_dict(msg),
+                    "id": msg.arbitration_id,
+                    "message": spec.name if spec else None,
+                    "action": "dropped" if out is None else "replaced",
+                }
+                | ({"gap": spec.name} if role == "recorder" and out is None and spec else {})
+            )
+
+        return note
+
+
+class HookedBus:
+    """A bus whose received frames pass through a hook (replace, or drop with None); `note`
+    hears of each frame and what the hook made of it."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        hook: Callable[[can.Message], can.Message | None],
+        note: Callable[[can.Message, can.Message | None], None],
+    ) -> None:
+        self._bus = bus
+        self._hook = hook
+        self._note = note
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        while True:
+            msg = self._bus.recv(timeout)
+            if msg is None:
+                return None
+            out = self._hook(msg)
+            self._note(msg, out)
+            if out is not None:
+                return out
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._bus, name)

@@ -1,0 +1,82 @@
+"""Faults put in place on one node (`install`): its port, its sender hook, its plant faults.
+
+The same code runs in ``hil sim`` (one process, the in-process bus) and in each process of
+``hil run`` / ``hil node``, so a fault has the same effect in both: the frames a port sees and
+the steps a node takes are the same, and every random draw is seeded per fault.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from hil.faults.attack import Attackers
+from hil.faults.delivery import FaultPort, PortClock
+from hil.faults.plan import PLANT, FaultPlan
+from hil.faults.plant import FaultyPlant
+from hil.faults.record import FaultLog
+from hil.faults.sender import SenderFaults
+from hil.inbox import STEP_S
+
+
+class NodeFaults:
+    """The faults of node `role`: `port` (its bus), `log`; `attach` binds them to the node."""
+
+    def __init__(
+        self,
+        role: str,
+        plan: FaultPlan,
+        bus: can.BusABC,
+        *,
+        clock: str,
+        name: str,
+        reopen: Callable[[], can.BusABC] | None = None,
+        instance: int = 0,
+        **guard: Any,
+    ) -> None:
+        self.role = role
+        self.plan = plan
+        self.clock = clock
+        self.log = FaultLog(role)
+        self._node: Any = None
+        own_step = (lambda: self._node.step_index) if role == "plant" else None
+        wall = (lambda: self._node._now_s()) if clock == "realtime" else None
+        self.port_clock = PortClock(plan.protocol, own_step=own_step, wall=wall)
+        self.port = FaultPort(
+            bus, role, plan, self.port_clock, self.log, name=name, reopen=reopen, **guard
+        )
+        self.port.attacks = (
+            Attackers.of(plan, self.log) if role != "plant" or plan.of(("spoof",)) else None
+        )
+        down = plan.down(role)
+        if instance > 0 and down is not None:
+            self.port.dormant_until = int(down[1])
+
+    def wrap_adapter(self, adapter: Any) -> Any:
+        specs = self.plan.of(PLANT)
+        return FaultyPlant(adapter, specs, self.log) if self.role == "plant" and specs else adapter
+
+    def attach(self, node: Any) -> None:
+        """Bind to the node: it is told of withheld frames, waits for no absent one, and its
+        sender gets the sender-side faults."""
+        self._node = node
+        self.port.withheld = node.withheld
+        if self.clock == "lockstep":
+            node.absent = lambda step: self.plan.absent(self.role, step)
+        specs = self.plan.sender_for(self.role)
+        if specs:
+            node.sender.fault_hook = SenderFaults(specs, self.plan, self._now_s, self.log)
+
+    def _now_s(self) -> float:
+        node = self._node
+        if self.clock == "realtime":
+            return node._now_s()
+        if self.role == "plant":
+            return node.step_index * STEP_S
+        return max(self.port_clock.last_tick, 0) * STEP_S
+
+    @property
+    def dead(self) -> bool:
+        return self.port.dead

@@ -1,0 +1,131 @@
+"""What each fault of a run did and how the TCU reacted (metrics.json ``faults``), and the gaps
+the faults made in the log on purpose (`injected_gaps`, the log audit's
+``injected_gap_steps``), both from the run folder: ``faults.json`` (the faults),
+``faults.jsonl`` (their events) and the bus log (the TCU's state, TCU_ClutchCmd.TcuState, and
+its fault code, TCU_Diag.FaultCode).
+
+A fault's reaction: the first TCU state of `REACTION_STATES` entered at or after the fault's
+start (``tcu_state``; null: none), its latency in 10 ms cycles from the start
+(``latency_cycles``), whether the TCU left that state again before the end of the run
+(``recovered``) and when, counted from the end of the fault's window (``recovery_s``; from the
+entry for a fault that lasts to the end of the run). ``fault_code`` is TCU_Diag's at the entry.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from firmware_sim.values import FaultCode, TcuState
+from hil.faults.plan import FaultPlan
+from hil.faults.record import FILE, SPECS_FILE, read_events
+from hil.faults.spec import FaultSpec
+from hil.inbox import STEP_S
+from hil.protocol import Protocol
+
+REACTION_STATES = (TcuState.FAULT,)
+"""The TCU's reaction to a fault it detects: FAULT (torque request released, clutch to safe)."""
+
+
+def run_faults(run_dir: Path) -> list[FaultSpec]:
+    """The faults of a run folder (``faults.json``; none for a folder without it)."""
+    path = run_dir / SPECS_FILE
+    if not path.is_file():
+        return []
+    out = []
+    for item in json.loads(path.read_text()):
+        fields = {k: v for k, v in item.items() if k != "fault"}
+        out.append(FaultSpec(**fields))
+    return out
+
+
+def _run_steps(run_dir: Path) -> int:
+    try:
+        data = json.loads((run_dir / "scenario.json").read_text())
+        return int(round(float(data["run"]["duration_s"]) / STEP_S))
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+
+
+def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple[int, str]]:
+    """(step, message) of every frame the run's faults kept from the log (or spoiled) on
+    purpose: the events with a ``gap`` and what the faults keep off the wire by design (a
+    blackout, a lost sensor, a node that is down)."""
+    gaps = {(int(e["step"]), str(e["gap"])) for e in read_events(run_dir / FILE) if e.get("gap")}
+    specs = run_faults(run_dir)
+    if specs:
+        plan = FaultPlan(specs, 0, protocol or Protocol())
+        for k in range(_run_steps(run_dir) + 1):
+            gaps.update((k, name) for name in plan.absent("recorder", k))
+    return sorted(gaps)
+
+
+def fault_reactions(
+    run_dir: Path, series: dict[str, dict[str, np.ndarray]]
+) -> list[dict[str, Any]]:
+    """metrics.json ``faults``: each fault with its events and the TCU's reaction."""
+    events = read_events(run_dir / FILE)
+    counts: dict[str, int] = {}
+    for e in events:
+        counts[e.get("fault", "")] = counts.get(e.get("fault", ""), 0) + 1
+    cmd = series.get("TCU_ClutchCmd", {})
+    diag = series.get("TCU_Diag", {})
+    out = []
+    for spec in run_faults(run_dir):
+        out.append(
+            {
+                "fault": spec.text,
+                "kind": spec.kind,
+                "target": spec.where,
+                "start_s": spec.start_s,
+                "duration_s": spec.duration_s,
+                "events": counts.get(spec.text, 0),
+                "reaction": reaction(spec, cmd, diag),
+            }
+        )
+    return out
+
+
+def reaction(
+    spec: FaultSpec, cmd: dict[str, np.ndarray], diag: dict[str, np.ndarray]
+) -> dict[str, Any]:
+    none = {
+        "tcu_state": None,
+        "latency_cycles": None,
+        "recovered": None,
+        "recovery_s": None,
+        "fault_code": None,
+    }
+    if not cmd or not len(cmd.get("t_s", ())):
+        return none
+    t, state = cmd["t_s"], cmd["TcuState"]
+    after = t >= spec.start_s - 1e-9
+    hit = np.flatnonzero(after & np.isin(state, [int(s) for s in REACTION_STATES]))
+    if not hit.size:
+        return none
+    i = int(hit[0])
+    entered = int(state[i])
+    t_enter = float(t[i])
+    left = np.flatnonzero((t > t_enter) & (state != entered))
+    recovered = bool(left.size)
+    recovery_s = None
+    if recovered:
+        t_leave = float(t[int(left[0])])
+        base = t_enter if math.isinf(spec.end_s) else max(spec.end_s, t_enter)
+        recovery_s = round(max(0.0, t_leave - base), 6)
+    code = None
+    if diag and len(diag.get("t_s", ())):
+        at = np.flatnonzero(diag["t_s"] >= t_enter - 1e-9)
+        if at.size:
+            code = FaultCode(int(diag["FaultCode"][int(at[0])])).name
+    return {
+        "tcu_state": TcuState(entered).name,
+        "latency_cycles": int(round((t_enter - spec.start_s) / STEP_S)),
+        "recovered": recovered,
+        "recovery_s": recovery_s,
+        "fault_code": code,
+    }
