@@ -190,6 +190,7 @@ class Node:
         decoded = self.receiver.accept(msg)
         if decoded is None:
             if msg.arbitration_id != self._tick_id or not self._tick_sequence_lost():
+                self._rejected(msg)
                 return None
             decoded = self.receiver.accept(msg)  # the ticks' counter sequence starts again
             if decoded is None:
@@ -210,6 +211,14 @@ class Node:
             self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
+
+    def _rejected(self, msg: can.Message) -> None:
+        """An awaited input of this step came but was rejected: a lockstep node does not wait
+        for it any longer (it is not coming: the same as ``hil sim``, which cannot wait)."""
+        if self._waiting or getattr(self, "_replies", None):
+            spec = self.protocol.spec_by_id(msg.arbitration_id)
+            if spec is not None and self.receiver.last_error is not None:
+                self.withheld(spec.name)
 
     def withheld(self, name: str) -> None:
         """A fault kept this step's `name` from the node (`hil.faults.delivery`): no wait for it."""

@@ -112,9 +112,11 @@ class FaultPort(GuardedBus):
         ]
         self._blackouts = [s for s in plan.of(("blackout",)) if plan.sender_of(s) == role]
         self._own = {self.protocol.spec(n).frame_id: n for n in self.protocol.sent_by(role.upper())}
+        self._own_ids = frozenset(self._own)
         self._ready: deque[can.Message] = deque()
         self._step_seen = -1
-        self._delayed: deque[tuple[float, can.Message]] = deque()
+        self._delayed: deque[tuple[float, can.Message]] = deque()  # realtime
+        self._held: dict[str, deque[tuple[float, can.Message]]] = {}  # lockstep
         down = plan.down(role)
         self.down = down
         self.dormant_until = 0
@@ -193,6 +195,8 @@ class FaultPort(GuardedBus):
         name = self._inputs.get(msg.arbitration_id)
         if name is None or not self._faults or msg.is_error_frame:
             return msg
+        if msg.arbitration_id in self._own_ids:
+            return msg  # an echo (or an intruder): the node judges it
         t = self.port_clock.time_of(msg)
         for spec, rng in self._faults:
             if spec.message is not None and spec.message != name:
@@ -206,11 +210,44 @@ class FaultPort(GuardedBus):
                     self.withheld(name)
                     return None
             elif spec.kind == "delay":
-                self._delayed.append((self._due(msg, spec), msg))
                 self.fault_log.add(spec, step, t, msg)
-                self.withheld(name)
-                return None
+                return self._delay(name, msg, spec)
+        return self._flush(name, msg)
+
+    def _delay(self, name: str, msg: can.Message, spec: FaultSpec) -> can.Message | None:
+        """Hold `msg` back. Lockstep: a delay line per message, each frame of it that arrives
+        lets out the frames now due (a node sees the frame of step k - d where it would see
+        that of step k); realtime: out when its time has come (`_release`)."""
+        if self.port_clock.wall is not None:
+            self._delayed.append((self._due(msg, spec), msg))
+            self.withheld(name)
+            return None
+        line = self._held.setdefault(name, deque())
+        line.append((self._due(msg, spec), msg))
+        step = self.port_clock.step_of(msg)
+        out = None
+        while line and line[0][0] <= step:
+            if out is not None:
+                self._expired(name, out, "older than the frame let out")
+            out = line.popleft()[1]
+        if out is None:
+            self.withheld(name)
+        return out
+
+    def _flush(self, name: str, msg: can.Message) -> can.Message:
+        """After a delay the frames still held are lost (a delay line switched off): one frame
+        per frame received, so a lockstep node never gets a burst of stale inputs."""
+        line = self._held.get(name) if self._held else None
+        while line:
+            self._expired(name, line.popleft()[1], "still held when the delay ended")
         return msg
+
+    def _expired(self, name: str, msg: can.Message, why: str) -> None:
+        step = self.port_clock.step_of(msg)
+        for spec, _ in self._faults:
+            if spec.kind == "delay" and (spec.message in (None, name)):
+                self.fault_log.add(spec, step, self.port_clock.time_of(msg), msg, lost=why)
+                return
 
     def _due(self, msg: can.Message, spec: FaultSpec) -> float:
         delay = float(spec.delay_s)

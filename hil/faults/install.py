@@ -47,9 +47,8 @@ class NodeFaults:
         self.port = FaultPort(
             bus, role, plan, self.port_clock, self.log, name=name, reopen=reopen, **guard
         )
-        self.port.attacks = (
-            Attackers.of(plan, self.log) if role != "plant" or plan.of(("spoof",)) else None
-        )
+        # every port gets the same attack frames; the recorder's writes them to the record
+        self.port.attacks = Attackers.of(plan, self.log if role == "recorder" else None)
         down = plan.down(role)
         if instance > 0 and down is not None:
             self.port.dormant_until = int(down[1])

@@ -102,6 +102,7 @@ class ProcessFaults:
         self.recorder: NodeFaults | None = None
 
     def node_args(self, role: str) -> list[str]:
+        (self.nodes_dir / f"{role}.faults.jsonl").unlink(missing_ok=True)
         if not self.plan:
             return []
         args = [a for f in self.cli_faults for a in ("--fault", f.text)]
@@ -115,6 +116,7 @@ class ProcessFaults:
         """The commands of the fresh instances of restarted nodes (``<role>.2``)."""
         out = {}
         for role in restarted_roles(self.plan):
+            (self.nodes_dir / f"{role}.2.faults.jsonl").unlink(missing_ok=True)
             base = str(self.nodes_dir / role)
             cmd = [a.replace(base + ".", base + ".2.") for a in commands[role]]
             out[f"{role}.2"] = [*cmd, "--fault-instance", "1"]
@@ -133,7 +135,8 @@ class ProcessFaults:
         return set(killed_roles(self.plan))
 
     def write(self, run_dir: Any) -> None:
-        lists = [read_events(p) for p in sorted(self.nodes_dir.glob("*.faults.jsonl"))]
+        keys = [*FOLLOWERS, "plant", *(f"{r}.2" for r in restarted_roles(self.plan))]
+        lists = [read_events(self.nodes_dir / f"{k}.faults.jsonl") for k in keys]
         if self.recorder is not None:
             lists.append(self.recorder.log.events)
         write_events(run_dir / FILE, merge(lists))
