@@ -25,6 +25,7 @@ from hil import __version__
 from hil.cli import (
     bench,
     decode,
+    gateway,
     monitor,
     node,
     report,
@@ -38,7 +39,19 @@ from hil.cli.common import EXIT_BROKEN_PIPE, EXIT_USAGE, CliError
 
 __all__ = ["COMMANDS", "CliError", "build_parser", "main"]
 
-COMMANDS = (decode, monitor, selftest, scenarios, node, run, sim, report, bench, reproduce)
+COMMANDS = (
+    decode,
+    monitor,
+    selftest,
+    scenarios,
+    node,
+    run,
+    sim,
+    gateway,
+    report,
+    bench,
+    reproduce,
+)
 """The command modules, in the order of `hil --help`."""
 
 _BY_NAME = {module.NAME: module for module in COMMANDS}

@@ -7,6 +7,7 @@ import sys
 
 from hil.cli.common import (
     EXIT_OK,
+    EXIT_PROBLEMS,
     add_fault_argument,
     add_out_argument,
     add_run_id_argument,
@@ -35,6 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.foreign import ForeignRigError, IntrusionError
     from hil.node import STEP_S
     from hil.progress import ProgressLine
     from hil.run import simulate
@@ -43,14 +45,19 @@ def run(args: argparse.Namespace) -> int:
     folder = run_dir(args, scenario.name)
     print(f"sim: {scenario.name}, in-process bus, folder {folder}", file=sys.stderr)
     line = ProgressLine(sys.stderr)
-    result = simulate(
-        scenario,
-        folder,
-        seed=args.seed,
-        run_id=args.run_id,
-        faults=args.faults,
-        progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
-    )
+    try:
+        result = simulate(
+            scenario,
+            folder,
+            seed=args.seed,
+            run_id=args.run_id,
+            faults=args.faults,
+            progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
+        )
+    except (IntrusionError, ForeignRigError) as exc:  # a node stopped the run, as in hil run
+        line.done("")
+        print(f"hil sim: error: the run stopped: {exc}", file=sys.stderr)
+        return EXIT_PROBLEMS
     line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"

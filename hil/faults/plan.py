@@ -17,7 +17,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from hil.faults.spec import FaultSpec
+from hil.faults.spec import FaultSpec, default_protocol
 from hil.inbox import STEP_S
 from hil.protocol import Protocol
 
@@ -39,7 +39,7 @@ class FaultPlan:
 
     specs: Sequence[FaultSpec]
     run_seed: int
-    protocol: Protocol = field(default_factory=Protocol)
+    protocol: Protocol = field(default_factory=default_protocol)
 
     def __post_init__(self) -> None:
         self.specs = tuple(self.specs)

@@ -10,6 +10,7 @@ derived from the run's seed and the fault's text, `FaultSpec.seed_for`).
 
 from __future__ import annotations
 
+import functools
 import math
 import zlib
 from collections.abc import Mapping
@@ -208,5 +209,11 @@ def build_fault(
     if missing:
         raise FaultError(f"{kind}: missing key(s) {', '.join(missing)}")
     spec = FaultSpec(kind=kind, **{k: _convert(k, v) for k, v in values.items()})
-    check_fault(spec, protocol or Protocol())
+    check_fault(spec, protocol or default_protocol())
     return spec
+
+
+@functools.cache
+def default_protocol() -> Protocol:
+    """The packaged DBC's protocol, loaded once for every check."""
+    return Protocol()
