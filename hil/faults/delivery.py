@@ -14,6 +14,7 @@ node (`withheld`), so a lockstep step is not held up by a frame that cannot come
 from __future__ import annotations
 
 import random
+import time
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -28,6 +29,16 @@ from hil.protocol import FrameError, Protocol
 from hil.rxguard import GuardedBus, RxError
 
 TICK = "HIL_Tick"
+
+
+def since_first_tick(clock: PortClock) -> Callable[[], float]:
+    """Wall time from the first tick the port saw (-1 before it): a realtime follower's time."""
+
+    def now() -> float:
+        t0 = clock.first_tick_at
+        return -1.0 if t0 is None else time.monotonic() - t0
+
+    return now
 
 
 class PortClock:
@@ -46,6 +57,8 @@ class PortClock:
         self.own_step = own_step
         self.wall = wall
         self.last_tick = -1
+        self.first_tick_at: float | None = None
+        """Realtime followers: when the first tick came (their time counts from the run's start)."""
 
     def observe(self, msg: can.Message) -> bool:
         """Follow the ticks; True for a tick of a new step."""
@@ -57,6 +70,8 @@ class PortClock:
             return False
         if tick.run_state != 0 or tick.step_index == self.last_tick:
             return False
+        if self.first_tick_at is None:
+            self.first_tick_at = time.monotonic()
         self.last_tick = tick.step_index
         return True
 
@@ -173,7 +188,7 @@ class FaultPort(GuardedBus):
 
     def _down_at(self, msg: can.Message) -> bool:
         step = self.port_clock.step_of(msg)
-        if step < self.dormant_until:
+        if self.dormant_until and step < self.dormant_until:
             return True
         if self.dormant_until and not self._up_said:
             self._up_said = True

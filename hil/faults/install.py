@@ -13,7 +13,7 @@ from typing import Any
 import can
 
 from hil.faults.attack import Attackers
-from hil.faults.delivery import FaultPort, PortClock
+from hil.faults.delivery import FaultPort, PortClock, since_first_tick
 from hil.faults.plan import PLANT, FaultPlan
 from hil.faults.plant import FaultyPlant
 from hil.faults.record import FaultLog
@@ -42,8 +42,12 @@ class NodeFaults:
         self.log = FaultLog(role)
         self._node: Any = None
         own_step = (lambda: self._node.step_index) if role == "plant" else None
-        wall = (lambda: self._node._now_s()) if clock == "realtime" else None
-        self.port_clock = PortClock(plan.protocol, own_step=own_step, wall=wall)
+        self.port_clock = PortClock(plan.protocol, own_step=own_step)
+        if clock == "realtime":  # wall time from the run's start: the plant's, or the first tick
+            plant_now = lambda: self._node._now_s()  # noqa: E731
+            self.port_clock.wall = (
+                plant_now if role == "plant" else since_first_tick(self.port_clock)
+            )
         self.port = FaultPort(
             bus, role, plan, self.port_clock, self.log, name=name, reopen=reopen, **guard
         )
@@ -70,8 +74,8 @@ class NodeFaults:
 
     def _now_s(self) -> float:
         node = self._node
-        if self.clock == "realtime":
-            return node._now_s()
+        if self.port_clock.wall is not None:
+            return self.port_clock.wall()
         if self.role == "plant":
             return node.step_index * STEP_S
         return max(self.port_clock.last_tick, 0) * STEP_S

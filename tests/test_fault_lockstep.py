@@ -1,0 +1,126 @@
+"""Faults across processes: a lockstep `hil run` with faults of every deterministic kind gives
+the fault record, the frames and the reactions of `hil sim`; `hil gateway` forwards between two
+buses applying faults on the wire."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import threading
+import time
+
+import can
+import pytest
+
+from hil.bus import open_bus, resolve_bus
+from hil.faults import parse_fault
+from hil.faults.gateway import Gateway
+from hil.faults.plan import FaultPlan
+from hil.messages import HilTick, PlantDriveline, PlantVehicle, TcuClutchCmd
+from hil.report import load_trace, trace_differences
+from hil.run import run_processes, simulate
+from hil.scenario import load_scenario
+from hil.values import RunState
+
+pytestmark = pytest.mark.slow
+
+FAULTS = [
+    "drop:target=tcu,rate=0.1,start_s=0.2,duration_s=0.3",
+    "blackout:message=ECU_EngineStatus,start_s=0.6,duration_s=0.2",
+    "corrupt_crc:message=PLANT_Driveline,rate=0.5,start_s=0.9,duration_s=0.1",
+    "freeze_counter:message=DRIVER_Input,start_s=1.05,duration_s=0.1",
+    "stuck_signal:signal=TCU_ClutchCmd.ThrowoutPosCmd,value=5.0,start_s=1.2,duration_s=0.05",
+    "sensor:sensor=clutch_speed,mode=offset,value=3.0,start_s=1.3,duration_s=0.1",
+    "delay:target=plant,message=TCU_ClutchCmd,delay_s=0.02,start_s=1.45,duration_s=0.1",
+    "flood:id=0x050,rate_hz=1000,start_s=1.6,duration_s=0.05",
+    "error_frames:rate_hz=200,start_s=1.6,duration_s=0.05",
+    "actuator:mode=slow,value=4.0,start_s=1.65,duration_s=0.1",
+    "restart:node=tcu,start_s=1.8,duration_s=0.1",
+    "kill:node=ecu,start_s=2.0",
+]
+SHORT = ["run.duration_s=2.2"]
+
+
+def test_lockstep_with_faults_equals_hil_sim(protocol, udp_spec, tmp_path) -> None:
+    faults = [parse_fault(f) for f in FAULTS]
+    simulate(
+        load_scenario("launch_flat", SHORT), tmp_path / "sim", seed=3, run_id=77, faults=faults
+    )
+    run_processes(
+        "launch_flat", SHORT, udp_spec, tmp_path / "run", clock="lockstep", seed=3, out=None,
+        run_id=77, faults=faults,
+    )  # fmt: skip
+    sim, run = (tmp_path / d for d in ("sim", "run"))
+    assert (sim / "faults.jsonl").read_text() == (run / "faults.jsonl").read_text()
+    diffs = trace_differences(sim / "bus.log", run / "bus.log", protocol)
+    assert diffs == [], "\n".join(diffs[:10])
+    # not vacuous: every fault acted
+    events = [json.loads(x) for x in (run / "faults.jsonl").read_text().splitlines()]
+    assert {e["fault"] for e in events} == {f.text for f in faults}
+    for role in ("ecu", "tcu", "tcu.2", "plant"):
+        assert json.loads((run / "nodes" / f"{role}.json").read_text())["steps"] > 0, role
+    # the same reactions, from the same log
+    from hil.faults.reaction import fault_reactions
+
+    assert fault_reactions(sim, load_trace(sim / "bus.log", protocol).series) == fault_reactions(
+        run, load_trace(run / "bus.log", protocol).series
+    )
+
+
+def _udp(port: int) -> can.BusABC:
+    return open_bus(resolve_bus("udp_multicast", port=port))
+
+
+def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_path) -> None:
+    from hil.protocol import Sender
+
+    ports = random.Random(os.urandom(8)).sample(range(44000, 60000), 2)
+    vehicle_side, bench_side = _udp(ports[0]), _udp(ports[1])
+    vehicle_gw, bench_gw = _udp(ports[0]), _udp(ports[1])
+    plan = FaultPlan(
+        [
+            parse_fault("drop:target=tcu,message=PLANT_Driveline,rate=1.0"),
+            parse_fault("corrupt_crc:message=TCU_ClutchCmd"),
+        ],
+        1,
+    )
+    gateway = Gateway(vehicle_gw, bench_gw, plan)
+    thread = threading.Thread(target=gateway.run, args=(3.0,), daemon=True)
+    thread.start()
+    sender = Sender(protocol)
+    try:
+        time.sleep(0.2)
+        vehicle_side.send(sender.message(HilTick(0, RunState.RUNNING, 5)))
+        time.sleep(0.1)
+        for _ in range(10):
+            vehicle_side.send(sender.message(PlantDriveline(10.0, 1.0, 2.0)))
+            vehicle_side.send(sender.message(PlantVehicle(0.3, 10.0, 0.0)))
+            bench_side.send(sender.message(TcuClutchCmd(1, 4.0)))
+            time.sleep(0.01)
+        got: dict[str, list[can.Message]] = {"bench": [], "vehicle": []}
+        own = {"bench": {0x100}, "vehicle": {0x080, 0x200, 0x201}}  # each side's echoes
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            for side, bus in (("bench", bench_side), ("vehicle", vehicle_side)):
+                msg = bus.recv(0.01)
+                if msg is not None and msg.arbitration_id not in own[side]:
+                    got[side].append(msg)
+    finally:
+        gateway.stop()
+        thread.join(5.0)
+        for bus in (vehicle_side, bench_side, vehicle_gw, bench_gw):
+            bus.shutdown()
+    ids = lambda side: [m.arbitration_id for m in got[side]]  # noqa: E731
+    assert ids("bench").count(0x080) == 1 and ids("bench").count(0x201) == 10
+    assert 0x200 not in ids("bench"), "PLANT_Driveline is dropped on its way to the TCU"
+    cmds = [m for m in got["vehicle"] if m.arbitration_id == 0x100]
+    assert len(cmds) == 10
+    from hil.protocol import FrameError
+
+    for m in cmds:  # forwarded with a wrong CRC byte: the vehicle side rejects them
+        with pytest.raises(FrameError, match="CRC"):
+            protocol.decode(m.arbitration_id, m.data)
+    path = gateway.write(tmp_path)
+    events = [json.loads(x) for x in path.read_text().splitlines()]
+    assert sorted(e["kind"] for e in events) == ["corrupt_crc"] * 10 + ["drop"] * 10
