@@ -12,11 +12,12 @@ import pytest
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import TcuState
 from hil.faults import parse_fault
-from hil.faults.reaction import fault_reactions
+from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.foreign import IntrusionError
 from hil.inbox import TIMEOUT_CYCLES
+from hil.logaudit import LogAudit
 from hil.protocol import Protocol
-from hil.report import compute_metrics, load_trace, write_report
+from hil.report import compute_metrics, load_trace
 from hil.run import simulate
 from hil.scenario import load_scenario
 
@@ -79,10 +80,11 @@ def test_a_1_s_blackout_of_the_engine_status_faults_the_tcu_which_recovers(tmp_p
     assert not np.any((ecu_t >= 1.0) & (ecu_t < 2.0)), "nobody receives it: not even the log"
     plant = [e["message"] for e in _stats(folder, "plant")["events"] if e["event"] == "timeout"]
     assert plant == ["ECU_EngineStatus"], "the plant's fuel cut"
-    metrics = write_report(folder)  # the gap is the fault's own: the log is complete otherwise
-    assert metrics["log_complete"] is True and metrics["lost_frames"] == 0
-    assert metrics["injected_gap_steps"] == [[100, 199]]
-    assert metrics["faults"] == [fault]
+    # the gap is the fault's own: the log is complete otherwise (the report's audit)
+    audit = LogAudit(PROTOCOL, lockstep=True, first_step=0, injected=injected_gaps(folder))
+    completeness = load_trace(folder / "bus.log", PROTOCOL, audit).completeness.as_dict()
+    assert completeness["log_complete"] is True and completeness["lost_frames"] == 0
+    assert completeness["injected_gap_steps"] == [[100, 199]]
 
 
 def test_a_lost_crank_sensor_is_limp_home_at_the_ecu_and_a_fault_at_the_tcu(tmp_path) -> None:

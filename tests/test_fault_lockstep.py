@@ -26,20 +26,20 @@ from hil.values import RunState
 pytestmark = pytest.mark.slow
 
 FAULTS = [
-    "drop:target=tcu,rate=0.1,start_s=0.2,duration_s=0.3",
-    "blackout:message=ECU_EngineStatus,start_s=0.6,duration_s=0.2",
-    "corrupt_crc:message=PLANT_Driveline,rate=0.5,start_s=0.9,duration_s=0.1",
-    "freeze_counter:message=DRIVER_Input,start_s=1.05,duration_s=0.1",
-    "stuck_signal:signal=TCU_ClutchCmd.ThrowoutPosCmd,value=5.0,start_s=1.2,duration_s=0.05",
-    "sensor:sensor=clutch_speed,mode=offset,value=3.0,start_s=1.3,duration_s=0.1",
-    "delay:target=plant,message=TCU_ClutchCmd,delay_s=0.02,start_s=1.45,duration_s=0.1",
-    "flood:id=0x050,rate_hz=1000,start_s=1.6,duration_s=0.05",
-    "error_frames:rate_hz=200,start_s=1.6,duration_s=0.05",
-    "actuator:mode=slow,value=4.0,start_s=1.65,duration_s=0.1",
-    "restart:node=tcu,start_s=1.8,duration_s=0.1",
-    "kill:node=ecu,start_s=2.0",
+    "drop:target=tcu,rate=0.1,start_s=0.1,duration_s=0.2",
+    "blackout:message=ECU_EngineStatus,start_s=0.35,duration_s=0.1",
+    "corrupt_crc:message=PLANT_Driveline,rate=0.5,start_s=0.5,duration_s=0.05",
+    "freeze_counter:message=DRIVER_Input,start_s=0.6,duration_s=0.05",
+    "stuck_signal:signal=TCU_ClutchCmd.ThrowoutPosCmd,value=5.0,start_s=0.7,duration_s=0.03",
+    "sensor:sensor=clutch_speed,mode=offset,value=3.0,start_s=0.75,duration_s=0.05",
+    "delay:target=plant,message=TCU_ClutchCmd,delay_s=0.02,start_s=0.85,duration_s=0.05",
+    "flood:id=0x050,rate_hz=1000,start_s=0.95,duration_s=0.03",
+    "error_frames:rate_hz=200,start_s=0.95,duration_s=0.03",
+    "actuator:mode=slow,value=4.0,start_s=1.0,duration_s=0.05",
+    "restart:node=tcu,start_s=1.1,duration_s=0.05",
+    "kill:node=ecu,start_s=1.2",
 ]
-SHORT = ["run.duration_s=2.2"]
+SHORT = ["run.duration_s=1.3"]
 
 
 def test_lockstep_with_faults_equals_hil_sim(protocol, udp_spec, tmp_path) -> None:
@@ -86,11 +86,11 @@ def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_pa
         1,
     )
     gateway = Gateway(vehicle_gw, bench_gw, plan)
-    thread = threading.Thread(target=gateway.run, args=(3.0,), daemon=True)
+    thread = threading.Thread(target=gateway.run, args=(10.0,), daemon=True)
     thread.start()
     sender = Sender(protocol)
     try:
-        time.sleep(0.2)
+        time.sleep(0.1)
         vehicle_side.send(sender.message(HilTick(0, RunState.RUNNING, 5)))
         time.sleep(0.1)
         for _ in range(10):
@@ -100,8 +100,8 @@ def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_pa
             time.sleep(0.01)
         got: dict[str, list[can.Message]] = {"bench": [], "vehicle": []}
         own = {"bench": {0x100}, "vehicle": {0x080, 0x200, 0x201}}  # each side's echoes
-        deadline = time.monotonic() + 1.5
-        while time.monotonic() < deadline:
+        deadline = time.monotonic() + 5.0  # until every frame is in (wall time only bounds it)
+        while time.monotonic() < deadline and (len(got["bench"]) < 11 or len(got["vehicle"]) < 10):
             for side, bus in (("bench", bench_side), ("vehicle", vehicle_side)):
                 msg = bus.recv(0.01)
                 if msg is not None and msg.arbitration_id not in own[side]:

@@ -156,7 +156,7 @@ class Gateway:
             t.start()
         try:
             deadline = None if duration_s is None else time.monotonic() + duration_s
-            while deadline is None or time.monotonic() < deadline:
+            while not self._stop.is_set() and (deadline is None or time.monotonic() < deadline):
                 time.sleep(POLL_S)
         finally:
             self._stop.set()
