@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hil.decode import decode_log
-from hil.faults.reaction import fault_reactions, injected_gaps
+from hil.faults.reaction import fault_lines, fault_reactions, injected_gaps
 from hil.inbox import STEP_S
 from hil.logaudit import Completeness, LogAudit, ranges_text
 from hil.messages import HilTick
@@ -540,6 +540,7 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected, {metrics.get('lost_frames')} lost",
         *_phase_lines(metrics.get("node_phases") or {}),
         *_log_lines(metrics),
+        *fault_lines(metrics.get("faults") or []),
     ]
 
 

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from firmware_sim.values import FaultCode, TcuState
-from hil.faults.plan import FaultPlan
+from hil.faults.plan import FaultPlan, first_step
 from hil.faults.record import FILE, SPECS_FILE, read_events
 from hil.faults.spec import FaultSpec
 from hil.inbox import STEP_S
@@ -61,6 +61,9 @@ def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple
         plan = FaultPlan(specs, 0, protocol or Protocol())
         for k in range(_run_steps(run_dir) + 1):
             gaps.update((k, name) for name in plan.absent("recorder", k))
+        for s in plan.of(("restart",)):  # in realtime the fresh instance joins on its own clock
+            end = first_step(s.end_s)
+            gaps.update((end, name) for name in plan.protocol.sent_by(str(s.node).upper()))
     return sorted(gaps)
 
 
@@ -129,3 +132,18 @@ def reaction(
         "recovery_s": recovery_s,
         "fault_code": code,
     }
+
+
+def fault_lines(faults: list[dict[str, Any]]) -> list[str]:
+    """The report's console lines: each fault, its events and the TCU's reaction."""
+    lines = []
+    for f in faults:
+        r = f["reaction"]
+        if r["tcu_state"] is None:
+            what = "TCU: no FAULT"
+        else:
+            what = f"TCU {r['tcu_state']} ({r['fault_code']}) after {r['latency_cycles']} cycles, "
+            back = f"recovered {r['recovery_s']:.2f} s after its end"
+            what += back if r["recovered"] else "not recovered"
+        lines.append(f"fault                {f['fault']}: {f['events']} events; {what}")
+    return lines
