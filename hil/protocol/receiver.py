@@ -32,6 +32,11 @@ class Sender:
         self._counters: dict[str, int] = {}
         self._auth = Authenticator(session) if session is not None else None
         self._secured = protocol.secured if session is not None else {}
+        self.fault_hook: Any = None
+        """Sender-side fault injection (`hil.faults.sender.SenderFaults`), None without faults:
+        ``before_encode(codec, values, counter) -> (values, counter)`` sees the values and the
+        alive counter, ``after_e2e(codec, data) -> data`` the protected bytes (after the MAC: a
+        faulted frame is still authentic, and the receivers' E2E checks decide)."""
 
     def message(
         self,
@@ -66,25 +71,31 @@ class Sender:
             codec = self.protocol.codec_of(message)
             values = codec.field_values(message)
         spec = codec.spec
-        counter = self._counters.get(spec.name, 0)
+        counter = next_counter = self._counters.get(spec.name, 0)
+        hook = self.fault_hook
+        if hook is not None:  # sender faults act inside the stack, before the MAC
+            values, counter = hook.before_encode(codec, values, counter)
         # 1. signals and alive counter, E2E CRC (free bytes zero)
         data = codec.encode(values, counter, saturate)
         if spec.e2e_data_id is not None:
-            self._counters[spec.name] = (counter + 1) % COUNTER_MODULO
-        frame = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+            self._counters[spec.name] = (next_counter + 1) % COUNTER_MODULO
         pdu = self._secured.get(spec.name)
-        if pdu is None:
-            return (frame,)
         auth = self._auth
-        assert auth is not None
-        if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
-            return ()
-        if pdu.in_frame:
-            # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then the
-            # E2E CRC again, last, over the whole frame
-            auth.secure_in_frame(pdu, data)
+        if pdu is not None:
+            assert auth is not None
+            if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
+                return ()
+            if pdu.in_frame:
+                # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then
+                # the E2E CRC again, last, over the whole frame
+                auth.secure_in_frame(pdu, data)
+        if hook is not None:  # a spoiled CRC of an authentic frame
+            data = hook.after_e2e(codec, data)
+        frame = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+        if pdu is None or pdu.in_frame:
             return (frame,)
         # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
+        assert auth is not None
         step = values[codec.fields.index("step_index")] if pdu.epoch_shift is not None else None
         crypto = auth.crypto_pdu(pdu, data, step)
         return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
