@@ -41,6 +41,12 @@ def since_first_tick(clock: PortClock) -> Callable[[], float]:
     return now
 
 
+def crypto_links(protocol: Protocol) -> dict[str, str]:
+    """The cryptographic PDU of each secured I-PDU collection -> the message it authenticates:
+    a fault of a message acts on both (a lost message is lost with its crypto PDU)."""
+    return {p.crypto_name: p.name for p in protocol.secured.values() if p.crypto_name}
+
+
 class PortClock:
     """The step a received frame belongs to, from the ticks seen (lockstep followers, the
     recorder), the node's own step (`own_step`: the plant) or wall time (`wall`: realtime)."""
@@ -128,6 +134,8 @@ class FaultPort(GuardedBus):
         self._blackouts = [s for s in plan.of(("blackout",)) if plan.sender_of(s) == role]
         self._own = {self.protocol.spec(n).frame_id: n for n in self.protocol.sent_by(role.upper())}
         self._own_ids = frozenset(self._own)
+        self._linked = crypto_links(self.protocol)
+        self._dropped: set[str] = set()  # collections whose last authentic frame was dropped
         self._ready: deque[can.Message] = deque()
         self._step_seen = -1
         self._delayed: deque[tuple[float, can.Message]] = deque()  # realtime
@@ -173,8 +181,9 @@ class FaultPort(GuardedBus):
                     clock.step_of(None) if clock.own_step is not None else max(clock.last_tick, 0)
                 )
                 t = clock.wall() if clock.wall is not None else step * STEP_S
+                linked = self._linked.get(name)
                 for spec in self._blackouts:
-                    if spec.message == name and spec.active(t):
+                    if spec.message in (name, linked) and spec.active(t):
                         self.fault_log.add(spec, step, t, msg, gap=name)
                         return
         super().send(msg, timeout)
@@ -213,17 +222,26 @@ class FaultPort(GuardedBus):
         if msg.arbitration_id in self._own_ids:
             return msg  # an echo (or an intruder): the node judges it
         t = self.port_clock.time_of(msg)
+        linked = self._linked.get(name)  # a crypto PDU: the message it authenticates
         for spec, rng in self._faults:
-            if spec.message is not None and spec.message != name:
+            if spec.message is not None and spec.message not in (name, linked):
                 continue
             if not spec.active(t):
                 continue
             step = self.port_clock.step_of(msg)
             if spec.kind == "drop":
-                if rng.random() < float(spec.rate):
-                    self.fault_log.add(spec, step, t, msg)
-                    self.withheld(name)
-                    return None
+                if linked is not None:  # a message is lost with its crypto PDU, not twice
+                    if linked not in self._dropped:
+                        continue
+                    self._dropped.discard(linked)
+                elif rng.random() >= float(spec.rate):
+                    self._dropped.discard(name)
+                    continue
+                else:
+                    self._dropped.add(name)
+                self.fault_log.add(spec, step, t, msg)
+                self.withheld(name)
+                return None
             elif spec.kind == "delay":
                 self.fault_log.add(spec, step, t, msg)
                 return self._delay(name, msg, spec)

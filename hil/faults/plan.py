@@ -89,6 +89,9 @@ class FaultPlan:
         for s in self.specs:
             if s.kind == "blackout" and s.active(t):
                 names.add(str(s.message))
+                pdu = self.protocol.secured.get(str(s.message))
+                if pdu is not None and pdu.crypto_name:
+                    names.add(pdu.crypto_name)
             elif s.kind == "sensor" and s.mode == "lost" and s.active(t):
                 names.add("PLANT_Crank")
             elif s.kind in PROCESS:
