@@ -59,7 +59,15 @@ class PortClock:
     ) -> None:
         self.protocol = protocol
         self.tick_id = protocol.spec(TICK).frame_id
-        self.master_ids = {protocol.spec(n).frame_id for n in protocol.sent_by("PLANT")}
+        tick_pdu = protocol.secured.get(TICK)
+        self.tick_ids = {self.tick_id} | (
+            {tick_pdu.crypto_id} if tick_pdu is not None and tick_pdu.crypto_name else set()
+        )
+        """The tick and its crypto PDU (SecOC): both of the tick's step."""
+        self.master_ids = {
+            protocol.spec(n).frame_id for n in protocol.sent_by("PLANT")
+        } - self.tick_ids
+        """The plant's frames that precede the tick of their step."""
         self.own_step = own_step
         self.wall = wall
         self.last_tick = -1
@@ -86,11 +94,7 @@ class PortClock:
             return int(self.wall() / STEP_S + 1e-9)
         if self.own_step is not None:
             return self.own_step()
-        if (
-            msg is not None
-            and msg.arbitration_id in self.master_ids
-            and msg.arbitration_id != self.tick_id
-        ):
+        if msg is not None and msg.arbitration_id in self.master_ids:
             return self.last_tick + 1
         return max(self.last_tick, 0)
 
