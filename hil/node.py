@@ -109,6 +109,10 @@ class NodeStats:
         }
 
 
+NOT_THE_SENDERS = frozenset({RejectReason.MAC, RejectReason.FRESHNESS})
+"""Rejections of a frame its sender did not send now: it does not end a lockstep wait."""
+
+
 class Node:
     """A node on a bus. Drive it with `run` (own process) or `poll`/`master_*` (in-process)."""
 
@@ -228,10 +232,13 @@ class Node:
 
     def _rejected(self, msg: can.Message) -> None:
         """An awaited input of this step came but was rejected: a lockstep node does not wait
-        for it any longer (it is not coming: the same as ``hil sim``, which cannot wait)."""
+        for it any longer (it is not coming: the same as ``hil sim``, which cannot wait). Not
+        for a frame that failed SecOC (`NOT_THE_SENDERS`): it is not its sender's (a forged or
+        replayed frame), whose frame of this step is still to come."""
         if self._waiting or getattr(self, "_replies", None):
             spec = self.protocol.spec_by_id(msg.arbitration_id)
-            if spec is not None and self.receiver.last_error is not None:
+            error = self.receiver.last_error
+            if spec is not None and error is not None and error.reason not in NOT_THE_SENDERS:
                 self.withheld(spec.name)
 
     def withheld(self, name: str) -> None:

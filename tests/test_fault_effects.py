@@ -12,19 +12,24 @@ import pytest
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import TcuState
 from hil.faults import parse_fault
+from hil.authlog import read_verdicts
 from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.foreign import IntrusionError
 from hil.inbox import TIMEOUT_CYCLES
 from hil.logaudit import LogAudit
 from hil.protocol import Protocol
-from hil.report import compute_metrics, load_trace
+from hil.protocol.secoc import derive_keys
+from hil.report import TIMING_SIGNALS, compute_metrics, load_trace
 from hil.run import simulate
+from hil.runauth import RunAuth, run_auth
 from hil.scenario import load_scenario
 
 pytestmark = pytest.mark.slow
 
 PROTOCOL = Protocol()
 P = TcuParams()
+TEST_AUTH = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
+"""One key and epoch for runs whose frames are compared (a fresh key per run signs differently)."""
 #: An input lost for good is FAULT after the receive timeout (3 cycles) and the firmware's
 #: debounce (4 steps, the first of them the timeout's): 7 lost frames (docs of TcuParams), the
 #: first step of the fault counted from 0 - within one cycle, as tests/test_safe_reactions.py.
@@ -32,11 +37,19 @@ FAULT_CYCLES = TIMEOUT_CYCLES + P.input_debounce_steps - 1
 FAULT_LATENCY = (FAULT_CYCLES - 1, FAULT_CYCLES)
 
 
-def _run(tmp_path, *faults: str, duration_s: float = 2.0, name: str = "run", seed: int = 1):
+def _run(
+    tmp_path,
+    *faults: str,
+    duration_s: float = 2.0,
+    name: str = "run",
+    seed: int = 1,
+    auth: RunAuth | None = None,
+):
+    """A `hil sim` run with `faults`; authenticated (a fresh key, or `auth`) unless told."""
     folder = tmp_path / name
     scenario = load_scenario("launch_flat", [f"run.duration_s={duration_s}"])
-    simulate(scenario, folder, seed=seed, faults=[parse_fault(f) for f in faults])
-    trace = load_trace(folder / "bus.log", PROTOCOL)
+    simulate(scenario, folder, seed=seed, faults=[parse_fault(f) for f in faults], auth=auth)
+    trace = load_trace(folder / "bus.log", PROTOCOL, verdicts=read_verdicts(folder))
     return folder, trace, fault_reactions(folder, trace.series)
 
 
@@ -164,7 +177,12 @@ def test_a_corrupted_crc_is_rejected_by_its_receiver_and_faults_the_tcu(tmp_path
     folder, _, (fault,) = _run(
         tmp_path, "corrupt_crc:message=PLANT_Driveline,start_s=1.0,duration_s=0.5"
     )
-    assert _stats(folder, "tcu")["rx_rejected"] == {"CRC error": 50}
+    # the faulted frame is the sender's own (authentic): E2E rejects it, never SecOC; its crypto
+    # PDU, sent right after it, then has no frame left to authenticate
+    assert _stats(folder, "tcu")["rx_rejected"] == {
+        "CRC error": 50,
+        "crypto PDU without its authentic frame": 50,
+    }
     reaction = fault["reaction"]
     assert reaction["fault_code"] == "PLANT_TIMEOUT" and reaction["latency_cycles"] in FAULT_LATENCY
     assert reaction["recovered"] is True
@@ -216,8 +234,54 @@ def test_flood_and_error_frames_from_outside_at_their_rates(tmp_path) -> None:
     ],
 )
 def test_spoofed_or_replayed_frames_are_intrusions_without_authentication(tmp_path, fault) -> None:
-    clean, _, _ = _run(tmp_path, duration_s=0.3, name="clean")
+    """``--no-auth`` (E2E only): a frame of a node's own id that it did not send may be
+    accepted by the others, so the node that sees it stops the run (`hil.foreign`)."""
+    off = run_auth(no_auth=True)
+    clean, _, _ = _run(tmp_path, duration_s=0.3, name="clean", auth=off)
     text = fault.format(log=clean / "bus.log")
     sender = "TCU" if "TCU_" in text else "ECU"
     with pytest.raises(IntrusionError, match=f"^{sender}: .* this node did not send"):
-        _run(tmp_path, text, duration_s=1.5)
+        _run(tmp_path, text, duration_s=1.5, auth=off)
+
+
+@pytest.mark.parametrize(
+    ("fault", "message"),
+    [
+        (
+            'spoof:message=TCU_ClutchCmd,rate_hz=1000,signals="TcuState=1;ThrowoutPosCmd=10",'
+            "start_s=1.0",
+            "TCU_ClutchCmd",
+        ),
+        ("replay:log={log},message=TCU_ClutchCmd,start_s=1.0", "TCU_ClutchCmd"),
+        ("replay:log={log},message=ECU_EngineStatus,rate_hz=300,start_s=1.0", "ECU_EngineStatus"),
+    ],
+)
+def test_spoofed_or_replayed_frames_are_rejected_with_authentication(
+    tmp_path, fault, message
+) -> None:
+    """SecOC on (the default): the attacker holds no key, so every forged or replayed frame
+    is rejected (``mac`` or ``freshness``) by every receiver, once; the real sender is never
+    rejected; the TCU's commands are those of the unattacked run (the same key and seed)."""
+    earlier, _, _ = _run(tmp_path, duration_s=0.3, name="earlier")  # another run's key
+    text = fault.format(log=earlier / "bus.log")
+    clean, clean_trace, _ = _run(tmp_path, duration_s=1.5, name="clean", auth=TEST_AUTH)
+    folder, trace, (attack,) = _run(tmp_path, text, duration_s=1.5, auth=TEST_AUTH)
+    forged = attack["events"]
+    assert forged >= 50, attack  # at least one frame per step from 1.0 s on
+    receivers = [r for r in ("ecu", "tcu", "plant") if message in PROTOCOL.received_by(r.upper())]
+    for role in receivers:
+        stats = _stats(folder, role)
+        rejected = stats["rx_rejected"]
+        assert set(rejected) <= {"mac", "freshness"} and sum(rejected.values()) == forged, (
+            role,
+            rejected,
+            forged,
+        )
+        assert stats["rx_lost"] == 0 and stats["rx_accepted"] == _stats(clean, role)["rx_accepted"]
+    # the authentic frames (bus.auth) of every message, the attacked one included: unchanged
+    assert set(trace.series) == set(clean_trace.series)
+    for name, series in clean_trace.series.items():
+        for signal, values in series.items():
+            if (name, signal) in TIMING_SIGNALS:  # the TCU's measured step time
+                continue
+            assert np.array_equal(trace.series[name][signal], values, equal_nan=True), (name, signal)

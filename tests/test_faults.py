@@ -65,6 +65,8 @@ def test_canonical_text_orders_the_keys_and_spells_numbers_one_way() -> None:
         ("drop:target=ecu,message=PLANT_Driveline,rate=0.1", "does not reach target=ecu"),
         ("blackout:message=NoSuch", "message='NoSuch' is not in the DBC"),
         ("blackout:message=HIL_Tick", "the rig's clock"),
+        ("blackout:message=HIL_TickAuth", "the rig's clock"),
+        ("drop:target=tcu,message=PLANT_DrivelineAuth,rate=0.1", "crypto PDU of PLANT_Driveline"),
         ("blackout:message=ECU_EngineStatus,duration_s=0", "duration_s=0 must be in (0,"),
         ("blackout:message=ECU_EngineStatus,start_s=-1", "start_s=-1 must be in [0,"),
         ("corrupt_crc:message=TCU_Diag", "TCU_Diag has no E2E protection"),
@@ -137,9 +139,12 @@ def test_what_the_nodes_need_not_wait_for() -> None:
          parse_fault("restart:node=tcu,start_s=2.0,duration_s=0.5")],
         1,
     )  # fmt: skip
+    # a blacked-out collection message takes its SecOC crypto PDU with it (the recorder
+    # waits for both in lockstep)
+    blacked_out = {"ECU_EngineStatus", "ECU_EngineStatusAuth"}
     assert plan.absent("tcu", 99) == frozenset()
-    assert plan.absent("tcu", 100) == {"ECU_EngineStatus"}
-    assert plan.absent("tcu", 149) == {"ECU_EngineStatus"} and not plan.absent("tcu", 150)
+    assert plan.absent("tcu", 100) == blacked_out
+    assert plan.absent("tcu", 149) == blacked_out and not plan.absent("tcu", 150)
     assert "TCU_ClutchCmd" in plan.absent("plant", 200) and not plan.absent("plant", 250)
     assert plan.down("tcu") == (200, 250) and plan.down("ecu") is None
 

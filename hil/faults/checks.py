@@ -75,9 +75,16 @@ def _message(spec: Any, protocol: Protocol, key: str = "message") -> Any:
             f"{spec.kind}: message={name!r} is not in the DBC "
             f"(messages: {', '.join(sorted(protocol.specs))})"
         )
+    authentic = protocol.spec(name).authentic_id
+    of = protocol.spec_by_id(authentic).name if authentic is not None else None  # type: ignore[union-attr]
     _require(
-        name not in CLOCK_MESSAGES,
+        name not in CLOCK_MESSAGES and of not in CLOCK_MESSAGES,
         f"{spec.kind}: message={name} is the rig's clock, not a fault's message",
+    )
+    _require(
+        of is None,
+        f"{spec.kind}: message={name} is the SecOC crypto PDU of {of}: a fault of {of} acts "
+        "on both (name the message)",
     )
     return protocol.spec(name)
 

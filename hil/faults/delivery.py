@@ -9,6 +9,11 @@ belongs to (the plant's frames precede the tick of their step, the others follow
 ticks that pass the port, or the node's own step (the plant, which sends the ticks); in
 realtime it is the node's wall time. A frame withheld from a node it waits for is said to the
 node (`withheld`), so a lockstep step is not held up by a frame that cannot come.
+
+With SecOC, the crypto PDU of a secured I-PDU collection shares its message's fate
+(`crypto_links`): dropped, blacked out, held and let out with it, one fault event for both.
+The tick and its crypto PDU are the rig's clock (`clock_messages`): no delivery fault acts on
+them, and the tick's crypto PDU belongs to the tick's step.
 """
 
 from __future__ import annotations
@@ -39,6 +44,13 @@ def since_first_tick(clock: PortClock) -> Callable[[], float]:
         return -1.0 if t0 is None else time.monotonic() - t0
 
     return now
+
+
+def clock_messages(protocol: Protocol) -> set[str]:
+    """The rig's clock (the tick and, with SecOC, its crypto PDU) and the recorder's
+    acknowledgement: no delivery fault acts on them."""
+    tick = protocol.secured.get(TICK)
+    return {TICK, "HIL_LogAck", *([tick.crypto_name] if tick and tick.crypto_name else [])}
 
 
 def crypto_links(protocol: Protocol) -> dict[str, str]:
@@ -130,7 +142,7 @@ class FaultPort(GuardedBus):
         """Told of every input frame kept from the node (the node does not wait for it)."""
         self.attacks: Any = None
         """`hil.faults.attack.Attackers` of the run (frames from outside), or None."""
-        inputs = set(self.protocol.received_by(role.upper())) - {TICK, "HIL_LogAck"}
+        inputs = set(self.protocol.received_by(role.upper())) - clock_messages(self.protocol)
         self._inputs = {self.protocol.spec(n).frame_id: n for n in inputs}
         self._faults: list[tuple[FaultSpec, random.Random]] = [
             (s, random.Random(s.seed_for(plan.run_seed))) for s in plan.delivery_for(role)
@@ -188,7 +200,8 @@ class FaultPort(GuardedBus):
                 linked = self._linked.get(name)
                 for spec in self._blackouts:
                     if spec.message in (name, linked) and spec.active(t):
-                        self.fault_log.add(spec, step, t, msg, gap=name)
+                        if linked is None:  # one event per message: its crypto PDU goes with it
+                            self.fault_log.add(spec, step, t, msg, gap=name)
                         return
         super().send(msg, timeout)
 
@@ -243,11 +256,12 @@ class FaultPort(GuardedBus):
                     continue
                 else:
                     self._dropped.add(name)
-                self.fault_log.add(spec, step, t, msg)
+                    self.fault_log.add(spec, step, t, msg)  # its crypto PDU: the same event
                 self.withheld(name)
                 return None
             elif spec.kind == "delay":
-                self.fault_log.add(spec, step, t, msg)
+                if linked is None:  # a crypto PDU is held with its message: the same event
+                    self.fault_log.add(spec, step, t, msg)
                 return self._delay(name, msg, spec)
         return self._flush(name, msg)
 
@@ -280,6 +294,8 @@ class FaultPort(GuardedBus):
         return msg
 
     def _expired(self, name: str, msg: can.Message, why: str) -> None:
+        if name in self._linked:
+            return  # a crypto PDU: lost with its message (one event)
         step = self.port_clock.step_of(msg)
         for spec, _ in self._faults:
             if spec.kind == "delay" and (spec.message in (None, name)):

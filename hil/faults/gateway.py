@@ -25,7 +25,7 @@ from typing import Any
 import can
 
 from hil.faults.attack import Attackers
-from hil.faults.delivery import FaultPort, PortClock
+from hil.faults.delivery import FaultPort, PortClock, clock_messages
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FILE, FaultLog, merge, write_events
 from hil.faults.spec import FaultError, FaultSpec
@@ -58,10 +58,7 @@ class _Side(FaultPort):
     ) -> None:
         super().__init__(bus, roles[0], plan, clock, log, name=f"gateway {'/'.join(roles)}")
         proto = plan.protocol
-        names = {n for r in roles for n in proto.received_by(r.upper())} - {
-            "HIL_Tick",
-            "HIL_LogAck",
-        }
+        names = {n for r in roles for n in proto.received_by(r.upper())} - clock_messages(proto)
         self._inputs = {proto.spec(n).frame_id: n for n in names}
         self._faults = [
             (s, random.Random(s.seed_for(plan.run_seed)))
@@ -82,13 +79,17 @@ class _Side(FaultPort):
             return None  # a frame this gateway forwarded onto this bus
         name = self._inputs.get(msg.arbitration_id)
         t = self.port_clock.time_of(msg)
+        linked = self._linked.get(name) if name is not None else None  # a crypto PDU's message
         for spec, rng in self._wire:
-            if name != spec.message or not spec.active(t):
+            if not spec.active(t):
                 continue
             step = self.port_clock.step_of(msg)
-            if spec.kind == "blackout":
-                self.fault_log.add(spec, step, t, msg, gap=name)
+            if spec.kind == "blackout" and spec.message in (name, linked):
+                if linked is None:  # its crypto PDU is not forwarded either: the same event
+                    self.fault_log.add(spec, step, t, msg, gap=name)
                 return None
+            if spec.kind == "blackout" or name != spec.message:
+                continue
             if spec.rate is None or rng.random() < spec.rate:
                 data = bytearray(msg.data)
                 data[0] ^= 0xFF
