@@ -42,7 +42,6 @@ from hil.runauth import KEY_STDIN_FLAG, RunAuth, judging, run_auth, write_run_ve
 from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
-from hil.simhooks import FaultRecord, HookedBus
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
 POLL_S = 0.005
@@ -162,7 +161,14 @@ def simulate(
         sim = SimFaults(plan, lambda: channel.bus(copy_on_send=False))
         memo: dict = {}  # the nodes' MAC memo: a receiver's verify reuses the sender's CMAC
         make = lambda a, bus, key: _sim_node(  # noqa: E731
-            stack, a, bus, protocol, run_dir, run_id, key, auth.config(a.role.lower(), protocol, memo)
+            stack,
+            a,
+            bus,
+            protocol,
+            run_dir,
+            run_id,
+            key,
+            auth.config(a.role.lower(), protocol, memo),
         )
         fresh = lambda role: build_adapter(role, scenario, seed)  # noqa: E731
         nodes, followers, extra, buses = sim.nodes(stack, adapters, buses, make, fresh)

@@ -11,8 +11,8 @@ import pytest
 
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import TcuState
-from hil.faults import parse_fault
 from hil.authlog import read_verdicts
+from hil.faults import parse_fault
 from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.foreign import IntrusionError
 from hil.inbox import TIMEOUT_CYCLES
@@ -164,6 +164,8 @@ def test_a_restarted_tcu_is_a_fresh_instance_after_its_downtime(tmp_path) -> Non
     assert [e["event"] for e in raw] == ["down", "started again (a fresh instance)"]
     assert [e["step"] for e in raw] == [100, 150]
     assert _stats(folder, "tcu")["steps"] == 100 and _stats(folder, "tcu.2")["steps"] == 50
+    # it holds its role's keys and joins at its restart's step: it rejects no real frame
+    assert _stats(folder, "tcu.2")["rx_rejected"] == {}
     # the fresh TCU boots: FAULT until it has every input (as at the start of a run), then
     # out of it; the ECU and the plant resynchronise to its new alive counters
     after = cmd["TcuState"][t >= 1.5]
@@ -284,4 +286,7 @@ def test_spoofed_or_replayed_frames_are_rejected_with_authentication(
         for signal, values in series.items():
             if (name, signal) in TIMING_SIGNALS:  # the TCU's measured step time
                 continue
-            assert np.array_equal(trace.series[name][signal], values, equal_nan=True), (name, signal)
+            assert np.array_equal(trace.series[name][signal], values, equal_nan=True), (
+                name,
+                signal,
+            )

@@ -18,8 +18,10 @@ from hil.faults import parse_fault
 from hil.faults.gateway import Gateway
 from hil.faults.plan import FaultPlan
 from hil.messages import HilTick, PlantDriveline, PlantVehicle, TcuClutchCmd
+from hil.protocol.secoc import derive_keys
 from hil.report import load_trace, trace_differences
 from hil.run import run_processes, simulate
+from hil.runauth import RunAuth
 from hil.scenario import load_scenario
 from hil.values import RunState
 
@@ -40,16 +42,20 @@ FAULTS = [
     "kill:node=ecu,start_s=1.2",
 ]
 SHORT = ["run.duration_s=1.3"]
+TEST_AUTH = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
 
 
 def test_lockstep_with_faults_equals_hil_sim(protocol, udp_spec, tmp_path) -> None:
+    """With SecOC on: one test key and epoch for both runs (a fresh key per run would sign
+    every frame differently), so the fault records, frames and MACs included, are equal."""
     faults = [parse_fault(f) for f in FAULTS]
     simulate(
-        load_scenario("launch_flat", SHORT), tmp_path / "sim", seed=3, run_id=77, faults=faults
-    )
+        load_scenario("launch_flat", SHORT), tmp_path / "sim", seed=3, run_id=77, faults=faults,
+        auth=TEST_AUTH,
+    )  # fmt: skip
     run_processes(
         "launch_flat", SHORT, udp_spec, tmp_path / "run", clock="lockstep", seed=3, out=None,
-        run_id=77, faults=faults,
+        run_id=77, faults=faults, auth=TEST_AUTH,
     )  # fmt: skip
     sim, run = (tmp_path / d for d in ("sim", "run"))
     assert (sim / "faults.jsonl").read_text() == (run / "faults.jsonl").read_text()

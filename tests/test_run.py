@@ -283,9 +283,9 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
     starting again at 0, SecOC freshness counter at the current step, signed with the TCU's
     key): the ECU rejects them by their counter, times the message out, resyncs and follows
     again, without restarting anything else; never a MAC or freshness rejection."""
+    from hil.faults.hooks import sender_of
     from hil.protocol.secoc import derive_keys
     from hil.runauth import RunAuth
-    from hil.simhooks import sender_of
 
     auth = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
     state, track = _tick_tracker()

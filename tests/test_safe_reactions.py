@@ -14,6 +14,7 @@ import pytest
 
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import FaultCode, TcuState
+from hil.faults.hooks import sender_of
 from hil.plant.params import ActuatorParams
 from hil.protocol import Protocol
 from hil.protocol.secoc import derive_keys
@@ -21,7 +22,6 @@ from hil.report import load_trace, write_report
 from hil.run import simulate
 from hil.runauth import RunAuth
 from hil.scenario import load_scenario
-from hil.simhooks import sender_of
 
 pytestmark = pytest.mark.slow
 

@@ -1,6 +1,7 @@
 """The Python fault hooks of `hil.run.simulate` (tests): a hook per role sees every frame on its
 way to that node and returns it, a new frame, or None (lost); `FaultRecord` keeps what they did
-in the run's fault record (``faults.jsonl``, `hil.faults.record`)."""
+in the run's fault record (``faults.jsonl``, `hil.faults.record`); `sender_of` signs a frame a
+hook rewrites as the node it fakes would (SecOC)."""
 
 from __future__ import annotations
 
@@ -72,3 +73,15 @@ class HookedBus:
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)
+
+
+def sender_of(protocol: Protocol, auth: Any, role: str) -> tuple[Any, Any]:
+    """A `Sender` that signs as node `role` of a run with `auth` (a `hil.runauth.RunAuth`),
+    and its SecOC session (None without authentication): a hook that rewrites a frame of that
+    node (a faulty actuator, a restarted sender) signs it as the node would, with the session's
+    ``step`` set to the step it is in. Fault injection holds the key: it acts at the sender."""
+    from hil.protocol import Sender
+
+    config = auth.config(role, protocol)
+    session = config.session() if config is not None else None
+    return Sender(protocol, session), session

@@ -66,6 +66,11 @@ class NodeFaults:
         sender gets the sender-side faults."""
         self._node = node
         self.port.withheld = node.withheld
+        session = getattr(node, "session", None)
+        if self.port.dormant_until and session is not None:
+            # a fresh instance joins at its restart's step: its SecOC time base before the
+            # first tick (it judges the plant's frames of that step, which precede the tick)
+            session.step = self.port.dormant_until
         if self.clock == "lockstep":
             node.absent = lambda step: self.plan.absent(self.role, step)
         specs = self.plan.sender_for(self.role)

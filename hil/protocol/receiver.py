@@ -124,8 +124,9 @@ class Receiver:
     """One receiving node's frame checks: length, CRC, alive counter, ranges.
 
     `accept` returns the decoded frame of a watched message, or None for a frame that is
-    rejected (counted in `stats`, remembered in `last_error`) or not watched. A rejected frame
-    never changes the counter state that later frames are judged against: a node resynchronises
+    rejected (counted in `stats`, its error in `last_error` until the next `accept`), held
+    (a collection's frame waiting for its crypto PDU) or not watched. A rejected frame never
+    changes the counter state that later frames are judged against: a node resynchronises
     with a restarted sender only through `resync`, which it calls when the message has timed
     out. `resync_frames` = N is for log analysis (`hil decode`): there, N consecutive frames of
     a new sequence are taken as a restarted sender, a rule a replay of N old frames would pass,
@@ -172,6 +173,7 @@ class Receiver:
 
     def accept(self, msg: can.Message) -> Decoded | None:
         self.held = self.linked = None
+        self.last_error = None  # this frame's (a held or ignored frame is no rejection)
         if self.dropped:
             self.dropped = []
         try:
