@@ -36,30 +36,16 @@ from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
 from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
-from hil.progress import ProgressLine
 from hil.protocol import Protocol
 from hil.runauth import KEY_STDIN_FLAG, RunAuth, judging, run_auth, write_run_verdicts
 from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
+from hil.supervise import RunError, report_failure, stop_all, supervise, wait_ready
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
-POLL_S = 0.005
-"""How often the parent looks at the children: the start and the end of a run are seen within it."""
-FOLLOWER_GRACE_S = 5.0
-"""How long the plant may take to exit after a follower has: longer, the follower ended first."""
 RECORDER_DRAIN_S = 10.0
 """How long the end of a run waits for the recorder to reach the last tick."""
-
-
-class RunError(RuntimeError):
-    """A run that failed: a node died, did not start, or the run was interrupted.
-
-    `failed_node`: the role of the node that failed (None when no node is to blame)."""
-
-    def __init__(self, message: str, failed_node: str | None = None) -> None:
-        super().__init__(message)
-        self.failed_node = failed_node
 
 
 def new_run_dir(root: str | os.PathLike[str], scenario_name: str) -> Path:
@@ -160,44 +146,17 @@ def simulate(
             buses[role] = HookedBus(buses[role], hook, hooked.noter(role))
         sim = SimFaults(plan, lambda: channel.bus(copy_on_send=False))
         memo: dict = {}  # the nodes' MAC memo: a receiver's verify reuses the sender's CMAC
-        make = lambda a, bus, key: _sim_node(  # noqa: E731
-            stack,
-            a,
-            bus,
-            protocol,
-            run_dir,
-            run_id,
-            key,
-            auth.config(a.role.lower(), protocol, memo),
-        )
+
+        def make(adapter: Any, bus: Any, name: str) -> Node:  # a restarted one too: its role's keys
+            config = auth.config(adapter.role.lower(), protocol, memo)
+            return _sim_node(stack, adapter, bus, protocol, run_dir, run_id, name, config)
+
         fresh = lambda role: build_adapter(role, scenario, seed)  # noqa: E731
         nodes, followers, extra, buses = sim.nodes(stack, adapters, buses, make, fresh)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
-        plant = nodes["plant"]
-        total = plant.adapter.n_steps  # type: ignore[attr-defined]
-        recv = buses["recorder"].recv
-        memo = nodes["plant"].session.keys.memo if nodes["plant"].session else None
         record, verifier = judging(recorder.on_message_received, protocol, auth, memo)
-
         start = time.perf_counter()
-        k = 0
-        while not plant.adapter.finished(k):
-            clock.step = k
-            plant.master_begin(k)
-            for node in followers:
-                node.poll(0.0, force=True)
-            plant.master_collect(0.0)
-            while (msg := recv(0.0)) is not None:
-                record(msg)
-            if progress:
-                progress(k, total)
-            k += 1
-        clock.step = k
-        plant.master_finish()
-        for node in followers:
-            node.poll(0.0)
-        while (msg := recv(0.0)) is not None:
-            record(msg)
+        k = _step_all(clock, nodes["plant"], followers, buses["recorder"].recv, record, progress)
         wall = time.perf_counter() - start
     if verifier is not None:
         verifier.write(run_dir)
@@ -206,6 +165,37 @@ def simulate(
     for node in extra:
         node.write_stats(run_dir / "nodes" / f"{node.adapter.role.lower()}.2.json")
     return RunResult(run_dir, k, recorder.frames, wall, stats)
+
+
+def _step_all(
+    clock: _SimClock,
+    plant: Node,
+    followers: list[Node],
+    recv: Callable[[float], can.Message | None],
+    record: Callable[[can.Message], None],
+    progress: Callable[[int, int], None] | None,
+) -> int:
+    """Step the nodes of `simulate` in lockstep order to the end; the steps taken."""
+    total = plant.adapter.n_steps  # type: ignore[attr-defined]
+    k = 0
+    while not plant.adapter.finished(k):
+        clock.step = k
+        plant.master_begin(k)
+        for node in followers:
+            node.poll(0.0, force=True)
+        plant.master_collect(0.0)
+        while (msg := recv(0.0)) is not None:
+            record(msg)
+        if progress:
+            progress(k, total)
+        k += 1
+    clock.step = k
+    plant.master_finish()
+    for node in followers:
+        node.poll(0.0)
+    while (msg := recv(0.0)) is not None:
+        record(msg)
+    return k
 
 
 def _sim_node(
@@ -299,7 +289,7 @@ def run_processes(
 
     First it listens for `listen_s` and refuses (`RunError`) a bus that carries another rig's
     traffic (`hil.isolation.listen`). A child that exits with an error fails the run
-    (`_supervise`, `_report_failure`: partial metrics.json, `RunError` naming the node); so does
+    (`hil.supervise`: partial metrics.json, `RunError` naming the node); so does
     a follower that ends before the plant, and Ctrl-C. No child outlives this function.
     `run_id` is HIL_Tick's (drawn if None), given to every node. `node_args` adds arguments to
     a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``). `auth`: SecOC (default:
@@ -326,7 +316,7 @@ def run_processes(
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(_provenance(run_dir, "processes", clock, spec, auth))
         recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth.on)
-        stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
+        stack.callback(stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
             # clock, waits for its start file, written once every node listens.
@@ -342,9 +332,7 @@ def run_processes(
             )
             go.write_text("")
             start = time.monotonic()
-            failure = _supervise(
-                children, recorder, total_steps, out, nodes_dir, injected.may_end()
-            )
+            failure = supervise(children, recorder, total_steps, out, nodes_dir, injected.may_end())
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
             if failure is None:
@@ -354,7 +342,7 @@ def run_processes(
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
     write_run_verdicts(run_dir, protocol, auth)
     if failure is not None:  # every node stopped, their statistics written, the log closed
-        raise _report_failure(run_dir, failure)
+        raise report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
     return RunResult(run_dir, recorder.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
 
@@ -449,7 +437,7 @@ def _start_nodes(
         key_line = auth.line_for(name.partition(".")[0], protocol) if auth.on else None
         children[name] = _start_child(stack, cmd, nodes_dir / name, env, key_line)
     for name in commands:
-        _wait_ready(name, children[name], nodes_dir / f"{name}.ready", timeout_s, nodes_dir)
+        wait_ready(name, children[name], nodes_dir / f"{name}.ready", timeout_s, nodes_dir)
 
 
 def _start_child(
@@ -491,136 +479,3 @@ def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: RunRecorde
     errors = {**bus.summary(), **{f"recorder {k}": n for k, n in recorder.errors.items()}}
     summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": errors}
     (nodes_dir / "recorder.json").write_text(json.dumps(summary, indent=2) + "\n")
-
-
-def _tail(path: Path, n: int = 5) -> str:
-    try:
-        lines = path.read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return ""
-    return "\n".join("    " + line for line in lines[-n:])
-
-
-def _wait_ready(
-    role: str, child: subprocess.Popen[bytes], ready: Path, timeout_s: float, nodes_dir: Path
-) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not ready.exists():
-        code = child.poll()
-        if code is not None:
-            raise RunError(
-                f"node {role.upper()} exited with code {code} while starting "
-                f"(see {nodes_dir / (role + '.txt')}):\n{_tail(nodes_dir / (role + '.txt'))}"
-            )
-        if time.monotonic() > deadline:
-            raise RunError(f"node {role.upper()} did not open its bus within {timeout_s:.0f} s")
-        time.sleep(POLL_S)
-
-
-#: After a follower (ECU, TCU) fails, the run goes on this long (wall time, or until the plant
-#: ends) so that the log shows how the others react; then every node is stopped.
-FOLLOWER_FAILURE_GRACE_S = 3.0
-
-
-@dataclass(frozen=True)
-class _Failure:
-    """A node that exited with an error: its role, exit code and the step the run had reached."""
-
-    role: str
-    code: int
-    step: int
-    nodes_dir: Path
-
-    def message(self) -> str:
-        console = self.nodes_dir / f"{self.role}.txt"
-        return (
-            f"node {self.role.upper()} exited with code {self.code} at step {self.step} "
-            f"(see {console}):\n{_tail(console)}"
-        )
-
-
-def _supervise(
-    children: dict[str, subprocess.Popen[bytes]],
-    progress: RunRecorder,
-    total_steps: int,
-    out: TextIO | None,
-    nodes_dir: Path,
-    may_end: set[str] = frozenset(),  # type: ignore[assignment]
-) -> _Failure | None:
-    """Wait for the end of the run; return the first node that failed (None: every node
-    ended well). A failed plant ends the run at once; after a failed follower the run goes on
-    for `FOLLOWER_FAILURE_GRACE_S` or until the plant has ended."""
-    line = ProgressLine(out)
-    plant_done_at: float | None = None
-    early_at: float | None = None
-    failure: _Failure | None = None
-    failed_at = 0.0
-    while True:
-        if progress.broken is not None:  # the recorder's bus broke for good
-            raise RunError(f"the recorder stopped: {progress.broken}")
-        for role, child in children.items():
-            code = child.poll()
-            if code not in (None, 0) and failure is None:
-                failure = _Failure(role, code, max(progress.step, 0), nodes_dir)
-                failed_at = time.monotonic()
-        if failure is not None and (
-            failure.role == "plant"
-            or children["plant"].poll() is not None
-            or time.monotonic() - failed_at > FOLLOWER_FAILURE_GRACE_S
-        ):
-            line.done(
-                f"  t = {max(progress.step, 0) * STEP_S:6.2f} s: {failure.role.upper()} failed"
-            )
-            return failure
-        if all(c.poll() == 0 for r, c in children.items() if r not in may_end):
-            break
-        early = [r for r, c in children.items() if r not in ("plant", *may_end) and c.poll() == 0]
-        if early and children["plant"].poll() is None:  # only the plant ends a run
-            early_at = early_at or time.monotonic()
-            if time.monotonic() - early_at > FOLLOWER_GRACE_S:
-                raise RunError(
-                    f"node {early[0].upper()} ended before the plant ended the run "
-                    f"(see {nodes_dir / (early[0] + '.txt')}):\n"
-                    f"{_tail(nodes_dir / (early[0] + '.txt'))}"
-                )
-        if children["plant"].poll() == 0:
-            plant_done_at = plant_done_at or time.monotonic()
-            if time.monotonic() - plant_done_at > 10.0:
-                late = [r.upper() for r, c in children.items() if c.poll() is None]
-                raise RunError(
-                    f"node(s) {', '.join(late)} did not stop after the end of the scenario"
-                )
-        step = max(progress.step, 0)
-        line.update(f"  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s")
-        time.sleep(POLL_S)
-    line.done(f"  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done")
-    return None
-
-
-def _report_failure(run_dir: Path, failure: _Failure) -> RunError:
-    """metrics.json for the partial log, marked incomplete and naming the failed node; the
-    error that ends the run."""
-    from hil.report import write_report  # noqa: PLC0415  (the report stack: only on failure)
-
-    message = failure.message()
-    status = {"run_complete": False, "failed_node": failure.role.upper(), "failure": message}
-    (run_dir / "run_status.json").write_text(json.dumps(status, indent=2) + "\n")
-    try:
-        write_report(run_dir)
-    except Exception as exc:  # noqa: BLE001  (the run failed already: say why, keep the cause)
-        message += f"\n(no metrics.json for the partial log: {type(exc).__name__}: {exc})"
-    return RunError(message, failed_node=failure.role.upper())
-
-
-def _stop_all(children: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:
-    """SIGTERM every live child, wait, then SIGKILL what is left; only our own children, by pid."""
-    live = [c for c in children.values() if c.poll() is None]
-    for child in live:
-        child.terminate()
-    deadline = time.monotonic() + grace_s
-    for child in live:
-        try:
-            child.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait(5.0)

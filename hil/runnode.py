@@ -77,16 +77,10 @@ def run_node(
         stop["flag"] = True
 
     bus, injected = _node_bus(role, spec, scenario, seed, clock, faults, fault_instance)
-    if injected is not None:
-        adapter = injected.wrap_adapter(adapter)
     previous = signal.signal(signal.SIGTERM, on_signal)
     try:
-        node = Node(
-            adapter, bus, protocol, clock, run_id=run_id, auth=auth, reply_timeout_s=reply_timeout_s
-        )
+        node = _node(adapter, bus, injected, protocol, clock, run_id, auth, reply_timeout_s)
         node.wait_log_ack = log_ack
-        if injected is not None:
-            injected.attach(node)
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()
@@ -138,6 +132,27 @@ def _node_bus(
         reopen=lambda: open_bus(spec), instance=instance,
     )  # fmt: skip
     return injected.port, injected
+
+
+def _node(
+    adapter: Any,
+    bus: Any,
+    injected: NodeFaults | None,
+    protocol: Protocol,
+    clock: str,
+    run_id: int | None,
+    auth: AuthConfig | None,
+    reply_timeout_s: float,
+) -> Node:
+    """The node on its bus; with faults, its plant faults in the adapter and its faults bound."""
+    if injected is not None:
+        adapter = injected.wrap_adapter(adapter)
+    node = Node(
+        adapter, bus, protocol, clock, run_id=run_id, auth=auth, reply_timeout_s=reply_timeout_s
+    )
+    if injected is not None:
+        injected.attach(node)
+    return node
 
 
 def _wait_for_start(path: Path, should_stop: Callable[[], bool], timeout_s: float) -> None:

@@ -14,8 +14,9 @@ from hil.localbus import LocalChannel
 from hil.messages import HilTick
 from hil.node import TICK_RESYNC_S, Node
 from hil.protocol import Protocol, RejectReason, Sender
-from hil.run import RunError, _supervise, simulate
+from hil.run import RunError, simulate
 from hil.scenario import load_scenario
+from hil.supervise import supervise
 from hil.values import RunState
 
 
@@ -119,18 +120,18 @@ class _Progress:
 
 
 def test_a_follower_that_ends_before_the_plant_fails_the_run(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr("hil.run.FOLLOWER_GRACE_S", 0.2)
+    monkeypatch.setattr("hil.supervise.FOLLOWER_GRACE_S", 0.2)
     now = time.monotonic()
     children = {"ecu": _Child(now + 0.05), "tcu": _Child(None), "plant": _Child(None)}
     (tmp_path / "ecu.txt").write_text("ECU: finished\n")
     with pytest.raises(RunError, match="node ECU ended before the plant ended the run"):
-        _supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
+        supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
 
 
 def test_followers_ending_just_before_the_plant_are_a_normal_end(tmp_path) -> None:
     now = time.monotonic()
     children = {"ecu": _Child(now + 0.05), "tcu": _Child(now + 0.05), "plant": _Child(now + 0.3)}
-    _supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
+    supervise(children, _Progress(), 100, None, tmp_path)  # type: ignore[arg-type]
     assert all(c.poll() == 0 for c in children.values())
 
 
