@@ -213,6 +213,32 @@ def test_a_30_ms_delay_of_the_tcu_inputs_still_locks_up(tmp_path) -> None:
     assert fault["events"] >= 4 * 50 and fault["reaction"]["tcu_state"] is None
 
 
+def test_a_delayed_secured_message_is_delayed_with_its_crypto_pdu(tmp_path) -> None:
+    """ECU_EngineStatus is a secured I-PDU collection: its crypto PDU (ECU_EngineStatusAuth)
+    is held and let out with it, so the TCU authenticates every delayed frame (one held
+    without its crypto PDU would be rejected: `mac` or `crypto PDU without its authentic
+    frame`); the TCU's engine speed then lags the ECU's by the delay."""
+    folder, trace, (fault,) = _run(
+        tmp_path,
+        "delay:target=tcu,message=ECU_EngineStatus,delay_s=0.03,start_s=1.0,duration_s=0.5",
+    )
+    # one event per frame of the message (its crypto PDU with it): 50 held, the last 3 lost
+    events = [json.loads(x) for x in (folder / "faults.jsonl").read_text().splitlines()]
+    assert {e["frame"]["id"] for e in events} == {PROTOCOL.spec("ECU_EngineStatus").frame_id}
+    assert sum("lost" not in e for e in events) == 50 and sum("lost" in e for e in events) == 3
+    assert fault["events"] == 53
+    stats = _stats(folder, "tcu")
+    assert not {"mac", "freshness", "crypto PDU without its authentic frame"} & set(
+        stats["rx_rejected"]
+    ), stats["rx_rejected"]
+    # the TCU's speed reference follows the delayed engine speed: it differs from the
+    # unfaulted run only while the delay lasts and a little after
+    clean = load_trace(_run(tmp_path, name="clean")[0] / "bus.log", PROTOCOL).series
+    ref, ref0 = (s["TCU_ControlStatus"] for s in (trace.series, clean))
+    differs = ref["t_s"][ref["EngineSpeedRef"] != ref0["EngineSpeedRef"]]
+    assert differs.size and differs.min() >= 1.0
+
+
 def test_flood_and_error_frames_from_outside_at_their_rates(tmp_path) -> None:
     folder, trace, faults = _run(
         tmp_path,
