@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from functools import cache
 from typing import Any, ClassVar
 
+from firmware_sim._frozen import quick_init
 from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
 from hil.values import ClutchState, RunState
 
@@ -237,3 +238,8 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         DriverInputAuth,
     )
 }
+
+# Every typed message is built once per frame sent or received: the faster frozen __init__
+# (`firmware_sim._frozen.quick_init`: the same fields, checks and object).
+for _cls in MESSAGE_TYPES.values():
+    quick_init(_cls)

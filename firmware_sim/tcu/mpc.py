@@ -25,6 +25,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights, default_weights
 from firmware_sim.tcu.mpc_qp import CondensedQp, DenseQp, StepData, build_qp, step_data
@@ -58,6 +59,7 @@ _OSQP_INACCURATE = {
 _OSQP_POLISH_SUCCESS = 1
 
 
+@quick_init
 @dataclass(frozen=True)
 class MpcProblem:
     """The data of one MPC solve: weights, state, previous input, load, reference, the
@@ -77,6 +79,7 @@ class MpcProblem:
     u_target_nm: np.ndarray | tuple[float, float] | None = None
 
 
+@quick_init
 @dataclass(frozen=True)
 class MpcSolution:
     """One MPC step: the move to apply and how it was obtained.
@@ -160,6 +163,7 @@ class LaunchMpc:
         self._maps = self._qp.cost_maps(self._weights)
         self._p_rows, self._p_cols, p_indptr = _triu_pattern(self._qp.n)
         self._solver = self._setup_osqp(p_indptr)
+        self._osqp_infty = self._solver.constant("OSQP_INFTY")
         self._last_plan: np.ndarray | None = None  # (M, 2) Nm of the last optimal solve
         self._steps_since_plan = 0
         self._reset_warm_start = False
@@ -194,6 +198,22 @@ class LaunchMpc:
             time_limit=prm.osqp_time_limit_s if prm.osqp_time_limit_s > 0 else 1e10,
         )
         return solver
+
+    def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
+        """OSQP with new q, l, u: (its info, its x). On the solver object of the osqp package's
+        interface where it has one (the calls that `OSQP.update` and `OSQP.solve` make, with
+        the bounds clipped to OSQP's infinity as there, without the result namespaces those
+        build), else through that interface."""
+        ext = getattr(self._solver, "_solver", None)
+        if ext is None or not hasattr(ext, "update_data_vec"):
+            self._solver.update(q=q, l=lower, u=upper)
+            result = self._solver.solve(raise_error=False)
+            return result.info, result.x
+        ext.update_data_vec(
+            q=q, l=np.maximum(lower, -self._osqp_infty), u=np.minimum(upper, self._osqp_infty)
+        )
+        ext.solve()
+        return ext.info, ext.solution.x
 
     @property
     def weights(self) -> MpcWeights:
@@ -279,10 +299,8 @@ class LaunchMpc:
         if self._reset_warm_start:
             self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.n_rows))
             self._reset_warm_start = False
-        self._solver.update(q=f, l=lower, u=upper)
-        result = self._solver.solve(raise_error=False)
-        info = result.info
-        z = None if result.x is None else np.asarray(result.x, dtype=float)
+        info, x = self._solve_vectors(f, lower, upper)
+        z = None if x is None else np.asarray(x, dtype=float)
         status = _qp_status(int(info.status_val), z, qp.n)
         if status is QpStatus.OPTIMAL:
             assert z is not None
@@ -341,20 +359,23 @@ class LaunchMpc:
         move goes to the nearest bound); first_bounds win over both for the first move.
         """
         prm = self.params
-        plan = np.asarray(plan_flat, dtype=float).reshape(-1, 2).copy()
+        # the moves as Python floats (the same comparisons as on the array, without numpy's
+        # per-element access)
+        rows = np.asarray(plan_flat, dtype=float).reshape(-1, 2).tolist()
+        first_lo, first_hi = float(first_bounds[0]), float(first_bounds[1])
         prev_te = float(u_prev[0])
         d = prm.engine_torque_rate_max_nm_per_step
-        for i in range(plan.shape[0]):
+        for i, row in enumerate(rows):
             lo = max(prm.engine_torque_min_nm, prev_te - d)
             hi = min(prm.engine_torque_max_nm, prev_te + d)
             if lo > hi:  # rate window outside the bounds: the bound nearest to prev_te
                 lo = hi = min(max(prev_te, prm.engine_torque_min_nm), prm.engine_torque_max_nm)
-            plan[i, 0] = min(max(plan[i, 0], lo), hi)
+            row[0] = min(max(row[0], lo), hi)
             if i == 0:
-                plan[0, 0] = min(max(plan[0, 0], first_bounds[0]), first_bounds[1])
-            plan[i, 1] = min(max(plan[i, 1], prm.clutch_torque_min_nm), prm.clutch_torque_max_nm)
-            prev_te = plan[i, 0]
-        return plan
+                row[0] = min(max(row[0], first_lo), first_hi)
+            row[1] = min(max(row[1], prm.clutch_torque_min_nm), prm.clutch_torque_max_nm)
+            prev_te = row[0]
+        return np.array(rows, dtype=float).reshape(-1, 2)
 
     def _fallback_plan(self, u_prev: np.ndarray, first_bounds: np.ndarray) -> np.ndarray:
         """Previous optimal plan shifted by the steps since it was computed (last move held),

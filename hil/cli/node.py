@@ -51,7 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "--log-ack",
         action="store_true",
-        help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next",
+        help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next tick",
     )
     add_fault_argument(p)
     p.add_argument("--faults-file", default=None, help="write the faults' events here (JSON lines)")
