@@ -258,7 +258,9 @@ class LogAudit:
         if previous is not None:
             period = self.schedule.period_steps[name]
             n = _frames_elapsed(step - previous[0], period, previous[1], counter)
-            self._missing.setdefault(name, []).extend(previous[0] + i * period for i in range(1, n))
+            # lost frames lie between the two (a counter that says more: a restarted sender)
+            lost = (previous[0] + i * period for i in range(1, n))
+            self._missing.setdefault(name, []).extend(k for k in lost if k < step)
 
     def finish(self) -> Completeness:
         for placed in self.tracker.flush():

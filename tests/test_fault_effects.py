@@ -175,6 +175,19 @@ def test_a_restarted_tcu_is_a_fresh_instance_after_its_downtime(tmp_path) -> Non
     assert fault["events"] == 2
 
 
+@pytest.mark.parametrize(("start_s", "duration_s"), [(0.5, 0.2), (1.0, 0.5)])
+def test_a_restarted_sender_leaves_no_lost_frames_in_the_log(tmp_path, start_s, duration_s):
+    """The log is complete but for the downtime: the fresh instance's alive counters from 0
+    are a new sequence, not lost frames (whatever the counter its predecessor had reached)."""
+    fault = f"restart:node=tcu,start_s={start_s},duration_s={duration_s}"
+    folder, _, _ = _run(tmp_path, fault, duration_s=start_s + duration_s + 0.2)
+    audit = LogAudit(PROTOCOL, lockstep=True, first_step=0, injected=injected_gaps(folder))
+    completeness = load_trace(folder / "bus.log", PROTOCOL, audit).completeness.as_dict()
+    assert completeness["log_complete"] is True and completeness["lost_frames"] == 0
+    down = round(start_s / 0.01), round((start_s + duration_s) / 0.01) - 1
+    assert completeness["injected_gap_steps"] == [list(down)]
+
+
 def test_a_corrupted_crc_is_rejected_by_its_receiver_and_faults_the_tcu(tmp_path) -> None:
     folder, _, (fault,) = _run(
         tmp_path, "corrupt_crc:message=PLANT_Driveline,start_s=1.0,duration_s=0.5"
