@@ -18,7 +18,7 @@ from hil.faults import parse_fault
 from hil.faults.gateway import Gateway
 from hil.faults.plan import FaultPlan
 from hil.messages import HilTick, PlantDriveline, PlantVehicle, TcuClutchCmd
-from hil.protocol.secoc import derive_keys
+from hil.protocol.secoc import AuthConfig, derive_keys
 from hil.report import load_trace, trace_differences
 from hil.run import run_processes, simulate
 from hil.runauth import RunAuth
@@ -95,17 +95,20 @@ def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_pa
     thread = threading.Thread(target=gateway.run, args=(10.0,), daemon=True)
     thread.start()
     sender = Sender(protocol)
+    # the plant signs (SecOC): PLANT_Driveline's crypto PDU (0x203) is dropped with it
+    signed = Sender(protocol, AuthConfig(TEST_AUTH.keys, TEST_AUTH.epoch).session(master=True))
     try:
         time.sleep(0.1)
         vehicle_side.send(sender.message(HilTick(0, RunState.RUNNING, 5)))
         time.sleep(0.1)
         for _ in range(10):
-            vehicle_side.send(sender.message(PlantDriveline(10.0, 1.0, 2.0)))
+            for frame in signed.frames(PlantDriveline(10.0, 1.0, 2.0)):
+                vehicle_side.send(frame)
             vehicle_side.send(sender.message(PlantVehicle(0.3, 10.0, 0.0)))
             bench_side.send(sender.message(TcuClutchCmd(1, 4.0)))
             time.sleep(0.01)
         got: dict[str, list[can.Message]] = {"bench": [], "vehicle": []}
-        own = {"bench": {0x100}, "vehicle": {0x080, 0x200, 0x201}}  # each side's echoes
+        own = {"bench": {0x100}, "vehicle": {0x080, 0x200, 0x201, 0x203}}  # each side's echoes
         deadline = time.monotonic() + 5.0  # until every frame is in (wall time only bounds it)
         while time.monotonic() < deadline and (len(got["bench"]) < 11 or len(got["vehicle"]) < 10):
             for side, bus in (("bench", bench_side), ("vehicle", vehicle_side)):
@@ -120,6 +123,7 @@ def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_pa
     ids = lambda side: [m.arbitration_id for m in got[side]]  # noqa: E731
     assert ids("bench").count(0x080) == 1 and ids("bench").count(0x201) == 10
     assert 0x200 not in ids("bench"), "PLANT_Driveline is dropped on its way to the TCU"
+    assert 0x203 not in ids("bench"), "its crypto PDU with it"
     cmds = [m for m in got["vehicle"] if m.arbitration_id == 0x100]
     assert len(cmds) == 10
     from hil.protocol import FrameError

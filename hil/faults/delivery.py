@@ -151,7 +151,9 @@ class FaultPort(GuardedBus):
         self._own = {self.protocol.spec(n).frame_id: n for n in self.protocol.sent_by(role.upper())}
         self._own_ids = frozenset(self._own)
         self._linked = crypto_links(self.protocol)
-        self._dropped: set[str] = set()  # collections whose last authentic frame was dropped
+        self._fate: dict[str, tuple[str, FaultSpec]] = {}
+        """A collection message whose last frame a fault dropped, held or blacked out: its
+        crypto PDU, which follows it, goes the same way."""
         self._ready: deque[can.Message] = deque()
         self._step_seen = -1
         self._delayed: deque[tuple[float, can.Message]] = deque()  # realtime
@@ -198,11 +200,16 @@ class FaultPort(GuardedBus):
                 )
                 t = clock.wall() if clock.wall is not None else step * STEP_S
                 linked = self._linked.get(name)
-                for spec in self._blackouts:
-                    if spec.message in (name, linked) and spec.active(t):
-                        if linked is None:  # one event per message: its crypto PDU goes with it
-                            self.fault_log.add(spec, step, t, msg, gap=name)
+                if linked is not None:  # a crypto PDU: where its message went (one event)
+                    if self._fate.pop(linked, None) is not None:
                         return
+                else:
+                    self._fate.pop(name, None)
+                    for spec in self._blackouts:
+                        if spec.message == name and spec.active(t):
+                            self.fault_log.add(spec, step, t, msg, gap=name)
+                            self._fate[name] = ("blackout", spec)
+                            return
         super().send(msg, timeout)
 
     def _wait(self, timeout: float | None) -> float | None:
@@ -238,31 +245,37 @@ class FaultPort(GuardedBus):
             return msg
         if msg.arbitration_id in self._own_ids:
             return msg  # an echo (or an intruder): the node judges it
-        t = self.port_clock.time_of(msg)
         linked = self._linked.get(name)  # a crypto PDU: the message it authenticates
+        if linked is not None:
+            return self._follow(name, linked, msg)
+        self._fate.pop(name, None)
+        t = self.port_clock.time_of(msg)
         for spec, rng in self._faults:
-            if spec.message is not None and spec.message not in (name, linked):
-                continue
-            if not spec.active(t):
+            if spec.message not in (None, name) or not spec.active(t):
                 continue
             step = self.port_clock.step_of(msg)
             if spec.kind == "drop":
-                if linked is not None:  # a message is lost with its crypto PDU, not twice
-                    if linked not in self._dropped:
-                        continue
-                    self._dropped.discard(linked)
-                elif rng.random() >= float(spec.rate):
-                    self._dropped.discard(name)
+                if rng.random() >= float(spec.rate):
                     continue
-                else:
-                    self._dropped.add(name)
-                    self.fault_log.add(spec, step, t, msg)  # its crypto PDU: the same event
+                self.fault_log.add(spec, step, t, msg)  # its crypto PDU: the same event
+                self._fate[name] = ("drop", spec)
                 self.withheld(name)
                 return None
             elif spec.kind == "delay":
-                if linked is None:  # a crypto PDU is held with its message: the same event
-                    self.fault_log.add(spec, step, t, msg)
+                self.fault_log.add(spec, step, t, msg)
+                self._fate[name] = ("delay", spec)
                 return self._delay(name, msg, spec)
+        return self._flush(name, msg)
+
+    def _follow(self, name: str, linked: str, msg: can.Message) -> can.Message | None:
+        """A crypto PDU goes where its message's last frame went (dropped, held or through),
+        whatever the time: it follows the frame it authenticates (no event of its own)."""
+        kind, spec = self._fate.pop(linked, (None, None))
+        if kind == "drop":
+            self.withheld(name)
+            return None
+        if kind == "delay":
+            return self._delay(name, msg, spec)  # type: ignore[arg-type]
         return self._flush(name, msg)
 
     def _delay(self, name: str, msg: can.Message, spec: FaultSpec) -> can.Message | None:

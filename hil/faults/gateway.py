@@ -80,16 +80,17 @@ class _Side(FaultPort):
         name = self._inputs.get(msg.arbitration_id)
         t = self.port_clock.time_of(msg)
         linked = self._linked.get(name) if name is not None else None  # a crypto PDU's message
+        if linked is not None and self._fate.get(linked, ("",))[0] == "blackout":
+            del self._fate[linked]
+            return None  # its message was not forwarded: nor is it (the same event)
         for spec, rng in self._wire:
-            if not spec.active(t):
+            if name != spec.message or not spec.active(t):
                 continue
             step = self.port_clock.step_of(msg)
-            if spec.kind == "blackout" and spec.message in (name, linked):
-                if linked is None:  # its crypto PDU is not forwarded either: the same event
-                    self.fault_log.add(spec, step, t, msg, gap=name)
+            if spec.kind == "blackout":
+                self.fault_log.add(spec, step, t, msg, gap=name)
+                self._fate[name] = ("blackout", spec)
                 return None
-            if spec.kind == "blackout" or name != spec.message:
-                continue
             if spec.rate is None or rng.random() < spec.rate:
                 data = bytearray(msg.data)
                 data[0] ^= 0xFF
