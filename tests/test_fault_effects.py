@@ -53,6 +53,16 @@ def _run(
     return folder, trace, fault_reactions(folder, trace.series)
 
 
+@pytest.fixture(scope="module")
+def unfaulted(tmp_path_factory):
+    """An unfaulted 1.5 s run with `TEST_AUTH` (folder, trace) and an earlier run's log (0.3 s,
+    its own fresh key): the references of the tests below."""
+    tmp = tmp_path_factory.mktemp("unfaulted")
+    folder, trace, _ = _run(tmp, duration_s=1.5, name="clean", auth=TEST_AUTH)
+    earlier, _, _ = _run(tmp, duration_s=0.3, name="earlier")
+    return folder, trace, earlier / "bus.log"
+
+
 def _stats(folder, role: str) -> dict:
     return json.loads((folder / "nodes" / f"{role}.json").read_text())
 
@@ -226,29 +236,29 @@ def test_a_30_ms_delay_of_the_tcu_inputs_still_locks_up(tmp_path) -> None:
     assert fault["events"] >= 4 * 50 and fault["reaction"]["tcu_state"] is None
 
 
-def test_a_delayed_secured_message_is_delayed_with_its_crypto_pdu(tmp_path) -> None:
+def test_a_delayed_secured_message_is_delayed_with_its_crypto_pdu(tmp_path, unfaulted) -> None:
     """ECU_EngineStatus is a secured I-PDU collection: its crypto PDU (ECU_EngineStatusAuth)
     is held and let out with it, so the TCU authenticates every delayed frame (one held
     without its crypto PDU would be rejected: `mac` or `crypto PDU without its authentic
-    frame`); the TCU's engine speed then lags the ECU's by the delay."""
+    frame`); the TCU's torque request then follows the delayed engine status."""
     folder, trace, (fault,) = _run(
         tmp_path,
-        "delay:target=tcu,message=ECU_EngineStatus,delay_s=0.03,start_s=1.0,duration_s=0.5",
+        "delay:target=tcu,message=ECU_EngineStatus,delay_s=0.03,start_s=1.0,duration_s=0.4",
+        duration_s=1.5,
     )
     # one event per frame of the message (its crypto PDU with it): 50 held, the last 3 lost
     events = [json.loads(x) for x in (folder / "faults.jsonl").read_text().splitlines()]
     assert {e["frame"]["id"] for e in events} == {PROTOCOL.spec("ECU_EngineStatus").frame_id}
-    assert sum("lost" not in e for e in events) == 50 and sum("lost" in e for e in events) == 3
-    assert fault["events"] == 53
+    assert sum("lost" not in e for e in events) == 40 and sum("lost" in e for e in events) == 3
+    assert fault["events"] == 43
     stats = _stats(folder, "tcu")
     assert not {"mac", "freshness", "crypto PDU without its authentic frame"} & set(
         stats["rx_rejected"]
     ), stats["rx_rejected"]
-    # the TCU's speed reference follows the delayed engine speed: it differs from the
-    # unfaulted run only while the delay lasts and a little after
-    clean = load_trace(_run(tmp_path, name="clean")[0] / "bus.log", PROTOCOL).series
-    ref, ref0 = (s["TCU_ControlStatus"] for s in (trace.series, clean))
-    differs = ref["t_s"][ref["EngineSpeedRef"] != ref0["EngineSpeedRef"]]
+    # the TCU acts on the delayed frames: its request differs from the unfaulted run's from
+    # the delay's start on, never before
+    req, req0 = (t.series["TCU_EngineTorqueReq"] for t in (trace, unfaulted[1]))
+    differs = req["t_s"][req["TorqueRequest"] != req0["TorqueRequest"]]
     assert differs.size and differs.min() >= 1.0
 
 
@@ -298,14 +308,13 @@ def test_spoofed_or_replayed_frames_are_intrusions_without_authentication(tmp_pa
     ],
 )
 def test_spoofed_or_replayed_frames_are_rejected_with_authentication(
-    tmp_path, fault, message
+    tmp_path, unfaulted, fault, message
 ) -> None:
     """SecOC on (the default): the attacker holds no key, so every forged or replayed frame
     is rejected (``mac`` or ``freshness``) by every receiver, once; the real sender is never
     rejected; the TCU's commands are those of the unattacked run (the same key and seed)."""
-    earlier, _, _ = _run(tmp_path, duration_s=0.3, name="earlier")  # another run's key
-    text = fault.format(log=earlier / "bus.log")
-    clean, clean_trace, _ = _run(tmp_path, duration_s=1.5, name="clean", auth=TEST_AUTH)
+    clean, clean_trace, earlier = unfaulted
+    text = fault.format(log=earlier)  # another run's key
     folder, trace, (attack,) = _run(tmp_path, text, duration_s=1.5, auth=TEST_AUTH)
     forged = attack["events"]
     assert forged >= 50, attack  # at least one frame per step from 1.0 s on
