@@ -5,7 +5,8 @@ rig sent, built without any key.
 its E2E protection is computed as anyone can (CRC and counter are no secret), with its own
 alive counter; with authentication on, its MAC is missing and the receivers reject it.
 ``replay`` sends a recorded log's frames of a message again, in order, at `rate_hz` (default
-the message's cycle), cycling. ``flood`` sends zero frames of an id (`dlc` bytes, default 8) at
+the message's cycle), cycling; with authentication on they fail their MAC (another run's key
+or epoch) or their freshness (a counter used up), and a receiver takes none. ``flood`` sends zero frames of an id (`dlc` bytes, default 8) at
 `rate_hz` (default 1 kHz), ``error_frames`` error frames at `rate_hz`. Times and rates are the
 run's (simulated in ``hil sim`` and lockstep: a 1 kHz spoof is 10 frames per 10 ms step): the
 frames of step k enter every port right after the tick of step k (`hil.faults.delivery`).

@@ -5,7 +5,8 @@ emulated one.
 
 Vehicle -> bench (the TCU's inputs): ``drop`` and ``delay`` with target tcu (or no target),
 ``blackout`` and ``corrupt_crc`` of a message (on the wire: the frame is not forwarded, or
-forwarded with a wrong CRC byte; with authentication a corrupted frame also fails its MAC),
+forwarded with a wrong CRC byte: E2E rejects it, the MAC does not cover that byte; a
+collection's crypto PDU goes where its message went),
 and the attacks ``spoof``, ``replay``, ``flood``, ``error_frames`` (sent to the bench: no key).
 Bench -> vehicle (the TCU's commands): ``drop``/``delay`` with target ecu or plant (one bus:
 every receiver on the vehicle side loses the frame), ``blackout``, ``corrupt_crc``. Faults of
