@@ -36,6 +36,8 @@ FAULTS = [
     "sensor:sensor=clutch_speed,mode=offset,value=3.0,start_s=0.75,duration_s=0.05",
     "delay:target=plant,message=TCU_ClutchCmd,delay_s=0.02,start_s=0.85,duration_s=0.05",
     "flood:id=0x050,rate_hz=1000,start_s=0.95,duration_s=0.03",
+    'spoof:message=TCU_ClutchCmd,signals="TcuState=1;ThrowoutPosCmd=10",rate_hz=1000,'
+    "start_s=0.25,duration_s=0.03",  # no key: rejected (mac), the real frame still awaited
     "error_frames:rate_hz=200,start_s=0.95,duration_s=0.03",
     "actuator:mode=slow,value=4.0,start_s=1.0,duration_s=0.05",
     "restart:node=tcu,start_s=1.1,duration_s=0.05",
@@ -66,6 +68,9 @@ def test_lockstep_with_faults_equals_hil_sim(protocol, udp_spec, tmp_path) -> No
     assert {e["fault"] for e in events} == {f.text for f in faults}
     for role in ("ecu", "tcu", "tcu.2", "plant"):
         assert json.loads((run / "nodes" / f"{role}.json").read_text())["steps"] > 0, role
+    for folder in (sim, run):  # the spoofed commands (10 per step, 3 steps): none taken
+        plant = json.loads((folder / "nodes" / "plant.json").read_text())
+        assert plant["rx_rejected"].get("mac") == 30, plant["rx_rejected"]
     # the same reactions, from the same log
     from hil.faults.reaction import fault_reactions
 
