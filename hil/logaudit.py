@@ -35,8 +35,6 @@ from hil.values import RunState
 RIG_NODES = ("PLANT", "ECU", "TCU")
 """The nodes whose frames a run's log must hold (the LOGGER's acknowledgements are not among them)."""
 MASTER = "PLANT"
-FAULTS_FILE = "faults.jsonl"
-"""A run's fault record: one JSON line per frame its fault injection withheld or replaced."""
 
 
 class StepSchedule:
@@ -260,7 +258,9 @@ class LogAudit:
         if previous is not None:
             period = self.schedule.period_steps[name]
             n = _frames_elapsed(step - previous[0], period, previous[1], counter)
-            self._missing.setdefault(name, []).extend(previous[0] + i * period for i in range(1, n))
+            # lost frames lie between the two (a counter that says more: a restarted sender)
+            lost = (previous[0] + i * period for i in range(1, n))
+            self._missing.setdefault(name, []).extend(k for k in lost if k < step)
 
     def finish(self) -> Completeness:
         for placed in self.tracker.flush():

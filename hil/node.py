@@ -109,12 +109,18 @@ class NodeStats:
         }
 
 
+NOT_THE_SENDERS = frozenset({RejectReason.MAC, RejectReason.FRESHNESS})
+"""Rejections of a frame its sender did not send now: it does not end a lockstep wait."""
+
+
 class Node:
     """A node on a bus. Drive it with `run` (own process) or `poll`/`master_*` (in-process)."""
 
     wait_log_ack = False
     """Lockstep master: the tick of step k waits for the recorder's HIL_LogAck of step k-1, the
     end of the run for that of the last step (`hil.runlog`)."""
+    absent: Callable[[int], frozenset[str]] | None = None
+    """Lockstep: the inputs a fault keeps off the wire at a step (`hil.faults`): not waited for."""
 
     def __init__(
         self,
@@ -203,6 +209,7 @@ class Node:
         decoded = self.receiver.accept(msg)
         if decoded is None:
             if msg.arbitration_id not in self._tick_ids or not self._tick_sequence_lost():
+                self._rejected(msg)
                 return None
             decoded = self.receiver.accept(msg)  # the ticks' counter sequence starts again
             if decoded is None:
@@ -219,10 +226,30 @@ class Node:
                     self.session.step = tick.step_index
                 self._tick_time = time.monotonic()
                 self._waiting = set(self.adapter.wait_after_tick)
+                if self.absent is not None:
+                    self._waiting -= self.absent(tick.step_index)
         else:
             self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
+
+    def _rejected(self, msg: can.Message) -> None:
+        """An awaited input of this step came but was rejected: a lockstep node does not wait
+        for it any longer (it is not coming: the same as ``hil sim``, which cannot wait). Not
+        for a frame that failed SecOC (`NOT_THE_SENDERS`): it is not its sender's (a forged or
+        replayed frame), whose frame of this step is still to come."""
+        if self._waiting or getattr(self, "_replies", None):
+            spec = self.protocol.spec_by_id(msg.arbitration_id)
+            error = self.receiver.last_error
+            if spec is not None and error is not None and error.reason not in NOT_THE_SENDERS:
+                self.withheld(spec.name)
+
+    def withheld(self, name: str) -> None:
+        """A fault kept this step's `name` from the node (`hil.faults.delivery`): no wait for it."""
+        self._waiting.discard(name)
+        replies = getattr(self, "_replies", None)
+        if replies:
+            replies.discard(name)
 
     def _intruder(self, msg: can.Message) -> None:
         """A frame of an own id this node did not send (`hil.foreign`): counted, or the end."""
@@ -338,6 +365,8 @@ class Node:
         if self.wait_log_ack and k > 0:
             self._await_log_ack(k - 1, self.reply_timeout_s)
         self._replies = set(self.adapter.replies)
+        if self.absent is not None:
+            self._replies -= self.absent(k)
         self.send([HilTick(k, RunState.RUNNING, self.run_id)])
         self._tick_time = time.monotonic()
 

@@ -27,36 +27,25 @@ import can
 from hil import provenance
 from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
+from hil.faults.hooks import FaultRecord, HookedBus
+from hil.faults.plan import ATTACK, FaultPlan
+from hil.faults.process import ProcessFaults, SimFaults
+from hil.faults.record import write_specs
+from hil.faults.spec import FaultSpec
 from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.logaudit import FAULTS_FILE
 from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
-from hil.progress import ProgressLine
 from hil.protocol import Protocol
 from hil.runauth import KEY_STDIN_FLAG, RunAuth, judging, run_auth, write_run_verdicts
 from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
-from hil.simhooks import FaultRecord, HookedBus
+from hil.supervise import RunError, report_failure, stop_all, supervise, wait_ready
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
-POLL_S = 0.005
-"""How often the parent looks at the children: the start and the end of a run are seen within it."""
-FOLLOWER_GRACE_S = 5.0
-"""How long the plant may take to exit after a follower has: longer, the follower ended first."""
 RECORDER_DRAIN_S = 10.0
 """How long the end of a run waits for the recorder to reach the last tick."""
-
-
-class RunError(RuntimeError):
-    """A run that failed: a node died, did not start, or the run was interrupted.
-
-    `failed_node`: the role of the node that failed (None when no node is to blame)."""
-
-    def __init__(self, message: str, failed_node: str | None = None) -> None:
-        super().__init__(message)
-        self.failed_node = failed_node
 
 
 def new_run_dir(root: str | os.PathLike[str], scenario_name: str) -> Path:
@@ -118,6 +107,7 @@ def simulate(
     hooks: dict[str, Callable[[can.Message], can.Message | None]] | None = None,
     run_id: int | None = None,
     auth: RunAuth | None = None,
+    faults: Sequence[FaultSpec] = (),
 ) -> RunResult:
     """The three nodes stepped in order in this process on a private in-process bus.
 
@@ -130,16 +120,20 @@ def simulate(
     the seed's low 16 bits, so that a sim is reproduced frame by frame from its seed; a lockstep
     run given the same seed and run id sends the same frames. `auth`: SecOC (default: a fresh
     master key and epoch; `hil.runauth`); the verdicts go to ``bus.auth`` (`hil.authlog`).
+    `faults` (after the scenario's ``[[faults]]``) act as in a process run (`hil.faults`);
+    every run writes ``faults.jsonl``.
     """
     auth = run_auth() if auth is None else auth
     seed = scenario.run.seed if seed is None else seed
     run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
     protocol = Protocol()
+    plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
     (run_dir / "nodes").mkdir(parents=True, exist_ok=True)
     write_scenario(run_dir, scenario, seed)
+    write_specs(run_dir, plan.specs)
     with ExitStack() as stack:
         local = BusSpec("hil.localbus", reason="in-process, copy-free")
         stack.enter_context(_provenance(run_dir, "sim", "lockstep", local, auth))
@@ -147,71 +141,76 @@ def simulate(
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
-        faults = FaultRecord(protocol, clock)
+        hooked = FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
-            buses[role] = HookedBus(buses[role], hook, faults.noter(role))
-        nodes = _sim_nodes(stack, adapters, buses, protocol, run_dir, run_id, auth)
-        recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
-        plant, ecu, tcu = nodes["plant"], nodes["ecu"], nodes["tcu"]
-        total = plant.adapter.n_steps  # type: ignore[attr-defined]
-        recv = buses["recorder"].recv
-        memo = nodes["plant"].session.keys.memo if nodes["plant"].session else None
-        record, verifier = judging(recorder.on_message_received, protocol, auth, memo)
+            buses[role] = HookedBus(buses[role], hook, hooked.noter(role))
+        sim = SimFaults(plan, lambda: channel.bus(copy_on_send=False))
+        memo: dict = {}  # the nodes' MAC memo: a receiver's verify reuses the sender's CMAC
 
+        def make(adapter: Any, bus: Any, name: str) -> Node:  # a restarted one too: its role's keys
+            config = auth.config(adapter.role.lower(), protocol, memo)
+            return _sim_node(stack, adapter, bus, protocol, run_dir, run_id, name, config)
+
+        fresh = lambda role: build_adapter(role, scenario, seed)  # noqa: E731
+        nodes, followers, extra, buses = sim.nodes(stack, adapters, buses, make, fresh)
+        recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
+        record, verifier = judging(recorder.on_message_received, protocol, auth, memo)
         start = time.perf_counter()
-        k = 0
-        while not plant.adapter.finished(k):
-            clock.step = k
-            plant.master_begin(k)
-            ecu.poll(0.0, force=True)
-            tcu.poll(0.0, force=True)
-            plant.master_collect(0.0)
-            while (msg := recv(0.0)) is not None:
-                record(msg)
-            if progress:
-                progress(k, total)
-            k += 1
-        clock.step = k
-        plant.master_finish()
-        ecu.poll(0.0)
-        tcu.poll(0.0)
-        while (msg := recv(0.0)) is not None:
-            record(msg)
+        k = _step_all(clock, nodes["plant"], followers, buses["recorder"].recv, record, progress)
         wall = time.perf_counter() - start
-    if hooks:
-        faults.write(run_dir / FAULTS_FILE)
     if verifier is not None:
         verifier.write(run_dir)
-    stats = {
-        role: node.write_stats(run_dir / "nodes" / f"{role}.json") for role, node in nodes.items()
-    }
+    sim.write(run_dir, hooked.records)
+    stats = {r: n.write_stats(run_dir / "nodes" / f"{r}.json") for r, n in nodes.items()}
+    for node in extra:
+        node.write_stats(run_dir / "nodes" / f"{node.adapter.role.lower()}.2.json")
     return RunResult(run_dir, k, recorder.frames, wall, stats)
 
 
-def _sim_nodes(
+def _step_all(
+    clock: _SimClock,
+    plant: Node,
+    followers: list[Node],
+    recv: Callable[[float], can.Message | None],
+    record: Callable[[can.Message], None],
+    progress: Callable[[int, int], None] | None,
+) -> int:
+    """Step the nodes of `simulate` in lockstep order to the end; the steps taken."""
+    total = plant.adapter.n_steps  # type: ignore[attr-defined]
+    k = 0
+    while not plant.adapter.finished(k):
+        clock.step = k
+        plant.master_begin(k)
+        for node in followers:
+            node.poll(0.0, force=True)
+        plant.master_collect(0.0)
+        while (msg := recv(0.0)) is not None:
+            record(msg)
+        if progress:
+            progress(k, total)
+        k += 1
+    clock.step = k
+    plant.master_finish()
+    for node in followers:
+        node.poll(0.0)
+    while (msg := recv(0.0)) is not None:
+        record(msg)
+    return k
+
+
+def _sim_node(
     stack: ExitStack,
-    adapters: dict[str, Any],
-    buses: dict[str, Any],
+    adapter: Any,
+    bus: Any,
     protocol: Protocol,
     run_dir: Path,
     run_id: int,
-    auth: RunAuth,
-) -> dict[str, Node]:
-    """The three lockstep nodes of `simulate`, each with its console in ``nodes/<role>.txt``;
-    their MAC memo is shared (a receiver's verify reuses the sender's CMAC)."""
-    memo: dict = {}
-    return {
-        role: Node(
-            adapters[role],
-            buses[role],
-            protocol,
-            "lockstep",
-            log=stack.enter_context(open(run_dir / "nodes" / f"{role}.txt", "w")),  # noqa: SIM115
-            run_id=run_id,
-            auth=auth.config(role, protocol, memo),
-        )
-        for role in ROLES_START_ORDER
-    }
+    name: str,
+    auth: Any,
+) -> Node:
+    """One lockstep node of `simulate`, its console in ``nodes/<name>.txt``."""
+    console = stack.enter_context(open(run_dir / "nodes" / f"{name}.txt", "w"))  # noqa: SIM115
+    return Node(adapter, bus, protocol, "lockstep", log=console, run_id=run_id, auth=auth)
 
 
 def _provenance(run_dir: Path, kind: str, clock: str, bus: BusSpec, auth: RunAuth) -> Any:
@@ -284,16 +283,19 @@ def run_processes(
     run_id: int | None = None,
     listen_s: float = LISTEN_S,
     auth: RunAuth | None = None,
+    faults: Sequence[FaultSpec] = (),
 ) -> RunResult:
     """Start the three node processes on `spec`, record the bus, wait for the end, stop cleanly.
 
     First it listens for `listen_s` and refuses (`RunError`) a bus that carries another rig's
     traffic (`hil.isolation.listen`). A child that exits with an error fails the run
-    (`_supervise`, `_report_failure`: partial metrics.json, `RunError` naming the node); so does
+    (`hil.supervise`: partial metrics.json, `RunError` naming the node); so does
     a follower that ends before the plant, and Ctrl-C. No child outlives this function.
     `run_id` is HIL_Tick's (drawn if None), given to every node. `node_args` adds arguments to
     a role's node (tests: ``{"ecu": ["--die-at-step", "150"]}``). `auth`: SecOC (default:
-    fresh key and epoch; `hil.runauth`)."""
+    fresh key and epoch; `hil.runauth`). `faults` (after the scenario's) are given to every
+    node (`hil.faults.process.ProcessFaults`).
+    """
     auth = run_auth() if auth is None else auth
     require_shared_bus(spec, "a run of three node processes")
     protocol = Protocol()
@@ -302,41 +304,35 @@ def run_processes(
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
     write_scenario(run_dir, scenario, seed)
-    (nodes_dir := run_dir / "nodes").mkdir(parents=True, exist_ok=True)
+    nodes_dir = run_dir / "nodes"
+    nodes_dir.mkdir(parents=True, exist_ok=True)
+    plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
+    write_specs(run_dir, plan.specs)
+    injected = ProcessFaults(plan, faults, nodes_dir)
     children: dict[str, subprocess.Popen[bytes]] = {}
     env = {**os.environ, **(extra_env or {})}
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(_provenance(run_dir, "processes", clock, spec, auth))
-        bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out)))
-        log, lockstep = run_dir / "bus.log", clock == "lockstep"
-        recorder = stack.enter_context(
-            RunRecorder(bus, log, protocol, lockstep=lockstep, authenticated=auth.on)
-        )
-        stack.callback(_write_recorder_stats, nodes_dir, bus, recorder)
-        stack.callback(_stop_all, children)  # first on the way out: no child outlives the run
+        recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth.on)
+        stack.callback(stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
             # clock, waits for its start file, written once every node listens.
-            (go := nodes_dir / "plant.start").unlink(missing_ok=True)
+            go = nodes_dir / "plant.start"
+            go.unlink(missing_ok=True)
+            args = injected.args(ROLES_START_ORDER, node_args or {})
             commands = _node_commands(
-                scenario_ref,
-                overrides,
-                spec,
-                nodes_dir,
-                clock,
-                seed,
-                run_id,
-                node_args or {},
-                auth.on,
+                scenario_ref, overrides, spec, nodes_dir, clock, seed, run_id, args, auth.on
             )
+            commands.update(injected.standby(commands))
             _start_nodes(
                 stack, children, commands, nodes_dir, env, (auth, protocol), start_timeout_s
             )
             go.write_text("")
             start = time.monotonic()
-            failure = _supervise(children, recorder, total_steps, out, nodes_dir)
+            failure = supervise(children, recorder, total_steps, out, nodes_dir, injected.may_end())
             # The log is complete once the recorder has the plant's last tick (every node has
             # exited: nothing follows it); the run ends then.
             if failure is None:
@@ -346,9 +342,36 @@ def run_processes(
             raise RunError("interrupted (Ctrl-C): every node stopped") from None
     write_run_verdicts(run_dir, protocol, auth)
     if failure is not None:  # every node stopped, their statistics written, the log closed
-        raise _report_failure(run_dir, failure)
+        raise report_failure(run_dir, failure)
     (run_dir / "run_status.json").write_text(json.dumps({"run_complete": True}) + "\n")
     return RunResult(run_dir, recorder.step + 1, recorder.frames, wall, _node_stats(nodes_dir))
+
+
+def _recorder(
+    stack: ExitStack,
+    spec: BusSpec,
+    out: TextIO | None,
+    injected: ProcessFaults,
+    run_dir: Path,
+    protocol: Protocol,
+    clock: str,
+    authenticated: bool,
+) -> RunRecorder:
+    """The run's recorder, its statistics and the faults' record written at the end."""
+    bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out, injected)))
+    recorder = stack.enter_context(
+        RunRecorder(
+            bus,
+            run_dir / "bus.log",
+            protocol,
+            lockstep=clock == "lockstep",
+            authenticated=authenticated,
+            absent=injected.absent if injected.plan else None,
+        )
+    )
+    stack.callback(injected.write, run_dir)
+    stack.callback(_write_recorder_stats, run_dir / "nodes", bus, recorder)
+    return recorder
 
 
 def _node_commands(
@@ -407,13 +430,14 @@ def _start_nodes(
     keys: tuple[RunAuth, Protocol],
     timeout_s: float,
 ) -> None:
-    """Start every node (into `children`, their keys on stdin) and wait until each listens."""
+    """Start every node (into `children`, their keys on stdin) and wait until each listens;
+    a restarted node's fresh instance (``<role>.2``) holds the keys of its role."""
     auth, protocol = keys
-    for role, cmd in commands.items():
-        key_line = auth.line_for(role, protocol) if auth.on else None
-        children[role] = _start_child(stack, cmd, nodes_dir / role, env, key_line)
-    for role in ROLES_START_ORDER:
-        _wait_ready(role, children[role], nodes_dir / f"{role}.ready", timeout_s, nodes_dir)
+    for name, cmd in commands.items():
+        key_line = auth.line_for(name.partition(".")[0], protocol) if auth.on else None
+        children[name] = _start_child(stack, cmd, nodes_dir / name, env, key_line)
+    for name in commands:
+        wait_ready(name, children[name], nodes_dir / f"{name}.ready", timeout_s, nodes_dir)
 
 
 def _start_child(
@@ -431,13 +455,17 @@ def _start_child(
     return child
 
 
-def _recorder_bus(spec: BusSpec, out: TextIO | None) -> GuardedBus:
+def _recorder_bus(spec: BusSpec, out: TextIO | None, injected: ProcessFaults) -> GuardedBus:
     """The recorder's bus: survives any traffic (`hil.rxguard`), logs error frames too."""
 
     def say(text: str) -> None:
         if out is not None:
             print(f"\nrecorder: {text}", file=out, flush=True)
 
+    if injected.plan.of(ATTACK):  # frames from outside: on the wire, so in the log
+        return injected.recorder_bus(
+            open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec), say=say
+        )
     return GuardedBus(
         open_bus(spec),
         name=spec.describe(),
@@ -451,135 +479,3 @@ def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: RunRecorde
     errors = {**bus.summary(), **{f"recorder {k}": n for k, n in recorder.errors.items()}}
     summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": errors}
     (nodes_dir / "recorder.json").write_text(json.dumps(summary, indent=2) + "\n")
-
-
-def _tail(path: Path, n: int = 5) -> str:
-    try:
-        lines = path.read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return ""
-    return "\n".join("    " + line for line in lines[-n:])
-
-
-def _wait_ready(
-    role: str, child: subprocess.Popen[bytes], ready: Path, timeout_s: float, nodes_dir: Path
-) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not ready.exists():
-        code = child.poll()
-        if code is not None:
-            raise RunError(
-                f"node {role.upper()} exited with code {code} while starting "
-                f"(see {nodes_dir / (role + '.txt')}):\n{_tail(nodes_dir / (role + '.txt'))}"
-            )
-        if time.monotonic() > deadline:
-            raise RunError(f"node {role.upper()} did not open its bus within {timeout_s:.0f} s")
-        time.sleep(POLL_S)
-
-
-#: After a follower (ECU, TCU) fails, the run goes on this long (wall time, or until the plant
-#: ends) so that the log shows how the others react; then every node is stopped.
-FOLLOWER_FAILURE_GRACE_S = 3.0
-
-
-@dataclass(frozen=True)
-class _Failure:
-    """A node that exited with an error: its role, exit code and the step the run had reached."""
-
-    role: str
-    code: int
-    step: int
-    nodes_dir: Path
-
-    def message(self) -> str:
-        console = self.nodes_dir / f"{self.role}.txt"
-        return (
-            f"node {self.role.upper()} exited with code {self.code} at step {self.step} "
-            f"(see {console}):\n{_tail(console)}"
-        )
-
-
-def _supervise(
-    children: dict[str, subprocess.Popen[bytes]],
-    progress: RunRecorder,
-    total_steps: int,
-    out: TextIO | None,
-    nodes_dir: Path,
-) -> _Failure | None:
-    """Wait for the end of the run; return the first node that failed (None: every node
-    ended well). A failed plant ends the run at once; after a failed follower the run goes on
-    for `FOLLOWER_FAILURE_GRACE_S` or until the plant has ended."""
-    line = ProgressLine(out)
-    plant_done_at: float | None = None
-    early_at: float | None = None
-    failure: _Failure | None = None
-    failed_at = 0.0
-    while True:
-        if progress.broken is not None:  # the recorder's bus broke for good
-            raise RunError(f"the recorder stopped: {progress.broken}")
-        for role, child in children.items():
-            code = child.poll()
-            if code not in (None, 0) and failure is None:
-                failure = _Failure(role, code, max(progress.step, 0), nodes_dir)
-                failed_at = time.monotonic()
-        if failure is not None and (
-            failure.role == "plant"
-            or children["plant"].poll() is not None
-            or time.monotonic() - failed_at > FOLLOWER_FAILURE_GRACE_S
-        ):
-            line.done(
-                f"  t = {max(progress.step, 0) * STEP_S:6.2f} s: {failure.role.upper()} failed"
-            )
-            return failure
-        if all(child.poll() == 0 for child in children.values()):
-            break
-        early = [r for r, c in children.items() if r != "plant" and c.poll() == 0]
-        if early and children["plant"].poll() is None:  # only the plant ends a run
-            early_at = early_at or time.monotonic()
-            if time.monotonic() - early_at > FOLLOWER_GRACE_S:
-                raise RunError(
-                    f"node {early[0].upper()} ended before the plant ended the run "
-                    f"(see {nodes_dir / (early[0] + '.txt')}):\n"
-                    f"{_tail(nodes_dir / (early[0] + '.txt'))}"
-                )
-        if children["plant"].poll() == 0:
-            plant_done_at = plant_done_at or time.monotonic()
-            if time.monotonic() - plant_done_at > 10.0:
-                late = [r.upper() for r, c in children.items() if c.poll() is None]
-                raise RunError(
-                    f"node(s) {', '.join(late)} did not stop after the end of the scenario"
-                )
-        step = max(progress.step, 0)
-        line.update(f"  t = {step * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s")
-        time.sleep(POLL_S)
-    line.done(f"  t = {total_steps * STEP_S:6.2f} / {total_steps * STEP_S:.2f} s: done")
-    return None
-
-
-def _report_failure(run_dir: Path, failure: _Failure) -> RunError:
-    """metrics.json for the partial log, marked incomplete and naming the failed node; the
-    error that ends the run."""
-    from hil.report import write_report  # noqa: PLC0415  (the report stack: only on failure)
-
-    message = failure.message()
-    status = {"run_complete": False, "failed_node": failure.role.upper(), "failure": message}
-    (run_dir / "run_status.json").write_text(json.dumps(status, indent=2) + "\n")
-    try:
-        write_report(run_dir)
-    except Exception as exc:  # noqa: BLE001  (the run failed already: say why, keep the cause)
-        message += f"\n(no metrics.json for the partial log: {type(exc).__name__}: {exc})"
-    return RunError(message, failed_node=failure.role.upper())
-
-
-def _stop_all(children: dict[str, subprocess.Popen[bytes]], grace_s: float = 5.0) -> None:
-    """SIGTERM every live child, wait, then SIGKILL what is left; only our own children, by pid."""
-    live = [c for c in children.values() if c.poll() is None]
-    for child in live:
-        child.terminate()
-    deadline = time.monotonic() + grace_s
-    for child in live:
-        try:
-            child.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait(5.0)

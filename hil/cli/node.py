@@ -10,6 +10,7 @@ from hil.cli.common import (
     CliError,
     add_auth_arguments,
     add_bus_arguments,
+    add_fault_argument,
     add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
@@ -52,6 +53,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="store_true",
         help="lockstep plant: wait for the recorder's HIL_LogAck of each step before the next tick",
     )
+    add_fault_argument(p)
+    p.add_argument("--faults-file", default=None, help="write the faults' events here (JSON lines)")
+    p.add_argument("--fault-instance", type=int, default=0, help=argparse.SUPPRESS)
     p.add_argument(
         "--reply-timeout",
         type=number_in(0.01, 3600.0),
@@ -124,4 +128,7 @@ def _run(args: argparse.Namespace, scenario, spec, run_node, auth) -> dict:  # n
         log_ack=args.log_ack,
         auth=auth,
         reply_timeout_s=args.reply_timeout,
+        faults=args.faults,
+        fault_instance=args.fault_instance,
+        faults_path=args.faults_file,
     )

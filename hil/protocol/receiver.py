@@ -36,6 +36,11 @@ class Sender:
         self._auth = Authenticator(session) if session is not None else None
         self._secured = protocol.secured if session is not None else {}
         self._codecs: dict[type, Any] = {}  # per typed message class, looked up once
+        self.fault_hook: Any = None
+        """Sender-side fault injection (`hil.faults.sender.SenderFaults`), None without faults:
+        ``before_encode(codec, values, counter) -> (values, counter)`` sees the values and the
+        alive counter, ``after_e2e(codec, data) -> data`` the protected bytes (after the MAC: a
+        faulted frame is still authentic, and the receivers' E2E checks decide)."""
 
     def message(
         self,
@@ -72,25 +77,31 @@ class Sender:
                 codec = self._codecs[type(message)] = self.protocol.codec_of(message)
             values = codec.field_values(message)
         spec = codec.spec
-        counter = self._counters.get(spec.name, 0)
+        counter = next_counter = self._counters.get(spec.name, 0)
+        hook = self.fault_hook
+        if hook is not None:  # sender faults act inside the stack, before the MAC
+            values, counter = hook.before_encode(codec, values, counter)
         # 1. signals and alive counter, E2E CRC (free bytes zero)
         data = codec.encode(values, counter, saturate)
         if spec.e2e_data_id is not None:
-            self._counters[spec.name] = (counter + 1) % COUNTER_MODULO
-        frame = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+            self._counters[spec.name] = (next_counter + 1) % COUNTER_MODULO
         pdu = self._secured.get(spec.name)
-        if pdu is None:
-            return (frame,)
         auth = self._auth
-        assert auth is not None
-        if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
-            return ()
-        if pdu.in_frame:
-            # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then the
-            # E2E CRC again, last, over the whole frame
-            auth.secure_in_frame(pdu, data)
+        if pdu is not None:
+            assert auth is not None
+            if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
+                return ()
+            if pdu.in_frame:
+                # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then
+                # the E2E CRC again, last, over the whole frame
+                auth.secure_in_frame(pdu, data)
+        if hook is not None:  # a spoiled CRC of an authentic frame
+            data = hook.after_e2e(codec, data)
+        frame = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
+        if pdu is None or pdu.in_frame:
             return (frame,)
         # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
+        assert auth is not None
         step = values[codec.fields.index("step_index")] if pdu.epoch_shift is not None else None
         crypto = auth.crypto_pdu(pdu, data, step)
         return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
@@ -120,8 +131,9 @@ class Receiver:
     """One receiving node's frame checks: length, CRC, alive counter, ranges.
 
     `accept` returns the decoded frame of a watched message, or None for a frame that is
-    rejected (counted in `stats`, remembered in `last_error`) or not watched. A rejected frame
-    never changes the counter state that later frames are judged against: a node resynchronises
+    rejected (counted in `stats`, its error in `last_error` until the next `accept`), held
+    (a collection's frame waiting for its crypto PDU) or not watched. A rejected frame never
+    changes the counter state that later frames are judged against: a node resynchronises
     with a restarted sender only through `resync`, which it calls when the message has timed
     out. `resync_frames` = N is for log analysis (`hil decode`): there, N consecutive frames of
     a new sequence are taken as a restarted sender, a rule a replay of N old frames would pass,
@@ -193,6 +205,7 @@ class Receiver:
 
     def accept(self, msg: can.Message) -> Decoded | None:
         self.held = self.linked = None
+        self.last_error = None  # this frame's (a held or ignored frame is no rejection)
         if self.dropped:
             self.dropped = []
         try:

@@ -1,15 +1,17 @@
-"""Fault hooks of `hil.run.simulate`: a bus whose received frames pass through a hook, and the
-record of what the hooks did (``faults.jsonl``)."""
+"""The Python fault hooks of `hil.run.simulate` (tests): a hook per role sees every frame on its
+way to that node and returns it, a new frame, or None (lost); `FaultRecord` keeps what they did
+in the run's fault record (``faults.jsonl``, `hil.faults.record`); `sender_of` signs a frame a
+hook rewrites as the node it fakes would (SecOC)."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import can
 
+from hil.faults.record import frame_dict
+from hil.inbox import STEP_S
 from hil.protocol import Protocol
 
 
@@ -29,18 +31,20 @@ class FaultRecord:
             spec = self._protocol.spec_by_id(msg.arbitration_id)
             self.records.append(
                 {
+                    "t_s": round(self._clock.step * STEP_S, 6),
                     "step": self._clock.step,
+                    "kind": "hook",
+                    "target": role,
                     "node": role,
+                    "frame": frame_dict(msg),
                     "id": msg.arbitration_id,
                     "message": spec.name if spec else None,
                     "action": "dropped" if out is None else "replaced",
                 }
+                | ({"gap": spec.name} if role == "recorder" and out is None and spec else {})
             )
 
         return note
-
-    def write(self, path: Path) -> None:
-        path.write_text("".join(json.dumps(r) + "\n" for r in self.records))
 
 
 class HookedBus:
