@@ -24,6 +24,7 @@ from typing import Any
 from hil import __version__
 from hil.cli import (
     bench,
+    campaign,
     decode,
     monitor,
     node,
@@ -38,7 +39,19 @@ from hil.cli.common import EXIT_BROKEN_PIPE, EXIT_USAGE, CliError
 
 __all__ = ["COMMANDS", "CliError", "build_parser", "main"]
 
-COMMANDS = (decode, monitor, selftest, scenarios, node, run, sim, report, bench, reproduce)
+COMMANDS = (
+    decode,
+    monitor,
+    selftest,
+    scenarios,
+    node,
+    run,
+    sim,
+    campaign,
+    report,
+    bench,
+    reproduce,
+)
 """The command modules, in the order of `hil --help`."""
 
 _BY_NAME = {module.NAME: module for module in COMMANDS}

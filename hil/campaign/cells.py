@@ -1,0 +1,156 @@
+"""The cells of a matrix: every group's scenarios x seeds x sweep values, each with a stable id.
+
+A cell's id is readable (group, scenario, seed) and ends in a hash of everything that makes
+its run (scenario, faults, seed, overrides, clock): a cell of a changed matrix gets a new id
+and folder, so a resumed campaign never takes a result of another cell for its own.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from hil.campaign.checks import CheckSpec
+from hil.campaign.errors import MatrixError
+from hil.campaign.matrix import Group, Matrix
+
+#: Fault kinds that act on a node process: their cells run as three processes in lockstep.
+PROCESS_FAULTS = frozenset({"kill", "restart", "error_frames"})
+
+
+@dataclass(frozen=True)
+class Cell:
+    id: str
+    group: str
+    scenario: str
+    faults: tuple[str, ...]
+    seed: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+    clock: str = "sim"  # sim | lockstep | realtime
+    timeout_s: float = 180.0
+    checks: tuple[CheckSpec, ...] = ()
+
+    @property
+    def fault_label(self) -> str:
+        return " + ".join(self.faults) if self.faults else "none"
+
+    def spec(self) -> dict[str, Any]:
+        """What makes the cell's run (its id's hash and the resume check compare this)."""
+        return {
+            "scenario": self.scenario,
+            "faults": list(self.faults),
+            "seed": self.seed,
+            "overrides": dict(sorted(self.overrides.items())),
+            "clock": self.clock,
+        }
+
+    def argv(self, out_dir: str) -> list[str]:
+        """The run's command line: `hil sim`, or `hil run` with the cell's clock."""
+        cmd = [sys.executable, "-m", "hil"]
+        if self.clock == "sim":
+            cmd += ["sim", self.scenario]
+        else:
+            cmd += ["run", self.scenario, "--clock", self.clock]
+        cmd += ["--seed", str(self.seed)]
+        for key, value in sorted(self.overrides.items()):
+            cmd += ["--set", f"{key}={toml_value(value)}"]
+        for fault in self.faults:
+            cmd += ["--fault", fault]
+        return cmd + ["--out", out_dir]
+
+
+def toml_value(value: Any) -> str:
+    """A value as `--set` parses it (TOML)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    return repr(value)
+
+
+def fault_kind(text: str) -> str:
+    return text.split(":", 1)[0].strip()
+
+
+def cell_clock(group: Group) -> str:
+    if group.clock != "auto":
+        return group.clock
+    return "lockstep" if any(fault_kind(f) in PROCESS_FAULTS for f in group.faults) else "sim"
+
+
+def expand(matrix: Matrix) -> list[Cell]:
+    """Every cell of the matrix, in the file's order; scenario keys and values are checked
+    (loading each scenario with its overrides), so a bad `--set` fails before any run."""
+    cells: list[Cell] = []
+    for group in matrix.groups:
+        for scenario in group.scenarios:
+            for overrides in _override_sets(group, scenario, matrix):
+                for seed in group.seeds:
+                    cells.append(_cell(group, scenario, overrides, seed))
+    ids = [c.id for c in cells]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise MatrixError(f"{matrix.path}: cells repeated (same run twice): {dup}")
+    return cells
+
+
+def _cell(group: Group, scenario: str, overrides: dict[str, Any], seed: int) -> Cell:
+    cell = Cell(
+        id="",
+        group=group.name,
+        scenario=scenario,
+        faults=group.faults,
+        seed=seed,
+        overrides=dict(sorted(overrides.items())),
+        clock=cell_clock(group),
+        timeout_s=group.timeout_s,
+        checks=group.checks,
+    )
+    digest = hashlib.sha256(json.dumps(cell.spec(), sort_keys=True).encode()).hexdigest()[:8]
+    return replace(cell, id=f"{group.name}-{scenario}-s{seed}-{digest}")
+
+
+def _override_sets(group: Group, scenario: str, matrix: Matrix) -> list[dict[str, Any]]:
+    where = f"{matrix.path}: group {group.name}, scenario {scenario}"
+    base = dict(group.overrides)
+    if group.sweep is None:
+        _load(scenario, base, where)
+        return [base]
+    sweep = group.sweep
+    if sweep.values:
+        sets = [{**base, **dict.fromkeys(sweep.keys, v)} for v in sweep.values]
+    else:
+        nominal = _load(scenario, base, where)
+        sets = [
+            {**base, **{k: float(f"{_value_at(nominal, k, where) * f:.10g}") for k in sweep.keys}}
+            for f in sweep.factors
+        ]
+    for s in sets:
+        _load(scenario, s, where)
+    return sets
+
+
+def _load(scenario: str, overrides: dict[str, Any], where: str) -> Any:
+    from hil.scenario import ScenarioError, load_scenario
+
+    sets = [f"{k}={toml_value(v)}" for k, v in sorted(overrides.items())]
+    try:
+        return load_scenario(scenario, sets)
+    except ScenarioError as exc:
+        raise MatrixError(f"{where}: {exc}") from None
+
+
+def _value_at(scenario: Any, key: str, where: str) -> float:
+    section, *path = key.split(".")
+    try:
+        obj = scenario.section(section)
+        for part in path:
+            obj = getattr(obj, part)
+    except (KeyError, AttributeError):
+        raise MatrixError(f"{where}: sweep key {key!r} is not a scenario value") from None
+    if isinstance(obj, bool) or not isinstance(obj, int | float):
+        raise MatrixError(f"{where}: sweep key {key!r} is {obj!r}: factors need a number")
+    return float(obj)

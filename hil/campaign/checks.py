@@ -1,0 +1,260 @@
+"""Pass criteria of a campaign cell, as data: parsed from the matrix, evaluated on a run's outcome.
+
+A check is a name (``"no_stall"``) or a one-key table with its limit
+(``{safe_state_within_s = 0.2}``); ``{metric = "max_jerk_m_s3", max = 10.0}`` bounds any number
+of metrics.json. Every check gives a `CheckResult` with the value it saw and the limit, so a
+reader sees why a cell passed or failed. Evaluated from the cell's exit status, stderr, its
+metrics.json and the `faults` record in it (docs in README, "Campaigns").
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from hil.campaign.errors import MatrixError
+
+STEP_S = 0.01  # one 10 ms cycle of the rig (hil.node.STEP_S; not imported: keeps this light)
+
+
+@dataclass(frozen=True)
+class CheckSpec:
+    name: str
+    limit: Any = None
+    metric: str | None = None  # the generic bound's metric (and the named bounds')
+    bound: str | None = None  # "max" or "min"
+    state: str | None = None  # safe_state_within_s: the TCU state required (any if None)
+
+    def label(self) -> str:
+        if self.name == "metric":
+            return f"{self.metric} {'<=' if self.bound == 'max' else '>='} {self.limit:g}"
+        return self.name if self.limit is None else f"{self.name}={self.limit:g}"
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    name: str
+    passed: bool
+    value: Any
+    limit: Any
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
+FLAGS += ("faults_injected", "recovered")
+#: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
+BOUNDS = {
+    "engagement_time_max_s": ("engagement_time_s", "max"),
+    "max_jerk_max_m_s3": ("max_jerk_m_s3", "max"),
+    "min_engine_speed_min_rad_s": ("min_engine_speed_rad_s", "min"),
+    "kisspoint_error_max_mm": ("kisspoint_error_mm", "max"),
+}
+LIMITED = ("safe_state_within_s", "reaction_latency_cycles_max", "recovery_within_s")
+KNOWN = FLAGS + tuple(BOUNDS) + LIMITED + ("metric",)
+
+
+def parse_checks(raw: Sequence[Any], where: str) -> tuple[CheckSpec, ...]:
+    specs = []
+    for i, item in enumerate(raw):
+        try:
+            specs.append(_parse(item))
+        except ValueError as exc:
+            raise MatrixError(f"{where}[{i}]: {exc} (known checks: {', '.join(KNOWN)})") from None
+    names = [s.label() for s in specs]
+    return tuple(s for i, s in enumerate(specs) if s.label() not in names[:i])
+
+
+def _number(value: Any, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{what} needs a finite number, got {value!r}")
+    return float(value)
+
+
+def _parse(item: Any) -> CheckSpec:
+    if isinstance(item, str):
+        if item not in FLAGS:
+            raise ValueError(f"unknown check {item!r}")
+        return CheckSpec(item)
+    if not isinstance(item, dict) or not item:
+        raise ValueError(f"a check is a name or a table, got {item!r}")
+    if "metric" in item:
+        bound = [b for b in ("max", "min") if b in item]
+        if set(item) - {"metric", "max", "min"} or len(bound) != 1:
+            raise ValueError(f'{item!r}: give metric = "key" and one of max = X, min = X')
+        limit = _number(item[bound[0]], f"{item['metric']} {bound[0]}")
+        return CheckSpec("metric", limit, metric=str(item["metric"]), bound=bound[0])
+    state = item.get("state")
+    keys = [k for k in item if k != "state"]
+    if len(keys) != 1:
+        raise ValueError(f"{item!r}: one check per table")
+    (name,) = keys
+    if state is not None and name != "safe_state_within_s":
+        raise ValueError(f"{item!r}: state = ... goes only with safe_state_within_s")
+    limit = _number(item[name], name)
+    if name in BOUNDS:
+        metric, bound = BOUNDS[name]
+        return CheckSpec("metric", limit, metric=metric, bound=bound)
+    if name not in LIMITED:
+        raise ValueError(f"unknown check {name!r}")
+    return CheckSpec(name, limit, state=state)
+
+
+def evaluate(specs: Sequence[CheckSpec], outcome: dict[str, Any]) -> list[CheckResult]:
+    """Every check of the cell on its outcome (`hil.campaign.execute`): the timeout first."""
+    timeout = outcome.get("timeout_s")
+    results = [
+        CheckResult(
+            "timeout",
+            not outcome.get("timed_out"),
+            round(float(outcome.get("wall_s") or 0.0), 2),
+            timeout,
+            "timeout" if outcome.get("timed_out") else "within the wall-time limit",
+        )
+    ]
+    for spec in specs:
+        results.append(_EVALUATORS[spec.name](spec, outcome))
+    return results
+
+
+def _g(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+def _result(spec: CheckSpec, ok: bool, value: Any, limit: Any, reason: str) -> CheckResult:
+    return CheckResult(spec.label(), bool(ok), value, limit, reason)
+
+
+def _metrics(outcome: dict[str, Any]) -> dict[str, Any] | None:
+    m = outcome.get("metrics")
+    return m if isinstance(m, dict) else None
+
+
+def _no_metrics(spec: CheckSpec, limit: Any = None) -> CheckResult:
+    return _result(spec, False, None, limit, "no metrics.json (the run did not finish)")
+
+
+def _exit_status(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+    code = o.get("exit_status")
+    return _result(spec, code == 0, code, 0, f"exit status {code}")
+
+
+def _no_exception(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+    exc = o.get("exception")
+    return _result(spec, exc is None, exc, None, exc or "no traceback on stderr")
+
+
+def _flag(key: str, good: bool, say: Callable[[dict[str, Any]], str]) -> Callable[..., Any]:
+    def check(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+        m = _metrics(o)
+        if m is None:
+            return _no_metrics(spec)
+        return _result(spec, m.get(key) is good, m.get(key), good, say(m))
+
+    return check
+
+
+def _faults_of(spec: CheckSpec, o: dict[str, Any]) -> list[dict[str, Any]] | CheckResult:
+    m = _metrics(o)
+    if m is None:
+        return _no_metrics(spec, spec.limit)
+    faults = m.get("faults")
+    if not isinstance(faults, list) or not faults:
+        return _result(spec, False, None, spec.limit, "metrics.json records no faults")
+    return faults
+
+
+def _faults_injected(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+    faults = _faults_of(spec, o)
+    if isinstance(faults, CheckResult):
+        return faults
+    events = [f.get("events") or 0 for f in faults]
+    idle = [f.get("fault") for f, n in zip(faults, events, strict=True) if n <= 0]
+    reason = f"never injected: {idle}" if idle else f"events injected: {events}"
+    return _result(spec, not idle, events, "> 0", reason)
+
+
+def _per_fault(
+    measure: Callable[[CheckSpec, dict[str, Any]], tuple[bool, Any, str]],
+) -> Callable[..., CheckResult]:
+    """A check that every fault's reaction must pass; the value is the worst fault's."""
+
+    def check(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+        faults = _faults_of(spec, o)
+        if isinstance(faults, CheckResult):
+            return faults
+        seen = [(f.get("fault"), *measure(spec, f.get("reaction") or {})) for f in faults]
+        bad = [s for s in seen if not s[1]]
+        fault, ok, value, reason = bad[0] if bad else seen[-1]
+        return _result(spec, ok, value, spec.limit, f"{fault}: {reason}")
+
+    return check
+
+
+def _safe_state(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
+    state, cycles = r.get("tcu_state"), r.get("latency_cycles")
+    if state is None or cycles is None:
+        return False, None, "the TCU entered no reaction state"
+    if spec.state is not None and state != spec.state:
+        return False, state, f"the TCU entered {state}, not {spec.state}"
+    latency_s = round(cycles * STEP_S, 4)
+    return latency_s <= spec.limit, latency_s, f"{state} after {latency_s:g} s ({cycles} cycles)"
+
+
+def _latency(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
+    cycles = r.get("latency_cycles")
+    if cycles is None:
+        return False, None, "no reaction of the TCU"
+    return cycles <= spec.limit, cycles, f"{r.get('tcu_state')} after {cycles} cycles"
+
+
+def _recovered(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
+    rec = r.get("recovered")
+    return rec is True, rec, "recovered" if rec else "did not recover"
+
+
+def _recovery_within(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
+    rec_s = r.get("recovery_s")
+    if r.get("recovered") is not True or rec_s is None:
+        return False, None, "did not recover"
+    return rec_s <= spec.limit, rec_s, f"recovered after {rec_s:g} s"
+
+
+def _metric(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+    m = _metrics(o)
+    if m is None:
+        return _no_metrics(spec, spec.limit)
+    value = m.get(spec.metric or "")
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        why = (m.get("figures_withheld") or [None])[0] if m.get("figures_withheld") else None
+        reason = f"{spec.metric} is {value!r}" + (f" ({why})" if why else "")
+        return _result(spec, False, value, spec.limit, reason)
+    ok = value <= spec.limit if spec.bound == "max" else value >= spec.limit
+    return _result(spec, ok, value, spec.limit, f"{spec.metric} = {value:.4g}")
+
+
+_EVALUATORS: dict[str, Callable[[CheckSpec, dict[str, Any]], CheckResult]] = {
+    "exit_status": _exit_status,
+    "no_exception": _no_exception,
+    "log_complete": _flag(
+        "log_complete",
+        True,
+        lambda m: f"{m.get('lost_frames')} frames lost, steps {m.get('missing_steps')}",
+    ),
+    "no_stall": _flag(
+        "stalled", False, lambda m: f"min engine speed {_g(m.get('min_engine_speed_rad_s'))} rad/s"
+    ),
+    "lockup": _flag(
+        "lockup_reached", True, lambda m: f"engagement time {_g(m.get('engagement_time_s'))} s"
+    ),
+    "faults_injected": _faults_injected,
+    "recovered": _per_fault(_recovered),
+    "safe_state_within_s": _per_fault(_safe_state),
+    "reaction_latency_cycles_max": _per_fault(_latency),
+    "recovery_within_s": _per_fault(_recovery_within),
+    "metric": _metric,
+}

@@ -1,0 +1,81 @@
+"""campaign.png: pass/fail heat map of the groups (their faults) against the scenarios, and the
+distributions of engagement time, max jerk and min engine speed over the cells. Needs the
+`plot` extra (matplotlib), as the run figures (`hil.report`); without it, no figure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+DISTRIBUTIONS = (
+    ("engagement_time_s", "engagement time [s]"),
+    ("max_jerk_m_s3", "max jerk [m/s^3]"),
+    ("min_engine_speed_rad_s", "min engine speed [rad/s]"),
+)
+
+
+def write_figure(cells: list[dict[str, Any]], path: Path, title: str) -> Path | None:
+    try:
+        import matplotlib
+    except ImportError:
+        return None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(dict.fromkeys(c["group"] for c in cells))
+    scenarios = list(dict.fromkeys(c["scenario"] for c in cells))
+    rows = max(len(groups), 3)
+    fig = plt.figure(figsize=(12, max(4.5, 0.32 * rows + 1.5)))
+    grid = fig.add_gridspec(len(DISTRIBUTIONS), 2, width_ratios=(1.1, 1.0))
+    _heat_map(fig.add_subplot(grid[:, 0]), cells, groups, scenarios)
+    for i, (key, label) in enumerate(DISTRIBUTIONS):
+        _distribution(fig.add_subplot(grid[i, 1]), cells, key, label)
+    fig.suptitle(f"campaign {title}: {sum(c['passed'] for c in cells)}/{len(cells)} cells passed")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _label(group: str, cells: list[dict[str, Any]]) -> str:
+    fault = next(c["fault"] for c in cells if c["group"] == group)
+    text = group if fault == "none" else f"{group}: {fault}"
+    return text if len(text) <= 48 else text[:45] + "..."
+
+
+def _heat_map(
+    ax: Any, cells: list[dict[str, Any]], groups: list[str], scenarios: list[str]
+) -> None:
+    import numpy as np
+
+    share = np.full((len(groups), len(scenarios)), np.nan)
+    for i, g in enumerate(groups):
+        for j, s in enumerate(scenarios):
+            mine = [c for c in cells if c["group"] == g and c["scenario"] == s]
+            if not mine:
+                continue
+            passed = sum(c["passed"] for c in mine)
+            share[i, j] = passed / len(mine)
+            ax.text(j, i, f"{passed}/{len(mine)}", ha="center", va="center", fontsize=8)
+    ax.imshow(share, cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
+    ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8)
+    ax.set_yticks(range(len(groups)), [_label(g, cells) for g in groups], fontsize=7)
+    ax.set_title("cells passed (green: all, red: none)", fontsize=9)
+
+
+def _distribution(ax: Any, cells: list[dict[str, Any]], key: str, label: str) -> None:
+    def values(passed: bool) -> list[float]:
+        out = []
+        for c in cells:
+            v = (c["metrics"] or {}).get(key)
+            if c["passed"] is passed and isinstance(v, int | float) and not isinstance(v, bool):
+                out.append(float(v))
+        return out
+
+    good, bad = values(True), values(False)
+    if good or bad:
+        ax.hist([good, bad], bins=20, stacked=True, color=["tab:green", "tab:red"])
+    ax.set_xlabel(label, fontsize=8)
+    ax.set_ylabel("cells", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.legend(["passed", "failed"], fontsize=7)
