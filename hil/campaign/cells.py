@@ -53,7 +53,15 @@ class Cell:
         if self.clock == "sim":
             cmd += ["sim", self.scenario]
         else:
-            cmd += ["run", self.scenario, "--clock", self.clock]
+            # hil sim's run id (the seed's low 16 bits): a lockstep cell sends hil sim's frames
+            cmd += [
+                "run",
+                self.scenario,
+                "--clock",
+                self.clock,
+                "--run-id",
+                str(self.seed & 0xFFFF),
+            ]
         cmd += ["--seed", str(self.seed)]
         for key, value in sorted(self.overrides.items()):
             cmd += ["--set", f"{key}={toml_value(value)}"]

@@ -118,7 +118,9 @@ def load_matrix(name_or_path: str) -> Matrix:
     groups_raw = raw.get("groups")
     if not isinstance(groups_raw, list) or not groups_raw:
         raise MatrixError(f"{where}: needs at least one [[groups]] table")
-    groups = tuple(_group(g, defaults, f"{where}: groups[{i}]") for i, g in enumerate(groups_raw))
+    groups = tuple(
+        _group(g, defaults, f"{where}: groups[{i}]", path.parent) for i, g in enumerate(groups_raw)
+    )
     names = [g.name for g in groups]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -137,7 +139,7 @@ def _table(value: Any, where: str) -> dict[str, Any]:
     return value
 
 
-def _group(raw: Any, defaults: dict[str, Any], where: str) -> Group:
+def _group(raw: Any, defaults: dict[str, Any], where: str, base_dir: Path) -> Group:
     raw = _table(raw, where)
     bad = set(raw) - _GROUP_KEYS
     if bad:
@@ -176,7 +178,8 @@ def _group(raw: Any, defaults: dict[str, Any], where: str) -> Group:
         checks=parse_checks(checks_raw, f"{where}.checks"),
         overrides=overrides,
         faults=tuple(
-            fault_text(f, f"{where}.faults[{i}]") for i, f in enumerate(raw.get("faults", []))
+            fault_text(f, f"{where}.faults[{i}]", base_dir)
+            for i, f in enumerate(raw.get("faults", []))
         ),
         sweep=_sweep(raw["sweep"], f"{where}.sweep") if "sweep" in raw else None,
     )
@@ -222,11 +225,14 @@ def _sweep(raw: Any, where: str) -> Sweep:
     return Sweep(keys=tuple(keys), factors=tuple(float(f) for f in factors))
 
 
-def fault_text(raw: Any, where: str) -> str:
+def fault_text(raw: Any, where: str, base_dir: Path) -> str:
     """A fault of the matrix (the CLI form ``kind:key=value,...`` or a table with ``kind``) as
-    its canonical text; checked by `hil.faults.parse_fault` where that module exists."""
+    its canonical text; checked by `hil.faults.parse_fault` where that module exists. A table's
+    relative ``log`` (a replay's recording) is relative to the matrix file's folder."""
     if isinstance(raw, dict):
         raw = dict(raw)
+        if isinstance(raw.get("log"), str) and not Path(raw["log"]).is_absolute():
+            raw["log"] = str(base_dir / raw["log"])
         kind = raw.pop("kind", None)
         if not isinstance(kind, str) or not kind:
             raise MatrixError(f'{where}: a fault table needs kind = "..."')
@@ -248,4 +254,5 @@ def fault_text(raw: Any, where: str) -> str:
 def _plain(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
-    return str(value)
+    text = str(value)
+    return f'"{text}"' if any(c in text for c in ",=;:") else text

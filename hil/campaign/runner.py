@@ -89,6 +89,8 @@ def _run_on_dask(
             processes=True,
             host="127.0.0.1",  # loopback only
             dashboard_address=None,
+            # the scheduler's HTTP server (health, metrics) on a free loopback port, no dashboard
+            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
             silence_logs=logging.ERROR,
         )
     outcomes: dict[str, dict[str, Any]] = {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, number_in
@@ -79,7 +80,9 @@ def run(args: argparse.Namespace) -> int:
                 matrix, groups=tuple(g for g in matrix.groups if g.name in args.groups)
             )
         out = Path(args.out or f"runs/campaign_{matrix.name}")
-        result = run_campaign(matrix, out, workers=args.workers, scheduler=args.scheduler)
+        result = run_campaign(
+            matrix, out, workers=args.workers, scheduler=args.scheduler, log=sys.stderr
+        )
     except MatrixError as exc:
         raise CliError(str(exc)) from None
     paths = write_outputs(result)

@@ -1,0 +1,172 @@
+"""`hil campaign`: matrices, cells, checks, the outputs, and a two-cell campaign on a LocalCluster."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from hil.campaign.cells import expand, fault_kind
+from hil.campaign.checks import evaluate, parse_checks
+from hil.campaign.errors import MatrixError
+from hil.campaign.execute import finished_outcome, run_cell
+from hil.campaign.matrix import load_matrix
+from hil.campaigns import list_campaigns
+from hil.cli import main
+
+#: Every kind of the fault contract (docs/faults-contract in the notes; README "Faults").
+CONTRACT_KINDS = {
+    "drop", "blackout", "delay", "corrupt_crc", "freeze_counter", "stuck_signal", "sensor",
+    "actuator", "spoof", "replay", "flood", "error_frames", "kill", "restart",
+}  # fmt: skip
+
+TWO_CELLS = """
+description = "two short launches"
+[defaults]
+overrides = {"run.duration_s" = 3.0}
+timeout_s = 120
+checks = ["exit_status", "no_exception", "log_complete", "no_stall", "lockup",
+          {engagement_time_max_s = 1.5}, {max_jerk_max_m_s3 = 10.0}]
+[[groups]]
+name = "nominal"
+[[groups]]
+name = "heavy"
+sweep = {key = "vehicle.mass_kg", factors = [1.3]}
+"""
+
+
+def _matrix(tmp_path: Path, text: str, name: str = "m.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_the_shipped_matrices_load_and_expand():
+    assert {"faults", "robustness"} <= set(list_campaigns())
+    faults = expand(load_matrix("faults"))
+    assert {fault_kind(f) for c in faults for f in c.faults} >= CONTRACT_KINDS
+    clocks = {fault_kind(c.faults[0]): c.clock for c in faults}
+    assert clocks["kill"] == clocks["restart"] == clocks["error_frames"] == "lockstep"
+    assert clocks["drop"] == clocks["blackout"] == "sim"
+    robust = expand(load_matrix("robustness"))
+    masses = sorted({c.overrides["vehicle.mass_kg"] for c in robust if c.group == "mass"})
+    assert masses == [1160.0, 1305.0, 1595.0, 1740.0, 1885.0]  # 1450 kg x 0.8 .. 1.3
+    assert {c.seed for c in robust} == {1, 2, 3}
+    assert len({c.id for c in robust}) == len(robust)
+
+
+def test_cell_ids_are_stable_and_name_what_runs(tmp_path):
+    path = _matrix(tmp_path, TWO_CELLS)
+    a, b = expand(load_matrix(str(path))), expand(load_matrix(str(path)))
+    assert [c.id for c in a] == [c.id for c in b]
+    assert a[0].id.startswith("nominal-launch_flat-s1-")
+    changed = _matrix(tmp_path, TWO_CELLS.replace("1.3]", "1.2]"), "n.toml")
+    assert expand(load_matrix(str(changed)))[1].id != a[1].id  # another run, another folder
+    argv = a[1].argv("OUT")
+    assert argv[2:5] == ["hil", "sim", "launch_flat"]
+    assert "vehicle.mass_kg=1885.0" in argv and argv[-2:] == ["--out", "OUT"]
+
+
+@pytest.mark.parametrize(
+    ("text", "says"),
+    [
+        ('[[groups]]\nname = "a"\nsedes = [1]\n', "unknown keys ['sedes']"),
+        ('[[groups]]\nname = "a"\nchecks = ["no_stal"]\n', "unknown check 'no_stal'"),
+        ('[[groups]]\nname = "a"\nchecks = [{safe_state_within_s = "x"}]\n', "finite number"),
+        ('[[groups]]\nname = "a"\noverrides = {"road.grad_pct" = 2}\n', "grad_pct"),
+        ('[[groups]]\nname = "a"\nsweep = {key = "road.grade_pct"}\n', "values = [...] or factors"),
+        ('[[groups]]\nname = "a"\nclock = "fast"\n', "clock: one of"),
+        ('[[groups]]\nname = "a"\n[[groups]]\nname = "a"\n', "repeated: ['a']"),
+        ("description = 1\n", "needs at least one [[groups]]"),
+    ],
+)
+def test_a_bad_matrix_is_a_clear_error(tmp_path, text, says):
+    path = _matrix(tmp_path, text)
+    with pytest.raises(MatrixError, match=r".*") as err:
+        expand(load_matrix(str(path)))
+    assert says in str(err.value) and str(path) in str(err.value)
+
+
+def test_a_bad_matrix_exits_2_naming_it(tmp_path, capsys):
+    path = _matrix(tmp_path, '[[groups]]\nname = "a"\nseeds = [-1]\n')
+    assert main(["campaign", str(path), "--out", str(tmp_path / "c")]) == 2
+    assert "seeds" in capsys.readouterr().err
+    assert main(["campaign", "no_such_matrix"]) == 2
+    assert "not one of ['faults', 'robustness']" in capsys.readouterr().err
+
+
+def _outcome(**metrics):
+    return {"exit_status": 0, "timed_out": False, "wall_s": 1.0, "metrics": metrics}
+
+
+def test_checks_give_the_value_and_the_limit():
+    specs = parse_checks(
+        ["no_stall", {"engagement_time_max_s": 1.5}, {"metric": "dissipated_energy_j", "max": 7e3}],
+        "here",
+    )
+    good = evaluate(
+        specs, _outcome(stalled=False, engagement_time_s=1.41, dissipated_energy_j=6624)
+    )
+    assert all(r.passed for r in good) and [r.name for r in good][0] == "timeout"
+    bad = evaluate(specs, _outcome(stalled=True, engagement_time_s=2.27, dissipated_energy_j=9e3))
+    assert [r.passed for r in bad] == [True, False, False, False]
+    assert (bad[2].value, bad[2].limit) == (2.27, 1.5)
+    none = evaluate(specs, {"exit_status": 1, "timed_out": True, "metrics": None})
+    assert not any(r.passed for r in none) and none[0].reason == "timeout"
+
+
+def test_reaction_checks_read_the_faults_record():
+    specs = parse_checks(
+        [{"safe_state_within_s": 0.1, "state": "FAULT"}, "recovered", "faults_injected"], "here"
+    )
+    fault = {"fault": "blackout:message=ECU_EngineStatus", "events": 10}
+    ok = dict(fault, reaction={"tcu_state": "FAULT", "latency_cycles": 8, "recovered": True})
+    res = evaluate(specs, _outcome(faults=[ok]))
+    assert all(r.passed for r in res) and res[1].value == 0.08
+    slow = dict(ok, reaction={"tcu_state": "FAULT", "latency_cycles": 30, "recovered": False})
+    res = evaluate(specs, _outcome(faults=[dict(slow, events=0)]))
+    assert [r.passed for r in res] == [True, False, False, False]
+    res = evaluate(specs, _outcome())  # a run that does not record its faults fails them
+    assert [r.reason for r in res[1:]] == ["metrics.json records no faults"] * 3
+
+
+@pytest.mark.slow
+def test_a_cell_over_its_wall_time_limit_fails_with_timeout(tmp_path):
+    (cell,) = expand(load_matrix(str(_matrix(tmp_path, TWO_CELLS))))[:1]
+    cell = replace(cell, timeout_s=0.5)
+    outcome = run_cell(cell, str(tmp_path / "out"))
+    assert outcome["timed_out"] and outcome["exit_status"] != 0
+    results = evaluate(cell.checks, outcome)
+    assert results[0].reason == "timeout" and not results[0].passed
+    assert finished_outcome(tmp_path / "out", cell)["timed_out"]  # a result: not run again
+
+
+@pytest.mark.slow
+def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
+    from hil.campaign.outputs import write_outputs
+    from hil.campaign.runner import run_campaign
+
+    matrix = load_matrix(str(_matrix(tmp_path, TWO_CELLS)))
+    result = run_campaign(matrix, tmp_path / "c", workers=2)
+    nominal, heavy = result.cells
+    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.41)
+    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(9.0)
+    assert not heavy["passed"]  # 1.3 x the mass: a longer launch, and a harder first grip
+    assert heavy["decided_by"] == ["engagement_time_s <= 1.5", "max_jerk_m_s3 <= 10"]
+    decided = next(c for c in heavy["checks"] if not c["passed"])
+    assert decided["limit"] == 1.5 and decided["value"] > 1.5
+    assert (tmp_path / "c" / "cells" / heavy["id"] / "bus.log").is_file()
+    paths = write_outputs(result)
+    data = json.loads((tmp_path / "c" / "campaign.json").read_text())
+    assert (data["cells_passed"], data["cells_failed"]) == (1, 1)
+    assert data["cells"][1]["overrides"] == {"run.duration_s": 3.0, "vehicle.mass_kg": 1885.0}
+    suite = ET.parse(tmp_path / "c" / "junit.xml").getroot().find("testsuite")
+    assert (suite.get("tests"), suite.get("failures")) == ("2", "1")
+    assert "| heavy-launch_flat-s1-" in (tmp_path / "c" / "campaign.md").read_text()
+    assert {p.name for p in paths} >= {"campaign.json", "campaign.md", "junit.xml"}
+    again = run_campaign(matrix, tmp_path / "c", workers=2)  # resumes: nothing left to run
+    assert again.resumed == 2
+    assert [c["checks"] for c in again.cells] == [c["checks"] for c in result.cells]
