@@ -32,6 +32,7 @@ class Cell:
     clock: str = "sim"  # sim | lockstep | realtime
     timeout_s: float = 180.0
     checks: tuple[CheckSpec, ...] = ()
+    sweep: str = ""  # the sweep's point, e.g. "vehicle.mass_kg x0.8" (derived: not in the spec)
 
     @property
     def fault_label(self) -> str:
@@ -95,9 +96,9 @@ def expand(matrix: Matrix) -> list[Cell]:
     cells: list[Cell] = []
     for group in matrix.groups:
         for scenario in group.scenarios:
-            for overrides in _override_sets(group, scenario, matrix):
+            for overrides, point in _override_sets(group, scenario, matrix):
                 for seed in group.seeds:
-                    cells.append(_cell(group, scenario, overrides, seed))
+                    cells.append(replace(_cell(group, scenario, overrides, seed), sweep=point))
     ids = [c.id for c in cells]
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
@@ -121,22 +122,35 @@ def _cell(group: Group, scenario: str, overrides: dict[str, Any], seed: int) -> 
     return replace(cell, id=f"{group.name}-{scenario}-s{seed}-{digest}")
 
 
-def _override_sets(group: Group, scenario: str, matrix: Matrix) -> list[dict[str, Any]]:
+def _override_sets(group: Group, scenario: str, matrix: Matrix) -> list[tuple[dict[str, Any], str]]:
+    """The group's overrides at each point of its sweep, with the point's label."""
     where = f"{matrix.path}: group {group.name}, scenario {scenario}"
     base = dict(group.overrides)
     if group.sweep is None:
         _load(scenario, base, where)
-        return [base]
+        return [(base, "")]
     sweep = group.sweep
+    keys = sweep.label or (
+        sweep.keys[0] if len(sweep.keys) == 1 else "+".join(k.split(".")[-1] for k in sweep.keys)
+    )
     if sweep.values:
-        sets = [{**base, **dict.fromkeys(sweep.keys, v)} for v in sweep.values]
+        sets = [
+            ({**base, **dict.fromkeys(sweep.keys, v)}, f"{keys}={toml_value(v)}")
+            for v in sweep.values
+        ]
     else:
         nominal = _load(scenario, base, where)
         sets = [
-            {**base, **{k: float(f"{_value_at(nominal, k, where) * f:.10g}") for k in sweep.keys}}
+            (
+                {
+                    **base,
+                    **{k: float(f"{_value_at(nominal, k, where) * f:.10g}") for k in sweep.keys},
+                },
+                f"{keys} x{f:g}",
+            )
             for f in sweep.factors
         ]
-    for s in sets:
+    for s, _ in sets:
         _load(scenario, s, where)
     return sets
 

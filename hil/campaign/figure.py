@@ -22,10 +22,10 @@ def write_figure(cells: list[dict[str, Any]], path: Path, title: str) -> Path | 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups = list(dict.fromkeys(c["group"] for c in cells))
+    groups = list(dict.fromkeys(_row(c) for c in cells))
     scenarios = list(dict.fromkeys(c["scenario"] for c in cells))
     rows = max(len(groups), 3)
-    fig = plt.figure(figsize=(12, max(4.5, 0.32 * rows + 1.5)))
+    fig = plt.figure(figsize=(13, max(4.5, 0.3 * rows + 1.5)))
     grid = fig.add_gridspec(len(DISTRIBUTIONS), 2, width_ratios=(1.1, 1.0))
     _heat_map(fig.add_subplot(grid[:, 0]), cells, groups, scenarios)
     for i, (key, label) in enumerate(DISTRIBUTIONS):
@@ -37,10 +37,15 @@ def write_figure(cells: list[dict[str, Any]], path: Path, title: str) -> Path | 
     return path
 
 
-def _label(group: str, cells: list[dict[str, Any]]) -> str:
-    fault = next(c["fault"] for c in cells if c["group"] == group)
-    text = group if fault == "none" else f"{group}: {fault}"
-    return text if len(text) <= 48 else text[:45] + "..."
+def _row(cell: dict[str, Any]) -> str:
+    """A row of the heat map: a group, or one point of its sweep."""
+    return cell["group"] + (f" {cell['sweep']}" if cell.get("sweep") else "")
+
+
+def _label(row: str, cells: list[dict[str, Any]]) -> str:
+    fault = next(c["fault"] for c in cells if _row(c) == row)
+    text = row if fault == "none" else f"{row}: {fault}"
+    return text if len(text) <= 56 else text[:53] + "..."
 
 
 def _heat_map(
@@ -51,7 +56,7 @@ def _heat_map(
     share = np.full((len(groups), len(scenarios)), np.nan)
     for i, g in enumerate(groups):
         for j, s in enumerate(scenarios):
-            mine = [c for c in cells if c["group"] == g and c["scenario"] == s]
+            mine = [c for c in cells if _row(c) == g and c["scenario"] == s]
             if not mine:
                 continue
             passed = sum(c["passed"] for c in mine)
@@ -60,7 +65,7 @@ def _heat_map(
     ax.imshow(share, cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
     ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8)
     ax.set_yticks(range(len(groups)), [_label(g, cells) for g in groups], fontsize=7)
-    ax.set_title("cells passed (green: all, red: none)", fontsize=9)
+    ax.set_title("cells passed of each row and scenario (green: all, red: none)", fontsize=9)
 
 
 def _distribution(ax: Any, cells: list[dict[str, Any]], key: str, label: str) -> None:

@@ -60,6 +60,7 @@ class Sweep:
     keys: tuple[str, ...]
     values: tuple[Any, ...] = ()
     factors: tuple[float, ...] = ()
+    label: str = ""  # how a point is named (default: the key, or the keys' last parts)
 
 
 @dataclass(frozen=True)
@@ -200,7 +201,7 @@ def _override_value(value: Any, where: str) -> None:
 
 def _sweep(raw: Any, where: str) -> Sweep:
     raw = _table(raw, where)
-    bad = set(raw) - {"key", "keys", "values", "factors"}
+    bad = set(raw) - {"key", "keys", "values", "factors", "label"}
     if bad:
         raise MatrixError(f"{where}: unknown keys {sorted(bad)}")
     if ("key" in raw) == ("keys" in raw):
@@ -216,13 +217,15 @@ def _sweep(raw: Any, where: str) -> Sweep:
             raise MatrixError(f"{where}.values: a non-empty list is needed")
         for v in values:
             _override_value(v, f"{where}.values")
-        return Sweep(keys=tuple(keys), values=tuple(values))
+        return Sweep(keys=tuple(keys), values=tuple(values), label=str(raw.get("label", "")))
     factors = raw["factors"]
     if not isinstance(factors, list) or not factors:
         raise MatrixError(f"{where}.factors: a non-empty list is needed")
     if not all(isinstance(f, int | float) and not isinstance(f, bool) for f in factors):
         raise MatrixError(f"{where}.factors: numbers are needed, got {factors!r}")
-    return Sweep(keys=tuple(keys), factors=tuple(float(f) for f in factors))
+    return Sweep(
+        keys=tuple(keys), factors=tuple(float(f) for f in factors), label=str(raw.get("label", ""))
+    )
 
 
 def fault_text(raw: Any, where: str, base_dir: Path) -> str:

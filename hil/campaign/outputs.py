@@ -59,6 +59,8 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 
 def _overrides(cell: dict[str, Any]) -> str:
+    if cell.get("sweep"):
+        return cell["sweep"]
     return ", ".join(f"{k}={_fmt(v, 4)}" for k, v in cell["overrides"].items()) or "-"
 
 
@@ -96,7 +98,7 @@ def campaign_md(result: CampaignResult) -> str:
         "",
         "## Cells",
         "",
-        "| cell | scenario | fault | seed | overrides | clock | result | engagement s "
+        "| cell | scenario | fault | seed | overrides (sweep) | clock | result | engagement s "
         "| max jerk m/s^3 | min engine rad/s | wall s |",
         "|---|---|---|---:|---|---|---|---:|---:|---:|---:|",
     ]

@@ -148,6 +148,7 @@ def cell_result(cell: Cell, outcome: dict[str, Any]) -> dict[str, Any]:
         "faults": list(cell.faults),
         "seed": cell.seed,
         "overrides": dict(cell.overrides),
+        "sweep": cell.sweep,
         "clock": cell.clock,
         "realtime": cell.clock == "realtime",
         "passed": not failed,
