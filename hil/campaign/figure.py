@@ -39,7 +39,8 @@ def write_figure(cells: list[dict[str, Any]], path: Path, title: str) -> Path | 
 
 def _row(cell: dict[str, Any]) -> str:
     """A row of the heat map: a group, or one point of its sweep."""
-    return cell["group"] + (f" {cell['sweep']}" if cell.get("sweep") else "")
+    sweep = cell.get("sweep") or ""
+    return sweep if sweep.startswith(cell["group"]) else f"{cell['group']} {sweep}".strip()
 
 
 def _label(row: str, cells: list[dict[str, Any]]) -> str:

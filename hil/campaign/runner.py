@@ -10,7 +10,6 @@ the `out` folder on a file system they share). Cells finished in an earlier atte
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,7 +43,7 @@ def run_campaign(
     *,
     workers: int = 2,
     scheduler: str | None = None,
-    log: TextIO | None = sys.stderr,
+    log: TextIO | None = None,
 ) -> CampaignResult:
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
