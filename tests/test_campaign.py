@@ -131,6 +131,17 @@ def test_reaction_checks_read_the_faults_record():
     assert [r.passed for r in res] == [True, False, False, False]
     res = evaluate(specs, _outcome())  # a run that does not record its faults fails them
     assert [r.reason for r in res[1:]] == ["metrics.json records no faults"] * 3
+    (coded,) = parse_checks([{"safe_state_within_s": 0.1, "code": "ECU_TIMEOUT"}], "here")
+    wrong = dict(ok, reaction={**ok["reaction"], "fault_code": "PLANT_TIMEOUT"})
+    assert not evaluate([coded], _outcome(faults=[wrong]))[1].passed
+
+
+def test_an_attack_cell_passes_when_the_rig_stops_naming_the_intruder():
+    specs = parse_checks([{"exit_status": 1}, "intrusion_detected"], "here")
+    stopped = {"exit_status": 1, "intrusion": "IntrusionError: TCU: a TCU_ClutchCmd ..."}
+    assert all(r.passed for r in evaluate(specs, stopped))
+    ran_on = evaluate(specs, {"exit_status": 0, "intrusion": None})
+    assert [r.passed for r in ran_on] == [True, False, False]
 
 
 @pytest.mark.slow

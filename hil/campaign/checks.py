@@ -26,6 +26,7 @@ class CheckSpec:
     metric: str | None = None  # the generic bound's metric (and the named bounds')
     bound: str | None = None  # "max" or "min"
     state: str | None = None  # safe_state_within_s: the TCU state required (any if None)
+    code: str | None = None  # safe_state_within_s: TCU_Diag's fault code required (any if None)
 
     def label(self) -> str:
         if self.name == "metric":
@@ -46,7 +47,7 @@ class CheckResult:
 
 
 FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
-FLAGS += ("faults_injected", "recovered")
+FLAGS += ("faults_injected", "recovered", "intrusion_detected")
 #: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
 BOUNDS = {
     "engagement_time_max_s": ("engagement_time_s", "max"),
@@ -55,6 +56,7 @@ BOUNDS = {
     "kisspoint_error_max_mm": ("kisspoint_error_mm", "max"),
 }
 LIMITED = ("safe_state_within_s", "reaction_latency_cycles_max", "recovery_within_s")
+LIMITED += ("exit_status",)  # {exit_status = 1}: the run must end with that status
 KNOWN = FLAGS + tuple(BOUNDS) + LIMITED + ("metric",)
 
 
@@ -88,20 +90,20 @@ def _parse(item: Any) -> CheckSpec:
             raise ValueError(f'{item!r}: give metric = "key" and one of max = X, min = X')
         limit = _number(item[bound[0]], f"{item['metric']} {bound[0]}")
         return CheckSpec("metric", limit, metric=str(item["metric"]), bound=bound[0])
-    state = item.get("state")
-    keys = [k for k in item if k != "state"]
+    state, code = item.get("state"), item.get("code")
+    keys = [k for k in item if k not in ("state", "code")]
     if len(keys) != 1:
         raise ValueError(f"{item!r}: one check per table")
     (name,) = keys
-    if state is not None and name != "safe_state_within_s":
-        raise ValueError(f"{item!r}: state = ... goes only with safe_state_within_s")
+    if (state is not None or code is not None) and name != "safe_state_within_s":
+        raise ValueError(f"{item!r}: state = ... and code = ... go only with safe_state_within_s")
     limit = _number(item[name], name)
     if name in BOUNDS:
         metric, bound = BOUNDS[name]
         return CheckSpec("metric", limit, metric=metric, bound=bound)
     if name not in LIMITED:
         raise ValueError(f"unknown check {name!r}")
-    return CheckSpec(name, limit, state=state)
+    return CheckSpec(name, limit, state=state, code=code)
 
 
 def evaluate(specs: Sequence[CheckSpec], outcome: dict[str, Any]) -> list[CheckResult]:
@@ -139,8 +141,14 @@ def _no_metrics(spec: CheckSpec, limit: Any = None) -> CheckResult:
 
 
 def _exit_status(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
-    code = o.get("exit_status")
-    return _result(spec, code == 0, code, 0, f"exit status {code}")
+    code, want = o.get("exit_status"), 0 if spec.limit is None else int(spec.limit)
+    return _result(spec, code == want, code, want, f"exit status {code}")
+
+
+def _intrusion(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+    said = o.get("intrusion")
+    reason = said or "no node named an intruder (IntrusionError)"
+    return _result(spec, said is not None, said, None, reason)
 
 
 def _no_exception(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
@@ -201,8 +209,15 @@ def _safe_state(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
         return False, None, "the TCU entered no reaction state"
     if spec.state is not None and state != spec.state:
         return False, state, f"the TCU entered {state}, not {spec.state}"
+    if spec.code is not None and r.get("fault_code") != spec.code:
+        return False, r.get("fault_code"), f"fault code {r.get('fault_code')}, not {spec.code}"
     latency_s = round(cycles * STEP_S, 4)
-    return latency_s <= spec.limit, latency_s, f"{state} after {latency_s:g} s ({cycles} cycles)"
+    code = f" ({r['fault_code']})" if r.get("fault_code") else ""
+    return (
+        latency_s <= spec.limit,
+        latency_s,
+        f"{state}{code} after {latency_s:g} s ({cycles} cycles)",
+    )
 
 
 def _latency(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
@@ -252,6 +267,7 @@ _EVALUATORS: dict[str, Callable[[CheckSpec, dict[str, Any]], CheckResult]] = {
         "lockup_reached", True, lambda m: f"engagement time {_g(m.get('engagement_time_s'))} s"
     ),
     "faults_injected": _faults_injected,
+    "intrusion_detected": _intrusion,
     "recovered": _per_fault(_recovered),
     "safe_state_within_s": _per_fault(_safe_state),
     "reaction_latency_cycles_max": _per_fault(_latency),

@@ -77,6 +77,7 @@ def run_cell(cell: Cell, out: str) -> dict[str, Any]:
         "host": socket.gethostname(),
         "stderr_tail": _tail(folder / "stderr.txt"),
         "exception": _exception(folder),
+        "intrusion": _intrusion(folder),
         "metrics": _json(folder / "metrics.json"),
         "fault_events": _count_lines(folder / "faults.jsonl"),
         "run_dir": str(folder),
@@ -126,6 +127,20 @@ def _exception(folder: Path) -> str | None:
         )
         where = "" if path.name == "stderr.txt" else f"{path.stem}: "
         return where + end.strip()
+    return None
+
+
+def _intrusion(folder: Path) -> str | None:
+    """The first line naming an intruder (`hil.foreign.IntrusionError`) of the run's stderr or a
+    node's console: the rig's defence against frames it did not send."""
+    for path in [folder / "stderr.txt", *sorted((folder / "nodes").glob("*.txt"))]:
+        try:
+            lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
+        except OSError:
+            continue
+        for line in lines:
+            if "IntrusionError" in line:
+                return line.strip()[:300]
     return None
 
 
