@@ -78,9 +78,17 @@ def _distribution(ax: Any, cells: list[dict[str, Any]], key: str, label: str) ->
                 out.append(float(v))
         return out
 
+    import numpy as np
+
     good, bad = values(True), values(False)
-    if good or bad:
-        ax.hist([good, bad], bins=20, stacked=True, color=["tab:green", "tab:red"])
+    every = good + bad
+    if every:
+        lo, hi = min(every), max(every)
+        wide = lo > 0 and hi > 20 * lo  # a few far cells (a jerk of hundreds): log bins
+        bins = np.geomspace(lo, hi, 21) if wide and hi > lo else 20
+        ax.hist([good, bad], bins=bins, stacked=True, color=["tab:green", "tab:red"])
+        if wide:
+            ax.set_xscale("log")
     ax.set_xlabel(label, fontsize=8)
     ax.set_ylabel("cells", fontsize=8)
     ax.tick_params(labelsize=7)
