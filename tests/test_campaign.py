@@ -178,6 +178,20 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     assert (suite.get("tests"), suite.get("failures")) == ("2", "1")
     assert "| heavy-launch_flat-s1-" in (tmp_path / "c" / "campaign.md").read_text()
     assert {p.name for p in paths} >= {"campaign.json", "campaign.md", "junit.xml"}
-    again = run_campaign(matrix, tmp_path / "c", workers=2)  # resumes: nothing left to run
-    assert again.resumed == 2
-    assert [c["checks"] for c in again.cells] == [c["checks"] for c in result.cells]
+    # An interrupted campaign: the heavy cell's run was cut (its folder has no cell.json). The
+    # rerun, on a scheduler's address this time, runs only that cell, and gets the same result.
+    (tmp_path / "c" / "cells" / heavy["id"] / "cell.json").unlink()
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        again = run_campaign(matrix, tmp_path / "c", scheduler=cluster.scheduler_address)
+    assert again.resumed == 1 and not again.cells[1]["resumed"]
+
+    def decided(cells):  # every check but the wall time's value
+        return [[(k["name"], k["passed"], k["value"]) for k in c["checks"][1:]] for c in cells]
+
+    assert decided(again.cells) == decided(result.cells)
+    timing = {"tcu_step_us_p50", "tcu_step_us_p99"}  # the host's step times: not of the seed
+    same = {k: v for k, v in heavy["metrics"].items() if k not in timing}
+    assert {k: again.cells[1]["metrics"][k] for k in same} == same  # deterministic by seed
+    assert same["frames_logged"] > 0 and "dissipated_energy_j" in same
