@@ -113,6 +113,8 @@ class Node:
 
     wait_log_ack = False
     """Lockstep master: also wait for the recorder's HIL_LogAck of each step (`hil.runlog`)."""
+    absent: Callable[[int], frozenset[str]] | None = None
+    """Lockstep: the inputs a fault keeps off the wire at a step (`hil.faults`): not waited for."""
 
     def __init__(
         self,
@@ -188,6 +190,7 @@ class Node:
         decoded = self.receiver.accept(msg)
         if decoded is None:
             if msg.arbitration_id != self._tick_id or not self._tick_sequence_lost():
+                self._rejected(msg)
                 return None
             decoded = self.receiver.accept(msg)  # the ticks' counter sequence starts again
             if decoded is None:
@@ -202,10 +205,27 @@ class Node:
                 self._tick = tick.step_index
                 self._tick_time = time.monotonic()
                 self._waiting = set(self.adapter.wait_after_tick)
+                if self.absent is not None:
+                    self._waiting -= self.absent(tick.step_index)
         else:
             self.inbox.put(decoded.name, decoded.message, self._now_s())
             self._waiting.discard(decoded.name)
         return decoded
+
+    def _rejected(self, msg: can.Message) -> None:
+        """An awaited input of this step came but was rejected: a lockstep node does not wait
+        for it any longer (it is not coming: the same as ``hil sim``, which cannot wait)."""
+        if self._waiting or getattr(self, "_replies", None):
+            spec = self.protocol.spec_by_id(msg.arbitration_id)
+            if spec is not None and self.receiver.last_error is not None:
+                self.withheld(spec.name)
+
+    def withheld(self, name: str) -> None:
+        """A fault kept this step's `name` from the node (`hil.faults.delivery`): no wait for it."""
+        self._waiting.discard(name)
+        replies = getattr(self, "_replies", None)
+        if replies:
+            replies.discard(name)
 
     def _intruder(self, msg: can.Message) -> None:
         """A frame of an own id this node did not send (`hil.foreign`): counted, or the end."""
@@ -315,6 +335,8 @@ class Node:
         self.step_index = k
         self.do_step()
         self._replies = set(self.adapter.replies)
+        if self.absent is not None:
+            self._replies -= self.absent(k)
         if self.wait_log_ack:
             self._replies.add(LOG_ACK)
         self.send([HilTick(k, RunState.RUNNING, self.run_id)])
