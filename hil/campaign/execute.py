@@ -131,15 +131,16 @@ def _exception(folder: Path) -> str | None:
 
 
 def _intrusion(folder: Path) -> str | None:
-    """The first line naming an intruder (`hil.foreign.IntrusionError`) of the run's stderr or a
-    node's console: the rig's defence against frames it did not send."""
+    """The first line naming an intruder that stopped the run (`hil.foreign.IntrusionError`, "a
+    ... this node did not send") on the run's stderr or a node's console: the rig's defence
+    against frames of a node's own id that it did not send."""
     for path in [folder / "stderr.txt", *sorted((folder / "nodes").glob("*.txt"))]:
         try:
             lines = path.read_text(encoding="utf-8", errors="replace").splitlines()
         except OSError:
             continue
         for line in lines:
-            if "IntrusionError" in line:
+            if "IntrusionError" in line or "this node did not send" in line:
                 return line.strip()[:300]
     return None
 
