@@ -195,3 +195,20 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     same = {k: v for k, v in heavy["metrics"].items() if k not in timing}
     assert {k: again.cells[1]["metrics"][k] for k in same} == same  # deterministic by seed
     assert same["frames_logged"] > 0 and "dissipated_energy_j" in same
+
+
+def test_the_outcome_names_a_traceback_and_an_intruder_from_the_run_folder(tmp_path):
+    from hil.campaign.execute import _exception, _intrusion
+
+    (tmp_path / "nodes").mkdir()
+    (tmp_path / "stderr.txt").write_text("sim: launch_flat\n  t =   1.00 s\n")
+    assert _exception(tmp_path) is None and _intrusion(tmp_path) is None
+    (tmp_path / "nodes" / "tcu.txt").write_text(
+        'TCU: started\nTraceback (most recent call last):\n  File "x.py", line 1, in <module>\n'
+        "    f()\nZeroDivisionError: division by zero\nTCU: stopped\n"
+    )
+    assert _exception(tmp_path) == "tcu: ZeroDivisionError: division by zero"
+    (tmp_path / "stderr.txt").write_text(
+        "hil sim: error: the run stopped: TCU: a TCU_ClutchCmd (0x100) this node did not send\n"
+    )
+    assert _intrusion(tmp_path).startswith("hil sim: error: the run stopped: TCU")
