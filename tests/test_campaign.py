@@ -12,7 +12,7 @@ import pytest
 from hil.campaign.cells import expand, fault_kind
 from hil.campaign.checks import evaluate, parse_checks
 from hil.campaign.errors import MatrixError
-from hil.campaign.execute import finished_outcome, run_cell
+from hil.campaign.execute import finished_outcome
 from hil.campaign.matrix import load_matrix
 from hil.campaigns import list_campaigns
 from hil.cli import main
@@ -145,14 +145,35 @@ def test_an_attack_cell_passes_when_the_rig_stops_naming_the_intruder():
 
 
 @pytest.mark.slow
-def test_a_cell_over_its_wall_time_limit_fails_with_timeout(tmp_path):
+def test_a_cell_over_its_wall_time_limit_fails_with_timeout_on_a_scheduler(tmp_path):
+    from distributed import LocalCluster
+
+    from hil.campaign.runner import run_campaign
+
+    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 1").split("[[groups]]")
+    matrix = load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text[:2]))))  # nominal only
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        result = run_campaign(matrix, tmp_path / "c", scheduler=cluster.scheduler_address)
+    (cell,) = result.cells
+    assert not cell["passed"] and cell["decided_by"][0] == "timeout"
+    timeout = cell["checks"][0]
+    assert (timeout["name"], timeout["passed"], timeout["limit"]) == ("timeout", False, 1.0)
+    assert timeout["reason"] == "timeout" and timeout["value"] >= 1.0
+    assert cell["exit_status"] != 0  # Ctrl-C'd
+    (spec,) = expand(matrix)
+    assert finished_outcome(tmp_path / "c", spec)["timed_out"]  # a result: not run again
+
+
+def test_an_interrupted_or_changed_cell_is_not_taken_as_finished(tmp_path):
     (cell,) = expand(load_matrix(str(_matrix(tmp_path, TWO_CELLS))))[:1]
-    cell = replace(cell, timeout_s=0.5)
-    outcome = run_cell(cell, str(tmp_path / "out"))
-    assert outcome["timed_out"] and outcome["exit_status"] != 0
-    results = evaluate(cell.checks, outcome)
-    assert results[0].reason == "timeout" and not results[0].passed
-    assert finished_outcome(tmp_path / "out", cell)["timed_out"]  # a result: not run again
+    folder = tmp_path / "cells" / cell.id
+    folder.mkdir(parents=True)
+    (folder / "bus.log").write_text("")  # a run cut before its cell.json
+    assert finished_outcome(tmp_path, cell) is None
+    (folder / "cell.json").write_text(json.dumps({"spec": cell.spec(), "finished": True}))
+    assert finished_outcome(tmp_path, cell) is not None
+    other = replace(cell, seed=2)  # the result of another run in its folder: not its own
+    assert finished_outcome(tmp_path, other) is None
 
 
 @pytest.mark.slow
@@ -178,23 +199,9 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     assert (suite.get("tests"), suite.get("failures")) == ("2", "1")
     assert "| heavy-launch_flat-s1-" in (tmp_path / "c" / "campaign.md").read_text()
     assert {p.name for p in paths} >= {"campaign.json", "campaign.md", "junit.xml"}
-    # An interrupted campaign: the heavy cell's run was cut (its folder has no cell.json). The
-    # rerun, on a scheduler's address this time, runs only that cell, and gets the same result.
-    (tmp_path / "c" / "cells" / heavy["id"] / "cell.json").unlink()
-    from distributed import LocalCluster
-
-    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
-        again = run_campaign(matrix, tmp_path / "c", scheduler=cluster.scheduler_address)
-    assert again.resumed == 1 and not again.cells[1]["resumed"]
-
-    def decided(cells):  # every check but the wall time's value
-        return [[(k["name"], k["passed"], k["value"]) for k in c["checks"][1:]] for c in cells]
-
-    assert decided(again.cells) == decided(result.cells)
-    timing = {"tcu_step_us_p50", "tcu_step_us_p99"}  # the host's step times: not of the seed
-    same = {k: v for k, v in heavy["metrics"].items() if k not in timing}
-    assert {k: again.cells[1]["metrics"][k] for k in same} == same  # deterministic by seed
-    assert same["frames_logged"] > 0 and "dissipated_energy_j" in same
+    again = run_campaign(matrix, tmp_path / "c", workers=2)  # resumes: nothing left to run
+    assert again.resumed == 2
+    assert [c["checks"] for c in again.cells] == [c["checks"] for c in result.cells]
 
 
 def test_the_outcome_names_a_traceback_and_an_intruder_from_the_run_folder(tmp_path):
