@@ -24,6 +24,7 @@ from typing import Any
 from hil import __version__
 from hil.cli import (
     bench,
+    campaign,
     decode,
     gateway,
     monitor,
@@ -48,6 +49,7 @@ COMMANDS = (
     run,
     sim,
     gateway,
+    campaign,
     report,
     bench,
     reproduce,
