@@ -143,7 +143,9 @@ def fault_lines(faults: list[dict[str, Any]]) -> list[str]:
             what = "TCU: no FAULT"
         else:
             what = f"TCU {r['tcu_state']} ({r['fault_code']}) after {r['latency_cycles']} cycles, "
-            back = f"recovered {r['recovery_s']:.2f} s after its end"
-            what += back if r["recovered"] else "not recovered"
+            if r["recovered"] and r["recovery_s"] is not None:
+                what += f"recovered {r['recovery_s']:.2f} s after its end"
+            else:
+                what += "not recovered"
         lines.append(f"fault                {f['fault']}: {f['events']} events; {what}")
     return lines
