@@ -47,7 +47,7 @@ class CheckResult:
 
 
 FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
-FLAGS += ("faults_injected", "recovered", "intrusion_detected")
+FLAGS += ("faults_injected", "recovered", "intrusion_detected", "attack_rejected")
 #: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
 BOUNDS = {
     "engagement_time_max_s": ("engagement_time_s", "max"),
@@ -149,6 +149,26 @@ def _intrusion(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
     said = o.get("intrusion")
     reason = said or "no node named an intruder (IntrusionError)"
     return _result(spec, said is not None, said, None, reason)
+
+
+ATTACKS = ("spoof", "replay")  # frames of rig messages from outside, without a key
+
+
+def _attack_rejected(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
+    """With SecOC on: every frame an attack put on the bus judged forged (failed MAC) or stale
+    by the recorder's verification (``bus.auth``), so none of them entered the figures."""
+    faults = _faults_of(spec, o)
+    if isinstance(faults, CheckResult):
+        return faults
+    m = _metrics(o) or {}
+    auth = m.get("authentication") or {}
+    verdicts = auth.get("verdicts") or {}
+    forged = int(verdicts.get("failed MAC", 0)) + int(verdicts.get("stale", 0))
+    sent = sum(int(f.get("events") or 0) for f in faults if f.get("kind") in ATTACKS)
+    if not auth.get("verified"):
+        return _result(spec, False, None, sent, "the run's frames were not verified (SecOC off?)")
+    reason = f"{forged} frames judged forged or stale of {sent} injected"
+    return _result(spec, sent > 0 and forged >= sent, forged, sent, reason)
 
 
 def _no_exception(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
@@ -268,6 +288,7 @@ _EVALUATORS: dict[str, Callable[[CheckSpec, dict[str, Any]], CheckResult]] = {
     ),
     "faults_injected": _faults_injected,
     "intrusion_detected": _intrusion,
+    "attack_rejected": _attack_rejected,
     "recovered": _per_fault(_recovered),
     "safe_state_within_s": _per_fault(_safe_state),
     "reaction_latency_cycles_max": _per_fault(_latency),

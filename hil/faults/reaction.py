@@ -55,10 +55,15 @@ def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple
     """(step, message) of every frame the run's faults kept from the log (or spoiled) on
     purpose: the events with a ``gap`` and what the faults keep off the wire by design (a
     blackout, a lost sensor, a node that is down)."""
+    protocol = protocol or Protocol()
     gaps = {(int(e["step"]), str(e["gap"])) for e in read_events(run_dir / FILE) if e.get("gap")}
+    for step, name in list(gaps):  # a spoiled frame's crypto PDU cannot be verified either
+        pdu = protocol.secured.get(name)
+        if pdu is not None and pdu.crypto_name:
+            gaps.add((step, pdu.crypto_name))
     specs = run_faults(run_dir)
     if specs:
-        plan = FaultPlan(specs, 0, protocol or Protocol())
+        plan = FaultPlan(specs, 0, protocol)
         for k in range(_run_steps(run_dir) + 1):
             gaps.update((k, name) for name in plan.absent("recorder", k))
         for s in plan.of(("restart",)):  # in realtime the fresh instance joins on its own clock
