@@ -219,3 +219,16 @@ def test_the_outcome_names_a_traceback_and_an_intruder_from_the_run_folder(tmp_p
         "hil sim: error: the run stopped: TCU: a TCU_ClutchCmd (0x100) this node did not send\n"
     )
     assert _intrusion(tmp_path).startswith("hil sim: error: the run stopped: TCU")
+
+
+def test_an_attack_passes_only_when_every_injected_frame_was_judged_forged():
+    specs = parse_checks(["attack_rejected"], "here")
+    spoof = {"fault": "spoof:message=TCU_ClutchCmd,rate_hz=1000", "kind": "spoof", "events": 500}
+    auth = {"verified": True, "verdicts": {"authentic": 7002, "failed MAC": 500}}
+    (_, ok) = evaluate(specs, _outcome(faults=[spoof], authentication=auth))
+    assert ok.passed and (ok.value, ok.limit) == (500, 500)
+    leaked = {"verified": True, "verdicts": {"authentic": 7003, "failed MAC": 499}}
+    (_, bad) = evaluate(specs, _outcome(faults=[spoof], authentication=leaked))
+    assert not bad.passed and (bad.value, bad.limit) == (499, 500)
+    (_, off) = evaluate(specs, _outcome(faults=[spoof], authentication={"verified": False}))
+    assert not off.passed and "not verified" in off.reason
