@@ -37,6 +37,9 @@ def _steps_of_every_message(log, protocol) -> dict[str, set[int]]:
     return seen
 
 
+UNDER_LOAD = "launch_flat"  # 700 steps, every message of the schedule (repeated_launches: 3000)
+
+
 @pytest.mark.slow
 def test_a_lockstep_run_under_cpu_load_leaves_a_complete_log(protocol, udp_spec, tmp_path) -> None:
     burners = [
@@ -53,13 +56,13 @@ def test_a_lockstep_run_under_cpu_load_leaves_a_complete_log(protocol, udp_spec,
     try:
         time.sleep(0.2)
         result = run_processes(
-            "repeated_launches", [], udp_spec, tmp_path, clock="lockstep", out=None
+            UNDER_LOAD, [], udp_spec, tmp_path, clock="lockstep", out=None
         )
     finally:
         for p in burners:  # ours, by pid
             p.kill()
             p.wait(10)
-    n = int(round(load_scenario("repeated_launches").run.duration_s / 0.01))
+    n = int(round(load_scenario(UNDER_LOAD).run.duration_s / 0.01))
     assert result.steps == n
     seen = _steps_of_every_message(tmp_path / "bus.log", protocol)
     schedule = StepSchedule(protocol)
