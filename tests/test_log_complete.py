@@ -51,13 +51,11 @@ def test_a_lockstep_run_under_cpu_load_leaves_a_complete_log(protocol, udp_spec,
                 "while time.monotonic() < end: pass",
             ]
         )
-        for _ in range(3)
+        for _ in range(2)  # with the other test worker: more runnable processes than cores
     ]
     try:
         time.sleep(0.2)
-        result = run_processes(
-            UNDER_LOAD, [], udp_spec, tmp_path, clock="lockstep", out=None
-        )
+        result = run_processes(UNDER_LOAD, [], udp_spec, tmp_path, clock="lockstep", out=None)
     finally:
         for p in burners:  # ours, by pid
             p.kill()
