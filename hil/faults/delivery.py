@@ -11,7 +11,7 @@ realtime it is the node's wall time. A frame withheld from a node it waits for i
 node (`withheld`), so a lockstep step is not held up by a frame that cannot come.
 
 With SecOC, the crypto PDU of a secured I-PDU collection shares its message's fate
-(`crypto_links`): dropped, blacked out, held and let out with it, one fault event for both.
+(`Protocol.authentic_of`): dropped, blacked out, held and let out with it, one fault event for both.
 The tick and its crypto PDU are the rig's clock (`clock_messages`): no delivery fault acts on
 them, and the tick's crypto PDU belongs to the tick's step.
 """
@@ -49,14 +49,7 @@ def since_first_tick(clock: PortClock) -> Callable[[], float]:
 def clock_messages(protocol: Protocol) -> set[str]:
     """The rig's clock (the tick and, with SecOC, its crypto PDU) and the recorder's
     acknowledgement: no delivery fault acts on them."""
-    tick = protocol.secured.get(TICK)
-    return {TICK, "HIL_LogAck", *([tick.crypto_name] if tick and tick.crypto_name else [])}
-
-
-def crypto_links(protocol: Protocol) -> dict[str, str]:
-    """The cryptographic PDU of each secured I-PDU collection -> the message it authenticates:
-    a fault of a message acts on both (a lost message is lost with its crypto PDU)."""
-    return {p.crypto_name: p.name for p in protocol.secured.values() if p.crypto_name}
+    return {*protocol.with_crypto(TICK), "HIL_LogAck"}
 
 
 class PortClock:
@@ -150,7 +143,7 @@ class FaultPort(GuardedBus):
         self._blackouts = [s for s in plan.of(("blackout",)) if plan.sender_of(s) == role]
         self._own = {self.protocol.spec(n).frame_id: n for n in self.protocol.sent_by(role.upper())}
         self._own_ids = frozenset(self._own)
-        self._linked = crypto_links(self.protocol)
+        self._linked = self.protocol.authentic_of
         self._fate: dict[str, tuple[str, FaultSpec]] = {}
         """A collection message whose last frame a fault dropped, held or blacked out: its
         crypto PDU, which follows it, goes the same way."""

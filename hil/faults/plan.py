@@ -88,10 +88,7 @@ class FaultPlan:
         names: set[str] = set()
         for s in self.specs:
             if s.kind == "blackout" and s.active(t):
-                names.add(str(s.message))
-                pdu = self.protocol.secured.get(str(s.message))
-                if pdu is not None and pdu.crypto_name:
-                    names.add(pdu.crypto_name)
+                names.update(self.protocol.with_crypto(str(s.message)))
             elif s.kind == "sensor" and s.mode == "lost" and s.active(t):
                 names.add("PLANT_Crank")
             elif s.kind in PROCESS:

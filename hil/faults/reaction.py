@@ -56,11 +56,12 @@ def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple
     purpose: the events with a ``gap`` and what the faults keep off the wire by design (a
     blackout, a lost sensor, a node that is down)."""
     protocol = protocol or Protocol()
-    gaps = {(int(e["step"]), str(e["gap"])) for e in read_events(run_dir / FILE) if e.get("gap")}
-    for step, name in list(gaps):  # a spoiled frame's crypto PDU cannot be verified either
-        pdu = protocol.secured.get(name)
-        if pdu is not None and pdu.crypto_name:
-            gaps.add((step, pdu.crypto_name))
+    gaps = {  # a spoiled frame's crypto PDU cannot be verified either
+        (int(e["step"]), name)
+        for e in read_events(run_dir / FILE)
+        if e.get("gap")
+        for name in protocol.with_crypto(str(e["gap"]))
+    }
     specs = run_faults(run_dir)
     if specs:
         plan = FaultPlan(specs, 0, protocol)

@@ -63,6 +63,16 @@ class Protocol:
             p.crypto_id: p for p in self.secured.values() if p.crypto_id is not None
         }
         self.crypto_names = frozenset(p.crypto_name for p in self.crypto_by_id.values())
+        #: Each cryptographic PDU's name -> the message it authenticates.
+        self.authentic_of: dict[str, str] = {
+            p.crypto_name: p.name for p in self.secured.values() if p.crypto_name
+        }
+
+    def with_crypto(self, name: str) -> tuple[str, ...]:
+        """Message `name` and, for a secured I-PDU collection, its cryptographic PDU: what a
+        fault of the message keeps off the wire or spoils."""
+        pdu = self.secured.get(name)
+        return (name, pdu.crypto_name) if pdu is not None and pdu.crypto_name else (name,)
 
     @property
     def version(self) -> str:
