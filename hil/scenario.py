@@ -41,6 +41,7 @@ from hil.plant.params import (
     VehicleParams,
 )
 from hil.scenarios import DEFAULT_SCENARIO as DEFAULT_SCENARIO  # re-exported
+from hil.shipped import resolve_shipped
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
@@ -160,18 +161,7 @@ def list_scenarios() -> list[str]:
 
 
 def _resolve(name_or_path: str | Path) -> Path:
-    text = str(name_or_path)
-    candidate = Path(text)
-    if candidate.suffix == ".toml" or candidate.is_file() or "/" in text or "\\" in text:
-        if not candidate.is_file():
-            raise ScenarioError(f"scenario file {text!r} not found")
-        return candidate.resolve()
-    path = SCENARIO_DIR / f"{text}.toml"
-    if not path.is_file():
-        raise ScenarioError(
-            f"unknown scenario {text!r}: not a file, and not one of {list_scenarios()}"
-        )
-    return path
+    return resolve_shipped(name_or_path, SCENARIO_DIR, "scenario", list_scenarios, ScenarioError)
 
 
 # ---------------------------------------------------------------------------- type checking

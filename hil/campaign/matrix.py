@@ -32,6 +32,7 @@ from typing import Any
 from hil.campaign.checks import CheckSpec, parse_checks
 from hil.campaign.errors import MatrixError
 from hil.campaigns import CAMPAIGN_DIR, list_campaigns
+from hil.shipped import resolve_shipped
 
 CLOCKS = ("auto", "sim", "lockstep", "realtime")
 DEFAULT_CHECKS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
@@ -87,17 +88,7 @@ class Matrix:
 
 def resolve(name_or_path: str) -> Path:
     """A matrix file by path, or by name among the shipped ones (as scenarios are resolved)."""
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.is_file() or "/" in name_or_path:
-        if not candidate.is_file():
-            raise MatrixError(f"matrix file {name_or_path!r} not found")
-        return candidate.resolve()
-    path = CAMPAIGN_DIR / f"{name_or_path}.toml"
-    if not path.is_file():
-        raise MatrixError(
-            f"unknown matrix {name_or_path!r}: not a file, and not one of {list_campaigns()}"
-        )
-    return path
+    return resolve_shipped(name_or_path, CAMPAIGN_DIR, "matrix", list_campaigns, MatrixError)
 
 
 def load_matrix(name_or_path: str) -> Matrix:
