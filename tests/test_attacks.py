@@ -44,6 +44,7 @@ pytestmark = pytest.mark.slow
 SCENARIO = "launch_flat"
 OVERRIDES = ["run.duration_s=3.0"]
 SEED = 1
+LAST_ATTACKED_STEP = 290  # of the 300 steps of 3.0 s (lock-up at 1.91 s)
 CMD, REQ, TICK = 0x100, 0x101, 0x080
 ROLES = ("ecu", "tcu", "plant")
 DB = cantools.database.load_file(str(default_dbc_path()))
@@ -61,6 +62,10 @@ def _forged(frame_id: int, signals: dict, counter: int, rng: random.Random) -> c
 
 CLUTCH_10MM = {"TcuState": 1, "ThrowoutPosCmd": 10.0}
 TORQUE_MINUS_100 = {"RequestMode": 1, "TorqueRequest": -100.0}
+
+
+def _step(tick: can.Message) -> int:
+    return int.from_bytes(tick.data[4:8], "little")  # HIL_Tick.StepIndex (32|32)
 
 
 class Attacker(threading.Thread):
@@ -94,6 +99,8 @@ class Attacker(threading.Thread):
                 if msg is not None:
                     if msg.arbitration_id == TICK and msg.data[1] >> 4 & 3 == 1:
                         return  # RunState finished: the run is over
+                    if msg.arbitration_id == TICK and _step(msg) >= LAST_ATTACKED_STEP:
+                        return  # every frame sent reaches the nodes while they still listen
                     self._attacking |= msg.arbitration_id == TICK
                     if self._attacking:
                         self.react(msg)
