@@ -13,7 +13,8 @@ frames have ``is_rx = True`` and the send time as timestamp (the channel's clock
 frame's own timestamp with ``preserve_timestamps``); the sender's message object is not
 modified (a bus opened with ``copy_on_send=False`` instead delivers the sent object itself,
 stamped: for a sender that builds a new message per frame and never touches it again, as
-`hil.node.Node` does). Receive queues are bounded: a send that finds a queue full still reaches the other
+`hil.node.Node` does). `LocalBus.accept_only` is a CAN controller's acceptance filter: the
+standard data frames of other ids never reach that bus's queue (counted in `filtered`). Receive queues are bounded: a send that finds a queue full still reaches the other
 buses and then raises `can.CanOperationError` naming the bus that does not read. ``-i virtual``
 stays available for users; this bus is opened directly, not through `can.Bus`.
 """
@@ -98,11 +99,19 @@ class LocalBus(can.BusABC):
         self.channel_info = f"local bus {len(channel.buses)} on channel{label}"
         self._queue: deque[can.Message] = deque()
         self._others: tuple[LocalBus, ...] = ()  # the other open buses (`LocalChannel._refresh`)
+        self._accept: frozenset[int] | None = None
+        self.filtered = 0
+        """Frames the acceptance filter kept out of the queue (`accept_only`)."""
         self._ready = threading.Condition(threading.Lock())
         self._waiting = 0
         self._open = True
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         channel._attach(self)
+
+    def accept_only(self, ids: frozenset[int] | set[int] | None) -> None:
+        """The acceptance filter: only standard data frames of `ids` (and every extended,
+        remote or error frame) are queued for this bus; None: every frame."""
+        self._accept = None if ids is None else frozenset(ids)
 
     # -- receive -------------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -158,7 +167,13 @@ class LocalBus(can.BusABC):
             shared = msg
             msg.timestamp, msg.channel, msg.is_rx = timestamp, channel.name, True
         full = []
+        special = shared.is_extended_id or shared.is_remote_frame or shared.is_error_frame
+        frame_id = -1 if special else shared.arbitration_id
         for bus in self._others:
+            accept = bus._accept
+            if accept is not None and frame_id >= 0 and frame_id not in accept:
+                bus.filtered += 1
+                continue
             queue = bus._queue  # `_put`, inline: the hot path of `hil sim`
             if len(queue) < bus.rx_queue_size:
                 queue.append(shared)

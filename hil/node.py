@@ -76,8 +76,10 @@ class NodeStats:
     events: list[dict[str, Any]] = field(default_factory=list)
 
     def summary(
-        self, receiver: Receiver, rx_errors: dict[str, int] | None = None
+        self, receiver: Receiver, rx_errors: dict[str, int] | None = None, filtered: int = 0
     ) -> dict[str, Any]:
+        """`filtered`: frames the bus's acceptance filter kept out (counted as ignored)."""
+
         def pct(values: list[float]) -> dict[str, float | None]:
             if not values:
                 return {"p50": None, "p99": None, "max": None}
@@ -101,12 +103,19 @@ class NodeStats:
             "run_s": round(self.run_s, 6),
             "cpu_s": round(self.cpu_s, 6),
             "rx_accepted": rx.accepted,
-            "rx_ignored": rx.ignored,
+            "rx_ignored": rx.ignored + filtered,
             "rx_lost": rx.lost,
             "rx_rejected": {reason.value: n for reason, n in rx.rejected.items()},
             "rx_errors": dict(rx_errors or {}),
             "events": self.events,
         }
+
+
+def listened_ids(protocol: Protocol, role: str) -> frozenset[int]:
+    """The frame ids node `role` takes from the bus: what it receives, and its own (a frame of
+    an own id that it did not send is an intruder, `hil.foreign`): its acceptance filter."""
+    names = {*protocol.received_by(role.upper()), *protocol.sent_by(role.upper())}
+    return frozenset(protocol.spec(n).frame_id for n in names)
 
 
 NOT_THE_SENDERS = frozenset({RejectReason.MAC, RejectReason.FRESHNESS})
@@ -506,7 +515,8 @@ class Node:
 
     def summary(self) -> dict[str, Any]:
         """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""
-        summary = self.stats.summary(self.receiver, self.bus.summary())
+        filtered = getattr(self.bus, "filtered", 0)  # an in-process bus's acceptance filter
+        summary = self.stats.summary(self.receiver, self.bus.summary(), filtered)
         return {**summary, "intruders": self.intruders.summary(), "run_id": self.run_id}
 
     def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:

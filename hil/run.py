@@ -35,7 +35,7 @@ from hil.faults.spec import FaultSpec
 from hil.isolation import LISTEN_S, BusInUseError, listen
 from hil.localbus import LocalChannel
 from hil.log import Recorder
-from hil.node import RUN_ID_BITS, STEP_S, Node, new_run_id
+from hil.node import RUN_ID_BITS, STEP_S, Node, listened_ids, new_run_id
 from hil.protocol import Protocol
 from hil.runauth import KEY_STDIN_FLAG, RunAuth, judging, run_auth, write_run_verdicts
 from hil.runlog import RunRecorder
@@ -127,6 +127,7 @@ def simulate(
     seed = scenario.run.seed if seed is None else seed
     run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
     protocol = Protocol()
+    protocol.frame_memo = {}  # one bus object per frame for every receiver: decoded once
     plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
@@ -141,6 +142,9 @@ def simulate(
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(_closing_bus(channel.bus(copy_on_send=False)))
+        for role in ("plant", "ecu", "tcu"):  # a hooked node sees every frame (its hook's)
+            if role not in (hooks or {}):
+                buses[role].accept_only(listened_ids(protocol, role))
         hooked = FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
             buses[role] = HookedBus(buses[role], hook, hooked.noter(role))

@@ -22,6 +22,7 @@ import can
 from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FILE, merge, read_events, write_events
+from hil.rxguard import GuardedBus
 
 FOLLOWERS = ("ecu", "tcu")
 
@@ -44,6 +45,8 @@ class SimFaults:
 
     def port(self, role: str, bus: can.BusABC, instance: int = 0) -> Any:
         key = role if instance == 0 else f"{role}.{instance + 1}"
+        if not self.plan:  # no faults: the guarded bus alone (as a process run's node)
+            return GuardedBus(bus, name=key, pass_error_frames=role == "recorder")
         nf = NodeFaults(
             role, self.plan, bus, clock="lockstep", name=key, instance=instance,
             pass_error_frames=role == "recorder",
@@ -52,10 +55,13 @@ class SimFaults:
         return nf.port
 
     def adapter(self, role: str, adapter: Any) -> Any:
-        return self.installed[role].wrap_adapter(adapter)
+        nf = self.installed.get(role)
+        return adapter if nf is None else nf.wrap_adapter(adapter)
 
     def attach(self, key: str, node: Any) -> None:
-        self.installed[key].attach(node)
+        nf = self.installed.get(key)
+        if nf is not None:
+            nf.attach(node)
 
     def nodes(
         self,

@@ -67,6 +67,10 @@ class Protocol:
         self.authentic_of: dict[str, str] = {
             p.crypto_name: p.name for p in self.secured.values() if p.crypto_name
         }
+        self.frame_memo: dict[int, tuple[Any, Any]] | None = None
+        """In-process runs (`hil sim`), whose bus hands every receiver the same frame object:
+        a dict here lets the `Receiver`s of this protocol decode each frame once (`id(frame)`
+        -> (frame, decode result), the frame kept alive while its entry lives). None: none."""
 
     def with_crypto(self, name: str) -> tuple[str, ...]:
         """Message `name` and, for a secured I-PDU collection, its cryptographic PDU: what a

@@ -18,6 +18,9 @@ from hil.protocol.protocol import Decoded, Protocol
 from hil.protocol.secoc import Authenticator, Pending, Session, Verifier
 from hil.protocol.secoc_layout import SecuredPdu
 
+FRAME_MEMO_LIMIT = 256
+"""Entries of a shared decode memo (`Protocol.frame_memo`) before it starts again: many
+steps of frames, which every receiver takes within its step."""
 PENDING_LIMIT = 64
 """Authentic frames of one collection message kept waiting for their crypto PDU: forged frames
 between a real one and its crypto PDU must not push the real one out. On CAN an attacker with
@@ -166,6 +169,7 @@ class Receiver:
         self._secured = protocol.secured if session is not None else {}
         self._crypto = protocol.crypto_by_id
         self._specs = protocol.specs
+        self._memo = protocol.frame_memo
         #: log analysis (`hil.authlog`): the frame the last `accept` held, the held frame a
         #: crypto PDU authenticated, the held frames it rejected
         self.held: Pending | None = None
@@ -232,7 +236,16 @@ class Receiver:
             if len(msg.data) != spec.length:
                 codec.decode(msg.data)  # raises: wrong length
             return self._accept_crypto(self._crypto[spec.frame_id], msg)
-        message, counter = codec.decode(msg.data)
+        memo = self._memo
+        if memo is None:
+            message, counter = codec.decode(msg.data)
+        else:  # the same frame object as another receiver's: decoded once
+            hit = memo.get(id(msg))
+            if hit is None or hit[0] is not msg:
+                if len(memo) >= FRAME_MEMO_LIMIT:
+                    memo.clear()
+                hit = memo[id(msg)] = (msg, codec.decode(msg.data))
+            message, counter = hit[1]
         pdu = self._secured.get(spec.name)
         fresh = None
         if pdu is not None:
