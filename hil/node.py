@@ -296,7 +296,9 @@ class Node:
 
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.wiring.SATURATED`)."""
-        own, send, encode = self._own, self.bus.send, self.sender.frames
+        bus = self.bus  # a plain guard only forwards a send: straight to its bus
+        send = bus.bus.send if bus.__class__ is GuardedBus else bus.send
+        own, encode = self._own, self.sender.frames
         for message in frames:
             for frame in encode(message, saturate=message.NAME in SATURATED):
                 if own is not None:
