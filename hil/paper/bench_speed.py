@@ -5,11 +5,13 @@
   on vcan0 if it exists, else a host-local udp_multicast bus on a port of its own), each the
   median of `runs` runs (every run is in ``*_runs``);
 - ``codec_us_per_frame``: one frame through the protocol, as a node sends and another receives
-  it: `Sender.message` (encode, E2E protection) plus `Receiver.accept` (length, CRC, alive
-  counter and range checks, decode). The frames are those of a `hil sim` run's bus log, in
-  order (every message the nodes send, in the mix and with the values of a real launch),
-  re-sent through a fresh `Sender` and `Receiver`; timed in batches of `CODEC_BATCH_FRAMES`,
-  the figure is the median of the per-batch means in microseconds;
+  it: `Sender.message` of a typed message (encode, E2E protection) plus `Receiver.accept`
+  (length, CRC, alive counter and range checks, decode to the typed message). The frames are
+  those of a `hil sim` run's bus log, in order (every message the nodes send, in the mix and
+  with the values of a real launch), made typed messages again (`Protocol.from_signals`,
+  untimed: a node's application hands the protocol typed messages) and re-sent through a fresh
+  `Sender` and `Receiver`; timed in batches of `CODEC_BATCH_FRAMES`, the figure is the median
+  of the per-batch means in microseconds;
 - ``cli_help_s``: the median wall time of `CLI_RUNS` runs of ``hil --help`` as a subprocess
   (the entry point beside this interpreter, else ``python -m hil``: ``cli_help_command``).
 
@@ -125,11 +127,12 @@ def codec_us_per_frame(
     protocol = Protocol()
     sender = Sender(protocol)
     receiver = Receiver(protocol, sorted({name for name, _ in frames}))
+    typed = [protocol.from_signals(name, values) for name, values in frames]
     means = []
     for start in range(0, len(frames) - batch_frames + 1, batch_frames):
-        batch = frames[start : start + batch_frames]
+        batch = typed[start : start + batch_frames]
         t0 = time.perf_counter_ns()
-        accepted = [receiver.accept(sender.message(name, values)) for name, values in batch]
+        accepted = [receiver.accept(sender.message(message)) for message in batch]
         t1 = time.perf_counter_ns()
         rejected = sum(1 for a in accepted if a is None)
         if rejected:
@@ -153,7 +156,7 @@ def secoc_us_per_frame(
     from hil.protocol.secoc import AuthConfig, new_master_key
 
     protocol = Protocol()
-    secured = [(n, v) for n, v in frames if n in protocol.secured]
+    secured = [protocol.from_signals(n, v) for n, v in frames if n in protocol.secured]
     if len(secured) < batch_frames:
         raise ValueError(f"need {batch_frames} authenticated frames, got {len(secured)}")
     config = AuthConfig.from_master(new_master_key(), epoch=0x5EC0C)
@@ -167,8 +170,8 @@ def secoc_us_per_frame(
         for start in range(0, len(secured) - batch_frames + 1, batch_frames):
             batch = secured[start : start + batch_frames]
             t0 = time.perf_counter_ns()
-            for name, values in batch:
-                for frame in sender.frames(name, values):
+            for message in batch:
+                for frame in sender.frames(message):
                     receiver.accept(frame)
             t1 = time.perf_counter_ns()
             means.append((t1 - t0) / 1000.0 / len(batch))

@@ -114,10 +114,18 @@ class SignalLayout:
         return self.minimum - tol, self.maximum + tol
 
 
-def _encode_source(spec: MessageSpec, layouts: Sequence[SignalLayout], saturate: bool) -> str:
+def _encode_source(
+    spec: MessageSpec, layouts: Sequence[SignalLayout], saturate: bool, typed: bool = False
+) -> str:
+    """``encode[_saturated](values, counter)``, or with `typed` ``encode_message[_saturated](m,
+    counter)``, which reads the values from the typed message's fields (no tuple of them)."""
     names = [f"v{i}" for i in range(len(layouts))]
-    lines = [f"def {'encode_saturated' if saturate else 'encode'}(values, counter):"]
-    lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = values")
+    name = ("encode_message" if typed else "encode") + ("_saturated" if saturate else "")
+    lines = [f"def {name}({'m' if typed else 'values'}, counter):"]
+    if typed:
+        lines.append(f"    {', '.join(names)} = {', '.join(f'm.{s.field}' for s in layouts)}")
+    else:
+        lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = values")
     lines.append("    x = 0")
     for i, s in enumerate(layouts):
         v = names[i]
@@ -200,6 +208,8 @@ class MessageCodec:
             (
                 _encode_source(spec, self.layouts, saturate=False),
                 _encode_source(spec, self.layouts, saturate=True),
+                _encode_source(spec, self.layouts, saturate=False, typed=True),
+                _encode_source(spec, self.layouts, saturate=True, typed=True),
                 _decode_source(spec, self.layouts),
             )
         )
@@ -221,6 +231,9 @@ class MessageCodec:
             namespace[f"_set{i}"] = message_type.__dict__[s.field].__set__  # the slot itself
         exec(compile(self.source, f"<codec {spec.name}>", "exec"), namespace)  # noqa: S102
         self._encode = (namespace["encode"], namespace["encode_saturated"])
+        #: ``(encode_message, encode_message_saturated)(message, counter) -> bytearray``: as
+        #: `encode` of the message's field values (`Sender`'s path: no tuple, no length check).
+        self.encode_typed = (namespace["encode_message"], namespace["encode_message_saturated"])
         #: ``decode(data) -> (typed message, alive counter or None)``: length, CRC, counter and
         #: ranges checked; raises `FrameError` for a frame to reject.
         self.decode = namespace["decode"]
@@ -241,10 +254,15 @@ class MessageCodec:
     def encode_message(
         self, message: CanMessage, counter: int = 0, saturate: bool = False
     ) -> bytearray:
-        return self._encode[saturate](self.field_values(message), counter)
+        return self.encode_typed[saturate](message, counter)
 
     def values_of(self, signals: Mapping[str, Any]) -> list[Any]:
         """Values in field order from DBC signal name -> value; unknown or missing names raise."""
+        if len(signals) == len(self.signal_names):  # every signal and no other: no error
+            try:
+                return [signals[s] for s in self.signal_names]
+            except KeyError:
+                pass  # one missing, one unknown instead: said below
         name = self.spec.name
         e2e_given = sorted(set(signals) & e2e.E2E_SIGNALS)
         if e2e_given and self.spec.e2e_data_id is not None:

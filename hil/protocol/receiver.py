@@ -71,6 +71,7 @@ class Sender:
         """The frames of one message: its frame and, for a secured I-PDU collection, its
         cryptographic PDU after it; none for an authenticated message while the session has no
         epoch (a follower before the first authentic tick)."""
+        hook = self.fault_hook
         if isinstance(message, str):
             codec = self.protocol.codec(message)
             values = codec.values_of(signals or {})
@@ -78,14 +79,16 @@ class Sender:
             codec = self._codecs.get(type(message))
             if codec is None:
                 codec = self._codecs[type(message)] = self.protocol.codec_of(message)
-            values = codec.field_values(message)
+            values = None if hook is None else codec.field_values(message)
         spec = codec.spec
         counter = next_counter = self._counters.get(spec.name, 0)
-        hook = self.fault_hook
-        if hook is not None:  # sender faults act inside the stack, before the MAC
-            values, counter = hook.before_encode(codec, values, counter)
         # 1. signals and alive counter, E2E CRC (free bytes zero)
-        data = codec.encode(values, counter, saturate)
+        if values is None:  # a typed message: encoded from its fields
+            data = codec.encode_typed[saturate](message, counter)
+        else:
+            if hook is not None:  # sender faults act inside the stack, before the MAC
+                values, counter = hook.before_encode(codec, values, counter)
+            data = codec.encode(values, counter, saturate)
         if spec.e2e_data_id is not None:
             self._counters[spec.name] = (next_counter + 1) % COUNTER_MODULO
         pdu = self._secured.get(spec.name)
@@ -105,7 +108,11 @@ class Sender:
             return (frame,)
         # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
         assert auth is not None
-        step = values[codec.fields.index("step_index")] if pdu.epoch_shift is not None else None
+        step = None
+        if pdu.epoch_shift is not None:  # the tick: its step is the freshness
+            step = (
+                message.step_index if values is None else values[codec.fields.index("step_index")]
+            )  # type: ignore[union-attr]
         crypto = auth.crypto_pdu(pdu, data, step)
         return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
 
