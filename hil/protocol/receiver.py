@@ -263,7 +263,16 @@ class Receiver:
                 return None
             fresh = self.verifier.verify_in_frame(pdu, msg.data)  # type: ignore[union-attr]
         if counter is not None:
-            self._check_counter(spec, counter)
+            sync = self._sync.get(spec.name)
+            delta = (
+                -1 if sync is None or sync.last is None else (counter - sync.last) % COUNTER_MODULO
+            )
+            if 0 < delta <= self.max_delta_counter:  # in sequence: `_check_counter`'s common case
+                if delta > 1:
+                    self.stats.lost += delta - 1
+                sync.last, sync.candidate, sync.candidate_run = counter, None, 0  # type: ignore[union-attr]
+            else:
+                self._check_counter(spec, counter)
         if fresh is not None:
             self.verifier.commit(pdu, fresh)  # type: ignore[union-attr, arg-type]
         self.stats.accepted += 1
@@ -285,8 +294,9 @@ class Receiver:
         crypto = bytes(msg.data)
         if verifier.session.epoch is None and pdu.epoch_shift is None:
             raise FrameError(RejectReason.NO_EPOCH, msg.arbitration_id, pdu.name)
-        waiting = verifier.pending.get(pdu.name, [])
-        linked = [p for p in reversed(waiting) if verifier.links(pdu, crypto, p.data)]
+        waiting = verifier.pending.get(pdu.name, ())
+        links = verifier.links
+        linked = [p for p in reversed(waiting) if links(pdu, crypto, p.data)]
         if not linked:
             raise FrameError(RejectReason.UNLINKED, msg.arbitration_id, f"{pdu.name}: no frame")
         error: FrameError | None = None

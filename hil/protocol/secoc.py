@@ -278,9 +278,12 @@ class Verifier:
         return counter
 
     def commit(self, pdu: SecuredPdu, counter: int, epoch: int | None = None) -> None:
-        state = self.fresh.setdefault(pdu.name, _Fresh())
+        state = self.fresh.get(pdu.name)
+        if state is None:  # (not setdefault: that builds a _Fresh per frame)
+            state = self.fresh[pdu.name] = _Fresh()
         state.latest = counter
-        state.floor = max(state.floor, counter)
+        if counter > state.floor:
+            state.floor = counter
         if epoch is not None and self.session.epoch is None:
             self.session.epoch = epoch
 
