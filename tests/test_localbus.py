@@ -201,3 +201,29 @@ def test_copy_on_send_false_delivers_the_sent_object_itself_stamped() -> None:
     assert a.recv(0.0) is None
     for bus in (a, b, c):
         bus.shutdown()
+
+
+def test_the_acceptance_filter_keeps_other_standard_ids_out_and_counts_them() -> None:
+    channel = LocalChannel()
+    a, b, c = channel.bus(), channel.bus(), channel.bus()
+    try:
+        b.accept_only({0x100, 0x300})
+        for i in (0x100, 0x200, 0x300, 0x400):
+            a.send(frame(i))
+        a.send(can.Message(arbitration_id=0x200, data=b"\x01", is_extended_id=True))
+        a.send(can.Message(arbitration_id=0x200, is_error_frame=True, is_extended_id=False))
+        got = drain(b)
+        assert [(m.arbitration_id, m.is_extended_id, m.is_error_frame) for m in got] == [
+            (0x100, False, False),
+            (0x300, False, False),
+            (0x200, True, False),  # extended, error and remote frames always reach the node
+            (0x200, False, True),
+        ]
+        assert b.filtered == 2
+        assert len(drain(c)) == 6 and c.filtered == 0  # no filter: every frame
+        b.accept_only(None)
+        a.send(frame(0x400))
+        assert [m.arbitration_id for m in drain(b)] == [0x400]
+    finally:
+        for bus in (a, b, c):
+            bus.shutdown()

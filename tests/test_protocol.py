@@ -298,3 +298,27 @@ def test_length_unknown_id_and_range_errors(protocol: Protocol) -> None:
         Receiver(protocol, ["TCU_ClutchCmd"]).check(
             can.Message(arbitration_id=good.arbitration_id, data=bad, is_extended_id=False)
         )
+
+
+def test_a_shared_decode_memo_gives_every_receiver_its_own_checks() -> None:
+    """`Protocol.frame_memo` (hil sim): one decode per frame object, but each receiver keeps its
+    own alive-counter state, and a different frame object (a hook's altered copy) is decoded
+    by itself, so a spoiled copy of a frame already decoded is still rejected."""
+    shared = Protocol()
+    shared.frame_memo = {}
+    frames = _frames(shared, "TCU_ClutchCmd", 3)
+    a, b = Receiver(shared, ["TCU_ClutchCmd"]), Receiver(shared, ["TCU_ClutchCmd"])
+    first = [a.accept(frames[0]), b.accept(frames[0])]
+    assert first[0] == first[1] and first[0] is not None
+    assert len(shared.frame_memo) == 1
+    assert a.accept(frames[0]) is None  # a's counter state: the same frame again
+    assert a.last_error.reason is RejectReason.COUNTER_REPEATED
+    bad = bytearray(frames[1].data)
+    bad[3] ^= 0x10
+    spoiled = can.Message(arbitration_id=frames[1].arbitration_id, data=bad, is_extended_id=False)
+    assert a.accept(frames[1]) is not None  # decoded and remembered
+    assert b.accept(spoiled) is None and b.last_error.reason is RejectReason.CRC
+    assert b.accept(frames[1]) is not None and b.stats.lost == 0
+    for _ in range(300):  # bounded: it starts again instead of growing
+        a.accept(_frames(shared, "TCU_ClutchCmd", 1)[0])
+    assert len(shared.frame_memo) <= 256
