@@ -54,18 +54,19 @@ class KissPointTracker:
     current kiss-point; a touched clutch that is fully opened again (true position <=
     ``open_threshold_mm``) starts the next engagement, whose kiss-point takes effect at once -
     while the clutch is open, so the transmitted torque is zero before and after the change.
+    ``touched``: the bearing has touched in the current engagement (read-only outside).
     """
 
     def __init__(self, params: ClutchParams) -> None:
         self._params = params
         self.engagement = 0
         self.kiss_point_mm = params.kiss_point_for(0)
-        self._touched = False
+        self.touched = False
 
     def update(self, position_mm: float) -> None:
         if position_mm > self.kiss_point_mm:
-            self._touched = True
-        elif self._touched and position_mm <= self._params.open_threshold_mm:
+            self.touched = True
+        elif self.touched and position_mm <= self._params.open_threshold_mm:
             self.engagement += 1
             self.kiss_point_mm = self._params.kiss_point_for(self.engagement)
-            self._touched = False
+            self.touched = False

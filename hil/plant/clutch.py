@@ -13,6 +13,7 @@ holds any torque up to its capacity n R mu F_fc(x_to).
 from __future__ import annotations
 
 import math
+from math import sqrt as _sqrt
 
 from hil.plant.params import ClutchParams
 
@@ -81,20 +82,39 @@ def clutch_torques_nm(
 
 
 class ClutchTorques:
-    """`clutch_torques_nm` of one `ClutchParams`, its zero-slip factor n R_mu(0) computed once."""
+    """`clutch_torques_nm` of one `ClutchParams`, its zero-slip factor n R_mu(0) computed once.
 
-    __slots__ = ("params", "_n", "_n_r0")
+    The call is `cushion_force_n`, `friction_radius_m` and the two products written out with
+    the parameters read once (the same operations: the plant calls it at every 1 ms step).
+    """
+
+    __slots__ = ("params", "_n", "_n_r0", "_close", "_f_max", "_mu", "_beta", "_mu_min", "_r")
 
     def __init__(self, params: ClutchParams) -> None:
         self.params = params
         self._n = params.n_pairs
         self._n_r0 = params.n_pairs * friction_radius_m(0.0, params)
+        self._close, self._f_max = params.close_point_mm, params.cushion_force_max_n
+        self._mu, self._beta, self._mu_min = params.mu, params.beta_s_rad, params.mu_sat_min
+        self._r = params.radius_m
 
     def __call__(
         self, x_to_mm: float, slip_rad_s: float, kiss_point_mm: float
     ) -> tuple[float, float]:
-        p = self.params
-        force = cushion_force_n(x_to_mm, kiss_point_mm, p.close_point_mm, p.cushion_force_max_n)
-        if force == 0.0:  # open: both products are exactly zero
+        close = self._close
+        if not close > kiss_point_mm:
+            cushion_force_n(x_to_mm, kiss_point_mm, close, self._f_max)  # raises the error
+        if x_to_mm <= kiss_point_mm:  # open: both products are exactly zero
             return 0.0, 0.0
-        return self._n * friction_radius_m(slip_rad_s, p) * force, self._n_r0 * force
+        if x_to_mm >= close:
+            force = self._f_max
+        else:
+            u = (x_to_mm - kiss_point_mm) / (close - kiss_point_mm)
+            force = self._f_max * (1.0 - _sqrt(1.0 - u * u))
+            if force == 0.0:
+                return 0.0, 0.0
+        mu, mu_min = self._mu, self._mu_min
+        z = mu - self._beta * abs(slip_rad_s)
+        z = mu_min if z < mu_min else z
+        z = mu if mu < z else z
+        return self._n * (self._r * z) * force, self._n_r0 * force

@@ -28,6 +28,7 @@ from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
 from hil.plant.params import PlantParams
 from hil.plant.road import RoadLoad, road_load
 from hil.plant.sensors import read_sensors
+from hil.plant.stepper import DrivelineStepper
 from hil.values import ClutchState
 
 __all__ = ["ClutchState", "EnergyBalance", "Plant", "PlantInputs", "PlantOutputs", "PlantTruth"]
@@ -187,6 +188,9 @@ class Plant:
         self._slope = params.road.slope_rad
         self._actuator = ActuatorLag(params.actuator, params.step_s)
         self._clutch_torques = ClutchTorques(params.clutch)
+        self._stepper = DrivelineStepper(self._c, params.step_s, self._ledger)
+        self._open_mm = params.clutch.open_threshold_mm
+        self._stall_speed = params.engine.stall_speed_rad_s
         self._steps_per_frame = params.steps_per_frame
         self._road_brake_pct = math.nan
         self._road = self._road_load(params.driver.brake_hold_pct)
@@ -324,54 +328,100 @@ class Plant:
         )
 
     def advance(self, inputs: PlantInputs) -> None:
-        """Integrate one frame at fixed steps with ``inputs`` held."""
+        """Integrate one frame at fixed steps with ``inputs`` held (see `_steps`)."""
         p = self.params
-        h = p.step_s
-        c = self._c
         te = float(inputs.engine_torque_nm)
         self._te_nm = te
         self._x_cmd_mm = x_cmd = min(
             max(float(inputs.throwout_cmd_mm), p.actuator.position_min_mm),
             p.actuator.position_max_mm,
         )
-        actuator, kiss, driver, ledger = self._actuator, self._kiss, self._driver, self._ledger
-        clutch_torques = self._clutch_torques
         st = self._state
-        we, ww, locked, held = st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held
-        x = self._x_mm
-        k = self._n_steps
-        n = self._steps_per_frame
-        tc_sum = 0.0
-        tc_last = 0.0
-        v_start = p.vehicle.wheel_radius_m * ww
-        brake_pedal_pct, road_load_at, check_stall = (
-            driver.brake_pedal_pct,
-            self._road_load,
-            self._check_stall,
+        v_start = p.vehicle.wheel_radius_m * st.wheel_speed_rad_s
+        if self._stepper.road is not self._road:
+            self._stepper.use_road(self._road)
+        we, ww, locked, held, x, tc_last, tc_sum = self._steps(
+            te, x_cmd, st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held
         )
-        ratio = c.ratio
-        stall_speed = p.engine.stall_speed_rad_s
-        for _ in range(n):
-            road = road_load_at(brake_pedal_pct(k * h, held))
-            x1 = actuator.step(x, x_cmd)
-            slip_nm, capacity_nm = clutch_torques(
-                0.5 * (x + x1), we - ratio * ww, kiss.kiss_point_mm
-            )
-            we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
-                c, we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road), h, ledger
-            )
-            x = x1
-            kiss.update(x1)
-            k += 1
-            tc_sum += tc_mean
-            if lockups or breakaways:
-                self._lockups += lockups
-                self._breakaways += breakaways
-            if we < self._min_we or (we < stall_speed) is not self._below:
-                check_stall(k * h, we)  # a new minimum, or the engine crossed the stall speed
         self._x_mm = x
-        self._n_steps = k
         self._tc_last = tc_last
         self._state = DrivelineState(we, ww, locked, held)
-        self._tc_mean = tc_sum / n
+        self._tc_mean = tc_sum / self._steps_per_frame
         self._accel = (p.vehicle.wheel_radius_m * ww - v_start) / p.frame_s  # the 10 ms mean
+
+    def _steps(self, te, x_cmd, we, ww, locked, held):
+        """The frame's 1 ms steps: actuator, kiss-point, clutch torques, driveline.
+
+        Each driveline step is `integrate_step`, its common modes through `DrivelineStepper`
+        (the same operations); the actuator lag and the open clutch are `ActuatorLag.step` and
+        `ClutchTorques` written out. The loop keeps the state in locals and calls out only for
+        what changes: the road load when the brake pedal moves, the kiss-point tracker when the
+        bearing touches or opens, a stall check when the engine speed makes a new minimum or
+        crosses the stall speed. Returns (w_e, w_w, locked, held, x_to, last T_fc, sum of the
+        steps' mean T_fc).
+        """
+        h, k, x, ratio = self.params.step_s, self._n_steps, self._x_mm, self._c.ratio
+        act, kiss, brake_at = self._actuator, self._kiss, self._driver.brake_pedal_pct
+        clutch_torques, stepper, ledger = self._clutch_torques, self._stepper, self._ledger
+        held_step, locked_step, slipping_step = stepper.held, stepper.locked, stepper.slipping
+        lag = type(act) is ActuatorLag
+        if lag:  # `ActuatorLag.step`'s constants and its clip of the held command
+            lo, hi, alpha, max_move = act.lo, act.hi, act.alpha, act.max_move
+            neg_move = -max_move
+            cmd = lo if x_cmd < lo else x_cmd
+            cmd = hi if hi < cmd else cmd
+        kiss_mm, touched, open_mm = kiss.kiss_point_mm, kiss.touched, self._open_mm
+        stall_speed, min_we, below = self._stall_speed, self._min_we, self._below
+        road, road_brake = self._road, self._road_brake_pct
+        tc_sum = tc_last = 0.0
+        for _ in range(self._steps_per_frame):
+            brake = brake_at(k * h, held)
+            if brake != road_brake:
+                road, road_brake = self._road_load(brake), brake
+                stepper.use_road(road)
+            if lag:
+                move = alpha * (cmd - x)
+                move = neg_move if move < neg_move else move
+                move = max_move if max_move < move else move
+                x1 = x + move
+                x1 = lo if x1 < lo else x1
+                x1 = hi if hi < x1 else x1
+            else:
+                x1 = act.step(x, x_cmd)
+            slip = we - ratio * ww
+            x_to = 0.5 * (x + x1)
+            if x_to <= kiss_mm:  # open: `ClutchTorques` gives exactly zero
+                slip_nm = capacity_nm = 0.0
+            else:
+                slip_nm, capacity_nm = clutch_torques(x_to, slip, kiss_mm)
+            if held:
+                res = None if locked else held_step(we, ww, slip, te, slip_nm)
+            elif locked:
+                res = locked_step(we, ww, te, capacity_nm)
+            else:
+                res = slipping_step(we, ww, slip, te, slip_nm)
+            if res is None:
+                ld = StepLoads(te, slip_nm, capacity_nm, road)
+                we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
+                    self._c, we, ww, locked, held, ld, h, ledger
+                )
+                self._lockups += lockups
+                self._breakaways += breakaways
+            else:
+                we, ww, tc_last = res
+                tc_mean = (0.0 + tc_last * h) / h  # integrate_step's mean over its one piece
+            x = x1
+            if x1 > kiss_mm:  # `KissPointTracker.update`, called where it changes something
+                if not touched:
+                    kiss.update(x1)
+                    touched = True
+            elif touched and x1 <= open_mm:
+                kiss.update(x1)
+                kiss_mm, touched = kiss.kiss_point_mm, False
+            k += 1
+            tc_sum += tc_mean
+            if we < min_we or (we < stall_speed) is not below:
+                self._check_stall(k * h, we)  # a new minimum, or the engine crossed the stall speed
+                min_we, below = self._min_we, self._below
+        self._n_steps = k
+        return we, ww, locked, held, x, tc_last, tc_sum
