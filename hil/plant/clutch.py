@@ -98,6 +98,11 @@ class ClutchTorques:
         self._mu, self._beta, self._mu_min = params.mu, params.beta_s_rad, params.mu_sat_min
         self._r = params.radius_m
 
+    @property
+    def zero_slip_factor(self) -> float:
+        """n R_mu(0): the lock capacity is this times F_fc (`lock_capacity_nm`)."""
+        return self._n_r0
+
     def __call__(
         self, x_to_mm: float, slip_rad_s: float, kiss_point_mm: float
     ) -> tuple[float, float]:

@@ -94,15 +94,16 @@ class DriverModel:
         return accel, brake
 
     def update(self, t: float, wheel_held: bool) -> DriverCommand:
-        self._transition(t, wheel_held)
+        phase = self.phase
+        if not (
+            (phase is _WAIT and t < self._launch_time_s)
+            or (phase is _LAUNCH and self.launch_index >= self._last_launch)
+        ):  # else no transition can happen (see `brake_pedal_pct`)
+            self._transition(t, wheel_held)
         accel, brake = self._pedals(t)
-        return DriverCommand(
-            accel_pedal_pct=accel,
-            brake_pedal_pct=brake,
-            launch_request=self.phase is _LAUNCH,
-            phase=self.phase,
-            launch_index=self.launch_index,
-        )
+        phase = self.phase
+        # positional: accel_pedal_pct, brake_pedal_pct, launch_request, phase, launch_index
+        return DriverCommand(accel, brake, phase is _LAUNCH, phase, self.launch_index)
 
     def brake_pedal_pct(self, t: float, wheel_held: bool) -> float:
         """The brake pedal of `update` alone (the plant's 1 ms steps need only the brake).

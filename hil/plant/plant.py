@@ -15,7 +15,7 @@ import numpy as np
 
 from firmware_sim._frozen import quick_init
 from hil.plant.actuator import ActuatorLag, KissPointTracker
-from hil.plant.clutch import ClutchTorques, cushion_force_n, lock_capacity_nm
+from hil.plant.clutch import ClutchTorques, cushion_force_n
 from hil.plant.driveline import (
     DrivelineConstants,
     DrivelineState,
@@ -27,9 +27,14 @@ from hil.plant.driveline import (
 from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
 from hil.plant.params import PlantParams
 from hil.plant.road import RoadLoad, road_load
-from hil.plant.sensors import read_sensors
+from hil.plant.sensors import NormalDraws, SensorModel
 from hil.plant.stepper import DrivelineStepper
 from hil.values import ClutchState
+
+# HIL_Truth's clutch states as module constants (an enum member read through its class is slow
+# on Python 3.11)
+_LOCKED, _SLIPPING, _OPEN = ClutchState.LOCKED, ClutchState.SLIPPING, ClutchState.OPEN
+_isfinite = math.isfinite
 
 __all__ = ["ClutchState", "EnergyBalance", "Plant", "PlantInputs", "PlantOutputs", "PlantTruth"]
 
@@ -45,6 +50,9 @@ class PlantInputs:
     """The TCU's throw-out bearing position command (clipped to the stroke)."""
 
     def __post_init__(self) -> None:
+        te, cmd = self.engine_torque_nm, self.throwout_cmd_mm
+        if type(te) is float and type(cmd) is float and _isfinite(te) and _isfinite(cmd):
+            return  # the inputs of every frame: two finite floats
         for name in ("engine_torque_nm", "throwout_cmd_mm"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v):
@@ -190,6 +198,11 @@ class Plant:
         self._clutch_torques = ClutchTorques(params.clutch)
         self._stepper = DrivelineStepper(self._c, params.step_s, self._ledger)
         self._open_mm = params.clutch.open_threshold_mm
+        self._sensors = SensorModel(params.noise)
+        self._normals = NormalDraws(self._rng)
+        self._n_r0 = self._clutch_torques.zero_slip_factor
+        self._step_s = params.step_s
+        self._wheel_radius_m = params.vehicle.wheel_radius_m
         self._stall_speed = params.engine.stall_speed_rad_s
         self._steps_per_frame = params.steps_per_frame
         self._road_brake_pct = math.nan
@@ -207,7 +220,7 @@ class Plant:
 
     @property
     def time_s(self) -> float:
-        return self._n_steps * self.params.step_s
+        return self._n_steps * self._step_s
 
     @property
     def driveline_state(self) -> DrivelineState:
@@ -216,19 +229,19 @@ class Plant:
     @property
     def energy(self) -> EnergyBalance:
         led = self._ledger
-        return EnergyBalance(
-            engine_work_j=led.engine_work_j,
-            kinetic_initial_j=self._ke0,
-            kinetic_j=kinetic_energy_j(
-                self._c, self._state.engine_speed_rad_s, self._state.wheel_speed_rad_s
-            ),
-            engine_damping_j=led.engine_damping_j,
-            driveline_damping_j=led.driveline_damping_j,
-            clutch_slip_j=led.clutch_slip_j,
-            rolling_j=led.rolling_j,
-            brake_j=led.brake_j,
-            aero_j=led.aero_j,
-            grade_j=led.grade_j,
+        c = self._c
+        st = self._state
+        return EnergyBalance(  # positional, in the order of the fields
+            led.engine_work_j,
+            self._ke0,  # kinetic_initial_j
+            kinetic_energy_j(c, st.engine_speed_rad_s, st.wheel_speed_rad_s),  # kinetic_j
+            led.engine_damping_j,
+            led.driveline_damping_j,
+            led.clutch_slip_j,
+            led.rolling_j,
+            led.brake_j,
+            led.aero_j,
+            led.grade_j,
         )
 
     def _check_stall(self, t: float, we: float) -> None:
@@ -248,83 +261,71 @@ class Plant:
         return self._road
 
     def _driver_now(self) -> DriverCommand:
-        return self._driver.update(self.time_s, self._state.wheel_held)
+        return self._driver.update(self._n_steps * self._step_s, self._state.wheel_held)
 
     # ------------------------------------------------------------------ frame interface
     def sample(self) -> PlantOutputs:
         """Sensor readings and truth at the current time (one call per frame)."""
-        p = self.params
         st = self._state
-        r = self._c.ratio
         we, ww = st.engine_speed_rad_s, st.wheel_speed_rad_s
-        wc = r * ww
+        wc = self._c.ratio * ww
+        x = self._x_mm
         drv = self._driver_now()
-        load = self._road_load(drv.brake_pedal_pct)
-        t_w = load.total_nm(ww)
-        meas = read_sensors(
-            p.noise,
-            self._rng,
-            crank_speed_rad_s=we,
-            clutch_speed_rad_s=wc,
-            wheel_speed_rad_s=ww,
-            throwout_pos_mm=self._x_mm,
-            load_torque_nm=t_w,
-            road_slope_rad=self._slope,
+        t_w = self._road_load(drv.brake_pedal_pct).total_nm(ww)
+        crank, clutch, wheel, throwout, load, slope = self._sensors.read(
+            self._normals.take(), we, wc, ww, x, t_w, self._slope
         )
         kiss = self._kiss.kiss_point_mm
+        clutch_p = self.params.clutch
+        force = cushion_force_n(x, kiss, clutch_p.close_point_mm, clutch_p.cushion_force_max_n)
         if st.locked:
-            cstate = ClutchState.LOCKED
-        elif (
-            cushion_force_n(self._x_mm, kiss, p.clutch.close_point_mm, p.clutch.cushion_force_max_n)
-            > 0.0
-        ):
-            cstate = ClutchState.SLIPPING
+            cstate = _LOCKED
         else:
-            cstate = ClutchState.OPEN
-        rw = p.vehicle.wheel_radius_m
-        truth = PlantTruth(
-            engine_speed_rad_s=we,
-            clutch_speed_rad_s=wc,
-            wheel_speed_rad_s=ww,
-            slip_speed_rad_s=we - wc,
-            throwout_pos_mm=self._x_mm,
-            throwout_cmd_mm=self._x_cmd_mm,
-            kiss_point_mm=kiss,
-            clutch_torque_nm=self._tc_last,
-            clutch_torque_mean_nm=self._tc_mean,
-            clutch_capacity_nm=lock_capacity_nm(self._x_mm, kiss, p.clutch),
-            clutch_state=cstate,
-            wheel_held=st.wheel_held,
-            engine_torque_nm=self._te_nm,
-            vehicle_speed_m_s=rw * ww,
-            vehicle_accel_m_s2=self._accel,
-            load_torque_nm=t_w,
-            road_slope_rad=self._slope,
-            below_stall=self._below,
-            stalled=self._stall_count > 0,
-            stall_count=self._stall_count,
-            first_stall_time_s=self._first_stall,
-            min_engine_speed_rad_s=self._min_we,
-            engagement_index=self._kiss.engagement,
-            lockup_count=self._lockups,
-            breakaway_count=self._breakaways,
-            driver_phase=drv.phase,
-            launch_index=drv.launch_index,
-            energy=self.energy,
+            cstate = _SLIPPING if force > 0.0 else _OPEN
+        rw = self._wheel_radius_m
+        truth = PlantTruth(  # positional, in the order of the fields (a third cheaper)
+            we,  # engine_speed_rad_s
+            wc,  # clutch_speed_rad_s
+            ww,  # wheel_speed_rad_s
+            we - wc,  # slip_speed_rad_s
+            x,  # throwout_pos_mm
+            self._x_cmd_mm,  # throwout_cmd_mm
+            kiss,  # kiss_point_mm
+            self._tc_last,  # clutch_torque_nm
+            self._tc_mean,  # clutch_torque_mean_nm
+            self._n_r0 * force,  # clutch_capacity_nm: `lock_capacity_nm`, F_fc of (2) once
+            cstate,  # clutch_state
+            st.wheel_held,  # wheel_held
+            self._te_nm,  # engine_torque_nm
+            rw * ww,  # vehicle_speed_m_s
+            self._accel,  # vehicle_accel_m_s2
+            t_w,  # load_torque_nm
+            self._slope,  # road_slope_rad
+            self._below,  # below_stall
+            self._stall_count > 0,  # stalled
+            self._stall_count,  # stall_count
+            self._first_stall,  # first_stall_time_s
+            self._min_we,  # min_engine_speed_rad_s
+            self._kiss.engagement,  # engagement_index
+            self._lockups,  # lockup_count
+            self._breakaways,  # breakaway_count
+            drv.phase,  # driver_phase
+            drv.launch_index,  # launch_index
+            self.energy,  # energy
         )
         return PlantOutputs(
-            time_s=self.time_s,
-            crank_speed_rad_s=meas.crank_speed_rad_s,
-            clutch_speed_rad_s=meas.clutch_speed_rad_s,
-            wheel_speed_rad_s=meas.wheel_speed_rad_s,
-            throwout_pos_meas_mm=meas.throwout_pos_mm,
-            vehicle_speed_m_s=rw * meas.wheel_speed_rad_s,
-            load_torque_nm=meas.load_torque_nm,
-            road_slope_rad=meas.road_slope_rad,
-            accel_pedal_pct=drv.accel_pedal_pct,
-            brake_pedal_pct=drv.brake_pedal_pct,
-            launch_request=drv.launch_request,
-            truth=truth,
+            self._n_steps * self._step_s,
+            crank,
+            clutch,
+            wheel,
+            throwout,
+            rw * wheel,
+            load,
+            slope,
+            drv.accel_pedal_pct,
+            drv.brake_pedal_pct,
+            drv.launch_request,
+            truth,
         )
 
     def advance(self, inputs: PlantInputs) -> None:

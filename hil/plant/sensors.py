@@ -21,8 +21,72 @@ class SensorReadings:
     road_slope_rad: float
 
 
-def _sat(x: float, rng: tuple[float, float]) -> float:
-    return min(max(x, rng[0]), rng[1])
+class SensorModel:
+    """The readings of one `NoiseParams`: true value + std * standard normal, saturated to the
+    range (``min(max(v, low), high)``, written out), its stds and ranges read once."""
+
+    __slots__ = ("_stds", "_crank", "_clutch", "_wheel", "_throwout")
+
+    def __init__(self, noise: NoiseParams) -> None:
+        self._stds = noise.stds()
+        self._crank = noise.crank_speed_range_rad_s
+        self._clutch = noise.clutch_speed_range_rad_s
+        self._wheel = noise.wheel_speed_range_rad_s
+        self._throwout = noise.throwout_pos_range_mm
+
+    def read(
+        self,
+        normals: list[float],
+        crank_speed_rad_s: float,
+        clutch_speed_rad_s: float,
+        wheel_speed_rad_s: float,
+        throwout_pos_mm: float,
+        load_torque_nm: float,
+        road_slope_rad: float,
+    ) -> tuple[float, float, float, float, float, float]:
+        """The six readings, in `SensorReadings`' order, from six standard ``normals``."""
+        u0, u1, u2, u3, u4, u5 = normals
+        s0, s1, s2, s3, s4, s5 = self._stds
+        lo, hi = self._crank
+        crank = crank_speed_rad_s + u0 * s0
+        crank = lo if lo > crank else crank  # max(crank, lo)
+        crank = hi if hi < crank else crank  # min(., hi)
+        lo, hi = self._clutch
+        clutch = clutch_speed_rad_s + u1 * s1
+        clutch = lo if lo > clutch else clutch
+        clutch = hi if hi < clutch else clutch
+        lo, hi = self._wheel
+        wheel = wheel_speed_rad_s + u2 * s2
+        wheel = lo if lo > wheel else wheel
+        wheel = hi if hi < wheel else wheel
+        lo, hi = self._throwout
+        throwout = throwout_pos_mm + u3 * s3
+        throwout = lo if lo > throwout else throwout
+        throwout = hi if hi < throwout else throwout
+        return crank, clutch, wheel, throwout, load_torque_nm + u4 * s4, road_slope_rad + u5 * s5
+
+
+class NormalDraws:
+    """Six standard normals per reading from ``rng``, drawn in blocks of ``block`` readings.
+
+    The same numbers, in the same order, as one ``rng.standard_normal(6)`` per reading (a
+    `numpy.random.Generator` draws its normals one after the other whatever the size asked:
+    a test checks it); one draw per block instead of per reading.
+    """
+
+    __slots__ = ("_rng", "_block", "_rows")
+
+    def __init__(self, rng: np.random.Generator, block: int = 128) -> None:
+        self._rng = rng
+        self._block = block
+        self._rows = iter(())
+
+    def take(self) -> list[float]:
+        try:
+            return next(self._rows)
+        except StopIteration:
+            self._rows = iter(self._rng.standard_normal((self._block, 6)).tolist())
+            return next(self._rows)
 
 
 def read_sensors(
@@ -37,12 +101,14 @@ def read_sensors(
     road_slope_rad: float,
 ) -> SensorReadings:
     """One reading of every sensor. Always draws six standard normals, in a fixed order."""
-    z = [u * std for u, std in zip(rng.standard_normal(6).tolist(), noise.stds(), strict=True)]
     return SensorReadings(
-        crank_speed_rad_s=_sat(crank_speed_rad_s + z[0], noise.crank_speed_range_rad_s),
-        clutch_speed_rad_s=_sat(clutch_speed_rad_s + z[1], noise.clutch_speed_range_rad_s),
-        wheel_speed_rad_s=_sat(wheel_speed_rad_s + z[2], noise.wheel_speed_range_rad_s),
-        throwout_pos_mm=_sat(throwout_pos_mm + z[3], noise.throwout_pos_range_mm),
-        load_torque_nm=load_torque_nm + z[4],
-        road_slope_rad=road_slope_rad + z[5],
+        *SensorModel(noise).read(
+            rng.standard_normal(6).tolist(),
+            crank_speed_rad_s,
+            clutch_speed_rad_s,
+            wheel_speed_rad_s,
+            throwout_pos_mm,
+            load_torque_nm,
+            road_slope_rad,
+        )
     )
