@@ -41,6 +41,14 @@ class ActuatorLag:
         x = lo if x < lo else x
         return hi if hi < x else x
 
+    def written_out(self, command_mm: float) -> tuple[float, float, float, float, float, float]:
+        """What `step` uses for a held ``command_mm``, for a caller that writes the step out:
+        (lo, hi, alpha, -max_move, max_move, the clipped command)."""
+        lo, hi = self.lo, self.hi
+        cmd = lo if command_mm < lo else command_mm
+        cmd = hi if hi < cmd else cmd
+        return lo, hi, self.alpha, -self.max_move, self.max_move, cmd
+
 
 def actuator_step(position_mm: float, command_mm: float, params: ActuatorParams, h: float) -> float:
     """Advance the bearing position by ``h`` seconds towards ``command_mm`` (see `ActuatorLag`)."""

@@ -99,6 +99,11 @@ class ClutchTorques:
         self._r = params.radius_m
 
     @property
+    def closed_capacity_nm(self) -> float:
+        """The capacity from the closing point on: n R_mu(0) F_max, as the call computes it."""
+        return self._n_r0 * self._f_max
+
+    @property
     def zero_slip_factor(self) -> float:
         """n R_mu(0): the lock capacity is this times F_fc (`lock_capacity_nm`)."""
         return self._n_r0

@@ -105,6 +105,19 @@ class DriverModel:
         # positional: accel_pedal_pct, brake_pedal_pct, launch_request, phase, launch_index
         return DriverCommand(accel, brake, phase is _LAUNCH, phase, self.launch_index)
 
+    def steady_brake_pct(self, t0: float, t1: float) -> float | None:
+        """`brake_pedal_pct` at every time in [t0, t1] if it is one value there and no
+        transition can happen whatever the wheels do (else None): waiting before the launch
+        time, or in the last launch with the brake released (it stays released)."""
+        phase = self.phase
+        if phase is _WAIT and t1 < self._launch_time_s:
+            return self._brake_hold_pct
+        if phase is _LAUNCH and self.launch_index >= self._last_launch:
+            brake_release_s = self._brake_release_s
+            if not brake_release_s or 1.0 - (t0 - self._t_phase) / brake_release_s <= 0.0:
+                return self._brake_from * 0.0
+        return None
+
     def brake_pedal_pct(self, t: float, wheel_held: bool) -> float:
         """The brake pedal of `update` alone (the plant's 1 ms steps need only the brake).
 

@@ -198,6 +198,7 @@ class Plant:
         self._clutch_torques = ClutchTorques(params.clutch)
         self._stepper = DrivelineStepper(self._c, params.step_s, self._ledger)
         self._open_mm = params.clutch.open_threshold_mm
+        self._close_mm = params.clutch.close_point_mm
         self._sensors = SensorModel(params.noise)
         self._normals = NormalDraws(self._rng)
         self._n_r0 = self._clutch_torques.zero_slip_factor
@@ -351,36 +352,39 @@ class Plant:
         self._accel = (p.vehicle.wheel_radius_m * ww - v_start) / p.frame_s  # the 10 ms mean
 
     def _steps(self, te, x_cmd, we, ww, locked, held):
-        """The frame's 1 ms steps: actuator, kiss-point, clutch torques, driveline.
+        """The frame's 1 ms steps (actuator, kiss-point, clutch, driveline) on locals.
 
-        Each driveline step is `integrate_step`, its common modes through `DrivelineStepper`
-        (the same operations); the actuator lag and the open clutch are `ActuatorLag.step` and
-        `ClutchTorques` written out. The loop keeps the state in locals and calls out only for
-        what changes: the road load when the brake pedal moves, the kiss-point tracker when the
-        bearing touches or opens, a stall check when the engine speed makes a new minimum or
-        crosses the stall speed. Returns (w_e, w_w, locked, held, x_to, last T_fc, sum of the
-        steps' mean T_fc).
+        Each driveline step is `integrate_step`, its common modes through `DrivelineStepper`;
+        `ActuatorLag.step` and the open and closed clutch of `ClutchTorques` are written out
+        (the same operations). Calls out only where something may change: the driver's brake
+        (and then the road load), the kiss-point tracker, the stall check. Returns (w_e, w_w,
+        locked, held, x_to, last T_fc, sum of the steps' mean T_fc).
         """
-        h, k, x, ratio = self.params.step_s, self._n_steps, self._x_mm, self._c.ratio
+        h, k, x, n = self._step_s, self._n_steps, self._x_mm, self._steps_per_frame
         act, kiss, brake_at = self._actuator, self._kiss, self._driver.brake_pedal_pct
-        clutch_torques, stepper, ledger = self._clutch_torques, self._stepper, self._ledger
+        clutch_torques, stepper = self._clutch_torques, self._stepper
         held_step, locked_step, slipping_step = stepper.held, stepper.locked, stepper.slipping
-        lag = type(act) is ActuatorLag
-        if lag:  # `ActuatorLag.step`'s constants and its clip of the held command
-            lo, hi, alpha, max_move = act.lo, act.hi, act.alpha, act.max_move
-            neg_move = -max_move
-            cmd = lo if x_cmd < lo else x_cmd
-            cmd = hi if hi < cmd else cmd
+        lag = act.written_out(x_cmd) if type(act) is ActuatorLag else None
+        if lag is not None:
+            lo, hi, alpha, neg_move, max_move, cmd = lag
         kiss_mm, touched, open_mm = kiss.kiss_point_mm, kiss.touched, self._open_mm
+        close_mm, closed_nm, ratio = (
+            self._close_mm,
+            clutch_torques.closed_capacity_nm,
+            self._c.ratio,
+        )
         stall_speed, min_we, below = self._stall_speed, self._min_we, self._below
         road, road_brake = self._road, self._road_brake_pct
+        brake = self._driver.steady_brake_pct(k * h, (k + n - 1) * h)
+        steady = brake is not None
         tc_sum = tc_last = 0.0
-        for _ in range(self._steps_per_frame):
-            brake = brake_at(k * h, held)
+        for _ in range(n):
+            if not steady:
+                brake = brake_at(k * h, held)
             if brake != road_brake:
                 road, road_brake = self._road_load(brake), brake
                 stepper.use_road(road)
-            if lag:
+            if lag is not None:
                 move = alpha * (cmd - x)
                 move = neg_move if move < neg_move else move
                 move = max_move if max_move < move else move
@@ -393,6 +397,8 @@ class Plant:
             x_to = 0.5 * (x + x1)
             if x_to <= kiss_mm:  # open: `ClutchTorques` gives exactly zero
                 slip_nm = capacity_nm = 0.0
+            elif locked and x_to >= close_mm:  # closed; the slip torque only if needed below
+                slip_nm, capacity_nm = None, closed_nm
             else:
                 slip_nm, capacity_nm = clutch_torques(x_to, slip, kiss_mm)
             if held:
@@ -402,12 +408,11 @@ class Plant:
             else:
                 res = slipping_step(we, ww, slip, te, slip_nm)
             if res is None:
-                ld = StepLoads(te, slip_nm, capacity_nm, road)
-                we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
-                    self._c, we, ww, locked, held, ld, h, ledger
+                if slip_nm is None:
+                    slip_nm = clutch_torques(x_to, slip, kiss_mm)[0]
+                we, ww, locked, held, tc_last, tc_mean = self._general_step(
+                    we, ww, locked, held, StepLoads(te, slip_nm, capacity_nm, road)
                 )
-                self._lockups += lockups
-                self._breakaways += breakaways
             else:
                 we, ww, tc_last = res
                 tc_mean = (0.0 + tc_last * h) / h  # integrate_step's mean over its one piece
@@ -426,3 +431,12 @@ class Plant:
                 min_we, below = self._min_we, self._below
         self._n_steps = k
         return we, ww, locked, held, x, tc_last, tc_sum
+
+    def _general_step(self, we, ww, locked, held, loads: StepLoads):
+        """`integrate_step` over one step, counting its lock-ups and break-aways."""
+        we, ww, locked, held, tc_last, tc_mean, lockups, breakaways, _ = integrate_step(
+            self._c, we, ww, locked, held, loads, self._step_s, self._ledger
+        )
+        self._lockups += lockups
+        self._breakaways += breakaways
+        return we, ww, locked, held, tc_last, tc_mean
