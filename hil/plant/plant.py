@@ -358,7 +358,7 @@ class Plant:
         `ActuatorLag.step` and the open and closed clutch of `ClutchTorques` are written out
         (the same operations). Calls out only where something may change: the driver's brake
         (and then the road load), the kiss-point tracker, the stall check. Returns (w_e, w_w,
-        locked, held, x_to, last T_fc, sum of the steps' mean T_fc).
+        locked, held, bearing position x_to, last T_fc, sum of the steps' mean T_fc).
         """
         h, k, x, n = self._step_s, self._n_steps, self._x_mm, self._steps_per_frame
         act, kiss, brake_at = self._actuator, self._kiss, self._driver.brake_pedal_pct
