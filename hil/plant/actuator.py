@@ -41,6 +41,14 @@ class ActuatorLag:
         x = lo if x < lo else x
         return hi if hi < x else x
 
+    def written_out(self, command_mm: float) -> tuple[float, float, float, float, float, float]:
+        """What `step` uses for a held ``command_mm``, for a caller that writes the step out:
+        (lo, hi, alpha, -max_move, max_move, the clipped command)."""
+        lo, hi = self.lo, self.hi
+        cmd = lo if command_mm < lo else command_mm
+        cmd = hi if hi < cmd else cmd
+        return lo, hi, self.alpha, -self.max_move, self.max_move, cmd
+
 
 def actuator_step(position_mm: float, command_mm: float, params: ActuatorParams, h: float) -> float:
     """Advance the bearing position by ``h`` seconds towards ``command_mm`` (see `ActuatorLag`)."""
@@ -54,18 +62,19 @@ class KissPointTracker:
     current kiss-point; a touched clutch that is fully opened again (true position <=
     ``open_threshold_mm``) starts the next engagement, whose kiss-point takes effect at once -
     while the clutch is open, so the transmitted torque is zero before and after the change.
+    ``touched``: the bearing has touched in the current engagement (read-only outside).
     """
 
     def __init__(self, params: ClutchParams) -> None:
         self._params = params
         self.engagement = 0
         self.kiss_point_mm = params.kiss_point_for(0)
-        self._touched = False
+        self.touched = False
 
     def update(self, position_mm: float) -> None:
         if position_mm > self.kiss_point_mm:
-            self._touched = True
-        elif self._touched and position_mm <= self._params.open_threshold_mm:
+            self.touched = True
+        elif self.touched and position_mm <= self._params.open_threshold_mm:
             self.engagement += 1
             self.kiss_point_mm = self._params.kiss_point_for(self.engagement)
-            self._touched = False
+            self.touched = False
