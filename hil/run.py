@@ -158,12 +158,12 @@ def simulate(
         fresh = lambda role: build_adapter(role, scenario, seed)  # noqa: E731
         nodes, followers, extra, buses = sim.nodes(stack, adapters, buses, make, fresh)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
-        record, verifier = judging(recorder.on_message_received, protocol, auth, memo)
+        record, write_verdicts = judging(recorder.on_message_received, protocol, auth, memo)
         start = time.perf_counter()
         k = _step_all(clock, nodes["plant"], followers, buses["recorder"].recv, record, progress)
         wall = time.perf_counter() - start
-    if verifier is not None:
-        verifier.write(run_dir)
+    if write_verdicts is not None:
+        write_verdicts(run_dir)
     sim.write(run_dir, hooked.records)
     stats = {r: n.write_stats(run_dir / "nodes" / f"{r}.json") for r, n in nodes.items()}
     for node in extra:

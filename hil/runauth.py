@@ -128,20 +128,29 @@ def node_auth(
 
 def judging(
     record: Callable[[can.Message], None], protocol: Protocol, auth: RunAuth, memo: dict | None
-) -> tuple[Callable[[can.Message], None], LogVerifier | None]:
-    """`hil sim`'s recorder: records each frame and, holding every key, judges it
-    (`hil.authlog`); its verify reuses the senders' MACs through the nodes' `memo`."""
+) -> tuple[Callable[[can.Message], None], Callable[[Path], None] | None]:
+    """`hil sim`'s recorder: records each frame (`record`) and keeps it; after the run, holding
+    every key, it judges the frames in log order (`hil.authlog`, as `hil run`'s recorder does
+    after its run: the verdicts are the log's, not the loop's) and writes ``bus.auth`` into the
+    folder given to the second function (None without authentication). The verify reuses the
+    senders' MACs through the nodes' `memo`."""
     config = auth.config(None, protocol, memo)
     if config is None:
         return record, None
-    verifier = LogVerifier(protocol, config)
-    judge = verifier.judge
+    logged: list[can.Message] = []
+    keep = logged.append
 
     def both(msg: can.Message) -> None:
         record(msg)
-        judge(msg)
+        keep(msg)
 
-    return both, verifier
+    def write(run_dir: Path) -> None:
+        verifier = LogVerifier(protocol, config)
+        for msg in logged:
+            verifier.judge(msg)
+        verifier.write(run_dir)
+
+    return both, write
 
 
 def write_run_verdicts(run_dir: Path, protocol: Protocol, auth: RunAuth) -> None:
