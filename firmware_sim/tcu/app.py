@@ -169,6 +169,9 @@ class TcuApp:
         self._input_offsets_s = p.dt_s * (1.5 + np.arange(p.mpc.prediction_horizon))
         # both, for one evaluation of the plan per step: references first, then input times
         self._plan_offsets_s = np.concatenate([self._ref_offsets_s, self._input_offsets_s])
+        self._plan_offsets = self._plan_offsets_s.tolist()  # as floats, for the scalar pass
+        self._n_ref = len(self._ref_offsets_s)
+        self._a_d_values = self._a_d.tolist()
         self._feedforward = InputFeedForward(p.driveline_params(), p.mpc)
         self._ref_now = (0.0, 0.0)
         self._state_commands = {
@@ -485,42 +488,41 @@ class TcuApp:
             wheel = 0.0
             load = min(load, p.standstill_load_nm(inputs.road_slope_rad))
         te_now = inputs.engine_torque_nm
-        x_next = self._a_d @ np.array([sensed.engine_speed_rad_s, wheel]) + self._b_d @ np.array(
-            [te_now, self._tfc_sp_nm, load]
-        )
+        # x(t_k+1) by (9): A_d x + B_d u, A_d's product in scalars (A_d of (4)-(5) is diagonal,
+        # its products single ones, as in numpy's), B_d's numpy's (sums of two products)
+        w_e = sensed.engine_speed_rad_s
+        bu_e, bu_w = (self._b_d @ np.array([te_now, self._tfc_sp_nm, load])).tolist()
+        (a_ee, a_ew), (a_we, a_ww) = self._a_d_values
+        x_next = [a_ee * w_e + a_ew * wheel + bu_e, a_we * w_e + a_ww * wheel + bu_w]
         if standstill:
             x_next[1] = max(x_next[1], 0.0)  # a held wheel does not roll back
-        # References now (reported) and at the predicted outputs y(1..P), t_k+2 .. t_k+P+1.
-        # the plan at the reference and at the input times in one evaluation (elementwise)
-        w_e, w_c, dw_e, dw_c = sup.plan.references_and_rates(sensed.time_s + self._plan_offsets_s)
-        n_ref = len(self._ref_offsets_s)
-        r_e, r_c = w_e[:n_ref], w_c[:n_ref]
-        self._ref_now = (float(r_e[0]), float(r_c[0]))
-        reference = np.column_stack([r_e[1:], r_c[1:] / p.total_ratio])
-        inputs_at = slice(n_ref, None)
-        targets = self._feedforward.targets_of(
-            w_e[inputs_at], w_c[inputs_at], dw_e[inputs_at], dw_c[inputs_at], load
-        )
+        # The plan at the reference times (now, reported, and the predicted outputs y(1..P) at
+        # t_k+2 .. t_k+P+1) and at the input times, in one scalar pass over the horizon.
+        t_k = sensed.time_s
+        samples = sup.plan.samples([t_k + offset for offset in self._plan_offsets])
+        n_ref = self._n_ref
+        self._ref_now = samples[0][:2]
+        ratio = p.total_ratio
+        reference = []
+        for r_e, r_c, _, _ in samples[1:n_ref]:
+            reference += (r_e, r_c / ratio)
+        targets = self._feedforward.targets_flat(samples[n_ref:], load)
+        u_prev = (te_now, self._tfc_sp_nm)
+        data = self._mpc.data_of(x_next, u_prev, load, reference, targets)
+        reference_array, target_array = self._mpc.trajectories_of(data)
         self._last_problem = MpcProblem(
             self._weights[sup.phase],
-            (float(x_next[0]), float(x_next[1])),
-            (te_now, self._tfc_sp_nm),
+            (x_next[0], x_next[1]),
+            u_prev,
             load,
-            reference,
+            reference_array,
             self._mpc_fresh,
             first_bounds,
-            targets,
+            target_array,
         )
         self._mpc_fresh = False
         # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
-        sol = self._mpc.solve(
-            x_next,
-            (te_now, self._tfc_sp_nm),
-            load,
-            reference,
-            targets,
-            first_engine_bounds_nm=first_bounds,
-        )
+        sol = self._mpc.solve_data(data, first_bounds[0], first_bounds[1])
         self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.

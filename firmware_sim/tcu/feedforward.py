@@ -18,6 +18,8 @@ u_target = 0 and W_u = 0.)
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -39,6 +41,13 @@ class InputFeedForward:
         self._ratio = driveline.total_ratio
         self._lo = np.array([limits.engine_torque_min_nm, limits.clutch_torque_min_nm])
         self._hi = np.array([limits.engine_torque_max_nm, limits.clutch_torque_max_nm])
+        # the scalar form (`targets_flat`): A's and B_w's entries as floats (A of (4)-(5) is
+        # diagonal: its off-diagonal products are exact zeros in numpy's products too)
+        (a_ee, a_ew), (a_we, a_ww) = a_c.tolist()
+        self._a_values = (a_ee, a_ew, a_we, a_ww)
+        self._b_w_values = tuple(self._b_w.tolist())
+        self._lo_values = tuple(self._lo.tolist())
+        self._hi_values = tuple(self._hi.tolist())
 
     def targets(self, plan: LaunchPlan, time_s: ArrayLike, load_torque_nm: float) -> np.ndarray:
         """(len(time_s), 2) [T_e, T_fc] in Nm at TCU times time_s with the load T_w held,
@@ -60,3 +69,32 @@ class InputFeedForward:
         rhs = x_dot - self._a @ x_ref - self._b_w[:, np.newaxis] * load_torque_nm
         u = (self._b_inv @ rhs).T
         return np.minimum(np.maximum(u, self._lo), self._hi)  # np.clip, less overhead
+
+    def targets_flat(
+        self, samples: Sequence[tuple[float, float, float, float]], load_torque_nm: float
+    ) -> list[float]:
+        """`targets_of` for the plan's `LaunchPlan.samples` (w_e, w_c, their rates) at each
+        time, as the flat list [T_e, T_fc, T_e, T_fc, ...] (the MPC's data layout).
+
+        rhs = x_ref' - A x_ref - B_w T_w in scalar arithmetic (A diagonal: its products are
+        single products, as in numpy's); B^-1 rhs stays numpy's product (a dot product of two
+        terms, rounded as numpy's matrix product rounds it); the clip to (10)-(11) scalar."""
+        a_ee, a_ew, a_we, a_ww = self._a_values
+        bw_e, bw_w = self._b_w_values
+        ratio = self._ratio
+        load_e, load_w = bw_e * load_torque_nm, bw_w * load_torque_nm
+        rhs_e, rhs_w = [], []
+        for r_e, r_c, d_e, d_c in samples:
+            x_w = r_c / ratio
+            rhs_e.append(d_e - (a_ee * r_e + a_ew * x_w) - load_e)
+            rhs_w.append(d_c / ratio - (a_we * r_e + a_ww * x_w) - load_w)
+        u_e, u_c = (self._b_inv @ np.array([rhs_e, rhs_w])).tolist()
+        (lo_e, lo_c), (hi_e, hi_c) = self._lo_values, self._hi_values
+        out = []
+        for te, tc in zip(u_e, u_c, strict=True):
+            # np.minimum(np.maximum(u, lo), hi) written out (NaN kept)
+            te = lo_e if lo_e > te else te
+            tc = lo_c if lo_c > tc else tc
+            out.append(hi_e if hi_e < te else te)
+            out.append(hi_c if hi_c < tc else tc)
+        return out

@@ -18,6 +18,7 @@ than "solved", and non-finite step data, are a flagged fallback with a status co
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -123,14 +124,14 @@ def _triu_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.asarray(rows), np.asarray(cols), indptr
 
 
-def _qp_status(status_val: int, z: np.ndarray | None, n: int) -> QpStatus:
+def _qp_status(status_val: int, z: list[float] | None, n: int) -> QpStatus:
     """The status code of an OSQP outcome (see QpStatus)."""
     if status_val == _OSQP_SOLVED:
         # Accuracy comes from the tight ADMM tolerances; a successful polish makes the
         # solution exact on its active set. A failed polish (typically a soft bound active
         # with a near-zero slack) leaves the ADMM solution, which is still within
         # tolerance, so it is accepted and reported as not polished.
-        if z is None or z.shape != (n,) or not np.all(np.isfinite(z)):
+        if z is None or len(z) != n or not all(map(math.isfinite, z)):
             return QpStatus.INACCURATE_FALLBACK
         return QpStatus.OPTIMAL
     if status_val in _OSQP_INACCURATE:
@@ -292,26 +293,60 @@ class LaunchMpc:
             u_target,
             first_engine_bounds_nm,
         )
-        if step.non_finite() is not None:
-            return self._bad_data(step)
+        lo, hi = step.first_engine_bounds.tolist()
+        return self.solve_data(self._qp.data_vector(step), lo, hi)
+
+    def data_of(
+        self,
+        x0_rad_s: Sequence[float],
+        u_prev_nm: Sequence[float],
+        load_torque_nm: float,
+        reference_flat: Sequence[float],
+        target_flat: Sequence[float],
+    ) -> np.ndarray:
+        """The QP's data vector of one step from flat values (see `CondensedQp.data_of`): what
+        `solve_data` takes, built once per step without the shape handling of `solve`."""
+        return self._qp.data_of(x0_rad_s, load_torque_nm, reference_flat, target_flat, u_prev_nm)
+
+    def trajectories_of(self, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(reference, u_target) of a data vector, (P, 2) each (views into it)."""
+        lay, p_h = self._qp.layout, self._qp.p
+        return data[lay.r].reshape(p_h, 2), data[lay.t].reshape(p_h, 2)
+
+    def solve_data(
+        self, data: np.ndarray, first_low_nm: float = -np.inf, first_high_nm: float = np.inf
+    ) -> MpcSolution:
+        """`solve` on the data vector d of the QP (`data_of`) and the first engine move's
+        bounds (floats, +-inf: none): OSQP's set-up-once form, per step three matrix-vector
+        products for q, l, u, one update of OSQP's vectors and the solve."""
         qp = self._qp
-        f, lower, upper = qp.step_vectors(self._maps, step)
+        if not (
+            np.isfinite(data).all()
+            and not math.isnan(first_low_nm)
+            and not math.isnan(first_high_nm)
+        ):
+            return self._bad_data(qp.step_of(data, first_low_nm, first_high_nm))
+        f, lower, upper = qp.data_vectors(self._maps, data, first_low_nm, first_high_nm)
         if self._reset_warm_start:
             self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.n_rows))
             self._reset_warm_start = False
         info, x = self._solve_vectors(f, lower, upper)
-        z = None if x is None else np.asarray(x, dtype=float)
+        z = None if x is None else x.tolist()
         status = _qp_status(int(info.status_val), z, qp.n)
+        up_e, up_c = data[-2:].tolist()
         if status is QpStatus.OPTIMAL:
             assert z is not None
-            plan = self._project_plan(qp.plan_matrix @ z, step.u_prev, step.first_engine_bounds)
-            slack = max(0.0, float(z[-1]) * qp.s_e)
+            s_u = qp.s_u  # plan_matrix @ z: one entry s_u per row, a single product each
+            plan = self._project_plan(
+                [s_u * v for v in z[: qp.n_u]], up_e, first_low_nm, first_high_nm
+            )
+            slack = max(0.0, z[-1] * qp.s_e)
             self._last_plan = plan
             self._steps_since_plan = 0
         else:
-            plan = self._fallback_plan(step.u_prev, step.first_engine_bounds)
+            plan = self._fallback_plan((up_e, up_c), first_low_nm, first_high_nm)
             self._reset_warm_start = True
-        predicted = qp.predict(step.x0, step.load_nm, plan)
+        predicted = qp.predict(data[:2], float(data[2]), plan)
         if status is not QpStatus.OPTIMAL:
             slack = qp.min_slack(predicted)
         return MpcSolution(
@@ -331,8 +366,8 @@ class LaunchMpc:
         (a non-finite entry counts as 0 Nm), status ERROR."""
         u_prev = np.where(np.isfinite(step.u_prev), step.u_prev, 0.0)
         bounds = step.first_engine_bounds
-        bounds = np.where(np.isnan(bounds), [-np.inf, np.inf], bounds)
-        plan = self._fallback_plan(u_prev, bounds)
+        lo, hi = np.where(np.isnan(bounds), [-np.inf, np.inf], bounds).tolist()
+        plan = self._fallback_plan(tuple(u_prev.tolist()), lo, hi)
         self._reset_warm_start = True
         return MpcSolution(
             engine_torque_nm=float(plan[0, 0]),
@@ -348,10 +383,11 @@ class LaunchMpc:
     # -- safety ---------------------------------------------------------------------------
 
     def _project_plan(
-        self, plan_flat: np.ndarray, u_prev: np.ndarray, first_bounds: np.ndarray
+        self, plan_flat: list[float], prev_te: float, first_lo: float, first_hi: float
     ) -> np.ndarray:
-        """Clip a plan onto the hard bounds and the rate limit along the horizon (the first
-        engine move also onto first_bounds).
+        """Clip a plan (flat [T_e0, T_fc0, T_e1, ...] in Nm) onto the hard bounds and the rate
+        limit along the horizon from the previous engine torque prev_te (the first engine move
+        also onto [first_lo, first_hi]); returns it as (M, 2).
 
         For an optimal OSQP solution this only removes round-off (<= the solver tolerance);
         for a fallback it is what makes the input safe. If the previous engine torque lies
@@ -359,25 +395,25 @@ class LaunchMpc:
         move goes to the nearest bound); first_bounds win over both for the first move.
         """
         prm = self.params
-        # the moves as Python floats (the same comparisons as on the array, without numpy's
-        # per-element access)
-        rows = np.asarray(plan_flat, dtype=float).reshape(-1, 2).tolist()
-        first_lo, first_hi = float(first_bounds[0]), float(first_bounds[1])
-        prev_te = float(u_prev[0])
+        te_min, te_max = prm.engine_torque_min_nm, prm.engine_torque_max_nm
+        tc_min, tc_max = prm.clutch_torque_min_nm, prm.clutch_torque_max_nm
         d = prm.engine_torque_rate_max_nm_per_step
-        for i, row in enumerate(rows):
-            lo = max(prm.engine_torque_min_nm, prev_te - d)
-            hi = min(prm.engine_torque_max_nm, prev_te + d)
+        rows = []
+        for i in range(0, len(plan_flat), 2):
+            lo = max(te_min, prev_te - d)
+            hi = min(te_max, prev_te + d)
             if lo > hi:  # rate window outside the bounds: the bound nearest to prev_te
-                lo = hi = min(max(prev_te, prm.engine_torque_min_nm), prm.engine_torque_max_nm)
-            row[0] = min(max(row[0], lo), hi)
+                lo = hi = min(max(prev_te, te_min), te_max)
+            te = min(max(plan_flat[i], lo), hi)
             if i == 0:
-                row[0] = min(max(row[0], first_lo), first_hi)
-            row[1] = min(max(row[1], prm.clutch_torque_min_nm), prm.clutch_torque_max_nm)
-            prev_te = row[0]
-        return np.array(rows, dtype=float).reshape(-1, 2)
+                te = min(max(te, first_lo), first_hi)
+            rows.append((te, min(max(plan_flat[i + 1], tc_min), tc_max)))
+            prev_te = te
+        return np.array(rows, dtype=float)
 
-    def _fallback_plan(self, u_prev: np.ndarray, first_bounds: np.ndarray) -> np.ndarray:
+    def _fallback_plan(
+        self, u_prev: tuple[float, float], first_lo: float, first_hi: float
+    ) -> np.ndarray:
         """Previous optimal plan shifted by the steps since it was computed (last move held),
         or the previous input held; projected onto the hard constraints."""
         m_h = self._qp.m
@@ -385,7 +421,7 @@ class LaunchMpc:
             self._steps_since_plan += 1
             k = self._steps_since_plan
             idx = np.minimum(np.arange(k, k + m_h), m_h - 1)
-            candidate = self._last_plan[idx]
+            candidate = self._last_plan[idx].reshape(-1).tolist()
         else:
-            candidate = np.tile(u_prev, (m_h, 1))
-        return self._project_plan(candidate.reshape(-1), u_prev, first_bounds)
+            candidate = list(u_prev) * m_h
+        return self._project_plan(candidate, u_prev[0], first_lo, first_hi)

@@ -170,6 +170,11 @@ class CondensedQp:
         self.plan_matrix = np.zeros((self.n_u, self.n))
         self.plan_matrix[:, : self.n_u] = np.eye(self.n_u) * self.s_u
 
+    @property
+    def layout(self) -> _Layout:
+        """Where each part of the step data vector lies (slices x, r, t, up; index w)."""
+        return self._layout
+
     # -- construction ---------------------------------------------------------------------------
     def _cost_terms(self) -> tuple[tuple[str, np.ndarray, np.ndarray], ...]:
         """The terms sum_k |W_k (M_k U + C_k d)|^2 of (15) and the slip-speed terms."""
@@ -318,11 +323,52 @@ class CondensedQp:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(f, lower, upper) for one step: `vectors` of its data vector, with the simple bounds
         of the first engine-torque move narrowed to step.first_engine_bounds (see StepData)."""
-        f, lower, upper = self.vectors(maps, self.data_vector(step))
-        lo, hi = step.first_engine_bounds / self.s_u
+        lo, hi = step.first_engine_bounds.tolist()
+        return self.data_vectors(maps, self.data_vector(step), lo, hi)
+
+    def data_vectors(
+        self, maps: CostMaps, data: np.ndarray, first_low_nm: float, first_high_nm: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`step_vectors` of a data vector (the layout of the module doc) and the bounds of the
+        first engine-torque move [Nm]: three matrix-vector products and two scalar bounds."""
+        f, lower, upper = self.vectors(maps, data)
+        lo, hi = first_low_nm / self.s_u, first_high_nm / self.s_u
         lower[0] = max(lower[0], lo)
         upper[0] = min(upper[0], hi)
         return f, lower, upper
+
+    def data_of(
+        self,
+        x0: Sequence[float],
+        load_nm: float,
+        reference_flat: Sequence[float],
+        target_flat: Sequence[float],
+        u_prev: Sequence[float],
+    ) -> np.ndarray:
+        """The data vector d from the step's values in its layout (the module doc): x0 (2),
+        T_w, the reference [w_e1, w_w1, ..., w_eP, w_wP], the input target [T_e0, T_fc0, ...,
+        T_e,P-1, T_fc,P-1], u_prev (2). Lengths are checked (a programming error raises)."""
+        if not (
+            len(x0) == len(u_prev) == 2 and len(reference_flat) == len(target_flat) == 2 * self.p
+        ):
+            raise ValueError(
+                f"data_of: x0 and u_prev must have 2 values, reference_flat and target_flat "
+                f"{2 * self.p}, got {len(x0)}, {len(u_prev)}, {len(reference_flat)}, "
+                f"{len(target_flat)}"
+            )
+        return np.array([*x0, load_nm, *reference_flat, *target_flat, *u_prev], dtype=float)
+
+    def step_of(self, data: np.ndarray, first_low_nm: float, first_high_nm: float) -> StepData:
+        """The StepData of a data vector (views into it) and first-move bounds."""
+        lay = self._layout
+        return StepData(
+            x0=data[lay.x],
+            u_prev=data[lay.up],
+            load_nm=float(data[lay.w]),
+            reference=data[lay.r].reshape(self.p, 2),
+            u_target=data[lay.t].reshape(self.p, 2),
+            first_engine_bounds=np.array([first_low_nm, first_high_nm], dtype=float),
+        )
 
     def predict(self, x0: np.ndarray, load_nm: float, plan_nm: np.ndarray) -> np.ndarray:
         """(P, 2) predicted outputs [w_e, w_w] for a (M, 2) plan (last move held)."""

@@ -30,6 +30,7 @@ brake; it only keeps (14), w_c >= 0, which pre-loads the clutch against the grad
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -67,6 +68,15 @@ def _smoothstep_slope(s: ArrayLike) -> FloatArray:
     s = np.asarray(s, dtype=np.float64)
     inside = (s > 0.0) & (s < 1.0)
     return np.where(inside, 6.0 * s * (1.0 - s), 0.0)
+
+
+def _smooth_and_slope(s: float, base: float, span: float, length: float) -> tuple[float, float]:
+    """(base + span S(s), span S'(s) / length) for one s: `smoothstep` and its slope in scalar
+    arithmetic (the same operations as the vectorised forms, the slope 0 outside (0, 1))."""
+    if 0.0 < s < 1.0:
+        return base + span * (s * s * (3.0 - 2.0 * s)), span * (6.0 * s * (1.0 - s)) / length
+    c = 0.0 if s < 0.0 else (1.0 if 1.0 < s else s)  # min(max(s, 0), 1), NaN kept
+    return base + span * (c * c * (3.0 - 2.0 * c)), span * 0.0 / length
 
 
 def ramp_towards(value: float, target: float, max_step: float) -> float:
@@ -163,8 +173,52 @@ class LaunchPlan:
         """Planned lock-up instant [s] (TCU time; inf before the clutch start)."""
         return self.clutch_start_time_s + self.engagement_time_s
 
+    def samples(self, times_s: Iterable[float]) -> list[tuple[float, float, float, float]]:
+        """(w_e_ref, w_c_ref, d w_e_ref / dt, d w_c_ref / dt) at each TCU time [s]: the module
+        doc's equations in scalar arithmetic, one time after the other (what the TCU evaluates
+        every step over its horizon; a C port's loop). The references are clipped at 0, the
+        rates not. Each value is the same IEEE operations in the same order as the vectorised
+        form of `references_and_rates` would make of it (min/max written as comparisons,
+        NaN kept as numpy keeps it), evaluated only in the branch that the time falls in."""
+        start, c_start = self.start_time_s, self.clutch_start_time_s
+        started = c_start < math.inf
+        tau, big_t, close = self.clutch_jerk_time_s, self.engagement_time_s, self.slip_close_time_s
+        a_c = self.clutch_accel_rad_s2 if started else 0.0
+        w_c0 = self.clutch_speed_start_rad_s
+        w0, rise = self.engine_speed_start_rad_s, self.engine_rise_time_s
+        span = self.launch_speed_rad_s - w0
+        two_tau, half_tau, blend_start = 2.0 * tau, 0.5 * tau, big_t - close
+        k_push, s_push = self.push_rate_rad_s2, self.push_max_rad_s
+        out = []
+        for t_abs in times_s:
+            t = t_abs - start  # max(., 0) as a comparison (NaN kept)
+            if t < 0.0:
+                t = 0.0
+            t_c = 0.0
+            if started:
+                t_c = t_abs - c_start
+                if t_c < 0.0:
+                    t_c = 0.0
+            w_c = w_c0 + a_c * (t_c * t_c / two_tau if t_c < tau else t_c - half_tau)
+            r = t_c / tau
+            dw_c = a_c * (1.0 if 1.0 < r else r)
+            if t_c > big_t:  # after T: the push below the clutch reference
+                push = k_push * (t_c - big_t)
+                if s_push < push:
+                    push = s_push
+                w_e = w_c - push
+                dw_e = dw_c - (k_push if push < s_push else 0.0)
+            else:
+                w_hold, dw_hold = _smooth_and_slope(t / rise, w0, span, rise)
+                b, db = _smooth_and_slope((t_c - blend_start) / close, 0.0, 1.0, close)
+                w_e = (1.0 - b) * w_hold + b * w_c
+                dw_e = (1.0 - b) * dw_hold + b * dw_c + db * (w_c - w_hold)
+            out.append((w_e if w_e > 0.0 else 0.0, w_c if w_c > 0.0 else 0.0, dw_e, dw_c))
+        return out
+
     def _terms(self, time_s: ArrayLike, rates: bool) -> dict[str, FloatArray]:
-        """w_e, w_c (and, with rates, their time derivatives) at TCU times time_s."""
+        """w_e, w_c (and, with rates, their time derivatives) at TCU times time_s, unclipped
+        (vectorised; the scalar form is `samples`)."""
         t_abs = np.asarray(time_s, dtype=np.float64)
         t = np.maximum(t_abs - self.start_time_s, 0.0)
         if self.clutch_started:
