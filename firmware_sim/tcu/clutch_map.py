@@ -273,16 +273,26 @@ def throwout_for_torque_mm(
 # rounded in both), so the results are identical; only the numpy call overhead is gone.
 
 
-def _scalar_inputs_ok(values: dict[str, float], kisspoint_mm: float, x_cls_mm: float) -> None:
+def _scalar_inputs_ok(
+    names: tuple[str, str, str],
+    values: tuple[float, float, float],
+    kisspoint_mm: float,
+    x_cls_mm: float,
+) -> None:
     """ValueError unless every value is a finite number and the kiss-point lies in [0, x_cls)."""
-    for name, value in values.items():
-        require_finite(name, value)
+    for name, value in zip(names, values, strict=True):
+        if type(value) is not float or not math.isfinite(value):  # a finite float passes at once
+            require_finite(name, value)
     require(
         0.0 <= kisspoint_mm < x_cls_mm,
         "kisspoint_mm",
         kisspoint_mm,
         f"lie in [0, x_cls_mm) = [0, {x_cls_mm!r})",
     )
+
+
+_TORQUE_ARGS = ("x_mm", "kisspoint_mm", "slip_rad_s")
+_THROWOUT_ARGS = ("torque_nm", "kisspoint_mm", "slip_rad_s")
 
 
 def _scalar_capacity_nm(slip_rad_s: float, p: ClutchMapParams) -> float:
@@ -296,8 +306,7 @@ def clutch_torque_scalar_nm(
 ) -> float:
     """`clutch_torque_nm` of one position, kiss-point and slip: T_fc of (1)-(3) [Nm], as a
     float; the same ValueError for non-finite inputs or a kiss-point outside [0, x_cls)."""
-    values = {"x_mm": x_mm, "kisspoint_mm": kisspoint_mm, "slip_rad_s": slip_rad_s}
-    _scalar_inputs_ok(values, kisspoint_mm, p.x_cls_mm)
+    _scalar_inputs_ok(_TORQUE_ARGS, (x_mm, kisspoint_mm, slip_rad_s), kisspoint_mm, p.x_cls_mm)
     capacity = _scalar_capacity_nm(slip_rad_s, p)
     u = min(max((x_mm - kisspoint_mm) / (p.x_cls_mm - kisspoint_mm), 0.0), 1.0)
     return float(capacity * (1.0 - math.sqrt(1.0 - u * u)))
@@ -312,8 +321,9 @@ def throwout_for_torque_scalar_mm(
 ) -> float:
     """`throwout_for_torque_mm` of one torque and slip: the inverse of (1)-(2) [mm], as a float
     (same cases, same errors)."""
-    values = {"torque_nm": torque_nm, "kisspoint_mm": kisspoint_mm, "slip_rad_s": slip_rad_s}
-    _scalar_inputs_ok(values, kisspoint_mm, p.x_cls_mm)
+    _scalar_inputs_ok(
+        _THROWOUT_ARGS, (torque_nm, kisspoint_mm, slip_rad_s), kisspoint_mm, p.x_cls_mm
+    )
     require_non_negative("standby_gap_mm", standby_gap_mm)
     c = float(kisspoint_mm)
     if not torque_nm > 0.0:

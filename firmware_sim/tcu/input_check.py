@@ -66,6 +66,8 @@ _GETTERS = {
     for flag, (numeric, held) in _GROUPS.items()
 }
 _FIELDS_GETTER = {names: attrgetter(*names, "ecu_valid") for names, _ in _GROUPS.values()}
+#: What `InputDebounce.step` loops over: (flag, held fields, numeric getter, held getter).
+_DEBOUNCED = tuple((flag, held, *_GETTERS[flag]) for flag, (_, held) in _GROUPS.items())
 
 
 def _all_finite(values: tuple[object, ...]) -> bool:
@@ -141,25 +143,28 @@ class InputDebounce:
         )
         self.debounce_steps = debounce_steps
         self._count = dict.fromkeys(_GROUPS, 0)
-        self._last: dict[str, tuple[object, ...]] = {}  # held values (and padding)
+        # per group: the last inputs in which it was valid and finite (its held values are
+        # read from them only when a loss is bridged)
+        self._last: dict[str, TcuInputs] = {}
         self.bridged_steps = 0
         """Steps in which at least one lost input was bridged (a statistic)."""
 
     def step(self, inputs: TcuInputs) -> TcuInputs:
         """The inputs the checks and the controller see this step."""
         changes: dict[str, object] = {}
-        for flag, (_numeric, held) in _GROUPS.items():
+        count = self._count
+        for flag, held, get_numeric, get_held in _DEBOUNCED:
             if getattr(inputs, flag):
-                self._count[flag] = max(self._count[flag] - 1, 0)
-                get_numeric, get_held = _GETTERS[flag]
+                if count[flag]:
+                    count[flag] -= 1
                 if _all_finite(get_numeric(inputs)):
-                    self._last[flag] = get_held(inputs)
+                    self._last[flag] = inputs
                 continue
-            self._count[flag] = min(self._count[flag] + 1, self.debounce_steps)
+            count[flag] = min(count[flag] + 1, self.debounce_steps)
             last = self._last.get(flag)
-            if last is not None and self._count[flag] < self.debounce_steps:
+            if last is not None and count[flag] < self.debounce_steps:
                 changes[flag] = True
-                changes.update(zip(held, last, strict=False))  # without the padding
+                changes.update(zip(held, get_held(last), strict=False))  # without the padding
         if not changes:
             return inputs
         self.bridged_steps += 1
