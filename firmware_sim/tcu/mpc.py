@@ -399,15 +399,22 @@ class LaunchMpc:
         tc_min, tc_max = prm.clutch_torque_min_nm, prm.clutch_torque_max_nm
         d = prm.engine_torque_rate_max_nm_per_step
         rows = []
+        # min(max(v, lo), hi) written as comparisons (the same values, NaN included)
         for i in range(0, len(plan_flat), 2):
-            lo = max(te_min, prev_te - d)
-            hi = min(te_max, prev_te + d)
+            lo, hi = prev_te - d, prev_te + d
+            lo = lo if lo > te_min else te_min  # max(te_min, prev_te - d)
+            hi = hi if hi < te_max else te_max  # min(te_max, prev_te + d)
             if lo > hi:  # rate window outside the bounds: the bound nearest to prev_te
                 lo = hi = min(max(prev_te, te_min), te_max)
-            te = min(max(plan_flat[i], lo), hi)
+            te = plan_flat[i]
+            te = lo if lo > te else te
+            te = hi if hi < te else te
             if i == 0:
-                te = min(max(te, first_lo), first_hi)
-            rows.append((te, min(max(plan_flat[i + 1], tc_min), tc_max)))
+                te = first_lo if first_lo > te else te
+                te = first_hi if first_hi < te else te
+            tc = plan_flat[i + 1]
+            tc = tc_min if tc_min > tc else tc
+            rows.append((te, tc_max if tc_max < tc else tc))
             prev_te = te
         return np.array(rows, dtype=float)
 
