@@ -50,7 +50,11 @@ from numpy.typing import ArrayLike, NDArray
 from firmware_sim._checks import require, require_non_negative, require_positive
 from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams
-from firmware_sim.tcu.kalman_update import fuse_first_state_values
+from firmware_sim.tcu.kalman_update import (
+    fuse_first_state_values,
+    propagate_values,
+    upper_rows,
+)
 
 __all__ = [
     "EstimatorParams",
@@ -220,12 +224,17 @@ class ClutchTorqueKalman:
         self._increment_gain_values = (
             None if self._increment_gain is None else self._increment_gain.tolist()
         )
-        # the constant parts of `_frame_mean_noise` for the increment's error (`_predict`)
-        self._noise_shape = np.array([[-g, -g], [1.0, 1.0], [0.0, 1.0]])
+        # the time update in Python floats (`propagate_values`): A and Q by rows; the
+        # increment's error of `_frame_mean_noise` as e^2 S0 + S1 with its constant parts
+        self._a_rows = upper_rows(self._a)
+        self._q_rows = self._q.tolist()
+        shape = [(-g, -g), (1.0, 1.0), (0.0, 1.0)]
         rate_std = self.params.torque_rate_rw_std_nm_s * self.params.dt_s
-        self._rate_var = rate_std * rate_std  # as numpy squares: x * x
-        self._x: np.ndarray | None = None
-        self._p = np.zeros((self._n, self._n))
+        rate_var = rate_std * rate_std
+        self._noise_e = [[si[0] * sj[0] for sj in shape] for si in shape]
+        self._noise_rate = [[si[1] * rate_var * sj[1] for sj in shape] for si in shape]
+        self._x: list[float] | None = None
+        self._p: list[list[float]] = [[0.0] * self._n for _ in range(self._n)]
         self._init_torque_nm: float | None = None
         self._engine_torque_nm = 0.0  # the input over the frame after the last sample
         self._increment_nm = 0.0
@@ -260,34 +269,47 @@ class ClutchTorqueKalman:
             if self._init_torque_nm is None
             else self._init_torque_nm
         )
-        x = np.zeros(self._n)
+        x = [0.0] * self._n
         x[0], x[1] = speed, torque0
         diag = [p.speed_noise_std_rad_s**2, p.initial_torque_std_nm**2]
         if self._n == 3:
             rate_std = p.initial_rate_std_nm_s * (p.dt_s if self._frame_mean else 1.0)
             diag.append(rate_std**2)
         self._x = x
-        self._p = np.diag(diag)
+        self._p = [[d if i == j else 0.0 for j in range(self._n)] for i, d in enumerate(diag)]
 
-    def _predict(self) -> tuple[list[float], np.ndarray]:
-        """The state (a list) and covariance at this sample from the last one and the held
-        inputs. The matrix products are numpy's; the elementwise terms on the state are the
-        same IEEE operations in Python floats."""
+    def _predict(self) -> tuple[list[float], list[list[float]]]:
+        """The state and covariance (lists, by rows) at this sample from the last one and the
+        held inputs: x = A x + B T_e (+ the increment), P = A P A^T + Q (+ the increment's
+        error), in Python floats (`propagate_values`)."""
         assert self._x is not None
         te = self._engine_torque_nm
-        x = [
-            ax + b * te for ax, b in zip((self._a @ self._x).tolist(), self._b_values, strict=True)
-        ]
-        q = self._q
-        if self._increment_gain is not None:
-            inc = self._increment_nm
-            x = [xi + g * inc for xi, g in zip(x, self._increment_gain_values, strict=True)]
-            extra = self.params.increment_error_fraction * abs(inc)
+        q = self._q_rows
+        if self._increment_gain_values is not None:
+            extra = self.params.increment_error_fraction * abs(self._increment_nm)
             if extra > 0.0:  # `_frame_mean_noise(params, extra, g)`, its constants kept
-                shape = self._noise_shape
-                q = q + (shape * np.array([extra * extra, self._rate_var])) @ shape.T
-        p_cov = self._a @ self._p @ self._a.T + q
-        return x, p_cov
+                e2 = extra * extra
+                (e00, e01, e02), (_, e11, e12), (_, _, e22) = self._noise_e
+                (r00, r01, r02), (_, r11, r12), (_, _, r22) = self._noise_rate
+                (q00, q01, q02), (_, q11, q12), (_, _, q22) = q
+                q01, q02, q12 = (
+                    q01 + (e2 * e01 + r01),
+                    q02 + (e2 * e02 + r02),
+                    q12 + (e2 * e12 + r12),
+                )
+                q = [
+                    [q00 + (e2 * e00 + r00), q01, q02],
+                    [q01, q11 + (e2 * e11 + r11), q12],
+                    [q02, q12, q22 + (e2 * e22 + r22)],
+                ]
+        ax, p_cov = propagate_values(self._a_rows, self._x, self._p, q)
+        if self._increment_gain_values is None:
+            return [axi + b * te for axi, b in zip(ax, self._b_values, strict=True)], p_cov
+        inc = self._increment_nm
+        return [
+            axi + b * te + g * inc
+            for axi, b, g in zip(ax, self._b_values, self._increment_gain_values, strict=True)
+        ], p_cov
 
     def predict(self, engine_torque_nm: float) -> ClutchTorqueEstimate:
         """A sample without a new speed measurement (a lost frame): predict to t_k with the
@@ -299,13 +321,13 @@ class ClutchTorqueKalman:
         if self._x is None:
             raise ValueError("predict before the first update: no state to predict from")
         xs, p_cov = self._predict()
-        self._x, self._p = np.array(xs), p_cov
+        self._x, self._p = xs, p_cov
         self._engine_torque_nm = engine_torque_nm
         self._increment_nm = 0.0
         return ClutchTorqueEstimate(
             torque_nm=xs[1],
             speed_rad_s=xs[0],
-            torque_std_nm=math.sqrt(max(float(p_cov[1, 1]), 0.0)),
+            torque_std_nm=math.sqrt(max(p_cov[1][1], 0.0)),
         )
 
     def update(self, engine_torque_nm: float, engine_speed_rad_s: float) -> ClutchTorqueEstimate:
@@ -317,12 +339,12 @@ class ClutchTorqueKalman:
             raise ValueError(f"engine_speed_rad_s must be finite, got {engine_speed_rad_s!r}")
         if self._x is None:
             self._initialise(engine_torque_nm, engine_speed_rad_s)
-            xs, rows = self._x.tolist(), self._p.tolist()
+            xs, rows = self._x, self._p
         else:
             xs, p_cov = self._predict()
             # Scalar measurement of the first state: P - K H P, symmetrised.
-            xs, rows = fuse_first_state_values(xs, p_cov.tolist(), engine_speed_rad_s, self._r)
-            self._x, self._p = np.array(xs), np.array(rows)
+            xs, rows = fuse_first_state_values(xs, p_cov, engine_speed_rad_s, self._r)
+            self._x, self._p = xs, rows
         self._engine_torque_nm = engine_torque_nm
         self._increment_nm = 0.0
         return ClutchTorqueEstimate(

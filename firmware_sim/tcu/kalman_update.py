@@ -6,13 +6,20 @@ With H = [1, 0, ...]: K = P[:, 0] / (P[0, 0] + r), x+ = x + K (z - x[0]), P+ = P
 symmetrised as (P+ + P+^T) / 2. All elementwise, so it is done in Python floats (the same
 IEEE-double operations in the same order as the numpy form, without its per-call overhead on
 2x2 and 3x3 arrays).
+
+`propagate_values` is the time update of both filters, A x and A P A^T + Q, in Python floats
+too. Both models have an upper-triangular A (the torque states drive the speed, nothing drives
+the torque states back: (4) with the clutch-torque model, (5) with the disturbance), and P and
+Q are symmetric, so only A's upper triangle is multiplied and only P's upper triangle computed
+(mirrored below). Its products are rounded one by one; numpy's BLAS products fuse multiplies
+and adds, so its last bits differ from the numpy form's.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fuse_first_state", "fuse_first_state_values"]
+__all__ = ["fuse_first_state", "fuse_first_state_values", "propagate_values", "upper_rows"]
 
 
 def fuse_first_state(
@@ -76,4 +83,55 @@ def _fuse3(xs: list, rows: list, z: float, r: float) -> tuple[list, list]:
         [0.5 * (q00 + q00), c01, c02],
         [c01, 0.5 * (q11 + q11), c12],
         [c02, c12, 0.5 * (q22 + q22)],
+    ]
+
+
+def upper_rows(a: np.ndarray) -> list[list[float]]:
+    """A (2x2 or 3x3, upper triangular) by rows as floats, for `propagate_values`; ValueError
+    if it is not upper triangular or not of that size."""
+    if a.shape not in ((2, 2), (3, 3)) or np.any(np.tril(a, -1) != 0.0):
+        raise ValueError(f"the transition matrix must be 2x2 or 3x3 upper triangular, got {a!r}")
+    return a.tolist()
+
+
+def propagate_values(a: list, x: list, p: list, q: list) -> tuple[list, list]:
+    """(A x, A P A^T + Q) for an upper-triangular A (`upper_rows`) and symmetric P, Q, all
+    Python lists by rows (see the module doc)."""
+    if len(x) == 3:
+        return _propagate3(a, x, p, q)
+    return _propagate2(a, x, p, q)
+
+
+def _propagate2(a: list, x: list, p: list, q: list) -> tuple[list, list]:
+    (a00, a01), (_, a11) = a
+    (p00, p01), (_, p11) = p
+    (q00, q01), (_, q11) = q
+    x0, x1 = x
+    m00, m01, m11 = a00 * p00 + a01 * p01, a00 * p01 + a01 * p11, a11 * p11  # A P
+    n01 = m01 * a11 + q01
+    return [a00 * x0 + a01 * x1, a11 * x1], [
+        [m00 * a00 + m01 * a01 + q00, n01],
+        [n01, m11 * a11 + q11],
+    ]
+
+
+def _propagate3(a: list, x: list, p: list, q: list) -> tuple[list, list]:
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = a
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = p
+    (q00, q01, q02), (_, q11, q12), (_, _, q22) = q
+    x0, x1, x2 = x
+    # the upper rows of A P that A P A^T's upper triangle needs
+    m00 = a00 * p00 + a01 * p01 + a02 * p02
+    m01 = a00 * p01 + a01 * p11 + a02 * p12
+    m02 = a00 * p02 + a01 * p12 + a02 * p22
+    m11 = a11 * p11 + a12 * p12
+    m12 = a11 * p12 + a12 * p22
+    m22 = a22 * p22
+    n01 = m01 * a11 + m02 * a12 + q01
+    n02 = m02 * a22 + q02
+    n12 = m12 * a22 + q12
+    return [a00 * x0 + a01 * x1 + a02 * x2, a11 * x1 + a12 * x2, a22 * x2], [
+        [m00 * a00 + m01 * a01 + m02 * a02 + q00, n01, n02],
+        [n01, m11 * a11 + m12 * a12 + q11, n12],
+        [n02, n12, m22 * a22 + q22],
     ]

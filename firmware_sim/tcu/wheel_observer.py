@@ -34,7 +34,11 @@ from firmware_sim._checks import (
     with_ranges,
 )
 from firmware_sim.tcu.driveline_model import DrivelineParams
-from firmware_sim.tcu.kalman_update import fuse_first_state_values
+from firmware_sim.tcu.kalman_update import (
+    fuse_first_state_values,
+    propagate_values,
+    upper_rows,
+)
 
 __all__ = ["WheelObserverParams", "WheelSpeedObserver"]
 
@@ -89,13 +93,15 @@ class WheelSpeedObserver:
         a = math.exp(-k * dt_s)
         g = dt_s / j_v if k == 0.0 else (1.0 - a) / (k * j_v)
         self._a = np.array([[a, -g], [0.0, 1.0]])  # d opposes like a load
+        self._a_rows = upper_rows(self._a)
         self._g = g
         self._ratio = r
         self._q = np.diag([params.speed_process_std_rad_s**2, params.disturbance_rw_std_nm**2])
+        self._q_rows = self._q.tolist()
         self._r_wheel = params.wheel_speed_noise_std_rad_s**2
         self._r_clutch = (params.clutch_speed_noise_std_rad_s / r) ** 2
-        self._x: np.ndarray | None = None
-        self._p = np.zeros((2, 2))
+        self._x: list[float] | None = None  # [w_w, d]
+        self._p = [[0.0, 0.0], [0.0, 0.0]]
         self._load_nm = math.nan
 
     def reset(self) -> None:
@@ -103,8 +109,8 @@ class WheelSpeedObserver:
         self._load_nm = math.nan
 
     def _restart(self, wheel: float) -> float:
-        self._x = np.array([wheel, 0.0])
-        self._p = np.diag([self._r_wheel, self.params.disturbance_rw_std_nm**2])
+        self._x = [wheel, 0.0]
+        self._p = [[self._r_wheel, 0.0], [0.0, self.params.disturbance_rw_std_nm**2]]
         return wheel
 
     def update(
@@ -127,14 +133,18 @@ class WheelSpeedObserver:
             or not all(is_finite_number(v) for v in values)
         ):
             return self._restart(wheel_rad_s)
-        x = self._a @ self._x
-        x[0] += self._g * (self._ratio * clutch_torque_nm - load)
-        p = self._a @ self._p @ self._a.T + self._q
-        xs, rows = fuse_first_state_values(x.tolist(), p.tolist(), wheel_rad_s, self._r_wheel)
+        x, p = self._propagate(clutch_torque_nm, load)
+        xs, rows = fuse_first_state_values(x, p, wheel_rad_s, self._r_wheel)
         if is_finite_number(clutch_rad_s):
             xs, rows = fuse_first_state_values(xs, rows, clutch_rad_s / self._ratio, self._r_clutch)
-        self._x, self._p = np.array(xs), np.array(rows)
+        self._x, self._p = xs, rows
         return xs[0]
+
+    def _propagate(self, clutch_torque_nm: float, load: float) -> tuple[list, list]:
+        """(5) over one frame: x = A x + g (r1 rd T_fc - T_w) on w_w, P = A P A^T + Q."""
+        x, p = propagate_values(self._a_rows, self._x, self._p, self._q_rows)
+        x[0] += self._g * (self._ratio * clutch_torque_nm - load)
+        return x, p
 
     def predict(self, clutch_torque_nm: float, load_torque_nm: float) -> float:
         """The wheel speed at this sample without a new speed measurement (a lost frame):
@@ -143,13 +153,11 @@ class WheelSpeedObserver:
         load, self._load_nm = self._load_nm, load_torque_nm
         if self._x is None:
             return math.nan
-        standing = abs(float(self._x[0])) < self._standstill
+        standing = abs(self._x[0]) < self._standstill
         if standing or not all(is_finite_number(v) for v in (clutch_torque_nm, load)):
-            return float(self._x[0])
-        x = self._a @ self._x
-        x[0] += self._g * (self._ratio * clutch_torque_nm - load)
-        self._x, self._p = x, self._a @ self._p @ self._a.T + self._q
-        return float(x[0])
+            return self._x[0]
+        self._x, self._p = self._propagate(clutch_torque_nm, load)
+        return self._x[0]
 
     @property
     def ratio(self) -> float:
