@@ -273,3 +273,24 @@ def test_a_lost_speed_sample_is_predicted_not_fused():
     assert predicted.speed_rad_s != fused.speed_rad_s
     assert 100.7 < predicted.speed_rad_s < 102.0
     assert predicted.torque_std_nm > b.update(60.0, 101.2).torque_std_nm
+
+
+def test_the_scalar_time_update_is_the_numpy_form_to_round_off() -> None:
+    """`propagate_values` (A x, A P A^T + Q on an upper-triangular A, symmetric P and Q) agrees
+    with the numpy products to a few ulps, and refuses an A that is not upper triangular."""
+    from firmware_sim.tcu.kalman_update import propagate_values, upper_rows
+
+    rng = np.random.default_rng(4)
+    for n in (2, 3):
+        for _ in range(300):
+            a = np.triu(rng.normal(size=(n, n)))
+            m, w = rng.normal(size=(n, n)), rng.normal(size=(n, n))
+            p, q = m @ m.T, w @ w.T
+            x = rng.normal(size=n) * 100.0
+            ax, p_new = propagate_values(upper_rows(a), x.tolist(), p.tolist(), q.tolist())
+            p_ref = a @ p @ a.T + q
+            np.testing.assert_allclose(ax, a @ x, rtol=1e-13, atol=1e-12)
+            np.testing.assert_allclose(p_new, p_ref, rtol=1e-12, atol=1e-12 * np.abs(p_ref).max())
+            assert np.array_equal(np.array(p_new), np.array(p_new).T)
+    with pytest.raises(ValueError, match="upper triangular"):
+        upper_rows(np.array([[1.0, 0.0], [0.5, 1.0]]))
