@@ -240,7 +240,9 @@ class TcuApp:
             # no new ECU frame: the torque the ECU applies now, from its nominal lag
             inputs = dataclasses.replace(inputs, engine_torque_nm=self._expected_engine_torque())
         self._fresh = fresh
-        sensed = self._estimate(inputs, check_inputs(inputs), time_s)
+        # the debounce's finiteness checks, when these are the inputs it checked
+        check = check_inputs(inputs, self._debounce.finite_of(inputs))
+        sensed = self._estimate(inputs, check, time_s)
         # the bearing measured now against the command of the previous step (still in _x_cmd_mm)
         tracking = self._tracking.step(
             self._x_cmd_mm, inputs.throwout_pos_mm, inputs.driveline_valid

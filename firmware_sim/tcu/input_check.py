@@ -85,22 +85,35 @@ def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
     return _all_finite(_FIELDS_GETTER[names](inputs))
 
 
-def check_inputs(inputs: TcuInputs) -> InputCheck:
+def check_inputs(
+    inputs: TcuInputs, finite: tuple[bool, bool, bool, bool] | None = None
+) -> InputCheck:
     """Classify the inputs: all four frames (ECU, driveline, vehicle, driver) are needed.
 
     A timed-out frame (`*_valid` False) sets its timeout flag; a valid frame with a non-finite
     value is INPUT_REJECTED. The fault code is the most severe one (lowest non-zero value).
+    finite: whether each valid group's values are finite (ECU, driveline, vehicle, driver),
+    when the caller already knows it for these very inputs (`InputDebounce.finite_of`).
     """
     ecu_to = not inputs.ecu_valid
     plant_to = not (inputs.driveline_valid and inputs.vehicle_valid)
     driver_to = not inputs.driver_valid
-    ecu_bad = inputs.ecu_valid and not _finite(inputs, _ECU_FIELDS)
-    rejected = (
-        ecu_bad
-        or (inputs.driveline_valid and not _finite(inputs, _DRIVELINE_FIELDS))
-        or (inputs.vehicle_valid and not _finite(inputs, _VEHICLE_FIELDS))
-        or (inputs.driver_valid and not _finite(inputs, _DRIVER_FIELDS))
-    )
+    if finite is None:
+        ecu_bad = inputs.ecu_valid and not _finite(inputs, _ECU_FIELDS)
+        rejected = (
+            ecu_bad
+            or (inputs.driveline_valid and not _finite(inputs, _DRIVELINE_FIELDS))
+            or (inputs.vehicle_valid and not _finite(inputs, _VEHICLE_FIELDS))
+            or (inputs.driver_valid and not _finite(inputs, _DRIVER_FIELDS))
+        )
+    else:
+        ecu_bad = inputs.ecu_valid and not finite[0]
+        rejected = (
+            ecu_bad
+            or (inputs.driveline_valid and not finite[1])
+            or (inputs.vehicle_valid and not finite[2])
+            or (inputs.driver_valid and not finite[3])
+        )
     if ecu_to:
         fault = FaultCode.ECU_TIMEOUT
     elif plant_to:
@@ -148,24 +161,38 @@ class InputDebounce:
         self._last: dict[str, TcuInputs] = {}
         self.bridged_steps = 0
         """Steps in which at least one lost input was bridged (a statistic)."""
+        self._checked: TcuInputs | None = None  # the inputs `_finite` is of
+        self._finite = (True, True, True, True)
+
+    def finite_of(self, inputs: TcuInputs) -> tuple[bool, bool, bool, bool] | None:
+        """For the inputs the last `step` returned unchanged: whether each valid group's values
+        are finite (ECU, driveline, vehicle, driver; True for an invalid group), as
+        `check_inputs` takes it; None for any other inputs."""
+        return self._finite if inputs is self._checked else None
 
     def step(self, inputs: TcuInputs) -> TcuInputs:
         """The inputs the checks and the controller see this step."""
         changes: dict[str, object] = {}
         count = self._count
+        finite = []
         for flag, held, get_numeric, get_held in _DEBOUNCED:
             if getattr(inputs, flag):
                 if count[flag]:
                     count[flag] -= 1
-                if _all_finite(get_numeric(inputs)):
+                ok = _all_finite(get_numeric(inputs))
+                finite.append(ok)
+                if ok:
                     self._last[flag] = inputs
                 continue
+            finite.append(True)
             count[flag] = min(count[flag] + 1, self.debounce_steps)
             last = self._last.get(flag)
             if last is not None and count[flag] < self.debounce_steps:
                 changes[flag] = True
                 changes.update(zip(held, get_held(last), strict=False))  # without the padding
         if not changes:
+            self._checked, self._finite = inputs, tuple(finite)  # type: ignore[assignment]
             return inputs
+        self._checked = None
         self.bridged_steps += 1
         return dataclasses.replace(inputs, **changes)  # type: ignore[arg-type]

@@ -70,15 +70,6 @@ def _smoothstep_slope(s: ArrayLike) -> FloatArray:
     return np.where(inside, 6.0 * s * (1.0 - s), 0.0)
 
 
-def _smooth_and_slope(s: float, base: float, span: float, length: float) -> tuple[float, float]:
-    """(base + span S(s), span S'(s) / length) for one s: `smoothstep` and its slope in scalar
-    arithmetic (the same operations as the vectorised forms, the slope 0 outside (0, 1))."""
-    if 0.0 < s < 1.0:
-        return base + span * (s * s * (3.0 - 2.0 * s)), span * (6.0 * s * (1.0 - s)) / length
-    c = 0.0 if s < 0.0 else (1.0 if 1.0 < s else s)  # min(max(s, 0), 1), NaN kept
-    return base + span * (c * c * (3.0 - 2.0 * c)), span * 0.0 / length
-
-
 def ramp_towards(value: float, target: float, max_step: float) -> float:
     """value moved towards target by at most max_step (>= 0)."""
     require(max_step >= 0.0 and math.isfinite(max_step), "max_step", max_step, "be finite and >= 0")
@@ -208,9 +199,21 @@ class LaunchPlan:
                     push = s_push
                 w_e = w_c - push
                 dw_e = dw_c - (k_push if push < s_push else 0.0)
-            else:
-                w_hold, dw_hold = _smooth_and_slope(t / rise, w0, span, rise)
-                b, db = _smooth_and_slope((t_c - blend_start) / close, 0.0, 1.0, close)
+            else:  # `_smooth_and_slope` written out twice (no call per sample)
+                s = t / rise
+                if 0.0 < s < 1.0:
+                    w_hold = w0 + span * (s * s * (3.0 - 2.0 * s))
+                    dw_hold = span * (6.0 * s * (1.0 - s)) / rise
+                else:
+                    s = 0.0 if s < 0.0 else (1.0 if 1.0 < s else s)  # min(max(s, 0), 1)
+                    w_hold, dw_hold = w0 + span * (s * s * (3.0 - 2.0 * s)), span * 0.0 / rise
+                s = (t_c - blend_start) / close
+                if 0.0 < s < 1.0:
+                    b = s * s * (3.0 - 2.0 * s)
+                    db = 6.0 * s * (1.0 - s) / close
+                else:
+                    s = 0.0 if s < 0.0 else (1.0 if 1.0 < s else s)
+                    b, db = s * s * (3.0 - 2.0 * s), 0.0 / close
                 w_e = (1.0 - b) * w_hold + b * w_c
                 dw_e = (1.0 - b) * dw_hold + b * dw_c + db * (w_c - w_hold)
             out.append((w_e if w_e > 0.0 else 0.0, w_c if w_c > 0.0 else 0.0, dw_e, dw_c))
