@@ -92,3 +92,30 @@ def test_solve_data_equals_solve_on_the_same_values(bad: str | None) -> None:
         assert (sol_a.slack == sol_b.slack) or (math.isnan(sol_a.slack) and math.isnan(sol_b.slack))
     with pytest.raises(ValueError, match="data_of"):
         b.data_of(x0, u_prev, load, [0.0] * 19, [0.0] * 20)
+
+
+def test_check_inputs_with_the_debounces_finiteness_equals_a_fresh_check() -> None:
+    """`check_inputs(x, InputDebounce.finite_of(x))` classifies as `check_inputs(x)` does, on
+    random mixes of valid, lost and non-finite inputs; finite_of is None for other inputs."""
+    import dataclasses
+
+    from firmware_sim.tcu.input_check import InputDebounce, check_inputs
+    from firmware_sim.tcu.io import TcuInputs
+
+    rng = np.random.default_rng(14)
+    debounce = InputDebounce(3)
+    names = [f.name for f in dataclasses.fields(TcuInputs)]
+    seen_shared = 0
+    for _ in range(2000):
+        values = {n: float(rng.uniform(0.0, 100.0)) for n in names[:11]}
+        for n in rng.choice(names[:11], size=int(rng.integers(0, 3))):
+            values[n] = float(rng.choice([math.nan, math.inf]))
+        flags = {n: bool(rng.random() > 0.1) for n in names[12:]}
+        x = TcuInputs(**values, launch_request=True, **flags)
+        y = debounce.step(x)
+        finite = debounce.finite_of(y)
+        seen_shared += finite is not None
+        assert check_inputs(y, finite) == check_inputs(y)
+        other = dataclasses.replace(y)
+        assert debounce.finite_of(other) is None
+    assert seen_shared > 500
