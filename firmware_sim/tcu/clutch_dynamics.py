@@ -150,21 +150,26 @@ class ClutchTorquePredictor:
             n = self.params.substeps
             change = float(np.mean(torque[:n]) - np.mean(torque[n:]))
         else:
-            change = self._mean_torque(frame, kisspoint_mm, slip_rad_s) - self._mean_torque(
-                last, kisspoint_mm, slip_rad_s
+            mu = min(max(p.mu - p.beta_s_per_rad * abs(slip_rad_s), p.mu_sat_min), p.mu)
+            capacity = self._capacity_gain * mu  # the frames' common capacity and span
+            span = p.x_cls_mm - kisspoint_mm
+            change = self._mean_torque(frame, kisspoint_mm, capacity, span) - self._mean_torque(
+                last, kisspoint_mm, capacity, span
             )
         return change if slip_rad_s > 0.0 else -change
 
-    def _mean_torque(self, positions: list[float], kisspoint_mm: float, slip: float) -> float:
-        """The mean map torque (1)-(3) over the positions, in scalar arithmetic that gives
-        what `clutch_torque_kernel` and np.mean give (same operations, same order)."""
-        p = self._clutch
-        mu = min(max(p.mu - p.beta_s_per_rad * abs(slip), p.mu_sat_min), p.mu)
-        capacity = self._capacity_gain * mu
-        span = p.x_cls_mm - kisspoint_mm
+    @staticmethod
+    def _mean_torque(
+        positions: list[float], kisspoint_mm: float, capacity: float, span: float
+    ) -> float:
+        """The mean map torque (1)-(3) over the positions (capacity n R mu F, span x_cls - c),
+        in scalar arithmetic that gives what `clutch_torque_kernel` and np.mean give (same
+        operations, same order; min/max as comparisons, NaN kept)."""
         total = 0.0
         for i, x in enumerate(positions):
-            u = min(max((x - kisspoint_mm) / span, 0.0), 1.0)
+            u = (x - kisspoint_mm) / span
+            u = 0.0 if 0.0 > u else u  # max(u, 0.0)
+            u = 1.0 if 1.0 < u else u  # min(u, 1.0)
             torque = capacity * (1.0 - math.sqrt(1.0 - u * u))
             total = torque if i == 0 else total + torque
         return total / len(positions)
