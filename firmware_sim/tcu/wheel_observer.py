@@ -126,11 +126,10 @@ class WheelSpeedObserver:
         if not is_finite_number(wheel_rad_s):
             self.reset()
             return math.nan
-        values = (clutch_torque_nm, load)
         if (
             self._x is None
             or abs(wheel_rad_s) < self._standstill
-            or not all(is_finite_number(v) for v in values)
+            or not (is_finite_number(clutch_torque_nm) and is_finite_number(load))
         ):
             return self._restart(wheel_rad_s)
         x, p = self._propagate(clutch_torque_nm, load)
@@ -154,7 +153,7 @@ class WheelSpeedObserver:
         if self._x is None:
             return math.nan
         standing = abs(self._x[0]) < self._standstill
-        if standing or not all(is_finite_number(v) for v in (clutch_torque_nm, load)):
+        if standing or not (is_finite_number(clutch_torque_nm) and is_finite_number(load)):
             return self._x[0]
         self._x, self._p = self._propagate(clutch_torque_nm, load)
         return self._x[0]
