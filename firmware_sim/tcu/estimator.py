@@ -231,8 +231,9 @@ class ClutchTorqueKalman:
         shape = [(-g, -g), (1.0, 1.0), (0.0, 1.0)]
         rate_std = self.params.torque_rate_rw_std_nm_s * self.params.dt_s
         rate_var = rate_std * rate_std
-        self._noise_e = [[si[0] * sj[0] for sj in shape] for si in shape]
-        self._noise_rate = [[si[1] * rate_var * sj[1] for sj in shape] for si in shape]
+        upper = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+        self._noise_e_upper = tuple(shape[i][0] * shape[j][0] for i, j in upper)
+        self._noise_rate_upper = tuple(shape[i][1] * rate_var * shape[j][1] for i, j in upper)
         self._x: list[float] | None = None
         self._p: list[list[float]] = [[0.0] * self._n for _ in range(self._n)]
         self._init_torque_nm: float | None = None
@@ -285,31 +286,26 @@ class ClutchTorqueKalman:
         assert self._x is not None
         te = self._engine_torque_nm
         q = self._q_rows
-        if self._increment_gain_values is not None:
-            extra = self.params.increment_error_fraction * abs(self._increment_nm)
-            if extra > 0.0:  # `_frame_mean_noise(params, extra, g)`, its constants kept
-                e2 = extra * extra
-                (e00, e01, e02), (_, e11, e12), (_, _, e22) = self._noise_e
-                (r00, r01, r02), (_, r11, r12), (_, _, r22) = self._noise_rate
-                (q00, q01, q02), (_, q11, q12), (_, _, q22) = q
-                q01, q02, q12 = (
-                    q01 + (e2 * e01 + r01),
-                    q02 + (e2 * e02 + r02),
-                    q12 + (e2 * e12 + r12),
-                )
-                q = [
-                    [q00 + (e2 * e00 + r00), q01, q02],
-                    [q01, q11 + (e2 * e11 + r11), q12],
-                    [q02, q12, q22 + (e2 * e22 + r22)],
-                ]
-        ax, p_cov = propagate_values(self._a_rows, self._x, self._p, q)
         if self._increment_gain_values is None:
+            ax, p_cov = propagate_values(self._a_rows, self._x, self._p, q)
             return [axi + b * te for axi, b in zip(ax, self._b_values, strict=True)], p_cov
+        # FRAME_MEAN (three states): Q with the increment's error, x with the increment
         inc = self._increment_nm
-        return [
-            axi + b * te + g * inc
-            for axi, b, g in zip(ax, self._b_values, self._increment_gain_values, strict=True)
-        ], p_cov
+        extra = self.params.increment_error_fraction * abs(inc)
+        if extra > 0.0:  # `_frame_mean_noise(params, extra, g)`, its constants kept
+            e2 = extra * extra
+            e00, e01, e02, e11, e12, e22 = self._noise_e_upper
+            r00, r01, r02, r11, r12, r22 = self._noise_rate_upper
+            (q00, q01, q02), (_, q11, q12), (_, _, q22) = q
+            q01, q02, q12 = q01 + (e2 * e01 + r01), q02 + (e2 * e02 + r02), q12 + (e2 * e12 + r12)
+            q = [
+                [q00 + (e2 * e00 + r00), q01, q02],
+                [q01, q11 + (e2 * e11 + r11), q12],
+                [q02, q12, q22 + (e2 * e22 + r22)],
+            ]
+        (ax0, ax1, ax2), p_cov = propagate_values(self._a_rows, self._x, self._p, q)
+        (b0, b1, b2), (g0, g1, g2) = self._b_values, self._increment_gain_values
+        return [ax0 + b0 * te + g0 * inc, ax1 + b1 * te + g1 * inc, ax2 + b2 * te + g2 * inc], p_cov
 
     def predict(self, engine_torque_nm: float) -> ClutchTorqueEstimate:
         """A sample without a new speed measurement (a lost frame): predict to t_k with the
