@@ -61,6 +61,7 @@ def compare(path_a: str, path_b: str) -> int:
     with open(path_b, "rb") as f:
         b = pickle.load(f)
     diffs = 0
+    worst: dict[tuple[str, str], tuple[int, float]] = {}  # (scenario, field): (count, max |diff|)
     for name in a:
         if len(a[name]) != len(b[name]):
             print(f"{name}: {len(a[name])} vs {len(b[name])} steps")
@@ -73,6 +74,10 @@ def compare(path_a: str, path_b: str) -> int:
                     diffs += 1
                     if diffs <= 10:
                         print(f"DIFF {name} step {i} {fld.name}: {u!r} vs {v!r}")
+                    count, big = worst.get((name, fld.name), (0, 0.0))
+                    worst[(name, fld.name)] = (count + 1, max(big, abs(float(u) - float(v))))
+    for (name, fld_name), (count, big) in worst.items():
+        print(f"  {name} {fld_name}: {count} steps differ, max |diff| {big:.3g}")
     print("IDENTICAL" if diffs == 0 else f"{diffs} differences")
     return 1 if diffs else 0
 
