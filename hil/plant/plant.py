@@ -314,15 +314,15 @@ class Plant:
             drv.launch_index,  # launch_index
             self.energy,  # energy
         )
-        return PlantOutputs(
-            self._n_steps * self._step_s,
-            crank,
-            clutch,
-            wheel,
-            throwout,
-            rw * wheel,
-            load,
-            slope,
+        return PlantOutputs(  # positional, in the order of the fields
+            self._n_steps * self._step_s,  # time_s
+            crank,  # crank_speed_rad_s
+            clutch,  # clutch_speed_rad_s
+            wheel,  # wheel_speed_rad_s
+            throwout,  # throwout_pos_meas_mm
+            rw * wheel,  # vehicle_speed_m_s
+            load,  # load_torque_nm
+            slope,  # road_slope_rad
             drv.accel_pedal_pct,
             drv.brake_pedal_pct,
             drv.launch_request,
