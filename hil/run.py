@@ -476,6 +476,12 @@ def _recorder_bus(spec: BusSpec, out: TextIO | None, injected: ProcessFaults) ->
 
 
 def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: RunRecorder) -> None:
+    recorder.stop()  # every frame written, the threads' CPU time known
     errors = {**bus.summary(), **{f"recorder {k}": n for k, n in recorder.errors.items()}}
-    summary = {"role": "recorder", "frames": recorder.frames, "rx_errors": errors}
+    summary = {
+        "role": "recorder",
+        "frames": recorder.frames,
+        "rx_errors": errors,
+        "cpu_s": recorder.cpu_s,
+    }
     (nodes_dir / "recorder.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -91,9 +91,13 @@ class RunRecorder:
         self.broken: BusBrokenError | None = None
         """Set when the bus kept failing past its timeout (`hil.rxguard`): the recording ended."""
         self._threads = [
-            threading.Thread(target=self._receive, name="recorder-rx", daemon=True),
-            threading.Thread(target=self._write, name="recorder-writer", daemon=True),
+            threading.Thread(
+                target=self._timed, args=(self._receive,), name="receive", daemon=True
+            ),
+            threading.Thread(target=self._timed, args=(self._write,), name="write", daemon=True),
         ]
+        self.cpu_s: dict[str, float] = {}
+        """CPU time of each thread (receive, write), once it has ended."""
         self._started = False
         self._switch_interval: float | None = None
 
@@ -125,6 +129,13 @@ class RunRecorder:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def _timed(self, body: Callable[[], None]) -> None:
+        start = time.thread_time()
+        try:
+            body()
+        finally:
+            self.cpu_s[threading.current_thread().name] = round(time.thread_time() - start, 6)
 
     # -- receive thread -------------------------------------------------------------------------
     def _receive(self) -> None:

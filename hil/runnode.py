@@ -4,7 +4,9 @@ of the three processes of `hil run` (`hil.run.run_processes`)."""
 from __future__ import annotations
 
 import gc
+import json
 import os
+import resource
 import signal
 import sys
 import time
@@ -18,7 +20,8 @@ from hil.bus import BusSpec, open_bus
 from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
 from hil.faults.spec import FaultSpec
-from hil.node import Node
+from hil.messages import HilLogAck
+from hil.node import TICK, Node
 from hil.protocol import Protocol
 from hil.protocol.secoc import AuthConfig
 from hil.rxguard import GuardedBus
@@ -59,25 +62,21 @@ def run_node(
     that file exists before it runs (the parent's go for the plant, once the followers listen;
     at most `idle_timeout_s`). `die_at_step` (a test hook): the node stops sending once it
     reaches that step and raises `NodeDied`, as a crashing node; its statistics are written
-    all the same (as on any exception and on SIGTERM).
-    `log_ack`: a lockstep plant also waits for the recorder's
-    HIL_LogAck of each step (`hil.runlog`). `auth`: the node's SecOC keys and the run's epoch
-    (None: E2E only, ``--no-auth``). `faults` (after the scenario's) act on this node
-    (`hil.faults`), events to `faults_path`; `fault_instance` 1: a restarted node's fresh
-    instance. A killed node ends without error.
+    all the same (as on any exception and on SIGTERM). `log_ack`: a lockstep plant also waits
+    for the recorder's HIL_LogAck of each step (`hil.runlog`). `auth`: the node's SecOC keys
+    and the run's epoch (None: E2E only, ``--no-auth``). `faults` (after the scenario's) act
+    on this node (`hil.faults`), events to `faults_path`; `fault_instance` 1: a restarted
+    node's fresh instance. A killed node ends without error.
     """
     protocol = Protocol()
     state = "SecOC on" if auth is not None else "SecOC off (--no-auth)"
-    print(f"{role.upper()}: protocol {protocol.version}, {state}", file=sys.stderr, flush=True)
+    _say(f"{role.upper()}: protocol {protocol.version}, {state}")
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
     parent = os.getppid()
-
-    def on_signal(signum: int, frame: Any) -> None:  # noqa: ARG001
-        stop["flag"] = True
-
-    bus, injected = _node_bus(role, spec, scenario, seed, clock, faults, fault_instance)
-    previous = signal.signal(signal.SIGTERM, on_signal)
+    wake = wake_ids(protocol, adapter, auth is not None, log_ack) if clock == "lockstep" else None
+    bus, injected = _node_bus(role, spec, scenario, seed, clock, faults, fault_instance, wake)
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
     try:
         node = _node(adapter, bus, injected, protocol, clock, run_id, auth, reply_timeout_s)
         node.wait_log_ack = log_ack
@@ -97,21 +96,26 @@ def run_node(
 
         if start_path:
             _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
+        switches: dict[str, int] = {}
         try:
-            with _profiled(role):
+            with _profiled(role), _switches(switches):
                 node.run(should_stop=should_stop, idle_timeout_s=idle_timeout_s)
             if dying() and not stop["flag"]:
                 raise NodeDied(f"died at step {node.step_index} (--die-at-step, a test hook)")
             if injected is not None and injected.dead:
-                print(f"{role.upper()}: killed by fault at step {node.step_index}", file=sys.stderr)
+                _say(f"{role.upper()}: killed by fault at step {node.step_index}")
         finally:
-            summary = node.write_stats(stats_path) if stats_path else node.summary()
+            summary = _write_summary(node, switches, stats_path)
             if injected is not None and faults_path:
                 injected.log.write(Path(faults_path))
     finally:
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
     return summary
+
+
+def _say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
 
 
 def _node_bus(
@@ -122,16 +126,67 @@ def _node_bus(
     clock: str,
     faults: Sequence[FaultSpec],
     instance: int,
+    wake: frozenset[int] | None,
 ) -> tuple[Any, NodeFaults | None]:
-    """The node's guarded bus, with its faults (`hil.faults.install`) when there are any."""
+    """The node's guarded bus, with its faults (`hil.faults.install`) when there are any;
+    `wake`: the frames that alone wake its receive (None: every frame)."""
     plan = FaultPlan((*scenario.faults, *faults), scenario.run.seed if seed is None else seed)
+    ignored = ignored_ids(plan.protocol, role.upper())
+    if wake is not None and plan and role != "plant":
+        wake = wake | {plan.protocol.spec(TICK).frame_id}  # a fault may leave a tick alone
+        wake = wake | {last_frame_id(plan.protocol, TICK, authenticated=True)}
+
+    def opened() -> Any:
+        return listening(open_bus(spec), ignored, wake)
+
     if not plan:
-        return GuardedBus(open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec)), None
+        return GuardedBus(opened(), name=spec.describe(), reopen=opened), None
     injected = NodeFaults(
-        role, plan, open_bus(spec), clock=clock, name=spec.describe(),
-        reopen=lambda: open_bus(spec), instance=instance,
-    )  # fmt: skip
+        role, plan, opened(), clock=clock, name=spec.describe(), reopen=opened, instance=instance
+    )
     return injected.port, injected
+
+
+def ignored_ids(protocol: Protocol, node: str) -> frozenset[int]:
+    """The ids of the DBC messages `node` neither receives nor sends: its receiver would only
+    count them as ignored (`hil.protocol.Receiver`)."""
+    mine = {*protocol.received_by(node), *protocol.sent_by(node)}
+    return frozenset(s.frame_id for name, s in protocol.specs.items() if name not in mine)
+
+
+def last_frame_id(protocol: Protocol, name: str, *, authenticated: bool) -> int:
+    """The id of the last frame of message `name` on the wire: its crypto PDU (SecOC, one
+    sent after it), else its own."""
+    pdu = protocol.secured.get(name)
+    if authenticated and pdu is not None and pdu.crypto_id is not None:
+        return pdu.crypto_id
+    return protocol.spec(name).frame_id
+
+
+def wake_ids(
+    protocol: Protocol, adapter: Any, authenticated: bool, log_ack: bool
+) -> frozenset[int]:
+    """The frames a lockstep node waits for, each the last of its message: a follower's
+    tick, unless it waits for frames after it (the TCU: the ECU's), which come after the
+    tick; the plant's replies and, with `log_ack`, the recorder's acknowledgement."""
+    names = [*adapter.wait_after_tick, *adapter.replies]
+    if not adapter.replies and not adapter.wait_after_tick:
+        names.append(TICK)
+    if log_ack:
+        names.append(HilLogAck.NAME)
+    return frozenset(last_frame_id(protocol, n, authenticated=authenticated) for n in names)
+
+
+def listening(bus: Any, ignored: frozenset[int], wake: frozenset[int] | None = None) -> Any:
+    """`bus`, told to drop the frames of `ignored` ids before they wake the node and, if
+    `wake`, to wake only for those (on a bus that can: `hil.udpbus.HostUdpBus`, kernel
+    socket filters)."""
+    ignore = getattr(bus, "ignore_ids", None)
+    if ignore is not None:
+        ignore(ignored)
+        if wake is not None:
+            bus.wake_on(wake)
+    return bus
 
 
 def _node(
@@ -153,6 +208,29 @@ def _node(
     if injected is not None:
         injected.attach(node)
     return node
+
+
+@contextmanager
+def _switches(out: dict[str, int]) -> Iterator[None]:
+    """The process's context switches meanwhile into `out`: voluntary (a wait for the bus:
+    each one a wake-up) and involuntary (preempted)."""
+    before = resource.getrusage(resource.RUSAGE_SELF)
+    try:
+        yield
+    finally:
+        now = resource.getrusage(resource.RUSAGE_SELF)
+        out["voluntary"] = now.ru_nvcsw - before.ru_nvcsw
+        out["involuntary"] = now.ru_nivcsw - before.ru_nivcsw
+
+
+def _write_summary(
+    node: Node, switches: dict[str, int], path: str | os.PathLike[str] | None
+) -> dict[str, Any]:
+    """The node's statistics with its context switches, written to `path` if given."""
+    summary = {**node.summary(), "ctx_switches": switches}
+    if path:
+        Path(path).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
 
 
 def _wait_for_start(path: Path, should_stop: Callable[[], bool], timeout_s: float) -> None:

@@ -23,11 +23,15 @@ import select
 import socket
 import struct
 import time
+from collections.abc import Iterable
 from typing import Any
 
 import can
 import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+
+from hil.udpfilter import attach, filter_program
 
 _TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; python-can asks for it
 _TIMESPEC = struct.Struct("@ll")
@@ -45,10 +49,12 @@ class DatagramError(can.CanOperationError):
 
 
 class HostUdpBus(UdpMulticastBus):
-    """A `UdpMulticastBus` whose `recv` reads queued datagrams without a ``select`` first."""
+    """A `UdpMulticastBus` that sends from a socket of its own and filters in the kernel
+    (`hil.udpfilter`): it never receives its own frames back, and frames of the ids given to
+    `ignore_ids` never reach it; its `recv` reads queued datagrams without a ``select`` first."""
 
-    echoes_own_frames = True
-    """The multicast loop gives every sender its own frames back (`hil.foreign.bus_echoes`)."""
+    echoes_own_frames = False
+    """The kernel filter drops the multicast loop's echo of what it sent (`hil.foreign.bus_echoes`)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -57,10 +63,42 @@ class HostUdpBus(UdpMulticastBus):
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size)
         self._fd = self.protocol is can.CanProtocol.CAN_FD
         self._packer = msgpack.Packer(use_bin_type=True)  # python-can's (`packb`: one per call)
+        self._tx = _sender(self._rx.family, self._multicast.hop_limit)
+        self._destination = (self._multicast.group, self._multicast.port)
+        self._send_timeout: float | None = None
+        self.ignored_ids: frozenset[int] = frozenset()
+        """Ids whose well-formed classic data frames the kernel drops (`ignore_ids`)."""
+        self.wake_ids: frozenset[int] = frozenset()
+        """Ids whose frames alone wake a blocked `recv` (`wake_on`; empty: every frame)."""
+        self._bell: socket.socket | None = None
+        self._ahead: tuple[bytes, float] | None = None
+        self._bell_ahead: tuple[bytes, float] | None = None
+        self._install()
+
+    @property
+    def send_port(self) -> int:
+        """The UDP source port of this bus's frames (its echoes are dropped by it)."""
+        return int(self._tx.getsockname()[1])
+
+    def ignore_ids(self, frame_ids: Iterable[int]) -> None:
+        """Drop well-formed classic data frames of these standard ids in the kernel, before
+        they wake the process (`hil.udpfilter`); replaces the ids given before."""
+        ids = frozenset(frame_ids)
+        if ids & self.wake_ids:
+            raise ValueError(f"ids both ignored and waking: {sorted(ids & self.wake_ids)}")
+        self.ignored_ids = ids
+        self._install()
+
+    def _install(self) -> None:
+        try:
+            attach(self._rx, filter_program(self.send_port, self.ignored_ids | self.wake_ids))
+        except OSError as exc:
+            raise can.CanInitializationError(f"cannot attach the socket filter: {exc}") from exc
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         """As python-can's `send`: the same datagram (`pack_message`'s map, packed by one
-        reused msgpack packer instead of a new one per frame)."""
+        reused msgpack packer instead of a new one per frame), to the same group and port,
+        from this bus's own sending socket."""
         if not self._fd and msg.is_fd:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
         data = self._packer.pack(
@@ -78,14 +116,56 @@ class HostUdpBus(UdpMulticastBus):
                 "error_state_indicator": msg.error_state_indicator,
             }
         )
-        self._multicast.send(data, timeout)
+        if timeout != self._send_timeout:
+            self._send_timeout = timeout
+            self._tx.settimeout(timeout)
+        try:
+            if self._tx.sendto(data, self._destination) < len(data):
+                raise TimeoutError
+        except TimeoutError:
+            raise can.CanTimeoutError() from None
+        except OSError as exc:
+            raise can.CanOperationError(f"failed to send via socket: {exc}") from exc
+
+    def wake_on(self, frame_ids: Iterable[int] | None) -> None:
+        """Let only frames of these ids wake a blocked `recv` (None: every frame, the default).
+
+        A lockstep node waits for one frame of each step (the tick's last frame, the replies'
+        last frames): the frames before it wait in the kernel and are read when it comes, in
+        the order they were sent (by kernel receive time). They come on a second socket (a
+        doorbell: python-can's socket, with a filter that keeps only these frames), and the
+        data socket's filter drops them, so that each frame arrives exactly once. A `recv`
+        whose wait ends without one returns what else came meanwhile, or None.
+        """
+        if self._bell is not None:
+            self._bell.close()
+            self._bell, self._ahead, self._bell_ahead = None, None, None
+        ids = frozenset(frame_ids) if frame_ids is not None else frozenset()
+        if ids & self.ignored_ids:
+            raise ValueError(f"ids both ignored and waking: {sorted(ids & self.ignored_ids)}")
+        self.wake_ids = ids
+        if frame_ids is not None:
+            multicast = self._multicast
+            bell = GeneralPurposeUdpMulticastBus(
+                multicast.group, multicast.port, multicast.hop_limit
+            )._socket
+            try:
+                bell.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+                attach(bell, filter_program(self.send_port, ids, keep=True))
+            except OSError as exc:
+                bell.close()
+                raise can.CanInitializationError(f"cannot attach the socket filter: {exc}") from exc
+            while _take(bell, self._ancillary) is not None:
+                pass  # what came before its filter (the data socket has it too)
+            self._bell = bell
+        self._install()
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
             return super().recv(timeout)
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            msg = self._read(deadline)
+            msg = self._read(deadline) if self._bell is None else self._read_two(deadline)
             if msg is None:
                 return None
             if self._fd or not msg.is_fd:  # as python-can: FD frames skipped without FD
@@ -94,42 +174,101 @@ class HostUdpBus(UdpMulticastBus):
     def _read(self, deadline: float | None) -> can.Message | None:
         sock = self._rx
         while True:
-            try:
-                data, ancillary, _, _ = sock.recvmsg(
-                    _MAX_DATAGRAM, self._ancillary, socket.MSG_DONTWAIT
-                )
-                break
-            except BlockingIOError:
-                remaining = None if deadline is None else deadline - time.monotonic()
-                if remaining is not None and remaining <= 0.0:
-                    return None
-                try:
-                    select.select([sock], [], [], remaining)
-                except OSError as exc:
-                    raise can.CanOperationError(
-                        f"failed to wait for the UDP socket: {exc}"
-                    ) from exc
-            except OSError as exc:
-                raise can.CanOperationError(
-                    f"failed to receive from the UDP socket: {exc}"
-                ) from exc
-        timestamp = None
-        for level, kind, payload in ancillary:
-            if level == socket.SOL_SOCKET and kind == _TIMESTAMPNS:
-                seconds, nanoseconds = _TIMESPEC.unpack(payload)
-                timestamp = seconds + nanoseconds * 1.0e-9
-        try:
-            fields = msgpack.unpackb(data, raw=False)
-            if not isinstance(fields, dict):
-                raise TypeError(f"a {type(fields).__name__}, not a map")
-        except Exception as exc:  # as python-can: any undecodable datagram
-            raise DatagramError("undecodable datagram", f"{len(data)} bytes: {exc}") from exc
-        fields["timestamp"] = time.time() if timestamp is None else timestamp
-        try:
-            return can.Message(check=True, **fields)
-        except Exception as exc:  # unpacks, but to no valid frame (e.g. an id >= 2^29)
-            raise DatagramError("invalid message datagram", str(exc)) from exc
+            datagram = _take(sock, self._ancillary)
+            if datagram is not None:
+                return _message(*datagram)
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0.0:
+                return None
+            _wait(sock, remaining)
+
+    def _read_two(self, deadline: float | None) -> can.Message | None:
+        """The older of the heads of the data socket and the doorbell; waits on the doorbell.
+
+        A head is returned only once the other socket was read after it came: a frame sent
+        before it (by the same sender) is then in its queue, as the kernel delivers a
+        datagram to every socket before the next one."""
+        rx, bell, ancillary = self._rx, self._bell, self._ancillary
+        assert bell is not None
+        while True:
+            if self._ahead is None:
+                self._ahead = _take(rx, ancillary)
+            if self._bell_ahead is None:
+                self._bell_ahead = _take(bell, ancillary)
+                if self._bell_ahead is not None and self._ahead is None:
+                    self._ahead = _take(rx, ancillary)  # read after the doorbell's frame
+            ahead, rung = self._ahead, self._bell_ahead
+            if ahead is not None and (rung is None or ahead[1] <= rung[1]):
+                self._ahead = None
+                return _message(*ahead)
+            if rung is not None:
+                self._bell_ahead = None
+                return _message(*rung)
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0.0:
+                return None
+            _wait(bell, remaining)
 
     def shutdown(self) -> None:
         super().shutdown()
         self._rx.close()
+        self._tx.close()
+        if self._bell is not None:
+            self._bell.close()
+
+
+def _sender(family: socket.AddressFamily, hop_limit: int) -> socket.socket:
+    """A socket that sends to the group as python-can's does (hop limit, multicast loop on),
+    bound to a port of its own: the source port by which the bus knows its own frames."""
+    sock = socket.socket(family, socket.SOCK_DGRAM)
+    try:
+        hops = struct.pack("@I", hop_limit)
+        if family == socket.AF_INET:
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, hops)
+            sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            sock.bind(("0.0.0.0", 0))
+        else:
+            sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_HOPS, hops)
+            sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_LOOP, 1)
+            sock.bind(("::", 0))
+    except OSError as exc:
+        sock.close()
+        raise can.CanInitializationError(f"cannot open the sending socket: {exc}") from exc
+    return sock
+
+
+def _take(sock: socket.socket, ancillary: int) -> tuple[bytes, float] | None:
+    """The next datagram queued on `sock` and its kernel receive time, or None."""
+    try:
+        data, cmsgs, _, _ = sock.recvmsg(_MAX_DATAGRAM, ancillary, socket.MSG_DONTWAIT)
+    except BlockingIOError:
+        return None
+    except OSError as exc:
+        raise can.CanOperationError(f"failed to receive from the UDP socket: {exc}") from exc
+    for level, kind, payload in cmsgs:
+        if level == socket.SOL_SOCKET and kind == _TIMESTAMPNS:
+            seconds, nanoseconds = _TIMESPEC.unpack(payload)
+            return data, seconds + nanoseconds * 1.0e-9
+    return data, time.time()
+
+
+def _wait(sock: socket.socket, timeout: float | None) -> None:
+    try:
+        select.select([sock], [], [], timeout)
+    except OSError as exc:
+        raise can.CanOperationError(f"failed to wait for the UDP socket: {exc}") from exc
+
+
+def _message(data: bytes, timestamp: float) -> can.Message:
+    """The frame of a datagram, unpacked as python-can does, or `DatagramError`."""
+    try:
+        fields = msgpack.unpackb(data, raw=False)
+        if not isinstance(fields, dict):
+            raise TypeError(f"a {type(fields).__name__}, not a map")
+    except Exception as exc:  # as python-can: any undecodable datagram
+        raise DatagramError("undecodable datagram", f"{len(data)} bytes: {exc}") from exc
+    fields["timestamp"] = timestamp
+    try:
+        return can.Message(check=True, **fields)
+    except Exception as exc:  # unpacks, but to no valid frame (e.g. an id >= 2^29)
+        raise DatagramError("invalid message datagram", str(exc)) from exc

@@ -280,7 +280,7 @@ def test_on_a_bus_without_echo_a_copy_of_a_node_s_own_frame_is_foreign(protocol)
     channel = LocalChannel()
     quiet, echoing, other = channel.bus(), channel.bus(receive_own_messages=True), channel.bus()
     try:
-        assert not bus_echoes(quiet) and bus_echoes(echoing) and HostUdpBus.echoes_own_frames
+        assert not bus_echoes(quiet) and bus_echoes(echoing) and not HostUdpBus.echoes_own_frames
         assert bus_echoes(object())  # unknown: echoes tracked
         status = EcuEngineStatus(False, True, True, 50.0, 150.0, 60.0)
         node = _ecu_on(quiet, protocol)
