@@ -132,9 +132,6 @@ def _node_bus(
     `wake`: the frames that alone wake its receive (None: every frame)."""
     plan = FaultPlan((*scenario.faults, *faults), scenario.run.seed if seed is None else seed)
     ignored = ignored_ids(plan.protocol, role.upper())
-    if wake is not None and plan and role != "plant":
-        wake = wake | {plan.protocol.spec(TICK).frame_id}  # a fault may leave a tick alone
-        wake = wake | {last_frame_id(plan.protocol, TICK, authenticated=True)}
 
     def opened() -> Any:
         return listening(open_bus(spec), ignored, wake)
@@ -167,10 +164,10 @@ def wake_ids(
     protocol: Protocol, adapter: Any, authenticated: bool, log_ack: bool
 ) -> frozenset[int]:
     """The frames a lockstep node waits for, each the last of its message: a follower's
-    tick, unless it waits for frames after it (the TCU: the ECU's), which come after the
-    tick; the plant's replies and, with `log_ack`, the recorder's acknowledgement."""
+    tick and the frames it waits for after it (the TCU: the ECU's; it reads the plant's while
+    the ECU steps), the plant's replies and, with `log_ack`, the recorder's acknowledgement."""
     names = [*adapter.wait_after_tick, *adapter.replies]
-    if not adapter.replies and not adapter.wait_after_tick:
+    if not adapter.replies:
         names.append(TICK)
     if log_ack:
         names.append(HilLogAck.NAME)

@@ -38,6 +38,11 @@ _TIMESPEC = struct.Struct("@ll")
 _MAX_DATAGRAM = 4096  # python-can's receive buffer size
 UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
 """Receive buffer asked for (the kernel caps it at ``net.core.rmem_max``)."""
+RING_WAIT_S = 0.005
+"""After a doorbell whose frame is not on the data socket yet, the longest wait for it (it is
+queued within microseconds; only a full receive buffer loses it)."""
+EARLY_LIMIT = 256
+"""At most this many frames of wake ids read before their doorbells are remembered."""
 
 
 class DatagramError(can.CanOperationError):
@@ -71,8 +76,10 @@ class HostUdpBus(UdpMulticastBus):
         self.wake_ids: frozenset[int] = frozenset()
         """Ids whose frames alone wake a blocked `recv` (`wake_on`; empty: every frame)."""
         self._bell: socket.socket | None = None
-        self._ahead: tuple[bytes, float] | None = None
-        self._bell_ahead: tuple[bytes, float] | None = None
+        self._rung: set[float] = set()
+        """Doorbells drained whose frames have not been read (`_drain_bell`)."""
+        self._early: set[float] = set()
+        """Frames of wake ids read before their doorbells were drained."""
         self._install()
 
     @property
@@ -91,7 +98,7 @@ class HostUdpBus(UdpMulticastBus):
 
     def _install(self) -> None:
         try:
-            attach(self._rx, filter_program(self.send_port, self.ignored_ids | self.wake_ids))
+            attach(self._rx, filter_program(self.send_port, self.ignored_ids))
         except OSError as exc:
             raise can.CanInitializationError(f"cannot attach the socket filter: {exc}") from exc
 
@@ -130,84 +137,89 @@ class HostUdpBus(UdpMulticastBus):
     def wake_on(self, frame_ids: Iterable[int] | None) -> None:
         """Let only frames of these ids wake a blocked `recv` (None: every frame, the default).
 
-        A lockstep node waits for one frame of each step (the tick's last frame, the replies'
-        last frames): the frames before it wait in the kernel and are read when it comes, in
-        the order they were sent (by kernel receive time). They come on a second socket (a
-        doorbell: python-can's socket, with a filter that keeps only these frames), and the
-        data socket's filter drops them, so that each frame arrives exactly once. A `recv`
-        whose wait ends without one returns what else came meanwhile, or None.
+        A lockstep node waits for a few frames of each step (the tick's last frame, the
+        replies' last frames): the frames before them wait in the kernel and are read, in
+        order, when one comes. A second socket on the group (python-can's, its filter keeping
+        only these frames) is the doorbell: a wait blocks on it. Every frame still comes on
+        the data socket; a doorbell whose frame the node has not read yet (the kernel queues
+        the two copies one after the other) makes it wait on the data socket instead, at
+        most `RING_WAIT_S`. A `recv` whose wait ends without one returns what else came
+        meanwhile, or None.
         """
         if self._bell is not None:
             self._bell.close()
-            self._bell, self._ahead, self._bell_ahead = None, None, None
+            self._bell = None
+        self._rung.clear()
+        self._early.clear()
         ids = frozenset(frame_ids) if frame_ids is not None else frozenset()
         if ids & self.ignored_ids:
             raise ValueError(f"ids both ignored and waking: {sorted(ids & self.ignored_ids)}")
         self.wake_ids = ids
-        if frame_ids is not None:
-            multicast = self._multicast
-            bell = GeneralPurposeUdpMulticastBus(
-                multicast.group, multicast.port, multicast.hop_limit
-            )._socket
-            try:
-                bell.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
-                attach(bell, filter_program(self.send_port, ids, keep=True))
-            except OSError as exc:
-                bell.close()
-                raise can.CanInitializationError(f"cannot attach the socket filter: {exc}") from exc
-            while _take(bell, self._ancillary) is not None:
-                pass  # what came before its filter (the data socket has it too)
-            self._bell = bell
-        self._install()
+        if frame_ids is None:
+            return
+        multicast = self._multicast
+        bell = GeneralPurposeUdpMulticastBus(multicast.group, multicast.port, multicast.hop_limit)
+        try:
+            bell._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+            attach(bell._socket, filter_program(self.send_port, ids, keep=True))
+        except OSError as exc:
+            bell._socket.close()
+            raise can.CanInitializationError(f"cannot attach the socket filter: {exc}") from exc
+        self._bell = bell._socket
+        self._drain_bell()
+        self._rung.clear()  # what came before the filter, or before the doorbell: read as ever
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._filters is not None:
             return super().recv(timeout)
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            msg = self._read(deadline) if self._bell is None else self._read_two(deadline)
+            msg = self._read(deadline)
             if msg is None:
                 return None
             if self._fd or not msg.is_fd:  # as python-can: FD frames skipped without FD
                 return msg
 
     def _read(self, deadline: float | None) -> can.Message | None:
-        sock = self._rx
+        sock, bell = self._rx, self._bell
         while True:
             datagram = _take(sock, self._ancillary)
             if datagram is not None:
-                return _message(*datagram)
+                msg = _message(*datagram)
+                if bell is not None and msg.arbitration_id in self.wake_ids:
+                    self._read_rung(datagram[1])
+                return msg
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0.0:
                 return None
-            _wait(sock, remaining)
+            if bell is None:
+                _wait(sock, remaining)
+                continue
+            self._drain_bell()
+            if not self._rung:
+                _wait(bell, remaining)  # only a doorbell ends the wait
+            elif not _wait(sock, RING_WAIT_S if remaining is None else min(remaining, RING_WAIT_S)):
+                self._rung.clear()  # its copy never came (a full buffer): forget it
 
-    def _read_two(self, deadline: float | None) -> can.Message | None:
-        """The older of the heads of the data socket and the doorbell; waits on the doorbell.
+    def _read_rung(self, timestamp: float) -> None:
+        """A frame of a wake id, read: its doorbell, if drained already, is answered."""
+        if timestamp in self._rung:
+            self._rung.discard(timestamp)
+        elif len(self._early) < EARLY_LIMIT:
+            self._early.add(timestamp)  # its doorbell is still to be drained
+        else:
+            self._early.clear()  # doorbells that never came (a frame in another layout)
 
-        A head is returned only once the other socket was read after it came: a frame sent
-        before it (by the same sender) is then in its queue, as the kernel delivers a
-        datagram to every socket before the next one."""
-        rx, bell, ancillary = self._rx, self._bell, self._ancillary
-        assert bell is not None
-        while True:
-            if self._ahead is None:
-                self._ahead = _take(rx, ancillary)
-            if self._bell_ahead is None:
-                self._bell_ahead = _take(bell, ancillary)
-                if self._bell_ahead is not None and self._ahead is None:
-                    self._ahead = _take(rx, ancillary)  # read after the doorbell's frame
-            ahead, rung = self._ahead, self._bell_ahead
-            if ahead is not None and (rung is None or ahead[1] <= rung[1]):
-                self._ahead = None
-                return _message(*ahead)
-            if rung is not None:
-                self._bell_ahead = None
-                return _message(*rung)
-            remaining = None if deadline is None else deadline - time.monotonic()
-            if remaining is not None and remaining <= 0.0:
-                return None
-            _wait(bell, remaining)
+    def _drain_bell(self) -> None:
+        """Take the queued doorbells: those of frames read already cancel out; the others'
+        frames are on their way to the data socket (`_rung`). Both copies of a datagram
+        carry its one kernel receive time."""
+        bell, early, rung = self._bell, self._early, self._rung
+        while (datagram := _take(bell, self._ancillary, 1)) is not None:  # type: ignore[arg-type]
+            if datagram[1] in early:
+                early.discard(datagram[1])
+            else:
+                rung.add(datagram[1])
 
     def shutdown(self) -> None:
         super().shutdown()
@@ -237,10 +249,13 @@ def _sender(family: socket.AddressFamily, hop_limit: int) -> socket.socket:
     return sock
 
 
-def _take(sock: socket.socket, ancillary: int) -> tuple[bytes, float] | None:
-    """The next datagram queued on `sock` and its kernel receive time, or None."""
+def _take(
+    sock: socket.socket, ancillary: int, size: int = _MAX_DATAGRAM
+) -> tuple[bytes, float] | None:
+    """The next datagram queued on `sock` (its first `size` bytes) and its kernel receive
+    time, or None."""
     try:
-        data, cmsgs, _, _ = sock.recvmsg(_MAX_DATAGRAM, ancillary, socket.MSG_DONTWAIT)
+        data, cmsgs, _, _ = sock.recvmsg(size, ancillary, socket.MSG_DONTWAIT)
     except BlockingIOError:
         return None
     except OSError as exc:
@@ -252,9 +267,10 @@ def _take(sock: socket.socket, ancillary: int) -> tuple[bytes, float] | None:
     return data, time.time()
 
 
-def _wait(sock: socket.socket, timeout: float | None) -> None:
+def _wait(sock: socket.socket, timeout: float | None) -> bool:
+    """Wait until `sock` is readable (True) or `timeout` passed (False)."""
     try:
-        select.select([sock], [], [], timeout)
+        return bool(select.select([sock], [], [], timeout)[0])
     except OSError as exc:
         raise can.CanOperationError(f"failed to wait for the UDP socket: {exc}") from exc
 
