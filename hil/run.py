@@ -42,6 +42,7 @@ from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
 from hil.supervise import RunError, report_failure, stop_all, supervise, wait_ready
+from hil.wakeup import listening, recorder_wake_ids
 
 ROLES_START_ORDER = ("ecu", "tcu", "plant")  # followers first, the master last
 RECORDER_DRAIN_S = 10.0
@@ -358,7 +359,7 @@ def _recorder(
     authenticated: bool,
 ) -> RunRecorder:
     """The run's recorder, its statistics and the faults' record written at the end."""
-    bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out, injected)))
+    bus = stack.enter_context(_closing_bus(_recorder_bus(spec, out, injected, authenticated)))
     recorder = stack.enter_context(
         RunRecorder(
             bus,
@@ -455,23 +456,24 @@ def _start_child(
     return child
 
 
-def _recorder_bus(spec: BusSpec, out: TextIO | None, injected: ProcessFaults) -> GuardedBus:
+def _recorder_bus(
+    spec: BusSpec, out: TextIO | None, injected: ProcessFaults, authenticated: bool
+) -> GuardedBus:
     """The recorder's bus: survives any traffic (`hil.rxguard`), logs error frames too."""
 
     def say(text: str) -> None:
         if out is not None:
             print(f"\nrecorder: {text}", file=out, flush=True)
 
+    wake = recorder_wake_ids(injected.plan.protocol, authenticated)
+
+    def opened() -> can.BusABC:  # every frame; read when one that can complete a step comes
+        return listening(open_bus(spec), frozenset(), wake)
+
     if injected.plan.of(ATTACK):  # frames from outside: on the wire, so in the log
-        return injected.recorder_bus(
-            open_bus(spec), name=spec.describe(), reopen=lambda: open_bus(spec), say=say
-        )
+        return injected.recorder_bus(opened(), name=spec.describe(), reopen=opened, say=say)
     return GuardedBus(
-        open_bus(spec),
-        name=spec.describe(),
-        reopen=lambda: open_bus(spec),
-        say=say,
-        pass_error_frames=True,
+        opened(), name=spec.describe(), reopen=opened, say=say, pass_error_frames=True
     )
 
 

@@ -20,12 +20,12 @@ from hil.bus import BusSpec, open_bus
 from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
 from hil.faults.spec import FaultSpec
-from hil.messages import HilLogAck
-from hil.node import TICK, Node
+from hil.node import Node
 from hil.protocol import Protocol
 from hil.protocol.secoc import AuthConfig
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario
+from hil.wakeup import ignored_ids, listening, wake_ids
 
 START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
@@ -142,48 +142,6 @@ def _node_bus(
         role, plan, opened(), clock=clock, name=spec.describe(), reopen=opened, instance=instance
     )
     return injected.port, injected
-
-
-def ignored_ids(protocol: Protocol, node: str) -> frozenset[int]:
-    """The ids of the DBC messages `node` neither receives nor sends: its receiver would only
-    count them as ignored (`hil.protocol.Receiver`)."""
-    mine = {*protocol.received_by(node), *protocol.sent_by(node)}
-    return frozenset(s.frame_id for name, s in protocol.specs.items() if name not in mine)
-
-
-def last_frame_id(protocol: Protocol, name: str, *, authenticated: bool) -> int:
-    """The id of the last frame of message `name` on the wire: its crypto PDU (SecOC, one
-    sent after it), else its own."""
-    pdu = protocol.secured.get(name)
-    if authenticated and pdu is not None and pdu.crypto_id is not None:
-        return pdu.crypto_id
-    return protocol.spec(name).frame_id
-
-
-def wake_ids(
-    protocol: Protocol, adapter: Any, authenticated: bool, log_ack: bool
-) -> frozenset[int]:
-    """The frames a lockstep node waits for, each the last of its message: a follower's
-    tick and the frames it waits for after it (the TCU: the ECU's; it reads the plant's while
-    the ECU steps), the plant's replies and, with `log_ack`, the recorder's acknowledgement."""
-    names = [*adapter.wait_after_tick, *adapter.replies]
-    if not adapter.replies:
-        names.append(TICK)
-    if log_ack:
-        names.append(HilLogAck.NAME)
-    return frozenset(last_frame_id(protocol, n, authenticated=authenticated) for n in names)
-
-
-def listening(bus: Any, ignored: frozenset[int], wake: frozenset[int] | None = None) -> Any:
-    """`bus`, told to drop the frames of `ignored` ids before they wake the node and, if
-    `wake`, to wake only for those (on a bus that can: `hil.udpbus.HostUdpBus`, kernel
-    socket filters)."""
-    ignore = getattr(bus, "ignore_ids", None)
-    if ignore is not None:
-        ignore(ignored)
-        if wake is not None:
-            bus.wake_on(wake)
-    return bus
 
 
 def _node(
