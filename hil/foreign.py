@@ -11,12 +11,14 @@ send is foreign (`Intruders.judge`):
   reached a receiver's inputs undetected (there is no authentication yet), so the node raises
   `IntrusionError`: never a run built on mixed data.
 
-With udp_multicast a node receives its own frames back (the multicast loop): `OwnFrames` takes
-each of them once, as the echo of one of the last `ECHO_WINDOW_FRAMES` frames it sent; a second
-copy is foreign. The window counts frames, not seconds: a node starved of the CPU on a loaded
-host reads its echoes late, and they are still its own. A bus that does not echo
-(`bus_echoes`: hil.localbus and SocketCAN without ``receive_own_messages``) needs no
-tracking: every frame of an own id it delivers is foreign.
+On a bus that gives a node its own frames back (hil.localbus with ``receive_own_messages``,
+SocketCAN with it) `OwnFrames` takes each of them once, as the echo of one of the last
+`ECHO_WINDOW_FRAMES` frames it sent; a second copy is foreign. The window counts frames, not
+seconds: a node starved of the CPU on a loaded host reads its echoes late, and they are still
+its own. A bus that does not echo (`bus_echoes`: hil.localbus and SocketCAN without
+``receive_own_messages``, and udp_multicast's `hil.udpbus.HostUdpBus`, whose kernel filter
+drops the multicast loop's echo by source port) needs no tracking: every frame of an own id it
+delivers is foreign.
 """
 
 from __future__ import annotations

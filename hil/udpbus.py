@@ -1,12 +1,17 @@
 """python-can's ``udp_multicast`` bus with a leaner receive path: the transport of `hil run`.
 
-Same socket, same wire format (python-can's msgpack datagrams, packed by python-can and
+Same group and port, same wire format (python-can's msgpack datagrams, packed by python-can and
 unpacked as python-can does), so any python-can tool on the same group and port interoperates.
-What differs is the receive: python-can's generic path (`can.BusABC.recv` -> a ``select`` ->
-``recvmsg`` -> unpack) costs about 6.4 us per frame; here a frame already queued is read at
-once without ``select``, and the generic wrapper is skipped when no filters are set, 3.6 us.
-Every node process receives every frame (about 11 per 10 ms step), so this is a tenth of the
-CPU of a lockstep run. With receive filters set, python-can's own path is used unchanged.
+What differs:
+
+- the receive: python-can's generic path (`can.BusABC.recv` -> a ``select`` -> ``recvmsg`` ->
+  unpack) costs about 6.4 us per frame; here a frame already queued is read at once without
+  ``select``, and the generic wrapper is skipped when no filters are set, 3.6 us;
+- kernel filters (`hil.udpfilter`): the bus sends from a socket of its own and never receives
+  its own frames back (`echoes_own_frames` is False); `ignore_ids` drops the valid classic data
+  frames of ids a node does not listen to before they wake it; `wake_on` (lockstep) lets only
+  the frames a node waits for end a blocked `recv`. Every process receives every frame of the
+  bus (about 17 per 10 ms step): without them, each woke it.
 
 The receive buffer is enlarged (`UDP_RECEIVE_BUFFER_BYTES`, within the host's
 ``net.core.rmem_max``): the default holds about 250 frames, which a recorder or node kept off
@@ -14,6 +19,7 @@ the CPU for some 40 ms (a loaded host) would overflow, silently dropping frames.
 
 A datagram that is no frame raises `DatagramError`, whose `kind` tells a datagram that is not
 msgpack from one that unpacks to no valid frame (`hil.rxguard` counts both and goes on).
+With `wake_on`, ``fileno()`` (python-can's socket) is not the one to wait on.
 """
 
 from __future__ import annotations

@@ -156,3 +156,33 @@ def test_the_filter_takes_standard_ids_only() -> None:
     with pytest.raises(ValueError, match="at most"):
         filter_program(None, range(MAX_IDS + 1))
     assert len(filter_program(1234, {0x100})) % 8 == 0
+
+
+def test_each_process_wakes_for_the_last_frame_of_what_it_waits_for(protocol) -> None:
+    from hil.adapters import build_adapter
+    from hil.scenario import load_scenario
+    from hil.wakeup import ignored_ids, recorder_wake_ids, wake_ids
+
+    scenario = load_scenario("launch_flat")
+    ids = {name: protocol.spec(name).frame_id for name in protocol.specs}
+    expected = {
+        "ecu": ({"HIL_TickAuth"}, {"HIL_Tick"}),
+        "tcu": ({"HIL_TickAuth", "ECU_EngineStatusAuth"}, {"HIL_Tick", "ECU_EngineStatus"}),
+        "plant": (
+            {"ECU_EngineStatusAuth", "TCU_ClutchCmd", "HIL_LogAck"},
+            {"ECU_EngineStatus", "TCU_ClutchCmd", "HIL_LogAck"},
+        ),
+    }
+    for role, (secured, plain) in expected.items():
+        adapter = build_adapter(role, scenario)
+        for authenticated, names in ((True, secured), (False, plain)):
+            got = wake_ids(protocol, adapter, authenticated, log_ack=role == "plant")
+            assert got == {ids[n] for n in names}, (role, authenticated)
+        ignored = ignored_ids(protocol, role.upper())
+        listened = {*protocol.received_by(role.upper()), *protocol.sent_by(role.upper())}
+        assert ignored == {ids[n] for n in ids if n not in listened}
+        assert not ignored & wake_ids(protocol, adapter, True, log_ack=role == "plant")
+    assert ids["HIL_Truth"] in ignored_ids(protocol, "ECU")
+    recorder = recorder_wake_ids(protocol, True)
+    assert {ids["TCU_Diag"], ids["ECU_EngineStatus"], ids["HIL_TickAuth"]} <= recorder
+    assert ids["PLANT_Driveline"] not in recorder and ids["HIL_Tick"] not in recorder
