@@ -83,6 +83,29 @@ def test_encode_is_bit_identical_to_cantools(protocol: Protocol, name: str) -> N
 
 
 @pytest.mark.parametrize("name", sorted(Protocol().specs))
+def test_saturated_encode_is_cantools_of_the_clipped_values(protocol: Protocol, name: str) -> None:
+    """The saturating encoder (sensors, logs) over the same random values: the frame cantools
+    encodes of the values clipped to their ranges, typed or not (the generated fast path for
+    values in the range, the generic one for the others)."""
+    rng = random.Random(f"{SEED}-saturate-{name}")
+    spec = protocol.spec(name)
+    codec = protocol.codec(name)
+    message = protocol.database.get_message_by_name(name)
+    signals = _signals(protocol, name)
+    clipped_some = 0
+    for k in range(600):
+        values = {s.name: _random_value(rng, s) for s in signals}
+        clipped = protocol.saturate(name, values)
+        clipped_some += clipped != values
+        expected = _cantools_frame(message, clipped, spec.e2e_data_id, k % 15)
+        got = bytes(codec.encode(codec.values_of(values), k % 15, saturate=True))
+        assert got == expected, f"{name} {values}: {got.hex()} != {expected.hex()}"
+        typed = protocol.from_signals(name, values)
+        assert protocol.encode_message(typed, k % 15, saturate=True) == expected
+    assert clipped_some > 30, clipped_some
+
+
+@pytest.mark.parametrize("name", sorted(Protocol().specs))
 def test_decode_is_bit_identical_to_cantools(protocol: Protocol, name: str) -> None:
     rng = random.Random(f"{SEED}-decode-{name}")
     spec = protocol.spec(name)

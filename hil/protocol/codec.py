@@ -102,6 +102,19 @@ class SignalLayout:
         return raw * self.scale + self.offset if self.linear else raw
 
     @property
+    def value_type(self) -> type:
+        """The type of the field: ``bool``, its ``IntEnum``, ``int`` or (scaled) ``float``."""
+        if self.table is None:
+            return float if self.linear else int
+        return type(next(v for v in self.table if v is not None))
+
+    def always_within(self, lo: float, hi: float) -> bool:
+        """Whether every value of `value_type` lies in [lo, hi] (a bool, an enumeration)."""
+        if self.table is None:
+            return False
+        return all(lo <= v <= hi for v in self.table if v is not None)
+
+    @property
     def encode_limits(self) -> tuple[float, float]:
         """cantools' strict limits: the range widened by 1e-6 of the scale."""
         tol = abs(self.scale) * 1e-6
@@ -118,7 +131,13 @@ def _encode_source(
     spec: MessageSpec, layouts: Sequence[SignalLayout], saturate: bool, typed: bool = False
 ) -> str:
     """``encode[_saturated](values, counter)``, or with `typed` ``encode_message[_saturated](m,
-    counter)``, which reads the values from the typed message's fields (no tuple of them)."""
+    counter)``, which reads the values from the typed message's fields (no tuple of them).
+
+    Each signal has a fast path, a value of the field's own type (``float``, ``int``, ``bool``,
+    its ``IntEnum``: `SignalLayout.value_type`) within its range, whose raw bits are computed
+    inline; any other value (another type, out of the range, NaN, a value-table entry outside
+    the range) takes `MessageCodec._raw`, the checks of cantools (and the clipping of
+    `saturate`) written out once. Both give the same bits for a value the fast path takes."""
     names = [f"v{i}" for i in range(len(layouts))]
     name = ("encode_message" if typed else "encode") + ("_saturated" if saturate else "")
     lines = [f"def {name}({'m' if typed else 'values'}, counter):"]
@@ -129,19 +148,22 @@ def _encode_source(
     lines.append("    x = 0")
     for i, s in enumerate(layouts):
         v = names[i]
-        lt, ht = s.encode_limits
-        # x - 0 is x for every float and int: the subtraction goes when the offset is 0
-        shifted = f"({v} - {s.offset!r})" if s.offset != 0 else v
-        raw = f"round({shifted} / {s.scale!r})" if s.linear else f"round({v})"
-        lines.append(
-            f"    if {v}.__class__ is not float and not _is_number({v}): _not_number({i}, {v})"
-        )
-        if saturate:
-            lo, hi = repr(s.minimum), repr(s.maximum)
-            lines.append(f"    {v} = {lo} if {v} < {lo} else {hi} if {v} > {hi} else {v}")
+        # saturate: a value within the range needs no clipping; strict: cantools' tolerance
+        lo, hi = (s.minimum, s.maximum) if saturate else s.encode_limits
+        fast = [f"{v}.__class__ is _c{i}"]
+        if not s.always_within(lo, hi):
+            fast.append(f"{lo!r} <= {v} <= {hi!r}")
+        if s.linear:
+            # x - 0 is x for every float: the subtraction goes when the offset is 0
+            shifted = f"({v} - {s.offset!r})" if s.offset != 0 else v
+            raw = f"(round({shifted} / {s.scale!r}) & {s.mask})"
+        else:  # an int, bool or enumeration member is its raw value
+            raw = f"({v} & {s.mask})" if s.signed else v
         lines += [
-            f"    if not ({lt!r} <= {v} <= {ht!r}): _outside({i}, {v})",
-            f"    x |= ({raw} & {s.mask}) << {s.shift}",
+            f"    if {' and '.join(fast)}:",
+            f"        x |= {raw} << {s.shift}",
+            "    else:",
+            f"        x |= _raw({i}, {v}, {saturate}) << {s.shift}",
         ]
     if spec.e2e_data_id is None:
         lines.append(f"    return bytearray(x.to_bytes({spec.length}, 'little'))")
@@ -149,7 +171,7 @@ def _encode_source(
         lines += [
             f"    if counter.__class__ is not int or not 0 <= counter < {e2e.COUNTER_MODULO}: _bad_counter(counter)",
             f"    data = bytearray((x | counter << {e2e.COUNTER_SHIFT}).to_bytes({spec.length}, 'little'))",
-            f"    _protect(data, {spec.e2e_data_id})",
+            f"    _p01_protect(data, {spec.e2e_data_id}, increment_counter=False)",
             "    return data",
         ]
     return "\n".join(lines) + "\n"
@@ -166,7 +188,7 @@ def _decode_source(spec: MessageSpec, layouts: Sequence[SignalLayout]) -> str:
     else:
         lines += [
             "    if data.__class__ is not bytearray: data = bytearray(data)",
-            f"    if not _crc_ok(data, {spec.e2e_data_id}): _bad_crc(data)",
+            f"    if not _p01_check(data, {spec.e2e_data_id}): _bad_crc(data)",
             "    counter = data[1] & 15",
         ]
     lines.append("    x = int.from_bytes(data, 'little')")
@@ -218,15 +240,17 @@ class MessageCodec:
             "_not_number": self._not_number,
             "_outside": self._outside,
             "_bad_counter": self._bad_counter,
-            "_protect": e2e.protect,
+            "_raw": self._raw,
+            "_p01_protect": e2e.e2e_p01_protect,  # the C functions of `e2e.protect`, `e2e.crc_ok`
             "_bad_length": self._bad_length,
-            "_crc_ok": e2e.crc_ok,
+            "_p01_check": e2e.e2e_p01_check,
             "_bad_crc": self._bad_crc,
             "_range_error": self._range_error,
             "_new": object.__new__,
             "_cls": message_type,
         }
         for i, s in enumerate(self.layouts):
+            namespace[f"_c{i}"] = s.value_type
             namespace[f"_t{i}"] = s.table
             namespace[f"_set{i}"] = message_type.__dict__[s.field].__set__  # the slot itself
         exec(compile(self.source, f"<codec {spec.name}>", "exec"), namespace)  # noqa: S102
@@ -276,6 +300,21 @@ class MessageCodec:
         return [signals[s] for s in self.signal_names]
 
     # -- the slow paths of the generated code ---------------------------------------------------
+    def _raw(self, i: int, value: Any, saturate: bool) -> int:
+        """The raw bits of signal `i` for a value off the generated fast path: a number (else
+        `EncodeError`), clipped to the range with `saturate`, within the range with cantools'
+        tolerance unless its raw value is in the value table (`_outside`), then rounded."""
+        s = self.layouts[i]
+        if value.__class__ is not float and not _is_number(value):
+            self._not_number(i, value)
+        if saturate:
+            lo, hi = s.minimum, s.maximum
+            value = lo if value < lo else hi if value > hi else value
+        lt, ht = s.encode_limits
+        if not (lt <= value <= ht):
+            self._outside(i, value)
+        return s.raw(value) & s.mask
+
     def _not_number(self, i: int, value: Any) -> None:
         raise EncodeError(f"{self.layouts[i].label}: value {value!r} is not a finite number")
 
