@@ -217,6 +217,8 @@ class Node:
             return None
         decoded = self.receiver.accept(msg)
         if decoded is None:
+            if self.receiver.last_error is None:  # held for its crypto PDU, or not watched
+                return None
             if msg.arbitration_id not in self._tick_ids or not self._tick_sequence_lost():
                 self._rejected(msg)
                 return None

@@ -21,6 +21,11 @@ from hil.protocol.secoc_layout import SecuredPdu
 FRAME_MEMO_LIMIT = 256
 """Entries of a shared decode memo (`Protocol.frame_memo`) before it starts again: many
 steps of frames, which every receiver takes within its step."""
+# how `Receiver.check` takes a watched message (its route)
+_E2E_ONLY = "E2E only"
+_IN_FRAME = "SecOC in its own frame"
+_COLLECTION = "authentic frame of a secured I-PDU collection: held for its crypto PDU"
+_CRYPTO_PDU = "cryptographic PDU of a collection"
 PENDING_LIMIT = 64
 """Authentic frames of one collection message kept waiting for their crypto PDU: forged frames
 between a real one and its crypto PDU must not push the real one out. On CAN an attacker with
@@ -182,12 +187,20 @@ class Receiver:
         self.held: Pending | None = None
         self.linked: Pending | None = None
         self.dropped: list[Pending] = []
-        # frame id -> codec of the watched messages (`check`'s lookup)
-        self._watched_codecs = {
-            spec.frame_id: protocol.codec(name)
-            for name in self.watched
-            for spec in (protocol.spec(name),)
-        }
+        # frame id -> (codec, SecOC PDU or None, how it is checked) of the watched messages:
+        # `check`'s one lookup
+        self._routes: dict[int, tuple[Any, SecuredPdu | None, str]] = {}
+        for name in self.watched:
+            codec = protocol.codec(name)
+            spec = codec.spec
+            pdu = self._secured.get(name)
+            if spec.authentic_id is not None and self.verifier is not None:
+                route = (codec, self._crypto[spec.frame_id], _CRYPTO_PDU)
+            elif pdu is None:
+                route = (codec, None, _E2E_ONLY)
+            else:
+                route = (codec, pdu, _IN_FRAME if pdu.in_frame else _COLLECTION)
+            self._routes[spec.frame_id] = route
 
     def resync(self, name: str, *, confirm: bool = False) -> None:
         """Forget the counter history of `name` (after a receive timeout: the sender may have
@@ -232,17 +245,18 @@ class Receiver:
             raise FrameError(
                 RejectReason.NOT_CLASSIC, msg.arbitration_id, "not a classic data frame"
             )
-        codec = self._watched_codecs.get(msg.arbitration_id)
-        if codec is None:
+        route = self._routes.get(msg.arbitration_id)
+        if route is None:
             if self.protocol.codec_by_id(msg.arbitration_id) is None:
                 raise FrameError(RejectReason.UNKNOWN_ID, msg.arbitration_id, "not in the DBC")
             self.stats.ignored += 1
             return None
+        codec, pdu, kind = route
         spec = codec.spec
-        if spec.authentic_id is not None and self.verifier is not None:  # a crypto PDU
+        if kind is _CRYPTO_PDU:
             if len(msg.data) != spec.length:
                 codec.decode(msg.data)  # raises: wrong length
-            return self._accept_crypto(self._crypto[spec.frame_id], msg)
+            return self._accept_crypto(pdu, msg)  # type: ignore[arg-type]
         memo = self._memo
         if memo is None:
             message, counter = codec.decode(msg.data)
@@ -253,15 +267,14 @@ class Receiver:
                     memo.clear()
                 hit = memo[id(msg)] = (msg, codec.decode(msg.data))
             message, counter = hit[1]
-        pdu = self._secured.get(spec.name)
         fresh = None
-        if pdu is not None:
-            if not pdu.in_frame:  # wait for the crypto PDU: no state changes before it
-                if self.verifier.session.epoch is None and pdu.epoch_shift is None:  # type: ignore[union-attr]
-                    raise FrameError(RejectReason.NO_EPOCH, spec.frame_id, spec.name)
-                self._hold(pdu, msg, message, counter)
-                return None
-            fresh = self.verifier.verify_in_frame(pdu, msg.data)  # type: ignore[union-attr]
+        if kind is _COLLECTION:  # wait for the crypto PDU: no state changes before it
+            if self.verifier.session.epoch is None and pdu.epoch_shift is None:  # type: ignore[union-attr]
+                raise FrameError(RejectReason.NO_EPOCH, spec.frame_id, spec.name)
+            self._hold(pdu, msg, message, counter)  # type: ignore[arg-type]
+            return None
+        if kind is _IN_FRAME:
+            fresh = self.verifier.verify_in_frame(pdu, msg.data)  # type: ignore[union-attr, arg-type]
         if counter is not None:
             sync = self._sync.get(spec.name)
             delta = (
@@ -279,7 +292,10 @@ class Receiver:
         return Decoded(spec.name, spec.frame_id, message, counter, msg.timestamp or 0.0)
 
     def _hold(self, pdu: SecuredPdu, msg: can.Message, message: Any, counter: int | None) -> None:
-        waiting = self.verifier.pending.setdefault(pdu.name, [])  # type: ignore[union-attr]
+        pending = self.verifier.pending  # type: ignore[union-attr]
+        waiting = pending.get(pdu.name)
+        if waiting is None:  # (not setdefault: that builds a list per frame)
+            waiting = pending[pdu.name] = []
         self.held = Pending(bytes(msg.data), message, counter, msg.timestamp or 0.0)
         waiting.append(self.held)
         if len(waiting) > PENDING_LIMIT:  # the oldest never got a valid crypto PDU
