@@ -83,17 +83,22 @@ class RunResult:
 
 
 class _SimClock:
-    """Simulated send times: step k's j-th frame at k * STEP_S + j * 10 us (order kept)."""
+    """Simulated send times: step k's j-th frame at k * STEP_S + j * 10 us (order kept); set
+    `step` when a step begins."""
 
     def __init__(self) -> None:
         self.step = 0
-        self._stamped_step = 0
-        self._j = 0
+
+    @property
+    def step(self) -> int:
+        return self._step
+
+    @step.setter
+    def step(self, k: int) -> None:
+        self._step, self._base, self._j = k, k * STEP_S, 0
 
     def __call__(self) -> float:
-        if self.step != self._stamped_step:
-            self._stamped_step, self._j = self.step, 0
-        t = self.step * STEP_S + self._j * 1e-5
+        t = self._base + self._j * 1e-5
         self._j += 1
         return t
 

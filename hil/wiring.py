@@ -187,11 +187,11 @@ def tcu_frames(out: TcuOutputs, step_time_us: float, deadline_misses: int) -> Tc
             request_mode=out.torque_request_mode, torque_request_nm=out.torque_request_nm
         ),
         TcuClutchCmd(state=out.state, throwout_pos_cmd_mm=out.throwout_cmd_mm),
-        TcuControlStatus(
+        TcuControlStatus(  # the firmware's numpy scalars as floats (the codec's fast path)
             clutch_torque_setpoint_nm=out.clutch_torque_setpoint_nm,
-            clutch_torque_estimate_nm=out.clutch_torque_estimate_nm,
+            clutch_torque_estimate_nm=float(out.clutch_torque_estimate_nm),
             clutch_speed_ref_rad_s=out.clutch_speed_ref_rad_s,
-            engine_speed_ref_rad_s=out.engine_speed_ref_rad_s,
+            engine_speed_ref_rad_s=float(out.engine_speed_ref_rad_s),
         ),
         TcuDiag(
             step_time_us=round(step_time_us),

@@ -7,7 +7,7 @@ counts rejections by reason and never raises on a bad frame.
 
 Modules: `dbc` (loading, `MessageSpec`), `binding` (typed classes checked against the DBC),
 `codec` (the precompiled codec of one message), `e2e` (profile 1), `protocol` (`Protocol`,
-`Decoded`), `receiver` (`Sender`, `Receiver`), `errors`.
+`Decoded`), `sender` (`Sender`), `receiver` (`Receiver`), `errors`.
 
 E2E profile 1: CRC-8 SAE J1850 in byte 0 over the 16-bit data id (mode BOTH) and bytes
 1..DLC-1; the alive counter 0..14 in the low nibble of byte 1. A message is protected when the
@@ -26,7 +26,8 @@ from hil.protocol.errors import (
     RejectReason,
 )
 from hil.protocol.protocol import Decoded, Protocol
-from hil.protocol.receiver import Receiver, ReceiverStats, Sender
+from hil.protocol.receiver import Receiver, ReceiverStats
+from hil.protocol.sender import Sender
 
 __all__ = [
     "E2E_COUNTER_MODULO",

@@ -1,21 +1,20 @@
-"""Stateful ends of the protocol: `Sender` (the alive counters of one transmitting node) and
-`Receiver` (one receiving node's checks and counter state; never raises on a bad frame)."""
+"""The stateful receiving end of the protocol: `Receiver`, one receiving node's checks and
+counter state (never raises on a bad frame). The sending end is `hil.protocol.sender.Sender`."""
 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 
-from hil.messages import CanMessage
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.e2e import COUNTER_MODULO
-from hil.protocol.errors import EncodeError, FrameError, RejectReason
+from hil.protocol.errors import FrameError, RejectReason
 from hil.protocol.protocol import Decoded, Protocol
-from hil.protocol.secoc import Authenticator, Pending, Session, Verifier
+from hil.protocol.secoc import Pending, Session, Verifier
 from hil.protocol.secoc_layout import SecuredPdu
 
 FRAME_MEMO_LIMIT = 256
@@ -32,94 +31,6 @@ between a real one and its crypto PDU must not push the real one out. On CAN an 
 the authentic frame's id wins the arbitration against the crypto PDU (a higher id) and can put
 a burst of forged frames in between: 64 is about 15 ms of a 500 kbit/s bus full of them, more
 than the collection's receive timeout allows before the real frame is missed anyway."""
-
-
-class Sender:
-    """One transmitting node: encodes frames with its own alive counters and, with a SecOC
-    `session`, authenticates them (`hil.protocol.secoc`)."""
-
-    def __init__(self, protocol: Protocol, session: Session | None = None) -> None:
-        self.protocol = protocol
-        self._counters: dict[str, int] = {}
-        self._auth = Authenticator(session) if session is not None else None
-        self._secured = protocol.secured if session is not None else {}
-        self._codecs: dict[type, Any] = {}  # per typed message class, looked up once
-        self.fault_hook: Any = None
-        """Sender-side fault injection (`hil.faults.sender.SenderFaults`), None without faults:
-        ``before_encode(codec, values, counter) -> (values, counter)`` sees the values and the
-        alive counter, ``after_e2e(codec, data) -> data`` the protected bytes (after the MAC: a
-        faulted frame is still authentic, and the receivers' E2E checks decide)."""
-
-    def message(
-        self,
-        message: CanMessage | str,
-        signals: Mapping[str, Any] | None = None,
-        *,
-        saturate: bool = False,
-    ) -> can.Message:
-        """The (authentic) frame of a typed message, or of message `name` with DBC `signals`.
-
-        `saturate` limits every value to its DBC range (sensors and logs; commands must not).
-        """
-        frames = self.frames(message, signals, saturate=saturate)
-        if not frames:
-            raise EncodeError(f"{message!r}: no SecOC epoch yet (no authentic HIL_Tick)")
-        return frames[0]
-
-    def frames(
-        self,
-        message: CanMessage | str,
-        signals: Mapping[str, Any] | None = None,
-        *,
-        saturate: bool = False,
-    ) -> tuple[can.Message, ...]:
-        """The frames of one message: its frame and, for a secured I-PDU collection, its
-        cryptographic PDU after it; none for an authenticated message while the session has no
-        epoch (a follower before the first authentic tick)."""
-        hook = self.fault_hook
-        if isinstance(message, str):
-            codec = self.protocol.codec(message)
-            values = codec.values_of(signals or {})
-        else:
-            codec = self._codecs.get(type(message))
-            if codec is None:
-                codec = self._codecs[type(message)] = self.protocol.codec_of(message)
-            values = None if hook is None else codec.field_values(message)
-        spec = codec.spec
-        counter = next_counter = self._counters.get(spec.name, 0)
-        # 1. signals and alive counter, E2E CRC (free bytes zero)
-        if values is None:  # a typed message: encoded from its fields
-            data = codec.encode_typed[saturate](message, counter)
-        else:
-            if hook is not None:  # sender faults act inside the stack, before the MAC
-                values, counter = hook.before_encode(codec, values, counter)
-            data = codec.encode(values, counter, saturate)
-        if spec.e2e_data_id is not None:
-            self._counters[spec.name] = (next_counter + 1) % COUNTER_MODULO
-        pdu = self._secured.get(spec.name)
-        auth = self._auth
-        if pdu is not None:
-            assert auth is not None
-            if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
-                return ()
-            if pdu.in_frame:
-                # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then
-                # the E2E CRC again, last, over the whole frame
-                auth.secure_in_frame(pdu, data)
-        if hook is not None:  # a spoiled CRC of an authentic frame
-            data = hook.after_e2e(codec, data)
-        frame = can.Message(arbitration_id=spec.frame_id, data=data, is_extended_id=False)
-        if pdu is None or pdu.in_frame:
-            return (frame,)
-        # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
-        assert auth is not None
-        step = None
-        if pdu.epoch_shift is not None:  # the tick: its step is the freshness
-            step = (
-                message.step_index if values is None else values[codec.fields.index("step_index")]
-            )  # type: ignore[union-attr]
-        crypto = auth.crypto_pdu(pdu, data, step)
-        return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
 
 
 @dataclass
