@@ -11,7 +11,7 @@ import pytest
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 from hil.messages import as_signals
-from hil.protocol import EncodeError, FrameError, Protocol, RejectReason
+from hil.protocol import EncodeError, FrameError, Protocol, RejectReason, e2e
 
 SEED = 20240611
 E2E = ("CRC", "AliveCounter")
@@ -174,6 +174,20 @@ def test_crc_check_agrees_with_the_e2e_reference(protocol: Protocol, name: str) 
 def _valid(protocol: Protocol, name: str) -> bytes:
     values = {s.name: s.minimum for s in _signals(protocol, name)}
     return protocol.encode(name, values, 4)
+
+
+def test_protect_is_the_e2e_reference() -> None:
+    """`e2e.protect` (the package's CRC-8 called positionally) writes the CRC byte that
+    ``e2e_p01_protect`` (mode BOTH, counter kept) writes, over random frames and data ids."""
+    rng = random.Random(f"{SEED}-protect")
+    for _ in range(5000):
+        data = bytearray(rng.randbytes(rng.randint(2, 8)))
+        data[1] = (data[1] & 0xF0) | rng.randrange(15)
+        data_id = rng.randrange(1 << 16)
+        expected = bytearray(data)
+        e2e_p01_protect(expected, data_id, increment_counter=False)
+        e2e.protect(data, data_id)
+        assert data == expected, (data_id, data.hex(), expected.hex())
 
 
 def test_counter_15_and_short_frames_are_rejected(protocol: Protocol) -> None:

@@ -137,7 +137,8 @@ def _encode_source(
     its ``IntEnum``: `SignalLayout.value_type`) within its range, whose raw bits are computed
     inline; any other value (another type, out of the range, NaN, a value-table entry outside
     the range) takes `MessageCodec._raw`, the checks of cantools (and the clipping of
-    `saturate`) written out once. Both give the same bits for a value the fast path takes."""
+    `saturate`) written out once. Both give the same bits for a value the fast path takes.
+    The E2E CRC is `e2e.protect`'s, inline."""
     names = [f"v{i}" for i in range(len(layouts))]
     name = ("encode_message" if typed else "encode") + ("_saturated" if saturate else "")
     lines = [f"def {name}({'m' if typed else 'values'}, counter):"]
@@ -171,7 +172,7 @@ def _encode_source(
         lines += [
             f"    if counter.__class__ is not int or not 0 <= counter < {e2e.COUNTER_MODULO}: _bad_counter(counter)",
             f"    data = bytearray((x | counter << {e2e.COUNTER_SHIFT}).to_bytes({spec.length}, 'little'))",
-            f"    _p01_protect(data, {spec.e2e_data_id}, increment_counter=False)",
+            f"    data[0] = _crc8({e2e.data_id_bytes(spec.e2e_data_id)!r} + data[1:], {e2e.CRC_START}, False) ^ {e2e.CRC_XOR}",
             "    return data",
         ]
     return "\n".join(lines) + "\n"
@@ -241,7 +242,7 @@ class MessageCodec:
             "_outside": self._outside,
             "_bad_counter": self._bad_counter,
             "_raw": self._raw,
-            "_p01_protect": e2e.e2e_p01_protect,  # the C functions of `e2e.protect`, `e2e.crc_ok`
+            "_crc8": e2e.calculate_crc8,  # the C functions of `e2e.protect`, `e2e.crc_ok`
             "_bad_length": self._bad_length,
             "_p01_check": e2e.e2e_p01_check,
             "_bad_crc": self._bad_crc,

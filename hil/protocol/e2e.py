@@ -1,14 +1,17 @@
 """AUTOSAR E2E profile 1 as the DBC uses it: CRC-8 SAE J1850 in byte 0 over the 16-bit data id
 (mode BOTH) and bytes 1..DLC-1, the alive counter 0..14 in the low nibble of byte 1.
 
-The CRC is the `autosar-e2e` package's (a C extension: about 0.4 us to protect and 0.2 us to
-check an 8-byte frame on the rig's machine, so no table of our own).
+The CRC is the `autosar-e2e` package's (a C extension, so no table of our own). `protect` calls
+its CRC-8 positionally over the data id and bytes 1..DLC-1, what ``e2e_p01_protect`` (mode
+BOTH, counter not incremented) computes: that function's keyword-only arguments cost more to
+parse than the CRC itself (tests/test_codec.py compares the two).
 """
 
 from __future__ import annotations
 
 from cantools.database.can import Message
-from e2e.p01 import e2e_p01_check, e2e_p01_protect
+from e2e.crc import calculate_crc8
+from e2e.p01 import e2e_p01_check
 
 from hil.protocol.errors import DbcError
 
@@ -35,9 +38,20 @@ def check_layout(message: Message) -> None:
             )
 
 
+CRC_START = 0xFF
+CRC_XOR = 0xFF
+"""Profile 1's CRC: `calculate_crc8` continued from CRC_START (not a first call) over the data
+id (low byte first) and bytes 1..DLC-1, then XORed with CRC_XOR."""
+
+
+def data_id_bytes(data_id: int) -> bytes:
+    """The data id as the CRC covers it first (mode BOTH: low byte, high byte)."""
+    return data_id.to_bytes(2, "little")
+
+
 def protect(data: bytearray, data_id: int) -> None:
     """Write the CRC into byte 0 of `data` (the counter is already in byte 1)."""
-    e2e_p01_protect(data, data_id, increment_counter=False)
+    data[0] = calculate_crc8(data_id_bytes(data_id) + data[1:], CRC_START, False) ^ CRC_XOR
 
 
 def crc_ok(data: bytearray, data_id: int) -> bool:
