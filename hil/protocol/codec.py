@@ -192,7 +192,7 @@ def _decode_source(spec: MessageSpec, layouts: Sequence[SignalLayout]) -> str:
             f"    if not _p01_check(data, {spec.e2e_data_id}): _bad_crc(data)",
             "    counter = data[1] & 15",
         ]
-    lines.append("    x = int.from_bytes(data, 'little')")
+    lines.append("    x = _from_bytes(data, 'little')")
     for i, s in enumerate(layouts):
         v = f"v{i}"
         lines.append(f"    {v} = (x >> {s.shift}) & {s.mask}")
@@ -248,6 +248,7 @@ class MessageCodec:
             "_bad_crc": self._bad_crc,
             "_range_error": self._range_error,
             "_new": object.__new__,
+            "_from_bytes": int.from_bytes,  # bound once (a classmethod is bound at every use)
             "_cls": message_type,
         }
         for i, s in enumerate(self.layouts):

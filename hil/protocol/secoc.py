@@ -51,6 +51,9 @@ MASTER_KEY_BYTES = 16
 KEY_INFO = b"clutch-hil SecOC 1.5 key "
 SENDERS = ("ECU", "TCU", "PLANT")
 MEMO_LIMIT = 4096
+_from_bytes = int.from_bytes
+"""`int.from_bytes` looked up once: a classmethod is bound anew at every ``int.from_bytes``
+(a frame's fields are read with it several times per frame)."""
 KEY_FILE_MAX_BYTES = 4096
 """A key file is read no further (32 hex digits and whitespace are expected)."""
 
@@ -131,7 +134,7 @@ class KeyRing:
                 return tag
         c = self._cmac[node].copy()
         c.update(data)
-        tag = int.from_bytes(c.finalize()[: MAC_BITS // 8], "little")
+        tag = _from_bytes(c.finalize()[: MAC_BITS // 8], "little")
         if memo is not None:
             if len(memo) >= MEMO_LIMIT:
                 memo.clear()
@@ -193,7 +196,7 @@ class Authenticator:
         counter = self._counter(pdu, s.step)
         fv = (s.epoch or 0) << 32 | counter
         tag = s.keys.mac(pdu.sender, auth_data(pdu, bytes(data[1:]), fv))
-        x = int.from_bytes(data, "little")
+        x = _from_bytes(data, "little")
         x |= (counter & ((1 << pdu.fv_bits) - 1)) << pdu.fv_shift | tag << pdu.mac_shift
         data[:] = x.to_bytes(pdu.length, "little")
         e2e.protect(data, pdu.data_id)
@@ -289,7 +292,7 @@ class Verifier:
 
     def verify_in_frame(self, pdu: SecuredPdu, data: bytes) -> int:
         """The frame's full counter if its MAC and freshness pass; else `FrameError` (no state)."""
-        x = int.from_bytes(data, "little")
+        x = _from_bytes(data, "little")
         truncated = (x >> pdu.fv_shift) & ((1 << pdu.fv_bits) - 1)
         tag = (x >> pdu.mac_shift) & ((1 << MAC_BITS) - 1)
         payload = (x & ~pdu.auth_mask).to_bytes(pdu.length, "little")[1:]
@@ -303,7 +306,7 @@ class Verifier:
         self, pdu: SecuredPdu, crypto: bytes, authentic: bytes, step: int | None
     ) -> tuple[int, int]:
         """(full counter, epoch) of an authentic frame and its crypto PDU; else `FrameError`."""
-        x = int.from_bytes(crypto, "little")
+        x = _from_bytes(crypto, "little")
         truncated = (x >> pdu.fv_shift) & ((1 << pdu.fv_bits) - 1)
         tag = (x >> pdu.mac_shift) & ((1 << MAC_BITS) - 1)
         if pdu.epoch_shift is not None:  # the tick: its step is in the frame
@@ -327,7 +330,7 @@ class Verifier:
     @staticmethod
     def links(pdu: SecuredPdu, crypto: bytes, authentic: bytes) -> bool:
         """Whether a crypto PDU's message link names this authentic frame."""
-        x = int.from_bytes(crypto, "little")
+        x = _from_bytes(crypto, "little")
         if (x >> pdu.link_counter_shift) & 0x0F != authentic[1] & 0x0F:
             return False
         return pdu.link_crc_shift is None or (x >> pdu.link_crc_shift) & 0xFF == authentic[0]
