@@ -11,7 +11,7 @@ import pytest
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
 from hil.messages import as_signals
-from hil.protocol import EncodeError, FrameError, Protocol, RejectReason
+from hil.protocol import EncodeError, FrameError, Protocol, RejectReason, e2e
 
 SEED = 20240611
 E2E = ("CRC", "AliveCounter")
@@ -83,6 +83,29 @@ def test_encode_is_bit_identical_to_cantools(protocol: Protocol, name: str) -> N
 
 
 @pytest.mark.parametrize("name", sorted(Protocol().specs))
+def test_saturated_encode_is_cantools_of_the_clipped_values(protocol: Protocol, name: str) -> None:
+    """The saturating encoder (sensors, logs) over the same random values: the frame cantools
+    encodes of the values clipped to their ranges, typed or not (the generated fast path for
+    values in the range, the generic one for the others)."""
+    rng = random.Random(f"{SEED}-saturate-{name}")
+    spec = protocol.spec(name)
+    codec = protocol.codec(name)
+    message = protocol.database.get_message_by_name(name)
+    signals = _signals(protocol, name)
+    clipped_some = 0
+    for k in range(600):
+        values = {s.name: _random_value(rng, s) for s in signals}
+        clipped = protocol.saturate(name, values)
+        clipped_some += clipped != values
+        expected = _cantools_frame(message, clipped, spec.e2e_data_id, k % 15)
+        got = bytes(codec.encode(codec.values_of(values), k % 15, saturate=True))
+        assert got == expected, f"{name} {values}: {got.hex()} != {expected.hex()}"
+        typed = protocol.from_signals(name, values)
+        assert protocol.encode_message(typed, k % 15, saturate=True) == expected
+    assert clipped_some > 30, clipped_some
+
+
+@pytest.mark.parametrize("name", sorted(Protocol().specs))
 def test_decode_is_bit_identical_to_cantools(protocol: Protocol, name: str) -> None:
     rng = random.Random(f"{SEED}-decode-{name}")
     spec = protocol.spec(name)
@@ -151,6 +174,20 @@ def test_crc_check_agrees_with_the_e2e_reference(protocol: Protocol, name: str) 
 def _valid(protocol: Protocol, name: str) -> bytes:
     values = {s.name: s.minimum for s in _signals(protocol, name)}
     return protocol.encode(name, values, 4)
+
+
+def test_protect_is_the_e2e_reference() -> None:
+    """`e2e.protect` (the package's CRC-8 called positionally) writes the CRC byte that
+    ``e2e_p01_protect`` (mode BOTH, counter kept) writes, over random frames and data ids."""
+    rng = random.Random(f"{SEED}-protect")
+    for _ in range(5000):
+        data = bytearray(rng.randbytes(rng.randint(2, 8)))
+        data[1] = (data[1] & 0xF0) | rng.randrange(15)
+        data_id = rng.randrange(1 << 16)
+        expected = bytearray(data)
+        e2e_p01_protect(expected, data_id, increment_counter=False)
+        e2e.protect(data, data_id)
+        assert data == expected, (data_id, data.hex(), expected.hex())
 
 
 def test_counter_15_and_short_frames_are_rejected(protocol: Protocol) -> None:
