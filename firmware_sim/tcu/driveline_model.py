@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from firmware_sim._checks import require_non_negative, require_positive
 
@@ -137,7 +136,10 @@ def discretize(params: DrivelineParams, dt_s: float = 0.01) -> tuple[np.ndarray,
     a_c, b_c = continuous_matrices(params)
     # exp(dt [[A, B], [0, 0]]) = [[A_d, B_d], [0, I]]: the zero-order hold, computed as
     # scipy.signal.cont2discrete(..., method="zoh") does (same bits), without importing
-    # scipy.signal (0.6 s of every node's start-up)
+    # scipy.signal (0.6 s of every node's start-up); scipy.linalg only here, where the TCU
+    # builds its model: the ECU and plant processes never load it (0.2 s of their start-up)
+    import scipy.linalg
+
     n, m = a_c.shape[0], b_c.shape[1]
     em = np.vstack((np.hstack((a_c, b_c)), np.hstack((np.zeros((m, n)), np.zeros((m, m))))))
     ms = scipy.linalg.expm(dt_s * em)[:n, :]

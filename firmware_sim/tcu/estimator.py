@@ -44,7 +44,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from firmware_sim._checks import require, require_non_negative, require_positive
@@ -178,6 +177,8 @@ def _discretise(p: EstimatorParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     aug = np.zeros((n + 1, n + 1))
     aug[:n, :n] = a_c
     aug[:n, n:] = b_c
+    import scipy.linalg  # here only: see driveline_model.discretize
+
     phi = scipy.linalg.expm(aug * dt)
     a_d, b_d = phi[:n, :n], phi[:n, n]
     if p.model is TorqueModel.RANDOM_WALK:
