@@ -16,13 +16,15 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	@touch $(STAMP)
 
-# Two workers (pytest-xdist) for everything but the wall-clock runs, then those alone, so that
-# their 10 ms tasks never share the 2 cores with another test (exit 5: none selected by ARGS).
+# Two workers (pytest-xdist; work stealing: an idle worker takes queued tests from the other,
+# so a few long process tests at the end do not leave a core idle) for everything but the
+# wall-clock runs, then those alone, so that their 10 ms tasks never share the 2 cores with
+# another test (exit 5: none selected by ARGS).
 # Without ARGS the second run collects only the files that mark a test realtime (importing
 # every test module to deselect it costs seconds).
 REALTIME_TESTS = $(or $(shell grep -l 'mark\.realtime' tests/test_*.py 2>/dev/null),tests)
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 -m "not realtime" $(ARGS) || [ $$? -eq 5 ]
+	$(PY) -m pytest -q -n 2 --dist worksteal -m "not realtime" $(ARGS) || [ $$? -eq 5 ]
 	$(PY) -m pytest -q -m realtime $(or $(ARGS),$(REALTIME_TESTS)) || [ $$? -eq 5 ]
 
 # Everything but the tests marked slow (processes, long closed loops, bench, reproduce) or
