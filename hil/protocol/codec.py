@@ -323,9 +323,13 @@ class MessageCodec:
     def _outside(self, i: int, value: float) -> None:
         """Outside the range: an error, unless the raw value is in the value table (cantools)."""
         s = self.layouts[i]
-        if not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             self._not_number(i, value)
-        if s.raw(value) not in s.choices:
+        try:
+            raw = s.raw(value)
+        except OverflowError:  # an int beyond every float: outside every range
+            raw = None
+        if raw not in s.choices:
             raise EncodeError(f"{s.label} = {value} outside [{s.minimum}, {s.maximum}]")
 
     def _bad_counter(self, counter: Any) -> None:
