@@ -3,13 +3,31 @@
 
 from __future__ import annotations
 
+from enum import StrEnum
+
+import numpy as np
 import pytest
 
-from hil.messages import PlantCrank, TcuIdentStatus
-from hil.protocol import EncodeError, Protocol
+from hil.messages import HilTick, PlantCrank, TcuIdentStatus
+from hil.protocol import EncodeError, Protocol, Receiver, Sender
+from hil.protocol.secoc import AuthConfig
+from hil.values import RunState
 
 PROTOCOL = Protocol()
 HUGE = 10**400  # an int beyond every float: comparisons work, float() overflows
+
+
+class Name(StrEnum):
+    CRANK = "PLANT_Crank"
+
+
+@pytest.mark.parametrize("name", [Name.CRANK, np.str_("PLANT_Crank")], ids=["StrEnum", "np.str_"])
+def test_a_str_subclass_names_a_message_as_a_str_does(name: str) -> None:
+    """A StrEnum member or a numpy string is a message name (it was before the Sender routes)."""
+    expected = Sender(PROTOCOL).message("PLANT_Crank", {"CrankSpeed": 100.0})
+    got = Sender(PROTOCOL).message(name, {"CrankSpeed": 100.0})
+    assert bytes(got.data) == bytes(expected.data)
+    assert got.arbitration_id == expected.arbitration_id
 
 
 @pytest.mark.parametrize("value", [HUGE, -HUGE], ids=["+1e400", "-1e400"])
@@ -27,3 +45,18 @@ def test_an_int_beyond_every_float_is_an_encode_error(value: int) -> None:
     ident = TcuIdentStatus(1.0, value, 1.0, 0, 1, 1)  # Iterations: an unscaled int signal
     with pytest.raises(EncodeError, match="TCU_IdentStatus.Iterations"):
         PROTOCOL.encode_message(ident, 0)
+
+
+@pytest.mark.parametrize("step", [5.0, np.float64(5.0), 5.4], ids=["float", "np.float64", "5.4"])
+def test_an_authenticated_tick_of_a_float_step_is_the_tick_of_its_encoded_step(step) -> None:
+    """StepIndex 5.0 encodes as 5 (as cantools): with SecOC the tick and its crypto PDU are
+    those of step 5, which a receiver accepts (not TypeError after the alive counter moved)."""
+    config = AuthConfig.from_master(bytes(range(16)), 0x1234)
+    expected = Sender(PROTOCOL, config.session()).frames(HilTick(5, RunState.RUNNING, 7))
+    sender = Sender(PROTOCOL, config.session())
+    got = sender.frames(HilTick(step, RunState.RUNNING, 7))
+    assert [bytes(f.data) for f in got] == [bytes(f.data) for f in expected]
+    receiver = Receiver(PROTOCOL, ["HIL_Tick", "HIL_TickAuth"], session=config.session())
+    assert receiver.accept(got[0]) is None  # held for its crypto PDU
+    decoded = receiver.accept(got[1])
+    assert decoded is not None and decoded.message.step_index == 5

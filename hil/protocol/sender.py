@@ -96,7 +96,11 @@ class Sender:
             route = self._route(message)
             values = route.codec.values_of(signals or {})
         else:
-            route = self._routes.get(message.__class__) or self._route(message)
+            route = self._routes.get(message.__class__)
+            if route is None:
+                if isinstance(message, str):  # a str subclass (StrEnum, numpy.str_): a name
+                    return self.frames(str(message), signals, saturate=saturate)
+                route = self._route(message)
             values = None if hook is None else route.codec.field_values(message)
         counter = next_counter = self._counters.get(route.name, 0)
         # 1. signals and alive counter, E2E CRC (free bytes zero)
@@ -110,13 +114,12 @@ class Sender:
             self._counters[route.name] = (next_counter + 1) % COUNTER_MODULO
         if route.pdu is None and hook is None:  # the common case: no SecOC, no fault
             return (can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False),)
-        return self._protected(route, message, values, data)
+        return self._protected(route, data)
 
-    def _protected(
-        self, route: _Route, message: Any, values: Any, data: bytearray
-    ) -> tuple[can.Message, ...]:
+    def _protected(self, route: _Route, data: bytearray) -> tuple[can.Message, ...]:
         """The frames of an authenticated or faulted message whose E2E frame is `data`."""
         pdu, auth, hook = route.pdu, self._auth, self.fault_hook
+        step = None
         if pdu is not None:
             assert auth is not None
             if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
@@ -125,6 +128,8 @@ class Sender:
                 # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then
                 # the E2E CRC again, last, over the whole frame
                 auth.secure_in_frame(pdu, data)
+            elif pdu.epoch_shift is not None:  # the tick: its step, as encoded, is the freshness
+                step = _step_of(route.codec, data)
         if hook is not None:  # a spoiled CRC of an authentic frame
             data = hook.after_e2e(route.codec, data)
         frame = can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False)
@@ -132,12 +137,12 @@ class Sender:
             return (frame,)
         # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
         assert auth is not None
-        step = None
-        if pdu.epoch_shift is not None:  # the tick: its step is the freshness
-            step = (
-                message.step_index
-                if values is None
-                else values[route.codec.fields.index("step_index")]
-            )
         crypto = auth.crypto_pdu(pdu, data, step)
         return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
+
+
+def _step_of(codec: MessageCodec, data: bytearray) -> int:
+    """The StepIndex as encoded in the tick's frame `data` (before any sender fault): what a
+    receiver decodes, whatever number the typed field held (5.0 or 5.4 encode as 5)."""
+    s = codec.layouts[codec.fields.index("step_index")]
+    return (int.from_bytes(data, "little") >> s.shift) & s.mask
