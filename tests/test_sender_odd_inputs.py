@@ -1,4 +1,4 @@
-"""Review of the message layer's fast paths from a user's side: inputs that the codec, the
+"""The message layer's fast paths against odd user inputs that the codec, the
 `Sender` routes and the SecOC tick path must refuse with a typed error or encode as cantools."""
 
 from __future__ import annotations
