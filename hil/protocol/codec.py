@@ -318,7 +318,10 @@ class MessageCodec:
         return s.raw(value) & s.mask
 
     def _not_number(self, i: int, value: Any) -> None:
-        raise EncodeError(f"{self.layouts[i].label}: value {value!r} is not a finite number")
+        kind = type(value).__name__
+        raise EncodeError(
+            f"{self.layouts[i].label}: value {value!r} ({kind}) is not a finite int or float"
+        )
 
     def _outside(self, i: int, value: float) -> None:
         """Outside the range: an error, unless the raw value is in the value table (cantools)."""
