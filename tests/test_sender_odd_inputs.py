@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+from decimal import Decimal
 from enum import StrEnum
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -60,3 +62,40 @@ def test_an_authenticated_tick_of_a_float_step_is_the_tick_of_its_encoded_step(s
     assert receiver.accept(got[0]) is None  # held for its crypto PDU
     decoded = receiver.accept(got[1])
     assert decoded is not None and decoded.message.step_index == 5
+
+
+NUMPY_AND_FRACTIONS = [
+    np.float32(123.5),
+    np.float16(12.5),
+    np.int64(300),
+    np.int32(7),
+    Fraction(3, 2),
+]
+
+
+@pytest.mark.parametrize("value", NUMPY_AND_FRACTIONS, ids=lambda v: type(v).__name__)
+@pytest.mark.parametrize("saturate", [False, True])
+def test_other_real_number_types_encode_as_the_number_they_equal(value, saturate) -> None:
+    """numpy's scalars and a Fraction (cantools fails on numpy's) are the int or float they
+    equal, typed and by name, in a float signal and an unscaled int signal."""
+    plain = int(value) if isinstance(value, np.integer) else float(value)
+    crank = PROTOCOL.encode_message(PlantCrank(value), 0, saturate=saturate)
+    assert crank == PROTOCOL.encode_message(PlantCrank(plain), 0, saturate=saturate)
+    by_name = [
+        bytes(Sender(PROTOCOL).message("PLANT_Crank", {"CrankSpeed": v}, saturate=saturate).data)
+        for v in (value, plain)
+    ]
+    assert by_name[0] == by_name[1]
+    if isinstance(value, np.integer):  # Iterations: an unscaled int signal
+        ident = PROTOCOL.encode_message(TcuIdentStatus(1.0, value, 1.0, 0, 1, 1), 0)
+        assert ident == PROTOCOL.encode_message(TcuIdentStatus(1.0, plain, 1.0, 0, 1, 1), 0)
+
+
+@pytest.mark.parametrize(
+    "value", [Decimal("100"), np.bool_(True), "100", None, 1j], ids=lambda v: type(v).__name__
+)
+def test_a_value_that_is_no_real_number_is_an_encode_error_naming_its_type(value) -> None:
+    with pytest.raises(EncodeError, match=rf"PLANT_Crank.CrankSpeed: .*\({type(value).__name__}\)"):
+        PROTOCOL.encode_message(PlantCrank(value), 0)
+    with pytest.raises(EncodeError, match="PLANT_Crank.CrankSpeed"):
+        PROTOCOL.encode("PLANT_Crank", {"CrankSpeed": value})

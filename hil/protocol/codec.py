@@ -16,6 +16,7 @@ Each message's encode and decode are straight-line Python compiled at load from 
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from operator import attrgetter
@@ -305,10 +306,17 @@ class MessageCodec:
     def _raw(self, i: int, value: Any, saturate: bool) -> int:
         """The raw bits of signal `i` for a value off the generated fast path: a number (else
         `EncodeError`), clipped to the range with `saturate`, within the range with cantools'
-        tolerance unless its raw value is in the value table (`_outside`), then rounded."""
+        tolerance unless its raw value is in the value table (`_outside`), then rounded. Another
+        real number type (numpy's scalars, `fractions.Fraction`) is taken as the int or float it
+        equals (cantools itself fails on numpy's scalars)."""
         s = self.layouts[i]
         if value.__class__ is not float and not _is_number(value):
-            self._not_number(i, value)
+            if isinstance(value, numbers.Integral):
+                value = int(value)
+            elif isinstance(value, numbers.Real):
+                value = float(value)
+            else:
+                self._not_number(i, value)
         if saturate:
             lo, hi = s.minimum, s.maximum
             value = lo if value < lo else hi if value > hi else value
