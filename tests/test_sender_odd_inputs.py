@@ -67,7 +67,7 @@ def test_an_authenticated_tick_of_a_float_step_is_the_tick_of_its_encoded_step(s
 NUMPY_AND_FRACTIONS = [
     np.float32(123.5),
     np.float16(12.5),
-    np.int64(300),
+    np.int64(200),
     np.int32(7),
     Fraction(3, 2),
 ]
