@@ -150,7 +150,10 @@ class HostUdpBus(UdpMulticastBus):
         the data socket; a doorbell whose frame the node has not read yet (the kernel queues
         the two copies one after the other) makes it wait on the data socket instead, at
         most `RING_WAIT_S`. A `recv` whose wait ends without one returns what else came
-        meanwhile, or None.
+        meanwhile, or None. A datagram the doorbell's filter cannot tell from a frame of these
+        ids (another python-can layout, e.g. a forwarded frame's ``channel``; no frame at all)
+        rings it as well: at worst a wake-up for nothing, never a frame of these ids that
+        waits unread.
         """
         if self._bell is not None:
             self._bell.close()
@@ -191,9 +194,13 @@ class HostUdpBus(UdpMulticastBus):
         while True:
             datagram = _take(sock, self._ancillary)
             if datagram is not None:
+                timestamp = datagram[1]
+                answered = bell is not None and timestamp in self._rung
+                if answered:  # its doorbell was drained already (any datagram may ring it)
+                    self._rung.discard(timestamp)
                 msg = _message(*datagram)
-                if bell is not None and msg.arbitration_id in self.wake_ids:
-                    self._read_rung(datagram[1])
+                if bell is not None and not answered and msg.arbitration_id in self.wake_ids:
+                    self._read_rung(timestamp)
                 return msg
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0.0:
@@ -208,13 +215,11 @@ class HostUdpBus(UdpMulticastBus):
                 self._rung.clear()  # its copy never came (a full buffer): forget it
 
     def _read_rung(self, timestamp: float) -> None:
-        """A frame of a wake id, read: its doorbell, if drained already, is answered."""
-        if timestamp in self._rung:
-            self._rung.discard(timestamp)
-        elif len(self._early) < EARLY_LIMIT:
+        """A frame of a wake id, read before its doorbell was drained."""
+        if len(self._early) < EARLY_LIMIT:
             self._early.add(timestamp)  # its doorbell is still to be drained
         else:
-            self._early.clear()  # doorbells that never came (a frame in another layout)
+            self._early.clear()  # doorbells that never came (a full doorbell buffer)
 
     def _drain_bell(self) -> None:
         """Take the queued doorbells: those of frames read already cancel out; the others'

@@ -127,8 +127,10 @@ def filter_program(
     source_port: int | None, frame_ids: Iterable[int], *, keep: bool = False
 ) -> bytes:
     """The filter: drop datagrams from `source_port` (the bus's own sender; None: none) and
-    well-formed standard data frames of `frame_ids` (see the module docstring); with `keep`,
-    keep only those frames (a doorbell: `hil.udpbus.HostUdpBus.wake_on`)."""
+    well-formed standard data frames of `frame_ids` (see the module docstring); with `keep`
+    (a doorbell: `hil.udpbus.HostUdpBus.wake_on`), drop instead the well-formed frames of
+    the other ids: it keeps those of `frame_ids` and every datagram it cannot tell (another
+    layout, e.g. a frame with a ``channel`` or an int timestamp, may be one of them)."""
     ids = sorted({int(i) for i in frame_ids})
     if len(ids) > MAX_IDS:
         raise ValueError(f"socket filter: at most {MAX_IDS} ids, got {len(ids)}")
@@ -139,9 +141,11 @@ def filter_program(
     if source_port is not None:
         p.op(_LD_H_ABS, 0)  # the UDP source port
         p.jump(_JEQ_K, source_port, "echo", 0)
-    if ids:
+    if ids or keep:
         _match_frame(p, ids)
-    p.label("other")  # not one of the frames: kept, unless this is a doorbell
+    p.label("other")  # not a well-formed classic data frame: kept (a doorbell rings)
+    p.op(_RET_K, _ACCEPT)
+    p.label("unlisted")  # a well-formed frame of another id: kept, unless this is a doorbell
     p.op(_RET_K, _DROP if keep else _ACCEPT)
     p.label("match")
     p.op(_RET_K, _ACCEPT if keep else _DROP)
@@ -152,8 +156,8 @@ def filter_program(
 
 def _match_frame(p: _Program, ids: list[int]) -> None:
     """Jump to 'match' for the datagram of a valid classic data frame (what `can.Message`
-    takes with ``check=True``, dlc <= 8 and the data's length) of one of `ids`, else to
-    'other'. The frame's layout is fixed but for the id's and the data's length: X holds
+    takes with ``check=True``, dlc <= 8 and the data's length) of one of `ids`, to
+    'unlisted' for one of another id, else (no such datagram) to 'other'. The frame's layout is fixed but for the id's and the data's length: X holds
     where the part after each begins (M[0] the id, M[1] the dlc, M[2] the X after the id)."""
     base = UDP_HEADER_BYTES
     p.op(_LD_W_LEN)
@@ -201,7 +205,7 @@ def _match_frame(p: _Program, ids: list[int]) -> None:
     p.op(_LD_MEM, 0)
     for frame_id in ids:
         p.jump(_JEQ_K, frame_id, "match", 0)
-    p.goto("other")
+    p.goto("unlisted")
 
 
 def attach(sock: socket.socket, program: bytes) -> None:
