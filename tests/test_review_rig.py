@@ -3,12 +3,16 @@ filter): what a user's or an attacker's traffic does to them."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
 import can
 
 from hil.bus import open_bus
+from hil.faults import parse_fault
+from hil.run import simulate
+from hil.scenario import load_scenario
 
 
 def _frame(frame_id: int, **kwargs) -> can.Message:
@@ -42,3 +46,18 @@ def test_a_wake_frame_in_another_python_can_layout_still_wakes_a_blocked_recv(ud
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_hil_sim_a_killed_node_does_not_count_frames_ignored_after_its_death(tmp_path) -> None:
+    """`hil sim`'s acceptance filter (`LocalBus.accept_only`) counts the frames it keeps out
+    at the send, also those sent after the node was killed; before it, the node's receiver
+    counted the ignored frames it read (ECU killed at 3.0 s of 7.0 s: rx_ignored 2430, now
+    5670, the whole run's)."""
+    scenario = load_scenario("launch_flat", ["run.duration_s=4.0"])
+    simulate(scenario, tmp_path / "k", faults=[parse_fault("kill:node=ecu,start_s=1.0")])
+    simulate(scenario, tmp_path / "n")
+    killed = json.loads((tmp_path / "k" / "nodes" / "ecu.json").read_text())
+    nominal = json.loads((tmp_path / "n" / "nodes" / "ecu.json").read_text())
+    per_step = nominal["rx_ignored"] / nominal["steps"]
+    assert killed["steps"] < nominal["steps"] / 2
+    assert killed["rx_ignored"] <= (killed["steps"] + 2) * per_step, (killed, per_step)

@@ -158,6 +158,15 @@ class FaultPort(GuardedBus):
         self.dead = False
         self._up_said = False
         """Set once the node is down (killed): it receives nothing more."""
+        self._filtered_when_down: int | None = None
+
+    @property
+    def filtered(self) -> int:
+        """The frames the bus's acceptance filter kept from the node while it was up
+        (`hil.localbus.LocalBus.accept_only`; its ``rx_ignored``), 0 on a bus without one."""
+        if self._filtered_when_down is not None:
+            return self._filtered_when_down
+        return getattr(self.bus, "filtered", 0)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         while True:
@@ -223,6 +232,7 @@ class FaultPort(GuardedBus):
             return True
         if self.down is not None and self.dormant_until == 0 and step >= self.down[0]:
             self.dead = True
+            self._filtered_when_down = self.filtered
             self._note_process(step, "down")
             return True
         return False
