@@ -157,8 +157,9 @@ def filter_program(
 def _match_frame(p: _Program, ids: list[int]) -> None:
     """Jump to 'match' for the datagram of a valid classic data frame (what `can.Message`
     takes with ``check=True``, dlc <= 8 and the data's length) of one of `ids`, to
-    'unlisted' for one of another id, else (no such datagram) to 'other'. The frame's layout is fixed but for the id's and the data's length: X holds
-    where the part after each begins (M[0] the id, M[1] the dlc, M[2] the X after the id)."""
+    'unlisted' for one of another id, else (no such datagram) to 'other'. The frame's layout
+    is fixed but for the id's and the data's length: X holds where the part after each
+    begins (M[0] the id, M[1] the dlc, M[2] the X after the id)."""
     base = UDP_HEADER_BYTES
     p.op(_LD_W_LEN)
     p.jump(_JGE_K, base + MIN_FRAME_BYTES, 0, "other")

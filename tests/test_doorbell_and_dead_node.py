@@ -1,4 +1,4 @@
-"""Review of the bus layer's filters (udp kernel filters, doorbell, in-process acceptance
+"""The bus layer's filters (udp kernel filters, doorbell, in-process acceptance
 filter): what a user's or an attacker's traffic does to them."""
 
 from __future__ import annotations
