@@ -139,3 +139,44 @@ def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_pa
     path = gateway.write(tmp_path)
     events = [json.loads(x) for x in path.read_text().splitlines()]
     assert sorted(e["kind"] for e in events) == ["corrupt_crc"] * 10 + ["drop"] * 10
+
+
+def _first(bus: can.BusABC, frame_id: int, timeout_s: float = 3.0) -> can.Message | None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = bus.recv(0.05)
+        if msg is not None and msg.arbitration_id == frame_id:
+            return msg
+    return None
+
+
+def test_on_a_bus_without_echoes_the_gateway_forwards_a_copy_of_a_frame_it_forwarded(
+    protocol,
+) -> None:
+    """udp gives no node its own frames back: a copy of a frame the gateway forwarded onto the
+    vehicle bus is another node's (a replay) and goes to the bench like any frame, not taken
+    once for the gateway's echo."""
+    from hil.protocol import Sender
+
+    ports = random.Random(os.urandom(8)).sample(range(44000, 60000), 2)
+    vehicle_side, bench_side = _udp(ports[0]), _udp(ports[1])
+    vehicle_gw, bench_gw, attacker = _udp(ports[0]), _udp(ports[1]), _udp(ports[0])
+    gateway = Gateway(vehicle_gw, bench_gw, FaultPlan([], 1))
+    thread = threading.Thread(target=gateway.run, args=(10.0,), daemon=True)
+    thread.start()
+    try:
+        time.sleep(0.1)
+        bench_side.send(Sender(protocol).message(TcuClutchCmd(1, 4.0)))
+        forwarded = _first(vehicle_side, 0x100)
+        assert forwarded is not None, "the command never reached the vehicle bus"
+        attacker.send(
+            can.Message(arbitration_id=0x100, data=bytes(forwarded.data), is_extended_id=False)
+        )
+        replay = _first(bench_side, 0x100)
+    finally:
+        gateway.stop()
+        thread.join(5.0)
+        for bus in (vehicle_side, bench_side, vehicle_gw, bench_gw, attacker):
+            bus.shutdown()
+    assert replay is not None and bytes(replay.data) == bytes(forwarded.data)
+    assert gateway.forwarded == [1, 1]

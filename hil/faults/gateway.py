@@ -30,7 +30,7 @@ from hil.faults.delivery import FaultPort, PortClock, clock_messages
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FILE, FaultLog, merge, write_events
 from hil.faults.spec import FaultError, FaultSpec
-from hil.foreign import OwnFrames
+from hil.foreign import OwnFrames, bus_echoes
 
 ON_A_WIRE = ("drop", "delay", "blackout", "corrupt_crc", "spoof", "replay", "flood", "error_frames")
 POLL_S = 0.05
@@ -72,11 +72,13 @@ class _Side(FaultPort):
             if s.message in names
         ]
         self._own_ids = frozenset()
-        self.own = OwnFrames()
+        self.own = OwnFrames() if bus_echoes(bus) else None
+        """The frames forwarded onto this bus, to be dropped as their echoes (None: the bus
+        echoes none, `hil.foreign.bus_echoes`; a copy of one is then another node's frame)."""
         self.down = None
 
     def _deliver(self, msg: can.Message) -> can.Message | None:
-        if self.own.is_echo(msg):
+        if self.own is not None and self.own.is_echo(msg):
             return None  # a frame this gateway forwarded onto this bus
         name = self._inputs.get(msg.arbitration_id)
         t = self.port_clock.time_of(msg)
@@ -142,7 +144,8 @@ class Gateway:
                     arbitration_id=msg.arbitration_id, data=bytes(msg.data), is_extended_id=msg.is_extended_id,
                     is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame, dlc=msg.dlc,
                 )  # fmt: skip
-                other.own.sent(frame)
+                if other.own is not None:
+                    other.own.sent(frame)
                 out.send(frame)
                 self.forwarded[index] += 1
             except (can.CanError, OSError) as exc:
