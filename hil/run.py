@@ -349,7 +349,7 @@ def run_processes(
                 recorder.finished.wait(RECORDER_DRAIN_S)
             wall = time.monotonic() - start
         except KeyboardInterrupt:
-            raise RunError("interrupted (Ctrl-C): every node stopped") from None
+            raise RunError("interrupted (Ctrl-C or SIGTERM): every node stopped") from None
     write_run_verdicts(run_dir, protocol, auth)
     if failure is not None:  # every node stopped, their statistics written, the log closed
         raise report_failure(run_dir, failure)

@@ -150,8 +150,7 @@ def test_a_cell_over_its_wall_time_limit_fails_with_timeout_on_a_scheduler(tmp_p
 
     from hil.campaign.runner import run_campaign
 
-    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 1").split("[[groups]]")
-    matrix = load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text[:2]))))  # nominal only
+    matrix = _over_its_limit(tmp_path)
     with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
         result = run_campaign(matrix, tmp_path / "c", scheduler=cluster.scheduler_address)
     (cell,) = result.cells
@@ -159,9 +158,34 @@ def test_a_cell_over_its_wall_time_limit_fails_with_timeout_on_a_scheduler(tmp_p
     timeout = cell["checks"][0]
     assert (timeout["name"], timeout["passed"], timeout["limit"]) == ("timeout", False, 1.0)
     assert timeout["reason"] == "timeout" and timeout["value"] >= 1.0
-    assert cell["exit_status"] != 0  # Ctrl-C'd
+    assert cell["exit_status"] == 130  # stopped as on Ctrl-C, not SIGKILLed after the grace
     (spec,) = expand(matrix)
     assert finished_outcome(tmp_path / "c", spec)["timed_out"]  # a result: not run again
+
+
+def _over_its_limit(tmp_path: Path):
+    """The nominal cell of TWO_CELLS, 1 s wall-time limit, 300 s simulated: over its limit
+    on any machine."""
+    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 1").replace("= 3.0}", "= 300.0}")
+    return load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text.split("[[groups]]")[:2]))))
+
+
+@pytest.mark.slow
+def test_a_cell_over_its_limit_stops_even_where_sigint_is_ignored(tmp_path):
+    """A worker started from a shell's background job passes SIGINT on ignored: the cell's run
+    still stops at its limit (SIGTERM, which `hil` takes as Ctrl-C), exit status 130."""
+    import signal
+
+    from hil.campaign.execute import run_cell
+
+    (cell,) = expand(_over_its_limit(tmp_path))
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the cell's run
+    try:
+        outcome = run_cell(cell, str(tmp_path / "c"))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert outcome["timed_out"] and outcome["exit_status"] == 130, outcome["stderr_tail"]
+    assert "hil sim: interrupted" in outcome["stderr_tail"][-1]
 
 
 def test_an_interrupted_or_changed_cell_is_not_taken_as_finished(tmp_path):

@@ -1,8 +1,8 @@
 """One cell: its run as a subprocess of the installed CLI, in a folder of its own, with a limit.
 
 Runs on a Dask worker (or anywhere): `run_cell` starts ``python -m hil sim|run ... --out DIR``,
-waits at most the cell's wall-time limit (then Ctrl-C to the run's pid, which stops its nodes,
-and SIGKILL if it does not end), and returns the outcome: exit status, stderr's tail, the first
+waits at most the cell's wall-time limit (then SIGTERM, `hil`'s Ctrl-C, to the run's pid,
+which stops its nodes, and SIGKILL if it does not end), and returns the outcome: exit status, stderr's tail, the first
 exception found on stderr or a node's console, metrics.json, the faults.jsonl event count. The
 outcome is written last, as ``cell.json``: a folder that holds it is a finished cell
 (`finished_outcome`), which a resumed campaign does not run again.
@@ -24,7 +24,7 @@ from hil.campaign.cells import Cell
 
 CELL_FILE = "cell.json"
 STDERR_TAIL_LINES = 15
-INTERRUPT_GRACE_S = 15.0  # after Ctrl-C to a run that went over its limit, before SIGKILL
+INTERRUPT_GRACE_S = 15.0  # after SIGTERM to a run that went over its limit, before SIGKILL
 
 
 def cell_dir(out: Path, cell: Cell) -> Path:
@@ -94,7 +94,9 @@ def _wait(child: subprocess.Popen[bytes], timeout_s: float) -> tuple[int | None,
         return child.wait(timeout_s), False
     except subprocess.TimeoutExpired:
         pass
-    child.send_signal(signal.SIGINT)  # as Ctrl-C: `hil run` stops every node it started
+    # as Ctrl-C (`hil` takes SIGTERM as Ctrl-C: `hil run` stops every node it started); not
+    # SIGINT, which a worker started from a non-interactive shell's `&` job passes on ignored
+    child.send_signal(signal.SIGTERM)
     try:
         return child.wait(INTERRUPT_GRACE_S), True
     except subprocess.TimeoutExpired:

@@ -9,7 +9,9 @@ listed by name and help, all that `hil --help` shows), and every command imports
 the firmware, numpy and the like inside its `run`.
 
 Exit status: 0 good, 1 problems found (the command says which), 2 bad input (one line on
-stderr, no traceback), 130 interrupted (Ctrl-C), 141 the output pipe was closed by its reader
+stderr, no traceback), 130 interrupted (Ctrl-C, or SIGTERM: `main` takes it as Ctrl-C, so that
+`kill PID` stops every node a run started, also where the parent shell made the command ignore
+SIGINT, as a non-interactive shell does for a job it starts with ``&``), 141 the output pipe was closed by its reader
 (`hil decode x.log | head`: nothing more is printed, as for any tool stopped by SIGPIPE).
 """
 
@@ -17,7 +19,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
+import threading
 from collections.abc import Collection, Sequence
 from typing import Any
 
@@ -116,10 +120,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.environ.setdefault(name, "1")
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     try:
         return _run(args)
     except BrokenPipeError:  # the reader went away (`hil decode x.log | head`): end quietly
         return _closed_pipe()
+    finally:
+        if previous is not None:  # (main called in-process, by a test: its handler again)
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum: int, frame: object) -> None:  # noqa: ARG001
+    """SIGTERM as Ctrl-C: the command's clean-up runs (a run stops its nodes), exit 130."""
+    raise KeyboardInterrupt
 
 
 def _closed_pipe() -> int:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 from pathlib import Path
 
@@ -69,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
     from hil.campaign.outputs import write_outputs
     from hil.campaign.runner import run_campaign
 
-    signal.signal(signal.SIGTERM, _interrupt)  # a CI's cancel: stop the cluster as on Ctrl-C
     try:
         matrix = load_matrix(args.matrix)
         if args.groups:
@@ -98,7 +96,3 @@ def run(args: argparse.Namespace) -> int:
     for path in paths:
         print(f"{path.suffix[1:]}: {path}")
     return EXIT_PROBLEMS if result.failed else EXIT_OK
-
-
-def _interrupt(signum: int, frame: object) -> None:  # noqa: ARG001
-    raise KeyboardInterrupt
