@@ -11,8 +11,9 @@ the firmware, numpy and the like inside its `run`.
 Exit status: 0 good, 1 problems found (the command says which), 2 bad input (one line on
 stderr, no traceback), 130 interrupted (Ctrl-C, or SIGTERM: `main` takes it as Ctrl-C, so that
 `kill PID` stops every node a run started, also where the parent shell made the command ignore
-SIGINT, as a non-interactive shell does for a job it starts with ``&``), 141 the output pipe was closed by its reader
-(`hil decode x.log | head`: nothing more is printed, as for any tool stopped by SIGPIPE).
+SIGINT, as a non-interactive shell does for a job it starts with ``&``), 141 the output pipe
+was closed by its reader (`hil decode x.log | head`: nothing more is printed, as for any tool
+stopped by SIGPIPE).
 """
 
 from __future__ import annotations
