@@ -4,9 +4,8 @@ Runs on a Dask worker (or anywhere): `run_cell` starts ``python -m hil sim|run .
 waits at most the cell's wall-time limit (then SIGTERM, `hil`'s Ctrl-C, to the run's pid,
 which stops its nodes, and SIGKILL if it does not end), and returns the outcome: exit status,
 stderr's tail, the first exception found on stderr or a node's console, metrics.json, the
-faults.jsonl event count. The
-outcome is written last, as ``cell.json``: a folder that holds it is a finished cell
-(`finished_outcome`), which a resumed campaign does not run again.
+faults.jsonl event count. The outcome is written last, as ``cell.json``: a folder that holds
+it is a finished cell (`finished_outcome`), which a resumed campaign does not run again.
 """
 
 from __future__ import annotations
