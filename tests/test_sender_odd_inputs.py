@@ -99,3 +99,21 @@ def test_a_value_that_is_no_real_number_is_an_encode_error_naming_its_type(value
         PROTOCOL.encode_message(PlantCrank(value), 0)
     with pytest.raises(EncodeError, match="PLANT_Crank.CrankSpeed"):
         PROTOCOL.encode("PLANT_Crank", {"CrankSpeed": value})
+
+
+def test_a_fifth_tick_in_one_step_is_an_encode_error_that_leaves_no_trace() -> None:
+    """HIL_Tick's freshness has 4 counters a step: the fifth is EncodeError, and neither the
+    alive counter nor the freshness moved (the next step's tick is taken, nothing lost)."""
+    config = AuthConfig.from_master(bytes(range(16)), 0x1234)
+    sender = Sender(PROTOCOL, config.session(master=True))
+    receiver = Receiver(PROTOCOL, ["HIL_Tick", "HIL_TickAuth"], session=config.session())
+    for _ in range(4):
+        frames = sender.frames(HilTick(5, RunState.RUNNING, 7))
+        assert receiver.accept(frames[0]) is None and receiver.accept(frames[1]) is not None
+    with pytest.raises(EncodeError, match="HIL_Tick: more than 4 frames in step 5"):
+        sender.frames(HilTick(5, RunState.RUNNING, 7))
+    frames = sender.frames(HilTick(6, RunState.RUNNING, 7))
+    assert receiver.accept(frames[0]) is None
+    decoded = receiver.accept(frames[1])
+    assert decoded is not None and decoded.message.step_index == 6
+    assert receiver.stats.lost == 0 and receiver.stats.rejected_total == 0

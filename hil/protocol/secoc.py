@@ -35,7 +35,7 @@ from cryptography.hazmat.primitives.cmac import CMAC
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from hil.protocol import e2e
-from hil.protocol.errors import FrameError, RejectReason
+from hil.protocol.errors import EncodeError, FrameError, RejectReason
 from hil.protocol.secoc_layout import MAC_BITS, SecuredPdu
 
 SUB_BITS = 2
@@ -185,8 +185,12 @@ class Authenticator:
         self.session = session
         self._last: dict[str, int] = {}
 
-    def _counter(self, pdu: SecuredPdu, step: int) -> int:
+    def _counter(self, pdu: SecuredPdu, step: int, *, within_step: bool = False) -> int:
+        """The next freshness counter of `pdu` at `step` (the step's first, or one after the
+        last); `within_step`: EncodeError, with no state changed, if the step has none left."""
         counter = max(self._last.get(pdu.name, -1) + 1, step << SUB_BITS)
+        if within_step and counter >> SUB_BITS != step:
+            raise EncodeError(f"{pdu.name}: more than {1 << SUB_BITS} frames in step {step}")
         self._last[pdu.name] = counter
         return counter
 
@@ -204,9 +208,10 @@ class Authenticator:
     def crypto_pdu(self, pdu: SecuredPdu, authentic: bytes, step: int | None = None) -> bytearray:
         """The cryptographic PDU of an authentic frame (E2E done): link, freshness, MAC."""
         s = self.session
-        counter = self._counter(pdu, s.step if step is None else step)
-        if step is not None and counter >> SUB_BITS != step:
-            raise ValueError(f"{pdu.name}: more than {1 << SUB_BITS} frames in step {step}")
+        if step is None:
+            counter = self._counter(pdu, s.step)
+        else:
+            counter = self._counter(pdu, step, within_step=True)
         epoch = s.epoch or 0
         tag = s.keys.mac(pdu.sender, auth_data(pdu, bytes(authentic[1:]), epoch << 32 | counter))
         x = (authentic[1] & 0x0F) << pdu.link_counter_shift

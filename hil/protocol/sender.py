@@ -110,11 +110,14 @@ class Sender:
             if hook is not None:  # sender faults act inside the stack, before the MAC
                 values, counter = hook.before_encode(route.codec, values, counter)
             data = route.codec.encode(values, counter, saturate)
+        if route.pdu is None and hook is None:  # the common case: no SecOC, no fault
+            if route.counted:
+                self._counters[route.name] = (next_counter + 1) % COUNTER_MODULO
+            return (can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False),)
+        frames = self._protected(route, data)  # EncodeError (a fifth tick in a step): no count
         if route.counted:
             self._counters[route.name] = (next_counter + 1) % COUNTER_MODULO
-        if route.pdu is None and hook is None:  # the common case: no SecOC, no fault
-            return (can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False),)
-        return self._protected(route, data)
+        return frames
 
     def _protected(self, route: _Route, data: bytearray) -> tuple[can.Message, ...]:
         """The frames of an authenticated or faulted message whose E2E frame is `data`."""
