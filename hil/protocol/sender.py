@@ -111,10 +111,9 @@ class Sender:
                 values, counter = hook.before_encode(route.codec, values, counter)
             data = route.codec.encode(values, counter, saturate)
         if route.pdu is None and hook is None:  # the common case: no SecOC, no fault
-            if route.counted:
-                self._counters[route.name] = (next_counter + 1) % COUNTER_MODULO
-            return (can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False),)
-        frames = self._protected(route, data)  # EncodeError (a fifth tick in a step): no count
+            frames = (can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False),)
+        else:  # EncodeError (a fifth tick in a step): the alive counter does not move
+            frames = self._protected(route, data)
         if route.counted:
             self._counters[route.name] = (next_counter + 1) % COUNTER_MODULO
         return frames
@@ -131,8 +130,8 @@ class Sender:
                 # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then
                 # the E2E CRC again, last, over the whole frame
                 auth.secure_in_frame(pdu, data)
-            elif pdu.epoch_shift is not None:  # the tick: its step, as encoded, is the freshness
-                step = _step_of(route.codec, data)
+            elif pdu.epoch_shift is not None:  # the tick: its step as a receiver decodes it
+                step = route.codec.decode(data)[0].step_index  # (5.0 or 5.4 encode as 5)
         if hook is not None:  # a spoiled CRC of an authentic frame
             data = hook.after_e2e(route.codec, data)
         frame = can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False)
@@ -142,10 +141,3 @@ class Sender:
         assert auth is not None
         crypto = auth.crypto_pdu(pdu, data, step)
         return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)
-
-
-def _step_of(codec: MessageCodec, data: bytearray) -> int:
-    """The StepIndex as encoded in the tick's frame `data` (before any sender fault): what a
-    receiver decodes, whatever number the typed field held (5.0 or 5.4 encode as 5)."""
-    s = codec.layouts[codec.fields.index("step_index")]
-    return (int.from_bytes(data, "little") >> s.shift) & s.mask
