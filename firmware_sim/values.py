@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from enum import IntEnum
 
-__all__ = ["FaultCode", "IdentStatus", "QpStatus", "TcuState", "TorqueRequestMode"]
+__all__ = ["FaultCode", "IdentStatus", "LearnState", "QpStatus", "TcuState", "TorqueRequestMode"]
 
 
 class TcuState(IntEnum):
@@ -21,6 +21,7 @@ class TcuState(IntEnum):
     ENGAGED = 3  # locked: clutch closed, torque handed back to the driver
     OPENING = 4  # clutch being opened (driver braking to a stop, launch aborted)
     FAULT = 5  # an input is missing: torque request released, clutch to a safe position
+    LEARNING = 6  # standing, wheel held: the bearing probes the kiss point and the friction
 
 
 class TorqueRequestMode(IntEnum):
@@ -73,3 +74,15 @@ class FaultCode(IntEnum):
     INPUT_REJECTED = 6
     INTERNAL = 7
     ACTUATOR_TRACKING = 8  # the measured bearing position does not follow the command
+    DRAG = 9  # the clutch transmits torque at standstill with the bearing below its kiss point
+
+
+class LearnState(IntEnum):
+    """The standstill learning of the clutch (TCU_LearnStatus.LearnState)."""
+
+    NOT_LEARNED = 0  # since key-on nothing learned: the stored kiss point, the bearing parked
+    LEARNING = 1  # the bearing probes the clutch at standstill
+    LEARNED = 2  # the last learning converged: kiss point and friction of this stop
+    INTERRUPTED = 3  # a launch request ended the learning: its best estimate is used
+    FAILED = 4  # the last learning found no usable contact (estimate kept)
+    DRAG = 5  # drag at standstill: the clutch is opened, a re-learning follows

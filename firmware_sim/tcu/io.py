@@ -9,11 +9,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from firmware_sim._frozen import quick_init
-from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
+from firmware_sim.values import (
+    FaultCode,
+    IdentStatus,
+    LearnState,
+    QpStatus,
+    TcuState,
+    TorqueRequestMode,
+)
 
 __all__ = [
     "FaultCode",
     "IdentStatus",
+    "LearnState",
     "QpStatus",
     "TcuInputs",
     "TcuOutputs",
@@ -83,3 +91,13 @@ class TcuOutputs:
     fault_driver_timeout: bool
     fault_qp_fallback: bool
     fault_stall_risk: bool
+    learn_state: LearnState = LearnState.NOT_LEARNED
+    """The standstill learning (`firmware_sim.tcu.learning`)."""
+    kisspoint_used_mm: float = 0.0
+    """The kiss point the clutch map inverse uses (the estimate, slew-limited) [mm]."""
+    friction_scale: float = 1.0
+    """The identified friction scale s = mu / mu_nominal of the clutch map [-]."""
+    kisspoint_std_mm: float = 0.0
+    """Quality of the kiss point in use: the Gauss-Newton standard deviation of its fit [mm]."""
+    learn_count: int = 0
+    """Standstill learnings completed since start."""
