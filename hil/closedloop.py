@@ -107,6 +107,10 @@ class ClosedLoopTrace:
     meas_throwout_mm: np.ndarray
     true_kisspoint_mm: np.ndarray
     kisspoint_estimate_mm: np.ndarray
+    kisspoint_used_mm: np.ndarray
+    friction_scale: np.ndarray
+    learn_state: np.ndarray
+    true_wheel_held: np.ndarray
     engine_speed_ref_rad_s: np.ndarray
     clutch_speed_ref_rad_s: np.ndarray
     state: np.ndarray
@@ -325,6 +329,10 @@ def _record(cols: dict[str, list], step: _Step) -> None:
         "meas_throwout_mm": out.throwout_pos_meas_mm,
         "true_kisspoint_mm": truth.kiss_point_mm,
         "kisspoint_estimate_mm": tcu_out.kisspoint_estimate_mm,
+        "kisspoint_used_mm": tcu_out.kisspoint_used_mm,
+        "friction_scale": tcu_out.friction_scale,
+        "learn_state": int(tcu_out.learn_state),
+        "true_wheel_held": bool(truth.wheel_held),
         "engine_speed_ref_rad_s": tcu_out.engine_speed_ref_rad_s,
         "clutch_speed_ref_rad_s": tcu_out.clutch_speed_ref_rad_s,
         "state": int(tcu_out.state),

@@ -9,18 +9,17 @@
    engine torque is the change of the clutch torque that the TCU's own clutch command makes
    through the actuator and the map, `ClutchTorquePredictor`, given after stage 4); the
    wheel speed with the vehicle-side observer on (5) (`WheelSpeedObserver`);
-2. in the slip phase (the previous step's state LAUNCH or LOCKUP), feed (x_to, slip
-   w_e - w_c, T_fc estimate) over the same frame (x_to and slip the mean of this sample and
-   the last) to `KissPointIdentifier`, which runs the trust region (17)-(20) per slot of
-   samples, warm-started from its last estimate;
+2. the clutch's kiss point and friction scale (`ClutchAdaptation`): in the slip phase the
+   frame's (x_to, slip, T_fc estimate) feed the 2-D trust region per slot; at standstill the
+   learning (LEARNING) and the drag monitor (IDLE) run;
 3. the `Supervisor`: state, fault, launch references;
 4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
    rewrites OSQP's P values), the load torque T_w as measured disturbance and the plan's
    feed-forward torques as input targets (`InputFeedForward`); in LAUNCH the clutch-torque
    set-point rises by at most clutch_torque_rise_nm_per_step per step;
 5. the clutch map inverse of (1)-(2) turns the MPC's T_fc set-point into a throwout-bearing
-   command with the identified kiss-point (this is how identification closes the loop); the
-   engine torque set-point becomes the OVERRIDE torque request.
+   command with the identified kiss point and friction (how identification closes the loop);
+   the engine torque set-point becomes the OVERRIDE torque request.
 
 Timing of the loop (the rig's lockstep order): the ECU has already applied this step's engine
 torque T_e,k (reported in the inputs, acting over [t_k, t_k+1]); the torque request sent now acts
@@ -61,17 +60,19 @@ import numpy as np
 
 from firmware_sim._checks import is_finite_number, require
 from firmware_sim._frozen import quick_init
+from firmware_sim.tcu.adaptation import ClutchAdaptation
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
+from firmware_sim.tcu.clutch_fit import ClutchFit
 from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm, throwout_for_torque_scalar_mm
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
 from firmware_sim.tcu.feedforward import InputFeedForward
 from firmware_sim.tcu.input_check import InputCheck, InputDebounce, check_inputs
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
-from firmware_sim.tcu.kisspoint import IdentResult, KissPointIdentifier
 from firmware_sim.tcu.mpc import LaunchMpc, MpcProblem, MpcSolution
 from firmware_sim.tcu.mpc_params import MpcPhase
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.references import ramp_towards
+from firmware_sim.tcu.request import first_move_bounds, request_window
 from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
 from firmware_sim.tcu.tracking import TrackingMonitor
 from firmware_sim.tcu.wheel_observer import WheelSpeedObserver
@@ -136,7 +137,7 @@ class TcuApp:
             p.wheel_observer, p.driveline_params(), p.dt_s, p.wheel_standstill_rad_s
         )
         self._last_sample = (math.nan, math.nan)  # (slip, throwout position) of the last step
-        self._ident = KissPointIdentifier(p.ident, self._clutch, p.kisspoint_initial_mm)
+        self._adapt = ClutchAdaptation(p)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
         self._mpc = LaunchMpc(p.driveline_params(), p.mpc, self._weights[MpcPhase.SLIP])
         self._a_d, self._b_d = self._mpc.discrete_model
@@ -156,12 +157,10 @@ class TcuApp:
         self._request_active = False  # the last step sent a torque request (mode not NONE)
         self._handback_done = True
         self._qp_fallback = False
-        self._last_mpc: MpcSolution | None = None
         self._last_problem: MpcProblem | None = None
         self._mpc_fresh = True
-        self._ident_result: IdentResult | None = None
+        self._ident_result: ClutchFit | None = None
         self._ident_slots = 0
-        self._kiss_used_mm = self._ident.estimate_mm
         self._clutch_gate_open = False
         # reference sample times: now, and the predicted outputs y(1..P) at t_k+2 .. t_k+P+1
         self._ref_offsets_s = p.dt_s * np.r_[0.0, np.arange(2, p.mpc.prediction_horizon + 2)]
@@ -181,6 +180,7 @@ class TcuApp:
             TcuState.ENGAGED: self._engaged,
             TcuState.OPENING: self._open,
             TcuState.FAULT: self._open,
+            TcuState.LEARNING: self._learn,
         }
 
     # -- read-only views ----------------------------------------------------------------------
@@ -195,17 +195,17 @@ class TcuApp:
 
     @property
     def kisspoint_estimate_mm(self) -> float:
-        return self._ident.estimate_mm
+        return self._adapt.kiss_estimate_mm
 
     @property
     def kisspoint_used_mm(self) -> float:
         """The kiss-point the clutch map inverse uses (the estimate, slew-limited)."""
-        return self._kiss_used_mm
+        return self._adapt.kiss_used_mm
 
     @property
-    def last_mpc_solution(self) -> MpcSolution | None:
-        """The MPC's solution of the last step in which it ran (None before the first)."""
-        return self._last_mpc
+    def adaptation(self) -> ClutchAdaptation:
+        """The kiss point and friction: their learning, identification and drag monitor."""
+        return self._adapt
 
     @property
     def last_mpc_problem(self) -> MpcProblem | None:
@@ -216,10 +216,6 @@ class TcuApp:
     def engine_torque_setpoint_nm(self) -> float:
         """The MPC's engine-torque move T_e* of this step (NaN when the MPC did not run)."""
         return self._te_sp_nm
-
-    @property
-    def last_ident_result(self) -> IdentResult | None:
-        return self._ident_result
 
     @property
     def supervisor(self) -> Supervisor:
@@ -248,19 +244,28 @@ class TcuApp:
             self._x_cmd_mm, inputs.throwout_pos_mm, inputs.driveline_valid
         )
         self._identify(inputs, sensed)
-        sup = self._supervise(inputs, sensed, tracking)
+        events = self._adapt.standstill_events(
+            inputs,
+            self._supervisor.state,
+            self._x_cmd_mm,
+            (sensed.torque_estimate_nm, sensed.slip_rad_s),
+            sensed.check.ok and self._kalman.initialised,
+        )
+        sup = self._supervise(inputs, sensed, tracking, events)
         self._qp_fallback = False
         self._te_sp_nm = math.nan
         self._engine_torque_nm = inputs.engine_torque_nm
         p = self.params
-        standstill = abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s
-        slew = p.kisspoint_slew_standstill_mm_s if standstill else p.kisspoint_slew_mm_s
-        self._kiss_used_mm = ramp_towards(
-            self._kiss_used_mm, self._ident.estimate_mm, slew * p.dt_s
-        )
+        adapt = self._adapt
+        adapt.slew(abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s)
         commands = self._state_commands[sup.state](inputs, sensed, sup)
+        learning = sup.state is TcuState.LEARNING  # no map to predict with: it is being learned
         self._kalman.set_increment(
-            self._torque_model.increment_nm(self._x_cmd_mm, self._kiss_used_mm, sensed.slip_rad_s)
+            0.0
+            if learning
+            else self._torque_model.increment_nm(
+                self._x_cmd_mm, adapt.kiss_used_mm, sensed.slip_rad_s, adapt.scale_used
+            )
         )
         self._request_active = commands.torque_request_mode is not TorqueRequestMode.NONE
         if self._request_active:
@@ -327,15 +332,23 @@ class TcuApp:
         from the previous step's command, in the previous step's state): the torque estimate
         is the frame's mean, and so are the position and slip it is paired with."""
         if self._supervisor.state in MPC_PHASE and sensed.check.ok:
-            result = self._ident.add_sample(
+            result = self._adapt.identify(
                 sensed.frame_throwout_mm, sensed.frame_slip_rad_s, sensed.torque_estimate_nm
             )
             if result is not None:
                 self._ident_result = result
                 self._ident_slots += 1
 
-    def _supervise(self, inputs: TcuInputs, sensed: _Sensed, tracking: bool) -> SupervisorOutputs:
-        """Stage 3: the state machine; a new launch starts a fresh window and plan."""
+    def _supervise(
+        self,
+        inputs: TcuInputs,
+        sensed: _Sensed,
+        tracking: bool,
+        events: tuple[bool, bool, bool],
+    ) -> SupervisorOutputs:
+        """Stage 3: the state machine; a new launch starts a fresh window and plan, a learning
+        that ends is fitted."""
+        learn_start, learning_done, drag = events
         sup = self._supervisor.step(
             SupervisorInputs(
                 time_s=sensed.time_s,
@@ -350,11 +363,24 @@ class TcuApp:
                 inputs=sensed.check,
                 qp_fallback=self._qp_fallback,
                 tracking_fault=tracking,
+                learn_start=learn_start,
+                learning_done=learning_done,
+                drag=drag,
             )
         )
+        adapt = self._adapt
+        if sup.entered and sup.state is TcuState.LEARNING:
+            adapt.start_learning(inputs.brake_pedal_pct, _number(inputs.road_slope_rad))
+        elif (
+            sup.entered
+            and sup.previous_state is TcuState.LEARNING
+            and (sup.state is not TcuState.LAUNCH)
+        ):
+            adapt.end_learning(interrupted=False)
         if sup.entered and sup.state is TcuState.LAUNCH:
-            # A new engagement: fresh identification window (estimate kept), fresh MPC plan.
-            self._ident.reset_window()
+            # A new engagement: fresh identification window (estimate kept; a learning under
+            # way ends with its best estimate), fresh MPC plan.
+            adapt.on_launch()
             self._mpc.reset()
             self._mpc_fresh = True
             self._tfc_sp_nm = 0.0
@@ -380,16 +406,20 @@ class TcuApp:
         p = self.params
         te_now = inputs.engine_torque_nm
         req_lo, req_hi = self._request_window(te_now)
-        sol = self._run_mpc(inputs, sup, sensed, self._first_move_bounds(te_now, req_lo, req_hi))
+        bounds = first_move_bounds(
+            te_now, req_lo, req_hi, self._lag_gain, p.mpc.engine_torque_rate_max_nm_per_step
+        )
+        sol = self._run_mpc(inputs, sup, sensed, bounds)
         self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
         request = min(max(request, req_lo), req_hi)
         self._x_cmd_mm = throwout_for_torque_scalar_mm(
             self._tfc_sp_nm,
-            self._kiss_used_mm,
+            self._adapt.kiss_used_mm,
             sensed.slip_rad_s,
             self._clutch,
             standby_gap_mm=p.standby_gap_mm,
+            friction_scale=self._adapt.scale_used,
         )
         return _Commands(
             torque_request_mode=TorqueRequestMode.OVERRIDE,
@@ -402,31 +432,9 @@ class TcuApp:
         )
 
     def _request_window(self, te_now: float) -> tuple[float, float]:
-        """Where this step's torque request may lie: (10) and within the rate (12) of the last
-        request (of the applied torque if none was sent), less the bus resolution."""
-        p = self.params
-        step = p.mpc.engine_torque_rate_max_nm_per_step - p.torque_request_resolution_nm
+        """`request_window` from the last request (the applied torque if none was sent)."""
         origin = self._request_nm if self._request_active else te_now
-        lo = max(origin - step, p.mpc.engine_torque_min_nm)
-        hi = min(origin + step, p.mpc.engine_torque_max_nm)
-        if lo > hi:  # the origin is outside (10): the nearest bound
-            lo = hi = min(max(origin, p.mpc.engine_torque_min_nm), p.mpc.engine_torque_max_nm)
-        return lo, hi
-
-    def _first_move_bounds(
-        self, te_now: float, req_lo: float, req_hi: float
-    ) -> tuple[float, float]:
-        """The request window through the ECU's lag: the range of first engine moves T_e*
-        whose request lies in [req_lo, req_hi], met with the rate window T_e,k +- 20 Nm of (12)
-        (the nearest point of that window if they do not meet, e.g. after the ECU's idle floor
-        has raised the torque)."""
-        g = self._lag_gain
-        lo, hi = te_now + g * (req_lo - te_now), te_now + g * (req_hi - te_now)
-        rate = self.params.mpc.engine_torque_rate_max_nm_per_step
-        r_lo, r_hi = te_now - rate, te_now + rate
-        if lo > r_hi or hi < r_lo:
-            lo = hi = r_hi if lo > r_hi else r_lo
-        return max(lo, r_lo), min(hi, r_hi)
+        return request_window(origin, self.params)
 
     def _engaged(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
         """ENGAGED: clutch ramped closed, torque request ramped to the driver's demand."""
@@ -451,7 +459,7 @@ class TcuApp:
                 mode, request = TorqueRequestMode.OVERRIDE, self._request_nm
         # What the clutch can hold locked at the command.
         self._tfc_sp_nm = clutch_torque_scalar_nm(
-            self._x_cmd_mm, self._kiss_used_mm, 0.0, self._clutch
+            self._x_cmd_mm, self._adapt.kiss_used_mm, 0.0, self._clutch, self._adapt.scale_used
         )
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
         return _Commands(
@@ -459,8 +467,16 @@ class TcuApp:
         )
 
     def _idle(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
-        """IDLE: the clutch waits at standby below the kiss-point; no torque request."""
-        self._x_cmd_mm = max(self._kiss_used_mm - self.params.standby_gap_mm, 0.0)
+        """IDLE: the clutch waits at standby below the kiss-point (at the learning's start while
+        one is due: `ClutchAdaptation.park_mm`); no torque request."""
+        self._x_cmd_mm = self._adapt.park_mm()
+        self._tfc_sp_nm = 0.0
+        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
+
+    def _learn(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+        """LEARNING: the bearing where the learning puts it; no torque request."""
+        self._x_cmd_mm = self._adapt.learning.command_mm
         self._tfc_sp_nm = 0.0
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
         return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
@@ -525,12 +541,14 @@ class TcuApp:
         self._mpc_fresh = False
         # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
         sol = self._mpc.solve_data(data, first_bounds[0], first_bounds[1])
-        self._last_mpc = sol
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.
         tfc = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
         if p.clutch_torque_rise_nm_per_step > 0.0 and sup.state is TcuState.LAUNCH:
             tfc = min(tfc, self._tfc_sp_nm + p.clutch_torque_rise_nm_per_step)
+        if p.clutch_torque_lockup_step_nm > 0.0 and sup.state is TcuState.LOCKUP:
+            # the lock-up's weights switch in: no jump up (falling is how the slip closes)
+            tfc = min(tfc, self._tfc_sp_nm + p.clutch_torque_lockup_step_nm)
         self._tfc_sp_nm = tfc
         return sol
 
@@ -554,11 +572,11 @@ class TcuApp:
             clutch_torque_estimate_nm=tfc_hat if math.isfinite(tfc_hat) else 0.0,
             engine_speed_ref_rad_s=cmd.engine_speed_ref_rad_s,
             clutch_speed_ref_rad_s=cmd.clutch_speed_ref_rad_s,
-            kisspoint_estimate_mm=self._ident.estimate_mm,
+            kisspoint_estimate_mm=self._adapt.kiss_estimate_mm,
             ident_status=ident_status,
             ident_iterations=ident_iter,
             ident_residual_rms_nm=ident_rms,
-            ident_window_samples=self._ident.window_size,
+            ident_window_samples=self._adapt.ident.window_size,
             ident_slots=self._ident_slots,
             qp_status=cmd.qp_status,
             qp_iterations=cmd.qp_iterations,
@@ -569,4 +587,9 @@ class TcuApp:
             fault_driver_timeout=check.driver_timeout,
             fault_qp_fallback=self._qp_fallback,
             fault_stall_risk=sup.stall_risk,
+            learn_state=self._adapt.state,
+            kisspoint_used_mm=self._adapt.kiss_used_mm,
+            friction_scale=self._adapt.scale_used,
+            kisspoint_std_mm=min(self._adapt.kiss_std_mm, 4.0),
+            learn_count=self._adapt.learn_count,
         )

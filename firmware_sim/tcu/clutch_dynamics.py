@@ -127,9 +127,16 @@ class ClutchTorquePredictor:
             self._position_mm += self.params.position_gain * (measured_mm - self._position_mm)
         return self._position_mm
 
-    def increment_nm(self, command_mm: float, kisspoint_mm: float, slip_rad_s: float) -> float:
+    def increment_nm(
+        self,
+        command_mm: float,
+        kisspoint_mm: float,
+        slip_rad_s: float,
+        friction_scale: float = 1.0,
+    ) -> float:
         """The change of the mean clutch torque from the frame that just ended to the next one,
-        under this step's command (signed with the slip; 0 below slip_min_rad_s)."""
+        under this step's command (signed with the slip; 0 below slip_min_rad_s; the map's
+        friction scaled by friction_scale, as `clutch_map.friction_coefficient`)."""
         if not (
             is_finite_number(command_mm)
             and is_finite_number(kisspoint_mm)
@@ -145,12 +152,13 @@ class ClutchTorquePredictor:
         if abs(slip_rad_s) < self.params.slip_min_rad_s or not 0.0 <= kisspoint_mm < p.x_cls_mm:
             return 0.0
         if not self._scalar_mean:
-            capacity = float(clutch_capacity_nm(abs(slip_rad_s), p))
+            capacity = float(clutch_capacity_nm(abs(slip_rad_s), p, friction_scale))
             torque, _ = clutch_torque_kernel(np.r_[frame, last], kisspoint_mm, capacity, p.x_cls_mm)
             n = self.params.substeps
             change = float(np.mean(torque[:n]) - np.mean(torque[n:]))
         else:
-            mu = min(max(p.mu - p.beta_s_per_rad * abs(slip_rad_s), p.mu_sat_min), p.mu)
+            mu_s = p.mu * friction_scale
+            mu = min(max(mu_s - p.beta_s_per_rad * abs(slip_rad_s), p.mu_sat_min), mu_s)
             capacity = self._capacity_gain * mu  # the frames' common capacity and span
             span = p.x_cls_mm - kisspoint_mm
             change = self._mean_torque(frame, kisspoint_mm, capacity, span) - self._mean_torque(

@@ -133,15 +133,25 @@ def _check_kisspoint(kisspoint: FloatArray, x_cls: FloatArray | float) -> None:
         )
 
 
-def friction_coefficient(slip_rad_s: ArrayLike, p: ClutchMapParams) -> FloatArray:
-    """Friction coefficient sat(mu - beta |w_fc|) of (3), saturated to [mu_sat_min, mu]."""
+def friction_coefficient(
+    slip_rad_s: ArrayLike, p: ClutchMapParams, friction_scale: float = 1.0
+) -> FloatArray:
+    """Friction coefficient sat(s mu - beta |w_fc|) of (3), saturated to [mu_sat_min, s mu].
+
+    friction_scale s scales the static coefficient (an identified friction drift, see
+    `firmware_sim.tcu.clutch_fit`); beta and mu_sat_min stay as they are.
+    """
     slip = _as_float_array("slip_rad_s", slip_rad_s)
-    return np.minimum(np.maximum(p.mu - p.beta_s_per_rad * np.abs(slip), p.mu_sat_min), p.mu)
+    mu = p.mu * friction_scale
+    return np.minimum(np.maximum(mu - p.beta_s_per_rad * np.abs(slip), p.mu_sat_min), mu)
 
 
-def clutch_capacity_nm(slip_rad_s: ArrayLike, p: ClutchMapParams) -> FloatArray:
-    """Torque the clutch transmits with the cushion spring flat: n R sat(mu - beta|w|) F [Nm]."""
-    return p.n_pairs * p.radius_m * p.force_max_n * friction_coefficient(slip_rad_s, p)
+def clutch_capacity_nm(
+    slip_rad_s: ArrayLike, p: ClutchMapParams, friction_scale: float = 1.0
+) -> FloatArray:
+    """Torque the clutch transmits with the cushion spring flat: n R sat(s mu - beta|w|) F [Nm]."""
+    gain = p.n_pairs * p.radius_m * p.force_max_n
+    return gain * friction_coefficient(slip_rad_s, p, friction_scale)
 
 
 def _normalised_position(
@@ -295,19 +305,25 @@ _TORQUE_ARGS = ("x_mm", "kisspoint_mm", "slip_rad_s")
 _THROWOUT_ARGS = ("torque_nm", "kisspoint_mm", "slip_rad_s")
 
 
-def _scalar_capacity_nm(slip_rad_s: float, p: ClutchMapParams) -> float:
-    """`clutch_capacity_nm` of one slip: n R sat(mu - beta |w|) F of (3) [Nm]."""
-    mu = min(max(p.mu - p.beta_s_per_rad * abs(slip_rad_s), p.mu_sat_min), p.mu)
+def _scalar_capacity_nm(slip_rad_s: float, p: ClutchMapParams, friction_scale: float) -> float:
+    """`clutch_capacity_nm` of one slip: n R sat(s mu - beta |w|) F of (3) [Nm]."""
+    mu_s = p.mu * friction_scale
+    mu = min(max(mu_s - p.beta_s_per_rad * abs(slip_rad_s), p.mu_sat_min), mu_s)
     return p.n_pairs * p.radius_m * p.force_max_n * mu
 
 
 def clutch_torque_scalar_nm(
-    x_mm: float, kisspoint_mm: float, slip_rad_s: float, p: ClutchMapParams
+    x_mm: float,
+    kisspoint_mm: float,
+    slip_rad_s: float,
+    p: ClutchMapParams,
+    friction_scale: float = 1.0,
 ) -> float:
     """`clutch_torque_nm` of one position, kiss-point and slip: T_fc of (1)-(3) [Nm], as a
-    float; the same ValueError for non-finite inputs or a kiss-point outside [0, x_cls)."""
+    float (friction scale s as in `friction_coefficient`); the same ValueError for non-finite
+    inputs or a kiss-point outside [0, x_cls)."""
     _scalar_inputs_ok(_TORQUE_ARGS, (x_mm, kisspoint_mm, slip_rad_s), kisspoint_mm, p.x_cls_mm)
-    capacity = _scalar_capacity_nm(slip_rad_s, p)
+    capacity = _scalar_capacity_nm(slip_rad_s, p, friction_scale)
     u = min(max((x_mm - kisspoint_mm) / (p.x_cls_mm - kisspoint_mm), 0.0), 1.0)
     return float(capacity * (1.0 - math.sqrt(1.0 - u * u)))
 
@@ -318,9 +334,10 @@ def throwout_for_torque_scalar_mm(
     slip_rad_s: float,
     p: ClutchMapParams,
     standby_gap_mm: float = 0.3,
+    friction_scale: float = 1.0,
 ) -> float:
     """`throwout_for_torque_mm` of one torque and slip: the inverse of (1)-(2) [mm], as a float
-    (same cases, same errors)."""
+    (same cases, same errors; friction scale s as in `friction_coefficient`)."""
     _scalar_inputs_ok(
         _THROWOUT_ARGS, (torque_nm, kisspoint_mm, slip_rad_s), kisspoint_mm, p.x_cls_mm
     )
@@ -329,7 +346,7 @@ def throwout_for_torque_scalar_mm(
     if not torque_nm > 0.0:
         x = max(c - standby_gap_mm, 0.0)
     else:
-        capacity = _scalar_capacity_nm(slip_rad_s, p)
+        capacity = _scalar_capacity_nm(slip_rad_s, p, friction_scale)
         frac = min(max(torque_nm, 0.0), capacity)
         frac = frac / capacity if capacity > 0.0 else 1.0
         x = c + math.sqrt(frac * (2.0 - frac)) * (p.x_cls_mm - c)

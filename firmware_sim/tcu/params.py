@@ -14,6 +14,7 @@ default, but nothing here is ever read from the plant.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -28,6 +29,7 @@ from firmware_sim._checks import (
     with_ranges,
 )
 from firmware_sim.tcu.clutch_dynamics import ActuatorModelParams
+from firmware_sim.tcu.clutch_fit import ClutchFitParams
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.driveline_model import (
     NOMINAL_VEHICLE_MASS_KG,
@@ -36,6 +38,7 @@ from firmware_sim.tcu.driveline_model import (
 )
 from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
 from firmware_sim.tcu.kisspoint import IdentParams
+from firmware_sim.tcu.learning import LearnParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights
 from firmware_sim.tcu.wheel_observer import WheelObserverParams
 
@@ -56,6 +59,8 @@ _POSITIVE = (
     "handback_rate_nm_s",
     "kisspoint_slew_mm_s",
     "kisspoint_slew_standstill_mm_s",
+    "friction_slew_per_s",
+    "friction_slew_standstill_per_s",
     "idle_speed_rad_s",
 )
 _NON_NEGATIVE = (
@@ -68,6 +73,7 @@ _NON_NEGATIVE = (
     "launch_min_slip_rad_s",
     "clutch_gate_slip_rad_s",
     "clutch_torque_rise_nm_per_step",
+    "clutch_torque_lockup_step_nm",
     "launch_brake_release_pct",
     "brake_abort_pct",
     "lockup_push_rad_s2",
@@ -96,6 +102,7 @@ _NESTED = {
     "actuator": ActuatorModelParams,
     "wheel_observer": WheelObserverParams,
     "ident": IdentParams,
+    "learn": LearnParams,
     "mpc": MpcParams,
 }
 
@@ -124,6 +131,8 @@ _TCU_RANGES = {
     "kisspoint_initial_mm": (0.0, 50.0),
     "kisspoint_slew_mm_s": (0.01, 1000.0),
     "kisspoint_slew_standstill_mm_s": (0.01, 1000.0),
+    "friction_slew_per_s": (1e-3, 100.0),
+    "friction_slew_standstill_per_s": (1e-3, 100.0),
     # MPC weights (15)
     **{
         f"w_{phase}_{name}": (0.0, 1e4)
@@ -156,6 +165,7 @@ _TCU_RANGES = {
     "launch_min_slip_rad_s": (0.0, 500.0),
     "clutch_gate_slip_rad_s": (0.0, 500.0),
     "clutch_torque_rise_nm_per_step": (0.0, 1000.0),  # 0 = no limit
+    "clutch_torque_lockup_step_nm": (0.0, 1000.0),  # 0 = no limit
     "launch_brake_release_pct": _PCT,
     "brake_abort_pct": _PCT,
     "lockup_entry_slip_rad_s": (0.0, 500.0),
@@ -206,7 +216,11 @@ class TcuParams:
 
     Identification (17)-(20): kisspoint_initial_mm is the estimate the TCU starts from (its
     stored value); ident, an `IdentParams` (``[tcu.ident]``), whose x_cls is the clutch map's
-    unless it sets its own. The clutch map inverse follows a new estimate at most
+    unless it sets its own. The kiss point and the friction scale s = mu / mu_nominal are
+    learned at standstill (learn, a `LearnParams`, ``[tcu.learn]``, whose fit is bounded by
+    ident's lower_mm and upper_mm: `fit_params`) and identified together in the slip phase
+    (`firmware_sim.tcu.adaptation`); the map follows the friction scale at most
+    friction_slew_per_s (friction_slew_standstill_per_s while the wheel stands). The clutch map inverse follows a new estimate at most
     kisspoint_slew_mm_s (a jump of the kiss-point used by the inverse would be a step of the
     clutch torque, i.e. a jerk), or kisspoint_slew_standstill_mm_s while the wheel stands (a
     held car does not feel it: a hill start corrects its kiss-point before it moves off).
@@ -226,6 +240,9 @@ class TcuParams:
     makes the real torque rise faster than its set-point at the first grip; on a hill the
     pre-load against the grade becomes a ramp, which spreads the first identification slot
     over the positions it needs (excitation). Falling torque is not limited.
+    clutch_torque_lockup_step_nm: in LOCKUP the set-point rises by at most this per step (0: no
+    limit): the lock-up weights switching in must not step the torque up (2.5 Nm per step is
+    about 8 m/s^3 of jerk while slipping); falling, which closes the slip, is not limited.
 
     Vehicle side: the MPC starts from the wheel speed of `WheelSpeedObserver` (Kalman filter
     on (5) with the clutch-torque estimate, the measured load, the wheel- and the clutch-speed
@@ -322,8 +339,12 @@ class TcuParams:
     kisspoint_initial_mm: float = 4.5
     kisspoint_slew_mm_s: float = 3.0
     kisspoint_slew_standstill_mm_s: float = 30.0
+    friction_slew_per_s: float = 0.3
+    friction_slew_standstill_per_s: float = 3.0
     clutch_torque_rise_nm_per_step: float = 1.5
+    clutch_torque_lockup_step_nm: float = 2.5
     ident: IdentParams = field(default_factory=IdentParams)
+    learn: LearnParams = field(default_factory=LearnParams)
 
     # -- MPC (9)-(15) ---------------------------------------------------------------------------
     mpc: MpcParams = field(default_factory=MpcParams)
@@ -356,7 +377,7 @@ class TcuParams:
     standby_gap_mm: float = 0.3
     launch_speed_min_rad_s: float = 100.0
     launch_speed_max_rad_s: float = 260.0
-    engagement_time_max_s: float = 1.7
+    engagement_time_max_s: float = 1.45
     engagement_time_min_s: float = 0.8
     engine_rise_time_s: float = 0.35
     clutch_jerk_time_s: float = 0.4
@@ -468,6 +489,7 @@ class TcuParams:
         )
         self.estimator_params()
         self.driveline_params()
+        self.fit_params()
         for phase in MpcPhase:
             self.weights(phase)
 
@@ -498,6 +520,12 @@ class TcuParams:
         )
 
     # -- built parameter sets -------------------------------------------------------------------
+    def fit_params(self) -> ClutchFitParams:
+        """The 2-D fit of kiss point and friction (`learn.fit`) within ident's kiss bounds."""
+        return dataclasses.replace(
+            self.learn.fit, kiss_lower_mm=self.ident.lower_mm, kiss_upper_mm=self.ident.upper_mm
+        )
+
     def estimator_params(self) -> EstimatorParams:
         """The Kalman clutch-torque estimator (16b) on the nominal engine side (4)."""
         return EstimatorParams(

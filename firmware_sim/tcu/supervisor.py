@@ -4,7 +4,7 @@ Launch supervisor: the TCU's state machine, the launch references and the per-st
 
 States (`TcuState`, values of the DBC):
 
-    IDLE ---(launch request, pedal)---> LAUNCH ---(slip small / near plan end)---> LOCKUP
+    LEARNING <--(standing, due)-- IDLE ---(launch request, pedal)---> LAUNCH ---(slip small / near plan end)---> LOCKUP
       ^                                  |  |                                        |
       |                  (abort, stall)  |  +------------------(abort, stall)--------+
       |                                  v                                           v
@@ -12,8 +12,10 @@ States (`TcuState`, values of the DBC):
                                                                  (locked for a few samples)
     any state --(an input invalid, QP failing, bearing not following)--> FAULT --(ok again)--> IDLE
 
-- IDLE: clutch at standby just below the kiss-point estimate, no torque request (the ECU holds
-  idle).
+- IDLE: clutch at standby just below the kiss-point estimate (before the first learning and
+  while one is due: at the learning's start position), no torque request (the ECU holds idle).
+- LEARNING: standing with the wheel held, the bearing probes the clutch
+  (`firmware_sim.tcu.learning`); a launch request ends it and starts the launch; IDLE when done.
 - LAUNCH (slip phase): the MPC (9)-(15) runs with the slip weights on the references of a
   `LaunchPlan`; the TCU owns the engine torque (OVERRIDE), taken over from the ECU's actual
   torque (bumpless).
@@ -84,6 +86,12 @@ class SupervisorInputs:
     slip_measured: bool = True
     """The slip is of this step's speed frames, not bridged over a lost one by the TCU's
     models: only a measured slip enters LOCKUP early or counts towards lock-up."""
+    learn_start: bool = False
+    """IDLE: a standstill learning is due and may start (`firmware_sim.tcu.adaptation`)."""
+    learning_done: bool = False
+    """LEARNING: the learning ended in this step."""
+    drag: bool = False
+    """Drag at standstill (the clutch transmits torque below its kiss point): a DRAG fault."""
 
 
 @quick_init
@@ -241,6 +249,8 @@ class Supervisor:
             fault = FaultCode.ACTUATOR_TRACKING
         if fault is FaultCode.NONE and self._qp_fallbacks >= p.qp_fault_steps:
             fault = FaultCode.QP_FAILURE
+        if fault is FaultCode.NONE and inp.drag:
+            fault = FaultCode.DRAG
         if fault is not FaultCode.NONE:
             self._fault = fault
             self._valid_count = 0
@@ -269,11 +279,23 @@ class Supervisor:
             self._engaged(inp)
         elif state is TcuState.OPENING:
             self._opening(inp)
+        elif state is TcuState.LEARNING:
+            self._learning(inp)
         return False
 
     def _idle(self, inp: SupervisorInputs) -> None:
         if inp.launch_request and inp.accel_pedal_pct >= self.params.launch_pedal_min_pct:
             self._start_launch(inp)
+        elif inp.learn_start:
+            self._go(TcuState.LEARNING, inp.time_s)
+
+    def _learning(self, inp: SupervisorInputs) -> None:
+        """LEARNING -> LAUNCH on a launch request (the learning ends at once), -> IDLE when the
+        learning is over."""
+        if inp.launch_request and inp.accel_pedal_pct >= self.params.launch_pedal_min_pct:
+            self._start_launch(inp)
+        elif inp.learning_done:
+            self._go(TcuState.IDLE, inp.time_s)
 
     def _slip_phase(self, inp: SupervisorInputs) -> None:
         """LAUNCH -> LOCKUP on a closing slip or near the plan's end; LOCKUP -> ENGAGED once

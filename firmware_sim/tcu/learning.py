@@ -1,0 +1,374 @@
+"""Touch-point adaptation at standstill: the kiss point and the friction scale before the grip.
+
+The paper identifies the kiss point only in the slip phase of a launch, so the first grip of
+every launch is made on a kiss point nobody has checked. A production AMT learns its touch point
+while the car stands (docs/paper-deviations.md). Here, with first gear engaged (the plant has
+no neutral), learning runs while the wheel is held (the brake, or the rolling resistance alone
+with a torque kept below its breakaway), the engine at idle:
+
+1. HOLD: the bearing waits at its start position (below every kiss point the identification
+   allows, or a margin below the last learned one) for `hold_steps`;
+2. APPROACH: it moves towards engagement at `approach_rate_mm_s` until the clutch-torque
+   estimate (the TCU's Kalman filter on (4), less the baseline of HOLD) shows contact;
+3. SWEEP: it moves on at `sweep_rate_mm_s` until the estimate reaches the learning torque
+   (`target_torque_nm`, less where the brake holds less: `torque_limit_nm`), the time is up
+   (`max_time_s`), the engine falls towards `engine_speed_min_frac` of idle, the wheel creeps,
+   or no contact was found by `sweep_beyond_upper_mm` past the upper bound;
+4. the fit (`finish`): the engine side (4) gives the clutch torque of every frame, averaged over
+   windows of `window_samples` frames (the mean of (4) over a window needs only the speeds at
+   its ends: the derivative's noise falls with the window), the baseline (the mean over the
+   frames before contact) removed; `firmware_sim.tcu.clutch_fit` fits the kiss point and the
+   friction scale to it with the windowed model, the last estimate as its prior.
+
+The idle controller of the ECU raises the engine torque against the clutch's drag, so
+`EngineTorqueActual` carries the clutch torque; the TCU never reads the plant's truth. Pure
+logic: the app calls `start`, then `step` once per 10 ms, then `finish`.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from firmware_sim._checks import require_ranges, with_ranges
+from firmware_sim.tcu.clutch_fit import ClutchFit, ClutchFitParams, FitPrior, fit_clutch
+from firmware_sim.tcu.clutch_map import ClutchMapParams
+from firmware_sim.values import IdentStatus
+
+__all__ = ["LearnParams", "LearnPhase", "LearnSample", "StandstillLearning"]
+
+GRAVITY_M_S2 = 9.81
+
+
+class LearnPhase(enum.Enum):
+    HOLD = "hold"
+    APPROACH = "approach"
+    SWEEP = "sweep"
+    RELEASE = "release"
+    DONE = "done"
+
+
+@with_ranges(
+    {
+        "park_below_lower_mm": (0.0, 5.0),
+        "relearn_margin_mm": (0.1, 5.0),
+        "hold_steps": (2, 200),
+        "approach_rate_mm_s": (0.1, 50.0),
+        "sweep_rate_mm_s": (0.05, 20.0),
+        "contact_torque_nm": (0.1, 50.0),
+        "contact_steps": (1, 100),
+        "contact_margin_mm": (0.0, 5.0),
+        "target_torque_nm": (0.5, 100.0),
+        "max_torque_nm": (0.5, 100.0),
+        "brake_torque_nm_per_pct": (0.0, 10_000.0),
+        "hold_margin": (0.05, 1.0),
+        "max_time_s": (0.1, 10.0),
+        "release_steps": (1, 100),
+        "engine_speed_min_frac": (0.5, 1.0),
+        "standstill_steps": (1, 1000),
+        "settle_steps": (0, 10_000),
+        "park_tolerance_mm": (0.01, 5.0),
+        "window_samples": (1, 100),
+        "min_contact_points": (1, 1000),
+        "sweep_beyond_upper_mm": (0.0, 5.0),
+        "stored_kiss_std_mm": (1e-3, 10.0),
+        "stored_scale_std": (1e-3, 10.0),
+        "relearn_kiss_std_mm": (1e-3, 10.0),
+        "relearn_scale_std": (1e-3, 10.0),
+        "max_kiss_std_mm": (1e-4, 10.0),
+        "drag_torque_nm": (0.1, 100.0),
+        "drag_steps": (1, 1000),
+        "drag_gap_mm": (0.0, 5.0),
+        "creep_speed_rad_s": (0.0, 10.0),
+        "creep_steps": (1, 1000),
+    }
+)
+@dataclass(frozen=True)
+class LearnParams:
+    """Parameters of the standstill learning and of the drag monitor (``[tcu.learn]``).
+
+    Positions and moves: park_below_lower_mm (before the first learning the bearing parks this
+    far below the identification's lower bound, never at an unverified guess); relearn_margin_mm
+    (a re-learning starts this far below the last learned kiss point); hold_steps;
+    approach_rate_mm_s, sweep_rate_mm_s; sweep_beyond_upper_mm.
+    Torques: contact_torque_nm (the estimate's mean over contact_steps above the baseline:
+    contact; the learning torque too, over the same steps; the fit starts contact_margin_mm
+    below the first window in contact);
+    target_torque_nm (the learning's torque), max_torque_nm (a hard stop on any estimate);
+    torque_limit_nm takes hold_margin of what the brake and the road hold at the clutch
+    (brake_torque_nm_per_pct per % of pedal at the wheels, the nominal vehicle's rolling and
+    grade torque), so that the held wheel never breaks away.
+    Time and engine: max_time_s, of which the last release_steps are kept for the release
+    (the bearing back to its start position, so the clutch is open when LEARNING ends); the
+    sweep ends below engine_speed_min_frac x idle.
+    standstill_steps: steps with the wheel standing before a learning starts, and not before
+    settle_steps after the TCU's start (the estimator's first transient);
+    park_tolerance_mm: and the bearing measured this close to its start position.
+    Fit: window_samples (frames per mean of (4)); min_contact_points (windows above the
+    contact torque); the prior of a stored kiss point (stored_kiss_std_mm, stored_scale_std)
+    or of the last learning (relearn_kiss_std_mm, relearn_scale_std); max_kiss_std_mm (a fit
+    less certain is not taken).
+    Drag (idle, not learning, the bearing commanded at least drag_gap_mm below the estimate):
+    the estimate above drag_torque_nm for drag_steps, or the wheel creeping above
+    creep_speed_rad_s (its mean over creep_steps).
+    """
+
+    park_below_lower_mm: float = 0.3
+    relearn_margin_mm: float = 0.8
+    hold_steps: int = 10
+    approach_rate_mm_s: float = 5.0
+    sweep_rate_mm_s: float = 1.0
+    contact_torque_nm: float = 2.0
+    contact_steps: int = 5
+    contact_margin_mm: float = 0.3
+    target_torque_nm: float = 25.0
+    max_torque_nm: float = 28.0
+    brake_torque_nm_per_pct: float = 40.0
+    hold_margin: float = 0.5
+    max_time_s: float = 1.15
+    release_steps: int = 6
+    engine_speed_min_frac: float = 0.94
+    standstill_steps: int = 10
+    settle_steps: int = 30
+    park_tolerance_mm: float = 0.15
+    window_samples: int = 15
+    min_contact_points: int = 3
+    sweep_beyond_upper_mm: float = 0.8
+    stored_kiss_std_mm: float = 1.0
+    stored_scale_std: float = 0.25
+    relearn_kiss_std_mm: float = 0.5
+    relearn_scale_std: float = 0.1
+    max_kiss_std_mm: float = 0.05
+    drag_torque_nm: float = 3.0
+    drag_steps: int = 5
+    drag_gap_mm: float = 0.2
+    creep_speed_rad_s: float = 0.05
+    creep_steps: int = 5
+    fit: ClutchFitParams = field(default_factory=ClutchFitParams)
+
+    def __post_init__(self) -> None:
+        require_ranges(self, qualified=False)
+
+
+@dataclass(frozen=True)
+class LearnSample:
+    """What the learning takes of one step: the ECU's torque (applied over the coming frame),
+    the measured engine speed, bearing position and slip, and the Kalman filter's estimate."""
+
+    engine_torque_nm: float
+    engine_speed_rad_s: float
+    throwout_mm: float
+    slip_rad_s: float
+    torque_estimate_nm: float
+    wheel_speed_rad_s: float
+
+
+@dataclass(frozen=True)
+class _Engine:
+    """The nominal engine side (4) and the step."""
+
+    inertia_kg_m2: float
+    damping_nm_s_rad: float
+    dt_s: float
+    idle_speed_rad_s: float
+
+
+class StandstillLearning:
+    """One learning at a time: `start`, `step` per 10 ms (the bearing command), `finish`."""
+
+    def __init__(
+        self, params: LearnParams, clutch: ClutchMapParams, engine: _Engine, fit: ClutchFitParams
+    ) -> None:
+        self.params = params
+        self._fit = fit
+        self._clutch = clutch
+        self._engine = engine
+        self.phase = LearnPhase.DONE
+        self._samples: list[LearnSample] = []
+        self._x_cmd = 0.0
+        self._start_mm = 0.0
+        self._released = 0
+        self._limit_nm = params.target_torque_nm
+        self._steps = 0
+        self._base = 0.0
+        self.baseline_nm = 0.0
+        """The torque estimate with the clutch open at the last learning's start [Nm]."""
+        self.end_reason = ""
+
+    @classmethod
+    def for_engine(
+        cls,
+        params: LearnParams,
+        clutch: ClutchMapParams,
+        fit: ClutchFitParams,
+        inertia_kg_m2: float,
+        damping_nm_s_rad: float,
+        dt_s: float,
+        idle_speed_rad_s: float,
+    ) -> StandstillLearning:
+        engine = _Engine(inertia_kg_m2, damping_nm_s_rad, dt_s, idle_speed_rad_s)
+        return cls(params, clutch, engine, fit)
+
+    @property
+    def active(self) -> bool:
+        return self.phase is not LearnPhase.DONE
+
+    @property
+    def command_mm(self) -> float:
+        return self._x_cmd
+
+    def torque_limit_nm(
+        self,
+        brake_pct: float,
+        slope_rad: float,
+        mass_kg: float,
+        wheel_radius_m: float,
+        rolling: float,
+        ratio: float,
+    ) -> float:
+        """The learning's torque at the clutch: the target, or less where the brake and the road
+        hold less (hold_margin of it, so that the held wheel never breaks away)."""
+        p = self.params
+        weight = mass_kg * GRAVITY_M_S2 * wheel_radius_m
+        hold = max(brake_pct, 0.0) * p.brake_torque_nm_per_pct + weight * (
+            math.sin(slope_rad) + rolling * math.cos(slope_rad)
+        )
+        return min(p.target_torque_nm, p.hold_margin * max(hold, 0.0) / ratio)
+
+    def start(self, start_mm: float, limit_nm: float) -> None:
+        self.phase = LearnPhase.HOLD
+        self._samples = []
+        self._x_cmd = self._start_mm = start_mm
+        self._limit_nm = limit_nm
+        self._steps = 0
+        self._base = 0.0
+        self.end_reason = ""
+
+    def _end(self, reason: str) -> None:
+        """The sweep is over: the bearing goes back to the start (RELEASE), then DONE."""
+        self.phase = LearnPhase.RELEASE
+        self.end_reason = reason
+        self._released = 0
+        self._x_cmd = self._start_mm
+
+    def step(self, sample: LearnSample) -> float:
+        """Take this step's sample; the bearing command of the step (the learning may end)."""
+        p, e = self.params, self._engine
+        if self.phase is LearnPhase.RELEASE:
+            self._released += 1
+            if self._released >= p.release_steps or sample.throwout_mm <= self._start_mm:
+                self.phase = LearnPhase.DONE
+            return self._x_cmd
+        self._samples.append(sample)
+        self._steps += 1
+        torque = sample.torque_estimate_nm - self._base
+        recent = [s.torque_estimate_nm for s in self._samples[-p.contact_steps :]]
+        mean_recent = sum(recent) / len(recent) - self._base
+        if self.phase is LearnPhase.HOLD:
+            if self._steps >= p.hold_steps:
+                hold = self._samples[p.hold_steps // 2 :]
+                self._base = sum(s.torque_estimate_nm for s in hold) / len(hold)
+                self.baseline_nm = self._base
+                self.phase = LearnPhase.APPROACH
+            return self._x_cmd
+        creep = self._samples[-p.creep_steps :]
+        if (self._steps + p.release_steps + 1) * e.dt_s >= p.max_time_s:
+            self._end("time")
+        elif torque >= p.max_torque_nm or (
+            self.phase is LearnPhase.SWEEP and mean_recent >= self._limit_nm
+        ):
+            self._end("torque")
+        elif sample.engine_speed_rad_s < p.engine_speed_min_frac * e.idle_speed_rad_s:
+            self._end("engine speed")
+        elif sum(s.wheel_speed_rad_s for s in creep) / len(creep) > p.creep_speed_rad_s:
+            self._end("wheel creeping")
+        elif self._x_cmd >= self._fit.kiss_upper_mm + p.sweep_beyond_upper_mm:
+            self._end("no contact")
+        if self.phase is LearnPhase.RELEASE:
+            return self._x_cmd
+        if self.phase is LearnPhase.APPROACH and mean_recent >= min(
+            p.contact_torque_nm, self._limit_nm
+        ):
+            self.phase = LearnPhase.SWEEP
+        rate = p.approach_rate_mm_s if self.phase is LearnPhase.APPROACH else p.sweep_rate_mm_s
+        self._x_cmd += rate * e.dt_s
+        return self._x_cmd
+
+    def stop(self, reason: str) -> None:
+        """End the learning now (a launch request, a fault): no release."""
+        if self.phase not in (LearnPhase.DONE, LearnPhase.RELEASE):
+            self.end_reason = reason
+        self.phase = LearnPhase.DONE
+
+    def finish(self, start: tuple[float, float], prior: FitPrior) -> ClutchFit | None:
+        """The fit of the samples taken (None: too few to fit)."""
+        p, e = self.params, self._engine
+        n_win = p.window_samples
+        s = self._samples
+        if len(s) < n_win + 2:
+            return None
+        te = np.array([v.engine_torque_nm for v in s])
+        we = np.array([v.engine_speed_rad_s for v in s])
+        xm = np.array([v.throwout_mm for v in s])
+        slip = np.array([v.slip_rad_s for v in s])
+        if not (np.isfinite(te).all() and np.isfinite(we).all() and np.isfinite(xm).all()):
+            return None
+        # frames j = [t_j, t_j+1]: (4) averaged over the frame (torque applied, mean speed)
+        x_f = 0.5 * (xm[1:] + xm[:-1])
+        slip_f = 0.5 * (slip[1:] + slip[:-1])
+        mean = np.full(n_win, 1.0 / n_win)
+        te_w = np.convolve(te[:-1], mean, mode="valid")
+        we_w = np.convolve(0.5 * (we[1:] + we[:-1]), mean, mode="valid")
+        dw_w = (we[n_win:] - we[:-n_win]) / (n_win * e.dt_s)
+        torque_w = te_w - e.damping_nm_s_rad * we_w - e.inertia_kg_m2 * dw_w
+        frame_t = (
+            te[:-1]
+            - e.damping_nm_s_rad * 0.5 * (we[1:] + we[:-1])
+            - e.inertia_kg_m2 * (np.diff(we) / e.dt_s)
+        )
+        fit = None
+        base = float(np.mean(frame_t[: p.hold_steps - 1]))
+        # the first start: where the windowed torque first shows contact, less a margin
+        touched = np.flatnonzero(torque_w - base > p.contact_torque_nm)
+        if touched.size:
+            start = (float(x_f[touched[0] + n_win // 2]) - p.contact_margin_mm, start[1])
+        for _ in range(2):  # the baseline: the frames before contact (of the fit before)
+            fit = fit_clutch(
+                x_f, slip_f, torque_w - base, start, self._clutch, self._fit, prior, window=n_win
+            )
+            start = (fit.kiss_mm, fit.scale)
+            before = x_f < fit.kiss_mm - 0.05
+            if np.count_nonzero(before) >= p.hold_steps:
+                base = float(np.mean(frame_t[before]))
+        assert fit is not None
+        contact = int(np.count_nonzero(torque_w - base > p.contact_torque_nm))
+        if contact < p.min_contact_points:
+            return ClutchFit(
+                start[0],
+                start[1],
+                IdentStatus.INSUFFICIENT_EXCITATION,
+                fit.iterations,
+                fit.residual_rms_nm,
+                math.inf,
+                math.inf,
+                fit.n_samples,
+                fit.at_bound,
+                f"{contact} windows in contact < min_contact_points={p.min_contact_points}",
+            )
+        if fit.kiss_std_mm > p.max_kiss_std_mm:
+            return ClutchFit(
+                start[0],
+                start[1],
+                IdentStatus.INSUFFICIENT_EXCITATION,
+                fit.iterations,
+                fit.residual_rms_nm,
+                fit.kiss_std_mm,
+                fit.scale_std,
+                fit.n_samples,
+                fit.at_bound,
+                f"kiss std {fit.kiss_std_mm:.3g} mm > {p.max_kiss_std_mm}",
+            )
+        return fit
