@@ -20,8 +20,15 @@ from functools import cache
 from typing import Any, ClassVar
 
 from firmware_sim._frozen import quick_init
-from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
-from hil.values import ClutchState, RunState
+from firmware_sim.values import (
+    FaultCode,
+    IdentStatus,
+    LearnState,
+    QpStatus,
+    TcuState,
+    TorqueRequestMode,
+)
+from hil.values import ClutchState, DriverPhase, RunState
 
 SIGNAL = "dbc_signal"
 
@@ -158,6 +165,18 @@ class TcuDiag(CanMessage):
 
 
 @dataclass(frozen=True, slots=True)
+class TcuLearnStatus(CanMessage):
+    """The standstill learning (every 10th step, with TCU_IdentStatus)."""
+
+    NAME: ClassVar[str] = "TCU_LearnStatus"
+    learn_state: LearnState = signal("LearnState")
+    kisspoint_used_mm: float = signal("KissPointUsed")
+    friction_scale: float = signal("FrictionScale")
+    kisspoint_std_mm: float = signal("KissPointStd")
+    learn_count: int = signal("LearnCount")
+
+
+@dataclass(frozen=True, slots=True)
 class HilTruth(CanMessage):
     NAME: ClassVar[str] = "HIL_Truth"
     true_clutch_torque_nm: float = signal("TrueClutchTorque")
@@ -183,6 +202,17 @@ class HilTruthEngine(CanMessage):
     true_clutch_speed_rad_s: float = signal("TrueClutchSpeed")
     min_engine_speed_rad_s: float = signal("MinEngineSpeed")
     stalled: bool = signal("Stalled")
+
+
+@dataclass(frozen=True, slots=True)
+class HilTruthVehicle(CanMessage):
+    """The vehicle's and the driver's truth (logger only)."""
+
+    NAME: ClassVar[str] = "HIL_TruthVehicle"
+    true_position_m: float = signal("TruePosition")
+    wheel_held: bool = signal("WheelHeld")
+    driver_phase: DriverPhase = signal("DriverPhase")
+    true_friction_scale: float = signal("TrueFrictionScale")
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,9 +259,11 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         DriverInput,
         TcuIdentStatus,
         TcuDiag,
+        TcuLearnStatus,
         HilTruth,
         HilLogAck,
         HilTruthEngine,
+        HilTruthVehicle,
         HilTickAuth,
         EcuEngineStatusAuth,
         PlantDrivelineAuth,

@@ -20,3 +20,12 @@ class RunState(IntEnum):
 
     RUNNING = 0
     FINISHED = 1
+
+
+class DriverPhase(IntEnum):
+    """DBC HIL_TruthVehicle.DriverPhase: the plant's driver model (`hil.plant.driver`)."""
+
+    WAIT = 0  # before the first launch, brake held at brake_hold_pct
+    LAUNCH = 1  # accelerator ramp, brake release, launch request raised
+    BRAKE = 2  # accelerator released, braking to a stop
+    STANDSTILL = 3  # standing with the brake held, before the next launch

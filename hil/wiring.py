@@ -32,6 +32,7 @@ from hil.messages import (
     EcuEngineStatus,
     HilTruth,
     HilTruthEngine,
+    HilTruthVehicle,
     PlantCrank,
     PlantDriveline,
     PlantVehicle,
@@ -40,6 +41,7 @@ from hil.messages import (
     TcuDiag,
     TcuEngineTorqueReq,
     TcuIdentStatus,
+    TcuLearnStatus,
 )
 from hil.plant.params import ActuatorParams
 from hil.plant.plant import PlantInputs, PlantOutputs, PlantTruth
@@ -54,13 +56,16 @@ SATURATED = frozenset(
         "DRIVER_Input",
         "HIL_Truth",
         "HIL_TruthEngine",
+        "HIL_TruthVehicle",
         "TCU_ControlStatus",
         "TCU_IdentStatus",
+        "TCU_LearnStatus",
         "TCU_Diag",
     }
 )
 
-#: TCU_IdentStatus goes out every this many steps (its DBC cycle time, 100 ms).
+#: TCU_IdentStatus and TCU_LearnStatus go out every this many steps (their DBC cycle time,
+#: 100 ms), at the steps whose index is a multiple of it.
 IDENT_EVERY_STEPS = 10
 
 # What the TCU reads of an input never received: zeros, passed on as invalid.
@@ -161,11 +166,12 @@ def tcu_inputs_of(inbox: Inbox) -> TcuInputs:
 def tcu_messages(
     out: TcuOutputs, step_index: int, step_time_us: float, deadline_misses: int
 ) -> list[CanMessage]:
-    """What the TCU sends at step `step_index`: `TcuFrames`, then TCU_IdentStatus every
-    `IDENT_EVERY_STEPS` steps."""
+    """What the TCU sends at step `step_index`: `TcuFrames`, then TCU_IdentStatus and
+    TCU_LearnStatus every `IDENT_EVERY_STEPS` steps."""
     messages: list[CanMessage] = list(tcu_frames(out, step_time_us, deadline_misses))
     if step_index % IDENT_EVERY_STEPS == 0:
         messages.append(tcu_ident(out))
+        messages.append(tcu_learn(out))
     return messages
 
 
@@ -218,6 +224,17 @@ def tcu_ident(out: TcuOutputs) -> TcuIdentStatus:
         status=out.ident_status,
         window_samples=min(out.ident_window_samples, 4095),
         slot_counter=out.ident_slots % 256,
+    )
+
+
+def tcu_learn(out: TcuOutputs) -> TcuLearnStatus:
+    """The standstill learning's status (every `IDENT_EVERY_STEPS` steps, after IdentStatus)."""
+    return TcuLearnStatus(
+        learn_state=out.learn_state,
+        kisspoint_used_mm=float(out.kisspoint_used_mm),
+        friction_scale=float(out.friction_scale),
+        kisspoint_std_mm=float(out.kisspoint_std_mm),
+        learn_count=out.learn_count % 256,
     )
 
 
@@ -280,11 +297,15 @@ class PlantFrames(NamedTuple):
     driver: DriverInput
     truth: HilTruth
     truth_engine: HilTruthEngine
+    truth_vehicle: HilTruthVehicle
 
 
 def plant_frames(out: PlantOutputs) -> PlantFrames:
     """Sensor readings, driver inputs and the truth (for evaluation only) of one sample."""
-    return PlantFrames(*sensor_frames(out), truth_frame(out.truth), truth_engine_frame(out.truth))
+    t = out.truth
+    return PlantFrames(
+        *sensor_frames(out), truth_frame(t), truth_engine_frame(t), truth_vehicle_frame(t)
+    )
 
 
 def sensor_frames(
@@ -331,4 +352,15 @@ def truth_engine_frame(t: PlantTruth) -> HilTruthEngine:
         true_clutch_speed_rad_s=t.clutch_speed_rad_s,
         min_engine_speed_rad_s=t.min_engine_speed_rad_s,
         stalled=t.stalled,
+    )
+
+
+def truth_vehicle_frame(t: PlantTruth) -> HilTruthVehicle:
+    """HIL_TruthVehicle (no receiver): the true travelled position, whether the brake holds the
+    standing wheel, the driver's phase and the true friction scale (`PlantTruth`)."""
+    return HilTruthVehicle(
+        true_position_m=t.position_m,
+        wheel_held=t.wheel_held,
+        driver_phase=t.driver_phase,
+        true_friction_scale=t.friction_scale,
     )

@@ -10,11 +10,18 @@ from pathlib import Path
 
 import pytest
 
-from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState, TorqueRequestMode
+from firmware_sim.values import (
+    FaultCode,
+    IdentStatus,
+    LearnState,
+    QpStatus,
+    TcuState,
+    TorqueRequestMode,
+)
 from hil.messages import MESSAGE_TYPES, TcuClutchCmd, as_signals
 from hil.protocol import DbcError, MessageTypeError, Protocol, Sender
 from hil.protocol.dbc import default_dbc_path
-from hil.values import ClutchState, RunState
+from hil.values import ClutchState, DriverPhase, RunState
 
 ENUMS: list[tuple[type[IntEnum], str, str]] = [
     (TcuState, "TCU_ClutchCmd", "TcuState"),
@@ -24,6 +31,8 @@ ENUMS: list[tuple[type[IntEnum], str, str]] = [
     (FaultCode, "TCU_Diag", "FaultCode"),
     (ClutchState, "HIL_Truth", "ClutchState"),
     (RunState, "HIL_Tick", "RunState"),
+    (LearnState, "TCU_LearnStatus", "LearnState"),
+    (DriverPhase, "HIL_TruthVehicle", "DriverPhase"),
 ]
 
 

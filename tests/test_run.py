@@ -14,12 +14,13 @@ import can
 import pytest
 
 from firmware_sim.tcu.params import TcuParams
-from hil.messages import HilTruth, HilTruthEngine
+from hil.messages import HilTruth, HilTruthEngine, HilTruthVehicle
 from hil.plant.plant import ClutchState
 from hil.protocol import Protocol, Sender
 from hil.report import load_trace, trace_differences, write_report
 from hil.run import run_processes, simulate
 from hil.scenario import load_scenario
+from hil.values import DriverPhase
 
 #: A timed-out input is bridged by the TCU for input_debounce_steps - 1 steps before FAULT.
 BRIDGE_S = (TcuParams().input_debounce_steps - 1) * 0.01
@@ -208,10 +209,10 @@ def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> N
 
 
 def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
-    """Scrambling every HIL_Truth and HIL_TruthEngine frame on its way to the TCU changes
-    nothing the TCU sends."""
-    assert "TCU" not in protocol.specs["HIL_Truth"].receivers
-    assert "TCU" not in protocol.specs["HIL_TruthEngine"].receivers
+    """Scrambling every HIL_Truth, HIL_TruthEngine and HIL_TruthVehicle frame on its way to the
+    TCU changes nothing the TCU sends."""
+    for name in ("HIL_Truth", "HIL_TruthEngine", "HIL_TruthVehicle"):
+        assert protocol.specs[name].receivers == (), name
     sender = Sender(protocol)
 
     def scramble(msg):
@@ -219,6 +220,8 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
             return sender.message(HilTruth(123.4, 9.0, -600.0, 15.0, ClutchState.SLIPPING, 5))
         if _name(msg) == "HIL_TruthEngine":
             return sender.message(HilTruthEngine(12.0, -40.0, 3.0, True))
+        if _name(msg) == "HIL_TruthVehicle":
+            return sender.message(HilTruthVehicle(-1234.5, False, DriverPhase.BRAKE, 3.9))
         return msg
 
     scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])

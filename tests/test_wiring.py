@@ -177,9 +177,8 @@ def test_runtime_facts_reach_an_adapter_as_its_step_context():
         "TCU_Diag",
     ]
     assert frames[1].state is TcuState.FAULT  # nothing received: every input invalid
-    assert (
-        len(adapter.step(inbox, StepContext(step_index=10, time_s=0.1))) == 5
-    )  # + TCU_IdentStatus
+    every_10th = adapter.step(inbox, StepContext(step_index=10, time_s=0.1))
+    assert [f.NAME for f in every_10th[4:]] == ["TCU_IdentStatus", "TCU_LearnStatus"]
     ecu = EcuAdapter(load_scenario("launch_flat").ecu)
     (status,) = ecu.step(Inbox({"PLANT_Crank": 0.01}), StepContext(0, 0.0))
     assert isinstance(status, EcuEngineStatus) and status.speed_valid is False

@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import IntEnum
 
 from firmware_sim._frozen import quick_init
 from hil.plant.params import DriverParams
+from hil.values import DriverPhase  # the DBC's value table (HIL_TruthVehicle.DriverPhase)
 
-
-class DriverPhase(IntEnum):
-    WAIT = 0  # before the first launch, brake held at brake_hold_pct
-    LAUNCH = 1  # accelerator ramp, brake release, launch request raised
-    BRAKE = 2  # accelerator released, braking to a stop
-    STANDSTILL = 3  # standing with the brake held, before the next launch
+__all__ = ["DriverCommand", "DriverModel", "DriverPhase"]
 
 
 # The members as module constants: an enum member read through its class costs ten times a

@@ -25,8 +25,13 @@ from firmware_sim._checks import (
     require_ranges,
     with_ranges,
 )
+from firmware_sim.tcu.clutch_map import ClutchMapParams
 
 GRAVITY_M_S2 = 9.81
+NOMINAL_FRICTION_MU: float = ClutchMapParams.mu
+"""The friction coefficient the TCU's clutch map takes as nominal (`ClutchMapParams`' default,
+0.40): the plant's truth states its friction as ``clutch.mu / NOMINAL_FRICTION_MU``, the
+friction scale s that the TCU identifies (HIL_TruthVehicle.TrueFrictionScale)."""
 
 
 _VEHICLE_RANGES = {

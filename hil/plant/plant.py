@@ -25,7 +25,7 @@ from hil.plant.driveline import (
     kinetic_energy_j,
 )
 from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
-from hil.plant.params import PlantParams
+from hil.plant.params import NOMINAL_FRICTION_MU, PlantParams
 from hil.plant.road import RoadLoad, road_load
 from hil.plant.sensors import NormalDraws, SensorModel
 from hil.plant.stepper import DrivelineStepper
@@ -141,6 +141,12 @@ class PlantTruth:
     driver_phase: DriverPhase
     launch_index: int
     energy: EnergyBalance
+    position_m: float
+    """Travelled since the start: R_w w_w integrated by the trapezoid rule per frame (a held
+    wheel, w_w == 0, does not move; negative: rolled back)."""
+    friction_scale: float
+    """The clutch's friction coefficient mu over the TCU's nominal one (`NOMINAL_FRICTION_MU`):
+    the friction scale a learning TCU should find."""
 
 
 @quick_init
@@ -208,6 +214,8 @@ class Plant:
         self._steps_per_frame = params.steps_per_frame
         self._road_brake_pct = math.nan
         self._road = self._road_load(params.driver.brake_hold_pct)
+        self._position_m = 0.0
+        self._friction_scale = params.clutch.mu / NOMINAL_FRICTION_MU
 
     # ------------------------------------------------------------------ time and state
     @property
@@ -313,6 +321,8 @@ class Plant:
             drv.phase,  # driver_phase
             drv.launch_index,  # launch_index
             self.energy,  # energy
+            self._position_m,  # position_m
+            self._friction_scale,  # friction_scale
         )
         return PlantOutputs(  # positional, in the order of the fields
             self._n_steps * self._step_s,  # time_s
@@ -349,7 +359,9 @@ class Plant:
         self._tc_last = tc_last
         self._state = DrivelineState(we, ww, locked, held)
         self._tc_mean = tc_sum / self._steps_per_frame
-        self._accel = (p.vehicle.wheel_radius_m * ww - v_start) / p.frame_s  # the 10 ms mean
+        v_end = p.vehicle.wheel_radius_m * ww
+        self._accel = (v_end - v_start) / p.frame_s  # the 10 ms mean
+        self._position_m += 0.5 * (v_start + v_end) * p.frame_s  # trapezoid over the frame
 
     def _steps(self, te, x_cmd, we, ww, locked, held):
         """The frame's 1 ms steps (actuator, kiss-point, clutch, driveline) on locals.

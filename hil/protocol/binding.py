@@ -33,6 +33,7 @@ UNIT_SUFFIX = {
     "m/s^2": "_m_s2",
     "%": "_pct",
     "rad": "_rad",
+    "m": "_m",
     "us": "_us",
 }
 
