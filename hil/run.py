@@ -29,6 +29,7 @@ from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus, require_shared_bus
 from hil.faults.hooks import FaultRecord, HookedBus
 from hil.faults.plan import ATTACK, FaultPlan
+from hil.faults.plant import check_plant_faults
 from hil.faults.process import ProcessFaults, SimFaults
 from hil.faults.record import write_specs
 from hil.faults.spec import FaultSpec
@@ -135,6 +136,7 @@ def simulate(
     protocol = Protocol()
     protocol.frame_memo = {}  # one bus object per frame for every receiver: decoded once
     plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
+    check_plant_faults(plan.specs, scenario.plant_params())
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
@@ -313,10 +315,11 @@ def run_processes(
     run_id = new_run_id() if run_id is None else run_id
     scenario = load_scenario(scenario_ref, overrides)
     seed = scenario.run.seed if seed is None else seed
+    plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
+    check_plant_faults(plan.specs, scenario.plant_params())  # before any node starts
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
-    plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     write_specs(run_dir, plan.specs)
     injected = ProcessFaults(plan, faults, nodes_dir)
     children: dict[str, subprocess.Popen[bytes]] = {}

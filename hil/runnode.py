@@ -19,6 +19,7 @@ from hil.adapters import build_adapter
 from hil.bus import BusSpec, open_bus
 from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
+from hil.faults.plant import check_plant_faults
 from hil.faults.spec import FaultSpec
 from hil.node import Node
 from hil.protocol import Protocol
@@ -131,6 +132,7 @@ def _node_bus(
     """The node's guarded bus, with its faults (`hil.faults.install`) when there are any;
     `wake`: the frames that alone wake its receive (None: every frame)."""
     plan = FaultPlan((*scenario.faults, *faults), scenario.run.seed if seed is None else seed)
+    check_plant_faults(plan.specs, scenario.plant_params())
     ignored = ignored_ids(plan.protocol, role.upper())
 
     def opened() -> Any:

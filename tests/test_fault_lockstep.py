@@ -42,6 +42,7 @@ FAULTS = [
     "actuator:mode=slow,value=4.0,start_s=1.0,duration_s=0.05",
     "restart:node=tcu,start_s=1.1,duration_s=0.05",
     "kill:node=ecu,start_s=1.2",
+    "kiss_shift:delta_mm=-0.4,start_s=0.15",
 ]
 SHORT = ["run.duration_s=1.3"]
 TEST_AUTH = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")

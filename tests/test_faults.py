@@ -30,6 +30,8 @@ GOOD = [
     "error_frames:rate_hz=500.0",
     "kill:node=ecu,start_s=1.2",
     "restart:node=tcu,start_s=1.0,duration_s=0.5",
+    "kiss_shift:delta_mm=-0.7,start_s=1.0",
+    "kiss_shift:delta_mm=0.35,start_s=0.5,duration_s=2.0",
 ]
 
 
@@ -84,6 +86,11 @@ def test_canonical_text_orders_the_keys_and_spells_numbers_one_way() -> None:
         ("restart:node=tcu,start_s=1", "missing key(s) duration_s"),
         ("drop:target=tcu,rate=0.1,rate=0.2", "key 'rate' given twice"),
         ("drop:target", "'target' is not key=value"),
+        ("kiss_shift:start_s=1.0", "missing key(s) delta_mm"),
+        ("kiss_shift:delta_mm=inf", "delta_mm='inf': expected a finite number"),
+        ("kiss_shift:delta_mm=thin", "delta_mm='thin': expected a number"),
+        ("kiss_shift:delta_mm=60", "kiss_shift: delta_mm=60 must be in [-50, 50]"),
+        ("kiss_shift:delta_mm=0.5,value=1", "unknown key 'value'"),
     ],
 )
 def test_a_bad_fault_is_refused_naming_the_key(text: str, says: str) -> None:

@@ -105,9 +105,10 @@ def _is_usage_error(exc: Exception) -> bool:
     if isinstance(exc, CliError):
         return True
     from hil.bus import BusConfigError  # only on the error path: keeps the start-up light
+    from hil.faults.checks import FaultError
     from hil.protocol import DbcError
 
-    return isinstance(exc, BusConfigError | DbcError)
+    return isinstance(exc, BusConfigError | DbcError | FaultError)
 
 
 #: One BLAS thread per process: the firmware's matrices are at most a few tens of rows, where

@@ -131,6 +131,14 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+#: The fault kinds for the help (`hil.faults.checks.KINDS`, not imported: the parser stays light).
+FAULT_KINDS = (
+    "drop, blackout, delay, corrupt_crc, freeze_counter, stuck_signal, sensor, actuator, spoof, "
+    "replay, flood, error_frames, kill, restart, kiss_shift (delta_mm=MM: the plant's true kiss "
+    "point moved)"
+)
+
+
 def fault(text: str) -> Any:
     """An argparse ``type`` for ``--fault KIND:key=value,...`` (`hil.faults.parse_fault`)."""
     from hil.faults import FaultError, parse_fault  # only when a fault is given
@@ -150,8 +158,8 @@ def add_fault_argument(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KIND:KEY=VALUE,...",
         help="inject a fault (repeatable), e.g. drop:target=tcu,rate=0.2 or "
-        "blackout:message=ECU_EngineStatus,start_s=1,duration_s=1; kinds and keys: README, "
-        "'Faults'; after the scenario's [[faults]]",
+        "blackout:message=ECU_EngineStatus,start_s=1,duration_s=1; kinds: " + FAULT_KINDS + "; "
+        "their keys: README, 'Faults'; after the scenario's [[faults]]",
     )
 
 

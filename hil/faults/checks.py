@@ -47,6 +47,7 @@ KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "error_frames": (("rate_hz",), ()),
     "kill": (("node",), ()),
     "restart": (("node", "duration_s"), ()),
+    "kiss_shift": (("delta_mm",), ()),
 }
 RANDOM_KINDS = ("drop", "corrupt_crc")
 """Kinds that draw random numbers (a seed matters)."""
@@ -221,6 +222,15 @@ def _process(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
     return None
 
 
+#: The widest a kiss point ranges (`ClutchParams.kiss_point_mm`); the scenario's clutch bounds
+#: the shifted kiss point further (`hil.faults.plant.check_plant_faults`).
+KISS_SHIFT_MAX_MM = 50.0
+
+
+def _kiss_shift(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
+    _in_range(spec, "delta_mm", -KISS_SHIFT_MAX_MM, KISS_SHIFT_MAX_MM)
+
+
 _CHECKS = {
     "drop": _delivery,
     "delay": _delivery,
@@ -235,4 +245,5 @@ _CHECKS = {
     "flood": _flood,
     "kill": _process,
     "restart": _process,
+    "kiss_shift": _kiss_shift,
 }

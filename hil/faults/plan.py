@@ -3,9 +3,9 @@
 A fault acts where a real one would: delivery faults (drop, delay) on a node's port
 (`hil.faults.delivery`), sender faults (corrupt_crc, freeze_counter, stuck_signal) and the
 blackout of a message in the sender's stack, before its frame reaches the wire
-(`hil.faults.sender`), sensor and actuator faults in the plant (`hil.faults.plant`), attacks
-(spoof, replay, flood, error_frames) from outside on the wire, at every port
-(`hil.faults.attack`), kill and restart on a node (`hil.faults.process`).
+(`hil.faults.sender`), sensor, actuator and kiss-shift faults in the plant
+(`hil.faults.plant`), attacks (spoof, replay, flood, error_frames) from outside on the wire, at
+every port (`hil.faults.attack`), kill and restart on a node (`hil.faults.process`).
 
 In lockstep (and ``hil sim``) a node waits for its inputs of each step; `absent` says which
 frames a fault keeps off the wire at a step, so no node (and no recorder) waits for them.
@@ -23,7 +23,7 @@ from hil.protocol import Protocol
 
 DELIVERY = ("drop", "delay")
 SENDER = ("blackout", "corrupt_crc", "freeze_counter", "stuck_signal")
-PLANT = ("sensor", "actuator")
+PLANT = ("sensor", "actuator", "kiss_shift")
 ATTACK = ("spoof", "replay", "flood", "error_frames")
 PROCESS = ("kill", "restart")
 

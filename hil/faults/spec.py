@@ -34,7 +34,7 @@ from hil.protocol import Protocol
 
 KEY_ORDER = (
     "node", "target", "message", "signal", "sensor", "mode", "id", "rate", "rate_hz",
-    "delay_s", "value", "signals", "log", "dlc", "start_s", "duration_s", "seed",
+    "delay_s", "value", "delta_mm", "signals", "log", "dlc", "start_s", "duration_s", "seed",
 )  # fmt: skip
 
 
@@ -60,6 +60,7 @@ class FaultSpec:
     id: int | None = None
     dlc: int | None = None
     node: str | None = None
+    delta_mm: float | None = None
 
     @property
     def text(self) -> str:
@@ -97,6 +98,8 @@ class FaultSpec:
             return f"plant.{self.sensor}"
         if self.kind == "actuator":
             return "plant.actuator"
+        if self.kind == "kiss_shift":
+            return "plant.clutch"
         if self.kind == "stuck_signal":
             return str(self.signal)
         if self.kind == "flood":
@@ -169,7 +172,7 @@ def fault_from_table(
         raise FaultError(f"{where}: {exc}") from None
 
 
-_FLOAT_KEYS = {"start_s", "duration_s", "rate", "delay_s", "value", "rate_hz"}
+_FLOAT_KEYS = {"start_s", "duration_s", "rate", "delay_s", "value", "rate_hz", "delta_mm"}
 _INT_KEYS = {"seed", "id", "dlc"}
 
 

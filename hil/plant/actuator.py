@@ -63,18 +63,41 @@ class KissPointTracker:
     ``open_threshold_mm``) starts the next engagement, whose kiss-point takes effect at once -
     while the clutch is open, so the transmitted torque is zero before and after the change.
     ``touched``: the bearing has touched in the current engagement (read-only outside).
+    ``shift_mm`` (`shift`): a shift of the kiss point of the current and every later engagement
+    (wear, a thermal shift: the ``kiss_shift`` fault), on top of ``kiss_point_for``.
     """
 
     def __init__(self, params: ClutchParams) -> None:
         self._params = params
         self.engagement = 0
+        self.shift_mm = 0.0
         self.kiss_point_mm = params.kiss_point_for(0)
         self.touched = False
+
+    def shift(self, delta_mm: float) -> None:
+        """Move the true kiss point of this and every later engagement by `delta_mm` from
+        ``kiss_point_for`` (0: none); at once, also in the middle of an engagement."""
+        self.shift_mm = float(delta_mm)
+        self.kiss_point_mm = self._kiss_point_of(self.engagement)
+
+    def _kiss_point_of(self, engagement: int) -> float:
+        x = self._params.kiss_point_for(engagement)
+        if not self.shift_mm:
+            return x
+        shifted = x + self.shift_mm
+        p = self._params
+        if not p.open_threshold_mm < shifted < p.close_point_mm:
+            raise ValueError(
+                f"kiss_shift: delta_mm={self.shift_mm:g} moves the kiss point of engagement "
+                f"{engagement} ({x:.4f} mm) to {shifted:.4f} mm, outside (open_threshold_mm="
+                f"{p.open_threshold_mm:g}, close_point_mm={p.close_point_mm:g})"
+            )
+        return shifted
 
     def update(self, position_mm: float) -> None:
         if position_mm > self.kiss_point_mm:
             self.touched = True
         elif self.touched and position_mm <= self._params.open_threshold_mm:
             self.engagement += 1
-            self.kiss_point_mm = self._params.kiss_point_for(self.engagement)
+            self.kiss_point_mm = self._kiss_point_of(self.engagement)
             self.touched = False

@@ -228,6 +228,21 @@ class Plant:
         self._actuator = model
 
     @property
+    def kiss_shift_mm(self) -> float:
+        """The shift of the true kiss point from ``clutch.kiss_point_for`` (the ``kiss_shift``
+        fault), for the current and every later engagement; 0 without."""
+        return self._kiss.shift_mm
+
+    @kiss_shift_mm.setter
+    def kiss_shift_mm(self, delta_mm: float) -> None:
+        self._kiss.shift(delta_mm)
+
+    @property
+    def kiss_point_mm(self) -> float:
+        """The true kiss point now (of the current engagement, with its shift)."""
+        return self._kiss.kiss_point_mm
+
+    @property
     def time_s(self) -> float:
         return self._n_steps * self._step_s
 
