@@ -66,6 +66,7 @@ class ClutchAdaptation:
         self.learn_count = 0
         self.last_fit: ClutchFit | None = None
         self._due = True
+        self._fitted = True  # the last learning's samples are fitted
         self._learned = False  # a learning has succeeded since the last drag / key-on
         self._standing = 0
         self._steps = 0
@@ -137,42 +138,54 @@ class ClutchAdaptation:
             p.total_ratio,
         )
         self.learning.start(self.start_mm(), limit)
+        self._fitted = False
         self.state = LearnState.LEARNING
 
     def learning_step(self, sample: LearnSample) -> float:
-        """The bearing command of a learning step (the learning may end in it)."""
-        return self.learning.step(sample)
+        """The bearing command of a learning step (the sweep may end in it: then the fit)."""
+        command = self.learning.step(sample)
+        if self.learning.releasing and not self._fitted:
+            self._fit_learning()
+        return command
+
+    @property
+    def predicts_torque(self) -> bool:
+        """The map may predict the clutch torque's change (the estimator's known input): not
+        while a learning sweeps (its kiss point is what is being learned)."""
+        return not self.learning.active or self._fitted
 
     def end_learning(self, interrupted: bool) -> None:
-        """Fit what the learning took; the estimates follow a fit that is good enough."""
-        lp = self.params.learn
+        """The learning is over (done, a launch request, a fault): fitted if not yet."""
         self.learning.stop("launch request" if interrupted else "ended")
-        if self._learned:
-            prior = FitPrior(
-                self.kiss_estimate_mm,
-                self.scale_estimate,
-                lp.relearn_kiss_std_mm,
-                lp.relearn_scale_std,
-            )
-        else:
-            prior = FitPrior(
-                self.kiss_estimate_mm,
-                self.scale_estimate,
-                lp.stored_kiss_std_mm,
-                lp.stored_scale_std,
-            )
+        if self._fitted:
+            return
+        self._fit_learning()
+        if interrupted:
+            self.state = LearnState.INTERRUPTED
+
+    def _fit_learning(self) -> None:
+        """Fit what the learning took; the estimates follow a fit that is good enough (the
+        sweep's end: the release already runs with the new map)."""
+        lp = self.params.learn
+        self._fitted = True
+        kiss_std, scale_std = (
+            (lp.relearn_kiss_std_mm, lp.relearn_scale_std)
+            if self._learned
+            else (lp.stored_kiss_std_mm, lp.stored_scale_std)
+        )
+        prior = FitPrior(self.kiss_estimate_mm, self.scale_estimate, kiss_std, scale_std)
         fit = self.learning.finish((self.kiss_estimate_mm, self.scale_estimate), prior)
         self.last_fit = fit
         self._due = False
         if fit is None or not fit.status.updates_estimate:
-            self.state = LearnState.INTERRUPTED if interrupted else LearnState.FAILED
+            self.state = LearnState.FAILED
             return
         self.ident.set_estimate(
             FitPrior(fit.kiss_mm, fit.scale, max(fit.kiss_std_mm, 0.01), max(fit.scale_std, 0.02))
         )
         self._learned = True
         self.learn_count += 1
-        self.state = LearnState.INTERRUPTED if interrupted else LearnState.LEARNED
+        self.state = LearnState.LEARNED
 
     # -- launches ------------------------------------------------------------------------------
     def on_launch(self) -> None:

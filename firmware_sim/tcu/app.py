@@ -259,14 +259,11 @@ class TcuApp:
         adapt = self._adapt
         adapt.slew(abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s)
         commands = self._state_commands[sup.state](inputs, sensed, sup)
-        learning = sup.state is TcuState.LEARNING  # no map to predict with: it is being learned
-        self._kalman.set_increment(
-            0.0
-            if learning
-            else self._torque_model.increment_nm(
-                self._x_cmd_mm, adapt.kiss_used_mm, sensed.slip_rad_s, adapt.scale_used
-            )
+        increment = self._torque_model.increment_nm(  # advances the bearing model in any state
+            self._x_cmd_mm, adapt.kiss_used_mm, sensed.slip_rad_s, adapt.scale_used
         )
+        learning = sup.state is TcuState.LEARNING and not adapt.predicts_torque
+        self._kalman.set_increment(0.0 if learning else increment)
         self._request_active = commands.torque_request_mode is not TorqueRequestMode.NONE
         if self._request_active:
             self._request_nm = commands.torque_request_nm

@@ -217,6 +217,10 @@ class StandstillLearning:
         return self.phase is not LearnPhase.DONE
 
     @property
+    def releasing(self) -> bool:
+        return self.phase is LearnPhase.RELEASE
+
+    @property
     def command_mm(self) -> float:
         return self._x_cmd
 
