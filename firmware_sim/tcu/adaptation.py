@@ -183,6 +183,9 @@ class ClutchAdaptation:
         self.ident.set_estimate(
             FitPrior(fit.kiss_mm, fit.scale, max(fit.kiss_std_mm, 0.01), max(fit.scale_std, 0.02))
         )
+        # the map takes the learned values at once: the learning, not the map, commands the
+        # bearing now, so nothing steps (and the release's torque is predicted with them)
+        self.kiss_used_mm, self.scale_used = fit.kiss_mm, fit.scale
         self._learned = True
         self.learn_count += 1
         self.state = LearnState.LEARNED
