@@ -6,6 +6,8 @@ so that a figure can always be traced to its cause:
 - ``project``: clutch-hil's version and, when it runs from a git checkout, the commit and
   whether the checkout had uncommitted changes ("unknown" otherwise: an installed package,
   no git, a git that does not answer within seconds; recording never fails a run);
+- ``protocol``: the protocol version of the run (the DBC's ``VERSION``), the name of the run
+  folder's copy of its DBC and the copy's SHA-256 (`hil.rundbc`);
 - ``packages``: Python and the version of every dependency of clutch-hil, the extras' too
   (None when not installed), as the package metadata (or, in a source tree without
   installation, ``pyproject.toml``) lists them;
@@ -166,12 +168,15 @@ def recording(
     bus: Any,
     authentication: str = "off",
     extra: Mapping[str, Any] | None = None,
+    protocol: Mapping[str, Any] | None = None,
 ) -> Iterator[dict[str, Any]]:
     """Wrap a run: measures the host's load and CPU time from entry to exit and writes
     ``run_dir/provenance.json`` on the way out, whether the run succeeded or not. Yields the
-    record (a dict) so the run can add to it."""
+    record (a dict) so the run can add to it. `protocol`: the run's protocol (its version and
+    DBC copy, `hil.rundbc.protocol_record`)."""
     record: dict[str, Any] = {
         "project": {"name": DISTRIBUTION, "version": project_version(), **git_state()},
+        **({"protocol": dict(protocol)} if protocol is not None else {}),
         "packages": package_versions(),
         "run": {
             "kind": kind,

@@ -1,26 +1,24 @@
 """Run report from the bus log alone: `metrics.json` and the figures of the paper (Figs. 5, 6).
 
-Time base: every 10 ms message is stamped with the step of the plant's ``HIL_Tick`` frames, so
-lockstep runs (whose wall-clock timestamps are compressed) and realtime runs are read alike: a
-plant frame belongs to the tick that follows it, an ECU or TCU frame to the tick before it.
+The log decoded on the step time base (`hil.trace`: every 10 ms message stamped with the step
+of the plant's ``HIL_Tick``); the console lines are `hil.report_text`'s. `Trace`,
+`load_trace`, `trace_differences` and `summary_lines` are re-exported here.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hil.authlog import authentication_summary, read_verdicts
-from hil.decode import decode_log
-from hil.faults.reaction import fault_lines, fault_reactions, injected_gaps
+from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.inbox import STEP_S
-from hil.logaudit import Completeness, LogAudit, ranges_text
-from hil.messages import HilTick
+from hil.logaudit import LogAudit
 from hil.metrics import (
     LaunchSignals,
     Series,
@@ -29,113 +27,25 @@ from hil.metrics import (
     request_figures,
 )
 from hil.phase import node_phases
-from hil.protocol import Decoded, Protocol
-from hil.values import ClutchState, RunState
+from hil.protocol import Protocol
+from hil.report_text import summary_lines
+from hil.rundbc import run_protocol
+from hil.trace import TIMING_SIGNALS, Trace, load_trace, trace_differences
+from hil.values import ClutchState
+
+__all__ = [
+    "TIMING_SIGNALS",
+    "Trace",
+    "compute_metrics",
+    "launch_signals",
+    "load_trace",
+    "summary_lines",
+    "trace_differences",
+    "write_figures",
+    "write_report",
+]
 
 SLIPPING = int(ClutchState.SLIPPING)
-
-
-@dataclass
-class Trace:
-    """Decoded signals per message as numpy arrays, with the step time ``t_s``."""
-
-    series: dict[str, dict[str, np.ndarray]]
-    frames_logged: int
-    frames_rejected: int
-    rejected_by_reason: dict[str, int] = field(default_factory=dict)
-    frame_times: list[tuple[float, str]] = field(default_factory=list)
-    """(timestamp, message name) of every decoded frame in log order (`hil.phase`)."""
-    completeness: Completeness | None = None
-
-    def get(self, message: str, signal: str) -> tuple[np.ndarray, np.ndarray]:
-        data = self.series.get(message)
-        if data is None or signal not in data:
-            return np.zeros(0), np.zeros(0)
-        return data["t_s"], data[signal]
-
-    def has(self, message: str) -> bool:
-        return message in self.series and len(self.series[message]["t_s"]) > 0
-
-
-def load_trace(
-    log_path: str | os.PathLike[str],
-    protocol: Protocol,
-    audit: LogAudit | None = None,
-    verdicts: list[str] | None = None,
-) -> Trace:
-    """The trace of a log; with `verdicts` (`hil.authlog`) of its authentic frames only."""
-    plant_messages = set(protocol.sent_by("PLANT")) - {HilTick.NAME}
-    rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
-    state = {"tick": -1}
-
-    frame_times: list[tuple[float, str]] = []
-
-    def on_frame(where: str, frame: Decoded) -> None:
-        frame_times.append((frame.timestamp, frame.name))
-        if isinstance(frame.message, HilTick):
-            if frame.message.run_state is RunState.RUNNING:
-                state["tick"] = frame.message.step_index
-            return
-        step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
-        rows.setdefault(frame.name, []).append((max(step, 0) * STEP_S, frame.signals))
-
-    summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
-    series = {}
-    for name, items in rows.items():
-        cols = {"t_s": np.array([t for t, _ in items])}
-        for key in items[0][1]:
-            cols[key] = np.array([float(s[key]) for _, s in items])
-        series[name] = cols
-    return Trace(
-        series,
-        summary.frames + summary.corrupt_lines,
-        sum(summary.rejected.values()) + summary.corrupt_lines,
-        dict(summary.rejected),
-        frame_times,
-        summary.completeness,
-    )
-
-
-#: Signals that measure the host, not the system: excluded when traces are compared.
-TIMING_SIGNALS = frozenset({("TCU_Diag", "StepTime"), ("TCU_Diag", "DeadlineMisses")})
-
-
-def trace_differences(
-    log_a: str | os.PathLike[str],
-    log_b: str | os.PathLike[str],
-    protocol: Protocol,
-    *,
-    ignore: frozenset[tuple[str, str]] = TIMING_SIGNALS,
-    limit: int = 10,
-) -> list[str]:
-    """Frame-by-frame comparison of two logs, message by message (timestamps and the order in
-    which different senders' frames interleave are not compared). Returns the differences found
-    (at most `limit`); an empty list means the traces are equal."""
-
-    def frames(path: str | os.PathLike[str]) -> dict[str, list[dict[str, float]]]:
-        out: dict[str, list[dict[str, float]]] = {}
-        summary = decode_log(
-            path, protocol, on_frame=lambda _w, f: out.setdefault(f.name, []).append(f.signals)
-        )
-        if summary.problems:
-            out["<problems>"] = [{"text": summary.text()}]  # type: ignore[dict-item]
-        return out
-
-    a, b = frames(log_a), frames(log_b)
-    diffs: list[str] = []
-    for name in sorted(set(a) | set(b)):
-        fa, fb = a.get(name, []), b.get(name, [])
-        if len(fa) != len(fb):
-            diffs.append(f"{name}: {len(fa)} frames vs {len(fb)}")
-        for i, (x, y) in enumerate(zip(fa, fb, strict=False)):
-            bad = [k for k in x if (name, k) not in ignore and x.get(k) != y.get(k)]
-            if bad:
-                k = bad[0]
-                diffs.append(f"{name} frame {i}: {k} = {x[k]} vs {y.get(k)}")
-                break
-        if len(diffs) >= limit:
-            break
-    return diffs
 
 
 def launch_signals(trace: Trace) -> LaunchSignals | None:
@@ -434,9 +344,11 @@ def _estimate_figure(trace: Trace, path: Path) -> None:
 def write_report(
     run_dir: str | os.PathLike[str], protocol: Protocol | None = None
 ) -> dict[str, Any]:
-    """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics."""
+    """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics.
+    The log is decoded with `protocol`, by default the folder's DBC (`hil.rundbc.run_protocol`:
+    its copy, else the packaged one)."""
     run_dir = Path(run_dir)
-    protocol = protocol or Protocol()
+    protocol = protocol or run_protocol(run_dir)
     verdicts = read_verdicts(run_dir)  # the figures from authentic frames only
     audit = LogAudit(
         protocol,
@@ -448,6 +360,7 @@ def write_report(
     trace = load_trace(run_dir / "bus.log", protocol, audit, verdicts)
     metrics = compute_metrics(trace)
     metrics["authentication"] = authentication_summary(run_dir, verdicts)
+    metrics["protocol"] = protocol.version  # of the DBC the log was decoded with
     nodes = {}
     reactions: list[dict[str, Any]] = []
     for path in sorted((run_dir / "nodes").glob("*.json")):
@@ -527,61 +440,3 @@ def _json_safe(value: Any) -> Any:
     if isinstance(value, float) and not np.isfinite(value):
         return None
     return value
-
-
-def summary_lines(metrics: dict[str, Any]) -> list[str]:
-    def f(key: str, fmt: str = "{:.3f}", unit: str = "") -> str:
-        v = metrics.get(key)
-        return "n/a" if v is None else fmt.format(v) + unit
-
-    return [
-        f"engagement time      {f('engagement_time_s', '{:.2f}', ' s')}",
-        f"stalled              {metrics.get('stalled')}   (min engine speed {f('min_engine_speed_rad_s', '{:.1f}', ' rad/s')})",
-        f"slip accel at lockup {f('lockup_slip_accel_rad_s2', '{:.1f}', ' rad/s^2')}",
-        f"max jerk             {f('max_jerk_m_s3', '{:.2f}', ' m/s^3')}",
-        f"dissipated energy    {f('dissipated_energy_j', '{:.0f}', ' J')}",
-        f"clutch-torque est.   RMS {f('estimate_rms_nm', '{:.2f}', ' Nm')}, max {f('estimate_max_nm', '{:.1f}', ' Nm')} in slip, lag {metrics.get('estimate_lag_steps')} steps",
-        f"torque request       max step {f('torque_request_step_max_nm', '{:.1f}', ' Nm')}, {metrics.get('torque_request_step_violations')} above 20 Nm, {metrics.get('torque_request_bound_violations')} outside [-73, 320] Nm",
-        f"kiss-point           estimate {f('kisspoint_estimate_mm', '{:.3f}', ' mm')}, true {f('kisspoint_true_mm', '{:.3f}', ' mm')}, error {f('kisspoint_error_mm', '{:+.3f}', ' mm')}",
-        f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
-        f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
-        f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected, {metrics.get('lost_frames')} lost",
-        f"authentication       {(metrics.get('authentication') or {}).get('state')}, verdicts {(metrics.get('authentication') or {}).get('verdicts', 'not verified')}",
-        *_phase_lines(metrics.get("node_phases") or {}),
-        *_log_lines(metrics),
-        *fault_lines(metrics.get("faults") or []),
-    ]
-
-
-def _phase_lines(phases: dict[str, Any]) -> list[str]:
-    """Realtime runs: each node's phase after the plant's step and its lost/doubled steps."""
-    if not phases or all(
-        p["periods_without"] == p["periods_with_more"] == 0 for p in phases.values()
-    ):
-        return []
-    parts = []
-    for name, p in phases.items():
-        share = p.get("same_step_input_share")
-        parts.append(
-            f"{name.split('_')[0]} +{p['phase_ms'][1]:.1f} ms (p5-p95 {p['phase_ms'][0]:.1f}-"
-            f"{p['phase_ms'][2]:.1f}), {p['periods_without']} lost / "
-            f"{p['periods_with_more']} doubled"
-            + ("" if share is None else f", {share:.0%} after the ECU's frame of its step")
-        )
-    return ["node phase           after the plant's step: " + "; ".join(parts)]
-
-
-def _log_lines(metrics: dict[str, Any]) -> list[str]:
-    if metrics.get("log_complete") is not False and not metrics.get("injected_gap_steps"):
-        return []
-    lines = []
-    if metrics.get("log_complete") is False:
-        lines.append(
-            f"LOG INCOMPLETE       missing steps {ranges_text(metrics.get('missing_steps') or [])}"
-        )
-    if metrics.get("injected_gap_steps"):
-        lines.append(
-            f"injected gaps        steps {ranges_text(metrics['injected_gap_steps'])} (fault injection)"
-        )
-    lines += [f"withheld             {reason}" for reason in metrics.get("figures_withheld", [])]
-    return lines

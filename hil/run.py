@@ -2,7 +2,8 @@
 copy-free in-process bus (`simulate`, `hil.localbus`); one node in this process is `hil.runnode`.
 
 A run folder holds ``bus.log`` (candump), ``scenario.json`` (every parameter used),
-``provenance.json`` (what produced it: `hil.provenance`), the nodes' statistics
+``provenance.json`` (what produced it: `hil.provenance`), ``clutch_hil.dbc`` (the DBC it was
+made with: `hil.rundbc`), the nodes' statistics
 ``nodes/<role>.json`` and their console output ``nodes/<role>.txt``; a simulation with fault
 hooks adds its fault record ``faults.jsonl`` (`simulate`); the report adds
 ``metrics.json`` and the figures.
@@ -39,6 +40,7 @@ from hil.log import Recorder
 from hil.node import RUN_ID_BITS, STEP_S, Node, listened_ids, new_run_id
 from hil.protocol import Protocol
 from hil.runauth import KEY_STDIN_FLAG, RunAuth, judging, run_auth, write_run_verdicts
+from hil.rundbc import keep_dbc, protocol_record
 from hil.runlog import RunRecorder
 from hil.rxguard import GuardedBus
 from hil.scenario import Scenario, load_scenario
@@ -145,7 +147,7 @@ def simulate(
     write_specs(run_dir, plan.specs)
     with ExitStack() as stack:
         local = BusSpec("hil.localbus", reason="in-process, copy-free")
-        stack.enter_context(_provenance(run_dir, "sim", "lockstep", local, auth))
+        stack.enter_context(_provenance(run_dir, "sim", "lockstep", local, auth, protocol))
         buses = {}
         for role in ("plant", "ecu", "tcu", "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
@@ -225,10 +227,19 @@ def _sim_node(
     return Node(adapter, bus, protocol, "lockstep", log=console, run_id=run_id, auth=auth)
 
 
-def _provenance(run_dir: Path, kind: str, clock: str, bus: BusSpec, auth: RunAuth) -> Any:
-    """``provenance.json`` of the run (`hil.provenance.recording`), authentication included."""
+def _provenance(
+    run_dir: Path, kind: str, clock: str, bus: BusSpec, auth: RunAuth, protocol: Protocol
+) -> Any:
+    """``provenance.json`` of the run (`hil.provenance.recording`), authentication and the
+    protocol version included; the run folder keeps a copy of the DBC (`hil.rundbc`)."""
+    keep_dbc(run_dir, protocol)
     return provenance.recording(
-        run_dir, kind=kind, clock=clock, bus=bus, authentication=auth.provenance
+        run_dir,
+        kind=kind,
+        clock=clock,
+        bus=bus,
+        authentication=auth.provenance,
+        protocol=protocol_record(protocol),
     )
 
 
@@ -327,7 +338,7 @@ def run_processes(
     total_steps = int(round(scenario.run.duration_s / STEP_S))
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
-        stack.enter_context(_provenance(run_dir, "processes", clock, spec, auth))
+        stack.enter_context(_provenance(run_dir, "processes", clock, spec, auth, protocol))
         recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth.on)
         stack.callback(stop_all, children)  # first on the way out: no child outlives the run
         try:

@@ -3,6 +3,7 @@ versions, clock, bus, authentication, host and the host's load during the run.""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -14,6 +15,7 @@ import pytest
 
 from hil import provenance
 from hil.cli import main
+from hil.protocol import Protocol
 from hil.run import run_processes, simulate
 from hil.scenario import load_scenario
 
@@ -43,7 +45,16 @@ def _expected_commit() -> str:
         return provenance.UNKNOWN
 
 
-def _check_common(record: dict, *, kind: str, clock: str, interface: str) -> None:
+def _check_common(record: dict, *, kind: str, clock: str, interface: str, folder: Path) -> None:
+    # the protocol version, and the run folder's copy of the DBC the run used
+    dbc = Protocol().dbc_path
+    assert record["protocol"] == {
+        "version": "clutch-hil 1.6",
+        "dbc": "clutch_hil.dbc",
+        "dbc_sha256": hashlib.sha256(dbc.read_bytes()).hexdigest(),
+    }
+    assert (folder / "clutch_hil.dbc").read_bytes() == dbc.read_bytes()
+    assert not (folder / "clutch_hil.dbc").is_symlink()
     project = record["project"]
     assert project["name"] == "clutch-hil"
     assert project["version"] == metadata.version("clutch-hil")
@@ -70,7 +81,7 @@ def test_hil_sim_writes_provenance(tmp_path, capsys) -> None:
     assert main(["sim", "launch_flat", "--set", SHORT[0], "--out", str(out)]) == 0
     capsys.readouterr()
     record = json.loads((out / provenance.PROVENANCE_FILE).read_text())
-    _check_common(record, kind="sim", clock="lockstep", interface="hil.localbus")
+    _check_common(record, kind="sim", clock="lockstep", interface="hil.localbus", folder=out)
     assert record["load"]["cpu_s_child_processes"] == 0.0  # one process, no children
 
 
@@ -79,7 +90,9 @@ def test_a_three_process_run_writes_provenance_with_its_nodes_cpu_time(udp_spec,
     folder = tmp_path / "run"
     run_processes("launch_flat", SHORT, udp_spec, folder, clock="lockstep", out=None)
     record = provenance.read(folder)
-    _check_common(record, kind="processes", clock="lockstep", interface="udp_multicast")
+    _check_common(
+        record, kind="processes", clock="lockstep", interface="udp_multicast", folder=folder
+    )
     assert record["run"]["bus"]["options"] == {"hop_limit": 0, "port": udp_spec.options["port"]}
     # three Python processes that import numpy, scipy, osqp and step 100 times: well above 0.3 s
     assert record["load"]["cpu_s_child_processes"] > 0.3, record["load"]

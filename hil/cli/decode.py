@@ -5,13 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import Counter
+from pathlib import Path
 
 from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, add_dbc_argument, message_names
 
 NAME = "decode"
 
 
-def _verdicts(args: argparse.Namespace, protocol) -> list[str] | None:  # noqa: ANN001
+def _verdicts(args: argparse.Namespace, log: Path, protocol) -> list[str] | None:  # noqa: ANN001
     """The SecOC verdict of every frame with ``--key-file`` (None without)."""
     if args.key_file is None:
         return None
@@ -22,7 +23,26 @@ def _verdicts(args: argparse.Namespace, protocol) -> list[str] | None:  # noqa: 
         key = read_key_file(args.key_file)
     except KeyFileError as exc:
         raise CliError(str(exc)) from None
-    return verify_log(args.log, protocol, AuthConfig.from_master(key))
+    return verify_log(log, protocol, AuthConfig.from_master(key))
+
+
+def _log_and_protocol(args: argparse.Namespace):  # noqa: ANN202  (hil.protocol: a late import)
+    """The log to decode (a run folder's bus.log) and its protocol: ``--dbc``, else the run
+    folder's copy of its DBC (`hil.rundbc`), else the packaged DBC."""
+    from hil.protocol import Protocol
+    from hil.rundbc import folder_dbc
+
+    log = Path(args.log)
+    if log.is_dir():
+        if not (log / "bus.log").is_file():
+            raise CliError(f"{log}: no bus.log (not a run folder?)")
+        log = log / "bus.log"
+    copy = folder_dbc(log) if args.dbc is None else None
+    if copy is None:
+        return log, Protocol(args.dbc)
+    protocol = Protocol(copy, lenient=True)
+    print(f"{log}: decoded with the run folder's DBC {copy} ({protocol.version})", file=sys.stderr)
+    return log, protocol
 
 
 HELP = "decode a recorded log with the DBC"
@@ -37,7 +57,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "frames and lines are reported on stderr and counted. Exit status: 0 all good, 1 problems "
         "found, 2 unreadable file.",
     )
-    p.add_argument("log", help="the log file")
+    p.add_argument(
+        "log",
+        help="the log file, or a run folder (its bus.log); a run folder's own DBC "
+        "(clutch_hil.dbc in it) decodes its log unless --dbc is given",
+    )
     p.add_argument("--format", choices=("table", "csv", "jsonl"), default="table")
     p.add_argument(
         "--messages", nargs="+", metavar="NAME|ID", help="only these messages (names or ids)"
@@ -55,19 +79,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 def run(args: argparse.Namespace) -> int:
     from hil.decode import FrameFormatter, LogReadError, decode_log
-    from hil.protocol import Protocol
 
-    protocol = Protocol(args.dbc)
+    log, protocol = _log_and_protocol(args)
     names = message_names(protocol, args.messages)
     formatter = FrameFormatter(protocol, args.format, sys.stdout)
 
     def problem(p):  # noqa: ANN001
-        print(f"{args.log}: {p.where}: {p.detail}", file=sys.stderr)
+        print(f"{log}: {p.where}: {p.detail}", file=sys.stderr)
 
     try:
-        verdicts = _verdicts(args, protocol)
+        verdicts = _verdicts(args, log, protocol)
         summary = decode_log(
-            args.log,
+            log,
             protocol,
             messages=names,
             on_frame=formatter,
@@ -76,16 +99,16 @@ def run(args: argparse.Namespace) -> int:
         )
     except LogReadError as exc:
         raise CliError(str(exc)) from None
-    print(f"{args.log}: {summary.text()}", file=sys.stderr)
+    print(f"{log}: {summary.text()}", file=sys.stderr)
     if verdicts is None:
-        print(f"{args.log}: SecOC MACs not verified (no --key-file)", file=sys.stderr)
+        print(f"{log}: SecOC MACs not verified (no --key-file)", file=sys.stderr)
     else:
         counts = ", ".join(f"{n} {v}" for v, n in sorted(Counter(verdicts).items()))
         if "authentic" not in verdicts and "failed MAC" in verdicts:
             print(
-                f"{args.log}: no frame is authentic with {args.key_file}: another run's key, "
+                f"{log}: no frame is authentic with {args.key_file}: another run's key, "
                 "or a log of a --no-auth run (no MACs)",
                 file=sys.stderr,
             )
-        print(f"{args.log}: SecOC verified: {counts}", file=sys.stderr)
+        print(f"{log}: SecOC verified: {counts}", file=sys.stderr)
     return EXIT_PROBLEMS if summary.problems else EXIT_OK

@@ -6,18 +6,20 @@ every signal except CRC and AliveCounter of a protected message and the SecOC si
 field a signal; the field's type fits the signal: 1 bit -> ``bool``, a value table -> an
 ``IntEnum`` with the same values and names (``LockUp`` = ``LOCKUP``), an unscaled integer ->
 ``int``, a scaled value -> ``float``; a signal with a unit has it as the field name's suffix
-(``Nm`` -> ``_nm``). A mismatch raises `MessageTypeError` naming the message and the signal.
+(``Nm`` -> ``_nm``). A mismatch raises `MessageTypeError` naming the message and the signal;
+a DBC of another protocol version is read back with `bind_all(..., lenient=True)`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import typing
 from enum import IntEnum
 from typing import Any
 
 from cantools.database.can import Database, Message, Signal
 
-from hil.messages import MESSAGE_TYPES, CanMessage, signal_fields
+from hil.messages import MESSAGE_TYPES, SIGNAL, CanMessage, signal_fields
 from hil.protocol import e2e
 from hil.protocol.codec import SignalLayout
 from hil.protocol.dbc import MessageSpec
@@ -38,20 +40,66 @@ UNIT_SUFFIX = {
 }
 
 
-def bind_all(database: Database) -> dict[str, tuple[type[CanMessage], tuple[SignalLayout, ...]]]:
-    """The typed class and the field layouts of every message of `database`."""
+def bind_all(
+    database: Database, *, lenient: bool = False
+) -> dict[str, tuple[type[CanMessage], tuple[SignalLayout, ...]]]:
+    """The typed class and the field layouts of every message of `database`.
+
+    `lenient` (a DBC of another protocol version, e.g. a run folder's copy, read back): a typed
+    class without its message is left out, and a message without a class, or whose class does
+    not fit it, gets a plain class of its own (`generic_class`: a number per signal, named as
+    the signal); ``HIL_Tick``, which places the frames on the steps, must still fit.
+    """
     names = {m.name for m in database.messages}
     for extra in sorted(set(MESSAGE_TYPES) - names):
+        if lenient:
+            continue
         raise MessageTypeError(
             extra, None, f"typed class {MESSAGE_TYPES[extra].__name__} has no message in the DBC"
         )
     out = {}
     for message in database.messages:
         cls = MESSAGE_TYPES.get(message.name)
-        if cls is None:
+        if cls is None and not lenient:
             raise MessageTypeError(message.name, None, "no typed message class in hil.messages")
-        out[message.name] = (cls, bind(message, cls))
+        try:
+            if cls is None:
+                raise MessageTypeError(message.name, None, "no typed message class")
+            out[message.name] = (cls, bind(message, cls))
+        except MessageTypeError:
+            if not lenient or message.name == "HIL_Tick":
+                raise
+            generic = generic_class(message)
+            out[message.name] = (generic, bind_generic(message, generic))
     return out
+
+
+def generic_class(message: Message) -> type[CanMessage]:
+    """A frozen typed class for `message` of another protocol version: one field per signal
+    (the E2E and SecOC signals aside), named as the signal, its raw physical value (a number;
+    a value table's entry as its int)."""
+    protected = MessageSpec.of(message).e2e_data_id is not None
+    fields = [
+        (sig.name, float, dataclasses.field(metadata={SIGNAL: sig.name}))
+        for sig in message.signals
+        if not (protected and sig.name in e2e.E2E_SIGNALS) and sig.name not in SECOC_SIGNALS
+    ]
+    return dataclasses.make_dataclass(
+        f"Generic_{message.name}",
+        fields,
+        bases=(CanMessage,),
+        namespace={"NAME": message.name},
+        frozen=True,
+        slots=True,
+    )
+
+
+def bind_generic(message: Message, cls: type[CanMessage]) -> tuple[SignalLayout, ...]:
+    """The layouts of a `generic_class`: numbers, no value tables."""
+    return tuple(
+        SignalLayout.of(message, message.get_signal_by_name(sig), field, None)
+        for field, sig in signal_fields(cls)
+    )
 
 
 def bind(message: Message, cls: type[CanMessage]) -> tuple[SignalLayout, ...]:

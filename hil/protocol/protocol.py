@@ -40,10 +40,14 @@ class Protocol:
     """The DBC protocol. Load once, then encode/decode frames by name, id or typed message.
 
     Loading fails with `DbcError` for an unreadable DBC and with `MessageTypeError` (a
-    `DbcError`) when a typed message class does not fit its DBC message.
+    `DbcError`) when a typed message class does not fit its DBC message. `lenient`: a DBC of
+    another protocol version (a run folder's copy, `hil.rundbc`) to read its logs back: the
+    messages that do not fit a typed class decode to plain ones (`binding.generic_class`).
     """
 
-    def __init__(self, dbc_path: str | os.PathLike[str] | None = None) -> None:
+    def __init__(
+        self, dbc_path: str | os.PathLike[str] | None = None, *, lenient: bool = False
+    ) -> None:
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         self.database: Database = load_database(path)
         self.dbc_path = path
@@ -52,7 +56,7 @@ class Protocol:
         }
         self.codecs: dict[str, MessageCodec] = {
             name: MessageCodec(self.specs[name], cls, layouts)
-            for name, (cls, layouts) in bind_all(self.database).items()
+            for name, (cls, layouts) in bind_all(self.database, lenient=lenient).items()
         }
         self._by_id = {c.spec.frame_id: c for c in self.codecs.values()}
         self._by_type = {c.message_type: c for c in self.codecs.values()}
