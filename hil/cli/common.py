@@ -150,7 +150,7 @@ def add_fault_argument(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KIND:KEY=VALUE,...",
         help="inject a fault (repeatable), e.g. drop:target=tcu,rate=0.2 or "
-        "blackout:message=ECU_EngineStatus,start_s=1,duration_s=1; kinds and keys: README, "
+        "blackout:message=ECU_EngineStatus,start_s=2.5,duration_s=1; kinds and keys: README, "
         "'Faults'; after the scenario's [[faults]]",
     )
 
