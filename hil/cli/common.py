@@ -158,7 +158,7 @@ def add_fault_argument(parser: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KIND:KEY=VALUE,...",
         help="inject a fault (repeatable), e.g. drop:target=tcu,rate=0.2 or "
-        "blackout:message=ECU_EngineStatus,start_s=1,duration_s=1; kinds: " + FAULT_KINDS + "; "
+        "blackout:message=ECU_EngineStatus,start_s=2.5,duration_s=1; kinds: " + FAULT_KINDS + "; "
         "their keys: README, 'Faults'; after the scenario's [[faults]]",
     )
 
