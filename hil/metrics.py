@@ -13,7 +13,14 @@ measures every launch, from a rising edge of the driver's launch request to the 
 - clutch energy: sum of clutch torque x slip x dt from the request to lock-up;
 - kiss-point estimate, truth and error at lock-up + 1 s (or the end of the launch);
 - identification slots run and the most iterations of one slot in the launch;
-- min position relative to the request (roll-back), when the position is known.
+- min position relative to the request (roll-back), when the position is known;
+- the first grip: the first step after the request whose true clutch torque exceeds
+  ``GRIP_TORQUE_NM`` (``first_grip_time_s``); the kiss point the TCU uses then (its last
+  TCU_LearnStatus.KissPointUsed at or before that step) against the true kiss point then
+  (``kiss_error_at_first_grip_mm``), and its friction scale (TCU_LearnStatus.FrictionScale)
+  then, and against the true one (HIL_TruthVehicle.TrueFrictionScale) then and at lock-up
+  (``friction_scale_error_at_first_grip``, ``friction_scale_error``); NaN where the signals
+  are not known (a log of a protocol before 1.6) or there is no grip (no lock-up).
 
 Over a whole run: `estimate_error` (the clutch-torque estimate (16b) against the truth while the
 clutch slips: RMS, max and the lag of the best cross-correlation) and `request_figures` (the
@@ -33,6 +40,9 @@ SLIP_FIT_SAMPLES = 5
 JERK_WINDOW_S = 1.0
 SPEED_WINDOW_S = 0.5
 KISS_AFTER_LOCKUP_S = 1.0
+GRIP_TORQUE_NM = 5.0
+"""A clutch that transmits more than this (true torque) grips: the first grip of a launch, and
+drag when the car should stand (`hil.standstill`)."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +79,12 @@ class LaunchSignals:
     ident_slots: Series
     ident_iterations: Series
     position_m: np.ndarray | None = None
+    kiss_used: Series | None = None
+    """The kiss point the TCU's clutch map uses (TCU_LearnStatus.KissPointUsed)."""
+    friction_scale: Series | None = None
+    """The TCU's friction scale (TCU_LearnStatus.FrictionScale)."""
+    true_friction_scale: np.ndarray | None = None
+    """Per step: the plant's (HIL_TruthVehicle.TrueFrictionScale)."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +107,12 @@ class LaunchMetrics:
     ident_iterations_max: int
     min_position_m: float
     """NaN when the position is not known (the bus log has no true position)."""
+    first_grip_time_s: float = math.nan
+    kiss_error_at_first_grip_mm: float = math.nan
+    friction_scale_at_first_grip: float = math.nan
+    friction_scale_error_at_first_grip: float = math.nan
+    friction_scale_error: float = math.nan
+    """At lock-up."""
 
     @property
     def locked(self) -> bool:
@@ -152,9 +174,36 @@ def launch_metrics(sig: LaunchSignals) -> list[LaunchMetrics]:
                 min_position_m=(
                     float(np.min(pos[k0:k_end]) - pos[k0]) if pos is not None else math.nan
                 ),
+                **grip_figures(sig, int(k0), k_end, k_lock if locked.size else None),
             )
         )
     return out
+
+
+def grip_figures(sig: LaunchSignals, k0: int, k_end: int, k_lock: int | None) -> dict[str, float]:
+    """The first-grip figures of the launch requested at step `k0` (the next one at `k_end`;
+    lock-up at step `k_lock` or None): see the module docstring."""
+    nan = math.nan
+    grips = np.flatnonzero(sig.clutch_torque_nm[k0 + 1 : k_end] > GRIP_TORQUE_NM)
+    k_grip = k0 + 1 + int(grips[0]) if grips.size else None
+
+    def used(series: Series | None, k: int | None) -> float:
+        return series.at(float(sig.t_s[k])) if series is not None and k is not None else nan
+
+    def truth(k: int | None) -> float:
+        known = sig.true_friction_scale is not None and k is not None
+        return float(sig.true_friction_scale[k]) if known else nan  # type: ignore[index]
+
+    scale_at_grip = used(sig.friction_scale, k_grip)
+    return {
+        "first_grip_time_s": float(sig.t_s[k_grip]) if k_grip is not None else nan,
+        "kiss_error_at_first_grip_mm": used(sig.kiss_used, k_grip) - float(sig.kiss_true_mm[k_grip])
+        if k_grip is not None
+        else nan,
+        "friction_scale_at_first_grip": scale_at_grip,
+        "friction_scale_error_at_first_grip": scale_at_grip - truth(k_grip),
+        "friction_scale_error": used(sig.friction_scale, k_lock) - truth(k_lock),
+    }
 
 
 #: Lags searched for the estimate's delay (steps either side).

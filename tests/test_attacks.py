@@ -42,9 +42,9 @@ from hil.scenario import load_scenario
 pytestmark = pytest.mark.slow
 
 SCENARIO = "launch_flat"
-OVERRIDES = ["run.duration_s=3.0"]
+OVERRIDES = ["run.duration_s=4.5"]
 SEED = 1
-LAST_ATTACKED_STEP = 290  # of the 300 steps of 3.0 s (lock-up at 1.91 s)
+LAST_ATTACKED_STEP = 440  # of the 450 steps of 4.5 s (launch at 2.0 s, lock-up at about 3.4 s)
 CMD, REQ, TICK = 0x100, 0x101, 0x080
 ROLES = ("ecu", "tcu", "plant")
 DB = cantools.database.load_file(str(default_dbc_path()))
@@ -215,7 +215,7 @@ def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, key, udp_spec, t
     from hil.report import write_report
 
     reference_s, recorded = unattacked
-    attacker = Attacker(udp_spec, mode, list(recorded[50:]))
+    attacker = Attacker(udp_spec, mode, list(recorded[200:]))  # from the launch request on
     run_dir = tmp_path / "run"
     secrets = _secrets(key)
     scanner = ProcScanner(secrets, udp_spec)

@@ -27,7 +27,7 @@ def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
         assert results[key]["n"] == results["mpc_qp_count"], key
     for key in ("ident_tr", "ident_lm"):
         assert results[key]["n"] == results["ident_trials"], key
-    assert results["tcu_steps"] == 700
+    assert results["tcu_steps"] == 850  # launch_flat: 8.5 s
     assert results["mpc_qp_count"] > 50, "the MPC hardly ran in the launch"
     assert results["mpc_max_first_move_error_nm"] < 0.01
     assert results["ident_trials"] >= 4 and results["ident_failures_tr"] == 0

@@ -26,7 +26,7 @@ CONTRACT_KINDS = {
 TWO_CELLS = """
 description = "two short launches"
 [defaults]
-overrides = {"run.duration_s" = 3.0}
+overrides = {"run.duration_s" = 4.5}
 timeout_s = 120
 checks = ["exit_status", "no_exception", "log_complete", "no_stall", "lockup",
           {engagement_time_max_s = 1.5}, {max_jerk_max_m_s3 = 10.0}]
@@ -166,7 +166,7 @@ def test_a_cell_over_its_wall_time_limit_fails_with_timeout_on_a_scheduler(tmp_p
 def _over_its_limit(tmp_path: Path):
     """The nominal cell of TWO_CELLS, 1 s wall-time limit, 300 s simulated: over its limit
     on any machine."""
-    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 1").replace("= 3.0}", "= 300.0}")
+    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 1").replace("= 4.5}", "= 300.0}")
     return load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text.split("[[groups]]")[:2]))))
 
 
@@ -218,7 +218,7 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     paths = write_outputs(result)
     data = json.loads((tmp_path / "c" / "campaign.json").read_text())
     assert (data["cells_passed"], data["cells_failed"]) == (1, 1)
-    assert data["cells"][1]["overrides"] == {"run.duration_s": 3.0, "vehicle.mass_kg": 1885.0}
+    assert data["cells"][1]["overrides"] == {"run.duration_s": 4.5, "vehicle.mass_kg": 1885.0}
     suite = ET.parse(tmp_path / "c" / "junit.xml").getroot().find("testsuite")
     assert (suite.get("tests"), suite.get("failures")) == ("2", "1")
     assert "| heavy-launch_flat-s1-" in (tmp_path / "c" / "campaign.md").read_text()

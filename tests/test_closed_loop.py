@@ -199,24 +199,24 @@ def test_hill_start_holds_the_car_and_does_not_roll_back(traces, seed):
 
 
 def test_ecu_timeout_mid_launch_is_safe_and_the_launch_completes():
-    # The ECU's frame timed out from 1.2 s to 1.28 s: bridged for input_debounce_steps - 1
+    # The ECU's frame timed out from 2.7 s to 2.78 s: bridged for input_debounce_steps - 1
     # steps, then FAULT until it is back (plus the recovery steps).
     p = P
 
     def ecu_lost(t: float, inputs):
-        return dataclasses.replace(inputs, ecu_valid=False) if 1.2 <= t < 1.28 else inputs
+        return dataclasses.replace(inputs, ecu_valid=False) if 2.7 <= t < 2.78 else inputs
 
     trace = run_closed_loop(load_scenario("launch_flat"), input_hook=ecu_lost)
     fault = trace.state == TcuState.FAULT
     t_fault = trace.time_s[fault]
-    first = 1.2 + (p.input_debounce_steps - 1) * p.dt_s
-    assert t_fault.min() == pytest.approx(first) and t_fault.max() < 1.28 + 0.1
+    first = 2.7 + (p.input_debounce_steps - 1) * p.dt_s
+    assert t_fault.min() == pytest.approx(first) and t_fault.max() < 2.78 + 0.1
     assert np.all(trace.fault[fault] == FaultCode.ECU_TIMEOUT)
     assert np.all(trace.torque_request_mode[fault] == TorqueRequestMode.NONE)
     assert np.all(trace.throwout_cmd_mm[fault] == 0.0)
     assert not trace.stalled and trace.min_engine_speed_rad_s > 60.0
     m = launch_metrics(trace)[0]
-    assert m.locked and m.lockup_time_s > 1.3, "re-launched from rolling and locked"
+    assert m.locked and m.lockup_time_s > 2.8, "re-launched from rolling and locked"
     assert TcuState.ENGAGED in trace.state[-10:]
 
 
@@ -239,9 +239,9 @@ def test_tcu_inputs_never_touch_the_plant_truth():
 
 def test_closed_loop_is_reproducible():
     sc = load_scenario("launch_flat")
-    a = run_closed_loop(sc, seed=5, duration_s=2.5)
-    b = run_closed_loop(sc, seed=5, duration_s=2.5)
-    c = run_closed_loop(sc, seed=6, duration_s=2.5)
+    a = run_closed_loop(sc, seed=5, duration_s=4.0)
+    b = run_closed_loop(sc, seed=5, duration_s=4.0)
+    c = run_closed_loop(sc, seed=6, duration_s=4.0)
     for f in dataclasses.fields(ClosedLoopTrace):
         va, vb = getattr(a, f.name), getattr(b, f.name)
         if isinstance(va, np.ndarray) and f.name != "step_time_us":
@@ -257,5 +257,5 @@ def test_run_closed_loop_rejects_bad_arguments():
         run_closed_loop("launch_flat", tcu_params=slow_tcu)
     with pytest.raises(ValueError, match="Scenario"):
         run_closed_loop(42)  # type: ignore[arg-type]
-    short = launch_metrics(run_closed_loop("launch_flat", duration_s=0.8))
+    short = launch_metrics(run_closed_loop("launch_flat", duration_s=2.3))  # launch at 2.0 s
     assert len(short) == 1 and not short[0].locked and math.isnan(short[0].engagement_time_s)

@@ -53,8 +53,8 @@ def test_hil_sim_a_killed_node_does_not_count_frames_ignored_after_its_death(tmp
     at the send, also those sent after the node was killed; before it, the node's receiver
     counted the ignored frames it read (ECU killed at 3.0 s of 7.0 s: rx_ignored 2430, now
     5670, the whole run's)."""
-    scenario = load_scenario("launch_flat", ["run.duration_s=4.0"])
-    simulate(scenario, tmp_path / "k", faults=[parse_fault("kill:node=ecu,start_s=1.0")])
+    scenario = load_scenario("launch_flat", ["run.duration_s=5.5"])
+    simulate(scenario, tmp_path / "k", faults=[parse_fault("kill:node=ecu,start_s=2.5")])
     simulate(scenario, tmp_path / "n")
     killed = json.loads((tmp_path / "k" / "nodes" / "ecu.json").read_text())
     nominal = json.loads((tmp_path / "n" / "nodes" / "ecu.json").read_text())

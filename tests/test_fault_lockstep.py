@@ -28,23 +28,23 @@ from hil.values import RunState
 pytestmark = pytest.mark.slow
 
 FAULTS = [
-    "drop:target=tcu,rate=0.1,start_s=0.1,duration_s=0.2",
-    "blackout:message=ECU_EngineStatus,start_s=0.35,duration_s=0.1",
-    "corrupt_crc:message=PLANT_Driveline,rate=0.5,start_s=0.5,duration_s=0.05",
-    "freeze_counter:message=DRIVER_Input,start_s=0.6,duration_s=0.05",
-    "stuck_signal:signal=TCU_ClutchCmd.ThrowoutPosCmd,value=5.0,start_s=0.7,duration_s=0.03",
-    "sensor:sensor=clutch_speed,mode=offset,value=3.0,start_s=0.75,duration_s=0.05",
-    "delay:target=plant,message=TCU_ClutchCmd,delay_s=0.02,start_s=0.85,duration_s=0.05",
-    "flood:id=0x050,rate_hz=1000,start_s=0.95,duration_s=0.03",
+    "drop:target=tcu,rate=0.1,start_s=1.6,duration_s=0.2",
+    "blackout:message=ECU_EngineStatus,start_s=1.85,duration_s=0.1",
+    "corrupt_crc:message=PLANT_Driveline,rate=0.5,start_s=2.0,duration_s=0.05",
+    "freeze_counter:message=DRIVER_Input,start_s=2.1,duration_s=0.05",
+    "stuck_signal:signal=TCU_ClutchCmd.ThrowoutPosCmd,value=5.0,start_s=2.2,duration_s=0.03",
+    "sensor:sensor=clutch_speed,mode=offset,value=3.0,start_s=2.25,duration_s=0.05",
+    "delay:target=plant,message=TCU_ClutchCmd,delay_s=0.02,start_s=2.35,duration_s=0.05",
+    "flood:id=0x050,rate_hz=1000,start_s=2.45,duration_s=0.03",
     'spoof:message=TCU_ClutchCmd,signals="TcuState=1;ThrowoutPosCmd=10",rate_hz=1000,'
-    "start_s=0.25,duration_s=0.03",  # no key: rejected (mac), the real frame still awaited
-    "error_frames:rate_hz=200,start_s=0.95,duration_s=0.03",
-    "actuator:mode=slow,value=4.0,start_s=1.0,duration_s=0.05",
-    "restart:node=tcu,start_s=1.1,duration_s=0.05",
-    "kill:node=ecu,start_s=1.2",
-    "kiss_shift:delta_mm=-0.4,start_s=0.15",
+    "start_s=1.75,duration_s=0.03",  # no key: rejected (mac), the real frame still awaited
+    "error_frames:rate_hz=200,start_s=2.45,duration_s=0.03",
+    "actuator:mode=slow,value=4.0,start_s=2.5,duration_s=0.05",
+    "restart:node=tcu,start_s=2.6,duration_s=0.05",
+    "kill:node=ecu,start_s=2.7",
+    "kiss_shift:delta_mm=-0.4,start_s=1.65",
 ]
-SHORT = ["run.duration_s=1.3"]
+SHORT = ["run.duration_s=2.8"]
 TEST_AUTH = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
 
 

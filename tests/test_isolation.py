@@ -233,7 +233,7 @@ def test_with_authentication_a_forged_input_frame_is_rejected_and_the_run_goes_o
         run_dir,
         lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0))],
         "--set",
-        "run.duration_s=3.0",  # the launch locks up at about 1.9 s
+        "run.duration_s=4.5",  # the launch locks up at about 3.4 s
         fails=False,
     )
     nodes = {

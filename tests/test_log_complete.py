@@ -18,7 +18,7 @@ from hil.run import run_processes, simulate
 from hil.scenario import load_scenario
 from hil.values import RunState
 
-SHORT = ["run.duration_s=4.0"]
+SHORT = ["run.duration_s=5.0"]  # the launch (request at 2.0 s) locks up at about 3.4 s
 BURN_S = 600  # the CPU burners end by themselves at the latest after this
 
 
@@ -37,7 +37,7 @@ def _steps_of_every_message(log, protocol) -> dict[str, set[int]]:
     return seen
 
 
-UNDER_LOAD = "launch_flat"  # 700 steps, every message of the schedule (repeated_launches: 3000)
+UNDER_LOAD = "launch_flat"  # 850 steps, every message of the schedule (repeated_launches: 3500)
 
 
 @pytest.mark.slow
@@ -87,21 +87,21 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
     assert whole["log_complete"] is True and whole["missing_steps"] == []
     assert whole["engagement_time_s"] is not None
     # 17 steps cut out of the launch, as the issue saw: the 4-bit counter wraps within the gap
-    removed = _cut(tmp_path / "bus.log", 1.00, 1.17)
-    # every 10 ms message of the 17 steps (IdentStatus at 100 and 110) and the 4 SecOC crypto
-    # PDUs of each step: 17 x 16 + 2
-    assert removed == 17 * 16 + 2
+    removed = _cut(tmp_path / "bus.log", 2.50, 2.67)
+    # every 10 ms message of the 17 steps (13 messages and the 4 SecOC crypto PDUs each) and
+    # IdentStatus and LearnStatus at steps 250 and 260: 17 x 17 + 2 x 2
+    assert removed == 17 * 17 + 2 * 2
     summary = decode_log(tmp_path / "bus.log", protocol)
-    assert summary.completeness.missing_steps == [[100, 116]]
+    assert summary.completeness.missing_steps == [[250, 266]]
     assert summary.completeness.lost_by_message["ECU_EngineStatus"] == 17
     assert summary.completeness.lost_by_message[HilTick.NAME] == 17
     assert summary.problems > 0
     metrics = write_report(tmp_path)
     assert metrics["log_complete"] is False
-    assert metrics["missing_steps"] == [[100, 116]]
+    assert metrics["missing_steps"] == [[250, 266]]
     assert metrics["lost_frames"] == removed
     assert metrics["engagement_time_s"] is None and metrics["max_jerk_m_s3"] is None
-    assert metrics["launches"][0]["withheld"].endswith("steps 100-116")
+    assert metrics["launches"][0]["withheld"].endswith("steps 250-266")
     cli = subprocess.run(
         [sys.executable, "-m", "hil", "report", str(tmp_path)], capture_output=True, text=True
     )
@@ -111,7 +111,7 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
         capture_output=True,
         text=True,
     )
-    assert cli.returncode != 0 and "missing steps 100-116" in cli.stderr, cli.stderr[-400:]
+    assert cli.returncode != 0 and "missing steps 250-266" in cli.stderr, cli.stderr[-400:]
 
 
 def test_a_gap_made_by_fault_injection_is_listed_as_such(protocol, tmp_path) -> None:
@@ -119,10 +119,10 @@ def test_a_gap_made_by_fault_injection_is_listed_as_such(protocol, tmp_path) -> 
         load_scenario("launch_flat", SHORT),
         tmp_path,
         seed=1,
-        hooks={"recorder": _drop_between(protocol, 50, 52)},
+        hooks={"recorder": _drop_between(protocol, 200, 202)},
     )
     metrics = write_report(tmp_path)
-    assert metrics["injected_gap_steps"] == [[50, 52]]
+    assert metrics["injected_gap_steps"] == [[200, 202]]
     assert metrics["log_complete"] is True and metrics["lost_frames"] == 0
     assert (tmp_path / "faults.jsonl").read_text().count('"dropped"') >= 3 * 11
 
@@ -159,7 +159,7 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     log = tmp_path / "monitor.mf4"
     schedule = StepSchedule(protocol)
     # every step's frames, the final tick, and the recorder's acknowledgement of each step
-    expected = sum(len(schedule.expected(k)) for k in range(400)) + 1 + 400
+    expected = sum(len(schedule.expected(k)) for k in range(500)) + 1 + 500
     thread = threading.Thread(
         target=lambda: out.setdefault(
             "stats",
@@ -176,7 +176,7 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     )
     thread.join(120)
     assert not thread.is_alive()
-    assert result.steps == 400
+    assert result.steps == 500
     frames = list(can.LogReader(log))
     assert len(frames) == out["stats"].frames == expected == result.frames + result.steps
     assert out["stats"].completeness.complete and out["stats"].lost == 0

@@ -59,7 +59,7 @@ def _lossy(ids: set[int], rate: float, seed: int, counts: dict[str, int]):
 @pytest.mark.parametrize(("lost", "seed"), [("frames", 1), ("frames", 2), ("inputs", 16)])
 def test_the_jerk_under_20_percent_loss_stays_within_the_comfort_goal(tmp_path, lost, seed) -> None:
     counts = {"frames": 0, "dropped": 0}
-    scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])
+    scenario = load_scenario("launch_flat", ["run.duration_s=4.5"])
     simulate(scenario, tmp_path, hooks={"tcu": _lossy(LOSSY_IDS[lost], 0.2, seed, counts)})
     assert counts["dropped"] / counts["frames"] == pytest.approx(0.2, abs=0.02), counts
     metrics = write_report(tmp_path)

@@ -128,9 +128,9 @@ def test_sensor_noise_has_the_configured_std_and_is_saturated():
 
 
 def test_same_seed_same_run_other_seed_other_noise():
-    a = run_open_loop(load_scenario("launch_flat", ["run.duration_s=2.0"]))
-    b = run_open_loop(load_scenario("launch_flat", ["run.duration_s=2.0"]))
-    c = run_open_loop(load_scenario("launch_flat", ["run.duration_s=2.0", "run.seed=99"]))
+    a = run_open_loop(load_scenario("launch_flat", ["run.duration_s=3.5"]))
+    b = run_open_loop(load_scenario("launch_flat", ["run.duration_s=3.5"]))
+    c = run_open_loop(load_scenario("launch_flat", ["run.duration_s=3.5", "run.seed=99"]))
     assert a.traces.keys() == b.traces.keys()
     for key in a.traces:
         assert np.array_equal(a.traces[key], b.traces[key], equal_nan=True), key
@@ -289,10 +289,10 @@ def test_open_loop_launch_flat_gives_sensible_traces():
     res = run_open_loop(load_scenario("launch_flat"))
     tr = res.traces
     t = tr["time_s"]
-    assert t[-1] == pytest.approx(6.99)
+    assert t[-1] == pytest.approx(8.49)
     assert not res.stalled
     locks = res.lockup_times_s()
-    assert len(locks) == 1 and 0.8 < locks[0] - 0.5 < 2.0, f"lock-up at {locks}"
+    assert len(locks) == 1 and 0.8 < locks[0] - 2.0 < 2.0, f"lock-up at {locks}"
     assert res.final.truth.lockup_count == 1 and res.final.truth.breakaway_count == 0
     before = t < locks[0]
     slip = tr["true_slip_speed_rad_s"]
@@ -315,19 +315,19 @@ def test_open_loop_hill_start_locks_without_stall():
     assert len(res.lockup_times_s()) == 1
     tr = res.traces
     assert tr["true_road_slope_rad"][0] == pytest.approx(math.atan(0.08))
-    assert np.all(tr["true_wheel_speed_rad_s"][tr["time_s"] < 0.5] == 0.0)  # brake held
+    assert np.all(tr["true_wheel_speed_rad_s"][tr["time_s"] < 2.0] == 0.0)  # brake held
     assert tr["true_wheel_speed_rad_s"][-1] > 15.0
 
 
 def test_too_fast_engagement_stalls_the_engine_and_it_is_reported():
     res = run_open_loop(
-        load_scenario("launch_flat", ["openloop.ramp_rate_mm_s=100.0", "run.duration_s=2.0"])
+        load_scenario("launch_flat", ["openloop.ramp_rate_mm_s=100.0", "run.duration_s=3.5"])
     )
     truth = res.final.truth
     assert truth.stalled
     assert truth.stall_count >= 1
     assert truth.min_engine_speed_rad_s < 60.0
-    assert 0.5 < truth.first_stall_time_s < 0.7
+    assert 2.0 < truth.first_stall_time_s < 2.2
     below = res.traces["true_below_stall"]
     assert below.any()
     assert res.traces["true_stalled"][-1]

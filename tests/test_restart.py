@@ -18,7 +18,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-OVERRIDES = ["--set", "run.duration_s=3.0"]
+OVERRIDES = ["--set", "run.duration_s=4.5"]
 
 
 def _node(role: str, spec, key: Path, folder: Path, *extra: str) -> subprocess.Popen[bytes]:
@@ -44,7 +44,7 @@ def test_a_restarted_tcu_process_is_taken_back(udp_spec, tmp_path) -> None:
     procs: list[subprocess.Popen[bytes]] = []
     try:
         ecu = _node("ecu", udp_spec, key, tmp_path)
-        tcu = _node("tcu", udp_spec, key, tmp_path, "--die-at-step", "150")
+        tcu = _node("tcu", udp_spec, key, tmp_path, "--die-at-step", "300")
         go = ["--start-file", str(tmp_path / "go"), "--reply-timeout", "0.2"]
         plant = _node("plant", udp_spec, key, tmp_path, *go)
         procs += [ecu, tcu, plant]
@@ -63,12 +63,12 @@ def test_a_restarted_tcu_process_is_taken_back(udp_spec, tmp_path) -> None:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(5)
-    assert first["steps"] == 151  # steps 0..150, then it dies
+    assert first["steps"] == 301  # steps 0..300 (1 s into the launch), then it dies
     second = json.loads((tmp_path / "tcu.json").read_text())
     # before its first authentic tick the new TCU knows no epoch: it cannot judge, and sends nothing
     assert second["steps"] > 50, second
     assert set(second["rx_rejected"]) <= {"unverifiable: no epoch yet"}, second["rx_rejected"]
-    assert second["steps"] + first["steps"] < 300  # the plant went on without it meanwhile
+    assert second["steps"] + first["steps"] < 450  # the plant went on without it meanwhile
     for role, message in (("plant", "TCU_ClutchCmd"), ("ecu", "TCU_EngineTorqueReq")):
         stats = json.loads((tmp_path / f"{role}.json").read_text())
         rejected = stats["rx_rejected"]

@@ -26,7 +26,7 @@ from hil.values import DriverPhase
 BRIDGE_S = (TcuParams().input_debounce_steps - 1) * 0.01
 
 pytestmark = pytest.mark.slow
-SHORT = ["run.duration_s=4.0"]
+SHORT = ["run.duration_s=5.0"]  # the launch (request at 2.0 s) locks up at about 3.4 s
 
 
 def _pid_alive(pid: int) -> bool:
@@ -44,7 +44,7 @@ def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_pat
     result = run_processes(
         "launch_flat", SHORT, udp_spec, run_dir, clock="lockstep", seed=3, out=None, run_id=4242
     )
-    assert result.steps == 400
+    assert result.steps == 500
     diffs = trace_differences(sim_dir / "bus.log", run_dir / "bus.log", protocol)
     assert diffs == [], "lockstep trace differs from hil sim:\n" + "\n".join(diffs)
     # Not vacuous: every message of the protocol is in the trace, with a frame per step.
@@ -57,7 +57,7 @@ def test_lockstep_processes_equal_the_in_process_sim(protocol, udp_spec, tmp_pat
         "HIL_Truth",
         "HIL_TruthEngine",
     ):
-        assert len(trace.series[name]["t_s"]) >= 400, name
+        assert len(trace.series[name]["t_s"]) >= 500, name
     assert trace.series["TCU_ClutchCmd"]["TcuState"].max() >= 2, "the launch never reached lock-up"
     for role in ("ecu", "tcu", "plant"):
         stats = result.nodes[role]
@@ -169,7 +169,7 @@ def _tick_tracker():
 
 def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> None:
     """PLANT_Driveline stops reaching the TCU, TCU_EngineTorqueReq stops reaching the ECU, mid-launch."""
-    lost = range(100, 130)  # steps 1.00..1.29 s: inside the slip phase
+    lost = range(250, 280)  # steps 2.50..2.79 s: inside the slip phase
     tcu_state, tcu_track = _tick_tracker()
     ecu_state, ecu_track = _tick_tracker()
 
@@ -191,16 +191,16 @@ def test_lost_inputs_take_the_safe_reaction_and_recover(protocol, tmp_path) -> N
     req = trace.series["TCU_EngineTorqueReq"]
     ecu = trace.series["ECU_EngineStatus"]
     t = cmd["t_s"]
-    fault = (t >= 1.03 + BRIDGE_S) & (t < 1.30)
+    fault = (t >= 2.53 + BRIDGE_S) & (t < 2.80)
     assert (cmd["TcuState"][fault] == 5).all(), "TCU not in FAULT while its driveline input is lost"
     assert (req["RequestMode"][fault] == 0).all(), "torque request not released in FAULT"
-    assert cmd["ThrowoutPosCmd"][(t >= 1.15) & (t < 1.30)].max() < 4.0, "clutch not opened in FAULT"
-    assert (cmd["TcuState"][t < 1.0] != 5).all() and (cmd["TcuState"][t > 1.45] != 5).all(), (
+    assert cmd["ThrowoutPosCmd"][(t >= 2.65) & (t < 2.80)].max() < 4.0, "clutch not opened in FAULT"
+    assert (cmd["TcuState"][t < 2.5] != 5).all() and (cmd["TcuState"][t > 2.95] != 5).all(), (
         "no recovery"
     )
     # The ECU, without a valid request, fell back to the driver's demand (RequestHonoured = 0).
     te = ecu["t_s"]
-    assert (ecu["RequestHonoured"][(te >= 1.04) & (te < 1.30)] == 0).all()
+    assert (ecu["RequestHonoured"][(te >= 2.54) & (te < 2.80)] == 0).all()
     stats = json.loads((tmp_path / "nodes" / "tcu.json").read_text())
     assert {"event": "timeout", "message": "PLANT_Driveline"}.items() <= stats["events"][0].items()
     assert any(e["event"] == "recovered" for e in stats["events"])
@@ -224,7 +224,7 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
             return sender.message(HilTruthVehicle(-1234.5, False, DriverPhase.BRAKE, 3.9))
         return msg
 
-    scenario = load_scenario("launch_flat", ["run.duration_s=3.0"])
+    scenario = load_scenario("launch_flat", ["run.duration_s=4.5"])
     simulate(scenario, tmp_path / "a", seed=5)
     simulate(scenario, tmp_path / "b", seed=5, hooks={"tcu": scramble})
     diffs = trace_differences(tmp_path / "a" / "bus.log", tmp_path / "b" / "bus.log", Protocol())
@@ -234,7 +234,7 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
 def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path) -> None:
     """PLANT_Crank stops reaching the ECU mid-launch: the ECU goes limp home and says so
     (SpeedValid = 0), the TCU treats it as an ECU fault, and both recover."""
-    lost = range(100, 130)
+    lost = range(250, 280)
     state, track = _tick_tracker()
 
     def ecu_hook(msg):
@@ -251,14 +251,14 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
         trace.series["TCU_Diag"],
     )
     t = ecu["t_s"]
-    blind = (t >= 1.03) & (t < 1.30)
-    assert (ecu["SpeedValid"][blind] == 0).all() and (ecu["SpeedValid"][t < 1.0] == 1).all()
-    assert ecu["EngineTorqueActual"][(t >= 1.2) & (t < 1.30)].max() < 10.0, "limp home torque"
+    blind = (t >= 2.53) & (t < 2.80)
+    assert (ecu["SpeedValid"][blind] == 0).all() and (ecu["SpeedValid"][t < 2.5] == 1).all()
+    assert ecu["EngineTorqueActual"][(t >= 2.7) & (t < 2.80)].max() < 10.0, "limp home torque"
     tc = cmd["t_s"]
-    assert (cmd["TcuState"][(tc >= 1.04 + BRIDGE_S) & (tc < 1.30)] == 5).all()
+    assert (cmd["TcuState"][(tc >= 2.54 + BRIDGE_S) & (tc < 2.80)] == 5).all()
     td = diag["t_s"]
-    assert (diag["FaultEcuTimeout"][(td >= 1.04 + BRIDGE_S) & (td < 1.30)] == 1).all()
-    assert (ecu["SpeedValid"][t > 1.35] == 1).all() and (cmd["TcuState"][tc > 1.5] != 5).all()
+    assert (diag["FaultEcuTimeout"][(td >= 2.54 + BRIDGE_S) & (td < 2.80)] == 1).all()
+    assert (ecu["SpeedValid"][t > 2.85] == 1).all() and (cmd["TcuState"][tc > 3.0] != 5).all()
 
 
 def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) -> None:
@@ -282,7 +282,7 @@ def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) 
 def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
     protocol, tmp_path
 ) -> None:
-    """From step 157 the TCU's torque requests reach the ECU as from a restarted TCU (alive counter
+    """From step 307 the TCU's torque requests reach the ECU as from a restarted TCU (alive counter
     starting again at 0, SecOC freshness counter at the current step, signed with the TCU's
     key): the ECU rejects them by their counter, times the message out, resyncs and follows
     again, without restarting anything else; never a MAC or freshness rejection."""
@@ -296,14 +296,14 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
 
     def ecu_hook(msg):
         track(msg)
-        # from step 157 (not a multiple of 15: the counter jumps)
-        if _name(msg) == "TCU_EngineTorqueReq" and state["step"] >= 157:
+        # from step 307 (not a multiple of 15: the counter jumps)
+        if _name(msg) == "TCU_EngineTorqueReq" and state["step"] >= 307:
             session.step = state["step"]
             return restarted.message(protocol.decode(msg.arbitration_id, msg.data).message)
         return msg
 
     simulate(
-        load_scenario("launch_flat", ["run.duration_s=3.0"]),
+        load_scenario("launch_flat", ["run.duration_s=4.5"]),
         tmp_path,
         hooks={"ecu": ecu_hook},
         auth=auth,
@@ -315,7 +315,7 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
     events = [(e["event"], e["message"]) for e in stats["events"]]
     assert events == [("timeout", "TCU_EngineTorqueReq"), ("recovered", "TCU_EngineTorqueReq")]
     ecu = load_trace(tmp_path / "bus.log", protocol).series["ECU_EngineStatus"]
-    back = (ecu["t_s"] >= 1.65) & (ecu["t_s"] < 1.95)  # resynchronised, still in the slip phase
+    back = (ecu["t_s"] >= 3.15) & (ecu["t_s"] < 3.45)  # resynchronised, still in the slip phase
     assert (ecu["RequestHonoured"][back] == 1).all(), "the ECU does not follow the restarted TCU"
 
 

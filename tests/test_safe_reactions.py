@@ -66,9 +66,9 @@ def _tcu_dies_at(step: int):
 def test_the_clutch_opens_at_the_limp_home_rate_when_the_tcu_dies(tmp_path) -> None:
     """The TCU dies mid-launch (slipping clutch): the actuator opens the clutch at its
     limp-home rate, the engine does not stall, console and report name the limp home."""
-    dies = 120  # 1.2 s: in the slip phase of launch_flat
+    dies = 270  # 2.7 s: in the slip phase of launch_flat
     simulate(
-        load_scenario("launch_flat", ["run.duration_s=3.0"]),
+        load_scenario("launch_flat", ["run.duration_s=4.5"]),
         tmp_path,
         hooks=_tcu_dies_at(dies),
     )
@@ -105,16 +105,16 @@ def test_the_clutch_opens_at_the_limp_home_rate_when_the_tcu_dies(tmp_path) -> N
 
 def test_limp_home_hold_keeps_the_last_command(tmp_path) -> None:
     """limp_home = "hold": the clutch stays where the TCU left it (what the rig did before)."""
-    dies = 120
+    dies = 270
     simulate(
-        load_scenario("launch_flat", ["run.duration_s=2.0", 'actuator.limp_home="hold"']),
+        load_scenario("launch_flat", ["run.duration_s=3.5", 'actuator.limp_home="hold"']),
         tmp_path,
         hooks=_tcu_dies_at(dies),
     )
     drv = load_trace(tmp_path / "bus.log", PROTOCOL).series["PLANT_Driveline"]
     t, x = drv["t_s"], drv["ThrowoutPosMeas"]
-    x_dead = float(np.median(x[(t >= 1.17) & (t < 1.2)]))
-    assert np.all(np.abs(x[t > 1.3] - x_dead) < 0.5)
+    x_dead = float(np.median(x[(t >= 2.67) & (t < 2.7)]))
+    assert np.all(np.abs(x[t > 2.8] - x_dead) < 0.5)
     assert "last command held" in (tmp_path / "nodes" / "plant.txt").read_text()
 
 
@@ -144,7 +144,7 @@ def _launch(run_dir) -> dict:
 def test_a_launch_with_20_percent_loss_of_the_tcu_inputs_locks_up(tmp_path, seed) -> None:
     """Isolated lost frames are bridged: with 20 % of the TCU's input frames lost at random the
     launch locks up without a stall, close to the clean run, and the TCU never faults."""
-    scenario = load_scenario("launch_flat", ["run.duration_s=4.0"])
+    scenario = load_scenario("launch_flat", ["run.duration_s=5.5"])
     simulate(scenario, tmp_path / "clean")
     clean = _launch(tmp_path / "clean")
     counts = {"inputs": 0, "dropped": 0}
@@ -163,20 +163,20 @@ def test_a_launch_with_20_percent_loss_of_the_tcu_inputs_locks_up(tmp_path, seed
 
 
 def test_a_lasting_loss_still_faults_after_the_debounce(tmp_path) -> None:
-    """The bridging has an end: PLANT_Driveline lost for good from 1.0 s is FAULT (plant
+    """The bridging has an end: PLANT_Driveline lost for good from 2.5 s is FAULT (plant
     timeout) once the receiver's timeout and the debounce are over, and stays FAULT."""
     state, track = _step_tracker()
     lost_id = PROTOCOL.spec("PLANT_Driveline").frame_id
 
     def hook(msg: can.Message) -> can.Message | None:
         track(msg)
-        return None if msg.arbitration_id == lost_id and state["step"] + 1 >= 100 else msg
+        return None if msg.arbitration_id == lost_id and state["step"] + 1 >= 250 else msg
 
-    simulate(load_scenario("launch_flat", ["run.duration_s=2.0"]), tmp_path, hooks={"tcu": hook})
+    simulate(load_scenario("launch_flat", ["run.duration_s=3.5"]), tmp_path, hooks={"tcu": hook})
     trace = load_trace(tmp_path / "bus.log", PROTOCOL)
     cmd, diag = trace.series["TCU_ClutchCmd"], trace.series["TCU_Diag"]
     p = TcuParams()
-    t_fault = 1.0 + 0.03 + (p.input_debounce_steps - 1) * p.dt_s  # timeout, then the debounce
+    t_fault = 2.5 + 0.03 + (p.input_debounce_steps - 1) * p.dt_s  # timeout, then the debounce
     faulted = cmd["t_s"][cmd["TcuState"] == TcuState.FAULT]
     assert faulted.size and faulted[0] == pytest.approx(t_fault, abs=0.015), faulted[:3]
     assert np.all(cmd["TcuState"][cmd["t_s"] >= faulted[0]] == TcuState.FAULT)
@@ -210,13 +210,13 @@ def _stuck_actuator(from_step: int, position_mm: float):
 
 
 def test_a_bearing_that_does_not_follow_the_command_faults_the_tcu(tmp_path) -> None:
-    """The actuator obeys another command (0 mm) from 1.0 s, mid-launch: the TCU's tracking
+    """The actuator obeys another command (0 mm) from 2.5 s, mid-launch: the TCU's tracking
     monitor sees the bearing away from its command and enters FAULT (ActuatorTracking) within
     the monitor time: torque request released, clutch commanded open."""
     p = TcuParams()
-    start = 100
+    start = 250
     simulate(
-        load_scenario("launch_flat", ["run.duration_s=2.0"]),
+        load_scenario("launch_flat", ["run.duration_s=3.5"]),
         tmp_path,
         hooks=_stuck_actuator(start, 0.0),
         auth=TEST_AUTH,
@@ -249,17 +249,17 @@ def test_no_tracking_fault_on_the_normal_launches(tmp_path, name) -> None:
 
 
 def test_the_ecu_dies_mid_launch_in_a_process_run(udp_spec, tmp_path) -> None:
-    """The ECU process fails at step 120 (realtime, three processes): the run exits non-zero
+    """The ECU process fails at step 270 (realtime, three processes): the run exits non-zero
     naming the ECU, keeps every node's statistics, writes metrics.json for the partial log
     marked incomplete; the plant's engine loses its torque (fuel cut) and runs down, the TCU
     enters FAULT (ECU timeout) and opens the clutch."""
     from hil.run import RunError, run_processes
 
-    dies = 120
+    dies = 270
     with pytest.raises(RunError, match="node ECU exited with code 3") as info:
         run_processes(
             "launch_flat",
-            ["run.duration_s=4.0"],
+            ["run.duration_s=5.5"],
             udp_spec,
             tmp_path,
             clock="realtime",
@@ -297,15 +297,15 @@ def test_the_ecu_dies_mid_launch_in_a_process_run(udp_spec, tmp_path) -> None:
 
 
 def test_stall_and_min_engine_speed_agree_when_the_ecu_stops_early(tmp_path) -> None:
-    """Every frame to the ECU is dropped from step 120 (mid-launch): it stops stepping and
+    """Every frame to the ECU is dropped from step 270 (mid-launch): it stops stepping and
     sending, the plant cuts the fuel, the TCU opens the clutch and the engine runs down below
-    the stall speed (at about 6.7 s, its friction alone). The report
+    the stall speed (at about 8.2 s, its friction alone). The report
     takes the stall flag and the minimum engine speed from one source (HIL_TruthEngine, the
     plant's truth over its whole run): stalled, with a minimum below the stall speed - not the
     last ECU frames' minimum."""
-    scenario = load_scenario("launch_flat", ["run.duration_s=8.0"])
+    scenario = load_scenario("launch_flat", ["run.duration_s=9.5"])
     stall_rad_s = scenario.plant_params().engine.stall_speed_rad_s
-    stops = 120
+    stops = 270
     state, track = _step_tracker()
 
     def ecu(msg: can.Message) -> can.Message | None:
@@ -318,7 +318,7 @@ def test_stall_and_min_engine_speed_agree_when_the_ecu_stops_early(tmp_path) -> 
     assert ecu_speed.size <= stops + 1, "the ECU went on sending"
     assert ecu_speed.min() > stall_rad_s  # what the ECU saw before it stopped
     truth = trace.series["HIL_TruthEngine"]
-    assert truth["t_s"].size >= 799, "the plant did not run on"
+    assert truth["t_s"].size >= 949, "the plant did not run on"
     metrics = write_report(tmp_path)
     assert metrics["stalled"] is True
     assert metrics["min_engine_speed_rad_s"] < stall_rad_s

@@ -30,17 +30,21 @@ def test_shipped_scenarios_are_listed_and_load_by_name_and_path():
 
 
 def test_scenario_contents():
+    # every launch after a key-on standstill with the brake held (the TCU learns the clutch),
+    # the request at 2.0 s
     flat = load_scenario("launch_flat")
-    assert flat.road.grade_pct == 0.0 and flat.driver.brake_hold_pct == 0.0
+    assert flat.road.grade_pct == 0.0 and flat.driver.brake_hold_pct == 20.0
+    assert flat.driver.launch_time_s == 2.0
     assert 30.0 <= flat.driver.accel_pedal_pct <= 40.0
-    assert 6.0 <= flat.run.duration_s <= 8.0
+    assert 7.5 <= flat.run.duration_s <= 9.5
     hill = load_scenario("launch_uphill")
     assert hill.road.grade_pct == 8.0
     assert hill.road.slope_rad == pytest.approx(math.atan(0.08))
-    assert hill.driver.brake_hold_pct > 0.0 and hill.driver.launch_time_s > 0.0
-    assert 6.0 <= hill.run.duration_s <= 8.0
+    assert hill.driver.brake_hold_pct > 0.0 and hill.driver.launch_time_s == 2.0
+    assert 7.5 <= hill.run.duration_s <= 9.5
     rep = load_scenario("repeated_launches")
-    assert rep.driver.n_launches >= 5
+    assert rep.driver.n_launches >= 5 and rep.driver.launch_time_s == 2.0
+    assert rep.driver.brake_hold_pct > 0.0 and rep.driver.standstill_s == 1.5
     assert rep.clutch.kiss_point_drift_mm == pytest.approx(0.05)
     # the nominal values (a compact car) where the files say nothing
     assert flat.vehicle.j_w_kg_m2 == pytest.approx(3.6 + 1450 * 0.3**2)

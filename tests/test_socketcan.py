@@ -109,7 +109,7 @@ def test_lockstep_launch_on_vcan0_equals_the_in_process_sim(protocol, vcan_spec,
     from hil.run import run_processes, simulate
     from hil.scenario import load_scenario
 
-    short = ["run.duration_s=1.5"]  # through the launch request into the slip phase
+    short = ["run.duration_s=2.5"]  # through the launch request (2.0 s) into the slip phase
     # the same run id in both (HIL_Tick carries it): the frames are then the same
     simulate(load_scenario("launch_flat", short), tmp_path / "sim", seed=2, run_id=4242)
     result = run_processes(
@@ -123,7 +123,7 @@ def test_lockstep_launch_on_vcan0_equals_the_in_process_sim(protocol, vcan_spec,
         start_timeout_s=240.0,
         run_id=4242,
     )
-    assert result.steps == 150
+    assert result.steps == 250
     diffs = trace_differences(tmp_path / "sim" / "bus.log", tmp_path / "vcan" / "bus.log", protocol)
     assert diffs == [], "lockstep trace on vcan0 differs from hil sim:\n" + "\n".join(diffs)
     states = load_trace(tmp_path / "vcan" / "bus.log", protocol).series["TCU_ClutchCmd"]["TcuState"]

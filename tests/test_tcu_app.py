@@ -277,7 +277,7 @@ def test_no_clutch_torque_while_the_engine_is_slower_than_the_clutch():
 def test_repeated_qp_fallbacks_put_the_tcu_in_fault_safely():
     """OSQP limited to one iteration never solves: flagged fallbacks, then QP_FAILURE."""
     params = dataclasses.replace(P, mpc=dataclasses.replace(P.mpc, osqp_max_iter=1))
-    trace = run_closed_loop(load_scenario("launch_flat"), tcu_params=params, duration_s=1.5)
+    trace = run_closed_loop(load_scenario("launch_flat"), tcu_params=params, duration_s=3.0)
     mpc = np.isin(trace.state, [TcuState.LAUNCH, TcuState.LOCKUP])
     assert np.all(trace.qp_status[mpc] == QpStatus.INACCURATE_FALLBACK)
     fault = trace.state == TcuState.FAULT

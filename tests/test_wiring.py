@@ -29,15 +29,15 @@ from hil.run import simulate
 from hil.scenario import load_scenario
 from hil.wiring import ecu_inputs, tcu_inputs_of
 
-SECONDS = 3.0
+SECONDS = 4.5
 SEED = 5
 #: (receiving role, message, steps whose frame of that message is lost on the way)
 LOSSES = [
-    ("ECU", "TCU_EngineTorqueReq", range(100, 112)),  # the request times out at the ECU
-    ("TCU", "PLANT_Driveline", range(120, 150)),  # FAULT, then recovery
-    ("PLANT", "TCU_ClutchCmd", range(160, 166)),  # the actuator holds, then limp home
-    ("ECU", "PLANT_Crank", range(200, 230)),  # limp home, SpeedValid = 0 to the TCU
-    ("TCU", "DRIVER_Input", range(240, 242)),  # two frames: no timeout
+    ("ECU", "TCU_EngineTorqueReq", range(250, 262)),  # the request times out at the ECU
+    ("TCU", "PLANT_Driveline", range(270, 300)),  # FAULT, then recovery
+    ("PLANT", "TCU_ClutchCmd", range(310, 316)),  # the actuator holds, then limp home
+    ("ECU", "PLANT_Crank", range(350, 380)),  # limp home, SpeedValid = 0 to the TCU
+    ("TCU", "DRIVER_Input", range(390, 392)),  # two frames: no timeout
 ]
 
 
@@ -107,19 +107,19 @@ def test_the_closed_loop_and_the_bus_give_the_same_inputs_with_timeouts(protocol
 
     # Not vacuous: every loss above took effect where its timeout says, and only there.
     ecu, tcu = loop["ecu"], loop["tcu"]
-    assert [k for k in range(n) if not ecu[k].request_valid] == [0, *range(103, 113)]
-    assert [k for k in range(n) if not ecu[k].speed_valid] == list(range(202, 230))
-    assert [k for k in range(n) if not tcu[k].driveline_valid] == list(range(122, 150))
+    assert [k for k in range(n) if not ecu[k].request_valid] == [0, *range(253, 263)]
+    assert [k for k in range(n) if not ecu[k].speed_valid] == list(range(352, 380))
+    assert [k for k in range(n) if not tcu[k].driveline_valid] == list(range(272, 300))
     assert all(tcu[k].driver_valid for k in range(n))
-    assert [k for k in range(n) if not tcu[k].ecu_valid] == list(range(202, 230))
-    # plant.advance at step k (k >= 1) is call k - 1: steps 160..162 get step 159's command
+    assert [k for k in range(n) if not tcu[k].ecu_valid] == list(range(352, 380))
+    # plant.advance at step k (k >= 1) is call k - 1: steps 310..312 get step 309's command
     # (stale, still valid), then the command times out and the actuator's limp home ramps it
-    # down (steps 163..166), until the TCU's command is back (step 167).
+    # down (steps 313..316), until the TCU's command is back (step 317).
     ramp = ActuatorParams().limp_home_rate_mm_s * 0.01
-    cmds = [loop["plant"][k - 1].throwout_cmd_mm for k in range(160, 167)]
+    cmds = [loop["plant"][k - 1].throwout_cmd_mm for k in range(310, 317)]
     assert cmds[:3] == [cmds[0]] * 3
     assert cmds[3:] == pytest.approx([cmds[0] - ramp * i for i in range(1, 5)])
-    assert loop["plant"][166].throwout_cmd_mm > cmds[-1] + ramp
+    assert loop["plant"][316].throwout_cmd_mm > cmds[-1] + ramp
 
 
 def test_without_quantisation_only_the_values_differ(spy):
@@ -187,12 +187,12 @@ def test_runtime_facts_reach_an_adapter_as_its_step_context():
 def test_one_vehicle_acceleration_the_10_ms_mean(tmp_path, protocol):
     """The plant's truth, HIL_Truth on the bus and the closed loop's metrics use one definition:
     (v(t_k) - v(t_k-1)) / 10 ms, 0 at the start."""
-    trace = run_closed_loop("launch_flat", seed=2, duration_s=2.5, quantise=True)
+    trace = run_closed_loop("launch_flat", seed=2, duration_s=4.0, quantise=True)
     v = trace.true_vehicle_speed_m_s
     mean = np.concatenate([[0.0], (v[1:] - v[:-1]) / trace.dt_s])
     assert np.array_equal(trace.true_vehicle_accel_m_s2, mean)
     assert trace.true_vehicle_accel_m_s2.max() > 0.5  # the launch accelerates the car
-    simulate(load_scenario("launch_flat", ["run.duration_s=2.5"]), tmp_path, seed=2)
+    simulate(load_scenario("launch_flat", ["run.duration_s=4.0"]), tmp_path, seed=2)
     truth = load_trace(tmp_path / "bus.log", protocol).series["HIL_Truth"]
     # the same run on the bus (the loop sees the bus's values), HIL_Truth to 0.002 m/s^2
     assert np.abs(truth["VehicleAccel"] - mean).max() <= 0.001 + 1e-9
