@@ -12,10 +12,12 @@ import random
 import can
 import pytest
 
+from firmware_sim.values import TcuState
 from hil.protocol import Protocol
 from hil.report import write_report
 from hil.run import simulate
 from hil.scenario import load_scenario
+from hil.trace import load_trace
 
 pytestmark = pytest.mark.slow
 
@@ -54,9 +56,11 @@ def _lossy(ids: set[int], rate: float, seed: int, counts: dict[str, int]):
     return hook
 
 
-# Before the fix (held values as measurements): 12.0, 10.6 and 20.4 m/s^3. (Seed 3 of "frames"
-# loses an input with its crypto PDU 7 times in a row: a FAULT by design, the clutch opens.)
-@pytest.mark.parametrize(("lost", "seed"), [("frames", 1), ("frames", 2), ("inputs", 16)])
+# Before the fix (held values as measurements): 12.0, 10.6 and 20.4 m/s^3. Seeds 1 and 5 of
+# "frames" lose an input with its crypto PDU often enough in a row during the launch for a
+# timeout: a FAULT by design, the clutch opens (asserted absent below). Seed 3 loses inputs
+# during the standstill learning (two FAULTs at 1.23 and 1.38 s): it re-learns before the launch.
+@pytest.mark.parametrize(("lost", "seed"), [("frames", 2), ("frames", 3), ("inputs", 16)])
 def test_the_jerk_under_20_percent_loss_stays_within_the_comfort_goal(tmp_path, lost, seed) -> None:
     counts = {"frames": 0, "dropped": 0}
     scenario = load_scenario("launch_flat", ["run.duration_s=4.5"])
@@ -65,4 +69,6 @@ def test_the_jerk_under_20_percent_loss_stays_within_the_comfort_goal(tmp_path, 
     metrics = write_report(tmp_path)
     (launch,) = metrics["launches"]
     assert metrics["stalled"] is False and launch["lockup_time_s"] is not None, launch
+    t, state = load_trace(tmp_path / "bus.log", PROTOCOL).get("TCU_ClutchCmd", "TcuState")
+    assert TcuState.FAULT not in state[t >= launch["request_time_s"]], "a timeout in the launch"
     assert launch["max_jerk_m_s3"] <= COMFORT_JERK_M_S3, launch

@@ -4,7 +4,8 @@
 the three ways they are learned and watched:
 
 - the standstill learning (`firmware_sim.tcu.learning`): due at key-on, after every launch
-  (the stop that follows re-learns) and after a drag; it starts once the car has stood for
+  (the stop that follows re-learns), after a drag and after a learning that failed (a fault,
+  too many lost frames: up to `LearnParams.max_attempts` at one stop); it starts once the car has stood for
   `LearnParams.standstill_steps` with the engine at idle, no pedal and no launch request; a
   launch request ends it at once (the launch takes the best estimate so far: INTERRUPTED);
 - the slip-phase identification (`firmware_sim.tcu.clutch_ident`) during every launch, with the
@@ -29,7 +30,7 @@ from firmware_sim._checks import is_finite_number
 from firmware_sim.tcu.clutch_fit import ClutchFit, FitPrior
 from firmware_sim.tcu.clutch_ident import ClutchIdentifier
 from firmware_sim.tcu.io import TcuInputs
-from firmware_sim.tcu.learning import LearnSample, StandstillLearning
+from firmware_sim.tcu.learning import LearnSample, StandstillLearning, creeping
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.references import ramp_towards
 from firmware_sim.values import LearnState, TcuState
@@ -66,11 +67,13 @@ class ClutchAdaptation:
         self.learn_count = 0
         self.last_fit: ClutchFit | None = None
         self._due = True
+        self._attempts = 0  # failed learnings since the last launch, drag or success
         self._fitted = True  # the last learning's samples are fitted
         self._learned = False  # a learning has succeeded since the last drag / key-on
         self._standing = 0
         self._steps = 0
         self._drag_steps = 0
+        self._idle_steps = 0
         self.drag_active = False
         self._wheel: deque[float] = deque(maxlen=lp.creep_steps)
 
@@ -111,13 +114,15 @@ class ClutchAdaptation:
             return self.start_mm()
         return max(self.kiss_used_mm - self.params.standby_gap_mm, 0.0)
 
-    def standing(self, wheel_speed_rad_s: float) -> bool:
-        """Count the steps the wheel stands (within the standstill band); True once long enough."""
+    def standing(self, wheel_speed_rad_s: float, fresh: bool = True) -> bool:
+        """Count the steps the wheel stands (within the standstill band); True once long enough.
+        A new reading (`fresh`) goes to the creep monitor."""
         lp = self.params.learn
         self._steps += 1
         standing = abs(wheel_speed_rad_s) < self.params.wheel_standstill_rad_s
         self._standing = self._standing + 1 if standing else 0
-        self._wheel.append(wheel_speed_rad_s if math.isfinite(wheel_speed_rad_s) else 0.0)
+        if fresh and math.isfinite(wheel_speed_rad_s):
+            self._wheel.append(wheel_speed_rad_s)
         return self._standing >= lp.standstill_steps and self._steps > lp.settle_steps
 
     def wants_learning(self, standing: bool, engine_speed_rad_s: float, quiet: bool) -> bool:
@@ -179,7 +184,10 @@ class ClutchAdaptation:
         self._due = False
         if fit is None or not fit.status.updates_estimate:
             self.state = LearnState.FAILED
+            self._attempts += 1  # tried again at this stop (a fault, lost frames), so often
+            self._due = self._attempts < lp.max_attempts
             return
+        self._attempts = 0
         self.ident.set_estimate(
             FitPrior(fit.kiss_mm, fit.scale, max(fit.kiss_std_mm, 0.01), max(fit.scale_std, 0.02))
         )
@@ -197,16 +205,22 @@ class ClutchAdaptation:
             self.end_learning(interrupted=True)
         self.ident.reset_window()
         self._due = True
+        self._attempts = 0
 
     def identify(self, x_mm: float, slip_rad_s: float, torque_nm: float) -> ClutchFit | None:
         return self.ident.add_sample(x_mm, slip_rad_s, torque_nm)
 
     # -- drag ----------------------------------------------------------------------------------
-    def watch_drag(self, idle: bool, command_mm: float, torque_nm: float) -> bool:
-        """True when drag is detected in this step (see the module doc)."""
+    def watch_drag(
+        self, idle: bool, command_mm: float, torque_nm: float, fresh: bool = True
+    ) -> bool:
+        """True when drag is detected in this step (see the module doc): `idle` with every
+        input valid for `drag_settle_steps`; a step without a new ECU frame (not `fresh`)
+        neither counts nor resets."""
         lp = self.params.learn
+        self._idle_steps = self._idle_steps + 1 if idle else 0
         watched = (
-            idle
+            self._idle_steps > lp.drag_settle_steps
             and self._learned
             and not self._due
             and command_mm <= self.kiss_estimate_mm - lp.drag_gap_mm
@@ -215,16 +229,15 @@ class ClutchAdaptation:
             self._drag_steps = 0
             return False
         over = math.isfinite(torque_nm) and torque_nm - self._baseline() > lp.drag_torque_nm
-        self._drag_steps = self._drag_steps + 1 if over else 0
-        creep = (
-            len(self._wheel) == self._wheel.maxlen
-            and sum(self._wheel) / len(self._wheel) > lp.creep_speed_rad_s
-        )
+        if fresh:
+            self._drag_steps = self._drag_steps + 1 if over else 0
+        creep = creeping(list(self._wheel), lp)
         if self._drag_steps >= lp.drag_steps or creep:
             self.drag_active = True
             self.state = LearnState.DRAG
             self._due = True
             self._learned = False  # the next learning starts from the lowest position
+            self._attempts = 0
             self._drag_steps = 0
             return True
         return False
@@ -256,7 +269,7 @@ class ClutchAdaptation:
         input valid and the estimator running."""
         p = self.params
         torque_nm, slip = estimate
-        standing = self.standing(_number(inputs.wheel_speed_rad_s))
+        standing = self.standing(_number(inputs.wheel_speed_rad_s), inputs.driveline_fresh)
         self.clear_drag(_number(inputs.throwout_pos_mm))
         done = False
         if state is TcuState.LEARNING:
@@ -269,13 +282,17 @@ class ClutchAdaptation:
                         slip,
                         torque_nm,
                         inputs.wheel_speed_rad_s,
+                        inputs.ecu_fresh,
+                        inputs.driveline_fresh,
                     )
                 )
             else:
                 self.learning.stop("input")
             done = not self.learning.active
         idle = state is TcuState.IDLE
-        drag = self.drag_active or self.watch_drag(idle, command_mm, torque_nm)
+        drag = self.drag_active or self.watch_drag(
+            idle and inputs_ok, command_mm, torque_nm, inputs.ecu_fresh
+        )
         quiet = (
             idle
             and inputs_ok

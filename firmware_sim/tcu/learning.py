@@ -38,7 +38,7 @@ from firmware_sim.tcu.clutch_fit import ClutchFit, ClutchFitParams, FitPrior, fi
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.values import IdentStatus
 
-__all__ = ["LearnParams", "LearnPhase", "LearnSample", "StandstillLearning"]
+__all__ = ["LearnParams", "LearnPhase", "LearnSample", "StandstillLearning", "creeping"]
 
 GRAVITY_M_S2 = 9.81
 
@@ -59,6 +59,7 @@ class LearnPhase(enum.Enum):
         "approach_rate_mm_s": (0.1, 50.0),
         "sweep_rate_mm_s": (0.05, 20.0),
         "contact_torque_nm": (0.1, 50.0),
+        "contact_noise_factor": (0.0, 20.0),
         "contact_steps": (1, 100),
         "contact_margin_mm": (0.0, 5.0),
         "target_torque_nm": (0.5, 100.0),
@@ -81,9 +82,12 @@ class LearnPhase(enum.Enum):
         "max_kiss_std_mm": (1e-4, 10.0),
         "drag_torque_nm": (0.1, 100.0),
         "drag_steps": (1, 1000),
+        "drag_settle_steps": (0, 1000),
         "drag_gap_mm": (0.0, 5.0),
         "creep_speed_rad_s": (0.0, 10.0),
-        "creep_steps": (1, 1000),
+        "creep_steps": (3, 1000),
+        "creep_t_min": (0.0, 100.0),
+        "max_attempts": (1, 100),
     }
 )
 @dataclass(frozen=True)
@@ -95,7 +99,7 @@ class LearnParams:
     (a re-learning starts this far below the last learned kiss point); hold_steps;
     approach_rate_mm_s, sweep_rate_mm_s; sweep_beyond_upper_mm.
     Torques: contact_torque_nm (the estimate's mean over contact_steps above the baseline:
-    contact; the learning torque too, over the same steps; the fit starts contact_margin_mm
+    contact; or above contact_noise_factor x the estimate's standard deviation in HOLD, if more; the learning torque too, over the same steps; the fit starts contact_margin_mm
     below the first window in contact);
     target_torque_nm (the learning's torque), max_torque_nm (a hard stop on any estimate);
     torque_limit_nm takes hold_margin of what the brake and the road hold at the clutch
@@ -112,8 +116,11 @@ class LearnParams:
     or of the last learning (relearn_kiss_std_mm, relearn_scale_std); max_kiss_std_mm (a fit
     less certain is not taken).
     Drag (idle, not learning, the bearing commanded at least drag_gap_mm below the estimate):
-    the estimate above drag_torque_nm for drag_steps, or the wheel creeping above
-    creep_speed_rad_s (its mean over creep_steps).
+    the estimate above drag_torque_nm for drag_steps (after drag_settle_steps in IDLE with every
+    input valid: the estimator's transient after a fault), or the wheel creeping (`creeping`: the
+    mean of its last creep_steps new readings above creep_speed_rad_s and creep_t_min times
+    their standard error).
+    max_attempts: learnings tried at one stop while they fail (a fault, lost frames).
     """
 
     park_below_lower_mm: float = 0.3
@@ -122,6 +129,7 @@ class LearnParams:
     approach_rate_mm_s: float = 5.0
     sweep_rate_mm_s: float = 1.0
     contact_torque_nm: float = 2.0
+    contact_noise_factor: float = 2.5
     contact_steps: int = 5
     contact_margin_mm: float = 0.3
     target_torque_nm: float = 25.0
@@ -144,9 +152,12 @@ class LearnParams:
     max_kiss_std_mm: float = 0.05
     drag_torque_nm: float = 3.0
     drag_steps: int = 5
+    drag_settle_steps: int = 10
     drag_gap_mm: float = 0.2
     creep_speed_rad_s: float = 0.05
-    creep_steps: int = 5
+    creep_steps: int = 20
+    creep_t_min: float = 6.0
+    max_attempts: int = 3
     fit: ClutchFitParams = field(default_factory=ClutchFitParams)
 
     def __post_init__(self) -> None:
@@ -164,6 +175,10 @@ class LearnSample:
     slip_rad_s: float
     torque_estimate_nm: float
     wheel_speed_rad_s: float
+    ecu_fresh: bool = True
+    """A new ECU frame came for this step (else its torque and speed are the last ones)."""
+    driveline_fresh: bool = True
+    """A new driveline frame came (else the bearing position and slip are the last ones)."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +209,7 @@ class StandstillLearning:
         self._limit_nm = params.target_torque_nm
         self._steps = 0
         self._base = 0.0
+        self._contact_nm = params.contact_torque_nm
         self.baseline_nm = 0.0
         """The torque estimate with the clutch open at the last learning's start [Nm]."""
         self.end_reason = ""
@@ -273,12 +289,16 @@ class StandstillLearning:
         mean_recent = sum(recent) / len(recent) - self._base
         if self.phase is LearnPhase.HOLD:
             if self._steps >= p.hold_steps:
-                hold = self._samples[p.hold_steps // 2 :]
-                self._base = sum(s.torque_estimate_nm for s in hold) / len(hold)
+                hold = np.array([s.torque_estimate_nm for s in self._samples[p.hold_steps // 3 :]])
+                self._base = float(np.mean(hold))
                 self.baseline_nm = self._base
+                # contact: above the estimate's own noise at rest (lost frames make it larger)
+                self._contact_nm = max(
+                    p.contact_torque_nm, p.contact_noise_factor * float(np.std(hold, ddof=1))
+                )
                 self.phase = LearnPhase.APPROACH
             return self._x_cmd
-        creep = self._samples[-p.creep_steps :]
+        creep = [v.wheel_speed_rad_s for v in self._samples if v.driveline_fresh]
         if (self._steps + p.release_steps + 1) * e.dt_s >= p.max_time_s:
             self._end("time")
         elif torque >= p.max_torque_nm or (
@@ -287,14 +307,14 @@ class StandstillLearning:
             self._end("torque")
         elif sample.engine_speed_rad_s < p.engine_speed_min_frac * e.idle_speed_rad_s:
             self._end("engine speed")
-        elif sum(s.wheel_speed_rad_s for s in creep) / len(creep) > p.creep_speed_rad_s:
+        elif creeping(creep[-p.creep_steps :], p):
             self._end("wheel creeping")
         elif self._x_cmd >= self._fit.kiss_upper_mm + p.sweep_beyond_upper_mm:
             self._end("no contact")
         if self.phase is LearnPhase.RELEASE:
             return self._x_cmd
         if self.phase is LearnPhase.APPROACH and mean_recent >= min(
-            p.contact_torque_nm, self._limit_nm
+            self._contact_nm, self._limit_nm
         ):
             self.phase = LearnPhase.SWEEP
         rate = p.approach_rate_mm_s if self.phase is LearnPhase.APPROACH else p.sweep_rate_mm_s
@@ -314,10 +334,14 @@ class StandstillLearning:
         s = self._samples
         if len(s) < n_win + 2:
             return None
-        te = np.array([v.engine_torque_nm for v in s])
-        we = np.array([v.engine_speed_rad_s for v in s])
-        xm = np.array([v.throwout_mm for v in s])
-        slip = np.array([v.slip_rad_s for v in s])
+        ecu = np.array([v.ecu_fresh for v in s])
+        driveline = np.array([v.driveline_fresh for v in s])
+        if 2 * min(np.count_nonzero(ecu), np.count_nonzero(driveline)) < len(s):
+            return None  # more than half of the frames lost: nothing to fit
+        te = _bridged([v.engine_torque_nm for v in s], ecu)
+        we = _bridged([v.engine_speed_rad_s for v in s], ecu)
+        xm = _bridged([v.throwout_mm for v in s], driveline)
+        slip = _bridged([v.slip_rad_s for v in s], driveline)
         if not (np.isfinite(te).all() and np.isfinite(we).all() and np.isfinite(xm).all()):
             return None
         # frames j = [t_j, t_j+1]: (4) averaged over the frame (torque applied, mean speed)
@@ -376,3 +400,28 @@ class StandstillLearning:
                 f"kiss std {fit.kiss_std_mm:.3g} mm > {p.max_kiss_std_mm}",
             )
         return fit
+
+
+def _bridged(values: list[float], fresh: np.ndarray) -> np.ndarray:
+    """The samples of new frames, a lost frame's linearly interpolated between its neighbours
+    (a held value is no measurement: it would put a step into the speed's derivative)."""
+    v = np.asarray(values, dtype=float)
+    ok = fresh & np.isfinite(v)
+    if ok.all() or not ok.any():
+        return v
+    k = np.arange(len(v))
+    return np.interp(k, k[ok], v[ok])
+
+
+def creeping(speeds_rad_s: list[float], params: LearnParams) -> bool:
+    """The held wheel creeps forward: `creep_steps` new readings whose mean is above
+    `creep_speed_rad_s` and above `creep_t_min` standard errors of it (the sensor's noise alone,
+    at any level, does not make a creep)."""
+    n = params.creep_steps
+    v = np.asarray(speeds_rad_s[-n:], dtype=float)
+    if v.size < n or not np.isfinite(v).all():
+        return False
+    mean = float(np.mean(v))
+    return mean > params.creep_speed_rad_s and mean > params.creep_t_min * float(
+        np.std(v, ddof=1)
+    ) / math.sqrt(n)
