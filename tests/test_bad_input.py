@@ -270,7 +270,9 @@ def test_a_closed_pipe_ends_quietly(short_log) -> None:
     assert b"PLANT_Driveline" in first
     assert proc.returncode == 141, err
     assert b"Traceback" not in err and b"BrokenPipeError" not in err, err
-    assert err == b"", "nothing is printed after the reader went away"
+    # the one note before the output: which DBC decodes the run folder's log
+    late = [line for line in err.splitlines() if b"decoded with the run folder's DBC" not in line]
+    assert late == [], "nothing is printed after the reader went away"
 
 
 class _Tty(io.StringIO):

@@ -156,17 +156,18 @@ def test_a_cell_over_its_wall_time_limit_fails_with_timeout_on_a_scheduler(tmp_p
     (cell,) = result.cells
     assert not cell["passed"] and cell["decided_by"][0] == "timeout"
     timeout = cell["checks"][0]
-    assert (timeout["name"], timeout["passed"], timeout["limit"]) == ("timeout", False, 1.0)
-    assert timeout["reason"] == "timeout" and timeout["value"] >= 1.0
+    assert (timeout["name"], timeout["passed"], timeout["limit"]) == ("timeout", False, 5.0)
+    assert timeout["reason"] == "timeout" and timeout["value"] >= 5.0
     assert cell["exit_status"] == 130  # stopped as on Ctrl-C, not SIGKILLed after the grace
     (spec,) = expand(matrix)
     assert finished_outcome(tmp_path / "c", spec)["timed_out"]  # a result: not run again
 
 
 def _over_its_limit(tmp_path: Path):
-    """The nominal cell of TWO_CELLS, 1 s wall-time limit, 300 s simulated: over its limit
-    on any machine."""
-    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 1").replace("= 4.5}", "= 300.0}")
+    """The nominal cell of TWO_CELLS, 5 s wall-time limit (the run's start, its SIGTERM handler
+    installed, may take a few seconds on a loaded machine), 300 s simulated: over its limit on
+    any machine."""
+    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 5").replace("= 4.5}", "= 300.0}")
     return load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text.split("[[groups]]")[:2]))))
 
 
@@ -208,8 +209,8 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     matrix = load_matrix(str(_matrix(tmp_path, TWO_CELLS)))
     result = run_campaign(matrix, tmp_path / "c", workers=2)
     nominal, heavy = result.cells
-    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.41)
-    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(9.0)
+    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.44)
+    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(5.6)
     assert not heavy["passed"]  # 1.3 x the mass: a longer launch, and a harder first grip
     assert heavy["decided_by"] == ["engagement_time_s <= 1.5", "max_jerk_m_s3 <= 10"]
     decided = next(c for c in heavy["checks"] if not c["passed"])

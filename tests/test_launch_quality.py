@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from firmware_sim.values import IdentStatus
+from firmware_sim.values import LearnState
 from hil.metrics import REQUEST_LIMITS_NM, REQUEST_STEP_MAX_NM, estimate_error
 from hil.protocol import Protocol
 from hil.report import Trace, load_trace, write_report
@@ -107,23 +107,28 @@ def test_clutch_torque_estimate_is_at_the_noise_floor_without_lag(runs, name):
 
 
 @pytest.mark.parametrize("name", ["launch_flat", "launch_uphill"])
-def test_the_first_identification_slot_gives_a_usable_kiss_point(runs, name):
+def test_the_launch_starts_on_a_learned_kiss_point(runs, name):
+    """The TCU starts 0.3 mm off (4.5 mm, true 4.2): the standstill learning corrects it
+    before the launch request, and the first identification slot of the launch keeps it."""
     _, trace = runs[name]
-    t, slots = trace.get("TCU_IdentStatus", "SlotCounter")
-    _, status = trace.get("TCU_IdentStatus", "IdentStatus")
+    t, used = trace.get("TCU_LearnStatus", "KissPointUsed")
+    _, state = trace.get("TCU_LearnStatus", "LearnState")
+    request = float(
+        trace.get("DRIVER_Input", "LaunchRequest")[0][
+            np.flatnonzero(trace.get("DRIVER_Input", "LaunchRequest")[1] > 0)[0]
+        ]
+    )
+    true = float(np.interp(request, *trace.get("HIL_Truth", "TrueKissPoint")))
+    before = np.flatnonzero(t <= request)[-1]
+    report = f"{name}: kiss point used at the request {used[before]:.3f} mm, true {true:.3f} mm"
+    print(report)
+    assert abs(used[0] - true) > 0.2, "the TCU starts off"
+    assert LearnState(int(state[before])) is LearnState.LEARNED, report
+    assert abs(used[before] - true) < FIRST_SLOT_ERROR_MAX_MM, report
+    ts, slots = trace.get("TCU_IdentStatus", "SlotCounter")
     _, estimate = trace.get("TCU_IdentStatus", "KissPointEstimate")
     first = int(np.flatnonzero(slots > 0)[0])
-    true = float(np.interp(t[first], *trace.get("HIL_Truth", "TrueKissPoint")))
-    error = float(estimate[first] - true)
-    report = (
-        f"{name}: first slot at {t[first]:.2f} s, {IdentStatus(int(status[first])).name}, "
-        f"estimate {estimate[first]:.3f} mm, true {true:.3f} mm, error {error:+.3f} mm"
-    )
-    print(report)
-    assert IdentStatus(int(status[first])).updates_estimate, report
-    assert abs(error) < FIRST_SLOT_ERROR_MAX_MM, report
-    # The TCU started 0.3 mm off: the first slot is what corrected it.
-    assert abs(estimate[first - 1] - true) > 0.2, report
+    assert abs(estimate[first] - true) < FIRST_SLOT_ERROR_MAX_MM, f"first slot {estimate[first]}"
 
 
 @pytest.mark.parametrize(

@@ -262,12 +262,13 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
 
 
 def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) -> None:
-    """Same scenario and seed: the bus only quantises (0.1 Nm, 0.01 rad/s, 0.001 mm)."""
+    """Same scenario and seed, the closed loop's messages through the DBC codec: the report
+    from the bus only quantises the plant's truth (0.1 Nm, 0.01 rad/s, 0.001 mm)."""
     from hil.closedloop import launch_metrics, run_closed_loop
 
     simulate(load_scenario("launch_flat"), tmp_path, seed=4)
     bus = write_report(tmp_path)["launches"][0]
-    ref = launch_metrics(run_closed_loop("launch_flat", seed=4))[0]
+    ref = launch_metrics(run_closed_loop("launch_flat", seed=4, quantise=True))[0]
     assert bus["engagement_time_s"] == pytest.approx(ref.engagement_time_s, abs=0.021)
     assert bus["slip_accel_at_lockup_rad_s2"] == pytest.approx(
         ref.slip_accel_at_lockup_rad_s2, abs=3.0

@@ -232,7 +232,7 @@ def test_a_bearing_that_does_not_follow_the_command_faults_the_tcu(tmp_path) -> 
     # The command is applied from step start + 1; the bearing leaves the band within a step or
     # two (200 mm/s), the fault follows tracking_time_s later.
     delay = float(tracking[0]) - (start + 1) * 0.01
-    assert p.tracking_time_s - 0.01 <= delay <= p.tracking_time_s + 0.04, delay
+    assert p.tracking_time_s - 0.01 - 1e-9 <= delay <= p.tracking_time_s + 0.04, delay
     at = cmd["t_s"] == tracking[0]
     assert cmd["TcuState"][at][0] == TcuState.FAULT and cmd["ThrowoutPosCmd"][at][0] == 0.0
     assert req["RequestMode"][req["t_s"] == tracking[0]][0] == 0

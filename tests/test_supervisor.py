@@ -277,7 +277,8 @@ def test_lockup_by_time_near_the_planned_engagement():
     d = Driver()
     out = d.launch()
     t_lock = out.plan.lockup_time_s
-    n = round((t_lock - P.lockup_lead_s) / DT)
+    # the first step whose time (k x DT, as the supervisor sees it) reaches the plan's end
+    n = next(k for k in range(1, 1000) if k * DT >= t_lock - P.lockup_lead_s)
     states = [d.step(engine_speed_rad_s=150.0, clutch_speed_rad_s=80.0).state for _ in range(n)]
     assert states[-2] is TcuState.LAUNCH and states[-1] is TcuState.LOCKUP
 

@@ -43,6 +43,8 @@ from hil.timing import StepTimer
 P = TcuParams()
 RATIO = P.total_ratio
 ROOT = Path(__file__).resolve().parents[1]
+PARK_MM = P.ident.lower_mm - P.learn.park_below_lower_mm
+"""Where an unlearned TCU parks the bearing (below every kiss point it may find)."""
 
 
 def inputs(**kw) -> TcuInputs:
@@ -53,7 +55,7 @@ def inputs(**kw) -> TcuInputs:
         driver_torque_demand_nm=-8.0,
         clutch_speed_rad_s=0.0,
         wheel_speed_rad_s=0.0,
-        throwout_pos_mm=P.kisspoint_initial_mm - P.standby_gap_mm,
+        throwout_pos_mm=PARK_MM,
         vehicle_speed_m_s=0.0,
         load_torque_nm=51.2,
         road_slope_rad=0.0,
@@ -106,7 +108,7 @@ def test_idle_waits_at_standby_with_no_torque_request():
     outs = run(app, inputs(), 20)
     out = outs[-1]
     assert isinstance(out, TcuOutputs) and out.state is TcuState.IDLE
-    assert out.throwout_cmd_mm == pytest.approx(P.kisspoint_initial_mm - P.standby_gap_mm)
+    assert out.throwout_cmd_mm == pytest.approx(PARK_MM), "not learned: never at the guess"
     assert out.torque_request_mode is TorqueRequestMode.NONE
     assert out.qp_status is QpStatus.NOT_RUN and out.ident_status is IdentStatus.NO_DATA
     assert out.fault is FaultCode.NONE and not out.fault_qp_fallback
@@ -224,13 +226,11 @@ def test_fault_releases_the_torque_opens_the_clutch_and_recovers(bad, code, flag
         if flag is not None:
             assert getattr(out, flag)
     # Inputs valid again: FAULT for fault_recover_steps - 1 steps, then IDLE (the driver has
-    # released the pedal meanwhile), with the clutch back at standby.
+    # released the pedal meanwhile), with the clutch back at its park position (not learned).
     outs = run(app, inputs(), P.fault_recover_steps)
     assert [o.state for o in outs[:-1]] == [TcuState.FAULT] * (P.fault_recover_steps - 1)
     assert outs[-1].state is TcuState.IDLE and outs[-1].fault is FaultCode.NONE
-    assert outs[-1].throwout_cmd_mm == pytest.approx(
-        P.kisspoint_initial_mm - P.standby_gap_mm, abs=0.05
-    )
+    assert outs[-1].throwout_cmd_mm == pytest.approx(PARK_MM, abs=0.05)
 
 
 @pytest.mark.parametrize(
@@ -356,7 +356,7 @@ def test_every_sub_default_has_one_source():
             assert not repeated, f"TcuParams repeats {cls.__name__}.{f.name} as {repeated}"
     # A nested value set on its own takes effect where it is used.
     app = TcuApp(dataclasses.replace(P, ident=IdentParams(slot_samples=10)))
-    assert app._ident.params.slot_samples == 10
+    assert app.adaptation.ident.params.slot_samples == 10
 
 
 def test_vehicle_inertia_follows_the_vehicle_fields_by_eq7():

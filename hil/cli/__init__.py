@@ -120,12 +120,16 @@ BLAS_THREADS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"
 def main(argv: Sequence[str] | None = None) -> int:
     for name in BLAS_THREADS_ENV:
         os.environ.setdefault(name, "1")
-    argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
+    # SIGTERM as Ctrl-C from the first moment on (a campaign may stop a cell while it starts)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
+        args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
         return _run(args)
+    except KeyboardInterrupt:  # before the command ran
+        print("hil: interrupted", file=sys.stderr)
+        return 130
     except BrokenPipeError:  # the reader went away (`hil decode x.log | head`): end quietly
         return _closed_pipe()
     finally:
