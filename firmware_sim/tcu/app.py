@@ -355,6 +355,7 @@ class TcuApp:
                 slip_measured=all(self._fresh),
                 accel_pedal_pct=inputs.accel_pedal_pct,
                 brake_pedal_pct=inputs.brake_pedal_pct,
+                road_slope_rad=_number(inputs.road_slope_rad),
                 launch_request=bool(inputs.launch_request),
                 throwout_pos_mm=inputs.throwout_pos_mm,
                 inputs=sensed.check,

@@ -52,6 +52,7 @@ _POSITIVE = (
     "vehicle_mass_kg",
     "launch_speed_min_rad_s",
     "engagement_time_min_s",
+    "engagement_time_per_slope_s_rad",
     "engine_rise_time_s",
     "clutch_jerk_time_s",
     "slip_close_time_s",
@@ -157,6 +158,7 @@ _TCU_RANGES = {
     "launch_speed_max_rad_s": (30.0, 800.0),
     "engagement_time_max_s": (0.05, 10.0),
     "engagement_time_min_s": (0.05, 10.0),
+    "engagement_time_per_slope_s_rad": (0.0, 20.0),
     "engine_rise_time_s": (0.01, 10.0),
     "clutch_jerk_time_s": (0.01, 10.0),
     "slip_close_time_s": (0.01, 10.0),
@@ -259,7 +261,8 @@ class TcuParams:
     - standby_gap_mm: in IDLE the clutch waits this far below the kiss-point estimate;
     - launch_speed_min_rad_s / launch_speed_max_rad_s: engine launch speed at 0 / 100 % pedal;
     - engagement_time_max_s / engagement_time_min_s: planned engagement time (launch start
-      to lock-up) at 0 / 100 % pedal;
+      to lock-up) at 0 / 100 % pedal; engagement_time_per_slope_s_rad: longer uphill by this
+      per rad of the road's slope (8 %: +0.10 s);
     - engine_rise_time_s: time for the engine-speed reference to rise to the launch speed;
     - clutch_jerk_time_s: the clutch-speed reference's acceleration ramps up over this time;
     - slip_close_time_s: the slip reference closes (to zero, with zero slope) over the last
@@ -379,6 +382,7 @@ class TcuParams:
     launch_speed_max_rad_s: float = 260.0
     engagement_time_max_s: float = 1.45
     engagement_time_min_s: float = 0.8
+    engagement_time_per_slope_s_rad: float = 1.2
     engine_rise_time_s: float = 0.35
     clutch_jerk_time_s: float = 0.4
     slip_close_time_s: float = 0.5

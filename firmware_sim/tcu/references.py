@@ -84,11 +84,16 @@ def launch_speed_rad_s(params: TcuParams, pedal_pct: float) -> float:
     )
 
 
-def engagement_time_s(params: TcuParams, pedal_pct: float) -> float:
-    """Planned engagement time T (launch start to lock-up): from the max (0 %) to the min (100 %)."""
+def engagement_time_s(params: TcuParams, pedal_pct: float, slope_rad: float = 0.0) -> float:
+    """Planned engagement time T (launch start to lock-up): from the max (0 %) to the min (100 %),
+    longer uphill by `engagement_time_per_slope_s_rad` (the clutch carries the grade's torque
+    besides the launch's: the same plan would make steeper torque moves, i.e. more jerk)."""
     f = min(max(pedal_pct, 0.0), 100.0) / 100.0
-    return params.engagement_time_max_s - f * (
-        params.engagement_time_max_s - params.engagement_time_min_s
+    uphill = min(max(slope_rad, 0.0), 0.5) * params.engagement_time_per_slope_s_rad
+    return (
+        uphill
+        + params.engagement_time_max_s
+        - f * (params.engagement_time_max_s - params.engagement_time_min_s)
     )
 
 
@@ -301,11 +306,12 @@ def plan_launch(
     engine_speed_rad_s: float,
     clutch_speed_rad_s: float,
     clutch_start_time_s: float | None = None,
+    slope_rad: float = 0.0,
 ) -> LaunchPlan:
     """The launch plan for a pedal position from the speeds at the launch start (pure).
 
     clutch_start_time_s: when the clutch-speed reference starts (None: not yet, the brake is
-    still being released).
+    still being released); slope_rad: the road's slope (`engagement_time_s`).
     """
     for name, v in (
         ("start_time_s", start_time_s),
@@ -323,7 +329,9 @@ def plan_launch(
         launch_speed_rad_s=max(
             launch_speed_rad_s(params, pedal_pct), w_c0 + params.launch_min_slip_rad_s
         ),
-        engagement_time_s=engagement_time_s(params, pedal_pct),
+        engagement_time_s=engagement_time_s(
+            params, pedal_pct, slope_rad if math.isfinite(slope_rad) else 0.0
+        ),
         engine_rise_time_s=params.engine_rise_time_s,
         clutch_jerk_time_s=params.clutch_jerk_time_s,
         slip_close_time_s=params.slip_close_time_s,

@@ -86,6 +86,8 @@ class SupervisorInputs:
     slip_measured: bool = True
     """The slip is of this step's speed frames, not bridged over a lost one by the TCU's
     models: only a measured slip enters LOCKUP early or counts towards lock-up."""
+    road_slope_rad: float = 0.0
+    """The road's slope as received (a hill start plans a longer engagement)."""
     learn_start: bool = False
     """IDLE: a standstill learning is due and may start (`firmware_sim.tcu.adaptation`)."""
     learning_done: bool = False
@@ -128,6 +130,7 @@ class Supervisor:
         self._entered_s = 0.0
         self._plan: LaunchPlan | None = None
         self._pedal_max = 0.0
+        self._slope_rad = 0.0
         self._pedal_seen = False
         self._brake_released = False
         self._slip_opened = False
@@ -159,6 +162,7 @@ class Supervisor:
         self._brake_released = inp.brake_pedal_pct <= p.brake_abort_pct
         self._slip_opened = inp.slip_rad_s >= p.lockup_entry_slip_rad_s
         released = inp.brake_pedal_pct <= p.launch_brake_release_pct
+        self._slope_rad = inp.road_slope_rad
         self._plan = plan_launch(
             p,
             inp.time_s,
@@ -166,6 +170,7 @@ class Supervisor:
             inp.engine_speed_rad_s,
             inp.clutch_speed_rad_s,
             clutch_start_time_s=inp.time_s if released else None,
+            slope_rad=inp.road_slope_rad,
         )
         self._go(TcuState.LAUNCH, inp.time_s)
 
@@ -202,6 +207,7 @@ class Supervisor:
                 plan.engine_speed_start_rad_s,
                 plan.clutch_speed_start_rad_s,
                 clutch_start_time_s=plan.clutch_start_time_s if plan.clutch_started else None,
+                slope_rad=self._slope_rad,
             )
         if not plan.clutch_started and inp.brake_pedal_pct <= p.launch_brake_release_pct:
             plan = plan.with_clutch_start(inp.time_s, inp.clutch_speed_rad_s)
