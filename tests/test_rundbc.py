@@ -85,7 +85,10 @@ def test_a_run_folder_of_protocol_1_5_stays_readable(tmp_path, capsys) -> None:
     metrics = write_report(tmp_path)
     assert metrics["protocol"] == "clutch-hil 1.5"
     assert metrics["frames_logged"] == len(old_lines)
-    assert metrics["frames_rejected"] == beyond
+    # after the one run of `beyond` frames it could not take (the learning), the next frame's
+    # alive counter (modulo 15) equals the last one taken when beyond + 1 is a multiple of 15
+    repeated = int((beyond + 1) % 15 == 0)
+    assert metrics["frames_rejected"] == beyond + repeated
     assert [x["request_time_s"] for x in metrics["launches"]] == [2.0]
     assert metrics["min_engine_speed_rad_s"] == pytest.approx(
         float(new.series["HIL_TruthEngine"]["MinEngineSpeed"].min())
@@ -96,7 +99,7 @@ def test_a_run_folder_of_protocol_1_5_stays_readable(tmp_path, capsys) -> None:
     today = write_report(tmp_path, Protocol())
     assert today["log_complete"] is False and today["lost_frames"] >= 230
     code, frames, err = _decoded(capsys, str(tmp_path), "--messages", "TCU_ClutchCmd")
-    assert "(clutch-hil 1.5)" in err and len(frames) == 230 - beyond
+    assert "(clutch-hil 1.5)" in err and len(frames) == 230 - beyond - repeated
     assert code == (1 if beyond else 0)
     assert {f["choices"]["TcuState"] for f in frames} <= {"Idle", "Launch", "LockUp", "Engaged"}
 
