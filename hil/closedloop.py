@@ -109,6 +109,7 @@ class ClosedLoopTrace:
     kisspoint_estimate_mm: np.ndarray
     kisspoint_used_mm: np.ndarray
     friction_scale: np.ndarray
+    true_friction_scale: np.ndarray
     learn_state: np.ndarray
     true_wheel_held: np.ndarray
     engine_speed_ref_rad_s: np.ndarray
@@ -331,6 +332,7 @@ def _record(cols: dict[str, list], step: _Step) -> None:
         "kisspoint_estimate_mm": tcu_out.kisspoint_estimate_mm,
         "kisspoint_used_mm": tcu_out.kisspoint_used_mm,
         "friction_scale": tcu_out.friction_scale,
+        "true_friction_scale": truth.friction_scale,
         "learn_state": int(tcu_out.learn_state),
         "true_wheel_held": bool(truth.wheel_held),
         "engine_speed_ref_rad_s": tcu_out.engine_speed_ref_rad_s,
@@ -372,5 +374,8 @@ def launch_metrics(trace: ClosedLoopTrace) -> list[LaunchMetrics]:
             ident_slots=Series(t, trace.ident_slots),
             ident_iterations=Series(t, trace.ident_iterations),
             position_m=trace.true_vehicle_position_m,
+            kiss_used=Series(t, trace.kisspoint_used_mm),
+            friction_scale=Series(t, trace.friction_scale),
+            true_friction_scale=trace.true_friction_scale,
         )
     )

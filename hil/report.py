@@ -28,6 +28,13 @@ from hil.metrics import (
 )
 from hil.phase import node_phases
 from hil.protocol import Protocol
+from hil.report_stops import (
+    drag_reactions,
+    launch_summaries,
+    run_constants,
+    standstill_signals,
+    stop_figures,
+)
 from hil.report_text import summary_lines
 from hil.rundbc import run_protocol
 from hil.trace import TIMING_SIGNALS, Trace, load_trace, trace_differences
@@ -63,7 +70,11 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
         idx = np.clip(np.searchsorted(s.t_s, t + 1e-9, side="right") - 1, 0, None)
         return s.values[idx] if len(s.values) else np.zeros_like(t)
 
+    def learned(signal: str) -> Series | None:
+        return series("TCU_LearnStatus", signal) if trace.has("TCU_LearnStatus") else None
+
     truth = trace.series["HIL_Truth"]
+    vehicle = trace.has("HIL_TruthVehicle")
     return LaunchSignals(
         dt_s=STEP_S,
         t_s=t,
@@ -77,6 +88,9 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
         kiss_estimate=series("TCU_IdentStatus", "KissPointEstimate"),
         ident_slots=series("TCU_IdentStatus", "SlotCounter"),
         ident_iterations=series("TCU_IdentStatus", "Iterations"),
+        kiss_used=learned("KissPointUsed"),
+        friction_scale=learned("FrictionScale"),
+        true_friction_scale=on_base("HIL_TruthVehicle", "TrueFrictionScale") if vehicle else None,
     )
 
 
@@ -150,9 +164,10 @@ def _withhold_cut_launches(
     return reasons
 
 
-def compute_metrics(trace: Trace) -> dict[str, Any]:
-    """The run's figures; a launch that a gap of the log cuts has its figures withheld (null,
-    with the reason), and so have the sums over the whole log."""
+def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The run's figures; a launch or stop that a gap of the log cuts has its figures withheld
+    (null, with the reason), and so have the sums over the whole log. `scenario`: the run's
+    scenario.json (the total ratio and the clutch's open threshold; else the defaults)."""
     signals = launch_signals(trace)
     launches = [
         {k: v for k, v in asdict(m).items() if k != "min_position_m"}
@@ -162,6 +177,9 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
     gaps = completeness.gap_steps() if completeness is not None else []
     end_s = float(signals.t_s[-1]) if signals is not None and len(signals.t_s) else 0.0
     withheld = _withhold_cut_launches(launches, gaps, end_s)
+    ratio, open_threshold_mm = run_constants(scenario)
+    standing = standstill_signals(trace, ratio)
+    stops, stops_withheld = stop_figures(standing, gaps)
     whole = [x for x in launches if "withheld" not in x]
     first = launches[0] if launches else {}
     # stall and minimum engine speed from one source, the plant's truth (not the ECU's frames,
@@ -217,8 +235,13 @@ def compute_metrics(trace: Trace) -> dict[str, Any]:
         if trace.has("HIL_Truth")
         else None,
         "launches": launches,
+        **launch_summaries(launches),
+        **stops,
+        "reactions": drag_reactions(trace, standing, open_threshold_mm),
         **(completeness.as_dict() if completeness is not None else {"log_complete": None}),
-        "figures_withheld": withheld + (["dissipated_energy_j: the log has gaps"] if gaps else []),
+        "figures_withheld": withheld
+        + stops_withheld
+        + (["dissipated_energy_j: the log has gaps"] if gaps else []),
     }
 
 
@@ -358,7 +381,8 @@ def write_report(
         authenticated=verdicts is not None,
     )
     trace = load_trace(run_dir / "bus.log", protocol, audit, verdicts)
-    metrics = compute_metrics(trace)
+    scenario = _scenario(run_dir)
+    metrics = compute_metrics(trace, scenario)
     metrics["authentication"] = authentication_summary(run_dir, verdicts)
     metrics["protocol"] = protocol.version  # of the DBC the log was decoded with
     nodes = {}
@@ -384,11 +408,13 @@ def write_report(
         metrics["nodes"] = nodes
     # frames of a node's own ids that it did not send (hil.foreign), by node, id and reason
     metrics["intruders"] = {role: n["intruders"] for role, n in nodes.items() if n.get("intruders")}
-    metrics["reactions"] = sorted(reactions, key=lambda r: (r["t_s"], r["node"]))
+    reactions += metrics.get("reactions", [])  # the TCU's drag reactions, from the log
+    metrics["reactions"] = sorted(reactions, key=lambda r: (r["t_s"] or 0.0, r["node"]))
     status = run_dir / "run_status.json"
     if status.exists():  # written by hil run: run_complete, and failed_node after a failure
         metrics.update(json.loads(status.read_text()))
-    metrics["faults"] = fault_reactions(run_dir, trace.series)
+    standing = standstill_signals(trace, run_constants(scenario)[0])
+    metrics["faults"] = fault_reactions(run_dir, trace.series, standing)
     figures = write_figures(trace, run_dir)
     metrics["figures"] = [p.name for p in figures]
     metrics = _json_safe(metrics)
@@ -416,6 +442,14 @@ def _reactions(node: str, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     r["recovered_t_s"] = e.get("t_s")
                     break
     return out
+
+
+def _scenario(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads((run_dir / "scenario.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
 
 
 def run_clock(run_dir: Path) -> str | None:

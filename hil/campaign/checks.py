@@ -46,7 +46,7 @@ class CheckResult:
         return asdict(self)
 
 
-FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
+FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup", "no_breakaway")
 FLAGS += ("faults_injected", "recovered", "intrusion_detected", "attack_rejected")
 #: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
 BOUNDS = {
@@ -171,6 +171,13 @@ def _attack_rejected(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
     return _result(spec, sent > 0 and forged >= sent, forged, sent, reason)
 
 
+def _breakaways(m: dict[str, Any]) -> str:
+    broke = [s.get("index") for s in m.get("stops") or [] if s.get("standstill_breakaway")]
+    if broke:
+        return f"a held wheel moved before the launch request in stops {broke}"
+    return f"no held wheel moved in {len(m.get('stops') or [])} stops"
+
+
 def _no_exception(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
     exc = o.get("exception")
     return _result(spec, exc is None, exc, None, exc or "no traceback on stderr")
@@ -225,8 +232,10 @@ def _per_fault(
 
 def _safe_state(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
     state, cycles = r.get("tcu_state"), r.get("latency_cycles")
+    since = f" from {r['reference']} at {_g(r.get('reference_s'))} s" if r.get("reference") else ""
     if state is None or cycles is None:
-        return False, None, "the TCU entered no reaction state"
+        why = f" ({r['reference']})" if since else ""
+        return False, None, "the TCU entered no reaction state" + why
     if spec.state is not None and state != spec.state:
         return False, state, f"the TCU entered {state}, not {spec.state}"
     if spec.code is not None and r.get("fault_code") != spec.code:
@@ -236,7 +245,7 @@ def _safe_state(spec: CheckSpec, r: dict[str, Any]) -> tuple[bool, Any, str]:
     return (
         latency_s <= spec.limit,
         latency_s,
-        f"{state}{code} after {latency_s:g} s ({cycles} cycles)",
+        f"{state}{code} after {latency_s:g} s ({cycles} cycles){since}",
     )
 
 
@@ -286,6 +295,7 @@ _EVALUATORS: dict[str, Callable[[CheckSpec, dict[str, Any]], CheckResult]] = {
     "lockup": _flag(
         "lockup_reached", True, lambda m: f"engagement time {_g(m.get('engagement_time_s'))} s"
     ),
+    "no_breakaway": _flag("standstill_breakaway", False, _breakaways),
     "faults_injected": _faults_injected,
     "intrusion_detected": _intrusion,
     "attack_rejected": _attack_rejected,

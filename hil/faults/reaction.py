@@ -9,6 +9,13 @@ start (``tcu_state``; null: none), its latency in 10 ms cycles from the start
 (``latency_cycles``), whether the TCU left that state again before the end of the run
 (``recovered``) and when, counted from the end of the fault's window (``recovery_s``; from the
 entry for a fault that lasts to the end of the run). ``fault_code`` is TCU_Diag's at the entry.
+
+The latency is counted from ``reference_s`` (what it is: ``reference``): the fault's start, but
+for a ``kiss_shift`` the drag it causes (the shift itself acts only where the bearing sits
+past the moved kiss point): the first step at or after the start, up to the reaction, with true
+clutch torque above 5 Nm while standing outside LEARNING (`hil.standstill.drag_onset`); if
+there is none before the reaction, the reaction itself (latency 0). Without a reaction a
+``kiss_shift``'s ``reference_s`` is still the drag's onset (null: no drag).
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ from hil.faults.record import FILE, SPECS_FILE, read_events
 from hil.faults.spec import FaultSpec
 from hil.inbox import STEP_S
 from hil.protocol import Protocol
+from hil.standstill import StandstillSignals, drag_onset
 
 REACTION_STATES = (TcuState.FAULT,)
 """The TCU's reaction to a fault it detects: FAULT (torque request released, clutch to safe)."""
@@ -74,9 +82,12 @@ def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple
 
 
 def fault_reactions(
-    run_dir: Path, series: dict[str, dict[str, np.ndarray]]
+    run_dir: Path,
+    series: dict[str, dict[str, np.ndarray]],
+    standing: StandstillSignals | None = None,
 ) -> list[dict[str, Any]]:
-    """metrics.json ``faults``: each fault with its events and the TCU's reaction."""
+    """metrics.json ``faults``: each fault with its events and the TCU's reaction (`standing`:
+    the truth a ``kiss_shift``'s drag onset is found in, `hil.report_stops`)."""
     events = read_events(run_dir / FILE)
     counts: dict[str, int] = {}
     for e in events:
@@ -93,22 +104,46 @@ def fault_reactions(
                 "start_s": spec.start_s,
                 "duration_s": spec.duration_s,
                 "events": counts.get(spec.text, 0),
-                "reaction": reaction(spec, cmd, diag),
+                "reaction": reaction(spec, cmd, diag, standing),
             }
         )
     return out
 
 
+def _reference(
+    spec: FaultSpec, t_enter: float | None, standing: StandstillSignals | None
+) -> tuple[float | None, str]:
+    """(the time the latency counts from, what it is): see the module docstring."""
+    if spec.kind != "kiss_shift":
+        return spec.start_s, "fault start"
+    if standing is None or not len(standing.t_s):
+        return spec.start_s, "fault start (no truth to find the drag in)"
+    t = standing.t_s
+    k0 = int(np.searchsorted(t, spec.start_s - 1e-9))
+    k1 = int(np.searchsorted(t, t_enter + 1e-9)) - 1 if t_enter is not None else len(t) - 1
+    onset = drag_onset(standing, k0, k1)
+    if onset is not None:
+        return float(t[onset]), "drag: true clutch torque above 5 Nm standing, not learning"
+    if t_enter is None:
+        return None, "no drag: true clutch torque never above 5 Nm standing, not learning"
+    return t_enter, "the reaction: no true clutch torque above 5 Nm before it"
+
+
 def reaction(
-    spec: FaultSpec, cmd: dict[str, np.ndarray], diag: dict[str, np.ndarray]
+    spec: FaultSpec,
+    cmd: dict[str, np.ndarray],
+    diag: dict[str, np.ndarray],
+    standing: StandstillSignals | None = None,
 ) -> dict[str, Any]:
-    none = {
+    none: dict[str, Any] = {
         "tcu_state": None,
         "latency_cycles": None,
         "recovered": None,
         "recovery_s": None,
         "fault_code": None,
     }
+    if spec.kind == "kiss_shift":
+        none["reference_s"], none["reference"] = _reference(spec, None, standing)
     if not cmd or not len(cmd.get("t_s", ())):
         return none
     t, state = cmd["t_s"], cmd["TcuState"]
@@ -119,6 +154,7 @@ def reaction(
     i = int(hit[0])
     entered = int(state[i])
     t_enter = float(t[i])
+    t_ref, ref_what = _reference(spec, t_enter, standing)
     left = np.flatnonzero((t > t_enter) & (state != entered))
     recovered = bool(left.size)
     recovery_s = None
@@ -133,10 +169,12 @@ def reaction(
             code = FaultCode(int(diag["FaultCode"][int(at[0])])).name
     return {
         "tcu_state": TcuState(entered).name,
-        "latency_cycles": int(round((t_enter - spec.start_s) / STEP_S)),
+        "latency_cycles": int(round((t_enter - float(t_ref or 0.0)) / STEP_S)),
         "recovered": recovered,
         "recovery_s": recovery_s,
         "fault_code": code,
+        "reference_s": t_ref,
+        "reference": ref_what,
     }
 
 
