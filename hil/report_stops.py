@@ -108,7 +108,7 @@ def stop_figures(
         "standstill_learning_clutch_torque_max_nm": most(
             "standstill_learning_clutch_torque_max_nm"
         ),
-        "standstill_breakaway": any(broke) if broke and not withheld else None,
+        "standstill_breakaway": True if any(broke) else (None if withheld or not broke else False),
         "standstill_min_engine_speed_rad_s": most("min_engine_speed_rad_s", -1.0),
         "learning_duration_max_s": max(
             (d for s in whole for d in s["learning_durations_s"]), default=None

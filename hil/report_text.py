@@ -24,12 +24,28 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"torque request       max step {f('torque_request_step_max_nm', '{:.1f}', ' Nm')}, {metrics.get('torque_request_step_violations')} above 20 Nm, {metrics.get('torque_request_bound_violations')} outside [-73, 320] Nm",
         f"kiss-point           estimate {f('kisspoint_estimate_mm', '{:.3f}', ' mm')}, true {f('kisspoint_true_mm', '{:.3f}', ' mm')}, error {f('kisspoint_error_mm', '{:+.3f}', ' mm')}",
         f"identification       max {metrics.get('id_iterations_max')} iterations per slot",
+        f"first grip           kiss error {f('kiss_error_at_first_grip_max_mm', '{:.3f}', ' mm')}, friction scale error {f('friction_scale_error_at_first_grip_max', '{:.3f}')} (at lock-up {f('friction_scale_error_max', '{:.3f}')}), largest of {len(metrics.get('launches') or [])} launches",
+        f"standstill           {len(metrics.get('stops') or [])} stops: clutch max {f('standstill_clutch_torque_max_nm', '{:.1f}', ' Nm')} ({f('standstill_learning_clutch_torque_max_nm', '{:.1f}', ' Nm')} learning, longest {f('learning_duration_max_s', '{:.2f}', ' s')}), breakaway {metrics.get('standstill_breakaway')}",
+        *_drag_lines(metrics.get("reactions") or []),
         f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
         f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected, {metrics.get('lost_frames')} lost",
         f"authentication       {(metrics.get('authentication') or {}).get('state')}, verdicts {(metrics.get('authentication') or {}).get('verdicts', 'not verified')}",
         *_phase_lines(metrics.get("node_phases") or {}),
         *_log_lines(metrics),
         *fault_lines(metrics.get("faults") or []),
+    ]
+
+
+def _drag_lines(reactions: list[dict[str, Any]]) -> list[str]:
+    def g(v: Any) -> str:
+        return "n/a" if v is None else f"{v:.2f} s"
+
+    return [
+        f"drag                 at {g(r.get('torque_over_5nm_t_s'))}: TCU FAULT (DRAG) at "
+        f"{g(r.get('t_s'))} (latency {g(r.get('latency_s'))}), bearing open at "
+        f"{g(r.get('bearing_open_t_s'))}, re-learning from {g(r.get('relearn_t_s'))}"
+        for r in reactions
+        if r.get("node") == "tcu" and str(r.get("reaction", "")).startswith("drag")
     ]
 
 

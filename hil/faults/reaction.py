@@ -186,7 +186,9 @@ def fault_lines(faults: list[dict[str, Any]]) -> list[str]:
         if r["tcu_state"] is None:
             what = "TCU: no FAULT"
         else:
-            what = f"TCU {r['tcu_state']} ({r['fault_code']}) after {r['latency_cycles']} cycles, "
+            since = " from the drag" if f["kind"] == "kiss_shift" else ""
+            what = f"TCU {r['tcu_state']} ({r['fault_code']}) after {r['latency_cycles']} cycles"
+            what += f"{since}, "
             if r["recovered"] and r["recovery_s"] is not None:
                 what += f"recovered {r['recovery_s']:.2f} s after its end"
             else:
