@@ -29,6 +29,7 @@ from collections import deque
 from firmware_sim._checks import is_finite_number
 from firmware_sim.tcu.clutch_fit import ClutchFit, FitPrior
 from firmware_sim.tcu.clutch_ident import ClutchIdentifier
+from firmware_sim.tcu.clutch_map import throwout_for_torque_scalar_mm
 from firmware_sim.tcu.io import TcuInputs
 from firmware_sim.tcu.learning import LearnSample, StandstillLearning, creeping
 from firmware_sim.tcu.params import TcuParams
@@ -212,7 +213,12 @@ class ClutchAdaptation:
 
     # -- drag ----------------------------------------------------------------------------------
     def watch_drag(
-        self, idle: bool, command_mm: float, torque_nm: float, fresh: bool = True
+        self,
+        idle: bool,
+        command_mm: float,
+        torque_nm: float,
+        fresh: bool = True,
+        slip_rad_s: float = math.nan,
     ) -> bool:
         """True when drag is detected in this step (see the module doc): `idle` with every
         input valid for `drag_settle_steps`; a step without a new ECU frame (not `fresh`)
@@ -233,6 +239,7 @@ class ClutchAdaptation:
             self._drag_steps = self._drag_steps + 1 if over else 0
         creep = creeping(list(self._wheel), lp)
         if self._drag_steps >= lp.drag_steps or creep:
+            self._below_drag(command_mm, torque_nm - self._baseline(), slip_rad_s)
             self.drag_active = True
             self.state = LearnState.DRAG
             self._due = True
@@ -241,6 +248,27 @@ class ClutchAdaptation:
             self._drag_steps = 0
             return True
         return False
+
+    def _below_drag(self, command_mm: float, drag_nm: float, slip_rad_s: float) -> None:
+        """The clutch drags `drag_nm` with the bearing at `command_mm`: the kiss point is below
+        it by the depth the map (1)-(2) gives that torque (`drag_kiss_margin_mm` where the
+        torque is not known: a creep). The estimate and the map take that at once (the clutch
+        is opened now): a launch before the re-learning ends uses it."""
+        p, lp = self.params, self.params.learn
+        depth = lp.drag_kiss_margin_mm
+        if math.isfinite(drag_nm) and drag_nm > 0.0 and math.isfinite(slip_rad_s):
+            kiss, scale = self.kiss_estimate_mm, self.scale_estimate
+            x = throwout_for_torque_scalar_mm(
+                drag_nm, kiss, max(slip_rad_s, 0.0), p.clutch_map, 0.0, scale
+            )
+            depth = x - kiss
+        bound = max(command_mm - depth, p.ident.lower_mm)
+        if bound < self.kiss_estimate_mm:
+            scale = self.scale_estimate
+            self.ident.set_estimate(
+                FitPrior(bound, scale, lp.relearn_kiss_std_mm, lp.relearn_scale_std)
+            )
+        self.kiss_used_mm = min(self.kiss_used_mm, self.kiss_estimate_mm)
 
     def _baseline(self) -> float:
         return self.learning.baseline_nm
@@ -291,7 +319,7 @@ class ClutchAdaptation:
             done = not self.learning.active
         idle = state is TcuState.IDLE
         drag = self.drag_active or self.watch_drag(
-            idle and inputs_ok, command_mm, torque_nm, inputs.ecu_fresh
+            idle and inputs_ok, command_mm, torque_nm, inputs.ecu_fresh, slip
         )
         quiet = (
             idle

@@ -83,6 +83,7 @@ class LearnPhase(enum.Enum):
         "drag_torque_nm": (0.1, 100.0),
         "drag_steps": (1, 1000),
         "drag_settle_steps": (0, 1000),
+        "drag_kiss_margin_mm": (0.0, 5.0),
         "drag_gap_mm": (0.0, 5.0),
         "creep_speed_rad_s": (0.0, 10.0),
         "creep_steps": (3, 1000),
@@ -117,7 +118,8 @@ class LearnParams:
     less certain is not taken).
     Drag (idle, not learning, the bearing commanded at least drag_gap_mm below the estimate):
     the estimate above drag_torque_nm for drag_steps (after drag_settle_steps in IDLE with every
-    input valid: the estimator's transient after a fault), or the wheel creeping (`creeping`: the
+    input valid: the estimator's transient after a fault; the kiss point is then taken to be
+    drag_kiss_margin_mm below the bearing, until the re-learning), or the wheel creeping (`creeping`: the
     mean of its last creep_steps new readings above creep_speed_rad_s and creep_t_min times
     their standard error).
     max_attempts: learnings tried at one stop while they fail (a fault, lost frames).
@@ -153,6 +155,7 @@ class LearnParams:
     drag_torque_nm: float = 3.0
     drag_steps: int = 5
     drag_settle_steps: int = 10
+    drag_kiss_margin_mm: float = 0.4
     drag_gap_mm: float = 0.2
     creep_speed_rad_s: float = 0.05
     creep_steps: int = 20
