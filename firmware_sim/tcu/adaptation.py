@@ -130,7 +130,8 @@ class ClutchAdaptation:
         """A learning is due and may start now (`quiet`: no pedal, no launch request, every
         input valid, the bearing at the start position)."""
         p = self.params
-        at_idle = abs(engine_speed_rad_s - p.idle_speed_rad_s) <= 0.05 * p.idle_speed_rad_s
+        band = p.learn.idle_band_frac * p.idle_speed_rad_s
+        at_idle = abs(engine_speed_rad_s - p.idle_speed_rad_s) <= band
         return self._due and standing and quiet and at_idle and not self.drag_active
 
     def start_learning(self, brake_pct: float, slope_rad: float) -> None:

@@ -9,7 +9,8 @@ with a torque kept below its breakaway), the engine at idle:
 1. HOLD: the bearing waits at its start position (below every kiss point the identification
    allows, or a margin below the last learned one) for `hold_steps`;
 2. APPROACH: it moves towards engagement at `approach_rate_mm_s` until the clutch-torque
-   estimate (the TCU's Kalman filter on (4), less the baseline of HOLD) shows contact;
+   estimate (the TCU's Kalman filter on (4), less the baseline of HOLD) shows contact (back
+   to APPROACH if the torque falls below half of it for 2 x `contact_steps`: noise);
 3. SWEEP: it moves on at `sweep_rate_mm_s` until the estimate reaches the learning torque
    (`target_torque_nm`, less where the brake holds less: `torque_limit_nm`), the time is up
    (`max_time_s`), the engine falls towards `engine_speed_min_frac` of idle, the wheel creeps,
@@ -70,6 +71,7 @@ class LearnPhase(enum.Enum):
         "release_steps": (1, 100),
         "engine_speed_min_frac": (0.5, 1.0),
         "standstill_steps": (1, 1000),
+        "idle_band_frac": (0.001, 0.5),
         "settle_steps": (0, 10_000),
         "park_tolerance_mm": (0.01, 5.0),
         "window_samples": (1, 100),
@@ -110,7 +112,8 @@ class LearnParams:
     (the bearing back to its start position, so the clutch is open when LEARNING ends); the
     sweep ends below engine_speed_min_frac x idle.
     standstill_steps: steps with the wheel standing before a learning starts, and not before
-    settle_steps after the TCU's start (the estimator's first transient);
+    settle_steps after the TCU's start (the estimator's first transient), with the engine
+    within idle_band_frac of its idle speed (settled after the stop);
     park_tolerance_mm: and the bearing measured this close to its start position.
     Fit: window_samples (frames per mean of (4)); min_contact_points (windows above the
     contact torque); the prior of a stored kiss point (stored_kiss_std_mm, stored_scale_std)
@@ -132,7 +135,7 @@ class LearnParams:
     sweep_rate_mm_s: float = 1.0
     contact_torque_nm: float = 2.0
     contact_noise_factor: float = 2.5
-    contact_steps: int = 5
+    contact_steps: int = 10
     contact_margin_mm: float = 0.3
     target_torque_nm: float = 25.0
     max_torque_nm: float = 28.0
@@ -142,6 +145,7 @@ class LearnParams:
     release_steps: int = 6
     engine_speed_min_frac: float = 0.94
     standstill_steps: int = 10
+    idle_band_frac: float = 0.02
     settle_steps: int = 30
     park_tolerance_mm: float = 0.15
     window_samples: int = 15
@@ -213,6 +217,7 @@ class StandstillLearning:
         self._steps = 0
         self._base = 0.0
         self._contact_nm = params.contact_torque_nm
+        self._lost = 0  # SWEEP steps with the torque back below half the contact torque
         self.baseline_nm = 0.0
         """The torque estimate with the clutch open at the last learning's start [Nm]."""
         self.end_reason = ""
@@ -316,10 +321,15 @@ class StandstillLearning:
             self._end("no contact")
         if self.phase is LearnPhase.RELEASE:
             return self._x_cmd
-        if self.phase is LearnPhase.APPROACH and mean_recent >= min(
-            self._contact_nm, self._limit_nm
-        ):
+        contact = min(self._contact_nm, self._limit_nm)
+        if self.phase is LearnPhase.APPROACH and mean_recent >= contact:
             self.phase = LearnPhase.SWEEP
+            self._lost = 0
+        elif self.phase is LearnPhase.SWEEP:
+            # a contact that does not grow was the estimate's noise: approach on
+            self._lost = self._lost + 1 if mean_recent < 0.5 * contact else 0
+            if self._lost >= 2 * p.contact_steps:
+                self.phase = LearnPhase.APPROACH
         rate = p.approach_rate_mm_s if self.phase is LearnPhase.APPROACH else p.sweep_rate_mm_s
         self._x_cmd += rate * e.dt_s
         return self._x_cmd
