@@ -126,25 +126,32 @@ class ClutchAdaptation:
             self._wheel.append(wheel_speed_rad_s)
         return self._standing >= lp.standstill_steps and self._steps > lp.settle_steps
 
-    def wants_learning(self, standing: bool, engine_speed_rad_s: float, quiet: bool) -> bool:
+    def wants_learning(
+        self, standing: bool, engine_speed_rad_s: float, quiet: bool, held_nm: float
+    ) -> bool:
         """A learning is due and may start now (`quiet`: no pedal, no launch request, every
-        input valid, the bearing at the start position)."""
+        input valid, the bearing at the start position; `held_nm`: `learn_limit_nm`, at least
+        `LearnParams.min_limit_nm`: the approach's overshoot must not break the wheel away)."""
         p = self.params
         band = p.learn.idle_band_frac * p.idle_speed_rad_s
         at_idle = abs(engine_speed_rad_s - p.idle_speed_rad_s) <= band
-        return self._due and standing and quiet and at_idle and not self.drag_active
+        held = held_nm >= p.learn.min_limit_nm
+        return self._due and standing and quiet and at_idle and held and not self.drag_active
 
-    def start_learning(self, brake_pct: float, slope_rad: float) -> None:
+    def learn_limit_nm(self, brake_pct: float, slope_rad: float) -> float:
+        """The learning's torque at the clutch for this brake and road (`torque_limit_nm`)."""
         p = self.params
-        limit = self.learning.torque_limit_nm(
-            brake_pct,
-            slope_rad,
+        return self.learning.torque_limit_nm(
+            _number(brake_pct),
+            0.0 if not math.isfinite(slope_rad) else slope_rad,
             p.vehicle_mass_kg,
             p.wheel_radius_m,
             p.rolling_coefficient,
             p.total_ratio,
         )
-        self.learning.start(self.start_mm(), limit)
+
+    def start_learning(self, brake_pct: float, slope_rad: float) -> None:
+        self.learning.start(self.start_mm(), self.learn_limit_nm(brake_pct, slope_rad))
         self._fitted = False
         self.state = LearnState.LEARNING
 
@@ -329,5 +336,7 @@ class ClutchAdaptation:
             and inputs.accel_pedal_pct < p.launch_pedal_min_pct
             and abs(_number(inputs.throwout_pos_mm) - self.park_mm()) < p.learn.park_tolerance_mm
         )
-        start = quiet and self.wants_learning(standing, _number(inputs.engine_speed_rad_s), quiet)
+        held = self.learn_limit_nm(inputs.brake_pedal_pct, _number(inputs.road_slope_rad))
+        engine = _number(inputs.engine_speed_rad_s)
+        start = quiet and self.wants_learning(standing, engine, quiet, held)
         return start, done, drag

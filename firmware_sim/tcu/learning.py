@@ -67,6 +67,7 @@ class LearnPhase(enum.Enum):
         "max_torque_nm": (0.5, 100.0),
         "brake_torque_nm_per_pct": (0.0, 10_000.0),
         "hold_margin": (0.05, 1.0),
+        "min_limit_nm": (0.0, 100.0),
         "max_time_s": (0.1, 10.0),
         "release_steps": (1, 100),
         "engine_speed_min_frac": (0.5, 1.0),
@@ -107,7 +108,9 @@ class LearnParams:
     target_torque_nm (the learning's torque), max_torque_nm (a hard stop on any estimate);
     torque_limit_nm takes hold_margin of what the brake and the road hold at the clutch
     (brake_torque_nm_per_pct per % of pedal at the wheels, the nominal vehicle's rolling and
-    grade torque), so that the held wheel never breaks away.
+    grade torque), so that the held wheel never breaks away; no learning where that is below
+    min_limit_nm (no brake: the approach's overshoot past the contact, about 9 Nm at 5 mm/s,
+    would break the wheel away; the launch then runs on the stored kiss point).
     Time and engine: max_time_s, of which the last release_steps are kept for the release
     (the bearing back to its start position, so the clutch is open when LEARNING ends); the
     sweep ends below engine_speed_min_frac x idle.
@@ -141,6 +144,7 @@ class LearnParams:
     max_torque_nm: float = 28.0
     brake_torque_nm_per_pct: float = 40.0
     hold_margin: float = 0.5
+    min_limit_nm: float = 10.0
     max_time_s: float = 1.15
     release_steps: int = 6
     engine_speed_min_frac: float = 0.94
