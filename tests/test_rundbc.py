@@ -12,6 +12,7 @@ import pytest
 
 from hil.cli import main
 from hil.protocol import Protocol
+from hil.protocol.receiver import MAX_DELTA_COUNTER
 from hil.report import load_trace, write_report
 from hil.run import simulate
 from hil.runauth import run_auth
@@ -86,8 +87,10 @@ def test_a_run_folder_of_protocol_1_5_stays_readable(tmp_path, capsys) -> None:
     assert metrics["protocol"] == "clutch-hil 1.5"
     assert metrics["frames_logged"] == len(old_lines)
     # after the one run of `beyond` frames it could not take (the learning), the next frame's
-    # alive counter (modulo 15) equals the last one taken when beyond + 1 is a multiple of 15
-    repeated = int((beyond + 1) % 15 == 0)
+    # alive counter (modulo 15) jumps by beyond + 1 from the last one taken: more than the
+    # receiver's max_delta_counter, or none (a repeat), rejects that frame too
+    jump = (beyond + 1) % 15
+    repeated = int(not 1 <= jump <= MAX_DELTA_COUNTER)
     assert metrics["frames_rejected"] == beyond + repeated
     assert [x["request_time_s"] for x in metrics["launches"]] == [2.0]
     assert metrics["min_engine_speed_rad_s"] == pytest.approx(

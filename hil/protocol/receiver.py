@@ -17,6 +17,9 @@ from hil.protocol.protocol import Decoded, Protocol
 from hil.protocol.secoc import Pending, Session, Verifier
 from hil.protocol.secoc_layout import SecuredPdu
 
+MAX_DELTA_COUNTER = 3
+"""The largest alive-counter step a receiver takes by default (frames lost between)."""
+
 FRAME_MEMO_LIMIT = 256
 """Entries of a shared decode memo (`Protocol.frame_memo`) before it starts again: many
 steps of frames, which every receiver takes within its step."""
@@ -71,7 +74,7 @@ class Receiver:
         protocol: Protocol,
         watched: Iterable[str],
         *,
-        max_delta_counter: int = 3,
+        max_delta_counter: int = MAX_DELTA_COUNTER,
         resync_frames: int | None = None,
         session: Session | None = None,
     ) -> None:
