@@ -15,7 +15,7 @@ from typing import Any
 
 from hil.campaign.checks import CheckSpec
 from hil.campaign.errors import MatrixError
-from hil.campaign.matrix import Group, Matrix
+from hil.campaign.matrix import Group, Matrix, Sweep
 
 #: Fault kinds that act on a node process: their cells run as three processes in lockstep.
 PROCESS_FAULTS = frozenset({"kill", "restart", "error_frames"})
@@ -96,9 +96,11 @@ def expand(matrix: Matrix) -> list[Cell]:
     cells: list[Cell] = []
     for group in matrix.groups:
         for scenario in group.scenarios:
-            for overrides, point in _override_sets(group, scenario, matrix):
+            for overrides, point, extra in _override_sets(group, scenario, matrix):
+                checks = _with_checks(group.checks, extra)
                 for seed in group.seeds:
-                    cells.append(replace(_cell(group, scenario, overrides, seed), sweep=point))
+                    cell = _cell(group, scenario, overrides, seed)
+                    cells.append(replace(cell, sweep=point, checks=checks))
     ids = [c.id for c in cells]
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
@@ -122,37 +124,59 @@ def _cell(group: Group, scenario: str, overrides: dict[str, Any], seed: int) -> 
     return replace(cell, id=f"{group.name}-{scenario}-s{seed}-{digest}")
 
 
-def _override_sets(group: Group, scenario: str, matrix: Matrix) -> list[tuple[dict[str, Any], str]]:
-    """The group's overrides at each point of its sweep, with the point's label."""
+Point = tuple[dict[str, Any], str, tuple[CheckSpec, ...]]
+"""A point of a sweep: its overrides, its label and its extra checks."""
+
+
+def _with_checks(
+    checks: tuple[CheckSpec, ...], extra: tuple[CheckSpec, ...]
+) -> tuple[CheckSpec, ...]:
+    """The group's checks and a point's extra ones, each label once."""
+    labels = {c.label() for c in checks}
+    return checks + tuple(c for c in extra if c.label() not in labels)
+
+
+def _override_sets(group: Group, scenario: str, matrix: Matrix) -> list[Point]:
+    """The group's overrides at each point of its sweep (or grid), with the point's label and
+    extra checks."""
     where = f"{matrix.path}: group {group.name}, scenario {scenario}"
     base = dict(group.overrides)
-    if group.sweep is None:
+    if group.sweep is None and not group.grid:
         _load(scenario, base, where)
-        return [(base, "")]
-    sweep = group.sweep
+        return [(base, "", ())]
+    axes = [group.sweep] if group.sweep is not None else list(group.grid)
+    points: list[Point] = [({}, "", ())]
+    for axis in axes:
+        points = [
+            ({**o, **ao}, ", ".join(x for x in (lab, alab) if x), c + ac)
+            for o, lab, c in points
+            for ao, alab, ac in _axis_points(axis, scenario, base, where)
+        ]
+    sets = [({**base, **o}, lab, c) for o, lab, c in points]
+    for s, _, _ in sets:
+        _load(scenario, s, where)
+    return sets
+
+
+def _axis_points(sweep: Sweep, scenario: str, base: dict[str, Any], where: str) -> list[Point]:
+    """One sweep's points: the overrides of its keys (values, or factors of the scenario's
+    value with the group's overrides), labelled, with their extra checks."""
     keys = sweep.label or (
         sweep.keys[0] if len(sweep.keys) == 1 else "+".join(k.split(".")[-1] for k in sweep.keys)
     )
     if sweep.values:
-        sets = [
-            ({**base, **dict.fromkeys(sweep.keys, v)}, f"{keys}={toml_value(v)}")
-            for v in sweep.values
-        ]
+        sets = [(dict.fromkeys(sweep.keys, v), f"{keys}={toml_value(v)}") for v in sweep.values]
     else:
         nominal = _load(scenario, base, where)
         sets = [
             (
-                {
-                    **base,
-                    **{k: float(f"{_value_at(nominal, k, where) * f:.10g}") for k in sweep.keys},
-                },
+                {k: float(f"{_value_at(nominal, k, where) * f:.10g}") for k in sweep.keys},
                 f"{keys} x{f:g}",
             )
             for f in sweep.factors
         ]
-    for s, _ in sets:
-        _load(scenario, s, where)
-    return sets
+    extra = sweep.point_checks or ((),) * len(sets)
+    return [(o, lab, c) for (o, lab), c in zip(sets, extra, strict=True)]
 
 
 def _load(scenario: str, overrides: dict[str, Any], where: str) -> Any:

@@ -2,7 +2,8 @@
 
 A check is a name (``"no_stall"``) or a one-key table with its limit
 (``{safe_state_within_s = 0.2}``); ``{metric = "max_jerk_m_s3", max = 10.0}`` bounds any number
-of metrics.json. Every check gives a `CheckResult` with the value it saw and the limit, so a
+of metrics.json, ``{every_launch = "engagement_time_s", max = 1.5}`` that number of every launch
+(metrics.json ``launches``). Every check gives a `CheckResult` with the value it saw and the limit, so a
 reader sees why a cell passed or failed. Evaluated from the cell's exit status, stderr, its
 metrics.json and the `faults` record in it (docs in README, "Campaigns").
 """
@@ -25,12 +26,14 @@ class CheckSpec:
     limit: Any = None
     metric: str | None = None  # the generic bound's metric (and the named bounds')
     bound: str | None = None  # "max" or "min"
+    every_launch: bool = False  # the metric of every launch (metrics.json launches), the worst
     state: str | None = None  # safe_state_within_s: the TCU state required (any if None)
     code: str | None = None  # safe_state_within_s: TCU_Diag's fault code required (any if None)
 
     def label(self) -> str:
         if self.name == "metric":
-            return f"{self.metric} {'<=' if self.bound == 'max' else '>='} {self.limit:g}"
+            what = f"every launch {self.metric}" if self.every_launch else self.metric
+            return f"{what} {'<=' if self.bound == 'max' else '>='} {self.limit:g}"
         return self.name if self.limit is None else f"{self.name}={self.limit:g}"
 
 
@@ -48,6 +51,7 @@ class CheckResult:
 
 FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
 FLAGS += ("faults_injected", "recovered", "intrusion_detected", "attack_rejected")
+FLAGS += ("no_breakaway",)  # metrics.json standstill_breakaway is false
 #: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
 BOUNDS = {
     "engagement_time_max_s": ("engagement_time_s", "max"),
@@ -57,7 +61,7 @@ BOUNDS = {
 }
 LIMITED = ("safe_state_within_s", "reaction_latency_cycles_max", "recovery_within_s")
 LIMITED += ("exit_status",)  # {exit_status = 1}: the run must end with that status
-KNOWN = FLAGS + tuple(BOUNDS) + LIMITED + ("metric",)
+KNOWN = FLAGS + tuple(BOUNDS) + LIMITED + ("metric", "every_launch")
 
 
 def parse_checks(raw: Sequence[Any], where: str) -> tuple[CheckSpec, ...]:
@@ -84,12 +88,17 @@ def _parse(item: Any) -> CheckSpec:
         return CheckSpec(item)
     if not isinstance(item, dict) or not item:
         raise ValueError(f"a check is a name or a table, got {item!r}")
-    if "metric" in item:
+    for form in ("metric", "every_launch"):
+        if form not in item:
+            continue
         bound = [b for b in ("max", "min") if b in item]
-        if set(item) - {"metric", "max", "min"} or len(bound) != 1:
-            raise ValueError(f'{item!r}: give metric = "key" and one of max = X, min = X')
-        limit = _number(item[bound[0]], f"{item['metric']} {bound[0]}")
-        return CheckSpec("metric", limit, metric=str(item["metric"]), bound=bound[0])
+        if set(item) - {form, "max", "min"} or len(bound) != 1:
+            raise ValueError(f'{item!r}: give {form} = "key" and one of max = X, min = X')
+        limit = _number(item[bound[0]], f"{item[form]} {bound[0]}")
+        every = form == "every_launch"
+        return CheckSpec(
+            "metric", limit, metric=str(item[form]), bound=bound[0], every_launch=every
+        )
     state, code = item.get("state"), item.get("code")
     keys = [k for k in item if k not in ("state", "code")]
     if len(keys) != 1:
@@ -263,6 +272,8 @@ def _metric(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
     m = _metrics(o)
     if m is None:
         return _no_metrics(spec, spec.limit)
+    if spec.every_launch:
+        return _every_launch(spec, m)
     value = m.get(spec.metric or "")
     if not isinstance(value, int | float) or isinstance(value, bool):
         why = (m.get("figures_withheld") or [None])[0] if m.get("figures_withheld") else None
@@ -270,6 +281,23 @@ def _metric(spec: CheckSpec, o: dict[str, Any]) -> CheckResult:
         return _result(spec, False, value, spec.limit, reason)
     ok = value <= spec.limit if spec.bound == "max" else value >= spec.limit
     return _result(spec, ok, value, spec.limit, f"{spec.metric} = {value:.4g}")
+
+
+def _every_launch(spec: CheckSpec, m: dict[str, Any]) -> CheckResult:
+    """The metric of every launch within the bound; the value is the worst launch's (or the
+    first that has no number)."""
+    launches = m.get("launches")
+    if not isinstance(launches, list) or not launches:
+        return _result(spec, False, None, spec.limit, "metrics.json records no launches")
+    values = [x.get(spec.metric or "") if isinstance(x, dict) else None for x in launches]
+    for i, v in enumerate(values):
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            return _result(spec, False, v, spec.limit, f"launch {i}: {spec.metric} is {v!r}")
+    worst = max(values) if spec.bound == "max" else min(values)
+    ok = worst <= spec.limit if spec.bound == "max" else worst >= spec.limit
+    i = values.index(worst)
+    reason = f"{spec.metric} of {len(values)} launches: worst {worst:.4g} (launch {i})"
+    return _result(spec, ok, worst, spec.limit, reason)
 
 
 _EVALUATORS: dict[str, Callable[[CheckSpec, dict[str, Any]], CheckResult]] = {
@@ -285,6 +313,11 @@ _EVALUATORS: dict[str, Callable[[CheckSpec, dict[str, Any]], CheckResult]] = {
     ),
     "lockup": _flag(
         "lockup_reached", True, lambda m: f"engagement time {_g(m.get('engagement_time_s'))} s"
+    ),
+    "no_breakaway": _flag(
+        "standstill_breakaway",
+        False,
+        lambda m: f"standstill_breakaway {m.get('standstill_breakaway')!r}",
     ),
     "faults_injected": _faults_injected,
     "intrusion_detected": _intrusion,

@@ -16,6 +16,9 @@ The file (docs in README, "Campaigns")::
     faults = ["drop:target=tcu,rate=0.2"]   # or [[groups.faults]] tables: kind = "drop", ...
     extra_checks = [{reaction_latency_cycles_max = 5}]   # added to the defaults' checks
     sweep = {key = "clutch.kiss_point_mm", values = [3.5, 4.9]}   # or keys = [...], factors = [...]
+    # a sweep's point_checks: one list of extra checks per value (or factor), in their order
+    # grid = [{key = "clutch.mu", factors = [0.8, 1.2]}, {key = "clutch.kiss_point_mm",
+    #         values = [3.5, 4.9]}]   # instead of sweep: every combination of the axes' points
 
 A group's `checks` replaces the defaults' list, `extra_checks` adds to it, `overrides` is merged
 over the defaults'. Every error names the file and the key (`MatrixError`).
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +52,7 @@ _GROUP_KEYS = {
     "overrides",
     "faults",
     "sweep",
+    "grid",
 }
 _DEFAULT_KEYS = {"scenarios", "seeds", "clock", "timeout_s", "checks", "overrides"}
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
@@ -62,6 +66,7 @@ class Sweep:
     values: tuple[Any, ...] = ()
     factors: tuple[float, ...] = ()
     label: str = ""  # how a point is named (default: the key, or the keys' last parts)
+    point_checks: tuple[tuple[CheckSpec, ...], ...] = ()  # extra checks of each point, or ()
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,7 @@ class Group:
     overrides: dict[str, Any]
     faults: tuple[str, ...]
     sweep: Sweep | None = None
+    grid: tuple[Sweep, ...] = ()  # the axes of a grid sweep: every combination of their points
 
 
 @dataclass(frozen=True)
@@ -174,6 +180,7 @@ def _group(raw: Any, defaults: dict[str, Any], where: str, base_dir: Path) -> Gr
             for i, f in enumerate(raw.get("faults", []))
         ),
         sweep=_sweep(raw["sweep"], f"{where}.sweep") if "sweep" in raw else None,
+        grid=_grid(raw, f"{where}.grid"),
     )
 
 
@@ -190,11 +197,12 @@ def _override_value(value: Any, where: str) -> None:
         raise MatrixError(f"{where}: a number, string or boolean is needed, got {value!r}")
 
 
-def _sweep(raw: Any, where: str) -> Sweep:
+def _sweep(raw: Any, where: str, axis: bool = False) -> Sweep:
     raw = _table(raw, where)
-    bad = set(raw) - {"key", "keys", "values", "factors", "label"}
+    known = {"key", "keys", "values", "factors", "label"} | (set() if axis else {"point_checks"})
+    bad = set(raw) - known
     if bad:
-        raise MatrixError(f"{where}: unknown keys {sorted(bad)}")
+        raise MatrixError(f"{where}: unknown keys {sorted(bad)} (known: {sorted(known)})")
     if ("key" in raw) == ("keys" in raw):
         raise MatrixError(f'{where}: give either key = "section.key" or keys = [...]')
     keys = (raw["key"],) if "key" in raw else _list_of(raw["keys"], str, f"{where}.keys")
@@ -202,21 +210,55 @@ def _sweep(raw: Any, where: str) -> Sweep:
         raise MatrixError(f"{where}: keys are section.key strings, got {list(keys)}")
     if ("values" in raw) == ("factors" in raw):
         raise MatrixError(f"{where}: give either values = [...] or factors = [...]")
+    label = str(raw.get("label", ""))
     if "values" in raw:
         values = raw["values"]
         if not isinstance(values, list) or not values:
             raise MatrixError(f"{where}.values: a non-empty list is needed")
         for v in values:
             _override_value(v, f"{where}.values")
-        return Sweep(keys=tuple(keys), values=tuple(values), label=str(raw.get("label", "")))
-    factors = raw["factors"]
-    if not isinstance(factors, list) or not factors:
-        raise MatrixError(f"{where}.factors: a non-empty list is needed")
-    if not all(isinstance(f, int | float) and not isinstance(f, bool) for f in factors):
-        raise MatrixError(f"{where}.factors: numbers are needed, got {factors!r}")
-    return Sweep(
-        keys=tuple(keys), factors=tuple(float(f) for f in factors), label=str(raw.get("label", ""))
-    )
+        points = len(values)
+        sweep = Sweep(keys=tuple(keys), values=tuple(values), label=label)
+    else:
+        factors = raw["factors"]
+        if not isinstance(factors, list) or not factors:
+            raise MatrixError(f"{where}.factors: a non-empty list is needed")
+        if not all(isinstance(f, int | float) and not isinstance(f, bool) for f in factors):
+            raise MatrixError(f"{where}.factors: numbers are needed, got {factors!r}")
+        points = len(factors)
+        sweep = Sweep(keys=tuple(keys), factors=tuple(float(f) for f in factors), label=label)
+    if "point_checks" not in raw:
+        return sweep
+    return replace(sweep, point_checks=_point_checks(raw["point_checks"], points, where))
+
+
+def _point_checks(raw: Any, points: int, where: str) -> tuple[tuple[CheckSpec, ...], ...]:
+    where = f"{where}.point_checks"
+    if not isinstance(raw, list) or len(raw) != points or not all(isinstance(x, list) for x in raw):
+        raise MatrixError(
+            f"{where}: one list of checks per point of the sweep ({points}) is needed, got {raw!r}"
+        )
+    return tuple(parse_checks(x, f"{where}[{i}]") for i, x in enumerate(raw))
+
+
+def _grid(raw: dict[str, Any], where: str) -> tuple[Sweep, ...]:
+    """The axes of ``grid = [{key = ..., values = [...]}, ...]`` (each a sweep without
+    point_checks); () without a grid."""
+    if "grid" not in raw:
+        return ()
+    if "sweep" in raw:
+        raise MatrixError(f"{where}: give either sweep = {{...}} or grid = [...], not both")
+    axes_raw = raw["grid"]
+    if not isinstance(axes_raw, list) or len(axes_raw) < 2:
+        raise MatrixError(
+            f"{where}: a list of at least two axes (tables like a sweep) is needed, got {axes_raw!r}"
+        )
+    axes = tuple(_sweep(a, f"{where}[{i}]", axis=True) for i, a in enumerate(axes_raw))
+    keys = [k for a in axes for k in a.keys]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise MatrixError(f"{where}: a key may be on one axis only, repeated: {dup}")
+    return axes
 
 
 def fault_text(raw: Any, where: str, base_dir: Path) -> str:
