@@ -54,7 +54,7 @@ def test_the_shipped_matrices_load_and_expand():
     robust = expand(load_matrix("robustness"))
     masses = sorted({c.overrides["vehicle.mass_kg"] for c in robust if c.group == "mass"})
     assert masses == [1160.0, 1305.0, 1595.0, 1740.0, 1885.0]  # 1450 kg x 0.8 .. 1.3
-    assert {c.seed for c in robust} == {1, 2, 3}
+    assert {c.seed for c in robust} == {1, 2, 3, 4, 5}  # 1-3; the learning groups 1-5
     assert len({c.id for c in robust}) == len(robust)
 
 
