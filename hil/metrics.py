@@ -18,9 +18,9 @@ measures every launch, from a rising edge of the driver's launch request to the 
   ``GRIP_TORQUE_NM`` (``first_grip_time_s``); the kiss point the TCU uses then (its last
   TCU_LearnStatus.KissPointUsed at or before that step) against the true kiss point then
   (``kiss_error_at_first_grip_mm``), and its friction scale (TCU_LearnStatus.FrictionScale)
-  then, and against the true one (HIL_TruthVehicle.TrueFrictionScale) then and at lock-up
-  (``friction_scale_error_at_first_grip``, ``friction_scale_error``); NaN where the signals
-  are not known (a log of a protocol before 1.6) or there is no grip (no lock-up).
+  then, and relative to the true one (HIL_TruthVehicle.TrueFrictionScale: used / true - 1) then
+  and at lock-up (``friction_scale_error_at_first_grip``, ``friction_scale_error``); NaN where
+  the signals are not known (a log of a protocol before 1.6) or there is no grip (no lock-up).
 
 Over a whole run: `estimate_error` (the clutch-torque estimate (16b) against the truth while the
 clutch slips: RMS, max and the lag of the best cross-correlation) and `request_figures` (the
@@ -192,7 +192,8 @@ def grip_figures(sig: LaunchSignals, k0: int, k_end: int, k_lock: int | None) ->
 
     def truth(k: int | None) -> float:
         known = sig.true_friction_scale is not None and k is not None
-        return float(sig.true_friction_scale[k]) if known else nan  # type: ignore[index]
+        value = float(sig.true_friction_scale[k]) if known else nan  # type: ignore[index]
+        return value if value > 0.0 else nan
 
     scale_at_grip = used(sig.friction_scale, k_grip)
     return {
@@ -201,8 +202,8 @@ def grip_figures(sig: LaunchSignals, k0: int, k_end: int, k_lock: int | None) ->
         if k_grip is not None
         else nan,
         "friction_scale_at_first_grip": scale_at_grip,
-        "friction_scale_error_at_first_grip": scale_at_grip - truth(k_grip),
-        "friction_scale_error": used(sig.friction_scale, k_lock) - truth(k_lock),
+        "friction_scale_error_at_first_grip": scale_at_grip / truth(k_grip) - 1.0,
+        "friction_scale_error": used(sig.friction_scale, k_lock) / truth(k_lock) - 1.0,
     }
 
 
