@@ -124,6 +124,8 @@ def test_the_learning_groups_have_seeds_1_to_5_and_the_values(cells):
         assert sorted(c.seed for c in drag) == [1, 2, 3, 4, 5]
         assert {c.faults for c in drag} == {("kiss_shift:delta_mm=-1.0,start_s=1.5",)}
         assert {c.scenario for c in drag} == {f"launch_{scenario}"}
+        # the re-learning (about 1.7 to 2.75 s) ends before the launch request
+        assert {c.overrides["driver.launch_time_s"] for c in drag} == {3.5}
 
 
 def _matrix(tmp_path: Path, text: str) -> str:
