@@ -298,11 +298,14 @@ class ClutchAdaptation:
         command_mm: float,
         estimate: tuple[float, float],
         inputs_ok: bool,
+        bearing_mm: float = math.nan,
     ) -> tuple[bool, bool, bool]:
         """(learn_start, learning_done, drag) of this step for the supervisor: the learning's
         step in LEARNING, the drag monitor in IDLE. `state` and `command_mm` are the last
         step's; `estimate` is this step's (clutch-torque estimate, slip); `inputs_ok`: every
-        input valid and the estimator running."""
+        input valid and the estimator running; `bearing_mm`: the bearing's position by the
+        actuator model (its command through the nominal lag, pulled towards the measurement),
+        which the learning takes instead of the noisy measurement where it is known."""
         p = self.params
         torque_nm, slip = estimate
         standing = self.standing(_number(inputs.wheel_speed_rad_s), inputs.driveline_fresh)
@@ -314,7 +317,7 @@ class ClutchAdaptation:
                     LearnSample(
                         inputs.engine_torque_nm,
                         inputs.engine_speed_rad_s,
-                        inputs.throwout_pos_mm,
+                        bearing_mm if math.isfinite(bearing_mm) else inputs.throwout_pos_mm,
                         slip,
                         torque_nm,
                         inputs.wheel_speed_rad_s,

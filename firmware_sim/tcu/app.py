@@ -250,6 +250,7 @@ class TcuApp:
             self._x_cmd_mm,
             (sensed.torque_estimate_nm, sensed.slip_rad_s),
             sensed.check.ok and self._kalman.initialised,
+            self._torque_model.position_mm,
         )
         sup = self._supervise(inputs, sensed, tracking, events)
         self._qp_fallback = False

@@ -63,6 +63,7 @@ class LearnPhase(enum.Enum):
         "contact_noise_factor": (0.0, 20.0),
         "contact_steps": (1, 100),
         "contact_margin_mm": (0.0, 5.0),
+        "contact_backoff_mm": (0.0, 5.0),
         "target_torque_nm": (0.5, 100.0),
         "max_torque_nm": (0.5, 100.0),
         "brake_torque_nm_per_pct": (0.0, 10_000.0),
@@ -140,6 +141,7 @@ class LearnParams:
     contact_noise_factor: float = 2.5
     contact_steps: int = 10
     contact_margin_mm: float = 0.3
+    contact_backoff_mm: float = 0.3
     target_torque_nm: float = 25.0
     max_torque_nm: float = 28.0
     brake_torque_nm_per_pct: float = 40.0
@@ -152,7 +154,7 @@ class LearnParams:
     idle_band_frac: float = 0.02
     settle_steps: int = 30
     park_tolerance_mm: float = 0.15
-    window_samples: int = 15
+    window_samples: int = 25
     min_contact_points: int = 3
     sweep_beyond_upper_mm: float = 0.8
     stored_kiss_std_mm: float = 1.0
@@ -222,6 +224,7 @@ class StandstillLearning:
         self._base = 0.0
         self._contact_nm = params.contact_torque_nm
         self._lost = 0  # SWEEP steps with the torque back below half the contact torque
+        self._contact_mm = 0.0  # the command where the contact was seen
         self.baseline_nm = 0.0
         """The torque estimate with the clutch open at the last learning's start [Nm]."""
         self.end_reason = ""
@@ -329,7 +332,12 @@ class StandstillLearning:
         if self.phase is LearnPhase.APPROACH and mean_recent >= contact:
             self.phase = LearnPhase.SWEEP
             self._lost = 0
-        elif self.phase is LearnPhase.SWEEP:
+            # the contact was seen late (the mean over contact_steps): back off by what the
+            # approach ran meanwhile, and sweep through the onset slowly
+            self._contact_mm = self._x_cmd
+            self._x_cmd = max(self._x_cmd - p.contact_backoff_mm, self._start_mm)
+            return self._x_cmd
+        elif self.phase is LearnPhase.SWEEP and self._x_cmd > self._contact_mm:
             # a contact that does not grow was the estimate's noise: approach on
             self._lost = self._lost + 1 if mean_recent < 0.5 * contact else 0
             if self._lost >= 2 * p.contact_steps:
