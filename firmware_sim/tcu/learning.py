@@ -10,7 +10,9 @@ with a torque kept below its breakaway), the engine at idle:
    allows, or a margin below the last learned one) for `hold_steps`;
 2. APPROACH: it moves towards engagement at `approach_rate_mm_s` until the clutch-torque
    estimate (the TCU's Kalman filter on (4), less the baseline of HOLD) shows contact (back
-   to APPROACH if the torque falls below half of it for 2 x `contact_steps`: noise);
+   to APPROACH if the torque falls below half of it for 2 x `contact_steps`: noise); at the
+   contact it backs off `contact_backoff_mm` (the approach ran on while the contact was being
+   seen) and sweeps from there;
 3. SWEEP: it moves on at `sweep_rate_mm_s` until the estimate reaches the learning torque
    (`target_torque_nm`, less where the brake holds less: `torque_limit_nm`), the time is up
    (`max_time_s`), the engine falls towards `engine_speed_min_frac` of idle, the wheel creeps,
@@ -19,7 +21,9 @@ with a torque kept below its breakaway), the engine at idle:
    windows of `window_samples` frames (the mean of (4) over a window needs only the speeds at
    its ends: the derivative's noise falls with the window), the baseline (the mean over the
    frames before contact) removed; `firmware_sim.tcu.clutch_fit` fits the kiss point and the
-   friction scale to it with the windowed model, the last estimate as its prior.
+   friction scale to it with the windowed model, the last estimate as its prior. The bearing's
+   position of a sample is the TCU's actuator model's (`firmware_sim.tcu.clutch_dynamics`), not
+   the noisy measurement.
 
 The idle controller of the ECU raises the engine torque against the clutch's drag, so
 `EngineTorqueActual` carries the clutch torque; the TCU never reads the plant's truth. Pure
