@@ -432,3 +432,24 @@ def test_firmware_never_imports_can_or_the_rig():
                 continue
             for name in names:
                 assert name.split(".")[0] not in banned, f"{path.name} imports {name}"
+
+
+def test_engaged_closes_softly_first_then_at_the_close_rate():
+    """The first engage_soft_steps of ENGAGED raise the clutch's capacity by at most
+    clutch_torque_lockup_step_nm per step (a slip may remain when the TCU sees lock-up), then
+    the bearing ramps at close_rate_mm_s (`firmware_sim.tcu.closing`)."""
+    from firmware_sim.tcu.closing import close_command_mm
+    from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm
+
+    kiss, scale, x = 4.2, 1.1, 6.0  # near x_cls the ramp's torque rises about 5 Nm per step
+    cmds = [x]
+    for k in range(P.engage_soft_steps + 5):
+        cmds.append(close_command_mm(cmds[-1], k, kiss, scale, P.clutch_map, P))
+    capacity = [clutch_torque_scalar_nm(c, kiss, 0.0, P.clutch_map, scale) for c in cmds]
+    soft = np.diff(capacity[: P.engage_soft_steps + 1])
+    assert np.all(soft <= P.clutch_torque_lockup_step_nm + 1e-6) and np.all(soft > 2.0), soft
+    later = np.diff(cmds[P.engage_soft_steps :])
+    assert np.allclose(later, P.close_rate_mm_s * P.dt_s), "then the close rate"
+    assert close_command_mm(P.closed_position_mm, 0, kiss, scale, P.clutch_map, P) == (
+        P.closed_position_mm
+    )

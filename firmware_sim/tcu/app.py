@@ -61,6 +61,7 @@ import numpy as np
 from firmware_sim._checks import is_finite_number, require
 from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.adaptation import ClutchAdaptation
+from firmware_sim.tcu.closing import close_command_mm
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
 from firmware_sim.tcu.clutch_fit import ClutchFit
 from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm, throwout_for_torque_scalar_mm
@@ -443,9 +444,9 @@ class TcuApp:
             # Bumpless hand-back: start from the torque the ECU applies now.
             self._request_nm = inputs.engine_torque_nm
             self._handback_done = False
-        self._x_cmd_mm = ramp_towards(
-            self._x_cmd_mm, p.closed_position_mm, p.close_rate_mm_s * p.dt_s
-        )
+        steps = round(sup.time_in_state_s / p.dt_s)
+        kiss, scale = self._adapt.kiss_used_mm, self._adapt.scale_used
+        self._x_cmd_mm = close_command_mm(self._x_cmd_mm, steps, kiss, scale, self._clutch, p)
         mode, request = TorqueRequestMode.NONE, 0.0
         if not self._handback_done:
             demand = inputs.driver_torque_demand_nm

@@ -180,6 +180,7 @@ _TCU_RANGES = {
     "lockup_timeout_s": (0.0, 60.0),
     "closed_margin_mm": (0.0, 10.0),
     "close_rate_mm_s": (0.01, 1000.0),
+    "engage_soft_steps": (0, 1000),
     "handback_rate_nm_s": (0.1, 100_000.0),
     "handback_tol_nm": (0.0, 1000.0),
     "engaged_open_brake_pct": _PCT,
@@ -288,6 +289,8 @@ class TcuParams:
       lock_detect_steps measured slips are all below the first and their mean below the second;
     - lockup_timeout_s: LOCKUP longer than this closes the clutch anyway;
     - closed_margin_mm / close_rate_mm_s: in ENGAGED the clutch is ramped to x_cls + margin;
+      for its first engage_soft_steps its capacity rises by at most clutch_torque_lockup_step_nm
+      per step (`firmware_sim.tcu.closing`);
     - handback_rate_nm_s / handback_tol_nm: in ENGAGED the torque request is ramped towards
       the driver's demand and released (NONE) once within the tolerance;
     - engaged_open_brake_pct: in ENGAGED, the brake beyond this without a launch request
@@ -402,6 +405,7 @@ class TcuParams:
     lockup_timeout_s: float = 1.0
     closed_margin_mm: float = 0.5
     close_rate_mm_s: float = 4.0
+    engage_soft_steps: int = 10
     handback_rate_nm_s: float = 100.0
     handback_tol_nm: float = 1.0
     engaged_open_brake_pct: float = 5.0
