@@ -223,6 +223,7 @@ class StandstillLearning:
         self._x_cmd = 0.0
         self._start_mm = 0.0
         self._released = 0
+        self._release_from_mm = 0.0
         self._limit_nm = params.target_torque_nm
         self._steps = 0
         self._base = 0.0
@@ -287,17 +288,25 @@ class StandstillLearning:
         self.end_reason = ""
 
     def _end(self, reason: str) -> None:
-        """The sweep is over: the bearing goes back to the start (RELEASE), then DONE."""
+        """The sweep is over: the bearing goes back to the start (RELEASE, a ramp over
+        release_steps: a step would drop the torque faster than the estimator follows, and
+        flare the engine), then DONE."""
         self.phase = LearnPhase.RELEASE
         self.end_reason = reason
         self._released = 0
-        self._x_cmd = self._start_mm
+        self._release_from_mm = self._x_cmd
+        self._x_cmd = self._release_command()
+
+    def _release_command(self) -> float:
+        left = max(1.0 - (self._released + 1) / self.params.release_steps, 0.0)
+        return self._start_mm + left * (self._release_from_mm - self._start_mm)
 
     def step(self, sample: LearnSample) -> float:
         """Take this step's sample; the bearing command of the step (the learning may end)."""
         p, e = self.params, self._engine
         if self.phase is LearnPhase.RELEASE:
             self._released += 1
+            self._x_cmd = self._release_command()
             if self._released >= p.release_steps or sample.throwout_mm <= self._start_mm:
                 self.phase = LearnPhase.DONE
             return self._x_cmd
