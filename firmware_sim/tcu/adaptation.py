@@ -136,7 +136,9 @@ class ClutchAdaptation:
         band = p.learn.idle_band_frac * p.idle_speed_rad_s
         at_idle = abs(engine_speed_rad_s - p.idle_speed_rad_s) <= band
         held = held_nm >= p.learn.min_limit_nm
-        return self._due and standing and quiet and at_idle and held and not self.drag_active
+        settled = self._idle_steps >= p.learn.idle_settle_steps  # the estimator, after a fault
+        ready = standing and quiet and at_idle and held and settled
+        return self._due and ready and not self.drag_active
 
     def learn_limit_nm(self, brake_pct: float, slope_rad: float) -> float:
         """The learning's torque at the clutch for this brake and road (`torque_limit_nm`)."""

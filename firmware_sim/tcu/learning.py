@@ -78,6 +78,7 @@ class LearnPhase(enum.Enum):
         "engine_speed_min_frac": (0.5, 1.0),
         "standstill_steps": (1, 1000),
         "idle_band_frac": (0.001, 0.5),
+        "idle_settle_steps": (0, 1000),
         "settle_steps": (0, 10_000),
         "park_tolerance_mm": (0.01, 5.0),
         "window_samples": (1, 100),
@@ -121,7 +122,8 @@ class LearnParams:
     sweep ends below engine_speed_min_frac x idle.
     standstill_steps: steps with the wheel standing before a learning starts, and not before
     settle_steps after the TCU's start (the estimator's first transient), with the engine
-    within idle_band_frac of its idle speed (settled after the stop);
+    within idle_band_frac of its idle speed (settled after the stop) and idle_settle_steps in IDLE
+    with every input valid (the estimator settled after a fault: its baseline is the learning's);
     park_tolerance_mm: and the bearing measured this close to its start position.
     Fit: window_samples (frames per mean of (4)); min_contact_points (windows above the
     contact torque); the prior of a stored kiss point (stored_kiss_std_mm, stored_scale_std)
@@ -156,6 +158,7 @@ class LearnParams:
     engine_speed_min_frac: float = 0.94
     standstill_steps: int = 10
     idle_band_frac: float = 0.02
+    idle_settle_steps: int = 20
     settle_steps: int = 30
     park_tolerance_mm: float = 0.15
     window_samples: int = 25
@@ -228,7 +231,7 @@ class StandstillLearning:
         self._steps = 0
         self._base = 0.0
         self._contact_nm = params.contact_torque_nm
-        self._lost = 0  # SWEEP steps with the torque back below half the contact torque
+        self._lost = 0  # SWEEP steps since the bearing passed the contact position again
         self._contact_mm = 0.0  # the command where the contact was seen
         self.baseline_nm = 0.0
         """The torque estimate with the clutch open at the last learning's start [Nm]."""
@@ -351,10 +354,14 @@ class StandstillLearning:
             self._x_cmd = max(self._x_cmd - p.contact_backoff_mm, self._start_mm)
             return self._x_cmd
         elif self.phase is LearnPhase.SWEEP and self._x_cmd > self._contact_mm:
-            # a contact that does not grow was the estimate's noise: approach on
-            self._lost = self._lost + 1 if mean_recent < 0.5 * contact else 0
-            if self._lost >= 2 * p.contact_steps:
-                self.phase = LearnPhase.APPROACH
+            # a contact that does not grow was the estimate's noise: approach on (the mean of
+            # the 2 x contact_steps steps since the bearing passed the contact again)
+            self._lost += 1
+            n = 2 * p.contact_steps
+            if self._lost >= n:
+                late = sum(v.torque_estimate_nm for v in self._samples[-n:]) / n - self._base
+                if late < 0.5 * contact:
+                    self.phase = LearnPhase.APPROACH
         rate = p.approach_rate_mm_s if self.phase is LearnPhase.APPROACH else p.sweep_rate_mm_s
         self._x_cmd += rate * e.dt_s
         return self._x_cmd
