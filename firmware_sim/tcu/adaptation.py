@@ -5,9 +5,10 @@ the three ways they are learned and watched:
 
 - the standstill learning (`firmware_sim.tcu.learning`): due at key-on, after every launch
   (the stop that follows re-learns), after a drag and after a learning that failed (a fault,
-  too many lost frames: up to `LearnParams.max_attempts` at one stop); it starts once the car has stood for
-  `LearnParams.standstill_steps` with the engine at idle, no pedal and no launch request; a
-  launch request ends it at once (the launch takes the best estimate so far: INTERRUPTED);
+  too many lost frames: up to `LearnParams.max_attempts` at one stop); it starts once the car
+  has stood for `LearnParams.standstill_steps` with the engine at idle, no pedal and no launch
+  request, where the brake holds enough, the estimator settled; a launch request ends it at
+  once (the launch takes the best estimate so far: INTERRUPTED);
 - the slip-phase identification (`firmware_sim.tcu.clutch_ident`) during every launch, with the
   learning's result as its prior;
 - the drag monitor at standstill (IDLE, not learning, the bearing commanded at least
@@ -195,7 +196,9 @@ class ClutchAdaptation:
         self._due = False
         if fit is None or not fit.status.updates_estimate:
             self.state = LearnState.FAILED
-            self._attempts += 1  # tried again at this stop (a fault, lost frames), so often
+            self._attempts += (
+                1  # tried again at this stop (a fault, lost frames), up to max_attempts
+            )
             self._due = self._attempts < lp.max_attempts
             return
         self._attempts = 0
