@@ -154,7 +154,8 @@ class ClutchAdaptation:
         )
 
     def start_learning(self, brake_pct: float, slope_rad: float) -> None:
-        self.learning.start(self.start_mm(), self.learn_limit_nm(brake_pct, slope_rad))
+        limit = self.learn_limit_nm(brake_pct, slope_rad)
+        self.learning.start(self.start_mm(), limit, self.kiss_estimate_mm)
         self._fitted = False
         self.state = LearnState.LEARNING
 

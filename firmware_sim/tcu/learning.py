@@ -82,6 +82,7 @@ class LearnPhase(enum.Enum):
         "settle_steps": (0, 10_000),
         "park_tolerance_mm": (0.01, 5.0),
         "window_samples": (1, 100),
+        "baseline_frames_min": (0, 1000),
         "min_contact_points": (1, 1000),
         "sweep_beyond_upper_mm": (0.0, 5.0),
         "stored_kiss_std_mm": (1e-3, 10.0),
@@ -162,6 +163,7 @@ class LearnParams:
     settle_steps: int = 30
     park_tolerance_mm: float = 0.15
     window_samples: int = 25
+    baseline_frames_min: int = 20
     min_contact_points: int = 3
     sweep_beyond_upper_mm: float = 0.8
     stored_kiss_std_mm: float = 1.0
@@ -226,6 +228,7 @@ class StandstillLearning:
         self._x_cmd = 0.0
         self._start_mm = 0.0
         self._released = 0
+        self._hold_steps = params.hold_steps
         self._release_from_mm = 0.0
         self._limit_nm = params.target_torque_nm
         self._steps = 0
@@ -281,7 +284,14 @@ class StandstillLearning:
         )
         return min(p.target_torque_nm, p.hold_margin * max(hold, 0.0) / ratio)
 
-    def start(self, start_mm: float, limit_nm: float) -> None:
+    def start(self, start_mm: float, limit_nm: float, expected_kiss_mm: float = math.inf) -> None:
+        """A learning from `start_mm` with the learning torque `limit_nm`. HOLD lasts
+        `hold_steps`, longer where the approach to `expected_kiss_mm` would take fewer than
+        `baseline_frames_min` frames: the fit's baseline needs frames before contact (after a
+        drag the kiss point is just above the start)."""
+        p, e = self.params, self._engine
+        approach = (expected_kiss_mm - start_mm) / (p.approach_rate_mm_s * e.dt_s)
+        self._hold_steps = p.hold_steps + max(p.baseline_frames_min - max(int(approach), 0), 0)
         self.phase = LearnPhase.HOLD
         self._samples = []
         self._x_cmd = self._start_mm = start_mm
@@ -319,8 +329,10 @@ class StandstillLearning:
         recent = [s.torque_estimate_nm for s in self._samples[-p.contact_steps :]]
         mean_recent = sum(recent) / len(recent) - self._base
         if self.phase is LearnPhase.HOLD:
-            if self._steps >= p.hold_steps:
-                hold = np.array([s.torque_estimate_nm for s in self._samples[p.hold_steps // 3 :]])
+            if self._steps >= self._hold_steps:
+                hold = np.array(
+                    [s.torque_estimate_nm for s in self._samples[self._hold_steps // 3 :]]
+                )
                 self._base = float(np.mean(hold))
                 self.baseline_nm = self._base
                 # contact: above the estimate's own noise at rest (lost frames make it larger)
@@ -403,7 +415,7 @@ class StandstillLearning:
             - e.inertia_kg_m2 * (np.diff(we) / e.dt_s)
         )
         fit = None
-        base = float(np.mean(frame_t[: p.hold_steps - 1]))
+        base = float(np.mean(frame_t[: self._hold_steps - 1]))
         # the first start: where the windowed torque first shows contact, less a margin
         touched = np.flatnonzero(torque_w - base > p.contact_torque_nm)
         if touched.size:
