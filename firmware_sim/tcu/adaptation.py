@@ -155,7 +155,9 @@ class ClutchAdaptation:
 
     def start_learning(self, brake_pct: float, slope_rad: float) -> None:
         limit = self.learn_limit_nm(brake_pct, slope_rad)
-        self.learning.start(self.start_mm(), limit, self.kiss_estimate_mm)
+        # where the kiss point is expected (learned, or bounded by a drag; not a stored guess)
+        known = self.kiss_std_mm <= self.params.learn.relearn_kiss_std_mm
+        self.learning.start(self.start_mm(), limit, self.kiss_estimate_mm if known else math.inf)
         self._fitted = False
         self.state = LearnState.LEARNING
 

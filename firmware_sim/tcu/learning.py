@@ -291,7 +291,8 @@ class StandstillLearning:
         drag the kiss point is just above the start)."""
         p, e = self.params, self._engine
         approach = (expected_kiss_mm - start_mm) / (p.approach_rate_mm_s * e.dt_s)
-        self._hold_steps = p.hold_steps + max(p.baseline_frames_min - max(int(approach), 0), 0)
+        short = p.baseline_frames_min - max(approach, 0.0) if math.isfinite(approach) else 0.0
+        self._hold_steps = p.hold_steps + max(math.ceil(short), 0)
         self.phase = LearnPhase.HOLD
         self._samples = []
         self._x_cmd = self._start_mm = start_mm
