@@ -240,8 +240,10 @@ def test_with_authentication_a_forged_input_frame_is_rejected_and_the_run_goes_o
         r: json.loads((run_dir / "nodes" / f"{r}.json").read_text())
         for r in ("ecu", "tcu", "plant")
     }
+    # the forger sends every 10 ms of wall time: how many a lockstep run hears depends on the
+    # machine (about 50-100 here), not on the rig
     heard = sum(nodes["ecu"]["intruders"]["0x0C0 ECU_EngineStatus"].values())
-    assert heard > 50, nodes["ecu"]["intruders"]
+    assert heard >= 5, nodes["ecu"]["intruders"]
     for role in ("tcu", "plant"):
         rejected = nodes[role]["rx_rejected"]
         assert set(rejected) == {"mac"} and abs(rejected["mac"] - heard) <= 2, (
