@@ -91,9 +91,12 @@ def measure_launch(
     engine_torque = trace.get("ECU_EngineStatus", "EngineTorqueActual")[1]
     setpoint = _on(trace, t, "TCU_ControlStatus", "ClutchTorqueSetpoint")
     full_after = throwout = None
-    full = np.flatnonzero(
-        after & (setpoint >= PAPER_LIMITS["clutch_torque_nm"][1] - SETPOINT_LSB_NM / 2)
-    )
+    # the largest transmittable torque: (11)'s bound at the friction the TCU has identified
+    # (TCU_LearnStatus.FrictionScale; 1 in a log without it)
+    scale = _on(trace, t, "TCU_LearnStatus", "FrictionScale")
+    scale = np.where(np.isfinite(scale), scale, 1.0)
+    capacity = PAPER_LIMITS["clutch_torque_nm"][1] * np.minimum(scale, 1.0)
+    full = np.flatnonzero(after & (setpoint >= capacity - SETPOINT_LSB_NM / 2))
     if lockup is not None and len(full):
         full_after = float(t[full[0]]) - lockup
         position = _on(trace, t, "PLANT_Driveline", "ThrowoutPosMeas")[full[0] :]
@@ -182,7 +185,8 @@ def _setpoint_cells(q: LaunchQuantities) -> tuple[str, str, str]:
 def _engaged_cells(q: LaunchQuantities) -> tuple[str, str, str]:
     high = PAPER_LIMITS["clutch_torque_nm"][1]
     measured = (
-        f"set-point at {high:g} Nm {_n(q.setpoint_full_after_s, '.2f')} s after lock-up; "
+        f"set-point at {high:g} Nm (x the identified friction scale, if below 1) "
+        f"{_n(q.setpoint_full_after_s, '.2f')} s after lock-up; "
         f"measured throwout position from then on (median) {_n(q.throwout_after_full_mm, '.2f')}"
         f" mm, x_cls {q.x_cls_mm:g} mm"
     )
