@@ -28,10 +28,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_sim.values import TcuState
 from hil.metrics import GRIP_TORQUE_NM
+from hil.values import DriverPhase
 
-LEARNING = 6  # TcuState.LEARNING (firmware_sim.values; not imported: keeps this light)
-WAIT, STANDSTILL = 0, 3  # DriverPhase (hil.values)
+LEARNING = int(TcuState.LEARNING)
+WAIT, STANDSTILL = int(DriverPhase.WAIT), int(DriverPhase.STANDSTILL)
 BREAKAWAY_RAD_S = 0.05
 BREAKAWAY_MM = 1.0
 REST_RAD_S = 1e-3

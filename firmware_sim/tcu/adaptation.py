@@ -347,7 +347,10 @@ class ClutchAdaptation:
             and inputs.accel_pedal_pct < p.launch_pedal_min_pct
             and abs(_number(inputs.throwout_pos_mm) - self.park_mm()) < p.learn.park_tolerance_mm
         )
-        held = self.learn_limit_nm(inputs.brake_pedal_pct, _number(inputs.road_slope_rad))
-        engine = _number(inputs.engine_speed_rad_s)
-        start = quiet and self.wants_learning(standing, engine, quiet, held)
+        start = quiet and self.wants_learning(
+            standing,
+            _number(inputs.engine_speed_rad_s),
+            quiet,
+            self.learn_limit_nm(inputs.brake_pedal_pct, _number(inputs.road_slope_rad)),
+        )
         return start, done, drag

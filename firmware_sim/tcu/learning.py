@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -432,30 +432,18 @@ class StandstillLearning:
         assert fit is not None
         contact = int(np.count_nonzero(torque_w - base > p.contact_torque_nm))
         if contact < p.min_contact_points:
-            return ClutchFit(
-                start[0],
-                start[1],
-                IdentStatus.INSUFFICIENT_EXCITATION,
-                fit.iterations,
-                fit.residual_rms_nm,
-                math.inf,
-                math.inf,
-                fit.n_samples,
-                fit.at_bound,
-                f"{contact} windows in contact < min_contact_points={p.min_contact_points}",
+            return replace(
+                fit,
+                status=IdentStatus.INSUFFICIENT_EXCITATION,
+                kiss_std_mm=math.inf,
+                scale_std=math.inf,
+                message=f"{contact} windows in contact < min_contact_points={p.min_contact_points}",
             )
         if fit.kiss_std_mm > p.max_kiss_std_mm:
-            return ClutchFit(
-                start[0],
-                start[1],
-                IdentStatus.INSUFFICIENT_EXCITATION,
-                fit.iterations,
-                fit.residual_rms_nm,
-                fit.kiss_std_mm,
-                fit.scale_std,
-                fit.n_samples,
-                fit.at_bound,
-                f"kiss std {fit.kiss_std_mm:.3g} mm > {p.max_kiss_std_mm}",
+            return replace(
+                fit,
+                status=IdentStatus.INSUFFICIENT_EXCITATION,
+                message=f"kiss std {fit.kiss_std_mm:.3g} mm > {p.max_kiss_std_mm}",
             )
         return fit
 
