@@ -54,24 +54,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from firmware_sim._checks import is_finite_number, require
-from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.adaptation import ClutchAdaptation
 from firmware_sim.tcu.closing import close_command_mm
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
 from firmware_sim.tcu.clutch_fit import ClutchFit
 from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm, throwout_for_torque_scalar_mm
+from firmware_sim.tcu.control_model import ControlModels
 from firmware_sim.tcu.estimator import ClutchTorqueKalman
-from firmware_sim.tcu.feedforward import InputFeedForward
 from firmware_sim.tcu.input_check import InputCheck, InputDebounce, check_inputs
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
-from firmware_sim.tcu.mpc import LaunchMpc, MpcProblem, MpcSolution
-from firmware_sim.tcu.mpc_params import MpcPhase
+from firmware_sim.tcu.mpc import MpcProblem, MpcSolution
 from firmware_sim.tcu.params import TcuParams
+from firmware_sim.tcu.records import SPEED_REF_MAX_RAD_S, Commands, Sensed, number
 from firmware_sim.tcu.references import ramp_towards
 from firmware_sim.tcu.request import first_move_bounds, request_window
 from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
@@ -81,48 +79,7 @@ from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMo
 
 __all__ = ["TcuApp"]
 
-_SPEED_REF_MAX_RAD_S = 650.0  # range of the DBC's speed-reference signals
-
-
-def _number(value: object) -> float:
-    """value if it is a finite number, else NaN (a rejected input: the step goes on)."""
-    return value if is_finite_number(value) else math.nan  # type: ignore[return-value]
-
-
-@quick_init
-@dataclass(frozen=True)
-class _Sensed:
-    """What estimation makes of this step's inputs (stage 1)."""
-
-    check: InputCheck
-    time_s: float
-    engine_speed_rad_s: float
-    """The Kalman-filtered engine speed (the measured one while the ECU's frame is not usable)."""
-    torque_estimate_nm: float
-    """T_fc of (16b), NaN while the ECU's frame is not usable."""
-    slip_rad_s: float
-    """w_e - w_c as measured."""
-    frame_slip_rad_s: float
-    """The slip over the last frame (the mean of this sample's and the last)."""
-    frame_throwout_mm: float
-    """The bearing position over the last frame (the mean of this sample's and the last)."""
-    wheel_speed_rad_s: float
-    """The wheel speed of the observer (`WheelSpeedObserver`; NaN without a measurement)."""
-
-
-@quick_init
-@dataclass(frozen=True)
-class _Commands:
-    """What the state's commands put in the outputs besides the clutch command and set-point."""
-
-    torque_request_mode: TorqueRequestMode = TorqueRequestMode.NONE
-    torque_request_nm: float = 0.0
-    qp_status: QpStatus = QpStatus.NOT_RUN
-    qp_iterations: int = 0
-    slack: float = 0.0
-    engine_speed_ref_rad_s: float = 0.0
-    clutch_speed_ref_rad_s: float = 0.0
-
+_DRIVING = (TcuState.LAUNCH, TcuState.LOCKUP, TcuState.ENGAGED)
 
 class TcuApp:
     """The TCU firmware: `step(TcuInputs) -> TcuOutputs` every 10 ms (see the module doc)."""
@@ -140,8 +97,9 @@ class TcuApp:
         self._last_sample = (math.nan, math.nan)  # (slip, throwout position) of the last step
         self._adapt = ClutchAdaptation(p)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
-        self._mpc = LaunchMpc(p.driveline_params(), p.mpc, self._weights[MpcPhase.SLIP])
-        self._a_d, self._b_d = self._mpc.discrete_model
+        self._mass = p.mass_estimator()
+        self._models = ControlModels(p)
+        self._model = self._models.get(p.vehicle_mass_kg)
         self._supervisor = Supervisor(p)
         self._debounce = InputDebounce(p.input_debounce_steps)
         self._tracking = TrackingMonitor(p)
@@ -153,6 +111,7 @@ class TcuApp:
         self._engine_torque_nm = 0.0  # the engine torque of the last step (as used)
         self._x_cmd_mm = 0.0
         self._tfc_sp_nm = 0.0
+        self._clutch_jerk = p.clutch_jerk_margin * p.plan_jerk_m_s3  # the last plan's limit
         self._te_sp_nm = math.nan
         self._request_nm = 0.0
         self._request_active = False  # the last step sent a torque request (mode not NONE)
@@ -171,8 +130,6 @@ class TcuApp:
         self._plan_offsets_s = np.concatenate([self._ref_offsets_s, self._input_offsets_s])
         self._plan_offsets = self._plan_offsets_s.tolist()  # as floats, for the scalar pass
         self._n_ref = len(self._ref_offsets_s)
-        self._a_d_values = self._a_d.tolist()
-        self._feedforward = InputFeedForward(p.driveline_params(), p.mpc)
         self._ref_now = (0.0, 0.0)
         self._state_commands = {
             TcuState.IDLE: self._idle,
@@ -240,6 +197,16 @@ class TcuApp:
         # the debounce's finiteness checks, when these are the inputs it checked
         check = check_inputs(inputs, self._debounce.finite_of(inputs))
         sensed = self._estimate(inputs, check, time_s)
+        self._mass.step(
+            all(fresh)
+            and inputs.vehicle_valid
+            and inputs.brake_pedal_pct <= 0.0
+            and self._supervisor.state in _DRIVING,
+            inputs.engine_torque_nm,
+            number(inputs.engine_speed_rad_s),
+            number(inputs.wheel_speed_rad_s),
+            number(inputs.road_slope_rad),
+        )
         # the bearing measured now against the command of the previous step (still in _x_cmd_mm)
         tracking = self._tracking.step(
             self._x_cmd_mm, inputs.throwout_pos_mm, inputs.driveline_valid
@@ -259,7 +226,7 @@ class TcuApp:
         self._engine_torque_nm = inputs.engine_torque_nm
         p = self.params
         adapt = self._adapt
-        adapt.slew(abs(_number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s)
+        adapt.slew(abs(number(inputs.wheel_speed_rad_s)) < p.wheel_standstill_rad_s)
         commands = self._state_commands[sup.state](inputs, sensed, sup)
         increment = self._torque_model.increment_nm(  # advances the bearing model in any state
             self._x_cmd_mm, adapt.kiss_used_mm, sensed.slip_rad_s, adapt.scale_used
@@ -282,9 +249,9 @@ class TcuApp:
         step = self._lag_gain * (self._request_nm - te)
         return te + min(max(step, -rate), rate)
 
-    def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> _Sensed:
+    def _estimate(self, inputs: TcuInputs, check: InputCheck, time_s: float) -> Sensed:
         """Stage 1: the clutch-torque estimate (16b), Kalman filter on the engine side (4)."""
-        w_e, w_c = _number(inputs.engine_speed_rad_s), _number(inputs.clutch_speed_rad_s)
+        w_e, w_c = number(inputs.engine_speed_rad_s), number(inputs.clutch_speed_rad_s)
         fresh_ecu, fresh_driveline = self._fresh
         if check.ecu_ok and (fresh_ecu or not self._kalman.initialised):
             est = self._kalman.update(inputs.engine_torque_nm, w_e)
@@ -296,26 +263,26 @@ class TcuApp:
         else:
             self._kalman.reset()
             engine_speed, torque = w_e, math.nan
-        load = _number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan
+        load = number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan
         if fresh_driveline or not inputs.driveline_valid:
             wheel = math.nan  # the measurement update below, after the slip
         else:  # a lost frame: the observer's prediction, the clutch speed through the ratio
             wheel = self._wheel_observer.predict(torque, load)
             if math.isfinite(wheel):
                 w_c = wheel * self._wheel_observer.ratio
-        slip, x_to = w_e - w_c, _number(inputs.throwout_pos_mm)
+        slip, x_to = w_e - w_c, number(inputs.throwout_pos_mm)
         self._torque_model.observe(x_to)
         last_slip, last_x = self._last_sample
         self._last_sample = (slip, x_to)
         if fresh_driveline or not inputs.driveline_valid:
             wheel = self._wheel_observer.update(
-                _number(inputs.wheel_speed_rad_s) if inputs.driveline_valid else math.nan,
+                number(inputs.wheel_speed_rad_s) if inputs.driveline_valid else math.nan,
                 w_c,
                 torque,
                 load,
             )
         # NaN if either sample is missing: such a frame is not used by the identification
-        return _Sensed(
+        return Sensed(
             check,
             time_s,
             engine_speed,
@@ -326,7 +293,7 @@ class TcuApp:
             wheel,
         )
 
-    def _identify(self, inputs: TcuInputs, sensed: _Sensed) -> None:
+    def _identify(self, inputs: TcuInputs, sensed: Sensed) -> None:
         """Stage 2: identification on the slip-phase frames (the frame that ends now results
         from the previous step's command, in the previous step's state): the torque estimate
         is the frame's mean, and so are the position and slip it is paired with."""
@@ -341,7 +308,7 @@ class TcuApp:
     def _supervise(
         self,
         inputs: TcuInputs,
-        sensed: _Sensed,
+        sensed: Sensed,
         tracking: bool,
         events: tuple[bool, bool, bool],
     ) -> SupervisorOutputs:
@@ -357,7 +324,7 @@ class TcuApp:
                 slip_measured=all(self._fresh),
                 accel_pedal_pct=inputs.accel_pedal_pct,
                 brake_pedal_pct=inputs.brake_pedal_pct,
-                road_slope_rad=_number(inputs.road_slope_rad),
+                road_slope_rad=number(inputs.road_slope_rad),
                 launch_request=bool(inputs.launch_request),
                 throwout_pos_mm=inputs.throwout_pos_mm,
                 inputs=sensed.check,
@@ -370,7 +337,7 @@ class TcuApp:
         )
         adapt = self._adapt
         if sup.entered and sup.state is TcuState.LEARNING:
-            adapt.start_learning(inputs.brake_pedal_pct, _number(inputs.road_slope_rad))
+            adapt.start_learning(inputs.brake_pedal_pct, number(inputs.road_slope_rad))
         elif (
             sup.entered
             and sup.previous_state is TcuState.LEARNING
@@ -381,7 +348,8 @@ class TcuApp:
             # A new engagement: fresh identification window (estimate kept; a learning under
             # way ends with its best estimate), fresh MPC plan.
             adapt.on_launch()
-            self._mpc.reset()
+            self._use_model()
+            self._model.mpc.reset()
             self._mpc_fresh = True
             self._tfc_sp_nm = 0.0
             self._clutch_gate_open = False
@@ -390,18 +358,18 @@ class TcuApp:
         return sup
 
     # -- stage 4: the commands of each state ------------------------------------------------------
-    def _measured_refs(self, inputs: TcuInputs, sensed: _Sensed) -> tuple[float, float]:
+    def _measured_refs(self, inputs: TcuInputs, sensed: Sensed) -> tuple[float, float]:
         """The speed 'references' reported outside the MPC states: the speeds themselves."""
         we_ref = (
-            min(max(sensed.engine_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S)
+            min(max(sensed.engine_speed_rad_s, 0.0), SPEED_REF_MAX_RAD_S)
             if sensed.check.ecu_ok
             else 0.0
         )
         wc_ok = inputs.driveline_valid and is_finite_number(inputs.clutch_speed_rad_s)
-        wc_ref = min(max(inputs.clutch_speed_rad_s, 0.0), _SPEED_REF_MAX_RAD_S) if wc_ok else 0.0
+        wc_ref = min(max(inputs.clutch_speed_rad_s, 0.0), SPEED_REF_MAX_RAD_S) if wc_ok else 0.0
         return we_ref, wc_ref
 
-    def _slip_phase(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+    def _slip_phase(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """LAUNCH, LOCKUP: the MPC (4) and the clutch map inverse (5); OVERRIDE request."""
         p = self.params
         te_now = inputs.engine_torque_nm
@@ -409,6 +377,8 @@ class TcuApp:
         bounds = first_move_bounds(
             te_now, req_lo, req_hi, self._lag_gain, p.mpc.engine_torque_rate_max_nm_per_step
         )
+        if sup.state is TcuState.LAUNCH:
+            self._use_model()
         sol = self._run_mpc(inputs, sup, sensed, bounds)
         self._qp_fallback = sol.status is not QpStatus.OPTIMAL
         request = te_now + (self._te_sp_nm - te_now) / self._lag_gain
@@ -421,22 +391,38 @@ class TcuApp:
             standby_gap_mm=p.standby_gap_mm,
             friction_scale=self._adapt.scale_used,
         )
-        return _Commands(
+        return Commands(
             torque_request_mode=TorqueRequestMode.OVERRIDE,
             torque_request_nm=request,
             qp_status=sol.status,
             qp_iterations=sol.iterations,
             slack=sol.slack if math.isfinite(sol.slack) else 0.0,
-            engine_speed_ref_rad_s=min(self._ref_now[0], _SPEED_REF_MAX_RAD_S),
-            clutch_speed_ref_rad_s=min(self._ref_now[1], _SPEED_REF_MAX_RAD_S),
+            engine_speed_ref_rad_s=min(self._ref_now[0], SPEED_REF_MAX_RAD_S),
+            clutch_speed_ref_rad_s=min(self._ref_now[1], SPEED_REF_MAX_RAD_S),
         )
+
+    def _use_model(self) -> None:
+        """The MPC's model at the mass estimate's model mass (a new one starts without a plan
+        or warm start: `LaunchMpc.reset`)."""
+        mass = self._mass.model_mass_kg
+        if mass != self._model.mass_kg:
+            self._model = self._models.get(mass)
+            self._model.mpc.reset()
+
+    def _torque_step_nm(self, jerk_m_s3: float) -> float:
+        """The clutch-torque change per step that makes jerk_m_s3 at the vehicle while the
+        clutch slips, jerk J_v dt / (R_w r1 rd), with J_v of the lightest car the mass estimate
+        allows (`VehicleMassEstimator.lower_mass_kg`)."""
+        p = self.params
+        j_v = self._mass.inertia_kg_m2(self._mass.lower_mass_kg)
+        return jerk_m_s3 * j_v * p.dt_s / (p.wheel_radius_m * p.total_ratio)
 
     def _request_window(self, te_now: float) -> tuple[float, float]:
         """`request_window` from the last request (the applied torque if none was sent)."""
         origin = self._request_nm if self._request_active else te_now
         return request_window(origin, self.params)
 
-    def _engaged(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+    def _engaged(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """ENGAGED: clutch ramped closed, torque request ramped to the driver's demand."""
         p = self.params
         window = self._request_window(inputs.engine_torque_nm)
@@ -444,9 +430,9 @@ class TcuApp:
             # Bumpless hand-back: start from the torque the ECU applies now.
             self._request_nm = inputs.engine_torque_nm
             self._handback_done = False
-        steps = round(sup.time_in_state_s / p.dt_s)
         kiss, scale = self._adapt.kiss_used_mm, self._adapt.scale_used
-        self._x_cmd_mm = close_command_mm(self._x_cmd_mm, steps, kiss, scale, self._clutch, p)
+        step_nm = self._torque_step_nm(self._clutch_jerk)
+        self._x_cmd_mm = close_command_mm(self._x_cmd_mm, kiss, scale, self._clutch, p, step_nm)
         mode, request = TorqueRequestMode.NONE, 0.0
         if not self._handback_done:
             demand = inputs.driver_torque_demand_nm
@@ -462,55 +448,56 @@ class TcuApp:
             self._x_cmd_mm, self._adapt.kiss_used_mm, 0.0, self._clutch, self._adapt.scale_used
         )
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
-        return _Commands(
+        return Commands(
             mode, request, engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref
         )
 
-    def _idle(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+    def _idle(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """IDLE: the clutch waits at standby below the kiss-point (at the learning's start while
         one is due: `ClutchAdaptation.park_mm`); no torque request."""
         self._x_cmd_mm = self._adapt.park_mm()
         self._tfc_sp_nm = 0.0
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
-        return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
+        return Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
-    def _learn(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+    def _learn(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """LEARNING: the bearing where the learning puts it; no torque request."""
         self._x_cmd_mm = self._adapt.learning.command_mm
         self._tfc_sp_nm = 0.0
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
-        return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
+        return Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
-    def _open(self, inputs: TcuInputs, sensed: _Sensed, sup: SupervisorOutputs) -> _Commands:
+    def _open(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """OPENING, FAULT: clutch fully open, torque request released."""
         self._x_cmd_mm = 0.0
         self._tfc_sp_nm = 0.0
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
-        return _Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
+        return Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
     def _run_mpc(
         self,
         inputs: TcuInputs,
         sup: SupervisorOutputs,
-        sensed: _Sensed,
+        sensed: Sensed,
         first_bounds: tuple[float, float],
     ) -> MpcSolution:
         """The MPC from the state predicted to t_k+1 (module doc); sets the set-points."""
         p = self.params
         assert sup.phase is not None and sup.plan is not None
-        self._mpc.set_weights(self._weights[sup.phase])
+        model = self._model
+        model.mpc.set_weights(self._weights[sup.phase])
         wheel = sensed.wheel_speed_rad_s
         load = inputs.load_torque_nm
         standstill = abs(wheel) < p.wheel_standstill_rad_s
         if standstill:
             wheel = 0.0
-            load = min(load, p.standstill_load_nm(inputs.road_slope_rad))
+            load = min(load, p.standstill_load_nm(inputs.road_slope_rad, self._mass.lower_mass_kg))
         te_now = inputs.engine_torque_nm
         # x(t_k+1) by (9): A_d x + B_d u, A_d's product in scalars (A_d of (4)-(5) is diagonal,
         # its products single ones, as in numpy's), B_d's numpy's (sums of two products)
         w_e = sensed.engine_speed_rad_s
-        bu_e, bu_w = (self._b_d @ np.array([te_now, self._tfc_sp_nm, load])).tolist()
-        (a_ee, a_ew), (a_we, a_ww) = self._a_d_values
+        bu_e, bu_w = (model.b_d @ np.array([te_now, self._tfc_sp_nm, load])).tolist()
+        (a_ee, a_ew), (a_we, a_ww) = model.a_d_values
         x_next = [a_ee * w_e + a_ew * wheel + bu_e, a_we * w_e + a_ww * wheel + bu_w]
         if standstill:
             x_next[1] = max(x_next[1], 0.0)  # a held wheel does not roll back
@@ -524,10 +511,10 @@ class TcuApp:
         reference = []
         for r_e, r_c, _, _ in samples[1:n_ref]:
             reference += (r_e, r_c / ratio)
-        targets = self._feedforward.targets_flat(samples[n_ref:], load)
+        targets = model.feedforward.targets_flat(samples[n_ref:], load)
         u_prev = (te_now, self._tfc_sp_nm)
-        data = self._mpc.data_of(x_next, u_prev, load, reference, targets)
-        reference_array, target_array = self._mpc.trajectories_of(data)
+        data = model.mpc.data_of(x_next, u_prev, load, reference, targets)
+        reference_array, target_array = model.mpc.trajectories_of(data)
         self._last_problem = MpcProblem(
             self._weights[sup.phase],
             (x_next[0], x_next[1]),
@@ -540,20 +527,22 @@ class TcuApp:
         )
         self._mpc_fresh = False
         # Non-finite data reaching the QP come back as status ERROR with a bounded fallback.
-        sol = self._mpc.solve_data(data, first_bounds[0], first_bounds[1])
+        sol = model.mpc.solve_data(data, first_bounds[0], first_bounds[1])
         self._te_sp_nm = sol.engine_torque_nm
         # Gate (see TcuParams.clutch_gate_slip_rad_s): no clutch torque before a positive slip.
         tfc = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
-        if p.clutch_torque_rise_nm_per_step > 0.0 and sup.state is TcuState.LAUNCH:
-            tfc = min(tfc, self._tfc_sp_nm + p.clutch_torque_rise_nm_per_step)
-        if p.clutch_torque_lockup_step_nm > 0.0 and sup.state is TcuState.LOCKUP:
-            # the lock-up's weights switch in: no jump up (falling is how the slip closes)
-            tfc = min(tfc, self._tfc_sp_nm + p.clutch_torque_lockup_step_nm)
+        last = self._tfc_sp_nm
+        self._clutch_jerk = p.clutch_jerk_margin * sup.plan.jerk_m_s3
+        step = self._torque_step_nm(self._clutch_jerk)
+        if sup.state is TcuState.LAUNCH:
+            tfc = min(tfc, last + step)
+        else:  # LOCKUP: either way (the engine torque closes the slip)
+            tfc = min(max(tfc, last - step), last + step)
         self._tfc_sp_nm = tfc
         return sol
 
     # -- stage 5: the outputs ---------------------------------------------------------------------
-    def _outputs(self, sensed: _Sensed, sup: SupervisorOutputs, cmd: _Commands) -> TcuOutputs:
+    def _outputs(self, sensed: Sensed, sup: SupervisorOutputs, cmd: Commands) -> TcuOutputs:
         result = self._ident_result
         if result is None:
             ident_status, ident_iter, ident_rms = IdentStatus.NO_DATA, 0, 0.0

@@ -1,4 +1,4 @@
-"""ENGAGED: the clutch closed on a ramp, softly while a slip may remain."""
+"""ENGAGED: the clutch closed on a ramp, its capacity rising at a bounded rate."""
 
 from __future__ import annotations
 
@@ -15,23 +15,23 @@ __all__ = ["close_command_mm"]
 
 def close_command_mm(
     x_cmd_mm: float,
-    engaged_steps: int,
     kiss_mm: float,
     friction_scale: float,
     clutch: ClutchMapParams,
     p: TcuParams,
+    torque_step_nm: float,
 ) -> float:
-    """The bearing command of an ENGAGED step: towards `closed_position_mm` at `close_rate_mm_s`;
-    for the first `engage_soft_steps` the clutch's capacity (1)-(3) at zero slip rises by at
-    most `clutch_torque_lockup_step_nm` per step. The TCU's lock detection (a mean of measured
-    slips) can come with a small slip left, and a faster rise then snaps the clutch shut: the
-    torque step of the snap is a jerk (at 4 mm/s near lock-up about 5 Nm per step)."""
+    """The bearing command of an ENGAGED step: towards `closed_position_mm` at `close_rate_mm_s`,
+    the clutch's capacity (1)-(3) at zero slip rising by at most torque_step_nm per step until
+    the map's full capacity. The TCU's lock detection (a mean of measured slips) can come with
+    a small slip left, and a faster rise then snaps the clutch shut: the torque step of the snap
+    is a jerk (at 4 mm/s near lock-up about 5 Nm per step); locked, the capacity above the
+    transmitted torque is felt nowhere."""
     target = ramp_towards(x_cmd_mm, p.closed_position_mm, p.close_rate_mm_s * p.dt_s)
-    if engaged_steps >= p.engage_soft_steps or target <= x_cmd_mm or x_cmd_mm <= kiss_mm:
+    if target <= x_cmd_mm or x_cmd_mm <= kiss_mm or x_cmd_mm >= clutch.x_cls_mm:
         return target
     capacity = clutch_torque_scalar_nm(x_cmd_mm, kiss_mm, 0.0, clutch, friction_scale)
     soft = throwout_for_torque_scalar_mm(
-        capacity + p.clutch_torque_lockup_step_nm, kiss_mm, 0.0, clutch, p.standby_gap_mm,
-        friction_scale,
-    )  # fmt: skip
+        capacity + torque_step_nm, kiss_mm, 0.0, clutch, p.standby_gap_mm, friction_scale
+    )
     return min(target, max(soft, x_cmd_mm))

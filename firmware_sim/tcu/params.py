@@ -39,6 +39,7 @@ from firmware_sim.tcu.driveline_model import (
 from firmware_sim.tcu.estimator import EstimatorParams, TorqueModel
 from firmware_sim.tcu.kisspoint import IdentParams
 from firmware_sim.tcu.learning import LearnParams
+from firmware_sim.tcu.mass import MassParams, VehicleMassEstimator
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights
 from firmware_sim.tcu.wheel_observer import WheelObserverParams
 
@@ -73,8 +74,9 @@ _NON_NEGATIVE = (
     "launch_pedal_min_pct",
     "launch_min_slip_rad_s",
     "clutch_gate_slip_rad_s",
-    "clutch_torque_rise_nm_per_step",
-    "clutch_torque_lockup_step_nm",
+    "plan_jerk_m_s3",
+    "plan_jerk_full_pedal_m_s3",
+    "clutch_jerk_margin",
     "launch_brake_release_pct",
     "brake_abort_pct",
     "lockup_push_rad_s2",
@@ -102,6 +104,7 @@ _NESTED = {
     "clutch_map": ClutchMapParams,
     "actuator": ActuatorModelParams,
     "wheel_observer": WheelObserverParams,
+    "mass": MassParams,
     "ident": IdentParams,
     "learn": LearnParams,
     "mpc": MpcParams,
@@ -166,8 +169,9 @@ _TCU_RANGES = {
     "launch_pedal_min_pct": _PCT,
     "launch_min_slip_rad_s": (0.0, 500.0),
     "clutch_gate_slip_rad_s": (0.0, 500.0),
-    "clutch_torque_rise_nm_per_step": (0.0, 1000.0),  # 0 = no limit
-    "clutch_torque_lockup_step_nm": (0.0, 1000.0),  # 0 = no limit
+    "plan_jerk_m_s3": (0.1, 1000.0),
+    "plan_jerk_full_pedal_m_s3": (0.1, 1000.0),
+    "clutch_jerk_margin": (1.0, 100.0),
     "launch_brake_release_pct": _PCT,
     "brake_abort_pct": _PCT,
     "lockup_entry_slip_rad_s": (0.0, 500.0),
@@ -180,7 +184,6 @@ _TCU_RANGES = {
     "lockup_timeout_s": (0.0, 60.0),
     "closed_margin_mm": (0.0, 10.0),
     "close_rate_mm_s": (0.01, 1000.0),
-    "engage_soft_steps": (0, 1000),
     "handback_rate_nm_s": (0.1, 100_000.0),
     "handback_tol_nm": (0.0, 1000.0),
     "engaged_open_brake_pct": _PCT,
@@ -237,19 +240,24 @@ class TcuParams:
     lock-up terms of `firmware_sim.tcu.mpc`); <phase> is `launch` (slip) or `lockup`. The input
     weights pull the moves towards the plan's feed-forward torques
     (`firmware_sim.tcu.feedforward`), so the launch is as smooth as its plan.
-    clutch_torque_rise_nm_per_step: in LAUNCH the clutch-torque set-point rises by at most this
-    per step (0: no limit). The vehicle's jerk in the slip phase is R_w r1 rd / J_v times the
-    clutch torque's rate (1.5 Nm per step: 4.9 m/s^3), and a kiss-point not yet identified
-    makes the real torque rise faster than its set-point at the first grip; on a hill the
-    pre-load against the grade becomes a ramp, which spreads the first identification slot
-    over the positions it needs (excitation). Falling torque is not limited.
-    clutch_torque_lockup_step_nm: in LOCKUP the set-point rises by at most this per step (0: no
-    limit): the lock-up weights switching in must not step the torque up (2.5 Nm per step is
-    about 8 m/s^3 of jerk while slipping); falling, which closes the slip, is not limited.
+    Clutch-torque rate, outside the QP (`clutch_torque_step_nm`): the vehicle's jerk while the
+    clutch slips is R_w r1 rd / J_v times the clutch torque's rate, so the rates are given as
+    the jerk they make in the lightest car the mass estimate allows (its estimate less one
+    standard deviation: 1.9 Nm per step per 8 m/s^3 at the start, 2.5 once the nominal car is
+    known). The jerk is clutch_jerk_margin times the launch plan's design jerk
+    (`references.plan_jerk_m_s3`; the MPC keeps that margin for its corrections). In LAUNCH the
+    set-point rises at most at that rate (on a hill the pre-load against the grade becomes a
+    ramp, which spreads the first identification slot over the positions it needs); falling,
+    which is how the slip closes in LAUNCH, is not limited. In LOCKUP the set-point changes
+    either way at most at that rate, and in ENGAGED the clutch's capacity rises at most at it:
+    the lock-up's weights switching in, the slip closing and the clutch closing after a lock
+    detected with a little slip left do not step the torque.
 
     Vehicle side: the MPC starts from the wheel speed of `WheelSpeedObserver` (Kalman filter
     on (5) with the clutch-torque estimate, the measured load, the wheel- and the clutch-speed
-    sensors), wheel_observer, a `WheelObserverParams` (``[tcu.wheel_observer]``).
+    sensors), wheel_observer, a `WheelObserverParams` (``[tcu.wheel_observer]``). The vehicle's
+    mass is estimated from the drive (mass, a `MassParams`, ``[tcu.mass]``; starts from
+    vehicle_mass_kg) and the MPC's model follows it (`firmware_sim.tcu.control_model`).
 
     ECU, nominal (the TCU compensates the delay of its torque request through the ECU):
     ecu_torque_lag_s is the ECU's torque build-up lag (0: none, the request is the set-point);
@@ -265,7 +273,9 @@ class TcuParams:
       to lock-up) at 0 / 100 % pedal; engagement_time_per_slope_s_rad: longer uphill by this
       per rad of the road's slope (8 %: +0.10 s);
     - engine_rise_time_s: time for the engine-speed reference to rise to the launch speed;
-    - clutch_jerk_time_s: the clutch-speed reference's acceleration ramps up over this time;
+    - clutch_jerk_time_s: the clutch-speed reference's acceleration ramps up over at least this
+      time, longer where the plan's design jerk plan_jerk_m_s3 (up to 60 % pedal, rising to
+      plan_jerk_full_pedal_m_s3 at 100 %) asks for it (`firmware_sim.tcu.references`);
     - slip_close_time_s: the slip reference closes (to zero, with zero slope) over the last
       slip_close_time_s of the engagement;
     - plan_freeze_s: the plan follows the pedal (its largest value so far) for this long;
@@ -289,8 +299,7 @@ class TcuParams:
       lock_detect_steps measured slips are all below the first and their mean below the second;
     - lockup_timeout_s: LOCKUP longer than this closes the clutch anyway;
     - closed_margin_mm / close_rate_mm_s: in ENGAGED the clutch is ramped to x_cls + margin;
-      for its first engage_soft_steps its capacity rises by at most clutch_torque_lockup_step_nm
-      per step (`firmware_sim.tcu.closing`);
+      its capacity rises at most at clutch_lockup_jerk_m_s3's rate (`firmware_sim.tcu.closing`);
     - handback_rate_nm_s / handback_tol_nm: in ENGAGED the torque request is ramped towards
       the driver's demand and released (NONE) once within the tolerance;
     - engaged_open_brake_pct: in ENGAGED, the brake beyond this without a launch request
@@ -340,6 +349,7 @@ class TcuParams:
     est_initial_rate_std_nm_s: float = EstimatorParams.initial_rate_std_nm_s
     actuator: ActuatorModelParams = field(default_factory=ActuatorModelParams)
     wheel_observer: WheelObserverParams = field(default_factory=WheelObserverParams)
+    mass: MassParams = field(default_factory=MassParams)
 
     # -- identification (17)-(20) ---------------------------------------------------------------
     kisspoint_initial_mm: float = 4.5
@@ -347,8 +357,7 @@ class TcuParams:
     kisspoint_slew_standstill_mm_s: float = 30.0
     friction_slew_per_s: float = 0.3
     friction_slew_standstill_per_s: float = 3.0
-    clutch_torque_rise_nm_per_step: float = 1.5
-    clutch_torque_lockup_step_nm: float = 2.5
+    clutch_jerk_margin: float = 1.5
     ident: IdentParams = field(default_factory=IdentParams)
     learn: LearnParams = field(default_factory=LearnParams)
 
@@ -388,6 +397,8 @@ class TcuParams:
     engagement_time_per_slope_s_rad: float = 1.2
     engine_rise_time_s: float = 0.35
     clutch_jerk_time_s: float = 0.4
+    plan_jerk_m_s3: float = 6.0
+    plan_jerk_full_pedal_m_s3: float = 9.0
     slip_close_time_s: float = 0.5
     plan_freeze_s: float = 0.25
     launch_pedal_min_pct: float = 1.0
@@ -405,7 +416,6 @@ class TcuParams:
     lockup_timeout_s: float = 1.0
     closed_margin_mm: float = 0.5
     close_rate_mm_s: float = 4.0
-    engage_soft_steps: int = 10
     handback_rate_nm_s: float = 100.0
     handback_tol_nm: float = 1.0
     engaged_open_brake_pct: float = 5.0
@@ -517,17 +527,30 @@ class TcuParams:
         """Throwout position of the fully closed clutch in ENGAGED: x_cls + closed_margin_mm."""
         return self.clutch_map.x_cls_mm + self.closed_margin_mm
 
-    def standstill_load_nm(self, road_slope_rad: float) -> float:
-        """Nominal grade + rolling part of T_w (8) at the wheels [Nm]: m g R_w (sin + f cos).
+    def standstill_load_nm(self, road_slope_rad: float, mass_kg: float | None = None) -> float:
+        """Grade + rolling part of T_w (8) at the wheels [Nm]: m g R_w (sin + f cos), at the
+        nominal mass or at mass_kg.
 
         What a standing car needs at the wheels to move forward once the brake is released.
         """
-        weight = self.vehicle_mass_kg * GRAVITY_M_S2 * self.wheel_radius_m
+        mass = self.vehicle_mass_kg if mass_kg is None else mass_kg
+        weight = mass * GRAVITY_M_S2 * self.wheel_radius_m
         return weight * (
             math.sin(road_slope_rad) + self.rolling_coefficient * math.cos(road_slope_rad)
         )
 
     # -- built parameter sets -------------------------------------------------------------------
+    def mass_estimator(self) -> VehicleMassEstimator:
+        """The vehicle-mass estimator (`firmware_sim.tcu.mass`), from the nominal mass."""
+        return VehicleMassEstimator(
+            self.mass,
+            self.driveline_params(),
+            self.vehicle_mass_kg,
+            self.wheel_radius_m,
+            self.rolling_coefficient,
+            self.dt_s,
+        )
+
     def fit_params(self) -> ClutchFitParams:
         """The 2-D fit of kiss point and friction (`learn.fit`) within ident's kiss bounds."""
         return dataclasses.replace(
@@ -550,10 +573,11 @@ class TcuParams:
             initial_rate_std_nm_s=self.est_initial_rate_std_nm_s,
         )
 
-    def driveline_params(self) -> DrivelineParams:
-        """The nominal slip-phase driveline (4)-(5) of the MPC's model (9), J_v by (7)."""
+    def driveline_params(self, mass_kg: float | None = None) -> DrivelineParams:
+        """The slip-phase driveline (4)-(5) of the MPC's model (9), J_v by (7) at the nominal
+        vehicle mass or at mass_kg (the estimate's, `firmware_sim.tcu.mass`)."""
         return DrivelineParams.from_vehicle(
-            vehicle_mass_kg=self.vehicle_mass_kg,
+            vehicle_mass_kg=self.vehicle_mass_kg if mass_kg is None else mass_kg,
             wheel_radius_m=self.wheel_radius_m,
             j_ef_kg_m2=self.j_ef_kg_m2,
             b_e_nm_s_rad=self.b_e_nm_s_rad,

@@ -11,8 +11,13 @@ and t_c from the clutch start (the brake released) for the clutch, T the planned
              = w_c_ref - min(k_push (t_c - T), s_push)           (t_c > T)
 
 with S the smoothstep 3s^2 - 2s^3 (clipped to [0, 1]) and a_c = (w_L - w_c0) / (T - tau / 2),
-so that w_c_ref(T) = w_L. The clutch-speed reference starts with zero acceleration (jerk-limited
-start, tau = clutch_jerk_time_s) and ends on the vehicle's acceleration a_c; the engine rises to
+so that w_c_ref(T) = w_L. The clutch-speed reference starts with zero acceleration and ends on
+the vehicle's acceleration a_c: its jerk-limited start makes the vehicle's jerk
+j = R_w a_c / (r1 rd tau), which the plan holds at the pedal's design jerk j_p
+(`plan_jerk_m_s3`): tau = T - sqrt(T^2 - 2 k dw) with k = R_w / (r1 rd j_p) and dw = w_L - w_c0,
+at least clutch_jerk_time_s, and T at least sqrt(2 k dw) (the shortest engagement at that jerk:
+a full-pedal launch reaches a higher launch speed, so its T is not the pedal's nominal one when
+that would take more jerk). The engine rises to
 the launch speed in T_rise and is blended onto the clutch reference over the last L =
 slip_close_time_s. The slip reference (1 - b)(w_hold - w_c_ref) and its derivative are both
 zero at T (b(T) = 1, b'(T) = 0): the no-lurch lock-up, at which the engine is already
@@ -49,6 +54,7 @@ __all__ = [
     "LaunchPlan",
     "engagement_time_s",
     "launch_speed_rad_s",
+    "plan_jerk_m_s3",
     "plan_launch",
     "ramp_towards",
     "smoothstep",
@@ -97,6 +103,26 @@ def engagement_time_s(params: TcuParams, pedal_pct: float, slope_rad: float = 0.
     )
 
 
+def plan_jerk_m_s3(params: TcuParams, pedal_pct: float) -> float:
+    """The plan's design jerk j_p [m/s^3] for a pedal position: plan_jerk_m_s3 up to 60 %,
+    rising linearly to plan_jerk_full_pedal_m_s3 at 100 % (a driver who floors the pedal asks
+    for a brisk launch; the jerk goal there is 15 m/s^3, 10 below)."""
+    f = min(max(pedal_pct - 60.0, 0.0), 40.0) / 40.0
+    return params.plan_jerk_m_s3 + f * (params.plan_jerk_full_pedal_m_s3 - params.plan_jerk_m_s3)
+
+
+def _jerk_limited(
+    params: TcuParams, engagement_s: float, speed_gain_rad_s: float, jerk_m_s3: float
+) -> tuple[float, float]:
+    """(T, tau) of a plan that gains speed_gain_rad_s at the clutch at most at jerk_m_s3 (the
+    module doc): T at least the shortest engagement at that jerk, tau from the quadratic."""
+    two_k_dw = 2.0 * params.wheel_radius_m * max(speed_gain_rad_s, 0.0)
+    two_k_dw /= params.total_ratio * jerk_m_s3
+    big_t = max(engagement_s, math.sqrt(two_k_dw))
+    tau = big_t - math.sqrt(max(big_t * big_t - two_k_dw, 0.0))
+    return big_t, max(tau, params.clutch_jerk_time_s)
+
+
 @dataclass(frozen=True)
 class LaunchPlan:
     """The engine- and clutch-speed references of one launch (see the module docstring).
@@ -106,7 +132,8 @@ class LaunchPlan:
     clutch_speed_start_rad_s: w_e0, w_c0; launch_speed_rad_s: w_L; engagement_time_s: T (from
     the clutch start); engine_rise_time_s: T_rise; clutch_jerk_time_s: tau; slip_close_time_s:
     L; push_rate_rad_s2, push_max_rad_s: k_push, s_push (after T); min_slip_rad_s: the launch
-    speed is at least w_c0 + min_slip_rad_s (a rolling start still gets a positive slip).
+    speed is at least w_c0 + min_slip_rad_s (a rolling start still gets a positive slip);
+    jerk_m_s3: the design jerk j_p the plan was made for (0: none given).
     """
 
     start_time_s: float
@@ -121,6 +148,7 @@ class LaunchPlan:
     push_rate_rad_s2: float = 0.0
     push_max_rad_s: float = 0.0
     min_slip_rad_s: float = 0.0
+    jerk_m_s3: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -139,7 +167,7 @@ class LaunchPlan:
         )
         for name in ("engagement_time_s", "engine_rise_time_s", "clutch_jerk_time_s"):
             require_positive(f"LaunchPlan.{name}", getattr(self, name))
-        for name in ("push_rate_rad_s2", "push_max_rad_s", "min_slip_rad_s"):
+        for name in ("push_rate_rad_s2", "push_max_rad_s", "min_slip_rad_s", "jerk_m_s3"):
             require_non_negative(f"LaunchPlan.{name}", getattr(self, name))
         require(
             0.0 < self.slip_close_time_s < self.engagement_time_s,
@@ -321,21 +349,26 @@ def plan_launch(
     ):
         require_finite(f"plan_launch: {name}", v)
     w_c0 = max(clutch_speed_rad_s, 0.0)
+    w_launch = max(launch_speed_rad_s(params, pedal_pct), w_c0 + params.launch_min_slip_rad_s)
+    jerk = plan_jerk_m_s3(params, pedal_pct)
+    big_t, tau = _jerk_limited(
+        params,
+        engagement_time_s(params, pedal_pct, slope_rad if math.isfinite(slope_rad) else 0.0),
+        w_launch - w_c0,
+        jerk,
+    )
     return LaunchPlan(
         start_time_s=start_time_s,
         clutch_start_time_s=math.inf if clutch_start_time_s is None else clutch_start_time_s,
         engine_speed_start_rad_s=max(engine_speed_rad_s, 0.0),
         clutch_speed_start_rad_s=w_c0,
-        launch_speed_rad_s=max(
-            launch_speed_rad_s(params, pedal_pct), w_c0 + params.launch_min_slip_rad_s
-        ),
-        engagement_time_s=engagement_time_s(
-            params, pedal_pct, slope_rad if math.isfinite(slope_rad) else 0.0
-        ),
+        launch_speed_rad_s=w_launch,
+        engagement_time_s=big_t,
         engine_rise_time_s=params.engine_rise_time_s,
-        clutch_jerk_time_s=params.clutch_jerk_time_s,
+        clutch_jerk_time_s=tau,
         slip_close_time_s=params.slip_close_time_s,
         push_rate_rad_s2=params.lockup_push_rad_s2,
         push_max_rad_s=params.lockup_push_max_rad_s,
         min_slip_rad_s=params.launch_min_slip_rad_s,
+        jerk_m_s3=jerk,
     )
