@@ -110,6 +110,9 @@ class ClosedLoopTrace:
     kisspoint_used_mm: np.ndarray
     friction_scale: np.ndarray
     true_friction_scale: np.ndarray
+    vehicle_mass_kg: np.ndarray
+    vehicle_mass_std_kg: np.ndarray
+    model_mass_kg: np.ndarray
     learn_state: np.ndarray
     true_wheel_held: np.ndarray
     engine_speed_ref_rad_s: np.ndarray
@@ -333,6 +336,9 @@ def _record(cols: dict[str, list], step: _Step) -> None:
         "kisspoint_used_mm": tcu_out.kisspoint_used_mm,
         "friction_scale": tcu_out.friction_scale,
         "true_friction_scale": truth.friction_scale,
+        "vehicle_mass_kg": tcu_out.vehicle_mass_kg,
+        "vehicle_mass_std_kg": tcu_out.vehicle_mass_std_kg,
+        "model_mass_kg": tcu_out.model_mass_kg,
         "learn_state": int(tcu_out.learn_state),
         "true_wheel_held": bool(truth.wheel_held),
         "engine_speed_ref_rad_s": tcu_out.engine_speed_ref_rad_s,

@@ -534,10 +534,7 @@ class TcuApp:
         last = self._tfc_sp_nm
         self._clutch_jerk = p.clutch_jerk_margin * sup.plan.jerk_m_s3
         step = self._torque_step_nm(self._clutch_jerk)
-        if sup.state is TcuState.LAUNCH:
-            tfc = min(tfc, last + step)
-        else:  # LOCKUP: either way (the engine torque closes the slip)
-            tfc = min(max(tfc, last - step), last + step)
+        tfc = min(max(tfc, last - step), last + step)  # the engine torque closes the slip
         self._tfc_sp_nm = tfc
         return sol
 
@@ -581,4 +578,7 @@ class TcuApp:
             friction_scale=self._adapt.scale_used,
             kisspoint_std_mm=min(self._adapt.kiss_std_mm, 4.0),
             learn_count=self._adapt.learn_count,
+            vehicle_mass_kg=self._mass.mass_kg,
+            vehicle_mass_std_kg=self._mass.std_kg,
+            model_mass_kg=self._model.mass_kg,
         )

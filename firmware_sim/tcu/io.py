@@ -101,3 +101,9 @@ class TcuOutputs:
     """Quality of the kiss point in use: the Gauss-Newton standard deviation of its fit [mm]."""
     learn_count: int = 0
     """Standstill learnings completed since start."""
+    vehicle_mass_kg: float = 0.0
+    """The vehicle-mass estimate (`firmware_sim.tcu.mass`) [kg]."""
+    vehicle_mass_std_kg: float = 0.0
+    """Its standard deviation [kg]."""
+    model_mass_kg: float = 0.0
+    """The vehicle mass of the MPC's model now [kg]."""

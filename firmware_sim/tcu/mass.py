@@ -18,8 +18,10 @@ torque over each frame). Every quantity is what the TCU receives: the ECU's torq
 speed, the wheel speed, the road slope, the brake pedal. The plant's load torque
 (PLANT_Vehicle.LoadTorque) is not used: it is the road load itself, which a real TCU cannot
 measure. Each window is one measurement y = m phi + v of the state m (random walk q per window),
-v of standard deviation `window_noise_nm_s`; an innovation above `innovation_gate` sigmas is
-dropped (a window with a disturbance the model lacks, e.g. a kerb). The filter starts from the
+v of standard deviation `window_noise_nm_s` (mostly the wheel-speed sensor's noise at the window's
+ends: m R_w^2 sqrt(2) 0.03 rad/s is about 5.5 N m s); an innovation is clipped to
+`innovation_gate` of its standard deviations (a window with a disturbance the model lacks, e.g.
+a kerb, moves the estimate only so far, and a wrong estimate is never locked in by a gate). The filter starts from the
 nominal mass with `prior_std_frac` of it and keeps what it learnt across launches, so later
 launches start from a better model.
 
@@ -67,8 +69,8 @@ class MassParams:
     sample of a window must exceed (moving forward: the Coulomb parts of (8) have a known sign);
     prior_std_frac: the start's standard deviation, of the nominal mass; window_noise_nm_s: the
     noise of y per window [N m s at the wheels]; random_walk_frac: the mass's random walk per
-    window, of the nominal mass; innovation_gate: windows whose innovation exceeds this many of
-    its standard deviations are dropped; mass_min_frac / mass_max_frac: the estimate's range, of
+    window, of the nominal mass; innovation_gate: innovations are clipped to this many of their
+    standard deviations; mass_min_frac / mass_max_frac: the estimate's range, of
     the nominal mass; model_step_frac / model_switch_frac / model_confidence_frac: the MPC
     model's mass steps, the distance of the estimate from the model's mass that switches it, and
     the largest std (of the estimate) at which it does; aero_drag_area_m2 (C_x A) and
@@ -78,9 +80,9 @@ class MassParams:
     window_steps: int = 10
     moving_speed_rad_s: float = 0.5
     prior_std_frac: float = 0.25
-    window_noise_nm_s: float = 2.0
+    window_noise_nm_s: float = 6.0
     random_walk_frac: float = 0.001
-    innovation_gate: float = 5.0
+    innovation_gate: float = 3.0
     mass_min_frac: float = 0.5
     mass_max_frac: float = 2.0
     model_step_frac: float = 0.05
@@ -219,9 +221,8 @@ class VehicleMassEstimator:
         phi = self._r_w * self._r_w * d_ww + GRAVITY_M_S2 * self._r_w * int_load
         var = self._var + self._q
         s_var = phi * phi * var + self._r
-        innovation = y - phi * self._m
-        if innovation * innovation > self.params.innovation_gate**2 * s_var:
-            return
+        bound = self.params.innovation_gate * math.sqrt(s_var)
+        innovation = min(max(y - phi * self._m, -bound), bound)
         gain = var * phi / s_var
         p = self.params
         m = self._m + gain * innovation

@@ -19,9 +19,10 @@ Cost (15), with held reference r and target u_target:
   J = sum_{j=1..P} |W_y (y_j - r_j)|^2 + sum_{i=0..P-1} |W_u (u_i - u_target_i)|^2
       + sum_{i=0..M-1} |W_du du_i|^2 + rho_eps eps^2 (+ a tiny linear slack cost, see MpcParams)
 plus two optional terms for the lock-up phase (this project's addition, zero by default):
-  + sum_j w_slip^2 (s_j - s_ref_j)^2 + sum_j w_slip_rate^2 (s_j - s_{j-1})^2
-with the slip speed s = w_e - r1 rd w_w (s_ref from the reference), so the lock-up can ask for the
-slip speed and its rate to reach zero together (no lurch).
+  + sum_j w_slip^2 (s_j - s_ref_j)^2 + sum_j w_slip_rate^2 (s_j - s_{j-1} - (s_ref_j - s_ref_{j-1}))^2
+with the slip speed s = w_e - r1 rd w_w (s_ref from the reference; s_ref_0, which the data do
+not hold, taken as s_ref_1 - (s_ref_2 - s_ref_1)), so the lock-up can ask for the slip speed and
+its rate to follow the plan's landing onto zero together (no lurch).
 
 Decision vector (also what `build_qp` returns, so an exact dense solver can solve the very same
 QP): z = [T_e(0), T_fc(0), T_e(1), T_fc(1), T_e(2), T_fc(2)] / input_scale_nm, eps / slack_scale.
@@ -187,6 +188,10 @@ class CondensedQp:
         c_y[:, lay.r] -= np.eye(2 * p_h)  # Y - R
         c_slip_rate = slip_diff @ free
         c_slip_rate[0, lay.x] -= np.array([1.0, -ratio])  # s_1 - s_0, s_0 from x0
+        # less the reference's slip change (s_ref_1 - s_ref_0 taken as s_ref_2 - s_ref_1)
+        ref_diff = slip_diff.copy()
+        ref_diff[0] = slip_diff[1] if p_h > 1 else 0.0
+        c_slip_rate[:, lay.r] -= ref_diff
         hold = np.zeros((N_INPUTS * p_h, self.n_u))
         for i in range(p_h):
             mi = min(i, m_h - 1)

@@ -178,6 +178,7 @@ _TCU_RANGES = {
     "lockup_lead_s": (0.0, 10.0),
     "lockup_push_rad_s2": (0.0, 1000.0),
     "lockup_push_max_rad_s": (0.0, 100.0),
+    "lockup_landing_s": (0.0, 5.0),
     "lock_slip_tol_rad_s": (0.0, 100.0),
     "lock_slip_mean_tol_rad_s": (0.0, 100.0),
     "lock_detect_steps": (1, 1000),
@@ -245,12 +246,12 @@ class TcuParams:
     the jerk they make in the lightest car the mass estimate allows (its estimate less one
     standard deviation: 1.9 Nm per step per 8 m/s^3 at the start, 2.5 once the nominal car is
     known). The jerk is clutch_jerk_margin times the launch plan's design jerk
-    (`references.plan_jerk_m_s3`; the MPC keeps that margin for its corrections). In LAUNCH the
-    set-point rises at most at that rate (on a hill the pre-load against the grade becomes a
-    ramp, which spreads the first identification slot over the positions it needs); falling,
-    which is how the slip closes in LAUNCH, is not limited. In LOCKUP the set-point changes
-    either way at most at that rate, and in ENGAGED the clutch's capacity rises at most at it:
-    the lock-up's weights switching in, the slip closing and the clutch closing after a lock
+    (`references.plan_jerk_m_s3`; the MPC keeps that margin for its corrections). In LAUNCH and
+    LOCKUP the set-point changes either way at most at that rate (on a hill the pre-load
+    against the grade becomes a ramp, which spreads the first identification slot over the
+    positions it needs; the engine torque, not a clutch-torque drop, closes the slip), and in
+    ENGAGED the clutch's capacity rises at most at it: a new model of the vehicle, the
+    lock-up's weights switching in, the slip closing and the clutch closing after a lock
     detected with a little slip left do not step the torque.
 
     Vehicle side: the MPC starts from the wheel speed of `WheelSpeedObserver` (Kalman filter
@@ -294,7 +295,9 @@ class TcuParams:
       slip), or lockup_lead_s before the planned engagement time;
     - lockup_push_rad_s2 / lockup_push_max_rad_s: after the planned lock-up instant the slip
       reference goes negative at this rate, down to minus this value, so that a slip left just
-      above zero crosses it (and the clutch locks) at a small rate;
+      above zero crosses it (and the clutch locks) at a small rate; lockup_landing_s: the slip
+      reference lands on that line (k_push (T - t), through zero at T) this long before T, so
+      the slip closes at k_push over the last frames before the lock-up;
     - lock_slip_tol_rad_s / lock_slip_mean_tol_rad_s / lock_detect_steps: locked when the last
       lock_detect_steps measured slips are all below the first and their mean below the second;
     - lockup_timeout_s: LOCKUP longer than this closes the clutch anyway;
@@ -410,6 +413,7 @@ class TcuParams:
     lockup_lead_s: float = 0.2
     lockup_push_rad_s2: float = 5.0
     lockup_push_max_rad_s: float = 1.0
+    lockup_landing_s: float = 0.15
     lock_slip_tol_rad_s: float = 2.5
     lock_slip_mean_tol_rad_s: float = 0.15
     lock_detect_steps: int = 6

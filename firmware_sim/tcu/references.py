@@ -6,11 +6,13 @@ and t_c from the clutch start (the brake released) for the clutch, T the planned
 
     w_c_ref  = w_c0 + a_c g(t_c),  g = t_c^2 / (2 tau) (t_c < tau),  t_c - tau / 2 (t_c >= tau)
     w_hold   = w_e0 + (w_L - w_e0) S(t / T_rise)
-    b        = S((t_c - (T - L)) / L)
+    b        = Q((t_c - (T - L)) / L)
     w_e_ref  = (1 - b) w_hold + b w_c_ref                       (t_c <= T)
              = w_c_ref - min(k_push (t_c - T), s_push)           (t_c > T)
 
-with S the smoothstep 3s^2 - 2s^3 (clipped to [0, 1]) and a_c = (w_L - w_c0) / (T - tau / 2),
+with S the smoothstep 3s^2 - 2s^3 and Q the smootherstep 6s^5 - 15s^4 + 10s^3 (both clipped to
+[0, 1]; Q's slope vanishes to second order at its ends, so the slip reference is flat over the
+last frames before the lock-up, not only at it) and a_c = (w_L - w_c0) / (T - tau / 2),
 so that w_c_ref(T) = w_L. The clutch-speed reference starts with zero acceleration and ends on
 the vehicle's acceleration a_c: its jerk-limited start makes the vehicle's jerk
 j = R_w a_c / (r1 rd tau), which the plan holds at the pedal's design jerk j_p
@@ -57,6 +59,7 @@ __all__ = [
     "plan_jerk_m_s3",
     "plan_launch",
     "ramp_towards",
+    "smootherstep",
     "smoothstep",
 ]
 
@@ -74,6 +77,20 @@ def _smoothstep_slope(s: ArrayLike) -> FloatArray:
     s = np.asarray(s, dtype=np.float64)
     inside = (s > 0.0) & (s < 1.0)
     return np.where(inside, 6.0 * s * (1.0 - s), 0.0)
+
+
+def smootherstep(s: ArrayLike) -> FloatArray:
+    """6 s^5 - 15 s^4 + 10 s^3 on s clipped to [0, 1]: 0 -> 1 with zero slope and curvature at
+    both ends."""
+    s = np.minimum(np.maximum(np.asarray(s, dtype=np.float64), 0.0), 1.0)
+    return s * s * s * (s * (6.0 * s - 15.0) + 10.0)
+
+
+def _smootherstep_slope(s: ArrayLike) -> FloatArray:
+    """d smootherstep / ds (zero outside [0, 1])."""
+    s = np.asarray(s, dtype=np.float64)
+    inside = (s > 0.0) & (s < 1.0)
+    return np.where(inside, 30.0 * (s * (1.0 - s)) * (s * (1.0 - s)), 0.0)
 
 
 def ramp_towards(value: float, target: float, max_step: float) -> float:
@@ -133,7 +150,8 @@ class LaunchPlan:
     the clutch start); engine_rise_time_s: T_rise; clutch_jerk_time_s: tau; slip_close_time_s:
     L; push_rate_rad_s2, push_max_rad_s: k_push, s_push (after T); min_slip_rad_s: the launch
     speed is at least w_c0 + min_slip_rad_s (a rolling start still gets a positive slip);
-    jerk_m_s3: the design jerk j_p the plan was made for (0: none given).
+    jerk_m_s3: the design jerk j_p the plan was made for (0: none given); landing_time_s: T_land,
+    the blend ends this long before T, the slip then lands on the line (module doc).
     """
 
     start_time_s: float
@@ -149,6 +167,7 @@ class LaunchPlan:
     push_max_rad_s: float = 0.0
     min_slip_rad_s: float = 0.0
     jerk_m_s3: float = 0.0
+    landing_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -167,13 +186,20 @@ class LaunchPlan:
         )
         for name in ("engagement_time_s", "engine_rise_time_s", "clutch_jerk_time_s"):
             require_positive(f"LaunchPlan.{name}", getattr(self, name))
-        for name in ("push_rate_rad_s2", "push_max_rad_s", "min_slip_rad_s", "jerk_m_s3"):
+        for name in (
+            "push_rate_rad_s2",
+            "push_max_rad_s",
+            "min_slip_rad_s",
+            "jerk_m_s3",
+            "landing_time_s",
+        ):
             require_non_negative(f"LaunchPlan.{name}", getattr(self, name))
         require(
-            0.0 < self.slip_close_time_s < self.engagement_time_s,
+            0.0 < self.slip_close_time_s < self.engagement_time_s - self.landing_time_s,
             "LaunchPlan.slip_close_time_s",
             self.slip_close_time_s,
-            f"lie in (0, engagement_time_s={self.engagement_time_s!r})",
+            f"lie in (0, engagement_time_s - landing_time_s={self.engagement_time_s!r} - "
+            f"{self.landing_time_s!r})",
         )
         require_below(
             "LaunchPlan.clutch_jerk_time_s",
@@ -211,7 +237,8 @@ class LaunchPlan:
         w_c0 = self.clutch_speed_start_rad_s
         w0, rise = self.engine_speed_start_rad_s, self.engine_rise_time_s
         span = self.launch_speed_rad_s - w0
-        two_tau, half_tau, blend_start = 2.0 * tau, 0.5 * tau, big_t - close
+        two_tau, half_tau = 2.0 * tau, 0.5 * tau
+        blend_start = big_t - self.landing_time_s - close
         k_push, s_push = self.push_rate_rad_s2, self.push_max_rad_s
         out = []
         for t_abs in times_s:
@@ -226,29 +253,32 @@ class LaunchPlan:
             w_c = w_c0 + a_c * (t_c * t_c / two_tau if t_c < tau else t_c - half_tau)
             r = t_c / tau
             dw_c = a_c * (1.0 if 1.0 < r else r)
-            if t_c > big_t:  # after T: the push below the clutch reference
-                push = k_push * (t_c - big_t)
-                if s_push < push:
-                    push = s_push
-                w_e = w_c - push
-                dw_e = dw_c - (k_push if push < s_push else 0.0)
+            land = k_push * (big_t - t_c)  # the landing line l(t_c) and its slope
+            dland = -k_push
+            if land < -s_push:
+                land, dland = -s_push, 0.0
+            s = (t_c - blend_start) / close
+            if s >= 1.0:  # landed: the slip on the line, through zero at T
+                w_e = w_c + land
+                dw_e = dw_c + dland
             else:  # `_smooth_and_slope` written out twice (no call per sample)
-                s = t / rise
-                if 0.0 < s < 1.0:
-                    w_hold = w0 + span * (s * s * (3.0 - 2.0 * s))
-                    dw_hold = span * (6.0 * s * (1.0 - s)) / rise
+                s_e = t / rise
+                if 0.0 < s_e < 1.0:
+                    w_hold = w0 + span * (s_e * s_e * (3.0 - 2.0 * s_e))
+                    dw_hold = span * (6.0 * s_e * (1.0 - s_e)) / rise
                 else:
-                    s = 0.0 if s < 0.0 else (1.0 if 1.0 < s else s)  # min(max(s, 0), 1)
-                    w_hold, dw_hold = w0 + span * (s * s * (3.0 - 2.0 * s)), span * 0.0 / rise
-                s = (t_c - blend_start) / close
-                if 0.0 < s < 1.0:
-                    b = s * s * (3.0 - 2.0 * s)
-                    db = 6.0 * s * (1.0 - s) / close
+                    s_e = 0.0 if s_e < 0.0 else (1.0 if 1.0 < s_e else s_e)  # min(max(s, 0), 1)
+                    w_hold = w0 + span * (s_e * s_e * (3.0 - 2.0 * s_e))
+                    dw_hold = span * 0.0 / rise
+                if 0.0 < s:
+                    b = s * s * s * (s * (6.0 * s - 15.0) + 10.0)
+                    db = 30.0 * (s * (1.0 - s)) * (s * (1.0 - s)) / close
                 else:
-                    s = 0.0 if s < 0.0 else (1.0 if 1.0 < s else s)
-                    b, db = s * s * (3.0 - 2.0 * s), 0.0 / close
-                w_e = (1.0 - b) * w_hold + b * w_c
-                dw_e = (1.0 - b) * dw_hold + b * dw_c + db * (w_c - w_hold)
+                    s = 0.0
+                    b, db = s * s * s * (s * (6.0 * s - 15.0) + 10.0), 0.0 / close
+                w_line = w_c + land
+                w_e = (1.0 - b) * w_hold + b * w_line
+                dw_e = (1.0 - b) * dw_hold + b * (dw_c + dland) + db * (w_line - w_hold)
             out.append((w_e if w_e > 0.0 else 0.0, w_c if w_c > 0.0 else 0.0, dw_e, dw_c))
         return out
 
@@ -272,19 +302,24 @@ class LaunchPlan:
             self.engine_rise_time_s,
         )
         w_hold = w0 + (w_l - w0) * smoothstep(t / rise)
-        s_b = (t_c - (big_t - close)) / close
-        b = smoothstep(s_b)
-        after = t_c > big_t
-        push = np.minimum(self.push_rate_rad_s2 * (t_c - big_t), self.push_max_rad_s)
-        out = {"w_e": np.where(after, w_c - push, (1.0 - b) * w_hold + b * w_c), "w_c": w_c}
+        k_push, s_push = self.push_rate_rad_s2, self.push_max_rad_s
+        land_raw = k_push * (big_t - t_c)
+        land = np.where(land_raw < -s_push, -s_push, land_raw)
+        s_b = (t_c - (big_t - self.landing_time_s - close)) / close
+        b = smootherstep(s_b)
+        landed = s_b >= 1.0
+        w_line = w_c + land
+        out = {"w_e": np.where(landed, w_line, (1.0 - b) * w_hold + b * w_line), "w_c": w_c}
         if rates:
             dw_c = a_c * np.minimum(t_c / tau, 1.0)
             dw_hold = (w_l - w0) * _smoothstep_slope(t / rise) / rise
-            db = _smoothstep_slope(s_b) / close
-            dpush = np.where(push < self.push_max_rad_s, self.push_rate_rad_s2, 0.0)
+            db = _smootherstep_slope(s_b) / close
+            dland = np.where(land_raw < -s_push, 0.0, -k_push)
             out["dw_c"] = dw_c
             out["dw_e"] = np.where(
-                after, dw_c - dpush, (1.0 - b) * dw_hold + b * dw_c + db * (w_c - w_hold)
+                landed,
+                dw_c + dland,
+                (1.0 - b) * dw_hold + b * (dw_c + dland) + db * (w_line - w_hold),
             )
         return out
 
@@ -371,4 +406,5 @@ def plan_launch(
         push_max_rad_s=params.lockup_push_max_rad_s,
         min_slip_rad_s=params.launch_min_slip_rad_s,
         jerk_m_s3=jerk,
+        landing_time_s=params.lockup_landing_s,
     )
