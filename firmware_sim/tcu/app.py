@@ -491,7 +491,7 @@ class TcuApp:
         standstill = abs(wheel) < p.wheel_standstill_rad_s
         if standstill:
             wheel = 0.0
-            load = min(load, p.standstill_load_nm(inputs.road_slope_rad, self._mass.lower_mass_kg))
+            load = min(load, p.standstill_load_nm(inputs.road_slope_rad, self._mass.mass_kg))
         te_now = inputs.engine_torque_nm
         # x(t_k+1) by (9): A_d x + B_d u, A_d's product in scalars (A_d of (4)-(5) is diagonal,
         # its products single ones, as in numpy's), B_d's numpy's (sums of two products)

@@ -407,7 +407,7 @@ class TcuParams:
     launch_pedal_min_pct: float = 1.0
     launch_min_slip_rad_s: float = 20.0
     clutch_gate_slip_rad_s: float = 5.0
-    launch_brake_release_pct: float = 2.0
+    launch_brake_release_pct: float = 0.5
     brake_abort_pct: float = 5.0
     lockup_entry_slip_rad_s: float = 20.0
     lockup_lead_s: float = 0.2
@@ -532,16 +532,16 @@ class TcuParams:
         return self.clutch_map.x_cls_mm + self.closed_margin_mm
 
     def standstill_load_nm(self, road_slope_rad: float, mass_kg: float | None = None) -> float:
-        """Grade + rolling part of T_w (8) at the wheels [Nm]: m g R_w (sin + f cos), at the
-        nominal mass or at mass_kg.
+        """The grade part of T_w (8) at the wheels [Nm]: m g R_w sin(phi), at the nominal mass or
+        at mass_kg: what the clutch pre-loads against while the car stands (hill hold).
 
-        What a standing car needs at the wheels to move forward once the brake is released.
+        The rolling resistance m g R_w f cos(phi) is Coulomb: it holds a standing car either
+        way, so a pre-load of the grade alone holds the car after the brake is released for a
+        mass error of up to f / tan(phi) either way (15 % on 8 %, 10 % on 12 %), and beyond it
+        the car moves off (or back) with only the excess, not the rolling torque on top.
         """
         mass = self.vehicle_mass_kg if mass_kg is None else mass_kg
-        weight = mass * GRAVITY_M_S2 * self.wheel_radius_m
-        return weight * (
-            math.sin(road_slope_rad) + self.rolling_coefficient * math.cos(road_slope_rad)
-        )
+        return mass * GRAVITY_M_S2 * self.wheel_radius_m * math.sin(road_slope_rad)
 
     # -- built parameter sets -------------------------------------------------------------------
     def mass_estimator(self) -> VehicleMassEstimator:
