@@ -431,8 +431,9 @@ class TcuApp:
             self._request_nm = inputs.engine_torque_nm
             self._handback_done = False
         kiss, scale = self._adapt.kiss_used_mm, self._adapt.scale_used
-        step_nm = self._torque_step_nm(self._clutch_jerk)
-        self._x_cmd_mm = close_command_mm(self._x_cmd_mm, kiss, scale, self._clutch, p, step_nm)
+        if sup.time_in_state_s >= p.engage_hold_s:  # a slip left at the lock seen closes first
+            step_nm = self._torque_step_nm(self._clutch_jerk)
+            self._x_cmd_mm = close_command_mm(self._x_cmd_mm, kiss, scale, self._clutch, p, step_nm)
         mode, request = TorqueRequestMode.NONE, 0.0
         if not self._handback_done:
             demand = inputs.driver_torque_demand_nm
