@@ -8,7 +8,9 @@ Per step (see ``EcuParams`` for the formulas):
    whenever the floor is active - always without a request or with LIMIT (target: idle speed),
    and with OVERRIDE only below the anti-stall speed (target: anti-stall speed), so the floor
    protects the engine without fighting the TCU's MPC above that speed;
-4. limits [-73, 320] Nm (10) and torque build-up: at most 20 Nm change per step (12) through a
+4. the rev limiter (`rev_limit`): a soft ceiling lowered at a bounded rate before the speed
+   limit, the fuel cut as its backstop;
+5. limits [-73, 320] Nm (10) and torque build-up: at most 20 Nm change per step (12) through a
    first-order lag.
 """
 
@@ -69,6 +71,13 @@ class EcuState:
 
     torque_actual_nm: float
     idle_integrator_nm: float = 0.0
+    rev_ceiling_nm: float = math.inf
+    """The rev limiter's torque ceiling (inf: not limiting)."""
+    rev_cut: bool = False
+    """The fuel cut is on."""
+    last_speed_rad_s: float = math.nan
+    accel_rad_s2: float = 0.0
+    """The filtered engine acceleration (the rev limiter's)."""
 
     @classmethod
     def initial(cls, params: EcuParams) -> EcuState:
@@ -84,6 +93,7 @@ class EcuOutputs:
     ``request_honoured``: a valid TCU request (OVERRIDE or LIMIT) was applied to the command
     unchanged - not raised by the floor and within the torque limits. The actual torque then
     follows the command through the build-up (rate limit and lag).
+    ``rev_limit_active``: the rev limiter lowered the command (its ceiling or the fuel cut).
     """
 
     engine_torque_actual_nm: float
@@ -93,6 +103,67 @@ class EcuOutputs:
     request_honoured: bool
     torque_command_nm: float = 0.0
     speed_valid: bool = True
+    rev_limit_active: bool = False
+
+
+_REV_GAIN = 0.2  # above the limit the ceiling falls by this many minimum rates per rad/s
+_REV_BAND_RAD_S = 20.0  # below the limit the ceiling's rise slows down over this band
+
+
+@quick_init
+@dataclass(frozen=True)
+class RevLimit:
+    """The rev limiter's step: its new memory and the command it lets through."""
+
+    ceiling_nm: float
+    cut: bool
+    last_speed_rad_s: float
+    accel_rad_s2: float
+    command_nm: float
+    active: bool
+
+
+def rev_limit(
+    params: EcuParams, state: EcuState, speed_rad_s: float, command_nm: float
+) -> RevLimit:
+    """The rev limiter of `EcuParams` on this step's command. With the engine accelerating at
+    a and the torque T let through, a ceiling falling at rate R stops the rise after
+    a T / (2 R) more, so R = a T / (2 (w_lim - w)) is the gentlest rate that ends at the
+    limit: the ceiling falls at it (at most rev_torque_rate_max_nm_s, the most above the
+    limit) once it reaches rev_torque_rate_min_nm_s, from rev_soft_start_rad_s on, is held
+    while R is between half that and it, and rises back at the minimum rate below (slower
+    within _REV_BAND_RAD_S of the limit); above the limit it falls by _REV_GAIN minimum rates
+    per rad/s over it besides; the fuel cut (the map's closed-throttle torque) from
+    rev_cut_rad_s down to its hysteresis."""
+    p, w = params, speed_rad_s
+    last = state.last_speed_rad_s
+    dw = (w - last) / p.dt_s if math.isfinite(last) else 0.0
+    accel = state.accel_rad_s2 + p.rev_accel_filter * (dw - state.accel_rad_s2)
+    through = min(state.rev_ceiling_nm, command_nm)
+    # the rate that ends the rise at the limit (within 1 rad/s of it: as at 1 rad/s)
+    need = max(accel, 0.0) * max(through, 0.0) / (2.0 * max(p.rev_limit_rad_s - w, 1.0))
+    r_min, r_max = p.rev_torque_rate_min_nm_s, p.rev_torque_rate_max_nm_s
+    over = w - p.rev_limit_rad_s
+    armed = w >= p.rev_soft_start_rad_s
+    if armed and (need >= r_min or over > 0.0):  # above: also in proportion to the excess
+        fall = min(need if need >= r_min else 0.0, r_max) + _REV_GAIN * r_min * max(over, 0.0)
+        ceiling = max(through - min(fall, r_max) * p.dt_s, 0.0)
+    elif armed and need >= 0.5 * r_min:  # held: neither falling nor rising
+        ceiling = through
+    else:  # rising, slower the nearer the limit
+        rise = (
+            r_min * p.dt_s * min(max(-over / _REV_BAND_RAD_S, 0.0), 1.0)
+            if armed
+            else r_min * p.dt_s
+        )
+        ceiling = state.rev_ceiling_nm + rise
+        ceiling = ceiling if ceiling < p.torque_max_nm else math.inf
+    off = p.rev_cut_rad_s - p.rev_cut_hysteresis_rad_s
+    cut = w >= p.rev_cut_rad_s or (state.rev_cut and w > off)
+    limited = min(command_nm, ceiling)
+    if cut:
+        limited = min(limited, driver_demand_nm(p, 0.0, w))
+    return RevLimit(ceiling, cut, w, accel, limited, limited < command_nm)
 
 
 def driver_demand_nm(params: EcuParams, accel_pedal_pct: float, engine_speed_rad_s: float) -> float:
@@ -134,6 +205,9 @@ def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[Ecu
     floor = params.idle_torque_ff_nm + params.idle_kp_nm_s_rad * error + integ
     idle_active = floor_enabled and floor > demand
     unclipped = floor if idle_active else demand
+    rev = rev_limit(params, state, w, unclipped) if inputs.speed_valid else None
+    if rev is not None:
+        unclipped = rev.command_nm
     command = min(max(unclipped, params.torque_min_nm), params.torque_max_nm)
 
     # integrator: conditional integration while the floor binds (no wind-up against the upper
@@ -155,8 +229,19 @@ def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[Ecu
     delta = min(max(alpha * (command - prev), -rate), rate)
     actual = min(max(prev + delta, params.torque_min_nm), params.torque_max_nm)
 
-    honoured = mode is not TorqueRequestMode.NONE and not idle_active and command == unclipped
-    return EcuState(torque_actual_nm=actual, idle_integrator_nm=integ), EcuOutputs(
+    limiting = rev is not None and rev.active
+    honoured = (
+        mode is not TorqueRequestMode.NONE
+        and not idle_active
+        and not limiting
+        and command == unclipped
+    )
+    new_state = EcuState(actual, integ)
+    if rev is not None:
+        new_state = EcuState(
+            actual, integ, rev.ceiling_nm, rev.cut, rev.last_speed_rad_s, rev.accel_rad_s2
+        )
+    return new_state, EcuOutputs(
         engine_torque_actual_nm=actual,
         engine_speed_rad_s=w,
         driver_torque_demand_nm=driver,
@@ -164,6 +249,7 @@ def ecu_step(params: EcuParams, state: EcuState, inputs: EcuInputs) -> tuple[Ecu
         request_honoured=honoured,
         torque_command_nm=command,
         speed_valid=inputs.speed_valid,
+        rev_limit_active=limiting,
     )
 
 

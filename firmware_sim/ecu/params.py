@@ -61,6 +61,13 @@ _ECU_RANGES = {
     "idle_ki_nm_rad": (0.0, 1000.0),
     "idle_integrator_max_nm": (0.0, 5000.0),
     "idle_leak_s": (0.0, 100.0),
+    "rev_soft_start_rad_s": (0.0, 2000.0),
+    "rev_limit_rad_s": (0.0, 2000.0),
+    "rev_cut_rad_s": (0.0, 2000.0),
+    "rev_cut_hysteresis_rad_s": (0.0, 500.0),
+    "rev_torque_rate_min_nm_s": (1.0, 100_000.0),
+    "rev_torque_rate_max_nm_s": (1.0, 100_000.0),
+    "rev_accel_filter": (0.001, 1.0),
 }
 
 
@@ -79,6 +86,19 @@ class EcuParams:
     (it only binds near and below idle). With OVERRIDE w_target = ``anti_stall_speed_rad_s`` and
     the floor acts only below that speed, so it never fights the TCU's MPC above it.
     The integrator runs only while the floor binds and otherwise decays with ``idle_leak_s``.
+
+    Rev limiter (`firmware_sim.ecu.firmware.rev_limit`), on every command, the TCU's included:
+    a soft torque ceiling, armed from ``rev_soft_start_rad_s``, that falls at a bounded rate so
+    that the speed ends at ``rev_limit_rad_s``: with the engine accelerating at a, a torque T
+    taken away at rate R stops the rise after a T / (2 R) more, whatever the inertia behind
+    the engine (J a = T less the load), so the ceiling falls at R = a T / (2 (w_lim - w))
+    once that reaches ``rev_torque_rate_min_nm_s`` (at most ``rev_torque_rate_max_nm_s``) and
+    rises back at the minimum rate when the speed no longer needs it; a is the crank speed's
+    change per step, filtered with ``rev_accel_filter``. The rate bounds the jerk on a locked
+    driveline (R_w / (r1 rd J) R: 550 Nm/s is about 16 m/s^3 in first gear at 1160 kg, 300
+    Nm/s about 7). The fuel cut is the backstop: at ``rev_cut_rad_s`` the command is the
+    closed-throttle torque (pedal 0 % of the map) until the speed is
+    ``rev_cut_hysteresis_rad_s`` below it again.
     """
 
     dt_s: float = 0.01
@@ -98,6 +118,13 @@ class EcuParams:
     """Integral gain [Nm per (rad/s) per s]."""
     idle_integrator_max_nm: float = 150.0
     idle_leak_s: float = 0.5
+    rev_soft_start_rad_s: float = 460.0
+    rev_limit_rad_s: float = 590.0
+    rev_cut_rad_s: float = 600.0
+    rev_cut_hysteresis_rad_s: float = 20.0
+    rev_torque_rate_min_nm_s: float = 300.0
+    rev_torque_rate_max_nm_s: float = 550.0
+    rev_accel_filter: float = 0.2
 
     def __post_init__(self) -> None:
         require_ranges(self)
@@ -110,6 +137,19 @@ class EcuParams:
             f"be > torque_min_nm={self.torque_min_nm}",
         )
         require_positive("EcuParams.torque_rate_max_nm", self.torque_rate_max_nm)
+        require(
+            self.rev_torque_rate_min_nm_s <= self.rev_torque_rate_max_nm_s,
+            "EcuParams.rev_torque_rate_max_nm_s",
+            self.rev_torque_rate_max_nm_s,
+            f"be >= rev_torque_rate_min_nm_s={self.rev_torque_rate_min_nm_s}",
+        )
+        require(
+            self.rev_soft_start_rad_s <= self.rev_limit_rad_s <= self.rev_cut_rad_s,
+            "EcuParams.rev_limit_rad_s",
+            self.rev_limit_rad_s,
+            f"lie in [rev_soft_start_rad_s, rev_cut_rad_s] = [{self.rev_soft_start_rad_s}, "
+            f"{self.rev_cut_rad_s}]",
+        )
         require_non_negative("EcuParams.torque_lag_s", self.torque_lag_s)  # 0 = no lag
         require(
             self.torque_min_nm <= self.initial_torque_nm <= self.torque_max_nm,
