@@ -171,6 +171,7 @@ _TCU_RANGES = {
     "clutch_gate_slip_rad_s": (0.0, 500.0),
     "plan_jerk_m_s3": (0.1, 1000.0),
     "plan_jerk_full_pedal_m_s3": (0.1, 1000.0),
+    "launch_accel_max_m_s2": (0.1, 100.0),
     "clutch_jerk_margin": (1.0, 100.0),
     "launch_brake_release_pct": _PCT,
     "brake_abort_pct": _PCT,
@@ -277,7 +278,8 @@ class TcuParams:
     - engine_rise_time_s: time for the engine-speed reference to rise to the launch speed;
     - clutch_jerk_time_s: the clutch-speed reference's acceleration ramps up over at least this
       time, longer where the plan's design jerk plan_jerk_m_s3 (up to 60 % pedal, rising to
-      plan_jerk_full_pedal_m_s3 at 100 %) asks for it (`firmware_sim.tcu.references`);
+      plan_jerk_full_pedal_m_s3 at 100 %) asks for it, and the vehicle's acceleration at the
+      lock-up at most launch_accel_max_m_s2 (`firmware_sim.tcu.references`);
     - slip_close_time_s: the slip reference closes (to zero, with zero slope) over the last
       slip_close_time_s of the engagement;
     - plan_freeze_s: the plan follows the pedal (its largest value so far) for this long;
@@ -406,6 +408,7 @@ class TcuParams:
     clutch_jerk_time_s: float = 0.4
     plan_jerk_m_s3: float = 6.0
     plan_jerk_full_pedal_m_s3: float = 9.0
+    launch_accel_max_m_s2: float = 6.0
     slip_close_time_s: float = 0.5
     plan_freeze_s: float = 0.25
     launch_pedal_min_pct: float = 1.0
@@ -415,9 +418,9 @@ class TcuParams:
     brake_abort_pct: float = 5.0
     lockup_entry_slip_rad_s: float = 20.0
     lockup_lead_s: float = 0.2
-    lockup_push_rad_s2: float = 5.0
+    lockup_push_rad_s2: float = 3.0
     lockup_push_max_rad_s: float = 1.0
-    lockup_landing_s: float = 0.15
+    lockup_landing_s: float = 0.25
     lock_slip_tol_rad_s: float = 2.5
     lock_slip_mean_tol_rad_s: float = 0.1
     lock_detect_steps: int = 10

@@ -19,7 +19,10 @@ j = R_w a_c / (r1 rd tau), which the plan holds at the pedal's design jerk j_p
 (`plan_jerk_m_s3`): tau = T - sqrt(T^2 - 2 k dw) with k = R_w / (r1 rd j_p) and dw = w_L - w_c0,
 at least clutch_jerk_time_s, and T at least sqrt(2 k dw) (the shortest engagement at that jerk:
 a full-pedal launch reaches a higher launch speed, so its T is not the pedal's nominal one when
-that would take more jerk). The engine rises to
+that would take more jerk); where a_c would pass launch_accel_max_m_s2 (at the vehicle), it is
+that acceleration, reached at the design jerk, and T the time the speed gain takes at it (what
+the engine's torque carries at lock-up with the vehicle: about 6 m/s^2 at full pedal in the
+heavier cars; the plant has no traction limit, a real tyre would slip first). The engine rises to
 the launch speed in T_rise and is blended onto the clutch reference over the last L =
 slip_close_time_s. The slip reference (1 - b)(w_hold - w_c_ref) and its derivative are both
 zero at T (b(T) = 1, b'(T) = 0): the no-lurch lock-up, at which the engine is already
@@ -131,13 +134,20 @@ def plan_jerk_m_s3(params: TcuParams, pedal_pct: float) -> float:
 def _jerk_limited(
     params: TcuParams, engagement_s: float, speed_gain_rad_s: float, jerk_m_s3: float
 ) -> tuple[float, float]:
-    """(T, tau) of a plan that gains speed_gain_rad_s at the clutch at most at jerk_m_s3 (the
-    module doc): T at least the shortest engagement at that jerk, tau from the quadratic."""
-    two_k_dw = 2.0 * params.wheel_radius_m * max(speed_gain_rad_s, 0.0)
-    two_k_dw /= params.total_ratio * jerk_m_s3
+    """(T, tau) of a plan that gains speed_gain_rad_s at the clutch at most at jerk_m_s3 and
+    at most at launch_accel_max_m_s2 (the module doc): T at least the shortest engagement at
+    that jerk, tau from the quadratic; where that ends above the acceleration, the ramp rises
+    to it (tau = a_max / j) and T is what the gain then takes at it."""
+    to_clutch = params.total_ratio / params.wheel_radius_m  # vehicle m/s -> clutch rad/s
+    gain = max(speed_gain_rad_s, 0.0)
+    two_k_dw = 2.0 * gain / (to_clutch * jerk_m_s3)
     big_t = max(engagement_s, math.sqrt(two_k_dw))
-    tau = big_t - math.sqrt(max(big_t * big_t - two_k_dw, 0.0))
-    return big_t, max(tau, params.clutch_jerk_time_s)
+    tau = max(big_t - math.sqrt(max(big_t * big_t - two_k_dw, 0.0)), params.clutch_jerk_time_s)
+    a_max = params.launch_accel_max_m_s2 * to_clutch
+    if gain > a_max * (big_t - 0.5 * tau):
+        tau = max(params.launch_accel_max_m_s2 / jerk_m_s3, params.clutch_jerk_time_s)
+        big_t = gain / a_max + 0.5 * tau
+    return big_t, tau
 
 
 @dataclass(frozen=True)
