@@ -431,16 +431,12 @@ class TcuApp:
             self._request_nm = inputs.engine_torque_nm
             self._handback_done = False
         kiss, scale = self._adapt.kiss_used_mm, self._adapt.scale_used
-        # a slip left at the lock seen closes first: clutch and torque request held
-        closing = sup.time_in_state_s >= p.engage_hold_s
-        if closing:
-            step_nm = self._torque_step_nm(self._clutch_jerk)
-            self._x_cmd_mm = close_command_mm(self._x_cmd_mm, kiss, scale, self._clutch, p, step_nm)
+        step_nm = self._torque_step_nm(self._clutch_jerk)
+        self._x_cmd_mm = close_command_mm(self._x_cmd_mm, kiss, scale, self._clutch, p, step_nm)
         mode, request = TorqueRequestMode.NONE, 0.0
         if not self._handback_done:
             demand = inputs.driver_torque_demand_nm
-            rate = p.handback_rate_nm_s * p.dt_s if closing else 0.0
-            self._request_nm = ramp_towards(self._request_nm, demand, rate)
+            self._request_nm = ramp_towards(self._request_nm, demand, p.handback_rate_nm_s * p.dt_s)
             # within the rate (12) of the last request (the launch's, in the first step)
             self._request_nm = min(max(self._request_nm, window[0]), window[1])
             if abs(self._request_nm - demand) <= p.handback_tol_nm:

@@ -186,7 +186,6 @@ _TCU_RANGES = {
     "lockup_timeout_s": (0.0, 60.0),
     "closed_margin_mm": (0.0, 10.0),
     "close_rate_mm_s": (0.01, 1000.0),
-    "engage_hold_s": (0.0, 10.0),
     "handback_rate_nm_s": (0.1, 100_000.0),
     "handback_tol_nm": (0.0, 1000.0),
     "engaged_open_brake_pct": _PCT,
@@ -304,11 +303,8 @@ class TcuParams:
     - lock_slip_tol_rad_s / lock_slip_mean_tol_rad_s / lock_detect_steps: locked when the last
       lock_detect_steps measured slips are all below the first and their mean below the second;
     - lockup_timeout_s: LOCKUP longer than this closes the clutch anyway;
-    - closed_margin_mm / close_rate_mm_s / engage_hold_s: in ENGAGED the clutch is held for
-      engage_hold_s (the lock detection, a mean of measured slips, can see a lock with a few
-      tenths of a rad/s of slip left, which then closes on the landing's own rate), then
-      ramped to x_cls + margin, its capacity rising at most at the clutch-torque rate above
-      (`firmware_sim.tcu.closing`);
+    - closed_margin_mm / close_rate_mm_s: in ENGAGED the clutch is ramped to x_cls + margin,
+      its capacity rising at most at the clutch-torque rate above (`firmware_sim.tcu.closing`);
     - handback_rate_nm_s / handback_tol_nm: in ENGAGED the torque request is ramped towards
       the driver's demand and released (NONE) once within the tolerance;
     - engaged_open_brake_pct: in ENGAGED, the brake beyond this without a launch request
@@ -422,12 +418,11 @@ class TcuParams:
     lockup_push_max_rad_s: float = 1.0
     lockup_landing_s: float = 0.25
     lock_slip_tol_rad_s: float = 2.5
-    lock_slip_mean_tol_rad_s: float = 0.1
-    lock_detect_steps: int = 10
+    lock_slip_mean_tol_rad_s: float = 0.08
+    lock_detect_steps: int = 15
     lockup_timeout_s: float = 1.0
     closed_margin_mm: float = 0.5
     close_rate_mm_s: float = 4.0
-    engage_hold_s: float = 0.1
     handback_rate_nm_s: float = 100.0
     handback_tol_nm: float = 1.0
     engaged_open_brake_pct: float = 5.0
