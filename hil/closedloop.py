@@ -111,6 +111,7 @@ class ClosedLoopTrace:
     friction_scale: np.ndarray
     true_friction_scale: np.ndarray
     vehicle_mass_kg: np.ndarray
+    true_vehicle_mass_kg: np.ndarray
     vehicle_mass_std_kg: np.ndarray
     model_mass_kg: np.ndarray
     learn_state: np.ndarray
@@ -337,6 +338,7 @@ def _record(cols: dict[str, list], step: _Step) -> None:
         "friction_scale": tcu_out.friction_scale,
         "true_friction_scale": truth.friction_scale,
         "vehicle_mass_kg": tcu_out.vehicle_mass_kg,
+        "true_vehicle_mass_kg": truth.vehicle_mass_kg,
         "vehicle_mass_std_kg": tcu_out.vehicle_mass_std_kg,
         "model_mass_kg": tcu_out.model_mass_kg,
         "learn_state": int(tcu_out.learn_state),
@@ -383,5 +385,8 @@ def launch_metrics(trace: ClosedLoopTrace) -> list[LaunchMetrics]:
             kiss_used=Series(t, trace.kisspoint_used_mm),
             friction_scale=Series(t, trace.friction_scale),
             true_friction_scale=trace.true_friction_scale,
+            mass_estimate=Series(t, trace.vehicle_mass_kg),
+            mass_std=Series(t, trace.vehicle_mass_std_kg),
+            true_mass_kg=trace.true_vehicle_mass_kg,
         )
     )

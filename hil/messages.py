@@ -82,6 +82,7 @@ class EcuEngineStatus(CanMessage):
     engine_torque_actual_nm: float = signal("EngineTorqueActual")
     engine_speed_rad_s: float = signal("EngineSpeed")
     driver_torque_demand_nm: float = signal("DriverTorqueDemand")
+    rev_limit_active: bool = signal("RevLimitActive")
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,6 +178,17 @@ class TcuLearnStatus(CanMessage):
 
 
 @dataclass(frozen=True, slots=True)
+class TcuVehicleStatus(CanMessage):
+    """The vehicle-mass estimate (every 10th step, after TCU_LearnStatus)."""
+
+    NAME: ClassVar[str] = "TCU_VehicleStatus"
+    mass_estimate_kg: float = signal("MassEstimate")
+    mass_std_kg: float = signal("MassStd")
+    model_mass_kg: float = signal("ModelMass")
+    mass_windows: int = signal("MassWindows")
+
+
+@dataclass(frozen=True, slots=True)
 class HilTruth(CanMessage):
     NAME: ClassVar[str] = "HIL_Truth"
     true_clutch_torque_nm: float = signal("TrueClutchTorque")
@@ -213,6 +225,7 @@ class HilTruthVehicle(CanMessage):
     wheel_held: bool = signal("WheelHeld")
     driver_phase: DriverPhase = signal("DriverPhase")
     true_friction_scale: float = signal("TrueFrictionScale")
+    true_mass_kg: int = signal("TrueMass")
 
 
 @dataclass(frozen=True, slots=True)
@@ -260,6 +273,7 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         TcuIdentStatus,
         TcuDiag,
         TcuLearnStatus,
+        TcuVehicleStatus,
         HilTruth,
         HilLogAck,
         HilTruthEngine,

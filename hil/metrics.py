@@ -13,7 +13,12 @@ measures every launch, from a rising edge of the driver's launch request to the 
 - clutch energy: sum of clutch torque x slip x dt from the request to lock-up;
 - kiss-point estimate, truth and error at lock-up + 1 s (or the end of the launch);
 - identification slots run and the most iterations of one slot in the launch;
-- min position relative to the request (roll-back), when the position is known;
+- min position relative to the request, and the roll-back (``rollback_m``: how far the car
+  went back, 0 if it never did), when the position is known;
+- max engine speed over the launch (from its request to the next one or the end);
+- the vehicle-mass estimate (TCU_VehicleStatus.MassEstimate and MassStd) at lock-up + 1 s (or
+  the end of the launch), and its error against HIL_TruthVehicle.TrueMass (estimate / true - 1;
+  NaN where the log has neither);
 - the first grip: the first step after the request whose true clutch torque exceeds
   ``GRIP_TORQUE_NM`` (``first_grip_time_s``); the kiss point the TCU uses then (its last
   TCU_LearnStatus.KissPointUsed at or before that step) against the true kiss point then
@@ -85,6 +90,12 @@ class LaunchSignals:
     """The TCU's friction scale (TCU_LearnStatus.FrictionScale)."""
     true_friction_scale: np.ndarray | None = None
     """Per step: the plant's (HIL_TruthVehicle.TrueFrictionScale)."""
+    mass_estimate: Series | None = None
+    """The TCU's vehicle-mass estimate (TCU_VehicleStatus.MassEstimate)."""
+    mass_std: Series | None = None
+    """Its standard deviation (TCU_VehicleStatus.MassStd)."""
+    true_mass_kg: np.ndarray | None = None
+    """Per step: the plant's (HIL_TruthVehicle.TrueMass)."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +124,12 @@ class LaunchMetrics:
     friction_scale_error_at_first_grip: float = math.nan
     friction_scale_error: float = math.nan
     """At lock-up."""
+    rollback_m: float = math.nan
+    max_engine_speed_rad_s: float = math.nan
+    mass_estimate_kg: float = math.nan
+    mass_std_kg: float = math.nan
+    mass_error: float = math.nan
+    """mass_estimate_kg / the true mass - 1."""
 
     @property
     def locked(self) -> bool:
@@ -147,12 +164,14 @@ def launch_metrics(sig: LaunchSignals) -> list[LaunchMetrics]:
         t_kiss = min(t_ref + KISS_AFTER_LOCKUP_S, float(t[k_end - 1]))
         k_kiss = min(int(np.searchsorted(t, t_kiss - 1e-9)), n - 1)
         engine = sig.engine_speed.between(t0, min(t_ref + SPEED_WINDOW_S, float(t[k_end - 1])))
+        engine_all = sig.engine_speed.between(t0, float(t[k_end - 1]))
         slots = sig.ident_slots.between(t0, t_kiss)
         iters = sig.ident_iterations.between(t0, t_kiss)
         new_slot = np.diff(slots, prepend=sig.ident_slots.at(t0 - dt)) != 0 if len(slots) else slots
         est = sig.kiss_estimate.at(t_kiss)
         true = float(sig.kiss_true_mm[k_kiss])
         pos = sig.position_m
+        low = float(np.min(pos[k0:k_end]) - pos[k0]) if pos is not None else math.nan
         out.append(
             LaunchMetrics(
                 index=i,
@@ -171,13 +190,23 @@ def launch_metrics(sig: LaunchSignals) -> list[LaunchMetrics]:
                 kisspoint_error_mm=est - true,
                 ident_slots=int(np.count_nonzero(new_slot)),
                 ident_iterations_max=int(np.max(iters[new_slot])) if np.any(new_slot) else 0,
-                min_position_m=(
-                    float(np.min(pos[k0:k_end]) - pos[k0]) if pos is not None else math.nan
-                ),
+                min_position_m=low,
+                rollback_m=max(-low, 0.0) if math.isfinite(low) else math.nan,
+                max_engine_speed_rad_s=float(np.max(engine_all)) if len(engine_all) else math.nan,
                 **grip_figures(sig, int(k0), k_end, k_lock if locked.size else None),
+                **mass_figures(sig, t_kiss, k_kiss),
             )
         )
     return out
+
+
+def mass_figures(sig: LaunchSignals, t_s: float, k: int) -> dict[str, float]:
+    """The mass estimate, its std and its error at time t_s (step k; see the module doc)."""
+    est = sig.mass_estimate.at(t_s) if sig.mass_estimate is not None else math.nan
+    std = sig.mass_std.at(t_s) if sig.mass_std is not None else math.nan
+    true = float(sig.true_mass_kg[k]) if sig.true_mass_kg is not None else math.nan
+    error = est / true - 1.0 if true > 0.0 else math.nan
+    return {"mass_estimate_kg": est, "mass_std_kg": std, "mass_error": error}
 
 
 def grip_figures(sig: LaunchSignals, k0: int, k_end: int, k_lock: int | None) -> dict[str, float]:

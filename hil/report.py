@@ -75,6 +75,8 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
 
     truth = trace.series["HIL_Truth"]
     vehicle = trace.has("HIL_TruthVehicle")
+    mass = trace.has("TCU_VehicleStatus")
+    true_mass = vehicle and "TrueMass" in trace.series["HIL_TruthVehicle"]
     return LaunchSignals(
         dt_s=STEP_S,
         t_s=t,
@@ -91,6 +93,10 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
         kiss_used=learned("KissPointUsed"),
         friction_scale=learned("FrictionScale"),
         true_friction_scale=on_base("HIL_TruthVehicle", "TrueFrictionScale") if vehicle else None,
+        position_m=on_base("HIL_TruthVehicle", "TruePosition") if vehicle else None,
+        mass_estimate=series("TCU_VehicleStatus", "MassEstimate") if mass else None,
+        mass_std=series("TCU_VehicleStatus", "MassStd") if mass else None,
+        true_mass_kg=on_base("HIL_TruthVehicle", "TrueMass") if true_mass else None,
     )
 
 
@@ -136,6 +142,26 @@ def estimate_and_request_figures(trace: Trace) -> dict[str, Any]:
         torque_request_bound_violations=figures.bound_violations,
     )
     return out
+
+
+def mass_figures(trace: Trace) -> dict[str, Any]:
+    """The TCU's vehicle-mass estimate at the end of the log (TCU_VehicleStatus), the true mass
+    (HIL_TruthVehicle.TrueMass) and the estimate's error (estimate / true - 1); null where the
+    log has not got them (a protocol before 1.7)."""
+
+    def last(message: str, signal: str) -> float | None:
+        if not trace.has(message) or signal not in trace.series[message]:
+            return None
+        values = trace.series[message][signal]
+        return float(values[-1]) if len(values) else None
+
+    est, true = last("TCU_VehicleStatus", "MassEstimate"), last("HIL_TruthVehicle", "TrueMass")
+    return {
+        "mass_estimate_kg": est,
+        "mass_std_kg": last("TCU_VehicleStatus", "MassStd"),
+        "mass_true_kg": true,
+        "mass_error": est / true - 1.0 if est is not None and true else None,
+    }
 
 
 def _withhold_cut_launches(
@@ -185,6 +211,7 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
     # stall and minimum engine speed from one source, the plant's truth (not the ECU's frames,
     # which end when the ECU does)
     _, stalled = trace.get("HIL_TruthEngine", "Stalled")
+    _, w_e = trace.get("HIL_TruthEngine", "TrueEngineSpeed")
     _, we_min = trace.get("HIL_TruthEngine", "MinEngineSpeed")
     _, tfc = trace.get("HIL_Truth", "TrueClutchTorque")
     _, slip = trace.get("HIL_Truth", "SlipSpeed")
@@ -210,6 +237,7 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         else None,
         "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
         "min_engine_speed_rad_s": num(we_min, np.min),
+        "max_engine_speed_rad_s": num(w_e, np.max),
         "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
         "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S)
@@ -227,6 +255,7 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         "deadline_misses": int(misses[-1]) if len(misses) else None,
         "qp_fallbacks": int(np.sum((qp == 1) | (qp == 2) | (qp == 4))) if len(qp) else None,
         **estimate_and_request_figures(trace),
+        **mass_figures(trace),
         "node_phases": {name: asdict(fig) for name, fig in node_phases(trace.frame_times).items()},
         "frames_logged": trace.frames_logged,
         "frames_rejected": trace.frames_rejected,

@@ -119,7 +119,8 @@ def stop_figures(
 
 
 def launch_summaries(launches: list[dict[str, Any]]) -> dict[str, Any]:
-    """The first launch's first-grip figures and the largest |figure| over the launches."""
+    """The first launch's first-grip figures, the largest |figure| over the launches and the
+    largest roll-back."""
 
     def largest(key: str) -> float | None:
         values = [abs(x[key]) for x in launches if x.get(key) is not None]
@@ -128,6 +129,7 @@ def launch_summaries(launches: list[dict[str, Any]]) -> dict[str, Any]:
 
     first = launches[0] if launches else {}
     return {
+        "rollback_m": largest("rollback_m"),
         "kiss_error_at_first_grip_mm": first.get("kiss_error_at_first_grip_mm"),
         "friction_scale_error_at_first_grip": first.get("friction_scale_error_at_first_grip"),
         "friction_scale_error": first.get("friction_scale_error"),

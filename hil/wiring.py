@@ -42,6 +42,7 @@ from hil.messages import (
     TcuEngineTorqueReq,
     TcuIdentStatus,
     TcuLearnStatus,
+    TcuVehicleStatus,
 )
 from hil.plant.params import ActuatorParams
 from hil.plant.plant import PlantInputs, PlantOutputs, PlantTruth
@@ -60,16 +61,17 @@ SATURATED = frozenset(
         "TCU_ControlStatus",
         "TCU_IdentStatus",
         "TCU_LearnStatus",
+        "TCU_VehicleStatus",
         "TCU_Diag",
     }
 )
 
-#: TCU_IdentStatus and TCU_LearnStatus go out every this many steps (their DBC cycle time,
+#: TCU_IdentStatus, TCU_LearnStatus and TCU_VehicleStatus go out every this many steps (their DBC cycle time,
 #: 100 ms), at the steps whose index is a multiple of it.
 IDENT_EVERY_STEPS = 10
 
 # What the TCU reads of an input never received: zeros, passed on as invalid.
-_NO_ECU = EcuEngineStatus(False, False, False, 0.0, 0.0, 0.0)
+_NO_ECU = EcuEngineStatus(False, False, False, 0.0, 0.0, 0.0, False)
 _NO_DRIVELINE = PlantDriveline(0.0, 0.0, 0.0)
 _NO_VEHICLE = PlantVehicle(0.0, 0.0, 0.0)
 _NO_DRIVER = DriverInput(False, 0.0, 0.0)
@@ -115,6 +117,7 @@ def ecu_status(out: EcuOutputs) -> EcuEngineStatus:
         engine_torque_actual_nm=out.engine_torque_actual_nm,
         engine_speed_rad_s=out.engine_speed_rad_s,
         driver_torque_demand_nm=out.driver_torque_demand_nm,
+        rev_limit_active=out.rev_limit_active,
     )
 
 
@@ -166,12 +169,13 @@ def tcu_inputs_of(inbox: Inbox) -> TcuInputs:
 def tcu_messages(
     out: TcuOutputs, step_index: int, step_time_us: float, deadline_misses: int
 ) -> list[CanMessage]:
-    """What the TCU sends at step `step_index`: `TcuFrames`, then TCU_IdentStatus and
-    TCU_LearnStatus every `IDENT_EVERY_STEPS` steps."""
+    """What the TCU sends at step `step_index`: `TcuFrames`, then TCU_IdentStatus,
+    TCU_LearnStatus and TCU_VehicleStatus every `IDENT_EVERY_STEPS` steps."""
     messages: list[CanMessage] = list(tcu_frames(out, step_time_us, deadline_misses))
     if step_index % IDENT_EVERY_STEPS == 0:
         messages.append(tcu_ident(out))
         messages.append(tcu_learn(out))
+        messages.append(tcu_vehicle(out))
     return messages
 
 
@@ -235,6 +239,16 @@ def tcu_learn(out: TcuOutputs) -> TcuLearnStatus:
         friction_scale=float(out.friction_scale),
         kisspoint_std_mm=float(out.kisspoint_std_mm),
         learn_count=out.learn_count % 256,
+    )
+
+
+def tcu_vehicle(out: TcuOutputs) -> TcuVehicleStatus:
+    """The vehicle-mass estimate (every `IDENT_EVERY_STEPS` steps, after LearnStatus)."""
+    return TcuVehicleStatus(
+        mass_estimate_kg=float(out.vehicle_mass_kg),
+        mass_std_kg=float(out.vehicle_mass_std_kg),
+        model_mass_kg=float(out.model_mass_kg),
+        mass_windows=out.mass_windows % 256,
     )
 
 
@@ -357,10 +371,11 @@ def truth_engine_frame(t: PlantTruth) -> HilTruthEngine:
 
 def truth_vehicle_frame(t: PlantTruth) -> HilTruthVehicle:
     """HIL_TruthVehicle (no receiver): the true travelled position, whether the brake holds the
-    standing wheel, the driver's phase and the true friction scale (`PlantTruth`)."""
+    standing wheel, the driver's phase, the true friction scale and mass (`PlantTruth`)."""
     return HilTruthVehicle(
         true_position_m=t.position_m,
         wheel_held=t.wheel_held,
         driver_phase=t.driver_phase,
         true_friction_scale=t.friction_scale,
+        true_mass_kg=min(round(t.vehicle_mass_kg), 4095),
     )

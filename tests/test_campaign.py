@@ -209,8 +209,8 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     matrix = load_matrix(str(_matrix(tmp_path, TWO_CELLS)))
     result = run_campaign(matrix, tmp_path / "c", workers=2)
     nominal, heavy = result.cells
-    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.44)
-    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(5.2)
+    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.45)
+    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(7.5, abs=0.05)
     assert not heavy["passed"]  # 1.3 x the mass: a longer launch, and a harder first grip
     assert heavy["decided_by"] == ["engagement_time_s <= 1.5", "max_jerk_m_s3 <= 10"]
     decided = next(c for c in heavy["checks"] if not c["passed"])

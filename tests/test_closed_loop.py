@@ -188,13 +188,18 @@ def test_hill_start_holds_the_car_and_does_not_roll_back(traces, seed):
     k0 = round(m.request_time_s / trace.dt_s)
     assert np.min(trace.true_vehicle_speed_m_s[k0:]) > -0.02
     # While the driver releases the brake the clutch holds the grade (MPC constraint (14)):
-    # the pre-load ramps up (at most clutch_torque_rise_nm_per_step per step) to the grade
-    # torque, and holds it, before the brake is off.
+    # the pre-load ramps up (at the jerk-bounded rate of the lightest car the mass estimate
+    # allows, here the first launch's) to the grade torque at the estimated (nominal) mass,
+    # and holds it, before the brake is off.
     hold = (trace.state == TcuState.LAUNCH) & (trace.brake_pedal_pct > P.launch_brake_release_pct)
     grade_nm = P.standstill_load_nm(float(np.arctan(0.08))) / P.total_ratio
     sp = trace.clutch_torque_setpoint_nm[hold]
-    ramp = math.ceil(grade_nm / P.clutch_torque_rise_nm_per_step) + 1
-    assert np.all(np.diff(sp) <= P.clutch_torque_rise_nm_per_step + 1e-9), sp
+    est = P.mass_estimator()
+    j_v = est.inertia_kg_m2(est.lower_mass_kg)
+    step = P.clutch_jerk_margin * P.plan_jerk_m_s3 * j_v * P.dt_s
+    step /= P.wheel_radius_m * P.total_ratio
+    ramp = math.ceil(grade_nm / step) + 1
+    assert np.all(np.diff(sp) <= step + 1e-9), sp
     assert hold.sum() >= ramp + 5 and np.all(np.abs(sp[ramp:] - grade_nm) < 2.0), sp
 
 
@@ -228,7 +233,7 @@ def test_tcu_inputs_never_touch_the_plant_truth():
     plant = Plant(load_scenario("launch_flat").plant_params(), 1)
     out = plant.sample()
     blind = dataclasses.replace(out, truth=NoTruth())
-    ecu = Rx(EcuEngineStatus(False, False, True, 2.5, 83.8, 0.0), True)
+    ecu = Rx(EcuEngineStatus(False, False, True, 2.5, 83.8, 0.0, False), True)
 
     def inputs(plant_out):
         driveline, vehicle, _, driver = sensor_frames(plant_out)

@@ -106,7 +106,7 @@ def _signals(protocol: Protocol, name: str) -> list[str]:
 def test_own_frames_are_echoes_once_and_a_copy_is_foreign(protocol) -> None:
     own = OwnFrames()
     sender = Sender(protocol)
-    frames = [sender.message(EcuEngineStatus(False, True, True, 10.0, 80.0, 5.0)) for _ in range(2)]
+    frames = [sender.message(EcuEngineStatus(False, True, True, 10.0, 80.0, 5.0, False)) for _ in range(2)]
     for msg in frames:
         own.sent(msg)
     assert own.is_echo(frames[1]) and own.is_echo(frames[0])
@@ -210,7 +210,7 @@ def test_a_forged_input_frame_ends_a_run_without_authentication(udp_spec, tmp_pa
     err = _during_run(
         udp_spec,
         tmp_path / "forged",
-        lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0))],
+        lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0, False))],
         "--no-auth",
     )
     assert "ECU_EngineStatus (0x0C0) this node did not send" in err, err
@@ -231,7 +231,7 @@ def test_with_authentication_a_forged_input_frame_is_rejected_and_the_run_goes_o
     _during_run(
         udp_spec,
         run_dir,
-        lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0))],
+        lambda k: [forger.message(EcuEngineStatus(False, True, True, 300.0, 80.0, 300.0, False))],
         "--set",
         "run.duration_s=4.5",  # the launch locks up at about 3.4 s
         fails=False,
@@ -284,7 +284,7 @@ def test_on_a_bus_without_echo_a_copy_of_a_node_s_own_frame_is_foreign(protocol)
     try:
         assert not bus_echoes(quiet) and bus_echoes(echoing) and not HostUdpBus.echoes_own_frames
         assert bus_echoes(object())  # unknown: echoes tracked
-        status = EcuEngineStatus(False, True, True, 50.0, 150.0, 60.0)
+        status = EcuEngineStatus(False, True, True, 50.0, 150.0, 60.0, False)
         node = _ecu_on(quiet, protocol)
         node.send([status])
         sent = other.recv(0.0)

@@ -28,7 +28,7 @@ def _outputs(**learning) -> TcuOutputs:
 
 
 def test_the_dbc_has_the_learning_state_the_drag_code_and_the_new_messages(protocol) -> None:
-    assert protocol.version == "clutch-hil 1.6"
+    assert protocol.version == "clutch-hil 1.7"
     learn, truth = protocol.spec("TCU_LearnStatus"), protocol.spec("HIL_TruthVehicle")
     assert (learn.frame_id, learn.length, learn.cycle_time_s) == (0x402, 8, 0.1)
     assert (truth.frame_id, truth.length, truth.cycle_time_s) == (0x7F3, 8, 0.01)
@@ -57,7 +57,7 @@ def test_learn_status_carries_the_tcu_outputs_every_10th_step_after_ident_status
     )
     assert tcu_learn(out) == TcuLearnStatus(LearnState.LEARNED, 4.237, 0.812, 0.004, 1)
     names = [m.NAME for m in tcu_messages(out, 2 * IDENT_EVERY_STEPS, 100.0, 0)]
-    assert names[-2:] == ["TCU_IdentStatus", "TCU_LearnStatus"]
+    assert names[-3:] == ["TCU_IdentStatus", "TCU_LearnStatus", "TCU_VehicleStatus"]
     assert "TCU_LearnStatus" not in [m.NAME for m in tcu_messages(out, 21, 100.0, 0)]
 
 
@@ -94,7 +94,7 @@ def test_true_position_is_the_trapezoid_integral_of_the_wheel_speed_and_held_sta
     assert np.all(np.diff(got)[4:49] == 0.0)  # a held wheel does not move
     assert got[-1] > 1.0
     frame = truth_vehicle_frame(truth[-1])
-    assert frame == HilTruthVehicle(got[-1], False, truth[-1].driver_phase, 1.0)
+    assert frame == HilTruthVehicle(got[-1], False, truth[-1].driver_phase, 1.0, 1450)
     assert frame.driver_phase is DriverPhase.LAUNCH
 
 
@@ -110,7 +110,7 @@ def test_true_friction_scale_is_the_plant_mu_over_the_tcu_nominal(protocol) -> N
 
 def test_the_truth_vehicle_frame_saturates_at_its_range(protocol) -> None:
     """A logger frame is limited to its DBC range (SATURATED), as HIL_Truth is."""
-    big = HilTruthVehicle(3e6, True, DriverPhase.WAIT, 5.0)
+    big = HilTruthVehicle(3e6, True, DriverPhase.WAIT, 5.0, 9000)
     codec = protocol.codec_of(big)
     back = codec.decode(codec.encode_message(big, 0, saturate=True))[0]
     assert back.true_position_m == pytest.approx(2e6) and back.true_friction_scale == 4.095

@@ -130,9 +130,9 @@ def _dbc_with(tmp_path: Path, old: str, new: str, count: int = 1) -> Path:
         ),
         # a signal added: no field carries it
         (
-            r"(BO_ 192 ECU_EngineStatus: 8 ECU\n)",
-            r'\1 SG_ Spare : 15|1@1+ (1,0) [0|1] "" TCU\n',
-            "ECU_EngineStatus",
+            r"(BO_ 1027 TCU_VehicleStatus: 8 TCU\n)",
+            r'\1 SG_ Spare : 56|1@1+ (1,0) [0|1] "" Vector__XXX\n',
+            "TCU_VehicleStatus",
             "Spare",
             "no field",
         ),

@@ -121,6 +121,9 @@ def _direct_cost(driveline, prm, w: MpcWeights, x0, u_prev, load, ref, u_target,
     a_d, b_d = discretize(driveline, prm.dt_s)
     x = np.asarray(x0, dtype=float)
     s_prev = x[0] - RATIO * x[1]
+    s_refs = [r[0] - RATIO * r[1] for r in ref]
+    # the reference's slip change per step; the first (s_ref_0 is not in the data) as the second
+    ref_rates = [s_refs[1] - s_refs[0]] + [b - a for a, b in zip(s_refs, s_refs[1:])]
     cost = 0.0
     prev_u = np.asarray(u_prev, dtype=float)
     for j in range(prm.prediction_horizon):
@@ -132,8 +135,8 @@ def _direct_cost(driveline, prm, w: MpcWeights, x0, u_prev, load, ref, u_target,
         x = a_d @ x + b_d @ np.array([u[0], u[1], load])
         cost += float(np.sum((np.asarray(w.output) * (x - ref[j])) ** 2))
         s = x[0] - RATIO * x[1]
-        s_ref = ref[j][0] - RATIO * ref[j][1]
-        cost += (w.slip_speed * (s - s_ref)) ** 2 + (w.slip_speed_rate * (s - s_prev)) ** 2
+        cost += (w.slip_speed * (s - s_refs[j])) ** 2
+        cost += (w.slip_speed_rate * (s - s_prev - ref_rates[j])) ** 2
         s_prev = s
     return cost + prm.slack_weight * eps**2 + prm.slack_linear_weight * eps
 

@@ -221,7 +221,7 @@ def test_hil_truth_never_reaches_the_tcu(protocol, tmp_path) -> None:
         if _name(msg) == "HIL_TruthEngine":
             return sender.message(HilTruthEngine(12.0, -40.0, 3.0, True))
         if _name(msg) == "HIL_TruthVehicle":
-            return sender.message(HilTruthVehicle(-1234.5, False, DriverPhase.BRAKE, 3.9))
+            return sender.message(HilTruthVehicle(-1234.5, False, DriverPhase.BRAKE, 3.9, 1450))
         return msg
 
     scenario = load_scenario("launch_flat", ["run.duration_s=4.5"])

@@ -58,7 +58,7 @@ def test_the_layout_is_the_dbc_s() -> None:
     assert secured["HIL_Tick"].epoch_shift == 8
     # unauthenticated: the logger-only messages, PLANT_Vehicle, PLANT_Crank, HIL_LogAck
     assert "PLANT_Vehicle" not in secured and "HIL_LogAck" not in secured
-    assert PROTOCOL.version == "clutch-hil 1.6"
+    assert PROTOCOL.version == "clutch-hil 1.7"
 
 
 def test_in_frame_mac_and_freshness_round_trip_and_the_crc_is_last() -> None:
@@ -226,8 +226,9 @@ def test_no_auth_runs_e2e_only_and_the_report_says_so(tmp_path) -> None:
         load_scenario("launch_flat", ["run.duration_s=2.0"]), tmp_path, auth=run_auth(no_auth=True)
     )
     metrics = write_report(tmp_path)
-    # 13 messages per step, TCU_IdentStatus and TCU_LearnStatus every 10th, the last tick
-    assert metrics["frames_logged"] == 200 * 13 + 2 * 20 + 1 and metrics["frames_rejected"] == 0
+    # 13 messages per step, TCU_IdentStatus, TCU_LearnStatus and TCU_VehicleStatus every 10th,
+    # the last tick
+    assert metrics["frames_logged"] == 200 * 13 + 3 * 20 + 1 and metrics["frames_rejected"] == 0
     assert metrics["authentication"]["state"] == "off (--no-auth)"
     assert metrics["authentication"]["verified"] is False
     assert not (tmp_path / "bus.auth").exists()

@@ -20,6 +20,7 @@ from firmware_sim.tcu.references import (
     LaunchPlan,
     engagement_time_s,
     launch_speed_rad_s,
+    plan_jerk_m_s3,
     plan_launch,
     ramp_towards,
     smoothstep,
@@ -57,33 +58,48 @@ def test_launch_speed_and_time_follow_the_pedal():
     assert all(b < a for a, b in zip(times[:4], times[1:4], strict=False))
 
 
-@pytest.mark.parametrize("pedal", [10.0, 30.0, 40.0, 100.0])
-def test_plan_meets_with_zero_slip_and_zero_slip_rate_at_lockup(pedal):
-    """The no-lurch condition: slip and its derivative reach zero together at T."""
+@pytest.mark.parametrize("pedal", [10.0, 30.0, 40.0, 60.0, 100.0])
+def test_plan_lands_the_slip_on_zero_at_the_landing_rate(pedal):
+    """The no-lurch lock-up: the slip reference lands, lockup_landing_s before T, on the line
+    k_push (T - t) and crosses zero on it at T; the engine then accelerates with the vehicle
+    (less k_push)."""
     plan = _plan(pedal)
     t_lock = plan.lockup_time_s
-    assert math.isclose(t_lock, 1.0 + engagement_time_s(P, pedal))
+    assert math.isclose(t_lock, 1.0 + plan.engagement_time_s)
+    assert plan.engagement_time_s >= engagement_time_s(P, pedal) - 1e-12
     w_e, w_c = plan.references([1.0, t_lock])
     assert w_e[0] == pytest.approx(83.8) and w_c[0] == pytest.approx(0.0)
     assert w_e[1] == pytest.approx(w_c[1]) == pytest.approx(plan.launch_speed_rad_s)
-    # (just before T: from T on the push of the slip reference starts, a kink by design)
-    slip, slip_rate = plan.slip_reference([t_lock - 1e-9])
-    assert abs(slip[0]) < 1e-9 and abs(slip_rate[0]) < 1e-6
-    # Approaching T the slip vanishes faster than linearly (cubic): 10 ms before, < 0.1 rad/s.
-    slip_before, rate_before = plan.slip_reference([t_lock - 0.01])
-    assert 0.0 < slip_before[0] < 0.1, slip_before
-    assert abs(rate_before[0]) < 10.0, rate_before
-    # At lock-up the engine already accelerates with the vehicle: no dip of the acceleration.
+    k = P.lockup_push_rad_s2
+    landing = np.linspace(t_lock - P.lockup_landing_s, t_lock, 26)
+    slip, slip_rate = plan.slip_reference(landing)
+    np.testing.assert_allclose(slip, k * (t_lock - landing), atol=1e-9)
+    np.testing.assert_allclose(slip_rate, -k, atol=1e-9)
+    # The engine already accelerates with the vehicle at lock-up: no dip of the acceleration.
     h = 1e-4
     we_a, wc_a = plan.references([t_lock - h, t_lock])
-    assert (we_a[1] - we_a[0]) / h == pytest.approx(plan.clutch_accel_rad_s2, rel=1e-2)
     assert (wc_a[1] - wc_a[0]) / h == pytest.approx(plan.clutch_accel_rad_s2, rel=1e-2)
+    assert (we_a[1] - we_a[0]) / h == pytest.approx(plan.clutch_accel_rad_s2 - k, rel=1e-2)
     assert plan.clutch_accel_rad_s2 > 0.0
+
+
+@pytest.mark.parametrize("pedal", [15.0, 30.0, 60.0, 80.0, 100.0])
+def test_plan_keeps_the_design_jerk_and_the_largest_acceleration(pedal):
+    """The clutch-speed reference's jerk-limited start at the vehicle, R_w a_c / (r1 rd tau),
+    is at most the pedal's design jerk and its acceleration at most launch_accel_max_m_s2."""
+    plan = _plan(pedal)
+    to_vehicle = P.wheel_radius_m / P.total_ratio
+    accel = plan.clutch_accel_rad_s2 * to_vehicle
+    assert accel <= P.launch_accel_max_m_s2 + 1e-9
+    assert accel / plan.clutch_jerk_time_s <= plan_jerk_m_s3(P, pedal) + 1e-9
+    assert plan.jerk_m_s3 == plan_jerk_m_s3(P, pedal)
+    assert plan_jerk_m_s3(P, 60.0) == P.plan_jerk_m_s3
+    assert plan_jerk_m_s3(P, 100.0) == P.plan_jerk_full_pedal_m_s3
 
 
 def test_plan_is_smooth_and_its_slip_rate_matches_the_references():
     plan = _plan(30.0)
-    t = np.arange(1.0, plan.lockup_time_s + 0.3, 1e-3)
+    t = np.arange(1.0, plan.lockup_time_s + 0.6, 1e-3)
     w_e, w_c = plan.references(t)
     slip, slip_rate = plan.slip_reference(t)
     assert np.all(np.diff(w_c) >= -1e-12), "the clutch-speed reference never falls"
@@ -92,17 +108,17 @@ def test_plan_is_smooth_and_its_slip_rate_matches_the_references():
     assert np.max(np.abs(np.diff(accel_c))) < 1.0, "no step in the clutch acceleration (jerk)"
     numeric = np.diff(slip) / 1e-3
     mid = 0.5 * (slip_rate[1:] + slip_rate[:-1])
-    # away from the two kinks of the push (its start at T and its end at -push_max)
+    # away from the kink where the landing line stops at -push_max
     t_mid = 0.5 * (t[1:] + t[:-1])
     t_end = plan.lockup_time_s + P.lockup_push_max_rad_s / P.lockup_push_rad_s2
-    smooth = (np.abs(t_mid - plan.lockup_time_s) > 2e-3) & (np.abs(t_mid - t_end) > 2e-3)
+    smooth = np.abs(t_mid - t_end) > 2e-3
     err = np.max(np.abs(numeric - mid)[smooth])
     assert err < 0.05, f"slip_reference's rate differs from the slip's by {err:.3f} rad/s^2"
     before = t <= plan.lockup_time_s
     assert np.all(w_e[before] >= plan.engine_speed_start_rad_s - 1e-9)
     assert np.all(w_e[before] <= plan.launch_speed_rad_s + 1e-9), "no engine flare in the plan"
-    # After T: the slip reference goes negative slowly (push) and stops at -push_max.
-    after = t > plan.lockup_time_s + 0.2
+    # After T: the slip reference goes on down the line and stops at -push_max.
+    after = t > t_end + 1e-3
     assert np.allclose(slip[after], -P.lockup_push_max_rad_s)
 
 
@@ -316,10 +332,10 @@ def test_hill_start_brake_release_is_not_an_abort_and_starts_the_clutch_referenc
     d = Driver()
     out = d.step(launch_request=True, accel_pedal_pct=5.0, brake_pedal_pct=30.0)
     assert out.state is TcuState.LAUNCH and not out.plan.clutch_started
-    for brake in np.linspace(28.0, 3.0, 10):
+    for brake in np.linspace(28.0, 1.0, 10):
         out = d.step(brake_pedal_pct=float(brake), accel_pedal_pct=20.0)
         assert out.state is TcuState.LAUNCH and not out.plan.clutch_started
-    out = d.step(brake_pedal_pct=1.0)
+    out = d.step(brake_pedal_pct=0.0)  # the clutch starts with the brake fully released
     assert out.state is TcuState.LAUNCH and out.plan.clutch_started
     assert out.plan.clutch_start_time_s == pytest.approx((d.k - 1) * DT)
     # The plan followed the pedal while it rose (within plan_freeze_s of the start).

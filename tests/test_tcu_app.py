@@ -165,7 +165,7 @@ def test_engaged_hands_the_torque_back_on_a_ramp_and_closes_the_clutch():
         [out.throwout_cmd_mm],
     )
     actual = out.torque_request_nm
-    for _ in range(120):
+    for _ in range(250):  # the capacity rises at the jerk-bounded rate: about 1.3 s to closed
         # the bearing follows the command (else the tracking monitor faults the TCU)
         out = app.step(
             moving(
@@ -326,8 +326,10 @@ def test_params_build_consistent_sub_parameters():
     slip, lock = P.weights(MpcPhase.SLIP), P.weights(MpcPhase.LOCKUP)
     assert lock.slip_speed > 0.0 and lock.slip_speed_rate > 0.0 and slip.slip_speed_rate == 0.0
     assert list(MpcPhase) == [MpcPhase.SLIP, MpcPhase.LOCKUP], "the MPC runs in two phases only"
-    # grade + rolling torque at the wheels, m g R_w (sin + f cos)
-    assert P.standstill_load_nm(0.0) == pytest.approx(1450 * 9.81 * 0.3 * 0.012)
+    # the grade's torque at the wheels, m g R_w sin (the rolling resistance holds either way)
+    assert P.standstill_load_nm(0.0) == 0.0
+    assert P.standstill_load_nm(0.08) == pytest.approx(1450 * 9.81 * 0.3 * math.sin(0.08))
+    assert P.standstill_load_nm(0.08, 1160.0) == pytest.approx(1160 * 9.81 * 0.3 * math.sin(0.08))
 
 
 def test_every_sub_default_has_one_source():
@@ -434,22 +436,26 @@ def test_firmware_never_imports_can_or_the_rig():
                 assert name.split(".")[0] not in banned, f"{path.name} imports {name}"
 
 
-def test_engaged_closes_softly_first_then_at_the_close_rate():
-    """The first engage_soft_steps of ENGAGED raise the clutch's capacity by at most
-    clutch_torque_lockup_step_nm per step (a slip may remain when the TCU sees lock-up), then
-    the bearing ramps at close_rate_mm_s (`firmware_sim.tcu.closing`)."""
+def test_engaged_raises_the_capacity_at_a_bounded_rate_then_closes_at_the_close_rate():
+    """In ENGAGED the clutch's capacity rises by at most the given step per step (a slip may
+    remain when the TCU sees lock-up) until the map's full capacity, then the bearing ramps to
+    the closed position at close_rate_mm_s (`firmware_sim.tcu.closing`)."""
     from firmware_sim.tcu.closing import close_command_mm
     from firmware_sim.tcu.clutch_map import clutch_torque_scalar_nm
 
-    kiss, scale, x = 4.2, 1.1, 6.0  # near x_cls the ramp's torque rises about 5 Nm per step
+    kiss, scale, x, step = 4.2, 1.1, 6.0, 2.5  # near x_cls the ramp's torque rises ~5 Nm/step
     cmds = [x]
-    for k in range(P.engage_soft_steps + 5):
-        cmds.append(close_command_mm(cmds[-1], k, kiss, scale, P.clutch_map, P))
-    capacity = [clutch_torque_scalar_nm(c, kiss, 0.0, P.clutch_map, scale) for c in cmds]
-    soft = np.diff(capacity[: P.engage_soft_steps + 1])
-    assert np.all(soft <= P.clutch_torque_lockup_step_nm + 1e-6) and np.all(soft > 2.0), soft
-    later = np.diff(cmds[P.engage_soft_steps :])
-    assert np.allclose(later, P.close_rate_mm_s * P.dt_s), "then the close rate"
-    assert close_command_mm(P.closed_position_mm, 0, kiss, scale, P.clutch_map, P) == (
+    for _ in range(400):
+        cmds.append(close_command_mm(cmds[-1], kiss, scale, P.clutch_map, P, step))
+    capacity = np.array([clutch_torque_scalar_nm(c, kiss, 0.0, P.clutch_map, scale) for c in cmds])
+    rise = np.diff(capacity)
+    assert np.all(rise <= step + 1e-6) and np.all(rise[:50] > step - 1e-3), rise[:50]
+    full = int(np.flatnonzero(np.asarray(cmds) >= P.clutch_map.x_cls_mm)[0])
+    later = np.diff(cmds[full:])
+    ramp = later[later > 0]
+    assert np.allclose(ramp[:-1], P.close_rate_mm_s * P.dt_s), "then the close rate"
+    assert 0.0 < ramp[-1] <= P.close_rate_mm_s * P.dt_s + 1e-12, "the last step to closed"
+    assert cmds[-1] == pytest.approx(P.closed_position_mm)
+    assert close_command_mm(P.closed_position_mm, kiss, scale, P.clutch_map, P, step) == (
         P.closed_position_mm
     )

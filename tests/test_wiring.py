@@ -178,7 +178,11 @@ def test_runtime_facts_reach_an_adapter_as_its_step_context():
     ]
     assert frames[1].state is TcuState.FAULT  # nothing received: every input invalid
     every_10th = adapter.step(inbox, StepContext(step_index=10, time_s=0.1))
-    assert [f.NAME for f in every_10th[4:]] == ["TCU_IdentStatus", "TCU_LearnStatus"]
+    assert [f.NAME for f in every_10th[4:]] == [
+        "TCU_IdentStatus",
+        "TCU_LearnStatus",
+        "TCU_VehicleStatus",
+    ]
     ecu = EcuAdapter(load_scenario("launch_flat").ecu)
     (status,) = ecu.step(Inbox({"PLANT_Crank": 0.01}), StepContext(0, 0.0))
     assert isinstance(status, EcuEngineStatus) and status.speed_valid is False
@@ -203,7 +207,7 @@ def test_an_input_is_fresh_only_in_the_step_after_its_frame_came():
     """`Rx.fresh` (COM's update bit): a frame accepted since the last step; a valid input held
     from an older frame is not fresh, and the TCU's inputs say so."""
     inbox = Inbox({"ECU_EngineStatus": 0.01, "PLANT_Driveline": 0.01})
-    status = EcuEngineStatus(False, False, True, 2.5, 83.8, 0.0)
+    status = EcuEngineStatus(False, False, True, 2.5, 83.8, 0.0, False)
     inbox.put("ECU_EngineStatus", status, 0.0)
     inbox.supervise(0.0)
     assert inbox.rx(EcuEngineStatus) == Rx(status, True, True)

@@ -200,9 +200,9 @@ class TcuApp:
         self._mass.step(
             all(fresh)
             and inputs.vehicle_valid
-            and inputs.brake_pedal_pct <= 0.0
+            and number(inputs.brake_pedal_pct) <= 0.0
             and self._supervisor.state in _DRIVING,
-            inputs.engine_torque_nm,
+            number(inputs.engine_torque_nm),
             number(inputs.engine_speed_rad_s),
             number(inputs.wheel_speed_rad_s),
             number(inputs.road_slope_rad),
@@ -581,4 +581,5 @@ class TcuApp:
             vehicle_mass_kg=self._mass.mass_kg,
             vehicle_mass_std_kg=self._mass.std_kg,
             model_mass_kg=self._model.mass_kg,
+            mass_windows=self._mass.windows,
         )

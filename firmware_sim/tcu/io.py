@@ -107,3 +107,5 @@ class TcuOutputs:
     """Its standard deviation [kg]."""
     model_mass_kg: float = 0.0
     """The vehicle mass of the MPC's model now [kg]."""
+    mass_windows: int = 0
+    """The mass estimator's windows used since start."""

@@ -147,6 +147,8 @@ class PlantTruth:
     friction_scale: float
     """The clutch's friction coefficient mu over the TCU's nominal one (`NOMINAL_FRICTION_MU`):
     the friction scale a learning TCU should find."""
+    vehicle_mass_kg: float
+    """The vehicle's mass: what the TCU's mass estimate should find."""
 
 
 @quick_init
@@ -338,6 +340,7 @@ class Plant:
             self.energy,  # energy
             self._position_m,  # position_m
             self._friction_scale,  # friction_scale
+            self.params.vehicle.mass_kg,  # vehicle_mass_kg
         )
         return PlantOutputs(  # positional, in the order of the fields
             self._n_steps * self._step_s,  # time_s

@@ -37,6 +37,7 @@ UNIT_SUFFIX = {
     "rad": "_rad",
     "m": "_m",
     "us": "_us",
+    "kg": "_kg",
 }
 
 
