@@ -34,7 +34,7 @@ checks = ["exit_status", "no_exception", "log_complete", "no_stall", "lockup",
 name = "nominal"
 [[groups]]
 name = "heavy"
-sweep = {key = "vehicle.mass_kg", factors = [1.3]}
+sweep = {key = "vehicle.mass_kg", factors = [2.5]}
 """
 
 
@@ -63,11 +63,11 @@ def test_cell_ids_are_stable_and_name_what_runs(tmp_path):
     a, b = expand(load_matrix(str(path))), expand(load_matrix(str(path)))
     assert [c.id for c in a] == [c.id for c in b]
     assert a[0].id.startswith("nominal-launch_flat-s1-")
-    changed = _matrix(tmp_path, TWO_CELLS.replace("1.3]", "1.2]"), "n.toml")
+    changed = _matrix(tmp_path, TWO_CELLS.replace("2.5]", "1.2]"), "n.toml")
     assert expand(load_matrix(str(changed)))[1].id != a[1].id  # another run, another folder
     argv = a[1].argv("OUT")
     assert argv[2:5] == ["hil", "sim", "launch_flat"]
-    assert "vehicle.mass_kg=1885.0" in argv and argv[-2:] == ["--out", "OUT"]
+    assert "vehicle.mass_kg=3625.0" in argv and argv[-2:] == ["--out", "OUT"]
 
 
 @pytest.mark.parametrize(
@@ -210,16 +210,17 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     result = run_campaign(matrix, tmp_path / "c", workers=2)
     nominal, heavy = result.cells
     assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.45)
-    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(7.5, abs=0.05)
-    assert not heavy["passed"]  # 1.3 x the mass: a longer launch, and a harder first grip
-    assert heavy["decided_by"] == ["engagement_time_s <= 1.5", "max_jerk_m_s3 <= 10"]
+    assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(7.6, abs=0.05)
+    # 2.5 x the mass: beyond the mass estimate's range (2 x the nominal), a lurch at lock-up
+    assert not heavy["passed"]
+    assert heavy["decided_by"] == ["max_jerk_m_s3 <= 10"]
     decided = next(c for c in heavy["checks"] if not c["passed"])
-    assert decided["limit"] == 1.5 and decided["value"] > 1.5
+    assert decided["limit"] == 10.0 and decided["value"] > 10.0
     assert (tmp_path / "c" / "cells" / heavy["id"] / "bus.log").is_file()
     paths = write_outputs(result)
     data = json.loads((tmp_path / "c" / "campaign.json").read_text())
     assert (data["cells_passed"], data["cells_failed"]) == (1, 1)
-    assert data["cells"][1]["overrides"] == {"run.duration_s": 4.5, "vehicle.mass_kg": 1885.0}
+    assert data["cells"][1]["overrides"] == {"run.duration_s": 4.5, "vehicle.mass_kg": 3625.0}
     suite = ET.parse(tmp_path / "c" / "junit.xml").getroot().find("testsuite")
     assert (suite.get("tests"), suite.get("failures")) == ("2", "1")
     assert "| heavy-launch_flat-s1-" in (tmp_path / "c" / "campaign.md").read_text()
