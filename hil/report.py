@@ -144,6 +144,18 @@ def estimate_and_request_figures(trace: Trace) -> dict[str, Any]:
     return out
 
 
+def whole_run_jerk(signals: LaunchSignals | None) -> float | None:
+    """The largest |jerk| from the first launch request to the end of the log (the launch's
+    figure ends 1 s after its lock-up; this one also holds the engine's limits after it)."""
+    if signals is None:
+        return None
+    starts = np.flatnonzero(np.asarray(signals.launch_request) > 0.5)
+    if not starts.size:
+        return None
+    jerk = np.abs(np.diff(signals.vehicle_accel_m_s2[starts[0] :])) / signals.dt_s
+    return float(np.max(jerk)) if len(jerk) else None
+
+
 def mass_figures(trace: Trace) -> dict[str, Any]:
     """The TCU's vehicle-mass estimate at the end of the log (TCU_VehicleStatus), the true mass
     (HIL_TruthVehicle.TrueMass) and the estimate's error (estimate / true - 1); null where the
@@ -226,6 +238,7 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         return float(fn(values)) if len(values) else None
 
     jerks = [x["max_jerk_m_s3"] for x in whole]
+    run_jerk = whole_run_jerk(signals) if not gaps else None
     k_true = float(kiss_true[-1]) if len(kiss_true) else None
     k_est = float(kiss_est[-1]) if len(kiss_est) else None
     return {
@@ -240,6 +253,7 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         "max_engine_speed_rad_s": num(w_e, np.max),
         "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
+        "max_jerk_run_m_s3": run_jerk,
         "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S)
         if len(tfc) and not gaps
         else None,

@@ -1,6 +1,6 @@
 """The shipped robustness matrix says the truth: every group's checks pinned (label by label, so
-no check of a group can be widened or removed unnoticed), the learning groups of issue 18 with
-their seeds and values; the matrix forms they use (point checks, grid sweeps) and the checks
+no check of a group can be widened or removed unnoticed), the learning groups of issue 18 and the
+vehicle groups of issue 19 with their seeds and values; the matrix forms they use (point checks, grid sweeps) and the checks
 they add (no_breakaway, every_launch); one cell of three learning groups run as a campaign."""
 
 from __future__ import annotations
@@ -39,14 +39,33 @@ STANDSTILL = ["standstill_clutch_torque_max_nm <= 5", "no_breakaway"]
 LEARN = FIRST_GRIP + STANDSTILL
 DRAG = ["faults_injected", "safe_state_within_s=0.2"] + FIRST_GRIP + ["no_breakaway"]
 NOISE = [c for c in FLAT if c != "estimate_rms_nm <= 2.5"]
+#: the vehicle groups (issue 19): the launch goals but engagement and jerk (set per group or
+#: point), no lurch at lock-up, the engine's bound, the roll-back
+VEHICLE = [c for c in FLAT if c not in ("engagement_time_s <= 1.5", "max_jerk_m_s3 <= 10")] + [
+    "every launch slip_accel_at_lockup_rad_s2 >= -10",
+    "every launch slip_accel_at_lockup_rad_s2 <= 10",
+    "max_engine_speed_rad_s <= 600",
+    "rollback_m <= 0.05",
+]
+JERK = ["max_jerk_m_s3 <= 10"]
+RUN_JERK = ["max_jerk_m_s3 <= 10", "max_jerk_run_m_s3 <= 10"]
 
 #: group -> its checks (every cell of it; the noise group's RMS bound per factor below).
 CHECKS = {
     "nominal": FLAT,
     "kiss_point": FLAT,
-    "mass": FLAT,
-    "grade": UPHILL,
     "kiss_initial": FLAT,
+    "mass_flat": VEHICLE + JERK,
+    "mass_uphill": VEHICLE + JERK,
+    "grade": VEHICLE + JERK,
+    "pedal_flat": VEHICLE,
+    "pedal_uphill": VEHICLE,
+    "heavy_12pct": VEHICLE + ["engagement_time_s <= 2.2"] + JERK,
+    "light_full_pedal": VEHICLE + ["engagement_time_s <= 1.5", "max_jerk_run_m_s3 <= 15"],
+    "heavy_repeated": VEHICLE
+    + ["every launch engagement_time_s <= 1.5"]
+    + JERK
+    + ["mass_error_after_first_launch_max <= 0.05"],
     "noise": NOISE,
     "guess_flat": FLAT + LEARN,
     "guess_uphill": UPHILL + LEARN,
@@ -61,6 +80,35 @@ CHECKS = {
     "drag_uphill": UPHILL + DRAG,
 }
 NOISE_RMS = {"noise x0.5": 1.25, "noise x2": 5.0, "noise x3": 7.5}  # 2.5 Nm x the factor
+#: the vehicle groups' point checks: sweep label -> what the point adds
+POINTS = {
+    **{f"vehicle.mass_kg x{f:g}": ["engagement_time_s <= 1.5"] for f in (0.8, 0.9, 1.1)},
+    **{f"vehicle.mass_kg x{f:g}": ["engagement_time_s <= 1.8"] for f in (1.2, 1.3)},
+}
+UPHILL_POINTS = {
+    **{f"vehicle.mass_kg x{f:g}": ["engagement_time_s <= 1.8"] for f in (0.8, 0.9, 1.1)},
+    **{f"vehicle.mass_kg x{f:g}": ["engagement_time_s <= 2.2"] for f in (1.2, 1.3)},
+    **{f"road.grade_pct={g}": ["engagement_time_s <= 1.8"] for g in (0.0, 2.0, 4.0, 12.0)},
+    "road.grade_pct=16.0": ["engagement_time_s <= 2.5"],
+}
+
+
+def _pedal_points(t30: float, t15: float) -> dict[str, list[str]]:
+    return {
+        "driver.accel_pedal_pct=15.0": [f"engagement_time_s <= {t15:g}"] + RUN_JERK,
+        "driver.accel_pedal_pct=30.0": [f"engagement_time_s <= {t30:g}"] + RUN_JERK,
+        "driver.accel_pedal_pct=60.0": [f"engagement_time_s <= {t30:g}"] + RUN_JERK,
+        "driver.accel_pedal_pct=100.0": [f"engagement_time_s <= {t30:g}", "max_jerk_run_m_s3 <= 15"],
+    }
+
+
+POINT_CHECKS = {
+    "mass_flat": POINTS,
+    "mass_uphill": UPHILL_POINTS,
+    "grade": UPHILL_POINTS,
+    "pedal_flat": _pedal_points(1.5, 1.8),
+    "pedal_uphill": _pedal_points(1.8, 2.0),
+}
 
 #: group -> (scenario, key, the values of the cells) of the learning groups.
 GUESSES, KISSES, MUS = [3.0, 3.75, 5.25, 6.0], [3.5, 3.85, 4.55, 4.9], [0.32, 0.36, 0.44, 0.48]
@@ -87,6 +135,8 @@ def test_every_group_has_exactly_its_checks(cells):
         want = CHECKS[cell.group]
         if cell.group == "noise":
             want = want + [f"estimate_rms_nm <= {NOISE_RMS[cell.sweep]:g}"]
+        if cell.group in POINT_CHECKS:
+            want = want + POINT_CHECKS[cell.group][cell.sweep]
         assert labels == want, cell.id
     drag = [s for c in cells if c.group.startswith("drag") for s in c.checks]
     reactions = {(s.limit, s.state, s.code) for s in drag if s.name == "safe_state_within_s"}
@@ -95,13 +145,46 @@ def test_every_group_has_exactly_its_checks(cells):
 
 def test_the_shipped_groups_keep_their_cells(cells):
     seeds = {c.group: sorted({x.seed for x in cells if x.group == c.group}) for c in cells}
-    for group in ("nominal", "kiss_point", "mass", "grade", "kiss_initial", "noise"):
+    for group in ("nominal", "kiss_point", "kiss_initial", "noise"):
         assert seeds[group] == [1, 2, 3]
     sizes = {g: sum(c.group == g for c in cells) for g in CHECKS}
-    assert [sizes[g] for g in ("nominal", "kiss_point", "mass", "grade", "kiss_initial")] == [
-        3, 12, 15, 15, 12,
-    ]  # fmt: skip
+    assert [sizes[g] for g in ("nominal", "kiss_point", "kiss_initial")] == [3, 12, 12]
     assert sizes["noise"] == 9
+
+
+#: group -> (scenario, overrides of every cell, the swept key, its values) of the vehicle groups
+VEHICLE_GROUPS = {
+    "mass_flat": ("launch_flat", {}, "vehicle.mass_kg", [1160.0, 1305.0, 1595.0, 1740.0, 1885.0]),
+    "mass_uphill": (
+        "launch_uphill",
+        {},
+        "vehicle.mass_kg",
+        [1160.0, 1305.0, 1595.0, 1740.0, 1885.0],
+    ),
+    "grade": ("launch_uphill", {}, "road.grade_pct", [0.0, 2.0, 4.0, 12.0, 16.0]),
+    "pedal_flat": ("launch_flat", {}, "driver.accel_pedal_pct", [15.0, 30.0, 60.0, 100.0]),
+    "pedal_uphill": ("launch_uphill", {}, "driver.accel_pedal_pct", [15.0, 30.0, 60.0, 100.0]),
+    "heavy_12pct": ("launch_uphill", {"vehicle.mass_kg": 1885.0, "road.grade_pct": 12.0}, None, []),
+    "light_full_pedal": (
+        "launch_flat",
+        {"vehicle.mass_kg": 1160.0, "driver.accel_pedal_pct": 100.0},
+        None,
+        [],
+    ),
+    "heavy_repeated": ("repeated_launches", {"vehicle.mass_kg": 1885.0}, None, []),
+}
+
+
+def test_the_vehicle_groups_have_seeds_1_to_5_and_their_points(cells):
+    for group, (scenario, fixed, key, values) in VEHICLE_GROUPS.items():
+        mine = [c for c in cells if c.group == group]
+        assert {c.scenario for c in mine} == {scenario}, group
+        assert sorted({c.seed for c in mine}) == [1, 2, 3, 4, 5], group
+        assert all(c.overrides.get(k) == v for c in mine for k, v in fixed.items()), group
+        if key is not None:
+            got = sorted({c.overrides[key] for c in mine})
+            assert got == pytest.approx(values), group
+        assert len(mine) == 5 * max(len(values), 1), group
 
 
 def test_the_learning_groups_have_seeds_1_to_5_and_the_values(cells):
