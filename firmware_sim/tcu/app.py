@@ -14,7 +14,7 @@
    learning (LEARNING) and the drag monitor (IDLE) run;
 3. the `Supervisor`: state, fault, launch references;
 4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
-   rewrites OSQP's P values), the load torque T_w as measured disturbance and the plan's
+   rewrites OSQP's P values), the road load T_w (the TCU's, below) as measured disturbance and the plan's
    feed-forward torques as input targets (`InputFeedForward`); in LAUNCH the clutch-torque
    set-point rises by at most clutch_torque_rise_nm_per_step per step;
 5. the clutch map inverse of (1)-(2) turns the MPC's T_fc set-point into a throwout-bearing
@@ -37,12 +37,15 @@ the inversion these are bounds on T_e*, handed to the MPC as bounds on its first
 first request of a launch starts within 20 Nm of the torque the ECU applies, the hand-back
 (ENGAGED) within 20 Nm of the last request.
 
-The standing car: the Coulomb parts of (8) (rolling resistance, brake) hold a standing wheel
-but cannot push it backwards, which the linear model (5) cannot express. At standstill the
-measured T_w is therefore capped at the nominal grade + rolling torque (the brake only holds),
-and a wheel speed reading within the noise band counts as zero. With that, the soft constraint
-(14) w_c >= 0 makes the MPC pre-load the clutch against the grade as the launch starts (hill
-hold), and sensor noise on a standing wheel does not look like roll-back.
+The road load T_w of (8) is the TCU's own: the grade, rolling and aerodynamic torque at the
+estimated mass and the measured slope (`VehicleMassEstimator.road_load_nm`; the plant's
+LoadTorque is not read, a real TCU has no such sensor). The standing car: the Coulomb parts of
+(8) (rolling resistance, brake) hold a standing wheel but cannot push it backwards, which the
+linear model (5) cannot express; at standstill T_w is the grade's torque alone (the rolling
+resistance holds either way, so a mass error within it neither rolls the car back nor lurches
+it forward), and a wheel speed reading within the noise band counts as zero. With that, the
+soft constraint (14) w_c >= 0 makes the MPC pre-load the clutch against the grade as the launch
+starts (hill hold), and sensor noise on a standing wheel does not look like roll-back.
 
 Shaped for a C port: no wall clock (the node that runs the firmware measures the step time), and
 no exception on the hot path: a missing or non-finite input, or an MPC that cannot run, is a
@@ -80,6 +83,7 @@ from firmware_sim.values import IdentStatus, QpStatus, TcuState, TorqueRequestMo
 __all__ = ["TcuApp"]
 
 _DRIVING = (TcuState.LAUNCH, TcuState.LOCKUP, TcuState.ENGAGED)
+
 
 class TcuApp:
     """The TCU firmware: `step(TcuInputs) -> TcuOutputs` every 10 ms (see the module doc)."""
@@ -263,7 +267,7 @@ class TcuApp:
         else:
             self._kalman.reset()
             engine_speed, torque = w_e, math.nan
-        load = number(inputs.load_torque_nm) if inputs.vehicle_valid else math.nan
+        load = self._road_load(inputs)
         if fresh_driveline or not inputs.driveline_valid:
             wheel = math.nan  # the measurement update below, after the slip
         else:  # a lost frame: the observer's prediction, the clutch speed through the ratio
@@ -292,6 +296,15 @@ class TcuApp:
             0.5 * (x_to + last_x),
             wheel,
         )
+
+    def _road_load(self, inputs: TcuInputs) -> float:
+        """T_w of (8) from the mass estimate, the road slope and the wheel speed (NaN without a
+        valid slope): `VehicleMassEstimator.road_load_nm`."""
+        if not inputs.vehicle_valid:
+            return math.nan
+        wheel = number(inputs.wheel_speed_rad_s)
+        slope = number(inputs.road_slope_rad)
+        return self._mass.road_load_nm(wheel if math.isfinite(wheel) else 0.0, slope)
 
     def _identify(self, inputs: TcuInputs, sensed: Sensed) -> None:
         """Stage 2: identification on the slip-phase frames (the frame that ends now results
@@ -448,9 +461,7 @@ class TcuApp:
             self._x_cmd_mm, self._adapt.kiss_used_mm, 0.0, self._clutch, self._adapt.scale_used
         )
         we_ref, wc_ref = self._measured_refs(inputs, sensed)
-        return Commands(
-            mode, request, engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref
-        )
+        return Commands(mode, request, engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
     def _idle(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """IDLE: the clutch waits at standby below the kiss-point (at the learning's start while
@@ -487,11 +498,10 @@ class TcuApp:
         model = self._model
         model.mpc.set_weights(self._weights[sup.phase])
         wheel = sensed.wheel_speed_rad_s
-        load = inputs.load_torque_nm
+        load = self._road_load(inputs)
         standstill = abs(wheel) < p.wheel_standstill_rad_s
         if standstill:
             wheel = 0.0
-            load = min(load, p.standstill_load_nm(inputs.road_slope_rad, self._mass.mass_kg))
         te_now = inputs.engine_torque_nm
         # x(t_k+1) by (9): A_d x + B_d u, A_d's product in scalars (A_d of (4)-(5) is diagonal,
         # its products single ones, as in numpy's), B_d's numpy's (sums of two products)

@@ -120,7 +120,11 @@ class VehicleMassEstimator:
         self._f_roll = rolling_coefficient
         self._dt = dt_s
         self._ratio = driveline.total_ratio
-        self._j_ef, self._b_e, self._b_g = driveline.j_ef_kg_m2, driveline.b_e_nm_s_rad, driveline.b_g_nm_s_rad
+        self._j_ef, self._b_e, self._b_g = (
+            driveline.j_ef_kg_m2,
+            driveline.b_e_nm_s_rad,
+            driveline.b_g_nm_s_rad,
+        )
         self._j_0 = driveline.j_v_kg_m2 - nominal_mass_kg * wheel_radius_m**2  # J_v without m R_w^2
         self._c_aero = 0.5 * p.air_density_kg_m3 * p.aero_drag_area_m2 * wheel_radius_m**3
         self._m = nominal_mass_kg
@@ -149,6 +153,20 @@ class VehicleMassEstimator:
         """The estimate less one standard deviation (at least mass_min_frac of the nominal): the
         lightest car the estimate allows, for what must not overshoot in a lighter one."""
         return max(self._m - self.std_kg, self.params.mass_min_frac * self._nominal)
+
+    def road_load_nm(self, wheel_speed_rad_s: float, road_slope_rad: float) -> float:
+        """T_w of (8) at the estimated mass with the brake off [Nm at the wheels]: grade,
+        rolling resistance against the motion (none within +-moving_speed_rad_s: a standing
+        wheel is held either way), aerodynamic drag. What the MPC takes as its measured
+        disturbance (the plant's LoadTorque is not used: a TCU has no such sensor)."""
+        w = wheel_speed_rad_s
+        rolling = self._f_roll * math.cos(road_slope_rad)
+        if abs(w) <= self.params.moving_speed_rad_s:
+            rolling = 0.0
+        elif w < 0.0:
+            rolling = -rolling
+        weight = self._m * GRAVITY_M_S2 * self._r_w
+        return weight * (math.sin(road_slope_rad) + rolling) + self._c_aero * w * abs(w)
 
     def inertia_kg_m2(self, mass_kg: float) -> float:
         """J_v of (7) with the vehicle's mass mass_kg."""

@@ -415,6 +415,7 @@ _NOISE_RANGES = {
     "wheel_speed_std_rad_s": (0.0, 2.0),
     "throwout_pos_std_mm": (0.0, 1.0),
     "load_torque_std_nm": (0.0, 1000.0),
+    "load_torque_offset_nm": (-5000.0, 5000.0),
     "road_slope_std_rad": (0.0, 0.1),  # 0.1 rad: a 10 % grade
     "crank_speed_range_rad_s": (-1000.0, 2000.0),
     "clutch_speed_range_rad_s": (-1000.0, 2000.0),
@@ -431,7 +432,9 @@ class NoiseParams:
     A standard std of 0 gives the true value. The noise is drawn from the plant's own seeded
     ``numpy.random.Generator``, always the same number of draws per sample, so a run is
     reproducible and changing one std does not change the noise of the other sensors.
-    The vehicle speed reading is R_w times the wheel speed reading.
+    The vehicle speed reading is R_w times the wheel speed reading. The load-torque reading
+    (PLANT_Vehicle.LoadTorque) also has a constant offset, ``load_torque_offset_nm`` (a sensor's
+    bias or an unmodelled road load; 0 by default).
     """
 
     crank_speed_std_rad_s: float = 0.2
@@ -439,6 +442,7 @@ class NoiseParams:
     wheel_speed_std_rad_s: float = 0.03
     throwout_pos_std_mm: float = 0.03
     load_torque_std_nm: float = 0.0
+    load_torque_offset_nm: float = 0.0
     road_slope_std_rad: float = 0.0
     crank_speed_range_rad_s: tuple[float, float] = (0.0, 800.0)
     clutch_speed_range_rad_s: tuple[float, float] = (-50.0, 600.0)
@@ -457,7 +461,7 @@ class NoiseParams:
                     v,
                     "be (low, high) with low < high",
                 )
-            else:
+            elif f.name != "load_torque_offset_nm":
                 require(v >= 0.0, f"NoiseParams.{f.name}", v, "be >= 0")
 
     def stds(self) -> tuple[float, ...]:

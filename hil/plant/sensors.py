@@ -23,12 +23,14 @@ class SensorReadings:
 
 class SensorModel:
     """The readings of one `NoiseParams`: true value + std * standard normal, saturated to the
-    range (``min(max(v, low), high)``, written out), its stds and ranges read once."""
+    range (``min(max(v, low), high)``, written out), its stds and ranges read once; the load
+    torque with its offset besides."""
 
-    __slots__ = ("_stds", "_crank", "_clutch", "_wheel", "_throwout")
+    __slots__ = ("_stds", "_crank", "_clutch", "_wheel", "_throwout", "_load_offset")
 
     def __init__(self, noise: NoiseParams) -> None:
         self._stds = noise.stds()
+        self._load_offset = noise.load_torque_offset_nm
         self._crank = noise.crank_speed_range_rad_s
         self._clutch = noise.clutch_speed_range_rad_s
         self._wheel = noise.wheel_speed_range_rad_s
@@ -63,7 +65,8 @@ class SensorModel:
         throwout = throwout_pos_mm + u3 * s3
         throwout = lo if lo > throwout else throwout
         throwout = hi if hi < throwout else throwout
-        return crank, clutch, wheel, throwout, load_torque_nm + u4 * s4, road_slope_rad + u5 * s5
+        load = load_torque_nm + self._load_offset + u4 * s4
+        return crank, clutch, wheel, throwout, load, road_slope_rad + u5 * s5
 
 
 class NormalDraws:
