@@ -156,8 +156,9 @@ def whole_run_jerk(signals: LaunchSignals | None) -> float | None:
     return float(np.max(jerk)) if len(jerk) else None
 
 
-def mass_figures(trace: Trace) -> dict[str, Any]:
-    """The TCU's vehicle-mass estimate at the end of the log (TCU_VehicleStatus), the true mass
+def vehicle_figures(trace: Trace, signals: LaunchSignals | None, gaps: bool) -> dict[str, Any]:
+    """The true engine speed's maximum, the jerk over the whole run (null with gaps), the
+    TCU's vehicle-mass estimate at the end of the log (TCU_VehicleStatus), the true mass
     (HIL_TruthVehicle.TrueMass) and the estimate's error (estimate / true - 1); null where the
     log has not got them (a protocol before 1.7)."""
 
@@ -168,7 +169,10 @@ def mass_figures(trace: Trace) -> dict[str, Any]:
         return float(values[-1]) if len(values) else None
 
     est, true = last("TCU_VehicleStatus", "MassEstimate"), last("HIL_TruthVehicle", "TrueMass")
+    _, w_e = trace.get("HIL_TruthEngine", "TrueEngineSpeed")
     return {
+        "max_engine_speed_rad_s": float(np.max(w_e)) if len(w_e) else None,
+        "max_jerk_run_m_s3": whole_run_jerk(signals) if not gaps else None,
         "mass_estimate_kg": est,
         "mass_std_kg": last("TCU_VehicleStatus", "MassStd"),
         "mass_true_kg": true,
@@ -223,7 +227,6 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
     # stall and minimum engine speed from one source, the plant's truth (not the ECU's frames,
     # which end when the ECU does)
     _, stalled = trace.get("HIL_TruthEngine", "Stalled")
-    _, w_e = trace.get("HIL_TruthEngine", "TrueEngineSpeed")
     _, we_min = trace.get("HIL_TruthEngine", "MinEngineSpeed")
     _, tfc = trace.get("HIL_Truth", "TrueClutchTorque")
     _, slip = trace.get("HIL_Truth", "SlipSpeed")
@@ -238,7 +241,6 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         return float(fn(values)) if len(values) else None
 
     jerks = [x["max_jerk_m_s3"] for x in whole]
-    run_jerk = whole_run_jerk(signals) if not gaps else None
     k_true = float(kiss_true[-1]) if len(kiss_true) else None
     k_est = float(kiss_est[-1]) if len(kiss_est) else None
     return {
@@ -250,10 +252,8 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         else None,
         "stalled": bool(np.any(stalled > 0.5)) if len(stalled) else None,
         "min_engine_speed_rad_s": num(we_min, np.min),
-        "max_engine_speed_rad_s": num(w_e, np.max),
         "lockup_slip_accel_rad_s2": first.get("slip_accel_at_lockup_rad_s2"),
         "max_jerk_m_s3": max(jerks) if jerks else None,
-        "max_jerk_run_m_s3": run_jerk,
         "dissipated_energy_j": float(np.sum(tfc * slip) * STEP_S)
         if len(tfc) and not gaps
         else None,
@@ -269,7 +269,7 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         "deadline_misses": int(misses[-1]) if len(misses) else None,
         "qp_fallbacks": int(np.sum((qp == 1) | (qp == 2) | (qp == 4))) if len(qp) else None,
         **estimate_and_request_figures(trace),
-        **mass_figures(trace),
+        **vehicle_figures(trace, signals, bool(gaps)),
         "node_phases": {name: asdict(fig) for name, fig in node_phases(trace.frame_times).items()},
         "frames_logged": trace.frames_logged,
         "frames_rejected": trace.frames_rejected,

@@ -60,7 +60,7 @@ import math
 
 import numpy as np
 
-from firmware_sim._checks import is_finite_number, require
+from firmware_sim._checks import require
 from firmware_sim.tcu.adaptation import ClutchAdaptation
 from firmware_sim.tcu.closing import close_command_mm
 from firmware_sim.tcu.clutch_dynamics import ClutchTorquePredictor
@@ -71,8 +71,15 @@ from firmware_sim.tcu.estimator import ClutchTorqueKalman
 from firmware_sim.tcu.input_check import InputCheck, InputDebounce, check_inputs
 from firmware_sim.tcu.io import TcuInputs, TcuOutputs
 from firmware_sim.tcu.mpc import MpcProblem, MpcSolution
+from firmware_sim.tcu.noise import SensorNoise
 from firmware_sim.tcu.params import TcuParams
-from firmware_sim.tcu.records import SPEED_REF_MAX_RAD_S, Commands, Sensed, number
+from firmware_sim.tcu.records import (
+    SPEED_REF_MAX_RAD_S,
+    Commands,
+    Sensed,
+    measured_refs,
+    number,
+)
 from firmware_sim.tcu.references import ramp_towards
 from firmware_sim.tcu.request import first_move_bounds, request_window
 from firmware_sim.tcu.supervisor import MPC_PHASE, Supervisor, SupervisorInputs, SupervisorOutputs
@@ -102,6 +109,12 @@ class TcuApp:
         self._adapt = ClutchAdaptation(p)
         self._weights = {phase: p.weights(phase) for phase in MPC_PHASE.values()}
         self._mass = p.mass_estimator()
+        obs = p.wheel_observer
+        self._noise = SensorNoise(
+            p.est_speed_noise_std_rad_s,
+            obs.clutch_speed_noise_std_rad_s,
+            obs.wheel_speed_noise_std_rad_s,
+        )
         self._models = ControlModels(p)
         self._model = self._models.get(p.vehicle_mass_kg)
         self._supervisor = Supervisor(p)
@@ -194,6 +207,7 @@ class TcuApp:
             inputs.driveline_valid and inputs.driveline_fresh,
         )
         inputs = self._debounce.step(inputs)  # isolated losses bridged, lasting ones kept
+        self._measure_noise(inputs, fresh)
         if not fresh[0] and self._kalman.initialised:
             # no new ECU frame: the torque the ECU applies now, from its nominal lag
             inputs = dataclasses.replace(inputs, engine_torque_nm=self._expected_engine_torque())
@@ -241,6 +255,18 @@ class TcuApp:
         if self._request_active:
             self._request_nm = commands.torque_request_nm
         return self._outputs(sensed, sup, commands)
+
+    def _measure_noise(self, inputs: TcuInputs, fresh: tuple[bool, bool]) -> None:
+        """The speed sensors' noise from their samples into the filters that fuse them."""
+        noise = self._noise
+        noise.update(
+            number(inputs.engine_speed_rad_s),
+            number(inputs.clutch_speed_rad_s),
+            number(inputs.wheel_speed_rad_s),
+            *fresh,
+        )
+        self._kalman.set_speed_noise(noise.engine.std)
+        self._wheel_observer.set_speed_noise(noise.wheel.std, noise.clutch.std)
 
     def _expected_engine_torque(self) -> float:
         """The engine torque the ECU applies now when its frame is missing: the last one
@@ -298,12 +324,9 @@ class TcuApp:
         )
 
     def _road_load(self, inputs: TcuInputs) -> float:
-        """T_w of (8) from the mass estimate, the road slope and the wheel speed (NaN without a
-        valid slope): `VehicleMassEstimator.road_load_nm`."""
-        if not inputs.vehicle_valid:
-            return math.nan
+        """T_w of (8): `VehicleMassEstimator.road_load_nm` (NaN without a valid slope)."""
         wheel = number(inputs.wheel_speed_rad_s)
-        slope = number(inputs.road_slope_rad)
+        slope = number(inputs.road_slope_rad) if inputs.vehicle_valid else math.nan
         return self._mass.road_load_nm(wheel if math.isfinite(wheel) else 0.0, slope)
 
     def _identify(self, inputs: TcuInputs, sensed: Sensed) -> None:
@@ -371,17 +394,6 @@ class TcuApp:
         return sup
 
     # -- stage 4: the commands of each state ------------------------------------------------------
-    def _measured_refs(self, inputs: TcuInputs, sensed: Sensed) -> tuple[float, float]:
-        """The speed 'references' reported outside the MPC states: the speeds themselves."""
-        we_ref = (
-            min(max(sensed.engine_speed_rad_s, 0.0), SPEED_REF_MAX_RAD_S)
-            if sensed.check.ecu_ok
-            else 0.0
-        )
-        wc_ok = inputs.driveline_valid and is_finite_number(inputs.clutch_speed_rad_s)
-        wc_ref = min(max(inputs.clutch_speed_rad_s, 0.0), SPEED_REF_MAX_RAD_S) if wc_ok else 0.0
-        return we_ref, wc_ref
-
     def _slip_phase(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """LAUNCH, LOCKUP: the MPC (4) and the clutch map inverse (5); OVERRIDE request."""
         p = self.params
@@ -415,20 +427,11 @@ class TcuApp:
         )
 
     def _use_model(self) -> None:
-        """The MPC's model at the mass estimate's model mass (a new one starts without a plan
-        or warm start: `LaunchMpc.reset`)."""
+        """The MPC's model at the mass estimate's model mass (a new one starts afresh)."""
         mass = self._mass.model_mass_kg
         if mass != self._model.mass_kg:
             self._model = self._models.get(mass)
             self._model.mpc.reset()
-
-    def _torque_step_nm(self, jerk_m_s3: float) -> float:
-        """The clutch-torque change per step that makes jerk_m_s3 at the vehicle while the
-        clutch slips, jerk J_v dt / (R_w r1 rd), with J_v of the lightest car the mass estimate
-        allows (`VehicleMassEstimator.lower_mass_kg`)."""
-        p = self.params
-        j_v = self._mass.inertia_kg_m2(self._mass.lower_mass_kg)
-        return jerk_m_s3 * j_v * p.dt_s / (p.wheel_radius_m * p.total_ratio)
 
     def _request_window(self, te_now: float) -> tuple[float, float]:
         """`request_window` from the last request (the applied torque if none was sent)."""
@@ -444,7 +447,7 @@ class TcuApp:
             self._request_nm = inputs.engine_torque_nm
             self._handback_done = False
         kiss, scale = self._adapt.kiss_used_mm, self._adapt.scale_used
-        step_nm = self._torque_step_nm(self._clutch_jerk)
+        step_nm = self._mass.torque_step_nm(self._clutch_jerk)
         self._x_cmd_mm = close_command_mm(self._x_cmd_mm, kiss, scale, self._clutch, p, step_nm)
         mode, request = TorqueRequestMode.NONE, 0.0
         if not self._handback_done:
@@ -460,7 +463,7 @@ class TcuApp:
         self._tfc_sp_nm = clutch_torque_scalar_nm(
             self._x_cmd_mm, self._adapt.kiss_used_mm, 0.0, self._clutch, self._adapt.scale_used
         )
-        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        we_ref, wc_ref = measured_refs(inputs, sensed)
         return Commands(mode, request, engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
     def _idle(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
@@ -468,21 +471,21 @@ class TcuApp:
         one is due: `ClutchAdaptation.park_mm`); no torque request."""
         self._x_cmd_mm = self._adapt.park_mm()
         self._tfc_sp_nm = 0.0
-        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        we_ref, wc_ref = measured_refs(inputs, sensed)
         return Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
     def _learn(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """LEARNING: the bearing where the learning puts it; no torque request."""
         self._x_cmd_mm = self._adapt.learning.command_mm
         self._tfc_sp_nm = 0.0
-        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        we_ref, wc_ref = measured_refs(inputs, sensed)
         return Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
     def _open(self, inputs: TcuInputs, sensed: Sensed, sup: SupervisorOutputs) -> Commands:
         """OPENING, FAULT: clutch fully open, torque request released."""
         self._x_cmd_mm = 0.0
         self._tfc_sp_nm = 0.0
-        we_ref, wc_ref = self._measured_refs(inputs, sensed)
+        we_ref, wc_ref = measured_refs(inputs, sensed)
         return Commands(engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
     def _run_mpc(
@@ -543,7 +546,7 @@ class TcuApp:
         tfc = sol.clutch_torque_nm if self._clutch_gate_open else 0.0
         last = self._tfc_sp_nm
         self._clutch_jerk = p.clutch_jerk_margin * sup.plan.jerk_m_s3
-        step = self._torque_step_nm(self._clutch_jerk)
+        step = self._mass.torque_step_nm(self._clutch_jerk)
         tfc = min(max(tfc, last - step), last + step)  # the engine torque closes the slip
         self._tfc_sp_nm = tfc
         return sol

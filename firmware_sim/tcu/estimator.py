@@ -258,6 +258,12 @@ class ClutchTorqueKalman:
         self._init_torque_nm = torque_nm
         self._increment_nm = 0.0
 
+    def set_speed_noise(self, std_rad_s: float) -> None:
+        """The engine-speed sensor's noise to fuse the samples at from now on (measured online,
+        `firmware_sim.tcu.noise`; the parameter's value until then)."""
+        if math.isfinite(std_rad_s) and std_rad_s > 0.0:
+            self._r = std_rad_s * std_rad_s
+
     def set_increment(self, increment_nm: float) -> None:
         """FRAME_MEAN: the known change u_k of the frame-mean clutch torque from the frame that
         ended at the last sample to the next one (ignored by the other models; a non-finite

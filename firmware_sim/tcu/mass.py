@@ -168,6 +168,13 @@ class VehicleMassEstimator:
         weight = self._m * GRAVITY_M_S2 * self._r_w
         return weight * (math.sin(road_slope_rad) + rolling) + self._c_aero * w * abs(w)
 
+    def torque_step_nm(self, jerk_m_s3: float) -> float:
+        """The clutch-torque change per step that makes jerk_m_s3 at the vehicle while the
+        clutch slips, jerk J_v dt / (R_w r1 rd), with J_v of the lightest car the estimate
+        allows (`lower_mass_kg`: a lighter car than the estimate accelerates faster)."""
+        j_v = self.inertia_kg_m2(self.lower_mass_kg)
+        return jerk_m_s3 * j_v * self._dt / (self._r_w * self._ratio)
+
     def inertia_kg_m2(self, mass_kg: float) -> float:
         """J_v of (7) with the vehicle's mass mass_kg."""
         return self._j_0 + mass_kg * self._r_w * self._r_w

@@ -242,24 +242,16 @@ class TcuParams:
     lock-up terms of `firmware_sim.tcu.mpc`); <phase> is `launch` (slip) or `lockup`. The input
     weights pull the moves towards the plan's feed-forward torques
     (`firmware_sim.tcu.feedforward`), so the launch is as smooth as its plan.
-    Clutch-torque rate, outside the QP (`clutch_torque_step_nm`): the vehicle's jerk while the
-    clutch slips is R_w r1 rd / J_v times the clutch torque's rate, so the rates are given as
-    the jerk they make in the lightest car the mass estimate allows (its estimate less one
-    standard deviation: 1.9 Nm per step per 8 m/s^3 at the start, 2.5 once the nominal car is
-    known). The jerk is clutch_jerk_margin times the launch plan's design jerk
-    (`references.plan_jerk_m_s3`; the MPC keeps that margin for its corrections). In LAUNCH and
-    LOCKUP the set-point changes either way at most at that rate (on a hill the pre-load
-    against the grade becomes a ramp, which spreads the first identification slot over the
-    positions it needs; the engine torque, not a clutch-torque drop, closes the slip), and in
-    ENGAGED the clutch's capacity rises at most at it: a new model of the vehicle, the
-    lock-up's weights switching in, the slip closing and the clutch closing after a lock
-    detected with a little slip left do not step the torque.
+    Clutch-torque rate, outside the QP (`VehicleMassEstimator.torque_step_nm`): in LAUNCH and
+    LOCKUP the set-point changes either way, in ENGAGED the capacity rises, at most at the rate
+    that makes clutch_jerk_margin times the plan's design jerk (`references.plan_jerk_m_s3`)
+    in the lightest car the mass estimate allows (R_w r1 rd / J_v per Nm/s while slipping): a
+    new vehicle model, the lock-up's weights, the closing clutch do not step the torque.
 
     Vehicle side: the MPC starts from the wheel speed of `WheelSpeedObserver` (Kalman filter
-    on (5) with the clutch-torque estimate, the measured load, the wheel- and the clutch-speed
-    sensors), wheel_observer, a `WheelObserverParams` (``[tcu.wheel_observer]``). The vehicle's
-    mass is estimated from the drive (mass, a `MassParams`, ``[tcu.mass]``; starts from
-    vehicle_mass_kg) and the MPC's model follows it (`firmware_sim.tcu.control_model`).
+    on (5) with the clutch-torque estimate, the TCU's road load, the wheel- and the clutch-speed
+    sensors), wheel_observer, a `WheelObserverParams` (``[tcu.wheel_observer]``); the mass from
+    the drive, mass, a `MassParams` (``[tcu.mass]``): the MPC's model follows it.
 
     ECU, nominal (the TCU compensates the delay of its torque request through the ECU):
     ecu_torque_lag_s is the ECU's torque build-up lag (0: none, the request is the set-point);
@@ -295,11 +287,9 @@ class TcuParams:
     - lockup_entry_slip_rad_s / lockup_lead_s: LAUNCH -> LOCKUP when the slip speed falls below
       the first (having been above it in this launch: a rolling start begins with a negative
       slip), or lockup_lead_s before the planned engagement time;
-    - lockup_push_rad_s2 / lockup_push_max_rad_s: after the planned lock-up instant the slip
-      reference goes negative at this rate, down to minus this value, so that a slip left just
-      above zero crosses it (and the clutch locks) at a small rate; lockup_landing_s: the slip
-      reference lands on that line (k_push (T - t), through zero at T) this long before T, so
-      the slip closes at k_push over the last frames before the lock-up;
+    - lockup_push_rad_s2 / lockup_push_max_rad_s / lockup_landing_s: the slip reference lands,
+      lockup_landing_s before T, on the line k_push (T - t), through zero at T and down to
+      -push_max after it: the slip closes at k_push over the last frames before the lock-up;
     - lock_slip_tol_rad_s / lock_slip_mean_tol_rad_s / lock_detect_steps: locked when the last
       lock_detect_steps measured slips are all below the first and their mean below the second;
     - lockup_timeout_s: LOCKUP longer than this closes the clutch anyway;

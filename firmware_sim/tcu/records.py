@@ -9,9 +9,10 @@ from dataclasses import dataclass
 from firmware_sim._checks import is_finite_number
 from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.input_check import InputCheck
+from firmware_sim.tcu.io import TcuInputs
 from firmware_sim.values import QpStatus, TorqueRequestMode
 
-__all__ = ["SPEED_REF_MAX_RAD_S", "Commands", "Sensed", "number"]
+__all__ = ["SPEED_REF_MAX_RAD_S", "Commands", "Sensed", "measured_refs", "number"]
 
 SPEED_REF_MAX_RAD_S = 650.0  # range of the DBC's speed-reference signals
 
@@ -54,3 +55,15 @@ class Commands:
     slack: float = 0.0
     engine_speed_ref_rad_s: float = 0.0
     clutch_speed_ref_rad_s: float = 0.0
+
+
+def measured_refs(inputs: TcuInputs, sensed: Sensed) -> tuple[float, float]:
+    """The speed 'references' reported outside the MPC states: the speeds themselves."""
+    we_ref = (
+        min(max(sensed.engine_speed_rad_s, 0.0), SPEED_REF_MAX_RAD_S)
+        if sensed.check.ecu_ok
+        else 0.0
+    )
+    wc_ok = inputs.driveline_valid and is_finite_number(inputs.clutch_speed_rad_s)
+    wc_ref = min(max(inputs.clutch_speed_rad_s, 0.0), SPEED_REF_MAX_RAD_S) if wc_ok else 0.0
+    return we_ref, wc_ref

@@ -145,6 +145,14 @@ class WheelSpeedObserver:
         x[0] += self._g * (self._ratio * clutch_torque_nm - load)
         return x, p
 
+    def set_speed_noise(self, wheel_std_rad_s: float, clutch_std_rad_s: float) -> None:
+        """The two speed sensors' noise to fuse at from now on (measured online,
+        `firmware_sim.tcu.noise`; the parameters' values until then)."""
+        if math.isfinite(wheel_std_rad_s) and wheel_std_rad_s > 0.0:
+            self._r_wheel = wheel_std_rad_s * wheel_std_rad_s
+        if math.isfinite(clutch_std_rad_s) and clutch_std_rad_s > 0.0:
+            self._r_clutch = (clutch_std_rad_s / self._ratio) ** 2
+
     def predict(self, clutch_torque_nm: float, load_torque_nm: float) -> float:
         """The wheel speed at this sample without a new speed measurement (a lost frame):
         the model (5) over the frame, nothing fused (NaN before the first sample; the last
