@@ -189,12 +189,12 @@ def test_hill_start_holds_the_car_and_does_not_roll_back(traces, seed):
     assert np.min(trace.true_vehicle_speed_m_s[k0:]) > -0.02
     # While the driver releases the brake the clutch holds the grade (MPC constraint (14)):
     # the pre-load ramps up (at the jerk-bounded rate of the lightest car the mass estimate
-    # allows, here the first launch's) to the grade torque at the estimated (nominal) mass,
-    # and holds it, before the brake is off.
+    # allows, here the first launch's) to the grade torque at the hold's mass (the estimate,
+    # nominal here, plus hold_std_factor sigma), and holds it, before the brake is off.
     hold = (trace.state == TcuState.LAUNCH) & (trace.brake_pedal_pct > P.launch_brake_release_pct)
-    grade_nm = P.standstill_load_nm(float(np.arctan(0.08))) / P.total_ratio
-    sp = trace.clutch_torque_setpoint_nm[hold]
     est = P.mass_estimator()
+    grade_nm = est.road_load_nm(0.0, float(np.arctan(0.08))) / P.total_ratio
+    sp = trace.clutch_torque_setpoint_nm[hold]
     j_v = est.inertia_kg_m2(est.lower_mass_kg)
     step = P.clutch_jerk_margin * P.plan_jerk_m_s3 * j_v * P.dt_s
     step /= P.wheel_radius_m * P.total_ratio

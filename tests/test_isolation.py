@@ -106,7 +106,9 @@ def _signals(protocol: Protocol, name: str) -> list[str]:
 def test_own_frames_are_echoes_once_and_a_copy_is_foreign(protocol) -> None:
     own = OwnFrames()
     sender = Sender(protocol)
-    frames = [sender.message(EcuEngineStatus(False, True, True, 10.0, 80.0, 5.0, False)) for _ in range(2)]
+    frames = [
+        sender.message(EcuEngineStatus(False, True, True, 10.0, 80.0, 5.0, False)) for _ in range(2)
+    ]
     for msg in frames:
         own.sent(msg)
     assert own.is_echo(frames[1]) and own.is_echo(frames[0])

@@ -123,7 +123,7 @@ def _direct_cost(driveline, prm, w: MpcWeights, x0, u_prev, load, ref, u_target,
     s_prev = x[0] - RATIO * x[1]
     s_refs = [r[0] - RATIO * r[1] for r in ref]
     # the reference's slip change per step; the first (s_ref_0 is not in the data) as the second
-    ref_rates = [s_refs[1] - s_refs[0]] + [b - a for a, b in zip(s_refs, s_refs[1:])]
+    ref_rates = [s_refs[1] - s_refs[0]] + [b - a for a, b in zip(s_refs, s_refs[1:], strict=False)]
     cost = 0.0
     prev_u = np.asarray(u_prev, dtype=float)
     for j in range(prm.prediction_horizon):

@@ -98,7 +98,10 @@ def _pedal_points(t30: float, t15: float) -> dict[str, list[str]]:
         "driver.accel_pedal_pct=15.0": [f"engagement_time_s <= {t15:g}"] + RUN_JERK,
         "driver.accel_pedal_pct=30.0": [f"engagement_time_s <= {t30:g}"] + RUN_JERK,
         "driver.accel_pedal_pct=60.0": [f"engagement_time_s <= {t30:g}"] + RUN_JERK,
-        "driver.accel_pedal_pct=100.0": [f"engagement_time_s <= {t30:g}", "max_jerk_run_m_s3 <= 15"],
+        "driver.accel_pedal_pct=100.0": [
+            f"engagement_time_s <= {t30:g}",
+            "max_jerk_run_m_s3 <= 15",
+        ],
     }
 
 

@@ -326,10 +326,21 @@ def test_params_build_consistent_sub_parameters():
     slip, lock = P.weights(MpcPhase.SLIP), P.weights(MpcPhase.LOCKUP)
     assert lock.slip_speed > 0.0 and lock.slip_speed_rate > 0.0 and slip.slip_speed_rate == 0.0
     assert list(MpcPhase) == [MpcPhase.SLIP, MpcPhase.LOCKUP], "the MPC runs in two phases only"
-    # the grade's torque at the wheels, m g R_w sin (the rolling resistance holds either way)
-    assert P.standstill_load_nm(0.0) == 0.0
-    assert P.standstill_load_nm(0.08) == pytest.approx(1450 * 9.81 * 0.3 * math.sin(0.08))
-    assert P.standstill_load_nm(0.08, 1160.0) == pytest.approx(1160 * 9.81 * 0.3 * math.sin(0.08))
+    # the road load (8): standing, the grade's torque alone at the hold's mass (the estimate
+    # plus hold_std_factor sigma: the rolling resistance holds either way); moving, grade,
+    # rolling against the motion and the air
+    est = P.mass_estimator()
+    hold = est.mass_kg + P.mass.hold_std_factor * est.std_kg
+    assert hold == pytest.approx(1450 * (1 + 0.25 * P.mass.hold_std_factor))
+    assert est.road_load_nm(0.0, 0.0) == 0.0
+    assert est.road_load_nm(0.1, 0.08) == pytest.approx(hold * 9.81 * 0.3 * math.sin(0.08))
+    rolling = 1450 * 9.81 * 0.3 * 0.012 * math.cos(0.08)
+    aero = 0.5 * 1.2 * 0.672 * 0.3**3 * 20.0**2
+    grade = 1450 * 9.81 * 0.3 * math.sin(0.08)
+    assert est.road_load_nm(20.0, 0.08) == pytest.approx(grade + rolling + aero)
+    assert est.road_load_nm(-2.0, 0.08) == pytest.approx(
+        grade - rolling - 0.5 * 1.2 * 0.672 * 0.027 * 4
+    )
 
 
 def test_every_sub_default_has_one_source():

@@ -18,6 +18,7 @@ import numpy as np
 from firmware_sim._checks import require_non_negative, require_positive
 
 __all__ = [
+    "GRAVITY_M_S2",
     "NOMINAL_VEHICLE_MASS_KG",
     "NOMINAL_WHEEL_RADIUS_M",
     "DrivelineParams",
@@ -25,6 +26,7 @@ __all__ = [
     "discretize",
 ]
 
+GRAVITY_M_S2 = 9.81  # g of (8)
 NOMINAL_VEHICLE_MASS_KG = 1450.0  # m of (7) and (8), the compact car of the nominal model
 NOMINAL_WHEEL_RADIUS_M = 0.30  # R_w
 

@@ -41,11 +41,10 @@ import numpy as np
 from firmware_sim._checks import require_ranges, with_ranges
 from firmware_sim.tcu.clutch_fit import ClutchFit, ClutchFitParams, FitPrior, fit_clutch
 from firmware_sim.tcu.clutch_map import ClutchMapParams
+from firmware_sim.tcu.driveline_model import GRAVITY_M_S2
 from firmware_sim.values import IdentStatus
 
 __all__ = ["LearnParams", "LearnPhase", "LearnSample", "StandstillLearning", "creeping"]
-
-GRAVITY_M_S2 = 9.81
 
 
 class LearnPhase(enum.Enum):

@@ -25,6 +25,16 @@ a kerb, moves the estimate only so far, and a wrong estimate is never locked in 
 nominal mass with `prior_std_frac` of it and keeps what it learnt across launches, so later
 launches start from a better model.
 
+The hill hold (the standing car's load, `road_load_nm`) pre-loads the grade's torque alone: the
+rolling resistance holds a standing car either way, so the hold fits masses within f / tan(phi)
+of its own (15 % on 8 %, 10 % on 12 %). Before the first drive the estimate is the nominal mass
+with 25 % of it as its standard deviation, and the hold leans to the heavier side, the estimate
+plus `hold_std_factor` of them: a car heavier than the hold rolls back until the clutch catches
+it, and the turnaround (the rolling resistance reversing with the motion, 2 f m g at once) is a
+larger jerk than the lurch of a lighter car as the brake lets go (the brake's release rate over
+the mass; measured, mass x1.3 on 12 % at the nominal hold: 15.6-17.2 m/s^3, at 0.35 sigma:
+8.8-9.4; mass x0.8 on 8 %: 8.5-10.3 / 8.1-9.7; at 1 sigma x0.8 on 8 %: 10.8).
+
 The MPC's model uses the estimate in steps of `model_step_frac` of the nominal mass
 (`model_mass_kg`): switched when the estimate is confident (std below `model_confidence_frac`)
 and further than `model_switch_frac` from the model in use (hysteresis: a noisy estimate does not
@@ -37,11 +47,9 @@ import math
 from dataclasses import dataclass
 
 from firmware_sim._checks import require, require_ranges, with_ranges
-from firmware_sim.tcu.driveline_model import DrivelineParams
+from firmware_sim.tcu.driveline_model import GRAVITY_M_S2, DrivelineParams
 
 __all__ = ["MassParams", "VehicleMassEstimator"]
-
-GRAVITY_M_S2 = 9.81
 
 
 @with_ranges(
@@ -57,6 +65,7 @@ GRAVITY_M_S2 = 9.81
         "model_step_frac": (0.001, 1.0),
         "model_switch_frac": (0.0, 1.0),
         "model_confidence_frac": (0.0, 10.0),
+        "hold_std_factor": (0.0, 10.0),
         "aero_drag_area_m2": (0.0, 20.0),
         "air_density_kg_m3": (0.0, 2.0),
     }
@@ -73,7 +82,8 @@ class MassParams:
     standard deviations; mass_min_frac / mass_max_frac: the estimate's range, of
     the nominal mass; model_step_frac / model_switch_frac / model_confidence_frac: the MPC
     model's mass steps, the distance of the estimate from the model's mass that switches it, and
-    the largest std (of the estimate) at which it does; aero_drag_area_m2 (C_x A) and
+    the largest std (of the estimate) at which it does; hold_std_factor: the hill hold's mass is
+    the estimate plus this many standard deviations; aero_drag_area_m2 (C_x A) and
     air_density_kg_m3: the nominal aerodynamic drag of (8).
     """
 
@@ -88,6 +98,7 @@ class MassParams:
     model_step_frac: float = 0.05
     model_switch_frac: float = 0.04
     model_confidence_frac: float = 0.05
+    hold_std_factor: float = 0.35
     aero_drag_area_m2: float = 0.672
     air_density_kg_m3: float = 1.2
 
@@ -156,16 +167,18 @@ class VehicleMassEstimator:
 
     def road_load_nm(self, wheel_speed_rad_s: float, road_slope_rad: float) -> float:
         """T_w of (8) at the estimated mass with the brake off [Nm at the wheels]: grade,
-        rolling resistance against the motion (none within +-moving_speed_rad_s: a standing
-        wheel is held either way), aerodynamic drag. What the MPC takes as its measured
+        rolling resistance against the motion, aerodynamic drag; within +-moving_speed_rad_s
+        the grade alone at the estimate plus hold_std_factor standard deviations (the hill
+        hold: a standing wheel's rolling resistance holds either way). What the MPC takes as its measured
         disturbance (the plant's LoadTorque is not used: a TCU has no such sensor)."""
-        w = wheel_speed_rad_s
+        w, mass = wheel_speed_rad_s, self._m
         rolling = self._f_roll * math.cos(road_slope_rad)
-        if abs(w) <= self.params.moving_speed_rad_s:
+        if abs(w) <= self.params.moving_speed_rad_s:  # standing: the hold (module doc)
             rolling = 0.0
+            mass += self.params.hold_std_factor * self.std_kg
         elif w < 0.0:
             rolling = -rolling
-        weight = self._m * GRAVITY_M_S2 * self._r_w
+        weight = mass * GRAVITY_M_S2 * self._r_w
         return weight * (math.sin(road_slope_rad) + rolling) + self._c_aero * w * abs(w)
 
     def torque_step_nm(self, jerk_m_s3: float) -> float:

@@ -15,7 +15,6 @@ default, but nothing here is ever read from the plant.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 from firmware_sim._checks import (
@@ -45,7 +44,6 @@ from firmware_sim.tcu.wheel_observer import WheelObserverParams
 
 __all__ = ["TcuParams"]
 
-GRAVITY_M_S2 = 9.81
 
 _POSITIVE = (
     "dt_s",
@@ -210,8 +208,8 @@ class TcuParams:
     (b_e), b_g_nm_s_rad (b_g), r1, rd, vehicle_mass_kg (m), wheel_radius_m (R_w). J_v of (7) is not a field: `j_v_kg_m2` derives
     it from m, R_w, r1 and rd (vehicle mass included as m R_w^2, the driveline inertias of
     `DrivelineParams.from_vehicle`), so a changed mass or wheel radius changes the model too.
-    Nominal road load (8) at standstill: vehicle_mass_kg, wheel_radius_m, rolling_coefficient
-    (see `standstill_load_nm`).
+    Nominal road load (8): vehicle_mass_kg (the mass estimate's start), wheel_radius_m,
+    rolling_coefficient (`VehicleMassEstimator.road_load_nm`).
 
     Clutch map (1)-(3): clutch_map, a `ClutchMapParams` (TOML table ``[tcu.clutch_map]``).
 
@@ -523,18 +521,6 @@ class TcuParams:
     def closed_position_mm(self) -> float:
         """Throwout position of the fully closed clutch in ENGAGED: x_cls + closed_margin_mm."""
         return self.clutch_map.x_cls_mm + self.closed_margin_mm
-
-    def standstill_load_nm(self, road_slope_rad: float, mass_kg: float | None = None) -> float:
-        """The grade part of T_w (8) at the wheels [Nm]: m g R_w sin(phi), at the nominal mass or
-        at mass_kg: what the clutch pre-loads against while the car stands (hill hold).
-
-        The rolling resistance m g R_w f cos(phi) is Coulomb: it holds a standing car either
-        way, so a pre-load of the grade alone holds the car after the brake is released for a
-        mass error of up to f / tan(phi) either way (15 % on 8 %, 10 % on 12 %), and beyond it
-        the car moves off (or back) with only the excess, not the rolling torque on top.
-        """
-        mass = self.vehicle_mass_kg if mass_kg is None else mass_kg
-        return mass * GRAVITY_M_S2 * self.wheel_radius_m * math.sin(road_slope_rad)
 
     # -- built parameter sets -------------------------------------------------------------------
     def mass_estimator(self) -> VehicleMassEstimator:
