@@ -372,7 +372,7 @@ class TcuParams:
     w_lockup_engine_torque: float = 0.3
     w_lockup_clutch_torque: float = 0.3
     w_lockup_engine_torque_rate: float = 0.1
-    w_lockup_clutch_torque_rate: float = 0.2
+    w_lockup_clutch_torque_rate: float = 1.0
     w_lockup_slip_speed: float = 3.0
     w_lockup_slip_speed_rate: float = 10.0
 
