@@ -178,6 +178,7 @@ _TCU_RANGES = {
     "lockup_push_rad_s2": (0.0, 1000.0),
     "lockup_push_max_rad_s": (0.0, 100.0),
     "lockup_landing_s": (0.0, 5.0),
+    "lockup_push_after_rad_s2": (0.0, 1000.0),
     "lock_slip_tol_rad_s": (0.0, 100.0),
     "lock_slip_mean_tol_rad_s": (0.0, 100.0),
     "lock_detect_steps": (1, 1000),
@@ -287,7 +288,8 @@ class TcuParams:
       slip), or lockup_lead_s before the planned engagement time;
     - lockup_push_rad_s2 / lockup_push_max_rad_s / lockup_landing_s: the slip reference lands,
       lockup_landing_s before T, on the line k_push (T - t), through zero at T and down to
-      -push_max after it: the slip closes at k_push over the last frames before the lock-up;
+      -push_max after it (at lockup_push_after_rad_s2): the slip closes at k_push over the
+      last frames before the lock-up;
     - lock_slip_tol_rad_s / lock_slip_mean_tol_rad_s / lock_detect_steps: locked when the last
       lock_detect_steps measured slips are all below the first and their mean below the second;
     - lockup_timeout_s: LOCKUP longer than this closes the clutch anyway;
@@ -405,6 +407,7 @@ class TcuParams:
     lockup_push_rad_s2: float = 3.0
     lockup_push_max_rad_s: float = 1.0
     lockup_landing_s: float = 0.25
+    lockup_push_after_rad_s2: float = 6.0
     lock_slip_tol_rad_s: float = 2.5
     lock_slip_mean_tol_rad_s: float = 0.08
     lock_detect_steps: int = 15

@@ -29,8 +29,10 @@ zero at T (b(T) = 1, b'(T) = 0): the no-lurch lock-up, at which the engine is al
 accelerating with the vehicle (w_e_ref'(T) = w_c_ref'(T) = a_c), so the acceleration continues
 through the lock-up instead of dipping. A tracking error can leave the slip hanging just above
 zero at T (the slip approaches zero asymptotically and the clutch never locks): after T the slip
-reference therefore goes slowly negative (rate k_push = lockup_push_rad_s2, down to
--s_push = -lockup_push_max_rad_s), which makes the slip cross zero at a small rate.
+reference lands, lockup_landing_s before T, on the line k_push (T - t) (k_push =
+lockup_push_rad_s2) and goes on down after T at lockup_push_after_rad_s2, to -s_push =
+-lockup_push_max_rad_s: the slip crosses zero at a small rate, and a slip that a tracking error
+leaves just above zero at T is pushed through it sooner.
 
 While the driver is still releasing the brake (a hill start) the clutch start waits: the
 clutch-speed reference stays at w_c0, so the MPC does not wind the clutch torque up against the
@@ -161,7 +163,8 @@ class LaunchPlan:
     L; push_rate_rad_s2, push_max_rad_s: k_push, s_push (after T); min_slip_rad_s: the launch
     speed is at least w_c0 + min_slip_rad_s (a rolling start still gets a positive slip);
     jerk_m_s3: the design jerk j_p the plan was made for (0: none given); landing_time_s: T_land,
-    the blend ends this long before T, the slip then lands on the line (module doc).
+    the blend ends this long before T, the slip then lands on the line (module doc);
+    push_after_rad_s2: the line's slope after T (a slip left above zero at T crosses it sooner).
     """
 
     start_time_s: float
@@ -178,6 +181,7 @@ class LaunchPlan:
     min_slip_rad_s: float = 0.0
     jerk_m_s3: float = 0.0
     landing_time_s: float = 0.0
+    push_after_rad_s2: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -202,6 +206,7 @@ class LaunchPlan:
             "min_slip_rad_s",
             "jerk_m_s3",
             "landing_time_s",
+            "push_after_rad_s2",
         ):
             require_non_negative(f"LaunchPlan.{name}", getattr(self, name))
         require(
@@ -250,6 +255,7 @@ class LaunchPlan:
         two_tau, half_tau = 2.0 * tau, 0.5 * tau
         blend_start = big_t - self.landing_time_s - close
         k_push, s_push = self.push_rate_rad_s2, self.push_max_rad_s
+        k_after = self.push_after_rad_s2
         out = []
         for t_abs in times_s:
             t = t_abs - start  # max(., 0) as a comparison (NaN kept)
@@ -263,8 +269,10 @@ class LaunchPlan:
             w_c = w_c0 + a_c * (t_c * t_c / two_tau if t_c < tau else t_c - half_tau)
             r = t_c / tau
             dw_c = a_c * (1.0 if 1.0 < r else r)
-            land = k_push * (big_t - t_c)  # the landing line l(t_c) and its slope
-            dland = -k_push
+            # the landing line l(t_c) and its slope: k_push before T, k_after after it
+            k_line = k_push if t_c <= big_t else k_after
+            land = k_line * (big_t - t_c)
+            dland = -k_line
             if land < -s_push:
                 land, dland = -s_push, 0.0
             s = (t_c - blend_start) / close
@@ -313,7 +321,8 @@ class LaunchPlan:
         )
         w_hold = w0 + (w_l - w0) * smoothstep(t / rise)
         k_push, s_push = self.push_rate_rad_s2, self.push_max_rad_s
-        land_raw = k_push * (big_t - t_c)
+        k_line = np.where(t_c <= big_t, k_push, self.push_after_rad_s2)
+        land_raw = k_line * (big_t - t_c)
         land = np.where(land_raw < -s_push, -s_push, land_raw)
         s_b = (t_c - (big_t - self.landing_time_s - close)) / close
         b = smootherstep(s_b)
@@ -324,7 +333,7 @@ class LaunchPlan:
             dw_c = a_c * np.minimum(t_c / tau, 1.0)
             dw_hold = (w_l - w0) * _smoothstep_slope(t / rise) / rise
             db = _smootherstep_slope(s_b) / close
-            dland = np.where(land_raw < -s_push, 0.0, -k_push)
+            dland = np.where(land_raw < -s_push, 0.0, -k_line)
             out["dw_c"] = dw_c
             out["dw_e"] = np.where(
                 landed,
@@ -417,4 +426,5 @@ def plan_launch(
         min_slip_rad_s=params.launch_min_slip_rad_s,
         jerk_m_s3=jerk,
         landing_time_s=params.lockup_landing_s,
+        push_after_rad_s2=params.lockup_push_after_rad_s2,
     )
