@@ -108,10 +108,10 @@ def test_plan_is_smooth_and_its_slip_rate_matches_the_references():
     assert np.max(np.abs(np.diff(accel_c))) < 1.0, "no step in the clutch acceleration (jerk)"
     numeric = np.diff(slip) / 1e-3
     mid = 0.5 * (slip_rate[1:] + slip_rate[:-1])
-    # away from the kink where the landing line stops at -push_max
+    # away from the landing line's two kinks: its steeper slope from T on, its end at -push_max
     t_mid = 0.5 * (t[1:] + t[:-1])
     t_end = plan.lockup_time_s + P.lockup_push_max_rad_s / P.lockup_push_after_rad_s2
-    smooth = np.abs(t_mid - t_end) > 2e-3
+    smooth = (np.abs(t_mid - t_end) > 2e-3) & (np.abs(t_mid - plan.lockup_time_s) > 2e-3)
     err = np.max(np.abs(numeric - mid)[smooth])
     assert err < 0.05, f"slip_reference's rate differs from the slip's by {err:.3f} rad/s^2"
     before = t <= plan.lockup_time_s
