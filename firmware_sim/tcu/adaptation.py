@@ -12,7 +12,9 @@ the three ways they are learned and watched:
 - the slip-phase identification (`firmware_sim.tcu.clutch_ident`) during every launch, with the
   learning's result as its prior;
 - the drag monitor at standstill (IDLE, not learning, the bearing commanded at least
-  `drag_gap_mm` below the kiss-point estimate): the torque estimate above `drag_torque_nm` for
+  `drag_gap_mm` below the kiss-point estimate): the torque estimate above `drag_torque_nm` (times
+  the crank sensor's measured noise over the nominal, if that is more: at twice the rig's noise
+  3 Nm for 5 frames was a false drag, the launch then on a kiss point 0.73 mm low) for
   `drag_steps`, or the wheel creeping forward: a DRAG fault (the supervisor opens the clutch),
   held until the bearing is measured open; a re-learning follows.
 
@@ -77,6 +79,9 @@ class ClutchAdaptation:
         self._drag_steps = 0
         self._idle_steps = 0
         self.drag_active = False
+        self.noise_ratio = 1.0
+        """The crank sensor's measured noise over the nominal (the app's, every step): the drag
+        threshold grows with it (a noisier estimate is no drag)."""
         self._wheel: deque[float] = deque(maxlen=lp.creep_steps)
 
     # -- the estimates ------------------------------------------------------------------------
@@ -250,7 +255,8 @@ class ClutchAdaptation:
         if not watched:
             self._drag_steps = 0
             return False
-        over = math.isfinite(torque_nm) and torque_nm - self._baseline() > lp.drag_torque_nm
+        limit = lp.drag_torque_nm * max(self.noise_ratio, 1.0)
+        over = math.isfinite(torque_nm) and torque_nm - self._baseline() > limit
         if fresh:
             self._drag_steps = self._drag_steps + 1 if over else 0
         creep = creeping(list(self._wheel), lp)

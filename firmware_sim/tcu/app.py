@@ -266,6 +266,7 @@ class TcuApp:
             *fresh,
         )
         self._kalman.set_speed_noise(noise.engine.std)
+        self._adapt.noise_ratio = noise.engine.std / self.params.est_speed_noise_std_rad_s
         self._wheel_observer.set_speed_noise(noise.wheel.std, noise.clutch.std)
 
     def _expected_engine_torque(self) -> float:
