@@ -169,6 +169,7 @@ _TCU_RANGES = {
     "clutch_gate_slip_rad_s": (0.0, 500.0),
     "plan_jerk_m_s3": (0.1, 1000.0),
     "plan_jerk_full_pedal_m_s3": (0.1, 1000.0),
+    "plan_jerk_pedal_pct": (0.0, 99.0),
     "launch_accel_max_m_s2": (0.1, 100.0),
     "clutch_jerk_margin": (1.0, 100.0),
     "launch_brake_release_pct": _PCT,
@@ -267,7 +268,7 @@ class TcuParams:
       per rad of the road's slope (8 %: +0.10 s);
     - engine_rise_time_s: time for the engine-speed reference to rise to the launch speed;
     - clutch_jerk_time_s: the clutch-speed reference's acceleration ramps up over at least this
-      time, longer where the plan's design jerk plan_jerk_m_s3 (up to 60 % pedal, rising to
+      time, longer where the plan's design jerk plan_jerk_m_s3 (up to plan_jerk_pedal_pct, rising to
       plan_jerk_full_pedal_m_s3 at 100 %) asks for it, and the vehicle's acceleration at the
       lock-up at most launch_accel_max_m_s2 (`firmware_sim.tcu.references`);
     - slip_close_time_s: the slip reference closes (to zero, with zero slope) over the last
@@ -394,6 +395,7 @@ class TcuParams:
     clutch_jerk_time_s: float = 0.4
     plan_jerk_m_s3: float = 6.0
     plan_jerk_full_pedal_m_s3: float = 9.0
+    plan_jerk_pedal_pct: float = 60.0
     launch_accel_max_m_s2: float = 6.0
     slip_close_time_s: float = 0.5
     plan_freeze_s: float = 0.25

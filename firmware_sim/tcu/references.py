@@ -126,10 +126,11 @@ def engagement_time_s(params: TcuParams, pedal_pct: float, slope_rad: float = 0.
 
 
 def plan_jerk_m_s3(params: TcuParams, pedal_pct: float) -> float:
-    """The plan's design jerk j_p [m/s^3] for a pedal position: plan_jerk_m_s3 up to 60 %,
-    rising linearly to plan_jerk_full_pedal_m_s3 at 100 % (a driver who floors the pedal asks
-    for a brisk launch; the jerk goal there is 15 m/s^3, 10 below)."""
-    f = min(max(pedal_pct - 60.0, 0.0), 40.0) / 40.0
+    """The plan's design jerk j_p [m/s^3] for a pedal position: plan_jerk_m_s3 up to
+    plan_jerk_pedal_pct, rising linearly to plan_jerk_full_pedal_m_s3 at 100 % (a driver who
+    floors the pedal asks for a brisk launch; the jerk goal there is 15 m/s^3, 10 below)."""
+    start = params.plan_jerk_pedal_pct
+    f = min(max(pedal_pct - start, 0.0), 100.0 - start) / max(100.0 - start, 1e-9)
     return params.plan_jerk_m_s3 + f * (params.plan_jerk_full_pedal_m_s3 - params.plan_jerk_m_s3)
 
 
