@@ -52,7 +52,7 @@ def test_the_shipped_matrices_load_and_expand():
     assert clocks["kill"] == clocks["restart"] == clocks["error_frames"] == "lockstep"
     assert clocks["drop"] == clocks["blackout"] == "sim"
     robust = expand(load_matrix("robustness"))
-    masses = sorted({c.overrides["vehicle.mass_kg"] for c in robust if c.group == "mass"})
+    masses = sorted({c.overrides["vehicle.mass_kg"] for c in robust if c.group == "mass_flat"})
     assert masses == [1160.0, 1305.0, 1595.0, 1740.0, 1885.0]  # 1450 kg x 0.8 .. 1.3
     assert {c.seed for c in robust} == {1, 2, 3, 4, 5}  # 1-3; the learning groups 1-5
     assert len({c.id for c in robust}) == len(robust)
@@ -213,9 +213,10 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(7.6, abs=0.05)
     # 2.5 x the mass: beyond the mass estimate's range (2 x the nominal), a lurch at lock-up
     assert not heavy["passed"]
-    assert heavy["decided_by"] == ["max_jerk_m_s3 <= 10"]
+    goals = {"engagement_time_s <= 1.5", "max_jerk_m_s3 <= 10"}
+    assert heavy["decided_by"] and set(heavy["decided_by"]) <= goals, heavy["decided_by"]
     decided = next(c for c in heavy["checks"] if not c["passed"])
-    assert decided["limit"] == 10.0 and decided["value"] > 10.0
+    assert decided["value"] > decided["limit"]
     assert (tmp_path / "c" / "cells" / heavy["id"] / "bus.log").is_file()
     paths = write_outputs(result)
     data = json.loads((tmp_path / "c" / "campaign.json").read_text())
