@@ -460,10 +460,9 @@ class TcuApp:
                 self._handback_done = True
             else:
                 mode, request = TorqueRequestMode.OVERRIDE, self._request_nm
-        # What the clutch can hold locked at the command.
-        self._tfc_sp_nm = clutch_torque_scalar_nm(
-            self._x_cmd_mm, self._adapt.kiss_used_mm, 0.0, self._clutch, self._adapt.scale_used
-        )
+        # What the clutch can hold locked at the command, within (11) (a friction above nominal)
+        capacity = clutch_torque_scalar_nm(self._x_cmd_mm, kiss, 0.0, self._clutch, scale)
+        self._tfc_sp_nm = min(capacity, p.mpc.clutch_torque_max_nm)
         we_ref, wc_ref = measured_refs(inputs, sensed)
         return Commands(mode, request, engine_speed_ref_rad_s=we_ref, clutch_speed_ref_rad_s=wc_ref)
 
