@@ -209,7 +209,7 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     matrix = load_matrix(str(_matrix(tmp_path, TWO_CELLS)))
     result = run_campaign(matrix, tmp_path / "c", workers=2)
     nominal, heavy = result.cells
-    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.45)
+    assert nominal["passed"] and nominal["metrics"]["engagement_time_s"] == pytest.approx(1.44)
     assert nominal["metrics"]["max_jerk_m_s3"] == pytest.approx(7.6, abs=0.05)
     # 2.5 x the mass: beyond the mass estimate's range (2 x the nominal), a lurch at lock-up
     assert not heavy["passed"]

@@ -388,7 +388,7 @@ class TcuParams:
     standby_gap_mm: float = 0.3
     launch_speed_min_rad_s: float = 100.0
     launch_speed_max_rad_s: float = 260.0
-    engagement_time_max_s: float = 1.45
+    engagement_time_max_s: float = 1.43
     engagement_time_min_s: float = 0.8
     engagement_time_per_slope_s_rad: float = 1.2
     engine_rise_time_s: float = 0.35
