@@ -130,7 +130,8 @@ def rev_limit(
     a and the torque T let through, a ceiling falling at rate R stops the rise after
     a T / (2 R) more, so R = a T / (2 (w_lim - w)) is the gentlest rate that ends at the
     limit: the ceiling falls at it (at most rev_torque_rate_max_nm_s, the most above the
-    limit) once it reaches rev_torque_rate_min_nm_s, from rev_soft_start_rad_s on, is held
+    limit, or no limit for a free engine: T / a below rev_free_inertia_kg_m2) once it reaches
+    rev_torque_rate_min_nm_s, from rev_soft_start_rad_s on, is held
     while R is between half that and it, and rises back at the minimum rate below (slower
     within _REV_BAND_RAD_S of the limit); above the limit it falls by _REV_GAIN minimum rates
     per rad/s over it besides; the fuel cut (the map's closed-throttle torque) from
@@ -143,6 +144,8 @@ def rev_limit(
     # the rate that ends the rise at the limit (within 1 rad/s of it: as at 1 rad/s)
     need = max(accel, 0.0) * max(through, 0.0) / (2.0 * max(p.rev_limit_rad_s - w, 1.0))
     r_min, r_max = p.rev_torque_rate_min_nm_s, p.rev_torque_rate_max_nm_s
+    if accel > 0.0 and through < p.rev_free_inertia_kg_m2 * accel:
+        r_max = math.inf  # T / a below a driven car's inertia: a free engine, no jerk to bound
     over = w - p.rev_limit_rad_s
     armed = w >= p.rev_soft_start_rad_s
     if armed and (need >= r_min or over > 0.0):  # above: also in proportion to the excess

@@ -68,6 +68,7 @@ _ECU_RANGES = {
     "rev_torque_rate_min_nm_s": (1.0, 100_000.0),
     "rev_torque_rate_max_nm_s": (1.0, 100_000.0),
     "rev_accel_filter": (0.001, 1.0),
+    "rev_free_inertia_kg_m2": (0.0, 100.0),
 }
 
 
@@ -94,7 +95,9 @@ class EcuParams:
     the engine (J a = T less the load), so the ceiling falls at R = a T / (2 (w_lim - w))
     once that reaches ``rev_torque_rate_min_nm_s`` (at most ``rev_torque_rate_max_nm_s``) and
     rises back at the minimum rate when the speed no longer needs it; a is the crank speed's
-    change per step, filtered with ``rev_accel_filter``. The rate bounds the jerk on a locked
+    change per step, filtered with ``rev_accel_filter``. An engine whose torque over its
+    acceleration is below ``rev_free_inertia_kg_m2`` drives no car (the clutch is open): its
+    ceiling falls at R unbounded. The rate bounds the jerk on a locked
     driveline (R_w / (r1 rd J) R: 550 Nm/s is about 16 m/s^3 in first gear at 1160 kg, 300
     Nm/s about 7). The fuel cut is the backstop: at ``rev_cut_rad_s`` the command is the
     closed-throttle torque (pedal 0 % of the map) until the speed is
@@ -125,6 +128,7 @@ class EcuParams:
     rev_torque_rate_min_nm_s: float = 300.0
     rev_torque_rate_max_nm_s: float = 550.0
     rev_accel_filter: float = 0.2
+    rev_free_inertia_kg_m2: float = 0.4
 
     def __post_init__(self) -> None:
         require_ranges(self)
