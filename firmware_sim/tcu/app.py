@@ -8,15 +8,18 @@
    torque over the frame the speed sample closes, [t_k-1, t_k]; its known input besides the
    engine torque is the change of the clutch torque that the TCU's own clutch command makes
    through the actuator and the map, `ClutchTorquePredictor`, given after stage 4); the
-   wheel speed with the vehicle-side observer on (5) (`WheelSpeedObserver`);
+   wheel speed with the observer on (5) (`WheelSpeedObserver`); the vehicle's mass
+   (`VehicleMassEstimator`), the speed sensors' noise (`SensorNoise`, fused at by both filters);
 2. the clutch's kiss point and friction scale (`ClutchAdaptation`): in the slip phase the
    frame's (x_to, slip, T_fc estimate) feed the 2-D trust region per slot; at standstill the
    learning (LEARNING) and the drag monitor (IDLE) run;
 3. the `Supervisor`: state, fault, launch references;
 4. in LAUNCH and LOCKUP, the MPC (9)-(15) with that state's weights (switching weights only
-   rewrites OSQP's P values), the road load T_w (the TCU's, below) as measured disturbance and the plan's
-   feed-forward torques as input targets (`InputFeedForward`); in LAUNCH the clutch-torque
-   set-point rises by at most clutch_torque_rise_nm_per_step per step;
+   rewrites OSQP's P values) on the model of the estimated vehicle mass
+   (`firmware_sim.tcu.control_model`), the road load T_w (the TCU's, below) as measured
+   disturbance and the plan's feed-forward torques as input targets (`InputFeedForward`); the
+   clutch-torque set-point changes by at most the jerk-bounded step of
+   `VehicleMassEstimator.torque_step_nm` per step;
 5. the clutch map inverse of (1)-(2) turns the MPC's T_fc set-point into a throwout-bearing
    command with the identified kiss point and friction (how identification closes the loop);
    the engine torque set-point becomes the OVERRIDE torque request.
@@ -47,10 +50,9 @@ it forward), and a wheel speed reading within the noise band counts as zero. Wit
 soft constraint (14) w_c >= 0 makes the MPC pre-load the clutch against the grade as the launch
 starts (hill hold), and sensor noise on a standing wheel does not look like roll-back.
 
-Shaped for a C port: no wall clock (the node that runs the firmware measures the step time), and
-no exception on the hot path: a missing or non-finite input, or an MPC that cannot run, is a
-status or fault code in the outputs. The step is its stages, one method each (inputs check,
-estimation, identification, supervision, the commands of the state, the outputs).
+Shaped for a C port: no wall clock (the node that runs the firmware measures the step time), no
+exception on the hot path (a missing or non-finite input, or an MPC that cannot run, is a status
+or fault code in the outputs). The step is its stages, one method each.
 """
 
 from __future__ import annotations

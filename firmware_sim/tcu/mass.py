@@ -21,9 +21,9 @@ measure. Each window is one measurement y = m phi + v of the state m (random wal
 v of standard deviation `window_noise_nm_s` (mostly the wheel-speed sensor's noise at the window's
 ends: m R_w^2 sqrt(2) 0.03 rad/s is about 5.5 N m s); an innovation is clipped to
 `innovation_gate` of its standard deviations (a window with a disturbance the model lacks, e.g.
-a kerb, moves the estimate only so far, and a wrong estimate is never locked in by a gate). The filter starts from the
-nominal mass with `prior_std_frac` of it and keeps what it learnt across launches, so later
-launches start from a better model.
+a kerb, moves the estimate only so far, and a wrong estimate is never locked in by a gate). The
+filter starts from the nominal mass with `prior_std_frac` of it and keeps what it learnt across
+launches, so later launches start from a better model.
 
 The hill hold (the standing car's load, `road_load_nm`) pre-loads the grade's torque alone: the
 rolling resistance holds a standing car either way, so the hold fits masses within f / tan(phi)
@@ -169,8 +169,8 @@ class VehicleMassEstimator:
         """T_w of (8) at the estimated mass with the brake off [Nm at the wheels]: grade,
         rolling resistance against the motion, aerodynamic drag; within +-moving_speed_rad_s
         the grade alone at the estimate plus hold_std_factor standard deviations (the hill
-        hold: a standing wheel's rolling resistance holds either way). What the MPC takes as its measured
-        disturbance (the plant's LoadTorque is not used: a TCU has no such sensor)."""
+        hold: a standing wheel's rolling resistance holds either way). What the MPC takes as
+        its measured disturbance (the plant's LoadTorque is not used: no TCU has that sensor)."""
         w, mass = wheel_speed_rad_s, self._m
         rolling = self._f_roll * math.cos(road_slope_rad)
         if abs(w) <= self.params.moving_speed_rad_s:  # standing: the hold (module doc)

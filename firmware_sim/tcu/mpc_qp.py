@@ -19,7 +19,8 @@ Cost (15), with held reference r and target u_target:
   J = sum_{j=1..P} |W_y (y_j - r_j)|^2 + sum_{i=0..P-1} |W_u (u_i - u_target_i)|^2
       + sum_{i=0..M-1} |W_du du_i|^2 + rho_eps eps^2 (+ a tiny linear slack cost, see MpcParams)
 plus two optional terms for the lock-up phase (this project's addition, zero by default):
-  + sum_j w_slip^2 (s_j - s_ref_j)^2 + sum_j w_slip_rate^2 (s_j - s_{j-1} - (s_ref_j - s_ref_{j-1}))^2
+  + sum_j w_slip^2 (s_j - s_ref_j)^2
+  + sum_j w_slip_rate^2 (s_j - s_{j-1} - (s_ref_j - s_ref_{j-1}))^2
 with the slip speed s = w_e - r1 rd w_w (s_ref from the reference; s_ref_0, which the data do
 not hold, taken as s_ref_1 - (s_ref_2 - s_ref_1)), so the lock-up can ask for the slip speed and
 its rate to follow the plan's landing onto zero together (no lurch).
