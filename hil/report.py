@@ -163,9 +163,7 @@ def vehicle_figures(trace: Trace, signals: LaunchSignals | None, gaps: bool) -> 
     log has not got them (a protocol before 1.7)."""
 
     def last(message: str, signal: str) -> float | None:
-        if not trace.has(message) or signal not in trace.series[message]:
-            return None
-        values = trace.series[message][signal]
+        _, values = trace.get(message, signal)  # empty for a message or signal the log lacks
         return float(values[-1]) if len(values) else None
 
     est, true = last("TCU_VehicleStatus", "MassEstimate"), last("HIL_TruthVehicle", "TrueMass")

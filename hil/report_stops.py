@@ -122,17 +122,15 @@ def launch_summaries(launches: list[dict[str, Any]]) -> dict[str, Any]:
     """The first launch's first-grip figures, the largest |figure| over the launches, the
     largest roll-back and the largest |mass error| of the launches after the first."""
 
-    def largest(key: str) -> float | None:
-        values = [abs(x[key]) for x in launches if x.get(key) is not None]
+    def largest(key: str, among: list[dict[str, Any]] = launches) -> float | None:
+        values = [abs(x[key]) for x in among if x.get(key) is not None]
         values = [v for v in values if math.isfinite(v)]
         return max(values) if values else None
 
     first = launches[0] if launches else {}
-    later = [abs(x["mass_error"]) for x in launches[1:] if x.get("mass_error") is not None]
-    later = [v for v in later if math.isfinite(v)]
     return {
         "rollback_m": largest("rollback_m"),
-        "mass_error_after_first_launch_max": max(later) if later else None,
+        "mass_error_after_first_launch_max": largest("mass_error", launches[1:]),
         "kiss_error_at_first_grip_mm": first.get("kiss_error_at_first_grip_mm"),
         "friction_scale_error_at_first_grip": first.get("friction_scale_error_at_first_grip"),
         "friction_scale_error": first.get("friction_scale_error"),

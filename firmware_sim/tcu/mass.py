@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from firmware_sim._checks import require, require_ranges, with_ranges
+from firmware_sim._checks import require_field_types, require_ranges, with_ranges
 from firmware_sim.tcu.driveline_model import GRAVITY_M_S2, DrivelineParams
 
 __all__ = ["MassParams", "VehicleMassEstimator"]
@@ -103,13 +103,8 @@ class MassParams:
     air_density_kg_m3: float = 1.2
 
     def __post_init__(self) -> None:
+        require_field_types(self)
         require_ranges(self)
-        require(
-            isinstance(self.window_steps, int) and not isinstance(self.window_steps, bool),
-            "MassParams.window_steps",
-            self.window_steps,
-            "be an integer",
-        )
 
 
 class VehicleMassEstimator:
