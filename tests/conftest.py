@@ -8,8 +8,8 @@ import random
 
 import pytest
 
-from hil.bus import BusSpec, resolve_bus, vcan0_exists
 from hil.protocol import Protocol
+from hil.transport.spec import BusSpec, resolve_bus, vcan0_exists
 
 
 @pytest.fixture(scope="session")

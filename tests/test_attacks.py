@@ -29,15 +29,16 @@ import cantools
 import pytest
 from e2e.p01 import e2e_p01_protect
 
-from hil.authlog import VERDICTS_FILE
-from hil.bus import open_bus
+from hil.analysis.auth_verdicts import VERDICTS_FILE
+from hil.analysis.decode import iter_frames
 from hil.cli import main
-from hil.decode import iter_frames
 from hil.protocol import default_dbc_path
 from hil.protocol.secoc import derive_keys
-from hil.run import run_processes, simulate
-from hil.runauth import run_auth
-from hil.scenario import load_scenario
+from hil.run.keys import run_auth
+from hil.run.processes import run_processes
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
+from hil.transport.spec import open_bus
 
 pytestmark = pytest.mark.slow
 
@@ -194,7 +195,7 @@ def key(tmp_path_factory) -> Path:
 def unattacked(tmp_path_factory, key) -> tuple[float, list[can.Message]]:
     """The unattacked run's engagement time (hil sim: the frames of lockstep) and its
     TCU_ClutchCmd frames, recorded for the replay (the same key file as the attacked runs)."""
-    from hil.report import write_report
+    from hil.analysis.report import write_report
 
     folder = tmp_path_factory.mktemp("unattacked")
     simulate(load_scenario(SCENARIO, OVERRIDES), folder, seed=SEED, auth=run_auth(key_file=key))
@@ -212,7 +213,7 @@ def _key_file(tmp_path: Path) -> Path:
 
 @pytest.mark.parametrize("mode", ["forged", "flood_and_replay"])
 def test_an_attack_on_the_bus_changes_nothing(mode, unattacked, key, udp_spec, tmp_path) -> None:
-    from hil.report import write_report
+    from hil.analysis.report import write_report
 
     reference_s, recorded = unattacked
     attacker = Attacker(udp_spec, mode, list(recorded[200:]))  # from the launch request on

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from hil.bus import BusConfigError, resolve_bus
 from hil.cli import main
-from hil.progress import ProgressLine
-from hil.run import run_processes, simulate
-from hil.scenario import SECTIONS, ScenarioError, load_scenario
+from hil.run.processes import run_processes
+from hil.run.progress import ProgressLine
+from hil.run.sim import simulate
+from hil.scenario.load import SECTIONS, ScenarioError, load_scenario
+from hil.transport.spec import BusConfigError, resolve_bus
 
 TIMEOUT_S = 60  # a bound on every command; the bad input ones end in about a second
 
@@ -247,7 +248,9 @@ def test_the_virtual_bus_is_refused_by_commands_that_start_processes(command, tm
 
 def test_run_processes_refuses_the_virtual_bus(tmp_path) -> None:
     with pytest.raises(BusConfigError, match="exists only inside one process"):
-        run_processes("launch_flat", [], resolve_bus("virtual"), tmp_path, out=None)
+        run_processes(
+            "launch_flat", [], resolve_bus("virtual"), tmp_path, clock="lockstep", out=None
+        )
     assert not (tmp_path / "nodes").exists(), "refused before anything started"
 
 

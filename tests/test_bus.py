@@ -1,4 +1,4 @@
-"""hil.bus: bus specs, python-can configuration, host-local default, forced hop_limit=0."""
+"""hil.transport.spec: bus specs, python-can configuration, host-local default, forced hop_limit=0."""
 
 from __future__ import annotations
 
@@ -8,8 +8,14 @@ from pathlib import Path
 import can
 import pytest
 
-import hil.bus as hbus
-from hil.bus import BusConfigError, add_bus_arguments, open_bus, resolve_bus, spec_from_args
+import hil.transport.spec as hbus
+from hil.transport.spec import (
+    BusConfigError,
+    add_bus_arguments,
+    open_bus,
+    resolve_bus,
+    spec_from_args,
+)
 
 
 @pytest.fixture

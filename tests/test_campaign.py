@@ -14,8 +14,8 @@ from hil.campaign.checks import evaluate, parse_checks
 from hil.campaign.errors import MatrixError
 from hil.campaign.execute import finished_outcome
 from hil.campaign.matrix import load_matrix
-from hil.campaigns import list_campaigns
 from hil.cli import main
+from hil.data import CAMPAIGNS, shipped_names
 
 #: Every kind of the fault contract (docs/faults-contract in the notes; README "Faults").
 CONTRACT_KINDS = {
@@ -45,7 +45,7 @@ def _matrix(tmp_path: Path, text: str, name: str = "m.toml") -> Path:
 
 
 def test_the_shipped_matrices_load_and_expand():
-    assert {"faults", "robustness"} <= set(list_campaigns())
+    assert {"faults", "robustness"} <= set(shipped_names(CAMPAIGNS))
     faults = expand(load_matrix("faults"))
     assert {fault_kind(f) for c in faults for f in c.faults} >= CONTRACT_KINDS
     clocks = {fault_kind(c.faults[0]): c.clock for c in faults}

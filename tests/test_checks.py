@@ -127,8 +127,8 @@ def test_no_module_writes_its_own_copy_of_the_checks():
     """One validation helper: no firmware or rig parameter module defines its own check."""
     paths = [p for p in (ROOT / "firmware_sim").rglob("*.py") if p.name != "_checks.py"]
     paths += [ROOT / "hil" / "paper" / name for name in ("identdata.py", "kisspoint_lm.py")]
-    paths += [ROOT / "hil" / "scenario.py"]
-    paths += [ROOT / "hil" / "plant" / name for name in ("params.py", "openloop.py")]
+    paths += [ROOT / "hil" / "scenario" / "load.py", ROOT / "hil" / "run" / "openloop.py"]
+    paths += [ROOT / "hil" / "plant" / "params.py"]
     for path in paths:
         tree = ast.parse(path.read_text(), filename=str(path))
         for node in ast.walk(tree):

@@ -21,11 +21,12 @@ HEAVY = (
     "cvxpy",
     "firmware_sim",
     "hil.plant",
-    "hil.protocol",
-    "hil.scenario",
+    "hil.protocol.protocol",
+    "hil.protocol.codec",
+    "hil.scenario.load",
     "hil.paper",
 )
-BUS = ("can", "hil.bus")  # python-can's bus options: only for the commands on a bus
+BUS = ("can", "hil.transport.spec")  # python-can's bus options: only for the commands on a bus
 
 PROBE = """
 import contextlib, io, json, sys

@@ -3,7 +3,7 @@
 The three shipped scenarios, seeded. Figures measured with the defaults (seeds 1-6 of each
 scenario, 42 launches): engagement time 1.41-1.69 s, minimum engine speed 83.6 rad/s (the
 engine never drops below idle), slip acceleration at lock-up |d slip/dt| 9 rad/s^2 on average
-and 22 rad/s^2 at most (the open-loop ramp of `hil.plant.openloop` locks at about 550 rad/s^2),
+and 22 rad/s^2 at most (the open-loop ramp of `hil.run.openloop` locks at about 550 rad/s^2),
 vehicle jerk at most 9.0 m/s^3, kiss-point error after each launch at most 0.014 mm (the TCU
 starts 0.3 mm off), no roll-back on the 8 % hill start. The bounds asserted below leave
 margin for other seeds; run with -s to see the figures of these runs.
@@ -19,12 +19,12 @@ import pytest
 
 from firmware_sim.tcu.io import FaultCode, QpStatus, TcuState, TorqueRequestMode
 from firmware_sim.tcu.params import TcuParams
-from hil.closedloop import ClosedLoopTrace, launch_metrics, run_closed_loop
-from hil.inbox import Rx
-from hil.messages import EcuEngineStatus
+from hil.node.inbox import Rx
+from hil.node.wiring import sensor_frames, tcu_inputs
 from hil.plant.plant import Plant
-from hil.scenario import load_scenario
-from hil.wiring import sensor_frames, tcu_inputs
+from hil.protocol.messages import EcuEngineStatus
+from hil.run.closedloop import ClosedLoopTrace, launch_metrics, run_closed_loop
+from hil.scenario.load import load_scenario
 
 pytestmark = pytest.mark.slow
 

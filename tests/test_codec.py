@@ -10,8 +10,8 @@ import cantools
 import pytest
 from e2e.p01 import e2e_p01_check, e2e_p01_protect
 
-from hil.messages import as_signals
 from hil.protocol import EncodeError, FrameError, Protocol, RejectReason, e2e
+from hil.protocol.messages import as_signals
 
 SEED = 20240611
 E2E = ("CRC", "AliveCounter")

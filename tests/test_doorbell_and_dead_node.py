@@ -9,10 +9,10 @@ import time
 
 import can
 
-from hil.bus import open_bus
 from hil.faults import parse_fault
-from hil.run import simulate
-from hil.scenario import load_scenario
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
+from hil.transport.spec import open_bus
 
 
 def _frame(frame_id: int, **kwargs) -> can.Message:

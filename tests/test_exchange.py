@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from hil.decode import decode_log
-from hil.monitor import selftest
+from hil.analysis.decode import decode_log
+from hil.run.monitor import selftest
 
 pytestmark = pytest.mark.slow
 

@@ -11,18 +11,18 @@ import pytest
 
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import TcuState
-from hil.authlog import read_verdicts
+from hil.analysis.audit import LogAudit
+from hil.analysis.auth_verdicts import read_verdicts
+from hil.analysis.report import TIMING_SIGNALS, compute_metrics, load_trace
 from hil.faults import parse_fault
 from hil.faults.reaction import fault_reactions, injected_gaps
-from hil.foreign import IntrusionError
-from hil.inbox import TIMEOUT_CYCLES
-from hil.logaudit import LogAudit
+from hil.node.foreign import IntrusionError
+from hil.node.inbox import TIMEOUT_CYCLES
 from hil.protocol import Protocol
 from hil.protocol.secoc import derive_keys
-from hil.report import TIMING_SIGNALS, compute_metrics, load_trace
-from hil.run import simulate
-from hil.runauth import RunAuth, run_auth
-from hil.scenario import load_scenario
+from hil.run.keys import RunAuth, run_auth
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -286,7 +286,7 @@ def test_flood_and_error_frames_from_outside_at_their_rates(tmp_path) -> None:
 )
 def test_spoofed_or_replayed_frames_are_intrusions_without_authentication(tmp_path, fault) -> None:
     """``--no-auth`` (E2E only): a frame of a node's own id that it did not send may be
-    accepted by the others, so the node that sees it stops the run (`hil.foreign`)."""
+    accepted by the others, so the node that sees it stops the run (`hil.node.foreign`)."""
     off = run_auth(no_auth=True)
     clean, _, _ = _run(tmp_path, duration_s=0.3, name="clean", auth=off)
     text = fault.format(log=clean / "bus.log")

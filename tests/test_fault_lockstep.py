@@ -13,17 +13,18 @@ import time
 import can
 import pytest
 
-from hil.bus import open_bus, resolve_bus
+from hil.analysis.report import load_trace, trace_differences
 from hil.faults import parse_fault
 from hil.faults.gateway import Gateway
 from hil.faults.plan import FaultPlan
-from hil.messages import HilTick, PlantDriveline, PlantVehicle, TcuClutchCmd
+from hil.protocol.messages import HilTick, PlantDriveline, PlantVehicle, TcuClutchCmd
 from hil.protocol.secoc import AuthConfig, derive_keys
-from hil.report import load_trace, trace_differences
-from hil.run import run_processes, simulate
-from hil.runauth import RunAuth
-from hil.scenario import load_scenario
-from hil.values import RunState
+from hil.protocol.values import RunState
+from hil.run.keys import RunAuth
+from hil.run.processes import run_processes
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
+from hil.transport.spec import open_bus, resolve_bus
 
 pytestmark = pytest.mark.slow
 

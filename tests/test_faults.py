@@ -11,7 +11,7 @@ import pytest
 from hil.faults import FaultError, FaultSpec, fault_from_table, parse_fault
 from hil.faults.attack import frames_in_step
 from hil.faults.plan import FaultPlan
-from hil.scenario import ScenarioError, load_scenario
+from hil.scenario.load import ScenarioError, load_scenario
 
 GOOD = [
     "drop:target=tcu,rate=0.2",

@@ -16,12 +16,12 @@ import can
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 
-from hil.bus import BusSpec, resolve_bus
-from hil.foreign import ForeignRigError, Intruders, IntrusionError, OwnFrames
-from hil.isolation import PRIVATE_PORTS, BusInUseError, listen, private_bus
-from hil.messages import EcuEngineStatus, HilTick
+from hil.node.foreign import ForeignRigError, Intruders, IntrusionError, OwnFrames
 from hil.protocol import Protocol, Sender
-from hil.values import RunState
+from hil.protocol.messages import EcuEngineStatus, HilTick
+from hil.protocol.values import RunState
+from hil.transport.isolation import PRIVATE_PORTS, BusInUseError, listen, private_bus
+from hil.transport.spec import BusSpec, resolve_bus
 
 
 def _garbage_socket() -> socket.socket:
@@ -33,8 +33,8 @@ def _garbage_socket() -> socket.socket:
 
 
 def test_a_run_gets_a_private_port_unless_the_bus_was_given(monkeypatch) -> None:
-    monkeypatch.setattr("hil.bus.vcan0_exists", lambda: False)
-    monkeypatch.setattr("hil.bus._configured", lambda: {})
+    monkeypatch.setattr("hil.transport.spec.vcan0_exists", lambda: False)
+    monkeypatch.setattr("hil.transport.spec._configured", lambda: {})
     default = resolve_bus()
     ports = {private_bus(default, given=False).options["port"] for _ in range(5)}
     assert all(PRIVATE_PORTS[0] <= p <= PRIVATE_PORTS[1] for p in ports) and len(ports) > 1
@@ -269,17 +269,23 @@ def test_another_rig_s_ticks_during_a_run_end_it(udp_spec, tmp_path) -> None:
 
 
 def _ecu_on(bus: can.BusABC, protocol: Protocol):
-    from hil.adapters import build_adapter
-    from hil.node import Node
-    from hil.scenario import load_scenario
+    from hil.node.adapters import build_adapter
+    from hil.node.runtime import Node
+    from hil.scenario.load import load_scenario
 
-    return Node(build_adapter("ecu", load_scenario("launch_flat")), bus, protocol, log=None)
+    return Node(
+        build_adapter("ecu", load_scenario("launch_flat")),
+        bus,
+        protocol,
+        clock="lockstep",
+        log=None,
+    )
 
 
 def test_on_a_bus_without_echo_a_copy_of_a_node_s_own_frame_is_foreign(protocol) -> None:
-    from hil.foreign import bus_echoes
-    from hil.localbus import LocalChannel
-    from hil.udpbus import HostUdpBus
+    from hil.node.foreign import bus_echoes
+    from hil.transport.local import LocalChannel
+    from hil.transport.udp import HostUdpBus
 
     channel = LocalChannel()
     quiet, echoing, other = channel.bus(), channel.bus(receive_own_messages=True), channel.bus()

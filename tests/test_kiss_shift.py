@@ -9,14 +9,14 @@ import json
 import numpy as np
 import pytest
 
+from hil.analysis.report import load_trace, write_report
 from hil.cli import main
 from hil.faults import FaultError, parse_fault
 from hil.faults.plant import check_plant_faults
 from hil.plant.actuator import KissPointTracker
 from hil.plant.params import ClutchParams
-from hil.report import load_trace, write_report
-from hil.run import simulate
-from hil.scenario import load_scenario
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 SHORT = ["run.duration_s=1.0"]
 

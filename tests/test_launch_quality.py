@@ -22,12 +22,12 @@ import numpy as np
 import pytest
 
 from firmware_sim.values import LearnState
-from hil.metrics import REQUEST_LIMITS_NM, REQUEST_STEP_MAX_NM, estimate_error
+from hil.analysis.metrics import REQUEST_LIMITS_NM, REQUEST_STEP_MAX_NM, estimate_error
+from hil.analysis.report import Trace, load_trace, write_report
 from hil.protocol import Protocol
-from hil.report import Trace, load_trace, write_report
-from hil.run import simulate
-from hil.scenario import load_scenario
-from hil.values import ClutchState
+from hil.protocol.values import ClutchState
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 pytestmark = pytest.mark.slow
 

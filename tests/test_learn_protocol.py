@@ -11,12 +11,18 @@ from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.io import TcuOutputs
 from firmware_sim.values import FaultCode, IdentStatus, LearnState, QpStatus, TcuState
 from firmware_sim.values import TorqueRequestMode as Mode
-from hil.messages import HilTruthVehicle, TcuLearnStatus
+from hil.node.wiring import (
+    IDENT_EVERY_STEPS,
+    SATURATED,
+    tcu_learn,
+    tcu_messages,
+    truth_vehicle_frame,
+)
 from hil.plant.params import NOMINAL_FRICTION_MU, ClutchParams, DriverParams, PlantParams
 from hil.plant.plant import Plant, PlantInputs
 from hil.protocol import Sender
-from hil.values import DriverPhase
-from hil.wiring import IDENT_EVERY_STEPS, SATURATED, tcu_learn, tcu_messages, truth_vehicle_frame
+from hil.protocol.messages import HilTruthVehicle, TcuLearnStatus
+from hil.protocol.values import DriverPhase
 
 
 def _outputs(**learning) -> TcuOutputs:

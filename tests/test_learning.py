@@ -11,8 +11,8 @@ import pytest
 from firmware_sim.tcu.learning import LearnParams, _bridged, creeping
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import LearnState, TcuState
-from hil.closedloop import run_closed_loop
-from hil.scenario import load_scenario
+from hil.run.closedloop import run_closed_loop
+from hil.scenario.load import load_scenario
 
 P = TcuParams()
 IDLE_RAD_S = 83.8

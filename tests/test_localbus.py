@@ -1,4 +1,4 @@
-"""The copy-free in-process bus of `hil sim` (hil.localbus)."""
+"""The copy-free in-process bus of `hil sim` (hil.transport.local)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import time
 import can
 import pytest
 
-from hil.localbus import LocalBus, LocalChannel
+from hil.transport.local import LocalBus, LocalChannel
 
 
 def frame(i: int, data: bytes = b"\x01\x02") -> can.Message:

@@ -10,13 +10,14 @@ import time
 import can
 import pytest
 
-from hil.decode import decode_log, iter_frames
-from hil.logaudit import StepSchedule, StepTracker
-from hil.messages import HilTick
-from hil.report import write_report
-from hil.run import run_processes, simulate
-from hil.scenario import load_scenario
-from hil.values import RunState
+from hil.analysis.audit import StepSchedule, StepTracker
+from hil.analysis.decode import decode_log, iter_frames
+from hil.analysis.report import write_report
+from hil.protocol.messages import HilTick
+from hil.protocol.values import RunState
+from hil.run.processes import run_processes
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 SHORT = ["run.duration_s=5.0"]  # the launch (request at 2.0 s) locks up at about 3.4 s
 BURN_S = 600  # the CPU burners end by themselves at the latest after this
@@ -153,7 +154,7 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     pytest.importorskip("asammdf", reason="the mf4 extra is not installed")
     import threading
 
-    from hil.monitor import monitor
+    from hil.run.monitor import monitor
 
     ready, out = threading.Event(), {}
     log = tmp_path / "monitor.mf4"

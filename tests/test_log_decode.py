@@ -1,4 +1,4 @@
-"""Recording with hil.log and decoding with `hil decode` and `python -m cantools decode`."""
+"""Recording with hil.run.logfile and decoding with `hil decode` and `python -m cantools decode`."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import can
 import pytest
 
 from hil.cli import main
-from hil.log import Recorder
-from hil.monitor import example_signals
 from hil.protocol import Sender
+from hil.run.logfile import Recorder
+from hil.run.monitor import example_signals
 
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "clutch_hil.dbc"
 

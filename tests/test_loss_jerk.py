@@ -13,11 +13,11 @@ import can
 import pytest
 
 from firmware_sim.values import TcuState
+from hil.analysis.report import write_report
+from hil.analysis.trace import load_trace
 from hil.protocol import Protocol
-from hil.report import write_report
-from hil.run import simulate
-from hil.scenario import load_scenario
-from hil.trace import load_trace
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 pytestmark = pytest.mark.slow
 

@@ -18,10 +18,10 @@ from firmware_sim.values import (
     TcuState,
     TorqueRequestMode,
 )
-from hil.messages import MESSAGE_TYPES, TcuClutchCmd, as_signals
 from hil.protocol import DbcError, MessageTypeError, Protocol, Sender
 from hil.protocol.dbc import default_dbc_path
-from hil.values import ClutchState, DriverPhase, RunState
+from hil.protocol.messages import MESSAGE_TYPES, TcuClutchCmd, as_signals
+from hil.protocol.values import ClutchState, DriverPhase, RunState
 
 ENUMS: list[tuple[type[IntEnum], str, str]] = [
     (TcuState, "TCU_ClutchCmd", "TcuState"),

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from hil.protocol import Protocol, default_dbc_path
-from hil.run import simulate
-from hil.scenario import load_scenario
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SOURCE_DBC = ROOT / "dbc" / "clutch_hil.dbc"
@@ -22,13 +22,13 @@ PIP_TIMEOUT_S = 300  # a local build of a pure-Python wheel: seconds; the bound 
 
 
 def test_the_packaged_dbc_is_the_repository_dbc(monkeypatch) -> None:
-    """One source: ``dbc/clutch_hil.dbc``; the package's ``hil/dbc/clutch_hil.dbc`` is a link
+    """One source: ``dbc/clutch_hil.dbc``; the package's ``hil/data/dbc/clutch_hil.dbc`` is a link
     to it (a build copies the file), so the two can never differ."""
     monkeypatch.delenv("CLUTCH_HIL_DBC", raising=False)
-    packaged = importlib.resources.files("hil").joinpath("dbc", "clutch_hil.dbc")
+    packaged = importlib.resources.files("hil.data").joinpath("dbc", "clutch_hil.dbc")
     assert packaged.read_bytes() == SOURCE_DBC.read_bytes()
     assert default_dbc_path().read_bytes() == SOURCE_DBC.read_bytes()
-    link = ROOT / "hil" / "dbc" / "clutch_hil.dbc"
+    link = ROOT / "hil" / "data" / "dbc" / "clutch_hil.dbc"
     assert link.is_symlink() and link.resolve() == SOURCE_DBC.resolve()
 
 
@@ -64,7 +64,7 @@ def test_a_pip_install_target_finds_the_dbc(tmp_path) -> None:
         check=False,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    installed = target / "hil" / "dbc" / "clutch_hil.dbc"
+    installed = target / "hil" / "data" / "dbc" / "clutch_hil.dbc"
     assert installed.is_file() and not installed.is_symlink(), "the build copies the file"
     assert installed.read_bytes() == SOURCE_DBC.read_bytes()
 

@@ -21,10 +21,10 @@ from hil.plant import (
     VehicleParams,
     actuator_step,
     cushion_force_n,
-    run_open_loop,
 )
 from hil.plant.sensors import read_sensors
-from hil.scenario import load_scenario
+from hil.run.openloop import run_open_loop
+from hil.scenario.load import load_scenario
 
 QUIET = NoiseParams(
     crank_speed_std_rad_s=0.0,

@@ -33,7 +33,7 @@ from hil.plant.clutch import clutch_torques_nm
 from hil.plant.driveline import integrate_step
 from hil.plant.sensors import NormalDraws
 from hil.plant.stepper import DrivelineStepper
-from hil.values import ClutchState
+from hil.protocol.values import ClutchState
 
 H = 0.001
 

@@ -13,11 +13,12 @@ from pathlib import Path
 
 import pytest
 
-from hil import provenance
 from hil.cli import main
 from hil.protocol import Protocol
-from hil.run import run_processes, simulate
-from hil.scenario import load_scenario
+from hil.run.processes import run_processes
+from hil.run.sim import simulate
+from hil.runfolder import provenance
+from hil.scenario.load import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SHORT = ["run.duration_s=1.0"]
@@ -81,7 +82,7 @@ def test_hil_sim_writes_provenance(tmp_path, capsys) -> None:
     assert main(["sim", "launch_flat", "--set", SHORT[0], "--out", str(out)]) == 0
     capsys.readouterr()
     record = json.loads((out / provenance.PROVENANCE_FILE).read_text())
-    _check_common(record, kind="sim", clock="lockstep", interface="hil.localbus", folder=out)
+    _check_common(record, kind="sim", clock="lockstep", interface="hil.transport.local", folder=out)
     assert record["load"]["cpu_s_child_processes"] == 0.0  # one process, no children
 
 

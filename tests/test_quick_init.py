@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 import pytest
 
 from firmware_sim._frozen import quick_init
-from hil.messages import MESSAGE_TYPES, TcuDiag
 from hil.plant.plant import PlantInputs
+from hil.protocol.messages import MESSAGE_TYPES, TcuDiag
 
 
 def _twins(slots: bool):

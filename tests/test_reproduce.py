@@ -14,6 +14,7 @@ import pytest
 
 from firmware_sim.tcu.clutch_map import ClutchMapParams
 from firmware_sim.tcu.kisspoint import IdentParams, trust_region_kisspoint
+from hil.analysis.report import load_trace
 from hil.cli import main
 from hil.paper import launch
 from hil.paper.algorithm1 import RADIUS_CHOICES, algorithm1_kisspoint
@@ -26,7 +27,6 @@ from hil.paper.records import MethodStats, ReproduceResult
 from hil.paper.reproduce import reproduce
 from hil.paper.table import build_table, comparison_verdict, iterations_verdict
 from hil.protocol import Protocol
-from hil.report import load_trace
 
 pytestmark = pytest.mark.slow
 

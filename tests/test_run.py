@@ -14,13 +14,14 @@ import can
 import pytest
 
 from firmware_sim.tcu.params import TcuParams
-from hil.messages import HilTruth, HilTruthEngine, HilTruthVehicle
+from hil.analysis.report import load_trace, trace_differences, write_report
 from hil.plant.plant import ClutchState
 from hil.protocol import Protocol, Sender
-from hil.report import load_trace, trace_differences, write_report
-from hil.run import run_processes, simulate
-from hil.scenario import load_scenario
-from hil.values import DriverPhase
+from hil.protocol.messages import HilTruth, HilTruthEngine, HilTruthVehicle
+from hil.protocol.values import DriverPhase
+from hil.run.processes import run_processes
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 #: A timed-out input is bridged by the TCU for input_debounce_steps - 1 steps before FAULT.
 BRIDGE_S = (TcuParams().input_debounce_steps - 1) * 0.01
@@ -264,7 +265,7 @@ def test_a_lost_crank_sensor_is_flagged_and_the_tcu_backs_off(protocol, tmp_path
 def test_the_report_from_the_bus_agrees_with_the_can_free_closed_loop(tmp_path) -> None:
     """Same scenario and seed, the closed loop's messages through the DBC codec: the report
     from the bus only quantises the plant's truth (0.1 Nm, 0.01 rad/s, 0.001 mm)."""
-    from hil.closedloop import launch_metrics, run_closed_loop
+    from hil.run.closedloop import launch_metrics, run_closed_loop
 
     simulate(load_scenario("launch_flat"), tmp_path, seed=4)
     bus = write_report(tmp_path)["launches"][0]
@@ -289,7 +290,7 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
     again, without restarting anything else; never a MAC or freshness rejection."""
     from hil.faults.hooks import sender_of
     from hil.protocol.secoc import derive_keys
-    from hil.runauth import RunAuth
+    from hil.run.keys import RunAuth
 
     auth = RunAuth(derive_keys(bytes(range(16))), 0x5EC0C, "test key")
     state, track = _tick_tracker()
@@ -321,7 +322,7 @@ def test_a_restarted_sender_is_resynchronised_without_restarting_the_others(
 
 
 def test_a_node_without_its_start_signal_gives_up_naming_the_file(udp_spec, tmp_path) -> None:
-    from hil.runnode import run_node
+    from hil.run.node_main import run_node
 
     never = tmp_path / "plant.start"
     t0 = time.monotonic()

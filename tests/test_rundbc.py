@@ -10,14 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from hil.analysis.report import load_trace, write_report
 from hil.cli import main
 from hil.protocol import Protocol
 from hil.protocol.receiver import MAX_DELTA_COUNTER
-from hil.report import load_trace, write_report
-from hil.run import simulate
-from hil.runauth import run_auth
-from hil.rundbc import DBC_FILE, folder_dbc, run_protocol
-from hil.scenario import load_scenario
+from hil.run.keys import run_auth
+from hil.run.sim import simulate
+from hil.runfolder.dbc import DBC_FILE, folder_dbc, run_protocol
+from hil.scenario.load import load_scenario
 
 OLD_DBC = Path(__file__).parent / "data" / "clutch_hil_1.5.dbc"
 """The DBC of protocol 1.5, as the repository had it before 1.6."""

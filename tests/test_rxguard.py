@@ -1,4 +1,4 @@
-"""No crash from the bus: `hil.rxguard.GuardedBus` and a run that garbage is sent into."""
+"""No crash from the bus: `hil.transport.guard.GuardedBus` and a run that garbage is sent into."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ import msgpack
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 
-from hil.bus import open_bus
-from hil.rxguard import REOPEN_AFTER, BusBrokenError, GuardedBus, RxError
-from hil.udpbus import DatagramError
+from hil.transport.guard import REOPEN_AFTER, BusBrokenError, GuardedBus, RxError
+from hil.transport.spec import open_bus
+from hil.transport.udp import DatagramError
 
 
 class ScriptedBus:

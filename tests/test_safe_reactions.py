@@ -14,14 +14,14 @@ import pytest
 
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import FaultCode, TcuState
+from hil.analysis.report import load_trace, write_report
 from hil.faults.hooks import sender_of
 from hil.plant.params import ActuatorParams
 from hil.protocol import Protocol
 from hil.protocol.secoc import derive_keys
-from hil.report import load_trace, write_report
-from hil.run import simulate
-from hil.runauth import RunAuth
-from hil.scenario import load_scenario
+from hil.run.keys import RunAuth
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -253,7 +253,7 @@ def test_the_ecu_dies_mid_launch_in_a_process_run(udp_spec, tmp_path) -> None:
     naming the ECU, keeps every node's statistics, writes metrics.json for the partial log
     marked incomplete; the plant's engine loses its torque (fuel cut) and runs down, the TCU
     enters FAULT (ECU timeout) and opens the clutch."""
-    from hil.run import RunError, run_processes
+    from hil.run.processes import RunError, run_processes
 
     dies = 270
     with pytest.raises(RunError, match="node ECU exited with code 3") as info:

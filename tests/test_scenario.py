@@ -1,13 +1,12 @@
 """Scenario loading: names and paths, overrides, rejection of unknown keys and wrong types."""
 
-import dataclasses
 import math
 import tomllib
 
 import pytest
 
-from hil import scenario as scn
-from hil.scenario import (
+import hil.scenario.load as scn
+from hil.scenario.load import (
     SCENARIO_DIR,
     Scenario,
     ScenarioError,
@@ -131,25 +130,6 @@ def test_unknown_scenario_name_lists_the_shipped_ones():
         load_scenario("no_such_scenario")
     with pytest.raises(ScenarioError, match="not found"):
         load_scenario("/nonexistent/dir/x.toml")
-
-
-def test_a_new_section_is_one_registration(tmp_path, monkeypatch):
-    @dataclasses.dataclass(frozen=True)
-    class GearboxParams:
-        horizon: int = 10
-        slack_weight: float = 1e5
-
-    monkeypatch.setitem(scn.SECTIONS, "gearbox", GearboxParams)
-    path = tmp_path / "with_gearbox.toml"
-    path.write_text("[gearbox]\nhorizon = 12\n")
-    s = load_scenario(str(path), ["gearbox.slack_weight=1e4"])
-    assert s.section("gearbox") == GearboxParams(horizon=12, slack_weight=1e4)
-    assert s.section("gearbox") is s.extra["gearbox"]
-    assert s.as_dict()["gearbox"] == {"horizon": 12, "slack_weight": 1e4}
-    with pytest.raises(ScenarioError, match="'gearbox.horizon': expected int"):
-        load_scenario(str(path), ["gearbox.horizon=1.5"])
-    # the default scenarios still load (the new section takes its defaults)
-    assert load_scenario("launch_flat").section("gearbox") == GearboxParams()
 
 
 def test_as_dict_round_trips_through_toml(tmp_path):

@@ -12,8 +12,8 @@ from e2e.p01 import e2e_p01_protect
 
 from firmware_sim.values import TcuState, TorqueRequestMode
 from hil.cli import main
-from hil.messages import DriverInput, HilTick, TcuClutchCmd, TcuEngineTorqueReq
 from hil.protocol import Protocol, Receiver, Sender
+from hil.protocol.messages import DriverInput, HilTick, TcuClutchCmd, TcuEngineTorqueReq
 from hil.protocol.secoc import (
     WINDOW,
     AuthConfig,
@@ -21,10 +21,10 @@ from hil.protocol.secoc import (
     derive_keys,
     read_key_file,
 )
-from hil.run import simulate
-from hil.runauth import RunAuth, keys_for, read_key_line, run_auth
-from hil.scenario import load_scenario
-from hil.values import RunState
+from hil.protocol.values import RunState
+from hil.run.keys import RunAuth, keys_for, read_key_line, run_auth
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 PROTOCOL = Protocol()
 MASTER = bytes(range(16))
@@ -220,7 +220,7 @@ def test_a_key_file_readable_by_others_is_refused(tmp_path, capsys) -> None:
 
 def test_no_auth_runs_e2e_only_and_the_report_says_so(tmp_path) -> None:
     """--no-auth: no MACs, no crypto PDUs (interoperates with a TCU without SecOC)."""
-    from hil.report import write_report
+    from hil.analysis.report import write_report
 
     simulate(
         load_scenario("launch_flat", ["run.duration_s=2.0"]), tmp_path, auth=run_auth(no_auth=True)
@@ -305,7 +305,7 @@ def test_every_bad_key_file_is_refused_naming_it(tmp_path, capsys) -> None:
 def test_a_node_with_a_key_file_keeps_only_the_keys_it_needs(tmp_path) -> None:
     import io
 
-    from hil.runauth import node_auth
+    from hil.run.keys import node_auth
 
     path = tmp_path / "master.key"
     path.write_text(MASTER.hex())
@@ -427,16 +427,3 @@ def test_monitor_says_it_does_not_verify_macs(udp_spec, capsys) -> None:
     assert main(["monitor", *udp_spec.to_cli_args(), "--duration", "0.05", "--quiet"]) == 0
     err = capsys.readouterr().err.splitlines()
     assert "SecOC MACs not verified" in err[-2] and "accepted" in err[-1]
-
-
-def test_frames_still_waiting_at_the_end_are_counted_once() -> None:
-    config = AuthConfig.from_master(MASTER, EPOCH)
-    plant, tcu = config.session(), config.session()
-    sender = Sender(PROTOCOL, plant)
-    receiver = Receiver(PROTOCOL, PROTOCOL.received_by("TCU"), session=tcu)
-    authentic, crypto = sender.frames(DriverInput(True, 30.0, 0.0))
-    for frame in (authentic, _forged(authentic, bytes={2: 0xE8}), crypto):
-        receiver.accept(frame)
-    assert receiver.stats.accepted == 1 and receiver.stats.rejected_total == 0
-    assert receiver.flush_pending() == 1 and receiver.flush_pending() == 0
-    assert dict(receiver.stats.rejected) == {"mac": 1}

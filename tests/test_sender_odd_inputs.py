@@ -10,10 +10,10 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from hil.messages import HilTick, PlantCrank, TcuIdentStatus
 from hil.protocol import EncodeError, Protocol, Receiver, Sender
+from hil.protocol.messages import HilTick, PlantCrank, TcuIdentStatus
 from hil.protocol.secoc import AuthConfig
-from hil.values import RunState
+from hil.protocol.values import RunState
 
 PROTOCOL = Protocol()
 HUGE = 10**400  # an int beyond every float: comparisons work, float() overflows

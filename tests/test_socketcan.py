@@ -9,10 +9,10 @@ from pathlib import Path
 import can
 import pytest
 
-from hil.bus import BusConfigError, open_bus, resolve_bus
-from hil.decode import decode_log
-from hil.monitor import monitor, selftest
+from hil.analysis.decode import decode_log
 from hil.protocol import Receiver, RejectReason, Sender
+from hil.run.monitor import monitor, selftest
+from hil.transport.spec import BusConfigError, open_bus, resolve_bus
 
 pytestmark = pytest.mark.socketcan
 DBC = Path(__file__).resolve().parents[1] / "dbc" / "clutch_hil.dbc"
@@ -105,9 +105,10 @@ def test_missing_socketcan_interface_is_a_clear_error() -> None:
 
 
 def test_lockstep_launch_on_vcan0_equals_the_in_process_sim(protocol, vcan_spec, tmp_path) -> None:
-    from hil.report import load_trace, trace_differences
-    from hil.run import run_processes, simulate
-    from hil.scenario import load_scenario
+    from hil.analysis.report import load_trace, trace_differences
+    from hil.run.processes import run_processes
+    from hil.run.sim import simulate
+    from hil.scenario.load import load_scenario
 
     short = ["run.duration_s=2.5"]  # through the launch request (2.0 s) into the slip phase
     # the same run id in both (HIL_Tick carries it): the frames are then the same

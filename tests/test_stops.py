@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hil.analysis.report import compute_metrics, load_trace, write_report
+from hil.analysis.standstill import StandstillSignals, drag_onset, stop_bounds, stop_metrics
 from hil.campaign.checks import evaluate, parse_checks
 from hil.faults import parse_fault
 from hil.protocol import Protocol
-from hil.report import compute_metrics, load_trace, write_report
-from hil.run import simulate
-from hil.runauth import run_auth
-from hil.rundbc import DBC_FILE
-from hil.scenario import load_scenario
-from hil.standstill import StandstillSignals, drag_onset, stop_bounds, stop_metrics
+from hil.run.keys import run_auth
+from hil.run.sim import simulate
+from hil.runfolder.dbc import DBC_FILE
+from hil.scenario.load import load_scenario
 
 OLD_DBC = Path(__file__).parent / "data" / "clutch_hil_1.5.dbc"
 DT = 0.01

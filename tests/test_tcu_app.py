@@ -35,10 +35,10 @@ from firmware_sim.tcu.io import (
 from firmware_sim.tcu.kisspoint import IdentParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase
 from firmware_sim.tcu.params import TcuParams
-from hil.closedloop import run_closed_loop
+from hil.node.timing import StepTimer
 from hil.plant.params import VehicleParams
-from hil.scenario import ScenarioError, load_scenario
-from hil.timing import StepTimer
+from hil.run.closedloop import run_closed_loop
+from hil.scenario.load import ScenarioError, load_scenario
 
 P = TcuParams()
 RATIO = P.total_ratio

@@ -1,7 +1,7 @@
 """The TCU's own models besides the MPC: the clutch-torque increment from the actuator
 (`firmware_sim.tcu.clutch_dynamics`), the plan's input feed-forward
 (`firmware_sim.tcu.feedforward`) and the wheel-speed observer (`firmware_sim.tcu.wheel_observer`),
-and the run figures of `hil.metrics` built on the estimate and the requests."""
+and the run figures of `hil.analysis.metrics` built on the estimate and the requests."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from firmware_sim.tcu.mpc_params import MpcParams
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.tcu.references import plan_launch
 from firmware_sim.tcu.wheel_observer import WheelObserverParams, WheelSpeedObserver
-from hil.metrics import estimate_error, request_figures
+from hil.analysis.metrics import estimate_error, request_figures
 
 CLUTCH = ClutchMapParams()
 DT = 0.01
@@ -163,7 +163,7 @@ def test_request_figures_count_steps_and_bounds_of_active_requests_only():
 
 
 def test_node_phases_count_lost_and_doubled_steps_and_the_input_order():
-    from hil.phase import node_phases
+    from hil.analysis.phase import node_phases
 
     frames = []
     for k in range(10):

@@ -8,23 +8,30 @@ import can
 import pytest
 from e2e.p01 import e2e_p01_protect
 
-from hil.adapters import build_adapter
-from hil.foreign import ForeignRigError
-from hil.localbus import LocalChannel
-from hil.messages import HilTick
-from hil.node import TICK_RESYNC_S, Node
+from hil.node.adapters import build_adapter
+from hil.node.foreign import ForeignRigError
+from hil.node.runtime import TICK_RESYNC_S, Node
 from hil.protocol import Protocol, RejectReason, Sender
-from hil.run import RunError, simulate
-from hil.scenario import load_scenario
-from hil.supervise import supervise
-from hil.values import RunState
+from hil.protocol.messages import HilTick
+from hil.protocol.values import RunState
+from hil.run.processes import RunError
+from hil.run.sim import simulate
+from hil.run.supervise import supervise
+from hil.scenario.load import load_scenario
+from hil.transport.local import LocalChannel
 
 
 @pytest.fixture
 def follower(protocol):
     channel = LocalChannel()
     bus = channel.bus()
-    node = Node(build_adapter("ecu", load_scenario("launch_flat")), bus, protocol, log=None)
+    node = Node(
+        build_adapter("ecu", load_scenario("launch_flat")),
+        bus,
+        protocol,
+        clock="lockstep",
+        log=None,
+    )
     yield node
     bus.shutdown()
 
@@ -120,7 +127,7 @@ class _Progress:
 
 
 def test_a_follower_that_ends_before_the_plant_fails_the_run(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr("hil.supervise.FOLLOWER_GRACE_S", 0.2)
+    monkeypatch.setattr("hil.run.supervise.FOLLOWER_GRACE_S", 0.2)
     now = time.monotonic()
     children = {"ecu": _Child(now + 0.05), "tcu": _Child(None), "plant": _Child(None)}
     (tmp_path / "ecu.txt").write_text("ECU: finished\n")
@@ -137,9 +144,10 @@ def test_followers_ending_just_before_the_plant_are_a_normal_end(tmp_path) -> No
 
 def test_a_realtime_follower_locks_its_release_to_the_plants_tick_plus_its_offset() -> None:
     """The ECU's task 2 ms, the TCU's 4 ms after the plant's tick: at most 1 ms per tick."""
-    from hil.adapters.ecu import EcuAdapter
-    from hil.adapters.tcu import TcuAdapter
-    from hil.node import PHASE_SLEW_S, STEP_S, Node
+    from firmware_sim.timebase import STEP_S
+    from hil.node.adapters.ecu import EcuAdapter
+    from hil.node.adapters.tcu import TcuAdapter
+    from hil.node.runtime import PHASE_SLEW_S, Node
 
     assert EcuAdapter.phase_offset_s < TcuAdapter.phase_offset_s < STEP_S
     node = Node.__new__(Node)  # only the phase rule, no bus

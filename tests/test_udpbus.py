@@ -1,4 +1,4 @@
-"""hil.udpbus.HostUdpBus: python-can's udp_multicast bus with a leaner receive path."""
+"""hil.transport.udp.HostUdpBus: python-can's udp_multicast bus with a leaner receive path."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import time
 import can
 import pytest
 
-from hil.bus import open_bus
-from hil.udpbus import HostUdpBus
+from hil.transport.spec import open_bus
+from hil.transport.udp import HostUdpBus
 
 
 def plain_bus(spec) -> can.BusABC:

@@ -1,4 +1,4 @@
-"""hil.udpfilter and HostUdpBus's kernel filters: no echo, ignored ids dropped, doorbells."""
+"""hil.transport.udp_filter and HostUdpBus's kernel filters: no echo, ignored ids dropped, doorbells."""
 
 from __future__ import annotations
 
@@ -11,9 +11,9 @@ import msgpack
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 
-from hil.bus import open_bus
-from hil.udpbus import DatagramError, HostUdpBus
-from hil.udpfilter import MAX_IDS, filter_program
+from hil.transport.spec import open_bus
+from hil.transport.udp import DatagramError, HostUdpBus
+from hil.transport.udp_filter import MAX_IDS, filter_program
 
 
 def plain_bus(spec) -> can.BusABC:
@@ -159,9 +159,9 @@ def test_the_filter_takes_standard_ids_only() -> None:
 
 
 def test_each_process_wakes_for_the_last_frame_of_what_it_waits_for(protocol) -> None:
-    from hil.adapters import build_adapter
-    from hil.scenario import load_scenario
-    from hil.wakeup import ignored_ids, recorder_wake_ids, wake_ids
+    from hil.node.adapters import build_adapter
+    from hil.scenario.load import load_scenario
+    from hil.transport.wakeup import ignored_ids, recorder_wake_ids, wake_ids
 
     scenario = load_scenario("launch_flat")
     ids = {name: protocol.spec(name).frame_id for name in protocol.specs}

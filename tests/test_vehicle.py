@@ -16,9 +16,9 @@ from firmware_sim.tcu.mass import MassParams, VehicleMassEstimator
 from firmware_sim.tcu.noise import SpeedNoiseEstimator
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import TorqueRequestMode
-from hil.closedloop import launch_metrics, run_closed_loop
-from hil.metrics import estimate_error
-from hil.scenario import load_scenario
+from hil.analysis.metrics import estimate_error
+from hil.run.closedloop import launch_metrics, run_closed_loop
+from hil.scenario.load import load_scenario
 
 P = TcuParams()
 G = 9.81

@@ -9,9 +9,9 @@ from firmware_sim.ecu.firmware import EcuOutputs
 from firmware_sim.tcu.io import TcuOutputs
 from firmware_sim.values import FaultCode, IdentStatus, QpStatus, TcuState
 from firmware_sim.values import TorqueRequestMode as Mode
-from hil.messages import EcuEngineStatus, TcuVehicleStatus
+from hil.node.wiring import IDENT_EVERY_STEPS, SATURATED, ecu_status, tcu_messages, tcu_vehicle
 from hil.protocol import Sender
-from hil.wiring import IDENT_EVERY_STEPS, SATURATED, ecu_status, tcu_messages, tcu_vehicle
+from hil.protocol.messages import EcuEngineStatus, TcuVehicleStatus
 
 
 def _outputs(**mass) -> TcuOutputs:

@@ -10,24 +10,24 @@ from firmware_sim.ecu.firmware import EcuFirmware, EcuInputs
 from firmware_sim.ecu.params import TorqueRequestMode as EcuRequestMode
 from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.io import TcuState, TorqueRequestMode
-from hil.adapters.base import StepContext
-from hil.adapters.ecu import EcuAdapter
-from hil.adapters.tcu import TcuAdapter
-from hil.closedloop import run_closed_loop
-from hil.inbox import Inbox, Rx
-from hil.messages import (
+from hil.analysis.report import load_trace
+from hil.node.adapters.base import StepContext
+from hil.node.adapters.ecu import EcuAdapter
+from hil.node.adapters.tcu import TcuAdapter
+from hil.node.inbox import Inbox, Rx
+from hil.node.wiring import ecu_inputs, tcu_inputs_of
+from hil.plant.params import ActuatorParams
+from hil.plant.plant import Plant
+from hil.protocol.messages import (
     DriverInput,
     EcuEngineStatus,
     PlantCrank,
     TcuDiag,
     TcuEngineTorqueReq,
 )
-from hil.plant.params import ActuatorParams
-from hil.plant.plant import Plant
-from hil.report import load_trace
-from hil.run import simulate
-from hil.scenario import load_scenario
-from hil.wiring import ecu_inputs, tcu_inputs_of
+from hil.run.closedloop import run_closed_loop
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 SECONDS = 4.5
 SEED = 5

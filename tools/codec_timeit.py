@@ -1,6 +1,6 @@
 """Per-frame cost of the message layer: encode + E2E protect (Sender.message) and
 check + decode (Receiver.accept), microseconds per frame (the best of the repeats: the machine's
-load only adds), over every message of the DBC with the values `hil.monitor.example_signals`
+load only adds), over every message of the DBC with the values `hil.run.monitor.example_signals`
 gives. The names and dicts path of the old API and, where the protocol has them, typed
 messages.
 
@@ -12,8 +12,8 @@ from __future__ import annotations
 import argparse
 import timeit
 
-from hil.monitor import example_signals
 from hil.protocol import Protocol, Receiver, Sender
+from hil.run.monitor import example_signals
 
 
 def measure(repeat: int, frames: int) -> dict[str, float]:

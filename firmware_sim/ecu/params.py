@@ -14,6 +14,7 @@ from firmware_sim._checks import (
     require_ranges,
     with_ranges,
 )
+from firmware_sim.timebase import STEP_S
 from firmware_sim.values import TorqueRequestMode  # re-exported for compatibility
 
 __all__ = ["EcuParams", "TorqueRequestMode"]
@@ -104,7 +105,7 @@ class EcuParams:
     ``rev_cut_hysteresis_rad_s`` below it again.
     """
 
-    dt_s: float = 0.01
+    dt_s: float = STEP_S
     torque_min_nm: float = -73.0
     torque_max_nm: float = 320.0
     torque_rate_max_nm: float = 20.0

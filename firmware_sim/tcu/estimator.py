@@ -54,6 +54,7 @@ from firmware_sim.tcu.kalman_update import (
     propagate_values,
     upper_rows,
 )
+from firmware_sim.timebase import STEP_S
 
 __all__ = [
     "EstimatorParams",
@@ -97,7 +98,7 @@ class EstimatorParams:
 
     inertia_kg_m2: float = DrivelineParams.j_ef_kg_m2
     damping_nm_s_rad: float = DrivelineParams.b_e_nm_s_rad
-    dt_s: float = 0.01
+    dt_s: float = STEP_S
     speed_noise_std_rad_s: float = 0.2
     torque_rw_std_nm: float = 0.0
     torque_rate_rw_std_nm_s: float = 40.0

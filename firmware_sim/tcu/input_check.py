@@ -159,7 +159,6 @@ class InputDebounce:
         # per group: the last inputs in which it was valid and finite (its held values are
         # read from them only when a loss is bridged)
         self._last: dict[str, TcuInputs] = {}
-        self.bridged_steps = 0
         """Steps in which at least one lost input was bridged (a statistic)."""
         self._checked: TcuInputs | None = None  # the inputs `_finite` is of
         self._finite = (True, True, True, True)
@@ -194,5 +193,4 @@ class InputDebounce:
             self._checked, self._finite = inputs, tuple(finite)  # type: ignore[assignment]
             return inputs
         self._checked = None
-        self.bridged_steps += 1
         return dataclasses.replace(inputs, **changes)  # type: ignore[arg-type]

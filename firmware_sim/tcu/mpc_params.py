@@ -25,6 +25,7 @@ from firmware_sim._checks import (
     require_ranges,
     with_ranges,
 )
+from firmware_sim.timebase import STEP_S
 
 __all__ = ["MpcParams", "MpcPhase", "MpcWeights", "default_weights"]
 
@@ -102,7 +103,7 @@ class MpcParams:
     (about 1-2 us per iteration here).
     """
 
-    dt_s: float = 0.01
+    dt_s: float = STEP_S
     prediction_horizon: int = 10
     control_horizon: int = 3
     engine_torque_min_nm: float = -73.0

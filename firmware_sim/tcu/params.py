@@ -41,6 +41,7 @@ from firmware_sim.tcu.learning import LearnParams
 from firmware_sim.tcu.mass import MassParams, VehicleMassEstimator
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights
 from firmware_sim.tcu.wheel_observer import WheelObserverParams
+from firmware_sim.timebase import STEP_S
 
 __all__ = ["TcuParams"]
 
@@ -319,7 +320,7 @@ class TcuParams:
     The firmware keeps no wall-clock figures: the node that runs it measures the step time.
     """
 
-    dt_s: float = 0.01
+    dt_s: float = STEP_S
 
     # -- nominal driveline (4)-(7) and road load (8) -------------------------------------------
     j_ef_kg_m2: float = DrivelineParams.j_ef_kg_m2

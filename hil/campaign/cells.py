@@ -180,7 +180,7 @@ def _axis_points(sweep: Sweep, scenario: str, base: dict[str, Any], where: str) 
 
 
 def _load(scenario: str, overrides: dict[str, Any], where: str) -> Any:
-    from hil.scenario import ScenarioError, load_scenario
+    from hil.scenario.load import ScenarioError, load_scenario
 
     sets = [f"{k}={toml_value(v)}" for k, v in sorted(overrides.items())]
     try:

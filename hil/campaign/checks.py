@@ -15,9 +15,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from firmware_sim.timebase import STEP_S
 from hil.campaign.errors import MatrixError
-
-STEP_S = 0.01  # one 10 ms cycle of the rig (hil.node.STEP_S; not imported: keeps this light)
 
 
 @dataclass(frozen=True)

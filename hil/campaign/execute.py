@@ -133,7 +133,7 @@ def _exception(folder: Path) -> str | None:
 
 
 def _intrusion(folder: Path) -> str | None:
-    """The first line naming an intruder that stopped the run (`hil.foreign.IntrusionError`, "a
+    """The first line naming an intruder that stopped the run (`hil.node.foreign.IntrusionError`, "a
     ... this node did not send") on the run's stderr or a node's console: the rig's defence
     against frames of a node's own id that it did not send."""
     for path in [folder / "stderr.txt", *sorted((folder / "nodes").glob("*.txt"))]:

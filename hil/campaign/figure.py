@@ -1,6 +1,6 @@
 """campaign.png: pass/fail heat map of the groups (their faults) against the scenarios, and the
 distributions of engagement time, max jerk and min engine speed over the cells. Needs the
-`plot` extra (matplotlib), as the run figures (`hil.report`); without it, no figure."""
+`plot` extra (matplotlib), as the run figures (`hil.analysis.report`); without it, no figure."""
 
 from __future__ import annotations
 

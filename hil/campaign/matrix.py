@@ -34,8 +34,7 @@ from typing import Any
 
 from hil.campaign.checks import CheckSpec, parse_checks
 from hil.campaign.errors import MatrixError
-from hil.campaigns import CAMPAIGN_DIR, list_campaigns
-from hil.shipped import resolve_shipped
+from hil.data import CAMPAIGNS, resolve_shipped
 
 CLOCKS = ("auto", "sim", "lockstep", "realtime")
 DEFAULT_CHECKS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
@@ -94,7 +93,7 @@ class Matrix:
 
 def resolve(name_or_path: str) -> Path:
     """A matrix file by path, or by name among the shipped ones (as scenarios are resolved)."""
-    return resolve_shipped(name_or_path, CAMPAIGN_DIR, "matrix", list_campaigns, MatrixError)
+    return resolve_shipped(name_or_path, CAMPAIGNS, "matrix", MatrixError)
 
 
 def load_matrix(name_or_path: str) -> Matrix:

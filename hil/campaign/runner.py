@@ -20,7 +20,7 @@ from hil.campaign.cells import Cell, expand
 from hil.campaign.checks import evaluate
 from hil.campaign.execute import finished_outcome, run_cell
 from hil.campaign.matrix import Matrix
-from hil.progress import ProgressLine
+from hil.run.progress import ProgressLine
 
 
 @dataclass

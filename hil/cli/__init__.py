@@ -41,7 +41,8 @@ from hil.cli import (
     selftest,
     sim,
 )
-from hil.cli.common import EXIT_BROKEN_PIPE, EXIT_USAGE, CliError
+from hil.cli.common import EXIT_BROKEN_PIPE, CliError
+from hil.errors import HilError
 
 __all__ = ["COMMANDS", "CliError", "build_parser", "main"]
 
@@ -101,16 +102,6 @@ def _command_in(argv: Sequence[str]) -> str | None:
     return next((a for a in argv if not a.startswith("-")), None)
 
 
-def _is_usage_error(exc: Exception) -> bool:
-    if isinstance(exc, CliError):
-        return True
-    from hil.bus import BusConfigError  # only on the error path: keeps the start-up light
-    from hil.faults.checks import FaultError
-    from hil.protocol import DbcError
-
-    return isinstance(exc, BusConfigError | DbcError | FaultError)
-
-
 #: One BLAS thread per process: the firmware's matrices are at most a few tens of rows, where
 #: BLAS threads only add CPU time (measured: ~100 us per TCU step in other threads), and the
 #: rig runs several processes on few cores. Set before numpy is imported; a user's value wins.
@@ -161,8 +152,6 @@ def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:
-        if not _is_usage_error(exc):
-            raise
+    except HilError as exc:  # the one mapping of errors to exit codes (hil.errors)
         print(f"hil {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return exc.exit_code

@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
         table,
         write_bench,
     )
-    from hil.scenario import ScenarioError, load_scenario
+    from hil.scenario.load import ScenarioError, load_scenario
 
     missing = missing_modules(cvxpy=not args.no_cvxpy)
     if missing:

@@ -6,14 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, number_in
+from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, number_in
 
 NAME = "campaign"
 HELP = "run a matrix of scenarios x faults x seeds x overrides on Dask (resumable)"
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from hil.campaigns import list_campaigns
+    from hil.data import CAMPAIGNS, shipped_names
 
     p = subparsers.add_parser(
         NAME,
@@ -27,7 +27,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "matrix",
         metavar="MATRIX",
-        help=f"a shipped matrix ({', '.join(list_campaigns())}) or a TOML path",
+        help=f"a shipped matrix ({', '.join(shipped_names(CAMPAIGNS))}) or a TOML path",
     )
     p.add_argument(
         "--workers",
@@ -68,23 +68,18 @@ def run(args: argparse.Namespace) -> int:
     from hil.campaign.outputs import write_outputs
     from hil.campaign.runner import run_campaign
 
-    try:
-        matrix = load_matrix(args.matrix)
-        if args.groups:
-            unknown = sorted(set(args.groups) - {g.name for g in matrix.groups})
-            if unknown:
-                raise MatrixError(
-                    f"--group {unknown}: not in {matrix.name} ({[g.name for g in matrix.groups]})"
-                )
-            matrix = replace(
-                matrix, groups=tuple(g for g in matrix.groups if g.name in args.groups)
+    matrix = load_matrix(args.matrix)
+    if args.groups:
+        unknown = sorted(set(args.groups) - {g.name for g in matrix.groups})
+        if unknown:
+            raise MatrixError(
+                f"--group {unknown}: not in {matrix.name} ({[g.name for g in matrix.groups]})"
             )
-        out = Path(args.out or f"runs/campaign_{matrix.name}")
-        result = run_campaign(
-            matrix, out, workers=args.workers, scheduler=args.scheduler, log=sys.stderr
-        )
-    except MatrixError as exc:
-        raise CliError(str(exc)) from None
+        matrix = replace(matrix, groups=tuple(g for g in matrix.groups if g.name in args.groups))
+    out = Path(args.out or f"runs/campaign_{matrix.name}")
+    result = run_campaign(
+        matrix, out, workers=args.workers, scheduler=args.scheduler, log=sys.stderr
+    )
     paths = write_outputs(result)
     passed = len(result.cells) - len(result.failed)
     print(

@@ -13,17 +13,18 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hil.scenarios import DEFAULT_SCENARIO
+from hil.data import DEFAULT_SCENARIO
+from hil.errors import UsageError
 
 if TYPE_CHECKING:
     from hil.protocol import Protocol
-    from hil.scenario import Scenario
+    from hil.scenario.load import Scenario
 
 EXIT_OK, EXIT_PROBLEMS, EXIT_USAGE = 0, 1, 2
 EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE: the output pipe was closed by its reader
 
 
-class CliError(Exception):
+class CliError(UsageError):
     """A user-facing error: printed as one line, exit status 2."""
 
 
@@ -76,15 +77,11 @@ def add_auth_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def run_auth_of(args: argparse.Namespace):  # noqa: ANN201  (hil.runauth.RunAuth: a late import)
+def run_auth_of(args: argparse.Namespace):  # noqa: ANN201  (hil.run.keys.RunAuth: a late import)
     """The run's authentication from ``--key-file`` / ``--no-auth`` (exit 2 for a bad key file)."""
-    from hil.protocol.secoc import KeyFileError
-    from hil.runauth import run_auth
+    from hil.run.keys import run_auth
 
-    try:
-        return run_auth(no_auth=args.no_auth, key_file=args.key_file)
-    except KeyFileError as exc:
-        raise CliError(str(exc)) from None
+    return run_auth(no_auth=args.no_auth, key_file=args.key_file)
 
 
 def _num(v: float) -> str:
@@ -93,7 +90,7 @@ def _num(v: float) -> str:
 
 def seed(text: str) -> int:
     """An argparse ``type`` for a seed: the range of a scenario's run.seed."""
-    from hil.scenario import MAX_SEED  # only when a seed is given: keeps the start-up light
+    from hil.scenario.load import MAX_SEED  # only when a seed is given: keeps the start-up light
 
     return int(number_in(0, MAX_SEED, integer=True)(text))
 
@@ -105,8 +102,10 @@ def add_dbc_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """python-can's own bus options (`hil.bus.add_bus_arguments`)."""
-    from hil.bus import add_bus_arguments as add  # python-can: only for the commands with a bus
+    """python-can's own bus options (`hil.transport.spec.add_bus_arguments`)."""
+    from hil.transport.spec import (
+        add_bus_arguments as add,  # python-can: only for the commands with a bus
+    )
 
     add(parser)
 
@@ -171,13 +170,9 @@ def add_out_argument(parser: argparse.ArgumentParser) -> None:
 
 def load_scenario(args: argparse.Namespace) -> Scenario:
     """The scenario of `add_scenario_arguments` options; a `CliError` if it is invalid."""
-    from hil.scenario import ScenarioError
-    from hil.scenario import load_scenario as load
+    from hil.scenario.load import load_scenario as load
 
-    try:
-        return load(args.scenario, args.overrides)
-    except ScenarioError as exc:
-        raise CliError(str(exc)) from None  # --seed has the range of run.seed already (`seed`)
+    return load(args.scenario, args.overrides)  # --seed has run.seed's range already (`seed`)
 
 
 def message_names(protocol: Protocol, items: Sequence[str] | None) -> list[str] | None:
@@ -201,7 +196,7 @@ def message_names(protocol: Protocol, items: Sequence[str] | None) -> list[str] 
 
 def run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
     """`--out`, created, or a new folder under runs/."""
-    from hil.run import new_run_dir
+    from hil.runfolder.layout import new_run_dir
 
     try:
         if args.out:
@@ -218,7 +213,7 @@ def run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
 
 def print_report(run_dir: Path) -> dict[str, Any]:
     """Write the run folder's report, print its summary and files; return the metrics."""
-    from hil.report import summary_lines, write_report
+    from hil.analysis.report import summary_lines, write_report
 
     metrics = write_report(run_dir)
     for line in summary_lines(metrics):

@@ -16,21 +16,18 @@ def _verdicts(args: argparse.Namespace, log: Path, protocol) -> list[str] | None
     """The SecOC verdict of every frame with ``--key-file`` (None without)."""
     if args.key_file is None:
         return None
-    from hil.authlog import verify_log
-    from hil.protocol.secoc import AuthConfig, KeyFileError, read_key_file
+    from hil.analysis.auth_verdicts import verify_log
+    from hil.protocol.secoc import AuthConfig, read_key_file
 
-    try:
-        key = read_key_file(args.key_file)
-    except KeyFileError as exc:
-        raise CliError(str(exc)) from None
+    key = read_key_file(args.key_file)
     return verify_log(log, protocol, AuthConfig.from_master(key))
 
 
 def _log_and_protocol(args: argparse.Namespace):  # noqa: ANN202  (hil.protocol: a late import)
     """The log to decode (a run folder's bus.log) and its protocol: ``--dbc``, else the run
-    folder's copy of its DBC (`hil.rundbc`), else the packaged DBC."""
+    folder's copy of its DBC (`hil.runfolder.dbc`), else the packaged DBC."""
     from hil.protocol import Protocol
-    from hil.rundbc import folder_dbc
+    from hil.runfolder.dbc import folder_dbc
 
     log = Path(args.log)
     if log.is_dir():
@@ -78,7 +75,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.decode import FrameFormatter, LogReadError, decode_log
+    from hil.analysis.decode import FrameFormatter, decode_log
 
     log, protocol = _log_and_protocol(args)
     names = message_names(protocol, args.messages)
@@ -87,18 +84,15 @@ def run(args: argparse.Namespace) -> int:
     def problem(p):  # noqa: ANN001
         print(f"{log}: {p.where}: {p.detail}", file=sys.stderr)
 
-    try:
-        verdicts = _verdicts(args, log, protocol)
-        summary = decode_log(
-            log,
-            protocol,
-            messages=names,
-            on_frame=formatter,
-            on_problem=problem,
-            verdicts=verdicts,
-        )
-    except LogReadError as exc:
-        raise CliError(str(exc)) from None
+    verdicts = _verdicts(args, log, protocol)
+    summary = decode_log(
+        log,
+        protocol,
+        messages=names,
+        on_frame=formatter,
+        on_problem=problem,
+        verdicts=verdicts,
+    )
     print(f"{log}: {summary.text()}", file=sys.stderr)
     if verdicts is None:
         print(f"{log}: SecOC MACs not verified (no --key-file)", file=sys.stderr)

@@ -43,7 +43,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def _spec(args: argparse.Namespace, side: str):  # noqa: ANN202
-    from hil.bus import resolve_bus
+    from hil.transport.spec import resolve_bus
 
     interface = getattr(args, f"{side}_interface", None)
     if interface is None:
@@ -56,15 +56,12 @@ def _spec(args: argparse.Namespace, side: str):  # noqa: ANN202
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from hil.bus import BusConfigError, open_bus
     from hil.faults import FaultError
     from hil.faults.gateway import Gateway
     from hil.faults.plan import FaultPlan
+    from hil.transport.spec import open_bus
 
-    try:
-        specs = (_spec(args, "bench"), _spec(args, "vehicle"))
-    except BusConfigError as exc:
-        raise CliError(str(exc)) from None
+    specs = (_spec(args, "bench"), _spec(args, "vehicle"))
     if specs[0].kwargs() == specs[1].kwargs():
         raise CliError("hil gateway: the bench and the vehicle bus are the same bus")
     bench, vehicle = open_bus(specs[0]), open_bus(specs[1])

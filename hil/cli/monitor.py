@@ -50,9 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import spec_from_args
-    from hil.monitor import monitor
     from hil.protocol import Protocol
+    from hil.run.monitor import monitor
+    from hil.transport.spec import spec_from_args
 
     protocol = Protocol(args.dbc)
     spec = spec_from_args(args)

@@ -7,7 +7,6 @@ import sys
 
 from hil.cli.common import (
     EXIT_OK,
-    CliError,
     add_auth_arguments,
     add_bus_arguments,
     add_fault_argument,
@@ -16,6 +15,8 @@ from hil.cli.common import (
     load_scenario,
     number_in,
 )
+from hil.node.clock import DEFAULT_CLOCK, Clock
+from hil.protocol.roles import Role
 
 NAME = "node"
 HELP = "run one node (ecu, tcu or plant) in this process on any bus"
@@ -29,10 +30,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "bench interface, or this TCU against a bench. realtime: own 10 ms task; lockstep: step on "
         "the plant's HIL_Tick (the plant is the master).",
     )
-    p.add_argument("role", choices=("ecu", "tcu", "plant"))
+    p.add_argument("role", choices=[r.value for r in Role])
     add_scenario_arguments(p)
     add_bus_arguments(p)
-    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument("--clock", choices=[c.value for c in Clock], default=DEFAULT_CLOCK.value)
     p.add_argument(
         "--stats", default=None, help="write the node's timing and receive statistics (JSON)"
     )
@@ -76,29 +77,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import spec_from_args
-    from hil.protocol.secoc import KeyFileError
-    from hil.runauth import node_auth
-    from hil.runnode import NodeDied, run_node
+    from hil.run.keys import node_auth
+    from hil.run.node_main import run_node
+    from hil.transport.spec import spec_from_args
 
     scenario = load_scenario(args)
-    try:
-        auth = node_auth(
-            no_auth=args.no_auth,
-            key_file=args.key_file,
-            key_stdin=args.key_stdin,
-            stdin=sys.stdin,
-            role=args.role,
-        )
-    except (KeyFileError, ValueError) as exc:
-        raise CliError(str(exc)) from None
+    auth = node_auth(
+        no_auth=args.no_auth,
+        key_file=args.key_file,
+        key_stdin=args.key_stdin,
+        stdin=sys.stdin,
+        role=args.role,
+    )
     spec = spec_from_args(args)
     print(f"{args.role.upper()}: bus: {spec.describe()}", file=sys.stderr, flush=True)
-    try:
-        summary = _run(args, scenario, spec, run_node, auth)
-    except NodeDied as exc:
-        print(f"{args.role.upper()}: {exc}", file=sys.stderr, flush=True)
-        return EXIT_DIED
+    summary = _run(args, scenario, spec, run_node, auth)  # NodeDied: exit 3 (hil.errors)
     print(
         f"{args.role.upper()}: {summary['steps']} steps, {summary['deadline_misses']} deadline misses, "
         f"{sum(summary['rx_rejected'].values())} frames rejected",

@@ -21,6 +21,7 @@ from hil.cli.common import (
     run_auth_of,
     run_dir,
 )
+from hil.node.clock import DEFAULT_CLOCK, Clock
 
 NAME = "run"
 HELP = "run a scenario: ECU, TCU and plant as three processes on one bus"
@@ -36,7 +37,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_scenario_arguments(p)
     add_bus_arguments(p)
-    p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
+    p.add_argument("--clock", choices=[c.value for c in Clock], default=DEFAULT_CLOCK.value)
     add_run_id_argument(p)
     add_auth_arguments(p)
     p.add_argument(
@@ -45,7 +46,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         metavar="S",
         help="listen S seconds before starting and refuse a bus that carries another rig's "
-        "traffic (default hil.isolation.LISTEN_S, 0.3 s; 0: do not listen)",
+        "traffic (default hil.transport.isolation.LISTEN_S, 0.3 s; 0: do not listen)",
     )
     add_fault_argument(p)
     add_out_argument(p)
@@ -53,9 +54,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import require_shared_bus, spec_from_args
-    from hil.isolation import LISTEN_S, private_bus
-    from hil.run import RunError, run_processes
+    from hil.run.processes import run_processes
+    from hil.transport.isolation import LISTEN_S, private_bus
+    from hil.transport.spec import require_shared_bus, spec_from_args
 
     scenario = load_scenario(args)
     auth = run_auth_of(args)
@@ -64,22 +65,18 @@ def run(args: argparse.Namespace) -> int:
     folder = run_dir(args, scenario.name)
     print(f"bus: {spec.describe()}", file=sys.stderr)
     print(f"run: {scenario.name}, clock {args.clock}, folder {folder}", file=sys.stderr)
-    try:
-        result = run_processes(
-            args.scenario,
-            args.overrides,
-            spec,
-            folder,
-            clock=args.clock,
-            seed=args.seed,
-            run_id=args.run_id,
-            auth=auth,
-            listen_s=LISTEN_S if args.listen is None else args.listen,
-            faults=args.faults,
-        )
-    except RunError as exc:
-        print(f"hil run: error: {exc}", file=sys.stderr)
-        return EXIT_PROBLEMS
+    result = run_processes(
+        args.scenario,
+        args.overrides,
+        spec,
+        folder,
+        clock=args.clock,
+        seed=args.seed,
+        run_id=args.run_id,
+        auth=auth,
+        listen_s=LISTEN_S if args.listen is None else args.listen,
+        faults=args.faults,
+    )
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: "
         f"{result.realtime_factor:.1f}x real time ({args.clock}, 3 processes)"

@@ -15,7 +15,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.scenario import list_scenarios, load_scenario
+    from hil.scenario.load import list_scenarios, load_scenario
 
     for name in list_scenarios():
         print(f"{name:<20} {load_scenario(name).description}")

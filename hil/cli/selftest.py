@@ -37,9 +37,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.bus import require_shared_bus, spec_from_args
-    from hil.monitor import selftest
     from hil.protocol import Protocol
+    from hil.run.monitor import selftest
+    from hil.transport.spec import require_shared_bus, spec_from_args
 
     protocol = Protocol(args.dbc)
     spec = require_shared_bus(spec_from_args(args), "hil selftest")  # the receiver is a process

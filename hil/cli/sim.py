@@ -7,7 +7,6 @@ import sys
 
 from hil.cli.common import (
     EXIT_OK,
-    EXIT_PROBLEMS,
     add_auth_arguments,
     add_fault_argument,
     add_out_argument,
@@ -18,6 +17,7 @@ from hil.cli.common import (
     run_auth_of,
     run_dir,
 )
+from hil.errors import RunFailure
 
 NAME = "sim"
 HELP = "run a scenario in one process (in-process bus, stepped in order)"
@@ -39,10 +39,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil.foreign import ForeignRigError, IntrusionError
-    from hil.node import STEP_S
-    from hil.progress import ProgressLine
-    from hil.run import simulate
+    from firmware_sim.timebase import STEP_S
+    from hil.run.progress import ProgressLine
+    from hil.run.sim import simulate
 
     scenario = load_scenario(args)
     auth = run_auth_of(args)
@@ -59,10 +58,9 @@ def run(args: argparse.Namespace) -> int:
             faults=args.faults,
             progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
         )
-    except (IntrusionError, ForeignRigError) as exc:  # a node stopped the run, as in hil run
+    except RunFailure:  # a node stopped the run (hil.cli prints it): end the progress line
         line.done("")
-        print(f"hil sim: error: the run stopped: {exc}", file=sys.stderr)
-        return EXIT_PROBLEMS
+        raise
     line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"

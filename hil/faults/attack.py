@@ -20,10 +20,10 @@ from pathlib import Path
 
 import can
 
+from firmware_sim.timebase import STEP_S
 from hil.faults.plan import ATTACK, FaultPlan
 from hil.faults.record import FaultLog
 from hil.faults.spec import FaultSpec
-from hil.inbox import STEP_S
 from hil.protocol import Sender
 
 DEFAULT_FLOOD_HZ = 1000.0

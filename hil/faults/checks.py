@@ -6,14 +6,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from hil.errors import UsageError
 from hil.protocol import Protocol
+from hil.protocol.roles import Role
+from hil.protocol.timebase import TICK
 
 
-class FaultError(ValueError):
+class FaultError(UsageError, ValueError):
     """A fault that cannot be parsed or does not fit the protocol; the message names the key."""
 
 
-NODES = ("ecu", "tcu", "plant")
+NODES = tuple(r.value for r in Role)
 KILLABLE = ("ecu", "tcu")
 #: The plant's sensors a `sensor` fault can act on: (message, field of the typed message).
 SENSORS = {
@@ -25,7 +28,7 @@ SENSORS = {
     "load_torque": ("PLANT_Vehicle", "load_torque_nm"),
     "road_slope": ("PLANT_Vehicle", "road_slope_rad"),
 }
-CLOCK_MESSAGES = ("HIL_Tick", "HIL_LogAck")
+CLOCK_MESSAGES = (TICK, "HIL_LogAck")
 """The rig's clock and the recorder's acknowledgement: never a fault's message."""
 MAX_RATE_HZ = 100_000.0
 """Above a classic CAN bus's capacity (~8 kframes/s at 500 kbit/s) by far: a typo."""
@@ -52,7 +55,7 @@ KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 RANDOM_KINDS = ("drop", "corrupt_crc")
 """Kinds that draw random numbers (a seed matters)."""
 MODES = {"sensor": ("lost", "offset", "stuck"), "actuator": ("stuck", "slow")}
-RIG_SENDERS = ("ECU", "TCU", "PLANT")
+RIG_SENDERS = tuple(r.node for r in Role)
 
 
 def _require(ok: bool, text: str) -> None:

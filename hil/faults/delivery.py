@@ -1,4 +1,4 @@
-"""Faults on delivery to one node: its bus port (`FaultPort`, a `hil.rxguard.GuardedBus`).
+"""Faults on delivery to one node: its bus port (`FaultPort`, a `hil.transport.guard.GuardedBus`).
 
 Every frame on its way to the node passes the port's faults: ``drop`` (random loss at `rate`,
 seeded: the same frames in ``hil sim`` and lockstep), ``delay`` (held back `delay_s`; in
@@ -26,14 +26,13 @@ from typing import Any
 
 import can
 
+from firmware_sim.timebase import STEP_S
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FaultLog
 from hil.faults.spec import FaultSpec
-from hil.inbox import STEP_S
 from hil.protocol import FrameError, Protocol
-from hil.rxguard import GuardedBus, RxError
-
-TICK = "HIL_Tick"
+from hil.protocol.timebase import TICK
+from hil.transport.guard import GuardedBus, RxError
 
 
 def since_first_tick(clock: PortClock) -> Callable[[], float]:
@@ -163,7 +162,7 @@ class FaultPort(GuardedBus):
     @property
     def filtered(self) -> int:
         """The frames the bus's acceptance filter kept from the node while it was up
-        (`hil.localbus.LocalBus.accept_only`; its ``rx_ignored``), 0 on a bus without one."""
+        (`hil.transport.local.LocalBus.accept_only`; its ``rx_ignored``), 0 on a bus without one."""
         if self._filtered_when_down is not None:
             return self._filtered_when_down
         return getattr(self.bus, "filtered", 0)

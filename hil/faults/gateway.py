@@ -30,7 +30,8 @@ from hil.faults.delivery import FaultPort, PortClock, clock_messages
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FILE, FaultLog, merge, write_events
 from hil.faults.spec import FaultError, FaultSpec
-from hil.foreign import OwnFrames, bus_echoes
+from hil.node.foreign import OwnFrames, bus_echoes
+from hil.protocol.timebase import TICK
 
 ON_A_WIRE = ("drop", "delay", "blackout", "corrupt_crc", "spoof", "replay", "flood", "error_frames")
 POLL_S = 0.05
@@ -74,7 +75,7 @@ class _Side(FaultPort):
         self._own_ids = frozenset()
         self.own = OwnFrames() if bus_echoes(bus) else None
         """The frames forwarded onto this bus, to be dropped as their echoes (None: the bus
-        echoes none, `hil.foreign.bus_echoes`; a copy of one is then another node's frame)."""
+        echoes none, `hil.node.foreign.bus_echoes`; a copy of one is then another node's frame)."""
         self.down = None
 
     def _deliver(self, msg: can.Message) -> can.Message | None:
@@ -123,7 +124,7 @@ class Gateway:
         self._to_vehicle = _Side(
             bench, ("ecu", "plant"), plan, PortClock(plan.protocol, wall=wall), self.logs[0]
         )
-        self._tick_id = plan.protocol.spec("HIL_Tick").frame_id
+        self._tick_id = plan.protocol.spec(TICK).frame_id
         self.forwarded = [0, 0]
         self._stop = threading.Event()
         self.errors: list[str] = []

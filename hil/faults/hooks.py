@@ -1,4 +1,4 @@
-"""The Python fault hooks of `hil.run.simulate` (tests): a hook per role sees every frame on its
+"""The Python fault hooks of `hil.run.sim.simulate` (tests): a hook per role sees every frame on its
 way to that node and returns it, a new frame, or None (lost); `FaultRecord` keeps what they did
 in the run's fault record (``faults.jsonl``, `hil.faults.record`); `sender_of` signs a frame a
 hook rewrites as the node it fakes would (SecOC)."""
@@ -10,8 +10,8 @@ from typing import Any
 
 import can
 
+from firmware_sim.timebase import STEP_S
 from hil.faults.record import frame_dict
-from hil.inbox import STEP_S
 from hil.protocol import Protocol
 
 
@@ -76,7 +76,7 @@ class HookedBus:
 
 
 def sender_of(protocol: Protocol, auth: Any, role: str) -> tuple[Any, Any]:
-    """A `Sender` that signs as node `role` of a run with `auth` (a `hil.runauth.RunAuth`),
+    """A `Sender` that signs as node `role` of a run with `auth` (a `hil.run.keys.RunAuth`),
     and its SecOC session (None without authentication): a hook that rewrites a frame of that
     node (a faulty actuator, a restarted sender) signs it as the node would, with the session's
     ``step`` set to the step it is in. Fault injection holds the key: it acts at the sender."""

@@ -12,13 +12,13 @@ from typing import Any
 
 import can
 
+from firmware_sim.timebase import STEP_S
 from hil.faults.attack import Attackers
 from hil.faults.delivery import FaultPort, PortClock, since_first_tick
 from hil.faults.plan import PLANT, FaultPlan
 from hil.faults.plant import FaultyPlant
 from hil.faults.record import FaultLog
 from hil.faults.sender import SenderFaults
-from hil.inbox import STEP_S
 
 
 class NodeFaults:

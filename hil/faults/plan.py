@@ -17,9 +17,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from firmware_sim.timebase import STEP_S
 from hil.faults.spec import FaultSpec, default_protocol
-from hil.inbox import STEP_S
 from hil.protocol import Protocol
+from hil.protocol.roles import Role
 
 DELIVERY = ("drop", "delay")
 SENDER = ("blackout", "corrupt_crc", "freeze_counter", "stuck_signal")
@@ -55,7 +56,7 @@ class FaultPlan:
         """The node (ecu, tcu, plant) that sends the message of a sender-side fault."""
         name = spec.message or str(spec.signal).partition(".")[0]
         senders = self.protocol.spec(name).senders
-        return next(r for r in ("ECU", "TCU", "PLANT") if r in senders).lower()
+        return next(r.value for r in Role if r.node in senders)
 
     def delivery_for(self, role: str) -> list[FaultSpec]:
         """Drops and delays on delivery to node `role`."""

@@ -21,9 +21,9 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from hil.adapters.base import Adapter, Frames, Inbox, StepContext
 from hil.faults.record import FaultLog
 from hil.faults.spec import SENSORS, FaultError, FaultSpec
+from hil.node.adapters.base import Adapter, Frames, Inbox, StepContext
 from hil.plant.actuator import ActuatorLag
 from hil.plant.params import PlantParams
 

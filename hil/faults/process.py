@@ -22,7 +22,9 @@ import can
 from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FILE, merge, read_events, write_events
-from hil.rxguard import GuardedBus
+from hil.node.clock import Clock
+from hil.protocol.roles import ROLES
+from hil.transport.guard import GuardedBus
 
 FOLLOWERS = ("ecu", "tcu")
 
@@ -48,7 +50,7 @@ class SimFaults:
         if not self.plan:  # no faults: the guarded bus alone (as a process run's node)
             return GuardedBus(bus, name=key, pass_error_frames=role == "recorder")
         nf = NodeFaults(
-            role, self.plan, bus, clock="lockstep", name=key, instance=instance,
+            role, self.plan, bus, clock=Clock.LOCKSTEP, name=key, instance=instance,
             pass_error_frames=role == "recorder",
         )  # fmt: skip
         self.installed[key] = nf
@@ -76,7 +78,7 @@ class SimFaults:
         (their adapters from `fresh(role)`), those instances, and the ports by role."""
         ports = {role: self.port(role, bus) for role, bus in buses.items()}
         nodes = {}
-        for role in ("ecu", "tcu", "plant"):
+        for role in ROLES:
             nodes[role] = make(self.adapter(role, adapters[role]), ports[role], role)
             self.attach(role, nodes[role])
         extra = []
@@ -97,7 +99,7 @@ class SimFaults:
 
 
 class ProcessFaults:
-    """The faults of a process run (`hil.run.run_processes`): each node's ``--fault`` options and
+    """The faults of a process run (`hil.run.processes.run_processes`): each node's ``--fault`` options and
     fault record, the fresh processes of restarted nodes, the recorder's port (attack frames on
     the wire reach the log too) and what it need not wait for, and the merged record."""
 
@@ -130,7 +132,7 @@ class ProcessFaults:
 
     def recorder_bus(self, bus: can.BusABC, **guard: Any) -> Any:
         self.recorder = NodeFaults(
-            "recorder", self.plan, bus, clock="lockstep", pass_error_frames=True, **guard
+            "recorder", self.plan, bus, clock=Clock.LOCKSTEP, pass_error_frames=True, **guard
         )
         return self.recorder.port
 

@@ -13,7 +13,7 @@ entry for a fault that lasts to the end of the run). ``fault_code`` is TCU_Diag'
 The latency is counted from ``reference_s`` (what it is: ``reference``): the fault's start, but
 for a ``kiss_shift`` the drag it causes (the shift itself acts only where the bearing sits
 past the moved kiss point): the first step at or after the start, up to the reaction, with true
-clutch torque above 5 Nm while standing outside LEARNING (`hil.standstill.drag_onset`); if
+clutch torque above 5 Nm while standing outside LEARNING (`hil.analysis.standstill.drag_onset`); if
 there is none before the reaction, the reaction itself (latency 0). Without a reaction a
 ``kiss_shift``'s ``reference_s`` is still the drag's onset (null: no drag).
 """
@@ -27,13 +27,13 @@ from typing import Any
 
 import numpy as np
 
+from firmware_sim.timebase import STEP_S
 from firmware_sim.values import FaultCode, TcuState
+from hil.analysis.standstill import StandstillSignals, drag_onset
 from hil.faults.plan import FaultPlan, first_step
 from hil.faults.record import FILE, SPECS_FILE, read_events
 from hil.faults.spec import FaultSpec
-from hil.inbox import STEP_S
 from hil.protocol import Protocol
-from hil.standstill import StandstillSignals, drag_onset
 
 REACTION_STATES = (TcuState.FAULT,)
 """The TCU's reaction to a fault it detects: FAULT (torque request released, clutch to safe)."""
@@ -87,7 +87,7 @@ def fault_reactions(
     standing: StandstillSignals | None = None,
 ) -> list[dict[str, Any]]:
     """metrics.json ``faults``: each fault with its events and the TCU's reaction (`standing`:
-    the truth a ``kiss_shift``'s drag onset is found in, `hil.report_stops`)."""
+    the truth a ``kiss_shift``'s drag onset is found in, `hil.analysis.report_stops`)."""
     events = read_events(run_dir / FILE)
     counts: dict[str, int] = {}
     for e in events:

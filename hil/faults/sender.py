@@ -13,10 +13,10 @@ import random
 from collections.abc import Callable
 from typing import Any
 
+from firmware_sim.timebase import STEP_S
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FaultLog
 from hil.faults.spec import FaultSpec
-from hil.inbox import STEP_S
 
 
 class SenderFaults:

@@ -1,6 +1,6 @@
 """`hil bench`: timing and accuracy of the TCU's parts, side by side on the same closed-loop data.
 
-One closed-loop run (plant, ECU and TCU in the rig's lockstep order, `hil.closedloop`) gives
+One closed-loop run (plant, ECU and TCU in the rig's lockstep order, `hil.run.closedloop`) gives
 the data: the TCU's inputs of every step, the MPC problem of every step in which the MPC ran,
 and the identification windows of every launch. On that data:
 
@@ -45,7 +45,6 @@ from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.io import TcuInputs, TcuState
 from firmware_sim.tcu.kisspoint import IdentStatus, trust_region_kisspoint
 from firmware_sim.tcu.params import TcuParams
-from hil.closedloop import ClosedLoopTrace, run_closed_loop
 from hil.paper.bench_mpc import (
     MpcStepData,
     build_qps,
@@ -66,7 +65,8 @@ from hil.paper.bench_speed import (
 from hil.paper.kisspoint_lm import lm_kisspoint
 from hil.paper.launch_quality import SEEDS as QUALITY_SEEDS
 from hil.paper.launch_quality import launch_quality, quality_table
-from hil.scenario import load_scenario
+from hil.run.closedloop import ClosedLoopTrace, run_closed_loop
+from hil.scenario.load import load_scenario
 
 FAIL_MM = 0.05
 SPEED_SCENARIO = "launch_flat"  # the scenario of the speed runs and of the codec's frames

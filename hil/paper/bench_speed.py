@@ -1,7 +1,7 @@
 """The rig's speed for `hil bench`: real-time factors, the cost of one frame, the start-up time.
 
 - ``sim_realtime_factor`` / ``lockstep_realtime_factor``: simulated time over wall time of
-  `hil sim` (`hil.run.simulate`) and of the three-process lockstep run (`hil.run.run_processes`,
+  `hil sim` (`hil.run.sim.simulate`) and of the three-process lockstep run (`hil.run.processes.run_processes`,
   on vcan0 if it exists, else a host-local udp_multicast bus on a port of its own), each the
   median of `runs` runs (every run is in ``*_runs``);
 - ``codec_us_per_frame``: one frame through the protocol, as a node sends and another receives
@@ -33,6 +33,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hil.node.clock import Clock
+
 SPEED_RUNS = 3
 CLI_RUNS = 5
 CODEC_BATCH_FRAMES = 250
@@ -41,7 +43,7 @@ Frame = tuple[str, Mapping[str, float]]
 
 
 def _lockstep_bus() -> Any:
-    from hil.bus import resolve_bus, vcan0_exists
+    from hil.transport.spec import resolve_bus, vcan0_exists
 
     if vcan0_exists():
         return resolve_bus("socketcan", "vcan0")
@@ -54,8 +56,9 @@ def bench_runs(
 ) -> tuple[dict[str, Any], Path]:
     """`hil sim` and the three-process lockstep run of `scenario`, each `runs` times, as
     multiples of real time (medians); also the bus log of the first sim run."""
-    from hil.run import run_processes, simulate
-    from hil.scenario import load_scenario
+    from hil.run.processes import run_processes
+    from hil.run.sim import simulate
+    from hil.scenario.load import load_scenario
 
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs!r}")
@@ -67,7 +70,7 @@ def bench_runs(
         )
         bus = _lockstep_bus()
         proc = run_processes(
-            scenario, [], bus, workdir / f"lockstep{i}", clock="lockstep", seed=seed, out=None
+            scenario, [], bus, workdir / f"lockstep{i}", clock=Clock.LOCKSTEP, seed=seed, out=None
         )
         lockstep.append(proc.realtime_factor)
     results = {
@@ -84,8 +87,8 @@ def bench_runs(
 
 def sim_bus_log(scenario: str, seed: int, workdir: Path) -> Path:
     """The bus log of one `hil sim` run of `scenario`."""
-    from hil.run import simulate
-    from hil.scenario import load_scenario
+    from hil.run.sim import simulate
+    from hil.scenario.load import load_scenario
 
     simulate(load_scenario(scenario), workdir / "codec_sim", seed=seed)
     return workdir / "codec_sim" / "bus.log"

@@ -1,5 +1,5 @@
-"""The closed-loop launch of Figs. 5, 6: `hil.run.simulate` on the configured scenario
-(`launch_flat`), then `hil.report.write_report` (metrics.json, torques.png, speeds.png from the
+"""The closed-loop launch of Figs. 5, 6: `hil.run.sim.simulate` on the configured scenario
+(`launch_flat`), then `hil.analysis.report.write_report` (metrics.json, torques.png, speeds.png from the
 bus log), copied as fig5_torques.png and fig6_speeds.png, and the quantities of Figs. 5-6
 measured on the decoded bus log (`launch_rows.measure_launch`). Skipped, with the reason, when
 the TCU firmware (`firmware_sim/tcu/app.py`) is not there or when asked to."""
@@ -42,10 +42,10 @@ def run_launch_figs_5_6(out_dir: Path, config: ReproduceConfig) -> ClosedLoopRes
             f"the TCU firmware ({TCU_APP_MODULE.replace('.', '/')}.py) is not present yet",
             config.scenario,
         )
+    from hil.analysis.report import load_trace, write_report
     from hil.protocol import Protocol
-    from hil.report import load_trace, write_report
-    from hil.run import simulate
-    from hil.scenario import load_scenario
+    from hil.run.sim import simulate
+    from hil.scenario.load import load_scenario
 
     run_dir = out_dir / "closed_loop"
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """Launch quality over seeds, as an audit measures it: `hil sim` runs, their bus logs decoded.
 
-Per scenario and seed, from the run's `bus.log` through the DBC (`hil.report`): engagement time,
+Per scenario and seed, from the run's `bus.log` through the DBC (`hil.analysis.report`): engagement time,
 max jerk (launch to lock-up + 1 s), minimum engine speed, slip acceleration at lock-up (the
 lurch measure), stall, the clutch-torque estimate against the truth while slipping (RMS, max,
 lag) and the largest step of the sent torque request; each row checked against the goals of
@@ -20,10 +20,10 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from hil.analysis.report import compute_metrics, load_trace
 from hil.protocol import Protocol
-from hil.report import compute_metrics, load_trace
-from hil.run import simulate
-from hil.scenario import load_scenario
+from hil.run.sim import simulate
+from hil.scenario.load import load_scenario
 
 SCENARIOS = ("launch_flat", "launch_uphill")
 SEEDS = tuple(range(1, 11))

@@ -9,7 +9,7 @@ bearing position reaches its maximum value, corresponding the maximum torque tra
 the clutch"). Those are the paper cells here; a quantity the paper gives no number for is
 "not stated" (verdict "not stated": ours is shown, there is nothing to compare with).
 
-`measure_launch` measures `LaunchQuantities` on a `hil.report.Trace`; `closed_loop_rows` makes
+`measure_launch` measures `LaunchQuantities` on a `hil.analysis.report.Trace`; `closed_loop_rows` makes
 the rows (the four summary rows, then one per quantity).
 """
 
@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from hil.analysis.report import Trace
 from hil.paper.config import ReproduceConfig
 from hil.paper.records import ClosedLoopResult, LaunchQuantities, TableRow
-from hil.report import Trace
 
 __all__ = ["PAPER_LIMITS", "closed_loop_rows", "measure_launch"]
 

@@ -17,8 +17,8 @@ What is computed (everything seeded; one seed fixes every number):
   from their own previous estimate; all start the first engagement at a bound. The true
   kiss-point is constant within a sequence by default (the paper: "average value of them are
   considered"); `drift_mm_per_engagement` adds a wear-like drift.
-- The closed-loop launch (Figs. 5, 6): `hil.run.simulate` on the `launch_flat` scenario, then
-  `hil.report.write_report` (metrics.json, torques.png, speeds.png from the bus log) and the
+- The closed-loop launch (Figs. 5, 6): `hil.run.sim.simulate` on the `launch_flat` scenario, then
+  `hil.analysis.report.write_report` (metrics.json, torques.png, speeds.png from the bus log) and the
   figures' quantities measured on the decoded log (`hil.paper.launch_rows`). Skipped, with the
   reason in the table, when the TCU firmware (`firmware_sim/tcu/app.py`) is not there or when
   asked to.

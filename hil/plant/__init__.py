@@ -19,13 +19,6 @@ from hil.plant.driveline import (
     step_driveline,
 )
 from hil.plant.driver import DriverCommand, DriverModel, DriverPhase
-from hil.plant.openloop import (
-    OpenLoopParams,
-    OpenLoopResult,
-    outputs_to_traces,
-    run_open_loop,
-    run_open_loop_params,
-)
 from hil.plant.params import (
     ActuatorParams,
     ClutchParams,
@@ -61,8 +54,6 @@ __all__ = [
     "EngineParams",
     "KissPointTracker",
     "NoiseParams",
-    "OpenLoopParams",
-    "OpenLoopResult",
     "Plant",
     "PlantInputs",
     "PlantOutputs",
@@ -77,10 +68,7 @@ __all__ = [
     "friction_coefficient",
     "friction_radius_m",
     "lock_capacity_nm",
-    "outputs_to_traces",
     "road_load",
-    "run_open_loop",
-    "run_open_loop_params",
     "slip_torque_magnitude_nm",
     "slip_torque_nm",
     "step_driveline",

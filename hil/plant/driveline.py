@@ -267,12 +267,6 @@ def _select(
     return cands[-1], None  # pragma: no cover - the enumeration always finds a consistent mode
 
 
-def select_mode(c: DrivelineConstants, st: DrivelineState, ld: StepLoads) -> _Mode:
-    """The consistent stick/slip mode at the current speeds (see the module docstring)."""
-    m, _ = _select(c, st.engine_speed_rad_s, st.wheel_speed_rad_s, st.locked, st.wheel_held, ld)
-    return m
-
-
 def _advance(c: DrivelineConstants, we: float, ww: float, ld: StepLoads, m: _Mode, tau: float):
     """Implicit-midpoint update of the speeds over ``tau`` in mode ``m`` (torques frozen)."""
     if m.lock and m.hold:

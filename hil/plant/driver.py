@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from firmware_sim._frozen import quick_init
 from hil.plant.params import DriverParams
-from hil.values import DriverPhase  # the DBC's value table (HIL_TruthVehicle.DriverPhase)
+from hil.protocol.values import DriverPhase  # the DBC's value table (HIL_TruthVehicle.DriverPhase)
 
 __all__ = ["DriverCommand", "DriverModel", "DriverPhase"]
 

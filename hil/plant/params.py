@@ -26,6 +26,7 @@ from firmware_sim._checks import (
     with_ranges,
 )
 from firmware_sim.tcu.clutch_map import ClutchMapParams
+from firmware_sim.timebase import STEP_S
 
 GRAVITY_M_S2 = 9.81
 NOMINAL_FRICTION_MU: float = ClutchMapParams.mu
@@ -547,7 +548,7 @@ class PlantParams:
     noise: NoiseParams = field(default_factory=NoiseParams)
     driver: DriverParams = field(default_factory=DriverParams)
     step_s: float = 0.001
-    frame_s: float = 0.010
+    frame_s: float = STEP_S
 
     def __post_init__(self) -> None:
         require(

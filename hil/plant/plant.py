@@ -29,7 +29,7 @@ from hil.plant.params import NOMINAL_FRICTION_MU, PlantParams
 from hil.plant.road import RoadLoad, road_load
 from hil.plant.sensors import NormalDraws, SensorModel
 from hil.plant.stepper import DrivelineStepper
-from hil.values import ClutchState
+from hil.protocol.values import ClutchState
 
 # HIL_Truth's clutch states as module constants (an enum member read through its class is slow
 # on Python 3.11)
@@ -247,10 +247,6 @@ class Plant:
     @property
     def time_s(self) -> float:
         return self._n_steps * self._step_s
-
-    @property
-    def driveline_state(self) -> DrivelineState:
-        return self._state
 
     @property
     def energy(self) -> EnergyBalance:

@@ -1,6 +1,6 @@
 """Typed messages checked against the DBC when the protocol loads.
 
-Every DBC message has its class in `hil.messages.MESSAGE_TYPES` and every class a message;
+Every DBC message has its class in `hil.protocol.messages.MESSAGE_TYPES` and every class a message;
 every signal except CRC and AliveCounter of a protected message and the SecOC signals
 (Freshness, Mac, Epoch) has exactly one field and every
 field a signal; the field's type fits the signal: 1 bit -> ``bool``, a value table -> an
@@ -19,12 +19,13 @@ from typing import Any
 
 from cantools.database.can import Database, Message, Signal
 
-from hil.messages import MESSAGE_TYPES, SIGNAL, CanMessage, signal_fields
 from hil.protocol import e2e
 from hil.protocol.codec import SignalLayout
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.errors import MessageTypeError
+from hil.protocol.messages import MESSAGE_TYPES, SIGNAL, CanMessage, signal_fields
 from hil.protocol.secoc_layout import SECOC_SIGNALS
+from hil.protocol.timebase import TICK
 
 #: Field-name suffix of each DBC unit.
 UNIT_SUFFIX = {
@@ -62,13 +63,15 @@ def bind_all(
     for message in database.messages:
         cls = MESSAGE_TYPES.get(message.name)
         if cls is None and not lenient:
-            raise MessageTypeError(message.name, None, "no typed message class in hil.messages")
+            raise MessageTypeError(
+                message.name, None, "no typed message class in hil.protocol.messages"
+            )
         try:
             if cls is None:
                 raise MessageTypeError(message.name, None, "no typed message class")
             out[message.name] = (cls, bind(message, cls))
         except MessageTypeError:
-            if not lenient or message.name == "HIL_Tick":
+            if not lenient or message.name == TICK:
                 raise
             generic = generic_class(message)
             out[message.name] = (generic, bind_generic(message, generic))

@@ -23,11 +23,12 @@ from operator import attrgetter
 from typing import Any
 
 from cantools.database.can import Message, Signal
+from e2e.p01 import e2e_p01_check
 
-from hil.messages import CanMessage
 from hil.protocol import e2e
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.errors import DbcError, EncodeError, FrameError, RejectReason
+from hil.protocol.messages import CanMessage
 
 
 @dataclass(frozen=True)
@@ -243,9 +244,9 @@ class MessageCodec:
             "_outside": self._outside,
             "_bad_counter": self._bad_counter,
             "_raw": self._raw,
-            "_crc8": e2e.calculate_crc8,  # the C functions of `e2e.protect`, `e2e.crc_ok`
+            "_crc8": e2e.calculate_crc8,  # the C function of `e2e.protect`
             "_bad_length": self._bad_length,
-            "_p01_check": e2e.e2e_p01_check,
+            "_p01_check": e2e_p01_check,
             "_bad_crc": self._bad_crc,
             "_range_error": self._range_error,
             "_new": object.__new__,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.resources
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,21 +9,21 @@ from pathlib import Path
 import cantools
 from cantools.database.can import Database, Message
 
+from hil.data import data_path
 from hil.protocol.errors import DbcError
 
 DBC_RESOURCE = ("dbc", "clutch_hil.dbc")
-"""Where the DBC is inside the `hil` package (package data: a symlink to the repository's
+"""Where the DBC is in the package data (`hil.data`: a symlink to the repository's
 ``dbc/clutch_hil.dbc`` in a source tree, the file itself in an installed package)."""
 
 
 def default_dbc_path() -> Path:
     """The DBC: ``$CLUTCH_HIL_DBC`` if set, else the one shipped in the `hil` package, found
-    with `importlib.resources` wherever the package is installed."""
+    with `hil.data.data_path` wherever the package is installed."""
     env = os.environ.get("CLUTCH_HIL_DBC")
     if env:
         return Path(env)
-    resource = importlib.resources.files("hil").joinpath(*DBC_RESOURCE)
-    return Path(str(resource))
+    return data_path(*DBC_RESOURCE)
 
 
 def load_database(path: Path) -> Database:

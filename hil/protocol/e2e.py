@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from cantools.database.can import Message
 from e2e.crc import calculate_crc8
-from e2e.p01 import e2e_p01_check
 
 from hil.protocol.errors import DbcError
 
@@ -52,10 +51,6 @@ def data_id_bytes(data_id: int) -> bytes:
 def protect(data: bytearray, data_id: int) -> None:
     """Write the CRC into byte 0 of `data` (the counter is already in byte 1)."""
     data[0] = calculate_crc8(data_id_bytes(data_id) + data[1:], CRC_START, False) ^ CRC_XOR
-
-
-def crc_ok(data: bytearray, data_id: int) -> bool:
-    return e2e_p01_check(data, data_id)
 
 
 def counter_of(data: bytes | bytearray) -> int:

@@ -4,17 +4,19 @@ from __future__ import annotations
 
 from enum import StrEnum
 
+from hil.errors import HilError, UsageError
 
-class ProtocolError(Exception):
+
+class ProtocolError(HilError):
     """Base of every protocol error."""
 
 
-class DbcError(ProtocolError):
+class DbcError(UsageError, ProtocolError):
     """The DBC file is missing or invalid, or uses what the codec does not support."""
 
 
 class MessageTypeError(DbcError):
-    """A typed message class (`hil.messages`) does not fit its DBC message.
+    """A typed message class (`hil.protocol.messages`) does not fit its DBC message.
 
     `message` is the DBC message name, `signal` the signal (or field) concerned, if any.
     """

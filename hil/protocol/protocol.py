@@ -1,5 +1,5 @@
 """`Protocol`: the DBC loaded once (cantools), its messages bound to the typed classes of
-`hil.messages` and compiled into one `MessageCodec` each. Stateless: strict encode and checked
+`hil.protocol.messages` and compiled into one `MessageCodec` each. Stateless: strict encode and checked
 decode of one frame by message name, id or typed message."""
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ from typing import Any, NamedTuple
 
 from cantools.database.can import Database
 
-from hil.messages import CanMessage, as_signals
 from hil.protocol.binding import bind_all
 from hil.protocol.codec import MessageCodec
 from hil.protocol.dbc import MessageSpec, default_dbc_path, load_database
-from hil.protocol.errors import EncodeError, FrameError, RejectReason
+from hil.protocol.errors import DbcError, EncodeError, FrameError, RejectReason
+from hil.protocol.messages import CanMessage, as_signals
 from hil.protocol.secoc_layout import SecuredPdu, secured_pdus
+from hil.protocol.timebase import STEP_S, TICK
 
 
 class Decoded(NamedTuple):
@@ -41,7 +42,7 @@ class Protocol:
 
     Loading fails with `DbcError` for an unreadable DBC and with `MessageTypeError` (a
     `DbcError`) when a typed message class does not fit its DBC message. `lenient`: a DBC of
-    another protocol version (a run folder's copy, `hil.rundbc`) to read its logs back: the
+    another protocol version (a run folder's copy, `hil.runfolder.dbc`) to read its logs back: the
     messages that do not fit a typed class decode to plain ones (`binding.generic_class`).
     """
 
@@ -54,6 +55,7 @@ class Protocol:
         self.specs: dict[str, MessageSpec] = {
             m.name: MessageSpec.of(m) for m in self.database.messages
         }
+        _check_tick(self.specs, path)
         self.codecs: dict[str, MessageCodec] = {
             name: MessageCodec(self.specs[name], cls, layouts)
             for name, (cls, layouts) in bind_all(self.database, lenient=lenient).items()
@@ -170,3 +172,15 @@ class Protocol:
             raise FrameError(RejectReason.UNKNOWN_ID, frame_id, "not in the DBC")
         message, counter = codec.decode(data)
         return Decoded(codec.spec.name, frame_id, message, counter)
+
+
+def _check_tick(specs: dict[str, MessageSpec], path: Path) -> None:
+    """The DBC's tick cycles at the rig's step (a node derives its receive timeouts from the
+    cycle times, and the rig steps every STEP_S whatever the DBC says)."""
+    tick = specs.get(TICK)
+    cycle = tick.cycle_time_s if tick is not None else None
+    if cycle is not None and abs(cycle - STEP_S) > 1e-9:
+        raise DbcError(
+            f"{path}: {TICK} has GenMsgCycleTime {cycle * 1000:g} ms, but the rig steps every "
+            f"{STEP_S * 1000:g} ms (firmware_sim.timebase.STEP_S)"
+        )

@@ -96,7 +96,7 @@ class Receiver:
         self._crypto = protocol.crypto_by_id
         self._specs = protocol.specs
         self._memo = protocol.frame_memo
-        #: log analysis (`hil.authlog`): the frame the last `accept` held, the held frame a
+        #: log analysis (`hil.analysis.auth_verdicts`): the frame the last `accept` held, the held frame a
         #: crypto PDU authenticated, the held frames it rejected
         self.held: Pending | None = None
         self.linked: Pending | None = None
@@ -127,19 +127,6 @@ class Receiver:
             self._sync[name] = _CounterSync(stale=stale)
         if self.verifier is not None:
             self.verifier.resync(name)
-
-    def flush_pending(self) -> int:
-        """At the end of a run: the collection frames still waiting for a crypto PDU never got
-        a valid one; each is counted as rejected (`mac`) once and dropped. Returns how many."""
-        if self.verifier is None:
-            return 0
-        n = sum(len(waiting) for waiting in self.verifier.pending.values())
-        for waiting in self.verifier.pending.values():
-            self.dropped.extend(waiting)
-            waiting.clear()
-        if n:
-            self.stats.rejected[RejectReason.MAC] += n
-        return n
 
     def accept(self, msg: can.Message) -> Decoded | None:
         self.held = self.linked = None

@@ -34,8 +34,10 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
+from hil.errors import UsageError
 from hil.protocol import e2e
 from hil.protocol.errors import EncodeError, FrameError, RejectReason
+from hil.protocol.roles import Role
 from hil.protocol.secoc_layout import MAC_BITS, SecuredPdu
 
 SUB_BITS = 2
@@ -49,7 +51,7 @@ RECENT = 3 << SUB_BITS
 timeout); older, the current step * 4 is (a restarted sender, or a frame after lost ones)."""
 MASTER_KEY_BYTES = 16
 KEY_INFO = b"clutch-hil SecOC 1.5 key "
-SENDERS = ("ECU", "TCU", "PLANT")
+SENDERS = tuple(r.node for r in Role)
 MEMO_LIMIT = 4096
 _from_bytes = int.from_bytes
 """`int.from_bytes` looked up once: a classmethod is bound anew at every ``int.from_bytes``
@@ -58,7 +60,7 @@ KEY_FILE_MAX_BYTES = 4096
 """A key file is read no further (32 hex digits and whitespace are expected)."""
 
 
-class KeyFileError(ValueError):
+class KeyFileError(UsageError, ValueError):
     """A key file that is missing, not hex, of the wrong length or readable by others."""
 
 

@@ -22,6 +22,7 @@ from cantools.database.can import Database, Message
 
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.errors import DbcError
+from hil.protocol.timebase import TICK
 
 FRESHNESS_SIGNAL = "Freshness"
 MAC_SIGNAL = "Mac"
@@ -31,7 +32,6 @@ SECOC_SIGNALS = frozenset({FRESHNESS_SIGNAL, MAC_SIGNAL, EPOCH_SIGNAL})
 LINK_COUNTER = "LinkCounter"
 LINK_CRC = "LinkCrc"
 MAC_BITS = 24
-TICK_NAME = "HIL_Tick"
 STEP_SIGNAL = "StepIndex"
 
 
@@ -98,7 +98,7 @@ def secured_pdus(database: Database) -> dict[str, SecuredPdu]:
                     f"{message.name}: its authentic {authentic.name} needs E2E and the same sender"
                 )
             epoch = _signal(message, EPOCH_SIGNAL, 32) if EPOCH_SIGNAL in names else None
-            if (epoch is not None) != (authentic.name == TICK_NAME):
+            if (epoch is not None) != (authentic.name == TICK):
                 raise DbcError(f"{message.name}: an Epoch belongs to the tick's crypto PDU only")
             out[authentic.name] = SecuredPdu(
                 name=authentic.name,

@@ -8,10 +8,10 @@ from typing import Any, NamedTuple
 
 import can
 
-from hil.messages import CanMessage
 from hil.protocol.codec import MessageCodec
 from hil.protocol.e2e import COUNTER_MODULO
 from hil.protocol.errors import EncodeError
+from hil.protocol.messages import CanMessage
 from hil.protocol.protocol import Protocol
 from hil.protocol.secoc import Authenticator, Session
 from hil.protocol.secoc_layout import SecuredPdu

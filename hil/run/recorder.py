@@ -1,0 +1,234 @@
+"""The recorder of `hil run`: every frame of the run in the log, also on a loaded host.
+
+Two threads: the receive thread reads the bus (never blocked by the file) and hands each frame
+to the writer thread through a queue; the writer writes the log, taking what is queued in
+batches (`WRITER_BATCH_S`) and flushing the file after each. In lockstep the receive thread
+also knows, from the DBC (`hil.analysis.audit.StepSchedule`), which frames each step holds; once it
+has all of step k it sends ``HIL_LogAck(k)`` (node LOGGER), which the plant waits for before
+it sends the tick of step k+1 (`hil.node.runtime.Node.master_begin`): the rig cannot run ahead of its log. In realtime nothing can
+hold the rig; losses are counted from the log afterwards (`hil.analysis.audit.LogAudit`).
+
+Lockstep logs carry the simulated time, as `hil sim` writes them: step k's j-th frame at
+k * 10 ms + j * 10 us, frames in the order of their step (written two steps behind the newest,
+so a late reply of the previous step still lands in its place). Realtime logs keep the
+receive time. The recorder's own acknowledgements are not logged.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import queue
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import can
+
+from firmware_sim.timebase import STEP_S
+from hil.analysis.audit import StepSchedule, StepTracker
+from hil.protocol import Protocol, Sender
+from hil.protocol.messages import HilLogAck, HilTick
+from hil.protocol.values import RunState
+from hil.run.logfile import Recorder
+from hil.transport.guard import BusBrokenError
+
+FRAME_SPACING_S = 1e-5
+"""Simulated time between two frames of one step in a lockstep log (as `hil sim`)."""
+RECEIVE_POLL_S = 0.05
+ERROR_BACKOFF_S = 0.01
+WRITER_BATCH_S = 0.02
+"""The writer thread takes what is queued at most this often: few wake-ups, few GIL hand-overs
+to the receive thread, which acknowledges the steps."""
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval while a recorder runs: a frame that arrives while
+the writer holds the GIL waits at most this long for the receive thread (Python's default is
+5 ms, which delayed each HIL_LogAck and with it the plant). The writer is not niced: a thread
+holding the GIL at a low priority would hold up the receive thread with it."""
+
+
+class RunRecorder:
+    """Records `bus` into `path` (any python-can log format) with a receive and a writer thread."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        path: str | os.PathLike[str],
+        protocol: Protocol,
+        *,
+        lockstep: bool,
+        channel_label: str = "can0",
+        authenticated: bool = True,
+        absent: Callable[[int], frozenset[str]] | None = None,
+    ) -> None:
+        """`absent`: the messages a fault keeps off the wire at a step (`hil.faults`): a step
+        is complete without them."""
+        self.bus = bus
+        self.path = Path(path)
+        self.lockstep = lockstep
+        self.schedule = StepSchedule(protocol, authenticated=authenticated)
+        tick_auth = protocol.secured[HilTick.NAME].crypto_id
+        self._tick_auth_id = tick_auth if authenticated else None
+        self._final_tick = False
+        self.absent = absent
+        self.tracker = StepTracker(self.schedule)
+        self._sender = Sender(protocol)
+        self._ack_id = protocol.spec(HilLogAck.NAME).frame_id
+        self._log = Recorder(self.path, channel_label, flush_each_frame=False)
+        self._queue: queue.SimpleQueue[tuple[int, can.Message] | None] = queue.SimpleQueue()
+        self._held: dict[int, set[str]] = {}
+        self._stop = threading.Event()
+        self.finished = threading.Event()
+        """Set once the plant's last tick (RunState 1) is recorded."""
+        self.step = -1
+        """The newest step of the plant's ticks."""
+        self.acks_sent = 0
+        self.errors: Counter[str] = Counter()
+        """Receive and send errors by kind (the recording goes on)."""
+        self.broken: BusBrokenError | None = None
+        """Set when the bus kept failing past its timeout (`hil.transport.guard`): the recording ended."""
+        self._threads = [
+            threading.Thread(
+                target=self._timed, args=(self._receive,), name="receive", daemon=True
+            ),
+            threading.Thread(target=self._timed, args=(self._write,), name="write", daemon=True),
+        ]
+        self.cpu_s: dict[str, float] = {}
+        """CPU time of each thread (receive, write), once it has ended."""
+        self._started = False
+        self._switch_interval: float | None = None
+
+    def start(self) -> RunRecorder:
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
+        for thread in self._threads:
+            thread.start()
+        self._started = True
+        return self
+
+    def stop(self) -> None:
+        """Stop receiving, write what is queued and close the log."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._started:
+            self._threads[0].join(5.0)
+            for placed in self.tracker.flush():  # plant frames after the last tick (a cut run)
+                self._queue.put((placed.step, placed.item))
+            self._queue.put(None)
+            self._threads[1].join(30.0)
+        self._log.stop()
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+
+    def __enter__(self) -> RunRecorder:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _timed(self, body: Callable[[], None]) -> None:
+        start = time.thread_time()
+        try:
+            body()
+        finally:
+            self.cpu_s[threading.current_thread().name] = round(time.thread_time() - start, 6)
+
+    # -- receive thread -------------------------------------------------------------------------
+    def _receive(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(RECEIVE_POLL_S)
+            except BusBrokenError as exc:  # reopened with back-off already: the run must fail
+                self.broken = exc
+                return
+            except (can.CanError, OSError, ValueError) as exc:
+                self.errors[type(exc).__name__] += 1
+                time.sleep(ERROR_BACKOFF_S)
+                continue
+            if msg is not None and msg.arbitration_id != self._ack_id:
+                self._on_frame(msg)
+
+    def _on_frame(self, msg: can.Message) -> None:
+        if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+            self._queue.put((max(self.tracker.last_tick, 0), msg))
+            return
+        for placed in self.tracker.feed(msg.arbitration_id, bytes(msg.data), msg):
+            self._queue.put((placed.step, placed.item))
+            if placed.tick is not None:
+                if placed.tick.run_state is RunState.FINISHED:
+                    self._final_tick = True
+                    if self._tick_auth_id is None:
+                        self.finished.set()
+                else:
+                    self.step = placed.tick.step_index
+            if self.lockstep and placed.name in self.schedule.period_steps:
+                self._hold(placed.step, placed.name)
+        if self._final_tick and msg.arbitration_id == self._tick_auth_id:
+            self.finished.set()  # the last tick's crypto PDU: the last frame of the run
+
+    def _hold(self, step: int, name: str) -> None:
+        held = self._held.setdefault(step, set())
+        held.add(name)
+        expected = self.schedule.expected(step)
+        if self.absent is not None:
+            expected = expected - self.absent(step)
+        if held >= expected:
+            del self._held[step]
+            for old in [k for k in self._held if k < step - 1]:
+                del self._held[old]  # a step that never completed: the log audit reports it
+            try:
+                self.bus.send(self._sender.message(HilLogAck(step)))
+                self.acks_sent += 1
+            except (can.CanError, OSError) as exc:
+                self.errors[f"ack {type(exc).__name__}"] += 1
+
+    # -- writer thread --------------------------------------------------------------------------
+    def _batches(self) -> Iterator[list[tuple[int, can.Message]]]:
+        """What is queued, at most every `WRITER_BATCH_S`, until the end of the queue."""
+        get, get_nowait, empty = self._queue.get, self._queue.get_nowait, self._queue.empty
+        while True:
+            batch = []
+            item = get()
+            while item is not None:
+                batch.append(item)
+                if empty():
+                    break
+                item = get_nowait()
+            if batch:
+                yield batch
+            if item is None:
+                return
+            time.sleep(WRITER_BATCH_S)  # the GIL and the CPU to the receive thread meanwhile
+
+    def _write(self) -> None:
+        buckets: dict[int, list[can.Message]] = {}
+        newest = -1
+        for batch in self._batches():
+            for step, msg in batch:
+                if not self.lockstep:
+                    self._log.on_message_received(msg)
+                    continue
+                buckets.setdefault(step, []).append(msg)
+                if step > newest:
+                    newest = step
+                    for k in sorted(k for k in buckets if k < newest - 1):
+                        self._emit_step(k, buckets.pop(k))
+            self._log.flush()
+        for k in sorted(buckets):
+            self._emit_step(k, buckets.pop(k))
+
+    def _emit_step(self, step: int, frames: list[can.Message]) -> None:
+        for j, msg in enumerate(frames):
+            msg = copy.copy(msg)
+            msg.timestamp = step * STEP_S + j * FRAME_SPACING_S
+            msg.channel = None  # the writer's label (`Recorder`), on this copy already
+            self._log.on_message_received(msg)
+
+    @property
+    def frames(self) -> int:
+        """Frames written to the log so far."""
+        return self._log.frames
