@@ -40,6 +40,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check hil firmware_sim tests
+	$(VENV)/bin/mypy
 
 vcan:
 	@if ip link show vcan0 >/dev/null 2>&1; then \

@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import fields
 from types import MappingProxyType
-from typing import Any, TypeVar
+from typing import Any, TypeGuard, TypeVar
 
 import numpy as np
 
@@ -43,9 +43,10 @@ def _is_number(value: object) -> bool:
     return isinstance(value, _REAL_TYPES) and not isinstance(value, bool)
 
 
-def is_finite_number(value: object) -> bool:
+def is_finite_number(value: object) -> TypeGuard[float]:
     """True for a finite real number (numpy scalars and bools included: a bool is a valid
-    0/1 input value); never raises, so the hot path can use it."""
+    0/1 input value); never raises, so the hot path can use it. To the type checker a value
+    it accepts is a float (an int, bool or numpy scalar is used as one)."""
     if type(value) is float:  # the common case, first
         return math.isfinite(value)
     return isinstance(value, _REAL_TYPES) and math.isfinite(value)
@@ -115,7 +116,7 @@ def require_ranges(
             continue
         if isinstance(value, tuple):
             for i, item in enumerate(_flat(value)):
-                require_in_range(f"{cls}{name}[{i}]", item, low, high)  # type: ignore[arg-type]
+                require_in_range(f"{cls}{name}[{i}]", item, low, high)
         else:
             require_in_range(f"{cls}{name}", value, low, high)
 
@@ -134,7 +135,8 @@ def with_ranges(ranges: Mapping[str, Range]) -> Callable[[_T], _T]:
         for name, (low, high) in ranges.items():
             if not (math.isfinite(low) and math.isfinite(high) and low < high):
                 raise TypeError(f"{cls.__name__}.{name}: bad range {(low, high)!r}")
-        cls.RANGES = MappingProxyType(dict(ranges))  # type: ignore[attr-defined]
+        target: type[Any] = cls
+        target.RANGES = MappingProxyType(dict(ranges))
         lines = [f"    - {name}: {_range_text(r)}" for name, r in ranges.items()]
         doc = (cls.__doc__ or "").rstrip()
         cls.__doc__ = (
@@ -176,8 +178,8 @@ def require_field_types(obj: Any) -> None:
             require_finite(f"{cls}.{f.name}", value)
 
 
-def _flat(value: tuple) -> list[object]:
-    out: list[object] = []
+def _flat(value: tuple[Any, ...]) -> list[Any]:
+    out: list[Any] = []
     for item in value:
         out.extend(_flat(item) if isinstance(item, tuple) else (item,))
     return out

@@ -29,10 +29,11 @@ def quick_init(cls: _T) -> _T:
     params = getattr(cls, "__dataclass_params__", None)
     if params is None or not params.frozen:
         raise TypeError(f"quick_init: {cls.__name__} is not a frozen dataclass")
+    target: type[Any] = cls  # its __init__ is read and replaced
     fields = dataclasses.fields(cls)
     if any(f.kw_only or not f.init for f in fields):
         raise TypeError(f"quick_init: {cls.__name__} has keyword-only or init=False fields")
-    expected = list(inspect.signature(cls.__init__).parameters)[1:]
+    expected = list(inspect.signature(target.__init__).parameters)[1:]
     if expected != [f.name for f in fields]:  # e.g. an InitVar
         raise TypeError(f"quick_init: {cls.__name__}.__init__ takes more than its fields")
     if any(f.name.startswith("__qi") or f.name == "self" for f in fields):
@@ -61,6 +62,6 @@ def quick_init(cls: _T) -> _T:
     exec(compile(source, f"<quick_init {cls.__qualname__}>", "exec"), namespace)  # noqa: S102
     init = namespace["__init__"]
     init.__qualname__ = f"{cls.__qualname__}.__init__"
-    init.__doc__ = cls.__init__.__doc__
-    cls.__init__ = init  # type: ignore[misc]
+    init.__doc__ = target.__init__.__doc__
+    target.__init__ = init
     return cls

@@ -8,6 +8,7 @@ import time
 import can
 import pytest
 
+from hil.transport.filters import id_filters
 from hil.transport.local import LocalBus, LocalChannel
 
 
@@ -183,8 +184,8 @@ def test_a_full_queue_is_a_clear_error_and_the_other_buses_still_get_the_frame()
 
 
 def test_bad_arguments_name_what_is_wrong() -> None:
-    with pytest.raises(TypeError, match="LocalChannel"):
-        LocalBus("clutch-hil")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="LocalChannel or a name"):
+        LocalBus(42)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="rx_queue_size=0"):
         LocalChannel().bus(rx_queue_size=0)
 
@@ -207,7 +208,7 @@ def test_the_acceptance_filter_keeps_other_standard_ids_out_and_counts_them() ->
     channel = LocalChannel()
     a, b, c = channel.bus(), channel.bus(), channel.bus()
     try:
-        b.accept_only({0x100, 0x300})
+        b.set_filters(id_filters({0x100, 0x300}))  # exact ids: the acceptance filter
         for i in (0x100, 0x200, 0x300, 0x400):
             a.send(frame(i))
         a.send(can.Message(arbitration_id=0x200, data=b"\x01", is_extended_id=True))
@@ -221,9 +222,14 @@ def test_the_acceptance_filter_keeps_other_standard_ids_out_and_counts_them() ->
         ]
         assert b.filtered == 2
         assert len(drain(c)) == 6 and c.filtered == 0  # no filter: every frame
-        b.accept_only(None)
+        b.set_filters(None)
         a.send(frame(0x400))
         assert [m.arbitration_id for m in drain(b)] == [0x400]
+        b.set_filters([{"can_id": 0x100, "can_mask": 0x700, "extended": False}])  # a mask
+        for i in (0x150, 0x250):
+            a.send(frame(i))
+        assert [m.arbitration_id for m in drain(b)] == [0x150]  # python-can's software filter
+        assert b.filtered == 2
     finally:
         for bus in (a, b, c):
             bus.shutdown()

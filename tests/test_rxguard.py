@@ -254,7 +254,7 @@ def test_a_run_survives_every_kind_of_garbage(udp_spec, tmp_path) -> None:
         assert abs(errors.get("undecodable datagram", 0) - 2 * rounds) <= 4, (role, errors)
         assert abs(errors.get("invalid message datagram", 0) - 3 * rounds) <= 6, (role, errors)
         if role != "recorder":
-            rejected = stats["rx_rejected"]  # the remote and the FD frame, the unknown id
+            rejected = stats["rx_rejected"]  # the remote and the FD frame
             # a frame of the node's own id that it did not send is an intruder (only counted:
             # no receiver takes it), any other is rejected
             own, kind = OWN_GARBAGE[role]
@@ -262,8 +262,11 @@ def test_a_run_survives_every_kind_of_garbage(udp_spec, tmp_path) -> None:
             assert intruders == {kind: intruders[kind]} and intruders[kind] >= rounds - 2, stats
             not_classic = rejected.get("extended, remote, error or FD frame", 0)
             assert not_classic >= (2 - (role != "plant")) * rounds - 4, (role, rejected)
-            assert rejected.get("unknown id", 0) >= rounds - 2, (role, rejected)
+            # a standard data frame of an id the node does not listen to (0x555) never reaches
+            # it: its acceptance filter (hil.transport.filters) drops it in the kernel
+            assert rejected.get("unknown id", 0) == 0, (role, rejected)
             assert stats["reply_timeouts"] == 0, (role, stats)
+    assert " 555#" in (run_dir / "bus.log").read_text()  # the recorder takes every frame
     # every node said so on its console, and went on
     for role in ("ecu", "tcu", "plant"):
         console = (run_dir / "nodes" / f"{role}.txt").read_text()

@@ -11,6 +11,7 @@ import msgpack
 import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 
+from hil.transport.filters import id_filters
 from hil.transport.spec import open_bus
 from hil.transport.udp import DatagramError, HostUdpBus
 from hil.transport.udp_filter import MAX_IDS, filter_program
@@ -55,9 +56,12 @@ def test_a_bus_never_hears_itself_but_every_other_bus_does(udp_spec) -> None:
             bus.shutdown()
 
 
-def test_ignored_ids_drop_only_well_formed_classic_data_frames_of_those_ids(udp_spec) -> None:
+def test_an_acceptance_filter_drops_only_well_formed_classic_data_frames_of_other_ids(
+    udp_spec,
+) -> None:
     tx, rx, plain = open_bus(udp_spec), open_bus(udp_spec), plain_bus(udp_spec)
-    rx.ignore_ids({0x05, 0x90, 0x7F0})  # a fixint, a uint8 and a uint16 in msgpack
+    rx.set_filters(id_filters({0x06, 0x91, 0x101}))  # a fixint, a uint8 and a uint16 in msgpack
+    assert rx.accepted_ids == {0x06, 0x91, 0x101}  # in the kernel, not python-can's software
     sent = [
         frame(0x7F0, data=b"12"),  # dropped
         can.Message(arbitration_id=0x7F0, data=b"12", is_extended_id=True),
@@ -138,12 +142,15 @@ def test_only_wake_frames_end_a_wait_and_every_frame_comes_once_in_order(udp_spe
         rx.shutdown()
 
 
-def test_wake_ids_cannot_be_ignored_ids(udp_spec) -> None:
+def test_wake_ids_must_be_accepted_ids(udp_spec) -> None:
     bus = open_bus(udp_spec)
     try:
-        bus.ignore_ids({0x100})
-        with pytest.raises(ValueError, match="ignored and waking"):
+        bus.set_filters(id_filters({0x100}))
+        with pytest.raises(ValueError, match="waking ids not accepted"):
             bus.wake_on({0x100, 0x101})
+        bus.wake_on({0x100})
+        with pytest.raises(ValueError, match="waking ids not accepted"):
+            bus.set_filters(id_filters({0x101}))
         bus.wake_on(None)
         assert isinstance(bus, HostUdpBus) and not bus.wake_ids
     finally:
@@ -161,7 +168,7 @@ def test_the_filter_takes_standard_ids_only() -> None:
 def test_each_process_wakes_for_the_last_frame_of_what_it_waits_for(protocol) -> None:
     from hil.node.adapters import build_adapter
     from hil.scenario.load import load_scenario
-    from hil.transport.wakeup import ignored_ids, recorder_wake_ids, wake_ids
+    from hil.transport.wakeup import listened_ids, node_filters, recorder_wake_ids, wake_ids
 
     scenario = load_scenario("launch_flat")
     ids = {name: protocol.spec(name).frame_id for name in protocol.specs}
@@ -178,11 +185,13 @@ def test_each_process_wakes_for_the_last_frame_of_what_it_waits_for(protocol) ->
         for authenticated, names in ((True, secured), (False, plain)):
             got = wake_ids(protocol, adapter, authenticated, log_ack=role == "plant")
             assert got == {ids[n] for n in names}, (role, authenticated)
-        ignored = ignored_ids(protocol, role.upper())
         listened = {*protocol.received_by(role.upper()), *protocol.sent_by(role.upper())}
-        assert ignored == {ids[n] for n in ids if n not in listened}
-        assert not ignored & wake_ids(protocol, adapter, True, log_ack=role == "plant")
-    assert ids["HIL_Truth"] in ignored_ids(protocol, "ECU")
+        assert listened_ids(protocol, role) == {ids[n] for n in listened}
+        assert node_filters(protocol, role) == id_filters(listened_ids(protocol, role))
+        assert wake_ids(protocol, adapter, True, log_ack=role == "plant") <= {
+            ids[n] for n in listened
+        }
+    assert ids["HIL_Truth"] not in listened_ids(protocol, "ECU")
     recorder = recorder_wake_ids(protocol, True)
     assert {ids["TCU_Diag"], ids["ECU_EngineStatus"], ids["HIL_TickAuth"]} <= recorder
     assert ids["PLANT_Driveline"] not in recorder and ids["HIL_Tick"] not in recorder

@@ -40,7 +40,13 @@ jobs:
           sudo ip link set up vcan0
           ip -details link show vcan0
 
+      - name: Lint and types (ruff, mypy)
+        run: make lint PYTHON=python
+
       - name: Test
         env:
           CLUTCH_HIL_REQUIRE_VCAN: "1"
         run: make test PYTHON=python
+
+      - name: SocketCAN tests on vcan0 (as .ci/run)
+        run: make test-vcan PYTHON=python

@@ -41,7 +41,7 @@ from firmware_sim.values import LearnState, TcuState
 
 
 def _number(value: object) -> float:
-    return value if is_finite_number(value) else math.nan  # type: ignore[return-value]
+    return value if is_finite_number(value) else math.nan
 
 
 __all__ = ["ClutchAdaptation"]

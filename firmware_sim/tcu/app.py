@@ -523,7 +523,7 @@ class TcuApp:
         n_ref = self._n_ref
         self._ref_now = samples[0][:2]
         ratio = p.total_ratio
-        reference = []
+        reference: list[float] = []
         for r_e, r_c, _, _ in samples[1:n_ref]:
             reference += (r_e, r_c / ratio)
         targets = model.feedforward.targets_flat(samples[n_ref:], load)

@@ -187,8 +187,8 @@ def _discretise(p: EstimatorParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     else:
         # Discrete white-noise "acceleration" on the torque: the rate changes by a per sample,
         # the torque by a dt / 2 (the rate change acts over half the frame on average).
-        g = np.array([0.0, 0.5 * dt, 1.0])
-        q = np.outer(g, g) * p.torque_rate_rw_std_nm_s**2
+        g_rate = np.array([0.0, 0.5 * dt, 1.0])
+        q = np.outer(g_rate, g_rate) * p.torque_rate_rw_std_nm_s**2
         q[0, 0] += p.speed_process_std_rad_s**2
     return a_d, b_d, q
 
@@ -344,6 +344,7 @@ class ClutchTorqueKalman:
         if self._x is None:
             self._initialise(engine_torque_nm, engine_speed_rad_s)
             xs, rows = self._x, self._p
+            assert xs is not None  # set by `_initialise`
         else:
             xs, p_cov = self._predict()
             # Scalar measurement of the first state: P - K H P, symmetrised.

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 from dataclasses import dataclass
 from operator import attrgetter
 
@@ -86,7 +87,7 @@ def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
 
 
 def check_inputs(
-    inputs: TcuInputs, finite: tuple[bool, bool, bool, bool] | None = None
+    inputs: TcuInputs, finite: tuple[bool, ...] | None = None
 ) -> InputCheck:
     """Classify the inputs: all four frames (ECU, driveline, vehicle, driver) are needed.
 
@@ -161,9 +162,9 @@ class InputDebounce:
         self._last: dict[str, TcuInputs] = {}
         """Steps in which at least one lost input was bridged (a statistic)."""
         self._checked: TcuInputs | None = None  # the inputs `_finite` is of
-        self._finite = (True, True, True, True)
+        self._finite: tuple[bool, ...] = (True, True, True, True)
 
-    def finite_of(self, inputs: TcuInputs) -> tuple[bool, bool, bool, bool] | None:
+    def finite_of(self, inputs: TcuInputs) -> tuple[bool, ...] | None:
         """For the inputs the last `step` returned unchanged: whether each valid group's values
         are finite (ECU, driveline, vehicle, driver; True for an invalid group), as
         `check_inputs` takes it; None for any other inputs."""
@@ -171,7 +172,7 @@ class InputDebounce:
 
     def step(self, inputs: TcuInputs) -> TcuInputs:
         """The inputs the checks and the controller see this step."""
-        changes: dict[str, object] = {}
+        changes: dict[str, Any] = {}
         count = self._count
         finite = []
         for flag, held, get_numeric, get_held in _DEBOUNCED:
@@ -190,7 +191,7 @@ class InputDebounce:
                 changes[flag] = True
                 changes.update(zip(held, get_held(last), strict=False))  # without the padding
         if not changes:
-            self._checked, self._finite = inputs, tuple(finite)  # type: ignore[assignment]
+            self._checked, self._finite = inputs, tuple(finite)
             return inputs
         self._checked = None
-        return dataclasses.replace(inputs, **changes)  # type: ignore[arg-type]
+        return dataclasses.replace(inputs, **changes)

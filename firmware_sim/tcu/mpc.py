@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 import osqp
 import scipy.sparse as sp
 
@@ -246,8 +247,8 @@ class LaunchMpc:
         x0_rad_s: Sequence[float],
         u_prev_nm: Sequence[float],
         load_torque_nm: float,
-        reference: object,
-        u_target: object | None = None,
+        reference: npt.ArrayLike,
+        u_target: npt.ArrayLike | None = None,
         first_engine_bounds_nm: Sequence[float] | None = None,
     ) -> DenseQp:
         """The dense QP that `solve` would hand to OSQP for this data and the current weights
@@ -268,8 +269,8 @@ class LaunchMpc:
         x0_rad_s: Sequence[float],
         u_prev_nm: Sequence[float],
         load_torque_nm: float,
-        reference: object,
-        u_target: object | None = None,
+        reference: npt.ArrayLike,
+        u_target: npt.ArrayLike | None = None,
         first_engine_bounds_nm: Sequence[float] | None = None,
     ) -> MpcSolution:
         """One MPC step (9)-(15).

@@ -42,6 +42,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams, discretize
@@ -470,7 +471,7 @@ def _pair(name: str, value: Sequence[float], what: str) -> np.ndarray:
     return arr
 
 
-def _trajectory(name: str, value: object, horizon: int) -> np.ndarray:
+def _trajectory(name: str, value: npt.ArrayLike, horizon: int) -> np.ndarray:
     arr = np.asarray(value, dtype=float)
     if arr.shape == (2,):
         arr = np.tile(arr, (horizon, 1))
@@ -486,8 +487,8 @@ def step_data(
     x0_rad_s: Sequence[float],
     u_prev_nm: Sequence[float],
     load_torque_nm: float,
-    reference: object,
-    u_target: object | None = None,
+    reference: npt.ArrayLike,
+    u_target: npt.ArrayLike | None = None,
     first_engine_bounds_nm: Sequence[float] | None = None,
 ) -> StepData:
     """The step data as arrays (see `LaunchMpc.solve` for the arguments).
@@ -525,8 +526,8 @@ def build_qp(
     x0_rad_s: Sequence[float],
     u_prev_nm: Sequence[float],
     load_torque_nm: float,
-    reference: object,
-    u_target: object | None = None,
+    reference: npt.ArrayLike,
+    u_target: npt.ArrayLike | None = None,
     first_engine_bounds_nm: Sequence[float] | None = None,
 ) -> DenseQp:
     """The dense QP that `LaunchMpc.solve` hands to OSQP for the same data (see the module doc).

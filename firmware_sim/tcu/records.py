@@ -19,7 +19,7 @@ SPEED_REF_MAX_RAD_S = 650.0  # range of the DBC's speed-reference signals
 
 def number(value: object) -> float:
     """value if it is a finite number, else NaN (a rejected input: the step goes on)."""
-    return value if is_finite_number(value) else math.nan  # type: ignore[return-value]
+    return value if is_finite_number(value) else math.nan
 
 
 @quick_init

@@ -67,8 +67,10 @@ class TrackingMonitor:
             self._expected = self._advance(self._expected, float(command_mm))
         if not ok:
             return self.fault
-        lo = min(self._expected, self._previous) - self._tol  # type: ignore[type-var]
-        hi = max(self._expected, self._previous) + self._tol  # type: ignore[type-var]
+        previous = self._previous
+        assert previous is not None  # set with the first expected position
+        lo = min(self._expected, previous) - self._tol
+        hi = max(self._expected, previous) + self._tol
         self.error_mm = max(lo - measured_mm, measured_mm - hi, 0.0)
         self._out_steps = self._out_steps + 1 if self.error_mm > 0.0 else 0
         return self.fault

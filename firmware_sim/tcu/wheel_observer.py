@@ -141,6 +141,7 @@ class WheelSpeedObserver:
 
     def _propagate(self, clutch_torque_nm: float, load: float) -> tuple[list, list]:
         """(5) over one frame: x = A x + g (r1 rd T_fc - T_w) on w_w, P = A P A^T + Q."""
+        assert self._x is not None  # `step` restarts without a state
         x, p = propagate_values(self._a_rows, self._x, self._p, self._q_rows)
         x[0] += self._g * (self._ratio * clutch_torque_nm - load)
         return x, p

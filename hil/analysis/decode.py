@@ -237,12 +237,12 @@ class FrameFormatter:
         t_rel = frame.timestamp - self.t0
         message = self.protocol.database.get_message_by_frame_id(frame.frame_id)
         signals = frame.signals
-        rows = []
+        rows: list[tuple[str, int | float, str, str]] = []
         if frame.counter is not None:  # checked with the CRC; shown, the CRC itself is not
             rows.append((COUNTER_SIGNAL, frame.counter, "", ""))
         for name, value in signals.items():
             sig = message.get_signal_by_name(name)
-            choice = str(sig.choices[value]) if sig.choices and value in sig.choices else ""
+            choice = str(sig.choices[int(value)]) if sig.choices and value in sig.choices else ""
             rows.append((name, value, sig.unit or "", choice))
         if self.fmt == "table":
             text = "  ".join(

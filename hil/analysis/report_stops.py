@@ -64,6 +64,7 @@ def standstill_signals(trace: Trace, ratio: float) -> StandstillSignals | None:
     t = truth["t_s"]
     nan = np.full(len(t), np.nan)
     request = per_step(trace, "DRIVER_Input", "LaunchRequest")
+    assert request is not None  # a DRIVER_Input frame carries it (`DriverInput`)
     clutch_speed = per_step(trace, "HIL_TruthEngine", "TrueClutchSpeed")
     engine = per_step(trace, "HIL_TruthEngine", "TrueEngineSpeed")
     return StandstillSignals(
@@ -93,8 +94,9 @@ def stop_figures(
     gap of the log cuts; a cut stop's figures are null, with the reason); the reasons."""
     stops = [asdict(s) for s in (stop_metrics(sig) if sig is not None else [])]
     withheld = []
+    dt_s = sig.dt_s if sig is not None else 0.0  # (no signals: no stops)
     for stop in stops:
-        cut = _cut(stop["start_s"], stop["end_s"], gaps, sig.dt_s)  # type: ignore[union-attr]
+        cut = _cut(stop["start_s"], stop["end_s"], gaps, dt_s)
         if cut:
             reason = f"stop {stop['index']}: frames missing in steps {cut}"
             for key in stop:

@@ -48,7 +48,7 @@ class CheckResult:
         return asdict(self)
 
 
-FLAGS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup", "no_breakaway")
+FLAGS: tuple[str, ...] = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup", "no_breakaway")
 FLAGS += ("faults_injected", "recovered", "intrusion_detected", "attack_rejected")
 #: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
 BOUNDS = {
@@ -57,7 +57,7 @@ BOUNDS = {
     "min_engine_speed_min_rad_s": ("min_engine_speed_rad_s", "min"),
     "kisspoint_error_max_mm": ("kisspoint_error_mm", "max"),
 }
-LIMITED = ("safe_state_within_s", "reaction_latency_cycles_max", "recovery_within_s")
+LIMITED: tuple[str, ...] = ("safe_state_within_s", "reaction_latency_cycles_max", "recovery_within_s")
 LIMITED += ("exit_status",)  # {exit_status = 1}: the run must end with that status
 KNOWN = FLAGS + tuple(BOUNDS) + LIMITED + ("metric", "every_launch")
 
@@ -89,13 +89,13 @@ def _parse(item: Any) -> CheckSpec:
     for form in ("metric", "every_launch"):
         if form not in item:
             continue
-        bound = [b for b in ("max", "min") if b in item]
-        if set(item) - {form, "max", "min"} or len(bound) != 1:
+        given = [b for b in ("max", "min") if b in item]
+        if set(item) - {form, "max", "min"} or len(given) != 1:
             raise ValueError(f'{item!r}: give {form} = "key" and one of max = X, min = X')
-        limit = _number(item[bound[0]], f"{item[form]} {bound[0]}")
+        limit = _number(item[given[0]], f"{item[form]} {given[0]}")
         every = form == "every_launch"
         return CheckSpec(
-            "metric", limit, metric=str(item[form]), bound=bound[0], every_launch=every
+            "metric", limit, metric=str(item[form]), bound=given[0], every_launch=every
         )
     state, code = item.get("state"), item.get("code")
     keys = [k for k in item if k not in ("state", "code")]
@@ -296,7 +296,9 @@ def _every_launch(spec: CheckSpec, m: dict[str, Any]) -> CheckResult:
     launches = m.get("launches")
     if not isinstance(launches, list) or not launches:
         return _result(spec, False, None, spec.limit, "metrics.json records no launches")
-    values = [x.get(spec.metric or "") if isinstance(x, dict) else None for x in launches]
+    values: list[Any] = [
+        x.get(spec.metric or "") if isinstance(x, dict) else None for x in launches
+    ]
     for i, v in enumerate(values):
         if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
             return _result(spec, False, v, spec.limit, f"launch {i}: {spec.metric} is {v!r}")

@@ -116,7 +116,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = build_parser({_command_in(argv)} & _BY_NAME.keys()).parse_args(argv)
+        args = build_parser(_BY_NAME.keys() & {_command_in(argv)}).parse_args(argv)
         return _run(args)
     except KeyboardInterrupt:  # before the command ran
         print("hil: interrupted", file=sys.stderr)

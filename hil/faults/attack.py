@@ -24,7 +24,7 @@ from firmware_sim.timebase import STEP_S
 from hil.faults.plan import ATTACK, FaultPlan
 from hil.faults.record import FaultLog
 from hil.faults.spec import FaultSpec
-from hil.protocol import Sender
+from hil.protocol import Protocol, Sender
 
 DEFAULT_FLOOD_HZ = 1000.0
 
@@ -62,6 +62,7 @@ class _Source:
             fid = self.protocol.spec(str(spec.message)).frame_id
             return can.Message(arbitration_id=fid, data=data, is_extended_id=False)
         if spec.kind == "flood":
+            assert spec.id is not None  # a flood's id is required
             return can.Message(
                 arbitration_id=int(spec.id),
                 data=bytes(spec.dlc if spec.dlc is not None else 8),
@@ -70,8 +71,8 @@ class _Source:
         return can.Message(is_error_frame=True, arbitration_id=0, data=b"")
 
 
-def _signals(protocol: object, spec: FaultSpec) -> dict[str, float]:
-    codec = protocol.codec(str(spec.message))  # type: ignore[attr-defined]
+def _signals(protocol: Protocol, spec: FaultSpec) -> dict[str, float]:
+    codec = protocol.codec(str(spec.message))
     values = {
         s.signal: min(max(0.0, s.minimum), s.maximum)
         for s in codec.layouts

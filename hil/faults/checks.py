@@ -80,7 +80,8 @@ def _message(spec: Any, protocol: Protocol, key: str = "message") -> Any:
             f"(messages: {', '.join(sorted(protocol.specs))})"
         )
     authentic = protocol.spec(name).authentic_id
-    of = protocol.spec_by_id(authentic).name if authentic is not None else None  # type: ignore[union-attr]
+    authentic_spec = protocol.spec_by_id(authentic) if authentic is not None else None
+    of = authentic_spec.name if authentic_spec is not None else None
     _require(
         name not in CLOCK_MESSAGES and of not in CLOCK_MESSAGES,
         f"{spec.kind}: message={name} is the rig's clock, not a fault's message",

@@ -22,7 +22,7 @@ import random
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -31,8 +31,12 @@ from hil.faults.plan import FaultPlan
 from hil.faults.record import FaultLog
 from hil.faults.spec import FaultSpec
 from hil.protocol import FrameError, Protocol
+from hil.protocol.messages import HilTick
 from hil.protocol.timebase import TICK
 from hil.transport.guard import GuardedBus, RxError
+
+if TYPE_CHECKING:
+    from hil.faults.attack import Attackers
 
 
 def since_first_tick(clock: PortClock) -> Callable[[], float]:
@@ -86,6 +90,7 @@ class PortClock:
             tick = self.protocol.decode(msg.arbitration_id, msg.data).message
         except FrameError:
             return False
+        assert isinstance(tick, HilTick)  # the tick's id decodes as one (`bind_all`)
         if tick.run_state != 0 or tick.step_index == self.last_tick:
             return False
         if self.first_tick_at is None:
@@ -129,20 +134,20 @@ class FaultPort(GuardedBus):
         self.plan = plan
         self.port_clock = clock
         self.fault_log = log
-        self.protocol = plan.protocol
+        self.hil_protocol = plan.protocol
         self.withheld: Callable[[str], None] = lambda name: None
         """Told of every input frame kept from the node (the node does not wait for it)."""
-        self.attacks: Any = None
+        self.attacks: Attackers | None = None
         """`hil.faults.attack.Attackers` of the run (frames from outside), or None."""
-        inputs = set(self.protocol.received_by(role.upper())) - clock_messages(self.protocol)
-        self._inputs = {self.protocol.spec(n).frame_id: n for n in inputs}
+        inputs = set(self.hil_protocol.received_by(role.upper())) - clock_messages(self.hil_protocol)
+        self._inputs = {self.hil_protocol.spec(n).frame_id: n for n in inputs}
         self._faults: list[tuple[FaultSpec, random.Random]] = [
             (s, random.Random(s.seed_for(plan.run_seed))) for s in plan.delivery_for(role)
         ]
         self._blackouts = [s for s in plan.of(("blackout",)) if plan.sender_of(s) == role]
-        self._own = {self.protocol.spec(n).frame_id: n for n in self.protocol.sent_by(role.upper())}
+        self._own = {self.hil_protocol.spec(n).frame_id: n for n in self.hil_protocol.sent_by(role.upper())}
         self._own_ids = frozenset(self._own)
-        self._linked = self.protocol.authentic_of
+        self._linked = self.hil_protocol.authentic_of
         self._fate: dict[str, tuple[str, FaultSpec]] = {}
         """A collection message whose last frame a fault dropped, held or blacked out: its
         crypto PDU, which follows it, goes the same way."""
@@ -162,7 +167,7 @@ class FaultPort(GuardedBus):
     @property
     def filtered(self) -> int:
         """The frames the bus's acceptance filter kept from the node while it was up
-        (`hil.transport.local.LocalBus.accept_only`; its ``rx_ignored``), 0 on a bus without one."""
+        (`hil.transport.local.LocalBus`'s acceptance filter; its ``rx_ignored``), 0 on a bus without one."""
         if self._filtered_when_down is not None:
             return self._filtered_when_down
         return getattr(self.bus, "filtered", 0)
@@ -257,6 +262,7 @@ class FaultPort(GuardedBus):
                 continue
             step = self.port_clock.step_of(msg)
             if spec.kind == "drop":
+                assert spec.rate is not None  # a drop's rate is required
                 if rng.random() >= float(spec.rate):
                     continue
                 self.fault_log.add(spec, step, t, msg)  # its crypto PDU: the same event
@@ -277,7 +283,8 @@ class FaultPort(GuardedBus):
             self.withheld(name)
             return None
         if kind == "delay":
-            return self._delay(name, msg, spec)  # type: ignore[arg-type]
+            assert spec is not None  # a delay's fate names it
+            return self._delay(name, msg, spec)
         return self._flush(name, msg)
 
     def _delay(self, name: str, msg: can.Message, spec: FaultSpec) -> can.Message | None:
@@ -318,6 +325,7 @@ class FaultPort(GuardedBus):
                 return
 
     def _due(self, msg: can.Message, spec: FaultSpec) -> float:
+        assert spec.delay_s is not None  # a delay's delay_s is required
         delay = float(spec.delay_s)
         if self.port_clock.wall is not None:
             return self.port_clock.wall() + delay

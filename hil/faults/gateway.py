@@ -88,7 +88,7 @@ class _Side(FaultPort):
             del self._fate[linked]
             return None  # its message was not forwarded: nor is it (the same event)
         for spec, rng in self._wire:
-            if name != spec.message or not spec.active(t):
+            if name is None or name != spec.message or not spec.active(t):
                 continue
             step = self.port_clock.step_of(msg)
             if spec.kind == "blackout":

@@ -5,26 +5,51 @@ hook rewrites as the node it fakes would (SecOC)."""
 
 from __future__ import annotations
 
+import typing
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from firmware_sim.timebase import STEP_S
 from hil.faults.record import frame_dict
+from hil.node.bus import NodeBus
 from hil.protocol import Protocol
+
+if TYPE_CHECKING:
+    from hil.protocol.secoc import Session
+    from hil.protocol.sender import Sender
+    from hil.run.keys import RunAuth
+
+
+class FaultHook(typing.Protocol):
+    """A Python fault hook: the frame on its way to a node, the frame the node gets instead
+    (the same, a new message: received frames are shared and never altered) or None (lost)."""
+
+    def __call__(self, msg: can.Message, /) -> can.Message | None: ...
+
+
+FrameNote = Callable[[can.Message, can.Message | None], None]
+"""Told of each frame a hook saw and what it made of it (`FaultRecord.noter`)."""
+
+
+class StepClock(typing.Protocol):
+    """The step of the run (``hil sim``'s simulated clock)."""
+
+    @property
+    def step(self) -> int: ...
 
 
 class FaultRecord:
     """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
     step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
 
-    def __init__(self, protocol: Protocol, clock: Any) -> None:
+    def __init__(self, protocol: Protocol, clock: StepClock) -> None:
         self._protocol = protocol
         self._clock = clock
         self.records: list[dict[str, Any]] = []
 
-    def noter(self, role: str) -> Callable[[can.Message, can.Message | None], None]:
+    def noter(self, role: str) -> FrameNote:
         def note(msg: can.Message, out: can.Message | None) -> None:
             if out is msg:
                 return
@@ -49,14 +74,10 @@ class FaultRecord:
 
 class HookedBus:
     """A bus whose received frames pass through a hook (replace, or drop with None); `note`
-    hears of each frame and what the hook made of it."""
+    hears of each frame and what the hook made of it. A `NodeBus`; every other attribute is
+    the wrapped bus's."""
 
-    def __init__(
-        self,
-        bus: can.BusABC,
-        hook: Callable[[can.Message], can.Message | None],
-        note: Callable[[can.Message, can.Message | None], None],
-    ) -> None:
+    def __init__(self, bus: NodeBus, hook: FaultHook, note: FrameNote) -> None:
         self._bus = bus
         self._hook = hook
         self._note = note
@@ -71,11 +92,19 @@ class HookedBus:
             if out is not None:
                 return out
 
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._bus.send(msg, timeout)
+
+    def shutdown(self) -> None:
+        self._bus.shutdown()
+
     def __getattr__(self, name: str) -> Any:
         return getattr(self._bus, name)
 
 
-def sender_of(protocol: Protocol, auth: Any, role: str) -> tuple[Any, Any]:
+def sender_of(
+    protocol: Protocol, auth: RunAuth, role: str
+) -> tuple[Sender, Session | None]:
     """A `Sender` that signs as node `role` of a run with `auth` (a `hil.run.keys.RunAuth`),
     and its SecOC session (None without authentication): a hook that rewrites a frame of that
     node (a faulty actuator, a restarted sender) signs it as the node would, with the session's

@@ -8,7 +8,7 @@ the steps a node takes are the same, and every random draw is seeded per fault.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -19,6 +19,11 @@ from hil.faults.plan import PLANT, FaultPlan
 from hil.faults.plant import FaultyPlant
 from hil.faults.record import FaultLog
 from hil.faults.sender import SenderFaults
+from hil.node.adapters.base import Adapter, NodeAdapter
+from hil.node.adapters.plant import PlantAdapter
+
+if TYPE_CHECKING:
+    from hil.node.runtime import Node
 
 
 class NodeFaults:
@@ -40,13 +45,12 @@ class NodeFaults:
         self.plan = plan
         self.clock = clock
         self.log = FaultLog(role)
-        self._node: Any = None
-        own_step = (lambda: self._node.step_index) if role == "plant" else None
+        self._node: Node | None = None
+        own_step = self._node_step if role == "plant" else None
         self.port_clock = PortClock(plan.protocol, own_step=own_step)
         if clock == "realtime":  # wall time from the run's start: the plant's, or the first tick
-            plant_now = lambda: self._node._now_s()  # noqa: E731
             self.port_clock.wall = (
-                plant_now if role == "plant" else since_first_tick(self.port_clock)
+                self._node_now_s if role == "plant" else since_first_tick(self.port_clock)
             )
         self.port = FaultPort(
             bus, role, plan, self.port_clock, self.log, name=name, reopen=reopen, **guard
@@ -57,11 +61,22 @@ class NodeFaults:
         if instance > 0 and down is not None:
             self.port.dormant_until = int(down[1])
 
-    def wrap_adapter(self, adapter: Any) -> Any:
-        specs = self.plan.of(PLANT)
-        return FaultyPlant(adapter, specs, self.log) if self.role == "plant" and specs else adapter
+    def _node_step(self) -> int:
+        assert self._node is not None  # attached before its port receives
+        return self._node.step_index
 
-    def attach(self, node: Any) -> None:
+    def _node_now_s(self) -> float:
+        assert self._node is not None  # attached before its port receives
+        return self._node._now_s()
+
+    def wrap_adapter(self, adapter: Adapter) -> NodeAdapter:
+        specs = self.plan.of(PLANT)
+        if self.role != "plant" or not specs:
+            return adapter
+        assert isinstance(adapter, PlantAdapter)  # the plant node's (`build_adapter`)
+        return FaultyPlant(adapter, specs, self.log)
+
+    def attach(self, node: Node) -> None:
         """Bind to the node: it is told of withheld frames, waits for no absent one, and its
         sender gets the sender-side faults."""
         self._node = node
@@ -82,6 +97,7 @@ class NodeFaults:
         if self.port_clock.wall is not None:
             return self.port_clock.wall()
         if self.role == "plant":
+            assert node is not None  # attached before its sender sends
             return node.step_index * STEP_S
         return max(self.port_clock.last_tick, 0) * STEP_S
 

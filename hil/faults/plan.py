@@ -70,12 +70,12 @@ class FaultPlan:
     def sender_for(self, role: str) -> list[FaultSpec]:
         return [s for s in self.of(SENDER) if self.sender_of(s) == role]
 
-    def down(self, role: str) -> tuple[int, int] | None:
+    def down(self, role: str) -> tuple[int, float] | None:
         """The steps [first, end) in which node `role` is down (killed or restarting), if any."""
         for s in self.of(PROCESS):
             if s.node == role:
                 end = math.inf if s.kind == "kill" else first_step(s.end_s)
-                return first_step(s.start_s), end  # type: ignore[return-value]
+                return first_step(s.start_s), end
         return None
 
     def absent(self, role: str, step: int) -> frozenset[str]:

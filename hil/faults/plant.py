@@ -23,8 +23,9 @@ from typing import Any
 
 from hil.faults.record import FaultLog
 from hil.faults.spec import SENSORS, FaultError, FaultSpec
-from hil.node.adapters.base import Adapter, Frames, Inbox, StepContext
-from hil.plant.actuator import ActuatorLag
+from hil.node.adapters.base import Frames, Inbox, StepContext
+from hil.node.adapters.plant import PlantAdapter
+from hil.plant.actuator import ActuatorLag, ActuatorModel
 from hil.plant.params import PlantParams
 
 
@@ -37,7 +38,7 @@ def check_plant_faults(specs: Sequence[FaultSpec], params: PlantParams) -> None:
     shifts = [s for s in specs if s.kind == "kiss_shift"]
     lo, hi = clutch.open_threshold_mm, clutch.close_point_mm
     for spec in shifts:  # the sum of the shifts is largest at some fault's start
-        delta = sum(float(s.delta_mm) for s in shifts if s.active(spec.start_s))  # type: ignore[arg-type]
+        delta = sum(_shift_mm(s) for s in shifts if s.active(spec.start_s))
         what = f"delta_mm={spec.delta_mm:g}" + (
             f" (with the other shifts active then: {delta:g})" if delta != spec.delta_mm else ""
         )
@@ -48,6 +49,18 @@ def check_plant_faults(specs: Sequence[FaultSpec], params: PlantParams) -> None:
                     f"{x:g} mm to {x + delta:g} mm, outside (clutch.open_threshold_mm={lo:g}, "
                     f"clutch.close_point_mm={hi:g})"
                 )
+
+
+def _shift_mm(spec: FaultSpec) -> float:
+    """A kiss_shift's `delta_mm` (a key it requires)."""
+    assert spec.delta_mm is not None
+    return float(spec.delta_mm)
+
+
+def _value(spec: FaultSpec) -> float:
+    """The `value` of a fault whose mode requires one (`hil.faults.checks`)."""
+    assert spec.value is not None
+    return float(spec.value)
 
 
 class _StuckActuator:
@@ -75,13 +88,15 @@ def _slow(lag: ActuatorLag, factor: float, step_s: float) -> ActuatorLag:
 class FaultyPlant:
     """The plant adapter with its sensor and actuator faults; everything else is the adapter's."""
 
-    def __init__(self, adapter: Adapter, specs: list[FaultSpec], log: FaultLog) -> None:
+    def __init__(self, adapter: PlantAdapter, specs: list[FaultSpec], log: FaultLog) -> None:
         self._adapter = adapter
         self._specs = specs
         self._log = log
-        plant = adapter.plant  # type: ignore[attr-defined]
+        plant = adapter.plant
         self._plant = plant
-        self._normal = plant.actuator
+        normal = plant.actuator
+        assert isinstance(normal, ActuatorLag)  # the plant's own (faults wrap it once)
+        self._normal = normal
         self._step_s = plant.params.step_s
         self._stuck_at: dict[str, float] = {}
         self._shifts = [s for s in specs if s.kind == "kiss_shift"]
@@ -101,12 +116,12 @@ class FaultyPlant:
                 frames = self._sensor(spec, frames, t, ctx.step_index)
         return frames
 
-    def _actuator_at(self, t: float, step: int) -> Any:
+    def _actuator_at(self, t: float, step: int) -> ActuatorModel:
         for spec in self._specs:
             if spec.kind == "actuator" and spec.active(t):
                 self._log.add(spec, step, t, None, mode=spec.mode)
                 if spec.mode == "slow":
-                    return _slow(self._normal, float(spec.value), self._step_s)
+                    return _slow(self._normal, _value(spec), self._step_s)
                 return _StuckActuator(self._normal, spec.value)
         return self._normal
 
@@ -115,7 +130,7 @@ class FaultyPlant:
         whose shift changed."""
         changed = []
         for spec in self._shifts:
-            delta = float(spec.delta_mm) if spec.active(t) else 0.0  # type: ignore[arg-type]
+            delta = _shift_mm(spec) if spec.active(t) else 0.0
             if self._shift_mm.get(spec.text, 0.0) != delta:
                 self._shift_mm[spec.text] = delta
                 changed.append((spec, delta))
@@ -138,7 +153,7 @@ class FaultyPlant:
                 continue
             reading = getattr(frame, field)
             if spec.mode == "offset":
-                value = reading + float(spec.value)
+                value = reading + _value(spec)
             else:
                 value = self._stuck_at.setdefault(
                     spec.text, reading if spec.value is None else spec.value

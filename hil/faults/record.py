@@ -68,7 +68,7 @@ class FaultLog:
 
 def merge(event_lists: Iterable[list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """Events of several places in one deterministic order: by step, place, then as recorded."""
-    rank = {r: i for i, r in enumerate(ROLE_ORDER)}
+    rank: dict[str | None, int] = {r: i for i, r in enumerate(ROLE_ORDER)}
     tagged = [
         (e.get("step", 0), rank.get(e.get("node"), len(rank)), i, j, e)
         for i, events in enumerate(event_lists)

@@ -10,28 +10,31 @@ the frame, not of the counting), so the frames after the fault jump.
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from firmware_sim.timebase import STEP_S
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FaultLog
 from hil.faults.spec import FaultSpec
+from hil.protocol.codec import MessageCodec
 
 
 class SenderFaults:
-    """The sender-side faults of one node; `now_s` gives its time (step time in lockstep)."""
+    """The sender-side faults of one node; `now_s` gives its time (step time in lockstep). A
+    `hil.protocol.sender.SenderHook`."""
 
     def __init__(
         self, specs: list[FaultSpec], plan: FaultPlan, now_s: Callable[[], float], log: FaultLog
     ) -> None:
         self.now_s = now_s
         self.log = log
-        self._by_message: dict[str, list[tuple[FaultSpec, random.Random, Any]]] = {}
+        self._by_message: dict[str, list[tuple[FaultSpec, random.Random, int | None]]] = {}
+        """Per message its faults, their random draws and a stuck signal's field index."""
         self._frozen: dict[str, int] = {}
         for s in specs:
             name = s.message or str(s.signal).partition(".")[0]
-            extra: Any = None
+            extra: int | None = None
             if s.kind == "stuck_signal":
                 extra = plan.protocol.codec(name).signal_names.index(
                     str(s.signal).partition(".")[2]
@@ -39,7 +42,9 @@ class SenderFaults:
             rng = random.Random(s.seed_for(plan.run_seed))
             self._by_message.setdefault(name, []).append((s, rng, extra))
 
-    def before_encode(self, codec: Any, values: Any, counter: int) -> tuple[Any, int]:
+    def before_encode(
+        self, codec: MessageCodec, values: Sequence[Any], counter: int
+    ) -> tuple[Sequence[Any], int]:
         faults = self._by_message.get(codec.spec.name)
         if not faults:
             return values, counter
@@ -50,17 +55,19 @@ class SenderFaults:
                     self._note(spec, t, "counter", counter, codec.spec.name)
                 continue
             if spec.kind == "stuck_signal":
-                values = list(values)
-                values[index] = (
-                    type(values[index])(spec.value) if _castable(values[index]) else spec.value
+                assert index is not None  # a stuck signal's (`__init__`)
+                stuck = list(values)
+                stuck[index] = (
+                    type(stuck[index])(spec.value) if _castable(stuck[index]) else spec.value
                 )
+                values = stuck
                 self._note(spec, t, "value", spec.value, None)
             elif spec.kind == "freeze_counter":
                 counter = self._frozen.setdefault(spec.text, counter)
                 self._note(spec, t, "counter", counter, codec.spec.name)
         return values, counter
 
-    def after_e2e(self, codec: Any, data: Any) -> Any:
+    def after_e2e(self, codec: MessageCodec, data: bytearray) -> bytearray:
         faults = self._by_message.get(codec.spec.name)
         if not faults:
             return data

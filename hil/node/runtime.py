@@ -112,13 +112,6 @@ class NodeStats:
         }
 
 
-def listened_ids(protocol: Protocol, role: str) -> frozenset[int]:
-    """The frame ids node `role` takes from the bus: what it receives, and its own (a frame of
-    an own id that it did not send is an intruder, `hil.node.foreign`): its acceptance filter."""
-    names = {*protocol.received_by(role.upper()), *protocol.sent_by(role.upper())}
-    return frozenset(protocol.spec(n).frame_id for n in names)
-
-
 NOT_THE_SENDERS = frozenset({RejectReason.MAC, RejectReason.FRESHNESS})
 """Rejections of a frame its sender did not send now: it does not end a lockstep wait."""
 
@@ -303,8 +296,7 @@ class Node:
 
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.node.wiring.SATURATED`)."""
-        bus = self.bus  # a plain guard only forwards a send: straight to its bus
-        send = bus.bus.send if bus.__class__ is GuardedBus else bus.send
+        send = self.bus.send
         own, encode = self._own, self.sender.frames
         for message in frames:
             for frame in encode(message, saturate=message.NAME in SATURATED):

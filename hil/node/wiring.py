@@ -86,10 +86,11 @@ def ecu_inputs(
 ) -> EcuInputs:
     """The ECU's inputs; `held_speed_rad_s` is the last valid crank speed (the previous step's
     ``engine_speed_rad_s``; the idle speed at start)."""
-    speed_valid = crank.valid and crank.message is not None
+    speed = crank.message if crank.valid else None
+    speed_valid = speed is not None
     req = request.message if request.valid else None
     return EcuInputs(
-        engine_speed_rad_s=crank.message.crank_speed_rad_s if speed_valid else held_speed_rad_s,
+        engine_speed_rad_s=speed.crank_speed_rad_s if speed is not None else held_speed_rad_s,
         accel_pedal_pct=driver.message.accel_pedal_pct
         if driver.valid and driver.message is not None
         else 0.0,

@@ -55,8 +55,8 @@ def figure_info(fig: Figure, name: str) -> FigureInfo:
     title = fig.get_suptitle()
     axes = []
     for ax in fig.axes:
-        legend = ax.get_legend()
-        labels = tuple(t.get_text() for t in legend.get_texts()) if legend else ()
+        ax_legend = ax.get_legend()
+        labels = tuple(t.get_text() for t in ax_legend.get_texts()) if ax_legend else ()
         axes.append(AxisInfo(ax.get_title(), ax.get_xlabel(), ax.get_ylabel(), labels))
     legend = tuple(t.get_text() for leg in fig.legends for t in leg.get_texts())
     return FigureInfo(name, title, tuple(axes), legend)

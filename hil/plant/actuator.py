@@ -3,8 +3,18 @@
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 from hil.plant.params import ActuatorParams, ClutchParams
+
+
+class ActuatorModel(Protocol):
+    """What the plant steps as its throwout actuator: `ActuatorLag`, or a faulty actuator a
+    fault injection puts in its place (`hil.faults.plant`)."""
+
+    def step(self, position_mm: float, command_mm: float) -> float:
+        """The bearing position [mm] one step later, from `position_mm` under `command_mm`."""
+        ...
 
 
 class ActuatorLag:

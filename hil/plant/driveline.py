@@ -121,6 +121,14 @@ class EnergyLedger:
         "aero_j",
         "grade_j",
     )
+    engine_work_j: float
+    engine_damping_j: float
+    driveline_damping_j: float
+    clutch_slip_j: float
+    rolling_j: float
+    brake_j: float
+    aero_j: float
+    grade_j: float
 
     def __init__(self) -> None:
         for name in self.__slots__:

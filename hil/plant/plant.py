@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim._frozen import quick_init
-from hil.plant.actuator import ActuatorLag, KissPointTracker
+from hil.plant.actuator import ActuatorLag, ActuatorModel, KissPointTracker
 from hil.plant.clutch import ClutchTorques, cushion_force_n
 from hil.plant.driveline import (
     DrivelineConstants,
@@ -202,7 +202,7 @@ class Plant:
         self._min_we = self._state.engine_speed_rad_s
         self._check_stall(0.0, self._state.engine_speed_rad_s)
         self._slope = params.road.slope_rad
-        self._actuator = ActuatorLag(params.actuator, params.step_s)
+        self._actuator: ActuatorModel = ActuatorLag(params.actuator, params.step_s)
         self._clutch_torques = ClutchTorques(params.clutch)
         self._stepper = DrivelineStepper(self._c, params.step_s, self._ledger)
         self._open_mm = params.clutch.open_threshold_mm
@@ -221,12 +221,12 @@ class Plant:
 
     # ------------------------------------------------------------------ time and state
     @property
-    def actuator(self) -> ActuatorLag:
+    def actuator(self) -> ActuatorModel:
         """The throwout actuator's model (a fault injection may put a faulty one in its place)."""
         return self._actuator
 
     @actuator.setter
-    def actuator(self, model: ActuatorLag) -> None:
+    def actuator(self, model: ActuatorModel) -> None:
         self._actuator = model
 
     @property
@@ -394,15 +394,12 @@ class Plant:
         if lag is not None:
             lo, hi, alpha, neg_move, max_move, cmd = lag
         kiss_mm, touched, open_mm = kiss.kiss_point_mm, kiss.touched, self._open_mm
-        close_mm, closed_nm, ratio = (
-            self._close_mm,
-            clutch_torques.closed_capacity_nm,
-            self._c.ratio,
-        )
+        close_mm, closed_nm = self._close_mm, clutch_torques.closed_capacity_nm
         stall_speed, min_we, below = self._stall_speed, self._min_we, self._below
-        road, road_brake = self._road, self._road_brake_pct
-        brake = self._driver.steady_brake_pct(k * h, (k + n - 1) * h)
-        steady = brake is not None
+        road, road_brake, ratio = self._road, self._road_brake_pct, self._c.ratio
+        steady_brake = self._driver.steady_brake_pct(k * h, (k + n - 1) * h)
+        steady = steady_brake is not None
+        brake = 0.0 if steady_brake is None else steady_brake  # not steady: each step's
         tc_sum = tc_last = 0.0
         for _ in range(n):
             if not steady:
@@ -427,12 +424,11 @@ class Plant:
                 slip_nm, capacity_nm = None, closed_nm
             else:
                 slip_nm, capacity_nm = clutch_torques(x_to, slip, kiss_mm)
-            if held:
-                res = None if locked else held_step(we, ww, slip, te, slip_nm)
-            elif locked:
-                res = locked_step(we, ww, te, capacity_nm)
+            if locked:
+                res = None if held else locked_step(we, ww, te, capacity_nm)
             else:
-                res = slipping_step(we, ww, slip, te, slip_nm)
+                assert slip_nm is not None  # deferred only for a closed, locked clutch
+                res = (held_step if held else slipping_step)(we, ww, slip, te, slip_nm)
             if res is None:
                 if slip_nm is None:
                     slip_nm = clutch_torques(x_to, slip, kiss_mm)[0]

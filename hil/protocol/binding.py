@@ -166,7 +166,7 @@ def _check_type(message: str, sig: Signal, where: str, hint: Any) -> tuple[Any, 
     if kind == "enum" and isinstance(hint, type) and issubclass(hint, IntEnum):
         _check_enum(message, sig, hint)
         by_value = {m.value: m for m in hint}
-        return tuple(by_value.get(i) for i in range(int(sig.maximum) + 1))
+        return tuple(by_value.get(i) for i in range(int(_range(message, sig)[1]) + 1))
     if (kind == "int" and hint is int) or (kind == "float" and hint is float):
         return None
     need = {
@@ -184,7 +184,15 @@ def normalised(name: str) -> str:
     return name.replace("_", "").lower()
 
 
+def _range(message: str, sig: Signal) -> tuple[float, float]:
+    """The signal's DBC range; a signal without one is refused (as `SignalLayout.of` does)."""
+    if sig.minimum is None or sig.maximum is None:
+        raise MessageTypeError(message, sig.name, "no range [min|max]")
+    return sig.minimum, sig.maximum
+
+
 def _check_enum(message: str, sig: Signal, enum: type[IntEnum]) -> None:
+    assert sig.choices is not None  # an enumeration's signal has a value table (`_kind`)
     table = {int(k): str(v) for k, v in sig.choices.items()}
     members = {m.value: m.name for m in enum}
     if set(table) != set(members) or any(
@@ -195,7 +203,8 @@ def _check_enum(message: str, sig: Signal, enum: type[IntEnum]) -> None:
             sig.name,
             f"value table {table} differs from {enum.__name__} {members}",
         )
-    if sig.minimum < 0 or set(range(int(sig.minimum), int(sig.maximum) + 1)) - set(table):
+    low, high = _range(message, sig)
+    if low < 0 or set(range(int(low), int(high) + 1)) - set(table):
         raise MessageTypeError(
             message,
             sig.name,

@@ -29,11 +29,14 @@ def default_dbc_path() -> Path:
 def load_database(path: Path) -> Database:
     """The DBC at `path`, loaded strictly (overlapping or misplaced signals are errors)."""
     try:
-        return cantools.database.load_file(str(path), strict=True)
+        database = cantools.database.load_file(str(path), strict=True)
     except FileNotFoundError as exc:
         raise DbcError(f"DBC file not found: {path}") from exc
     except Exception as exc:  # cantools raises several parser errors
         raise DbcError(f"cannot load DBC {path}: {exc}") from exc
+    if not isinstance(database, Database):  # a diagnostics description (CDD)
+        raise DbcError(f"cannot load DBC {path}: not a CAN database")
+    return database
 
 
 @dataclass(frozen=True)

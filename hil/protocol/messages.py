@@ -15,9 +15,10 @@ classes without a bus.
 from __future__ import annotations
 
 import dataclasses
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cache
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar, cast
 
 from firmware_sim._frozen import quick_init
 from firmware_sim.values import (
@@ -44,13 +45,24 @@ class CanMessage:
 
     __slots__ = ()
     NAME: ClassVar[str]
+    if TYPE_CHECKING:  # every typed message is a dataclass (`dataclasses.fields`, `replace`)
+        __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
 
 
-@cache
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _cache(fn: _F) -> _F:
+    """`functools.cache` that keeps `fn`'s signature for the type checker (mypy does not take
+    a ``type[...]`` argument as Hashable, which a class is)."""
+    return cast(_F, functools.cache(fn))
+
+
+@_cache
 def signal_fields(cls: type[CanMessage]) -> tuple[tuple[str, str], ...]:
     """``(field name, DBC signal name)`` of each field of `cls`, in field order."""
     out = []
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+    for f in dataclasses.fields(cls):
         if SIGNAL not in f.metadata:
             raise TypeError(
                 f"{cls.__name__}.{f.name}: no DBC signal (use hil.protocol.messages.signal)"

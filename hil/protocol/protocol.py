@@ -68,7 +68,9 @@ class Protocol:
         self.crypto_by_id: dict[int, SecuredPdu] = {
             p.crypto_id: p for p in self.secured.values() if p.crypto_id is not None
         }
-        self.crypto_names = frozenset(p.crypto_name for p in self.crypto_by_id.values())
+        self.crypto_names = frozenset(
+            p.crypto_name for p in self.crypto_by_id.values() if p.crypto_name is not None
+        )
         #: Each cryptographic PDU's name -> the message it authenticates.
         self.authentic_of: dict[str, str] = {
             p.crypto_name: p.name for p in self.secured.values() if p.crypto_name

@@ -6,13 +6,13 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
-
 import can
 
+from hil.protocol.codec import MessageCodec
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.e2e import COUNTER_MODULO
 from hil.protocol.errors import FrameError, RejectReason
+from hil.protocol.messages import CanMessage, HilTick
 from hil.protocol.protocol import Decoded, Protocol
 from hil.protocol.secoc import Pending, Session, Verifier
 from hil.protocol.secoc_layout import SecuredPdu
@@ -103,11 +103,12 @@ class Receiver:
         self.dropped: list[Pending] = []
         # frame id -> (codec, SecOC PDU or None, how it is checked) of the watched messages:
         # `check`'s one lookup
-        self._routes: dict[int, tuple[Any, SecuredPdu | None, str]] = {}
+        self._routes: dict[int, tuple[MessageCodec, SecuredPdu | None, str]] = {}
         for name in self.watched:
             codec = protocol.codec(name)
             spec = codec.spec
             pdu = self._secured.get(name)
+            route: tuple[MessageCodec, SecuredPdu | None, str]
             if spec.authentic_id is not None and self.verifier is not None:
                 route = (codec, self._crypto[spec.frame_id], _CRYPTO_PDU)
             elif pdu is None:
@@ -157,7 +158,7 @@ class Receiver:
         if kind is _CRYPTO_PDU:
             if len(msg.data) != spec.length:
                 codec.decode(msg.data)  # raises: wrong length
-            return self._accept_crypto(pdu, msg)  # type: ignore[arg-type]
+            return self._accept_crypto(pdu, msg)
         memo = self._memo
         if memo is None:
             message, counter = codec.decode(msg.data)
@@ -169,31 +170,43 @@ class Receiver:
                 hit = memo[id(msg)] = (msg, codec.decode(msg.data))
             message, counter = hit[1]
         fresh = None
+        verifier = self.verifier
         if kind is _COLLECTION:  # wait for the crypto PDU: no state changes before it
-            if self.verifier.session.epoch is None and pdu.epoch_shift is None:  # type: ignore[union-attr]
+            assert verifier is not None and pdu is not None  # a collection's route: a session
+            if verifier.session.epoch is None and pdu.epoch_shift is None:
                 raise FrameError(RejectReason.NO_EPOCH, spec.frame_id, spec.name)
-            self._hold(pdu, msg, message, counter)  # type: ignore[arg-type]
+            self._hold(verifier, pdu, msg, message, counter)
             return None
         if kind is _IN_FRAME:
-            fresh = self.verifier.verify_in_frame(pdu, msg.data)  # type: ignore[union-attr, arg-type]
+            assert verifier is not None and pdu is not None  # an in-frame route: a session
+            fresh = verifier.verify_in_frame(pdu, msg.data)
         if counter is not None:
             sync = self._sync.get(spec.name)
-            delta = (
-                -1 if sync is None or sync.last is None else (counter - sync.last) % COUNTER_MODULO
-            )
-            if 0 < delta <= self.max_delta_counter:  # in sequence: `_check_counter`'s common case
+            if (  # in sequence: `_check_counter`'s common case
+                sync is not None
+                and sync.last is not None
+                and 0 < (delta := (counter - sync.last) % COUNTER_MODULO) <= self.max_delta_counter
+            ):
                 if delta > 1:
                     self.stats.lost += delta - 1
-                sync.last, sync.candidate, sync.candidate_run = counter, None, 0  # type: ignore[union-attr]
+                sync.last, sync.candidate, sync.candidate_run = counter, None, 0
             else:
                 self._check_counter(spec, counter)
         if fresh is not None:
-            self.verifier.commit(pdu, fresh)  # type: ignore[union-attr, arg-type]
+            assert verifier is not None and pdu is not None  # verified in its frame above
+            verifier.commit(pdu, fresh)
         self.stats.accepted += 1
         return Decoded(spec.name, spec.frame_id, message, counter, msg.timestamp or 0.0)
 
-    def _hold(self, pdu: SecuredPdu, msg: can.Message, message: Any, counter: int | None) -> None:
-        pending = self.verifier.pending  # type: ignore[union-attr]
+    def _hold(
+        self,
+        verifier: Verifier,
+        pdu: SecuredPdu,
+        msg: can.Message,
+        message: CanMessage,
+        counter: int | None,
+    ) -> None:
+        pending = verifier.pending
         waiting = pending.get(pdu.name)
         if waiting is None:  # (not setdefault: that builds a list per frame)
             waiting = pending[pdu.name] = []
@@ -203,22 +216,25 @@ class Receiver:
             self.dropped.append(waiting.pop(0))
             self.stats.rejected[RejectReason.MAC] += 1
 
-    def _accept_crypto(self, pdu: SecuredPdu, msg: can.Message) -> Decoded:
+    def _accept_crypto(self, pdu: SecuredPdu | None, msg: can.Message) -> Decoded:
         """The authentic frame a crypto PDU authenticates (newest linked one whose MAC and
         freshness pass); the frames that waited before it are rejected (no valid MAC)."""
         verifier = self.verifier
-        assert verifier is not None
+        assert verifier is not None and pdu is not None  # a crypto PDU's route: a session
         crypto = bytes(msg.data)
         if verifier.session.epoch is None and pdu.epoch_shift is None:
             raise FrameError(RejectReason.NO_EPOCH, msg.arbitration_id, pdu.name)
-        waiting = verifier.pending.get(pdu.name, ())
+        waiting = verifier.pending.get(pdu.name, [])
         links = verifier.links
         linked = [p for p in reversed(waiting) if links(pdu, crypto, p.data)]
         if not linked:
             raise FrameError(RejectReason.UNLINKED, msg.arbitration_id, f"{pdu.name}: no frame")
         error: FrameError | None = None
         for p in linked:
-            step = p.message.step_index if pdu.epoch_shift is not None else None  # type: ignore[attr-defined]
+            step = None
+            if pdu.epoch_shift is not None:  # the tick's crypto PDU: the tick's step
+                assert isinstance(p.message, HilTick)
+                step = p.message.step_index
             try:
                 fresh, epoch = verifier.verify_crypto(pdu, crypto, p.data, step)
             except FrameError as exc:
@@ -239,7 +255,7 @@ class Receiver:
                 self.dropped.extend(waiting[:i])
             del waiting[: i + 1]
             self.stats.accepted += 1
-            return Decoded(pdu.name, pdu.frame_id, p.message, p.counter, p.timestamp)  # type: ignore[arg-type]
+            return Decoded(pdu.name, pdu.frame_id, p.message, p.counter, p.timestamp)
         assert error is not None
         raise error
 

@@ -37,6 +37,7 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 from hil.errors import UsageError
 from hil.protocol import e2e
 from hil.protocol.errors import EncodeError, FrameError, RejectReason
+from hil.protocol.messages import CanMessage
 from hil.protocol.roles import Role
 from hil.protocol.secoc_layout import MAC_BITS, SecuredPdu
 
@@ -207,7 +208,9 @@ class Authenticator:
         data[:] = x.to_bytes(pdu.length, "little")
         e2e.protect(data, pdu.data_id)
 
-    def crypto_pdu(self, pdu: SecuredPdu, authentic: bytes, step: int | None = None) -> bytearray:
+    def crypto_pdu(
+        self, pdu: SecuredPdu, authentic: bytes | bytearray, step: int | None = None
+    ) -> bytearray:
         """The cryptographic PDU of an authentic frame (E2E done): link, freshness, MAC."""
         s = self.session
         if step is None:
@@ -236,7 +239,7 @@ class Pending:
     """An authentic frame of a secured I-PDU collection waiting for its cryptographic PDU."""
 
     data: bytes
-    message: object
+    message: CanMessage
     counter: int | None
     timestamp: float
 
@@ -264,11 +267,12 @@ class Verifier:
         mod = 1 << pdu.fv_bits
         now = self.session.step << SUB_BITS
         latest = state.latest if state is not None else None
-        recent = latest is not None and latest >= now - RECENT
-        ref = latest if recent else now
-        low = max(0, ref - HALF)  # type: ignore[operator]
-        counter = low + (truncated - low) % mod
-        return counter, not recent or counter - latest <= WINDOW  # type: ignore[operator]
+        if latest is not None and latest >= now - RECENT:  # recent: the reference
+            low = max(0, latest - HALF)
+            counter = low + (truncated - low) % mod
+            return counter, counter - latest <= WINDOW
+        low = max(0, now - HALF)  # against the step: always in the window
+        return low + (truncated - low) % mod, True
 
     def _check(
         self, pdu: SecuredPdu, counter: int, window_ok: bool, epoch: int, payload: bytes, tag: int
@@ -297,7 +301,7 @@ class Verifier:
         if epoch is not None and self.session.epoch is None:
             self.session.epoch = epoch
 
-    def verify_in_frame(self, pdu: SecuredPdu, data: bytes) -> int:
+    def verify_in_frame(self, pdu: SecuredPdu, data: bytes | bytearray) -> int:
         """The frame's full counter if its MAC and freshness pass; else `FrameError` (no state)."""
         x = _from_bytes(data, "little")
         truncated = (x >> pdu.fv_shift) & ((1 << pdu.fv_bits) - 1)
@@ -328,9 +332,10 @@ class Verifier:
                     f"{pdu.name}: epoch {epoch:08x} is not this run's {self.session.epoch:08x}",
                 )
         else:
-            epoch = self.session.epoch
-            if epoch is None:
+            session_epoch = self.session.epoch
+            if session_epoch is None:
                 raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
+            epoch = session_epoch
             counter, window_ok = self._reconstruct(pdu, truncated)
         return self._check(pdu, counter, window_ok, epoch, bytes(authentic[1:]), tag), epoch
 

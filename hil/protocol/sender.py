@@ -3,7 +3,8 @@ node and, with a SecOC session, the authentication of its frames (`hil.protocol.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import typing
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 import can
@@ -15,6 +16,20 @@ from hil.protocol.messages import CanMessage
 from hil.protocol.protocol import Protocol
 from hil.protocol.secoc import Authenticator, Session
 from hil.protocol.secoc_layout import SecuredPdu
+
+
+class SenderHook(typing.Protocol):
+    """Sender-side fault injection in a `Sender`'s stack (`hil.faults.sender.SenderFaults`)."""
+
+    def before_encode(
+        self, codec: MessageCodec, values: Sequence[Any], counter: int
+    ) -> tuple[Sequence[Any], int]:
+        """The field values and the alive counter a frame is encoded with."""
+        ...
+
+    def after_e2e(self, codec: MessageCodec, data: bytearray) -> bytearray:
+        """The frame's bytes after the E2E protection (and an in-frame MAC)."""
+        ...
 
 
 class _Route(NamedTuple):
@@ -38,7 +53,7 @@ class Sender:
         self._auth = Authenticator(session) if session is not None else None
         self._secured = protocol.secured if session is not None else {}
         self._routes: dict[type | str, _Route] = {}  # by typed message class, or by name
-        self.fault_hook: Any = None
+        self.fault_hook: SenderHook | None = None
         """Sender-side fault injection (`hil.faults.sender.SenderFaults`), None without faults:
         ``before_encode(codec, values, counter) -> (values, counter)`` sees the values and the
         alive counter, ``after_e2e(codec, data) -> data`` the protected bytes (after the MAC: a
@@ -92,6 +107,8 @@ class Sender:
         cryptographic PDU after it; none for an authenticated message while the session has no
         epoch (a follower before the first authentic tick)."""
         hook = self.fault_hook
+        route: _Route | None
+        values: Sequence[Any] | None
         if message.__class__ is str:
             route = self._route(message)
             values = route.codec.values_of(signals or {})
@@ -110,6 +127,7 @@ class Sender:
             if hook is not None:  # sender faults act inside the stack, before the MAC
                 values, counter = hook.before_encode(route.codec, values, counter)
             data = route.codec.encode(values, counter, saturate)
+        frames: tuple[can.Message, ...]
         if route.pdu is None and hook is None:  # the common case: no SecOC, no fault
             frames = (can.Message(arbitration_id=route.frame_id, data=data, is_extended_id=False),)
         else:  # EncodeError (a fifth tick in a step): the alive counter does not move
@@ -138,6 +156,6 @@ class Sender:
         if pdu is None or pdu.in_frame:
             return (frame,)
         # 2'. SecOC, secured I-PDU collection: the cryptographic PDU of the final frame
-        assert auth is not None
+        assert auth is not None and pdu.crypto_id is not None
         crypto = auth.crypto_pdu(pdu, data, step)
         return frame, can.Message(arbitration_id=pdu.crypto_id, data=crypto, is_extended_id=False)

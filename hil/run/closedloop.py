@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from functools import cache
+from typing import Any
 
 import numpy as np
 
@@ -288,7 +289,7 @@ def run_closed_loop(
         _record(cols, loop.step(k, input_hook))
     loop.advance_plant(n)
     final = loop.plant.sample().truth
-    arrays = {k: np.asarray(v) for k, v in cols.items()}
+    arrays: dict[str, Any] = {k: np.asarray(v) for k, v in cols.items()}  # the array fields
     dt = plant_params.frame_s
     position = np.concatenate([[0.0], np.cumsum(arrays["true_vehicle_speed_m_s"][:-1]) * dt])
     return ClosedLoopTrace(

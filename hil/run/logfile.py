@@ -37,9 +37,11 @@ class Recorder(can.Listener):
         self._text_file = getattr(self._writer, "file", None)
         self._file = self._text_file if flush_each_frame else None
         # candump: classic data frames are formatted here, as python-can's writer does
-        self._candump = type(self._writer) is CanutilsLogWriter
-        if self._candump:
-            label = self._writer.channel
+        writer = self._writer
+        self._canutils = writer if type(writer) is CanutilsLogWriter else None
+        self._candump = self._canutils is not None
+        if self._canutils is not None:
+            label = self._canutils.channel
             if isinstance(label, int) or (isinstance(label, str) and label.isdigit()):
                 label = f"can{label}"
             self._candump_label = label
@@ -63,7 +65,8 @@ class Recorder(can.Listener):
     def _write_candump(self, msg: can.Message) -> None:
         """One classic data frame in the line `CanutilsLogWriter.on_message_received` writes
         (its timestamp rule included; the writer's channel label), without its generic path."""
-        writer = self._writer
+        writer = self._canutils
+        assert writer is not None  # a candump log's
         first = writer.last_timestamp
         if first is None:
             first = writer.last_timestamp = msg.timestamp or 0.0

@@ -6,6 +6,7 @@ import multiprocessing
 import os
 import queue
 import time
+import typing
 from dataclasses import dataclass
 from typing import TextIO
 
@@ -42,11 +43,18 @@ class MonitorStats:
         return self.completeness.lost_frames if self.completeness else 0
 
     def text(self) -> str:
-        stepped = self.completeness is not None and self.completeness.first_step is not None
+        completeness = self.completeness
+        stepped = completeness is not None and completeness.first_step is not None
         text = f"{self.frames} frames: {stats_text(self.receiver, self.lost if stepped else None)}"
-        if stepped:
-            text += "; " + self.completeness.text()  # type: ignore[union-attr]
+        if stepped and completeness is not None:
+            text += "; " + completeness.text()
         return text
+
+
+class _Flag(typing.Protocol):
+    """An event flag (`threading.Event`, `multiprocessing.Event`)."""
+
+    def set(self) -> None: ...
 
 
 def monitor(
@@ -58,7 +66,7 @@ def monitor(
     log_path: str | os.PathLike[str] | None = None,
     messages: list[str] | None = None,
     out: TextIO | None = None,
-    ready: object | None = None,
+    ready: _Flag | None = None,
 ) -> MonitorStats:
     """Receive, check and print frames until `duration_s` or `max_frames` (or Ctrl-C)."""
     receiver = Receiver(protocol, protocol.specs)
@@ -77,7 +85,7 @@ def monitor(
         raise
     try:
         if ready is not None:
-            ready.set()  # type: ignore[attr-defined]
+            ready.set()
         deadline = None if duration_s is None else time.monotonic() + duration_s
         while max_frames is None or frames < max_frames:
             timeout = 0.1 if deadline is None else max(0.0, min(0.1, deadline - time.monotonic()))
@@ -110,6 +118,7 @@ def example_signals(protocol: Protocol, name: str, k: int) -> dict[str, float]:
     for i, sig in enumerate(message.signals):
         if sig.name in ("CRC", "AliveCounter") or sig.name in SECOC_SIGNALS:
             continue
+        assert sig.minimum is not None and sig.maximum is not None  # checked at the DBC's load
         raw_lo = round((sig.minimum - sig.offset) / sig.scale)
         raw_hi = round((sig.maximum - sig.offset) / sig.scale)
         raw = raw_lo + (k * 7919 + i * 104729) % (raw_hi - raw_lo + 1)

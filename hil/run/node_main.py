@@ -28,7 +28,7 @@ from hil.protocol.secoc import AuthConfig
 from hil.scenario.load import Scenario
 from hil.transport.guard import GuardedBus
 from hil.transport.spec import BusSpec, open_bus
-from hil.transport.wakeup import ignored_ids, listening, wake_ids
+from hil.transport.wakeup import listening, node_filters, wake_ids
 
 START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
@@ -139,10 +139,10 @@ def _node_bus(
     `wake`: the frames that alone wake its receive (None: every frame)."""
     plan = FaultPlan((*scenario.faults, *faults), scenario.run.seed if seed is None else seed)
     check_plant_faults(plan.specs, scenario.plant_params())
-    ignored = ignored_ids(plan.protocol, role.upper())
+    filters = node_filters(plan.protocol, role)
 
     def opened() -> Any:
-        return listening(open_bus(spec), ignored, wake)
+        return listening(open_bus(spec), filters, wake)
 
     if not plan:
         return GuardedBus(opened(), name=spec.describe(), reopen=opened), None

@@ -288,7 +288,7 @@ def _recorder_bus(
     wake = recorder_wake_ids(injected.plan.protocol, authenticated)
 
     def opened() -> can.BusABC:  # every frame; read when one that can complete a step comes
-        return listening(open_bus(spec), frozenset(), wake)
+        return listening(open_bus(spec), None, wake)
 
     if injected.plan.of(ATTACK):  # frames from outside: on the wire, so in the log
         return injected.recorder_bus(opened(), name=spec.describe(), reopen=opened, say=say)

@@ -21,7 +21,7 @@ from hil.faults.record import write_specs
 from hil.faults.spec import FaultSpec
 from hil.node.adapters import build_adapter
 from hil.node.clock import Clock
-from hil.node.runtime import RUN_ID_BITS, Node, listened_ids
+from hil.node.runtime import RUN_ID_BITS, Node
 from hil.protocol import Protocol
 from hil.protocol.roles import Role
 from hil.run.keys import RunAuth, run_auth
@@ -32,6 +32,7 @@ from hil.runfolder.layout import write_scenario
 from hil.scenario.load import Scenario
 from hil.transport.local import LocalChannel
 from hil.transport.spec import BusSpec
+from hil.transport.wakeup import node_filters
 
 __all__ = ["simulate"]
 
@@ -106,7 +107,7 @@ def simulate(
             buses[role] = stack.enter_context(closing_bus(channel.bus(copy_on_send=False)))
         for role in (Role.PLANT, Role.ECU, Role.TCU):  # a hooked node sees every frame (its hook's)
             if role not in (hooks or {}):
-                buses[role].accept_only(listened_ids(protocol, role))
+                buses[role].set_filters(node_filters(protocol, role))
         hooked = FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
             buses[role] = HookedBus(buses[role], hook, hooked.noter(role))

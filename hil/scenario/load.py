@@ -126,7 +126,9 @@ class Scenario:
 
 #: The sections of `Scenario` (every field whose type is a dataclass) and their classes, in order.
 SECTIONS: dict[str, type] = {
-    name: tp for name, tp in typing.get_type_hints(Scenario).items() if dataclasses.is_dataclass(tp)
+    name: tp
+    for name, tp in typing.get_type_hints(Scenario).items()
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp)
 }
 
 
@@ -268,7 +270,7 @@ def _build(
                 f"{where}: unknown key '{path}.{key}' (known keys of [{path}]: {', '.join(known)})"
             )
         tp = hints[key]
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             if not isinstance(value, dict):
                 raise ScenarioError(f"{where}: '{path}.{key}' must be a table [{path}.{key}]")
             prefix = key + "."

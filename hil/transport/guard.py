@@ -62,11 +62,13 @@ def classify(exc: BaseException) -> RxError:
     return RxError.RECEIVE_ERROR
 
 
-class GuardedBus:
-    """`bus` with a receive that never raises on bad traffic (see the module docstring).
+class GuardedBus(can.BusABC):
+    """`bus` with a receive that never raises on bad traffic (see the module docstring): a
+    python-can bus itself, so that whoever holds it sends, filters and shuts down through it.
 
-    `reopen` opens the same bus again (None: the bus is never reopened, only waited for);
-    `say` gets the console lines. Every other attribute is the wrapped bus's.
+    `reopen` opens the same bus again (None: the bus is never reopened, only waited for); its
+    filters (`set_filters`) go to the wrapped bus, also to a reopened one; `say` gets the
+    console lines. Every other attribute is the wrapped bus's.
     """
 
     def __init__(
@@ -85,6 +87,7 @@ class GuardedBus:
             raise ValueError(f"broken_timeout_s must be > 0, got {broken_timeout_s}")
         self.bus = bus
         self.name = name
+        self.channel_info = f"guarded {getattr(bus, 'channel_info', name)}"
         self.reopen = reopen
         self.say = say
         self.pass_error_frames = pass_error_frames
@@ -96,6 +99,7 @@ class GuardedBus:
         self._failing_since: float | None = None
         self._failures = 0
         self._reopens = 0
+        super().__init__(channel=name, can_filters=getattr(bus, "filters", None))
 
     def summary(self) -> dict[str, int]:
         """The counts by kind, for ``nodes/<role>.json``."""
@@ -154,6 +158,7 @@ class GuardedBus:
             pass  # it is broken already
         try:
             self.bus = self.reopen()
+            self._apply_filters(self.filters)
         except (can.CanError, OSError, ValueError) as err:
             self._count(RxError.RECEIVE_ERROR, f"reopen failed: {err}")
             return
@@ -173,12 +178,35 @@ class GuardedBus:
         self.say(f"bus {self.name}: {kind.value}{more}: {detail}; going on")
         self._said[kind] = (now, n)
 
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.recv(timeout), True  # (`recv` is the guard's own: never reached)
+
     # -- the rest is the wrapped bus --------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.bus.send(msg, timeout)
 
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        set_filters = getattr(self.bus, "set_filters", None)  # (a test's scripted bus has none)
+        if set_filters is not None:
+            set_filters(filters)
+
+    def fileno(self) -> int:
+        return self.bus.fileno()
+
+    @property
+    def state(self) -> can.BusState:
+        return self.bus.state
+
+    @property
+    def protocol(self) -> can.CanProtocol:
+        return self.bus.protocol
+
     def shutdown(self) -> None:
         self.bus.shutdown()
+        super().shutdown()
+
+    def __del__(self) -> None:
+        """Nothing: the wrapped bus answers for itself (python-can's would shut it down)."""
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.bus, name)

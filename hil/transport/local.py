@@ -13,10 +13,16 @@ frames have ``is_rx = True`` and the send time as timestamp (the channel's clock
 frame's own timestamp with ``preserve_timestamps``); the sender's message object is not
 modified (a bus opened with ``copy_on_send=False`` instead delivers the sent object itself,
 stamped: for a sender that builds a new message per frame and never touches it again, as
-`hil.node.runtime.Node` does). `LocalBus.accept_only` is a CAN controller's acceptance filter: the
-standard data frames of other ids never reach that bus's queue (counted in `filtered`). Receive queues are bounded: a send that finds a queue full still reaches the other
-buses and then raises `can.CanOperationError` naming the bus that does not read. ``-i virtual``
-stays available for users; this bus is opened directly, not through `can.Bus`.
+`hil.node.runtime.Node` does). Filters of exact standard ids (`hil.transport.filters`, given
+to `set_filters` or as ``can_filters``) are a CAN controller's acceptance filter: the standard
+data frames of other ids never reach that bus's queue (counted in `filtered`); other filters
+are python-can's software filter. Receive queues are bounded: a send that finds a queue full
+still reaches the other buses and then raises `can.CanOperationError` naming the bus that does
+not read.
+
+`hil sim` opens its buses on a channel object of its own; ``can.Bus(interface="hil_local",
+channel="name")`` (the package's ``can.interface`` entry point) opens a bus on the process's
+channel of that name, as python-can's ``virtual`` interface does.
 """
 
 from __future__ import annotations
@@ -29,12 +35,19 @@ from typing import Any
 
 import can
 
+from hil.transport.filters import exact_ids
+
 DEFAULT_QUEUE_FRAMES = 100_000
 """Frames a receive queue holds before a send to it fails (minutes of this rig's traffic)."""
 
 
+_NAMED: dict[str, LocalChannel] = {}
+_NAMED_LOCK = threading.Lock()
+
+
 class LocalChannel:
-    """One in-process bus medium; `bus()` opens a `LocalBus` on it.
+    """One in-process bus medium; `bus()` opens a `LocalBus` on it (`named` gives the
+    process's channel of a name, for ``can.Bus(interface="hil_local", channel=name)``).
 
     `clock` stamps every sent frame (default: `time.time`, as python-can); `name` is put in
     the ``channel`` attribute of received frames (None: left empty).
@@ -48,6 +61,15 @@ class LocalChannel:
 
     def bus(self, **kwargs: Any) -> LocalBus:
         return LocalBus(self, **kwargs)
+
+    @staticmethod
+    def named(name: str) -> LocalChannel:
+        """The process's channel called `name` (made at its first use)."""
+        with _NAMED_LOCK:
+            channel = _NAMED.get(name)
+            if channel is None:
+                channel = _NAMED[name] = LocalChannel(name)
+            return channel
 
     @property
     def buses(self) -> tuple[LocalBus, ...]:
@@ -75,7 +97,7 @@ class LocalBus(can.BusABC):
 
     def __init__(
         self,
-        channel: LocalChannel,
+        channel: LocalChannel | str,
         *,
         receive_own_messages: bool = False,
         rx_queue_size: int = DEFAULT_QUEUE_FRAMES,
@@ -84,8 +106,10 @@ class LocalBus(can.BusABC):
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: object,
     ) -> None:
+        if isinstance(channel, str):
+            channel = LocalChannel.named(channel)
         if not isinstance(channel, LocalChannel):
-            raise TypeError(f"LocalBus channel must be a LocalChannel, got {channel!r}")
+            raise TypeError(f"LocalBus channel must be a LocalChannel or a name, got {channel!r}")
         if not isinstance(rx_queue_size, int) or rx_queue_size < 1:
             raise ValueError(f"LocalBus rx_queue_size={rx_queue_size!r}: must be an int >= 1")
         self.local_channel = channel
@@ -100,18 +124,21 @@ class LocalBus(can.BusABC):
         self._queue: deque[can.Message] = deque()
         self._others: tuple[LocalBus, ...] = ()  # the other open buses (`LocalChannel._refresh`)
         self._accept: frozenset[int] | None = None
+        self._software_filters = False
         self.filtered = 0
-        """Frames the acceptance filter kept out of the queue (`accept_only`)."""
+        """Frames the acceptance filter kept out of the queue (`_apply_filters`)."""
         self._ready = threading.Condition(threading.Lock())
         self._waiting = 0
         self._open = True
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         channel._attach(self)
 
-    def accept_only(self, ids: frozenset[int] | set[int] | None) -> None:
-        """The acceptance filter: only standard data frames of `ids` (and every extended,
-        remote or error frame) are queued for this bus; None: every frame."""
-        self._accept = None if ids is None else frozenset(ids)
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        """Exact standard ids: the acceptance filter, only standard data frames of those ids
+        (and every extended, remote or error frame) are queued for this bus; other filters:
+        python-can's software filter on receive; None: every frame."""
+        self._accept = exact_ids(filters)
+        self._software_filters = filters is not None and self._accept is None
 
     # -- receive -------------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> can.Message | None:
@@ -119,7 +146,7 @@ class LocalBus(can.BusABC):
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info}: receive on a closed bus")
         queue = self._queue
-        if self._filters is None:  # the fast path: no filters, frames already queued
+        if not self._software_filters:  # the fast path: frames already queued
             if queue:
                 return queue.popleft()
             if timeout is not None and timeout <= 0.0:
@@ -128,10 +155,11 @@ class LocalBus(can.BusABC):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         queue = self._queue
+        done = not self._software_filters  # the acceptance filter ran before the queue
         if queue:
-            return queue.popleft(), False
+            return queue.popleft(), done
         if timeout is not None and timeout <= 0.0:
-            return None, False
+            return None, done
         with self._ready:
             self._waiting += 1
             try:
@@ -140,7 +168,7 @@ class LocalBus(can.BusABC):
                 self._waiting -= 1
         if not self._open:
             raise can.CanOperationError(f"{self.channel_info}: closed while receiving")
-        return (queue.popleft() if queue else None), False
+        return (queue.popleft() if queue else None), done
 
     def _put(self, msg: can.Message) -> bool:
         if len(self._queue) >= self.rx_queue_size:

@@ -1,17 +1,21 @@
 """python-can's ``udp_multicast`` bus with a leaner receive path: the transport of `hil run`.
 
-Same group and port, same wire format (python-can's msgpack datagrams, packed by python-can and
-unpacked as python-can does), so any python-can tool on the same group and port interoperates.
+Same group and port, same wire format (python-can's msgpack datagrams, packed and unpacked by
+python-can's own `pack_message` and `unpack_message`), so any python-can tool on the same group
+and port interoperates. Registered as python-can's interface ``hil_udp`` (``can.Bus(interface=
+"hil_udp", channel=group, port=port)``).
 What differs:
 
 - the receive: python-can's generic path (`can.BusABC.recv` -> a ``select`` -> ``recvmsg`` ->
   unpack) costs about 6.4 us per frame; here a frame already queued is read at once without
   ``select``, and the generic wrapper is skipped when no filters are set, 3.6 us;
 - kernel filters (`hil.transport.udp_filter`): the bus sends from a socket of its own and never receives
-  its own frames back (`echoes_own_frames` is False); `ignore_ids` drops the valid classic data
-  frames of ids a node does not listen to before they wake it; `wake_on` (lockstep) lets only
-  the frames a node waits for end a blocked `recv`. Every process receives every frame of the
-  bus (about 17 per 10 ms step): without them, each woke it.
+  its own frames back (`echoes_own_frames` is False); python-can's filters of exact standard
+  ids (`set_filters`, ``can_filters``: `hil.transport.filters`) drop the valid classic data
+  frames of the other ids before they wake the process; `wake_on` (lockstep) lets only the
+  frames a node waits for end a blocked `recv`. Every process receives every frame of the bus
+  (about 17 per 10 ms step): without them, each woke it. Other filters are python-can's
+  software filter (the generic receive path).
 
 The receive buffer is enlarged (`UDP_RECEIVE_BUFFER_BYTES`, within the host's
 ``net.core.rmem_max``): the default holds about 250 frames, which a recorder or node kept off
@@ -36,8 +40,10 @@ import can
 import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
 from can.interfaces.udp_multicast.bus import GeneralPurposeUdpMulticastBus
+from can.interfaces.udp_multicast.utils import pack_message, unpack_message
 
 from hil.errors import RunFailure
+from hil.transport.filters import exact_ids
 from hil.transport.udp_filter import attach, filter_program
 
 _TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; python-can asks for it
@@ -62,26 +68,28 @@ class DatagramError(RunFailure, can.CanOperationError):
 
 class HostUdpBus(UdpMulticastBus):
     """A `UdpMulticastBus` that sends from a socket of its own and filters in the kernel
-    (`hil.transport.udp_filter`): it never receives its own frames back, and frames of the ids given to
-    `ignore_ids` never reach it; its `recv` reads queued datagrams without a ``select`` first."""
+    (`hil.transport.udp_filter`): it never receives its own frames back, and with filters of
+    exact standard ids the frames of other ids never reach it; its `recv` reads queued
+    datagrams without a ``select`` first."""
 
     echoes_own_frames = False
     """The kernel filter drops the multicast loop's echo of what it sent (`hil.node.foreign.bus_echoes`)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._rx: socket.socket | None = None  # until the sockets exist (`_apply_filters`)
+        self.accepted_ids: frozenset[int] | None = None
+        """The standard ids whose classic data frames the kernel lets through (None: all)."""
+        self._software_filters = False
+        self.wake_ids: frozenset[int] = frozenset()
+        """Ids whose frames alone wake a blocked `recv` (`wake_on`; empty: every frame)."""
         super().__init__(*args, **kwargs)
         self._rx = socket.socket(fileno=os.dup(self.fileno()))  # the same socket, our handle
         self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size)
         self._fd = self.protocol is can.CanProtocol.CAN_FD
-        self._packer = msgpack.Packer(use_bin_type=True)  # python-can's (`packb`: one per call)
         self._tx = _sender(self._rx.family, self._multicast.hop_limit)
         self._destination = (self._multicast.group, self._multicast.port)
         self._send_timeout: float | None = None
-        self.ignored_ids: frozenset[int] = frozenset()
-        """Ids whose well-formed classic data frames the kernel drops (`ignore_ids`)."""
-        self.wake_ids: frozenset[int] = frozenset()
-        """Ids whose frames alone wake a blocked `recv` (`wake_on`; empty: every frame)."""
         self._bell: socket.socket | None = None
         self._rung: set[float] = set()
         """Doorbells drained whose frames have not been read (`_drain_bell`)."""
@@ -94,42 +102,33 @@ class HostUdpBus(UdpMulticastBus):
         """The UDP source port of this bus's frames (its echoes are dropped by it)."""
         return int(self._tx.getsockname()[1])
 
-    def ignore_ids(self, frame_ids: Iterable[int]) -> None:
-        """Drop well-formed classic data frames of these standard ids in the kernel, before
-        they wake the process (`hil.transport.udp_filter`); replaces the ids given before."""
-        ids = frozenset(frame_ids)
-        if ids & self.wake_ids:
-            raise ValueError(f"ids both ignored and waking: {sorted(ids & self.wake_ids)}")
-        self.ignored_ids = ids
-        self._install()
+    def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
+        """python-can's filters: exact standard ids in the kernel (the well-formed classic data
+        frames of other ids are dropped before they wake the process: `hil.transport.udp_filter`),
+        any other filters in python-can's software path; replaces the filters given before."""
+        ids = exact_ids(filters)
+        if ids is not None and self.wake_ids - ids:
+            raise ValueError(f"waking ids not accepted: {sorted(self.wake_ids - ids)}")
+        self.accepted_ids = ids
+        self._software_filters = filters is not None and ids is None
+        if self._rx is not None:
+            self._install()
 
     def _install(self) -> None:
+        assert self._rx is not None
+        ids = self.accepted_ids
+        program = filter_program(self.send_port, ids or (), keep=ids is not None)
         try:
-            attach(self._rx, filter_program(self.send_port, self.ignored_ids))
+            attach(self._rx, program)
         except OSError as exc:
             raise can.CanInitializationError(f"cannot attach the socket filter: {exc}") from exc
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """As python-can's `send`: the same datagram (`pack_message`'s map, packed by one
-        reused msgpack packer instead of a new one per frame), to the same group and port,
-        from this bus's own sending socket."""
+        """As python-can's `send`: python-can's datagram (`pack_message`), to the same group
+        and port, from this bus's own sending socket."""
         if not self._fd and msg.is_fd:
             raise can.CanOperationError("cannot send FD message over bus with CAN FD disabled")
-        data = self._packer.pack(
-            {
-                "timestamp": msg.timestamp,
-                "arbitration_id": msg.arbitration_id,
-                "is_extended_id": msg.is_extended_id,
-                "is_remote_frame": msg.is_remote_frame,
-                "is_error_frame": msg.is_error_frame,
-                "channel": msg.channel,
-                "dlc": msg.dlc,
-                "data": msg.data,
-                "is_fd": msg.is_fd,
-                "bitrate_switch": msg.bitrate_switch,
-                "error_state_indicator": msg.error_state_indicator,
-            }
-        )
+        data = pack_message(msg)
         if timeout != self._send_timeout:
             self._send_timeout = timeout
             self._tx.settimeout(timeout)
@@ -162,8 +161,8 @@ class HostUdpBus(UdpMulticastBus):
         self._rung.clear()
         self._early.clear()
         ids = frozenset(frame_ids) if frame_ids is not None else frozenset()
-        if ids & self.ignored_ids:
-            raise ValueError(f"ids both ignored and waking: {sorted(ids & self.ignored_ids)}")
+        if self.accepted_ids is not None and ids - self.accepted_ids:
+            raise ValueError(f"waking ids not accepted: {sorted(ids - self.accepted_ids)}")
         self.wake_ids = ids
         if frame_ids is None:
             return
@@ -180,7 +179,7 @@ class HostUdpBus(UdpMulticastBus):
         self._rung.clear()  # what came before the filter, or before the doorbell: read as ever
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        if self._filters is not None:
+        if self._software_filters:
             return super().recv(timeout)
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
@@ -288,15 +287,15 @@ def _wait(sock: socket.socket, timeout: float | None) -> bool:
 
 
 def _message(data: bytes, timestamp: float) -> can.Message:
-    """The frame of a datagram, unpacked as python-can does, or `DatagramError`."""
+    """The frame of a datagram, unpacked by python-can (`unpack_message`, checked), or
+    `DatagramError` saying whether it was no msgpack map or a map of no valid frame."""
     try:
-        fields = msgpack.unpackb(data, raw=False)
-        if not isinstance(fields, dict):
-            raise TypeError(f"a {type(fields).__name__}, not a map")
-    except Exception as exc:  # as python-can: any undecodable datagram
-        raise DatagramError("undecodable datagram", f"{len(data)} bytes: {exc}") from exc
-    fields["timestamp"] = timestamp
-    try:
-        return can.Message(check=True, **fields)
-    except Exception as exc:  # unpacks, but to no valid frame (e.g. an id >= 2^29)
-        raise DatagramError("invalid message datagram", str(exc)) from exc
+        return unpack_message(data, replace={"timestamp": timestamp}, check=True)
+    except Exception as exc:  # as python-can: any datagram that is no frame
+        try:
+            is_map = isinstance(msgpack.unpackb(data, raw=False), dict)
+        except Exception:
+            is_map = False
+        if not is_map:
+            raise DatagramError("undecodable datagram", f"{len(data)} bytes: {exc}") from exc
+        raise DatagramError("invalid message datagram", str(exc)) from exc  # e.g. id >= 2^29

@@ -9,17 +9,17 @@ three nodes and a recorder, those wake-ups were most of a lockstep step's wall t
 
 - the bus's **own datagrams** (the multicast loop's echo of what it sent: it sends from a socket
   of its own, whose UDP source port no other sender has);
-- **well-formed classic data frames of ignored ids** (`ignored_ids`): a datagram exactly as
-  python-can packs a standard-id data frame (its msgpack map, key by key, up to
-  ``is_error_frame`` = false) whose id is one of them.
+- **well-formed classic data frames of the ids a node does not listen to** (its acceptance
+  filter, python-can's ``can_filters`` of exact standard ids: `hil.transport.filters`): a
+  datagram exactly as python-can packs a standard-id data frame (its msgpack map, key by key,
+  up to ``is_error_frame`` = false) whose id is not one of them.
 
 Everything else reaches the process as before: a datagram that is not msgpack, a map in another
-layout, an extended, remote or error frame, an id not in the set: the node's receive path
-(`hil.transport.guard`, `hil.protocol.Receiver`) counts and rejects what it must. A node gives as
-ignored ids only those of DBC messages it neither receives nor sends
-(`hil.run.node_main.ignored_ids`), which its `hil.protocol.Receiver` would only count as ignored:
-frames of unknown ids are still rejected (``unknown id``), frames of its own ids still judged
-(`hil.node.foreign`).
+layout, an extended, remote or error frame: the node's receive path (`hil.transport.guard`,
+`hil.protocol.Receiver`) counts and rejects what it must. A node listens to the DBC messages it
+receives or sends (`hil.transport.wakeup.listened_ids`): frames of its own ids are still judged
+(`hil.node.foreign`); standard data frames of any other id, in the DBC or not, never wake it,
+as on a CAN controller with an acceptance filter.
 """
 
 from __future__ import annotations
@@ -127,8 +127,8 @@ def filter_program(
     source_port: int | None, frame_ids: Iterable[int], *, keep: bool = False
 ) -> bytes:
     """The filter: drop datagrams from `source_port` (the bus's own sender; None: none) and
-    well-formed standard data frames of `frame_ids` (see the module docstring); with `keep`
-    (a doorbell: `hil.transport.udp.HostUdpBus.wake_on`), drop instead the well-formed frames of
+    well-formed standard data frames of `frame_ids`; with `keep` (an acceptance filter, see the
+    module docstring, or a doorbell: `hil.transport.udp.HostUdpBus.wake_on`) drop instead the frames of
     the other ids: it keeps those of `frame_ids` and every datagram it cannot tell (another
     layout, e.g. a frame with a ``channel`` or an int timestamp, may be one of them)."""
     ids = sorted({int(i) for i in frame_ids})

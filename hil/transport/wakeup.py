@@ -1,23 +1,33 @@
-"""Which frames reach a process on the bus and which wake it (`hil.transport.udp.HostUdpBus`'s
-kernel filters, `hil.transport.udp_filter`): a node never sees the DBC messages it neither receives nor
-sends (`ignored_ids`), and in lockstep only the frames it waits for end its waits
-(`wake_ids`); the recorder wakes for the frames that can complete a step
-(`recorder_wake_ids`). Other buses take every frame (`listening` leaves them as they are).
+"""Which frames reach a process on the bus and which wake it: a node's acceptance filter is the
+standard ids it receives or sends (`listened_ids`, handed to its bus as python-can's
+``can_filters``: `node_filters`, `listening`), so it never sees the other DBC messages; in
+lockstep only the frames it waits for end its waits (`wake_ids`, on a bus that can:
+`hil.transport.udp.HostUdpBus.wake_on`); the recorder takes every frame and wakes for those
+that can complete a step (`recorder_wake_ids`).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import can
+from can.typechecking import CanFilters
+
 from hil.protocol import Protocol
 from hil.protocol.messages import HilLogAck, HilTick
+from hil.transport.filters import id_filters
 
 
-def ignored_ids(protocol: Protocol, node: str) -> frozenset[int]:
-    """The ids of the DBC messages `node` neither receives nor sends: its receiver would only
-    count them as ignored (`hil.protocol.Receiver`)."""
-    mine = {*protocol.received_by(node), *protocol.sent_by(node)}
-    return frozenset(s.frame_id for name, s in protocol.specs.items() if name not in mine)
+def listened_ids(protocol: Protocol, role: str) -> frozenset[int]:
+    """The frame ids node `role` takes from the bus: what it receives, and its own (a frame of
+    an own id that it did not send is an intruder, `hil.node.foreign`): its acceptance filter."""
+    names = {*protocol.received_by(role.upper()), *protocol.sent_by(role.upper())}
+    return frozenset(protocol.spec(n).frame_id for n in names)
+
+
+def node_filters(protocol: Protocol, role: str) -> CanFilters:
+    """Node `role`'s acceptance filter as python-can's ``can_filters`` (`listened_ids`)."""
+    return id_filters(listened_ids(protocol, role))
 
 
 def last_frame_id(protocol: Protocol, name: str, *, authenticated: bool) -> int:
@@ -53,13 +63,14 @@ def recorder_wake_ids(protocol: Protocol, authenticated: bool) -> frozenset[int]
     return frozenset(ids | {last_frame_id(protocol, HilTick.NAME, authenticated=authenticated)})
 
 
-def listening(bus: Any, ignored: frozenset[int], wake: frozenset[int] | None = None) -> Any:
-    """`bus`, told to drop the frames of `ignored` ids before they wake the process and, if
-    `wake`, to wake only for those, on a bus that can (`hil.transport.udp.HostUdpBus`, kernel
-    socket filters); any other bus as it is."""
-    ignore = getattr(bus, "ignore_ids", None)
-    if ignore is not None:
-        ignore(ignored)
-        if wake is not None:
-            bus.wake_on(wake)
+def listening(
+    bus: can.BusABC, filters: CanFilters | None, wake: frozenset[int] | None = None
+) -> can.BusABC:
+    """`bus` with the acceptance filter `filters` (python-can's `set_filters`: SocketCAN and
+    the rig's buses apply exact ids themselves, `hil.transport.filters`) and, if `wake`, told
+    to wake only for those frames where it can (`hil.transport.udp.HostUdpBus.wake_on`)."""
+    bus.set_filters(filters)
+    wake_on = getattr(bus, "wake_on", None)
+    if wake is not None and wake_on is not None:
+        wake_on(wake)
     return bus

@@ -2,7 +2,9 @@
 
 No CAN here: the node (`hil.node.runtime`) receives, checks and sends; the adapter maps messages to its
 firmware's or the plant's inputs and outputs back to messages (through `hil.node.wiring`). Runtime
-facts reach it as a `StepContext`, an argument of its step.
+facts reach it as a `StepContext`, an argument of its step. `NodeAdapter` is what a node needs
+of the object behind it: an `Adapter` is one, and so is a wrapper that forwards to one (the
+plant's faults, `hil.faults.plant.FaultyPlant`).
 """
 
 from __future__ import annotations
@@ -11,13 +13,14 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import Protocol
 
 from firmware_sim._frozen import quick_init
 from firmware_sim.timebase import STEP_S
 from hil.node.inbox import Inbox
 from hil.protocol.messages import CanMessage
 
-__all__ = ["STEP_S", "Adapter", "Frames", "Inbox", "StepContext"]
+__all__ = ["STEP_S", "Adapter", "Frames", "Inbox", "NodeAdapter", "StepContext"]
 
 Frames = list[CanMessage]
 
@@ -57,3 +60,27 @@ class Adapter(ABC):
     def finished(self, step_index: int) -> bool:
         """True when the scenario is over (the plant decides; followers never finish on their own)."""
         return False
+
+
+class NodeAdapter(Protocol):
+    """What a node (`hil.node.runtime.Node`) uses of its adapter: the attributes and methods of
+    `Adapter` (see there), read-only."""
+
+    @property
+    def role(self) -> str: ...
+
+    @property
+    def wait_after_tick(self) -> tuple[str, ...]: ...
+
+    @property
+    def replies(self) -> tuple[str, ...]: ...
+
+    @property
+    def phase_offset_s(self) -> float: ...
+
+    @property
+    def reactions(self) -> Mapping[str, str]: ...
+
+    def step(self, inbox: Inbox, ctx: StepContext) -> Frames: ...
+
+    def finished(self, step_index: int) -> bool: ...
