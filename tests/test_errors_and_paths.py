@@ -167,3 +167,16 @@ def test_node_and_run_processes_require_their_clock_by_keyword():
     for command in ("run", "node"):
         argv = [command] + (["tcu"] if command == "node" else [])
         assert build_parser({command}).parse_args(argv).clock == "realtime"
+
+
+def test_the_rig_buses_by_their_interface_names_stay_host_local_and_shared(udp_spec):
+    from hil.transport.spec import BusConfigError, require_shared_bus, resolve_bus
+
+    assert resolve_bus("hil_udp").interface == "udp_multicast"  # the same safeguards
+    with pytest.raises(BusConfigError, match="hop_limit=1 would send datagrams off this host"):
+        resolve_bus("hil_udp", hop_limit=1)
+    with pytest.raises(can.CanInitializationError, match="off this host"):
+        port = udp_spec.options["port"]  # refused before a socket is opened
+        can.Bus(interface="hil_udp", channel=udp_spec.channel, port=port, hop_limit=1)
+    with pytest.raises(BusConfigError, match="exists only inside one process"):
+        require_shared_bus(resolve_bus("hil_local"), "hil run")

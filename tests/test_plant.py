@@ -22,9 +22,36 @@ from hil.plant import (
     actuator_step,
     cushion_force_n,
 )
-from hil.plant.sensors import read_sensors
+from hil.plant.sensors import SensorModel, SensorReadings
 from hil.run.openloop import run_open_loop
 from hil.scenario.load import load_scenario
+
+
+def read_sensors(
+    noise: NoiseParams,
+    rng: np.random.Generator,
+    *,
+    crank_speed_rad_s: float,
+    clutch_speed_rad_s: float,
+    wheel_speed_rad_s: float,
+    throwout_pos_mm: float,
+    load_torque_nm: float,
+    road_slope_rad: float,
+) -> SensorReadings:
+    """One reading of every sensor (`SensorModel.read`, the plant's path), drawing six standard
+    normals in a fixed order: the readings of one step, for the tests."""
+    return SensorReadings(
+        *SensorModel(noise).read(
+            rng.standard_normal(6).tolist(),
+            crank_speed_rad_s,
+            clutch_speed_rad_s,
+            wheel_speed_rad_s,
+            throwout_pos_mm,
+            load_torque_nm,
+            road_slope_rad,
+        )
+    )
+
 
 QUIET = NoiseParams(
     crank_speed_std_rad_s=0.0,

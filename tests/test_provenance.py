@@ -82,7 +82,7 @@ def test_hil_sim_writes_provenance(tmp_path, capsys) -> None:
     assert main(["sim", "launch_flat", "--set", SHORT[0], "--out", str(out)]) == 0
     capsys.readouterr()
     record = json.loads((out / provenance.PROVENANCE_FILE).read_text())
-    _check_common(record, kind="sim", clock="lockstep", interface="hil.transport.local", folder=out)
+    _check_common(record, kind="sim", clock="lockstep", interface="hil_local", folder=out)
     assert record["load"]["cpu_s_child_processes"] == 0.0  # one process, no children
 
 

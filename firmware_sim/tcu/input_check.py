@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 from dataclasses import dataclass
 from operator import attrgetter
+from typing import Any
 
 from firmware_sim._checks import is_finite_number, require
 from firmware_sim._frozen import quick_init
@@ -86,9 +86,7 @@ def _finite(inputs: TcuInputs, names: tuple[str, ...]) -> bool:
     return _all_finite(_FIELDS_GETTER[names](inputs))
 
 
-def check_inputs(
-    inputs: TcuInputs, finite: tuple[bool, ...] | None = None
-) -> InputCheck:
+def check_inputs(inputs: TcuInputs, finite: tuple[bool, ...] | None = None) -> InputCheck:
     """Classify the inputs: all four frames (ECU, driveline, vehicle, driver) are needed.
 
     A timed-out frame (`*_valid` False) sets its timeout flag; a valid frame with a non-finite

@@ -20,6 +20,7 @@ import can
 from hil.analysis.decode import FORGED, LogProblem, iter_frames
 from hil.protocol import Protocol, Receiver, RejectReason
 from hil.protocol.errors import FrameError
+from hil.protocol.messages import HilTick
 from hil.protocol.secoc import SUB_BITS, AuthConfig, KeyRing, Verifier, auth_data
 from hil.protocol.secoc_layout import MAC_BITS
 from hil.protocol.timebase import TICK
@@ -89,7 +90,9 @@ class LogVerifier:
         else:
             verdicts[index] = UNAUTHENTICATED
         if decoded.name == TICK:
-            self.session.step = decoded.message.step_index  # type: ignore[attr-defined]
+            message = decoded.message
+            assert isinstance(message, HilTick)  # the tick binds to its class (`bind_all`)
+            self.session.step = message.step_index
 
     def finish(self) -> list[str]:
         """The verdicts; an authentic frame still waiting for its crypto PDU has none: failed."""
@@ -136,7 +139,9 @@ def tick_epochs(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConf
             except FrameError:
                 tick = None
                 continue
-            tick, step = bytes(item.data), decoded.message.step_index  # type: ignore[attr-defined]
+            message = decoded.message
+            assert isinstance(message, HilTick)  # the tick binds to its class (`bind_all`)
+            tick, step = bytes(item.data), message.step_index
         elif item.arbitration_id == pdu.crypto_id and tick is not None:
             crypto = bytes(item.data)
             if len(crypto) != pdu.crypto_length or not Verifier.links(pdu, crypto, tick):

@@ -220,8 +220,8 @@ def grip_figures(sig: LaunchSignals, k0: int, k_end: int, k_lock: int | None) ->
         return series.at(float(sig.t_s[k])) if series is not None and k is not None else nan
 
     def truth(k: int | None) -> float:
-        known = sig.true_friction_scale is not None and k is not None
-        value = float(sig.true_friction_scale[k]) if known else nan  # type: ignore[index]
+        scale = sig.true_friction_scale
+        value = float(scale[k]) if scale is not None and k is not None else nan
         return value if value > 0.0 else nan
 
     scale_at_grip = used(sig.friction_scale, k_grip)

@@ -9,6 +9,7 @@ plant frame belongs to the tick that follows it, an ECU or TCU frame to the tick
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,13 +99,13 @@ def trace_differences(
     which different senders' frames interleave are not compared). Returns the differences found
     (at most `limit`); an empty list means the traces are equal."""
 
-    def frames(path: str | os.PathLike[str]) -> dict[str, list[dict[str, float]]]:
-        out: dict[str, list[dict[str, float]]] = {}
+    def frames(path: str | os.PathLike[str]) -> dict[str, list[Mapping[str, object]]]:
+        out: dict[str, list[Mapping[str, object]]] = {}
         summary = decode_log(
             path, protocol, on_frame=lambda _w, f: out.setdefault(f.name, []).append(f.signals)
         )
         if summary.problems:
-            out["<problems>"] = [{"text": summary.text()}]  # type: ignore[dict-item]
+            out["<problems>"] = [{"text": summary.text()}]
         return out
 
     a, b = frames(log_a), frames(log_b)

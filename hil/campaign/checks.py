@@ -5,7 +5,7 @@ A check is a name (``"no_stall"``) or a one-key table with its limit
 of metrics.json, ``{every_launch = "engagement_time_s", max = 1.5}`` that number of every launch
 (metrics.json ``launches``). Every check gives a `CheckResult` with the value it saw and the limit, so a
 reader sees why a cell passed or failed. Evaluated from the cell's exit status, stderr, its
-metrics.json and the `faults` record in it (docs in README, "Campaigns").
+metrics.json and the `faults` record in it (docs/user-guide.md, "Campaigns").
 """
 
 from __future__ import annotations
@@ -48,7 +48,14 @@ class CheckResult:
         return asdict(self)
 
 
-FLAGS: tuple[str, ...] = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup", "no_breakaway")
+FLAGS: tuple[str, ...] = (
+    "exit_status",
+    "no_exception",
+    "log_complete",
+    "no_stall",
+    "lockup",
+    "no_breakaway",
+)
 FLAGS += ("faults_injected", "recovered", "intrusion_detected", "attack_rejected")
 #: Named bounds on a metric: name -> (metrics.json key, "max" | "min").
 BOUNDS = {
@@ -57,7 +64,11 @@ BOUNDS = {
     "min_engine_speed_min_rad_s": ("min_engine_speed_rad_s", "min"),
     "kisspoint_error_max_mm": ("kisspoint_error_mm", "max"),
 }
-LIMITED: tuple[str, ...] = ("safe_state_within_s", "reaction_latency_cycles_max", "recovery_within_s")
+LIMITED: tuple[str, ...] = (
+    "safe_state_within_s",
+    "reaction_latency_cycles_max",
+    "recovery_within_s",
+)
 LIMITED += ("exit_status",)  # {exit_status = 1}: the run must end with that status
 KNOWN = FLAGS + tuple(BOUNDS) + LIMITED + ("metric", "every_launch")
 

@@ -1,6 +1,6 @@
 """A campaign matrix: a TOML file of groups of cells, loaded by name or path and validated.
 
-The file (docs in README, "Campaigns")::
+The file (docs/user-guide.md, "Campaigns", and docs/campaign.md)::
 
     description = "..."
     [defaults]                      # every key optional; each group inherits them

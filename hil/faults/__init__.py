@@ -1,4 +1,4 @@
-"""Fault injection as data (docs/architecture.md, "How to add a fault"; README, "Faults").
+"""Fault injection as data (docs/architecture.md, "How to add a fault"; docs/user-guide.md, "Faults").
 
 `parse_fault` reads the CLI form ``KIND:key=value,...``, `fault_from_table` a scenario's
 ``[[faults]]`` table; both give a validated, frozen `FaultSpec` whose `text` is the canonical

@@ -4,19 +4,23 @@ checked against its kind and the DBC (messages, senders, receivers, signals)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 from hil.errors import UsageError
 from hil.protocol import Protocol
-from hil.protocol.roles import Role
+from hil.protocol.dbc import MessageSpec
+from hil.protocol.roles import ROLE_NAMES, Role
 from hil.protocol.timebase import TICK
+
+if TYPE_CHECKING:
+    from hil.faults.spec import FaultSpec
 
 
 class FaultError(UsageError, ValueError):
     """A fault that cannot be parsed or does not fit the protocol; the message names the key."""
 
 
-NODES = tuple(r.value for r in Role)
+NODES = ROLE_NAMES
 KILLABLE = ("ecu", "tcu")
 #: The plant's sensors a `sensor` fault can act on: (message, field of the typed message).
 SENSORS = {
@@ -63,7 +67,9 @@ def _require(ok: bool, text: str) -> None:
         raise FaultError(text)
 
 
-def _in_range(spec: Any, key: str, low: float, high: float, *, open_low: bool = False) -> None:
+def _in_range(
+    spec: FaultSpec, key: str, low: float, high: float, *, open_low: bool = False
+) -> None:
     v = getattr(spec, key)
     if v is None:
         return
@@ -72,7 +78,7 @@ def _in_range(spec: Any, key: str, low: float, high: float, *, open_low: bool = 
     _require(ok, f"{spec.kind}: {key}={v:g} must be in {bracket}{low:g}, {high:g}]")
 
 
-def _message(spec: Any, protocol: Protocol, key: str = "message") -> Any:
+def _message(spec: FaultSpec, protocol: Protocol, key: str = "message") -> MessageSpec:
     name = getattr(spec, key) if key == "message" else key
     if name not in protocol.specs:
         raise FaultError(
@@ -94,7 +100,7 @@ def _message(spec: Any, protocol: Protocol, key: str = "message") -> Any:
     return protocol.spec(name)
 
 
-def check_fault(spec: Any, protocol: Protocol) -> None:
+def check_fault(spec: FaultSpec, protocol: Protocol) -> None:
     """`FaultError` naming the key of the first value that does not fit."""
     kind = spec.kind
     _in_range(spec, "start_s", 0.0, 86_400.0)
@@ -122,7 +128,7 @@ def check_fault(spec: Any, protocol: Protocol) -> None:
     _CHECKS.get(kind, lambda s, p: None)(spec, protocol)
 
 
-def _delivery(spec: Any, protocol: Protocol) -> None:
+def _delivery(spec: FaultSpec, protocol: Protocol) -> None:
     if spec.message is None and spec.target is None:
         raise FaultError(f"{spec.kind}: give target=ecu|tcu|plant and/or message=NAME")
     if spec.message is not None:
@@ -140,7 +146,7 @@ def _delivery(spec: Any, protocol: Protocol) -> None:
             )
 
 
-def _sender_side(spec: Any, protocol: Protocol) -> None:
+def _sender_side(spec: FaultSpec, protocol: Protocol) -> None:
     name = spec.message if spec.message is not None else str(spec.signal).partition(".")[0]
     msg = _message(spec, protocol, "message" if spec.message is not None else name)
     _require(
@@ -154,7 +160,7 @@ def _sender_side(spec: Any, protocol: Protocol) -> None:
         )
 
 
-def _stuck_signal(spec: Any, protocol: Protocol) -> None:
+def _stuck_signal(spec: FaultSpec, protocol: Protocol) -> None:
     name, dot, signal = str(spec.signal).partition(".")
     _require(bool(dot and signal), f"stuck_signal: signal={spec.signal!r} must be MESSAGE.Signal")
     _sender_side(spec, protocol)
@@ -166,7 +172,7 @@ def _stuck_signal(spec: Any, protocol: Protocol) -> None:
     )
 
 
-def _sensor(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
+def _sensor(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001
     _require(
         spec.sensor in SENSORS,
         f"sensor: sensor={spec.sensor!r} must be one of {', '.join(SENSORS)}",
@@ -177,7 +183,7 @@ def _sensor(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
             "sensor: mode=offset needs value=X (the offset, in the sensor's unit)",
         )
     if spec.mode == "lost":
-        message = SENSORS[spec.sensor][0]
+        message = SENSORS[str(spec.sensor)][0]
         _require(
             message == "PLANT_Crank",
             f"sensor: mode=lost needs a sensor with a frame of its own (crank_speed); "
@@ -185,7 +191,7 @@ def _sensor(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
         )
 
 
-def _actuator(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
+def _actuator(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001
     if spec.mode == "slow":
         _require(
             spec.value is not None, "actuator: mode=slow needs value=X (the time-constant factor)"
@@ -195,7 +201,7 @@ def _actuator(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
         _in_range(spec, "value", 0.0, 10.0)
 
 
-def _spoof(spec: Any, protocol: Protocol) -> None:
+def _spoof(spec: FaultSpec, protocol: Protocol) -> None:
     msg = _message(spec, protocol)
     codec = protocol.codec(msg.name)
     given = {}
@@ -212,17 +218,17 @@ def _spoof(spec: Any, protocol: Protocol) -> None:
             raise FaultError(f"spoof: signals: {item!r}: the value is not a number") from None
 
 
-def _replay(spec: Any, protocol: Protocol) -> None:
+def _replay(spec: FaultSpec, protocol: Protocol) -> None:
     _message(spec, protocol)
     _require(Path(str(spec.log)).is_file(), f"replay: log={spec.log!r}: no such file")
 
 
-def _flood(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
+def _flood(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001
     _in_range(spec, "id", 0, 0x7FF)
     _in_range(spec, "dlc", 0, 8)
 
 
-def _process(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
+def _process(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001
     return None
 
 
@@ -231,7 +237,7 @@ def _process(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
 KISS_SHIFT_MAX_MM = 50.0
 
 
-def _kiss_shift(spec: Any, protocol: Protocol) -> None:  # noqa: ARG001
+def _kiss_shift(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001
     _in_range(spec, "delta_mm", -KISS_SHIFT_MAX_MM, KISS_SHIFT_MAX_MM)
 
 

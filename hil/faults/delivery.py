@@ -139,13 +139,17 @@ class FaultPort(GuardedBus):
         """Told of every input frame kept from the node (the node does not wait for it)."""
         self.attacks: Attackers | None = None
         """`hil.faults.attack.Attackers` of the run (frames from outside), or None."""
-        inputs = set(self.hil_protocol.received_by(role.upper())) - clock_messages(self.hil_protocol)
+        inputs = set(self.hil_protocol.received_by(role.upper())) - clock_messages(
+            self.hil_protocol
+        )
         self._inputs = {self.hil_protocol.spec(n).frame_id: n for n in inputs}
         self._faults: list[tuple[FaultSpec, random.Random]] = [
             (s, random.Random(s.seed_for(plan.run_seed))) for s in plan.delivery_for(role)
         ]
         self._blackouts = [s for s in plan.of(("blackout",)) if plan.sender_of(s) == role]
-        self._own = {self.hil_protocol.spec(n).frame_id: n for n in self.hil_protocol.sent_by(role.upper())}
+        self._own = {
+            self.hil_protocol.spec(n).frame_id: n for n in self.hil_protocol.sent_by(role.upper())
+        }
         self._own_ids = frozenset(self._own)
         self._linked = self.hil_protocol.authentic_of
         self._fate: dict[str, tuple[str, FaultSpec]] = {}

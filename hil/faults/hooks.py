@@ -102,9 +102,7 @@ class HookedBus:
         return getattr(self._bus, name)
 
 
-def sender_of(
-    protocol: Protocol, auth: RunAuth, role: str
-) -> tuple[Sender, Session | None]:
+def sender_of(protocol: Protocol, auth: RunAuth, role: str) -> tuple[Sender, Session | None]:
     """A `Sender` that signs as node `role` of a run with `auth` (a `hil.run.keys.RunAuth`),
     and its SecOC session (None without authentication): a hook that rewrites a frame of that
     node (a faulty actuator, a restarted sender) signs it as the node would, with the session's

@@ -20,7 +20,6 @@ from hil.faults.plant import FaultyPlant
 from hil.faults.record import FaultLog
 from hil.faults.sender import SenderFaults
 from hil.node.adapters.base import Adapter, NodeAdapter
-from hil.node.adapters.plant import PlantAdapter
 
 if TYPE_CHECKING:
     from hil.node.runtime import Node
@@ -73,6 +72,8 @@ class NodeFaults:
         specs = self.plan.of(PLANT)
         if self.role != "plant" or not specs:
             return adapter
+        from hil.node.adapters.plant import PlantAdapter  # (the plant's process only)
+
         assert isinstance(adapter, PlantAdapter)  # the plant node's (`build_adapter`)
         return FaultyPlant(adapter, specs, self.log)
 

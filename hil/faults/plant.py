@@ -19,14 +19,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.faults.record import FaultLog
 from hil.faults.spec import SENSORS, FaultError, FaultSpec
 from hil.node.adapters.base import Frames, Inbox, StepContext
-from hil.node.adapters.plant import PlantAdapter
 from hil.plant.actuator import ActuatorLag, ActuatorModel
 from hil.plant.params import PlantParams
+
+if TYPE_CHECKING:
+    from hil.node.adapters.plant import PlantAdapter
 
 
 def check_plant_faults(specs: Sequence[FaultSpec], params: PlantParams) -> None:

@@ -23,7 +23,7 @@ from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
 from hil.faults.record import FILE, merge, read_events, write_events
 from hil.node.clock import Clock
-from hil.protocol.roles import ROLES
+from hil.protocol.roles import ROLE_NAMES
 from hil.transport.guard import GuardedBus
 
 FOLLOWERS = ("ecu", "tcu")
@@ -78,7 +78,7 @@ class SimFaults:
         (their adapters from `fresh(role)`), those instances, and the ports by role."""
         ports = {role: self.port(role, bus) for role, bus in buses.items()}
         nodes = {}
-        for role in ROLES:
+        for role in ROLE_NAMES:
             nodes[role] = make(self.adapter(role, adapters[role]), ports[role], role)
             self.attach(role, nodes[role])
         extra = []

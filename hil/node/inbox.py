@@ -8,7 +8,7 @@ A message is valid while it was received within `TIMEOUT_CYCLES` of its DBC cycl
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Generic, NamedTuple, TypeVar
+from typing import Generic, NamedTuple, TypeVar, cast
 
 from firmware_sim.timebase import STEP_S
 from hil.protocol.messages import CanMessage
@@ -69,7 +69,8 @@ class Inbox:
     def rx(self, message_type: type[M]) -> Rx[M]:
         """The input `message_type` (a class of `hil.protocol.messages`) as the node sees it now."""
         name = message_type.NAME
-        return Rx(self._latest.get(name), self.valid(name), name in self._fresh)  # type: ignore[arg-type]
+        latest = cast("M | None", self._latest.get(name))  # `put` under its class's NAME
+        return Rx(latest, self.valid(name), name in self._fresh)
 
     def supervise(self, now_s: float) -> tuple[list[str], list[str]]:
         """Set the step time (the messages accepted since the last call are this step's

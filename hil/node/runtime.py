@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, cast
 
 import can
 import numpy as np
@@ -224,7 +224,7 @@ class Node:
             if decoded is None:
                 return None
         if decoded.name == TICK:
-            tick = decoded.message
+            tick = cast(HilTick, decoded.message)
             self._check_run(tick)
             self._last_tick_ok = time.monotonic()
             if tick.run_state is RunState.FINISHED:
@@ -305,6 +305,12 @@ class Node:
                 send(frame)
                 self.stats.tx_frames += 1
 
+    @property
+    def _own_run_id(self) -> int:
+        """The master's run id (drawn at its start if not given)."""
+        assert self.run_id is not None
+        return self.run_id
+
     def do_step(self) -> None:
         if self.is_master and self.session is not None:  # the master's step is the time base
             self.session.step = self.step_index
@@ -333,6 +339,7 @@ class Node:
         if self._waiting:
             self.stats.reply_timeouts += 1
             self._say(f"step {self._tick}: stepped without {', '.join(sorted(self._waiting))}")
+        assert self._tick is not None  # a tick came (`_poll_follower`)
         self.step_index = self._tick
         self._tick = None
         self.do_step()
@@ -377,7 +384,7 @@ class Node:
         self._replies = set(self.adapter.replies)
         if self.absent is not None:
             self._replies -= self.absent(k)
-        self.send([HilTick(k, RunState.RUNNING, self.run_id)])
+        self.send([HilTick(k, RunState.RUNNING, self._own_run_id)])
         self._tick_time = time.monotonic()
 
     def master_collect(self, timeout_s: float) -> bool:
@@ -396,7 +403,8 @@ class Node:
             decoded = self.handle(msg)
             if decoded is not None:
                 if decoded.name == LOG_ACK:
-                    self._log_acked = max(self._log_acked, decoded.message.step_index)
+                    ack = cast(HilLogAck, decoded.message)
+                    self._log_acked = max(self._log_acked, ack.step_index)
                 else:
                     self._replies.discard(decoded.name)
         return True
@@ -416,13 +424,14 @@ class Node:
                 continue
             decoded = self.handle(msg)
             if decoded is not None and decoded.name == LOG_ACK:
-                self._log_acked = max(self._log_acked, decoded.message.step_index)
+                ack = cast(HilLogAck, decoded.message)
+                self._log_acked = max(self._log_acked, ack.step_index)
         return True
 
     def master_finish(self) -> None:
         if self.wait_log_ack:  # the last step logged before the end
             self._await_log_ack(self.step_index, self.reply_timeout_s)
-        self.send([HilTick(self.step_index, RunState.FINISHED, self.run_id)])
+        self.send([HilTick(self.step_index, RunState.FINISHED, self._own_run_id)])
         self.finished = True
 
     # -- whole runs -----------------------------------------------------------------------------
@@ -494,7 +503,7 @@ class Node:
             self.step_index = k
             self.do_step()
             if is_master:  # the tick marks the step in the log (followers keep their own clock)
-                self.send([HilTick(k, RunState.RUNNING, self.run_id)])
+                self.send([HilTick(k, RunState.RUNNING, self._own_run_id)])
             k += 1
             release += STEP_S
             late = time.monotonic() - release

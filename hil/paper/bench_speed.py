@@ -31,9 +31,12 @@ import time
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from hil.node.clock import Clock
+
+if TYPE_CHECKING:
+    from hil.transport.spec import BusSpec
 
 SPEED_RUNS = 3
 CLI_RUNS = 5
@@ -42,7 +45,7 @@ E2E_SIGNALS = ("CRC", "AliveCounter")  # set by the Sender, not by the applicati
 Frame = tuple[str, Mapping[str, float]]
 
 
-def _lockstep_bus() -> Any:
+def _lockstep_bus() -> BusSpec:
     from hil.transport.spec import resolve_bus, vcan0_exists
 
     if vcan0_exists():
@@ -98,11 +101,11 @@ def logged_frames(bus_log: Path) -> list[Frame]:
     """The frames of a bus log as (message name, signal values), in order, without the E2E
     signals; values decoded by cantools (the reference) from the DBC."""
     import can
-    import cantools
 
     from hil.protocol import default_dbc_path
+    from hil.protocol.dbc import load_database
 
-    database = cantools.database.load_file(str(default_dbc_path()), strict=True)
+    database = load_database(default_dbc_path())
     from hil.protocol.secoc_layout import SECOC_SIGNALS
 
     frames: list[Frame] = []
@@ -112,7 +115,8 @@ def logged_frames(bus_log: Path) -> list[Frame]:
             message = database.get_message_by_frame_id(msg.arbitration_id)
             if message.dbc is not None and "SecOCAuthenticId" in message.dbc.attributes:
                 continue  # a crypto PDU: the Sender makes it with its authentic frame
-            values = message.decode(bytes(msg.data), decode_choices=False)
+            # a plain message, no value tables: signal name -> number
+            values = cast("dict[str, float]", message.decode(bytes(msg.data), decode_choices=False))
             frames.append((message.name, {k: v for k, v in values.items() if k not in skip}))
     if not frames:
         raise ValueError(f"{bus_log}: no frames")

@@ -193,7 +193,7 @@ def make_estimator_data(
     require_count("substeps", substeps, 1)
     tfc_fn = _launch_clutch_torque_nm if clutch_torque_fn is None else clutch_torque_fn
     n = int(round(duration_s / dt_s)) + 1
-    t = np.arange(n) * dt_s
+    t = np.arange(n, dtype=np.float64) * dt_s
     h = dt_s / substeps
     a = math.exp(-damping_nm_s_rad * h / inertia_kg_m2)
     gain = h / inertia_kg_m2 if damping_nm_s_rad == 0.0 else (1.0 - a) / damping_nm_s_rad

@@ -16,7 +16,7 @@ the rows (the four summary rows, then one per quantity).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -26,8 +26,19 @@ from hil.paper.records import ClosedLoopResult, LaunchQuantities, TableRow
 
 __all__ = ["PAPER_LIMITS", "closed_loop_rows", "measure_launch"]
 
+
+class PaperLimits(TypedDict):
+    """The constraints (10)-(14): (low, high) ranges and single bounds."""
+
+    engine_torque_nm: tuple[float, float]
+    clutch_torque_nm: tuple[float, float]
+    engine_torque_step_nm: float
+    engine_speed_rad_s: tuple[float, float]
+    clutch_speed_min_rad_s: float
+
+
 #: The numbers of section 3.1, as the paper prints them (not the firmware's parameters).
-PAPER_LIMITS = {
+PAPER_LIMITS: PaperLimits = {
     "engine_torque_nm": (-73.0, 320.0),  # (10)
     "clutch_torque_nm": (0.0, 425.0),  # (11)
     "engine_torque_step_nm": 20.0,  # (12), "in one step"

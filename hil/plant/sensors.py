@@ -90,28 +90,3 @@ class NormalDraws:
         except StopIteration:
             self._rows = iter(self._rng.standard_normal((self._block, 6)).tolist())
             return next(self._rows)
-
-
-def read_sensors(
-    noise: NoiseParams,
-    rng: np.random.Generator,
-    *,
-    crank_speed_rad_s: float,
-    clutch_speed_rad_s: float,
-    wheel_speed_rad_s: float,
-    throwout_pos_mm: float,
-    load_torque_nm: float,
-    road_slope_rad: float,
-) -> SensorReadings:
-    """One reading of every sensor. Always draws six standard normals, in a fixed order."""
-    return SensorReadings(
-        *SensorModel(noise).read(
-            rng.standard_normal(6).tolist(),
-            crank_speed_rad_s,
-            clutch_speed_rad_s,
-            wheel_speed_rad_s,
-            throwout_pos_mm,
-            load_torque_nm,
-            road_slope_rad,
-        )
-    )

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from enum import StrEnum
 
-__all__ = ["ROLES", "Role"]
+__all__ = ["ROLES", "ROLE_NAMES", "Role"]
 
 
 class Role(StrEnum):
@@ -34,3 +34,5 @@ class Role(StrEnum):
 
 ROLES: tuple[Role, ...] = tuple(Role)
 """Every role, in the order the rig starts them (followers first, the plant, the master, last)."""
+ROLE_NAMES: tuple[str, ...] = tuple(r.value for r in ROLES)
+"""Their names in the rig (``ecu``, ``tcu``, ``plant``), in that order."""

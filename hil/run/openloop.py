@@ -23,6 +23,8 @@ from hil.plant.plant import Plant, PlantInputs, PlantOutputs
 from hil.scenario.openloop import OpenLoopParams
 
 if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
     from hil.scenario.load import Scenario
 
 
@@ -50,10 +52,10 @@ class OpenLoopResult:
         return self.traces["time_s"][rises]
 
 
-def _flatten(prefix: str, obj: object, out: dict[str, object]) -> None:
-    for f in fields(obj):  # type: ignore[arg-type]
+def _flatten(prefix: str, obj: DataclassInstance, out: dict[str, object]) -> None:
+    for f in fields(obj):
         v = getattr(obj, f.name)
-        if is_dataclass(v):
+        if is_dataclass(v) and not isinstance(v, type):
             sub = "energy_" if f.name == "energy" else f"{f.name}_"
             _flatten(prefix + sub if prefix else sub, v, out)
             for prop in ("losses_j", "residual_j"):

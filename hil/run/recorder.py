@@ -30,6 +30,7 @@ import can
 
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import StepSchedule, StepTracker
+from hil.node.bus import NodeBus
 from hil.protocol import Protocol, Sender
 from hil.protocol.messages import HilLogAck, HilTick
 from hil.protocol.values import RunState
@@ -55,7 +56,7 @@ class RunRecorder:
 
     def __init__(
         self,
-        bus: can.BusABC,
+        bus: NodeBus,
         path: str | os.PathLike[str],
         protocol: Protocol,
         *,

@@ -4,16 +4,15 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import can
+from typing import Any, TypeVar
 
 from firmware_sim.timebase import STEP_S
+from hil.node.bus import NodeBus
 from hil.protocol import Protocol
-from hil.protocol.roles import ROLES
+from hil.protocol.roles import ROLE_NAMES
 from hil.run.keys import RunAuth
 from hil.runfolder import provenance
 from hil.runfolder.dbc import keep_dbc, protocol_record
@@ -21,7 +20,9 @@ from hil.transport.spec import BusSpec
 
 __all__ = ["ROLES_START_ORDER", "RunResult", "closing_bus", "record_provenance"]
 
-ROLES_START_ORDER = tuple(r.value for r in ROLES)  # followers first, the master last
+ROLES_START_ORDER = ROLE_NAMES  # followers first, the master last
+
+B = TypeVar("B", bound=NodeBus)
 
 
 @dataclass
@@ -41,7 +42,7 @@ class RunResult:
 
 def record_provenance(
     run_dir: Path, kind: str, clock: str, bus: BusSpec, auth: RunAuth, protocol: Protocol
-) -> Any:
+) -> AbstractContextManager[dict[str, Any]]:
     """``provenance.json`` of the run (`hil.runfolder.provenance.recording`), authentication and the
     protocol version included; the run folder keeps a copy of the DBC (`hil.runfolder.dbc`)."""
     keep_dbc(run_dir, protocol)
@@ -56,7 +57,8 @@ def record_provenance(
 
 
 @contextmanager
-def closing_bus(bus: can.BusABC) -> Iterator[can.BusABC]:
+def closing_bus(bus: B) -> Iterator[B]:
+    """`bus` itself, shut down on the way out."""
     try:
         yield bus
     finally:

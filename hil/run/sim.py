@@ -97,11 +97,11 @@ def simulate(
     write_scenario(run_dir, scenario, seed)
     write_specs(run_dir, plan.specs)
     with ExitStack() as stack:
-        local = BusSpec("hil.transport.local", reason="in-process, copy-free")
+        local = BusSpec("hil_local", reason="in-process, copy-free")
         stack.enter_context(
             record_provenance(run_dir, "sim", Clock.LOCKSTEP, local, auth, protocol)
         )
-        buses = {}
+        buses: dict[str, Any] = {}
         for role in (Role.PLANT, Role.ECU, Role.TCU, "recorder"):
             # a node sends a new message per frame and never touches it again: no copies at all
             buses[role] = stack.enter_context(closing_bus(channel.bus(copy_on_send=False)))

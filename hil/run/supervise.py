@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import time
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -84,7 +85,7 @@ def supervise(
     total_steps: int,
     out: TextIO | None,
     nodes_dir: Path,
-    may_end: set[str] = frozenset(),  # type: ignore[assignment]
+    may_end: AbstractSet[str] = frozenset(),
 ) -> Failure | None:
     """Wait for the end of the run; return the first node that failed (None: every node
     ended well). A failed plant ends the run at once; after a failed follower the run goes on

@@ -36,7 +36,10 @@ from contextlib import contextmanager
 from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hil.transport.spec import BusSpec
 
 PROVENANCE_FILE = "provenance.json"
 DISTRIBUTION = "clutch-hil"
@@ -143,7 +146,7 @@ def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
 
-def _bus_record(bus: Any) -> dict[str, Any]:
+def _bus_record(bus: BusSpec | str) -> dict[str, Any]:
     """A `hil.transport.spec.BusSpec` (or a description string) as JSON."""
     if isinstance(bus, str):
         return {"described": bus}
@@ -165,7 +168,7 @@ def recording(
     *,
     kind: str,
     clock: str,
-    bus: Any,
+    bus: BusSpec | str,
     authentication: str = "off",
     extra: Mapping[str, Any] | None = None,
     protocol: Mapping[str, Any] | None = None,

@@ -197,6 +197,10 @@ class GuardedBus(can.BusABC):
     def state(self) -> can.BusState:
         return self.bus.state
 
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        self.bus.state = new_state
+
     @property
     def protocol(self) -> can.CanProtocol:
         return self.bus.protocol

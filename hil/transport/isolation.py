@@ -17,9 +17,11 @@ import time
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import replace
+from typing import cast
 
 from hil.errors import RunFailure
 from hil.protocol import FrameError, Protocol
+from hil.protocol.messages import HilTick
 from hil.protocol.timebase import TICK
 from hil.transport.guard import GuardedBus
 from hil.transport.spec import UDP_MULTICAST_PORT, BusSpec, open_bus
@@ -74,7 +76,8 @@ def listen(
             heard[name] += 1
             if name == TICK:
                 try:
-                    run_ids.add(protocol.decode(msg.arbitration_id, bytes(msg.data)).message.run_id)
+                    tick = protocol.decode(msg.arbitration_id, bytes(msg.data)).message
+                    run_ids.add(cast(HilTick, tick).run_id)
                 except FrameError:
                     pass  # a tick of another protocol version: a tick stream all the same
     finally:

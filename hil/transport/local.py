@@ -130,7 +130,7 @@ class LocalBus(can.BusABC):
         self._ready = threading.Condition(threading.Lock())
         self._waiting = 0
         self._open = True
-        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        super().__init__(channel=channel.name or "", can_filters=can_filters, **kwargs)
         channel._attach(self)
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
@@ -235,7 +235,11 @@ class LocalBus(can.BusABC):
 
 
 def _copy(
-    msg: can.Message, timestamp: float, channel: str | None, data: bytes | bytearray, is_rx: bool
+    msg: can.Message,
+    timestamp: float,
+    channel: can.typechecking.Channel | None,
+    data: bytes | bytearray,
+    is_rx: bool,
 ) -> can.Message:
     """A new message with the frame of `msg` and the given reception fields."""
     return can.Message(

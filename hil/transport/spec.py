@@ -28,6 +28,8 @@ from hil.transport.udp import HostUdpBus
 
 DEFAULT_SOCKETCAN_CHANNEL = "vcan0"
 DEFAULT_VIRTUAL_CHANNEL = "clutch-hil"
+PROCESS_LOCAL_INTERFACES = ("virtual", "hil_local")
+"""python-can interfaces whose bus exists only inside one process (python-can's, the rig's)."""
 UDP_MULTICAST_GROUP = "ff15:7079:7468:6f6e:6465:6d6f:6d63:6173"  # python-can's default IPv6 group
 UDP_MULTICAST_PORT = 43113
 
@@ -96,9 +98,11 @@ def _normalise(interface: str, channel: Any, options: dict[str, Any], reason: st
         raise BusConfigError(
             f"unknown CAN interface {interface!r}; python-can knows: {', '.join(sorted(can.VALID_INTERFACES))}"
         )
+    if interface == "hil_udp":  # the rig's udp bus is what udp_multicast opens (`open_bus`)
+        interface = "udp_multicast"
     if interface == "socketcan" and channel is None:
         channel = DEFAULT_SOCKETCAN_CHANNEL
-    elif interface == "virtual" and channel is None:
+    elif interface in PROCESS_LOCAL_INTERFACES and channel is None:
         channel = DEFAULT_VIRTUAL_CHANNEL
     elif interface == "udp_multicast":
         hop = options.get("hop_limit", 0)
@@ -154,7 +158,8 @@ def open_bus(spec: BusSpec) -> can.BusABC:
             return HostUdpBus(**{k: v for k, v in spec.kwargs().items() if k != "interface"})
         bus = can.Bus(**spec.kwargs())
         if spec.interface == "socketcan":  # the kernel echoes only with receive_own_messages
-            bus.echoes_own_frames = bool(spec.kwargs().get("receive_own_messages", False))
+            echoes = bool(spec.kwargs().get("receive_own_messages", False))
+            setattr(bus, "echoes_own_frames", echoes)  # noqa: B010 (`hil.node.foreign.bus_echoes`)
         return bus
     except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
         hint = ""
@@ -166,16 +171,12 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         raise BusConfigError(f"cannot open bus {spec.describe()}: {exc}{hint}") from exc
 
 
-PROCESS_LOCAL_INTERFACES = ("virtual",)
-"""python-can interfaces whose bus exists only inside one process."""
-
-
 def require_shared_bus(spec: BusSpec, what: str) -> BusSpec:
     """`spec` if processes can share it, else a `BusConfigError` saying why not: `what` (e.g.
-    ``hil run``) starts processes, and python-can's virtual bus exists only inside one."""
+    ``hil run``) starts processes, and an in-process bus exists only inside one."""
     if spec.interface in PROCESS_LOCAL_INTERFACES:
         raise BusConfigError(
-            f"{what} starts processes, but python-can's {spec.interface!r} bus exists only "
+            f"{what} starts processes, but the {spec.interface!r} bus exists only "
             "inside one process, so they would never hear each other; use `hil sim` for the "
             "in-process run, or a bus that processes share (udp_multicast, the default without "
             "vcan0, or socketcan)"

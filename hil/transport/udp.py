@@ -75,14 +75,25 @@ class HostUdpBus(UdpMulticastBus):
     echoes_own_frames = False
     """The kernel filter drops the multicast loop's echo of what it sent (`hil.node.foreign.bus_echoes`)."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        self._rx: socket.socket | None = None  # until the sockets exist (`_apply_filters`)
+    def __init__(
+        self,
+        channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv6,
+        port: int = 43113,
+        hop_limit: int = 0,
+        **kwargs: Any,
+    ) -> None:
+        if hop_limit != 0:  # also as python-can's interface ``hil_udp``, whose default it is
+            raise can.CanInitializationError(
+                f"HostUdpBus with hop_limit={hop_limit} would send datagrams off this host; "
+                "it is host-local only (hop_limit=0)"
+            )
+        self._sockets_open = False  # the filters wait for the sockets (`_apply_filters`)
         self.accepted_ids: frozenset[int] | None = None
         """The standard ids whose classic data frames the kernel lets through (None: all)."""
         self._software_filters = False
         self.wake_ids: frozenset[int] = frozenset()
         """Ids whose frames alone wake a blocked `recv` (`wake_on`; empty: every frame)."""
-        super().__init__(*args, **kwargs)
+        super().__init__(channel, port, 0, **kwargs)
         self._rx = socket.socket(fileno=os.dup(self.fileno()))  # the same socket, our handle
         self._rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
         self._ancillary = socket.CMSG_SPACE(_TIMESPEC.size)
@@ -95,6 +106,7 @@ class HostUdpBus(UdpMulticastBus):
         """Doorbells drained whose frames have not been read (`_drain_bell`)."""
         self._early: set[float] = set()
         """Frames of wake ids read before their doorbells were drained."""
+        self._sockets_open = True
         self._install()
 
     @property
@@ -111,11 +123,10 @@ class HostUdpBus(UdpMulticastBus):
             raise ValueError(f"waking ids not accepted: {sorted(self.wake_ids - ids)}")
         self.accepted_ids = ids
         self._software_filters = filters is not None and ids is None
-        if self._rx is not None:
+        if self._sockets_open:
             self._install()
 
     def _install(self) -> None:
-        assert self._rx is not None
         ids = self.accepted_ids
         program = filter_program(self.send_port, ids or (), keep=ids is not None)
         try:

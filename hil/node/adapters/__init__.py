@@ -4,10 +4,10 @@ typed messages (`hil.node.adapters.base.Adapter`; the mapping itself is `hil.nod
 from __future__ import annotations
 
 from hil.node.adapters.base import Adapter
-from hil.protocol.roles import Role
+from hil.protocol.roles import ROLE_NAMES
 from hil.scenario.load import Scenario
 
-ROLES = tuple(r.value for r in Role)
+ROLES = ROLE_NAMES
 
 
 def build_adapter(role: str, scenario: Scenario, seed: int | None = None) -> Adapter:
