@@ -49,7 +49,7 @@ def test_a_wake_frame_in_another_python_can_layout_still_wakes_a_blocked_recv(ud
 
 
 def test_hil_sim_a_killed_node_does_not_count_frames_ignored_after_its_death(tmp_path) -> None:
-    """`hil sim`'s acceptance filter (`LocalBus.accept_only`) counts the frames it keeps out
+    """`hil sim`'s acceptance filter (`LocalBus`'s, from `set_filters`) counts the frames it keeps out
     at the send, also those sent after the node was killed; before it, the node's receiver
     counted the ignored frames it read (ECU killed at 3.0 s of 7.0 s: rx_ignored 2430, now
     5670, the whole run's)."""

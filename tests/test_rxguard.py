@@ -271,3 +271,33 @@ def test_a_run_survives_every_kind_of_garbage(udp_spec, tmp_path) -> None:
     for role in ("ecu", "tcu", "plant"):
         console = (run_dir / "nodes" / f"{role}.txt").read_text()
         assert "undecodable datagram" in console and "going on" in console, console
+
+
+def test_the_guard_is_a_python_can_bus_that_sends_straight_to_its_bus() -> None:
+    from hil.transport.local import LocalChannel
+
+    channel = LocalChannel()
+    inner, other = channel.bus(), channel.bus()
+    guard = GuardedBus(inner, name="local")
+    try:
+        assert isinstance(guard, can.BusABC) and guard.send == inner.send  # no hop
+        guard.set_filters([{"can_id": 0x123, "can_mask": 0x7FF, "extended": False}])
+        assert inner.filters == guard.filters  # the filters are the wrapped bus's
+        for frame_id in (0x122, 0x123):
+            other.send(can.Message(arbitration_id=frame_id, is_extended_id=False))
+        got = guard.recv(1.0)
+        assert got is not None and got.arbitration_id == 0x123 and guard.recv(0.0) is None
+
+        class Counting(GuardedBus):
+            sent = 0
+
+            def send(self, msg: can.Message, timeout: float | None = None) -> None:
+                self.sent += 1
+                super().send(msg, timeout)
+
+        counting = Counting(other, name="counting")
+        counting.send(can.Message(arbitration_id=0x123, is_extended_id=False))
+        assert counting.sent == 1  # a subclass's own send is kept (the fault ports')
+    finally:
+        inner.shutdown()
+        other.shutdown()

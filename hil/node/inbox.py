@@ -8,7 +8,7 @@ A message is valid while it was received within `TIMEOUT_CYCLES` of its DBC cycl
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Generic, NamedTuple, TypeVar, cast
+from typing import Any, Generic, NamedTuple, TypeVar
 
 from firmware_sim.timebase import STEP_S
 from hil.protocol.messages import CanMessage
@@ -42,7 +42,7 @@ class Inbox:
         self.timeouts_s = {
             name: timeout_cycles * (cycle or STEP_S) + 1e-9 for name, cycle in cycle_times_s.items()
         }
-        self._latest: dict[str, CanMessage] = {}
+        self._latest: dict[str, Any] = {}  # by NAME: `rx`'s class's own (`put`)
         self._rx_time: dict[str, float] = {}
         self._timed_out: set[str] = set()
         self._put_since: set[str] = set()  # accepted since the last `supervise`
@@ -69,8 +69,7 @@ class Inbox:
     def rx(self, message_type: type[M]) -> Rx[M]:
         """The input `message_type` (a class of `hil.protocol.messages`) as the node sees it now."""
         name = message_type.NAME
-        latest = cast("M | None", self._latest.get(name))  # `put` under its class's NAME
-        return Rx(latest, self.valid(name), name in self._fresh)
+        return Rx(self._latest.get(name), self.valid(name), name in self._fresh)
 
     def supervise(self, now_s: float) -> tuple[list[str], list[str]]:
         """Set the step time (the messages accepted since the last call are this step's

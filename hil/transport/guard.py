@@ -86,6 +86,7 @@ class GuardedBus(can.BusABC):
         if not broken_timeout_s > 0:
             raise ValueError(f"broken_timeout_s must be > 0, got {broken_timeout_s}")
         self.bus = bus
+        self._bind_send()
         self.name = name
         self.channel_info = f"guarded {getattr(bus, 'channel_info', name)}"
         self.reopen = reopen
@@ -158,6 +159,7 @@ class GuardedBus(can.BusABC):
             pass  # it is broken already
         try:
             self.bus = self.reopen()
+            self._bind_send()
             self._apply_filters(self.filters)
         except (can.CanError, OSError, ValueError) as err:
             self._count(RxError.RECEIVE_ERROR, f"reopen failed: {err}")
@@ -183,7 +185,14 @@ class GuardedBus(can.BusABC):
 
     # -- the rest is the wrapped bus --------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """The wrapped bus's `send`: bound to it directly (`_bind_send`) unless a subclass
+        sends its own way (`hil.faults.delivery.FaultPort`)."""
         self.bus.send(msg, timeout)
+
+    def _bind_send(self) -> None:
+        """The hot path: a frame goes to the wrapped bus without a hop through the guard."""
+        if type(self).send is GuardedBus.send:
+            self.send = getattr(self.bus, "send", self.send)  # type: ignore[method-assign]
 
     def _apply_filters(self, filters: can.typechecking.CanFilters | None) -> None:
         set_filters = getattr(self.bus, "set_filters", None)  # (a test's scripted bus has none)
