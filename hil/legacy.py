@@ -52,6 +52,7 @@ MOVED = {
     "hil.report_text": "hil.analysis.report_text",
     "hil.trace": "hil.analysis.trace",
     "hil.standstill": "hil.analysis.standstill",
+    "hil.faults.reaction": "hil.analysis.fault_reactions",
     "hil.scenarios": "hil.data",
 }
 """Old module path -> new one (a moved package's submodules follow it)."""

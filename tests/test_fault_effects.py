@@ -13,9 +13,9 @@ from firmware_sim.tcu.params import TcuParams
 from firmware_sim.values import TcuState
 from hil.analysis.audit import LogAudit
 from hil.analysis.auth_verdicts import read_verdicts
+from hil.analysis.fault_reactions import fault_reactions, injected_gaps
 from hil.analysis.report import TIMING_SIGNALS, compute_metrics, load_trace
 from hil.faults import parse_fault
-from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.node.foreign import IntrusionError
 from hil.node.inbox import TIMEOUT_CYCLES
 from hil.protocol import Protocol

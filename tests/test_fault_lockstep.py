@@ -74,7 +74,7 @@ def test_lockstep_with_faults_equals_hil_sim(protocol, udp_spec, tmp_path) -> No
         plant = json.loads((folder / "nodes" / "plant.json").read_text())
         assert plant["rx_rejected"].get("mac") == 30, plant["rx_rejected"]
     # the same reactions, from the same log
-    from hil.faults.reaction import fault_reactions
+    from hil.analysis.fault_reactions import fault_reactions
 
     assert fault_reactions(sim, load_trace(sim / "bus.log", protocol).series) == fault_reactions(
         run, load_trace(run / "bus.log", protocol).series

@@ -185,7 +185,7 @@ def test_a_full_queue_is_a_clear_error_and_the_other_buses_still_get_the_frame()
 
 def test_bad_arguments_name_what_is_wrong() -> None:
     with pytest.raises(TypeError, match="LocalChannel or a name"):
-        LocalBus(42)  # type: ignore[arg-type]
+        LocalBus(4.2)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="rx_queue_size=0"):
         LocalChannel().bus(rx_queue_size=0)
 

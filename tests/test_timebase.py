@@ -17,6 +17,7 @@ from hil.data import data_path
 from hil.errors import UsageError
 from hil.plant.params import PlantParams
 from hil.protocol import DbcError, Protocol
+from hil.protocol.protocol import require_rig_tick
 from hil.scenario.load import Scenario, ScenarioError, load_scenario
 
 
@@ -82,7 +83,11 @@ def test_a_dbc_whose_tick_cycles_at_another_period_is_refused(tmp_path, monkeypa
     other = tmp_path / "slow_tick.dbc"
     other.write_text(text.replace(line, f'BA_ "GenMsgCycleTime" BO_ {tick_id} 20;'))
     with pytest.raises(DbcError, match="HIL_Tick has GenMsgCycleTime 20 ms"):
-        Protocol(other)
+        require_rig_tick(Protocol(other))  # what every node and the CAN-free loop check
     monkeypatch.setenv("CLUTCH_HIL_DBC", str(other))
     assert main(["sim", "launch_flat", "--out", str(tmp_path / "run")]) == 2
     assert "HIL_Tick" in capsys.readouterr().err
+    # a log is decoded with any DBC: the check is the rig's, not the decoder's
+    log = tmp_path / "one.log"
+    log.write_text("(0.000000) can0 080#0000000000000000 R\n")
+    assert main(["decode", str(log), "--dbc", str(other)]) in (0, 1)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from firmware_sim._checks import require_non_negative, require_positive
+from firmware_sim.timebase import STEP_S
 
 __all__ = [
     "GRAVITY_M_S2",
@@ -128,7 +129,7 @@ def continuous_matrices(params: DrivelineParams) -> tuple[np.ndarray, np.ndarray
     return a_c, b_c
 
 
-def discretize(params: DrivelineParams, dt_s: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+def discretize(params: DrivelineParams, dt_s: float = STEP_S) -> tuple[np.ndarray, np.ndarray]:
     """Discrete model (9) by exact zero-order hold of (4)-(5) at the sample time dt_s.
 
     Returns (A_d, B_d) with x[k+1] = A_d x[k] + B_d [T_e, T_fc, T_w][k]; A_d is 2x2, B_d is

@@ -18,6 +18,7 @@ import numpy as np
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import LogAudit
 from hil.analysis.auth_verdicts import authentication_summary, read_verdicts
+from hil.analysis.fault_reactions import fault_reactions, injected_gaps
 from hil.analysis.metrics import (
     LaunchSignals,
     Series,
@@ -35,7 +36,6 @@ from hil.analysis.report_stops import (
 )
 from hil.analysis.report_text import summary_lines
 from hil.analysis.trace import TIMING_SIGNALS, Trace, load_trace, trace_differences
-from hil.faults.reaction import fault_reactions, injected_gaps
 from hil.protocol import Protocol
 from hil.protocol.values import ClutchState
 from hil.runfolder.dbc import run_protocol

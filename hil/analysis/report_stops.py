@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from firmware_sim.timebase import STEP_S
 from hil.analysis.standstill import (
     LEARNING,
     StandstillSignals,
@@ -68,7 +69,7 @@ def standstill_signals(trace: Trace, ratio: float) -> StandstillSignals | None:
     clutch_speed = per_step(trace, "HIL_TruthEngine", "TrueClutchSpeed")
     engine = per_step(trace, "HIL_TruthEngine", "TrueEngineSpeed")
     return StandstillSignals(
-        dt_s=float(t[1] - t[0]) if len(t) > 1 else 0.01,
+        dt_s=float(t[1] - t[0]) if len(t) > 1 else STEP_S,
         t_s=t,
         launch_request=np.nan_to_num(request, nan=0.0),
         clutch_torque_nm=truth["TrueClutchTorque"],

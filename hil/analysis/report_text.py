@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from hil.analysis.audit import ranges_text
-from hil.faults.reaction import fault_lines
+from hil.analysis.fault_reactions import fault_lines
 
 
 def summary_lines(metrics: dict[str, Any]) -> list[str]:

@@ -38,7 +38,7 @@ BREAKAWAY_RAD_S = 0.05
 BREAKAWAY_MM = 1.0
 REST_RAD_S = 1e-3
 DRAG_TORQUE_NM = GRIP_TORQUE_NM
-"""True clutch torque above this while standing outside learning is drag (issue 18)."""
+"""True clutch torque above this while standing outside learning is drag."""
 
 
 @dataclass(frozen=True)

@@ -277,7 +277,7 @@ def fault_text(raw: Any, where: str, base_dir: Path) -> str:
     else:
         raise MatrixError(f"{where}: a fault is a string KIND:key=value,... or a table")
     try:
-        from hil.faults import parse_fault  # the fault-injection module (issue 12, item 1)
+        from hil.faults import parse_fault  # the fault-injection module
     except ImportError:
         return text
     try:

@@ -37,6 +37,7 @@ from hil.node.inbox import TIMEOUT_CYCLES, Inbox
 from hil.node.wiring import SATURATED
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
 from hil.protocol.messages import HilLogAck, HilTick
+from hil.protocol.protocol import require_rig_tick
 from hil.protocol.secoc import AuthConfig
 from hil.protocol.timebase import TICK
 from hil.protocol.values import RunState
@@ -155,7 +156,7 @@ class Node:
         if guarded.say is None:
             guarded.say = self._say
         self.bus = guarded
-        self.protocol = protocol
+        self.protocol = require_rig_tick(protocol)
         self.clock = clock
         inputs = [
             n

@@ -55,7 +55,6 @@ class Protocol:
         self.specs: dict[str, MessageSpec] = {
             m.name: MessageSpec.of(m) for m in self.database.messages
         }
-        _check_tick(self.specs, path)
         self.codecs: dict[str, MessageCodec] = {
             name: MessageCodec(self.specs[name], cls, layouts)
             for name, (cls, layouts) in bind_all(self.database, lenient=lenient).items()
@@ -176,13 +175,16 @@ class Protocol:
         return Decoded(codec.spec.name, frame_id, message, counter)
 
 
-def _check_tick(specs: dict[str, MessageSpec], path: Path) -> None:
-    """The DBC's tick cycles at the rig's step (a node derives its receive timeouts from the
-    cycle times, and the rig steps every STEP_S whatever the DBC says)."""
-    tick = specs.get(TICK)
+def require_rig_tick(protocol: Protocol) -> Protocol:
+    """`protocol` if its DBC's tick cycles at the rig's step, else a `DbcError`: a node derives
+    its receive timeouts from the cycle times, and the rig steps every STEP_S whatever the DBC
+    says. Checked where the rig runs on a DBC (`hil.node.runtime.Node`, the CAN-free loop); a
+    log is decoded with any DBC."""
+    tick = protocol.specs.get(TICK)
     cycle = tick.cycle_time_s if tick is not None else None
     if cycle is not None and abs(cycle - STEP_S) > 1e-9:
         raise DbcError(
-            f"{path}: {TICK} has GenMsgCycleTime {cycle * 1000:g} ms, but the rig steps every "
-            f"{STEP_S * 1000:g} ms (firmware_sim.timebase.STEP_S)"
+            f"{protocol.dbc_path}: {TICK} has GenMsgCycleTime {cycle * 1000:g} ms, but the rig "
+            f"steps every {STEP_S * 1000:g} ms (firmware_sim.timebase.STEP_S)"
         )
+    return protocol

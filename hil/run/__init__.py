@@ -5,11 +5,12 @@ the keys of a run (`keys`) and the verdicts of its log (`verdicts`), the CAN-fre
 (`progress`).
 
 ``hil.run.simulate``, ``hil.run.run_processes`` and the other names of the module ``hil.run``
-before 0.2.0 are forwarded to their new modules for one release."""
+before 0.2.0 are forwarded to their new modules for one release, with a DeprecationWarning."""
 
 from __future__ import annotations
 
 import importlib
+import warnings
 from typing import Any
 
 _MOVED = {
@@ -25,8 +26,15 @@ _MOVED = {
 def __getattr__(name: str) -> Any:
     if name.startswith("__"):
         raise AttributeError(name)
-    module = importlib.import_module(_MOVED.get(name, "hil.run.processes"))
+    where = _MOVED.get(name, "hil.run.processes")
     try:
-        return getattr(module, name)
+        value = getattr(importlib.import_module(where), name)
     except AttributeError:
         raise AttributeError(f"module 'hil.run' has no attribute {name!r}") from None
+    warnings.warn(
+        f"hil.run.{name} moved to {where}.{name} in clutch-hil 0.2.0; the old name goes in the "
+        "next release",
+        DeprecationWarning,
+        stacklevel=2,
+    )
+    return value

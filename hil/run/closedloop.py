@@ -53,6 +53,7 @@ from hil.node.wiring import (
 from hil.plant.plant import Plant, PlantInputs, PlantOutputs
 from hil.protocol import Protocol
 from hil.protocol.messages import CanMessage
+from hil.protocol.protocol import require_rig_tick
 from hil.protocol.roles import Role
 from hil.protocol.timebase import TICK
 from hil.scenario.load import Scenario, load_scenario
@@ -69,7 +70,7 @@ MessageHook = Callable[[str, float, CanMessage], CanMessage | None]
 @cache
 def _protocol() -> Protocol:
     """The DBC: receivers, cycle times (timeouts) and, with ``quantise``, the codec."""
-    return Protocol()
+    return require_rig_tick(Protocol())
 
 
 @dataclass(frozen=True)

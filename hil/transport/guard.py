@@ -222,4 +222,6 @@ class GuardedBus(can.BusABC):
         """Nothing: the wrapped bus answers for itself (python-can's would shut it down)."""
 
     def __getattr__(self, name: str) -> Any:
+        if name == "bus":  # not there yet (a copy, or before `__init__`): no recursion
+            raise AttributeError(name)
         return getattr(self.bus, name)

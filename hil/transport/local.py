@@ -7,7 +7,7 @@ the receive queue of each `LocalBus` opened on it, and `LocalBus.send` puts one
 messages are therefore shared and must be treated as immutable (a hook that alters a frame
 returns a new message, as `hil.run.sim.simulate`'s hooks do).
 
-Semantics as python-can's virtual bus: frames arrive in send order; a bus does not receive its
+Semantics as python-can's virtual bus (but for the filters, below): frames arrive in send order; a bus does not receive its
 own frames unless ``receive_own_messages`` (then as a copy with ``is_rx = False``); received
 frames have ``is_rx = True`` and the send time as timestamp (the channel's clock, or the sent
 frame's own timestamp with ``preserve_timestamps``); the sender's message object is not
@@ -15,8 +15,9 @@ modified (a bus opened with ``copy_on_send=False`` instead delivers the sent obj
 stamped: for a sender that builds a new message per frame and never touches it again, as
 `hil.node.runtime.Node` does). Filters of exact standard ids (`hil.transport.filters`, given
 to `set_filters` or as ``can_filters``) are a CAN controller's acceptance filter: the standard
-data frames of other ids never reach that bus's queue (counted in `filtered`); other filters
-are python-can's software filter. Receive queues are bounded: a send that finds a queue full
+data frames of other ids never reach that bus's queue (counted in `filtered`), while extended,
+remote and error frames still do (the node's receive path rejects and counts them; python-can's
+virtual bus would drop them); other filters are python-can's software filter. Receive queues are bounded: a send that finds a queue full
 still reaches the other buses and then raises `can.CanOperationError` naming the bus that does
 not read.
 
@@ -97,7 +98,7 @@ class LocalBus(can.BusABC):
 
     def __init__(
         self,
-        channel: LocalChannel | str,
+        channel: LocalChannel | str | int | None = None,
         *,
         receive_own_messages: bool = False,
         rx_queue_size: int = DEFAULT_QUEUE_FRAMES,
@@ -106,8 +107,8 @@ class LocalBus(can.BusABC):
         can_filters: can.typechecking.CanFilters | None = None,
         **kwargs: object,
     ) -> None:
-        if isinstance(channel, str):
-            channel = LocalChannel.named(channel)
+        if channel is None or isinstance(channel, str | int):  # as python-can's virtual bus
+            channel = LocalChannel.named("clutch-hil" if channel is None else str(channel))
         if not isinstance(channel, LocalChannel):
             raise TypeError(f"LocalBus channel must be a LocalChannel or a name, got {channel!r}")
         if not isinstance(rx_queue_size, int) or rx_queue_size < 1:
@@ -209,7 +210,10 @@ class LocalBus(can.BusABC):
                     bus._wake()
             else:
                 full.append(bus)
-        if self.receive_own_messages and not self._put(
+        own = self.receive_own_messages and (
+            self._accept is None or frame_id < 0 or frame_id in self._accept
+        )
+        if own and not self._put(
             _copy(shared, shared.timestamp, shared.channel, shared.data, False)
         ):
             full.append(self)
