@@ -21,11 +21,14 @@ $(STAMP): pyproject.toml
 # wall-clock runs, then those alone, so that their 10 ms tasks never share the 2 cores with
 # another test (exit 5: none selected by ARGS).
 # Without ARGS the second run collects only the files that mark a test realtime (importing
-# every test module to deselect it costs seconds).
+# every test module to deselect it costs seconds). The realtime run happens also when the first
+# failed; `make test` fails if either did.
 REALTIME_TESTS = $(or $(shell grep -l 'mark\.realtime' tests/test_*.py 2>/dev/null),tests)
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2 --dist worksteal -m "not realtime" $(ARGS) || [ $$? -eq 5 ]
-	$(PY) -m pytest -q -m realtime $(or $(ARGS),$(REALTIME_TESTS)) || [ $$? -eq 5 ]
+	@status=0; \
+	$(PY) -m pytest -q -n 2 --dist worksteal -m "not realtime" $(ARGS) || [ $$? -eq 5 ] || status=1; \
+	$(PY) -m pytest -q -m realtime $(or $(ARGS),$(REALTIME_TESTS)) || [ $$? -eq 5 ] || status=1; \
+	exit $$status
 
 # Everything but the tests marked slow (processes, long closed loops, bench, reproduce) or
 # realtime (wall-clock runs): the quick check while editing. `make test` runs everything.
