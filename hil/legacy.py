@@ -12,9 +12,11 @@ import importlib.machinery
 import importlib.util
 import sys
 import warnings
+from collections.abc import Callable, Mapping
 from types import ModuleType
+from typing import Any
 
-__all__ = ["MOVED", "install"]
+__all__ = ["MOVED", "forwarder", "install", "new_name"]
 
 MOVED = {
     "hil.messages": "hil.protocol.messages",
@@ -84,12 +86,37 @@ class _MovedFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         old = module.__name__
         new = new_name(old)
         assert new is not None
-        warnings.warn(
-            f"{old} moved to {new} in clutch-hil 0.2.0; the old path goes in the next release",
-            DeprecationWarning,
-            stacklevel=2,
-        )
+        _warn_moved(old, new, stacklevel=3)
         sys.modules[old] = importlib.import_module(new)
+
+
+def _warn_moved(old: str, new: str, stacklevel: int) -> None:
+    warnings.warn(
+        f"{old} moved to {new} in clutch-hil 0.2.0; the old path goes in the next release",
+        DeprecationWarning,
+        stacklevel=stacklevel,
+    )
+
+
+def forwarder(
+    package: str, home: str, moved: Mapping[str, str] | None = None
+) -> Callable[[str], Any]:
+    """A package's module ``__getattr__`` that forwards the names the module `package` had
+    before 0.2.0 (the package took its name) to their new module: `home`, or the one `moved`
+    names; each with a DeprecationWarning."""
+
+    def forward(name: str) -> Any:
+        where = (moved or {}).get(name, home)
+        if name.startswith("__"):
+            raise AttributeError(name)
+        try:
+            value = getattr(importlib.import_module(where), name)
+        except AttributeError:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}") from None
+        _warn_moved(f"{package}.{name}", f"{where}.{name}", stacklevel=3)
+        return value
+
+    return forward
 
 
 _FINDER = _MovedFinder()
