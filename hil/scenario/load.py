@@ -96,7 +96,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         self.plant_params()  # the plant's sections fit together (the clutch within the stroke)
-        check_time_bases({n: dataclasses.asdict(getattr(self, n)) for n in ("tcu", "ecu")})
+        check_time_bases({"tcu": self.tcu, "ecu": self.ecu})
 
     def section(self, name: str) -> Any:
         if name in SECTIONS:
@@ -135,21 +135,28 @@ SECTIONS: dict[str, type] = {
 def time_bases(sections: Mapping[str, Any]) -> list[tuple[str, Any]]:
     """Every step period of the firmware sections (``tcu.dt_s``, ``tcu.mpc.dt_s``,
     ``ecu.dt_s``: each key ``dt_s`` at any depth of ``tcu`` and ``ecu``) as (key, value), from
-    the sections as tables (a file's, overrides applied, or `dataclasses.asdict`'s)."""
+    the sections as tables (a file's, overrides applied) or as their parameter dataclasses."""
     found: list[tuple[str, Any]] = []
 
-    def walk(prefix: str, table: Mapping[str, Any]) -> None:
-        for key, value in table.items():
-            if isinstance(value, Mapping):
+    def walk(prefix: str, table: Any) -> None:
+        for key, value in _items(table):
+            if _items(value):
                 walk(f"{prefix}.{key}", value)
             elif key == "dt_s":
                 found.append((f"{prefix}.dt_s", value))
 
     for name in ("tcu", "ecu"):
-        table = sections.get(name, {})
-        if isinstance(table, Mapping):
-            walk(name, table)
+        walk(name, sections.get(name, {}))
     return found
+
+
+def _items(table: Any) -> list[tuple[str, Any]]:
+    """A table's entries: a mapping's items, a dataclass instance's fields, else none."""
+    if isinstance(table, Mapping):
+        return list(table.items())
+    if dataclasses.is_dataclass(table) and not isinstance(table, type):
+        return [(f.name, getattr(table, f.name)) for f in dataclasses.fields(table)]
+    return []
 
 
 def check_time_bases(sections: Mapping[str, Any]) -> None:
