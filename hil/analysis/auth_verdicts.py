@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import os
 from collections import Counter
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import overload
 
 import can
 
-from hil.analysis.decode import FORGED, LogProblem, iter_frames
+from hil.analysis.decode import FORGED, LogProblem, LogReadError, iter_frames
 from hil.protocol import Protocol, Receiver, RejectReason
 from hil.protocol.errors import FrameError
 from hil.protocol.messages import HilTick
@@ -33,10 +35,60 @@ STALE = "stale"
 UNAUTHENTICATED = "not authenticated"
 REJECTED = "rejected"
 
+
+class BadVerdicts(LogReadError):
+    """A ``bus.auth`` that is not one verdict per line."""
+
+
 COUNTER_REASONS = (RejectReason.COUNTER_SEQUENCE, RejectReason.COUNTER_REPEATED)
 """Not judged by its MAC: bad length, CRC, range or alive counter (the E2E checks)."""
 VERDICTS = (AUTHENTIC, FAILED_MAC, STALE, UNAUTHENTICATED, REJECTED)
 assert frozenset({FAILED_MAC, STALE}) == FORGED  # the frames that never enter a figure
+_CODES = {verdict: code for code, verdict in enumerate(VERDICTS)}
+
+
+class Verdicts(Sequence[str]):
+    """One verdict per frame of a log, in its order, stored as a byte each (an hour's log has
+    millions of frames)."""
+
+    def __init__(self, verdicts: Iterable[str] = ()) -> None:
+        self._codes = bytearray(_CODES[v] for v in verdicts)
+
+    def append(self, verdict: str) -> None:
+        self._codes.append(_CODES[verdict])
+
+    def __setitem__(self, index: int, verdict: str) -> None:
+        self._codes[index] = _CODES[verdict]
+
+    @overload
+    def __getitem__(self, index: int) -> str: ...
+    @overload
+    def __getitem__(self, index: slice) -> list[str]: ...
+    def __getitem__(self, index: int | slice) -> str | list[str]:
+        if isinstance(index, slice):
+            return [VERDICTS[c] for c in self._codes[index]]
+        return VERDICTS[self._codes[index]]
+
+    def __len__(self) -> int:
+        return len(self._codes)
+
+    def __iter__(self) -> Iterator[str]:
+        return map(VERDICTS.__getitem__, self._codes)
+
+    def __contains__(self, verdict: object) -> bool:
+        return verdict in _CODES and _CODES[verdict] in self._codes
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Sequence) and list(self) == list(other)
+
+    def counts(self) -> Counter[str]:
+        return Counter(
+            {
+                VERDICTS[c]: n
+                for c, n in enumerate(map(self._codes.count, range(len(VERDICTS))))
+                if n
+            }
+        )
 
 
 class LogVerifier:
@@ -47,7 +99,7 @@ class LogVerifier:
         self.protocol = protocol
         self.session = auth.session()
         self.receiver = Receiver(protocol, protocol.specs, resync_frames=2, session=self.session)
-        self.verdicts: list[str] = []
+        self.verdicts = Verdicts()
         self._held: dict[int, int] = {}  # id(Pending) -> index of its frame
         self._judged = {p.frame_id for p in protocol.secured.values()} | set(protocol.crypto_by_id)
 
@@ -94,7 +146,7 @@ class LogVerifier:
             assert isinstance(message, HilTick)  # the tick binds to its class (`bind_all`)
             self.session.step = message.step_index
 
-    def finish(self) -> list[str]:
+    def finish(self) -> Verdicts:
         """The verdicts; an authentic frame still waiting for its crypto PDU has none: failed."""
         for index in self._held.values():
             self.verdicts[index] = FAILED_MAC
@@ -104,11 +156,12 @@ class LogVerifier:
     def write(self, run_dir: Path) -> Counter[str]:
         """``bus.auth`` of a run folder; returns the count of each verdict."""
         verdicts = self.finish()
-        (Path(run_dir) / VERDICTS_FILE).write_text("".join(v + "\n" for v in verdicts))
-        return Counter(verdicts)
+        with (Path(run_dir) / VERDICTS_FILE).open("w") as out:
+            out.writelines(v + "\n" for v in verdicts)
+        return verdicts.counts()
 
 
-def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> list[str]:
+def verify_log(path: str | os.PathLike[str], protocol: Protocol, auth: AuthConfig) -> Verdicts:
     """The verdict of every frame of the log at `path`, in log order. Without the run's epoch
     (`hil decode --key-file`), a first pass takes the epoch that the most ticks authenticate
     (`tick_epochs`), so that the plant's frames before the first tick are judged too."""
@@ -167,15 +220,23 @@ def write_verdicts(run_dir: Path, protocol: Protocol, auth: AuthConfig) -> Count
     return _verify(run_dir / "bus.log", LogVerifier(protocol, auth)).write(run_dir)
 
 
-def read_verdicts(run_dir: Path) -> list[str] | None:
-    """The verdicts of a run folder's log (None: not verified, e.g. ``--no-auth``)."""
+def read_verdicts(run_dir: Path) -> Verdicts | None:
+    """The verdicts of a run folder's log (None: not verified, e.g. ``--no-auth``), streamed.
+    Raises `BadVerdicts` for a line that is not one of the `VERDICTS`."""
     path = Path(run_dir) / VERDICTS_FILE
     if not path.exists():
         return None
-    return path.read_text().splitlines()
+    verdicts = Verdicts()
+    with path.open() as lines:
+        for number, line in enumerate(lines, start=1):
+            verdict = line.rstrip("\n")
+            if verdict not in _CODES:
+                raise BadVerdicts(f"{path}: line {number}: {verdict[:40]!r} is not a verdict")
+            verdicts.append(verdict)
+    return verdicts
 
 
-def authentication_summary(run_dir: Path, verdicts: list[str] | None) -> dict[str, object]:
+def authentication_summary(run_dir: Path, verdicts: Verdicts | None) -> dict[str, object]:
     """``metrics.json`` ``authentication``: on or off (``provenance.json``) and, when the log was
     verified, the count of each verdict (its figures use the authentic frames only)."""
     try:
@@ -184,7 +245,7 @@ def authentication_summary(run_dir: Path, verdicts: list[str] | None) -> dict[st
         state = "unknown (no provenance.json)"
     out: dict[str, object] = {"state": state, "verified": verdicts is not None}
     if verdicts is not None:
-        out["verdicts"] = dict(sorted(Counter(verdicts).items()))
+        out["verdicts"] = dict(sorted(verdicts.counts().items()))
     else:
         out["note"] = "MACs not verified: no bus.auth (a --no-auth run, or a log without keys)"
     return out

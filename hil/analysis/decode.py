@@ -12,8 +12,9 @@ import csv
 import io
 import json
 import os
+import re
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -116,32 +117,71 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[str, can.Message
         )
 
 
+_CANDUMP_LINE = re.compile(
+    rb"\((\d+\.\d+)\) (\S+) ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#((?:[0-9A-Fa-f]{2}){0,8})(?: ([RrTt]))?"
+)
+"""A classic data frame as python-can's candump writer puts it; any other line (CAN FD, remote
+or error frames, odd spacing) goes to python-can's own `CanutilsLogReader`."""
+_CAN_ID_FLAGS = 0xE0000000  # CAN_EFF/RTR/ERR_FLAG: for python-can's reader to interpret
+BINARY_PROBE_BYTES = 1 << 16
+"""A candump log with a NUL byte in its first 64 KiB is binary data, not a log."""
+
+
 def _iter_candump(path: Path) -> Iterator[tuple[str, can.Message | LogProblem]]:
-    """candump lines one by one: a line with bad bytes or bad text is one problem, the other
-    lines are decoded; a file with NUL bytes is binary, not a candump log at all."""
+    """candump lines one by one, streamed (memory does not grow with the file): a line with
+    bad bytes or bad text is one problem, the other lines are decoded; a file that starts with
+    NUL bytes is binary, not a candump log at all. Each frame equals what python-can's
+    `CanutilsLogReader` reads from its line (a test checks it), parsed without it."""
     try:
-        data = path.read_bytes()
+        file = path.open("rb")
     except OSError as exc:
         raise LogReadError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if b"\0" in data:
-        raise LogReadError(f"{path}: not a candump log (binary data)")
-    for number, raw in enumerate(data.splitlines(), start=1):
-        where = f"line {number}"
-        try:
-            line = raw.decode("ascii")
-        except UnicodeDecodeError as exc:
-            detail = f"not ASCII text: byte {raw[exc.start]:#04x} at column {exc.start + 1}"
-            yield where, LogProblem(where, f"{detail} in {raw.strip()[:60]!r}")
-            continue
-        if not line.strip():
-            continue
-        try:
-            messages = list(CanutilsLogReader(io.StringIO(line)))
-        except Exception as exc:  # noqa: BLE001 - the reader raises ValueError/IndexError on garbage
-            yield where, LogProblem(where, f"cannot parse {line.strip()[:60]!r}: {exc}")
-            continue
-        for msg in messages:
-            yield where, msg
+    with file:
+        if b"\0" in file.read(BINARY_PROBE_BYTES):
+            raise LogReadError(f"{path}: not a candump log (binary data)")
+        file.seek(0)
+        fullmatch, message = _CANDUMP_LINE.fullmatch, can.Message
+        for number, raw in enumerate(file, start=1):
+            line = raw.rstrip(b"\r\n")
+            m = fullmatch(line)
+            if m is not None:
+                stamp, channel, can_id, data, direction = m.groups()
+                frame_id = int(can_id, 16)
+                if not frame_id & _CAN_ID_FLAGS:
+                    name = channel.decode()
+                    yield (
+                        f"line {number}",
+                        message(
+                            timestamp=float(stamp),
+                            arbitration_id=frame_id,
+                            is_extended_id=len(can_id) > 3,
+                            channel=int(name) if name.isdigit() else name,
+                            dlc=len(data) // 2,
+                            data=bytes.fromhex(data.decode()),
+                            is_rx=direction is None or direction in b"Rr",
+                        ),
+                    )
+                    continue
+            yield from _candump_slow(f"line {number}", raw)
+
+
+def _candump_slow(where: str, raw: bytes) -> Iterator[tuple[str, can.Message | LogProblem]]:
+    """One line that is not a plain classic frame, read by python-can's `CanutilsLogReader`."""
+    try:
+        line = raw.decode("ascii")
+    except UnicodeDecodeError as exc:
+        detail = f"not ASCII text: byte {raw[exc.start]:#04x} at column {exc.start + 1}"
+        yield where, LogProblem(where, f"{detail} in {raw.strip()[:60]!r}")
+        return
+    if not line.strip():
+        return
+    try:
+        messages = list(CanutilsLogReader(io.StringIO(line)))
+    except Exception as exc:  # noqa: BLE001 - the reader raises ValueError/IndexError on garbage
+        yield where, LogProblem(where, f"cannot parse {line.strip()[:60]!r}: {exc}")
+        return
+    for msg in messages:
+        yield where, msg
 
 
 def decode_log(
@@ -152,7 +192,7 @@ def decode_log(
     on_frame: Callable[[str, Decoded], None] | None = None,
     on_problem: Callable[[LogProblem], None] | None = None,
     audit: LogAudit | None = None,
-    verdicts: list[str] | None = None,
+    verdicts: Sequence[str] | None = None,
 ) -> DecodeSummary:
     """Decode every frame of a log; call `on_frame` for good frames and `on_problem` for bad ones.
 

@@ -22,13 +22,15 @@ import numpy as np
 
 from hil.protocol.timebase import TICK
 
-__all__ = ["PhaseFigures", "node_phases", "PHASE_MESSAGES"]
+__all__ = ["PhaseFigures", "node_phases", "PHASE_FRAMES", "PHASE_MESSAGES"]
 
 #: One 10 ms frame of each node that a receiver depends on.
 PHASE_MESSAGES = ("ECU_EngineStatus", "TCU_ClutchCmd")
 #: The input a node's step needs from another node of the same plant step (the TCU's step
 #: estimates from the ECU's frame of that step, as in lockstep).
 SAME_STEP_INPUT = {"TCU_ClutchCmd": "ECU_EngineStatus"}
+#: The messages whose frames `node_phases` reads besides the tick (the rest it skips).
+PHASE_FRAMES = tuple(dict.fromkeys((*PHASE_MESSAGES, *SAME_STEP_INPUT.values())))
 
 
 @dataclass(frozen=True)

@@ -286,16 +286,33 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
     }
 
 
+FIGURE_WIDTH_IN = 9.0
+PANEL_HEIGHT_IN = 3.2
+FIGURE_DPI = 110
+FIGURE_MARGINS_IN = {"left": 0.8, "right": 0.15, "top": 0.45, "bottom": 0.55}
+"""A fixed layout (no `tight_layout`, which costs more than drawing): room for the tick labels
+of a torque or speed axis, the title and the time axis."""
+
+
 def _figure(
     path: Path, title: str, panels: list[tuple[str, list[tuple[np.ndarray, np.ndarray, str, str]]]]
 ) -> None:
-    import matplotlib
+    """One figure of stacked panels sharing the time axis, drawn with matplotlib's Agg canvas
+    (no pyplot: no figure manager, nothing to close)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(
-        len(panels), 1, figsize=(9, 3.2 * len(panels)), sharex=True, squeeze=False
+    height = PANEL_HEIGHT_IN * len(panels)
+    m = FIGURE_MARGINS_IN
+    fig = Figure(figsize=(FIGURE_WIDTH_IN, height))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)
+    fig.subplots_adjust(
+        left=m["left"] / FIGURE_WIDTH_IN,
+        right=1 - m["right"] / FIGURE_WIDTH_IN,
+        top=1 - m["top"] / height,
+        bottom=m["bottom"] / height,
+        hspace=0.4 / PANEL_HEIGHT_IN,
     )
     for ax, (ylabel, lines) in zip(axes[:, 0], panels, strict=True):
         for t, y, label, style in lines:
@@ -306,13 +323,12 @@ def _figure(
         ax.legend(loc="best", fontsize=8)
     axes[-1, 0].set_xlabel("time [s]")
     axes[0, 0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fig.savefig(path, dpi=FIGURE_DPI)
 
 
-def write_figures(trace: Trace, run_dir: Path) -> list[Path]:
-    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point; [] without matplotlib."""
+def write_figures(trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None) -> list[Path]:
+    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point, and the estimate
+    against the truth (its figures from `metrics`, else computed); [] without matplotlib."""
     try:
         import matplotlib  # noqa: F401
     except ImportError:
@@ -374,17 +390,16 @@ def write_figures(trace: Trace, run_dir: Path) -> list[Path]:
             ),
         ],
     )
-    _estimate_figure(trace, paths[3])
+    _estimate_figure(trace, paths[3], metrics or estimate_and_request_figures(trace))
     return paths
 
 
-def _estimate_figure(trace: Trace, path: Path) -> None:
+def _estimate_figure(trace: Trace, path: Path, figures: dict[str, Any]) -> None:
     """The clutch-torque estimate (16b) against the truth, and their difference while slipping."""
     t, truth = trace.get("HIL_Truth", "TrueClutchTorque")
     est = _on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate") if len(t) else t
     _, state = trace.get("HIL_Truth", "ClutchState")
     err = np.where(state == SLIPPING, est - truth, np.nan) if len(t) else t
-    figures = estimate_and_request_figures(trace)
     rms, peak = figures["estimate_rms_nm"], figures["estimate_max_nm"]
     title = "Clutch-torque estimate (16b) against the truth"
     if rms is not None:
@@ -406,9 +421,10 @@ def _estimate_figure(trace: Trace, path: Path) -> None:
 
 
 def write_report(
-    run_dir: str | os.PathLike[str], protocol: Protocol | None = None
+    run_dir: str | os.PathLike[str], protocol: Protocol | None = None, *, figures: bool = True
 ) -> dict[str, Any]:
-    """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics.
+    """Read ``bus.log`` of a run folder, write ``metrics.json`` and, with `figures`, the figures
+    (`write_figures`; ``metrics["figures"]`` lists those written); return the metrics.
     The log is decoded with `protocol`, by default the folder's DBC (`hil.runfolder.dbc.run_protocol`:
     its copy, else the packaged one)."""
     run_dir = Path(run_dir)
@@ -456,8 +472,8 @@ def write_report(
         metrics.update(json.loads(status.read_text()))
     standing = standstill_signals(trace, run_constants(scenario)[0])
     metrics["faults"] = fault_reactions(run_dir, trace.series, standing)
-    figures = write_figures(trace, run_dir)
-    metrics["figures"] = [p.name for p in figures]
+    written = write_figures(trace, run_dir, metrics) if figures else []
+    metrics["figures"] = [p.name for p in written]
     metrics = _json_safe(metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     return metrics

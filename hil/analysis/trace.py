@@ -9,7 +9,8 @@ plant frame belongs to the tick that follows it, an ECU or TCU frame to the tick
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from array import array
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,9 +18,34 @@ import numpy as np
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import Completeness, LogAudit
 from hil.analysis.decode import decode_log
+from hil.analysis.phase import PHASE_FRAMES
 from hil.protocol import Decoded, Protocol
 from hil.protocol.messages import HilTick
 from hil.protocol.values import RunState
+
+
+class FrameTimes:
+    """(timestamp, message name) of the decoded frames of `names` in log order, as two flat
+    arrays (16 bytes a frame, not a tuple each: an hour's log keeps it small)."""
+
+    def __init__(self, names: Iterable[str]) -> None:
+        self.names = tuple(names)
+        self._index = {name: i for i, name in enumerate(self.names)}
+        self._times = array("d")
+        self._codes = array("B")
+
+    def add(self, timestamp: float, name: str) -> None:
+        code = self._index.get(name)
+        if code is not None:
+            self._times.append(timestamp)
+            self._codes.append(code)
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def __iter__(self) -> Iterator[tuple[float, str]]:
+        names = self.names
+        return ((t, names[c]) for t, c in zip(self._times, self._codes, strict=True))
 
 
 @dataclass
@@ -30,8 +56,9 @@ class Trace:
     frames_logged: int
     frames_rejected: int
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
-    frame_times: list[tuple[float, str]] = field(default_factory=list)
-    """(timestamp, message name) of every decoded frame in log order (`hil.analysis.phase`)."""
+    frame_times: Iterable[tuple[float, str]] = ()
+    """(timestamp, message name) in log order of the frames `hil.analysis.phase` reads (the
+    tick and `PHASE_FRAMES`)."""
     completeness: Completeness | None = None
 
     def get(self, message: str, signal: str) -> tuple[np.ndarray, np.ndarray]:
@@ -44,37 +71,55 @@ class Trace:
         return message in self.series and len(self.series[message]["t_s"]) > 0
 
 
+class _Columns:
+    """One message's signals as they are decoded: a flat float array per signal (the first
+    frame's signals; the step time first)."""
+
+    def __init__(self, signals: Mapping[str, float]) -> None:
+        self.keys = ("t_s", *signals)
+        self.columns = tuple(array("d") for _ in self.keys)
+
+    def add(self, t_s: float, signals: Mapping[str, float]) -> None:
+        columns = self.columns
+        columns[0].append(t_s)
+        for column, key in zip(columns[1:], self.keys[1:], strict=True):
+            column.append(signals[key])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {
+            k: np.frombuffer(c, dtype=float) for k, c in zip(self.keys, self.columns, strict=True)
+        }
+
+
 def load_trace(
     log_path: str | os.PathLike[str],
     protocol: Protocol,
     audit: LogAudit | None = None,
-    verdicts: list[str] | None = None,
+    verdicts: Sequence[str] | None = None,
 ) -> Trace:
-    """The trace of a log; with `verdicts` (`hil.analysis.auth_verdicts`) of its authentic frames only."""
+    """The trace of a log; with `verdicts` (`hil.analysis.auth_verdicts`) of its authentic frames only.
+    One streaming pass: the log is never held, only each signal's values."""
     plant_messages = set(protocol.sent_by("PLANT")) - {HilTick.NAME}
-    rows: dict[str, list[tuple[float, dict[str, float]]]] = {}
+    rows: dict[str, _Columns] = {}
     state = {"tick": -1}
-
-    frame_times: list[tuple[float, str]] = []
+    frame_times = FrameTimes((HilTick.NAME, *PHASE_FRAMES))
 
     def on_frame(where: str, frame: Decoded) -> None:
-        frame_times.append((frame.timestamp, frame.name))
+        frame_times.add(frame.timestamp, frame.name)
         if isinstance(frame.message, HilTick):
             if frame.message.run_state is RunState.RUNNING:
                 state["tick"] = frame.message.step_index
             return
         step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
-        rows.setdefault(frame.name, []).append((max(step, 0) * STEP_S, frame.signals))
+        signals = frame.signals
+        columns = rows.get(frame.name)
+        if columns is None:
+            columns = rows[frame.name] = _Columns(signals)
+        columns.add(max(step, 0) * STEP_S, signals)
 
     summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
-    series = {}
-    for name, items in rows.items():
-        cols = {"t_s": np.array([t for t, _ in items])}
-        for key in items[0][1]:
-            cols[key] = np.array([float(s[key]) for _, s in items])
-        series[name] = cols
     return Trace(
-        series,
+        {name: columns.arrays() for name, columns in rows.items()},
         summary.frames + summary.corrupt_lines,
         sum(summary.rejected.values()) + summary.corrupt_lines,
         dict(summary.rejected),

@@ -26,7 +26,6 @@ import threading
 from collections.abc import Collection, Sequence
 from typing import Any
 
-from hil import __version__
 from hil.cli import (
     bench,
     campaign,
@@ -72,6 +71,7 @@ class _VersionAction(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:  # noqa: ARG002
+        from hil import __version__
         from hil.protocol import Protocol
 
         print(f"clutch-hil {__version__} (protocol {Protocol().version})")  # as argparse: stdout

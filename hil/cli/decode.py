@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 
 from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, add_dbc_argument, message_names
@@ -12,7 +13,7 @@ from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, add_dbc_argument, m
 NAME = "decode"
 
 
-def _verdicts(args: argparse.Namespace, log: Path, protocol) -> list[str] | None:  # noqa: ANN001
+def _verdicts(args: argparse.Namespace, log: Path, protocol) -> Sequence[str] | None:  # noqa: ANN001
     """The SecOC verdict of every frame with ``--key-file`` (None without)."""
     if args.key_file is None:
         return None

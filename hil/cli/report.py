@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError, log_incomplete, print_report
+from hil.cli.common import (
+    EXIT_OK,
+    EXIT_PROBLEMS,
+    CliError,
+    add_figures_argument,
+    log_incomplete,
+    print_report,
+)
 
 NAME = "report"
 HELP = "(re)write metrics.json and figures of a run folder from its bus.log"
@@ -18,6 +25,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Decode the run folder's bus.log with the DBC and write metrics.json and the figures.",
     )
     p.add_argument("run_dir")
+    add_figures_argument(p)
     return p
 
 
@@ -25,5 +33,5 @@ def run(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir)
     if not (run_dir / "bus.log").is_file():
         raise CliError(f"{run_dir}: no bus.log (not a run folder?)")
-    metrics = print_report(run_dir)
+    metrics = print_report(run_dir, figures=args.figures)
     return EXIT_PROBLEMS if log_incomplete(metrics, "hil report") else EXIT_OK

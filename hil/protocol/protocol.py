@@ -4,6 +4,8 @@ decode of one frame by message name, id or typed message."""
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -35,6 +37,10 @@ class Decoded(NamedTuple):
     def signals(self) -> dict[str, int | float]:
         """DBC signal name -> physical value (bools and enumerations as int), as cantools decodes."""
         return as_signals(self.message)
+
+
+_LOADED: dict[tuple[bytes, bool], Protocol] = {}
+"""`Protocol.shared`'s first protocol of each DBC content (and leniency)."""
 
 
 class Protocol:
@@ -78,6 +84,25 @@ class Protocol:
         """In-process runs (`hil sim`), whose bus hands every receiver the same frame object:
         a dict here lets the `Receiver`s of this protocol decode each frame once (`id(frame)`
         -> (frame, decode result), the frame kept alive while its entry lives). None: none."""
+
+    @classmethod
+    def shared(
+        cls, dbc_path: str | os.PathLike[str] | None = None, *, lenient: bool = False
+    ) -> Protocol:
+        """A `Protocol` of the DBC at `dbc_path` whose database and codecs are those of the
+        first one this process loaded from a DBC of the same content (they are never changed
+        after loading): a run's report, a campaign worker's cells, load and bind a DBC once.
+        The object itself is new, with its own `frame_memo`. A lenient load of a DBC that
+        loaded strictly is that one (every message fitted its typed class)."""
+        path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
+        key = (hashlib.sha256(path.read_bytes()).digest(), lenient)
+        first = _LOADED.get(key) or (_LOADED.get((key[0], False)) if lenient else None)
+        if first is None:
+            first = _LOADED[key] = cls(path, lenient=lenient)
+        protocol = copy.copy(first)
+        protocol.dbc_path = path
+        protocol.frame_memo = None
+        return protocol
 
     def with_crypto(self, name: str) -> tuple[str, ...]:
         """Message `name` and, for a secured I-PDU collection, its cryptographic PDU: what a
