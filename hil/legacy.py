@@ -7,14 +7,15 @@ packages themselves. CHANGELOG.md lists the moves."""
 from __future__ import annotations
 
 import importlib
-import importlib.abc
 import importlib.machinery
-import importlib.util
 import sys
 import warnings
 from collections.abc import Callable, Mapping
 from types import ModuleType
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
+
+if TYPE_CHECKING:
+    from importlib.abc import Loader
 
 __all__ = ["MOVED", "forwarder", "install", "new_name"]
 
@@ -68,16 +69,20 @@ def new_name(fullname: str) -> str | None:
     return None
 
 
-class _MovedFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+class _MovedFinder:
     """Finds an old path and loads it by importing the new one and putting that module in
-    `sys.modules` under the old name too (the import system then returns it)."""
+    `sys.modules` under the old name too (the import system then returns it). A meta path
+    finder and loader by protocol (`importlib.abc`'s bases would cost every start-up the
+    import of `importlib.resources`)."""
 
     def find_spec(
         self, fullname: str, path: object = None, target: ModuleType | None = None
     ) -> importlib.machinery.ModuleSpec | None:
         if new_name(fullname) is None:
             return None
-        return importlib.util.spec_from_loader(fullname, self)
+        import importlib.util
+
+        return importlib.util.spec_from_loader(fullname, cast("Loader", self))
 
     def create_module(self, spec: importlib.machinery.ModuleSpec) -> ModuleType | None:
         return None  # a placeholder: exec_module replaces it

@@ -30,17 +30,19 @@ DRAG_REACTION = "drag: clutch opened, re-learn"
 
 
 def run_constants(scenario: dict[str, Any] | None) -> tuple[float, float]:
-    """(total ratio, clutch.open_threshold_mm) of a run's scenario.json, else the defaults."""
-    from hil.plant.params import ClutchParams, VehicleParams
-
+    """(total ratio, clutch.open_threshold_mm) of a run's scenario.json, else the defaults
+    (`hil.plant.params`, imported only then: a run folder's scenario.json has them)."""
     vehicle = (scenario or {}).get("vehicle") or {}
     clutch = (scenario or {}).get("clutch") or {}
-    default = VehicleParams()
-    ratio = float(vehicle.get("gear_ratio", default.gear_ratio)) * float(
-        vehicle.get("final_drive_ratio", default.final_drive_ratio)
-    )
-    threshold = float(clutch.get("open_threshold_mm", ClutchParams().open_threshold_mm))
-    return ratio, threshold
+    keys = ("gear_ratio", "final_drive_ratio")
+    if any(k not in vehicle for k in keys) or "open_threshold_mm" not in clutch:
+        from hil.plant.params import ClutchParams, VehicleParams
+
+        default = VehicleParams()
+        vehicle = {k: getattr(default, k) for k in keys} | vehicle
+        clutch = {"open_threshold_mm": ClutchParams().open_threshold_mm} | clutch
+    ratio = float(vehicle["gear_ratio"]) * float(vehicle["final_drive_ratio"])
+    return ratio, float(clutch["open_threshold_mm"])
 
 
 def per_step(trace: Trace, message: str, signal: str) -> np.ndarray | None:

@@ -12,6 +12,8 @@ import os
 from array import array
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from operator import attrgetter
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +22,7 @@ from hil.analysis.audit import Completeness, LogAudit
 from hil.analysis.decode import decode_log
 from hil.analysis.phase import PHASE_FRAMES
 from hil.protocol import Decoded, Protocol
-from hil.protocol.messages import HilTick
+from hil.protocol.messages import CanMessage, HilTick, signal_fields
 from hil.protocol.values import RunState
 
 
@@ -72,18 +74,25 @@ class Trace:
 
 
 class _Columns:
-    """One message's signals as they are decoded: a flat float array per signal (the first
-    frame's signals; the step time first)."""
+    """One message's signals as they are decoded: a flat float array per DBC signal of its
+    typed class (`hil.protocol.messages.signal_fields`), the step time first."""
 
-    def __init__(self, signals: Mapping[str, float]) -> None:
-        self.keys = ("t_s", *signals)
+    def __init__(self, message: CanMessage) -> None:
+        fields = signal_fields(type(message))
+        self.keys = ("t_s", *(sig for _, sig in fields))
         self.columns = tuple(array("d") for _ in self.keys)
+        self._values = attrgetter(*(name for name, _ in fields)) if fields else (lambda _m: ())
+        self._single = len(fields) == 1  # attrgetter of one name: the value, not a tuple
 
-    def add(self, t_s: float, signals: Mapping[str, float]) -> None:
+    def add(self, t_s: float, message: CanMessage) -> None:
         columns = self.columns
         columns[0].append(t_s)
-        for column, key in zip(columns[1:], self.keys[1:], strict=True):
-            column.append(signals[key])
+        values: Any = self._values(message)
+        if self._single:
+            columns[1].append(values)
+            return
+        for column, value in zip(columns[1:], values, strict=True):
+            column.append(value)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {
@@ -111,11 +120,10 @@ def load_trace(
                 state["tick"] = frame.message.step_index
             return
         step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
-        signals = frame.signals
         columns = rows.get(frame.name)
         if columns is None:
-            columns = rows[frame.name] = _Columns(signals)
-        columns.add(max(step, 0) * STEP_S, signals)
+            columns = rows[frame.name] = _Columns(frame.message)
+        columns.add(max(step, 0) * STEP_S, frame.message)
 
     summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
     return Trace(
