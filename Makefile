@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 SCENARIO ?= launch_flat
 ARGS   ?=
 
-.PHONY: setup test test-fast run bench lint vcan test-vcan clean
+.PHONY: setup bytecode test test-fast run bench lint vcan test-vcan clean
 
 setup: $(STAMP)
 
@@ -16,6 +16,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e ".[dev]"
 	@touch $(STAMP)
 
+# Byte-code of the package, as pip writes it for an installed one: an editable install under
+# PYTHONDONTWRITEBYTECODE=1 would compile every module at every start of hil (a fifth of a
+# second a process). compileall writes only what changed; Python checks each file's stamp.
+bytecode: $(STAMP)
+	@$(PY) -m compileall -q hil firmware_sim
+
 # Two workers (pytest-xdist; work stealing: an idle worker takes queued tests from the other,
 # so a few long process tests at the end do not leave a core idle) for everything but the
 # wall-clock runs, then those alone, so that their 10 ms tasks never share the 2 cores with
@@ -24,7 +30,7 @@ $(STAMP): pyproject.toml
 # every test module to deselect it costs seconds). The realtime run happens also when the first
 # failed; `make test` fails if either did.
 REALTIME_TESTS = $(or $(shell grep -l 'mark\.realtime' tests/test_*.py 2>/dev/null),tests)
-test: $(STAMP)
+test: bytecode
 	@status=0; \
 	$(PY) -m pytest -q -n 2 --dist worksteal -m "not realtime" $(ARGS) || [ $$? -eq 5 ] || status=1; \
 	$(PY) -m pytest -q -m realtime $(or $(ARGS),$(REALTIME_TESTS)) || [ $$? -eq 5 ] || status=1; \
@@ -35,10 +41,10 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow and not realtime" $(ARGS)
 
-run: $(STAMP)
+run: bytecode
 	$(VENV)/bin/hil run $(SCENARIO) $(ARGS)
 
-bench: $(STAMP)
+bench: bytecode
 	$(VENV)/bin/hil bench --out bench.json $(ARGS)
 
 lint: $(STAMP)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 
 import pytest
 
@@ -14,7 +15,9 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def results(tmp_path_factory) -> dict:
     return run_bench(
-        BenchConfig(scenario="launch_flat", cvxpy=False, runs=False, quality_seeds=(1,)),
+        BenchConfig(
+            scenario="launch_flat", cvxpy=False, runs=False, user=False, quality_seeds=(1,)
+        ),
         tmp_path_factory.mktemp("bench"),
         say=lambda _: None,
     )
@@ -84,3 +87,21 @@ def test_bench_measures_launch_quality_from_the_bus_logs(results) -> None:
     assert "launch_quality" in text and "| launch_uphill | 1 |" in text
     with pytest.raises(ValueError, match="quality_seeds"):
         BenchConfig(quality_seeds=[1, 2])
+
+
+def test_the_user_bench_measures_a_process_and_its_memory(tmp_path) -> None:
+    from hil.paper import bench_user
+
+    # a child that holds 200 MB: its peak, not the wrapper's or this interpreter's
+    hold = [sys.executable, "-c", "x = bytearray(200 * 2**20); x[::4096] = b'1' * len(x[::4096])"]
+    assert 200 <= bench_user.peak_rss_mb(hold) < 400
+    log = tmp_path / "short.log"
+    log.write_text("(0.000000) can0 200#01 R\n(0.010000) can0 201#02 R\n")
+    long = bench_user.long_log(log, tmp_path / "long.log", megabytes=0.001)
+    lines = long.read_text().splitlines()
+    stamps = [float(line[1 : line.index(")")]) for line in lines]
+    assert len(lines) == 2 * round(1000 / log.stat().st_size)
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert {line.split(")")[1] for line in lines} == {" can0 200#01 R", " can0 201#02 R"}
+    figures = bench_user.bench_decode_memory(tmp_path, megabytes=0.5)
+    assert figures["decode_log_mb"] >= 0.4 and figures["decode_peak_rss_mb"] > 10

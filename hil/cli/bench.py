@@ -36,6 +36,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--no-cvxpy", action="store_true", help="skip the cvxpy formulation")
     p.add_argument("--no-runs", action="store_true", help="skip the sim and lockstep speed runs")
     p.add_argument(
+        "--no-user",
+        action="store_true",
+        help="skip the commands a user waits for (hil sim and hil report as processes, the "
+        "faults campaign, hil decode's memory on a 500 MB log)",
+    )
+    p.add_argument(
         "--quality-seeds",
         type=number_in(0, 100, integer=True),
         default=10,
@@ -73,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         cvxpy=not args.no_cvxpy,
         runs=not args.no_runs,
+        user=not args.no_user,
         quality_seeds=tuple(range(1, args.quality_seeds + 1)),
     )
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as work:

@@ -100,6 +100,9 @@ class BenchConfig:
     """Also measure `hil sim` and the lockstep three-process run as multiples of real time."""
     speed_runs: int = SPEED_RUNS
     """Runs of each of them; the factors are the medians."""
+    user: bool = True
+    """Also time whole commands as a user waits for them (`hil.paper.bench_user`): hil sim and
+    hil report as processes, the faults campaign, the memory of hil decode of a long log."""
     quality_seeds: tuple[int, ...] = QUALITY_SEEDS
     """Seeds of the launch_quality section (empty: no section)."""
 
@@ -265,6 +268,8 @@ def run_bench(
     results.update(secoc_us_per_frame(logged_frames(bus_log)))
     say("  hil --help")
     results.update(cli_help_s())
+    if config.user:
+        _bench_user(results, workdir, say)
     if config.quality_seeds:
         say(f"  launch quality: hil sim, seeds {list(config.quality_seeds)}")
         results["launch_quality"] = launch_quality(
@@ -274,6 +279,17 @@ def run_bench(
     results["seed"] = config.seed
     results["machine"] = machine()
     return results
+
+
+def _bench_user(results: dict[str, Any], workdir: Path, say: Callable[[str], None]) -> None:
+    from hil.paper import bench_user
+
+    say(f"  hil sim {bench_user.USER_SCENARIO} and hil report as processes")
+    results.update(bench_user.bench_commands(workdir))
+    say("  hil campaign faults --workers 2")
+    results.update(bench_user.bench_campaign(workdir))
+    say(f"  hil decode of a {bench_user.DECODE_LOG_MB} MB log: peak memory")
+    results.update(bench_user.bench_decode_memory(workdir))
 
 
 def table(results: dict[str, Any]) -> str:
@@ -291,6 +307,12 @@ def table(results: dict[str, Any]) -> str:
         "codec_us_per_frame": f" (median of {results.get('codec_batches')} batch means)",
         "secoc_us_per_frame": " (MAC + verify, per authenticated frame)",
         "cli_help_s": f" (median of {len(results.get('cli_help_runs_s', ()))} runs)",
+        "sim_command_s": f" (hil sim process, median of {results.get('command_runs')} runs)",
+        "sim_command_no_figures_s": " (the same, --no-figures)",
+        "report_s": " (hil report --no-figures process)",
+        "campaign_cells_per_hour": f" ({results.get('campaign_cells')} cells in "
+        f"{results.get('campaign_faults_s', 0):.1f} s)",
+        "decode_peak_rss_mb": f" (hil decode of a {results.get('decode_log_mb', 0):.0f} MB log)",
     }
     for key in (
         "mpc_max_first_move_error_nm",
@@ -307,6 +329,12 @@ def table(results: dict[str, Any]) -> str:
         "codec_us_per_frame",
         "secoc_us_per_frame",
         "cli_help_s",
+        "sim_command_s",
+        "sim_command_no_figures_s",
+        "report_s",
+        "report_figures_s",
+        "campaign_cells_per_hour",
+        "decode_peak_rss_mb",
     ):
         if key in results:
             v = results[key]
