@@ -406,11 +406,11 @@ def _estimate_figure(trace: Trace, path: Path) -> None:
 
 
 def write_report(
-    run_dir: str | os.PathLike[str], protocol: Protocol | None = None
+    run_dir: str | os.PathLike[str], protocol: Protocol | None = None, *, figures: bool = True
 ) -> dict[str, Any]:
     """Read ``bus.log`` of a run folder, write ``metrics.json`` and the figures; return the metrics.
     The log is decoded with `protocol`, by default the folder's DBC (`hil.runfolder.dbc.run_protocol`:
-    its copy, else the packaged one)."""
+    its copy, else the packaged one). Without `figures`, no figure (``"figures": []``)."""
     run_dir = Path(run_dir)
     protocol = protocol or run_protocol(run_dir)
     verdicts = read_verdicts(run_dir)  # the figures from authentic frames only
@@ -456,8 +456,7 @@ def write_report(
         metrics.update(json.loads(status.read_text()))
     standing = standstill_signals(trace, run_constants(scenario)[0])
     metrics["faults"] = fault_reactions(run_dir, trace.series, standing)
-    figures = write_figures(trace, run_dir)
-    metrics["figures"] = [p.name for p in figures]
+    metrics["figures"] = [p.name for p in write_figures(trace, run_dir)] if figures else []
     metrics = _json_safe(metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     return metrics

@@ -211,11 +211,22 @@ def run_dir(args: argparse.Namespace, scenario_name: str) -> Path:
         ) from None
 
 
-def print_report(run_dir: Path) -> dict[str, Any]:
-    """Write the run folder's report, print its summary and files; return the metrics."""
+def add_figures_argument(parser: argparse.ArgumentParser) -> None:
+    """``--figures/--no-figures``: the run's figures (PNG) beside metrics.json, or none."""
+    parser.add_argument(
+        "--figures",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write the run's figures (PNG) beside metrics.json (default: yes)",
+    )
+
+
+def print_report(run_dir: Path, *, figures: bool = True) -> dict[str, Any]:
+    """Write the run folder's report (with its figures or none), print its summary and files;
+    return the metrics."""
     from hil.analysis.report import summary_lines, write_report
 
-    metrics = write_report(run_dir)
+    metrics = write_report(run_dir, figures=figures)
     for line in summary_lines(metrics):
         print("  " + line)
     print(f"report: {run_dir / 'metrics.json'}")

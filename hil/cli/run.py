@@ -11,6 +11,7 @@ from hil.cli.common import (
     add_auth_arguments,
     add_bus_arguments,
     add_fault_argument,
+    add_figures_argument,
     add_out_argument,
     add_run_id_argument,
     add_scenario_arguments,
@@ -50,6 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_fault_argument(p)
     add_out_argument(p)
+    add_figures_argument(p)
     return p
 
 
@@ -81,5 +83,5 @@ def run(args: argparse.Namespace) -> int:
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: "
         f"{result.realtime_factor:.1f}x real time ({args.clock}, 3 processes)"
     )
-    metrics = print_report(folder)
+    metrics = print_report(folder, figures=args.figures)
     return EXIT_PROBLEMS if log_incomplete(metrics, "hil run") else EXIT_OK

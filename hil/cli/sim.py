@@ -9,6 +9,7 @@ from hil.cli.common import (
     EXIT_OK,
     add_auth_arguments,
     add_fault_argument,
+    add_figures_argument,
     add_out_argument,
     add_run_id_argument,
     add_scenario_arguments,
@@ -35,6 +36,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_auth_arguments(p)
     add_fault_argument(p)
     add_out_argument(p)
+    add_figures_argument(p)
     return p
 
 
@@ -65,5 +67,5 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
     )
-    print_report(folder)
+    print_report(folder, figures=args.figures)
     return EXIT_OK
