@@ -118,3 +118,20 @@ def test_a_folder_without_a_copy_is_decoded_with_the_packaged_dbc(tmp_path, caps
     assert code == 0 and len(frames) == 3 and "run folder's DBC" not in err
     assert main(["decode", str(tmp_path / "nodes")]) == 2  # a folder without a bus.log
     assert "no bus.log" in capsys.readouterr().err
+
+
+def test_a_shared_protocol_is_compiled_once_per_dbc_and_is_its_users_own(tmp_path) -> None:
+    """`Protocol.shared` (a campaign worker's cells): one compile per DBC content, and nothing
+    one user sets on its protocol reaches another's."""
+    first, second = Protocol.shared(), Protocol.shared()
+    assert first is not second and first.codecs["HIL_Tick"] is second.codecs["HIL_Tick"]
+    first.frame_memo = {}
+    del first.codecs["HIL_Tick"]
+    assert second.frame_memo is None and "HIL_Tick" in second.codecs
+    assert "HIL_Tick" in Protocol.shared().codecs
+    copy = tmp_path / DBC_FILE
+    shutil.copyfile(second.dbc_path, copy)
+    lenient = Protocol.shared(copy, lenient=True)
+    assert lenient.dbc_path == copy and lenient.version == second.version
+    copy.write_text(copy.read_text().replace('VERSION "clutch-hil 1.7"', 'VERSION "other 9"'))
+    assert Protocol.shared(copy, lenient=True).version == "other 9"  # another DBC: compiled

@@ -87,7 +87,7 @@ def _signals(protocol: Protocol, spec: FaultSpec) -> dict[str, float]:
 def _recorded(spec: FaultSpec) -> list[bytes]:
     from hil.protocol import Protocol  # noqa: PLC0415
 
-    fid = Protocol().spec(str(spec.message)).frame_id
+    fid = Protocol.shared().spec(str(spec.message)).frame_id
     with can.LogReader(str(Path(str(spec.log)))) as reader:
         frames = [bytes(m.data) for m in reader if m.arbitration_id == fid and not m.is_error_frame]
     if not frames:

@@ -219,4 +219,4 @@ def build_fault(
 @functools.cache
 def default_protocol() -> Protocol:
     """The packaged DBC's protocol, loaded once for every check."""
-    return Protocol()
+    return Protocol.shared()

@@ -4,7 +4,9 @@ decode of one frame by message name, id or typed message."""
 
 from __future__ import annotations
 
+import copy
 import os
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -78,6 +80,30 @@ class Protocol:
         """In-process runs (`hil sim`), whose bus hands every receiver the same frame object:
         a dict here lets the `Receiver`s of this protocol decode each frame once (`id(frame)`
         -> (frame, decode result), the frame kept alive while its entry lives). None: none."""
+
+    @classmethod
+    def shared(
+        cls, dbc_path: str | os.PathLike[str] | None = None, *, lenient: bool = False
+    ) -> Protocol:
+        """As ``Protocol(dbc_path, lenient=lenient)``, but the DBC parsed and its codecs compiled
+        once per process for each DBC content and leniency (a campaign worker runs many cells,
+        each with the DBC copy of its own folder): a copy of the first one built. The database,
+        specs, typed classes and compiled codecs are read-only once built and are shared; the
+        copy has dicts, `dbc_path` and `frame_memo` (None) of its own, so that nothing a run sets
+        on its protocol reaches another's."""
+        path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
+        try:
+            key = (path.read_bytes(), lenient)
+        except OSError:
+            return cls(path, lenient=lenient)  # the error of an unreadable DBC
+        with _SHARED_LOCK:
+            first = _SHARED.get(key)
+            if first is None:
+                first = _SHARED[key] = cls(path, lenient=lenient)
+        twin = copy.copy(first)
+        twin.__dict__.update({k: dict(v) for k, v in vars(first).items() if isinstance(v, dict)})
+        twin.dbc_path, twin.frame_memo = path, None
+        return twin
 
     def with_crypto(self, name: str) -> tuple[str, ...]:
         """Message `name` and, for a secured I-PDU collection, its cryptographic PDU: what a
@@ -173,6 +199,11 @@ class Protocol:
             raise FrameError(RejectReason.UNKNOWN_ID, frame_id, "not in the DBC")
         message, counter = codec.decode(data)
         return Decoded(codec.spec.name, frame_id, message, counter)
+
+
+_SHARED: dict[tuple[bytes, bool], Protocol] = {}
+"""`Protocol.shared`'s first protocol of each DBC content and leniency (never handed out)."""
+_SHARED_LOCK = threading.Lock()
 
 
 def require_rig_tick(protocol: Protocol) -> Protocol:

@@ -86,7 +86,7 @@ def simulate(
     auth = run_auth() if auth is None else auth
     seed = scenario.run.seed if seed is None else seed
     run_id = seed % (1 << RUN_ID_BITS) if run_id is None else run_id
-    protocol = Protocol()
+    protocol = Protocol.shared()  # the DBC compiled once per process, this run's own copy
     protocol.frame_memo = {}  # one bus object per frame for every receiver: decoded once
     plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     check_plant_faults(plan.specs, scenario.plant_params())

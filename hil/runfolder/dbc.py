@@ -44,6 +44,7 @@ def folder_dbc(path: str | os.PathLike[str]) -> Path | None:
 
 def run_protocol(path: str | os.PathLike[str]) -> Protocol:
     """The protocol to read the run folder `path` (or a log inside one) with: its DBC copy,
-    leniently, else the packaged DBC (`hil.protocol.default_dbc_path`)."""
+    leniently, else the packaged DBC (`hil.protocol.default_dbc_path`); compiled once per
+    process for each DBC content (`Protocol.shared`)."""
     copy = folder_dbc(path)
-    return Protocol() if copy is None else Protocol(copy, lenient=True)
+    return Protocol.shared() if copy is None else Protocol.shared(copy, lenient=True)

@@ -5,7 +5,9 @@ so that a figure can always be traced to its cause:
 
 - ``project``: clutch-hil's version and, when it runs from a git checkout, the commit and
   whether the checkout had uncommitted changes ("unknown" otherwise: an installed package,
-  no git, a git that does not answer within seconds; recording never fails a run);
+  no git, a git that does not answer within seconds; recording never fails a run), asked once
+  per process, as the packages' versions: the code it imported (a campaign worker runs many
+  cells);
 - ``protocol``: the protocol version of the run (the DBC's ``VERSION``), the name of the run
   folder's copy of its DBC and the copy's SHA-256 (`hil.runfolder.dbc`);
 - ``packages``: Python and the version of every dependency of clutch-hil, the extras' too
@@ -23,6 +25,7 @@ so that a figure can always be traced to its cause:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import os
 import platform
@@ -124,6 +127,12 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
+@functools.cache
+def _code_record() -> tuple[dict[str, Any], dict[str, str | None]]:
+    """``project`` and ``packages`` of the code this process imported: asked once."""
+    return {"name": DISTRIBUTION, "version": project_version(), **git_state()}, package_versions()
+
+
 def host() -> dict[str, Any]:
     usable = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     return {
@@ -177,10 +186,11 @@ def recording(
     ``run_dir/provenance.json`` on the way out, whether the run succeeded or not. Yields the
     record (a dict) so the run can add to it. `protocol`: the run's protocol (its version and
     DBC copy, `hil.runfolder.dbc.protocol_record`)."""
+    project, packages = _code_record()
     record: dict[str, Any] = {
-        "project": {"name": DISTRIBUTION, "version": project_version(), **git_state()},
+        "project": dict(project),
         **({"protocol": dict(protocol)} if protocol is not None else {}),
-        "packages": package_versions(),
+        "packages": dict(packages),
         "run": {
             "kind": kind,
             "clock": clock,
