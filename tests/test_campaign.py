@@ -65,9 +65,10 @@ def test_cell_ids_are_stable_and_name_what_runs(tmp_path):
     assert a[0].id.startswith("nominal-launch_flat-s1-")
     changed = _matrix(tmp_path, TWO_CELLS.replace("2.5]", "1.2]"), "n.toml")
     assert expand(load_matrix(str(changed)))[1].id != a[1].id  # another run, another folder
-    argv = a[1].argv("OUT")
+    argv = a[1].argv("OUT", figures=True)
     assert argv[2:5] == ["hil", "sim", "launch_flat"]
     assert "vehicle.mass_kg=3625.0" in argv and argv[-2:] == ["--out", "OUT"]
+    assert a[1].argv("OUT", figures=False)[-3:] == ["--out", "OUT", "--no-figures"]
 
 
 @pytest.mark.parametrize(
@@ -144,49 +145,103 @@ def test_an_attack_cell_passes_when_the_rig_stops_naming_the_intruder():
     assert [r.passed for r in ran_on] == [True, False, False]
 
 
+OVER_ITS_LIMIT_THEN_NOMINAL = """
+description = "a cell over its limit, then a nominal one"
+[defaults]
+checks = ["exit_status", "no_exception", "log_complete", "no_stall", "lockup"]
+[[groups]]
+name = "over"
+overrides = {"run.duration_s" = 300.0}
+timeout_s = 5
+[[groups]]
+name = "nominal"
+overrides = {"run.duration_s" = 4.5}
+timeout_s = 120
+"""
+"""A 5 s limit on 300 s simulated: over it on any machine (tens of seconds at hil sim's speed);
+then the nominal cell of TWO_CELLS."""
+
+#: What differs between two runs of the same cell: the step times measured on the host's clock.
+TIMING = ("tcu_step_us_p50", "tcu_step_us_p99")
+
+
+def _without_timing(metrics: dict) -> dict:
+    nodes = {r: {k: v for k, v in n.items() if k != "step_us"} for r, n in metrics["nodes"].items()}
+    return {**{k: v for k, v in metrics.items() if k not in TIMING}, "nodes": nodes}
+
+
 @pytest.mark.slow
-def test_a_cell_over_its_wall_time_limit_fails_with_timeout_on_a_scheduler(tmp_path):
+def test_a_cell_over_its_limit_kills_its_worker_and_later_cells_are_unchanged(tmp_path):
+    """A scheduler of one worker process (with its nanny): the cell over its limit fails with
+    the reason 'timeout' (its outcome written, then its worker killed); the next cell runs in
+    the worker put in its place, with the metrics of the same cell run alone (a subprocess, as
+    before the campaign ran cells in its workers). No exit status of a signalled process is
+    asserted: none is load-proof."""
     from distributed import LocalCluster
 
+    from hil.campaign.execute import run_cell
     from hil.campaign.runner import run_campaign
 
-    matrix = _over_its_limit(tmp_path)
-    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+    matrix = load_matrix(str(_matrix(tmp_path, OVER_ITS_LIMIT_THEN_NOMINAL)))
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
         result = run_campaign(matrix, tmp_path / "c", scheduler=cluster.scheduler_address)
-    (cell,) = result.cells
-    assert not cell["passed"] and cell["decided_by"][0] == "timeout"
-    timeout = cell["checks"][0]
+    over, nominal = result.cells
+    timeout = over["checks"][0]
     assert (timeout["name"], timeout["passed"], timeout["limit"]) == ("timeout", False, 5.0)
     assert timeout["reason"] == "timeout" and timeout["value"] >= 5.0
-    assert cell["exit_status"] == 130  # stopped as on Ctrl-C, not SIGKILLed after the grace
-    (spec,) = expand(matrix)
-    assert finished_outcome(tmp_path / "c", spec)["timed_out"]  # a result: not run again
-
-
-def _over_its_limit(tmp_path: Path):
-    """The nominal cell of TWO_CELLS, 5 s wall-time limit (the run's start, its SIGTERM handler
-    installed, may take a few seconds on a loaded machine), 300 s simulated: over its limit on
-    any machine."""
-    text = TWO_CELLS.replace("timeout_s = 120", "timeout_s = 5").replace("= 4.5}", "= 300.0}")
-    return load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text.split("[[groups]]")[:2]))))
+    assert not over["passed"] and over["decided_by"][0] == "timeout"
+    cells = expand(matrix)
+    killed = finished_outcome(tmp_path / "c", cells[0])
+    assert killed["timed_out"] and killed["in_worker"]  # a result: not run again
+    assert "over its wall-time limit of 5 s" in killed["stderr_tail"][-1]
+    later = finished_outcome(tmp_path / "c", cells[1])
+    assert nominal["passed"] and later["in_worker"] and later["pid"] != killed["pid"]
+    alone = run_cell(cells[1], str(tmp_path / "alone"), figures=False)
+    assert not alone["in_worker"]  # not in a Dask worker: a subprocess
+    assert _without_timing(later["metrics"]) == _without_timing(alone["metrics"])
 
 
 @pytest.mark.slow
 def test_a_cell_over_its_limit_stops_even_where_sigint_is_ignored(tmp_path):
-    """A worker started from a shell's background job passes SIGINT on ignored: the cell's run
-    still stops at its limit (SIGTERM, which `hil` takes as Ctrl-C), exit status 130."""
+    """A worker started from a shell's background job passes SIGINT on ignored: a subprocess
+    cell's run still stops at its limit (SIGTERM, which `hil` takes as Ctrl-C: exit 130, or
+    the signal's default action if it came before `hil` took it), not killed after the grace."""
     import signal
 
     from hil.campaign.execute import run_cell
 
-    (cell,) = expand(_over_its_limit(tmp_path))
+    text = OVER_ITS_LIMIT_THEN_NOMINAL.split("[[groups]]")
+    (cell,) = expand(load_matrix(str(_matrix(tmp_path, "[[groups]]".join(text[:2])))))
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the cell's run
     try:
-        outcome = run_cell(cell, str(tmp_path / "c"))
+        outcome = run_cell(cell, str(tmp_path / "c"), figures=False)
     finally:
         signal.signal(signal.SIGINT, previous)
-    assert outcome["timed_out"] and outcome["exit_status"] == 130, outcome["stderr_tail"]
-    assert "hil sim: interrupted" in outcome["stderr_tail"][-1]
+    assert outcome["timed_out"] and not outcome["in_worker"]
+    assert outcome["exit_status"] in (130, -signal.SIGTERM), outcome["stderr_tail"]
+
+
+def test_an_in_process_cell_ends_as_hil_sim_would(tmp_path, monkeypatch):
+    """Its output in its folder's files; a rig's error is one line and its exit status, any
+    other exception a traceback (the campaign's no_exception check reads it) and exit 1."""
+    import hil.run.sim
+    from hil.campaign.execute import _exception
+    from hil.campaign.inprocess import run_in_process
+
+    (cell,) = expand(load_matrix(str(_matrix(tmp_path, TWO_CELLS))))[:1]
+    unknown = replace(cell, scenario=str(tmp_path / "no_such.toml"))
+    assert run_in_process(unknown, tmp_path, figures=False, on_timeout=print) == 2
+    assert "hil sim: error: " in (tmp_path / "stderr.txt").read_text()
+
+    def broken(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202, ARG001
+        raise ZeroDivisionError("division by zero")
+
+    monkeypatch.setattr(hil.run.sim, "simulate", broken)
+    assert run_in_process(cell, tmp_path, figures=False, on_timeout=print) == 1
+    assert _exception(tmp_path) == "ZeroDivisionError: division by zero"
+    assert "sim: launch_flat" in (tmp_path / "stderr.txt").read_text()
 
 
 def test_an_interrupted_or_changed_cell_is_not_taken_as_finished(tmp_path):
@@ -218,6 +273,8 @@ def test_a_two_cell_campaign_on_a_local_cluster(tmp_path, capsys):
     decided = next(c for c in heavy["checks"] if not c["passed"])
     assert decided["value"] > decided["limit"]
     assert (tmp_path / "c" / "cells" / heavy["id"] / "bus.log").is_file()
+    assert not list((tmp_path / "c" / "cells").glob("*/*.png"))  # no cell figures by default
+    assert heavy["run_dir"] and finished_outcome(tmp_path / "c", expand(matrix)[1])["in_worker"]
     paths = write_outputs(result)
     data = json.loads((tmp_path / "c" / "campaign.json").read_text())
     assert (data["cells_passed"], data["cells_failed"]) == (1, 1)

@@ -48,8 +48,9 @@ class Cell:
             "clock": self.clock,
         }
 
-    def argv(self, out_dir: str) -> list[str]:
-        """The run's command line: `hil sim`, or `hil run` with the cell's clock."""
+    def argv(self, out_dir: str, *, figures: bool) -> list[str]:
+        """The run's command line: `hil sim`, or `hil run` with the cell's clock; `figures`:
+        the run's figures (PNG), else ``--no-figures``."""
         cmd = [sys.executable, "-m", "hil"]
         if self.clock == "sim":
             cmd += ["sim", self.scenario]
@@ -68,7 +69,7 @@ class Cell:
             cmd += ["--set", f"{key}={toml_value(value)}"]
         for fault in self.faults:
             cmd += ["--fault", fault]
-        return cmd + ["--out", out_dir]
+        return cmd + ["--out", out_dir] + ([] if figures else ["--no-figures"])
 
 
 def toml_value(value: Any) -> str:

@@ -1,11 +1,15 @@
-"""One cell: its run as a subprocess of the installed CLI, in a folder of its own, with a limit.
+"""One cell: its run in a folder of its own, with a wall-time limit, in a Dask worker's process
+or as a subprocess of the installed CLI.
 
-Runs on a Dask worker (or anywhere): `run_cell` starts ``python -m hil sim|run ... --out DIR``,
-waits at most the cell's wall-time limit (then SIGTERM, `hil`'s Ctrl-C, to the run's pid,
-which stops its nodes, and SIGKILL if it does not end), and returns the outcome: exit status,
-stderr's tail, the first exception found on stderr or a node's console, metrics.json, the
-faults.jsonl event count. The outcome is written last, as ``cell.json``: a folder that holds
-it is a finished cell (`finished_outcome`), which a resumed campaign does not run again.
+`run_cell` runs a `hil sim` cell on a Dask worker with a nanny in the worker's own process
+(`hil.campaign.inprocess`: at the limit its outcome is written and the worker killed, the
+nanny starts a fresh one); any other cell (lockstep, realtime, or not in such a worker)
+starts ``python -m hil sim|run ... --out DIR``, waits at most the cell's wall-time limit (then
+SIGTERM, `hil`'s Ctrl-C, to the run's pid, which stops its nodes, and SIGKILL if it does not
+end). Either way the outcome: exit status, stderr's tail, the first exception found on stderr
+or a node's console, metrics.json, the faults.jsonl event count. The outcome is written last,
+as ``cell.json``: a folder that holds it is a finished cell (`finished_outcome`), which a
+resumed campaign does not run again.
 """
 
 from __future__ import annotations
@@ -21,10 +25,10 @@ from pathlib import Path
 from typing import Any
 
 from hil.campaign.cells import Cell
+from hil.campaign.inprocess import INTERRUPT_GRACE_S, in_nanny_worker, run_in_process
 
 CELL_FILE = "cell.json"
 STDERR_TAIL_LINES = 15
-INTERRUPT_GRACE_S = 15.0  # after SIGTERM to a run that went over its limit, before SIGKILL
 
 
 def cell_dir(out: Path, cell: Cell) -> Path:
@@ -43,15 +47,34 @@ def finished_outcome(out: Path, cell: Cell) -> dict[str, Any] | None:
     return outcome if outcome.get("finished") is True else None
 
 
-def run_cell(cell: Cell, out: str) -> dict[str, Any]:
-    """Run the cell into ``out/cells/<id>`` (a folder left by an unfinished attempt is cleared)."""
+def run_cell(cell: Cell, out: str, *, figures: bool) -> dict[str, Any]:
+    """Run the cell into ``out/cells/<id>`` (a folder left by an unfinished attempt is cleared;
+    a finished one's outcome is returned as it is: Dask runs the task of a worker that a cell
+    over its limit killed again). `figures`: the run's figures (PNG) too."""
+    done = finished_outcome(Path(out), cell)
+    if done is not None:
+        return done
     folder = cell_dir(Path(out), cell)
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
-    argv = cell.argv(str(folder))
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    argv = cell.argv(str(folder), figures=figures)
     start = time.monotonic()
+    if cell.clock == "sim" and in_nanny_worker():
+
+        def timed_out() -> None:
+            _finish(cell, folder, argv, (None, True, os.getpid()), time.monotonic() - start)
+
+        code = run_in_process(cell, folder, figures=figures, on_timeout=timed_out)
+        run: tuple[int | None, bool, int] = (code, False, os.getpid())
+    else:
+        run = _subprocess(argv, folder, cell.timeout_s)
+    return _finish(cell, folder, argv, run, time.monotonic() - start)
+
+
+def _subprocess(argv: list[str], folder: Path, timeout_s: float) -> tuple[int | None, bool, int]:
+    """``argv`` as a subprocess, its output in the folder's files: (exit status, timed out, pid)."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
     with (
         open(folder / "stdout.txt", "wb") as stdout,
         open(folder / "stderr.txt", "wb") as stderr,
@@ -60,12 +83,24 @@ def run_cell(cell: Cell, out: str) -> dict[str, Any]:
             argv, stdout=stdout, stderr=stderr, stdin=subprocess.DEVNULL, env=env
         )
         try:
-            code, timed_out = _wait(child, cell.timeout_s)
+            code, timed_out = _wait(child, timeout_s)
         finally:
             if child.poll() is None:  # the worker itself was interrupted
                 child.kill()
                 child.wait(5.0)
-    wall_s = time.monotonic() - start
+    return code, timed_out, child.pid
+
+
+def _finish(
+    cell: Cell,
+    folder: Path,
+    argv: list[str],
+    run: tuple[int | None, bool, int],
+    wall_s: float,
+) -> dict[str, Any]:
+    """The cell's outcome from its run (exit status, timed out, pid) and folder, written as
+    ``cell.json`` (atomically: a folder with it is a finished cell)."""
+    code, timed_out, pid = run
     outcome = {
         "id": cell.id,
         "spec": cell.spec(),
@@ -75,6 +110,8 @@ def run_cell(cell: Cell, out: str) -> dict[str, Any]:
         "timeout_s": cell.timeout_s,
         "wall_s": round(wall_s, 3),
         "host": socket.gethostname(),
+        "pid": pid,  # of the run's process: the worker's own for a cell run in the worker
+        "in_worker": pid == os.getpid(),
         "stderr_tail": _tail(folder / "stderr.txt"),
         "exception": _exception(folder),
         "intrusion": _intrusion(folder),

@@ -1,10 +1,12 @@
 """A campaign on Dask distributed: every unfinished cell of the matrix is a task on a worker.
 
-By default an embedded `LocalCluster` of process workers, one thread each (python-can's
-virtual bus is per process, and each cell is a subprocess anyway: one run per worker at a
-time); with `scheduler`, a `Client` of that cluster (its workers need clutch-hil installed and
-the `out` folder on a file system they share). Cells finished in an earlier attempt (their
-``cell.json``) are taken as they are: an interrupted campaign resumes where it stopped.
+By default an embedded `LocalCluster` of process workers, one thread and one cell each at a
+time (a `hil sim` cell runs in the worker's process, `hil.campaign.inprocess`; one over its
+limit kills its worker, which takes no other cell with it); with `scheduler`, a `Client` of
+that cluster (its workers need clutch-hil installed and the `out` folder on a file system they
+share). The cells that run as subprocesses (lockstep, realtime: the longest) are started
+first. Cells finished in an earlier attempt (their ``cell.json``) are taken as they are: an
+interrupted campaign resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -44,7 +46,10 @@ def run_campaign(
     workers: int = 2,
     scheduler: str | None = None,
     log: TextIO | None = None,
+    cell_figures: bool = False,
 ) -> CampaignResult:
+    """Run the matrix's unfinished cells into `out` and check every cell; `cell_figures`: each
+    run's figures (PNG) in its folder too."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     cells = expand(matrix)
@@ -65,24 +70,24 @@ def run_campaign(
         )
     if todo:
         progress = _Progress(log, len(cells), resumed)
-        outcomes.update(_run_on_dask(todo, out, workers, scheduler, progress.cell_done))
+        outcomes.update(
+            _run_on_dask(todo, out, (workers, scheduler), cell_figures, progress.cell_done)
+        )
         progress.done()
     results = [cell_result(c, outcomes[c.id]) for c in cells]
     return CampaignResult(matrix, out, results, time.monotonic() - start, where, resumed)
 
 
-def _run_on_dask(
-    todo: list[Cell],
-    out: Path,
-    workers: int,
-    scheduler: str | None,
-    on_done: Callable[[Cell, dict[str, Any]], None],
-) -> dict[str, dict[str, Any]]:
-    from distributed import Client, LocalCluster, as_completed
+def _local_cluster(workers: int) -> Any:
+    """The embedded cluster: `workers` processes with a nanny each (which starts a fresh worker
+    when a cell over its limit killed one), one thread each, loopback only."""
+    import dask
+    from distributed import LocalCluster
 
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(
+    # one task per worker at a time (not one more queued on it): a worker that a cell kills
+    # takes no other cell with it, to be run again elsewhere
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        return LocalCluster(
             n_workers=workers,
             threads_per_worker=1,
             processes=True,
@@ -92,14 +97,39 @@ def _run_on_dask(
             scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
             silence_logs=logging.ERROR,
         )
+
+
+def _run_on_dask(
+    todo: list[Cell],
+    out: Path,
+    where: tuple[int, str | None],
+    figures: bool,
+    on_done: Callable[[Cell, dict[str, Any]], None],
+) -> dict[str, dict[str, Any]]:
+    """Every cell of `todo` as a task on the cluster of `where` (workers of the embedded one,
+    or a scheduler's address), `on_done` as each ends; the outcomes by cell id."""
+    from distributed import Client, as_completed
+
+    workers, scheduler = where
+    # the subprocesses (lockstep, realtime: the longest cells) first, each kind in file order
+    ordered = sorted(todo, key=lambda c: c.clock == "sim")
+    cluster = _local_cluster(workers) if scheduler is None else None
     outcomes: dict[str, dict[str, Any]] = {}
     try:
         with Client(cluster if cluster is not None else scheduler, timeout="30s") as client:
             futures = [
-                client.submit(run_cell, cell, str(out), key=f"cell-{cell.id}", pure=False)
-                for cell in todo
+                client.submit(
+                    run_cell,
+                    cell,
+                    str(out),
+                    figures=figures,
+                    key=f"cell-{cell.id}",
+                    pure=False,
+                    priority=int(cell.clock != "sim"),
+                )
+                for cell in ordered
             ]
-            by_key = {f.key: cell for f, cell in zip(futures, todo, strict=True)}
+            by_key = {f.key: cell for f, cell in zip(futures, ordered, strict=True)}
             for future in as_completed(futures):
                 cell = by_key[future.key]
                 try:

@@ -21,7 +21,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description="Run every cell of a campaign matrix (a TOML file) as a full run in a folder "
         "of its own under --out, on an embedded Dask LocalCluster of process workers or a "
         "cluster (--scheduler); check each cell against the matrix's criteria and write "
-        "campaign.json, campaign.md, junit.xml and campaign.png. Cells finished by an earlier "
+        "campaign.json, campaign.md, junit.xml and campaign.png. A hil sim cell runs in its "
+        "worker's process (the imports and the DBC once per worker), a lockstep or realtime "
+        "one as a subprocess; a cell over its wall-time limit fails with 'timeout' (an "
+        "in-process one kills its worker, which is replaced). Cells finished by an earlier "
         "attempt in the same --out are not run again. Exit 1 if a cell failed.",
     )
     p.add_argument(
@@ -57,6 +60,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="DIR",
         help="campaign folder (default runs/campaign_<MATRIX>); a second run resumes in it",
     )
+    p.add_argument(
+        "--cell-figures",
+        action="store_true",
+        help="write each cell's figures (PNG) in its folder too (default: metrics.json only; "
+        "the campaign's own figure and tables either way)",
+    )
     return p
 
 
@@ -78,7 +87,12 @@ def run(args: argparse.Namespace) -> int:
         matrix = replace(matrix, groups=tuple(g for g in matrix.groups if g.name in args.groups))
     out = Path(args.out or f"runs/campaign_{matrix.name}")
     result = run_campaign(
-        matrix, out, workers=args.workers, scheduler=args.scheduler, log=sys.stderr
+        matrix,
+        out,
+        workers=args.workers,
+        scheduler=args.scheduler,
+        log=sys.stderr,
+        cell_figures=args.cell_figures,
     )
     paths = write_outputs(result)
     passed = len(result.cells) - len(result.failed)
