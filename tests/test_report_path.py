@@ -77,16 +77,21 @@ def test_verdicts_keep_their_order_and_counts_in_a_byte_each(tmp_path) -> None:
         read_verdicts(tmp_path)
 
 
-def test_a_shared_protocol_shares_its_codecs_not_its_frame_memo(tmp_path) -> None:
+def test_a_shared_protocol_shares_its_codecs_not_its_frame_memo(tmp_path, monkeypatch) -> None:
+    import hil.protocol.protocol as module
+
+    monkeypatch.setattr(module, "_SHARED", {})  # as in a fresh process
     a = Protocol.shared()
     a.frame_memo = {}
     copy = tmp_path / "copy.dbc"
     shutil.copyfile(a.dbc_path, copy)
     b = Protocol.shared(copy, lenient=True)
-    assert b.codecs is a.codecs and b.frame_memo is None and b.dbc_path == copy
+    assert b.codecs is not a.codecs and b.frame_memo is None and b.dbc_path == copy
+    assert all(b.codecs[name] is codec for name, codec in a.codecs.items())  # compiled once
     edited = tmp_path / "edited.dbc"
     edited.write_text(copy.read_text() + "\n")  # other bytes: loaded on its own
-    assert Protocol.shared(edited, lenient=True).codecs is not a.codecs
+    other = Protocol.shared(edited, lenient=True).codecs
+    assert all(other[name] is not codec for name, codec in a.codecs.items())
 
 
 def test_a_report_without_figures_has_the_same_metrics(tmp_path) -> None:

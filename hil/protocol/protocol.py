@@ -5,8 +5,8 @@ decode of one frame by message name, id or typed message."""
 from __future__ import annotations
 
 import copy
-import hashlib
 import os
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -37,10 +37,6 @@ class Decoded(NamedTuple):
     def signals(self) -> dict[str, int | float]:
         """DBC signal name -> physical value (bools and enumerations as int), as cantools decodes."""
         return as_signals(self.message)
-
-
-_LOADED: dict[tuple[bytes, bool], Protocol] = {}
-"""`Protocol.shared`'s first protocol of each DBC content (and leniency)."""
 
 
 class Protocol:
@@ -89,20 +85,28 @@ class Protocol:
     def shared(
         cls, dbc_path: str | os.PathLike[str] | None = None, *, lenient: bool = False
     ) -> Protocol:
-        """A `Protocol` of the DBC at `dbc_path` whose database and codecs are those of the
-        first one this process loaded from a DBC of the same content (they are never changed
-        after loading): a run's report, a campaign worker's cells, load and bind a DBC once.
-        The object itself is new, with its own `frame_memo`. A lenient load of a DBC that
-        loaded strictly is that one (every message fitted its typed class)."""
+        """As ``Protocol(dbc_path, lenient=lenient)``, but the DBC parsed and its codecs compiled
+        once per process for each DBC content and leniency (a campaign worker runs many cells,
+        each with the DBC copy of its own folder): a copy of the first one built. The database,
+        specs, typed classes and compiled codecs are read-only once built and are shared; the
+        copy has dicts, `dbc_path` and `frame_memo` (None) of its own, so that nothing a run sets
+        on its protocol reaches another's. A lenient load of a DBC that loaded strictly is that
+        one (its every message fitted its typed class)."""
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
-        key = (hashlib.sha256(path.read_bytes()).digest(), lenient)
-        first = _LOADED.get(key) or (_LOADED.get((key[0], False)) if lenient else None)
-        if first is None:
-            first = _LOADED[key] = cls(path, lenient=lenient)
-        protocol = copy.copy(first)
-        protocol.dbc_path = path
-        protocol.frame_memo = None
-        return protocol
+        try:
+            key = (path.read_bytes(), lenient)
+        except OSError:
+            return cls(path, lenient=lenient)  # the error of an unreadable DBC
+        with _SHARED_LOCK:
+            first = _SHARED.get(key)
+            if first is None and lenient:  # a DBC that loaded strictly: every message fitted
+                first = _SHARED.get((key[0], False))
+            if first is None:
+                first = _SHARED[key] = cls(path, lenient=lenient)
+        twin = copy.copy(first)
+        twin.__dict__.update({k: dict(v) for k, v in vars(first).items() if isinstance(v, dict)})
+        twin.dbc_path, twin.frame_memo = path, None
+        return twin
 
     def with_crypto(self, name: str) -> tuple[str, ...]:
         """Message `name` and, for a secured I-PDU collection, its cryptographic PDU: what a
@@ -198,6 +202,11 @@ class Protocol:
             raise FrameError(RejectReason.UNKNOWN_ID, frame_id, "not in the DBC")
         message, counter = codec.decode(data)
         return Decoded(codec.spec.name, frame_id, message, counter)
+
+
+_SHARED: dict[tuple[bytes, bool], Protocol] = {}
+"""`Protocol.shared`'s first protocol of each DBC content and leniency (never handed out)."""
+_SHARED_LOCK = threading.Lock()
 
 
 def require_rig_tick(protocol: Protocol) -> Protocol:
