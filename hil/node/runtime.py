@@ -28,12 +28,12 @@ from pathlib import Path
 from typing import Any, TextIO, cast
 
 import can
-import numpy as np
 
 from hil.node.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.node.clock import Clock
 from hil.node.foreign import ForeignRigError, Intruders, OwnFrames, bus_echoes
 from hil.node.inbox import TIMEOUT_CYCLES, Inbox
+from hil.node.timing import StepTimes
 from hil.node.wiring import SATURATED
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
 from hil.protocol.messages import HilLogAck, HilTick
@@ -61,6 +61,12 @@ LOG_ACK = HilLogAck.NAME
 __all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
 
 
+EVENTS_KEPT = 1000
+"""A node's events (receive timeouts, recoveries) kept for its statistics; beyond them only
+counted (``events_total``): a run that keeps losing an input holds no list per step. Its
+console (``nodes/<role>.txt``) has every one."""
+
+
 @dataclass
 class NodeStats:
     role: str
@@ -73,25 +79,22 @@ class NodeStats:
     """Wall time of `Node.run` (a follower's includes the wait for the first tick)."""
     cpu_s: float = 0.0
     """CPU time of this process during `Node.run`."""
-    jitter_us: list[float] = field(default_factory=list)
-    step_us: list[float] = field(default_factory=list)
+    jitter_us: StepTimes = field(default_factory=StepTimes)
+    step_us: StepTimes = field(default_factory=StepTimes)
     events: list[dict[str, Any]] = field(default_factory=list)
+    """The first `EVENTS_KEPT` events (`event`)."""
+    events_total: int = 0
+
+    def event(self, record: dict[str, Any]) -> None:
+        """One event of the node (kept while fewer than `EVENTS_KEPT` are, counted always)."""
+        self.events_total += 1
+        if len(self.events) < EVENTS_KEPT:
+            self.events.append(record)
 
     def summary(
         self, receiver: Receiver, rx_errors: dict[str, int] | None = None, filtered: int = 0
     ) -> dict[str, Any]:
         """`filtered`: frames the bus's acceptance filter kept out (counted as ignored)."""
-
-        def pct(values: list[float]) -> dict[str, float | None]:
-            if not values:
-                return {"p50": None, "p99": None, "max": None}
-            arr = np.asarray(values)
-            return {
-                "p50": float(np.percentile(arr, 50)),
-                "p99": float(np.percentile(arr, 99)),
-                "max": float(arr.max()),
-            }
-
         rx = receiver.stats
         return {
             "role": self.role,
@@ -99,8 +102,8 @@ class NodeStats:
             "steps": self.steps,
             "deadline_misses": self.deadline_misses,
             "reply_timeouts": self.reply_timeouts,
-            "jitter_us": pct(self.jitter_us),
-            "step_us": pct(self.step_us),
+            "jitter_us": self.jitter_us.summary(),
+            "step_us": self.step_us.summary(),
             "tx_frames": self.tx_frames,
             "run_s": round(self.run_s, 6),
             "cpu_s": round(self.cpu_s, 6),
@@ -110,6 +113,7 @@ class NodeStats:
             "rx_rejected": {reason.value: n for reason, n in rx.rejected.items()},
             "rx_errors": dict(rx_errors or {}),
             "events": self.events,
+            "events_total": self.events_total,
         }
 
 
@@ -320,18 +324,18 @@ class Node:
         for name in lost:
             self.receiver.resync(name, confirm=True)
             reaction = self.adapter.reactions.get(name, "safe reaction")
-            self.stats.events.append(
+            self.stats.event(
                 {"t_s": round(now, 3), "event": "timeout", "message": name, "reaction": reaction}
             )
             self._say(f"t={now:.2f} s: {name} timed out: {reaction}")
         for name in back:
-            self.stats.events.append({"t_s": round(now, 3), "event": "recovered", "message": name})
+            self.stats.event({"t_s": round(now, 3), "event": "recovered", "message": name})
             self._say(f"t={now:.2f} s: {name} is back")
         ctx = StepContext(self.step_index, now, self.stats.deadline_misses, self._last_step_us)
         start = time.perf_counter_ns()
         frames = self.adapter.step(self.inbox, ctx)
         self._last_step_us = (time.perf_counter_ns() - start) / 1000.0
-        self.stats.step_us.append(self._last_step_us)
+        self.stats.step_us.add(self._last_step_us)
         self.send(frames)
         self.stats.steps += 1
 
@@ -500,7 +504,7 @@ class Node:
                         release = self._phase_locked(release, self._tick_time)
             if self.finished:
                 break
-            self.stats.jitter_us.append((time.monotonic() - release) * 1e6)
+            self.stats.jitter_us.add((time.monotonic() - release) * 1e6)
             self.step_index = k
             self.do_step()
             if is_master:  # the tick marks the step in the log (followers keep their own clock)

@@ -1,5 +1,6 @@
 """The authenticity verdicts of a run's log (``bus.auth``): the recorder holds every key and
-judges each frame in log order after the run (`hil.analysis.auth_verdicts`)."""
+judges each frame in log order (`hil.analysis.auth_verdicts`): `hil sim`'s as it records it,
+`hil run`'s from the log after the run."""
 
 from __future__ import annotations
 
@@ -18,25 +19,22 @@ __all__ = ["judging", "write_run_verdicts"]
 def judging(
     record: Callable[[can.Message], None], protocol: Protocol, auth: RunAuth, memo: dict | None
 ) -> tuple[Callable[[can.Message], None], Callable[[Path], None] | None]:
-    """`hil sim`'s recorder: records each frame (`record`) and keeps it; after the run, holding
-    every key, it judges the frames in log order (`hil.analysis.auth_verdicts`, as `hil run`'s recorder does
-    after its run: the verdicts are the log's, not the loop's) and writes ``bus.auth`` into the
-    folder given to the second function (None without authentication). The verify reuses the
-    senders' MACs through the nodes' `memo`."""
+    """`hil sim`'s recorder: records each frame (`record`) and judges it at once, in log order,
+    holding every key (`hil.analysis.auth_verdicts`, as `hil run`'s recorder judges its log after
+    the run: the verdicts are the log's, not the loop's; no frame is kept, a verdict is a byte);
+    the second function writes ``bus.auth`` into the folder given (None without
+    authentication). The verify reuses the senders' MACs through the nodes' `memo`."""
     config = auth.config(None, protocol, memo)
     if config is None:
         return record, None
-    logged: list[can.Message] = []
-    keep = logged.append
+    verifier = LogVerifier(protocol, config)
+    judge = verifier.judge
 
     def both(msg: can.Message) -> None:
         record(msg)
-        keep(msg)
+        judge(msg)
 
     def write(run_dir: Path) -> None:
-        verifier = LogVerifier(protocol, config)
-        for msg in logged:
-            verifier.judge(msg)
         verifier.write(run_dir)
 
     return both, write
