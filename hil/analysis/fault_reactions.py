@@ -31,7 +31,7 @@ from firmware_sim.timebase import STEP_S
 from firmware_sim.values import FaultCode, TcuState
 from hil.analysis.standstill import StandstillSignals, drag_onset
 from hil.faults.plan import FaultPlan, first_step
-from hil.faults.record import FILE, SPECS_FILE, read_events
+from hil.faults.record import FILE, SPECS_FILE, iter_events
 from hil.faults.spec import FaultSpec
 from hil.protocol import Protocol
 
@@ -66,7 +66,7 @@ def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple
     protocol = protocol or Protocol()
     gaps = {  # a spoiled frame's crypto PDU cannot be verified either
         (int(e["step"]), name)
-        for e in read_events(run_dir / FILE)
+        for e in iter_events(run_dir / FILE)
         if e.get("gap")
         for name in protocol.with_crypto(str(e["gap"]))
     }
@@ -88,9 +88,8 @@ def fault_reactions(
 ) -> list[dict[str, Any]]:
     """metrics.json ``faults``: each fault with its events and the TCU's reaction (`standing`:
     the truth a ``kiss_shift``'s drag onset is found in, `hil.analysis.report_stops`)."""
-    events = read_events(run_dir / FILE)
     counts: dict[str, int] = {}
-    for e in events:
+    for e in iter_events(run_dir / FILE):  # streamed: a flood's record has millions
         counts[e.get("fault", "")] = counts.get(e.get("fault", ""), 0) + 1
     cmd = series.get("TCU_ClutchCmd", {})
     diag = series.get("TCU_Diag", {})

@@ -28,7 +28,7 @@ import can
 from hil.faults.attack import Attackers
 from hil.faults.delivery import FaultPort, PortClock, clock_messages
 from hil.faults.plan import FaultPlan
-from hil.faults.record import FILE, FaultLog, merge, write_events
+from hil.faults.record import FILE, FaultLog, write_events
 from hil.faults.spec import FaultError, FaultSpec
 from hil.node.foreign import OwnFrames, bus_echoes
 from hil.protocol.timebase import TICK
@@ -176,7 +176,7 @@ class Gateway:
     def write(self, folder: Path) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / FILE
-        write_events(path, merge([log.events for log in self.logs]))
+        write_events(path, [log.events for log in self.logs])
         return path
 
     def summary(self) -> dict[str, Any]:

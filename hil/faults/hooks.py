@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from firmware_sim.timebase import STEP_S
-from hil.faults.record import frame_dict
+from hil.faults.record import EventSpool, frame_dict
 from hil.node.bus import NodeBus
 from hil.protocol import Protocol
 
@@ -42,12 +42,13 @@ class StepClock(typing.Protocol):
 
 class FaultRecord:
     """What the hooks of `simulate` did: one record per frame dropped or replaced, with its
-    step and the node it was on its way to (``recorder``: kept from the log on purpose)."""
+    step and the node it was on its way to (``recorder``: kept from the log on purpose), in
+    an `EventSpool` (fixed memory)."""
 
     def __init__(self, protocol: Protocol, clock: StepClock) -> None:
         self._protocol = protocol
         self._clock = clock
-        self.records: list[dict[str, Any]] = []
+        self.records = EventSpool()
 
     def noter(self, role: str) -> FrameNote:
         def note(msg: can.Message, out: can.Message | None) -> None:

@@ -21,7 +21,7 @@ import can
 
 from hil.faults.install import NodeFaults
 from hil.faults.plan import FaultPlan
-from hil.faults.record import FILE, merge, read_events, write_events
+from hil.faults.record import FILE, EventSpool, Source, spool_file, write_events
 from hil.node.clock import Clock
 from hil.protocol.roles import ROLE_NAMES
 from hil.transport.guard import GuardedBus
@@ -93,9 +93,10 @@ class SimFaults:
         followers.sort(key=lambda n: n.adapter.role != "ECU")
         return nodes, followers, extra, ports
 
-    def write(self, run_dir: Any, extra: list[dict[str, Any]] = ()) -> None:  # type: ignore[assignment]
-        events = merge([nf.log.events for nf in self.installed.values()] + [list(extra)])
-        write_events(run_dir / FILE, events)
+    def write(self, run_dir: Any, extra: EventSpool | None = None) -> None:
+        """``faults.jsonl``: every port's record and `extra` (the hooks'), merged."""
+        sources: list[Source] = [nf.log.events for nf in self.installed.values()]
+        write_events(run_dir / FILE, [*sources, extra if extra is not None else []])
 
 
 class ProcessFaults:
@@ -144,7 +145,7 @@ class ProcessFaults:
 
     def write(self, run_dir: Any) -> None:
         keys = [*FOLLOWERS, "plant", *(f"{r}.2" for r in restarted_roles(self.plan))]
-        lists = [read_events(self.nodes_dir / f"{k}.faults.jsonl") for k in keys]
+        sources: list[Source] = [spool_file(self.nodes_dir / f"{k}.faults.jsonl") for k in keys]
         if self.recorder is not None:
-            lists.append(self.recorder.log.events)
-        write_events(run_dir / FILE, merge(lists))
+            sources.append(self.recorder.log.events)
+        write_events(run_dir / FILE, sources)
