@@ -22,6 +22,7 @@ lacks (`LogAudit`):
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,6 +36,9 @@ from hil.protocol.values import RunState
 RIG_NODES = ("PLANT", "ECU", "TCU")
 """The nodes whose frames a run's log must hold (the LOGGER's acknowledgements are not among them)."""
 MASTER = "PLANT"
+PENDING_LIMIT = 4096
+"""Plant frames a `StepTracker` holds for the next tick (the rig sends about ten a step); beyond
+them, on a bus whose ticks stopped, the oldest is placed as `StepTracker.flush` places it."""
 
 
 class StepSchedule:
@@ -85,15 +89,16 @@ class StepTracker:
     """Places frames in log (or receive) order on the steps of the plant's ``HIL_Tick``.
 
     A frame of the plant belongs to the next tick's step: it is held until that tick comes (so
-    a gap in the log cannot shift it), then returned with the tick; the ECU's and the TCU's
-    frames belong to the last tick's step and are returned at once.
+    a gap in the log cannot shift it), then returned with the tick (at most `PENDING_LIMIT`
+    are held); the ECU's and the TCU's frames belong to the last tick's step and are returned
+    at once.
     """
 
     def __init__(self, schedule: StepSchedule) -> None:
         self.schedule = schedule
         self.last_tick = -1
         self._names = {schedule.protocol.spec(n).frame_id: n for n in schedule.protocol.specs}
-        self._pending: list[Placed] = []
+        self._pending: deque[Placed] = deque()
         self._finished_at: int | None = None
         self._tick_auth_ids = {
             p.crypto_id for p in schedule.protocol.secured.values() if p.epoch_shift is not None
@@ -113,10 +118,12 @@ class StepTracker:
                 return [*self.flush(), Placed(self.last_tick + 1, name, tick, item)]
             self.last_tick = tick.step_index
             placed = [Placed(tick.step_index, p.name, None, p.item) for p in self._pending]
-            self._pending = []
+            self._pending.clear()
             return [*placed, Placed(tick.step_index, name, tick, item)]
         if name in self.schedule.master_names:
             self._pending.append(Placed(self.last_tick + 1, name, None, item))
+            if len(self._pending) > PENDING_LIMIT:  # no tick for long: the oldest without it
+                return [self._pending.popleft()]
             return []
         if self._finished_at is not None and frame_id in self._tick_auth_ids:
             return [Placed(self._finished_at, name, None, item)]
@@ -124,7 +131,8 @@ class StepTracker:
 
     def flush(self) -> list[Placed]:
         """The plant frames still waiting for a tick, at the step after the last tick."""
-        placed, self._pending = self._pending, []
+        placed = list(self._pending)
+        self._pending.clear()
         return placed
 
 
@@ -217,7 +225,7 @@ class LogAudit:
         self.injected = set(injected)
         self._last: dict[str, tuple[int, int | None]] = {}
         self._first: dict[str, int] = {}
-        self._ticks: list[int] = []
+        self._ticks = _Ticks()
         self._missing: dict[str, list[int]] = {}
         self.authenticated = authenticated
         self._crypto = protocol.crypto_names
@@ -243,13 +251,13 @@ class LogAudit:
         name = placed.name
         if placed.tick is not None:
             if placed.tick.run_state is RunState.RUNNING:
-                self._ticks.append(placed.tick.step_index)
+                self._ticks.add(placed.tick.step_index)
             return
         if name in self._crypto and self.authenticated is None:
             self.authenticated = True
         if name is None or not self.audited(name):
             return
-        if not self._ticks and name not in self.schedule.master_names:
+        if not self._ticks.count and name not in self.schedule.master_names:
             return  # before the first tick a follower's frame has no step
         step, counter = placed.step, placed.item
         self._first.setdefault(name, step)
@@ -265,13 +273,14 @@ class LogAudit:
     def finish(self) -> Completeness:
         for placed in self.tracker.flush():
             self._count(placed)
-        if not self._one_run():
+        ticks = self._ticks
+        if not ticks.one_run():
             return Completeness(None, None, unaudited=self._unaudited())
-        first = self._ticks[0] if self.first_step is None else self.first_step
-        last = max(self._ticks)
+        assert ticks.first is not None and ticks.last is not None  # one run: ticks came
+        first = ticks.first if self.first_step is None else self.first_step
+        last = ticks.last
         missing: dict[str, set[int]] = {n: set(v) for n, v in self._missing.items()}
-        seen = set(self._ticks)
-        missing[HilTick.NAME] = {k for k in range(first, last + 1) if k not in seen}
+        missing[HilTick.NAME] = ticks.missing(first)
         for name, period in self.schedule.period_steps.items():
             if name == HilTick.NAME or not self.audited(name):
                 continue
@@ -301,16 +310,49 @@ class LogAudit:
             self._unaudited(),
         )
 
-    def _one_run(self) -> bool:
-        """The ticks count one run's steps: increasing, and most steps between the first and
-        the last have theirs (not a selftest's arbitrary indices, not two runs in a row)."""
-        ticks = self._ticks
-        if not ticks or any(b <= a for a, b in zip(ticks, ticks[1:], strict=False)):
-            return False
-        return 2 * len(ticks) >= ticks[-1] - ticks[0] + 1
-
     def _unaudited(self) -> list[str]:
         return sorted(n for n in self.schedule.period_steps if not self.audited(n))
+
+
+class _Ticks:
+    """The ticks of a log in fixed memory (a monitor may run for days): the first, the last,
+    how many, whether each was above the one before, and the steps between two ticks that
+    none has (while they increase)."""
+
+    def __init__(self) -> None:
+        self.first: int | None = None
+        self.last: int | None = None
+        self.count = 0
+        self.increasing = True
+        self._gaps: list[tuple[int, int]] = []
+
+    def add(self, step: int) -> None:
+        last = self.last
+        if last is None:
+            self.first = step
+        elif step <= last:
+            self.increasing = False
+            self._gaps = []  # not one run's ticks: no steps are missing (`one_run`)
+        elif step > last + 1 and self.increasing:
+            self._gaps.append((last + 1, step - 1))
+        self.last = step
+        self.count += 1
+
+    def one_run(self) -> bool:
+        """The ticks count one run's steps: increasing, and most steps between the first and
+        the last have theirs (not a selftest's arbitrary indices, not two runs in a row)."""
+        if not self.count or not self.increasing:
+            return False
+        assert self.first is not None and self.last is not None  # a tick came
+        return 2 * self.count >= self.last - self.first + 1
+
+    def missing(self, first: int) -> set[int]:
+        """The steps from `first` to the last tick that no tick has (of one run's ticks)."""
+        assert self.first is not None and self.last is not None  # `one_run`
+        out = set(range(first, min(self.first, self.last + 1)))
+        for a, b in self._gaps:
+            out.update(range(max(a, first), b + 1))
+        return out
 
 
 def _frames_elapsed(steps: int, period: int, c0: int | None, c1: int | None) -> int:
