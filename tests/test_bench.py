@@ -16,7 +16,12 @@ pytestmark = pytest.mark.slow
 def results(tmp_path_factory) -> dict:
     return run_bench(
         BenchConfig(
-            scenario="launch_flat", cvxpy=False, runs=False, user=False, quality_seeds=(1,)
+            scenario="launch_flat",
+            cvxpy=False,
+            runs=False,
+            user=False,
+            memory=False,
+            quality_seeds=(1,),
         ),
         tmp_path_factory.mktemp("bench"),
         say=lambda _: None,
@@ -63,6 +68,7 @@ def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protoco
     assert results["cli_help_s"] == sorted(results["cli_help_runs_s"])[2]
     assert results["cli_help_command"].endswith("--help")
     assert "sim_realtime_factor" not in results  # runs=False: no speed runs
+    assert "peak_rss_mb_1h" not in results  # memory=False: no hour-long run
     text = table(results)
     assert f"(median of {results['codec_batches']} batch means)" in text
     assert "(median of 5 runs)" in text.split("cli_help_s")[1]
@@ -105,3 +111,19 @@ def test_the_user_bench_measures_a_process_and_its_memory(tmp_path) -> None:
     assert {line.split(")")[1] for line in lines} == {" can0 200#01 R", " can0 201#02 R"}
     figures = bench_user.bench_decode_memory(tmp_path, megabytes=0.5)
     assert figures["decode_log_mb"] >= 0.4 and figures["decode_peak_rss_mb"] > 10
+
+
+def test_the_memory_bench_runs_hil_sim_and_takes_its_peak(tmp_path, monkeypatch) -> None:
+    """`memory_runs` (``make bench``'s hour and flood; here 0.1 s of each): each figure is its
+    own ``hil sim`` process's peak, and the run it measured is the one it names."""
+    from hil.paper import bench_memory
+
+    short = ("launch_flat", "--set", "run.duration_s=0.1", "--no-figures")
+    monkeypatch.setattr(bench_memory, "HOUR_RUN", short)
+    monkeypatch.setattr(bench_memory, "FLOOD_RUN", (*short, "--fault", "flood:id=0x050"))
+    figures = bench_memory.memory_runs(tmp_path)
+    assert 10 < figures["peak_rss_mb_1h"] < 4096 and 10 < figures["peak_rss_mb_flood"] < 4096
+    assert figures["peak_rss_mb_flood_command"].endswith("--fault flood:id=0x050")
+    flood = (tmp_path / "peak_rss_mb_flood" / "faults.jsonl").read_text().splitlines()
+    assert len(flood) == 10 * 10  # 1 kHz (the default rate): 10 frames in each of 10 steps
+    assert not (tmp_path / "peak_rss_mb_1h" / "faults.jsonl").read_text()

@@ -23,8 +23,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "one closed-loop run; also hil sim and the lockstep three-process run as multiples of real "
         "time (medians of several runs), the cost of one frame through the protocol (encode, E2E, "
         "check, decode), the start-up time of `hil --help` and the launch quality of launch_flat and "
-        "launch_uphill over seeds (hil sim, measured from the bus logs against the goals). Prints a "
-        "table and writes a JSON file.",
+        "launch_uphill over seeds (hil sim, measured from the bus logs against the goals) and the "
+        "peak memory of an hour of hil sim and of a flooded run. Prints a table and writes a JSON "
+        "file.",
     )
     p.add_argument("--out", default="bench.json", help="JSON output (default bench.json)")
     p.add_argument(
@@ -40,6 +41,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         action="store_true",
         help="skip the commands a user waits for (hil sim and hil report as processes, the "
         "faults campaign, hil decode's memory on a 500 MB log)",
+    )
+    p.add_argument(
+        "--no-memory",
+        action="store_true",
+        help="skip the memory runs (peak RSS of an hour of repeated_launches in hil sim and of "
+        "7 s under a 100 kHz flood: minutes)",
     )
     p.add_argument(
         "--quality-seeds",
@@ -80,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         cvxpy=not args.no_cvxpy,
         runs=not args.no_runs,
         user=not args.no_user,
+        memory=not args.no_memory,
         quality_seeds=tuple(range(1, args.quality_seeds + 1)),
     )
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as work:

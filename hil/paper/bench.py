@@ -22,7 +22,9 @@ Besides, the rig's speed (`hil.paper.bench_speed`): ``sim_realtime_factor`` and
 ``lockstep_realtime_factor`` (medians of `BenchConfig.speed_runs` runs of launch_flat),
 ``codec_us_per_frame`` (one frame through `Sender.message` and `Receiver.accept`),
 ``secoc_us_per_frame`` (what SecOC adds per authenticated frame: freshness, MAC, verify) and
-``cli_help_s`` (the start-up of ``hil --help``).
+``cli_help_s`` (the start-up of ``hil --help``); its memory (`hil.paper.bench_memory`):
+``peak_rss_mb_1h`` (an hour of repeated_launches in ``hil sim``) and ``peak_rss_mb_flood`` (7 s
+under a 100 kHz flood).
 
 Times are medians and 99th percentiles in microseconds: ratios between rows are meaningful,
 absolute values depend on the machine (recorded in the output).
@@ -45,6 +47,7 @@ from firmware_sim.tcu.app import TcuApp
 from firmware_sim.tcu.io import TcuInputs, TcuState
 from firmware_sim.tcu.kisspoint import IdentStatus, trust_region_kisspoint
 from firmware_sim.tcu.params import TcuParams
+from hil.paper.bench_memory import memory_runs
 from hil.paper.bench_mpc import (
     MpcStepData,
     build_qps,
@@ -105,6 +108,8 @@ class BenchConfig:
     hil report as processes, the faults campaign, the memory of hil decode of a long log."""
     quality_seeds: tuple[int, ...] = QUALITY_SEEDS
     """Seeds of the launch_quality section (empty: no section)."""
+    memory: bool = True
+    """Also measure the peak memory of an hour of `hil sim` and of a flooded run (minutes)."""
 
     def __post_init__(self) -> None:
         seeds = self.quality_seeds
@@ -275,6 +280,9 @@ def run_bench(
         results["launch_quality"] = launch_quality(
             workdir / "quality", seeds=config.quality_seeds, say=say
         )
+    if config.memory:
+        say("  memory: an hour of repeated_launches in hil sim, 7 s under a 100 kHz flood")
+        results.update(memory_runs(workdir))
     results["scenario"] = config.scenario
     results["seed"] = config.seed
     results["machine"] = machine()
@@ -313,6 +321,8 @@ def table(results: dict[str, Any]) -> str:
         "campaign_cells_per_hour": f" ({results.get('campaign_cells')} cells in "
         f"{results.get('campaign_faults_s', 0):.1f} s)",
         "decode_peak_rss_mb": f" (hil decode of a {results.get('decode_log_mb', 0):.0f} MB log)",
+        "peak_rss_mb_1h": f" ({results.get('peak_rss_mb_1h_command')})",
+        "peak_rss_mb_flood": f" ({results.get('peak_rss_mb_flood_command')})",
     }
     for key in (
         "mpc_max_first_move_error_nm",
@@ -335,6 +345,8 @@ def table(results: dict[str, Any]) -> str:
         "report_figures_s",
         "campaign_cells_per_hour",
         "decode_peak_rss_mb",
+        "peak_rss_mb_1h",
+        "peak_rss_mb_flood",
     ):
         if key in results:
             v = results[key]
