@@ -14,6 +14,7 @@ from hil.analysis.auth_verdicts import VERDICTS, BadVerdicts, Verdicts, read_ver
 from hil.analysis.decode import LogProblem, LogReadError, iter_frames
 from hil.analysis.report import write_report
 from hil.protocol import Protocol
+from hil.protocol import protocol as protocol_module
 from hil.run.sim import simulate
 from hil.scenario.load import load_scenario
 
@@ -77,7 +78,10 @@ def test_verdicts_keep_their_order_and_counts_in_a_byte_each(tmp_path) -> None:
         read_verdicts(tmp_path)
 
 
-def test_a_shared_protocol_shares_its_codecs_not_its_frame_memo(tmp_path) -> None:
+def test_a_shared_protocol_shares_its_codecs_not_its_frame_memo(tmp_path, monkeypatch) -> None:
+    # as in a fresh process: an earlier test's lenient load of a folder's copy (a report) would
+    # be the one a lenient load finds first
+    monkeypatch.setattr(protocol_module, "_LOADED", {})
     a = Protocol.shared()
     a.frame_memo = {}
     copy = tmp_path / "copy.dbc"
