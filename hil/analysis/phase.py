@@ -15,14 +15,15 @@ simulated step times (`hil.run.processes`), so the phases say nothing there; the
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from array import array
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from hil.protocol.timebase import TICK
 
-__all__ = ["PhaseFigures", "node_phases", "PHASE_FRAMES", "PHASE_MESSAGES"]
+__all__ = ["FrameTimes", "PhaseFigures", "node_phases", "PHASE_FRAMES", "PHASE_MESSAGES"]
 
 #: One 10 ms frame of each node that a receiver depends on.
 PHASE_MESSAGES = ("ECU_EngineStatus", "TCU_ClutchCmd")
@@ -51,42 +52,98 @@ class PhaseFigures:
     same_step_input_share: float | None = None
 
 
+class FrameTimes:
+    """(timestamp, message name) of frames in log order, as two flat arrays (9 bytes a frame,
+    not a tuple each: an hour's log keeps it small). `names`: the messages it keeps (None:
+    every one, indexed as first seen; at most 256)."""
+
+    def __init__(self, names: Iterable[str] | None = None) -> None:
+        self.open = names is None
+        self.names: list[str] = list(names or ())
+        self._index = {name: i for i, name in enumerate(self.names)}
+        self._times = array("d")
+        self._codes = array("B")
+
+    @classmethod
+    def of(cls, frames: Iterable[tuple[float, str]]) -> FrameTimes:
+        out = cls()
+        for t, name in frames:
+            out.add(t, name)
+        return out
+
+    def add(self, timestamp: float, name: str) -> None:
+        code = self._index.get(name)
+        if code is None:
+            if not self.open:
+                return
+            code = self._index[name] = len(self.names)
+            self.names.append(name)
+        self._times.append(timestamp)
+        self._codes.append(code)
+
+    def __len__(self) -> int:
+        return len(self._times)
+
+    def __iter__(self) -> Iterator[tuple[float, str]]:
+        names = self.names
+        return ((t, names[c]) for t, c in zip(self._times, self._codes, strict=True))
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(timestamps, codes: index into `names`), views of the arrays."""
+        return np.frombuffer(self._times, dtype=float), np.frombuffer(self._codes, dtype=np.uint8)
+
+    def code(self, name: str) -> int:
+        """The index of `name` in `names`; -1 if it has none (no frame of it can be here)."""
+        return self._index.get(name, -1)
+
+
 def node_phases(
-    frames: Iterable[tuple[float, str]], messages: Iterable[str] = PHASE_MESSAGES
+    frames: FrameTimes | Iterable[tuple[float, str]], messages: Iterable[str] = PHASE_MESSAGES
 ) -> dict[str, PhaseFigures]:
-    """The figures of each of `messages` that appears after the first tick (see the module doc)."""
-    wanted = set(messages)
-    phases: dict[str, list[float]] = {name: [] for name in wanted}
-    counts: list[dict[str, int]] = []
-    after_input: dict[str, list[bool]] = {name: [] for name in wanted if name in SAME_STEP_INPUT}
-    last_tick: float | None = None
-    seen: set[str] = set()  # messages seen since the last tick
-    for t, name in frames:
-        if name == TICK:
-            last_tick = t
-            counts.append(dict.fromkeys(wanted, 0))
-            seen = set()
-        elif last_tick is not None:
-            if name in wanted:
-                phases[name].append((t - last_tick) * 1e3)
-                counts[-1][name] += 1
-                if name in after_input:
-                    after_input[name].append(SAME_STEP_INPUT[name] in seen)
-            seen.add(name)
-    closed = counts[:-1]  # the last period may be cut by the end of the run
+    """The figures of each of `messages` that appears after the first tick (see the module doc);
+    computed on the arrays of `FrameTimes` (any iterable of pairs is made one)."""
+    ft = frames if isinstance(frames, FrameTimes) else FrameTimes.of(frames)
+    times, codes = ft.arrays()
+    is_tick = codes == ft.code(TICK)
+    period = np.cumsum(is_tick) - 1  # the latest tick at or before each frame; -1: none yet
+    n_ticks = int(np.count_nonzero(is_tick))
+    tick_times = times[is_tick]
+    after_tick = (period >= 0) & ~is_tick
+    index = np.arange(len(codes))
     out = {}
-    for name in sorted(wanted):
-        if not phases[name] or not closed:
+    for name in sorted(set(messages)):
+        mine = after_tick & (codes == ft.code(name))
+        if not mine.any() or n_ticks < 2:  # no frame, or no closed period
             continue
-        n = np.array([c[name] for c in closed])
-        p5, p50, p95 = np.percentile(phases[name], [5, 50, 95])
+        where = period[mine]
+        phases = (times[mine] - tick_times[where]) * 1e3
+        n = np.bincount(where, minlength=n_ticks)[: n_ticks - 1]  # the last period may be cut
+        p5, p50, p95 = np.percentile(phases, [5, 50, 95])
+        share = None
+        if name in SAME_STEP_INPUT:
+            share = float(np.mean(_after_input(ft, after_tick, period, index, mine, name)))
         out[name] = PhaseFigures(
-            phase_ms=(float(p5), float(p50), float(p95), float(np.max(phases[name]))),
+            phase_ms=(float(p5), float(p50), float(p95), float(np.max(phases))),
             periods_without=int(np.count_nonzero(n == 0)),
             periods_with_one=int(np.count_nonzero(n == 1)),
             periods_with_more=int(np.count_nonzero(n >= 2)),
-            same_step_input_share=(
-                float(np.mean(after_input[name])) if after_input.get(name) else None
-            ),
+            same_step_input_share=share,
         )
     return out
+
+
+def _after_input(
+    ft: FrameTimes,
+    after_tick: np.ndarray,
+    period: np.ndarray,
+    index: np.ndarray,
+    mine: np.ndarray,
+    name: str,
+) -> np.ndarray:
+    """For each frame of `name` (`mine`): did its SAME_STEP_INPUT's frame come before it in the
+    same plant period?"""
+    _, codes = ft.arrays()
+    inputs = after_tick & (codes == ft.code(SAME_STEP_INPUT[name]))
+    first = np.full(int(period.max()) + 1, len(codes))  # first input frame per period
+    np.minimum.at(first, period[inputs], index[inputs])
+    return first[period[mine]] < index[mine]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from array import array
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from operator import attrgetter
 from typing import Any
@@ -20,34 +20,10 @@ import numpy as np
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import Completeness, LogAudit
 from hil.analysis.decode import decode_log
-from hil.analysis.phase import PHASE_FRAMES
+from hil.analysis.phase import PHASE_FRAMES, FrameTimes
 from hil.protocol import Decoded, Protocol
 from hil.protocol.messages import CanMessage, HilTick, signal_fields
 from hil.protocol.values import RunState
-
-
-class FrameTimes:
-    """(timestamp, message name) of the decoded frames of `names` in log order, as two flat
-    arrays (16 bytes a frame, not a tuple each: an hour's log keeps it small)."""
-
-    def __init__(self, names: Iterable[str]) -> None:
-        self.names = tuple(names)
-        self._index = {name: i for i, name in enumerate(self.names)}
-        self._times = array("d")
-        self._codes = array("B")
-
-    def add(self, timestamp: float, name: str) -> None:
-        code = self._index.get(name)
-        if code is not None:
-            self._times.append(timestamp)
-            self._codes.append(code)
-
-    def __len__(self) -> int:
-        return len(self._times)
-
-    def __iter__(self) -> Iterator[tuple[float, str]]:
-        names = self.names
-        return ((t, names[c]) for t, c in zip(self._times, self._codes, strict=True))
 
 
 @dataclass
@@ -74,30 +50,49 @@ class Trace:
 
 
 class _Columns:
-    """One message's signals as they are decoded: a flat float array per DBC signal of its
-    typed class (`hil.protocol.messages.signal_fields`), the step time first."""
+    """One message's signals as they are decoded: its steps, and a flat float array per DBC
+    signal of its typed class (`hil.protocol.messages.signal_fields`)."""
 
     def __init__(self, message: CanMessage) -> None:
         fields = signal_fields(type(message))
-        self.keys = ("t_s", *(sig for _, sig in fields))
+        self.keys = tuple(sig for _, sig in fields)
+        self.steps = array("i")
         self.columns = tuple(array("d") for _ in self.keys)
         self._values = attrgetter(*(name for name, _ in fields)) if fields else (lambda _m: ())
         self._single = len(fields) == 1  # attrgetter of one name: the value, not a tuple
 
-    def add(self, t_s: float, message: CanMessage) -> None:
+    def add(self, step: int, message: CanMessage) -> None:
         columns = self.columns
-        columns[0].append(t_s)
+        self.steps.append(step)
         values: Any = self._values(message)
         if self._single:
-            columns[1].append(values)
+            columns[0].append(values)
             return
-        for column, value in zip(columns[1:], values, strict=True):
+        for column, value in zip(columns, values, strict=True):
             column.append(value)
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {
-            k: np.frombuffer(c, dtype=float) for k, c in zip(self.keys, self.columns, strict=True)
-        }
+    def arrays(self, times: _StepTimes) -> dict[str, np.ndarray]:
+        out = {"t_s": times.of(self.steps)}
+        out.update(
+            (k, np.frombuffer(c, dtype=float)) for k, c in zip(self.keys, self.columns, strict=True)
+        )
+        return out
+
+
+class _StepTimes:
+    """``t_s`` arrays (step x STEP_S), one object for the messages logged at the same steps
+    (most are logged every step: one array, not one each)."""
+
+    def __init__(self) -> None:
+        self._made: dict[bytes, np.ndarray] = {}
+
+    def of(self, steps: array[int]) -> np.ndarray:
+        key = steps.tobytes()
+        t = self._made.get(key)
+        if t is None:
+            t = self._made[key] = np.frombuffer(steps, dtype=np.int32) * STEP_S
+            t.flags.writeable = False  # shared: nobody may change it in place
+        return t
 
 
 def load_trace(
@@ -107,8 +102,10 @@ def load_trace(
     verdicts: Sequence[str] | None = None,
 ) -> Trace:
     """The trace of a log; with `verdicts` (`hil.analysis.auth_verdicts`) of its authentic frames only.
-    One streaming pass: the log is never held, only each signal's values."""
+    One streaming pass: the log is never held, only each signal's values (the cryptographic
+    PDUs' MACs and freshness values are not signals of the system: checked, not kept)."""
     plant_messages = set(protocol.sent_by("PLANT")) - {HilTick.NAME}
+    crypto = protocol.crypto_names  # MAC carriers: no signal of the system
     rows: dict[str, _Columns] = {}
     state = {"tick": -1}
     frame_times = FrameTimes((HilTick.NAME, *PHASE_FRAMES))
@@ -119,15 +116,19 @@ def load_trace(
             if frame.message.run_state is RunState.RUNNING:
                 state["tick"] = frame.message.step_index
             return
-        step = state["tick"] + 1 if frame.name in plant_messages else state["tick"]
-        columns = rows.get(frame.name)
+        name = frame.name
+        if name in crypto:
+            return
+        step = state["tick"] + 1 if name in plant_messages else state["tick"]
+        columns = rows.get(name)
         if columns is None:
-            columns = rows[frame.name] = _Columns(frame.message)
-        columns.add(max(step, 0) * STEP_S, frame.message)
+            columns = rows[name] = _Columns(frame.message)
+        columns.add(max(step, 0), frame.message)
 
     summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
+    times = _StepTimes()
     return Trace(
-        {name: columns.arrays() for name, columns in rows.items()},
+        {name: columns.arrays(times) for name, columns in rows.items()},
         summary.frames + summary.corrupt_lines,
         sum(summary.rejected.values()) + summary.corrupt_lines,
         dict(summary.rejected),
