@@ -333,6 +333,36 @@ def test_first_move_matches_exact_along_closed_loop_launches() -> None:
         assert stats["n"] == result["mpc_qp_count"], key  # every QP timed once
 
 
+def test_a_failed_polish_goes_on_to_the_tight_tolerances(driveline: DrivelineParams) -> None:
+    """At standstill with the clutch torque at zero, a soft clutch-speed row and the slack
+    bound are active together (a degenerate active set, as at the start of a launch): OSQP's
+    polish fails. Stopping at the first stage's tolerance would miss the exact first move by
+    ~0.01 Nm; the second stage goes on to osqp_tight_eps_* and lands within 1e-4 Nm."""
+    weights = MpcWeights(output=(1.0, 15.0), input=(0.1, 0.3), input_rate=(0.1, 0.4))
+    reference = np.column_stack([np.linspace(88.3, 99.6, 10), np.zeros(10)])
+    target = np.column_stack([np.linspace(21.6, 31.1, 10), np.zeros(10)])
+    args = ((86.7, 0.0), (24.3, 0.0), 0.0, reference, target)
+    bounds = (18.9, 34.6)
+    two_stage = MpcParams()
+    one_stage = MpcParams(
+        osqp_tight_eps_abs=two_stage.osqp_eps_abs, osqp_tight_eps_rel=two_stage.osqp_eps_rel
+    )
+    qp = LaunchMpc(driveline, two_stage, weights).build_qp(*args, first_engine_bounds_nm=bounds)
+    z, flag, lam = solve_exact(qp)
+    assert flag == 1 and lam[6] == 0.0 and lam[33] != 0.0  # soft w_c row, slack at zero
+    exact = qp.first_move_nm(z)
+    assert abs(exact[1]) < 1e-12  # the clutch torque at its bound
+    errors, iterations = [], []
+    for prm in (one_stage, two_stage):
+        sol = LaunchMpc(driveline, prm, weights).solve(*args, first_engine_bounds_nm=bounds)
+        assert sol.status is QpStatus.OPTIMAL and not sol.polished
+        errors.append(np.max(np.abs(exact - [sol.engine_torque_nm, sol.clutch_torque_nm])))
+        iterations.append(sol.iterations)
+    assert errors[0] > 1e-3, "the first stage alone is already exact: no test of the second"
+    assert errors[1] < 1e-4, f"second stage {errors[1]:.2e} Nm from the exact first move"
+    assert iterations[1] > iterations[0]  # the first stage's iterations are counted too
+
+
 def test_runs_are_reproducible(driveline: DrivelineParams) -> None:
     """Two controllers on the same data give bit-identical moves (lockstep golden traces)."""
     rng = np.random.default_rng(8)
@@ -593,6 +623,9 @@ def test_weights_reject_bad_values(kwargs: dict, name: str) -> None:
         ({"slack_weight": 0.0}, "slack_weight"),
         ({"engine_torque_min_nm": 400.0}, "engine_torque_min_nm"),
         ({"osqp_max_iter": 0}, "osqp_max_iter"),
+        ({"osqp_tight_eps_abs": 1e-3}, "osqp_tight_eps_abs"),
+        ({"osqp_tight_eps_rel": 0.0}, "osqp_tight_eps_rel"),
+        ({"osqp_alpha": 2.0}, "osqp_alpha"),
     ],
 )
 def test_params_reject_bad_values(kwargs: dict, name: str) -> None:

@@ -7,13 +7,22 @@ vectors q, l, u, and OSQP is warm-started.
 
 Accuracy. With rho_eps = 1e5 the QP is stiff: when a soft bound is active its multiplier is
 ~1e6 times the tracking gradients, and OSQP at its default eps of 1e-3 misses the exact first
-move by tens of Nm. Here: torques in units of 100 Nm, soft-bound rows in units of 10 rad/s,
-eps_abs = eps_rel = 1e-7, polishing on (a tiny linear slack cost keeps it from being skipped),
-and a single Ruiz scaling pass (measured: fewer iterations and fewer iteration-limit failures
-than OSQP's default 10 passes on this QP). The first move then agrees with an exact dense
-active-set solution to ~1e-4 Nm or better, soft bounds active or not. An OSQP outcome other
-than "solved", and non-finite step data, are a flagged fallback with a status code (see
-`LaunchMpc`); a step never raises on its data.
+move by tens of Nm. Here: torques in units of 100 Nm, soft-bound rows in units of 10 rad/s, a
+single Ruiz scaling pass, and two stages (settings chosen by measurement, docs/qp-solver.md):
+
+1. ADMM to eps_abs = eps_rel = 1e-4 (relaxation alpha 1.0, termination checked every 4th
+   iteration; warm-started, typically 4 iterations), then polishing: on the active set that
+   ADMM found, one reduced KKT solve with iterative refinement gives the exact solution of
+   that set (a tiny linear slack cost keeps the polish from being skipped). Where it
+   succeeds (about 90 % of the steps) the first move equals an exact dense active-set
+   solution to 1e-5 Nm or better.
+2. Where the polish fails (a degenerate active set: at standstill, with the clutch torque
+   at zero, a soft clutch-speed row and the slack bound active together), ADMM goes on from
+   where it stopped (warm) to eps 1e-7 and that solution is used, within 3e-4 Nm of the
+   exact one.
+
+An OSQP outcome other than "solved", and non-finite step data, are a flagged fallback with a
+status code (see `LaunchMpc`); a step never raises on its data.
 """
 
 from __future__ import annotations
@@ -21,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -92,11 +102,12 @@ class MpcSolution:
         ERROR: another OSQP outcome or non-finite step data).
     slack: eps in rad/s (soft-bound relaxation of the plan; for a fallback, the smallest eps
         that its held input would need; NaN when the data were not finite).
-    iterations: OSQP ADMM iterations (0 when OSQP did not run).
+    iterations: OSQP ADMM iterations, of both stages (0 when OSQP did not run).
     predicted_outputs: (P, 2) [w_e, w_w] in rad/s for the returned plan (NaN when the data
         were not finite).
     planned_inputs: (M, 2) [T_e, T_fc] in Nm, the control-horizon moves.
-    osqp_status: OSQP's status text; polished: OSQP's solution polishing succeeded.
+    osqp_status: OSQP's status text; polished: OSQP's solution polishing succeeded (in the
+        last stage run; a second stage runs only where the first one's polish failed).
     """
 
     engine_torque_nm: float
@@ -112,6 +123,17 @@ class MpcSolution:
     @property
     def fallback(self) -> bool:
         return self.status.is_fallback
+
+
+class _Outcome(NamedTuple):
+    """What a solve (both stages) gave: OSQP's status code and text of the last stage, the
+    iterations of both, whether the last one was polished, the solution x (or None)."""
+
+    status_val: int
+    status: str
+    iterations: int
+    polished: bool
+    x: np.ndarray | None
 
 
 def _triu_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -166,6 +188,8 @@ class LaunchMpc:
         self._p_rows, self._p_cols, p_indptr = _triu_pattern(self._qp.n)
         self._solver = self._setup_osqp(p_indptr)
         self._osqp_infty = self._solver.constant("OSQP_INFTY")
+        self._stack_maps()
+        self._ext, self._settings_fast, self._settings_tight = self._stage_settings()
         self._last_plan: np.ndarray | None = None  # (M, 2) Nm of the last optimal solve
         self._steps_since_plan = 0
         self._reset_warm_start = False
@@ -197,25 +221,94 @@ class LaunchMpc:
             adaptive_rho_interval=prm.osqp_adaptive_rho_interval,
             scaling=prm.osqp_scaling,
             rho=prm.osqp_rho,
+            alpha=prm.osqp_alpha,
             time_limit=prm.osqp_time_limit_s if prm.osqp_time_limit_s > 0 else 1e10,
         )
         return solver
 
-    def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
-        """OSQP with new q, l, u: (its info, its x). On the solver object of the osqp package's
-        interface where it has one (the calls that `OSQP.update` and `OSQP.solve` make, with
-        the bounds clipped to OSQP's infinity as there, without the result namespaces those
-        build), else through that interface."""
+    def _stage_settings(self) -> tuple[Any, Any, Any]:
+        """(the osqp package's solver object, the settings of the first stage, those of the
+        second stage) where the package's interface has a solver object, else (None, None,
+        None). The second stage differs in the tolerances only (osqp_tight_eps_*)."""
         ext = getattr(self._solver, "_solver", None)
-        if ext is None or not hasattr(ext, "update_data_vec"):
-            self._solver.update(q=q, l=lower, u=upper)
-            result = self._solver.solve(raise_error=False)
-            return result.info, result.x
-        ext.update_data_vec(
-            q=q, l=np.maximum(lower, -self._osqp_infty), u=np.minimum(upper, self._osqp_infty)
+        fast = getattr(self._solver, "settings", None)
+        if ext is None or fast is None or not hasattr(ext, "update_data_vec"):
+            return None, None, None
+        tight = type(fast)()
+        for name in type(fast).__dict__:
+            if not name.startswith("_"):
+                setattr(tight, name, getattr(fast, name))
+        tight.eps_abs = self.params.osqp_tight_eps_abs
+        tight.eps_rel = self.params.osqp_tight_eps_rel
+        return ext, fast, tight
+
+    def _stack_maps(self) -> None:
+        """l, u and the free response of a data vector d as one product: [l; u; y_free] =
+        S d + s0 (S the bound and free-response maps stacked, s0 their constants, infinite
+        bounds at OSQP's infinity; y_free = Phi x0 + Gw T_w of (9)); q = K d + f0 is a
+        product of its own (stacked with the others, BLAS would round it differently). Each
+        value is the one of `CondensedQp.vectors` and `predict` bit for bit."""
+        qp, inf = self._qp, self._osqp_infty
+        self._stack = np.vstack([qp.lower_map, qp.upper_map, qp.free_map])
+        self._stack0 = np.concatenate(
+            [np.maximum(qp.lower0, -inf), np.minimum(qp.upper0, inf), np.zeros(2 * qp.p)]
         )
+        m = qp.n_rows
+        self._q = np.empty(qp.n)
+        self._vec = vec = np.empty(self._stack.shape[0])  # one step's, and views of its parts
+        self._l, self._u, self._free = vec[:m], vec[m : 2 * m], vec[2 * m :]
+
+    def _second_stage(self, status_val: int, status_polish: int) -> bool:
+        """Whether a solve continues to the tight tolerances: solved, but not polished while
+        polishing was asked for (a polished solution is exact on its active set already)."""
+        prm = self.params
+        return (
+            status_val == _OSQP_SOLVED
+            and prm.osqp_polish
+            and status_polish != _OSQP_POLISH_SUCCESS
+            and (prm.osqp_tight_eps_abs, prm.osqp_tight_eps_rel)
+            != (prm.osqp_eps_abs, prm.osqp_eps_rel)
+        )
+
+    def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> _Outcome:
+        """OSQP with new q, l, u (bounds within OSQP's infinity), in two stages (module doc):
+        at osqp_eps_* with polishing, and, when the polish fails, on from there (warm) to
+        osqp_tight_eps_*. On the solver object of the osqp package's interface where it has
+        one (the calls that `OSQP.update` and `OSQP.solve` make, without the result
+        namespaces those build), else through that interface."""
+        ext = self._ext
+        if ext is None:
+            return self._solve_vectors_interface(q, lower, upper)
+        ext.update_data_vec(q, lower, upper)
         ext.solve()
-        return ext.info, ext.solution.x
+        info = ext.info
+        status_val, iterations = int(info.status_val), int(info.iter)
+        if self._second_stage(status_val, int(info.status_polish)):
+            ext.update_settings(self._settings_tight)
+            ext.solve()
+            ext.update_settings(self._settings_fast)
+            info = ext.info
+            status_val, iterations = int(info.status_val), iterations + int(info.iter)
+        polished = int(info.status_polish) == _OSQP_POLISH_SUCCESS
+        return _Outcome(status_val, str(info.status), iterations, polished, ext.solution.x)
+
+    def _solve_vectors_interface(
+        self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> _Outcome:
+        """`_solve_vectors` through the osqp package's interface (`OSQP.update`, `solve`)."""
+        solver, prm = self._solver, self.params
+        solver.update(q=q, l=lower, u=upper)
+        result = solver.solve(raise_error=False)
+        info = result.info
+        status_val, iterations = int(info.status_val), int(info.iter)
+        if self._second_stage(status_val, int(info.status_polish)):
+            solver.update_settings(eps_abs=prm.osqp_tight_eps_abs, eps_rel=prm.osqp_tight_eps_rel)
+            result = solver.solve(raise_error=False)
+            solver.update_settings(eps_abs=prm.osqp_eps_abs, eps_rel=prm.osqp_eps_rel)
+            info = result.info
+            status_val, iterations = int(info.status_val), iterations + int(info.iter)
+        polished = int(info.status_polish) == _OSQP_POLISH_SUCCESS
+        return _Outcome(status_val, str(info.status), iterations, polished, result.x)
 
     @property
     def weights(self) -> MpcWeights:
@@ -318,22 +411,33 @@ class LaunchMpc:
         self, data: np.ndarray, first_low_nm: float = -np.inf, first_high_nm: float = np.inf
     ) -> MpcSolution:
         """`solve` on the data vector d of the QP (`data_of`) and the first engine move's
-        bounds (floats, +-inf: none): OSQP's set-up-once form, per step three matrix-vector
-        products for q, l, u, one update of OSQP's vectors and the solve."""
+        bounds (floats, +-inf: none): OSQP's set-up-once form, per step two matrix-vector
+        products (q; l, u and the free response of the prediction), one update of OSQP's
+        vectors and the solve (its second stage only where the polish fails)."""
         qp = self._qp
-        if not (
-            np.isfinite(data).all()
-            and not math.isnan(first_low_nm)
-            and not math.isnan(first_high_nm)
+        # a non-finite datum makes d'd non-finite (finite: all finite); the full check only
+        # where it is not (an overflow of finite data passes it)
+        if not (math.isfinite(data.dot(data)) or np.isfinite(data).all()) or (
+            math.isnan(first_low_nm) or math.isnan(first_high_nm)
         ):
             return self._bad_data(qp.step_of(data, first_low_nm, first_high_nm))
-        f, lower, upper = qp.data_vectors(self._maps, data, first_low_nm, first_high_nm)
+        maps = self._maps
+        np.dot(maps.gradient_map, data, out=self._q)
+        self._q += maps.gradient0
+        np.dot(self._stack, data, out=self._vec)
+        self._vec += self._stack0
+        lower, upper = self._l, self._u
+        lo, hi = first_low_nm / qp.s_u, first_high_nm / qp.s_u
+        if lo > lower[0]:
+            lower[0] = lo
+        if hi < upper[0]:
+            upper[0] = hi
         if self._reset_warm_start:
             self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.n_rows))
             self._reset_warm_start = False
-        info, x = self._solve_vectors(f, lower, upper)
-        z = None if x is None else x.tolist()
-        status = _qp_status(int(info.status_val), z, qp.n)
+        out = self._solve_vectors(self._q, lower, upper)
+        z = None if out.x is None else out.x.tolist()
+        status = _qp_status(out.status_val, z, qp.n)
         up_e, up_c = data[-2:].tolist()
         if status is QpStatus.OPTIMAL:
             assert z is not None
@@ -347,7 +451,7 @@ class LaunchMpc:
         else:
             plan = self._fallback_plan((up_e, up_c), first_low_nm, first_high_nm)
             self._reset_warm_start = True
-        predicted = qp.predict(data[:2], float(data[2]), plan)
+        predicted = (self._free + qp.g_u @ plan.ravel()).reshape(qp.p, 2)  # qp.predict
         if status is not QpStatus.OPTIMAL:
             slack = qp.min_slack(predicted)
         return MpcSolution(
@@ -355,11 +459,11 @@ class LaunchMpc:
             clutch_torque_nm=float(plan[0, 1]),
             status=status,
             slack=slack,
-            iterations=int(info.iter),
+            iterations=out.iterations,
             predicted_outputs=predicted,
             planned_inputs=plan,
-            osqp_status=str(info.status),
-            polished=int(info.status_polish) == _OSQP_POLISH_SUCCESS,
+            osqp_status=out.status,
+            polished=out.polished,
         )
 
     def _bad_data(self, step: StepData) -> MpcSolution:

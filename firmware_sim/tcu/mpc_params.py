@@ -39,6 +39,8 @@ _POSITIVE = (
     "osqp_rho",
     "osqp_eps_abs",
     "osqp_eps_rel",
+    "osqp_tight_eps_abs",
+    "osqp_tight_eps_rel",
 )
 _FINITE = (
     "engine_torque_min_nm",
@@ -83,6 +85,7 @@ def _pair(name: str, value: Sequence[float], *, non_negative: bool = False) -> t
         "clutch_speed_min_rad_s": (-100.0, 100.0),
         "osqp_max_iter": (1, 1_000_000),
         "osqp_time_limit_s": (0.0, 1.0),
+        "osqp_alpha": (0.01, 1.99),
     }
 )
 @dataclass(frozen=True)
@@ -97,10 +100,13 @@ class MpcParams:
     input_scale_nm and slack_scale_rad_s scale the decision variables (z = u / input_scale,
     z_eps = eps / slack_scale) and soft_row_scale_s_rad scales the soft-bound rows (rad/s);
     they change the conditioning, not the optimum.
-    osqp_*: OSQP settings (see the module doc for the choices); osqp_time_limit_s = 0
-    disables the time limit and the fixed osqp_adaptive_rho_interval replaces OSQP's
-    timing-based choice, so runs are reproducible. osqp_max_iter bounds the worst case
-    (about 1-2 us per iteration here).
+    osqp_*: OSQP settings, chosen by measurement (docs/qp-solver.md; the two stages in
+    `firmware_sim.tcu.mpc`'s module doc): a solve runs to osqp_eps_abs/rel and is polished;
+    only when the polish fails does it go on, warm, to osqp_tight_eps_abs/rel (at most
+    osqp_eps_*; equal to them: no second stage). osqp_alpha is OSQP's relaxation.
+    osqp_time_limit_s = 0 disables the time limit and the fixed osqp_adaptive_rho_interval
+    replaces OSQP's timing-based choice, so runs are reproducible. osqp_max_iter bounds each
+    stage (about 1 us per iteration here).
     """
 
     dt_s: float = STEP_S
@@ -120,12 +126,15 @@ class MpcParams:
     slack_scale_rad_s: float = 1.0
     soft_row_scale_s_rad: float = 0.1
     osqp_rho: float = 0.1
-    osqp_eps_abs: float = 1e-7
-    osqp_eps_rel: float = 1e-7
+    osqp_alpha: float = 1.0
+    osqp_eps_abs: float = 1e-4
+    osqp_eps_rel: float = 1e-4
+    osqp_tight_eps_abs: float = 1e-7
+    osqp_tight_eps_rel: float = 1e-7
     osqp_max_iter: int = 4000
     osqp_polish: bool = True
     osqp_polish_refine_iter: int = 5
-    osqp_check_termination: int = 10
+    osqp_check_termination: int = 4
     osqp_adaptive_rho_interval: int = 50
     osqp_scaling: int = 1
     osqp_time_limit_s: float = 0.0
@@ -139,6 +148,14 @@ class MpcParams:
         require_non_negative("osqp_time_limit_s", self.osqp_time_limit_s)
         for name, minimum in _COUNTS.items():
             require_count(name, getattr(self, name), minimum)
+        for stage in ("abs", "rel"):
+            require_below(
+                f"osqp_tight_eps_{stage}",
+                getattr(self, f"osqp_tight_eps_{stage}"),
+                f"osqp_eps_{stage}",
+                getattr(self, f"osqp_eps_{stage}"),
+                strict=False,
+            )
         require_below(
             "control_horizon",
             self.control_horizon,

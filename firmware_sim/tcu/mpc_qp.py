@@ -306,14 +306,11 @@ class CondensedQp:
         return CostMaps(0.5 * (h + h.T), k, f0)
 
     def data_vector(self, step: StepData) -> np.ndarray:
-        lay = self._layout
-        d = np.empty(self.n_data)
-        d[lay.x] = step.x0
-        d[lay.w] = step.load_nm
-        d[lay.r] = step.reference.reshape(-1)
-        d[lay.t] = step.u_target.reshape(-1)
-        d[lay.up] = step.u_prev
-        return d
+        """The data vector d of one step (the layout of the module doc: x0, T_w, reference,
+        u_target, u_prev)."""
+        return np.concatenate(
+            (step.x0, (step.load_nm,), step.reference.ravel(), step.u_target.ravel(), step.u_prev)
+        )
 
     def vectors(
         self, maps: CostMaps, data: np.ndarray
