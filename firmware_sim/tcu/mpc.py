@@ -27,6 +27,7 @@ status code (see `LaunchMpc`); a step never raises on its data.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,7 +41,15 @@ import scipy.sparse as sp
 from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights, default_weights
-from firmware_sim.tcu.mpc_qp import CondensedQp, DenseQp, StepData, build_qp, step_data
+from firmware_sim.tcu.mpc_qp import (
+    N_INPUTS,
+    CondensedQp,
+    DenseQp,
+    StepData,
+    build_qp,
+    step_data,
+    step_vector,
+)
 from firmware_sim.values import QpStatus
 
 __all__ = [
@@ -103,9 +112,12 @@ class MpcSolution:
     slack: eps in rad/s (soft-bound relaxation of the plan; for a fallback, the smallest eps
         that its held input would need; NaN when the data were not finite).
     iterations: OSQP ADMM iterations, of both stages (0 when OSQP did not run).
-    predicted_outputs: (P, 2) [w_e, w_w] in rad/s for the returned plan (NaN when the data
-        were not finite).
-    planned_inputs: (M, 2) [T_e, T_fc] in Nm, the control-horizon moves.
+    plan_nm: the control-horizon moves flat, [T_e(0), T_fc(0), T_e(1), ...] in Nm.
+    free_outputs_rad_s: (2P,) the outputs [w_e1, w_w1, ..., w_eP, w_wP] of (9) with the
+        inputs at zero, Phi x0 + Gw T_w (NaN when the data were not finite); input_map: Gu,
+        the outputs per Nm of the plan. The firmware needs neither: `predicted_outputs`
+        ((P, 2) for the returned plan) and `planned_inputs` ((M, 2)) are made from them
+        when first asked for.
     osqp_status: OSQP's status text; polished: OSQP's solution polishing succeeded (in the
         last stage run; a second stage runs only where the first one's polish failed).
     """
@@ -115,14 +127,27 @@ class MpcSolution:
     status: QpStatus
     slack: float
     iterations: int
-    predicted_outputs: np.ndarray = field(repr=False)
-    planned_inputs: np.ndarray = field(repr=False)
+    plan_nm: tuple[float, ...]
+    free_outputs_rad_s: np.ndarray = field(repr=False)
+    input_map: np.ndarray = field(repr=False, compare=False)
     osqp_status: str = ""
     polished: bool = False
 
     @property
     def fallback(self) -> bool:
         return self.status.is_fallback
+
+    @functools.cached_property
+    def planned_inputs(self) -> np.ndarray:
+        """(M, 2) [T_e, T_fc] in Nm, the control-horizon moves."""
+        return np.array(self.plan_nm, dtype=float).reshape(-1, N_INPUTS)
+
+    @functools.cached_property
+    def predicted_outputs(self) -> np.ndarray:
+        """(P, 2) [w_e, w_w] in rad/s for the returned plan (NaN when the data were not
+        finite): `CondensedQp.predict`'s values."""
+        y = self.free_outputs_rad_s + self.input_map @ self.planned_inputs.ravel()
+        return y.reshape(-1, 2)
 
 
 class _Outcome(NamedTuple):
@@ -190,7 +215,7 @@ class LaunchMpc:
         self._osqp_infty = self._solver.constant("OSQP_INFTY")
         self._stack_maps()
         self._ext, self._settings_fast, self._settings_tight = self._stage_settings()
-        self._last_plan: np.ndarray | None = None  # (M, 2) Nm of the last optimal solve
+        self._last_plan: tuple[float, ...] | None = None  # flat, Nm, the last optimal plan
         self._steps_since_plan = 0
         self._reset_warm_start = False
 
@@ -378,7 +403,7 @@ class LaunchMpc:
         A wrong shape raises ValueError (a programming error); non-finite values give the
         fallback with status ERROR.
         """
-        step = step_data(
+        data, lo, hi = step_vector(
             self._qp.p,
             x0_rad_s,
             u_prev_nm,
@@ -387,8 +412,7 @@ class LaunchMpc:
             u_target,
             first_engine_bounds_nm,
         )
-        lo, hi = step.first_engine_bounds.tolist()
-        return self.solve_data(self._qp.data_vector(step), lo, hi)
+        return self.solve_data(data, lo, hi)
 
     def data_of(
         self,
@@ -442,26 +466,28 @@ class LaunchMpc:
         if status is QpStatus.OPTIMAL:
             assert z is not None
             s_u = qp.s_u  # plan_matrix @ z: one entry s_u per row, a single product each
-            plan = self._project_plan(
-                [s_u * v for v in z[: qp.n_u]], up_e, first_low_nm, first_high_nm
+            plan = tuple(
+                self._project_plan(
+                    [s_u * v for v in z[: qp.n_u]], up_e, first_low_nm, first_high_nm
+                )
             )
             slack = max(0.0, z[-1] * qp.s_e)
             self._last_plan = plan
             self._steps_since_plan = 0
         else:
-            plan = self._fallback_plan((up_e, up_c), first_low_nm, first_high_nm)
+            plan = tuple(self._fallback_plan((up_e, up_c), first_low_nm, first_high_nm))
             self._reset_warm_start = True
-        predicted = (self._free + qp.g_u @ plan.ravel()).reshape(qp.p, 2)  # qp.predict
-        if status is not QpStatus.OPTIMAL:
-            slack = qp.min_slack(predicted)
+            predicted = self._free + qp.g_u @ np.array(plan)  # qp.predict's values
+            slack = qp.min_slack(predicted.reshape(qp.p, 2))
         return MpcSolution(
-            engine_torque_nm=float(plan[0, 0]),
-            clutch_torque_nm=float(plan[0, 1]),
+            engine_torque_nm=plan[0],
+            clutch_torque_nm=plan[1],
             status=status,
             slack=slack,
             iterations=out.iterations,
-            predicted_outputs=predicted,
-            planned_inputs=plan,
+            plan_nm=plan,
+            free_outputs_rad_s=self._free.copy(),
+            input_map=qp.g_u,
             osqp_status=out.status,
             polished=out.polished,
         )
@@ -472,16 +498,17 @@ class LaunchMpc:
         u_prev = np.where(np.isfinite(step.u_prev), step.u_prev, 0.0)
         bounds = step.first_engine_bounds
         lo, hi = np.where(np.isnan(bounds), [-np.inf, np.inf], bounds).tolist()
-        plan = self._fallback_plan(tuple(u_prev.tolist()), lo, hi)
+        plan = tuple(self._fallback_plan(tuple(u_prev.tolist()), lo, hi))
         self._reset_warm_start = True
         return MpcSolution(
-            engine_torque_nm=float(plan[0, 0]),
-            clutch_torque_nm=float(plan[0, 1]),
+            engine_torque_nm=plan[0],
+            clutch_torque_nm=plan[1],
             status=QpStatus.ERROR,
             slack=float("nan"),
             iterations=0,
-            predicted_outputs=np.full((self._qp.p, 2), np.nan),
-            planned_inputs=plan,
+            plan_nm=plan,
+            free_outputs_rad_s=np.full(2 * self._qp.p, np.nan),
+            input_map=self._qp.g_u,
             osqp_status=f"not run: {step.non_finite()} not finite",
         )
 
@@ -489,10 +516,10 @@ class LaunchMpc:
 
     def _project_plan(
         self, plan_flat: list[float], prev_te: float, first_lo: float, first_hi: float
-    ) -> np.ndarray:
+    ) -> list[float]:
         """Clip a plan (flat [T_e0, T_fc0, T_e1, ...] in Nm) onto the hard bounds and the rate
         limit along the horizon from the previous engine torque prev_te (the first engine move
-        also onto [first_lo, first_hi]); returns it as (M, 2).
+        also onto [first_lo, first_hi]); returns it flat.
 
         For an optimal OSQP solution this only removes round-off (<= the solver tolerance);
         for a fallback it is what makes the input safe. If the previous engine torque lies
@@ -503,7 +530,7 @@ class LaunchMpc:
         te_min, te_max = prm.engine_torque_min_nm, prm.engine_torque_max_nm
         tc_min, tc_max = prm.clutch_torque_min_nm, prm.clutch_torque_max_nm
         d = prm.engine_torque_rate_max_nm_per_step
-        rows = []
+        out: list[float] = []
         # min(max(v, lo), hi) written as comparisons (the same values, NaN included)
         for i in range(0, len(plan_flat), 2):
             lo, hi = prev_te - d, prev_te + d
@@ -519,21 +546,23 @@ class LaunchMpc:
                 te = first_hi if first_hi < te else te
             tc = plan_flat[i + 1]
             tc = tc_min if tc_min > tc else tc
-            rows.append((te, tc_max if tc_max < tc else tc))
+            out += (te, tc_max if tc_max < tc else tc)
             prev_te = te
-        return np.array(rows, dtype=float)
+        return out
 
     def _fallback_plan(
         self, u_prev: tuple[float, float], first_lo: float, first_hi: float
-    ) -> np.ndarray:
+    ) -> list[float]:
         """Previous optimal plan shifted by the steps since it was computed (last move held),
-        or the previous input held; projected onto the hard constraints."""
+        or the previous input held; projected onto the hard constraints (flat)."""
         m_h = self._qp.m
         if self._last_plan is not None:
             self._steps_since_plan += 1
             k = self._steps_since_plan
-            idx = np.minimum(np.arange(k, k + m_h), m_h - 1)
-            candidate = self._last_plan[idx].reshape(-1).tolist()
+            candidate: list[float] = []
+            for j in range(m_h):
+                i = min(k + j, m_h - 1)
+                candidate += self._last_plan[2 * i : 2 * i + 2]
         else:
             candidate = list(u_prev) * m_h
         return self._project_plan(candidate, u_prev[0], first_lo, first_hi)

@@ -48,7 +48,16 @@ from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams, discretize
 from firmware_sim.tcu.mpc_params import MpcParams, MpcWeights
 
-__all__ = ["N_INPUTS", "CondensedQp", "CostMaps", "DenseQp", "StepData", "build_qp", "step_data"]
+__all__ = [
+    "N_INPUTS",
+    "CondensedQp",
+    "CostMaps",
+    "DenseQp",
+    "StepData",
+    "build_qp",
+    "step_data",
+    "step_vector",
+]
 
 N_INPUTS = 2  # manipulated: T_e, T_fc
 
@@ -479,6 +488,32 @@ def _trajectory(name: str, value: npt.ArrayLike, horizon: int) -> np.ndarray:
     return arr
 
 
+def _checked(
+    horizon: int,
+    x0_rad_s: Sequence[float],
+    u_prev_nm: Sequence[float],
+    load_torque_nm: float,
+    reference: npt.ArrayLike,
+    u_target: npt.ArrayLike | None,
+    first_engine_bounds_nm: Sequence[float] | None,
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, np.ndarray]:
+    """(x0, u_prev, load, reference (P, 2), u_target (P, 2), first bounds): `step_data`'s."""
+    try:
+        load = float(load_torque_nm)
+    except (TypeError, ValueError):
+        raise ValueError(f"load_torque_nm must be a number, got {load_torque_nm!r}") from None
+    return (
+        _pair("x0_rad_s", x0_rad_s, "speeds (w_e, w_w)"),
+        _pair("u_prev_nm", u_prev_nm, "torques (T_e, T_fc)"),
+        load,
+        _trajectory("reference", reference, horizon),
+        np.zeros((horizon, 2)) if u_target is None else _trajectory("u_target", u_target, horizon),
+        np.array([-np.inf, np.inf])
+        if first_engine_bounds_nm is None
+        else _pair("first_engine_bounds_nm", first_engine_bounds_nm, "torques (low, high)"),
+    )
+
+
 def step_data(
     horizon: int,
     x0_rad_s: Sequence[float],
@@ -494,26 +529,28 @@ def step_data(
     argument; non-finite values are data and pass (the controller reports them as a status);
     first_engine_bounds_nm may be infinite (no bound on that side), not NaN.
     """
-    try:
-        load = float(load_torque_nm)
-    except (TypeError, ValueError):
-        raise ValueError(f"load_torque_nm must be a number, got {load_torque_nm!r}") from None
-    return StepData(
-        x0=_pair("x0_rad_s", x0_rad_s, "speeds (w_e, w_w)"),
-        u_prev=_pair("u_prev_nm", u_prev_nm, "torques (T_e, T_fc)"),
-        load_nm=load,
-        reference=_trajectory("reference", reference, horizon),
-        u_target=(
-            np.zeros((horizon, 2))
-            if u_target is None
-            else _trajectory("u_target", u_target, horizon)
-        ),
-        first_engine_bounds=(
-            np.array([-np.inf, np.inf])
-            if first_engine_bounds_nm is None
-            else _pair("first_engine_bounds_nm", first_engine_bounds_nm, "torques (low, high)")
-        ),
+    x0, u_prev, load, ref, target, bounds = _checked(
+        horizon, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target, first_engine_bounds_nm
     )
+    return StepData(x0, u_prev, load, ref, target, bounds)
+
+
+def step_vector(
+    horizon: int,
+    x0_rad_s: Sequence[float],
+    u_prev_nm: Sequence[float],
+    load_torque_nm: float,
+    reference: npt.ArrayLike,
+    u_target: npt.ArrayLike | None = None,
+    first_engine_bounds_nm: Sequence[float] | None = None,
+) -> tuple[np.ndarray, float, float]:
+    """`step_data`'s checks, its data vector (`CondensedQp.data_vector`) and first-move
+    bounds (low, high) as floats, without the StepData in between."""
+    x0, u_prev, load, ref, target, bounds = _checked(
+        horizon, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target, first_engine_bounds_nm
+    )
+    low, high = bounds.tolist()
+    return np.concatenate((x0, (load,), ref.ravel(), target.ravel(), u_prev)), low, high
 
 
 def build_qp(
