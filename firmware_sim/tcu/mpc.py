@@ -215,6 +215,12 @@ class LaunchMpc:
         self._osqp_infty = self._solver.constant("OSQP_INFTY")
         self._stack_maps()
         self._ext, self._settings_fast, self._settings_tight = self._stage_settings()
+        prm = self.params
+        self._two_stages = prm.osqp_polish and (prm.osqp_tight_eps_abs, prm.osqp_tight_eps_rel) != (
+            prm.osqp_eps_abs,
+            prm.osqp_eps_rel,
+        )
+        self._status_text: dict[int, str] = {}  # OSQP's status text per status value
         self._last_plan: tuple[float, ...] | None = None  # flat, Nm, the last optimal plan
         self._steps_since_plan = 0
         self._reset_warm_start = False
@@ -286,13 +292,10 @@ class LaunchMpc:
     def _second_stage(self, status_val: int, status_polish: int) -> bool:
         """Whether a solve continues to the tight tolerances: solved, but not polished while
         polishing was asked for (a polished solution is exact on its active set already)."""
-        prm = self.params
         return (
-            status_val == _OSQP_SOLVED
-            and prm.osqp_polish
-            and status_polish != _OSQP_POLISH_SUCCESS
-            and (prm.osqp_tight_eps_abs, prm.osqp_tight_eps_rel)
-            != (prm.osqp_eps_abs, prm.osqp_eps_rel)
+            status_polish != _OSQP_POLISH_SUCCESS
+            and self._two_stages
+            and status_val == _OSQP_SOLVED
         )
 
     def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> _Outcome:
@@ -315,7 +318,10 @@ class LaunchMpc:
             info = ext.info
             status_val, iterations = int(info.status_val), iterations + int(info.iter)
         polished = int(info.status_polish) == _OSQP_POLISH_SUCCESS
-        return _Outcome(status_val, str(info.status), iterations, polished, ext.solution.x)
+        text = self._status_text.get(status_val)
+        if text is None:
+            text = self._status_text[status_val] = str(info.status)
+        return _Outcome(status_val, text, iterations, polished, ext.solution.x)
 
     def _solve_vectors_interface(
         self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray
