@@ -7,20 +7,31 @@ vectors q, l, u, and OSQP is warm-started.
 
 Accuracy. With rho_eps = 1e5 the QP is stiff: when a soft bound is active its multiplier is
 ~1e6 times the tracking gradients, and OSQP at its default eps of 1e-3 misses the exact first
-move by tens of Nm. Here: torques in units of 100 Nm, soft-bound rows in units of 10 rad/s,
-eps_abs = eps_rel = 1e-7, polishing on (a tiny linear slack cost keeps it from being skipped),
-and a single Ruiz scaling pass (measured: fewer iterations and fewer iteration-limit failures
-than OSQP's default 10 passes on this QP). The first move then agrees with an exact dense
-active-set solution to ~1e-4 Nm or better, soft bounds active or not. An OSQP outcome other
-than "solved", and non-finite step data, are a flagged fallback with a status code (see
-`LaunchMpc`); a step never raises on its data.
+move by tens of Nm. Here: torques in units of 100 Nm, soft-bound rows in units of 10 rad/s, a
+single Ruiz scaling pass, and two stages (settings chosen by measurement, docs/qp-solver.md):
+
+1. ADMM to eps_abs = eps_rel = 1e-4 (relaxation alpha 1.0, termination checked every 4th
+   iteration; warm-started, typically 4 iterations), then polishing: on the active set that
+   ADMM found, one reduced KKT solve with iterative refinement gives the exact solution of
+   that set (a tiny linear slack cost keeps the polish from being skipped). Where it
+   succeeds (about 90 % of the steps) the first move equals an exact dense active-set
+   solution to 1e-5 Nm or better.
+2. Where the polish fails (a degenerate active set: at standstill, with the clutch torque
+   at zero, a soft clutch-speed row and the slack bound active together), ADMM goes on from
+   where it stopped (warm) to eps 1e-7 and that solution is used, within 3e-4 Nm of the
+   exact one.
+
+An OSQP outcome other than "solved", and non-finite step data, are a flagged fallback with a
+status code (see `LaunchMpc`); a step never raises on its data.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +41,15 @@ import scipy.sparse as sp
 from firmware_sim._frozen import quick_init
 from firmware_sim.tcu.driveline_model import DrivelineParams
 from firmware_sim.tcu.mpc_params import MpcParams, MpcPhase, MpcWeights, default_weights
-from firmware_sim.tcu.mpc_qp import CondensedQp, DenseQp, StepData, build_qp, step_data
+from firmware_sim.tcu.mpc_qp import (
+    N_INPUTS,
+    CondensedQp,
+    DenseQp,
+    StepData,
+    build_qp,
+    step_data,
+    step_vector,
+)
 from firmware_sim.values import QpStatus
 
 __all__ = [
@@ -92,11 +111,15 @@ class MpcSolution:
         ERROR: another OSQP outcome or non-finite step data).
     slack: eps in rad/s (soft-bound relaxation of the plan; for a fallback, the smallest eps
         that its held input would need; NaN when the data were not finite).
-    iterations: OSQP ADMM iterations (0 when OSQP did not run).
-    predicted_outputs: (P, 2) [w_e, w_w] in rad/s for the returned plan (NaN when the data
-        were not finite).
-    planned_inputs: (M, 2) [T_e, T_fc] in Nm, the control-horizon moves.
-    osqp_status: OSQP's status text; polished: OSQP's solution polishing succeeded.
+    iterations: OSQP ADMM iterations, of both stages (0 when OSQP did not run).
+    plan_nm: the control-horizon moves flat, [T_e(0), T_fc(0), T_e(1), ...] in Nm.
+    free_outputs_rad_s: (2P,) the outputs [w_e1, w_w1, ..., w_eP, w_wP] of (9) with the
+        inputs at zero, Phi x0 + Gw T_w (NaN when the data were not finite); input_map: Gu,
+        the outputs per Nm of the plan. The firmware needs neither: `predicted_outputs`
+        ((P, 2) for the returned plan) and `planned_inputs` ((M, 2)) are made from them
+        when first asked for.
+    osqp_status: OSQP's status text; polished: OSQP's solution polishing succeeded (in the
+        last stage run; a second stage runs only where the first one's polish failed).
     """
 
     engine_torque_nm: float
@@ -104,14 +127,38 @@ class MpcSolution:
     status: QpStatus
     slack: float
     iterations: int
-    predicted_outputs: np.ndarray = field(repr=False)
-    planned_inputs: np.ndarray = field(repr=False)
+    plan_nm: tuple[float, ...]
+    free_outputs_rad_s: np.ndarray = field(repr=False)
+    input_map: np.ndarray = field(repr=False, compare=False)
     osqp_status: str = ""
     polished: bool = False
 
     @property
     def fallback(self) -> bool:
         return self.status.is_fallback
+
+    @functools.cached_property
+    def planned_inputs(self) -> np.ndarray:
+        """(M, 2) [T_e, T_fc] in Nm, the control-horizon moves."""
+        return np.array(self.plan_nm, dtype=float).reshape(-1, N_INPUTS)
+
+    @functools.cached_property
+    def predicted_outputs(self) -> np.ndarray:
+        """(P, 2) [w_e, w_w] in rad/s for the returned plan (NaN when the data were not
+        finite): `CondensedQp.predict`'s values."""
+        y = self.free_outputs_rad_s + self.input_map @ self.planned_inputs.ravel()
+        return y.reshape(-1, 2)
+
+
+class _Outcome(NamedTuple):
+    """What a solve (both stages) gave: OSQP's status code and text of the last stage, the
+    iterations of both, whether the last one was polished, the solution x (or None)."""
+
+    status_val: int
+    status: str
+    iterations: int
+    polished: bool
+    x: np.ndarray | None
 
 
 def _triu_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -166,7 +213,15 @@ class LaunchMpc:
         self._p_rows, self._p_cols, p_indptr = _triu_pattern(self._qp.n)
         self._solver = self._setup_osqp(p_indptr)
         self._osqp_infty = self._solver.constant("OSQP_INFTY")
-        self._last_plan: np.ndarray | None = None  # (M, 2) Nm of the last optimal solve
+        self._stack_maps()
+        self._ext, self._settings_fast, self._settings_tight = self._stage_settings()
+        prm = self.params
+        self._two_stages = prm.osqp_polish and (prm.osqp_tight_eps_abs, prm.osqp_tight_eps_rel) != (
+            prm.osqp_eps_abs,
+            prm.osqp_eps_rel,
+        )
+        self._status_text: dict[int, str] = {}  # OSQP's status text per status value
+        self._last_plan: tuple[float, ...] | None = None  # flat, Nm, the last optimal plan
         self._steps_since_plan = 0
         self._reset_warm_start = False
 
@@ -197,25 +252,94 @@ class LaunchMpc:
             adaptive_rho_interval=prm.osqp_adaptive_rho_interval,
             scaling=prm.osqp_scaling,
             rho=prm.osqp_rho,
+            alpha=prm.osqp_alpha,
             time_limit=prm.osqp_time_limit_s if prm.osqp_time_limit_s > 0 else 1e10,
         )
         return solver
 
-    def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray):
-        """OSQP with new q, l, u: (its info, its x). On the solver object of the osqp package's
-        interface where it has one (the calls that `OSQP.update` and `OSQP.solve` make, with
-        the bounds clipped to OSQP's infinity as there, without the result namespaces those
-        build), else through that interface."""
+    def _stage_settings(self) -> tuple[Any, Any, Any]:
+        """(the osqp package's solver object, the settings of the first stage, those of the
+        second stage) where the package's interface has a solver object, else (None, None,
+        None). The second stage differs in the tolerances only (osqp_tight_eps_*)."""
         ext = getattr(self._solver, "_solver", None)
-        if ext is None or not hasattr(ext, "update_data_vec"):
-            self._solver.update(q=q, l=lower, u=upper)
-            result = self._solver.solve(raise_error=False)
-            return result.info, result.x
-        ext.update_data_vec(
-            q=q, l=np.maximum(lower, -self._osqp_infty), u=np.minimum(upper, self._osqp_infty)
+        fast = getattr(self._solver, "settings", None)
+        if ext is None or fast is None or not hasattr(ext, "update_data_vec"):
+            return None, None, None
+        tight = type(fast)()
+        for name in type(fast).__dict__:
+            if not name.startswith("_"):
+                setattr(tight, name, getattr(fast, name))
+        tight.eps_abs = self.params.osqp_tight_eps_abs
+        tight.eps_rel = self.params.osqp_tight_eps_rel
+        return ext, fast, tight
+
+    def _stack_maps(self) -> None:
+        """l, u and the free response of a data vector d as one product: [l; u; y_free] =
+        S d + s0 (S the bound and free-response maps stacked, s0 their constants, infinite
+        bounds at OSQP's infinity; y_free = Phi x0 + Gw T_w of (9)); q = K d + f0 is a
+        product of its own (stacked with the others, BLAS would round it differently). Each
+        value is the one of `CondensedQp.vectors` and `predict` bit for bit."""
+        qp, inf = self._qp, self._osqp_infty
+        self._stack = np.vstack([qp.lower_map, qp.upper_map, qp.free_map])
+        self._stack0 = np.concatenate(
+            [np.maximum(qp.lower0, -inf), np.minimum(qp.upper0, inf), np.zeros(2 * qp.p)]
         )
+        m = qp.n_rows
+        self._q = np.empty(qp.n)
+        self._vec = vec = np.empty(self._stack.shape[0])  # one step's, and views of its parts
+        self._l, self._u, self._free = vec[:m], vec[m : 2 * m], vec[2 * m :]
+
+    def _second_stage(self, status_val: int, status_polish: int) -> bool:
+        """Whether a solve continues to the tight tolerances: solved, but not polished while
+        polishing was asked for (a polished solution is exact on its active set already)."""
+        return (
+            status_polish != _OSQP_POLISH_SUCCESS
+            and self._two_stages
+            and status_val == _OSQP_SOLVED
+        )
+
+    def _solve_vectors(self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> _Outcome:
+        """OSQP with new q, l, u (bounds within OSQP's infinity), in two stages (module doc):
+        at osqp_eps_* with polishing, and, when the polish fails, on from there (warm) to
+        osqp_tight_eps_*. On the solver object of the osqp package's interface where it has
+        one (the calls that `OSQP.update` and `OSQP.solve` make, without the result
+        namespaces those build), else through that interface."""
+        ext = self._ext
+        if ext is None:
+            return self._solve_vectors_interface(q, lower, upper)
+        ext.update_data_vec(q, lower, upper)
         ext.solve()
-        return ext.info, ext.solution.x
+        info = ext.info
+        status_val, iterations = int(info.status_val), int(info.iter)
+        if self._second_stage(status_val, int(info.status_polish)):
+            ext.update_settings(self._settings_tight)
+            ext.solve()
+            ext.update_settings(self._settings_fast)
+            info = ext.info
+            status_val, iterations = int(info.status_val), iterations + int(info.iter)
+        polished = int(info.status_polish) == _OSQP_POLISH_SUCCESS
+        text = self._status_text.get(status_val)
+        if text is None:
+            text = self._status_text[status_val] = str(info.status)
+        return _Outcome(status_val, text, iterations, polished, ext.solution.x)
+
+    def _solve_vectors_interface(
+        self, q: np.ndarray, lower: np.ndarray, upper: np.ndarray
+    ) -> _Outcome:
+        """`_solve_vectors` through the osqp package's interface (`OSQP.update`, `solve`)."""
+        solver, prm = self._solver, self.params
+        solver.update(q=q, l=lower, u=upper)
+        result = solver.solve(raise_error=False)
+        info = result.info
+        status_val, iterations = int(info.status_val), int(info.iter)
+        if self._second_stage(status_val, int(info.status_polish)):
+            solver.update_settings(eps_abs=prm.osqp_tight_eps_abs, eps_rel=prm.osqp_tight_eps_rel)
+            result = solver.solve(raise_error=False)
+            solver.update_settings(eps_abs=prm.osqp_eps_abs, eps_rel=prm.osqp_eps_rel)
+            info = result.info
+            status_val, iterations = int(info.status_val), iterations + int(info.iter)
+        polished = int(info.status_polish) == _OSQP_POLISH_SUCCESS
+        return _Outcome(status_val, str(info.status), iterations, polished, result.x)
 
     @property
     def weights(self) -> MpcWeights:
@@ -285,7 +409,7 @@ class LaunchMpc:
         A wrong shape raises ValueError (a programming error); non-finite values give the
         fallback with status ERROR.
         """
-        step = step_data(
+        data, lo, hi = step_vector(
             self._qp.p,
             x0_rad_s,
             u_prev_nm,
@@ -294,8 +418,7 @@ class LaunchMpc:
             u_target,
             first_engine_bounds_nm,
         )
-        lo, hi = step.first_engine_bounds.tolist()
-        return self.solve_data(self._qp.data_vector(step), lo, hi)
+        return self.solve_data(data, lo, hi)
 
     def data_of(
         self,
@@ -318,48 +441,61 @@ class LaunchMpc:
         self, data: np.ndarray, first_low_nm: float = -np.inf, first_high_nm: float = np.inf
     ) -> MpcSolution:
         """`solve` on the data vector d of the QP (`data_of`) and the first engine move's
-        bounds (floats, +-inf: none): OSQP's set-up-once form, per step three matrix-vector
-        products for q, l, u, one update of OSQP's vectors and the solve."""
+        bounds (floats, +-inf: none): OSQP's set-up-once form, per step two matrix-vector
+        products (q; l, u and the free response of the prediction), one update of OSQP's
+        vectors and the solve (its second stage only where the polish fails)."""
         qp = self._qp
-        if not (
-            np.isfinite(data).all()
-            and not math.isnan(first_low_nm)
-            and not math.isnan(first_high_nm)
+        # a non-finite datum makes d'd non-finite (finite: all finite); the full check only
+        # where it is not (an overflow of finite data passes it)
+        if not (math.isfinite(data.dot(data)) or np.isfinite(data).all()) or (
+            math.isnan(first_low_nm) or math.isnan(first_high_nm)
         ):
             return self._bad_data(qp.step_of(data, first_low_nm, first_high_nm))
-        f, lower, upper = qp.data_vectors(self._maps, data, first_low_nm, first_high_nm)
+        maps = self._maps
+        np.dot(maps.gradient_map, data, out=self._q)
+        self._q += maps.gradient0
+        np.dot(self._stack, data, out=self._vec)
+        self._vec += self._stack0
+        lower, upper = self._l, self._u
+        lo, hi = first_low_nm / qp.s_u, first_high_nm / qp.s_u
+        if lo > lower[0]:
+            lower[0] = lo
+        if hi < upper[0]:
+            upper[0] = hi
         if self._reset_warm_start:
             self._solver.warm_start(x=np.zeros(qp.n), y=np.zeros(qp.n_rows))
             self._reset_warm_start = False
-        info, x = self._solve_vectors(f, lower, upper)
-        z = None if x is None else x.tolist()
-        status = _qp_status(int(info.status_val), z, qp.n)
+        out = self._solve_vectors(self._q, lower, upper)
+        z = None if out.x is None else out.x.tolist()
+        status = _qp_status(out.status_val, z, qp.n)
         up_e, up_c = data[-2:].tolist()
         if status is QpStatus.OPTIMAL:
             assert z is not None
             s_u = qp.s_u  # plan_matrix @ z: one entry s_u per row, a single product each
-            plan = self._project_plan(
-                [s_u * v for v in z[: qp.n_u]], up_e, first_low_nm, first_high_nm
+            plan = tuple(
+                self._project_plan(
+                    [s_u * v for v in z[: qp.n_u]], up_e, first_low_nm, first_high_nm
+                )
             )
             slack = max(0.0, z[-1] * qp.s_e)
             self._last_plan = plan
             self._steps_since_plan = 0
         else:
-            plan = self._fallback_plan((up_e, up_c), first_low_nm, first_high_nm)
+            plan = tuple(self._fallback_plan((up_e, up_c), first_low_nm, first_high_nm))
             self._reset_warm_start = True
-        predicted = qp.predict(data[:2], float(data[2]), plan)
-        if status is not QpStatus.OPTIMAL:
-            slack = qp.min_slack(predicted)
+            predicted = self._free + qp.g_u @ np.array(plan)  # qp.predict's values
+            slack = qp.min_slack(predicted.reshape(qp.p, 2))
         return MpcSolution(
-            engine_torque_nm=float(plan[0, 0]),
-            clutch_torque_nm=float(plan[0, 1]),
+            engine_torque_nm=plan[0],
+            clutch_torque_nm=plan[1],
             status=status,
             slack=slack,
-            iterations=int(info.iter),
-            predicted_outputs=predicted,
-            planned_inputs=plan,
-            osqp_status=str(info.status),
-            polished=int(info.status_polish) == _OSQP_POLISH_SUCCESS,
+            iterations=out.iterations,
+            plan_nm=plan,
+            free_outputs_rad_s=self._free.copy(),
+            input_map=qp.g_u,
+            osqp_status=out.status,
+            polished=out.polished,
         )
 
     def _bad_data(self, step: StepData) -> MpcSolution:
@@ -368,16 +504,17 @@ class LaunchMpc:
         u_prev = np.where(np.isfinite(step.u_prev), step.u_prev, 0.0)
         bounds = step.first_engine_bounds
         lo, hi = np.where(np.isnan(bounds), [-np.inf, np.inf], bounds).tolist()
-        plan = self._fallback_plan(tuple(u_prev.tolist()), lo, hi)
+        plan = tuple(self._fallback_plan(tuple(u_prev.tolist()), lo, hi))
         self._reset_warm_start = True
         return MpcSolution(
-            engine_torque_nm=float(plan[0, 0]),
-            clutch_torque_nm=float(plan[0, 1]),
+            engine_torque_nm=plan[0],
+            clutch_torque_nm=plan[1],
             status=QpStatus.ERROR,
             slack=float("nan"),
             iterations=0,
-            predicted_outputs=np.full((self._qp.p, 2), np.nan),
-            planned_inputs=plan,
+            plan_nm=plan,
+            free_outputs_rad_s=np.full(2 * self._qp.p, np.nan),
+            input_map=self._qp.g_u,
             osqp_status=f"not run: {step.non_finite()} not finite",
         )
 
@@ -385,10 +522,10 @@ class LaunchMpc:
 
     def _project_plan(
         self, plan_flat: list[float], prev_te: float, first_lo: float, first_hi: float
-    ) -> np.ndarray:
+    ) -> list[float]:
         """Clip a plan (flat [T_e0, T_fc0, T_e1, ...] in Nm) onto the hard bounds and the rate
         limit along the horizon from the previous engine torque prev_te (the first engine move
-        also onto [first_lo, first_hi]); returns it as (M, 2).
+        also onto [first_lo, first_hi]); returns it flat.
 
         For an optimal OSQP solution this only removes round-off (<= the solver tolerance);
         for a fallback it is what makes the input safe. If the previous engine torque lies
@@ -399,7 +536,7 @@ class LaunchMpc:
         te_min, te_max = prm.engine_torque_min_nm, prm.engine_torque_max_nm
         tc_min, tc_max = prm.clutch_torque_min_nm, prm.clutch_torque_max_nm
         d = prm.engine_torque_rate_max_nm_per_step
-        rows = []
+        out: list[float] = []
         # min(max(v, lo), hi) written as comparisons (the same values, NaN included)
         for i in range(0, len(plan_flat), 2):
             lo, hi = prev_te - d, prev_te + d
@@ -415,21 +552,23 @@ class LaunchMpc:
                 te = first_hi if first_hi < te else te
             tc = plan_flat[i + 1]
             tc = tc_min if tc_min > tc else tc
-            rows.append((te, tc_max if tc_max < tc else tc))
+            out += (te, tc_max if tc_max < tc else tc)
             prev_te = te
-        return np.array(rows, dtype=float)
+        return out
 
     def _fallback_plan(
         self, u_prev: tuple[float, float], first_lo: float, first_hi: float
-    ) -> np.ndarray:
+    ) -> list[float]:
         """Previous optimal plan shifted by the steps since it was computed (last move held),
-        or the previous input held; projected onto the hard constraints."""
+        or the previous input held; projected onto the hard constraints (flat)."""
         m_h = self._qp.m
         if self._last_plan is not None:
             self._steps_since_plan += 1
             k = self._steps_since_plan
-            idx = np.minimum(np.arange(k, k + m_h), m_h - 1)
-            candidate = self._last_plan[idx].reshape(-1).tolist()
+            candidate: list[float] = []
+            for j in range(m_h):
+                i = min(k + j, m_h - 1)
+                candidate += self._last_plan[2 * i : 2 * i + 2]
         else:
             candidate = list(u_prev) * m_h
         return self._project_plan(candidate, u_prev[0], first_lo, first_hi)
