@@ -1,6 +1,6 @@
 """The authenticity verdicts of a run's log (``bus.auth``): the recorder holds every key and
-judges each frame in log order (`hil.analysis.auth_verdicts`): `hil sim`'s as it records it,
-`hil run`'s from the log after the run."""
+judges each frame of the log in its order after the run, streamed from the file
+(`hil.analysis.auth_verdicts`)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import can
 
-from hil.analysis.auth_verdicts import LogVerifier, write_verdicts
+from hil.analysis.auth_verdicts import write_verdicts
 from hil.protocol import Protocol
 from hil.run.keys import RunAuth
 
@@ -19,25 +19,20 @@ __all__ = ["judging", "write_run_verdicts"]
 def judging(
     record: Callable[[can.Message], None], protocol: Protocol, auth: RunAuth, memo: dict | None
 ) -> tuple[Callable[[can.Message], None], Callable[[Path], None] | None]:
-    """`hil sim`'s recorder: records each frame (`record`) and judges it at once, in log order,
-    holding every key (`hil.analysis.auth_verdicts`, as `hil run`'s recorder judges its log after
-    the run: the verdicts are the log's, not the loop's; no frame is kept, a verdict is a byte);
-    the second function writes ``bus.auth`` into the folder given (None without
-    authentication). The verify reuses the senders' MACs through the nodes' `memo`."""
+    """`hil sim`'s recorder: `record` as it is, and a function that, after the run, judges the
+    frames of the folder's bus.log in log order, streamed from the file (as `hil run`'s recorder
+    does: the verdicts are the log's, not the loop's; no frame is kept, a verdict is a byte;
+    `hil.analysis.auth_verdicts`) and writes ``bus.auth`` (None without authentication). The
+    verify reuses the senders' MACs through the nodes' `memo`. Not in the loop: the loop's real-
+    time factor is the rig's stepping, not the log's audit."""
     config = auth.config(None, protocol, memo)
     if config is None:
         return record, None
-    verifier = LogVerifier(protocol, config)
-    judge = verifier.judge
-
-    def both(msg: can.Message) -> None:
-        record(msg)
-        judge(msg)
 
     def write(run_dir: Path) -> None:
-        verifier.write(run_dir)
+        write_verdicts(run_dir, protocol, config)
 
-    return both, write
+    return record, write
 
 
 def write_run_verdicts(run_dir: Path, protocol: Protocol, auth: RunAuth) -> None:
