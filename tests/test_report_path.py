@@ -108,3 +108,27 @@ def test_a_report_without_figures_has_the_same_metrics(tmp_path) -> None:
     with_figures.pop("figures")
     without.pop("figures")
     assert without == with_figures
+
+
+def test_a_long_line_is_drawn_as_its_envelope_a_launch_sample_by_sample() -> None:
+    import numpy as np
+
+    from hil.analysis.report import FIGURE_BUCKETS, _envelope
+
+    rng = np.random.default_rng(7)
+    t = np.arange(360_000) * 0.01  # an hour
+    y = rng.normal(size=t.size)
+    y[1000:2000] = np.nan  # a gap stays a gap
+    y[123_457] = 50.0  # one spike
+    tt, yy = _envelope(t, y)
+    assert len(tt) <= 4 * FIGURE_BUCKETS and np.all(np.diff(tt) > 0)
+    assert np.nanmax(yy) == 50.0 and np.nanmin(yy) == np.nanmin(y)
+    assert (tt[0], tt[-1]) == (t[0], t[-1]) and np.isnan(yy[(tt > 10.5) & (tt < 19.5)]).all()
+    # every bucket's extremes: the envelope's max over any bucket equals the data's
+    size = -(-len(t) // FIGURE_BUCKETS)
+    for b in rng.integers(0, FIGURE_BUCKETS - 1, 20):
+        part = slice(b * size, (b + 1) * size)
+        inside = (tt >= t[part][0]) & (tt <= t[part][-1])
+        assert np.nanmax(yy[inside]) == np.nanmax(y[part]) or np.isnan(y[part]).all()
+    short = t[:850], y[:850]
+    assert all(a is b for a, b in zip(_envelope(*short), short, strict=True))

@@ -294,6 +294,38 @@ FIGURE_MARGINS_IN = {"left": 0.8, "right": 0.15, "top": 0.45, "bottom": 0.55}
 of a torque or speed axis, the title and the time axis."""
 
 
+FIGURE_BUCKETS = 2000
+"""A line of more samples than 4 x this many is drawn as its envelope: the first, smallest,
+largest and last sample of each of this many equal runs of samples (more runs than the
+figure has pixels across: what the eye sees is kept, an hour's run costs no more to draw than
+a launch's). A launch of 8.5 s (850 samples) is drawn sample by sample."""
+
+
+def _envelope(
+    t: np.ndarray, y: np.ndarray, buckets: int = FIGURE_BUCKETS
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) thinned to the samples that bound each of `buckets` runs (see FIGURE_BUCKETS);
+    NaN samples (gaps) count as neither extreme."""
+    n = len(t)
+    if n <= 4 * buckets:
+        return t, y
+    size = -(-n // buckets)
+    pad = size * buckets - n
+    finite = np.isfinite(y)
+    lo = np.pad(np.where(finite, y, np.inf), (0, pad), constant_values=np.inf).reshape(
+        buckets, size
+    )
+    hi = np.pad(np.where(finite, y, -np.inf), (0, pad), constant_values=-np.inf).reshape(
+        buckets, size
+    )
+    base = np.arange(buckets) * size
+    picks = np.concatenate(
+        [base, base + lo.argmin(axis=1), base + hi.argmax(axis=1), base + size - 1]
+    )
+    keep = np.unique(np.minimum(picks, n - 1))
+    return t[keep], y[keep]
+
+
 def _figure(
     path: Path, title: str, panels: list[tuple[str, list[tuple[np.ndarray, np.ndarray, str, str]]]]
 ) -> None:
@@ -317,7 +349,7 @@ def _figure(
     for ax, (ylabel, lines) in zip(axes[:, 0], panels, strict=True):
         for t, y, label, style in lines:
             if len(t):
-                ax.plot(t, y, style, label=label, linewidth=1.2)
+                ax.plot(*_envelope(t, y), style, label=label, linewidth=1.2)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
