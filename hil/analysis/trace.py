@@ -28,7 +28,8 @@ from hil.protocol.values import RunState
 
 @dataclass
 class Trace:
-    """Decoded signals per message as numpy arrays, with the step time ``t_s``."""
+    """Decoded signals per message as numpy arrays, with the step time ``t_s`` (one read-only
+    array for the messages logged at the same steps); the cryptographic PDUs are not in it."""
 
     series: dict[str, dict[str, np.ndarray]]
     frames_logged: int
