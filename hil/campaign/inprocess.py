@@ -32,9 +32,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TextIO
 
-from firmware_sim.timebase import STEP_S
 from hil.campaign.cells import Cell, toml_value
-from hil.errors import HilError, RunFailure
+from hil.errors import HilError
 
 INTERRUPT_GRACE_S = 15.0
 """After the limit, before a process that does not end (subprocess, interpreter lock) is killed."""
@@ -86,42 +85,19 @@ def _ending_as_hil_sim(cell: Cell, folder: Path, figures: bool) -> int:
 
 def _sim(cell: Cell, folder: Path, figures: bool) -> int:
     """What ``hil sim`` does with the cell's command line (`Cell.argv`; `hil.cli.sim`): the
-    same calls (the scenario with the cell's overrides, its faults, a fresh key, `simulate`
-    with its seed, the report) and the same lines on stdout and stderr."""
-    from hil.analysis.report import summary_lines, write_report
+    scenario with the cell's overrides, its faults, a fresh key, then the same run and lines
+    (`hil.run.console.sim_and_report`)."""
     from hil.faults import parse_fault
+    from hil.run.console import sim_and_report
     from hil.run.keys import run_auth
-    from hil.run.progress import ProgressLine
-    from hil.run.sim import simulate
     from hil.scenario.load import load_scenario
 
     sets = [f"{k}={toml_value(v)}" for k, v in sorted(cell.overrides.items())]
     scenario = load_scenario(cell.scenario, sets)
     faults = [parse_fault(text) for text in cell.faults]
-    print(f"sim: {scenario.name}, in-process bus, folder {folder}", file=sys.stderr)
-    progress = ProgressLine(sys.stderr)
-    try:
-        result = simulate(
-            scenario,
-            folder,
-            seed=cell.seed,
-            auth=run_auth(),
-            faults=faults,
-            progress=lambda k, n: progress.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
-        )
-    except RunFailure:  # a node stopped the run (said by the caller): end the progress line
-        progress.done("")
-        raise
-    progress.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
-    print(
-        f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
+    sim_and_report(
+        scenario, folder, seed=cell.seed, auth=run_auth(), faults=faults, figures=figures
     )
-    metrics = write_report(folder, figures=figures)
-    for line in summary_lines(metrics):
-        print("  " + line)
-    print(f"report: {folder / 'metrics.json'}")
-    for name in metrics.get("figures", []):
-        print(f"figure: {folder / name}")
     return 0
 
 

@@ -222,17 +222,10 @@ def add_figures_argument(p: argparse.ArgumentParser) -> None:
 
 
 def print_report(run_dir: Path, *, figures: bool = True) -> dict[str, Any]:
-    """Write the run folder's report (with `figures`, its PNGs), print its summary and files;
-    return the metrics."""
-    from hil.analysis.report import summary_lines, write_report
+    """`hil.run.console.print_report` (the report said as every run command says it)."""
+    from hil.run.console import print_report as say_report
 
-    metrics = write_report(run_dir, figures=figures)
-    for line in summary_lines(metrics):
-        print("  " + line)
-    print(f"report: {run_dir / 'metrics.json'}")
-    for name in metrics.get("figures", []):
-        print(f"figure: {run_dir / name}")
-    return metrics
+    return say_report(run_dir, figures=figures)
 
 
 def log_incomplete(metrics: dict[str, Any], command: str) -> bool:

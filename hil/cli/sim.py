@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from hil.cli.common import (
     EXIT_OK,
@@ -14,11 +13,9 @@ from hil.cli.common import (
     add_run_id_argument,
     add_scenario_arguments,
     load_scenario,
-    print_report,
     run_auth_of,
     run_dir,
 )
-from hil.errors import RunFailure
 
 NAME = "sim"
 HELP = "run a scenario in one process (in-process bus, stepped in order)"
@@ -41,31 +38,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from firmware_sim.timebase import STEP_S
-    from hil.run.progress import ProgressLine
-    from hil.run.sim import simulate
+    from hil.run.console import sim_and_report
 
     scenario = load_scenario(args)
-    auth = run_auth_of(args)
-    folder = run_dir(args, scenario.name)
-    print(f"sim: {scenario.name}, in-process bus, folder {folder}", file=sys.stderr)
-    line = ProgressLine(sys.stderr)
-    try:
-        result = simulate(
-            scenario,
-            folder,
-            seed=args.seed,
-            run_id=args.run_id,
-            auth=auth,
-            faults=args.faults,
-            progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
-        )
-    except RunFailure:  # a node stopped the run (hil.cli prints it): end the progress line
-        line.done("")
-        raise
-    line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
-    print(
-        f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
+    sim_and_report(
+        scenario,
+        run_dir(args, scenario.name),
+        seed=args.seed,
+        run_id=args.run_id,
+        auth=run_auth_of(args),
+        faults=args.faults,
+        figures=args.figures,
     )
-    print_report(folder, figures=args.figures)
     return EXIT_OK
