@@ -72,7 +72,7 @@ class _Columns:
         for column, value in zip(columns, values, strict=True):
             column.append(value)
 
-    def arrays(self, times: _StepTimes) -> dict[str, np.ndarray]:
+    def arrays(self, times: _SharedTimes) -> dict[str, np.ndarray]:
         out = {"t_s": times.of(self.steps)}
         out.update(
             (k, np.frombuffer(c, dtype=float)) for k, c in zip(self.keys, self.columns, strict=True)
@@ -80,7 +80,7 @@ class _Columns:
         return out
 
 
-class _StepTimes:
+class _SharedTimes:
     """``t_s`` arrays (step x STEP_S), one object for the messages logged at the same steps
     (most are logged every step: one array, not one each)."""
 
@@ -127,7 +127,7 @@ def load_trace(
         columns.add(max(step, 0), frame.message)
 
     summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
-    times = _StepTimes()
+    times = _SharedTimes()
     return Trace(
         {name: columns.arrays(times) for name, columns in rows.items()},
         summary.frames + summary.corrupt_lines,
