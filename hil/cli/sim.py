@@ -41,12 +41,13 @@ def run(args: argparse.Namespace) -> int:
     from hil.run.console import sim_and_report
 
     scenario = load_scenario(args)
+    auth = run_auth_of(args)  # a bad key file refused before any run folder is made
     sim_and_report(
         scenario,
         run_dir(args, scenario.name),
         seed=args.seed,
         run_id=args.run_id,
-        auth=run_auth_of(args),
+        auth=auth,
         faults=args.faults,
         figures=args.figures,
     )
