@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -83,7 +84,7 @@ def injected_gaps(run_dir: Path, protocol: Protocol | None = None) -> list[tuple
 
 def fault_reactions(
     run_dir: Path,
-    series: dict[str, dict[str, np.ndarray]],
+    series: Mapping[str, Mapping[str, np.ndarray]],
     standing: StandstillSignals | None = None,
 ) -> list[dict[str, Any]]:
     """metrics.json ``faults``: each fault with its events and the TCU's reaction (`standing`:
@@ -130,8 +131,8 @@ def _reference(
 
 def reaction(
     spec: FaultSpec,
-    cmd: dict[str, np.ndarray],
-    diag: dict[str, np.ndarray],
+    cmd: Mapping[str, np.ndarray],
+    diag: Mapping[str, np.ndarray],
     standing: StandstillSignals | None = None,
 ) -> dict[str, Any]:
     none: dict[str, Any] = {

@@ -19,6 +19,7 @@ import numpy as np
 
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import Completeness, LogAudit
+from hil.analysis.columns import CHUNK, Column, Columns
 from hil.analysis.decode import decode_log
 from hil.analysis.phase import PHASE_FRAMES, FrameTimes
 from hil.protocol import Decoded, Protocol
@@ -28,10 +29,11 @@ from hil.protocol.values import RunState
 
 @dataclass
 class Trace:
-    """Decoded signals per message as numpy arrays, with the step time ``t_s`` (one read-only
-    array for the messages logged at the same steps); the cryptographic PDUs are not in it."""
+    """Decoded signals per message, each read as a float64 numpy array (held as the DBC's raw
+    integers, `hil.analysis.columns`), with the step time ``t_s`` (one read-only array for the
+    messages logged at the same steps); the cryptographic PDUs are not in it."""
 
-    series: dict[str, dict[str, np.ndarray]]
+    series: dict[str, Mapping[str, np.ndarray]]
     frames_logged: int
     frames_rejected: int
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
@@ -51,33 +53,35 @@ class Trace:
 
 
 class _Columns:
-    """One message's signals as they are decoded: its steps, and a flat float array per DBC
-    signal of its typed class (`hil.protocol.messages.signal_fields`)."""
+    """One message's signals as they are decoded: its steps, and a `Column` per DBC signal of
+    its typed class (`hil.protocol.messages.signal_fields`), compact (`hil.analysis.columns`)."""
 
-    def __init__(self, message: CanMessage) -> None:
+    def __init__(self, message: CanMessage, protocol: Protocol) -> None:
         fields = signal_fields(type(message))
+        layouts = {s.signal: s for s in protocol.codec_of(message).layouts}
         self.keys = tuple(sig for _, sig in fields)
         self.steps = array("i")
-        self.columns = tuple(array("d") for _ in self.keys)
+        self.columns = tuple(Column(layouts[k].scale, layouts[k].offset) for k in self.keys)
+        self._buffers = tuple(c.buffer for c in self.columns)
         self._values = attrgetter(*(name for name, _ in fields)) if fields else (lambda _m: ())
         self._single = len(fields) == 1  # attrgetter of one name: the value, not a tuple
 
     def add(self, step: int, message: CanMessage) -> None:
-        columns = self.columns
+        buffers = self._buffers
         self.steps.append(step)
         values: Any = self._values(message)
         if self._single:
-            columns[0].append(values)
-            return
-        for column, value in zip(columns, values, strict=True):
-            column.append(value)
+            buffers[0].append(values)
+        else:
+            for buffer, value in zip(buffers, values, strict=True):
+                buffer.append(value)
+        if len(self.steps) % CHUNK == 0:
+            for column in self.columns:
+                column.flush()
+            self._buffers = tuple(c.buffer for c in self.columns)
 
-    def arrays(self, times: _SharedTimes) -> dict[str, np.ndarray]:
-        out = {"t_s": times.of(self.steps)}
-        out.update(
-            (k, np.frombuffer(c, dtype=float)) for k, c in zip(self.keys, self.columns, strict=True)
-        )
-        return out
+    def arrays(self, times: _SharedTimes) -> Columns:
+        return Columns(times.of(self.steps), dict(zip(self.keys, self.columns, strict=True)))
 
 
 class _SharedTimes:
@@ -123,7 +127,7 @@ def load_trace(
         step = state["tick"] + 1 if name in plant_messages else state["tick"]
         columns = rows.get(name)
         if columns is None:
-            columns = rows[name] = _Columns(frame.message)
+            columns = rows[name] = _Columns(frame.message, protocol)
         columns.add(max(step, 0), frame.message)
 
     summary = decode_log(log_path, protocol, on_frame=on_frame, audit=audit, verdicts=verdicts)
