@@ -113,7 +113,8 @@ def test_a_report_without_figures_has_the_same_metrics(tmp_path) -> None:
 def test_a_long_line_is_drawn_as_its_envelope_a_launch_sample_by_sample() -> None:
     import numpy as np
 
-    from hil.analysis.report import FIGURE_BUCKETS, _envelope
+    from hil.analysis.draw import FIGURE_BUCKETS
+    from hil.analysis.draw import envelope as _envelope
 
     rng = np.random.default_rng(7)
     t = np.arange(360_000) * 0.01  # an hour

@@ -18,6 +18,7 @@ import numpy as np
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import LogAudit
 from hil.analysis.auth_verdicts import authentication_summary, read_verdicts
+from hil.analysis.draw import FigureProcess, FigureSpec, Line, draw_figures
 from hil.analysis.fault_reactions import fault_reactions, injected_gaps
 from hil.analysis.metrics import (
     LaunchSignals,
@@ -286,147 +287,83 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
     }
 
 
-FIGURE_WIDTH_IN = 9.0
-PANEL_HEIGHT_IN = 3.2
-FIGURE_DPI = 110
-FIGURE_MARGINS_IN = {"left": 0.8, "right": 0.15, "top": 0.45, "bottom": 0.55}
-"""A fixed layout (no `tight_layout`, which costs more than drawing): room for the tick labels
-of a torque or speed axis, the title and the time axis."""
+def figure_specs(
+    trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None
+) -> list[FigureSpec]:
+    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point, and the estimate
+    against the truth (its figures from `metrics`, else computed), as `hil.analysis.draw`
+    draws them."""
 
+    def lines(*items: tuple[str, str, str, str]) -> tuple[Line, ...]:
+        return tuple(Line(*trace.get(msg, sig), label, style) for msg, sig, label, style in items)
 
-FIGURE_BUCKETS = 2000
-"""A line of more samples than 4 x this many is drawn as its envelope: the first, smallest,
-largest and last sample of each of this many equal runs of samples (more runs than the
-figure has pixels across: what the eye sees is kept, an hour's run costs no more to draw than
-a launch's). A launch of 8.5 s (850 samples) is drawn sample by sample."""
-
-
-def _envelope(
-    t: np.ndarray, y: np.ndarray, buckets: int = FIGURE_BUCKETS
-) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) thinned to the samples that bound each of `buckets` runs (see FIGURE_BUCKETS);
-    NaN samples (gaps) count as neither extreme."""
-    n = len(t)
-    if n <= 4 * buckets:
-        return t, y
-    size = -(-n // buckets)
-    pad = size * buckets - n
-    finite = np.isfinite(y)
-    lo = np.pad(np.where(finite, y, np.inf), (0, pad), constant_values=np.inf).reshape(
-        buckets, size
-    )
-    hi = np.pad(np.where(finite, y, -np.inf), (0, pad), constant_values=-np.inf).reshape(
-        buckets, size
-    )
-    base = np.arange(buckets) * size
-    picks = np.concatenate(
-        [base, base + lo.argmin(axis=1), base + hi.argmax(axis=1), base + size - 1]
-    )
-    keep = np.unique(np.minimum(picks, n - 1))
-    return t[keep], y[keep]
-
-
-def _figure(
-    path: Path, title: str, panels: list[tuple[str, list[tuple[np.ndarray, np.ndarray, str, str]]]]
-) -> None:
-    """One figure of stacked panels sharing the time axis, drawn with matplotlib's Agg canvas
-    (no pyplot: no figure manager, nothing to close)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    height = PANEL_HEIGHT_IN * len(panels)
-    m = FIGURE_MARGINS_IN
-    fig = Figure(figsize=(FIGURE_WIDTH_IN, height))
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)
-    fig.subplots_adjust(
-        left=m["left"] / FIGURE_WIDTH_IN,
-        right=1 - m["right"] / FIGURE_WIDTH_IN,
-        top=1 - m["top"] / height,
-        bottom=m["bottom"] / height,
-        hspace=0.4 / PANEL_HEIGHT_IN,
-    )
-    for ax, (ylabel, lines) in zip(axes[:, 0], panels, strict=True):
-        for t, y, label, style in lines:
-            if len(t):
-                ax.plot(*_envelope(t, y), style, label=label, linewidth=1.2)
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[-1, 0].set_xlabel("time [s]")
-    axes[0, 0].set_title(title)
-    fig.savefig(path, dpi=FIGURE_DPI)
+    return [
+        FigureSpec(
+            run_dir / "torques.png",
+            "Clutch and engine torques (paper Fig. 5)",
+            (
+                (
+                    "torque [Nm]",
+                    lines(
+                        ("TCU_ControlStatus", "ClutchTorqueSetpoint", "T_fc set-point", "k-"),
+                        ("TCU_ControlStatus", "ClutchTorqueEstimate", "T_fc estimate (16b)", "b--"),
+                        ("ECU_EngineStatus", "EngineTorqueActual", "T_e engine", "r-."),
+                        ("HIL_Truth", "TrueClutchTorque", "T_fc true", "g:"),
+                    ),
+                ),
+            ),
+        ),
+        FigureSpec(
+            run_dir / "speeds.png",
+            "Engine and clutch speeds (paper Fig. 6)",
+            (
+                (
+                    "speed [rad/s]",
+                    lines(
+                        ("TCU_ControlStatus", "ClutchSpeedRef", "w_clutch reference", "r-"),
+                        ("ECU_EngineStatus", "EngineSpeed", "w_engine", "k--"),
+                        ("PLANT_Driveline", "ClutchSpeed", "w_clutch", "b-"),
+                        ("TCU_ControlStatus", "EngineSpeedRef", "w_engine reference", "m:"),
+                    ),
+                ),
+            ),
+        ),
+        FigureSpec(
+            run_dir / "throwout.png",
+            "Throwout bearing and kiss-point",
+            (
+                (
+                    "position [mm]",
+                    lines(
+                        ("TCU_ClutchCmd", "ThrowoutPosCmd", "x_to command", "k-"),
+                        ("PLANT_Driveline", "ThrowoutPosMeas", "x_to measured", "b-"),
+                    ),
+                ),
+                (
+                    "kiss-point [mm]",
+                    lines(
+                        ("TCU_IdentStatus", "KissPointEstimate", "estimate (trust region)", "r-"),
+                        ("HIL_Truth", "TrueKissPoint", "true", "g--"),
+                    ),
+                ),
+            ),
+        ),
+        _estimate_spec(
+            trace, run_dir / "estimate.png", metrics or estimate_and_request_figures(trace)
+        ),
+    ]
 
 
 def write_figures(trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None) -> list[Path]:
-    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point, and the estimate
-    against the truth (its figures from `metrics`, else computed); [] without matplotlib."""
+    """`figure_specs` drawn in this process; [] without matplotlib."""
     try:
         import matplotlib  # noqa: F401
     except ImportError:
         return []
-    g = trace.get
-    paths = [
-        run_dir / "torques.png",
-        run_dir / "speeds.png",
-        run_dir / "throwout.png",
-        run_dir / "estimate.png",
-    ]
-    _figure(
-        paths[0],
-        "Clutch and engine torques (paper Fig. 5)",
-        [
-            (
-                "torque [Nm]",
-                [
-                    (*g("TCU_ControlStatus", "ClutchTorqueSetpoint"), "T_fc set-point", "k-"),
-                    (*g("TCU_ControlStatus", "ClutchTorqueEstimate"), "T_fc estimate (16b)", "b--"),
-                    (*g("ECU_EngineStatus", "EngineTorqueActual"), "T_e engine", "r-."),
-                    (*g("HIL_Truth", "TrueClutchTorque"), "T_fc true", "g:"),
-                ],
-            )
-        ],
-    )
-    _figure(
-        paths[1],
-        "Engine and clutch speeds (paper Fig. 6)",
-        [
-            (
-                "speed [rad/s]",
-                [
-                    (*g("TCU_ControlStatus", "ClutchSpeedRef"), "w_clutch reference", "r-"),
-                    (*g("ECU_EngineStatus", "EngineSpeed"), "w_engine", "k--"),
-                    (*g("PLANT_Driveline", "ClutchSpeed"), "w_clutch", "b-"),
-                    (*g("TCU_ControlStatus", "EngineSpeedRef"), "w_engine reference", "m:"),
-                ],
-            )
-        ],
-    )
-    _figure(
-        paths[2],
-        "Throwout bearing and kiss-point",
-        [
-            (
-                "position [mm]",
-                [
-                    (*g("TCU_ClutchCmd", "ThrowoutPosCmd"), "x_to command", "k-"),
-                    (*g("PLANT_Driveline", "ThrowoutPosMeas"), "x_to measured", "b-"),
-                ],
-            ),
-            (
-                "kiss-point [mm]",
-                [
-                    (*g("TCU_IdentStatus", "KissPointEstimate"), "estimate (trust region)", "r-"),
-                    (*g("HIL_Truth", "TrueKissPoint"), "true", "g--"),
-                ],
-            ),
-        ],
-    )
-    _estimate_figure(trace, paths[3], metrics or estimate_and_request_figures(trace))
-    return paths
+    return draw_figures(figure_specs(trace, run_dir, metrics))
 
 
-def _estimate_figure(trace: Trace, path: Path, figures: dict[str, Any]) -> None:
+def _estimate_spec(trace: Trace, path: Path, figures: dict[str, Any]) -> FigureSpec:
     """The clutch-torque estimate (16b) against the truth, and their difference while slipping."""
     t, truth = trace.get("HIL_Truth", "TrueClutchTorque")
     est = _on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate") if len(t) else t
@@ -439,24 +376,32 @@ def _estimate_figure(trace: Trace, path: Path, figures: dict[str, Any]) -> None:
             f": in slip RMS {rms:.2f} Nm, max {peak:.1f} Nm, "
             f"lag {figures['estimate_lag_steps']} steps"
         )
-    _figure(
+    return FigureSpec(
         path,
         title,
-        [
+        (
             (
                 "torque [Nm]",
-                [(t, truth, "T_fc true (HIL_Truth)", "g-"), (t, est, "T_fc estimate", "b--")],
+                (
+                    Line(t, truth, "T_fc true (HIL_Truth)", "g-"),
+                    Line(t, est, "T_fc estimate", "b--"),
+                ),
             ),
-            ("estimate - true [Nm]", [(t, err, "error while slipping", "r-")]),
-        ],
+            ("estimate - true [Nm]", (Line(t, err, "error while slipping", "r-"),)),
+        ),
     )
 
 
 def write_report(
-    run_dir: str | os.PathLike[str], protocol: Protocol | None = None, *, figures: bool = True
+    run_dir: str | os.PathLike[str],
+    protocol: Protocol | None = None,
+    *,
+    figures: bool = True,
+    figure_process: FigureProcess | None = None,
 ) -> dict[str, Any]:
     """Read ``bus.log`` of a run folder, write ``metrics.json`` and, with `figures`, the figures
-    (`write_figures`; ``metrics["figures"]`` lists those written); return the metrics.
+    (`write_figures`, by `figure_process` if given; ``metrics["figures"]`` lists those
+    written); return the metrics.
     The log is decoded with `protocol`, by default the folder's DBC (`hil.runfolder.dbc.run_protocol`:
     its copy, else the packaged one)."""
     run_dir = Path(run_dir)
@@ -472,6 +417,8 @@ def write_report(
     trace = load_trace(run_dir / "bus.log", protocol, audit, verdicts)
     scenario = _scenario(run_dir)
     metrics = compute_metrics(trace, scenario)
+    if figures and figure_process is not None:  # drawn there while the rest is computed here
+        figure_process.draw(figure_specs(trace, run_dir, metrics))
     metrics["authentication"] = authentication_summary(run_dir, verdicts)
     metrics["protocol"] = protocol.version  # of the DBC the log was decoded with
     nodes = {}
@@ -504,7 +451,12 @@ def write_report(
         metrics.update(json.loads(status.read_text()))
     standing = standstill_signals(trace, run_constants(scenario)[0])
     metrics["faults"] = fault_reactions(run_dir, trace.series, standing)
-    written = write_figures(trace, run_dir, metrics) if figures else []
+    if not figures:
+        written: list[Path] = []
+    elif figure_process is not None:
+        written = figure_process.wait()
+    else:
+        written = write_figures(trace, run_dir, metrics)
     metrics["figures"] = [p.name for p in written]
     metrics = _json_safe(metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")

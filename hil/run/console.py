@@ -14,6 +14,7 @@ from firmware_sim.timebase import STEP_S
 from hil.errors import RunFailure
 
 if TYPE_CHECKING:
+    from hil.analysis.draw import FigureProcess
     from hil.faults.spec import FaultSpec
     from hil.run.keys import RunAuth
     from hil.scenario.load import Scenario
@@ -21,12 +22,19 @@ if TYPE_CHECKING:
 __all__ = ["print_report", "sim_and_report"]
 
 
-def print_report(run_dir: Path, *, figures: bool = True) -> dict[str, Any]:
-    """Write the run folder's report (with `figures`, its PNGs), print its summary and files;
+def print_report(
+    run_dir: Path, *, figures: bool = True, figure_process: FigureProcess | None = None
+) -> dict[str, Any]:
+    """Write the run folder's report (with `figures`, its PNGs: drawn by `figure_process`,
+    else by a `FigureProcess` started now, `hil.analysis.draw`), print its summary and files;
     return the metrics."""
+    from hil.analysis.draw import FigureProcess
     from hil.analysis.report import summary_lines, write_report
 
-    metrics = write_report(run_dir, figures=figures)
+    if figures and figure_process is None:
+        with FigureProcess() as process:
+            return print_report(run_dir, figures=True, figure_process=process)
+    metrics = write_report(run_dir, figures=figures, figure_process=figure_process)
     for line in summary_lines(metrics):
         print("  " + line)
     print(f"report: {run_dir / 'metrics.json'}")
@@ -48,6 +56,23 @@ def sim_and_report(
     """`hil sim`: the run (`hil.run.sim.simulate`) with its progress line on stderr, its speed
     and its report (`print_report`) on stdout; returns the metrics. A `RunFailure` ends the
     progress line and is raised (the caller says it)."""
+    from hil.analysis.draw import FigureProcess
+
+    if not figures:
+        return _sim_and_report(scenario, folder, seed, auth, faults, None, run_id)
+    with FigureProcess() as process:  # matplotlib imported there while the run goes on here
+        return _sim_and_report(scenario, folder, seed, auth, faults, process, run_id)
+
+
+def _sim_and_report(
+    scenario: Scenario,
+    folder: Path,
+    seed: int | None,
+    auth: RunAuth,
+    faults: Sequence[FaultSpec],
+    figure_process: FigureProcess | None,
+    run_id: int | None,
+) -> dict[str, Any]:
     from hil.run.progress import ProgressLine
     from hil.run.sim import simulate
 
@@ -70,4 +95,4 @@ def sim_and_report(
     print(
         f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
     )
-    return print_report(folder, figures=figures)
+    return print_report(folder, figures=figure_process is not None, figure_process=figure_process)

@@ -1,0 +1,226 @@
+"""A run's figures drawn: stacked panels of lines sharing the time axis, on matplotlib's Agg
+canvas (`draw_figures`), here or in a process of their own started before the data is ready
+(`FigureProcess`).
+
+Importing matplotlib and drawing four figures takes about as long as the run of a launch. A
+`FigureProcess` is started when a command begins (``python -m hil.analysis.draw``: it imports
+matplotlib at once, while the run goes on in the command's process), is handed the figures'
+lines when the trace is read (`FigureSpec`, pickled on its stdin) and draws them while the
+command computes and writes the rest of its report; the command waits for it before it says
+the figures' paths, so every file is written before the command exits. Should the process not
+start or fail, the command draws the figures itself.
+
+Long lines are drawn as their envelope (`envelope`): what the eye sees is kept, and an hour's
+run costs no more to draw than a launch's.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import pickle
+import subprocess
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FigureProcess", "FigureSpec", "Line", "draw_figures", "envelope"]
+
+FIGURE_WIDTH_IN = 9.0
+PANEL_HEIGHT_IN = 3.2
+FIGURE_DPI = 110
+FIGURE_MARGINS_IN = {"left": 0.8, "right": 0.15, "top": 0.45, "bottom": 0.55}
+"""A fixed layout (inches): the figures' text fits it, no layout engine runs per figure."""
+FIGURE_BUCKETS = 2000
+"""A line of more than 4 x FIGURE_BUCKETS samples is drawn as its envelope: per run of
+n / FIGURE_BUCKETS samples, its first, smallest, largest and last (a 9 in figure at 110 dpi
+has about 1000 pixels across). A launch of 8.5 s (850 samples) is drawn sample by sample."""
+PNG_COMPRESS_LEVEL = 1
+"""zlib's fastest level: a third of the drawing time at zlib's default (6) went to compressing
+the PNGs, for files about 20 % smaller."""
+WAIT_S = 120.0
+"""How long a command waits for its figure process before it draws the figures itself."""
+
+
+@dataclass(frozen=True)
+class Line:
+    t: np.ndarray
+    y: np.ndarray
+    label: str
+    style: str
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """One figure: its file, title and panels (y label, lines), top to bottom."""
+
+    path: Path
+    title: str
+    panels: tuple[tuple[str, tuple[Line, ...]], ...]
+
+
+def envelope(
+    t: np.ndarray, y: np.ndarray, buckets: int = FIGURE_BUCKETS
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) thinned to the samples that bound each of `buckets` runs (see FIGURE_BUCKETS);
+    NaN samples (gaps) count as neither extreme."""
+    n = len(t)
+    if n <= 4 * buckets:
+        return t, y
+    size = -(-n // buckets)
+    pad = size * buckets - n
+    finite = np.isfinite(y)
+    lo = np.pad(np.where(finite, y, np.inf), (0, pad), constant_values=np.inf).reshape(
+        buckets, size
+    )
+    hi = np.pad(np.where(finite, y, -np.inf), (0, pad), constant_values=-np.inf).reshape(
+        buckets, size
+    )
+    base = np.arange(buckets) * size
+    picks = np.concatenate(
+        [base, base + lo.argmin(axis=1), base + hi.argmax(axis=1), base + size - 1]
+    )
+    keep = np.unique(np.minimum(picks, n - 1))
+    return t[keep], y[keep]
+
+
+def _draw(spec: FigureSpec) -> None:
+    """One figure of stacked panels sharing the time axis, drawn with matplotlib's Agg canvas
+    (no pyplot: no figure manager, nothing to close)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    height = PANEL_HEIGHT_IN * len(spec.panels)
+    m = FIGURE_MARGINS_IN
+    fig = Figure(figsize=(FIGURE_WIDTH_IN, height))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(spec.panels), 1, sharex=True, squeeze=False)
+    fig.subplots_adjust(
+        left=m["left"] / FIGURE_WIDTH_IN,
+        right=1 - m["right"] / FIGURE_WIDTH_IN,
+        top=1 - m["top"] / height,
+        bottom=m["bottom"] / height,
+        hspace=0.4 / PANEL_HEIGHT_IN,
+    )
+    for ax, (ylabel, lines) in zip(axes[:, 0], spec.panels, strict=True):
+        for line in lines:
+            if len(line.t):
+                ax.plot(*envelope(line.t, line.y), line.style, label=line.label, linewidth=1.2)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[0, 0].set_title(spec.title)
+    fig.savefig(spec.path, dpi=FIGURE_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+
+
+def draw_figures(specs: Sequence[FigureSpec]) -> list[Path]:
+    """Draw every figure in this process; their paths."""
+    for spec in specs:
+        _draw(spec)
+    return [spec.path for spec in specs]
+
+
+def _have_matplotlib() -> bool:
+    """Whether matplotlib is installed (found, not imported: that is the process's work)."""
+    return importlib.util.find_spec("matplotlib") is not None
+
+
+def _thinned(spec: FigureSpec) -> FigureSpec:
+    """The figure with its long lines as their envelopes: what is drawn, and all that is sent."""
+    panels = tuple(
+        (label, tuple(Line(*envelope(ln.t, ln.y), ln.label, ln.style) for ln in lines))
+        for label, lines in spec.panels
+    )
+    return FigureSpec(spec.path, spec.title, panels)
+
+
+class FigureProcess:
+    """Figures drawn in a process of their own (module doc): `start` it early, hand it the
+    figures (`draw`), `wait` for their paths. Every failure of the process (not started, died,
+    a figure not written) ends in the figures drawn here, so `wait` writes them either way."""
+
+    def __init__(self) -> None:
+        self._process: subprocess.Popen[bytes] | None = None
+        self._specs: list[FigureSpec] = []
+
+    def start(self) -> FigureProcess:
+        here = str(Path(__file__).resolve().parents[2])  # the folder that holds `hil`
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
+        try:
+            self._process = subprocess.Popen(
+                [sys.executable, "-m", "hil.analysis.draw"],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,  # a failure shows when the command draws them itself
+                env=env,
+            )
+        except OSError:
+            self._process = None
+        return self
+
+    def draw(self, specs: Sequence[FigureSpec]) -> None:
+        """Hand the figures to the process (or keep them to draw here)."""
+        self._specs = [_thinned(s) for s in specs]
+        process = self._process
+        if process is None or process.stdin is None:
+            return
+        try:
+            pickle.dump(self._specs, process.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            process.stdin.close()
+        except OSError:  # the process has died: drawn here in `wait`
+            self._stop()
+
+    def wait(self) -> list[Path]:
+        """The figures' paths once all are written (by the process, else here); [] without
+        matplotlib."""
+        process, specs = self._process, self._specs
+        if not _have_matplotlib():
+            self._stop()
+            return []
+        if process is not None:
+            try:
+                process.wait(timeout=WAIT_S)
+            except subprocess.TimeoutExpired:
+                self._stop()
+            if process.returncode == 0 and all(s.path.exists() for s in specs):
+                return [s.path for s in specs]
+        return draw_figures(specs)
+
+    def close(self) -> None:
+        """End the process if it is still waiting (no figures after all, or a failure)."""
+        self._stop()
+
+    def _stop(self) -> None:
+        process = self._process
+        if process is not None and process.poll() is None:
+            process.kill()
+            process.wait()
+
+    def __enter__(self) -> FigureProcess:
+        return self.start()
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def main() -> int:
+    """The figure process: matplotlib imported at once, then the figures from stdin drawn (no
+    figures: the command needed none)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+    from matplotlib.figure import Figure  # noqa: F401
+
+    try:
+        specs = pickle.load(sys.stdin.buffer)
+    except EOFError:
+        return 0
+    draw_figures(specs)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
