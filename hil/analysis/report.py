@@ -287,71 +287,83 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
     }
 
 
+_LINE_FIGURES = (
+    (
+        "torques.png",
+        "Clutch and engine torques (paper Fig. 5)",
+        (
+            (
+                "torque [Nm]",
+                (
+                    ("TCU_ControlStatus", "ClutchTorqueSetpoint", "T_fc set-point", "k-"),
+                    ("TCU_ControlStatus", "ClutchTorqueEstimate", "T_fc estimate (16b)", "b--"),
+                    ("ECU_EngineStatus", "EngineTorqueActual", "T_e engine", "r-."),
+                    ("HIL_Truth", "TrueClutchTorque", "T_fc true", "g:"),
+                ),
+            ),
+        ),
+    ),
+    (
+        "speeds.png",
+        "Engine and clutch speeds (paper Fig. 6)",
+        (
+            (
+                "speed [rad/s]",
+                (
+                    ("TCU_ControlStatus", "ClutchSpeedRef", "w_clutch reference", "r-"),
+                    ("ECU_EngineStatus", "EngineSpeed", "w_engine", "k--"),
+                    ("PLANT_Driveline", "ClutchSpeed", "w_clutch", "b-"),
+                    ("TCU_ControlStatus", "EngineSpeedRef", "w_engine reference", "m:"),
+                ),
+            ),
+        ),
+    ),
+    (
+        "throwout.png",
+        "Throwout bearing and kiss-point",
+        (
+            (
+                "position [mm]",
+                (
+                    ("TCU_ClutchCmd", "ThrowoutPosCmd", "x_to command", "k-"),
+                    ("PLANT_Driveline", "ThrowoutPosMeas", "x_to measured", "b-"),
+                ),
+            ),
+            (
+                "kiss-point [mm]",
+                (
+                    ("TCU_IdentStatus", "KissPointEstimate", "estimate (trust region)", "r-"),
+                    ("HIL_Truth", "TrueKissPoint", "true", "g--"),
+                ),
+            ),
+        ),
+    ),
+)
+"""The figures of signals as logged: file, title, panels (y label; message, signal, label, style)."""
+
+
 def figure_specs(
     trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None
 ) -> list[FigureSpec]:
-    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point, and the estimate
-    against the truth (its figures from `metrics`, else computed), as `hil.analysis.draw`
-    draws them."""
-
-    def lines(*items: tuple[str, str, str, str]) -> tuple[Line, ...]:
-        return tuple(Line(*trace.get(msg, sig), label, style) for msg, sig, label, style in items)
-
-    return [
+    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point (`_LINE_FIGURES`),
+    and the estimate against the truth (its figures from `metrics`, else computed), as
+    `hil.analysis.draw` draws them."""
+    specs = [
         FigureSpec(
-            run_dir / "torques.png",
-            "Clutch and engine torques (paper Fig. 5)",
-            (
+            run_dir / name,
+            title,
+            tuple(
                 (
-                    "torque [Nm]",
-                    lines(
-                        ("TCU_ControlStatus", "ClutchTorqueSetpoint", "T_fc set-point", "k-"),
-                        ("TCU_ControlStatus", "ClutchTorqueEstimate", "T_fc estimate (16b)", "b--"),
-                        ("ECU_EngineStatus", "EngineTorqueActual", "T_e engine", "r-."),
-                        ("HIL_Truth", "TrueClutchTorque", "T_fc true", "g:"),
-                    ),
-                ),
+                    ylabel,
+                    tuple(Line(*trace.get(m, sig), label, style) for m, sig, label, style in lines),
+                )
+                for ylabel, lines in panels
             ),
-        ),
-        FigureSpec(
-            run_dir / "speeds.png",
-            "Engine and clutch speeds (paper Fig. 6)",
-            (
-                (
-                    "speed [rad/s]",
-                    lines(
-                        ("TCU_ControlStatus", "ClutchSpeedRef", "w_clutch reference", "r-"),
-                        ("ECU_EngineStatus", "EngineSpeed", "w_engine", "k--"),
-                        ("PLANT_Driveline", "ClutchSpeed", "w_clutch", "b-"),
-                        ("TCU_ControlStatus", "EngineSpeedRef", "w_engine reference", "m:"),
-                    ),
-                ),
-            ),
-        ),
-        FigureSpec(
-            run_dir / "throwout.png",
-            "Throwout bearing and kiss-point",
-            (
-                (
-                    "position [mm]",
-                    lines(
-                        ("TCU_ClutchCmd", "ThrowoutPosCmd", "x_to command", "k-"),
-                        ("PLANT_Driveline", "ThrowoutPosMeas", "x_to measured", "b-"),
-                    ),
-                ),
-                (
-                    "kiss-point [mm]",
-                    lines(
-                        ("TCU_IdentStatus", "KissPointEstimate", "estimate (trust region)", "r-"),
-                        ("HIL_Truth", "TrueKissPoint", "true", "g--"),
-                    ),
-                ),
-            ),
-        ),
-        _estimate_spec(
-            trace, run_dir / "estimate.png", metrics or estimate_and_request_figures(trace)
-        ),
+        )
+        for name, title, panels in _LINE_FIGURES
     ]
+    figures = metrics or estimate_and_request_figures(trace)
+    return [*specs, _estimate_spec(trace, run_dir / "estimate.png", figures)]
 
 
 def write_figures(trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None) -> list[Path]:
