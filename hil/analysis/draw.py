@@ -3,12 +3,14 @@ canvas (`draw_figures`), here or in a process of their own started before the da
 (`FigureProcess`).
 
 Importing matplotlib and drawing four figures takes about as long as the run of a launch. A
-`FigureProcess` is started when a command begins (``python -m hil.analysis.draw``: it imports
+`FigureProcess` is started when `hil sim` begins (``python -m hil.analysis.draw``: it imports
 matplotlib at once, while the run goes on in the command's process), is handed the figures'
 lines when the trace is read (`FigureSpec`, pickled on its stdin) and draws them while the
 command computes and writes the rest of its report; the command waits for it before it says
 the figures' paths, so every file is written before the command exits. Should the process not
-start or fail, the command draws the figures itself.
+start or fail, the command draws the figures itself. `hil report` (no run to hide the import
+behind: a process started with the command finishes no sooner, measured) and `hil run` (its
+three node processes use the cores) draw in their own process.
 
 Long lines are drawn as their envelope (`envelope`): what the eye sees is kept, and an hour's
 run costs no more to draw than a launch's.

@@ -25,15 +25,12 @@ __all__ = ["print_report", "sim_and_report"]
 def print_report(
     run_dir: Path, *, figures: bool = True, figure_process: FigureProcess | None = None
 ) -> dict[str, Any]:
-    """Write the run folder's report (with `figures`, its PNGs: drawn by `figure_process`,
-    else by a `FigureProcess` started now, `hil.analysis.draw`), print its summary and files;
-    return the metrics."""
-    from hil.analysis.draw import FigureProcess
+    """Write the run folder's report (with `figures`, its PNGs: drawn by `figure_process`, a
+    `hil.analysis.draw.FigureProcess` started when the run began, else here), print its summary
+    and files; return the metrics. (A process started only now would not be done sooner than
+    this one: `hil report` draws here.)"""
     from hil.analysis.report import summary_lines, write_report
 
-    if figures and figure_process is None:
-        with FigureProcess() as process:
-            return print_report(run_dir, figures=True, figure_process=process)
     metrics = write_report(run_dir, figures=figures, figure_process=figure_process)
     for line in summary_lines(metrics):
         print("  " + line)
