@@ -97,6 +97,28 @@ def test_plan_keeps_the_design_jerk_and_the_largest_acceleration(pedal):
     assert plan_jerk_m_s3(P, 100.0) == P.plan_jerk_full_pedal_m_s3
 
 
+@pytest.mark.parametrize("slope_rad", [0.0, 0.08, 0.16])
+@pytest.mark.parametrize("pedal", [5.0, 15.0, 30.0, 45.0, 55.0, 60.0, 65.0, 80.0, 100.0])
+def test_the_clutch_reference_stops_accelerating_harder_before_the_lock_up(pedal, slope_rad):
+    """The clutch-speed reference's acceleration ramp ends at least accel_settle_s before T: the
+    clutch torque has stopped rising when the slip lands (a ramp that ends at the landing leaves
+    the actuator catching up as the slip closes: the lurch at 60 % pedal)."""
+    plan = plan_launch(P, 1.0, pedal, 83.8, 0.0, 1.0, slope_rad=slope_rad)
+    t_lock = plan.lockup_time_s
+    assert plan.engagement_time_s - plan.clutch_jerk_time_s >= P.accel_settle_s - 1e-12
+    h = 1e-3
+    times = np.linspace(t_lock - P.accel_settle_s, t_lock - h, 12)
+    _, w_c = plan.references(np.concatenate([times, times + h]))
+    accel = (w_c[12:] - w_c[:12]) / h
+    np.testing.assert_allclose(accel, plan.clutch_accel_rad_s2, rtol=1e-6)
+    unsettled = dataclasses.replace(P, accel_settle_s=0.0)
+    assert (
+        plan.engagement_time_s
+        >= plan_launch(unsettled, 1.0, pedal, 83.8, 0.0, 1.0, slope_rad=slope_rad).engagement_time_s
+        - 1e-12
+    )  # the settling only ever lengthens the plan
+
+
 def test_plan_is_smooth_and_its_slip_rate_matches_the_references():
     plan = _plan(30.0)
     t = np.arange(1.0, plan.lockup_time_s + 0.6, 1e-3)

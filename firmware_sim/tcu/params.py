@@ -163,6 +163,7 @@ _TCU_RANGES = {
     "engagement_time_per_slope_s_rad": (0.0, 20.0),
     "engine_rise_time_s": (0.01, 10.0),
     "clutch_jerk_time_s": (0.01, 10.0),
+    "accel_settle_s": (0.0, 5.0),
     "slip_close_time_s": (0.01, 10.0),
     "plan_freeze_s": (0.0, 10.0),
     "launch_pedal_min_pct": _PCT,
@@ -272,6 +273,9 @@ class TcuParams:
       time, longer where the plan's design jerk plan_jerk_m_s3 (up to plan_jerk_pedal_pct, rising to
       plan_jerk_full_pedal_m_s3 at 100 %) asks for it, and the vehicle's acceleration at the
       lock-up at most launch_accel_max_m_s2 (`firmware_sim.tcu.references`);
+    - accel_settle_s: that ramp ends at least this long before the planned lock-up, so the
+      clutch torque has stopped rising and the actuator's lag has settled when the slip lands
+      (a ramp that ends at the landing leaves the bearing catching up as the slip closes);
     - slip_close_time_s: the slip reference closes (to zero, with zero slope) over the last
       slip_close_time_s of the engagement;
     - plan_freeze_s: the plan follows the pedal (its largest value so far) for this long;
@@ -394,6 +398,7 @@ class TcuParams:
     engagement_time_per_slope_s_rad: float = 1.2
     engine_rise_time_s: float = 0.35
     clutch_jerk_time_s: float = 0.4
+    accel_settle_s: float = 0.35
     plan_jerk_m_s3: float = 6.0
     plan_jerk_full_pedal_m_s3: float = 9.0
     plan_jerk_pedal_pct: float = 60.0
