@@ -10,7 +10,7 @@ command computes and writes the rest of its report; the command waits for it bef
 the figures' paths, so every file is written before the command exits. Should the process not
 start or fail, the command draws the figures itself. `hil report` (no run to hide the import
 behind: a process started with the command finishes no sooner, measured) and `hil run` (its
-three node processes use the cores) draw in their own process.
+three node processes use the cores) draw in the command's own process.
 
 Long lines are drawn as their envelope (`envelope`): what the eye sees is kept, and an hour's
 run costs no more to draw than a launch's.
