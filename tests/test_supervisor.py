@@ -119,6 +119,26 @@ def test_the_clutch_reference_stops_accelerating_harder_before_the_lock_up(pedal
     )  # the settling only ever lengthens the plan
 
 
+@pytest.mark.parametrize(
+    ("changes", "w_c0"),
+    [
+        ({"accel_settle_s": 0.5}, 250.0),
+        ({"clutch_jerk_time_s": 0.5}, 250.0),
+        ({"clutch_jerk_time_s": 0.6, "accel_settle_s": 0.45}, 150.0),
+        ({"launch_accel_max_m_s2": 3.0, "accel_settle_s": 0.6}, 0.0),
+    ],
+)
+@pytest.mark.parametrize("pedal", [30.0, 60.0, 100.0])
+def test_the_settling_holds_for_other_calibrations(changes, w_c0, pedal):
+    """Also where the ramp is the shortest one (clutch_jerk_time_s) or rises to the largest
+    acceleration: it ends at least accel_settle_s before T."""
+    params = dataclasses.replace(P, **changes)
+    plan = plan_launch(params, 1.0, pedal, 83.8 + w_c0, w_c0, 1.0)
+    assert plan.engagement_time_s - plan.clutch_jerk_time_s >= params.accel_settle_s - 1e-12
+    accel = plan.clutch_accel_rad_s2 * params.wheel_radius_m / params.total_ratio
+    assert accel <= params.launch_accel_max_m_s2 + 1e-9
+
+
 def test_plan_is_smooth_and_its_slip_rate_matches_the_references():
     plan = _plan(30.0)
     t = np.arange(1.0, plan.lockup_time_s + 0.6, 1e-3)

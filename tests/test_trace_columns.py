@@ -31,10 +31,12 @@ def test_scaled_values_come_back_bit_for_bit_from_two_bytes_each() -> None:
     assert column.nbytes() == 2 * len(values)  # int16, not 8-byte floats
 
 
-def test_counters_take_one_byte_and_wide_raws_four() -> None:
+def test_counters_take_one_byte_unsigned_16_bit_two_and_wide_raws_four() -> None:
     counters = np.arange(2 * CHUNK, dtype=float) % 16
+    bytes_ = np.arange(2 * CHUNK, dtype=float) % 256  # an unsigned 8-bit raw
+    speeds = 38_000 + np.arange(2 * CHUNK, dtype=float) % 5000  # an unsigned 16-bit raw
     wide = np.arange(2 * CHUNK, dtype=float) * 40000.0
-    for values, size in ((counters, 1), (wide, 4)):
+    for values, size in ((counters, 1), (bytes_, 1), (speeds, 2), (wide, 4)):
         column = _filled(values, 1.0, 0.0)
         assert np.array_equal(_bits(column.values()), _bits(values))
         assert column.nbytes() == size * len(values)
@@ -64,3 +66,14 @@ def test_a_read_is_a_new_array_and_the_mapping_lists_every_signal() -> None:
     assert list(columns) == ["t_s", "Speed"] and len(columns) == 2 and "Speed" in columns
     assert columns["t_s"] is t_s
     assert Column().values().size == 0
+
+
+def test_a_read_while_appending_loses_nothing() -> None:
+    column = Column(0.5, 0.0)
+    holder = column.buffer  # as the trace's decoder holds it
+    for v in (1.0, 2.0, 3.0):
+        holder.append(v)
+    assert column.values().tolist() == [1.0, 2.0, 3.0]
+    for v in (4.0, 5.0):
+        holder.append(v)
+    assert column.values().tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]

@@ -140,14 +140,20 @@ def _jerk_limited(
     """(T, tau) of a plan that gains speed_gain_rad_s at the clutch at most at jerk_m_s3 and
     at most at launch_accel_max_m_s2 (the module doc): T at least the shortest engagement at
     that jerk whose ramp ends accel_settle_s (s) before T, tau from the quadratic
-    (T - tau = sqrt(T^2 - 2 k dw) >= s: T^2 >= 2 k dw + s^2); where that ends above the
+    (T - tau = sqrt(T^2 - 2 k dw) >= s: T^2 >= 2 k dw + s^2; and T >= clutch_jerk_time_s + s,
+    the shortest ramp); where that ends above the
     acceleration, the ramp rises to it (tau = a_max / j) and T is what the gain then takes at
     it, at least tau + s (then at less than a_max)."""
     to_clutch = params.total_ratio / params.wheel_radius_m  # vehicle m/s -> clutch rad/s
     gain = max(speed_gain_rad_s, 0.0)
     settle = params.accel_settle_s
     two_k_dw = 2.0 * gain / (to_clutch * jerk_m_s3)
-    big_t = max(engagement_s, math.sqrt(two_k_dw + settle * settle))
+    # tau is at least clutch_jerk_time_s too: T keeps the settling after that one as well
+    big_t = max(
+        engagement_s,
+        math.sqrt(two_k_dw + settle * settle),
+        params.clutch_jerk_time_s + settle,
+    )
     tau = max(big_t - math.sqrt(max(big_t * big_t - two_k_dw, 0.0)), params.clutch_jerk_time_s)
     a_max = params.launch_accel_max_m_s2 * to_clutch
     if gain > a_max * (big_t - 0.5 * tau):

@@ -23,7 +23,9 @@ __all__ = ["CHUNK", "Column", "Columns"]
 CHUNK = 8192
 """Values per chunk: the float buffer a column holds at most before it is compacted."""
 
-_INT_TYPES = (np.int8, np.int16, np.int32)
+_INT_TYPES = (np.int8, np.uint8, np.int16, np.uint16, np.int32, np.uint32)
+"""Tried in this order: the first that holds a chunk's raw values (a DBC's unsigned 8- and
+16-bit signals in one and two bytes)."""
 
 
 def _compact(values: np.ndarray, scale: float, offset: float) -> np.ndarray:
@@ -60,11 +62,12 @@ class Column:
         self.chunks: list[np.ndarray] = []
 
     def flush(self) -> None:
-        """Compact the buffered values into a chunk."""
+        """Compact the buffered values into a chunk; the buffer (the same object: a holder of
+        it may go on appending) is emptied."""
         if self.buffer:
-            values = np.frombuffer(self.buffer, dtype=np.float64)
+            values = np.frombuffer(self.buffer, dtype=np.float64).copy()
             self.chunks.append(_compact(values, self.scale, self.offset))
-            self.buffer = array("d")
+            del self.buffer[:]
 
     def values(self) -> np.ndarray:
         """Every value so far, as float64 (a new array)."""

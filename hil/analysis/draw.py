@@ -18,11 +18,11 @@ run costs no more to draw than a launch's.
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import pickle
 import subprocess
 import sys
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,9 +126,13 @@ def draw_figures(specs: Sequence[FigureSpec]) -> list[Path]:
     return [spec.path for spec in specs]
 
 
-def _have_matplotlib() -> bool:
-    """Whether matplotlib is installed (found, not imported: that is the process's work)."""
-    return importlib.util.find_spec("matplotlib") is not None
+def _draw_here(specs: Sequence[FigureSpec]) -> list[Path]:
+    """`draw_figures`, or [] where matplotlib cannot be imported (the report goes on without)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return []
+    return draw_figures(specs)
 
 
 def _thinned(spec: FigureSpec) -> FigureSpec:
@@ -143,19 +147,23 @@ def _thinned(spec: FigureSpec) -> FigureSpec:
 class FigureProcess:
     """Figures drawn in a process of their own (module doc): `start` it early, hand it the
     figures (`draw`), `wait` for their paths. Every failure of the process (not started, died,
-    a figure not written) ends in the figures drawn here, so `wait` writes them either way."""
+    late, a figure not written) ends in the figures drawn here, so `wait` writes them either way.
+
+    The figures go through a file (its path on the process's stdin): handing them over never
+    waits for the process, whatever it is doing."""
 
     def __init__(self) -> None:
         self._process: subprocess.Popen[bytes] | None = None
         self._specs: list[FigureSpec] = []
+        self._file: Path | None = None
 
     def start(self) -> FigureProcess:
-        here = str(Path(__file__).resolve().parents[2])  # the folder that holds `hil`
+        here = str(Path(__file__).resolve().parents[2])  # the folder that holds this `hil`
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
-        try:
+        try:  # -P: not the working directory's `hil`, the command's own
             self._process = subprocess.Popen(
-                [sys.executable, "-m", "hil.analysis.draw"],
+                [sys.executable, "-P", "-m", "hil.analysis.draw"],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.DEVNULL,
                 stderr=subprocess.DEVNULL,  # a failure shows when the command draws them itself
@@ -172,26 +180,29 @@ class FigureProcess:
         if process is None or process.stdin is None:
             return
         try:
-            pickle.dump(self._specs, process.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            fd, name = tempfile.mkstemp(prefix="hil-figures-", suffix=".pickle")
+            self._file = Path(name)
+            with os.fdopen(fd, "wb") as out:
+                pickle.dump(self._specs, out, protocol=pickle.HIGHEST_PROTOCOL)
+            process.stdin.write(os.fsencode(name) + b"\n")  # a line: never fills the pipe
             process.stdin.close()
-        except OSError:  # the process has died: drawn here in `wait`
+        except OSError:  # no file, or the process has died: drawn here in `wait`
             self._stop()
 
     def wait(self) -> list[Path]:
-        """The figures' paths once all are written (by the process, else here); [] without
-        matplotlib."""
+        """The figures' paths once all are written (by the process, else here); [] where
+        matplotlib cannot be imported."""
         process, specs = self._process, self._specs
-        if not _have_matplotlib():
-            self._stop()
-            return []
-        if process is not None:
+        if process is not None and self._file is not None:
             try:
                 process.wait(timeout=WAIT_S)
             except subprocess.TimeoutExpired:
                 self._stop()
             if process.returncode == 0 and all(s.path.exists() for s in specs):
+                self._remove_file()
                 return [s.path for s in specs]
-        return draw_figures(specs)
+        self._stop()
+        return _draw_here(specs)
 
     def close(self) -> None:
         """End the process if it is still waiting (no figures after all, or a failure)."""
@@ -199,9 +210,21 @@ class FigureProcess:
 
     def _stop(self) -> None:
         process = self._process
-        if process is not None and process.poll() is None:
-            process.kill()
-            process.wait()
+        if process is not None:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+            if process.stdin is not None and not process.stdin.closed:
+                try:
+                    process.stdin.close()
+                except OSError:
+                    pass
+        self._remove_file()
+
+    def _remove_file(self) -> None:
+        if self._file is not None:
+            self._file.unlink(missing_ok=True)
+            self._file = None
 
     def __enter__(self) -> FigureProcess:
         return self.start()
@@ -211,15 +234,20 @@ class FigureProcess:
 
 
 def main() -> int:
-    """The figure process: matplotlib imported at once, then the figures from stdin drawn (no
-    figures: the command needed none)."""
+    """The figure process: matplotlib imported at once, then the figures of the file named on
+    stdin drawn (no line: the command needed none); the file is removed."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
     from matplotlib.figure import Figure  # noqa: F401
 
-    try:
-        specs = pickle.load(sys.stdin.buffer)
-    except EOFError:
+    name = sys.stdin.buffer.readline().rstrip(b"\n")
+    if not name:
         return 0
+    path = Path(os.fsdecode(name))
+    try:
+        with path.open("rb") as source:
+            specs = pickle.load(source)
+    finally:
+        path.unlink(missing_ok=True)
     draw_figures(specs)
     return 0
 

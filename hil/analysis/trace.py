@@ -78,7 +78,6 @@ class _Columns:
         if len(self.steps) % CHUNK == 0:
             for column in self.columns:
                 column.flush()
-            self._buffers = tuple(c.buffer for c in self.columns)
 
     def arrays(self, times: _SharedTimes) -> Columns:
         return Columns(times.of(self.steps), dict(zip(self.keys, self.columns, strict=True)))
