@@ -317,9 +317,7 @@ class CondensedQp:
     def data_vector(self, step: StepData) -> np.ndarray:
         """The data vector d of one step (the layout of the module doc: x0, T_w, reference,
         u_target, u_prev)."""
-        return np.concatenate(
-            (step.x0, (step.load_nm,), step.reference.ravel(), step.u_target.ravel(), step.u_prev)
-        )
+        return _data_vector(step.x0, step.load_nm, step.reference, step.u_target, step.u_prev)
 
     def vectors(
         self, maps: CostMaps, data: np.ndarray
@@ -550,7 +548,14 @@ def step_vector(
         horizon, x0_rad_s, u_prev_nm, load_torque_nm, reference, u_target, first_engine_bounds_nm
     )
     low, high = bounds.tolist()
-    return np.concatenate((x0, (load,), ref.ravel(), target.ravel(), u_prev)), low, high
+    return _data_vector(x0, load, ref, target, u_prev), low, high
+
+
+def _data_vector(
+    x0: np.ndarray, load: float, reference: np.ndarray, u_target: np.ndarray, u_prev: np.ndarray
+) -> np.ndarray:
+    """d in the layout of the module doc (`_Layout`): x0, T_w, reference, u_target, u_prev."""
+    return np.concatenate((x0, (load,), reference.ravel(), u_target.ravel(), u_prev))
 
 
 def build_qp(
