@@ -120,19 +120,15 @@ def _draw(spec: FigureSpec) -> None:
 
 
 def draw_figures(specs: Sequence[FigureSpec]) -> list[Path]:
-    """Draw every figure in this process; their paths."""
-    for spec in specs:
-        _draw(spec)
-    return [spec.path for spec in specs]
-
-
-def _draw_here(specs: Sequence[FigureSpec]) -> list[Path]:
-    """`draw_figures`, or [] where matplotlib cannot be imported (the report goes on without)."""
+    """Draw every figure in this process; their paths ([] where matplotlib cannot be
+    imported: the report goes on without)."""
     try:
         import matplotlib  # noqa: F401
     except ImportError:
         return []
-    return draw_figures(specs)
+    for spec in specs:
+        _draw(spec)
+    return [spec.path for spec in specs]
 
 
 def _thinned(spec: FigureSpec) -> FigureSpec:
@@ -202,7 +198,7 @@ class FigureProcess:
                 self._remove_file()
                 return [s.path for s in specs]
         self._stop()
-        return _draw_here(specs)
+        return draw_figures(specs)
 
     def close(self) -> None:
         """End the process if it is still waiting (no figures after all, or a failure)."""

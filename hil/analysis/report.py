@@ -367,11 +367,7 @@ def figure_specs(
 
 
 def write_figures(trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None) -> list[Path]:
-    """`figure_specs` drawn in this process; [] without matplotlib."""
-    try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        return []
+    """`figure_specs` drawn in this process (`draw_figures`: [] without matplotlib)."""
     return draw_figures(figure_specs(trace, run_dir, metrics))
 
 

@@ -221,13 +221,6 @@ def add_figures_argument(p: argparse.ArgumentParser) -> None:
     )
 
 
-def print_report(run_dir: Path, *, figures: bool = True) -> dict[str, Any]:
-    """`hil.run.console.print_report` (the report said as every run command says it)."""
-    from hil.run.console import print_report as say_report
-
-    return say_report(run_dir, figures=figures)
-
-
 def log_incomplete(metrics: dict[str, Any], command: str) -> bool:
     """True (and said on stderr) when the report found frames missing from the run's log."""
     if metrics.get("log_complete") is not False:

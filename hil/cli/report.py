@@ -11,7 +11,6 @@ from hil.cli.common import (
     CliError,
     add_figures_argument,
     log_incomplete,
-    print_report,
 )
 
 NAME = "report"
@@ -30,6 +29,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.run.console import print_report
+
     run_dir = Path(args.run_dir)
     if not (run_dir / "bus.log").is_file():
         raise CliError(f"{run_dir}: no bus.log (not a run folder?)")

@@ -18,7 +18,6 @@ from hil.cli.common import (
     load_scenario,
     log_incomplete,
     number_in,
-    print_report,
     run_auth_of,
     run_dir,
 )
@@ -56,6 +55,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil.run.console import print_report
     from hil.run.processes import run_processes
     from hil.transport.isolation import LISTEN_S, private_bus
     from hil.transport.spec import require_shared_bus, spec_from_args

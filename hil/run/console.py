@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from contextlib import nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -54,42 +55,29 @@ def sim_and_report(
     and its report (`print_report`) on stdout; returns the metrics. A `RunFailure` ends the
     progress line and is raised (the caller says it)."""
     from hil.analysis.draw import FigureProcess
-
-    if not figures:
-        return _sim_and_report(scenario, folder, seed, auth, faults, None, run_id)
-    with FigureProcess() as process:  # matplotlib imported there while the run goes on here
-        return _sim_and_report(scenario, folder, seed, auth, faults, process, run_id)
-
-
-def _sim_and_report(
-    scenario: Scenario,
-    folder: Path,
-    seed: int | None,
-    auth: RunAuth,
-    faults: Sequence[FaultSpec],
-    figure_process: FigureProcess | None,
-    run_id: int | None,
-) -> dict[str, Any]:
     from hil.run.progress import ProgressLine
     from hil.run.sim import simulate
 
     print(f"sim: {scenario.name}, in-process bus, folder {folder}", file=sys.stderr)
     line = ProgressLine(sys.stderr)
-    try:
-        result = simulate(
-            scenario,
-            folder,
-            seed=seed,
-            run_id=run_id,
-            auth=auth,
-            faults=faults,
-            progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
+    # with figures, matplotlib is imported in the figure process while the run goes on here
+    with FigureProcess() if figures else nullcontext() as process:
+        try:
+            result = simulate(
+                scenario,
+                folder,
+                seed=seed,
+                run_id=run_id,
+                auth=auth,
+                faults=faults,
+                progress=lambda k, n: line.update(f"  t = {k * STEP_S:6.2f} / {n * STEP_S:.2f} s"),
+            )
+        except RunFailure:
+            line.done("")
+            raise
+        line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
+        print(
+            f"  {result.steps} steps in {result.wall_s:.1f} s wall: "
+            f"{result.realtime_factor:.1f}x real time"
         )
-    except RunFailure:
-        line.done("")
-        raise
-    line.done(f"  t = {result.steps * STEP_S:6.2f} s simulated: done")
-    print(
-        f"  {result.steps} steps in {result.wall_s:.1f} s wall: {result.realtime_factor:.1f}x real time"
-    )
-    return print_report(folder, figures=figure_process is not None, figure_process=figure_process)
+        return print_report(folder, figures=figures, figure_process=process)
