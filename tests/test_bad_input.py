@@ -325,3 +325,152 @@ def test_bench_without_the_dev_extras_names_the_extra_to_install(tmp_path) -> No
     assert "the benchmark needs daqp and cvxpy (not installed here)" in done.stderr
     assert "pip install 'clutch-hil[dev]'" in done.stderr
     assert not (tmp_path / "bench.json").exists()
+
+
+# -- the attack issue's table: bad inputs are exit 2, naming the key or the file -----------------
+def _parser_refused(capsys, argv: list[str]) -> str:
+    """A value the parser checks (``--fault``): exit status 2 with the usage, no traceback."""
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+def test_a_deeply_nested_toml_is_refused(capsys, tmp_path) -> None:
+    deep = "x = " + "[" * 20_000 + "]" * 20_000 + "\n"
+    scenario = tmp_path / "deep.toml"
+    scenario.write_text(deep)
+    assert f"{scenario}: invalid TOML: nested too deeply" in _refused(
+        capsys, ["sim", str(scenario)]
+    )
+    matrix = tmp_path / "deep_matrix.toml"
+    matrix.write_text('description = "d"\n' + deep)
+    err = _refused(capsys, ["campaign", str(matrix), "--out", str(tmp_path / "c")])
+    assert f"{matrix}: invalid TOML: nested too deeply" in err
+
+
+@pytest.mark.parametrize("where", ["set", "file"])
+def test_an_integer_of_5000_digits_is_refused(capsys, tmp_path, where) -> None:
+    digits = "1" * 5000
+    if where == "set":
+        argv = ["sim", "--set", f"run.seed={digits}", "--out", str(tmp_path / "o")]
+        fragment = "override run.seed: Exceeds the limit (4300 digits)"
+    else:
+        scenario = tmp_path / "big.toml"
+        scenario.write_text(f"[run]\nseed = {digits}\n")
+        argv = ["sim", str(scenario), "--out", str(tmp_path / "o")]
+        fragment = f"{scenario}: invalid TOML: Exceeds the limit (4300 digits)"
+    assert fragment in _refused(capsys, argv)
+
+
+@pytest.mark.parametrize(
+    ("log", "fragment"),
+    [
+        ("/etc/passwd", "not a CAN log python-can reads"),
+        ("../../../../../../../../etc/passwd", "not a CAN log python-can reads"),
+        ("text.log", "not a CAN log python-can reads"),
+        ("empty.log", "holds no CAN frame"),
+        ("missing.log", "no such file"),
+        (".", "not a regular file"),
+    ],
+)
+def test_a_replay_log_that_is_not_a_can_log_is_refused_at_load(
+    capsys, tmp_path, monkeypatch, log, fragment
+) -> None:
+    """From the command line and from a matrix (relative to the matrix file), before any run."""
+    (tmp_path / "text.log").write_text("root:x:0:0:root:/root:/bin/bash\n")
+    (tmp_path / "empty.log").write_text("")
+    fault = f"replay:log={log},message=TCU_ClutchCmd"
+    matrix = tmp_path / "m.toml"
+    matrix.write_text(
+        'description = "d"\n[defaults]\nchecks = ["exit_status"]\n'
+        f'[[groups]]\nname = "g"\ndescription = "d"\nfaults = ["{fault}"]\n'
+    )
+    err = _refused(capsys, ["campaign", str(matrix), "--out", str(tmp_path / "c")])
+    assert fragment in err
+    assert not (tmp_path / "c").exists() or not any((tmp_path / "c").iterdir())
+    if not log.startswith("."):
+        monkeypatch.chdir(tmp_path)  # the command line's log is relative to the working directory
+        assert fragment in _parser_refused(
+            capsys, ["sim", "--fault", fault, "--out", str(tmp_path / "o")]
+        )
+
+
+def test_a_matrix_replay_log_is_relative_to_the_matrix_file(tmp_path, short_log) -> None:
+    from hil.campaign.matrix import load_matrix
+
+    folder = tmp_path / "matrices"
+    folder.mkdir()
+    (folder / "rec.log").write_bytes(short_log.read_bytes())
+    matrix = folder / "m.toml"
+    matrix.write_text(
+        'description = "d"\n[defaults]\nchecks = ["exit_status"]\n'
+        '[[groups]]\nname = "g"\ndescription = "d"\n'
+        'faults = ["replay:log=rec.log,message=TCU_ClutchCmd"]\n'
+    )
+    (fault,) = load_matrix(str(matrix)).groups[0].faults
+    assert str(folder / "rec.log") in fault
+
+
+@pytest.mark.parametrize("kind", ["file", "not_a_folder"])
+def test_a_campaign_out_that_is_a_file_or_cannot_be_made_is_refused(capsys, tmp_path, kind) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    out = blocker if kind == "file" else blocker / "sub"
+    err = _refused(capsys, ["campaign", "faults", "--out", str(out)])
+    assert f"--out {out}: " in err
+
+
+@pytest.mark.parametrize(
+    ("kwarg", "fragment"),
+    [
+        ("port=99999", "udp_multicast port=99999: a udp port is 1..65535"),
+        ("port=0", "a udp port is 1..65535"),
+        ("port=x", "bus option port='x': expected an integer"),
+        ("hop_limit=x", "bus option hop_limit='x': expected an integer"),
+    ],
+)
+def test_a_bad_udp_port_is_refused(capsys, tmp_path, kwarg, fragment) -> None:
+    argv = ["run", "-i", "udp_multicast", "--bus-kwargs", kwarg, "--out", str(tmp_path / "o")]
+    assert fragment in _refused(capsys, argv)
+
+
+@pytest.mark.parametrize(
+    ("fault", "fragment"),
+    [
+        (
+            'spoof:message=TCU_ClutchCmd,signals="ThrowoutPosCmd=99"',
+            "TCU_ClutchCmd.ThrowoutPosCmd=99 is outside its DBC range [0, 10]",
+        ),
+        (
+            'spoof:message=TCU_EngineTorqueReq,signals="TorqueRequest=-5000"',
+            "TCU_EngineTorqueReq.TorqueRequest=-5000 is outside its DBC range",
+        ),
+        (
+            "stuck_signal:signal=PLANT_Driveline.ClutchSpeed,value=99999",
+            "PLANT_Driveline.ClutchSpeed=99999 is outside its DBC range [-50, 600]",
+        ),
+    ],
+)
+def test_a_fault_value_outside_its_dbc_range_is_refused_not_clamped(
+    capsys, tmp_path, fault, fragment
+) -> None:
+    assert fragment in _parser_refused(
+        capsys, ["sim", "--fault", fault, "--out", str(tmp_path / "o")]
+    )
+
+
+def test_a_nul_byte_costs_its_line_only(capsys, short_log, tmp_path) -> None:
+    lines = short_log.read_bytes().splitlines(keepends=True)
+    damaged = bytearray(lines[200])
+    damaged[22] = 0
+    bad = tmp_path / "nul.log"
+    bad.write_bytes(b"".join([*lines[:200], bytes(damaged), *lines[201:]]))
+    assert main(["decode", str(bad)]) == 1
+    captured = capsys.readouterr()
+    assert "line 201: a NUL byte at column 23" in captured.err, captured.err[-2000:]
+    total = len(lines)
+    assert f"{total - 1} frames, {total - 1} decoded, 1 corrupt lines" in captured.err
+    assert captured.out.count("\n") == total - 1

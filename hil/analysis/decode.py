@@ -124,20 +124,21 @@ _CANDUMP_LINE = re.compile(
 or error frames, odd spacing) goes to python-can's own `CanutilsLogReader`."""
 _CAN_ID_FLAGS = 0xE0000000  # CAN_EFF/RTR/ERR_FLAG: for python-can's reader to interpret
 BINARY_PROBE_BYTES = 1 << 16
-"""A candump log with a NUL byte in its first 64 KiB is binary data, not a log."""
+"""A file whose first 64 KiB hold NUL bytes and not one candump frame is binary data, not a
+log; a log with a NUL byte here and there loses the lines that hold one."""
 
 
 def _iter_candump(path: Path) -> Iterator[tuple[str, can.Message | LogProblem]]:
     """candump lines one by one, streamed (memory does not grow with the file): a line with
     bad bytes or bad text is one problem, the other lines are decoded; a file that starts with
-    NUL bytes is binary, not a candump log at all. Each frame equals what python-can's
+    NUL bytes and no frame is binary, not a candump log at all. Each frame equals what python-can's
     `CanutilsLogReader` reads from its line (a test checks it), parsed without it."""
     try:
         file = path.open("rb")
     except OSError as exc:
         raise LogReadError(f"{path}: cannot read: {exc.strerror or exc}") from None
     with file:
-        if b"\0" in file.read(BINARY_PROBE_BYTES):
+        if _binary(file.read(BINARY_PROBE_BYTES)):
             raise LogReadError(f"{path}: not a candump log (binary data)")
         file.seek(0)
         fullmatch, message = _CANDUMP_LINE.fullmatch, can.Message
@@ -165,8 +166,20 @@ def _iter_candump(path: Path) -> Iterator[tuple[str, can.Message | LogProblem]]:
             yield from _candump_slow(f"line {number}", raw)
 
 
+def _binary(probe: bytes) -> bool:
+    """NUL bytes and not one whole line of the probe a candump frame."""
+    if b"\0" not in probe:
+        return False
+    lines = probe.split(b"\n")[:-1]  # the last may be cut by the probe
+    return not any(_CANDUMP_LINE.fullmatch(line.rstrip(b"\r")) for line in lines)
+
+
 def _candump_slow(where: str, raw: bytes) -> Iterator[tuple[str, can.Message | LogProblem]]:
     """One line that is not a plain classic frame, read by python-can's `CanutilsLogReader`."""
+    nul = raw.find(b"\0")
+    if nul >= 0:
+        yield where, LogProblem(where, f"a NUL byte at column {nul + 1} in {raw.strip()[:60]!r}")
+        return
     try:
         line = raw.decode("ascii")
     except UnicodeDecodeError as exc:

@@ -27,14 +27,13 @@ over the defaults'. Every error names the file and the key (`MatrixError`).
 from __future__ import annotations
 
 import re
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from hil.campaign.checks import CheckSpec, parse_checks
 from hil.campaign.errors import MatrixError
-from hil.data import CAMPAIGNS, resolve_shipped
+from hil.data import CAMPAIGNS, read_toml, resolve_shipped
 
 CLOCKS = ("auto", "sim", "lockstep", "realtime")
 DEFAULT_CHECKS = ("exit_status", "no_exception", "log_complete", "no_stall", "lockup")
@@ -98,12 +97,7 @@ def resolve(name_or_path: str) -> Path:
 
 def load_matrix(name_or_path: str) -> Matrix:
     path = resolve(name_or_path)
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MatrixError(f"{path}: cannot read: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise MatrixError(f"{path}: not valid TOML: {exc}") from None
+    raw = read_toml(path, MatrixError)
     where = str(path)
     unknown = set(raw) - {"description", "defaults", "groups"}
     if unknown:
@@ -263,7 +257,8 @@ def _grid(raw: dict[str, Any], where: str) -> tuple[Sweep, ...]:
 def fault_text(raw: Any, where: str, base_dir: Path) -> str:
     """A fault of the matrix (the CLI form ``kind:key=value,...`` or a table with ``kind``) as
     its canonical text; checked by `hil.faults.parse_fault` where that module exists. A table's
-    relative ``log`` (a replay's recording) is relative to the matrix file's folder."""
+    relative ``log`` (a replay's recording), in either form, is relative to the matrix file's
+    folder."""
     if isinstance(raw, dict):
         raw = dict(raw)
         if isinstance(raw.get("log"), str) and not Path(raw["log"]).is_absolute():
@@ -281,7 +276,7 @@ def fault_text(raw: Any, where: str, base_dir: Path) -> str:
     except ImportError:
         return text
     try:
-        return str(parse_fault(text))
+        return str(parse_fault(text, base_dir=base_dir))
     except ValueError as exc:
         raise MatrixError(f"{where}: {exc}") from None
 

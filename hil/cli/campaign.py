@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
                 f"--group {unknown}: not in {matrix.name} ({[g.name for g in matrix.groups]})"
             )
         matrix = replace(matrix, groups=tuple(g for g in matrix.groups if g.name in args.groups))
-    out = Path(args.out or f"runs/campaign_{matrix.name}")
+    out = _campaign_folder(Path(args.out or f"runs/campaign_{matrix.name}"))
     result = run_campaign(
         matrix,
         out,
@@ -105,3 +105,23 @@ def run(args: argparse.Namespace) -> int:
     for path in paths:
         print(f"{path.suffix[1:]}: {path}")
     return EXIT_PROBLEMS if result.failed else EXIT_OK
+
+
+def _campaign_folder(out: Path) -> Path:
+    """`out`, made and written to once before any cell runs: a file, or a folder that cannot be
+    made or written, is a usage error naming it."""
+    import tempfile
+
+    from hil.errors import UsageError
+
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: not a folder (a campaign writes a folder of cells)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise UsageError(
+            f"--out {out}: cannot make or write the campaign folder: {exc.strerror or exc}"
+        ) from None
+    return out

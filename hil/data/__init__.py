@@ -10,10 +10,11 @@ without importing the models behind them.
 from __future__ import annotations
 
 import importlib.resources
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["DEFAULT_SCENARIO", "data_path", "resolve_shipped", "shipped_names"]
+__all__ = ["DEFAULT_SCENARIO", "data_path", "read_toml", "resolve_shipped", "shipped_names"]
 
 DEFAULT_SCENARIO = "launch_flat"
 """The scenario of a command given none."""
@@ -51,3 +52,26 @@ def resolve_shipped(
     if not path.is_file():
         raise error(f"unknown {label} {text!r}: not a file, and not one of {shipped_names(kind)}")
     return path
+
+
+def read_toml(path: Path, error: Callable[[str], Exception]) -> dict:
+    """The tables of the TOML file `path`; `error` (raised, naming the file) for a file that
+    cannot be read, is not UTF-8 or not TOML, nests deeper than the parser's recursion, or holds
+    an integer longer than Python converts (4300 digits)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:  # TOML is UTF-8 text
+        raise error(
+            f"{path}: not a TOML text file: byte {exc.object[exc.start]:#04x} at offset "
+            f"{exc.start} is not UTF-8"
+        ) from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read: {exc.strerror or exc}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise error(f"{path}: invalid TOML: nested too deeply") from None
+    except ValueError as exc:  # e.g. an integer of more digits than int() takes
+        raise error(f"{path}: invalid TOML: {str(exc).split(';')[0]}") from None

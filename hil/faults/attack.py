@@ -88,11 +88,18 @@ def _recorded(spec: FaultSpec) -> list[bytes]:
     from hil.protocol import Protocol  # noqa: PLC0415
 
     fid = Protocol.shared().spec(str(spec.message)).frame_id
-    with can.LogReader(str(Path(str(spec.log)))) as reader:
-        frames = [bytes(m.data) for m in reader if m.arbitration_id == fid and not m.is_error_frame]
-    if not frames:
-        from hil.faults.spec import FaultError  # noqa: PLC0415
+    from hil.faults.spec import FaultError  # noqa: PLC0415
 
+    try:
+        with can.LogReader(str(Path(str(spec.log)))) as reader:
+            frames = [
+                bytes(m.data) for m in reader if m.arbitration_id == fid and not m.is_error_frame
+            ]
+    except Exception as exc:  # noqa: BLE001  (a reader's error past the frames checked at load)
+        raise FaultError(
+            f"replay: log={spec.log!r}: not a CAN log python-can reads: {exc}"
+        ) from None
+    if not frames:
         raise FaultError(f"replay: log={spec.log!r} holds no frame of {spec.message}")
     return frames
 

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 from hil.errors import UsageError
 from hil.protocol import Protocol
+from hil.protocol.codec import MessageCodec
 from hil.protocol.dbc import MessageSpec
 from hil.protocol.roles import ROLE_NAMES, Role
 from hil.protocol.timebase import TICK
@@ -170,6 +171,8 @@ def _stuck_signal(spec: FaultSpec, protocol: Protocol) -> None:
         f"stuck_signal: signal={spec.signal!r}: {name} has no signal {signal!r} "
         f"(signals: {', '.join(codec.signal_names)})",
     )
+    if spec.value is not None:
+        _within_dbc(codec, signal, float(spec.value), f"stuck_signal: signal={name}")
 
 
 def _sensor(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001
@@ -216,11 +219,39 @@ def _spoof(spec: FaultSpec, protocol: Protocol) -> None:
             given[name.strip()] = float(value)
         except ValueError:
             raise FaultError(f"spoof: signals: {item!r}: the value is not a number") from None
+        _within_dbc(codec, name.strip(), given[name.strip()], f"spoof: signals: {msg.name}")
+
+
+def _within_dbc(codec: MessageCodec, signal: str, value: float, where: str) -> None:
+    """A value a fault puts on the wire lies in its signal's DBC range (it is refused, not
+    clamped: the frame would not carry what the fault names)."""
+    layout = codec.layouts[codec.signal_names.index(signal)]
+    lo, hi = layout.encode_limits
+    _require(
+        lo <= value <= hi,
+        f"{where}.{signal}={value:g} is outside its DBC range "
+        f"[{layout.minimum:g}, {layout.maximum:g}]",
+    )
+
+
+REPLAY_CHECKED_FRAMES = 100
+"""A replay's log must decode as a CAN log over its first frames (checked at load)."""
 
 
 def _replay(spec: FaultSpec, protocol: Protocol) -> None:
     _message(spec, protocol)
-    _require(Path(str(spec.log)).is_file(), f"replay: log={spec.log!r}: no such file")
+    path = Path(str(spec.log))
+    where = f"replay: log={spec.log!r}"
+    _require(path.exists(), f"{where}: no such file")
+    _require(path.is_file(), f"{where}: not a regular file")
+    import can  # noqa: PLC0415  (python-can's readers: one per log format)
+
+    try:
+        with can.LogReader(str(path)) as reader:
+            n = sum(1 for _, _ in zip(range(REPLAY_CHECKED_FRAMES), reader, strict=False))
+    except Exception as exc:  # noqa: BLE001  (any reader's error: not a CAN log)
+        raise FaultError(f"{where}: not a CAN log python-can reads: {exc}") from None
+    _require(n > 0, f"{where}: holds no CAN frame")
 
 
 def _flood(spec: FaultSpec, protocol: Protocol) -> None:  # noqa: ARG001

@@ -15,6 +15,7 @@ import math
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any
 
 from hil.faults.checks import (  # noqa: F401  (re-exported)
@@ -123,8 +124,12 @@ def _fmt(key: str, v: Any) -> str:
     return f'"{text}"' if any(c in text for c in ",=;:") or key == "signals" else text
 
 
-def parse_fault(text: str, protocol: Protocol | None = None) -> FaultSpec:
-    """``KIND:key=value,...`` as a `FaultSpec`; `FaultError` naming the bad part."""
+def parse_fault(
+    text: str, protocol: Protocol | None = None, base_dir: Path | None = None
+) -> FaultSpec:
+    """``KIND:key=value,...`` as a `FaultSpec`; `FaultError` naming the bad part. `base_dir`:
+    the folder a relative ``log`` (a replay's recording) is relative to (None: the working
+    directory)."""
     if not isinstance(text, str) or not text.strip():
         raise FaultError(f"--fault {text!r}: expected KIND:key=value,...")
     kind, _, rest = text.strip().partition(":")
@@ -138,7 +143,7 @@ def parse_fault(text: str, protocol: Protocol | None = None) -> FaultSpec:
             raise FaultError(f"--fault {text!r}: key {key!r} given twice")
         values[key] = value.strip().strip("\"'")
     try:
-        return build_fault(kind.strip(), values, protocol)
+        return build_fault(kind.strip(), values, protocol, base_dir)
     except FaultError as exc:
         raise FaultError(f"--fault {text!r}: {exc}") from None
 
@@ -196,9 +201,13 @@ def _convert(key: str, value: Any) -> Any:
 
 
 def build_fault(
-    kind: str, values: Mapping[str, Any], protocol: Protocol | None = None
+    kind: str,
+    values: Mapping[str, Any],
+    protocol: Protocol | None = None,
+    base_dir: Path | None = None,
 ) -> FaultSpec:
-    """A validated `FaultSpec` of `kind` from raw key values."""
+    """A validated `FaultSpec` of `kind` from raw key values (a relative ``log`` taken from
+    `base_dir`, if given)."""
     if kind not in KINDS:
         raise FaultError(f"unknown fault kind {kind!r} (kinds: {', '.join(KINDS)})")
     required, optional = KINDS[kind]
@@ -211,7 +220,10 @@ def build_fault(
     missing = [k for k in required if k not in values]
     if missing:
         raise FaultError(f"{kind}: missing key(s) {', '.join(missing)}")
-    spec = FaultSpec(kind=kind, **{k: _convert(k, v) for k, v in values.items()})
+    converted = {k: _convert(k, v) for k, v in values.items()}
+    if base_dir is not None and "log" in converted and not Path(converted["log"]).is_absolute():
+        converted["log"] = str(base_dir / converted["log"])
+    spec = FaultSpec(kind=kind, **converted)
     check_fault(spec, protocol or default_protocol())
     return spec
 

@@ -28,7 +28,7 @@ from firmware_sim.ecu import EcuParams
 from firmware_sim.tcu.params import TcuParams
 from firmware_sim.timebase import STEP_S
 from hil.data import DEFAULT_SCENARIO as DEFAULT_SCENARIO  # re-exported
-from hil.data import SCENARIOS, data_path, resolve_shipped, shipped_names
+from hil.data import SCENARIOS, data_path, read_toml, resolve_shipped, shipped_names
 from hil.errors import UsageError
 from hil.faults.spec import FaultError, FaultSpec, fault_from_table
 from hil.plant.params import (
@@ -323,6 +323,10 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw  # a bare word: a string (the field's type check still applies)
+    except RecursionError:
+        raise ScenarioError(f"override {lhs.strip()}: the value is nested too deeply") from None
+    except ValueError as exc:  # an integer of more digits than int() takes
+        raise ScenarioError(f"override {lhs.strip()}: {str(exc).split(';')[0]}") from None
     return parts[0], ".".join(parts[1:]), value
 
 
@@ -343,18 +347,7 @@ def _read_file(path: Path) -> tuple[str, dict[str, dict[str, Any]], tuple[FaultS
     """(description, the tables by section) of a scenario file (its ``faults`` array goes to
     `_read_faults` first)."""
     source = str(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{source}: invalid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:  # TOML is UTF-8 text
-        raise ScenarioError(
-            f"{source}: not a TOML text file: byte {exc.object[exc.start]:#04x} at offset "
-            f"{exc.start} is not UTF-8"
-        ) from None
-    except OSError as exc:
-        raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    data = read_toml(path, ScenarioError)
     faults = _read_faults(data, source)
     description = data.pop("description", "")
     if not isinstance(description, str):

@@ -106,17 +106,30 @@ def _normalise(interface: str, channel: Any, options: dict[str, Any], reason: st
         channel = DEFAULT_VIRTUAL_CHANNEL
     elif interface == "udp_multicast":
         hop = options.get("hop_limit", 0)
-        if int(hop) != 0:
+        if _integer(hop, "hop_limit") != 0:
             raise BusConfigError(
                 f"udp_multicast with hop_limit={hop} would send datagrams off this host; "
                 "clutch-hil forces hop_limit=0 (host-local)"
             )
         options["hop_limit"] = 0
-        options.setdefault("port", UDP_MULTICAST_PORT)
+        port = _integer(options.get("port", UDP_MULTICAST_PORT), "port")
+        if not 1 <= port <= 65535:
+            raise BusConfigError(f"udp_multicast port={port}: a udp port is 1..65535")
+        options["port"] = port
         options.pop("bitrate", None)  # meaningless for a datagram bus
         if channel is None:
             channel = UDP_MULTICAST_GROUP
     return BusSpec(interface, channel, options, reason)
+
+
+def _integer(value: Any, key: str) -> int:
+    """A bus option that must be an integer (given as text on the command line)."""
+    try:
+        if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+            raise ValueError
+        return int(value)
+    except (TypeError, ValueError):
+        raise BusConfigError(f"bus option {key}={value!r}: expected an integer") from None
 
 
 def resolve_bus(
