@@ -63,7 +63,7 @@ def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protoco
     assert isinstance(results["codec_us_per_frame"], float)
     # SecOC's share: more than nothing, and less than a whole frame's cost over again twice
     assert 0.0 < results["secoc_us_per_frame"] < 2 * results["secoc_codec_us_per_frame"]
-    assert results["secoc_frames"] == sum(mix[n] for n in protocol.secured)
+    assert results["secoc_frames"] == sum(mix.get(n, 0) for n in protocol.secured)
     assert len(results["cli_help_runs_s"]) == 5
     assert results["cli_help_s"] == sorted(results["cli_help_runs_s"])[2]
     assert results["cli_help_command"].endswith("--help")

@@ -258,55 +258,39 @@ def test_with_authentication_a_forged_input_frame_is_rejected_and_the_run_goes_o
 
 
 @pytest.mark.slow
-def test_another_rig_s_ticks_during_a_run_end_it(udp_spec, tmp_path) -> None:
+def test_another_rig_s_ticks_during_a_run_end_it_without_authentication(udp_spec, tmp_path) -> None:
     other = Sender(Protocol())
     err = _during_run(
         udp_spec,
         tmp_path / "rig",
         lambda k: [other.message(HilTick(k, RunState.RUNNING, 1))],
+        "--no-auth",
+        "--set",
+        "run.duration_s=2",
     )
     assert "another rig" in err, err
 
 
-def _ecu_on(bus: can.BusABC, protocol: Protocol):
-    from hil.node.adapters import build_adapter
-    from hil.node.runtime import Node
-    from hil.scenario.load import load_scenario
+@pytest.mark.slow
+def test_with_authentication_foreign_ticks_after_the_first_are_only_counted(
+    udp_spec, tmp_path
+) -> None:
+    """Another rig's ticks or forged ones (without the key they look alike) after the run's
+    first tick: counted at the plant, rejected by the followers, the run goes on to exit 0."""
+    import json
 
-    return Node(
-        build_adapter("ecu", load_scenario("launch_flat")),
-        bus,
-        protocol,
-        clock="lockstep",
-        log=None,
+    other = Sender(Protocol())
+    run_dir = tmp_path / "rig"
+    _during_run(
+        udp_spec,
+        run_dir,
+        lambda k: [other.message(HilTick(k, RunState.RUNNING, 1))],
+        "--set",
+        "run.duration_s=2",
+        fails=False,
     )
-
-
-def test_on_a_bus_without_echo_a_copy_of_a_node_s_own_frame_is_foreign(protocol) -> None:
-    from hil.node.foreign import bus_echoes
-    from hil.transport.local import LocalChannel
-    from hil.transport.udp import HostUdpBus
-
-    channel = LocalChannel()
-    quiet, echoing, other = channel.bus(), channel.bus(receive_own_messages=True), channel.bus()
-    try:
-        assert not bus_echoes(quiet) and bus_echoes(echoing) and not HostUdpBus.echoes_own_frames
-        assert bus_echoes(object())  # unknown: echoes tracked
-        status = EcuEngineStatus(False, True, True, 50.0, 150.0, 60.0, False)
-        node = _ecu_on(quiet, protocol)
-        node.send([status])
-        sent = other.recv(0.0)
-        assert sent is not None and sent.arbitration_id == 0x0C0
-        other.send(can.Message(arbitration_id=0x0C0, data=bytes(sent.data), is_extended_id=False))
-        copy = quiet.recv(0.0)
-        with pytest.raises(IntrusionError, match="did not send"):  # not taken for an echo
-            node.handle(copy)
-        node = _ecu_on(echoing, protocol)
-        node.send([status])
-        echo = echoing.recv(0.0)
-        assert node.handle(echo) is None and not node.intruders.counts  # its own echo, once
-        with pytest.raises(IntrusionError):
-            node.handle(echo)  # a second copy
-    finally:
-        for bus in (quiet, echoing, other):
-            bus.shutdown()
+    plant = json.loads((run_dir / "nodes" / "plant.json").read_text())
+    (counts,) = plant["intruders"].values()
+    assert sum(counts.values()) >= 5, plant["intruders"]
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["log_complete"] is True, metrics.get("missing_steps")

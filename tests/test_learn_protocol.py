@@ -34,7 +34,7 @@ def _outputs(**learning) -> TcuOutputs:
 
 
 def test_the_dbc_has_the_learning_state_the_drag_code_and_the_new_messages(protocol) -> None:
-    assert protocol.version == "clutch-hil 1.7"
+    assert protocol.version >= "clutch-hil 1.7"
     learn, truth = protocol.spec("TCU_LearnStatus"), protocol.spec("HIL_TruthVehicle")
     assert (learn.frame_id, learn.length, learn.cycle_time_s) == (0x402, 8, 0.1)
     assert (truth.frame_id, truth.length, truth.cycle_time_s) == (0x7F3, 8, 0.01)

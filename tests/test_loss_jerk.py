@@ -56,11 +56,13 @@ def _lossy(ids: set[int], rate: float, seed: int, counts: dict[str, int]):
     return hook
 
 
-# Before the fix (held values as measurements): 12.0, 10.6 and 20.4 m/s^3. Seeds 1 and 5 of
+# Before the fix (held values as measurements): 12.0, 10.6 and 20.4 m/s^3. Most seeds of
 # "frames" lose an input with its crypto PDU often enough in a row during the launch for a
-# timeout: a FAULT by design, the clutch opens (asserted absent below). Seed 3 loses inputs
-# during the standstill learning (two FAULTs at 1.23 and 1.38 s): it re-learns before the launch.
-@pytest.mark.parametrize(("lost", "seed"), [("frames", 2), ("frames", 3), ("inputs", 16)])
+# timeout: a FAULT by design, the clutch opens (asserted absent below). Since protocol 1.8
+# PLANT_Vehicle has a crypto PDU too (36 % loss per input for each of the four), 14 of seeds
+# 1-16 do; 3 and 16 do not. Seed 3 loses inputs during the standstill learning: it re-learns
+# before the launch.
+@pytest.mark.parametrize(("lost", "seed"), [("frames", 3), ("frames", 16), ("inputs", 16)])
 def test_the_jerk_under_20_percent_loss_stays_within_the_comfort_goal(tmp_path, lost, seed) -> None:
     counts = {"frames": 0, "dropped": 0}
     scenario = load_scenario("launch_flat", ["run.duration_s=4.5"])

@@ -56,9 +56,17 @@ def test_the_streamed_candump_reader_reads_what_python_can_reads(tmp_path) -> No
 
 def test_a_binary_file_is_not_a_candump_log(tmp_path) -> None:
     log = tmp_path / "bus.log"
-    log.write_bytes(b"(0.000000) can0 200#01 R\n\x00\x01\x02")
+    log.write_bytes(b"\x00\x01\x02LOGG\x00" * 50 + b"\n" + b"\x00\x07" * 40 + b"\n")
     with pytest.raises(LogReadError, match="binary data"):
         list(iter_frames(log))
+
+
+def test_a_nul_byte_after_a_frame_costs_only_its_line(tmp_path) -> None:
+    log = tmp_path / "bus.log"
+    log.write_bytes(b"(0.000000) can0 200#01 R\n\x00\x01\x02")
+    got = list(iter_frames(log))
+    assert [w for w, _ in got] == ["line 1", "line 2"]
+    assert isinstance(got[1][1], LogProblem) and "NUL byte at column 1" in got[1][1].detail
 
 
 def test_verdicts_keep_their_order_and_counts_in_a_byte_each(tmp_path) -> None:

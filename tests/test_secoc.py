@@ -51,14 +51,19 @@ def test_the_layout_is_the_dbc_s() -> None:
         "TCU_ClutchCmd",
         "TCU_EngineTorqueReq",
         "PLANT_Driveline",
+        "PLANT_Vehicle",
+        "PLANT_Crank",
         "DRIVER_Input",
+        "HIL_LogAck",
     }
     assert secured["TCU_ClutchCmd"].in_frame and secured["TCU_EngineTorqueReq"].in_frame
     assert secured["ECU_EngineStatus"].crypto_name == "ECU_EngineStatusAuth"
+    assert secured["PLANT_Crank"].crypto_name == "PLANT_CrankAuth"
+    assert secured["HIL_LogAck"].sender == "LOGGER"  # the recorder's own key
     assert secured["HIL_Tick"].epoch_shift == 8
-    # unauthenticated: the logger-only messages, PLANT_Vehicle, PLANT_Crank, HIL_LogAck
-    assert "PLANT_Vehicle" not in secured and "HIL_LogAck" not in secured
-    assert PROTOCOL.version == "clutch-hil 1.7"
+    # unauthenticated: the logger-only messages (no node acts on them)
+    assert "TCU_ControlStatus" not in secured and "HIL_Truth" not in secured
+    assert PROTOCOL.version == "clutch-hil 1.8"
 
 
 def test_in_frame_mac_and_freshness_round_trip_and_the_crc_is_last() -> None:
@@ -191,7 +196,8 @@ def test_the_memo_gives_the_same_macs() -> None:
 
 def test_keys_per_sender_and_what_each_node_holds() -> None:
     keys = derive_keys(MASTER)
-    assert len({*keys.values()}) == 3 and all(len(k) == 16 for k in keys.values())
+    assert set(keys) == {"ECU", "TCU", "PLANT", "LOGGER"}  # the recorder signs HIL_LogAck
+    assert len({*keys.values()}) == 4 and all(len(k) == 16 for k in keys.values())
     assert derive_keys(MASTER) == keys and derive_keys(bytes(16)) != keys
     assert set(keys_for("ecu", PROTOCOL, keys)) == {"ECU", "TCU", "PLANT"}
     auth = RunAuth(keys, EPOCH, "test")
@@ -244,8 +250,9 @@ def test_a_sim_s_verdicts_and_the_keys_never_in_the_run_folder(tmp_path) -> None
     simulate(load_scenario("launch_flat", ["run.duration_s=1.0"]), tmp_path, auth=auth)
     verdicts = (tmp_path / "bus.auth").read_text().splitlines()
     assert set(verdicts) == {"authentic", "not authenticated"}
-    # 6 authenticated messages and 4 crypto PDUs per step; the last tick and its crypto PDU
-    assert verdicts.count("authentic") == 100 * 10 + 2
+    # 8 authenticated messages and 6 crypto PDUs per step (HIL_LogAck: lockstep runs only);
+    # the last tick and its crypto PDU
+    assert verdicts.count("authentic") == 100 * 14 + 2
     secrets = [k.hex() for k in auth.keys.values()] + [MASTER.hex()]
     for path in tmp_path.rglob("*"):
         if path.is_file():

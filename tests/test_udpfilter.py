@@ -176,7 +176,7 @@ def test_each_process_wakes_for_the_last_frame_of_what_it_waits_for(protocol) ->
         "ecu": ({"HIL_TickAuth"}, {"HIL_Tick"}),
         "tcu": ({"HIL_TickAuth", "ECU_EngineStatusAuth"}, {"HIL_Tick", "ECU_EngineStatus"}),
         "plant": (
-            {"ECU_EngineStatusAuth", "TCU_ClutchCmd", "HIL_LogAck"},
+            {"ECU_EngineStatusAuth", "TCU_ClutchCmd", "HIL_LogAckAuth"},
             {"ECU_EngineStatus", "TCU_ClutchCmd", "HIL_LogAck"},
         ),
     }

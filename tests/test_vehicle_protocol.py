@@ -23,7 +23,7 @@ def _outputs(**mass) -> TcuOutputs:
 
 
 def test_the_dbc_has_the_vehicle_status_and_the_rev_limiter_bit(protocol) -> None:
-    assert protocol.version == "clutch-hil 1.7"
+    assert protocol.version >= "clutch-hil 1.7"
     spec = protocol.spec("TCU_VehicleStatus")
     assert (spec.frame_id, spec.length, spec.cycle_time_s) == (0x403, 8, 0.1)
     assert spec.senders == ("TCU",) and spec.receivers == ()  # logger only

@@ -3,8 +3,11 @@
 A node knows what it sent (`OwnFrames`). A frame of one of its own transmit ids that it did not
 send is foreign (`Intruders.judge`):
 
-- a ``HIL_Tick`` at the plant, a tick of another run id at a follower (`hil.node.runtime`): **another
-  rig** on the bus: `ForeignRigError`, the node stops and the run with it;
+- without SecOC, a ``HIL_Tick`` at the plant, a tick of another run id at a follower
+  (`hil.node.runtime`): **another rig** on the bus: `ForeignRigError`, the node stops and the run
+  with it. With SecOC a foreign tick (another rig's or a forged one: without the key they look
+  alike) cannot reach a follower and is only counted; a rig that hears ticks before its first
+  one yields (`hil.transport.isolation`);
 - any other: an **intruder**, counted by id and reason (``nodes/<role>.json`` ``intruders``,
   ``metrics.json`` ``intruders``). A frame that no receiver would take (not a classic data
   frame, wrong length, CRC, range) is only counted. One that passes those checks could have
@@ -129,7 +132,7 @@ class Intruders:
         name = self.own_ids[msg.arbitration_id]
         spec = self.protocol.spec(name)
         where = f"{self.role}: a {name} (0x{msg.arbitration_id:03X}) this node did not send"
-        if name == TICK:
+        if name == TICK and not self.authenticated:
             self._count(msg, "a second tick stream")
             raise ForeignRigError(f"{where}: a second tick stream, another rig on this bus")
         if msg.is_remote_frame or msg.is_error_frame or msg.is_fd:

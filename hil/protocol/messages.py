@@ -272,6 +272,27 @@ class DriverInputAuth(CanMessage):
     link_counter: int = signal("LinkCounter")
 
 
+@dataclass(frozen=True, slots=True)
+class PlantVehicleAuth(CanMessage):
+    NAME: ClassVar[str] = "PLANT_VehicleAuth"
+    link_crc: int = signal("LinkCrc")
+    link_counter: int = signal("LinkCounter")
+
+
+@dataclass(frozen=True, slots=True)
+class PlantCrankAuth(CanMessage):
+    NAME: ClassVar[str] = "PLANT_CrankAuth"
+    link_crc: int = signal("LinkCrc")
+    link_counter: int = signal("LinkCounter")
+
+
+@dataclass(frozen=True, slots=True)
+class HilLogAckAuth(CanMessage):
+    NAME: ClassVar[str] = "HIL_LogAckAuth"
+    link_crc: int = signal("LinkCrc")
+    link_counter: int = signal("LinkCounter")
+
+
 #: Every typed message, by DBC message name.
 MESSAGE_TYPES: dict[str, type[CanMessage]] = {
     cls.NAME: cls
@@ -297,6 +318,9 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         EcuEngineStatusAuth,
         PlantDrivelineAuth,
         DriverInputAuth,
+        PlantVehicleAuth,
+        PlantCrankAuth,
+        HilLogAckAuth,
     )
 }
 

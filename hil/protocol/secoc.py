@@ -52,7 +52,9 @@ RECENT = 3 << SUB_BITS
 timeout); older, the current step * 4 is (a restarted sender, or a frame after lost ones)."""
 MASTER_KEY_BYTES = 16
 KEY_INFO = b"clutch-hil SecOC 1.5 key "
-SENDERS = tuple(r.node for r in Role)
+RECORDER_NODE = "LOGGER"
+"""The recorder of a lockstep run (`hil.run.recorder`): a sender of its own (HIL_LogAck)."""
+SENDERS = (*(r.node for r in Role), RECORDER_NODE)
 MEMO_LIMIT = 4096
 _from_bytes = int.from_bytes
 """`int.from_bytes` looked up once: a classmethod is bound anew at every ``int.from_bytes``

@@ -136,7 +136,7 @@ def run_processes(
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(record_provenance(run_dir, "processes", clock, spec, auth, protocol))
-        recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth.on)
+        recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth)
         stack.callback(stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
@@ -176,17 +176,17 @@ def _recorder(
     run_dir: Path,
     protocol: Protocol,
     clock: Clock,
-    authenticated: bool,
+    auth: RunAuth,
 ) -> RunRecorder:
     """The run's recorder, its statistics and the faults' record written at the end."""
-    bus = stack.enter_context(closing_bus(_recorder_bus(spec, out, injected, authenticated)))
+    bus = stack.enter_context(closing_bus(_recorder_bus(spec, out, injected, auth.on)))
     recorder = stack.enter_context(
         RunRecorder(
             bus,
             run_dir / "bus.log",
             protocol,
             lockstep=clock == Clock.LOCKSTEP,
-            authenticated=authenticated,
+            auth=auth.config(None, protocol),
             absent=injected.absent if injected.plan else None,
         )
     )
@@ -303,6 +303,8 @@ def _write_recorder_stats(nodes_dir: Path, bus: GuardedBus, recorder: RunRecorde
     summary = {
         "role": "recorder",
         "frames": recorder.frames,
+        "foreign_acks": recorder.foreign_acks,
+        "forged_ticks": recorder.gate.forged,
         "rx_errors": errors,
         "cpu_s": recorder.cpu_s,
     }

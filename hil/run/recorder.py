@@ -11,7 +11,8 @@ hold the rig; losses are counted from the log afterwards (`hil.analysis.audit.Lo
 Lockstep logs carry the simulated time, as `hil sim` writes them: step k's j-th frame at
 k * 10 ms + j * 10 us, frames in the order of their step (written two steps behind the newest,
 so a late reply of the previous step still lands in its place). Realtime logs keep the
-receive time. The recorder's own acknowledgements are not logged.
+receive time. The recorder's own acknowledgements are not logged; any other frame of their ids
+(a forged one) is, as is every tick that is no authentic tick of the run (`TickGate`).
 """
 
 from __future__ import annotations
@@ -31,10 +32,13 @@ import can
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import StepSchedule, StepTracker
 from hil.node.bus import NodeBus
+from hil.node.foreign import OwnFrames, bus_echoes
 from hil.protocol import Protocol, Sender
-from hil.protocol.messages import HilLogAck, HilTick
+from hil.protocol.messages import HilLogAck
+from hil.protocol.secoc import RECORDER_NODE, AuthConfig, KeyRing, Session
 from hil.protocol.values import RunState
 from hil.run.logfile import Recorder
+from hil.run.tick_gate import TickGate
 from hil.transport.guard import BusBrokenError
 
 FRAME_SPACING_S = 1e-5
@@ -62,22 +66,33 @@ class RunRecorder:
         *,
         lockstep: bool,
         channel_label: str = "can0",
-        authenticated: bool = True,
+        auth: AuthConfig | None = None,
         absent: Callable[[int], frozenset[str]] | None = None,
     ) -> None:
-        """`absent`: the messages a fault keeps off the wire at a step (`hil.faults`): a step
-        is complete without them."""
+        """`auth`: the run's keys and epoch (None: ``--no-auth``): the recorder signs its
+        HIL_LogAck with its own key and takes a tick only with the plant's MAC (`TickGate`).
+        `absent`: the messages a fault keeps off the wire at a step (`hil.faults`): a step is
+        complete without them."""
         self.bus = bus
         self.path = Path(path)
         self.lockstep = lockstep
-        self.schedule = StepSchedule(protocol, authenticated=authenticated)
-        tick_auth = protocol.secured[HilTick.NAME].crypto_id
-        self._tick_auth_id = tick_auth if authenticated else None
+        self.schedule = StepSchedule(protocol, authenticated=auth is not None)
+        self.gate = TickGate(protocol, auth)
+        self._tick_auth_id = self.gate.auth_id
         self._final_tick = False
         self.absent = absent
         self.tracker = StepTracker(self.schedule)
-        self._sender = Sender(protocol)
-        self._ack_id = protocol.spec(HilLogAck.NAME).frame_id
+        self._session: Session | None = None
+        if auth is not None:
+            own = {RECORDER_NODE: auth.keys[RECORDER_NODE]}
+            self._session = Session(KeyRing(own), auth.epoch)
+        self._sender = Sender(protocol, self._session)
+        self._ack_ids = frozenset(
+            protocol.spec(n).frame_id for n in protocol.with_crypto(HilLogAck.NAME)
+        )
+        self._own = OwnFrames() if bus_echoes(bus) else None
+        self.foreign_acks = 0
+        """Frames of the recorder's own ids it did not send (logged; bus.auth judges them)."""
         self._log = Recorder(self.path, channel_label, flush_each_frame=False)
         self._queue: queue.SimpleQueue[tuple[int, can.Message] | None] = queue.SimpleQueue()
         self._held: dict[int, set[str]] = {}
@@ -117,6 +132,8 @@ class RunRecorder:
         self._stop.set()
         if self._started:
             self._threads[0].join(5.0)
+            for msg in self.gate.flush():  # ticks without their crypto PDU (a cut run)
+                self._plain(msg)
             for placed in self.tracker.flush():  # plant frames after the last tick (a cut run)
                 self._queue.put((placed.step, placed.item))
             self._queue.put(None)
@@ -150,13 +167,29 @@ class RunRecorder:
                 self.errors[type(exc).__name__] += 1
                 time.sleep(ERROR_BACKOFF_S)
                 continue
-            if msg is not None and msg.arbitration_id != self._ack_id:
-                self._on_frame(msg)
+            if msg is None:
+                continue
+            if msg.arbitration_id in self._ack_ids and not msg.is_extended_id:
+                if self._own is not None and self._own.is_echo(msg):
+                    continue  # its own acknowledgement, back from the bus: not logged
+                self.foreign_acks += 1  # another's: logged like any frame, never an ack
+            self._on_frame(msg)
+
+    def _plain(self, msg: can.Message) -> None:
+        """A frame that is no step's tick (a forged one, an error frame): at the last step."""
+        self._queue.put((max(self.tracker.last_tick, 0), msg))
 
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
-            self._queue.put((max(self.tracker.last_tick, 0), msg))
+            self._plain(msg)
             return
+        for gated in self.gate.feed(msg):
+            if gated.msg.arbitration_id == self.gate.tick_id and not gated.tick:
+                self._plain(gated.msg)
+            else:
+                self._place(gated.msg)
+
+    def _place(self, msg: can.Message) -> None:
         for placed in self.tracker.feed(msg.arbitration_id, bytes(msg.data), msg):
             self._queue.put((placed.step, placed.item))
             if placed.tick is not None:
@@ -181,8 +214,13 @@ class RunRecorder:
             del self._held[step]
             for old in [k for k in self._held if k < step - 1]:
                 del self._held[old]  # a step that never completed: the log audit reports it
+            if self._session is not None:  # the ack's freshness counter: step * 4
+                self._session.step = step
             try:
-                self.bus.send(self._sender.message(HilLogAck(step)))
+                for frame in self._sender.frames(HilLogAck(step)):
+                    if self._own is not None:
+                        self._own.sent(frame)
+                    self.bus.send(frame)
                 self.acks_sent += 1
             except (can.CanError, OSError) as exc:
                 self.errors[f"ack {type(exc).__name__}"] += 1
