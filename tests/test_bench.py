@@ -55,8 +55,8 @@ def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protoco
     sim_sends = {
         n
         for n, s in protocol.specs.items()
-        if s.senders != ("LOGGER",) and n not in protocol.crypto_names
-    }
+        if s.senders != ("LOGGER",) and n not in protocol.crypto_names and s.cycle_time_s
+    }  # (the SecOC join's event frames are a bench's only)
     assert set(mix) == sim_sends, "every message of the sim's DBC traffic is in the mix"
     assert mix["TCU_ClutchCmd"] == mix["PLANT_Driveline"] == results["tcu_steps"]
     assert results["codec_batches"] == sum(mix.values()) // results["codec_frames_per_batch"]

@@ -187,13 +187,30 @@ def test_two_runs_given_one_bus_the_second_is_refused(udp_spec, tmp_path) -> Non
         _finish(first, 60)
 
 
+def _wait_first_tick(run_dir: Path, proc: subprocess.Popen[str]) -> None:
+    """Until the run's log holds its first tick (the plant's listen is over)."""
+    deadline = time.monotonic() + 120
+    log = run_dir / "bus.log"
+    while not (log.exists() and " 080#" in log.read_text()):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no tick in the log"
+        time.sleep(0.02)
+
+
 def _during_run(
-    udp_spec, run_dir: Path, frames: Callable[[int], list[can.Message]], *extra: str, fails=True
+    udp_spec,
+    run_dir: Path,
+    frames: Callable[[int], list[can.Message]],
+    *extra: str,
+    fails=True,
+    after_first_tick=False,
 ) -> str:
     proc = _hil_run(udp_spec, run_dir, *extra)
     stop = threading.Event()
     try:
         _wait_started(run_dir, proc)
+        if after_first_tick:
+            _wait_first_tick(run_dir, proc)
         thread = _keep_sending(udp_spec, frames, stop)
         _, err = _finish(proc)
     finally:
@@ -288,9 +305,25 @@ def test_with_authentication_foreign_ticks_after_the_first_are_only_counted(
         "--set",
         "run.duration_s=2",
         fails=False,
+        after_first_tick=True,
     )
     plant = json.loads((run_dir / "nodes" / "plant.json").read_text())
     (counts,) = plant["intruders"].values()
     assert sum(counts.values()) >= 5, plant["intruders"]
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert metrics["log_complete"] is True, metrics.get("missing_steps")
+
+
+@pytest.mark.slow
+def test_a_tick_heard_before_the_first_makes_the_rig_yield(udp_spec, tmp_path) -> None:
+    """Before its first tick the plant listens (3 tick periods and a random back-off): a tick
+    stream heard then, forged or another rig's, makes it yield, naming what it heard."""
+    other = Sender(Protocol())
+    err = _during_run(
+        udp_spec,
+        tmp_path / "rig",
+        lambda k: [other.message(HilTick(k, RunState.RUNNING, 1))],
+        "--set",
+        "run.duration_s=2",
+    )
+    assert "heard a HIL_Tick of run id 1" in err and "this one yields" in err, err

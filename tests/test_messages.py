@@ -21,7 +21,7 @@ from firmware_sim.values import (
 from hil.protocol import DbcError, MessageTypeError, Protocol, Sender
 from hil.protocol.dbc import default_dbc_path
 from hil.protocol.messages import MESSAGE_TYPES, TcuClutchCmd, as_signals
-from hil.protocol.values import ClutchState, DriverPhase, RunState
+from hil.protocol.values import ClutchState, DriverPhase, JoinNode, RunState
 
 ENUMS: list[tuple[type[IntEnum], str, str]] = [
     (TcuState, "TCU_ClutchCmd", "TcuState"),
@@ -33,6 +33,7 @@ ENUMS: list[tuple[type[IntEnum], str, str]] = [
     (RunState, "HIL_Tick", "RunState"),
     (LearnState, "TCU_LearnStatus", "LearnState"),
     (DriverPhase, "HIL_TruthVehicle", "DriverPhase"),
+    (JoinNode, "HIL_EpochAnswer", "Node"),
 ]
 
 

@@ -14,6 +14,7 @@ from hil.protocol import (
     RejectReason,
     Sender,
 )
+from hil.protocol.join import JOIN_MESSAGES
 
 
 def _raw_limits(sig):
@@ -35,6 +36,9 @@ def test_dbc_nodes_senders_cycle_times(protocol: Protocol) -> None:
     assert sorted(n.name for n in protocol.database.nodes) == ["ECU", "LOGGER", "PLANT", "TCU"]
     for spec in protocol.specs.values():
         assert spec.senders, f"{spec.name} has no sender"
+        if spec.name in JOIN_MESSAGES:  # event frames of the SecOC join: no cycle
+            assert spec.cycle_time_s is None, spec.name
+            continue
         assert spec.cycle_time_s is not None and spec.cycle_time_s > 0, (
             f"{spec.name}: no GenMsgCycleTime"
         )

@@ -9,6 +9,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from e2e.p01 import e2e_p01_protect
 
 from hil.analysis.report import load_trace, write_report
 from hil.cli import main
@@ -61,6 +62,17 @@ def test_a_run_folder_whose_dbc_differs_is_decoded_with_its_own(tmp_path, capsys
     }
 
 
+def _crank_of_1_5(line: str) -> str:
+    """A candump line; PLANT_Crank (0x202) cut to its 4 bytes of 1.5, its E2E CRC again."""
+    stamp, channel, frame, *rest = line.split()
+    frame_id, data = frame.split("#")
+    if frame_id != "202":
+        return line
+    short = bytearray(bytes.fromhex(data)[:4])
+    e2e_p01_protect(short, 0x202, increment_counter=False)
+    return " ".join([stamp, channel, f"{frame_id}#{short.hex().upper()}", *rest])
+
+
 def test_a_run_folder_of_protocol_1_5_stays_readable(tmp_path, capsys) -> None:
     """A 1.5 folder: its log has neither TCU_LearnStatus nor HIL_TruthVehicle and its DBC
     knows neither TcuState 6 nor FaultCode 9 (so no typed class fits TCU_ClutchCmd and
@@ -70,9 +82,12 @@ def test_a_run_folder_of_protocol_1_5_stays_readable(tmp_path, capsys) -> None:
         auth=run_auth(no_auth=True),
     )  # fmt: skip
     new = load_trace(tmp_path / "bus.log", Protocol())
-    # what a 1.5 rig logged: the same frames without the messages of 1.6 and 1.7
+    # what a 1.5 rig logged: the same frames without the messages of 1.6 and 1.7, and
+    # PLANT_Crank in its 4 bytes (1.8 gave it 8: room for an in-frame MAC)
     lines = (tmp_path / "bus.log").read_text().splitlines()
-    old_lines = [x for x in lines if x.split()[2].split("#")[0] not in ("402", "403", "7F3")]
+    old_lines = [
+        _crank_of_1_5(x) for x in lines if x.split()[2].split("#")[0] not in ("402", "403", "7F3")
+    ]
     # HIL_TruthVehicle per step, LearnStatus and VehicleStatus every 10th
     assert len(lines) - len(old_lines) == 230 + 2 * 23
     (tmp_path / "bus.log").write_text("\n".join(old_lines) + "\n")

@@ -58,7 +58,8 @@ def test_the_layout_is_the_dbc_s() -> None:
     }
     assert secured["TCU_ClutchCmd"].in_frame and secured["TCU_EngineTorqueReq"].in_frame
     assert secured["ECU_EngineStatus"].crypto_name == "ECU_EngineStatusAuth"
-    assert secured["PLANT_Crank"].crypto_name == "PLANT_CrankAuth"
+    assert secured["PLANT_Crank"].in_frame  # DLC 8 since 1.8: room for its freshness and MAC
+    assert secured["PLANT_Vehicle"].crypto_name == "PLANT_VehicleAuth"
     assert secured["HIL_LogAck"].sender == "LOGGER"  # the recorder's own key
     assert secured["HIL_Tick"].epoch_shift == 8
     # unauthenticated: the logger-only messages (no node acts on them)
@@ -250,9 +251,9 @@ def test_a_sim_s_verdicts_and_the_keys_never_in_the_run_folder(tmp_path) -> None
     simulate(load_scenario("launch_flat", ["run.duration_s=1.0"]), tmp_path, auth=auth)
     verdicts = (tmp_path / "bus.auth").read_text().splitlines()
     assert set(verdicts) == {"authentic", "not authenticated"}
-    # 8 authenticated messages and 6 crypto PDUs per step (HIL_LogAck: lockstep runs only);
+    # 8 authenticated messages and 5 crypto PDUs per step (HIL_LogAck: lockstep runs only);
     # the last tick and its crypto PDU
-    assert verdicts.count("authentic") == 100 * 14 + 2
+    assert verdicts.count("authentic") == 100 * 13 + 2
     secrets = [k.hex() for k in auth.keys.values()] + [MASTER.hex()]
     for path in tmp_path.rglob("*"):
         if path.is_file():

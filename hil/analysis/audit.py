@@ -147,6 +147,9 @@ def ranges(steps: Iterable[int]) -> list[list[int]]:
     return out
 
 
+ENDED_EARLY = "the run ended before its last step (no end-of-run tick)"
+
+
 @dataclass
 class Completeness:
     """What a log lacks: `lost_frames` by message, the steps missing a frame (`missing_steps`,
@@ -158,6 +161,9 @@ class Completeness:
     missing_steps: list[list[int]] = field(default_factory=list)
     injected_steps: list[list[int]] = field(default_factory=list)
     unaudited: list[str] = field(default_factory=list)
+    ended: bool | None = None
+    """Whether the log holds the run's end-of-run tick (RunState finished); None: not asked
+    (a log that is not a rig run's own, e.g. a `hil monitor` recording)."""
 
     @property
     def lost_frames(self) -> int:
@@ -165,7 +171,7 @@ class Completeness:
 
     @property
     def complete(self) -> bool:
-        return self.first_step is not None and not self.missing_steps
+        return self.first_step is not None and not self.missing_steps and self.ended is not False
 
     def gap_steps(self) -> list[list[int]]:
         """Every step without all its frames, lost or injected."""
@@ -181,6 +187,7 @@ class Completeness:
             "missing_steps": self.missing_steps,
             "injected_gap_steps": self.injected_steps,
             "unaudited_messages": self.unaudited,
+            "run_ended": self.ended,
         }
 
     def text(self) -> str:
@@ -190,6 +197,8 @@ class Completeness:
         if self.complete and not self.injected_steps:
             return f"log complete: {span}"
         parts = [f"{span}: {self.lost_frames} frames lost"]
+        if self.ended is False:
+            parts.append(ENDED_EARLY)
         if self.missing_steps:
             parts.append("missing steps " + ranges_text(self.missing_steps))
         if self.injected_steps:
@@ -214,10 +223,14 @@ class LogAudit:
         first_step: int | None = None,
         injected: Iterable[tuple[int, str]] = (),
         authenticated: bool | None = None,
+        require_end: bool = False,
     ) -> None:
         """`first_step`: the step the log must start at (0 for a run's own log; default: its
         first tick). `injected`: (step, message) frames the rig's fault injection withheld.
-        `authenticated`: whether the log must hold the SecOC crypto PDUs (None: if it has one)."""
+        `authenticated`: whether the log must hold the SecOC crypto PDUs (None: if it has one).
+        `require_end`: a rig run's own log, complete only with the end-of-run tick."""
+        self.require_end = require_end
+        self.ended = False
         self.schedule = StepSchedule(protocol)
         self.tracker = StepTracker(self.schedule)
         self.lockstep = lockstep
@@ -252,6 +265,8 @@ class LogAudit:
         if placed.tick is not None:
             if placed.tick.run_state is RunState.RUNNING:
                 self._ticks.add(placed.tick.step_index)
+            else:
+                self.ended = True
             return
         if name in self._crypto and self.authenticated is None:
             self.authenticated = True
@@ -274,8 +289,9 @@ class LogAudit:
         for placed in self.tracker.flush():
             self._count(placed)
         ticks = self._ticks
+        ended = self.ended if self.require_end else None
         if not ticks.one_run():
-            return Completeness(None, None, unaudited=self._unaudited())
+            return Completeness(None, None, unaudited=self._unaudited(), ended=ended)
         assert ticks.first is not None and ticks.last is not None  # one run: ticks came
         first = ticks.first if self.first_step is None else self.first_step
         last = ticks.last
@@ -308,6 +324,7 @@ class LogAudit:
             ranges(lost_steps),
             ranges(injected_steps - lost_steps),
             self._unaudited(),
+            ended,
         )
 
     def _unaudited(self) -> list[str]:

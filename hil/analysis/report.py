@@ -421,6 +421,7 @@ def write_report(
         first_step=0,
         injected=injected_gaps(run_dir, protocol),
         authenticated=verdicts is not None,
+        require_end=is_rig_run(run_dir),
     )
     trace = load_trace(run_dir / "bus.log", protocol, audit, verdicts)
     scenario = _scenario(run_dir)
@@ -491,6 +492,13 @@ def _reactions(node: str, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     r["recovered_t_s"] = e.get("t_s")
                     break
     return out
+
+
+def is_rig_run(run_dir: Path) -> bool:
+    """A folder that `hil run` or `hil sim` made (its scenario.json is written at the start):
+    its log must end with the end-of-run tick. A log of another recorder (`hil monitor`) is
+    not a rig run."""
+    return (run_dir / "scenario.json").is_file()
 
 
 def _scenario(run_dir: Path) -> dict[str, Any] | None:

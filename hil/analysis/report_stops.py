@@ -71,7 +71,7 @@ def standstill_signals(trace: Trace, ratio: float) -> StandstillSignals | None:
     clutch_speed = per_step(trace, "HIL_TruthEngine", "TrueClutchSpeed")
     engine = per_step(trace, "HIL_TruthEngine", "TrueEngineSpeed")
     return StandstillSignals(
-        dt_s=float(t[1] - t[0]) if len(t) > 1 else STEP_S,
+        dt_s=STEP_S,  # the protocol's step (a log with a foreign stream has equal times)
         t_s=t,
         launch_request=np.nan_to_num(request, nan=0.0),
         clutch_torque_nm=truth["TrueClutchTorque"],

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from hil.analysis.audit import ranges_text
+from hil.analysis.audit import ENDED_EARLY, ranges_text
 from hil.analysis.fault_reactions import fault_lines
 
 
@@ -73,10 +73,10 @@ def _log_lines(metrics: dict[str, Any]) -> list[str]:
     if metrics.get("log_complete") is not False and not metrics.get("injected_gap_steps"):
         return []
     lines = []
-    if metrics.get("log_complete") is False:
-        lines.append(
-            f"LOG INCOMPLETE       missing steps {ranges_text(metrics.get('missing_steps') or [])}"
-        )
+    if metrics.get("log_complete") is False and metrics.get("missing_steps"):
+        lines.append(f"LOG INCOMPLETE       missing steps {ranges_text(metrics['missing_steps'])}")
+    if metrics.get("run_ended") is False:
+        lines.append(f"LOG INCOMPLETE       {ENDED_EARLY}")
     if metrics.get("injected_gap_steps"):
         lines.append(
             f"injected gaps        steps {ranges_text(metrics['injected_gap_steps'])} (fault injection)"

@@ -225,9 +225,16 @@ def log_incomplete(metrics: dict[str, Any], command: str) -> bool:
     """True (and said on stderr) when the report found frames missing from the run's log."""
     if metrics.get("log_complete") is not False:
         return False
-    print(
-        f"{command}: error: the log is incomplete: {metrics.get('lost_frames')} frames lost "
-        f"in steps {metrics.get('missing_steps')}",
-        file=sys.stderr,
-    )
+    from hil.analysis.audit import ENDED_EARLY
+
+    if metrics.get("steps_logged") is None:
+        print(f"{command}: error: the log holds no tick stream of one run", file=sys.stderr)
+    elif metrics.get("run_ended") is False:
+        print(f"{command}: error: the log is incomplete: {ENDED_EARLY}", file=sys.stderr)
+    if metrics.get("lost_frames") or metrics.get("missing_steps"):
+        print(
+            f"{command}: error: the log is incomplete: {metrics.get('lost_frames')} frames lost "
+            f"in steps {metrics.get('missing_steps')}",
+            file=sys.stderr,
+        )
     return True

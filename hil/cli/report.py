@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from hil.cli.common import (
@@ -35,4 +36,13 @@ def run(args: argparse.Namespace) -> int:
     if not (run_dir / "bus.log").is_file():
         raise CliError(f"{run_dir}: no bus.log (not a run folder?)")
     metrics = print_report(run_dir, figures=args.figures)
-    return EXIT_PROBLEMS if log_incomplete(metrics, "hil report") else EXIT_OK
+    if log_incomplete(metrics, "hil report"):
+        return EXIT_PROBLEMS
+    if not (run_dir / "scenario.json").is_file():
+        print(
+            f"hil report: {run_dir}: not a rig run (no scenario.json: a recording of another "
+            "tool, e.g. hil monitor): its end and its steps are not checked",
+            file=sys.stderr,
+        )
+        return EXIT_PROBLEMS
+    return EXIT_OK

@@ -33,6 +33,7 @@ import can
 
 from hil.errors import RunFailure
 from hil.protocol import FrameError, Protocol
+from hil.protocol.join import JOIN_MESSAGES
 from hil.protocol.timebase import TICK
 
 ECHO_WINDOW_FRAMES = 4096
@@ -121,7 +122,7 @@ class Intruders:
         self.authenticated = authenticated
         self._secured = (
             (set(protocol.secured) | set(protocol.crypto_names)) if authenticated else set()
-        )
+        ) | set(JOIN_MESSAGES)  # the join's own MACs: no node takes one as input
         self.role = role
         self.own_ids = {protocol.spec(name).frame_id: name for name in own}
         self.counts: dict[int, Counter[str]] = {}

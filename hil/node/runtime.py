@@ -33,11 +33,14 @@ from hil.node.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.node.clock import Clock
 from hil.node.foreign import ForeignRigError, Intruders, OwnFrames, bus_echoes
 from hil.node.inbox import TIMEOUT_CYCLES, Inbox
+from hil.node.join import FollowerJoin, PlantJoin, before_first_tick
 from hil.node.timing import StepTimes
 from hil.node.wiring import SATURATED
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
+from hil.protocol.join import JOIN_MESSAGES
 from hil.protocol.messages import HilLogAck, HilTick
 from hil.protocol.protocol import require_rig_tick
+from hil.protocol.roles import Role
 from hil.protocol.secoc import AuthConfig
 from hil.protocol.timebase import TICK
 from hil.protocol.values import RunState
@@ -165,13 +168,22 @@ class Node:
         inputs = [
             n
             for n in protocol.received_by(adapter.role)
-            if n != TICK and n not in protocol.crypto_names
+            if n != TICK and n not in protocol.crypto_names and n not in JOIN_MESSAGES
         ]
         for name in (*adapter.wait_after_tick, *adapter.replies):
             if name not in inputs:
                 raise ValueError(f"{adapter.role}: {name!r} is not a DBC input of this node")
         self.is_master = bool(adapter.replies)
         self.session = auth.session(self.is_master) if auth is not None else None
+        self.join: FollowerJoin | PlantJoin | None = None
+        """The SecOC join (`hil.node.join`): the plant answers; a follower without the epoch asks."""
+        if self.session is not None and self.is_master:
+            self.join = PlantJoin(protocol, self.session)
+        elif self.session is not None and self.session.epoch is None:
+            self.join = FollowerJoin(protocol, Role.of(adapter.role), self.session)
+        self._join_ids = self.join.ids.all if self.join is not None else frozenset()
+        self._bench_master = self.is_master and auth is not None and auth.epoch is None
+        """A plant that drew its own epoch (a bench): it waits for its followers to join."""
         self.receiver = Receiver(protocol, protocol.received_by(adapter.role), session=self.session)
         self.inbox = Inbox({n: protocol.spec(n).cycle_time_s for n in inputs})
         self.sender = Sender(protocol, self.session)
@@ -217,6 +229,10 @@ class Node:
         if msg.arbitration_id in self._own_ids and not msg.is_extended_id:
             if self._own is None or not self._own.is_echo(msg):
                 self._intruder(msg)
+            return None
+        if msg.arbitration_id in self._join_ids:
+            if self.join is not None and (reply := self.join.on_frame(msg)) is not None:
+                self._send_frame(reply)
             return None
         decoded = self.receiver.accept(msg)
         if decoded is None:
@@ -298,6 +314,17 @@ class Node:
                 f"{self.adapter.role}: HIL_Tick of run id {tick.run_id} (step {tick.step_index}) "
                 f"on the bus of run {self.run_id}: another rig shares this bus"
             )
+
+    def _send_frame(self, frame: can.Message) -> None:
+        if self._own is not None:
+            self._own.sent(frame)
+        self.bus.send(frame)
+        self.stats.tx_frames += 1
+
+    def _challenge(self) -> None:
+        """A follower without the epoch: its challenge, when one is due (`hil.node.join`)."""
+        if isinstance(self.join, FollowerJoin) and (frame := self.join.due(time.monotonic())):
+            self._send_frame(frame)
 
     def send(self, frames: Frames) -> None:
         """Send typed messages in order; sensor and log messages saturate (`hil.node.wiring.SATURATED`)."""
@@ -452,6 +479,10 @@ class Node:
         is_master = self.is_master
         wall0, cpu0 = time.monotonic(), time.process_time()
         try:
+            if is_master and (
+                missing := before_first_tick(self, wait_for_joins=self._bench_master)
+            ):
+                self._say(f"no join of {', '.join(sorted(r.node for r in missing))}: starting")
             if self.clock == Clock.LOCKSTEP and is_master:
                 self._run_lockstep_master(should_stop, max_steps)
             elif self.clock == Clock.LOCKSTEP:
@@ -481,6 +512,7 @@ class Node:
         # starting (minutes under emulation); `should_stop` ends a node whose parent is gone.
         last = None
         while not self.finished and not should_stop():
+            self._challenge()
             if self.poll(0.1):
                 last = time.monotonic()
             elif last is not None and time.monotonic() - last > idle_timeout_s:
@@ -495,6 +527,7 @@ class Node:
         while not self.finished and not should_stop() and (max_steps is None or k < max_steps):
             if is_master and self.adapter.finished(k):
                 break
+            self._challenge()
             while (remaining := release - time.monotonic()) > 0:  # receive until the release
                 msg = self.bus.recv(remaining)
                 if msg is not None:
@@ -532,7 +565,8 @@ class Node:
         """The node's statistics (`NodeStats.summary`) with the bus's receive errors."""
         filtered = getattr(self.bus, "filtered", 0)  # an in-process bus's acceptance filter
         summary = self.stats.summary(self.receiver, self.bus.summary(), filtered)
-        return {**summary, "intruders": self.intruders.summary(), "run_id": self.run_id}
+        join = {"join": self.join.summary()} if self.join is not None else {}
+        return {**summary, "intruders": self.intruders.summary(), "run_id": self.run_id, **join}
 
     def write_stats(self, path: str | os.PathLike[str]) -> dict[str, Any]:
         summary = self.summary()

@@ -30,7 +30,7 @@ from firmware_sim.values import (
     TorqueRequestMode,
 )
 from hil.protocol.timebase import TICK
-from hil.protocol.values import ClutchState, DriverPhase, RunState
+from hil.protocol.values import ClutchState, DriverPhase, JoinNode, RunState
 
 SIGNAL = "dbc_signal"
 
@@ -280,17 +280,32 @@ class PlantVehicleAuth(CanMessage):
 
 
 @dataclass(frozen=True, slots=True)
-class PlantCrankAuth(CanMessage):
-    NAME: ClassVar[str] = "PLANT_CrankAuth"
+class HilLogAckAuth(CanMessage):
+    NAME: ClassVar[str] = "HIL_LogAckAuth"
     link_crc: int = signal("LinkCrc")
     link_counter: int = signal("LinkCounter")
 
 
 @dataclass(frozen=True, slots=True)
-class HilLogAckAuth(CanMessage):
-    NAME: ClassVar[str] = "HIL_LogAckAuth"
-    link_crc: int = signal("LinkCrc")
-    link_counter: int = signal("LinkCounter")
+class EcuChallenge(CanMessage):
+    """The ECU's SecOC join (`hil.protocol.join`): its nonce; the MAC is the protocol's."""
+
+    NAME: ClassVar[str] = "ECU_Challenge"
+    nonce: int = signal("Nonce")
+
+
+@dataclass(frozen=True, slots=True)
+class TcuChallenge(CanMessage):
+    NAME: ClassVar[str] = "TCU_Challenge"
+    nonce: int = signal("Nonce")
+
+
+@dataclass(frozen=True, slots=True)
+class HilEpochAnswer(CanMessage):
+    """The plant's answer to a join: for which node; the epoch and the MAC are the protocol's."""
+
+    NAME: ClassVar[str] = "HIL_EpochAnswer"
+    node: JoinNode = signal("Node")
 
 
 #: Every typed message, by DBC message name.
@@ -319,8 +334,10 @@ MESSAGE_TYPES: dict[str, type[CanMessage]] = {
         PlantDrivelineAuth,
         DriverInputAuth,
         PlantVehicleAuth,
-        PlantCrankAuth,
         HilLogAckAuth,
+        EcuChallenge,
+        TcuChallenge,
+        HilEpochAnswer,
     )
 }
 

@@ -211,11 +211,27 @@ class Receiver:
         waiting = pending.get(pdu.name)
         if waiting is None:  # (not setdefault: that builds a list per frame)
             waiting = pending[pdu.name] = []
+        elif (
+            waiting
+            and pdu.epoch_shift is None
+            and not (verifier.session.epoch is not None and verifier.session.synced)
+        ):
+            # no epoch yet (a follower before its join): what waited cannot be judged now, nor
+            # later against a newer crypto PDU; only the newest frame waits
+            self.stats.rejected[RejectReason.NO_EPOCH] += len(waiting)
+            waiting.clear()
         self.held = Pending(bytes(msg.data), message, counter, msg.timestamp or 0.0)
         waiting.append(self.held)
         if len(waiting) > PENDING_LIMIT:  # the oldest never got a valid crypto PDU
             self.dropped.append(waiting.pop(0))
             self.stats.rejected[RejectReason.MAC] += 1
+
+    def _drop_unsynced(self, verifier: Verifier, tick: SecuredPdu) -> None:
+        """The frames that waited for their crypto PDU before the step was known."""
+        for name, waiting in verifier.pending.items():
+            if name != tick.name and waiting:
+                self.stats.rejected[RejectReason.NO_EPOCH] += len(waiting)
+                waiting.clear()
 
     def _accept_crypto(self, pdu: SecuredPdu | None, msg: can.Message) -> Decoded:
         """The authentic frame a crypto PDU authenticates (newest linked one whose MAC and
@@ -223,7 +239,8 @@ class Receiver:
         verifier = self.verifier
         assert verifier is not None and pdu is not None  # a crypto PDU's route: a session
         crypto = bytes(msg.data)
-        if verifier.session.epoch is None and pdu.epoch_shift is None:
+        unsynced = verifier.session.epoch is None or not verifier.session.synced
+        if unsynced and pdu.epoch_shift is None:
             raise FrameError(RejectReason.NO_EPOCH, msg.arbitration_id, pdu.name)
         waiting = verifier.pending.get(pdu.name, [])
         links = verifier.links
@@ -249,10 +266,13 @@ class Receiver:
                     if pdu.epoch_shift is None:
                         waiting.remove(p)
                     raise
+            synced = verifier.session.synced
             verifier.commit(pdu, fresh, epoch)
+            if not synced:  # the first tick of a joined follower: what waited is unjudgeable
+                self._drop_unsynced(verifier, pdu)
             i = waiting.index(p)
-            if i:
-                self.stats.rejected[RejectReason.MAC] += i
+            if i:  # (before the first tick of a join: unjudgeable, not forged)
+                self.stats.rejected[RejectReason.MAC if synced else RejectReason.NO_EPOCH] += i
                 self.dropped.extend(waiting[:i])
             del waiting[: i + 1]
             self.stats.accepted += 1

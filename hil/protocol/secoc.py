@@ -176,6 +176,12 @@ class Session:
     keys: KeyRing
     epoch: int | None = None
     step: int = 0
+    joins: bool = False
+    """A follower started without the epoch: it takes one only from the plant's answer to its
+    challenge (`hil.protocol.join`), never from a tick (an earlier run's, replayed)."""
+    synced: bool = True
+    """The step is known (a joining follower: once it accepted a tick); before it no other
+    frame's freshness can be reconstructed, so none is judged."""
 
 
 def auth_data(pdu: SecuredPdu, payload: bytes, fv: int) -> bytes:
@@ -294,6 +300,8 @@ class Verifier:
         return counter
 
     def commit(self, pdu: SecuredPdu, counter: int, epoch: int | None = None) -> None:
+        if pdu.epoch_shift is not None:  # a tick: its step is the session's from now on
+            self.session.synced = True
         state = self.fresh.get(pdu.name)
         if state is None:  # (not setdefault: that builds a _Fresh per frame)
             state = self.fresh[pdu.name] = _Fresh()
@@ -311,7 +319,7 @@ class Verifier:
         payload = (x & ~pdu.auth_mask).to_bytes(pdu.length, "little")[1:]
         counter, window_ok = self._reconstruct(pdu, truncated)
         epoch = self.session.epoch
-        if epoch is None:
+        if epoch is None or not self.session.synced:
             raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
         return self._check(pdu, counter, window_ok, epoch, payload, tag)
 
@@ -326,6 +334,8 @@ class Verifier:
             epoch = (x >> pdu.epoch_shift) & 0xFFFFFFFF
             counter = (step or 0) << SUB_BITS | (truncated & ((1 << SUB_BITS) - 1))
             window_ok = counter & ((1 << pdu.fv_bits) - 1) == truncated
+            if self.session.epoch is None and self.session.joins:
+                raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, f"{pdu.name}: not joined")
             if self.session.epoch is not None and epoch != self.session.epoch:
                 self._check(pdu, counter, True, epoch, bytes(authentic[1:]), tag)  # MAC first
                 raise FrameError(
@@ -335,7 +345,7 @@ class Verifier:
                 )
         else:
             session_epoch = self.session.epoch
-            if session_epoch is None:
+            if session_epoch is None or not self.session.synced:
                 raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
             epoch = session_epoch
             counter, window_ok = self._reconstruct(pdu, truncated)

@@ -64,6 +64,16 @@ class SecuredPdu:
         return ((1 << self.fv_bits) - 1) << self.fv_shift | ((1 << MAC_BITS) - 1) << self.mac_shift
 
 
+NONCE_SIGNAL = "Nonce"
+NODE_SIGNAL = "Node"
+
+
+def is_join(signals: set[str]) -> bool:
+    """A message of the SecOC join (`hil.protocol.join`): a challenge carries a ``Nonce``, the
+    plant's answer a ``Node`` and an ``Epoch`` (and no ``SecOCAuthenticId``: not a crypto PDU)."""
+    return NONCE_SIGNAL in signals or {NODE_SIGNAL, EPOCH_SIGNAL} <= signals
+
+
 def _signal(message: Message, name: str, length: int | None = None) -> int:
     for sig in message.signals:
         if sig.name == name:
@@ -86,6 +96,8 @@ def secured_pdus(database: Database) -> dict[str, SecuredPdu]:
     for message in database.messages:
         spec = MessageSpec.of(message)
         names = {s.name for s in message.signals}
+        if is_join(names):
+            continue  # its MAC is the join's (`hil.protocol.join`)
         if spec.authentic_id is not None:
             authentic = by_id.get(spec.authentic_id)
             if authentic is None:

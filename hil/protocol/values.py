@@ -29,3 +29,10 @@ class DriverPhase(IntEnum):
     LAUNCH = 1  # accelerator ramp, brake release, launch request raised
     BRAKE = 2  # accelerator released, braking to a stop
     STANDSTILL = 3  # standing with the brake held, before the next launch
+
+
+class JoinNode(IntEnum):
+    """DBC HIL_EpochAnswer.Node: the follower a SecOC join answer is for (`hil.protocol.join`)."""
+
+    ECU = 1
+    TCU = 2

@@ -34,6 +34,37 @@ START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
 
 
+PDEATHSIG = signal.SIGUSR2
+"""The signal the kernel sends a node of `hil run` when its parent dies (PR_SET_PDEATHSIG)."""
+PR_SET_PDEATHSIG = 1
+
+
+class ParentGone(RunFailure, RuntimeError):
+    """The `hil run` that started this node died: the node ends now (its statistics written)."""
+
+
+def _parent_died(*_: object) -> None:
+    raise ParentGone("the parent (hil run) died: this node ends")
+
+
+def _die_with_parent() -> int:
+    """End this node as soon as its parent dies: the kernel's parent-death signal (Linux), whose
+    handler raises `ParentGone` out of any wait; elsewhere `should_stop`'s check of the parent.
+    Returns the parent's pid."""
+    parent = os.getppid()
+    signal.signal(PDEATHSIG, _parent_died)
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(PDEATHSIG), 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the parent is polled (should_stop)
+        return parent
+    if os.getppid() != parent:  # it died before the signal was asked for
+        _parent_died()
+    return parent
+
+
 class NodeDied(RunFailure, RuntimeError):
     """A node ended on purpose at its `die_at_step` (a test hook for a crashing node)."""
 
@@ -78,7 +109,7 @@ def run_node(
     _say(f"{role.upper()}: protocol {protocol.version}, {state}")
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
-    parent = os.getppid()
+    parent = _die_with_parent() if exit_with_parent else os.getppid()
     wake = (
         wake_ids(protocol, adapter, auth is not None, log_ack) if clock == Clock.LOCKSTEP else None
     )
