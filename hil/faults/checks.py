@@ -35,6 +35,9 @@ SENSORS = {
 }
 CLOCK_MESSAGES = (TICK, "HIL_LogAck")
 """The rig's clock and the recorder's acknowledgement: never a fault's message."""
+FORGING = ("spoof", "replay")
+"""The kinds that forge frames from outside: they may forge the clock's too (a keyless tick or
+acknowledgement is counted and changes nothing)."""
 MAX_RATE_HZ = 100_000.0
 """Above a classic CAN bus's capacity (~8 kframes/s at 500 kbit/s) by far: a typo."""
 
@@ -90,8 +93,9 @@ def _message(spec: FaultSpec, protocol: Protocol, key: str = "message") -> Messa
     authentic_spec = protocol.spec_by_id(authentic) if authentic is not None else None
     of = authentic_spec.name if authentic_spec is not None else None
     _require(
-        name not in CLOCK_MESSAGES and of not in CLOCK_MESSAGES,
-        f"{spec.kind}: message={name} is the rig's clock, not a fault's message",
+        (name not in CLOCK_MESSAGES and of not in CLOCK_MESSAGES) or spec.kind in FORGING,
+        f"{spec.kind}: message={name} is the rig's clock, not a fault's message (only forged: "
+        f"{', '.join(FORGING)})",
     )
     _require(
         of is None,
