@@ -46,6 +46,7 @@ def test_a_restarted_tcu_process_is_taken_back(udp_spec, tmp_path) -> None:
         ecu = _node("ecu", udp_spec, key, tmp_path)
         tcu = _node("tcu", udp_spec, key, tmp_path, "--die-at-step", "300")
         go = ["--start-file", str(tmp_path / "go"), "--reply-timeout", "0.2"]
+        go += ["--follower-timeout", "120"]  # the plant steps on while the TCU is restarted
         plant = _node("plant", udp_spec, key, tmp_path, *go)
         procs += [ecu, tcu, plant]
         for role, proc in (("ecu", ecu), ("tcu", tcu), ("plant", plant)):

@@ -15,7 +15,7 @@ from hil.cli.common import (
     load_scenario,
     number_in,
 )
-from hil.node.clock import DEFAULT_CLOCK, Clock
+from hil.node.clock import DEFAULT_CLOCK, FOLLOWER_TIMEOUT_S, IDLE_TIMEOUT_S, Clock
 from hil.protocol.roles import Role
 
 NAME = "node"
@@ -69,9 +69,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "--idle-timeout",
         type=number_in(0.1, 86_400.0),
-        default=30.0,
+        default=None,
         metavar="S",
-        help="lockstep followers: give up after S seconds without a tick (default 30)",
+        help="followers: end S seconds after the last authentic tick of the run they joined, "
+        "non-zero without its end-of-run tick (default: 1 realtime, 30 lockstep); a follower "
+        "that has joined no run waits",
+    )
+    p.add_argument(
+        "--follower-timeout",
+        type=number_in(0.1, 86_400.0),
+        default=FOLLOWER_TIMEOUT_S,
+        metavar="S",
+        help="lockstep plant: fail, naming it, when a follower has not replied for S seconds "
+        f"(default {FOLLOWER_TIMEOUT_S:g}; a follower a fault keeps down is not waited for)",
     )
     return p
 
@@ -115,7 +125,10 @@ def _run(args: argparse.Namespace, scenario, spec, run_node, auth) -> dict:  # n
         ready_path=args.ready_file,
         start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
-        idle_timeout_s=args.idle_timeout,
+        idle_timeout_s=args.idle_timeout
+        if args.idle_timeout is not None
+        else IDLE_TIMEOUT_S[Clock(args.clock)],
+        follower_timeout_s=args.follower_timeout,
         die_at_step=args.die_at_step,
         run_id=args.run_id,
         log_ack=args.log_ack,

@@ -17,3 +17,12 @@ class Clock(StrEnum):
 
 DEFAULT_CLOCK = Clock.REALTIME
 """The clock of `hil run` and `hil node` given none (a bench runs on the wall clock)."""
+
+
+IDLE_TIMEOUT_S = {Clock.REALTIME: 1.0, Clock.LOCKSTEP: 30.0}
+"""How long a follower waits for the next authentic tick of the run it joined before it ends
+(`hil node --idle-timeout`): a realtime plant ticks every 10 ms; a lockstep one may wait on
+its replies and its recorder."""
+FOLLOWER_TIMEOUT_S = 5.0
+"""How long a lockstep plant waits for a follower that stopped answering before the run fails
+(`hil node --follower-timeout`)."""

@@ -130,6 +130,18 @@ class PlantJoin:
         }
 
 
+def join_of(
+    protocol: Protocol, role: str, session: Session | None, is_master: bool
+) -> FollowerJoin | PlantJoin | None:
+    """A node's side of the join: the plant answers; a follower without the epoch asks; none
+    without SecOC or with the epoch given."""
+    if session is None:
+        return None
+    if is_master:
+        return PlantJoin(protocol, session)
+    return FollowerJoin(protocol, Role.of(role), session) if session.epoch is None else None
+
+
 def _followers(replies: Iterable[str], protocol: Protocol) -> set[Role]:
     """The followers whose replies the master waits for."""
     senders = {protocol.spec(n).senders[0] for n in replies}

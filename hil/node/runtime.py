@@ -23,24 +23,23 @@ import secrets
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO, cast
 
 import can
 
+from hil.errors import RunFailure
 from hil.node.adapters.base import STEP_S, Adapter, Frames, StepContext
 from hil.node.clock import Clock
 from hil.node.foreign import ForeignRigError, Intruders, OwnFrames, bus_echoes
 from hil.node.inbox import TIMEOUT_CYCLES, Inbox
-from hil.node.join import FollowerJoin, PlantJoin, before_first_tick
-from hil.node.timing import StepTimes
+from hil.node.join import FollowerJoin, before_first_tick, join_of
+from hil.node.stats import EVENTS_KEPT, NodeStats
 from hil.node.wiring import SATURATED
 from hil.protocol import Decoded, Protocol, Receiver, RejectReason, Sender
 from hil.protocol.join import JOIN_MESSAGES
 from hil.protocol.messages import HilLogAck, HilTick
 from hil.protocol.protocol import require_rig_tick
-from hil.protocol.roles import Role
 from hil.protocol.secoc import AuthConfig
 from hil.protocol.timebase import TICK
 from hil.protocol.values import RunState
@@ -61,63 +60,26 @@ def new_run_id() -> int:
 
 LOG_ACK = HilLogAck.NAME
 
-__all__ = ["STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames", "Inbox", "Node", "NodeStats"]
+__all__ = [
+    "EVENTS_KEPT",
+    "STEP_S",
+    "TICK",
+    "TIMEOUT_CYCLES",
+    "Adapter",
+    "Frames",
+    "Inbox",
+    "Node",
+    "NodeStats",
+]
 
 
-EVENTS_KEPT = 1000
-"""A node's events (receive timeouts, recoveries) kept for its statistics; beyond them only
-counted (``events_total``): a run that keeps losing an input holds no list per step. Its
-console (``nodes/<role>.txt``) has every one."""
+class PlantSilentError(RunFailure, TimeoutError):
+    """A realtime follower heard no authentic tick for its idle timeout after it joined a run,
+    and no end-of-run tick: the plant ended without one, or is gone."""
 
 
-@dataclass
-class NodeStats:
-    role: str
-    clock: str
-    steps: int = 0
-    deadline_misses: int = 0
-    reply_timeouts: int = 0
-    tx_frames: int = 0
-    run_s: float = 0.0
-    """Wall time of `Node.run` (a follower's includes the wait for the first tick)."""
-    cpu_s: float = 0.0
-    """CPU time of this process during `Node.run`."""
-    jitter_us: StepTimes = field(default_factory=StepTimes)
-    step_us: StepTimes = field(default_factory=StepTimes)
-    events: list[dict[str, Any]] = field(default_factory=list)
-    """The first `EVENTS_KEPT` events (`event`)."""
-    events_total: int = 0
-
-    def event(self, record: dict[str, Any]) -> None:
-        """One event of the node (kept while fewer than `EVENTS_KEPT` are, counted always)."""
-        self.events_total += 1
-        if len(self.events) < EVENTS_KEPT:
-            self.events.append(record)
-
-    def summary(
-        self, receiver: Receiver, rx_errors: dict[str, int] | None = None, filtered: int = 0
-    ) -> dict[str, Any]:
-        """`filtered`: frames the bus's acceptance filter kept out (counted as ignored)."""
-        rx = receiver.stats
-        return {
-            "role": self.role,
-            "clock": self.clock,
-            "steps": self.steps,
-            "deadline_misses": self.deadline_misses,
-            "reply_timeouts": self.reply_timeouts,
-            "jitter_us": self.jitter_us.summary(),
-            "step_us": self.step_us.summary(),
-            "tx_frames": self.tx_frames,
-            "run_s": round(self.run_s, 6),
-            "cpu_s": round(self.cpu_s, 6),
-            "rx_accepted": rx.accepted,
-            "rx_ignored": rx.ignored + filtered,
-            "rx_lost": rx.lost,
-            "rx_rejected": {reason.value: n for reason, n in rx.rejected.items()},
-            "rx_errors": dict(rx_errors or {}),
-            "events": self.events,
-            "events_total": self.events_total,
-        }
+class FollowerSilentError(RunFailure, TimeoutError):
+    """A lockstep plant had no reply from a follower for its follower timeout."""
 
 
 NOT_THE_SENDERS = frozenset({RejectReason.MAC, RejectReason.FRESHNESS})
@@ -132,6 +94,12 @@ class Node:
     end of the run for that of the last step (`hil.run.recorder`)."""
     absent: Callable[[int], frozenset[str]] | None = None
     """Lockstep: the inputs a fault keeps off the wire at a step (`hil.faults`): not waited for."""
+    idle_timeout_s: float = 30.0
+    """A follower ends (`run`'s ``idle_timeout_s``) once no authentic tick came this long after
+    it joined a run."""
+    follower_timeout_s: float | None = None
+    """Lockstep plant: fail (`FollowerSilentError`, naming it) when a follower has not replied
+    for this long; None: step on without it (`hil sim`, which cannot wait)."""
 
     def __init__(
         self,
@@ -175,12 +143,8 @@ class Node:
                 raise ValueError(f"{adapter.role}: {name!r} is not a DBC input of this node")
         self.is_master = bool(adapter.replies)
         self.session = auth.session(self.is_master) if auth is not None else None
-        self.join: FollowerJoin | PlantJoin | None = None
-        """The SecOC join (`hil.node.join`): the plant answers; a follower without the epoch asks."""
-        if self.session is not None and self.is_master:
-            self.join = PlantJoin(protocol, self.session)
-        elif self.session is not None and self.session.epoch is None:
-            self.join = FollowerJoin(protocol, Role.of(adapter.role), self.session)
+        self.join = join_of(protocol, adapter.role, self.session, self.is_master)
+        """The SecOC join (`hil.node.join`)."""
         self._join_ids = self.join.ids.all if self.join is not None else frozenset()
         self._bench_master = self.is_master and auth is not None and auth.epoch is None
         """A plant that drew its own epoch (a bench): it waits for its followers to join."""
@@ -199,6 +163,10 @@ class Node:
             protocol.spec(n).frame_id for n in (TICK, *protocol.crypto_names) if n.startswith(TICK)
         )
         self._last_tick_ok = time.monotonic()
+        self._tick_step = -1
+        self._last_tick_s: float | None = None
+        """The last tick accepted (a follower) or sent (the plant)."""
+        self._last_reply: dict[str, float] = {}
         # what this node sent: its echoes are not foreign (a bus without echoes needs no record)
         self._own = OwnFrames() if bus_echoes(bus) else None
         self.intruders = Intruders(
@@ -247,11 +215,11 @@ class Node:
         if decoded.name == TICK:
             tick = cast(HilTick, decoded.message)
             self._check_run(tick)
-            self._last_tick_ok = time.monotonic()
+            self._last_tick_ok = self._last_tick_s = time.monotonic()
             if tick.run_state is RunState.FINISHED:
                 self.finished = True
             else:
-                self._tick = tick.step_index
+                self._tick = self._tick_step = tick.step_index
                 if self.session is not None:  # the freshness time base of this node
                     self.session.step = tick.step_index
                 self._tick_time = time.monotonic()
@@ -414,17 +382,28 @@ class Node:
         if self.wait_log_ack and k > 0:
             self._await_log_ack(k - 1, self.reply_timeout_s)
         self._replies = set(self.adapter.replies)
+        now = time.monotonic()
+        for name in self.adapter.replies:  # the follower timer starts with the first step
+            self._last_reply.setdefault(name, now)
         if self.absent is not None:
-            self._replies -= self.absent(k)
+            kept_off = self.absent(k)
+            self._replies -= kept_off
+            self._last_reply.update(dict.fromkeys(kept_off & set(self.adapter.replies), now))
         self.send([HilTick(k, RunState.RUNNING, self._own_run_id)])
-        self._tick_time = time.monotonic()
+        self._tick_time = self._last_tick_s = time.monotonic()
 
     def master_collect(self, timeout_s: float) -> bool:
         """Receive until every reply of this step is in (True) or `timeout_s` passed (False)."""
         deadline = time.monotonic() + timeout_s if timeout_s > 0.0 else None
         recv = self.bus.recv
         while self._replies:
-            remaining = 0.0 if deadline is None else deadline - time.monotonic()
+            now = time.monotonic()
+            remaining = 0.0 if deadline is None else deadline - now
+            lost_at = self._follower_deadline()
+            if lost_at is not None:
+                if now >= lost_at:
+                    raise FollowerSilentError(self._silent_text())
+                remaining = min(remaining, lost_at - now)
             msg = recv(max(0.0, remaining))
             if msg is None:
                 if remaining <= 0:
@@ -439,7 +418,23 @@ class Node:
                     self._log_acked = max(self._log_acked, ack.step_index)
                 else:
                     self._replies.discard(decoded.name)
+                    self._last_reply[decoded.name] = time.monotonic()
         return True
+
+    def _follower_deadline(self) -> float | None:
+        """When the longest-silent awaited follower passes `follower_timeout_s`."""
+        if self.follower_timeout_s is None or not self._replies:
+            return None
+        return min(self._last_reply[n] for n in self._replies) + self.follower_timeout_s
+
+    def _silent_text(self) -> str:
+        names = sorted(self._replies)
+        who = sorted({self.protocol.spec(n).senders[0] for n in names})
+        return (
+            f"{self.adapter.role}: no {', '.join(names)} from {', '.join(who)} for "
+            f"{self.follower_timeout_s:g} s (step {self.step_index}): "
+            f"{' and '.join(who)} stopped answering"
+        )
 
     def _await_log_ack(self, step: int, timeout_s: float) -> bool:
         """Receive until the recorder has acknowledged `step` (True) or `timeout_s` passed."""
@@ -478,6 +473,7 @@ class Node:
         after the first one. The wall and CPU time of the run go to the statistics."""
         is_master = self.is_master
         wall0, cpu0 = time.monotonic(), time.process_time()
+        self.idle_timeout_s = idle_timeout_s
         try:
             if is_master and (
                 missing := before_first_tick(self, wait_for_joins=self._bench_master)
@@ -490,8 +486,11 @@ class Node:
             else:
                 self._run_realtime(should_stop, is_master, max_steps)
         finally:
-            self.stats.run_s = time.monotonic() - wall0
+            end = time.monotonic()
+            self.stats.run_s = end - wall0
             self.stats.cpu_s = time.process_time() - cpu0
+            if self._last_tick_s is not None:
+                self.stats.last_tick_to_exit_s = round(end - self._last_tick_s, 3)
 
     def _run_lockstep_master(self, should_stop: Callable[[], bool], max_steps: int | None) -> None:
         k = 0
@@ -516,7 +515,11 @@ class Node:
             if self.poll(0.1):
                 last = time.monotonic()
             elif last is not None and time.monotonic() - last > idle_timeout_s:
-                raise TimeoutError(f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:.0f} s")
+                raise PlantSilentError(
+                    f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:g} s after step "
+                    f"{self._tick_step}, and no end-of-run tick: the plant ended without one or "
+                    "is gone"
+                )
 
     def _run_realtime(
         self, should_stop: Callable[[], bool], is_master: bool, max_steps: int | None
@@ -530,6 +533,8 @@ class Node:
             self._challenge()
             while (remaining := release - time.monotonic()) > 0:  # receive until the release
                 msg = self.bus.recv(remaining)
+                if not is_master:
+                    self._plant_alive()
                 if msg is not None:
                     tick_before = self._tick_time
                     self.handle(msg)
@@ -551,6 +556,17 @@ class Node:
                 release += skipped * STEP_S
         if is_master:
             self.master_finish()
+
+    def _plant_alive(self) -> None:
+        """A realtime follower that joined a run: `PlantSilentError` once no authentic tick
+        came for its idle timeout (the end-of-run tick ends it before)."""
+        last = self._last_tick_s
+        if last is not None and time.monotonic() - last > self.idle_timeout_s:
+            raise PlantSilentError(
+                f"{self.adapter.role}: no authentic HIL_Tick for {self.idle_timeout_s:g} s after "
+                f"step {self._tick_step}, and no end-of-run tick: the plant ended without one "
+                "or is gone"
+            )
 
     def _phase_locked(self, release: float, tick_s: float) -> float:
         """A realtime follower's next release moved toward the plant's tick plus its offset

@@ -21,7 +21,7 @@ from hil.faults.plan import FaultPlan
 from hil.faults.plant import check_plant_faults
 from hil.faults.spec import FaultSpec
 from hil.node.adapters import build_adapter
-from hil.node.clock import Clock
+from hil.node.clock import FOLLOWER_TIMEOUT_S, IDLE_TIMEOUT_S, Clock
 from hil.node.runtime import Node
 from hil.protocol import Protocol
 from hil.protocol.secoc import AuthConfig
@@ -82,7 +82,8 @@ def run_node(
     ready_path: str | os.PathLike[str] | None = None,
     start_path: str | os.PathLike[str] | None = None,
     exit_with_parent: bool = False,
-    idle_timeout_s: float = 30.0,
+    idle_timeout_s: float | None = None,
+    follower_timeout_s: float = FOLLOWER_TIMEOUT_S,
     die_at_step: int | None = None,
     run_id: int | None = None,
     log_ack: bool = False,
@@ -105,19 +106,19 @@ def run_node(
     node's fresh instance. A killed node ends without error.
     """
     protocol = Protocol()
-    state = "SecOC on" if auth is not None else "SecOC off (--no-auth)"
-    _say(f"{role.upper()}: protocol {protocol.version}, {state}")
+    _say(
+        f"{role.upper()}: protocol {protocol.version}, SecOC {'on' if auth else 'off (--no-auth)'}"
+    )
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
     parent = _die_with_parent() if exit_with_parent else os.getppid()
-    wake = (
-        wake_ids(protocol, adapter, auth is not None, log_ack) if clock == Clock.LOCKSTEP else None
-    )
+    wake = wake_ids(protocol, adapter, auth is not None, log_ack) if clock == "lockstep" else None
     bus, injected = _node_bus(role, spec, scenario, seed, clock, faults, fault_instance, wake)
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
     try:
         node = _node(adapter, bus, injected, protocol, clock, run_id, auth, reply_timeout_s)
-        node.wait_log_ack = log_ack
+        node.wait_log_ack, node.follower_timeout_s = log_ack, follower_timeout_s
+        idle_timeout_s = IDLE_TIMEOUT_S[Clock(clock)] if idle_timeout_s is None else idle_timeout_s
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
         gc.freeze()

@@ -82,10 +82,18 @@ def node_command(
         cmd += ["--start-file", str(start)]
     if log_ack:
         cmd += ["--log-ack"]
+    if clock == Clock.REALTIME and role != "plant":  # the parent watches the plant's end itself
+        cmd += ["--idle-timeout", str(SUPERVISED_IDLE_TIMEOUT_S)]
     cmd += ["--exit-with-parent"]
     for item in overrides:
         cmd += ["--set", item]
     return cmd
+
+
+SUPERVISED_IDLE_TIMEOUT_S = 5.0
+"""The realtime followers of a `hil run` wait this long for the next tick (a bench's: 1 s,
+`hil.node.clock.IDLE_TIMEOUT_S`): the parent sees the plant end and ends them itself, and a
+plant stalled for a second on a loaded host does not end the run."""
 
 
 def run_processes(

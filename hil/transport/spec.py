@@ -176,7 +176,12 @@ def open_bus(spec: BusSpec) -> can.BusABC:
         return bus
     except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:
         hint = ""
-        if spec.interface == "socketcan":
+        if isinstance(exc, ImportError) or "serial module is not installed" in str(exc):
+            hint = (
+                f"; the {spec.interface} interface needs a package that is not installed: "
+                "pip install 'clutch-hil[bench]' (pyserial and python-can's adapter extras)"
+            )
+        elif spec.interface == "socketcan":
             hint = (
                 "; is the interface up (`make vcan` for vcan0)? Kernels without SocketCAN can use "
                 "`--interface udp_multicast` or `make test-vcan`"
