@@ -47,7 +47,7 @@ PLAN = {
     70: ("HIL_Tick", {"RunState": 1}),  # a forged end of the run
 }
 TIMING = ("_us", "run_s", "cpu_s", "wall", "node_phases", "authentication", "frames_logged")
-TIMING += ("frames_rejected", "intruders", "nodes")
+TIMING += ("frames_rejected", "intruders", "nodes", "run_complete")  # hil run's status
 
 
 def _flat(d, p=""):
@@ -114,7 +114,9 @@ def _run(spec, run_dir: Path, key: Path) -> dict:
 
 def test_forged_ticks_inputs_and_acks_are_counted_and_change_nothing(udp_spec, tmp_path) -> None:
     key = _key_file(tmp_path)
-    reference = _flat(_run(udp_spec, tmp_path / "unattacked", key))
+    unattacked = tmp_path / "unattacked"  # hil sim: the same frames as lockstep
+    simulate(load_scenario("launch_flat", SHORT), unattacked, seed=1, auth=run_auth(key_file=key))
+    reference = _flat(write_report(unattacked, figures=False))
     forger = Forger(udp_spec)
     forger.start()
     run_dir = tmp_path / "attacked"
@@ -229,14 +231,15 @@ def _nodes_of(marker: bytes) -> list[str]:
 
 
 def test_of_two_rigs_started_a_second_apart_the_later_yields(udp_spec, tmp_path) -> None:
-    """The first in real time (5 s of wall time), so that it still runs when the second comes."""
+    """The first in real time for a minute: it still runs when the second has yielded, and is
+    then stopped (SIGTERM: every node stopped)."""
 
     def start(name: str, *extra: str) -> subprocess.Popen[str]:
         cmd = [sys.executable, "-m", "hil", "run", "--no-figures", *extra]
         cmd += ["--out", str(tmp_path / name), *udp_spec.to_cli_args()]
         return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
-    procs = [start("first", "--clock", "realtime", "--set", "run.duration_s=5")]
+    procs = [start("first", "--clock", "realtime", "--set", "run.duration_s=60")]
     try:
         time.sleep(1.0)
         procs.append(start("second", "--clock", "lockstep", "--set", SHORT[0]))
@@ -244,8 +247,11 @@ def test_of_two_rigs_started_a_second_apart_the_later_yields(udp_spec, tmp_path)
         assert procs[1].returncode == 1, err
         # the parent's listen or, if the first had not ticked yet then, the plant's own
         assert "this one yields" in err or "already carries another rig's traffic" in err, err
+        assert procs[0].poll() is None, procs[0].communicate()  # the earlier one runs on
+        procs[0].terminate()
         _, err = procs[0].communicate(timeout=TIMEOUT_S)
-        assert procs[0].returncode == 0, err
+        assert procs[0].returncode == 130 and "interrupted" in err, err  # the SIGTERM
+        assert "another rig" not in err and "yields" not in err, err
     finally:
         for proc in procs:
             if proc.poll() is None:

@@ -102,6 +102,6 @@ def test_a_lockstep_plant_fails_naming_the_follower_that_stopped(udp_spec, tmp_p
     console = (tmp_path / "plant.txt").read_text()
     assert "no TCU_ClutchCmd from TCU for 1 s" in console and "TCU stopped answering" in console
     assert "Traceback" not in console
-    # its start-up, the wait for the TCU's join (5 s), then the 1 s limit: nowhere near the
-    # 2 s per step of a plant that steps on without it
-    assert took < 5 * (5.0 + 1.0) + 30, took
+    # its start-up, the wait for the TCU's join (the follower timeout, 1 s), then the 1 s
+    # limit: nowhere near the 2 s per step of a plant that steps on without it
+    assert took < 5 * (1.0 + 1.0) + 30, took

@@ -27,6 +27,7 @@ from collections.abc import Collection, Sequence
 from typing import Any
 
 from hil.cli import (
+    adapter,
     bench,
     campaign,
     decode,
@@ -54,6 +55,7 @@ COMMANDS = (
     run,
     sim,
     gateway,
+    adapter,
     campaign,
     report,
     bench,

@@ -9,7 +9,8 @@
   back-off of up to `BACKOFF_S`; a tick heard then (any tick stream: another rig's, or forged)
   makes it yield (`RigYieldError`, exit 1 naming what it heard) before it sends one of its own,
   so of two rigs started together on one bus the later yields and the earlier runs on. A bench
-  plant (no epoch from a parent) then waits up to `JOIN_WAIT_S` until every follower it waits
+  plant (no epoch from a parent) then waits up to its follower timeout (`JOIN_WAIT_S` without
+  one) until every follower it waits
   for has joined. After the first tick a foreign tick is only counted (`hil.node.foreign`).
 """
 
@@ -47,7 +48,8 @@ LISTEN_STEPS = 3
 BACKOFF_S = 0.5
 """And a random back-off of up to this long on top (two rigs started together)."""
 JOIN_WAIT_S = 5.0
-"""A bench plant waits this long at most for its followers to join before its first tick."""
+"""A bench plant without a follower timeout waits this long at most for its followers to join
+before its first tick (with one: that long, `hil node --follower-timeout`)."""
 ANSWERS_KEPT = 16
 
 
@@ -157,7 +159,8 @@ def before_first_tick(node: Node, *, wait_for_joins: bool) -> set[Role]:
     )
     join = cast(PlantJoin | None, node.join)
     expected = _followers(node.adapter.replies, node.protocol) if wait_for_joins else set()
-    join_until = time.monotonic() + JOIN_WAIT_S
+    wait_s = node.follower_timeout_s if node.follower_timeout_s is not None else JOIN_WAIT_S
+    join_until = time.monotonic() + wait_s
     while True:
         now = time.monotonic()
         missing = expected - join.joined if join is not None else set()

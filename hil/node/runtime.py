@@ -459,6 +459,7 @@ class Node:
         if self.wait_log_ack:  # the last step logged before the end
             self._await_log_ack(self.step_index, self.reply_timeout_s)
         self.send([HilTick(self.step_index, RunState.FINISHED, self._own_run_id)])
+        self._last_tick_s = time.monotonic()
         self.finished = True
 
     # -- whole runs -----------------------------------------------------------------------------
@@ -547,6 +548,7 @@ class Node:
             self.do_step()
             if is_master:  # the tick marks the step in the log (followers keep their own clock)
                 self.send([HilTick(k, RunState.RUNNING, self._own_run_id)])
+                self._last_tick_s = time.monotonic()
             k += 1
             release += STEP_S
             late = time.monotonic() - release

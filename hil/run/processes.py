@@ -35,7 +35,14 @@ from hil.protocol import Protocol
 from hil.run.keys import KEY_STDIN_FLAG, RunAuth, run_auth
 from hil.run.recorder import RunRecorder
 from hil.run.result import ROLES_START_ORDER, RunResult, closing_bus, record_provenance
-from hil.run.supervise import RunError, report_failure, stop_all, supervise, wait_ready
+from hil.run.supervise import (
+    RunError,
+    RunInterrupted,
+    report_failure,
+    stop_all,
+    supervise,
+    wait_ready,
+)
 from hil.run.verdicts import write_run_verdicts
 from hil.runfolder.layout import write_scenario
 from hil.scenario.load import load_scenario
@@ -166,9 +173,10 @@ def run_processes(
             # exited: nothing follows it); the run ends then.
             if failure is None:
                 recorder.finished.wait(RECORDER_DRAIN_S)
-            wall = time.monotonic() - start
+            # the loop's time: from the plant's first tick (after its listen, `hil.node.join`)
+            wall = time.monotonic() - (recorder.first_tick_at or start)
         except KeyboardInterrupt:
-            raise RunError("interrupted (Ctrl-C or SIGTERM): every node stopped") from None
+            raise RunInterrupted("interrupted (Ctrl-C or SIGTERM): every node stopped") from None
     write_run_verdicts(run_dir, protocol, auth)
     if failure is not None:  # every node stopped, their statistics written, the log closed
         raise report_failure(run_dir, failure)

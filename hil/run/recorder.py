@@ -101,6 +101,8 @@ class RunRecorder:
         """Set once the plant's last tick (RunState 1) is recorded."""
         self.step = -1
         """The newest step of the plant's ticks."""
+        self.first_tick_at: float | None = None
+        """When the plant's first (authentic) tick came (monotonic): the loop's start."""
         self.acks_sent = 0
         self.errors: Counter[str] = Counter()
         """Receive and send errors by kind (the recording goes on)."""
@@ -199,6 +201,8 @@ class RunRecorder:
                         self.finished.set()
                 else:
                     self.step = placed.tick.step_index
+                    if self.first_tick_at is None:
+                        self.first_tick_at = time.monotonic()
             if self.lockstep and placed.name in self.schedule.period_steps:
                 self._hold(placed.step, placed.name)
         if self._final_tick and msg.arbitration_id == self._tick_auth_id:

@@ -27,7 +27,9 @@ B = TypeVar("B", bound=NodeBus)
 
 @dataclass
 class RunResult:
-    """What a run did: steps simulated, frames recorded, wall time, the nodes' statistics."""
+    """What a run did: steps simulated, frames recorded, the loop's wall time (from the plant's
+    first tick: the nodes' start-up and the plant's listen before it are not the loop's), the
+    nodes' statistics."""
 
     run_dir: Path
     steps: int

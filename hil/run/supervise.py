@@ -33,6 +33,12 @@ class RunError(RunFailure, RuntimeError):
         self.failed_node = failed_node
 
 
+class RunInterrupted(RunError):
+    """Ctrl-C or SIGTERM during a run: every node stopped; exit 130, as any interrupted command."""
+
+    exit_code = 130
+
+
 def tail(path: Path, n: int = 5) -> str:
     try:
         lines = path.read_text(errors="replace").strip().splitlines()
