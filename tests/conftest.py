@@ -9,6 +9,7 @@ import random
 import pytest
 
 from hil.protocol import Protocol
+from hil.transport.ports import draw_port
 from hil.transport.spec import BusSpec, resolve_bus, vcan0_exists
 
 
@@ -20,7 +21,7 @@ def protocol() -> Protocol:
 @pytest.fixture
 def udp_spec() -> BusSpec:
     """A host-local udp_multicast bus on a port of its own, so concurrent test runs never mix."""
-    port = random.Random(os.urandom(8)).randrange(44000, 60000)
+    port = draw_port(random.Random(os.urandom(8)))  # within CLUTCH_HIL_PORTS, if set
     return resolve_bus("udp_multicast", port=port)
 
 

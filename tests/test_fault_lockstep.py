@@ -24,6 +24,7 @@ from hil.run.keys import RunAuth
 from hil.run.processes import run_processes
 from hil.run.sim import simulate
 from hil.scenario.load import load_scenario
+from hil.transport.ports import port_range
 from hil.transport.spec import open_bus, resolve_bus
 
 pytestmark = pytest.mark.slow
@@ -88,7 +89,7 @@ def _udp(port: int) -> can.BusABC:
 def test_the_gateway_forwards_both_ways_with_faults_on_the_wire(protocol, tmp_path) -> None:
     from hil.protocol import Sender
 
-    ports = random.Random(os.urandom(8)).sample(range(44000, 60000), 2)
+    ports = random.Random(os.urandom(8)).sample(range(port_range()[0], port_range()[1] + 1), 2)
     vehicle_side, bench_side = _udp(ports[0]), _udp(ports[1])
     vehicle_gw, bench_gw = _udp(ports[0]), _udp(ports[1])
     plan = FaultPlan(
@@ -160,7 +161,7 @@ def test_on_a_bus_without_echoes_the_gateway_forwards_a_copy_of_a_frame_it_forwa
     once for the gateway's echo."""
     from hil.protocol import Sender
 
-    ports = random.Random(os.urandom(8)).sample(range(44000, 60000), 2)
+    ports = random.Random(os.urandom(8)).sample(range(port_range()[0], port_range()[1] + 1), 2)
     vehicle_side, bench_side = _udp(ports[0]), _udp(ports[1])
     vehicle_gw, bench_gw, attacker = _udp(ports[0]), _udp(ports[1]), _udp(ports[0])
     gateway = Gateway(vehicle_gw, bench_gw, FaultPlan([], 1))

@@ -20,7 +20,8 @@ from hil.node.foreign import ForeignRigError, Intruders, IntrusionError, OwnFram
 from hil.protocol import Protocol, Sender
 from hil.protocol.messages import EcuEngineStatus, HilTick
 from hil.protocol.values import RunState
-from hil.transport.isolation import PRIVATE_PORTS, BusInUseError, listen, private_bus
+from hil.transport.isolation import BusInUseError, listen, private_bus
+from hil.transport.ports import port_range
 from hil.transport.spec import BusSpec, resolve_bus
 
 
@@ -37,7 +38,8 @@ def test_a_run_gets_a_private_port_unless_the_bus_was_given(monkeypatch) -> None
     monkeypatch.setattr("hil.transport.spec._configured", lambda: {})
     default = resolve_bus()
     ports = {private_bus(default, given=False).options["port"] for _ in range(5)}
-    assert all(PRIVATE_PORTS[0] <= p <= PRIVATE_PORTS[1] for p in ports) and len(ports) > 1
+    lo, hi = port_range()  # PRIVATE_PORTS unless CLUTCH_HIL_PORTS says otherwise
+    assert all(lo <= p <= hi for p in ports) and len(ports) > 1
     assert private_bus(default, given=False).options["hop_limit"] == 0
     assert "private" in private_bus(default, given=False).describe()
     assert private_bus(default, given=True) == default
@@ -327,3 +329,17 @@ def test_a_tick_heard_before_the_first_makes_the_rig_yield(udp_spec, tmp_path) -
         "run.duration_s=2",
     )
     assert "heard a HIL_Tick of run id 1" in err and "this one yields" in err, err
+
+
+def test_the_port_range_setting_confines_the_drawn_ports(monkeypatch, capsys, tmp_path) -> None:
+    from hil.cli import main
+
+    default = BusSpec("udp_multicast", options={"port": 43113, "hop_limit": 0}, reason="default")
+    monkeypatch.setenv("CLUTCH_HIL_PORTS", "50100-50103")
+    ports = {private_bus(default, given=False).options["port"] for _ in range(40)}
+    assert ports <= set(range(50100, 50104)) and len(ports) > 1
+    for bad in ("50103-50100", "x", "0-10", "50000"):
+        monkeypatch.setenv("CLUTCH_HIL_PORTS", bad)
+        assert main(["run", "--set", "run.duration_s=0.1", "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert f"CLUTCH_HIL_PORTS={bad!r}: expected LO-HI" in err and "Traceback" not in err, err

@@ -84,6 +84,11 @@ def _local_cluster(workers: int) -> Any:
     import dask
     from distributed import LocalCluster
 
+    from hil.transport.ports import free_tcp_port, port_range
+
+    lo, hi = port_range()
+    ports = range(lo, hi + 1)
+
     # one task per worker at a time (not one more queued on it): a worker that a cell kills
     # takes no other cell with it, to be run again elsewhere
     with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
@@ -93,8 +98,15 @@ def _local_cluster(workers: int) -> Any:
             processes=True,
             host="127.0.0.1",  # loopback only
             dashboard_address=None,
-            # the scheduler's HTTP server (health, metrics) on a free loopback port, no dashboard
-            scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+            # every port within CLUTCH_HIL_PORTS (hil.transport.ports): the scheduler's, its
+            # HTTP server's (health, metrics; no dashboard), the workers' and their nannies'
+            scheduler_port=free_tcp_port(),
+            scheduler_kwargs={
+                "dashboard": False,
+                "dashboard_address": f"127.0.0.1:{free_tcp_port()}",
+            },
+            worker_port=ports,
+            port=ports,
             silence_logs=logging.ERROR,
         )
 

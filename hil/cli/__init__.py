@@ -90,6 +90,14 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
     parser.add_argument(
         "--version", action=_VersionAction, help="show the version and the protocol version"
     )
+    parser.add_argument(
+        "--ports",
+        metavar="LO-HI",
+        default=None,
+        help="draw every port the rig picks itself (runs, bench, campaign cells, the Dask "
+        "scheduler) from LO-HI; sets CLUTCH_HIL_PORTS for the command and the processes it "
+        "starts (default: that variable, else 49152-65535)",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in COMMANDS:
         if commands is None or module.NAME in commands:
@@ -100,8 +108,15 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
 
 
 def _command_in(argv: Sequence[str]) -> str | None:
-    """The command named in `argv`: its first word that is not an option (`hil` has only flags)."""
-    return next((a for a in argv if not a.startswith("-")), None)
+    """The command named in `argv`: its first word that is not an option or the value of
+    ``--ports`` (`hil`'s one option with a value)."""
+    words = iter(argv)
+    for word in words:
+        if word == "--ports":
+            next(words, None)
+        elif not word.startswith("-"):
+            return word
+    return None
 
 
 #: One BLAS thread per process: the firmware's matrices are at most a few tens of rows, where
@@ -150,6 +165,11 @@ def _closed_pipe() -> int:
 
 def _run(args: argparse.Namespace) -> int:
     try:
+        if args.ports is not None:  # checked, then the one source of the range for all
+            from hil.transport.ports import PORTS_ENV, parse_range
+
+            parse_range(args.ports, "--ports")
+            os.environ[PORTS_ENV] = args.ports
         return _BY_NAME[args.command].run(args)
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)

@@ -23,7 +23,6 @@ the recorded frames are read with cantools from the DBC, the reference decoder.
 from __future__ import annotations
 
 import os
-import random
 import statistics
 import subprocess
 import sys
@@ -46,12 +45,13 @@ Frame = tuple[str, Mapping[str, float]]
 
 
 def _lockstep_bus() -> BusSpec:
+    from hil.transport.ports import draw_port
     from hil.transport.spec import resolve_bus, vcan0_exists
 
     if vcan0_exists():
         return resolve_bus("socketcan", "vcan0")
     # A port of its own, so that concurrent benches (or tests) on this host never mix.
-    return resolve_bus("udp_multicast", port=random.Random(os.urandom(8)).randrange(44000, 60000))
+    return resolve_bus("udp_multicast", port=draw_port())  # (CLUTCH_HIL_PORTS)
 
 
 def bench_runs(

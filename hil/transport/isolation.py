@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import random
 import time
 from collections import Counter
 from collections.abc import Iterable
@@ -24,12 +23,14 @@ from hil.protocol import FrameError, Protocol
 from hil.protocol.messages import HilTick
 from hil.protocol.timebase import TICK
 from hil.transport.guard import GuardedBus
+from hil.transport.ports import DEFAULT_PORTS, draw_port
 from hil.transport.spec import UDP_MULTICAST_PORT, BusSpec, open_bus
 
 LISTEN_S = 0.3
 """How long a run listens before it starts (30 cycles of the 10 ms messages)."""
-PRIVATE_PORTS = (49152, 65535)
-"""The range a run's private udp_multicast port is drawn from (IANA dynamic ports)."""
+PRIVATE_PORTS = DEFAULT_PORTS
+"""The default range a run's private udp_multicast port is drawn from (IANA dynamic ports);
+``CLUTCH_HIL_PORTS`` sets another (`hil.transport.ports`)."""
 
 
 class BusInUseError(RunFailure, RuntimeError):
@@ -42,7 +43,7 @@ def private_bus(spec: BusSpec, given: bool) -> BusSpec:
         return spec
     if spec.options.get("port", UDP_MULTICAST_PORT) != UDP_MULTICAST_PORT:
         return spec
-    port = random.SystemRandom().randint(*PRIVATE_PORTS)
+    port = draw_port()
     return replace(
         spec,
         options={**spec.options, "port": port},
