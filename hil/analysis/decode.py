@@ -118,7 +118,7 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[str, can.Message
 
 
 _CANDUMP_LINE = re.compile(
-    rb"\((\d+\.\d+)\) (\S+) ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#((?:[0-9A-Fa-f]{2}){0,8})(?: ([RrTt]))?"
+    rb"\((\d+\.\d+)\) ([^\s\x00]+) ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#((?:[0-9A-Fa-f]{2}){0,8})(?: ([RrTt]))?"
 )
 """A classic data frame as python-can's candump writer puts it; any other line (CAN FD, remote
 or error frames, odd spacing) goes to python-can's own `CanutilsLogReader`."""

@@ -88,6 +88,8 @@ def _local_cluster(workers: int) -> Any:
 
     lo, hi = port_range()
     ports = range(lo, hi + 1)
+    scheduler_port = free_tcp_port()
+    http_port = free_tcp_port(avoid={scheduler_port})
 
     # one task per worker at a time (not one more queued on it): a worker that a cell kills
     # takes no other cell with it, to be run again elsewhere
@@ -100,11 +102,8 @@ def _local_cluster(workers: int) -> Any:
             dashboard_address=None,
             # every port within CLUTCH_HIL_PORTS (hil.transport.ports): the scheduler's, its
             # HTTP server's (health, metrics; no dashboard), the workers' and their nannies'
-            scheduler_port=free_tcp_port(),
-            scheduler_kwargs={
-                "dashboard": False,
-                "dashboard_address": f"127.0.0.1:{free_tcp_port()}",
-            },
+            scheduler_port=scheduler_port,
+            scheduler_kwargs={"dashboard": False, "dashboard_address": f"127.0.0.1:{http_port}"},
             worker_port=ports,
             port=ports,
             silence_logs=logging.ERROR,

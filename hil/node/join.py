@@ -1,8 +1,9 @@
 """A node's side of the SecOC join (`hil.protocol.join`) and the plant's start on a shared bus.
 
 - `FollowerJoin`: an ECU or TCU with keys but without the run's epoch (a bench node started
-  alone with a key file) challenges every `CHALLENGE_PERIOD_S` until an answer of the plant
-  verifies for its nonce; the epoch is then its session's (`Session.joins`: never a tick's).
+  alone with a key file) challenges every `CHALLENGE_PERIOD_S`, each time with a fresh nonce,
+  until an answer of the plant verifies for it (at most `ANSWERS_PER_CHALLENGE` judged per
+  challenge); the epoch is then its session's (`Session.joins`: never a tick's).
 - `PlantJoin`: the plant answers every authentic challenge (each node and nonce at most once
   per half a period: replayed challenges cannot make it flood the bus).
 - `before_first_tick`: the master's start. It listens `LISTEN_STEPS` tick periods and a random
@@ -39,6 +40,7 @@ from hil.protocol.protocol import Protocol
 from hil.protocol.roles import Role
 from hil.protocol.secoc import Session
 from hil.protocol.timebase import STEP_S
+from hil.protocol.values import JoinNode
 
 if TYPE_CHECKING:
     from hil.node.runtime import Node
@@ -51,6 +53,10 @@ JOIN_WAIT_S = 5.0
 """A bench plant without a follower timeout waits this long at most for its followers to join
 before its first tick (with one: that long, `hil node --follower-timeout`)."""
 ANSWERS_KEPT = 16
+ANSWERS_PER_CHALLENGE = 2
+"""A follower judges at most this many answers naming it per challenge, then waits for its
+next challenge's fresh nonce: a forger guesses the 24-bit MAC at 20 tries a second at most
+(about 10 days for an even chance), not at the bus's rate."""
 
 
 class RigYieldError(ForeignRigError):
@@ -68,6 +74,8 @@ class FollowerJoin:
         session.synced = False
         self.nonce = new_nonce()
         self._next_s = 0.0
+        self._budget = 0
+        """Answers still judged against the current nonce (`ANSWERS_PER_CHALLENGE`)."""
         self.rejected = 0
         """Answers that did not verify for this node's nonce (forged, replayed, another's)."""
 
@@ -80,18 +88,28 @@ class FollowerJoin:
         if self.joined or now_s < self._next_s:
             return None
         self._next_s = now_s + CHALLENGE_PERIOD_S
+        self.nonce, self._budget = new_nonce(), ANSWERS_PER_CHALLENGE  # a fresh nonce each time
         return challenge(self.session.keys, self.ids, self.role, self.nonce)
 
     def on_frame(self, msg: can.Message) -> None:
         """A frame of the join's ids: an answer for this node's nonce gives the epoch."""
         if msg.arbitration_id != self.ids.answer or self.joined:
             return None
+        if self._budget <= 0:  # no guessing of the 24-bit MAC: a few answers per challenge
+            self.rejected += 1
+            return None
         epoch = answered_epoch(self.session.keys, self.ids, msg, self.role, self.nonce)
         if epoch is None:
+            if self._for_me(msg):
+                self._budget -= 1
             self.rejected += 1
         else:
             self.session.epoch = epoch
         return None
+
+    def _for_me(self, msg: can.Message) -> bool:
+        """An answer that names this node (another follower's answer costs it nothing)."""
+        return len(msg.data) == 8 and msg.data[0] == int(JoinNode[self.role.name])
 
     def summary(self) -> dict[str, object]:
         return {"joined": self.joined, "answers_rejected": self.rejected}

@@ -243,7 +243,10 @@ class Node:
                 self.withheld(spec.name)
 
     def withheld(self, name: str) -> None:
-        """A fault kept this step's `name` from the node (`hil.faults.delivery`): no wait for it."""
+        """A fault kept this step's `name` from the node (`hil.faults.delivery`): no wait for it
+        (and, at the plant, its follower is not silent)."""
+        if name in self._last_reply:
+            self._last_reply[name] = time.monotonic()
         self._waiting.discard(name)
         replies = getattr(self, "_replies", None)
         if replies:
@@ -400,11 +403,10 @@ class Node:
             now = time.monotonic()
             remaining = 0.0 if deadline is None else deadline - now
             lost_at = self._follower_deadline()
-            if lost_at is not None:
-                if now >= lost_at:
-                    raise FollowerSilentError(self._silent_text())
-                remaining = min(remaining, lost_at - now)
-            msg = recv(max(0.0, remaining))
+            wait = remaining if lost_at is None else min(remaining, lost_at - now)
+            msg = recv(max(0.0, wait))
+            if msg is None and lost_at is not None and time.monotonic() >= lost_at:
+                raise FollowerSilentError(self._silent_text())  # judged on an empty queue
             if msg is None:
                 if remaining <= 0:
                     self.stats.reply_timeouts += 1
@@ -534,7 +536,7 @@ class Node:
             self._challenge()
             while (remaining := release - time.monotonic()) > 0:  # receive until the release
                 msg = self.bus.recv(remaining)
-                if not is_master:
+                if msg is None and not is_master:  # judged once what is queued is read
                     self._plant_alive()
                 if msg is not None:
                     tick_before = self._tick_time

@@ -142,8 +142,8 @@ class Sender:
         step = None
         if pdu is not None:
             assert auth is not None
-            if auth.session.epoch is None:  # cannot sign yet: sent once the epoch is known
-                return ()
+            if auth.session.epoch is None or not auth.session.synced:
+                return ()  # cannot sign yet (no epoch, or a joined follower before its first tick)
             if pdu.in_frame:
                 # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then
                 # the E2E CRC again, last, over the whole frame

@@ -34,6 +34,9 @@ START_POLL_S = 0.001
 """How often a node waiting for its start signal looks for it."""
 
 
+START_WAIT_S = 30.0
+"""How long a node waits for the parent's go (``--start-file``) unless given an idle timeout:
+every node of the run is ready first (a fault's standby instance too)."""
 PDEATHSIG = signal.SIGUSR2
 """The signal the kernel sends a node of `hil run` when its parent dies (PR_SET_PDEATHSIG)."""
 PR_SET_PDEATHSIG = 1
@@ -106,9 +109,7 @@ def run_node(
     node's fresh instance. A killed node ends without error.
     """
     protocol = Protocol()
-    _say(
-        f"{role.upper()}: protocol {protocol.version}, SecOC {'on' if auth else 'off (--no-auth)'}"
-    )
+    _say(f"{role.upper()}: protocol {protocol.version}, SecOC {_auth_state(auth)}")
     adapter = build_adapter(role, scenario, seed)
     stop = {"flag": False}
     parent = _die_with_parent() if exit_with_parent else os.getppid()
@@ -118,6 +119,7 @@ def run_node(
     try:
         node = _node(adapter, bus, injected, protocol, clock, run_id, auth, reply_timeout_s)
         node.wait_log_ack, node.follower_timeout_s = log_ack, follower_timeout_s
+        start_wait_s = START_WAIT_S if idle_timeout_s is None else idle_timeout_s
         idle_timeout_s = IDLE_TIMEOUT_S[Clock(clock)] if idle_timeout_s is None else idle_timeout_s
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
         # collector's way, full collections during the run and the exit skip it.
@@ -134,7 +136,7 @@ def run_node(
             return stop["flag"] or parent_gone or dying() or killed
 
         if start_path:
-            _wait_for_start(Path(start_path), should_stop, idle_timeout_s)
+            _wait_for_start(Path(start_path), should_stop, start_wait_s)
         switches: dict[str, int] = {}
         try:
             with _profiled(role), _switches(switches):
@@ -151,6 +153,10 @@ def run_node(
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
     return summary
+
+
+def _auth_state(auth: AuthConfig | None) -> str:
+    return "on" if auth is not None else "off (--no-auth)"
 
 
 def _say(text: str) -> None:

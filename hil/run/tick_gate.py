@@ -19,12 +19,14 @@ import can
 
 from hil.protocol import FrameError, Protocol
 from hil.protocol.messages import HilTick
+from hil.protocol.receiver import PENDING_LIMIT
 from hil.protocol.roles import Role
 from hil.protocol.secoc import AuthConfig, KeyRing, Session, Verifier
 from hil.protocol.timebase import TICK
 
-HELD_TICKS = 4
-"""Ticks waiting for their crypto PDU (the real one and forged ones); older ones pass as plain."""
+HELD_TICKS = PENDING_LIMIT
+"""Ticks waiting for their crypto PDU, as many as a node holds (a burst of forged ticks between
+the real tick and its crypto PDU does not push it out); older ones pass as plain frames."""
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import random
 import socket
+from collections.abc import Collection
 
 from hil.errors import UsageError
 
@@ -52,11 +53,14 @@ def draw_port(rng: random.Random | None = None) -> int:
     return (rng or random.SystemRandom()).randint(lo, hi)
 
 
-def free_tcp_port() -> int:
-    """A loopback TCP port of the range that is free now (the Dask scheduler's)."""
+def free_tcp_port(avoid: Collection[int] = ()) -> int:
+    """A loopback TCP port of the range that is free now and not in `avoid` (the Dask
+    scheduler's; another process may still take it before its use: it then fails to start)."""
     rng = random.SystemRandom()
     for _ in range(TCP_TRIES):
         port = draw_port(rng)
+        if port in avoid:
+            continue
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
             try:
                 sock.bind(("127.0.0.1", port))

@@ -5,7 +5,8 @@ protocol over a serial port; python-can's own `slcan` driver is its client. `Slc
 opens a pseudo-terminal whose slave end (`path`) is that serial port and bridges it to `bus`
 (the host-local bus of a run), so the TCU (or any node) can run behind a real driver:
 
-- Commands from the client (each ends in CR): ``O``/``L`` open (listen only), ``C`` close,
+- Commands from the client (each ends in CR): ``O``/``L`` open (``L``: listen only, a frame
+  to send is refused), ``C`` close,
   ``S0``..``S8`` and ``sXXYY`` set the bit rate, ``V`` version (``V1013``), ``N`` serial number
   (``NHIL1``), ``F`` status flags (``F00``, or ``F08``: the receive buffer overflowed), ``Z0``/
   ``Z1`` timestamps (accepted, never sent); ``tIIIL..``/``TIIIIIIIIL..``/``rIIIL``/``RIIIIIIIIL``
@@ -111,7 +112,9 @@ class SlcanAdapter:
         self.path = os.ttyname(self._slave)
         self.stats = AdapterStats()
         self.open = False
+        self.listen_only = False
         self._overflowed = False
+        self._answers: deque[bytes] = deque()  # the commands' answers, in order, before frames
         self._out: deque[bytes] = deque()
         self._out_ready = threading.Condition()
         self._stop = threading.Event()
@@ -154,17 +157,17 @@ class SlcanAdapter:
 
     def _reply(self, data: bytes) -> None:
         with self._out_ready:
-            self._out.appendleft(data)  # answers go before queued frames
+            self._answers.append(data)
             self._out_ready.notify()
 
     def _to_client(self) -> None:
         while not self._stop.is_set():
             with self._out_ready:
-                while not self._out and not self._stop.is_set():
+                while not (self._answers or self._out) and not self._stop.is_set():
                     self._out_ready.wait(POLL_S)
                 if self._stop.is_set():
                     return
-                data = self._out.popleft()
+                data = (self._answers or self._out).popleft()
             start = time.monotonic()
             try:
                 os.write(self._master, data)
@@ -181,8 +184,7 @@ class SlcanAdapter:
             if msg is None or not self.open or msg.is_error_frame or msg.is_fd:
                 continue
             with self._out_ready:
-                frames = sum(1 for d in self._out if d[:1] in b"tTrR")
-                if frames >= self.buffer_frames:
+                if len(self._out) >= self.buffer_frames:
                     self.stats.overflow += 1
                     self._overflowed = True
                     continue
@@ -222,7 +224,7 @@ class SlcanAdapter:
             self._overflowed = False
             return self._reply(flags + OK)
         if head in b"OL" and len(line) == 1:
-            self.open = True
+            self.open, self.listen_only = True, head == b"L"
         elif line == b"C":
             self.open = False
         elif not (
@@ -236,7 +238,7 @@ class SlcanAdapter:
 
     def _send(self, line: bytes) -> None:
         msg = parse_frame(line)
-        if msg is None or not self.open:
+        if msg is None or not self.open or self.listen_only:
             self.stats.errors += 1
             return self._reply(ERROR)
         try:
