@@ -474,3 +474,15 @@ def test_a_nul_byte_costs_its_line_only(capsys, short_log, tmp_path) -> None:
     total = len(lines)
     assert f"{total - 1} frames, {total - 1} decoded, 1 corrupt lines" in captured.err
     assert captured.out.count("\n") == total - 1
+
+
+def test_the_dashboard_without_bokeh_names_the_extra(capsys, tmp_path, monkeypatch) -> None:
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "bokeh" else real(name, *a)
+    )
+    err = _refused(capsys, ["campaign", "faults", "--dashboard", "--out", str(tmp_path / "c")])
+    assert "--dashboard needs bokeh: pip install 'clutch-hil[dask]'" in err
+    assert not (tmp_path / "c").exists()  # refused before anything

@@ -47,6 +47,7 @@ def run_campaign(
     scheduler: str | None = None,
     log: TextIO | None = None,
     cell_figures: bool = False,
+    dashboard: bool = False,
 ) -> CampaignResult:
     """Run the matrix's unfinished cells into `out` and check every cell; `cell_figures`: each
     run's figures (PNG) in its folder too."""
@@ -71,16 +72,29 @@ def run_campaign(
     if todo:
         progress = _Progress(log, len(cells), resumed)
         outcomes.update(
-            _run_on_dask(todo, out, (workers, scheduler), cell_figures, progress.cell_done)
+            _run_on_dask(
+                todo, out, (workers, scheduler, dashboard, log), cell_figures, progress.cell_done
+            )
         )
         progress.done()
     results = [cell_result(c, outcomes[c.id]) for c in cells]
     return CampaignResult(matrix, out, results, time.monotonic() - start, where, resumed)
 
 
-def _local_cluster(workers: int) -> Any:
+def require_dashboard() -> None:
+    """The Dask dashboard needs bokeh: a `UsageError` naming the extra if it is missing."""
+    import importlib.util
+
+    from hil.errors import UsageError
+
+    if importlib.util.find_spec("bokeh") is None:
+        raise UsageError("--dashboard needs bokeh: pip install 'clutch-hil[dask]'")
+
+
+def _local_cluster(workers: int, dashboard: bool = False) -> Any:
     """The embedded cluster: `workers` processes with a nanny each (which starts a fresh worker
-    when a cell over its limit killed one), one thread each, loopback only."""
+    when a cell over its limit killed one), one thread each, loopback only; with `dashboard`,
+    Dask's dashboard on its HTTP port."""
     import dask
     from distributed import LocalCluster
 
@@ -103,7 +117,10 @@ def _local_cluster(workers: int) -> Any:
             # every port within CLUTCH_HIL_PORTS (hil.transport.ports): the scheduler's, its
             # HTTP server's (health, metrics; no dashboard), the workers' and their nannies'
             scheduler_port=scheduler_port,
-            scheduler_kwargs={"dashboard": False, "dashboard_address": f"127.0.0.1:{http_port}"},
+            scheduler_kwargs={
+                "dashboard": dashboard,
+                "dashboard_address": f"127.0.0.1:{http_port}",
+            },
             worker_port=ports,
             port=ports,
             silence_logs=logging.ERROR,
@@ -113,7 +130,7 @@ def _local_cluster(workers: int) -> Any:
 def _run_on_dask(
     todo: list[Cell],
     out: Path,
-    where: tuple[int, str | None],
+    where: tuple[int, str | None, bool, TextIO | None],
     figures: bool,
     on_done: Callable[[Cell, dict[str, Any]], None],
 ) -> dict[str, dict[str, Any]]:
@@ -121,10 +138,12 @@ def _run_on_dask(
     or a scheduler's address), `on_done` as each ends; the outcomes by cell id."""
     from distributed import Client, as_completed
 
-    workers, scheduler = where
+    workers, scheduler, dashboard, log = where
     # the subprocesses (lockstep, realtime: the longest cells) first, each kind in file order
     ordered = sorted(todo, key=lambda c: c.clock == "sim")
-    cluster = _local_cluster(workers) if scheduler is None else None
+    cluster = _local_cluster(workers, dashboard) if scheduler is None else None
+    if cluster is not None and dashboard and log is not None:
+        print(f"dashboard: {cluster.dashboard_link}", file=log, flush=True)
     outcomes: dict[str, dict[str, Any]] = {}
     try:
         with Client(cluster if cluster is not None else scheduler, timeout="30s") as client:

@@ -61,6 +61,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="campaign folder (default runs/campaign_<MATRIX>); a second run resumes in it",
     )
     p.add_argument(
+        "--dashboard",
+        action="store_true",
+        help="serve the embedded cluster's Dask dashboard on a loopback port (printed; within "
+        "--ports); needs the dask extra (bokeh)",
+    )
+    p.add_argument(
         "--cell-figures",
         action="store_true",
         help="write each cell's figures (PNG) in its folder too (default: metrics.json only; "
@@ -77,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
     from hil.campaign.outputs import write_outputs
     from hil.campaign.runner import run_campaign
 
+    if args.dashboard:
+        from hil.campaign.runner import require_dashboard
+
+        require_dashboard()
     matrix = load_matrix(args.matrix)
     if args.groups:
         unknown = sorted(set(args.groups) - {g.name for g in matrix.groups})
@@ -93,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         log=sys.stderr,
         cell_figures=args.cell_figures,
+        dashboard=args.dashboard,
     )
     paths = write_outputs(result)
     passed = len(result.cells) - len(result.failed)
