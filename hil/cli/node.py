@@ -15,7 +15,7 @@ from hil.cli.common import (
     load_scenario,
     number_in,
 )
-from hil.node.clock import DEFAULT_CLOCK, FOLLOWER_TIMEOUT_S, IDLE_TIMEOUT_S, Clock
+from hil.node.clock import DEFAULT_CLOCK, FOLLOWER_TIMEOUT_S, Clock
 from hil.protocol.roles import Role
 
 NAME = "node"
@@ -125,9 +125,7 @@ def _run(args: argparse.Namespace, scenario, spec, run_node, auth) -> dict:  # n
         ready_path=args.ready_file,
         start_path=args.start_file,
         exit_with_parent=args.exit_with_parent,
-        idle_timeout_s=args.idle_timeout
-        if args.idle_timeout is not None
-        else IDLE_TIMEOUT_S[Clock(args.clock)],
+        idle_timeout_s=args.idle_timeout,  # None: the clock's default (`run_node`)
         follower_timeout_s=args.follower_timeout,
         die_at_step=args.die_at_step,
         run_id=args.run_id,
