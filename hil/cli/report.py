@@ -38,7 +38,9 @@ def run(args: argparse.Namespace) -> int:
     metrics = print_report(run_dir, figures=args.figures)
     if log_incomplete(metrics, "hil report"):
         return EXIT_PROBLEMS
-    if not (run_dir / "scenario.json").is_file():
+    from hil.analysis.report import is_rig_run
+
+    if not is_rig_run(run_dir):
         print(
             f"hil report: {run_dir}: not a rig run (no scenario.json: a recording of another "
             "tool, e.g. hil monitor): its end and its steps are not checked",

@@ -16,7 +16,6 @@ Every port builds the same frames; the recorder's port writes them to the fault 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import can
 
@@ -88,17 +87,14 @@ def _recorded(spec: FaultSpec) -> list[bytes]:
     from hil.protocol import Protocol  # noqa: PLC0415
 
     fid = Protocol.shared().spec(str(spec.message)).frame_id
+    from hil.faults.checks import replay_frames  # noqa: PLC0415
     from hil.faults.spec import FaultError  # noqa: PLC0415
 
-    try:
-        with can.LogReader(str(Path(str(spec.log)))) as reader:
-            frames = [
-                bytes(m.data) for m in reader if m.arbitration_id == fid and not m.is_error_frame
-            ]
-    except Exception as exc:  # noqa: BLE001  (a reader's error past the frames checked at load)
-        raise FaultError(
-            f"replay: log={spec.log!r}: not a CAN log python-can reads: {exc}"
-        ) from None
+    frames = [
+        bytes(m.data)
+        for m in replay_frames(spec)
+        if m.arbitration_id == fid and not m.is_error_frame
+    ]
     if not frames:
         raise FaultError(f"replay: log={spec.log!r} holds no frame of {spec.message}")
     return frames

@@ -3,6 +3,8 @@ checked against its kind and the DBC (messages, senders, receivers, signals)."""
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -14,6 +16,8 @@ from hil.protocol.roles import ROLE_NAMES, Role
 from hil.protocol.timebase import TICK
 
 if TYPE_CHECKING:
+    import can
+
     from hil.faults.spec import FaultSpec
 
 
@@ -242,19 +246,27 @@ REPLAY_CHECKED_FRAMES = 100
 """A replay's log must decode as a CAN log over its first frames (checked at load)."""
 
 
+def replay_frames(spec: FaultSpec) -> Iterator[can.Message]:
+    """The frames of a replay's log, by python-can's reader of its format; `FaultError` naming
+    the log for any reader's error (not a CAN log)."""
+    import can  # noqa: PLC0415  (python-can's readers: one per log format)
+
+    try:
+        with can.LogReader(str(Path(str(spec.log)))) as reader:
+            yield from reader
+    except Exception as exc:  # noqa: BLE001  (any reader's error: not a CAN log)
+        raise FaultError(
+            f"replay: log={spec.log!r}: not a CAN log python-can reads: {exc}"
+        ) from None
+
+
 def _replay(spec: FaultSpec, protocol: Protocol) -> None:
     _message(spec, protocol)
     path = Path(str(spec.log))
     where = f"replay: log={spec.log!r}"
     _require(path.exists(), f"{where}: no such file")
     _require(path.is_file(), f"{where}: not a regular file")
-    import can  # noqa: PLC0415  (python-can's readers: one per log format)
-
-    try:
-        with can.LogReader(str(path)) as reader:
-            n = sum(1 for _, _ in zip(range(REPLAY_CHECKED_FRAMES), reader, strict=False))
-    except Exception as exc:  # noqa: BLE001  (any reader's error: not a CAN log)
-        raise FaultError(f"{where}: not a CAN log python-can reads: {exc}") from None
+    n = sum(1 for _ in itertools.islice(replay_frames(spec), REPLAY_CHECKED_FRAMES))
     _require(n > 0, f"{where}: holds no CAN frame")
 
 

@@ -162,10 +162,9 @@ class Node:
         self._tick_ids = frozenset(
             protocol.spec(n).frame_id for n in (TICK, *protocol.crypto_names) if n.startswith(TICK)
         )
-        self._last_tick_ok = time.monotonic()
         self._tick_step = -1
         self._last_tick_s: float | None = None
-        """The last tick accepted (a follower) or sent (the plant)."""
+        """The last tick accepted (a follower) or sent (the plant), monotonic."""
         self._last_reply: dict[str, float] = {}
         # what this node sent: its echoes are not foreign (a bus without echoes needs no record)
         self._own = OwnFrames() if bus_echoes(bus) else None
@@ -215,7 +214,7 @@ class Node:
         if decoded.name == TICK:
             tick = cast(HilTick, decoded.message)
             self._check_run(tick)
-            self._last_tick_ok = self._last_tick_s = time.monotonic()
+            self._last_tick_s = time.monotonic()
             if tick.run_state is RunState.FINISHED:
                 self.finished = True
             else:
@@ -265,7 +264,8 @@ class Node:
         error = self.receiver.last_error
         if error is None or error.reason is not RejectReason.COUNTER_SEQUENCE:
             return False
-        if time.monotonic() - self._last_tick_ok <= TICK_RESYNC_S:
+        last = self._last_tick_s
+        if last is not None and time.monotonic() - last <= TICK_RESYNC_S:
             return False
         rejected = self.receiver.stats.rejected  # the tick was no bad frame: uncounted
         rejected[RejectReason.COUNTER_SEQUENCE] -= 1
@@ -485,7 +485,7 @@ class Node:
             if self.clock == Clock.LOCKSTEP and is_master:
                 self._run_lockstep_master(should_stop, max_steps)
             elif self.clock == Clock.LOCKSTEP:
-                self._run_lockstep_follower(should_stop, idle_timeout_s)
+                self._run_lockstep_follower(should_stop)
             else:
                 self._run_realtime(should_stop, is_master, max_steps)
         finally:
@@ -507,22 +507,13 @@ class Node:
             k += 1
         self.master_finish()
 
-    def _run_lockstep_follower(
-        self, should_stop: Callable[[], bool], idle_timeout_s: float
-    ) -> None:
+    def _run_lockstep_follower(self, should_stop: Callable[[], bool]) -> None:
         # The silence limit counts from the first tick: before it the plant may still be
         # starting (minutes under emulation); `should_stop` ends a node whose parent is gone.
-        last = None
         while not self.finished and not should_stop():
             self._challenge()
-            if self.poll(0.1):
-                last = time.monotonic()
-            elif last is not None and time.monotonic() - last > idle_timeout_s:
-                raise PlantSilentError(
-                    f"{self.adapter.role}: no HIL_Tick for {idle_timeout_s:g} s after step "
-                    f"{self._tick_step}, and no end-of-run tick: the plant ended without one or "
-                    "is gone"
-                )
+            if not self.poll(0.1):
+                self._plant_alive()
 
     def _run_realtime(
         self, should_stop: Callable[[], bool], is_master: bool, max_steps: int | None
@@ -562,8 +553,8 @@ class Node:
             self.master_finish()
 
     def _plant_alive(self) -> None:
-        """A realtime follower that joined a run: `PlantSilentError` once no authentic tick
-        came for its idle timeout (the end-of-run tick ends it before)."""
+        """A follower that joined a run: `PlantSilentError` once no authentic tick came for its
+        idle timeout (the end-of-run tick ends it before); called once what is queued is read."""
         last = self._last_tick_s
         if last is not None and time.monotonic() - last > self.idle_timeout_s:
             raise PlantSilentError(

@@ -211,11 +211,7 @@ class Receiver:
         waiting = pending.get(pdu.name)
         if waiting is None:  # (not setdefault: that builds a list per frame)
             waiting = pending[pdu.name] = []
-        elif (
-            waiting
-            and pdu.epoch_shift is None
-            and not (verifier.session.epoch is not None and verifier.session.synced)
-        ):
+        elif waiting and pdu.epoch_shift is None and not verifier.session.ready:
             # no epoch yet (a follower before its join): what waited cannot be judged now, nor
             # later against a newer crypto PDU; only the newest frame waits
             self.stats.rejected[RejectReason.NO_EPOCH] += len(waiting)
@@ -239,8 +235,7 @@ class Receiver:
         verifier = self.verifier
         assert verifier is not None and pdu is not None  # a crypto PDU's route: a session
         crypto = bytes(msg.data)
-        unsynced = verifier.session.epoch is None or not verifier.session.synced
-        if unsynced and pdu.epoch_shift is None:
+        if not verifier.session.ready and pdu.epoch_shift is None:
             raise FrameError(RejectReason.NO_EPOCH, msg.arbitration_id, pdu.name)
         waiting = verifier.pending.get(pdu.name, [])
         links = verifier.links

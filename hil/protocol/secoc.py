@@ -183,6 +183,11 @@ class Session:
     """The step is known (a joining follower: once it accepted a tick); before it no other
     frame's freshness can be reconstructed, so none is judged."""
 
+    @property
+    def ready(self) -> bool:
+        """Frames other than the tick can be signed and judged: the epoch and the step known."""
+        return self.epoch is not None and self.synced
+
 
 def auth_data(pdu: SecuredPdu, payload: bytes, fv: int) -> bytes:
     """What the MAC covers: data id (2 bytes, big-endian), payload, freshness value (8 bytes)."""
@@ -319,7 +324,7 @@ class Verifier:
         payload = (x & ~pdu.auth_mask).to_bytes(pdu.length, "little")[1:]
         counter, window_ok = self._reconstruct(pdu, truncated)
         epoch = self.session.epoch
-        if epoch is None or not self.session.synced:
+        if epoch is None or not self.session.ready:
             raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
         return self._check(pdu, counter, window_ok, epoch, payload, tag)
 
@@ -345,7 +350,7 @@ class Verifier:
                 )
         else:
             session_epoch = self.session.epoch
-            if session_epoch is None or not self.session.synced:
+            if session_epoch is None or not self.session.ready:
                 raise FrameError(RejectReason.NO_EPOCH, pdu.frame_id, pdu.name)
             epoch = session_epoch
             counter, window_ok = self._reconstruct(pdu, truncated)

@@ -142,7 +142,7 @@ class Sender:
         step = None
         if pdu is not None:
             assert auth is not None
-            if auth.session.epoch is None or not auth.session.synced:
+            if not auth.session.ready:
                 return ()  # cannot sign yet (no epoch, or a joined follower before its first tick)
             if pdu.in_frame:
                 # 2. SecOC: the MAC inserted here (freshness and MAC into the free bytes), then

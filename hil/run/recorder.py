@@ -35,7 +35,7 @@ from hil.node.bus import NodeBus
 from hil.node.foreign import OwnFrames, bus_echoes
 from hil.protocol import Protocol, Sender
 from hil.protocol.messages import HilLogAck
-from hil.protocol.secoc import RECORDER_NODE, AuthConfig, KeyRing, Session
+from hil.protocol.secoc import RECORDER_NODE, AuthConfig, Session
 from hil.protocol.values import RunState
 from hil.run.logfile import Recorder
 from hil.run.tick_gate import TickGate
@@ -85,7 +85,7 @@ class RunRecorder:
         self._session: Session | None = None
         if auth is not None:
             own = {RECORDER_NODE: auth.keys[RECORDER_NODE]}
-            self._session = Session(KeyRing(own), auth.epoch)
+            self._session = AuthConfig(own, auth.epoch).session()
         self._sender = Sender(protocol, self._session)
         self._ack_ids = frozenset(
             protocol.spec(n).frame_id for n in protocol.with_crypto(HilLogAck.NAME)

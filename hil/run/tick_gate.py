@@ -21,7 +21,7 @@ from hil.protocol import FrameError, Protocol
 from hil.protocol.messages import HilTick
 from hil.protocol.receiver import PENDING_LIMIT
 from hil.protocol.roles import Role
-from hil.protocol.secoc import AuthConfig, KeyRing, Session, Verifier
+from hil.protocol.secoc import AuthConfig, Verifier
 from hil.protocol.timebase import TICK
 
 HELD_TICKS = PENDING_LIMIT
@@ -48,8 +48,7 @@ class TickGate:
         self._verifier: Verifier | None = None
         if auth is not None:
             plant = Role.PLANT.node
-            session = Session(KeyRing({plant: auth.keys[plant]}), auth.epoch)
-            self._verifier = Verifier(session)
+            self._verifier = Verifier(AuthConfig({plant: auth.keys[plant]}, auth.epoch).session())
         self._held: deque[can.Message] = deque()
         self.forged = 0
         """Frames of the tick's ids that were no authentic tick of this run."""

@@ -30,7 +30,6 @@ __all__ = ["Offer", "Wire", "WireStats", "frame_bits", "worst_case_bits"]
 
 CRC15_POLY = 0x4599
 TAIL_BITS = 1 + 2 + 7 + 3  # CRC delimiter, ACK slot and delimiter, EOF, intermission
-ERROR_FRAME_BITS = 6 + 8 + 3  # error flag, delimiter, intermission (an active error frame)
 
 
 def crc15(bits: Iterable[int]) -> int:

@@ -23,14 +23,11 @@ from hil.protocol import FrameError, Protocol
 from hil.protocol.messages import HilTick
 from hil.protocol.timebase import TICK
 from hil.transport.guard import GuardedBus
-from hil.transport.ports import DEFAULT_PORTS, draw_port
+from hil.transport.ports import draw_port
 from hil.transport.spec import UDP_MULTICAST_PORT, BusSpec, open_bus
 
 LISTEN_S = 0.3
 """How long a run listens before it starts (30 cycles of the 10 ms messages)."""
-PRIVATE_PORTS = DEFAULT_PORTS
-"""The default range a run's private udp_multicast port is drawn from (IANA dynamic ports);
-``CLUTCH_HIL_PORTS`` sets another (`hil.transport.ports`)."""
 
 
 class BusInUseError(RunFailure, RuntimeError):
