@@ -38,7 +38,7 @@ def test_a_run_gets_a_private_port_unless_the_bus_was_given(monkeypatch) -> None
     monkeypatch.setattr("hil.transport.spec._configured", lambda: {})
     default = resolve_bus()
     ports = {private_bus(default, given=False).options["port"] for _ in range(5)}
-    lo, hi = port_range()  # PRIVATE_PORTS unless CLUTCH_HIL_PORTS says otherwise
+    lo, hi = port_range()  # 49152-65535 unless CLUTCH_HIL_PORTS says otherwise
     assert all(lo <= p <= hi for p in ports) and len(ports) > 1
     assert private_bus(default, given=False).options["hop_limit"] == 0
     assert "private" in private_bus(default, given=False).describe()
@@ -206,11 +206,13 @@ def _during_run(
     *extra: str,
     fails=True,
     after_first_tick=False,
+    wait_started=True,
 ) -> str:
     proc = _hil_run(udp_spec, run_dir, *extra)
     stop = threading.Event()
     try:
-        _wait_started(run_dir, proc)
+        if wait_started:
+            _wait_started(run_dir, proc)
         if after_first_tick:
             _wait_first_tick(run_dir, proc)
         thread = _keep_sending(udp_spec, frames, stop)
@@ -319,7 +321,9 @@ def test_with_authentication_foreign_ticks_after_the_first_are_only_counted(
 @pytest.mark.slow
 def test_a_tick_heard_before_the_first_makes_the_rig_yield(udp_spec, tmp_path) -> None:
     """Before its first tick the plant listens (3 tick periods and a random back-off): a tick
-    stream heard then, forged or another rig's, makes it yield, naming what it heard."""
+    stream heard then, forged or another rig's, makes it yield, naming what it heard. The ticks
+    flow from before the plant starts (and the parent's own listen is off): whatever the load,
+    the plant's listen hears them."""
     other = Sender(Protocol())
     err = _during_run(
         udp_spec,
@@ -327,6 +331,9 @@ def test_a_tick_heard_before_the_first_makes_the_rig_yield(udp_spec, tmp_path) -
         lambda k: [other.message(HilTick(k, RunState.RUNNING, 1))],
         "--set",
         "run.duration_s=2",
+        "--listen",
+        "0",
+        wait_started=False,
     )
     assert "heard a HIL_Tick of run id 1" in err and "this one yields" in err, err
 

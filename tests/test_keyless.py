@@ -158,11 +158,15 @@ def test_an_old_log_replayed_to_a_lone_bench_follower_gives_it_nothing(udp_spec,
     def node(role: str) -> subprocess.Popen[bytes]:
         out = open(tmp_path / f"{role}.txt", "wb")  # noqa: SIM115  (closed with the process)
         cmd = [*base, role, *opts, "--stats", str(tmp_path / f"{role}.json")]
+        cmd += ["--ready-file", str(tmp_path / f"{role}.ready")]
         return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
 
     procs = [node("tcu")]
     try:
-        time.sleep(2.0)  # its start-up; the replay below waits for nothing
+        deadline = time.monotonic() + TIMEOUT_S
+        while not (tmp_path / "tcu.ready").exists():  # it listens: the replay reaches it
+            assert procs[0].poll() is None and time.monotonic() < deadline
+            time.sleep(0.02)
         bus = open_bus(udp_spec)
         try:
             for i, (_, msg) in enumerate(iter_frames(old / "bus.log")):

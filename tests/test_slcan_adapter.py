@@ -47,8 +47,11 @@ def _key(tmp_path: Path) -> Path:
     return path
 
 
-def _bench(udp_spec, tmp_path: Path, clock: str, duration_s: float, baud: int | None) -> dict:
-    """ECU and plant on the host-local bus, the TCU behind the adapter; the bus logged."""
+def _bench(
+    udp_spec, tmp_path: Path, clock: str, duration_s: float, baud: int | None, *tcu_args: str
+) -> dict:
+    """ECU and plant on the host-local bus, the TCU behind the adapter (with `tcu_args`); the
+    bus logged."""
     key = _key(tmp_path)
     common = ["--clock", clock, "--key-file", str(key), "--set", f"run.duration_s={duration_s}"]
     if clock == "lockstep":
@@ -70,7 +73,8 @@ def _bench(udp_spec, tmp_path: Path, clock: str, duration_s: float, baud: int | 
     with SlcanAdapter(bridge, serial_baud=baud) as adapter:
         try:
             procs["ecu"] = node("ecu", udp_spec.to_cli_args())
-            procs["tcu"] = node("tcu", ["-i", "slcan", "-c", adapter.path, "-b", "500000"])
+            tcu_bus = ["-i", "slcan", "-c", adapter.path, "-b", "500000"]
+            procs["tcu"] = node("tcu", [*tcu_bus, *tcu_args])
             deadline = time.monotonic() + TIMEOUT_S
             while not all((tmp_path / f"{r}.ready").exists() for r in procs):
                 assert all(p.poll() is None for p in procs.values()), _consoles(tmp_path)
@@ -117,7 +121,9 @@ def test_a_realtime_run_with_the_tcu_behind_the_adapter(udp_spec, tmp_path) -> N
 
 def test_a_slow_uart_adapter_safe_reactions_and_every_node_ends(udp_spec, tmp_path) -> None:
     """115200 baud carry about 11.5 kB/s; the rig's frames as Lawicel lines need about 40."""
-    got = _bench(udp_spec, tmp_path, "realtime", 3.0, 115_200)
+    # the TCU loses the end-of-run tick and ends by its idle timeout: 0.3 s, so that the 2 s
+    # bound below allows 5x its nominal exit on a loaded host
+    got = _bench(udp_spec, tmp_path, "realtime", 3.0, 115_200, "--idle-timeout", "0.3")
     assert got["adapter"].overflow > 100, got["adapter"]  # dropped, counted, as real adapters
     consoles = _consoles(tmp_path)
     assert "timed out" in consoles, consoles  # the TCU's inputs: its safe reaction
