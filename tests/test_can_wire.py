@@ -12,7 +12,7 @@ import pytest
 from hil.analysis.decode import iter_frames
 from hil.run.sim import simulate
 from hil.scenario.load import load_scenario
-from hil.transport.can_wire import Offer, Wire, crc15, frame_bits, worst_case_bits
+from hil.transport.can_wire import ERROR_FRAME_BITS, Offer, Wire, crc15, frame_bits, worst_case_bits
 
 RUN_S = 2.0
 
@@ -43,6 +43,47 @@ def test_the_lowest_id_waiting_wins_and_a_frame_on_the_wire_finishes() -> None:
     assert [o.frame_id for _, o in out] == [0x100, 0x050, 0x300]
     first = frame_bits(0x100, b"\x01") / 500_000
     assert out[0][0] == pytest.approx(first)
+
+
+def test_a_sender_s_frames_keep_their_order_and_the_queues_heads_arbitrate() -> None:
+    wire = Wire(500_000)
+    out = wire.send(
+        [
+            Offer(0.0, 0x300, b"\x01", sender="a"),
+            Offer(0.0, 0x080, b"\x01", sender="a"),  # behind a's 0x300: it cannot overtake it
+            Offer(0.0, 0x200, b"\x01", sender="b"),
+        ]
+    )
+    assert [o.frame_id for _, o in out] == [0x200, 0x300, 0x080]
+    ends = [t for t, _ in out]
+    assert ends[-1] == pytest.approx(
+        sum(frame_bits(i, b"\x01") for i in (0x200, 0x300, 0x080)) / 500_000
+    )
+
+
+def test_a_full_transmit_queue_loses_the_frame_and_an_error_frame_goes_first() -> None:
+    wire = Wire(500_000, tx_queue_frames=2)
+    lost = []
+    wire.on_lost = lost.append
+    offers = [Offer(0.0, 0x100 + i, bytes(8), f"m{i}", sender="a") for i in range(3)]
+    out = wire.send([*offers, Offer(0.0, 0, b"", "error", sender="x", error=True)])
+    assert [o.name for _, o in out] == ["error", "m0", "m1"]
+    assert [o.name for o in lost] == ["m2"] and wire.stats.lost == {"m2": 1}
+    assert out[0][0] == pytest.approx(ERROR_FRAME_BITS / 500_000)
+
+
+def test_step_by_step_is_the_same_as_all_at_once() -> None:
+    offers = [
+        Offer(k * 1e-4, 0x100 + (k * 37) % 300, bytes(k % 9), sender=f"s{k % 3}") for k in range(60)
+    ]
+    whole = Wire(500_000).send(offers)
+    stepped, wire, i = [], Wire(500_000), 0
+    for horizon in (0.0021, 0.0042, 0.0063, float("inf")):  # every offer before it is in
+        while i < len(offers) and offers[i].t_s < horizon:
+            wire.offer(offers[i])
+            i += 1
+        stepped += wire.advance(horizon)
+    assert [(round(t, 9), o) for t, o in stepped] == [(round(t, 9), o) for t, o in whole]
 
 
 @pytest.fixture(scope="module")

@@ -419,7 +419,7 @@ def write_report(
         protocol,
         lockstep=run_clock(run_dir) == "lockstep",
         first_step=0,
-        injected=injected_gaps(run_dir, protocol),
+        injected=[*injected_gaps(run_dir, protocol), *wire_gaps(run_dir)],
         authenticated=verdicts is not None,
         require_end=is_rig_run(run_dir),
     )
@@ -458,6 +458,11 @@ def write_report(
     status = run_dir / "run_status.json"
     if status.exists():  # written by hil run: run_complete, and failed_node after a failure
         metrics.update(json.loads(status.read_text()))
+    wire = run_dir / WIRE_FILE
+    if wire.exists():  # written by a run on a CAN wire model (`hil.run.wire`)
+        figures = metrics["wire"] = json.loads(wire.read_text())
+        for key in ("bus_load_pct", "late", "lost"):  # for a campaign's checks
+            metrics[f"wire_{key}"] = figures[key]
     standing = standstill_signals(trace, run_constants(scenario)[0])
     metrics["faults"] = fault_reactions(run_dir, trace.series, standing)
     if not figures:
@@ -470,6 +475,29 @@ def write_report(
     metrics = _json_safe(metrics)
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n")
     return metrics
+
+
+WIRE_FILE = "wire.json"
+"""A run's CAN wire figures (`hil.run.wire.FILE`)."""
+
+
+def wire_gaps(run_dir: Path) -> list[tuple[int, str]]:
+    """(step, message) of every frame a run's CAN wire model lost (a full transmit queue) or
+    delivered after its step, widened by its ``gap_window`` (steps before, after): gaps of the
+    log that are the wire's, as a fault's are the fault's. A late frame lands after a later
+    tick, and after a gap the frames still queued (at most a transmit queue's worth) come out
+    of their steps, so the log's step grid of the message shifts around the gap."""
+    path = run_dir / WIRE_FILE
+    if not path.exists():
+        return []
+    data = json.loads(path.read_text())
+    before, after = data.get("gap_window") or (0, 0)
+    return [
+        (k, name)
+        for name, ranges in (data.get("gap_steps") or {}).items()
+        for a, b in ranges
+        for k in range(a + before, b + after + 1)
+    ]
 
 
 def _reactions(node: str, events: list[dict[str, Any]]) -> list[dict[str, Any]]:

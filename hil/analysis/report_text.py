@@ -32,9 +32,29 @@ def summary_lines(metrics: dict[str, Any]) -> list[str]:
         f"TCU step             p50 {f('tcu_step_us_p50', '{:.0f}', ' us')}, p99 {f('tcu_step_us_p99', '{:.0f}', ' us')}, deadline misses {metrics.get('deadline_misses')}",
         f"frames               {metrics.get('frames_logged')} logged, {metrics.get('frames_rejected')} rejected, {metrics.get('lost_frames')} lost",
         f"authentication       {(metrics.get('authentication') or {}).get('state')}, verdicts {(metrics.get('authentication') or {}).get('verdicts', 'not verified')}",
+        *_wire_lines(metrics.get("wire")),
         *_phase_lines(metrics.get("node_phases") or {}),
         *_log_lines(metrics),
         *fault_lines(metrics.get("faults") or []),
+    ]
+
+
+WIRE_SHOWN = ("TCU_ClutchCmd", "ECU_EngineStatus", "PLANT_Crank")
+"""The messages whose latency the summary shows (all of them: ``metrics.json`` ``wire``)."""
+
+
+def _wire_lines(wire: dict[str, Any] | None) -> list[str]:
+    if not wire:
+        return []
+    rows = wire.get("messages") or {}
+    lat = [
+        f"{n} {r['p50_ms']:.2f}/{r['p99_ms']:.2f}/{r['max_ms']:.2f}"
+        for n in WIRE_SHOWN
+        if (r := rows.get(n)) and "p50_ms" in r
+    ]
+    return [
+        f"wire                 {wire['wire']}: bus load {wire['bus_load_pct']:.1f} % (worst-case stuffing {wire['bus_load_worst_case_pct']:.1f} %), {wire['late']} frames late, {wire['lost']} lost",
+        f"wire latency         p50/p99/max ms: {', '.join(lat)}",
     ]
 
 
@@ -79,7 +99,7 @@ def _log_lines(metrics: dict[str, Any]) -> list[str]:
         lines.append(f"LOG INCOMPLETE       {ENDED_EARLY}")
     if metrics.get("injected_gap_steps"):
         lines.append(
-            f"injected gaps        steps {ranges_text(metrics['injected_gap_steps'])} (fault injection)"
+            f"injected gaps        steps {ranges_text(metrics['injected_gap_steps'])} (fault injection{', the wire model' if metrics.get('wire') else ''})"
         )
     lines += [f"withheld             {reason}" for reason in metrics.get("figures_withheld", [])]
     return lines

@@ -128,6 +128,21 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SECTION.KEY=VALUE",
         help="override a scenario value, e.g. --set road.grade_pct=8 (repeatable)",
     )
+    parser.add_argument(
+        "--wire",
+        action=_WireAction,
+        metavar="MODEL",
+        help="a CAN bus's timing for every frame (run.wire): can125k, can250k, can500k, can1m "
+        "or none; hil sim and lockstep runs, figures in wire.json (default: the scenario's, none)",
+    )
+
+
+class _WireAction(argparse.Action):
+    """``--wire M``: the override ``run.wire=M`` after the ``--set`` ones (checked with them)."""
+
+    def __call__(self, parser: Any, namespace: Any, values: Any, option: Any = None) -> None:
+        overrides = [*(getattr(namespace, "overrides", None) or []), f"run.wire={values}"]
+        namespace.overrides = overrides
 
 
 #: The fault kinds for the help (`hil.faults.checks.KINDS`, not imported: the parser stays light).

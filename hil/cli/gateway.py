@@ -32,6 +32,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_fault_argument(p)
     p.add_argument("--seed", type=int, default=1, help="run seed the faults' seeds derive from")
     p.add_argument(
+        "--wire",
+        default="none",
+        metavar="MODEL",
+        help="one CAN wire's timing between the sides, in wall time: can125k, can250k, can500k, "
+        "can1m or none (default); its figures in wire.json in --out",
+    )
+    p.add_argument(
         "--duration",
         type=number_in(0.01, 86_400.0),
         default=None,
@@ -57,16 +64,21 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from hil.faults import FaultError
-    from hil.faults.gateway import Gateway
+    from hil.faults.gateway import Gateway, GatewayWire
     from hil.faults.plan import FaultPlan
+    from hil.scenario.load import WIRES
     from hil.transport.spec import open_bus
 
+    if args.wire not in WIRES:
+        raise CliError(f"hil gateway: --wire: one of {', '.join(WIRES)}, got {args.wire!r}")
+    bitrate = WIRES[args.wire]
     specs = (_spec(args, "bench"), _spec(args, "vehicle"))
     if specs[0].kwargs() == specs[1].kwargs():
         raise CliError("hil gateway: the bench and the vehicle bus are the same bus")
     bench, vehicle = open_bus(specs[0]), open_bus(specs[1])
     try:
-        gateway = Gateway(vehicle, bench, FaultPlan(args.faults, args.seed))
+        wire = GatewayWire(bitrate, args.wire) if bitrate is not None else None
+        gateway = Gateway(vehicle, bench, FaultPlan(args.faults, args.seed), wire)
     except FaultError as exc:
         raise CliError(str(exc)) from None
     print(

@@ -106,7 +106,7 @@ class Attackers:
     def __init__(self, specs: list[FaultSpec], plan: FaultPlan, log: FaultLog | None) -> None:
         self._sources = [_Source(s, plan) for s in specs]
         self._log = log
-        self._cache: tuple[int, list[can.Message]] = (-1, [])
+        self._cache: tuple[int, list[tuple[float, int, can.Message]]] = (-1, [])
 
     @classmethod
     def of(cls, plan: FaultPlan, log: FaultLog | None) -> Attackers | None:
@@ -114,17 +114,23 @@ class Attackers:
         return cls(specs, plan, log) if specs else None
 
     def frames(self, step: int) -> list[can.Message]:
+        return [frame for _, _, frame in self.timed(step)]
+
+    def timed(self, step: int) -> list[tuple[float, int, can.Message]]:
+        """Step `step`'s frames with their time on a wire (the source's n-th frame at n / rate)
+        and their source's index."""
         if self._cache[0] == step:
             return self._cache[1]
-        out: list[can.Message] = []
+        out: list[tuple[float, int, can.Message]] = []
         t = step * STEP_S
-        for source in self._sources:
+        for index, source in enumerate(self._sources):
             if not source.spec.active(t):
                 continue
-            for _ in range(frames_in_step(source.rate_hz, step)):
+            first = math.floor(step * source.rate_hz * STEP_S + 1e-9)
+            for i in range(frames_in_step(source.rate_hz, step)):
                 frame = source.frame()
                 frame.timestamp = t + 5e-4 + len(out) * 1e-6
-                out.append(frame)
+                out.append((max(t, (first + i) / source.rate_hz), index, frame))
                 if self._log is not None:
                     self._log.add(source.spec, step, t, frame)
         self._cache = (step, out)

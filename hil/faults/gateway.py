@@ -13,13 +13,21 @@ every receiver on the vehicle side loses the frame), ``blackout``, ``corrupt_crc
 a sender's stack (``freeze_counter``, ``stuck_signal``), of the plant and of processes have no
 place on a wire: refused. Time is wall time from the first HIL_Tick the gateway forwards (the
 start of the run); the fault record is written to ``faults.jsonl``.
+
+With a wire model (``--wire can500k``, `GatewayWire`) both directions share one CAN wire in
+wall time: a frame is forwarded once its bits have crossed it (`hil.transport.can_wire.Wire`:
+each side's frames in their order, the lowest id first between the sides, from when it came),
+and the wire's figures go to ``wire.json``.
 """
 
 from __future__ import annotations
 
+import json
 import random
 import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +40,7 @@ from hil.faults.record import FILE, FaultLog, write_events
 from hil.faults.spec import FaultError, FaultSpec
 from hil.node.foreign import OwnFrames, bus_echoes
 from hil.protocol.timebase import TICK
+from hil.transport.can_wire import Offer, Wire
 
 ON_A_WIRE = ("drop", "delay", "blackout", "corrupt_crc", "spoof", "replay", "flood", "error_frames")
 POLL_S = 0.05
@@ -108,12 +117,59 @@ class _Side(FaultPort):
         return super()._deliver(msg)
 
 
-class Gateway:
-    """Forwards between `vehicle` and `bench` (open python-can buses) with `plan`'s faults."""
+class GatewayWire:
+    """One CAN wire in wall time between the gateway's two sides: `put` a frame as it comes,
+    a thread sends it on when the wire has carried it."""
 
-    def __init__(self, vehicle: can.BusABC, bench: can.BusABC, plan: FaultPlan) -> None:
+    TICK_S = 0.0002
+
+    def __init__(self, bitrate: int, label: str) -> None:
+        self.wire = Wire(bitrate, tx_queue_frames=0)
+        self.label = label
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic()
+
+    def put(self, frame: can.Message, side: str, out: Callable[[can.Message], None]) -> None:
+        name = f"0x{frame.arbitration_id:03X}"
+        with self._lock:
+            self.wire.offer(
+                Offer(time.monotonic() - self._t0, frame.arbitration_id, bytes(frame.data),
+                      name, frame.is_extended_id, side, frame.is_error_frame, (frame, out))
+            )  # fmt: skip
+
+    def pump(self, stop: threading.Event) -> None:
+        """Send each frame on when its last bit has crossed (until `stop`, then the rest)."""
+        due: deque[tuple[float, Offer]] = deque()
+        while True:
+            stopping = stop.is_set()
+            now = time.monotonic() - self._t0
+            with self._lock:
+                due.extend(self.wire.drain() if stopping else self.wire.advance(now))
+            while due and (due[0][0] <= now or stopping):
+                frame, out = due.popleft()[1].item
+                out(frame)
+            if stopping:
+                return
+            time.sleep(self.TICK_S)
+
+    def summary(self) -> dict[str, Any]:
+        return self.wire.stats.figures(self.label, max(time.monotonic() - self._t0, 1e-9))
+
+
+class Gateway:
+    """Forwards between `vehicle` and `bench` (open python-can buses) with `plan`'s faults,
+    through `wire` if given."""
+
+    def __init__(
+        self,
+        vehicle: can.BusABC,
+        bench: can.BusABC,
+        plan: FaultPlan,
+        wire: GatewayWire | None = None,
+    ) -> None:
         check_gateway_faults(list(plan.specs))
         self.plan = plan
+        self.wire = wire
         self._t0: float | None = None
         wall = lambda: -1.0 if self._t0 is None else time.monotonic() - self._t0  # noqa: E731
         self.logs = (FaultLog("tcu"), FaultLog("wire"))
@@ -145,13 +201,23 @@ class Gateway:
                     arbitration_id=msg.arbitration_id, data=bytes(msg.data), is_extended_id=msg.is_extended_id,
                     is_error_frame=msg.is_error_frame, is_remote_frame=msg.is_remote_frame, dlc=msg.dlc,
                 )  # fmt: skip
-                if other.own is not None:
-                    other.own.sent(frame)
-                out.send(frame)
+                if self.wire is not None:
+                    self.wire.put(frame, "bench" if index else "vehicle", self._sender(out, other))
+                else:
+                    self._sender(out, other)(frame)
                 self.forwarded[index] += 1
             except (can.CanError, OSError) as exc:
                 self.errors.append(f"{type(exc).__name__}: {exc}")
                 time.sleep(POLL_S)
+
+    @staticmethod
+    def _sender(out: can.BusABC, other: _Side) -> Callable[[can.Message], None]:
+        def send(frame: can.Message) -> None:
+            if other.own is not None:
+                other.own.sent(frame)
+            out.send(frame)
+
+        return send
 
     def run(self, duration_s: float | None = None) -> None:
         """Forward until `stop` (or Ctrl-C), at most `duration_s` seconds."""
@@ -159,6 +225,8 @@ class Gateway:
             threading.Thread(target=self._pump, args=(self._to_bench, self._to_vehicle.bus, self._to_vehicle, 0), daemon=True),
             threading.Thread(target=self._pump, args=(self._to_vehicle, self._to_bench.bus, self._to_bench, 1), daemon=True),
         ]  # fmt: skip
+        if self.wire is not None:
+            threads.append(threading.Thread(target=self.wire.pump, args=(self._stop,), daemon=True))
         for t in threads:
             t.start()
         try:
@@ -177,6 +245,8 @@ class Gateway:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / FILE
         write_events(path, [log.events for log in self.logs])
+        if self.wire is not None:
+            (folder / "wire.json").write_text(json.dumps(self.wire.summary(), indent=1) + "\n")
         return path
 
     def summary(self) -> dict[str, Any]:
@@ -185,4 +255,5 @@ class Gateway:
             "to_vehicle": self.forwarded[1],
             "events": sum(len(log.events) for log in self.logs),
             "errors": self.errors[-5:],
+            **({"wire_bus_load_pct": self.wire.summary()["bus_load_pct"]} if self.wire else {}),
         }

@@ -38,8 +38,11 @@ class NodeFaults:
         name: str,
         reopen: Callable[[], can.BusABC] | None = None,
         instance: int = 0,
+        tap: Any = None,
         **guard: Any,
     ) -> None:
+        """`tap`: the port's copy of a CAN wire model (`hil.run.wire.WireTap`): the attack
+        frames go onto that wire (not straight to the node)."""
         self.role = role
         self.plan = plan
         self.clock = clock
@@ -55,7 +58,11 @@ class NodeFaults:
             bus, role, plan, self.port_clock, self.log, name=name, reopen=reopen, **guard
         )
         # every port gets the same attack frames; the recorder's writes them to the record
-        self.port.attacks = Attackers.of(plan, self.log if role == "recorder" else None)
+        attackers = Attackers.of(plan, self.log if role == "recorder" else None)
+        if tap is None:
+            self.port.attacks = attackers
+        else:
+            tap.attackers = attackers
         down = plan.down(role)
         if instance > 0 and down is not None:
             self.port.dormant_until = int(down[1])

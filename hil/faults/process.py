@@ -40,18 +40,27 @@ def killed_roles(plan: FaultPlan) -> list[str]:
 class SimFaults:
     """The faults of ``hil sim``: a port per node and the recorder, the restarted instances."""
 
-    def __init__(self, plan: FaultPlan, open_bus: Callable[[], can.BusABC]) -> None:
+    def __init__(
+        self,
+        plan: FaultPlan,
+        open_bus: Callable[[], can.BusABC],
+        taps: dict[str, Any] | None = None,
+    ) -> None:
+        """`taps`: each port's copy of the CAN wire model (`hil.run.wire.WireTap`), which
+        then sends the attack frames."""
         self.plan = plan
         self.open_bus = open_bus
+        self.taps = taps or {}
         self.installed: dict[str, NodeFaults] = {}
 
     def port(self, role: str, bus: can.BusABC, instance: int = 0) -> Any:
         key = role if instance == 0 else f"{role}.{instance + 1}"
         if not self.plan:  # no faults: the guarded bus alone (as a process run's node)
             return GuardedBus(bus, name=key, pass_error_frames=role == "recorder")
+        tap = self.taps.get(key)
         nf = NodeFaults(
             role, self.plan, bus, clock=Clock.LOCKSTEP, name=key, instance=instance,
-            pass_error_frames=role == "recorder",
+            pass_error_frames=role == "recorder", tap=tap,
         )  # fmt: skip
         self.installed[key] = nf
         return nf.port

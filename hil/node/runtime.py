@@ -12,7 +12,8 @@ Clocks (docs/architecture.md, "The clocks"):
 - ``lockstep``: the plant is the master. Each step it sends its sensor frames, then
   ``HIL_Tick``; ECU and TCU step when the tick (and, for the TCU, the ECU's frame of the same
   step) has arrived, and reply; the plant advances when it has the replies, or after a timeout
-  that is counted as a fault. The same methods drive the in-process co-simulation.
+  that is counted as a fault (on a wire model, when its port closes the step). The same methods
+  drive the in-process co-simulation.
 """
 
 from __future__ import annotations
@@ -60,17 +61,8 @@ def new_run_id() -> int:
 
 LOG_ACK = HilLogAck.NAME
 
-__all__ = [
-    "EVENTS_KEPT",
-    "STEP_S",
-    "TICK",
-    "TIMEOUT_CYCLES",
-    "Adapter",
-    "Frames",
-    "Inbox",
-    "Node",
-    "NodeStats",
-]
+__all__ = ["EVENTS_KEPT", "STEP_S", "TICK", "TIMEOUT_CYCLES", "Adapter", "Frames"]
+__all__ += ["Inbox", "Node", "NodeStats"]
 
 
 class PlantSilentError(RunFailure, TimeoutError):
@@ -97,6 +89,9 @@ class Node:
     idle_timeout_s: float = 30.0
     """A follower ends (`run`'s ``idle_timeout_s``) once no authentic tick came this long after
     it joined a run."""
+    wire: Any = None
+    """Lockstep on a CAN wire model (`hil.run.wire.WirePort`): a follower's tick comes with its
+    step's inputs; the master's step ends when the port's ``gate(k)`` says."""
     follower_timeout_s: float | None = None
     """Lockstep plant: fail (`FollowerSilentError`, naming it) when a follower has not replied
     for this long; None: step on without it (`hil sim`, which cannot wait)."""
@@ -222,7 +217,7 @@ class Node:
                 if self.session is not None:  # the freshness time base of this node
                     self.session.step = tick.step_index
                 self._tick_time = time.monotonic()
-                self._waiting = set(self.adapter.wait_after_tick)
+                self._waiting = set(self.adapter.wait_after_tick) if self.wire is None else set()
                 if self.absent is not None:
                     self._waiting -= self.absent(tick.step_index)
         else:
@@ -231,10 +226,9 @@ class Node:
         return decoded
 
     def _rejected(self, msg: can.Message) -> None:
-        """An awaited input of this step came but was rejected: a lockstep node does not wait
-        for it any longer (it is not coming: the same as ``hil sim``, which cannot wait). Not
-        for a frame that failed SecOC (`NOT_THE_SENDERS`): it is not its sender's (a forged or
-        replayed frame), whose frame of this step is still to come."""
+        """An awaited input of this step came but was rejected: a lockstep node waits for it
+        no longer (as ``hil sim``). Not for a frame that failed SecOC (`NOT_THE_SENDERS`): a
+        forged or replayed one, whose sender's frame is still to come."""
         if self._waiting or getattr(self, "_replies", None):
             spec = self.protocol.spec_by_id(msg.arbitration_id)
             error = self.receiver.last_error
@@ -397,6 +391,8 @@ class Node:
 
     def master_collect(self, timeout_s: float) -> bool:
         """Receive until every reply of this step is in (True) or `timeout_s` passed (False)."""
+        if self.wire is not None:
+            return self._collect_on_wire(timeout_s)
         deadline = time.monotonic() + timeout_s if timeout_s > 0.0 else None
         recv = self.bus.recv
         while self._replies:
@@ -413,15 +409,37 @@ class Node:
                     self._say(f"step {self.step_index}: no {', '.join(sorted(self._replies))}")
                     return False
                 continue
-            decoded = self.handle(msg)
-            if decoded is not None:
-                if decoded.name == LOG_ACK:
-                    ack = cast(HilLogAck, decoded.message)
-                    self._log_acked = max(self._log_acked, ack.step_index)
-                else:
-                    self._replies.discard(decoded.name)
-                    self._last_reply[decoded.name] = time.monotonic()
+            decoded = self._handle_at_master(msg)
+            if decoded is not None and decoded.name != LOG_ACK:
+                self._replies.discard(decoded.name)
+                self._last_reply[decoded.name] = time.monotonic()
         return True
+
+    def _collect_on_wire(self, timeout_s: float) -> bool:
+        """`master_collect` on a wire model: until the port closes the step (replies late or
+        lost on the wire are no follower's silence) or `timeout_s` passed (False)."""
+        deadline, k = time.monotonic() + timeout_s, self.step_index
+        while not self.wire.gate(k):
+            if (lost_at := self._follower_deadline()) is not None and time.monotonic() >= lost_at:
+                raise FollowerSilentError(self._silent_text())
+            remaining = deadline - time.monotonic()
+            msg = self.bus.recv(max(0.0, min(remaining, 0.05)))
+            if msg is not None:
+                self._handle_at_master(msg)
+            elif remaining <= 0:
+                self.stats.reply_timeouts += 1
+                return False
+        if self.wire.tap.complete(k):  # every follower's frames of the step came
+            self._last_reply.update(dict.fromkeys(self._replies, time.monotonic()))
+        self._replies = set()
+        return True
+
+    def _handle_at_master(self, msg: can.Message) -> Decoded | None:
+        """`handle`, and the recorder's acknowledgement noted."""
+        decoded = self.handle(msg)
+        if decoded is not None and decoded.name == LOG_ACK:
+            self._log_acked = max(self._log_acked, cast(HilLogAck, decoded.message).step_index)
+        return decoded
 
     def _follower_deadline(self) -> float | None:
         """When the longest-silent awaited follower passes `follower_timeout_s`."""
@@ -451,10 +469,7 @@ class Node:
                     self._say(f"step {step}: no {LOG_ACK}")
                     return False
                 continue
-            decoded = self.handle(msg)
-            if decoded is not None and decoded.name == LOG_ACK:
-                ack = cast(HilLogAck, decoded.message)
-                self._log_acked = max(self._log_acked, ack.step_index)
+            self._handle_at_master(msg)
         return True
 
     def master_finish(self) -> None:

@@ -25,6 +25,8 @@ from hil.node.clock import FOLLOWER_TIMEOUT_S, IDLE_TIMEOUT_S, Clock
 from hil.node.runtime import Node
 from hil.protocol import Protocol
 from hil.protocol.secoc import AuthConfig
+from hil.run.wire import WAIT_S as WIRE_WAIT_S
+from hil.run.wire import WirePort, refuse_on_wire, tap_for
 from hil.scenario.load import Scenario
 from hil.transport.guard import GuardedBus
 from hil.transport.spec import BusSpec, open_bus
@@ -114,11 +116,11 @@ def run_node(
     stop = {"flag": False}
     parent = _die_with_parent() if exit_with_parent else os.getppid()
     wake = wake_ids(protocol, adapter, auth is not None, log_ack) if clock == "lockstep" else None
-    bus, injected = _node_bus(role, spec, scenario, seed, clock, faults, fault_instance, wake)
+    bus, injected, wire = _node_bus(role, spec, scenario, (seed, clock), faults, fault_instance, wake, auth is not None)  # fmt: skip
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.update(flag=True))
     try:
         node = _node(adapter, bus, injected, protocol, clock, run_id, auth, reply_timeout_s)
-        node.wait_log_ack, node.follower_timeout_s = log_ack, follower_timeout_s
+        node.wait_log_ack, node.follower_timeout_s, node.wire = log_ack, follower_timeout_s, wire
         start_wait_s = START_WAIT_S if idle_timeout_s is None else idle_timeout_s
         idle_timeout_s = IDLE_TIMEOUT_S[Clock(clock)] if idle_timeout_s is None else idle_timeout_s
         # What start-up built (modules, DBC, firmware) lives as long as the process: out of the
@@ -167,27 +169,37 @@ def _node_bus(
     role: str,
     spec: BusSpec,
     scenario: Scenario,
-    seed: int | None,
-    clock: Clock,
+    seed_clock: tuple[int | None, Clock],
     faults: Sequence[FaultSpec],
     instance: int,
     wake: frozenset[int] | None,
-) -> tuple[Any, NodeFaults | None]:
-    """The node's guarded bus, with its faults (`hil.faults.install`) when there are any;
-    `wake`: the frames that alone wake its receive (None: every frame)."""
+    authenticated: bool,
+) -> tuple[Any, NodeFaults | None, WirePort | None]:
+    """The node's guarded bus, with its faults (`hil.faults.install`) when there are any, and
+    its port to the scenario's wire model (`hil.run.wire`, or None); `wake`: the frames that
+    alone wake its receive (None: every frame)."""
+    seed, clock = seed_clock
     plan = FaultPlan((*scenario.faults, *faults), scenario.run.seed if seed is None else seed)
     check_plant_faults(plan.specs, scenario.plant_params())
-    filters = node_filters(plan.protocol, role)
+    tap = tap_for(role, scenario, plan, authenticated=authenticated, wait_s=WIRE_WAIT_S)
+    if tap is not None:  # the port's copy of the wire takes every frame
+        refuse_on_wire(plan, clock)
+    filters = node_filters(plan.protocol, role) if tap is None else None
+    wake = wake if tap is None else None
 
     def opened() -> Any:
-        return listening(open_bus(spec), filters, wake)
+        bus = listening(open_bus(spec), filters, wake)
+        return bus if tap is None else WirePort(bus, tap)
 
+    first = opened()
+    wire = first if isinstance(first, WirePort) else None
     if not plan:
-        return GuardedBus(opened(), name=spec.describe(), reopen=opened), None
+        return GuardedBus(first, name=spec.describe(), reopen=opened), None, wire
     injected = NodeFaults(
-        role, plan, opened(), clock=clock, name=spec.describe(), reopen=opened, instance=instance
-    )
-    return injected.port, injected
+        role, plan, first, clock=clock, name=spec.describe(), reopen=opened, instance=instance,
+        tap=tap,
+    )  # fmt: skip
+    return injected.port, injected, wire
 
 
 def _node(

@@ -44,6 +44,8 @@ from hil.run.supervise import (
     wait_ready,
 )
 from hil.run.verdicts import write_run_verdicts
+from hil.run.wire import WAIT_S as WIRE_WAIT_S
+from hil.run.wire import WireTap, refuse_on_wire, tap_for
 from hil.runfolder.layout import write_scenario
 from hil.scenario.load import load_scenario
 from hil.transport.guard import GuardedBus
@@ -140,6 +142,7 @@ def run_processes(
     seed = scenario.run.seed if seed is None else seed
     plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     check_plant_faults(plan.specs, scenario.plant_params())  # before any node starts
+    wire = _recorder_wire(scenario, plan, clock, auth.on)
     write_scenario(run_dir, scenario, seed)
     nodes_dir = run_dir / "nodes"
     nodes_dir.mkdir(parents=True, exist_ok=True)
@@ -151,7 +154,7 @@ def run_processes(
     with ExitStack() as stack:
         # first in, last out: written after every child has ended, with their CPU time
         stack.enter_context(record_provenance(run_dir, "processes", clock, spec, auth, protocol))
-        recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth)
+        recorder = _recorder(stack, spec, out, injected, run_dir, protocol, clock, auth, wire)
         stack.callback(stop_all, children)  # first on the way out: no child outlives the run
         try:
             # All three start at once (their start-ups overlap); the plant, which starts the
@@ -193,9 +196,11 @@ def _recorder(
     protocol: Protocol,
     clock: Clock,
     auth: RunAuth,
+    wire: WireTap | None,
 ) -> RunRecorder:
-    """The run's recorder, its statistics and the faults' record written at the end."""
-    bus = stack.enter_context(closing_bus(_recorder_bus(spec, out, injected, auth.on)))
+    """The run's recorder, its statistics and the faults' record written at the end; with a
+    wire model its copy of the wire (`hil.run.wire`), whose figures go to ``wire.json``."""
+    bus = stack.enter_context(closing_bus(_recorder_bus(spec, out, injected, auth.on, wire)))
     recorder = stack.enter_context(
         RunRecorder(
             bus,
@@ -204,11 +209,22 @@ def _recorder(
             lockstep=clock == Clock.LOCKSTEP,
             auth=auth.config(None, protocol),
             absent=injected.absent if injected.plan else None,
+            wire=wire,
         )
     )
+    if wire is not None:  # after the recorder has stopped (callbacks run last in, first out)
+        stack.callback(lambda: wire.write(run_dir, (recorder.step + 1) * STEP_S))
     stack.callback(injected.write, run_dir)
     stack.callback(_write_recorder_stats, run_dir / "nodes", bus, recorder)
     return recorder
+
+
+def _recorder_wire(scenario: Any, plan: FaultPlan, clock: Clock, authenticated: bool) -> Any:
+    """The recorder's copy of the scenario's CAN wire model (`hil.run.wire`), or None."""
+    wire = tap_for("recorder", scenario, plan, authenticated=authenticated, wait_s=WIRE_WAIT_S)
+    if wire is not None:
+        refuse_on_wire(plan, clock)
+    return wire
 
 
 def _node_commands(
@@ -293,7 +309,11 @@ def _start_child(
 
 
 def _recorder_bus(
-    spec: BusSpec, out: TextIO | None, injected: ProcessFaults, authenticated: bool
+    spec: BusSpec,
+    out: TextIO | None,
+    injected: ProcessFaults,
+    authenticated: bool,
+    wire: WireTap | None,
 ) -> GuardedBus:
     """The recorder's bus: survives any traffic (`hil.transport.guard`), logs error frames too."""
 
@@ -307,7 +327,9 @@ def _recorder_bus(
         return listening(open_bus(spec), None, wake)
 
     if injected.plan.of(ATTACK):  # frames from outside: on the wire, so in the log
-        return injected.recorder_bus(opened(), name=spec.describe(), reopen=opened, say=say)
+        return injected.recorder_bus(
+            opened(), name=spec.describe(), reopen=opened, say=say, tap=wire
+        )
     return GuardedBus(
         opened(), name=spec.describe(), reopen=opened, say=say, pass_error_frames=True
     )

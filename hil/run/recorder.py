@@ -10,7 +10,8 @@ hold the rig; losses are counted from the log afterwards (`hil.analysis.audit.Lo
 
 Lockstep logs carry the simulated time, as `hil sim` writes them: step k's j-th frame at
 k * 10 ms + j * 10 us, frames in the order of their step (written two steps behind the newest,
-so a late reply of the previous step still lands in its place). Realtime logs keep the
+so a late reply of the previous step still lands in its place); on a CAN wire model
+(`hil.run.wire`) the frames the wire delivered, at their delivery times. Realtime logs keep the
 receive time. The recorder's own acknowledgements are not logged; any other frame of their ids
 (a forged one) is, as is every tick that is no authentic tick of the run (`TickGate`).
 """
@@ -39,6 +40,7 @@ from hil.protocol.secoc import RECORDER_NODE, AuthConfig, Session
 from hil.protocol.values import RunState
 from hil.run.logfile import Recorder
 from hil.run.tick_gate import TickGate
+from hil.run.wire import WireTap
 from hil.transport.guard import BusBrokenError
 
 FRAME_SPACING_S = 1e-5
@@ -68,12 +70,16 @@ class RunRecorder:
         channel_label: str = "can0",
         auth: AuthConfig | None = None,
         absent: Callable[[int], frozenset[str]] | None = None,
+        wire: WireTap | None = None,
     ) -> None:
         """`auth`: the run's keys and epoch (None: ``--no-auth``): the recorder signs its
         HIL_LogAck with its own key and takes a tick only with the plant's MAC (`TickGate`).
         `absent`: the messages a fault keeps off the wire at a step (`hil.faults`): a step is
-        complete without them."""
+        complete without them. `wire`: the recorder's copy of the run's CAN wire model
+        (`hil.run.wire`): the log holds what it delivers, when it delivers it (the steps are
+        still acknowledged as the frames come)."""
         self.bus = bus
+        self.wire = wire
         self.path = Path(path)
         self.lockstep = lockstep
         self.schedule = StepSchedule(protocol, authenticated=auth is not None)
@@ -137,7 +143,9 @@ class RunRecorder:
             for msg in self.gate.flush():  # ticks without their crypto PDU (a cut run)
                 self._plain(msg)
             for placed in self.tracker.flush():  # plant frames after the last tick (a cut run)
-                self._queue.put((placed.step, placed.item))
+                self._put(placed.step, placed.item)
+            for msg in self.wire.finish() if self.wire is not None else ():
+                self._queue.put((-1, msg))
             self._queue.put(None)
             self._threads[1].join(30.0)
         self._log.stop()
@@ -175,11 +183,19 @@ class RunRecorder:
                 if self._own is not None and self._own.is_echo(msg):
                     continue  # its own acknowledgement, back from the bus: not logged
                 self.foreign_acks += 1  # another's: logged like any frame, never an ack
+            if self.wire is not None:
+                for delivered in self.wire.received(msg):
+                    self._queue.put((-1, delivered))
             self._on_frame(msg)
+
+    def _put(self, step: int, msg: can.Message) -> None:
+        """Into the log at step `step` (on a wire model the wire's deliveries are logged)."""
+        if self.wire is None:
+            self._queue.put((step, msg))
 
     def _plain(self, msg: can.Message) -> None:
         """A frame that is no step's tick (a forged one, an error frame): at the last step."""
-        self._queue.put((max(self.tracker.last_tick, 0), msg))
+        self._put(max(self.tracker.last_tick, 0), msg)
 
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
@@ -193,7 +209,7 @@ class RunRecorder:
 
     def _place(self, msg: can.Message) -> None:
         for placed in self.tracker.feed(msg.arbitration_id, bytes(msg.data), msg):
-            self._queue.put((placed.step, placed.item))
+            self._put(placed.step, placed.item)
             if placed.tick is not None:
                 if placed.tick.run_state is RunState.FINISHED:
                     self._final_tick = True
@@ -252,7 +268,7 @@ class RunRecorder:
         newest = -1
         for batch in self._batches():
             for step, msg in batch:
-                if not self.lockstep:
+                if not self.lockstep or self.wire is not None:
                     self._log.on_message_received(msg)
                     continue
                 buckets.setdefault(step, []).append(msg)

@@ -28,6 +28,7 @@ from hil.run.keys import RunAuth, run_auth
 from hil.run.logfile import Recorder
 from hil.run.result import ROLES_START_ORDER, RunResult, closing_bus, record_provenance
 from hil.run.verdicts import judging
+from hil.run.wire import WirePort, WireTap, refuse_on_wire, tap_for
 from hil.runfolder.layout import write_scenario
 from hil.scenario.load import Scenario
 from hil.transport.local import LocalChannel
@@ -81,7 +82,8 @@ def simulate(
     run given the same seed and run id sends the same frames. `auth`: SecOC (default: a fresh
     master key and epoch; `hil.run.keys`); the verdicts go to ``bus.auth`` (`hil.analysis.auth_verdicts`).
     `faults` (after the scenario's ``[[faults]]``) act as in a process run (`hil.faults`);
-    every run writes ``faults.jsonl``.
+    every run writes ``faults.jsonl``. With ``run.wire`` every frame crosses a CAN wire model
+    (`hil.run.wire`), whose figures go to ``wire.json``.
     """
     auth = run_auth() if auth is None else auth
     seed = scenario.run.seed if seed is None else seed
@@ -90,6 +92,8 @@ def simulate(
     protocol.frame_memo = {}  # one bus object per frame for every receiver: decoded once
     plan = FaultPlan((*scenario.faults, *faults), seed, protocol)
     check_plant_faults(plan.specs, scenario.plant_params())
+    if scenario.run.wire_bitrate is not None:
+        refuse_on_wire(plan)
     clock = _SimClock()
     channel = LocalChannel(clock=clock)
     adapters = {role: build_adapter(role, scenario, seed) for role in ROLES_START_ORDER}
@@ -101,17 +105,12 @@ def simulate(
         stack.enter_context(
             record_provenance(run_dir, "sim", Clock.LOCKSTEP, local, auth, protocol)
         )
-        buses: dict[str, Any] = {}
-        for role in (Role.PLANT, Role.ECU, Role.TCU, "recorder"):
-            # a node sends a new message per frame and never touches it again: no copies at all
-            buses[role] = stack.enter_context(closing_bus(channel.bus(copy_on_send=False)))
-        for role in (Role.PLANT, Role.ECU, Role.TCU):  # a hooked node sees every frame (its hook's)
-            if role not in (hooks or {}):
-                buses[role].set_filters(node_filters(protocol, role))
+        buses, taps = _sim_buses(stack, channel, protocol, (scenario, plan, auth), hooks)
+        wire_ports = dict(buses) if taps else {}
         hooked = FaultRecord(protocol, clock)
         for role, hook in (hooks or {}).items():
             buses[role] = HookedBus(buses[role], hook, hooked.noter(role))
-        sim = SimFaults(plan, lambda: channel.bus(copy_on_send=False))
+        sim = SimFaults(plan, lambda: channel.bus(copy_on_send=False), taps)
         memo: dict = {}  # the nodes' MAC memo: a receiver's verify reuses the sender's CMAC
 
         def make(adapter: Any, bus: Any, name: str) -> Node:  # a restarted one too: its role's keys
@@ -120,6 +119,8 @@ def simulate(
 
         fresh = lambda role: build_adapter(role, scenario, seed)  # noqa: E731
         nodes, followers, extra, buses = sim.nodes(stack, adapters, buses, make, fresh)
+        for role, node in nodes.items():
+            node.wire = wire_ports.get(role)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         record, write_verdicts = judging(recorder.on_message_received, protocol, auth, memo)
         start = time.perf_counter()
@@ -127,11 +128,39 @@ def simulate(
         wall = time.perf_counter() - start
     if write_verdicts is not None:
         write_verdicts(run_dir)
+    if taps:
+        taps["recorder"].write(run_dir, k * STEP_S)
     sim.write(run_dir, hooked.records)
     stats = {r: n.write_stats(run_dir / "nodes" / f"{r}.json") for r, n in nodes.items()}
     for node in extra:
         node.write_stats(run_dir / "nodes" / f"{node.adapter.role.lower()}.2.json")
     return RunResult(run_dir, k, recorder.frames, wall, stats)
+
+
+def _sim_buses(
+    stack: ExitStack,
+    channel: LocalChannel,
+    protocol: Protocol,
+    run: tuple[Scenario, FaultPlan, RunAuth],
+    hooks: dict[str, Any] | None,
+) -> tuple[dict[str, Any], dict[str, WireTap]]:
+    """The private bus of each node and the recorder, a node's filtered to what it takes; on
+    the scenario's wire model a port to its own copy of the wire instead (`hil.run.wire`, which
+    takes every frame)."""
+    scenario, plan, auth = run
+    buses: dict[str, Any] = {}
+    taps: dict[str, WireTap] = {}
+    for role in (Role.PLANT, Role.ECU, Role.TCU, "recorder"):
+        # a node sends a new message per frame and never touches it again: no copies at all
+        bus: Any = stack.enter_context(closing_bus(channel.bus(copy_on_send=False)))
+        tap = tap_for(role, scenario, plan, authenticated=auth.on, wait_s=0.0)
+        if tap is not None:
+            taps[role] = tap
+            bus = WirePort(bus, tap)
+        elif role != "recorder" and role not in (hooks or {}):  # a hooked node sees every frame
+            bus.set_filters(node_filters(protocol, role))
+        buses[role] = bus
+    return buses, taps
 
 
 def _step_all(

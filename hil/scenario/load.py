@@ -53,20 +53,38 @@ class ScenarioError(UsageError, ValueError):
 MAX_DURATION_S = 3600.0
 """The longest run a scenario may ask for: an hour (360 000 steps)."""
 MAX_SEED = 2**32 - 1
+WIRES = {
+    "none": None,
+    "can125k": 125_000,
+    "can250k": 250_000,
+    "can500k": 500_000,
+    "can1m": 1_000_000,
+}
+"""The CAN wire models of ``run.wire`` (`hil.run.wire`) and their bitrates [bit/s]; "none": the
+rig's own buses, every frame at once."""
 
 
 @with_ranges({"duration_s": (0.01, MAX_DURATION_S), "seed": (0, MAX_SEED)})
 @dataclass(frozen=True)
 class RunParams:
-    """How long to run (one 10 ms step to an hour) and with which seed (a 32-bit unsigned
-    integer, as numpy's and most test benches' generators take)."""
+    """How long to run (one 10 ms step to an hour), with which seed (a 32-bit unsigned
+    integer, as numpy's and most test benches' generators take) and on which wire (`WIRES`:
+    a classic CAN bus's timing in ``hil sim`` and lockstep runs, `hil.run.wire`)."""
 
     duration_s: float = 7.0
     seed: int = 1
+    wire: str = "none"
 
     def __post_init__(self) -> None:
         require_ranges(self)
         require_count("RunParams.seed", self.seed, 0)
+        if self.wire not in WIRES:
+            raise ValueError(f"RunParams.wire: one of {', '.join(WIRES)}, got {self.wire!r}")
+
+    @property
+    def wire_bitrate(self) -> int | None:
+        """The wire's bitrate [bit/s], None without a wire model."""
+        return WIRES[self.wire]
 
 
 _TOP_LEVEL_KEYS = ("description", "faults")
