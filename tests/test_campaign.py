@@ -12,7 +12,7 @@ import pytest
 from hil.campaign.cells import expand, fault_kind
 from hil.campaign.checks import evaluate, parse_checks
 from hil.campaign.errors import MatrixError
-from hil.campaign.execute import finished_outcome
+from hil.campaign.execute import finished_outcome, run_cell
 from hil.campaign.matrix import load_matrix
 from hil.cli import main
 from hil.data import CAMPAIGNS, shipped_names
@@ -316,3 +316,36 @@ def test_an_attack_passes_only_when_every_injected_frame_was_judged_forged():
     assert not bad.passed and (bad.value, bad.limit) == (499, 500)
     (_, off) = evaluate(specs, _outcome(faults=[spoof], authentication={"verified": False}))
     assert not off.passed and "not verified" in off.reason
+
+
+def test_a_group_s_bus_is_given_to_its_cells_runs(tmp_path, udp_spec):
+    """``bus = {...}``: each cell runs on that bus (a process run: clock auto is lockstep), not
+    on one of its own; a sim cell has none to take."""
+    port = udp_spec.kwargs()["port"]
+    text = f"""
+[[groups]]
+name = "on_the_bench_bus"
+overrides = {{ "run.duration_s" = 0.3 }}
+checks = ["exit_status"]
+bus = {{ interface = "udp_multicast", kwargs = {{ port = {port} }} }}
+"""
+    (cell,) = expand(load_matrix(str(_matrix(tmp_path, text))))
+    assert cell.clock == "lockstep"
+    argv = cell.argv("OUT", figures=False)
+    assert argv[argv.index("--interface") + 1] == "udp_multicast"
+    assert argv[argv.index("--bus-kwargs") + 1] == f"port={port}"
+    outcome = run_cell(cell, str(tmp_path / "c"), figures=False)
+    assert outcome["exit_status"] == 0, outcome["stderr_tail"]
+    record = json.loads((Path(outcome["run_dir"]) / "provenance.json").read_text())
+    assert record["run"]["bus"]["options"]["port"] == port
+    for bad, says in (
+        ('{ channel = "vcan0" }', "interface is required"),
+        ('{ interface = "socketcan", speed = 1 }', "unknown key 'speed'"),
+        ('{ interface = "udp_multicast", kwargs = { port = [1] } }', "kwargs.port"),
+    ):
+        with pytest.raises(MatrixError, match=says):
+            load_matrix(
+                str(_matrix(tmp_path, text.replace(text[text.index("bus = ") + 6 :].strip(), bad)))
+            )
+    with pytest.raises(MatrixError, match="in-process bus"):
+        load_matrix(str(_matrix(tmp_path, text + 'clock = "sim"\n')))

@@ -33,6 +33,7 @@ class Cell:
     timeout_s: float = 180.0
     checks: tuple[CheckSpec, ...] = ()
     sweep: str = ""  # the sweep's point, e.g. "vehicle.mass_kg x0.8" (derived: not in the spec)
+    bus: tuple[str, ...] = ()  # the run's bus options (`Group.bus`): where it runs, not the spec
 
     @property
     def fault_label(self) -> str:
@@ -64,7 +65,7 @@ class Cell:
                 "--run-id",
                 str(self.seed & 0xFFFF),
             ]
-        cmd += ["--seed", str(self.seed)]
+        cmd += ["--seed", str(self.seed), *self.bus]
         for key, value in sorted(self.overrides.items()):
             cmd += ["--set", f"{key}={toml_value(value)}"]
         for fault in self.faults:
@@ -86,9 +87,11 @@ def fault_kind(text: str) -> str:
 
 
 def cell_clock(group: Group) -> str:
+    """The group's clock; "auto": lockstep for a process fault or a bus of its own, else sim."""
     if group.clock != "auto":
         return group.clock
-    return "lockstep" if any(fault_kind(f) in PROCESS_FAULTS for f in group.faults) else "sim"
+    processes = group.bus or any(fault_kind(f) in PROCESS_FAULTS for f in group.faults)
+    return "lockstep" if processes else "sim"
 
 
 def expand(matrix: Matrix) -> list[Cell]:
@@ -120,6 +123,7 @@ def _cell(group: Group, scenario: str, overrides: dict[str, Any], seed: int) -> 
         clock=cell_clock(group),
         timeout_s=group.timeout_s,
         checks=group.checks,
+        bus=group.bus,
     )
     digest = hashlib.sha256(json.dumps(cell.spec(), sort_keys=True).encode()).hexdigest()[:8]
     return replace(cell, id=f"{group.name}-{scenario}-s{seed}-{digest}")

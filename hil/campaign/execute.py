@@ -21,6 +21,8 @@ import signal
 import socket
 import subprocess
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -68,8 +70,27 @@ def run_cell(cell: Cell, out: str, *, figures: bool) -> dict[str, Any]:
         code = run_in_process(cell, folder, figures=figures, on_timeout=timed_out)
         run: tuple[int | None, bool, int] = (code, False, os.getpid())
     else:
-        run = _subprocess(argv, folder, cell.timeout_s)
+        with _bus_held(cell):
+            run = _subprocess(argv, folder, cell.timeout_s)
     return _finish(cell, folder, argv, run, time.monotonic() - start)
+
+
+@contextmanager
+def _bus_held(cell: Cell) -> Iterator[None]:
+    """The cells given one bus (`Cell.bus`) run on it one at a time (a run refuses a bus that
+    another run's traffic is on): a Dask lock named by the bus, held for the run."""
+    if not cell.bus:
+        yield
+        return
+    try:
+        from distributed import Lock, get_worker
+
+        get_worker()
+    except (ImportError, ValueError):  # not in a Dask worker: one cell at a time anyway
+        yield
+        return
+    with Lock("hil-bus " + " ".join(cell.bus)):
+        yield
 
 
 def _subprocess(argv: list[str], folder: Path, timeout_s: float) -> tuple[int | None, bool, int]:

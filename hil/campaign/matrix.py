@@ -51,8 +51,10 @@ _GROUP_KEYS = {
     "faults",
     "sweep",
     "grid",
+    "bus",
 }
-_DEFAULT_KEYS = {"scenarios", "seeds", "clock", "timeout_s", "checks", "overrides"}
+_DEFAULT_KEYS = {"scenarios", "seeds", "clock", "timeout_s", "checks", "overrides", "bus"}
+_BUS_KEYS = {"interface": str, "channel": str, "bitrate": int, "kwargs": dict}
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -80,6 +82,9 @@ class Group:
     faults: tuple[str, ...]
     sweep: Sweep | None = None
     grid: tuple[Sweep, ...] = ()  # the axes of a grid sweep: every combination of their points
+    bus: tuple[str, ...] = ()
+    """The bus of the cells' runs as `hil run` options (``-i ... -c ... -b ... --bus-kwargs``);
+    empty: each run's own private bus."""
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,11 @@ def _group(raw: Any, defaults: dict[str, Any], where: str, base_dir: Path) -> Gr
     clock = pick("clock", "auto")
     if clock not in CLOCKS:
         raise MatrixError(f"{where}.clock: one of {list(CLOCKS)}, got {clock!r}")
+    bus = _bus(pick("bus", None), f"{where}.bus")
+    if bus and clock == "sim":
+        raise MatrixError(
+            f"{where}.bus: a sim cell runs on its in-process bus (clock lockstep or realtime)"
+        )
     timeout_s = pick("timeout_s", DEFAULT_TIMEOUT_S)
     if not isinstance(timeout_s, int | float) or not 1.0 <= timeout_s <= 7200.0:
         raise MatrixError(f"{where}.timeout_s: seconds in [1, 7200], got {timeout_s!r}")
@@ -174,7 +184,36 @@ def _group(raw: Any, defaults: dict[str, Any], where: str, base_dir: Path) -> Gr
         ),
         sweep=_sweep(raw["sweep"], f"{where}.sweep") if "sweep" in raw else None,
         grid=_grid(raw, f"{where}.grid"),
+        bus=bus,
     )
+
+
+def _bus(raw: Any, where: str) -> tuple[str, ...]:
+    """``bus = { interface = "socketcan", channel = "vcan0", bitrate = 500000, kwargs = {...} }``
+    as `hil run` options."""
+    if raw is None:
+        return ()
+    raw = _table(raw, where)
+    for key, value in raw.items():
+        kind = _BUS_KEYS.get(key)
+        if kind is None:
+            raise MatrixError(f"{where}: unknown key {key!r} (known: {sorted(_BUS_KEYS)})")
+        if not isinstance(value, kind) or isinstance(value, bool) or value in ("", {}):
+            raise MatrixError(f"{where}.{key}: a {kind.__name__} is needed, got {value!r}")
+    if "interface" not in raw:
+        raise MatrixError(f"{where}: interface is required (a python-can interface)")
+    out = ["--interface", raw["interface"]]
+    if "channel" in raw:
+        out += ["--channel", raw["channel"]]
+    if "bitrate" in raw:
+        out += ["--bitrate", str(raw["bitrate"])]
+    kwargs = raw.get("kwargs", {})
+    for key, value in kwargs.items():
+        if not isinstance(value, str | int | float) or isinstance(value, bool):
+            raise MatrixError(f"{where}.kwargs.{key}: a string or number, got {value!r}")
+    if kwargs:
+        out += ["--bus-kwargs", *(f"{k}={v}" for k, v in kwargs.items())]
+    return tuple(out)
 
 
 def _list_of(value: Any, kind: type, where: str) -> tuple[Any, ...]:
