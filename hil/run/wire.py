@@ -29,7 +29,8 @@ every frame offered before a node's phase is in from the DBC's schedule
 (`hil.analysis.audit.StepSchedule`: which messages each node sends at each step); a frame a
 fault keeps off the wire is not waited for, and a sender silent for `WAIT_S` (a killed node)
 is not waited for either. The recorder's copy writes ``wire.json``: bus load, latency per
-message (p50/p99/max), frames late and lost.
+message (p50/p99/max), frames late and lost (per message; the totals count the rig's, not those
+from outside).
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ class WireTap:
             tx_queue_frames=TX_QUEUE_FRAMES,
             worst_case_ids=frozenset(protocol.spec(m).frame_id for m, _ in TIMING_SIGNALS),
         )
-        self.wire.on_lost = self._lost
+        self.wire.on_lost = self._gap
         self._gap_steps: dict[str, list[list[int]]] = {}
         """The steps whose frame of a message the wire lost or delivered after the step (closed
         ranges): the log's gaps that are the wire's, not the rig's."""
@@ -246,7 +247,7 @@ class WireTap:
                       frame.is_error_frame, frame)
             )  # fmt: skip
 
-    def _lost(self, offer: Offer) -> None:
+    def _gap(self, offer: Offer) -> None:
         if offer.sender not in PHASE_S:
             return  # a frame from outside: no step of the rig's
         step = int(offer.t_s / STEP_S + 1e-9)
@@ -302,7 +303,7 @@ class WireTap:
             step = int(offer.t_s / STEP_S + 1e-9)
             if t > (step + 1) * STEP_S + 1e-12:
                 self._late[offer.name] += 1
-                self._lost(offer)
+                self._gap(offer)
             msg = offer.item
             if offer.sender == self.role:
                 continue  # the node's own frame
@@ -375,9 +376,11 @@ class WireTap:
         figures = self.wire.stats.figures(self.label, max(duration_s, STEP_S))
         for name, row in figures["messages"].items():
             row["late"] = self._late.get(name, 0)
+        rig = [r for n, r in figures["messages"].items() if self._sender_of.get(n) in PHASE_S]
         return {
             **figures,
-            "late": sum(self._late.values()),
+            "late": sum(r["late"] for r in rig),
+            "lost": sum(r["lost"] for r in rig),
             "gap_steps": {n: _merged(r) for n, r in sorted(self._gap_steps.items())},
             "gap_window": [-1, TX_QUEUE_FRAMES],
         }
