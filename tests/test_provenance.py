@@ -50,7 +50,7 @@ def _check_common(record: dict, *, kind: str, clock: str, interface: str, folder
     # the protocol version, and the run folder's copy of the DBC the run used
     dbc = Protocol().dbc_path
     assert record["protocol"] == {
-        "version": "clutch-hil 1.8",
+        "version": "clutch-hil 1.9",
         "dbc": "clutch_hil.dbc",
         "dbc_sha256": hashlib.sha256(dbc.read_bytes()).hexdigest(),
     }

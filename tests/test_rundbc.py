@@ -35,13 +35,13 @@ def test_a_run_folder_whose_dbc_differs_is_decoded_with_its_own(tmp_path, capsys
     dbc = tmp_path / DBC_FILE
     assert folder_dbc(tmp_path) == dbc == folder_dbc(tmp_path / "bus.log")
     # another protocol in the folder: its own VERSION, the kiss point at 2 um per bit
-    text = dbc.read_text().replace('VERSION "clutch-hil 1.8"', 'VERSION "clutch-hil 1.5.9"')
+    text = dbc.read_text().replace('VERSION "clutch-hil 1.9"', 'VERSION "clutch-hil 1.5.9"')
     old = ' SG_ KissPointEstimate : 0|16@1+ (0.001,0) [0|10] "mm"'
     assert old in text
     dbc.write_text(text.replace(old, ' SG_ KissPointEstimate : 0|16@1+ (0.002,0) [0|20] "mm"'))
     packaged = write_report(tmp_path, Protocol())
     own = write_report(tmp_path)  # the folder's DBC by default
-    assert (own["protocol"], packaged["protocol"]) == ("clutch-hil 1.5.9", "clutch-hil 1.8")
+    assert (own["protocol"], packaged["protocol"]) == ("clutch-hil 1.5.9", "clutch-hil 1.9")
     assert own["kisspoint_estimate_mm"] == pytest.approx(2 * packaged["kisspoint_estimate_mm"])
     assert own["kisspoint_estimate_mm"] > 1.0
     assert own["frames_logged"] == packaged["frames_logged"] and own["log_complete"] is True
@@ -128,7 +128,7 @@ def test_a_folder_without_a_copy_is_decoded_with_the_packaged_dbc(tmp_path, caps
     (tmp_path / DBC_FILE).unlink()  # as every folder before 1.6
     assert folder_dbc(tmp_path) is None
     assert run_protocol(tmp_path).dbc_path == Protocol().dbc_path
-    assert write_report(tmp_path)["protocol"] == "clutch-hil 1.8"
+    assert write_report(tmp_path)["protocol"] == "clutch-hil 1.9"
     code, frames, err = _decoded(capsys, str(tmp_path / "bus.log"), "--messages", "TCU_LearnStatus")
     assert code == 0 and len(frames) == 3 and "run folder's DBC" not in err
     assert main(["decode", str(tmp_path / "nodes")]) == 2  # a folder without a bus.log
@@ -148,5 +148,5 @@ def test_a_shared_protocol_is_compiled_once_per_dbc_and_is_its_users_own(tmp_pat
     shutil.copyfile(second.dbc_path, copy)
     lenient = Protocol.shared(copy, lenient=True)
     assert lenient.dbc_path == copy and lenient.version == second.version
-    copy.write_text(copy.read_text().replace('VERSION "clutch-hil 1.8"', 'VERSION "other 9"'))
+    copy.write_text(copy.read_text().replace('VERSION "clutch-hil 1.9"', 'VERSION "other 9"'))
     assert Protocol.shared(copy, lenient=True).version == "other 9"  # another DBC: compiled

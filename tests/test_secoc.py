@@ -64,7 +64,7 @@ def test_the_layout_is_the_dbc_s() -> None:
     assert secured["HIL_Tick"].epoch_shift == 8
     # unauthenticated: the logger-only messages (no node acts on them)
     assert "TCU_ControlStatus" not in secured and "HIL_Truth" not in secured
-    assert PROTOCOL.version == "clutch-hil 1.8"
+    assert PROTOCOL.version == "clutch-hil 1.9"
 
 
 def test_in_frame_mac_and_freshness_round_trip_and_the_crc_is_last() -> None:

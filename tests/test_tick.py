@@ -44,7 +44,7 @@ def _ticks(protocol: Protocol, run_id: int, states: list[RunState]) -> list[can.
 def test_the_tick_is_e2e_protected_and_carries_the_run_id(protocol) -> None:
     spec = protocol.spec("HIL_Tick")
     assert spec.e2e_data_id == spec.frame_id == 0x080
-    assert protocol.version == "clutch-hil 1.8"
+    assert protocol.version == "clutch-hil 1.9"
     msg = Sender(protocol).message(HilTick(7, RunState.RUNNING, 0xBEEF))
     decoded = protocol.decode(msg.arbitration_id, bytes(msg.data))
     assert decoded.message == HilTick(7, RunState.RUNNING, 0xBEEF)

@@ -31,6 +31,7 @@ from hil.cli import (
     bench,
     campaign,
     decode,
+    export,
     gateway,
     monitor,
     node,
@@ -48,6 +49,7 @@ __all__ = ["COMMANDS", "CliError", "build_parser", "main"]
 
 COMMANDS = (
     decode,
+    export,
     monitor,
     selftest,
     scenarios,

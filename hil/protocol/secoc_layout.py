@@ -75,13 +75,24 @@ def is_join(signals: set[str]) -> bool:
 
 
 def _signal(message: Message, name: str, length: int | None = None) -> int:
+    """Where signal `name` starts in the frame read as a little-endian integer. The MAC is
+    AUTOSAR's truncated authenticator, its bytes in order (MSB first): big-endian and byte
+    aligned (since protocol 1.9: the same bytes on the wire as the little-endian field of 1.8,
+    read as the number AUTOSAR and cantools' ARXML reader read them); the others little-endian."""
     for sig in message.signals:
-        if sig.name == name:
-            if sig.byte_order != "little_endian" or sig.is_signed:
-                raise DbcError(f"{message.name}.{name}: SecOC signals are little-endian unsigned")
-            if length is not None and sig.length != length:
-                raise DbcError(f"{message.name}.{name}: SecOC needs {length} bits")
+        if sig.name != name:
+            continue
+        if length is not None and sig.length != length:
+            raise DbcError(f"{message.name}.{name}: SecOC needs {length} bits")
+        if sig.is_signed:
+            raise DbcError(f"{message.name}.{name}: SecOC signals are unsigned")
+        if sig.byte_order == "little_endian":
             return sig.start
+        if name != MAC_SIGNAL or sig.start % 8 != 7 or sig.length % 8:
+            raise DbcError(
+                f"{message.name}.{name}: a big-endian SecOC signal is the Mac, in whole bytes"
+            )
+        return (sig.start // 8) * 8
     raise DbcError(f"{message.name}: SecOC needs the signal {name}")
 
 
