@@ -50,12 +50,10 @@ def test_bench_on_a_short_closed_loop(results, tmp_path) -> None:
 
 def test_bench_times_the_codec_on_a_sim_runs_frames_and_the_cli(results, protocol) -> None:
     mix = results["codec_mix"]
-    # every message of the DBC that hil sim sends (the recorder's HIL_LogAck is hil run's only;
-    # a crypto PDU comes with its authentic frame)
+    # every message of the DBC that hil sim sends, the recorder's HIL_LogAck included (a crypto
+    # PDU comes with its authentic frame)
     sim_sends = {
-        n
-        for n, s in protocol.specs.items()
-        if s.senders != ("LOGGER",) and n not in protocol.crypto_names and s.cycle_time_s
+        n for n, s in protocol.specs.items() if n not in protocol.crypto_names and s.cycle_time_s
     }  # (the SecOC join's event frames are a bench's only)
     assert set(mix) == sim_sends, "every message of the sim's DBC traffic is in the mix"
     assert mix["TCU_ClutchCmd"] == mix["PLANT_Driveline"] == results["tcu_steps"]

@@ -88,11 +88,14 @@ def test_step_by_step_is_the_same_as_all_at_once() -> None:
 
 @pytest.fixture(scope="module")
 def rig_offers(tmp_path_factory) -> list[Offer]:
+    """The nodes' frames of a run (not the recorder's acknowledgements: the docs' figure)."""
     folder = tmp_path_factory.mktemp("wire")
     simulate(load_scenario("launch_flat", [f"run.duration_s={RUN_S}"]), folder, seed=1)
+    acks = {0x7F1, 0x7F4}  # HIL_LogAck, HIL_LogAckAuth
     return [
         Offer(m.timestamp, m.arbitration_id, bytes(m.data), f"0x{m.arbitration_id:03X}")
         for _, m in iter_frames(folder / "bus.log")
+        if m.arbitration_id not in acks
     ]
 
 

@@ -89,9 +89,10 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
     assert whole["engagement_time_s"] is not None
     # 17 steps cut out of the launch, as the issue saw: the 4-bit counter wraps within the gap
     removed = _cut(tmp_path / "bus.log", 2.50, 2.67)
-    # every 10 ms message of the 17 steps (13 messages and the 5 SecOC crypto PDUs each) and
-    # IdentStatus, LearnStatus and VehicleStatus at steps 250 and 260: 17 x 18 + 3 x 2
-    assert removed == 17 * 18 + 3 * 2
+    # every 10 ms message of the 17 steps (13 messages, the recorder's HIL_LogAck and the 6
+    # SecOC crypto PDUs each) and IdentStatus, LearnStatus and VehicleStatus at steps 250 and
+    # 260: 17 x 20 + 3 x 2
+    assert removed == 17 * 20 + 3 * 2
     summary = decode_log(tmp_path / "bus.log", protocol)
     assert summary.completeness.missing_steps == [[250, 266]]
     assert summary.completeness.lost_by_message["ECU_EngineStatus"] == 17
@@ -100,7 +101,7 @@ def test_a_log_with_a_gap_is_reported_by_step_and_its_figures_withheld(protocol,
     metrics = write_report(tmp_path)
     assert metrics["log_complete"] is False
     assert metrics["missing_steps"] == [[250, 266]]
-    assert metrics["lost_frames"] == removed
+    assert metrics["lost_frames"] == removed - 17 * 2  # the recorder's acks are no node's frames
     assert metrics["engagement_time_s"] is None and metrics["max_jerk_m_s3"] is None
     assert metrics["launches"][0]["withheld"].endswith("steps 250-266")
     cli = subprocess.run(

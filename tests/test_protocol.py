@@ -61,8 +61,9 @@ def test_dbc_nodes_senders_cycle_times(protocol: Protocol) -> None:
     }
     for name in ("TCU_ClutchCmd", "TCU_EngineTorqueReq"):  # bytes 4..7: freshness and MAC
         message = protocol.database.get_message_by_name(name)
-        layout = {s.name: (s.start, s.length) for s in message.signals}
-        assert layout["Freshness"] == (32, 8) and layout["Mac"] == (40, 24), name
+        layout = {s.name: (s.start, s.length, s.byte_order) for s in message.signals}
+        assert layout["Freshness"] == (32, 8, "little_endian"), name
+        assert layout["Mac"] == (47, 24, "big_endian"), name  # bytes 5..7, MSB first (1.9)
         used = max(
             s.start + s.length for s in message.signals if s.name not in ("Freshness", "Mac")
         )

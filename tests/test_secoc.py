@@ -233,9 +233,9 @@ def test_no_auth_runs_e2e_only_and_the_report_says_so(tmp_path) -> None:
         load_scenario("launch_flat", ["run.duration_s=2.0"]), tmp_path, auth=run_auth(no_auth=True)
     )
     metrics = write_report(tmp_path)
-    # 13 messages per step, TCU_IdentStatus, TCU_LearnStatus and TCU_VehicleStatus every 10th,
-    # the last tick
-    assert metrics["frames_logged"] == 200 * 13 + 3 * 20 + 1 and metrics["frames_rejected"] == 0
+    # 13 messages per step and the recorder's HIL_LogAck, TCU_IdentStatus, TCU_LearnStatus and
+    # TCU_VehicleStatus every 10th, the last tick
+    assert metrics["frames_logged"] == 200 * 14 + 3 * 20 + 1 and metrics["frames_rejected"] == 0
     assert metrics["authentication"]["state"] == "off (--no-auth)"
     assert metrics["authentication"]["verified"] is False
     assert not (tmp_path / "bus.auth").exists()
@@ -251,9 +251,9 @@ def test_a_sim_s_verdicts_and_the_keys_never_in_the_run_folder(tmp_path) -> None
     simulate(load_scenario("launch_flat", ["run.duration_s=1.0"]), tmp_path, auth=auth)
     verdicts = (tmp_path / "bus.auth").read_text().splitlines()
     assert set(verdicts) == {"authentic", "not authenticated"}
-    # 8 authenticated messages and 5 crypto PDUs per step (HIL_LogAck: lockstep runs only);
+    # 9 authenticated messages and 6 crypto PDUs per step (HIL_LogAck, the recorder's, too);
     # the last tick and its crypto PDU
-    assert verdicts.count("authentic") == 100 * 13 + 2
+    assert verdicts.count("authentic") == 100 * 15 + 2
     secrets = [k.hex() for k in auth.keys.values()] + [MASTER.hex()]
     for path in tmp_path.rglob("*"):
         if path.is_file():

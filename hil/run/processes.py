@@ -323,8 +323,8 @@ def _recorder_bus(
 
     wake = recorder_wake_ids(injected.plan.protocol, authenticated)
 
-    def opened() -> can.BusABC:  # every frame; read when one that can complete a step comes
-        return listening(open_bus(spec), None, wake)
+    def opened() -> can.BusABC:  # every frame, its own too; read when one can complete a step
+        return listening(open_bus(spec, echo=True), None, wake)
 
     if injected.plan.of(ATTACK):  # frames from outside: on the wire, so in the log
         return injected.recorder_bus(

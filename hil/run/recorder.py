@@ -8,12 +8,15 @@ has all of step k it sends ``HIL_LogAck(k)`` (node LOGGER), which the plant wait
 it sends the tick of step k+1 (`hil.node.runtime.Node.master_begin`): the rig cannot run ahead of its log. In realtime nothing can
 hold the rig; losses are counted from the log afterwards (`hil.analysis.audit.LogAudit`).
 
-Lockstep logs carry the simulated time, as `hil sim` writes them: step k's j-th frame at
-k * 10 ms + j * 10 us, frames in the order of their step (written two steps behind the newest,
-so a late reply of the previous step still lands in its place); on a CAN wire model
+Lockstep logs hold the frames in the order they came (what a logger beside the run sees,
+frame for frame, the recorder's own acknowledgements included) at the simulated time of their
+step, as `hil sim` writes them: step k's j-th frame at k * 10 ms + j * 10 us (a plant frame's
+step is the tick's after it, so it waits for that tick; a late reply of the previous step keeps
+its step's time); on a CAN wire model
 (`hil.run.wire`) the frames the wire delivered, at their delivery times. Realtime logs keep the
-receive time. The recorder's own acknowledgements are not logged; any other frame of their ids
-(a forged one) is, as is every tick that is no authentic tick of the run (`TickGate`).
+receive time. The recorder logs its own acknowledgements as it sends them (they are on the bus;
+the log audit knows them as the recorder's), any other frame of their ids (a forged one) as it
+comes, and every tick that is no authentic tick of the run (`TickGate`).
 """
 
 from __future__ import annotations
@@ -24,9 +27,10 @@ import queue
 import sys
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -40,7 +44,7 @@ from hil.protocol.secoc import RECORDER_NODE, AuthConfig, Session
 from hil.protocol.values import RunState
 from hil.run.logfile import Recorder
 from hil.run.tick_gate import TickGate
-from hil.run.wire import WireTap
+from hil.run.wire import WireTap, ack_time
 from hil.transport.guard import BusBrokenError
 
 FRAME_SPACING_S = 1e-5
@@ -55,6 +59,23 @@ SWITCH_INTERVAL_S = 0.0005
 the writer holds the GIL waits at most this long for the receive thread (Python's default is
 5 ms, which delayed each HIL_LogAck and with it the plant). The writer is not niced: a thread
 holding the GIL at a low priority would hold up the receive thread with it."""
+
+
+class Acknowledger:
+    """The recorder's ``HIL_LogAck`` of a step, signed with its own key (node LOGGER)."""
+
+    def __init__(self, protocol: Protocol, auth: AuthConfig | None) -> None:
+        self._session: Session | None = None
+        if auth is not None:
+            own = {RECORDER_NODE: auth.keys[RECORDER_NODE]}
+            self._session = AuthConfig(own, auth.epoch).session()
+        self._sender = Sender(protocol, self._session)
+
+    def frames(self, step: int) -> tuple[can.Message, ...]:
+        """The acknowledgement of `step` and its crypto PDU (freshness: step * 4)."""
+        if self._session is not None:
+            self._session.step = step
+        return self._sender.frames(HilLogAck(step))
 
 
 class RunRecorder:
@@ -88,19 +109,21 @@ class RunRecorder:
         self._final_tick = False
         self.absent = absent
         self.tracker = StepTracker(self.schedule)
-        self._session: Session | None = None
-        if auth is not None:
-            own = {RECORDER_NODE: auth.keys[RECORDER_NODE]}
-            self._session = AuthConfig(own, auth.epoch).session()
-        self._sender = Sender(protocol, self._session)
+        self._acks = Acknowledger(protocol, auth)
         self._ack_ids = frozenset(
             protocol.spec(n).frame_id for n in protocol.with_crypto(HilLogAck.NAME)
         )
         self._own = OwnFrames() if bus_echoes(bus) else None
+        self._echo_steps: dict[tuple[int, bytes], int] = {}
+        """The acknowledgements sent whose echo has not come, and their steps."""
         self.foreign_acks = 0
         """Frames of the recorder's own ids it did not send (logged; bus.auth judges them)."""
         self._log = Recorder(self.path, channel_label, flush_each_frame=False)
         self._queue: queue.SimpleQueue[tuple[int, can.Message] | None] = queue.SimpleQueue()
+        self._order: deque[list[Any]] = deque()
+        """Lockstep: the frames in the order they came, each [message, step], written once its
+        step is known (a plant frame's comes with its tick): the log is what a logger beside
+        the run sees, frame for frame, the recorder's own acknowledgements included."""
         self._held: dict[int, set[str]] = {}
         self._stop = threading.Event()
         self.finished = threading.Event()
@@ -143,7 +166,11 @@ class RunRecorder:
             for msg in self.gate.flush():  # ticks without their crypto PDU (a cut run)
                 self._plain(msg)
             for placed in self.tracker.flush():  # plant frames after the last tick (a cut run)
-                self._put(placed.step, placed.item)
+                placed.item[1] = placed.step
+            for entry in self._order:  # (a cut run) whatever has no step: the last one's
+                if entry[1] is None:
+                    entry[1] = max(self.tracker.last_tick, 0)
+            self._flush_order()
             for msg in self.wire.finish() if self.wire is not None else ():
                 self._queue.put((-1, msg))
             self._queue.put(None)
@@ -181,21 +208,31 @@ class RunRecorder:
                 continue
             if msg.arbitration_id in self._ack_ids and not msg.is_extended_id:
                 if self._own is not None and self._own.is_echo(msg):
-                    continue  # its own acknowledgement, back from the bus: not logged
+                    self._log_echo(msg)  # its own acknowledgement: logged where it is on the bus
+                    continue
                 self.foreign_acks += 1  # another's: logged like any frame, never an ack
             if self.wire is not None:
                 for delivered in self.wire.received(msg):
                     self._queue.put((-1, delivered))
             self._on_frame(msg)
 
-    def _put(self, step: int, msg: can.Message) -> None:
-        """Into the log at step `step` (on a wire model the wire's deliveries are logged)."""
+    def _entry(self, msg: can.Message, step: int | None = None) -> list[Any]:
+        """The frame's place in the log, in the order of arrival (its step filled in later)."""
+        entry = [msg, step]
         if self.wire is None:
+            self._order.append(entry)
+        return entry
+
+    def _flush_order(self) -> None:
+        order = self._order
+        while order and order[0][1] is not None:
+            msg, step = order.popleft()
             self._queue.put((step, msg))
 
     def _plain(self, msg: can.Message) -> None:
         """A frame that is no step's tick (a forged one, an error frame): at the last step."""
-        self._put(max(self.tracker.last_tick, 0), msg)
+        self._entry(msg, max(self.tracker.last_tick, 0))
+        self._flush_order()
 
     def _on_frame(self, msg: can.Message) -> None:
         if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
@@ -206,10 +243,12 @@ class RunRecorder:
                 self._plain(gated.msg)
             else:
                 self._place(gated.msg)
+        self._flush_order()
 
     def _place(self, msg: can.Message) -> None:
-        for placed in self.tracker.feed(msg.arbitration_id, bytes(msg.data), msg):
-            self._put(placed.step, placed.item)
+        entry = self._entry(msg)
+        for placed in self.tracker.feed(msg.arbitration_id, bytes(msg.data), entry):
+            placed.item[1] = placed.step
             if placed.tick is not None:
                 if placed.tick.run_state is RunState.FINISHED:
                     self._final_tick = True
@@ -234,16 +273,35 @@ class RunRecorder:
             del self._held[step]
             for old in [k for k in self._held if k < step - 1]:
                 del self._held[old]  # a step that never completed: the log audit reports it
-            if self._session is not None:  # the ack's freshness counter: step * 4
-                self._session.step = step
             try:
-                for frame in self._sender.frames(HilLogAck(step)):
+                for frame in self._acks.frames(step):
                     if self._own is not None:
                         self._own.sent(frame)
                     self.bus.send(frame)
+                    self._log_own(frame, step)
                 self.acks_sent += 1
             except (can.CanError, OSError) as exc:
                 self.errors[f"ack {type(exc).__name__}"] += 1
+
+    def _log_own(self, frame: can.Message, step: int) -> None:
+        """An acknowledgement the recorder sent: on the bus, so in the log: where the bus gives
+        it back among the others (`_log_echo`), else where it was sent; on a wire model at the
+        end of its step (`hil.run.wire`)."""
+        if self.wire is not None:
+            frame = copy.copy(frame)
+            frame.timestamp = ack_time(step)
+            self._queue.put((-1, frame))
+        elif self._own is not None:
+            self._echo_steps[(frame.arbitration_id, bytes(frame.data))] = step
+        else:
+            self._entry(frame, step)
+            self._flush_order()
+
+    def _log_echo(self, msg: can.Message) -> None:
+        step = self._echo_steps.pop((msg.arbitration_id, bytes(msg.data)), None)
+        if step is not None and self.wire is None:
+            self._entry(msg, step)
+            self._flush_order()
 
     # -- writer thread --------------------------------------------------------------------------
     def _batches(self) -> Iterator[list[tuple[int, can.Message]]]:
@@ -264,28 +322,22 @@ class RunRecorder:
             time.sleep(WRITER_BATCH_S)  # the GIL and the CPU to the receive thread meanwhile
 
     def _write(self) -> None:
-        buckets: dict[int, list[can.Message]] = {}
-        newest = -1
+        spacing: dict[int, int] = {}  # frames written per step (a lockstep log's time in it)
         for batch in self._batches():
             for step, msg in batch:
                 if not self.lockstep or self.wire is not None:
                     self._log.on_message_received(msg)
                     continue
-                buckets.setdefault(step, []).append(msg)
-                if step > newest:
-                    newest = step
-                    for k in sorted(k for k in buckets if k < newest - 1):
-                        self._emit_step(k, buckets.pop(k))
+                j = spacing.get(step, 0)
+                spacing[step] = j + 1
+                if len(spacing) > 64:
+                    for old in [k for k in spacing if k < step - 32]:
+                        del spacing[old]
+                msg = copy.copy(msg)
+                msg.timestamp = step * STEP_S + j * FRAME_SPACING_S
+                msg.channel = None  # the writer's label (`Recorder`), on this copy already
+                self._log.on_message_received(msg)
             self._log.flush()
-        for k in sorted(buckets):
-            self._emit_step(k, buckets.pop(k))
-
-    def _emit_step(self, step: int, frames: list[can.Message]) -> None:
-        for j, msg in enumerate(frames):
-            msg = copy.copy(msg)
-            msg.timestamp = step * STEP_S + j * FRAME_SPACING_S
-            msg.channel = None  # the writer's label (`Recorder`), on this copy already
-            self._log.on_message_received(msg)
 
     @property
     def frames(self) -> int:

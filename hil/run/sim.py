@@ -26,9 +26,10 @@ from hil.protocol import Protocol
 from hil.protocol.roles import Role
 from hil.run.keys import RunAuth, run_auth
 from hil.run.logfile import Recorder
+from hil.run.recorder import Acknowledger
 from hil.run.result import ROLES_START_ORDER, RunResult, closing_bus, record_provenance
 from hil.run.verdicts import judging
-from hil.run.wire import WirePort, WireTap, refuse_on_wire, tap_for
+from hil.run.wire import WirePort, WireTap, ack_time, refuse_on_wire, tap_for
 from hil.runfolder.layout import write_scenario
 from hil.scenario.load import Scenario
 from hil.transport.local import LocalChannel
@@ -73,8 +74,8 @@ def simulate(
     """The three nodes stepped in order in this process on a private in-process bus.
 
     Order per step: the plant sends its frames and the tick, the ECU steps, the TCU steps (it
-    has the ECU's frame of this step), the plant collects the replies - exactly the lockstep
-    order of the multi-process run. Frames carry the simulated time. `hooks` maps a role (ecu,
+    has the ECU's frame of this step), the plant collects the replies, the recorder logs the
+    step and sends its ``HIL_LogAck`` - exactly the lockstep order of the multi-process run. Frames carry the simulated time. `hooks` maps a role (ecu,
     tcu, plant) to a function that may replace or drop (None) each frame on its way to that
     node: fault injection for tests. Frames are shared between the receivers: a hook returns
     a new message instead of altering the one it is given. `run_id` is HIL_Tick's; by default
@@ -123,8 +124,18 @@ def simulate(
             node.wire = wire_ports.get(role)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         record, write_verdicts = judging(recorder.on_message_received, protocol, auth, memo)
+        acks = Acknowledger(protocol, auth.config(None, protocol))
+
+        def acknowledge(step: int) -> None:  # as a lockstep run's recorder: every step, logged
+            for frame in acks.frames(step):
+                buses["recorder"].send(frame)
+                if taps:
+                    frame.timestamp = ack_time(step)
+                record(frame)
+
         start = time.perf_counter()
-        k = _step_all(clock, nodes["plant"], followers, buses["recorder"].recv, record, progress)
+        drain = (buses["recorder"].recv, record, acknowledge)
+        k = _step_all(clock, nodes["plant"], followers, drain, progress)
         wall = time.perf_counter() - start
     if write_verdicts is not None:
         write_verdicts(run_dir)
@@ -167,11 +178,14 @@ def _step_all(
     clock: _SimClock,
     plant: Node,
     followers: list[Node],
-    recv: Callable[[float], can.Message | None],
-    record: Callable[[can.Message], None],
+    drain: tuple[
+        Callable[[float], can.Message | None], Callable[[can.Message], None], Callable[[int], None]
+    ],
     progress: Callable[[int, int], None] | None,
 ) -> int:
-    """Step the nodes of `simulate` in lockstep order to the end; the steps taken."""
+    """Step the nodes of `simulate` in lockstep order to the end; the steps taken. `drain`:
+    the recorder's receive, its log and its acknowledgement of a step."""
+    recv, record, acknowledge = drain
     total = plant.adapter.n_steps  # type: ignore[attr-defined]
     k = 0
     while not plant.adapter.finished(k):
@@ -182,6 +196,7 @@ def _step_all(
         plant.master_collect(0.0)
         while (msg := recv(0.0)) is not None:
             record(msg)
+        acknowledge(k)
         if progress:
             progress(k, total)
         k += 1

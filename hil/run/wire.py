@@ -446,6 +446,12 @@ class WirePort:
         return getattr(self.bus, name)
 
 
+def ack_time(step: int) -> float:
+    """When a wire run's log holds the recorder's acknowledgement of `step`: at the step's end,
+    after what the wire delivered by then (the acknowledgement is the rig's, not the wire's)."""
+    return (step + 1) * STEP_S
+
+
 def refuse_on_wire(plan: Any, clock: str = "lockstep") -> None:
     """Where a wire model cannot run: a realtime run (its time is simulated), a restarted node
     (its fresh instance would join with no copy of the wire's past)."""

@@ -164,14 +164,19 @@ def resolve_bus(
     )
 
 
-def open_bus(spec: BusSpec) -> can.BusABC:
-    """Open `spec` as a python-can bus; a clear `BusConfigError` if the interface is unavailable."""
+def open_bus(spec: BusSpec, *, echo: bool = False) -> can.BusABC:
+    """Open `spec` as a python-can bus; a clear `BusConfigError` if the interface is unavailable.
+    `echo`: a udp_multicast or SocketCAN bus gets its own frames back, in their place among the
+    others (``receive_own_messages``: the recorder logs its own frames where they are)."""
+    kwargs = spec.kwargs()
+    if echo and spec.interface in ("udp_multicast", "socketcan"):
+        kwargs["receive_own_messages"] = True
     try:
         if spec.interface == "udp_multicast":  # python-can's bus, leaner receive, larger buffer
-            return HostUdpBus(**{k: v for k, v in spec.kwargs().items() if k != "interface"})
-        bus = can.Bus(**spec.kwargs())
+            return HostUdpBus(**{k: v for k, v in kwargs.items() if k != "interface"})
+        bus = can.Bus(**kwargs)
         if spec.interface == "socketcan":  # the kernel echoes only with receive_own_messages
-            echoes = bool(spec.kwargs().get("receive_own_messages", False))
+            echoes = bool(kwargs.get("receive_own_messages", False))
             setattr(bus, "echoes_own_frames", echoes)  # noqa: B010 (`hil.node.foreign.bus_echoes`)
         return bus
     except (OSError, can.CanError, ImportError, ValueError, TypeError) as exc:

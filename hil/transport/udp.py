@@ -73,20 +73,25 @@ class HostUdpBus(UdpMulticastBus):
     datagrams without a ``select`` first."""
 
     echoes_own_frames = False
-    """The kernel filter drops the multicast loop's echo of what it sent (`hil.node.foreign.bus_echoes`)."""
+    """The kernel filter drops the multicast loop's echo of what it sent (`hil.node.foreign.bus_echoes`),
+    unless the bus was opened with ``receive_own_messages``."""
 
     def __init__(
         self,
         channel: str = UdpMulticastBus.DEFAULT_GROUP_IPv6,
         port: int = 43113,
         hop_limit: int = 0,
+        receive_own_messages: bool = False,
         **kwargs: Any,
     ) -> None:
+        """`receive_own_messages`: the bus gets its own frames back, where they are among the
+        others (python-can's meaning; by default the kernel drops them)."""
         if hop_limit != 0:  # also as python-can's interface ``hil_udp``, whose default it is
             raise can.CanInitializationError(
                 f"HostUdpBus with hop_limit={hop_limit} would send datagrams off this host; "
                 "it is host-local only (hop_limit=0)"
             )
+        self.echoes_own_frames = bool(receive_own_messages)
         self._sockets_open = False  # the filters wait for the sockets (`_apply_filters`)
         self.accepted_ids: frozenset[int] | None = None
         """The standard ids whose classic data frames the kernel lets through (None: all)."""
@@ -128,7 +133,8 @@ class HostUdpBus(UdpMulticastBus):
 
     def _install(self) -> None:
         ids = self.accepted_ids
-        program = filter_program(self.send_port, ids or (), keep=ids is not None)
+        own = None if self.echoes_own_frames else self.send_port
+        program = filter_program(own, ids or (), keep=ids is not None)
         try:
             attach(self._rx, program)
         except OSError as exc:
