@@ -124,15 +124,7 @@ def simulate(
             node.wire = wire_ports.get(role)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         record, write_verdicts = judging(recorder.on_message_received, protocol, auth, memo)
-        acks = Acknowledger(protocol, auth.config(None, protocol))
-
-        def acknowledge(step: int) -> None:  # as a lockstep run's recorder: every step, logged
-            for frame in acks.frames(step):
-                buses["recorder"].send(frame)
-                if taps:
-                    frame.timestamp = ack_time(step)
-                record(frame)
-
+        acknowledge = _acknowledger(buses["recorder"], protocol, auth, record, bool(taps))
         start = time.perf_counter()
         drain = (buses["recorder"].recv, record, acknowledge)
         k = _step_all(clock, nodes["plant"], followers, drain, progress)
@@ -146,6 +138,27 @@ def simulate(
     for node in extra:
         node.write_stats(run_dir / "nodes" / f"{node.adapter.role.lower()}.2.json")
     return RunResult(run_dir, k, recorder.frames, wall, stats)
+
+
+def _acknowledger(
+    bus: Any,
+    protocol: Protocol,
+    auth: RunAuth,
+    record: Callable[[can.Message], None],
+    wired: bool,
+) -> Callable[[int], None]:
+    """The recorder's ``HIL_LogAck`` of a step, as a lockstep run's: sent and logged (on a wire
+    model at the step's end, `hil.run.wire.ack_time`)."""
+    acks = Acknowledger(protocol, auth.config(None, protocol))
+
+    def acknowledge(step: int) -> None:
+        for frame in acks.frames(step):
+            bus.send(frame)
+            if wired:
+                frame.timestamp = ack_time(step)
+            record(frame)
+
+    return acknowledge
 
 
 def _sim_buses(
