@@ -66,9 +66,9 @@ class Acknowledger:
 
     def __init__(self, protocol: Protocol, auth: AuthConfig | None) -> None:
         self._session: Session | None = None
-        if auth is not None:
+        if auth is not None:  # (in hil sim with the nodes' MAC memo: `AuthConfig.memo`)
             own = {RECORDER_NODE: auth.keys[RECORDER_NODE]}
-            self._session = AuthConfig(own, auth.epoch).session()
+            self._session = AuthConfig(own, auth.epoch, auth.memo).session()
         self._sender = Sender(protocol, self._session)
 
     def frames(self, step: int) -> tuple[can.Message, ...]:

@@ -23,6 +23,7 @@ from hil.node.adapters import build_adapter
 from hil.node.clock import Clock
 from hil.node.runtime import RUN_ID_BITS, Node
 from hil.protocol import Protocol
+from hil.protocol.messages import HilLogAck
 from hil.protocol.roles import Role
 from hil.run.keys import RunAuth, run_auth
 from hil.run.logfile import Recorder
@@ -32,9 +33,10 @@ from hil.run.verdicts import judging
 from hil.run.wire import WirePort, WireTap, ack_time, refuse_on_wire, tap_for
 from hil.runfolder.layout import write_scenario
 from hil.scenario.load import Scenario
+from hil.transport.filters import id_filters
 from hil.transport.local import LocalChannel
 from hil.transport.spec import BusSpec
-from hil.transport.wakeup import node_filters
+from hil.transport.wakeup import listened_ids
 
 __all__ = ["simulate"]
 
@@ -124,7 +126,8 @@ def simulate(
             node.wire = wire_ports.get(role)
         recorder = stack.enter_context(Recorder(run_dir / "bus.log", flush_each_frame=False))
         record, write_verdicts = judging(recorder.on_message_received, protocol, auth, memo)
-        acknowledge = _acknowledger(buses["recorder"], protocol, auth, record, bool(taps))
+        recorder_auth = auth.config(None, protocol, memo)
+        acknowledge = _acknowledger(buses["recorder"], protocol, recorder_auth, record, bool(taps))
         start = time.perf_counter()
         drain = (buses["recorder"].recv, record, acknowledge)
         k = _step_all(clock, nodes["plant"], followers, drain, progress)
@@ -143,13 +146,13 @@ def simulate(
 def _acknowledger(
     bus: Any,
     protocol: Protocol,
-    auth: RunAuth,
+    auth: Any,
     record: Callable[[can.Message], None],
     wired: bool,
 ) -> Callable[[int], None]:
     """The recorder's ``HIL_LogAck`` of a step, as a lockstep run's: sent and logged (on a wire
-    model at the step's end, `hil.run.wire.ack_time`)."""
-    acks = Acknowledger(protocol, auth.config(None, protocol))
+    model at the step's end, `hil.run.wire.ack_time`); `auth`: the recorder's keys."""
+    acks = Acknowledger(protocol, auth)
 
     def acknowledge(step: int) -> None:
         for frame in acks.frames(step):
@@ -182,7 +185,10 @@ def _sim_buses(
             taps[role] = tap
             bus = WirePort(bus, tap)
         elif role != "recorder" and role not in (hooks or {}):  # a hooked node sees every frame
-            bus.set_filters(node_filters(protocol, role))
+            # the plant of hil sim waits for no acknowledgement: the recorder's are not its
+            acks = {protocol.spec(n).frame_id for n in protocol.with_crypto(HilLogAck.NAME)}
+            ids = listened_ids(protocol, role) - (acks if role == Role.PLANT else set())
+            bus.set_filters(id_filters(ids))
         buses[role] = bus
     return buses, taps
 
