@@ -160,8 +160,9 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     ready, out = threading.Event(), {}
     log = tmp_path / "monitor.mf4"
     schedule = StepSchedule(protocol)
-    # every step's frames, the final tick, and the recorder's acknowledgement of each step
-    expected = sum(len(schedule.expected(k)) for k in range(500)) + 1 + 500
+    # every step's frames, the final tick and its crypto PDU, and the recorder's acknowledgement
+    # of each step (HIL_LogAck and its crypto PDU)
+    expected = sum(len(schedule.expected(k)) for k in range(500)) + 2 + 2 * 500
     thread = threading.Thread(
         target=lambda: out.setdefault(
             "stats",
@@ -180,7 +181,7 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     assert not thread.is_alive()
     assert result.steps == 500
     frames = list(can.LogReader(log))
-    assert len(frames) == out["stats"].frames == expected == result.frames + result.steps
+    assert len(frames) == out["stats"].frames == expected == result.frames  # the same frames
     assert out["stats"].completeness.complete and out["stats"].lost == 0
     summary = decode_log(log, protocol)
     assert summary.completeness.complete and summary.problems == 0, summary.text()

@@ -22,6 +22,7 @@ from typing import TextIO
 import can
 from can.io.canutils import CanutilsLogReader
 
+from hil import enable_mf4
 from hil.analysis.audit import Completeness, LogAudit
 from hil.errors import UsageError
 from hil.protocol import Decoded, FrameError, Protocol, Receiver, RejectReason
@@ -86,6 +87,8 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[str, can.Message
     if path.suffix.lower() == ".log":
         yield from _iter_candump(path)
         return
+    if path.suffix.lower() == ".mf4":
+        enable_mf4()  # python-can's MF4 reader with asammdf (deferred: `hil.enable_mf4`)
     try:
         reader = can.LogReader(path)
     except ValueError as exc:  # unknown suffix
@@ -206,6 +209,7 @@ def decode_log(
     on_problem: Callable[[LogProblem], None] | None = None,
     audit: LogAudit | None = None,
     verdicts: Sequence[str] | None = None,
+    summary: DecodeSummary | None = None,
 ) -> DecodeSummary:
     """Decode every frame of a log; call `on_frame` for good frames and `on_problem` for bad ones.
 

@@ -19,12 +19,13 @@ stopped by SIGPIPE).
 from __future__ import annotations
 
 import argparse
+import difflib
 import os
 import signal
 import sys
 import threading
 from collections.abc import Collection, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from hil.cli import (
     adapter,
@@ -82,15 +83,46 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's, but a help's ``examples:`` (each command's `EXAMPLES`) kept as written."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if text.startswith("examples:"):
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
+class _CompletionAction(argparse.Action):
+    """``--print-completion SHELL``: the shell completion script of every command (shtab)."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: Any, value: Any, *_: Any
+    ) -> None:
+        import shtab  # only when asked for: the command line stays light
+
+        print(shtab.complete(build_parser(), value))
+        parser.exit()
+
+
 def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentParser:
     """The `hil` parser; with `commands`, only those commands get their options (the others
     only their name and help line)."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="clutch-hil: CAN-bus HIL emulator for AMT dry-clutch launch control.",
+        epilog="examples:\n  hil sim\n  hil run --clock lockstep\n  hil decode runs/<run>\n"
+        '  eval "$(hil --print-completion bash)"     # completion of commands and options\n',
+        formatter_class=HelpFormatter,
     )
     parser.add_argument(
         "--version", action=_VersionAction, help="show the version and the protocol version"
+    )
+    parser.add_argument(
+        "--print-completion",
+        action=_CompletionAction,
+        choices=("bash", "zsh", "tcsh"),
+        metavar="SHELL",
+        help="print the shell completion script (bash, zsh, tcsh) and exit",
     )
     parser.add_argument(
         "--ports",
@@ -103,18 +135,67 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in COMMANDS:
         if commands is None or module.NAME in commands:
-            module.add_parser(sub)
+            command = module.add_parser(sub)
+            _with_examples(command, module.EXAMPLES)
         else:
             sub.add_parser(module.NAME, help=module.HELP)
     return parser
 
 
+def _with_examples(parser: argparse.ArgumentParser, examples: str) -> None:
+    """A command's help ends with its examples; its sub-commands' too (``hil export arxml``)."""
+    parser.formatter_class = HelpFormatter
+    parser.epilog = "examples:\n" + examples
+    for action in parser._actions:  # (argparse keeps sub-parsers only there)
+        if isinstance(action, argparse._SubParsersAction):
+            for child in action.choices.values():
+                _with_examples(child, examples)
+
+
+def _subparser(
+    parser: argparse.ArgumentParser, args: argparse.Namespace
+) -> argparse.ArgumentParser:
+    """The deepest parser `args` went through (``hil export arxml``: arxml's)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            chosen = getattr(args, action.dest, None)
+            if chosen in action.choices:
+                return _subparser(action.choices[chosen], args)
+    return parser
+
+
+def _unrecognized(parser: argparse.ArgumentParser, extras: list[str]) -> NoReturn:
+    """The error of the (sub)command that was given `extras`, with its closest options."""
+    options = [o for a in parser._actions for o in a.option_strings]
+    hints = []
+    for word in extras:
+        if word.startswith("-"):
+            close = difflib.get_close_matches(word.split("=", 1)[0], options, n=1, cutoff=0.6)
+            hints += [f"{word}: did you mean {close[0]}?"] if close else []
+    parser.error(f"unrecognized arguments: {' '.join(extras)}" + "".join(f"; {h}" for h in hints))
+
+
+def _parse(argv: list[str]) -> argparse.Namespace:
+    """`argv` parsed: an unknown command with the closest ones, an unknown option as the
+    error of its own (sub)command (its usage, the closest option)."""
+    word = _command_in(argv)
+    parser = build_parser(_BY_NAME.keys() & {word})
+    if word is not None and word not in _BY_NAME:
+        close = difflib.get_close_matches(word, list(_BY_NAME), n=2, cutoff=0.5)
+        hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+        parser.error(f"unknown command {word!r}{hint}; the commands: {', '.join(_BY_NAME)}")
+    args, extras = parser.parse_known_args(argv)
+    if extras:
+        _unrecognized(_subparser(parser, args), extras)
+    return args
+
+
 def _command_in(argv: Sequence[str]) -> str | None:
     """The command named in `argv`: its first word that is not an option or the value of
-    ``--ports`` (`hil`'s one option with a value)."""
+    ``--ports`` or ``--print-completion`` (`hil`'s options with a value)."""
     words = iter(argv)
     for word in words:
-        if word == "--ports":
+        if word in ("--ports", "--print-completion"):
             next(words, None)
         elif not word.startswith("-"):
             return word
@@ -135,8 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = build_parser(_BY_NAME.keys() & {_command_in(argv)}).parse_args(argv)
-        return _run(args)
+        return _run(_parse(argv))
     except KeyboardInterrupt:  # before the command ran
         print("hil: interrupted", file=sys.stderr)
         return 130

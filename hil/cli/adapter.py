@@ -14,6 +14,11 @@ from hil.cli.common import EXIT_OK, number_in
 
 NAME = "adapter"
 HELP = "an emulated slcan USB-CAN adapter on a pseudo-terminal, bridged to a bus"
+EXAMPLES = """\
+  hil adapter -i udp_multicast --bus-kwargs port=50000 --path-file tty.txt
+  hil adapter -i udp_multicast --bus-kwargs port=50000 --serial-baud 115200 --buffer 64
+"""
+"""`hil adapter --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

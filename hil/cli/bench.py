@@ -12,6 +12,11 @@ from hil.cli.common import EXIT_OK, CliError, number_in, seed
 
 NAME = "bench"
 HELP = "benchmark the TCU step, MPC solvers and identification on closed-loop data"
+EXAMPLES = """\
+  hil bench                                            # bench.json and bench.md in bench/
+  hil bench --no-cvxpy --no-runs --out bench/quick
+"""
+"""`hil bench --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -10,6 +10,12 @@ from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, number_in
 
 NAME = "campaign"
 HELP = "run a matrix of scenarios x faults x seeds x overrides on Dask (resumable)"
+EXAMPLES = """\
+  hil campaign faults --workers 2                      # every fault kind on launch_flat
+  hil campaign robustness --group mass_flat --out runs/robust
+  hil campaign my_matrix.toml --scheduler tcp://127.0.0.1:8786
+"""
+"""`hil campaign --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

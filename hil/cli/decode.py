@@ -44,6 +44,13 @@ def _log_and_protocol(args: argparse.Namespace):  # noqa: ANN202  (hil.protocol:
 
 
 HELP = "decode a recorded log with the DBC"
+EXAMPLES = """\
+  hil decode runs/launch_flat-1                       # a run folder's bus.log, with its DBC
+  hil decode bus.log --format csv > bus.csv            # one row per signal
+  hil decode bus.blf --format jsonl --messages TCU_ClutchCmd 0x0C0
+  hil decode runs/launch_flat-1 --key-file key.hex     # verify the MACs and freshness too
+"""
+"""`hil decode --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -11,6 +11,13 @@ from hil.cli.common import EXIT_OK, CliError, add_fault_argument, number_in
 
 NAME = "gateway"
 HELP = "forward between a bench bus and the vehicle's bus, with faults on the wire"
+EXAMPLES = """\
+  hil gateway --vehicle-interface udp_multicast --vehicle-bus-kwargs port=43001 \
+              --bench-interface pcan --bench-channel PCAN_USBBUS1 --bench-bitrate 500000
+  hil gateway --vehicle-interface udp_multicast --vehicle-bus-kwargs port=43001 \
+              --bench-interface socketcan --bench-channel can0 --wire can500k --duration 30
+"""
+"""`hil gateway --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -16,6 +16,12 @@ from hil.cli.common import (
 
 NAME = "monitor"
 HELP = "decode live bus traffic (and record it)"
+EXAMPLES = """\
+  hil monitor                                          # the default bus, decoded live
+  hil monitor -i socketcan -c can0 --log bench.log --duration 60
+  hil monitor -i pcan -c PCAN_USBBUS1 -b 500000 --messages TCU_ClutchCmd
+"""
+"""`hil monitor --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -20,6 +20,12 @@ from hil.protocol.roles import Role
 
 NAME = "node"
 HELP = "run one node (ecu, tcu or plant) in this process on any bus"
+EXAMPLES = """\
+  hil node plant -i socketcan -c can0 --key-file key.hex --clock lockstep
+  hil node ecu -i udp_multicast --bus-kwargs port=50000 --key-file key.hex
+  hil node tcu -i slcan -c /dev/ttyACM0 -b 500000 --key-file key.hex --idle-timeout 2
+"""
+"""`hil node --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

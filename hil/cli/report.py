@@ -16,6 +16,11 @@ from hil.cli.common import (
 
 NAME = "report"
 HELP = "(re)write metrics.json and figures of a run folder from its bus.log"
+EXAMPLES = """\
+  hil report runs/launch_flat-1                        # metrics.json and the figures again
+  hil report runs/launch_flat-1 --no-figures
+"""
+"""`hil report --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -8,6 +8,11 @@ from hil.cli.common import EXIT_OK, EXIT_PROBLEMS, CliError
 
 NAME = "reproduce"
 HELP = "regenerate the paper's results (Figs. 1-3, 5-6 and a comparison table) into a folder"
+EXAMPLES = """\
+  hil reproduce                                        # the paper's figures and results.md
+  hil reproduce --trials 20 --seed 2 --skip-closed-loop --out paper/quick
+"""
+"""`hil reproduce --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

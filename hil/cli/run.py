@@ -25,6 +25,13 @@ from hil.node.clock import DEFAULT_CLOCK, Clock
 
 NAME = "run"
 HELP = "run a scenario: ECU, TCU and plant as three processes on one bus"
+EXAMPLES = """\
+  hil run                                              # launch_flat, realtime, a private bus
+  hil run launch_uphill --clock lockstep --seed 3
+  hil run --clock lockstep --wire can500k --fault flood:id=0x050,rate_hz=1000,start_s=2.5
+  hil run -i socketcan -c vcan0 --set road.grade_pct=8
+"""
+"""`hil run --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -8,6 +8,11 @@ from hil.cli.common import EXIT_OK
 
 NAME = "scenarios"
 HELP = "list the shipped scenarios"
+EXAMPLES = """\
+  hil scenarios                                        # the shipped scenarios, one a line
+  hil sim launch_uphill                                # run one of them
+"""
+"""`hil scenarios --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

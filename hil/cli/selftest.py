@@ -15,6 +15,11 @@ from hil.cli.common import (
 
 NAME = "selftest"
 HELP = "check that a bus carries the protocol between two processes"
+EXAMPLES = """\
+  hil selftest                                         # every message through the default bus
+  hil selftest -i socketcan -c vcan0 --cycles 20
+"""
+"""`hil selftest --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

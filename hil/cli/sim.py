@@ -19,6 +19,13 @@ from hil.cli.common import (
 
 NAME = "sim"
 HELP = "run a scenario in one process (in-process bus, stepped in order)"
+EXAMPLES = """\
+  hil sim                                              # launch_flat, seed 1: runs/<folder>
+  hil sim launch_uphill --seed 3 --set vehicle.mass_kg=1800 --no-figures
+  hil sim --wire can500k --fault flood:id=0x050,rate_hz=4000,start_s=2.5,duration_s=1.0
+  hil sim --fault drop:target=tcu,rate=0.2 --out runs/drop
+"""
+"""`hil sim --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

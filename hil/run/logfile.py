@@ -17,6 +17,8 @@ from pathlib import Path
 import can
 from can.io.canutils import CanutilsLogWriter
 
+from hil import enable_mf4
+
 
 class Recorder(can.Listener):
     """A `can.Listener` that writes every frame it is given to `path`."""
@@ -31,6 +33,8 @@ class Recorder(can.Listener):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         kwargs = {"channel": channel_label} if self.path.suffix.lower() == ".log" else {}
+        if self.path.suffix.lower() == ".mf4":
+            enable_mf4()  # python-can's MF4 writer with asammdf (deferred: `hil.enable_mf4`)
         self._writer = can.Logger(self.path, **kwargs)
         self.frames = 0
         self._stopped = False
