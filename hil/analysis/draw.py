@@ -24,12 +24,13 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["FigureProcess", "FigureSpec", "Line", "draw_figures", "envelope"]
+__all__ = ["FigureProcess", "FigureSpec", "Line", "Marker", "Span", "draw_figures", "envelope"]
 
 FIGURE_WIDTH_IN = 9.0
 PANEL_HEIGHT_IN = 3.2
@@ -49,19 +50,46 @@ WAIT_S = 120.0
 
 @dataclass(frozen=True)
 class Line:
+    """A line; a wide light one (`width`, `alpha`) is a band that the thin ones lie on."""
+
     t: np.ndarray
     y: np.ndarray
     label: str
     style: str
+    width: float = 1.2
+    alpha: float = 1.0
+
+
+@dataclass(frozen=True)
+class Marker:
+    """A moment of the run, a vertical line through every panel (e.g. a launch request)."""
+
+    t: float
+    label: str
+    style: str = "--"
+
+
+@dataclass(frozen=True)
+class Span:
+    """A window of the run, shaded in every panel (e.g. a fault's); `t1` may be inf."""
+
+    t0: float
+    t1: float
+    label: str
 
 
 @dataclass(frozen=True)
 class FigureSpec:
-    """One figure: its file, title and panels (y label, lines), top to bottom."""
+    """One figure: its file, title and panels (y label, lines), top to bottom; the run's name
+    under the title, its markers and spans, each panel's y range (None: its lines')."""
 
     path: Path
     title: str
     panels: tuple[tuple[str, tuple[Line, ...]], ...]
+    subtitle: str = ""
+    markers: tuple[Marker, ...] = ()
+    spans: tuple[Span, ...] = ()
+    ylims: tuple[tuple[float, float] | None, ...] = ()
 
 
 def envelope(
@@ -107,16 +135,59 @@ def _draw(spec: FigureSpec) -> None:
         bottom=m["bottom"] / height,
         hspace=0.4 / PANEL_HEIGHT_IN,
     )
-    for ax, (ylabel, lines) in zip(axes[:, 0], spec.panels, strict=True):
+    end = max(
+        (float(line.t[-1]) for _, lines in spec.panels for line in lines if len(line.t)),
+        default=0.0,
+    )
+    for i, (ax, (ylabel, lines)) in enumerate(zip(axes[:, 0], spec.panels, strict=True)):
         for line in lines:
             if len(line.t):
-                ax.plot(*envelope(line.t, line.y), line.style, label=line.label, linewidth=1.2)
+                ax.plot(*envelope(line.t, line.y), line.style, label=line.label,
+                        linewidth=line.width, alpha=line.alpha)  # fmt: skip
+        _moments(ax, spec, end, labelled=i == 0)
+        ylim = spec.ylims[i] if i < len(spec.ylims) else None
+        if ylim is not None:
+            _clip(ax, lines, ylim)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="upper left", fontsize=7, ncol=2, framealpha=0.85)
     axes[-1, 0].set_xlabel("time [s]")
-    axes[0, 0].set_title(spec.title)
+    axes[0, 0].set_title(spec.title, fontsize=11)
+    if spec.subtitle:
+        fig.text(
+            0.5, 1 - 0.08 / height, spec.subtitle, ha="center", va="top", fontsize=7, color="0.35"
+        )
     fig.savefig(spec.path, dpi=FIGURE_DPI, pil_kwargs={"compress_level": PNG_COMPRESS_LEVEL})
+
+
+def _moments(ax: Any, spec: FigureSpec, end: float, *, labelled: bool) -> None:
+    """The run's markers and spans in a panel (their labels once, in the first panel)."""
+    said: set[str] = set()
+    for span in spec.spans:
+        label = span.label if labelled and span.label not in said else None
+        said.add(span.label)
+        ax.axvspan(span.t0, min(span.t1, end), color="tab:orange", alpha=0.15, label=label, lw=0)
+    for marker in spec.markers:
+        label = marker.label if labelled and marker.label not in said else None
+        said.add(marker.label)
+        ax.axvline(marker.t, color="0.45", linestyle=marker.style, linewidth=0.9, label=label)
+
+
+def _clip(ax: Any, lines: Sequence[Line], ylim: tuple[float, float]) -> None:
+    """The panel's range; a line that leaves it says how far, in the panel's corner."""
+    ax.set_ylim(*ylim)
+    beyond = []
+    for line in lines:
+        finite = line.y[np.isfinite(line.y)] if len(line.y) else line.y
+        if len(finite) and (finite.max() > ylim[1] or finite.min() < ylim[0]):
+            beyond.append(
+                f"{line.label} reaches {finite.max():.0f}"
+                if finite.max() > ylim[1]
+                else f"{line.label} reaches {finite.min():.0f}"
+            )
+    if beyond:
+        ax.text(0.99, 0.97, "beyond the axis: " + "; ".join(beyond), transform=ax.transAxes,
+                ha="right", va="top", fontsize=7, color="0.3")  # fmt: skip
 
 
 def draw_figures(specs: Sequence[FigureSpec]) -> list[Path]:
@@ -134,10 +205,10 @@ def draw_figures(specs: Sequence[FigureSpec]) -> list[Path]:
 def _thinned(spec: FigureSpec) -> FigureSpec:
     """The figure with its long lines as their envelopes: what is drawn, and all that is sent."""
     panels = tuple(
-        (label, tuple(Line(*envelope(ln.t, ln.y), ln.label, ln.style) for ln in lines))
+        (label, tuple(replace(ln, t=t, y=y) for ln in lines for t, y in [envelope(ln.t, ln.y)]))
         for label, lines in spec.panels
     )
-    return FigureSpec(spec.path, spec.title, panels)
+    return replace(spec, panels=panels)
 
 
 class FigureProcess:

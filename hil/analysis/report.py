@@ -18,8 +18,9 @@ import numpy as np
 from firmware_sim.timebase import STEP_S
 from hil.analysis.audit import LogAudit
 from hil.analysis.auth_verdicts import authentication_summary, read_verdicts
-from hil.analysis.draw import FigureProcess, FigureSpec, Line, draw_figures
+from hil.analysis.draw import FigureProcess
 from hil.analysis.fault_reactions import fault_reactions, injected_gaps
+from hil.analysis.figures import figure_specs, on_truth_base, write_figures
 from hil.analysis.metrics import (
     LaunchSignals,
     Series,
@@ -101,16 +102,6 @@ def launch_signals(trace: Trace) -> LaunchSignals | None:
     )
 
 
-def _on_truth_base(trace: Trace, message: str, signal: str) -> np.ndarray:
-    """A signal sampled on HIL_Truth's steps (its last value at or before each; NaN before)."""
-    t = trace.series["HIL_Truth"]["t_s"]
-    ts, values = trace.get(message, signal)
-    if not len(values):
-        return np.full_like(t, np.nan)
-    idx = np.searchsorted(ts, t + 1e-9, side="right") - 1
-    return np.where(idx >= 0, values[np.clip(idx, 0, None)], np.nan)
-
-
 def estimate_and_request_figures(trace: Trace) -> dict[str, Any]:
     """The clutch-torque estimate against the truth while slipping (`hil.analysis.metrics.estimate_error`)
     and the sent torque requests against (10) and (12) (`hil.analysis.metrics.request_figures`)."""
@@ -123,7 +114,7 @@ def estimate_and_request_figures(trace: Trace) -> dict[str, Any]:
     if trace.has("HIL_Truth") and trace.has("TCU_ControlStatus"):
         truth = trace.series["HIL_Truth"]
         est = estimate_error(
-            _on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate"),
+            on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate"),
             truth["TrueClutchTorque"],
             truth["ClutchState"] == SLIPPING,
         )
@@ -285,119 +276,6 @@ def compute_metrics(trace: Trace, scenario: dict[str, Any] | None = None) -> dic
         + stops_withheld
         + (["dissipated_energy_j: the log has gaps"] if gaps else []),
     }
-
-
-_LINE_FIGURES = (
-    (
-        "torques.png",
-        "Clutch and engine torques (paper Fig. 5)",
-        (
-            (
-                "torque [Nm]",
-                (
-                    ("TCU_ControlStatus", "ClutchTorqueSetpoint", "T_fc set-point", "k-"),
-                    ("TCU_ControlStatus", "ClutchTorqueEstimate", "T_fc estimate (16b)", "b--"),
-                    ("ECU_EngineStatus", "EngineTorqueActual", "T_e engine", "r-."),
-                    ("HIL_Truth", "TrueClutchTorque", "T_fc true", "g:"),
-                ),
-            ),
-        ),
-    ),
-    (
-        "speeds.png",
-        "Engine and clutch speeds (paper Fig. 6)",
-        (
-            (
-                "speed [rad/s]",
-                (
-                    ("TCU_ControlStatus", "ClutchSpeedRef", "w_clutch reference", "r-"),
-                    ("ECU_EngineStatus", "EngineSpeed", "w_engine", "k--"),
-                    ("PLANT_Driveline", "ClutchSpeed", "w_clutch", "b-"),
-                    ("TCU_ControlStatus", "EngineSpeedRef", "w_engine reference", "m:"),
-                ),
-            ),
-        ),
-    ),
-    (
-        "throwout.png",
-        "Throwout bearing and kiss-point",
-        (
-            (
-                "position [mm]",
-                (
-                    ("TCU_ClutchCmd", "ThrowoutPosCmd", "x_to command", "k-"),
-                    ("PLANT_Driveline", "ThrowoutPosMeas", "x_to measured", "b-"),
-                ),
-            ),
-            (
-                "kiss-point [mm]",
-                (
-                    ("TCU_IdentStatus", "KissPointEstimate", "estimate (trust region)", "r-"),
-                    ("HIL_Truth", "TrueKissPoint", "true", "g--"),
-                ),
-            ),
-        ),
-    ),
-)
-"""The figures of signals as logged: file, title, panels (y label; message, signal, label, style)."""
-
-
-def figure_specs(
-    trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None
-) -> list[FigureSpec]:
-    """Torques (Fig. 5), speeds (Fig. 6), throwout position and kiss-point (`_LINE_FIGURES`),
-    and the estimate against the truth (its figures from `metrics`, else computed), as
-    `hil.analysis.draw` draws them."""
-    specs = [
-        FigureSpec(
-            run_dir / name,
-            title,
-            tuple(
-                (
-                    ylabel,
-                    tuple(Line(*trace.get(m, sig), label, style) for m, sig, label, style in lines),
-                )
-                for ylabel, lines in panels
-            ),
-        )
-        for name, title, panels in _LINE_FIGURES
-    ]
-    figures = metrics or estimate_and_request_figures(trace)
-    return [*specs, _estimate_spec(trace, run_dir / "estimate.png", figures)]
-
-
-def write_figures(trace: Trace, run_dir: Path, metrics: dict[str, Any] | None = None) -> list[Path]:
-    """`figure_specs` drawn in this process (`draw_figures`: [] without matplotlib)."""
-    return draw_figures(figure_specs(trace, run_dir, metrics))
-
-
-def _estimate_spec(trace: Trace, path: Path, figures: dict[str, Any]) -> FigureSpec:
-    """The clutch-torque estimate (16b) against the truth, and their difference while slipping."""
-    t, truth = trace.get("HIL_Truth", "TrueClutchTorque")
-    est = _on_truth_base(trace, "TCU_ControlStatus", "ClutchTorqueEstimate") if len(t) else t
-    _, state = trace.get("HIL_Truth", "ClutchState")
-    err = np.where(state == SLIPPING, est - truth, np.nan) if len(t) else t
-    rms, peak = figures["estimate_rms_nm"], figures["estimate_max_nm"]
-    title = "Clutch-torque estimate (16b) against the truth"
-    if rms is not None:
-        title += (
-            f": in slip RMS {rms:.2f} Nm, max {peak:.1f} Nm, "
-            f"lag {figures['estimate_lag_steps']} steps"
-        )
-    return FigureSpec(
-        path,
-        title,
-        (
-            (
-                "torque [Nm]",
-                (
-                    Line(t, truth, "T_fc true (HIL_Truth)", "g-"),
-                    Line(t, est, "T_fc estimate", "b--"),
-                ),
-            ),
-            ("estimate - true [Nm]", (Line(t, err, "error while slipping", "r-"),)),
-        ),
-    )
 
 
 def write_report(

@@ -1,6 +1,8 @@
-"""campaign.png: pass/fail heat map of the groups (their faults) against the scenarios, and the
-distributions of engagement time, max jerk and min engine speed over the cells. Needs the
-`plot` extra (matplotlib), as the run figures (`hil.analysis.report`); without it, no figure."""
+"""campaign.png: pass/fail heat map of the groups (their faults) against the scenarios (each
+count in a colour that reads on its cell), and the distributions of engagement time, max jerk
+and min engine speed over the cells held to the launch goals (a check of engagement time or
+jerk: a cell whose checks replace them, a safe state or a stop, has no launch to count). Needs
+the `plot` extra (matplotlib), as the run figures (`hil.analysis.figures`); without it, none."""
 
 from __future__ import annotations
 
@@ -12,6 +14,15 @@ DISTRIBUTIONS = (
     ("max_jerk_m_s3", "max jerk [m/s^3]"),
     ("min_engine_speed_rad_s", "min engine speed [rad/s]"),
 )
+LAUNCH_GOALS = ("engagement_time_s", "max_jerk_m_s3")
+"""A cell is held to the launch goals when one of its checks bounds one of these."""
+
+
+def launch_cells(cells: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The cells whose checks include a launch goal (`LAUNCH_GOALS`)."""
+    return [
+        c for c in cells if any(k["name"].startswith(LAUNCH_GOALS) for k in c.get("checks") or [])
+    ]
 
 
 def write_figure(cells: list[dict[str, Any]], path: Path, title: str) -> Path | None:
@@ -28,8 +39,12 @@ def write_figure(cells: list[dict[str, Any]], path: Path, title: str) -> Path | 
     fig = plt.figure(figsize=(13, max(4.5, 0.3 * rows + 1.5)))
     grid = fig.add_gridspec(len(DISTRIBUTIONS), 2, width_ratios=(1.1, 1.0))
     _heat_map(fig.add_subplot(grid[:, 0]), cells, groups, scenarios)
+    held = launch_cells(cells)
     for i, (key, label) in enumerate(DISTRIBUTIONS):
-        _distribution(fig.add_subplot(grid[i, 1]), cells, key, label)
+        ax = fig.add_subplot(grid[i, 1])
+        _distribution(ax, held, key, label)
+        if i == 0:
+            ax.set_title(f"the {len(held)} cells held to the launch goals", fontsize=9)
     fig.suptitle(f"campaign {title}: {sum(c['passed'] for c in cells)}/{len(cells)} cells passed")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -62,7 +77,10 @@ def _heat_map(
                 continue
             passed = sum(c["passed"] for c in mine)
             share[i, j] = passed / len(mine)
-            ax.text(j, i, f"{passed}/{len(mine)}", ha="center", va="center", fontsize=8)
+            # RdYlGn is dark at both ends: white there, black on its light middle
+            ink = "white" if share[i, j] < 0.2 or share[i, j] > 0.8 else "black"
+            ax.text(j, i, f"{passed}/{len(mine)}", ha="center", va="center", fontsize=8,
+                    color=ink, fontweight="bold")  # fmt: skip
     ax.imshow(share, cmap="RdYlGn", vmin=0.0, vmax=1.0, aspect="auto")
     ax.set_xticks(range(len(scenarios)), scenarios, fontsize=8)
     ax.set_yticks(range(len(groups)), [_label(g, cells) for g in groups], fontsize=7)
