@@ -58,7 +58,7 @@ def test_bash_completes_commands_and_options(tmp_path, line, wanted) -> None:
 
 
 @pytest.mark.parametrize("module", COMMANDS, ids=[m.NAME for m in COMMANDS])
-def test_every_help_ends_with_examples_that_parse(module) -> None:
+def test_every_help_ends_with_examples_that_parse(module, capsys) -> None:
     parser = build_parser({module.NAME})
     lines = [x.strip() for x in module.EXAMPLES.replace("\\\n", " ").splitlines() if x.strip()]
     assert lines, module.NAME
@@ -69,5 +69,7 @@ def test_every_help_ends_with_examples_that_parse(module) -> None:
         if words[1] != module.NAME:  # (an example may show the next step: hil sim after scenarios)
             continue
         parser.parse_args(words[1:])  # argparse exits on an example that does not parse
-    done = _hil(module.NAME, "--help")
-    assert done.returncode == 0 and "\nexamples:\n" in done.stdout
+    with pytest.raises(SystemExit) as end:
+        parser.parse_args([module.NAME, "--help"])
+    assert end.value.code == 0
+    assert "\nexamples:\n" in capsys.readouterr().out

@@ -19,7 +19,7 @@ from hil.run.sim import simulate
 from hil.scenario.load import load_scenario
 
 pytestmark = pytest.mark.slow
-RUN = ["run.duration_s=1.5"]
+RUN = ["run.duration_s=1.0"]
 
 
 def _frames(path) -> list[tuple[int, bytes]]:
@@ -53,7 +53,7 @@ def test_a_logger_beside_a_lockstep_run_logs_exactly_its_frames(udp_spec, tmp_pa
     ours, theirs = _frames(tmp_path / "run" / "bus.log"), _frames(side)
     protocol = Protocol.shared()
     ack = protocol.spec("HIL_LogAck").frame_id
-    assert sum(1 for i, _ in ours if i == ack) == 150  # one per step, its own
+    assert sum(1 for i, _ in ours if i == ack) == 100  # one per step, its own
     assert sorted(ours) == sorted(theirs)  # exactly the frames
     # and each sender's in its order (the frames of two processes sending at the same moment
     # reach two sockets on the loopback in either order: no order between them is defined)
@@ -68,7 +68,7 @@ def test_hil_sim_logs_an_acknowledgement_of_every_step(tmp_path) -> None:
     ack, auth = (protocol.spec(n).frame_id for n in ("HIL_LogAck", "HIL_LogAckAuth"))
     frames = _frames(tmp_path / "bus.log")
     steps = [protocol.decode(i, d).message.step_index for i, d in frames if i == ack]
-    assert steps == list(range(150))
-    assert sum(1 for i, _ in frames if i == auth) == 150
+    assert steps == list(range(100))
+    assert sum(1 for i, _ in frames if i == auth) == 100
     verdicts = (tmp_path / "bus.auth").read_text().splitlines()
     assert all(verdicts[j] == "authentic" for j, (i, _) in enumerate(frames) if i in (ack, auth))

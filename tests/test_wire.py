@@ -59,8 +59,15 @@ def _closed_form_load() -> float:
     return bits_per_s / BITRATE
 
 
-def test_the_default_run_s_bus_load_is_the_closed_form(tmp_path) -> None:
-    wire = _sim(tmp_path, 1.0)
+@pytest.fixture(scope="module")
+def quiet(tmp_path_factory):
+    """A 1 s run on the wire without traffic from outside: its folder and wire.json."""
+    folder = tmp_path_factory.mktemp("quiet")
+    return folder, _sim(folder, 1.0)
+
+
+def test_the_default_run_s_bus_load_is_the_closed_form(quiet) -> None:
+    wire = quiet[1]
     closed = 100.0 * _closed_form_load()
     assert closed == pytest.approx(47.8, abs=0.05)  # the figure of docs/measurements.md
     assert wire["bus_load_worst_case_pct"] == pytest.approx(closed, abs=1.0)
@@ -77,15 +84,14 @@ def _proto() -> Protocol:
     return Protocol.shared()
 
 
-def test_the_wire_without_traffic_from_outside_changes_no_frame(tmp_path) -> None:
+def test_the_wire_without_traffic_from_outside_changes_no_frame(quiet, tmp_path) -> None:
     """The rig's own frames fit the 500 kbit/s wire: each node has its inputs by its phase."""
-    simulate(load_scenario("launch_flat", ["run.duration_s=1.0"]), tmp_path / "a", seed=1)
-    _sim(tmp_path / "b", 1.0)
-    assert trace_differences(tmp_path / "a" / "bus.log", tmp_path / "b" / "bus.log", _proto()) == []
+    simulate(load_scenario("launch_flat", ["run.duration_s=1.0"]), tmp_path, seed=1)
+    assert trace_differences(tmp_path / "bus.log", quiet[0] / "bus.log", _proto()) == []
 
 
-def test_a_1khz_flood_of_a_low_id_delays_the_rig_s_frames(tmp_path) -> None:
-    quiet = _sim(tmp_path / "quiet", 1.0)
+def test_a_1khz_flood_of_a_low_id_delays_the_rig_s_frames(quiet, tmp_path) -> None:
+    folder, quiet = quiet
     flooded = _sim(tmp_path / "flood", 1.0, _flood(1000, 0.1, 0.8))
     for name in ("TCU_ClutchCmd", "ECU_EngineStatus", "PLANT_Crank"):
         q, f = quiet["messages"][name], flooded["messages"][name]
@@ -95,9 +101,7 @@ def test_a_1khz_flood_of_a_low_id_delays_the_rig_s_frames(tmp_path) -> None:
     assert flooded["bus_load_pct"] > quiet["bus_load_pct"] + 20.0  # 1000 frames of ~0.25 ms
     # every frame still comes before the step that needs it: the nodes saw the same frames
     # (the flood's own, of no DBC message, are the log's one difference)
-    diffs = trace_differences(
-        tmp_path / "quiet" / "bus.log", tmp_path / "flood" / "bus.log", _proto()
-    )
+    diffs = trace_differences(folder / "bus.log", tmp_path / "flood" / "bus.log", _proto())
     assert diffs == ["<problems>: 0 frames vs 1"]
 
 

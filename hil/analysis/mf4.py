@@ -22,6 +22,7 @@ import numpy as np
 
 from hil.analysis.auth_verdicts import FORGED, VERDICTS, read_verdicts
 from hil.analysis.decode import DecodeSummary, LogProblem, decode_log, iter_frames
+from hil.errors import UsageError
 from hil.protocol import Decoded, Protocol
 from hil.runfolder.dbc import run_protocol
 
@@ -33,7 +34,7 @@ NOT_VERIFIED = len(VERDICTS)
 """The SecOC channel's value for a frame of a run without verdicts (``--no-auth``)."""
 
 
-class Mf4Missing(ImportError):
+class Mf4Missing(UsageError, ImportError):
     """asammdf is not installed (``pip install 'clutch-hil[mf4]'``)."""
 
 
