@@ -426,8 +426,9 @@ def test_a_campaign_out_that_is_a_file_or_cannot_be_made_is_refused(capsys, tmp_
 @pytest.mark.parametrize(
     ("kwarg", "fragment"),
     [
-        ("port=99999", "udp_multicast port=99999: a udp port is 1..65535"),
-        ("port=0", "a udp port is 1..65535"),
+        ("port=99999", "udp_multicast port=99999: a udp port is 1..65534"),
+        ("port=0", "a udp port is 1..65534"),
+        ("port=65535", "a udp port is 1..65534"),
         ("port=x", "bus option port='x': expected an integer"),
         ("hop_limit=x", "bus option hop_limit='x': expected an integer"),
     ],

@@ -38,7 +38,7 @@ def test_a_run_gets_a_private_port_unless_the_bus_was_given(monkeypatch) -> None
     monkeypatch.setattr("hil.transport.spec._configured", lambda: {})
     default = resolve_bus()
     ports = {private_bus(default, given=False).options["port"] for _ in range(5)}
-    lo, hi = port_range()  # 49152-65535 unless CLUTCH_HIL_PORTS says otherwise
+    lo, hi = port_range()  # 49152-65534 unless CLUTCH_HIL_PORTS says otherwise
     assert all(lo <= p <= hi for p in ports) and len(ports) > 1
     assert private_bus(default, given=False).options["hop_limit"] == 0
     assert "private" in private_bus(default, given=False).describe()
@@ -345,7 +345,7 @@ def test_the_port_range_setting_confines_the_drawn_ports(monkeypatch, capsys, tm
     monkeypatch.setenv("CLUTCH_HIL_PORTS", "50100-50103")
     ports = {private_bus(default, given=False).options["port"] for _ in range(40)}
     assert ports <= set(range(50100, 50104)) and len(ports) > 1
-    for bad in ("50103-50100", "x", "0-10", "50000"):
+    for bad in ("50103-50100", "x", "0-10", "50000", "60000-65535"):  # python-can: no 65535
         monkeypatch.setenv("CLUTCH_HIL_PORTS", bad)
         assert main(["run", "--set", "run.duration_s=0.1", "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err

@@ -130,7 +130,7 @@ def build_parser(commands: Collection[str] | None = None) -> argparse.ArgumentPa
         default=None,
         help="draw every port the rig picks itself (runs, bench, campaign cells, the Dask "
         "scheduler) from LO-HI; sets CLUTCH_HIL_PORTS for the command and the processes it "
-        "starts (default: that variable, else 49152-65535)",
+        "starts (default: that variable, else 49152-65534)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in COMMANDS:

@@ -4,8 +4,8 @@
 process it starts) confines the ports the rig picks by itself: a run's private udp_multicast
 port (`hil.transport.isolation.private_bus`), the bench's lockstep runs, a campaign's cells
 (each a run of its own) and the scheduler of its embedded Dask cluster, and the tests' buses.
-A port given explicitly (``--bus-kwargs port=N``) is used as given. Default: 49152-65535, the
-IANA dynamic ports.
+A port given explicitly (``--bus-kwargs port=N``) is used as given. Default: 49152-65534, the
+IANA dynamic ports that python-can takes (not 65535).
 """
 
 from __future__ import annotations
@@ -20,23 +20,29 @@ from hil.errors import UsageError
 __all__ = ["DEFAULT_PORTS", "PORTS_ENV", "PortRangeError", "draw_port", "port_range"]
 
 PORTS_ENV = "CLUTCH_HIL_PORTS"
-DEFAULT_PORTS = (49152, 65535)
+DEFAULT_PORTS = (49152, 65534)
+MAX_PORT = 65534
+"""The highest port python-can's configuration takes (it refuses 65535: ``0 < port < 65535``)."""
 TCP_TRIES = 64
 
 
 class PortRangeError(UsageError, ValueError):
-    """A port range that is not LO-HI within 1..65535."""
+    """A port range that is not LO-HI within 1..65534."""
 
 
 def parse_range(text: str, where: str = PORTS_ENV) -> tuple[int, int]:
-    """``LO-HI`` as (LO, HI), 1 <= LO <= HI <= 65535; `PortRangeError` naming `where`."""
+    """``LO-HI`` as (LO, HI), 1 <= LO <= HI <= 65534 (`MAX_PORT`); `PortRangeError` naming
+    `where`."""
     lo_text, dash, hi_text = text.strip().partition("-")
     try:
         lo, hi = int(lo_text), int(hi_text)
     except ValueError:
         raise PortRangeError(f"{where}={text!r}: expected LO-HI, e.g. 50000-50999") from None
-    if not dash or not 1 <= lo <= hi <= 65535:
-        raise PortRangeError(f"{where}={text!r}: expected LO-HI with 1 <= LO <= HI <= 65535")
+    if not dash or not 1 <= lo <= hi <= MAX_PORT:
+        raise PortRangeError(
+            f"{where}={text!r}: expected LO-HI with 1 <= LO <= HI <= {MAX_PORT} "
+            "(python-can takes no port 65535)"
+        )
     return lo, hi
 
 

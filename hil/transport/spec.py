@@ -113,8 +113,8 @@ def _normalise(interface: str, channel: Any, options: dict[str, Any], reason: st
             )
         options["hop_limit"] = 0
         port = _integer(options.get("port", UDP_MULTICAST_PORT), "port")
-        if not 1 <= port <= 65535:
-            raise BusConfigError(f"udp_multicast port={port}: a udp port is 1..65535")
+        if not 1 <= port <= 65534:  # python-can refuses 65535 (`hil.transport.ports.MAX_PORT`)
+            raise BusConfigError(f"udp_multicast port={port}: a udp port is 1..65534 here")
         options["port"] = port
         options.pop("bitrate", None)  # meaningless for a datagram bus
         if channel is None:
