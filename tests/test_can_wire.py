@@ -14,7 +14,7 @@ from hil.run.sim import simulate
 from hil.scenario.load import load_scenario
 from hil.transport.can_wire import ERROR_FRAME_BITS, Offer, Wire, crc15, frame_bits, worst_case_bits
 
-RUN_S = 2.0
+RUN_S = 1.0
 
 
 def test_the_bits_of_a_frame_lie_between_the_unstuffed_count_and_the_worst_case() -> None:

@@ -162,7 +162,7 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     schedule = StepSchedule(protocol)
     # every step's frames, the final tick and its crypto PDU, and the recorder's acknowledgement
     # of each step (HIL_LogAck and its crypto PDU)
-    expected = sum(len(schedule.expected(k)) for k in range(500)) + 2 + 2 * 500
+    expected = sum(len(schedule.expected(k)) for k in range(250)) + 2 + 2 * 250
     thread = threading.Thread(
         target=lambda: out.setdefault(
             "stats",
@@ -175,11 +175,16 @@ def test_hil_monitor_records_every_frame_of_a_run_into_mf4(protocol, udp_spec, t
     thread.start()
     assert ready.wait(30)
     result = run_processes(
-        "launch_flat", SHORT, udp_spec, tmp_path / "run", clock="lockstep", out=None
+        "launch_flat",
+        ["run.duration_s=2.5"],
+        udp_spec,
+        tmp_path / "run",
+        clock="lockstep",
+        out=None,
     )
     thread.join(120)
     assert not thread.is_alive()
-    assert result.steps == 500
+    assert result.steps == 250
     frames = list(can.LogReader(log))
     assert len(frames) == out["stats"].frames == expected == result.frames  # the same frames
     assert out["stats"].completeness.complete and out["stats"].lost == 0

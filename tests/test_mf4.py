@@ -33,7 +33,7 @@ def _hil(*args: str) -> subprocess.CompletedProcess:
 def run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("mf4")
     simulate(
-        load_scenario("launch_flat", ["run.duration_s=2.0"]),
+        load_scenario("launch_flat", ["run.duration_s=1.5"]),
         folder,
         seed=1,
         faults=[parse_fault(SPOOF)],

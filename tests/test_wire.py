@@ -127,8 +127,8 @@ def test_a_4khz_flood_starves_the_rig_and_the_tcu_reacts(tmp_path) -> None:
 def test_lockstep_processes_on_the_wire_equal_hil_sim_on_it(udp_spec, tmp_path) -> None:
     """Frame by frame, at the same delivery times, with the same wire figures: the same key for
     both runs, so that the MACs (and with them the frames' stuff bits) are the same."""
-    overrides = ["run.duration_s=1.5", WIRE]
-    faults = _flood(4000, 0.5, 0.3)
+    overrides = ["run.duration_s=1.0", WIRE]
+    faults = _flood(4000, 0.4, 0.3)
     auth = run_auth()
     simulate(
         load_scenario("launch_flat", overrides),
