@@ -37,18 +37,25 @@ def test_a_typo_in_a_command_gets_the_closest_command() -> None:
     assert done.returncode == 2 and "unknown command 'rn' (did you mean run?" in done.stderr
 
 
+@pytest.fixture(scope="module")
+def completion(tmp_path_factory):
+    """`hil --print-completion bash`, in a file."""
+    script = _hil("--print-completion", "bash")
+    assert script.returncode == 0 and "complete" in script.stdout
+    path = tmp_path_factory.mktemp("completion") / "hil.bash"
+    path.write_text(script.stdout)
+    return path
+
+
 @pytest.mark.skipif(shutil.which("bash") is None, reason="no bash")
 @pytest.mark.parametrize(
     ("line", "wanted"),
     [("hil ex", {"export"}), ("hil run --cl", {"--clock"}), ("hil export ", {"arxml", "mf4"})],
 )
-def test_bash_completes_commands_and_options(tmp_path, line, wanted) -> None:
-    script = _hil("--print-completion", "bash")
-    assert script.returncode == 0 and "complete" in script.stdout
-    (tmp_path / "hil.bash").write_text(script.stdout)
+def test_bash_completes_commands_and_options(completion, line, wanted) -> None:
     words = shlex.split(line) + ([""] if line.endswith(" ") else [])
     drive = (
-        f"source {tmp_path / 'hil.bash'}; COMP_WORDS=({' '.join(shlex.quote(w) for w in words)}); "
+        f"source {completion}; COMP_WORDS=({' '.join(shlex.quote(w) for w in words)}); "
         f"COMP_CWORD={len(words) - 1}; COMP_LINE={shlex.quote(line)}; COMP_POINT=${{#COMP_LINE}}; "
         f"_shtab_hil hil {shlex.quote(words[-1])} {shlex.quote(words[-2])}; "
         'printf "%s\\n" "${COMPREPLY[@]}"'
