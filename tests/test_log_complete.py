@@ -38,7 +38,8 @@ def _steps_of_every_message(log, protocol) -> dict[str, set[int]]:
     return seen
 
 
-UNDER_LOAD = "launch_flat"  # 850 steps, every message of the schedule (repeated_launches: 3500)
+UNDER_LOAD = "launch_flat"  # every message of the schedule, the launch locked up by 3.5 s
+UNDER_LOAD_RUN = ["run.duration_s=4.0"]
 
 
 @pytest.mark.slow
@@ -56,12 +57,14 @@ def test_a_lockstep_run_under_cpu_load_leaves_a_complete_log(protocol, udp_spec,
     ]
     try:
         time.sleep(0.2)
-        result = run_processes(UNDER_LOAD, [], udp_spec, tmp_path, clock="lockstep", out=None)
+        result = run_processes(
+            UNDER_LOAD, UNDER_LOAD_RUN, udp_spec, tmp_path, clock="lockstep", out=None
+        )
     finally:
         for p in burners:  # ours, by pid
             p.kill()
             p.wait(10)
-    n = int(round(load_scenario(UNDER_LOAD).run.duration_s / 0.01))
+    n = int(round(load_scenario(UNDER_LOAD, UNDER_LOAD_RUN).run.duration_s / 0.01))
     assert result.steps == n
     seen = _steps_of_every_message(tmp_path / "bus.log", protocol)
     schedule = StepSchedule(protocol)
