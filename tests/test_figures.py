@@ -44,8 +44,11 @@ def test_a_launch_s_figures_show_the_launch_its_marks_and_the_run(launched) -> N
     # the truth a band under the estimate: both visible
     assert lines["T_fc true"].width > 3 * lines["T_fc estimate (16b)"].width
     launch = metrics["launches"][0]
-    marks = {(m.label, round(m.t, 2)) for m in torques.markers}
-    assert {("launch request", 2.0), ("lock-up", round(launch["lockup_time_s"], 2))} <= marks
+    marks = {m.label: m.t for m in torques.markers}
+    assert marks["launch request"] == 2.0
+    assert (
+        abs(marks["lock-up"] - launch["lockup_time_s"]) <= 0.02
+    )  # the TCU's ENGAGED, the truth's lock
     assert [(s.t0, round(s.t1, 9), s.label) for s in torques.spans] == [(2.4, 2.7, "fault: drop")]
     assert "launch_flat, seed 1" in torques.subtitle and "lockstep clock" in torques.subtitle
     # the speed references only while the TCU launches: nothing drawn from 0 at the start

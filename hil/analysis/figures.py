@@ -5,12 +5,13 @@ truth, each read at a glance:
 - every trace visible: a measured or true signal is a wide light band, the commanded, reference
   or estimated one a thin line on it (an estimate on the truth no longer hides it);
 - the axes show the launch: a panel's range is its lines' over the run, but the clutch-torque
-  set-point counts only up to each lock-up (after it the MPC holds the clutch closed at the
-  set-point's maximum, 420 Nm, which squashed the launch); a line beyond the range says so in
-  the panel;
+  set-point counts only while the TCU launches (LAUNCH, LOCKUP: after lock-up it holds the
+  clutch closed at the set-point's maximum, 420 Nm, which squashed the launch); a line beyond
+  the range says so in the panel;
 - the speed references only where they exist (the TCU launching: LAUNCH, LOCKUP);
-- each launch request (dashed) and lock-up (solid) marked, each fault window shaded (from
-  ``faults.json``); the run named under the title (scenario, seed, clock, commit).
+- each launch request (dashed: the driver's) and lock-up (solid: the TCU entering ENGAGED)
+  marked, each fault window shaded (from ``faults.json``); the run named under the title
+  (scenario, seed, clock, commit).
 """
 
 from __future__ import annotations
@@ -124,23 +125,9 @@ def _line(trace: Trace, message: str, signal: str, label: str, style: str, opts:
     return Line(t, np.asarray(y, dtype=float), label, style, **looks)
 
 
-def _windows(metrics: dict[str, Any]) -> list[tuple[float, float]]:
-    """The launches' time windows, request to lock-up (to the run's end without one)."""
-    out = []
-    for launch in metrics.get("launches") or []:
-        start, lock = launch.get("request_time_s"), launch.get("lockup_time_s")
-        if start is None:
-            continue
-        end = float(lock) if lock is not None and np.isfinite(lock) else float("inf")
-        out.append((float(start), end))
-    return out
-
-
-def _ylim(
-    lines: tuple[Line, ...], to_lockup: set[str], windows: list[tuple[float, float]]
-) -> tuple[float, float] | None:
-    """The panel's range, a line of `to_lockup` counted only inside the launches' `windows`
-    (None, matplotlib's own range, for a panel without such a line)."""
+def _ylim(lines: tuple[Line, ...], to_lockup: set[str], trace: Trace) -> tuple[float, float] | None:
+    """The panel's range, a line of `to_lockup` counted only while the TCU launches (LAUNCH,
+    LOCKUP); None (matplotlib's own range) for a panel without such a line."""
     if not to_lockup & {line.label for line in lines}:
         return None
     values = []
@@ -149,9 +136,7 @@ def _ylim(
             continue
         keep = np.ones(len(line.t), dtype=bool)
         if line.label in to_lockup:
-            keep[:] = False
-            for a, b in windows:
-                keep |= (line.t >= a) & (line.t <= b)
+            keep = np.isin(_sampled(trace, "TCU_ClutchCmd", "TcuState", line.t), LAUNCHING)
         pick = line.y[keep]
         values.append(pick[np.isfinite(pick)])
     joined = np.concatenate(values) if values else np.array([])
@@ -162,14 +147,22 @@ def _ylim(
     return lo - pad, hi + pad
 
 
-def _marks(metrics: dict[str, Any], run_dir: Path) -> tuple[tuple[Marker, ...], tuple[Span, ...]]:
-    markers = []
-    for launch in metrics.get("launches") or []:
-        if launch.get("request_time_s") is not None:
-            markers.append(Marker(float(launch["request_time_s"]), "launch request", "--"))
-        lock = launch.get("lockup_time_s")
-        if lock is not None and np.isfinite(lock):
-            markers.append(Marker(float(lock), "lock-up", "-"))
+def _rising(t: np.ndarray, on: np.ndarray) -> list[float]:
+    """The times where `on` becomes true."""
+    if not len(t):
+        return []
+    was = np.concatenate(([False], on[:-1]))
+    return [float(x) for x in t[on & ~was]]
+
+
+def _marks(trace: Trace, run_dir: Path) -> tuple[tuple[Marker, ...], tuple[Span, ...]]:
+    """Each launch request (the driver's) and lock-up (the TCU entering ENGAGED), each fault
+    window (``faults.json``)."""
+    t, request = trace.get("DRIVER_Input", "LaunchRequest")
+    markers = [Marker(x, "launch request", "--") for x in _rising(t, np.asarray(request) > 0.5)]
+    t, state = trace.get("TCU_ClutchCmd", "TcuState")
+    engaged = np.asarray(state) == int(TcuState.ENGAGED)
+    markers += [Marker(x, "lock-up", "-") for x in _rising(t, engaged)]
     spans = []
     path = run_dir / "faults.json"
     specs = json.loads(path.read_text()) if path.exists() else []
@@ -209,9 +202,9 @@ def _provenance_part(data: dict[str, Any]) -> list[str]:
 
 
 def figure_specs(trace: Trace, run_dir: Path, metrics: dict[str, Any]) -> list[FigureSpec]:
-    """Every figure of the run (see the module docstring), from its trace and `metrics`."""
-    markers, spans = _marks(metrics, run_dir)
-    windows = _windows(metrics)
+    """Every figure of the run (see the module docstring), from its trace and `metrics` (the
+    estimate's figures)."""
+    markers, spans = _marks(trace, run_dir)
     name = run_name(run_dir)
     specs = []
     for file, title, panels in _LINE_FIGURES:
@@ -219,7 +212,7 @@ def figure_specs(trace: Trace, run_dir: Path, metrics: dict[str, Any]) -> list[F
             (ylabel, tuple(_line(trace, *entry) for entry in entries)) for ylabel, entries in panels
         )
         to_lockup = {e[2] for _, entries in panels for e in entries if e[4] is TO_LOCKUP}
-        ylims = tuple(_ylim(lines, to_lockup, windows) for _, lines in drawn)
+        ylims = tuple(_ylim(lines, to_lockup, trace) for _, lines in drawn)
         specs.append(FigureSpec(run_dir / file, title, drawn, name, markers, spans, ylims))
     specs.append(_estimate_spec(trace, run_dir / "estimate.png", metrics, (name, markers, spans)))
     return specs
