@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import cantools
 import pytest
@@ -146,3 +147,14 @@ def test_a_bad_out_is_exit_2(tmp_path) -> None:
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert done.returncode == 2 and "a folder" in done.stderr
+
+
+def test_any_dbc_exports_an_older_protocol_s_too(tmp_path) -> None:
+    """The exporter takes a DBC as cantools loads it, not the rig's binding of today's."""
+    from hil.protocol.arxml import export_arxml
+    from hil.protocol.dbc import load_database
+
+    old = load_database(Path(__file__).parent / "data" / "clutch_hil_1.5.dbc")
+    path = export_arxml(old, tmp_path / "old.arxml")
+    again = load_arxml(path)
+    assert sorted(m.name for m in again.messages) == sorted(m.name for m in old.messages)

@@ -55,21 +55,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     if args.kind == "mf4":
         return _mf4(args)
-    from hil.protocol import Protocol
     from hil.protocol.arxml import export_arxml
+    from hil.protocol.dbc import default_dbc_path, load_database
 
-    protocol = Protocol(args.dbc)
+    # any DBC (an older protocol's, a bench's own): the cantools database, not the rig's binding
+    database = load_database(Path(args.dbc) if args.dbc else default_dbc_path())
     out = Path(args.out)
     if out.is_dir():
         raise CliError(f"--out {out}: a folder; give a file name")
     try:
-        path = export_arxml(protocol.database, out)
+        path = export_arxml(database, out)
     except OSError as exc:
         raise CliError(f"--out {out}: {exc.strerror or exc}") from None
-    print(
-        f"arxml: {path} ({protocol.version}, {len(protocol.database.messages)} frames)",
-        file=sys.stderr,
-    )
+    version = database.version or "no VERSION"
+    print(f"arxml: {path} ({version}, {len(database.messages)} frames)", file=sys.stderr)
     return EXIT_OK
 
 
