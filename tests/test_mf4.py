@@ -65,6 +65,8 @@ def test_every_signal_equals_hil_decode(run) -> None:
     assert b"Idle" in set(state.samples.tolist())
     verdicts = set(mdf.get("TCU_ClutchCmd.SecOC").samples.tolist())
     assert verdicts == {b"authentic"}  # the forged ones are no message's
+    # each frame its own verdict (bus.auth): the logger-only truth is not authenticated
+    assert set(mdf.get("HIL_Truth.SecOC").samples.tolist()) == {b"not authenticated"}
 
 
 def test_the_forged_frames_and_the_fault_record_are_channels(run) -> None:

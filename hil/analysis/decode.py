@@ -223,7 +223,7 @@ def decode_log(
     audit = audit if audit is not None else LogAudit(protocol)
     wanted = set(messages) if messages else None
     receiver = Receiver(protocol, protocol.specs, resync_frames=2)  # a log may hold a restart
-    summary = DecodeSummary()
+    summary = summary if summary is not None else DecodeSummary()
     readable = False
     for where, item in iter_frames(path):
         if isinstance(item, LogProblem):

@@ -85,6 +85,7 @@ def _mf4(args: argparse.Namespace) -> int:
     except Mf4Missing as exc:
         raise CliError(str(exc)) from None
     except OSError as exc:
-        raise CliError(f"--out {args.out}: {exc.strerror or exc}") from None
+        where = args.out if args.out is not None else run_dir
+        raise CliError(f"{where}: {exc.strerror or exc}") from None
     print(f"mf4: {path}", file=sys.stderr)
     return EXIT_OK

@@ -251,7 +251,11 @@ def replay_frames(spec: FaultSpec) -> Iterator[can.Message]:
     the log for any reader's error (not a CAN log)."""
     import can  # noqa: PLC0415  (python-can's readers: one per log format)
 
+    from hil import enable_mf4  # noqa: PLC0415
+
     try:
+        if str(spec.log).lower().endswith(".mf4"):
+            enable_mf4()  # python-can's MF4 reader with asammdf (deferred: `hil.enable_mf4`)
         with can.LogReader(str(Path(str(spec.log)))) as reader:
             yield from reader
     except Exception as exc:  # noqa: BLE001  (any reader's error: not a CAN log)

@@ -42,6 +42,9 @@ from hil.node.foreign import OwnFrames, bus_echoes
 from hil.protocol.timebase import TICK
 from hil.transport.can_wire import Offer, Wire
 
+TX_QUEUE_FRAMES = 16
+"""Each side's transmit queue on the gateway's wire (as `hil.run.wire`): a flood loses frames."""
+
 ON_A_WIRE = ("drop", "delay", "blackout", "corrupt_crc", "spoof", "replay", "flood", "error_frames")
 POLL_S = 0.05
 
@@ -124,7 +127,8 @@ class GatewayWire:
     TICK_S = 0.0002
 
     def __init__(self, bitrate: int, label: str) -> None:
-        self.wire = Wire(bitrate, tx_queue_frames=0)
+        self.wire = Wire(bitrate, tx_queue_frames=TX_QUEUE_FRAMES)
+        self.errors: list[str] = []
         self.label = label
         self._lock = threading.Lock()
         self._t0 = time.monotonic()
@@ -147,13 +151,17 @@ class GatewayWire:
                 due.extend(self.wire.drain() if stopping else self.wire.advance(now))
             while due and (due[0][0] <= now or stopping):
                 frame, out = due.popleft()[1].item
-                out(frame)
+                try:
+                    out(frame)
+                except (can.CanError, OSError) as exc:  # counted; the wire goes on
+                    self.errors.append(f"{type(exc).__name__}: {exc}")
             if stopping:
                 return
             time.sleep(self.TICK_S)
 
     def summary(self) -> dict[str, Any]:
-        return self.wire.stats.figures(self.label, max(time.monotonic() - self._t0, 1e-9))
+        figures = self.wire.stats.figures(self.label, max(time.monotonic() - self._t0, 1e-9))
+        return {**figures, "send_errors": self.errors[-5:]}
 
 
 class Gateway:

@@ -323,9 +323,10 @@ class _Writer:
         props = _el(pdu, "SECURE-COMMUNICATION-PROPS")
         crypto = spec.authentic_id is not None
         data_id = spec.authentic_id if crypto else spec.e2e_data_id
-        _el(props, "DATA-ID", data_id)
-        if crypto:  # the message link: the authentic frame's alive counter (and CRC byte)
-            link = [s for s in message.signals if s.name in (LINK_CRC, LINK_COUNTER)]
+        if data_id is not None:  # (a DBC without the attribute: none to say)
+            _el(props, "DATA-ID", data_id)
+        link = [s for s in message.signals if s.name in (LINK_CRC, LINK_COUNTER)]
+        if crypto and link:  # the message link: the authentic frame's alive counter (and CRC)
             _el(props, "MESSAGE-LINK-LENGTH", sum(s.length for s in link))
             _el(props, "MESSAGE-LINK-POSITION", min(s.start for s in link))
             _el(pdu, "USE-AS-CRYPTOGRAPHIC-I-PDU", "true")

@@ -116,6 +116,10 @@ class RunRecorder:
         self._own = OwnFrames() if bus_echoes(bus) else None
         self._echo_steps: dict[tuple[int, bytes], int] = {}
         """The acknowledgements sent whose echo has not come, and their steps."""
+        self._echoed = getattr(bus, "echoes_own_frames", None) is True
+        """The bus says it gives the recorder's frames back (udp_multicast and SocketCAN opened
+        with ``receive_own_messages``): an acknowledgement is logged where it comes back, else
+        where it was sent."""
         self.foreign_acks = 0
         """Frames of the recorder's own ids it did not send (logged; bus.auth judges them)."""
         self._log = Recorder(self.path, channel_label, flush_each_frame=False)
@@ -291,7 +295,7 @@ class RunRecorder:
             frame = copy.copy(frame)
             frame.timestamp = ack_time(step)
             self._queue.put((-1, frame))
-        elif self._own is not None:
+        elif self._echoed:
             self._echo_steps[(frame.arbitration_id, bytes(frame.data))] = step
         else:
             self._entry(frame, step)

@@ -28,7 +28,8 @@ and a lockstep run of processes get the same deliveries, frame by frame. A port 
 every frame offered before a node's phase is in from the DBC's schedule
 (`hil.analysis.audit.StepSchedule`: which messages each node sends at each step); a frame a
 fault keeps off the wire is not waited for, and a sender silent for `WAIT_S` (a killed node)
-is not waited for either. The recorder's copy writes ``wire.json``: bus load, latency per
+is not waited for either (``steps_closed_early`` in ``wire.json`` counts such steps: a run with
+any is no longer the same as ``hil sim``). The recorder's copy writes ``wire.json``: bus load, latency per
 message (p50/p99/max), frames late and lost (per message; the totals count the rig's, not those
 from outside).
 """
@@ -176,14 +177,14 @@ class WireTap:
         if msg.is_error_frame:
             self._offer(msg, "outside", self.last_tick, error=True)
         elif msg.arbitration_id in self._rig_ids and not msg.is_extended_id:
-            return [msg]  # the recorder's acknowledgement: the rig's, at once
+            return [self._now(msg)]  # the recorder's acknowledgement: the rig's, at once
         elif msg.arbitration_id == self._tick_id and not msg.is_extended_id:
             return self._tick(msg, own=False)
         else:
             name = self._name.get(msg.arbitration_id) if not msg.is_extended_id else None
             sender = self._sender_of.get(name, "outside") if name is not None else "outside"
             if self.last_tick < 0 and sender != "PLANT":
-                return [msg]  # before the run's first tick (a bench's join): no wire yet
+                return [self._now(msg)]  # before the run's first tick (a bench's join): no wire
             if msg.arbitration_id in self._tick_ids and sender == "PLANT":  # the tick's crypto PDU
                 self._offer(msg, sender, max(self.last_tick, self._ending or 0))
                 if self.role in ("ECU", "TCU"):
@@ -191,6 +192,11 @@ class WireTap:
             else:
                 self._offer(msg, sender, self.last_tick + (sender == "PLANT"))
         return self._progress()
+
+    def _now(self, msg: can.Message) -> can.Message:
+        """A frame passed at once, at the simulated time (a log never mixes in wall time)."""
+        msg.timestamp = max(self.last_tick, 0) * STEP_S
+        return msg
 
     def _tick(self, msg: can.Message, *, own: bool) -> list[can.Message]:
         try:
@@ -382,6 +388,7 @@ class WireTap:
             "late": sum(r["late"] for r in rig),
             "lost": sum(r["lost"] for r in rig),
             "gap_steps": {n: _merged(r) for n, r in sorted(self._gap_steps.items())},
+            "steps_closed_early": len(self._forced),
             "gap_window": [-1, TX_QUEUE_FRAMES],
         }
 
@@ -414,10 +421,10 @@ class WirePort:
         self._own = OwnFrames() if bus_echoes(bus) else None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._out.extend(self.tap.sent(msg))
         if self._own is not None:
             self._own.sent(msg)
-        self.bus.send(msg, timeout)
+        self.bus.send(msg, timeout)  # on this port's copy of the wire once it is on the bus
+        self._out.extend(self.tap.sent(msg))
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         deadline = None if timeout is None else time.monotonic() + timeout
