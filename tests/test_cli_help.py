@@ -20,21 +20,27 @@ def _hil(*args: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_a_typo_in_an_option_gets_its_command_s_usage_and_the_closest_option() -> None:
-    done = _hil("run", "--clokc", "lockstep")
-    assert done.returncode == 2
-    assert done.stderr.startswith("usage: hil run ")
-    assert (
-        "unrecognized arguments: --clokc" in done.stderr and "did you mean --clock?" in done.stderr
-    )
-    nested = _hil("export", "arxml", "--otu", "x.arxml")
-    assert nested.returncode == 2 and nested.stderr.startswith("usage: hil export arxml ")
-    assert "did you mean --out?" in nested.stderr
+def _main(capsys, *args: str) -> tuple[int, str]:
+    from hil.cli import main
+
+    with pytest.raises(SystemExit) as end:  # argparse's error: exit 2
+        main(list(args))
+    return int(end.value.code), capsys.readouterr().err
 
 
-def test_a_typo_in_a_command_gets_the_closest_command() -> None:
-    done = _hil("rn", "--clock", "lockstep")
-    assert done.returncode == 2 and "unknown command 'rn' (did you mean run?" in done.stderr
+def test_a_typo_in_an_option_gets_its_command_s_usage_and_the_closest_option(capsys) -> None:
+    code, err = _main(capsys, "run", "--clokc", "lockstep")
+    assert code == 2
+    assert err.startswith("usage: hil run ")
+    assert "unrecognized arguments: --clokc" in err and "did you mean --clock?" in err
+    code, err = _main(capsys, "export", "arxml", "--otu", "x.arxml")
+    assert code == 2 and err.startswith("usage: hil export arxml ")
+    assert "did you mean --out?" in err
+
+
+def test_a_typo_in_a_command_gets_the_closest_command(capsys) -> None:
+    code, err = _main(capsys, "rn", "--clock", "lockstep")
+    assert code == 2 and "unknown command 'rn' (did you mean run?" in err
 
 
 @pytest.fixture(scope="module")

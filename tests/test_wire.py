@@ -8,8 +8,6 @@ runs that refuse a wire."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 import threading
 import time
 
@@ -159,24 +157,17 @@ def test_lockstep_processes_on_the_wire_equal_hil_sim_on_it(udp_spec, tmp_path) 
     assert frames[0] == frames[1]
 
 
-def _hil(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "hil", *args], capture_output=True, text=True, timeout=timeout
-    )
+def test_a_wire_is_refused_where_it_cannot_run(tmp_path, capsys) -> None:
+    from hil.cli import main
 
-
-def test_a_wire_is_refused_where_it_cannot_run(tmp_path) -> None:
-    bad = _hil("sim", "--wire", "can9k", "--out", str(tmp_path / "a"))
-    assert bad.returncode == 2 and "run.wire: one of none, can125k" in bad.stderr, bad.stderr
-    realtime = _hil(
-        "run", "--clock", "realtime", "--wire", "can500k", "--listen", "0",
-        "--out", str(tmp_path / "b"),
-    )  # fmt: skip
-    assert realtime.returncode == 2, realtime.stderr
-    assert "simulated time: hil sim or --clock lockstep" in realtime.stderr
-    restart = _hil("sim", "--wire", "can500k", "--fault", "restart:node=tcu,start_s=1,duration_s=0.5",
-                   "--out", str(tmp_path / "c"))  # fmt: skip
-    assert restart.returncode == 2 and "restarted node" in restart.stderr, restart.stderr
+    assert main(["sim", "--wire", "can9k", "--out", str(tmp_path / "a")]) == 2
+    assert "run.wire: one of none, can125k" in capsys.readouterr().err
+    realtime = ["run", "--clock", "realtime", "--wire", "can500k", "--listen", "0"]
+    assert main([*realtime, "--out", str(tmp_path / "b")]) == 2
+    assert "simulated time: hil sim or --clock lockstep" in capsys.readouterr().err
+    restart = "restart:node=tcu,start_s=1,duration_s=0.5"
+    assert main(["sim", "--wire", "can500k", "--fault", restart, "--out", str(tmp_path / "c")]) == 2
+    assert "restarted node" in capsys.readouterr().err
 
 
 def test_the_gateway_s_wire_forwards_each_frame_once_its_bits_have_crossed() -> None:
