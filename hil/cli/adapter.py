@@ -10,20 +10,19 @@ import sys
 import time
 from pathlib import Path
 
-from hil.cli.common import EXIT_OK, number_in
+from hil.cli.common import EXIT_OK, add_bus_arguments, number_in
 
 NAME = "adapter"
 HELP = "an emulated slcan USB-CAN adapter on a pseudo-terminal, bridged to a bus"
 EXAMPLES = """\
   hil adapter -i udp_multicast --bus-kwargs port=50000 --path-file tty.txt
   hil adapter -i udp_multicast --bus-kwargs port=50000 --serial-baud 115200 --buffer 64
+  hil node tcu -i slcan -c "$(cat tty.txt)" --no-auth    # a TCU behind the adapter
 """
 """`hil adapter --help`'s examples (`hil.cli.build_parser`)."""
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from hil.transport.spec import add_bus_arguments
-
     p = subparsers.add_parser(
         NAME,
         help=HELP,
@@ -31,8 +30,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "adapter and bridge it to the bus: a node started with `-i slcan -c PATH` runs behind "
         "python-can's real slcan driver. Prints the port's PATH; runs until Ctrl-C, SIGTERM or "
         "--duration, then prints the adapter's counts (JSON).",
-        epilog="example: hil adapter -i udp_multicast --bus-kwargs port=50000 --serial-baud "
-        "115200 --path-file tty.txt & hil node tcu -i slcan -c $(cat tty.txt) --no-auth",
     )
     add_bus_arguments(p)
     p.add_argument(

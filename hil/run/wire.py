@@ -77,6 +77,8 @@ PHASE_S = {"PLANT": 0.0, "ECU": 0.003, "TCU": 0.005}
 """When each node hands its step's frames to its controller, from the step's start: the ECU
 after the plant's frames (about 3 ms of them with SecOC at 500 kbit/s), the TCU after the
 ECU's, the TCU's done well before the next step."""
+ERROR_FRAME = "error frame"
+"""The statistics' name of an error frame on the wire."""
 TX_QUEUE_FRAMES = 16
 """Each sender's transmit queue (frames): more than the plant's 12 per step."""
 WAIT_S = 1.0
@@ -113,6 +115,8 @@ class WireTap:
         label: str = "",
     ) -> None:
         self.role = role.upper()
+        self._follower = self.role in ("ECU", "TCU")
+        """A follower's tick comes with its step's inputs (held until the step closes)."""
         self.label = label or f"{bitrate} bit/s"
         self.wire = Wire(
             bitrate,
@@ -161,8 +165,7 @@ class WireTap:
             if msg.arbitration_id == self._tick_id:
                 return self._tick(msg, own=True)
             if msg.arbitration_id in self._tick_ids:  # the tick's crypto PDU: the tick's step
-                self._offer(msg, "PLANT", max(self.last_tick, self._ending or 0))
-                return self._progress()
+                return self._tick_pdu(msg, own=True)
             self._close_before(self.last_tick + 1)
             self._offer(msg, "PLANT", self.last_tick + 1)
         else:
@@ -185,12 +188,16 @@ class WireTap:
             sender = self._sender_of.get(name, "outside") if name is not None else "outside"
             if self.last_tick < 0 and sender != "PLANT":
                 return [self._now(msg)]  # before the run's first tick (a bench's join): no wire
-            if msg.arbitration_id in self._tick_ids and sender == "PLANT":  # the tick's crypto PDU
-                self._offer(msg, sender, max(self.last_tick, self._ending or 0))
-                if self.role in ("ECU", "TCU"):
-                    self._held.append(msg)
-            else:
-                self._offer(msg, sender, self.last_tick + (sender == "PLANT"))
+            if msg.arbitration_id in self._tick_ids and sender == "PLANT":
+                return self._tick_pdu(msg, own=False)
+            self._offer(msg, sender, self.last_tick + (sender == "PLANT"))
+        return self._progress()
+
+    def _tick_pdu(self, msg: can.Message, *, own: bool) -> list[can.Message]:
+        """The tick's crypto PDU: on the wire at the tick's step; a follower's held with it."""
+        self._offer(msg, "PLANT", max(self.last_tick, self._ending or 0))
+        if self._follower and not own:
+            self._held.append(msg)
         return self._progress()
 
     def _now(self, msg: can.Message) -> can.Message:
@@ -209,7 +216,7 @@ class WireTap:
         if tick.run_state != 0:  # the end: the last step's frames in, then the wire empties
             self._ending = max(k, self.last_tick)
             self._offer(msg, "PLANT", self._ending)
-            if self.role in ("ECU", "TCU") and not own:
+            if self._follower and not own:
                 self._held.append(msg)
             return self._progress()
         if k > self.last_tick:
@@ -218,13 +225,13 @@ class WireTap:
             self.last_tick = k
             self._attacks(k)
         self._offer(msg, "PLANT", k)
-        if self.role in ("ECU", "TCU") and not own:
+        if self._follower and not own:
             self._held.append(msg)
         return self._progress()
 
     def _offer(self, msg: can.Message, sender: str, step: int, *, error: bool = False) -> None:
         name = (
-            "error frame"
+            ERROR_FRAME
             if error
             else self._name.get(msg.arbitration_id, f"0x{msg.arbitration_id:03X}")
         )
@@ -244,7 +251,7 @@ class WireTap:
             return
         for t, source, frame in self.attackers.timed(step):
             name = (
-                "error frame"
+                ERROR_FRAME
                 if frame.is_error_frame
                 else f"attack {source}: 0x{frame.arbitration_id:03X}"
             )
@@ -313,11 +320,7 @@ class WireTap:
             msg = offer.item
             if offer.sender == self.role:
                 continue  # the node's own frame
-            if (
-                self.role in ("ECU", "TCU")
-                and offer.sender == "PLANT"
-                and offer.frame_id in self._tick_ids
-            ):
+            if self._follower and offer.sender == "PLANT" and offer.frame_id in self._tick_ids:
                 continue  # a follower's tick came with its step (`_held`)
             msg.timestamp = t
             out.append(msg)
@@ -335,7 +338,7 @@ class WireTap:
         while self._closable(self.closed_step + 1):
             out.extend(self._close(self.closed_step + 1))
         if self._ending is not None and (
-            self.closed_step >= self._ending or self.role in ("ECU", "TCU")
+            self.closed_step >= self._ending or self._follower
         ):  # a follower stops at the end: it waits for no frame of the last step
             out.extend(self._drain())
         elif self.closed_step < self.last_tick and self._pending_since is None:
